@@ -57,6 +57,7 @@ __all__ = [
     "recording_to_csv_text",
     "from_arrays",
     "check_compatible",
+    "noise_sigma",
 ]
 
 

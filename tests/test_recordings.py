@@ -246,6 +246,12 @@ def test_error_survives_pickle():
     assert (e.row, e.column, e.message, str(e)) == (4, "H_m", "bad", "line 4, column H_m: bad")
 
 
+def test_time_jitter_below_tolerance_is_accepted():
+    # 1e-8 s on a 0.2 s step is 5e-8 relative, well inside the 1e-6 tolerance
+    rec = read_recording(small_csv("0.60000001,43,67\n0.8,44,67\n"))
+    assert rec.n_steps == 4 and rec.dt_s == pytest.approx(0.2, rel=1e-6)
+
+
 def test_bounds_are_inclusive_where_the_spec_says_so():
     rows = ["0,90,0,0,90,0.001,-90,-360,-180", "1,-90,1,1,-90,1,90,720,360"]
     rec = read_recording(full_csv(rows))

@@ -1,0 +1,250 @@
+// Diagnose tab: synthesise (concealed-effect generator) or upload recordings, run `diagnose`,
+// show the verdict with its test, where the mismatch is (channels, equations, onset, drivers),
+// the ranked explanations with parameter uncertainty and evidence, the equation x time residual
+// map and the before/after overlay on the holdout.
+
+import { api, submitJob, followJob, isSuccess, isActive, jobFileUrl } from "./api.js";
+import { $, el, showMsg, errorText, renderJobLine, intOr, floatOr, fmt, selectedValues, toast,
+  refreshRecordings, filesList, jobFailureText } from "./ui.js";
+import { draw, purge, baseLayout, axis, line, COLORS, isNumArray } from "./plots.js";
+import { noteJob } from "./jobs.js";
+
+let current = null;
+
+// ---------- synthesise ----------
+
+async function synthesise(ev) {
+  ev.preventDefault();
+  const form = ev.currentTarget;
+  const button = $("synth-run");
+  showMsg("diag-msg", "");
+  const effects = form.elements.effects.value.split(/[\n;]+/).map((s) => s.trim()).filter(Boolean);
+  const channels = form.elements.channels.value.split(/[\s,]+/).map((s) => s.trim()).filter(Boolean);
+  const seed = intOr(form.elements.seed.value, 1);
+  const base = { effects, noise: floatOr(form.elements.noise.value, 1), steps: intOr(form.elements.steps.value, 400) };
+  if (channels.length) base.channels = channels;
+  const seeds = form.elements.pair.checked ? [seed, seed + 1] : [seed];
+  button.disabled = true;
+  const made = [];
+  try {
+    for (const s of seeds) {
+      let rec = await api("/api/recordings/synthetic", { json: { ...base, seed: s } });
+      // The generator may run as a job: wait for it, then take the recording it made.
+      if (rec && rec.status && rec.kind && !rec.channels && isActive(rec.status)) {
+        const job = await followJob(rec.id, {}).promise;
+        if (!isSuccess(job.status)) throw new Error(jobFailureText("synthesis", job));
+        rec = await api(`/api/jobs/${encodeURIComponent(job.id)}/result`);
+        rec = rec.recording || rec;
+      }
+      made.push(String(rec.id ?? rec.recording_id ?? ""));
+    }
+    await refreshRecordings();
+    const diag = $("diag-form");
+    for (const opt of diag.elements.recordings.options) opt.selected = opt.value === made[0];
+    if (made[1]) diag.elements.holdout.value = made[1];
+    toast(made.length > 1 ? "synthesised a recording and its holdout" : "synthesised a recording");
+  } catch (err) {
+    showMsg("diag-msg", `synthesis: ${errorText(err)}`);
+  } finally {
+    button.disabled = false;
+  }
+}
+
+// ---------- rendering ----------
+
+function list(values) {
+  if (values === null || values === undefined) return "—";
+  if (Array.isArray(values)) return values.length ? values.join(", ") : "none";
+  if (typeof values === "object") return Object.entries(values).map(([k, v]) => `${k} (${fmt(v, 3)})`).join(", ");
+  return String(values);
+}
+
+function renderVerdict(report) {
+  const box = $("diag-verdict");
+  box.replaceChildren();
+  const detected = report.mismatch_detected;
+  const test = report.test || {};
+  box.className = `card verdict ${detected ? "bad" : "good"}`;
+  box.append(el("h2", { id: "diag-verdict-text" }, detected === undefined ? "No verdict in the report"
+    : detected ? "Mismatch detected" : "No significant mismatch"));
+  const facts = [];
+  if (test.name || test.kind || test.method) facts.push(["test", String(test.name || test.kind || test.method)]);
+  if (test.statistic !== undefined) facts.push(["statistic", fmt(test.statistic, 5)]);
+  if (test.threshold !== undefined) facts.push(["threshold", fmt(test.threshold, 5)]);
+  for (const [k, v] of Object.entries(test)) {
+    if (["name", "kind", "method", "statistic", "threshold"].includes(k) || (v && typeof v === "object")) continue;
+    facts.push([k.replaceAll("_", " "), typeof v === "number" ? fmt(v, 4) : String(v)]);
+  }
+  const loc = report.located || {};
+  if (detected || Object.keys(loc).length) {
+    facts.push(["channels", list(loc.channels)]);
+    facts.push(["equations", list(loc.equations)]);
+    facts.push(["onset", loc.onset_s === null || loc.onset_s === undefined ? "from the start (none found)" : `${fmt(loc.onset_s, 4)} s after the first sample`]);
+    facts.push(["drivers", list(loc.drivers)]);
+  }
+  box.append(el("dl", { class: "facts" }, facts.map(([k, v]) => [el("dt", {}, k), el("dd", {}, v)])));
+  if (report.ambiguous) {
+    const amb = report.ambiguous;
+    let text = "Two or more explanations cannot be told apart on this data.";
+    if (typeof amb === "string") text = amb;
+    else if (Array.isArray(amb)) text = `Cannot be told apart on this data: ${amb.map((a) => (typeof a === "object" ? JSON.stringify(a) : a)).join("; ")}`;
+    else if (typeof amb === "object") text = Object.entries(amb).map(([k, v]) => `${k}: ${typeof v === "object" ? JSON.stringify(v) : v}`).join(" · ");
+    box.append(el("p", { class: "ambiguous" }, "⚠ ", text));
+  }
+  box.hidden = false;
+}
+
+function evidenceText(ev) {
+  if (ev === null || ev === undefined) return "—";
+  if (typeof ev === "number") return fmt(ev, 4);
+  if (typeof ev === "object") return Object.entries(ev).map(([k, v]) => `${k.replaceAll("_", " ")} ${typeof v === "number" ? fmt(v, 4) : v}`).join(" · ");
+  return String(ev);
+}
+
+function renderExplanations(report) {
+  const box = $("diag-explanations");
+  const items = Array.isArray(report.explanation) ? report.explanation : [];
+  box.replaceChildren(el("h3", {}, "Explanations, best first"));
+  if (!items.length) {
+    box.append(el("p", { class: "hint" }, report.mismatch_detected ? "No explanation in the report." : "Nothing to explain."));
+    box.hidden = false;
+    return;
+  }
+  const ol = el("ol", { class: "explanations", id: "diag-explanation-list" });
+  items.forEach((item, i) => {
+    const params = item.parameters && typeof item.parameters === "object" ? Object.entries(item.parameters) : [];
+    const table = params.length ? el("table", { class: "params" },
+      el("thead", {}, el("tr", {}, el("th", {}, "parameter"), el("th", {}, "value"), el("th", {}, "± std"), el("th", {}, "unit"))),
+      el("tbody", {}, params.map(([name, p]) => {
+        const pv = p && typeof p === "object" ? p : { value: p };
+        return el("tr", {}, el("td", { class: "mono" }, name), el("td", { class: "num" }, fmt(pv.value, 5)),
+          el("td", { class: "num" }, pv.std === undefined || pv.std === null ? "—" : fmt(pv.std, 3)), el("td", {}, pv.unit || ""));
+      }))) : null;
+    ol.append(el("li", { class: i === 0 ? "best" : "" },
+      el("div", { class: "expl-head" }, el("span", { class: "effect mono" }, item.effect || "unnamed"),
+        el("span", { class: "evidence" }, "evidence: ", evidenceText(item.evidence))),
+      item.description ? el("p", {}, item.description) : null,
+      table));
+  });
+  box.append(ol);
+  box.hidden = false;
+}
+
+function renderResidualMap(report) {
+  const map = report.residual_map;
+  if (!map || !Array.isArray(map.values) || !map.values.length) { purge("diag-plot-map"); return; }
+  const t = isNumArray(map.t) ? map.t : map.values[0].map((_, i) => i);
+  const eqs = Array.isArray(map.equations) ? map.equations : map.values.map((_, i) => `eq ${i + 1}`);
+  const flat = map.values.flat().map((v) => Math.abs(Number(v))).filter(Number.isFinite).sort((a, b) => a - b);
+  const zmax = flat.length ? Math.max(flat[Math.floor(0.99 * (flat.length - 1))], 1e-12) : 1;
+  const shapes = [];
+  const onset = report.located ? report.located.onset_s : null;
+  if (onset !== null && onset !== undefined && Number.isFinite(Number(onset)) && t.length) {
+    const x = Number(t[0]) + Number(onset);
+    shapes.push({ type: "line", xref: "x", yref: "paper", x0: x, x1: x, y0: 0, y1: 1, line: { color: "#000", width: 2, dash: "dash" } });
+  }
+  draw("diag-plot-map", [{
+    type: "heatmap", x: t, y: eqs, z: map.values, zmin: -zmax, zmax, colorscale: "RdBu", reversescale: true,
+    colorbar: { title: { text: map.unit || "residual" }, thickness: 12 }, hovertemplate: "%{y} at t = %{x}: %{z:.3g}<extra></extra>",
+  }], baseLayout("Residuals: equation × time" + (shapes.length ? " (dashed: onset)" : ""), {
+    xaxis: axis("t (s)"), yaxis: axis("equation", { type: "category", automargin: true, autorange: "reversed" }), shapes, hovermode: "closest",
+    height: Math.max(260, 60 + 34 * eqs.length),
+  }));
+}
+
+function renderOverlay(report) {
+  const box = $("diag-overlay");
+  for (const node of box.querySelectorAll(".js-plotly-plot")) window.Plotly && window.Plotly.purge(node);
+  box.replaceChildren();
+  const ov = report.holdout_overlay;
+  if (!ov || !ov.channels || typeof ov.channels !== "object") return;
+  const t = ov.t;
+  let i = 0;
+  for (const [name, series] of Object.entries(ov.channels)) {
+    if (!series || !isNumArray(t)) continue;
+    const id = `diag-overlay-${i++}`;
+    box.append(el("div", { class: "card plot", id }));
+    const traces = [];
+    if (isNumArray(series.recorded)) traces.push(line(t, series.recorded, "recorded", COLORS.recorded, { mode: "markers", marker: { size: 3, color: COLORS.recorded } }));
+    if (isNumArray(series.nominal)) traces.push(line(t, series.nominal, "nominal model", COLORS.nominal, { line: { dash: "dash" } }));
+    if (isNumArray(series.corrected)) traces.push(line(t, series.corrected, "corrected model", COLORS.corrected));
+    draw(id, traces, baseLayout(`Holdout ${name}: before / after`, { xaxis: axis("t (s)"), yaxis: axis(name) }));
+  }
+}
+
+function renderFit(report) {
+  const box = $("diag-fit");
+  const fit = report.fit;
+  if (!fit || typeof fit !== "object") { box.hidden = true; return; }
+  box.replaceChildren(el("h3", {}, "Fit before and after (noise units where the report says so)"), nested(fit));
+  box.hidden = false;
+}
+
+/** A readable rendering of an arbitrary nested JSON object: tables for flat objects of numbers. */
+function nested(obj, depth = 0) {
+  if (obj === null || obj === undefined) return el("span", {}, "—");
+  if (typeof obj !== "object") return el("span", { class: typeof obj === "number" ? "num" : "" }, typeof obj === "number" ? fmt(obj, 4) : String(obj));
+  if (Array.isArray(obj)) {
+    if (obj.every((v) => typeof v !== "object")) return el("span", {}, obj.map((v) => (typeof v === "number" ? fmt(v, 4) : String(v))).join(", "));
+    return el("div", {}, obj.map((v) => nested(v, depth + 1)));
+  }
+  const entries = Object.entries(obj);
+  const inner = entries.filter(([, v]) => v && typeof v === "object" && !Array.isArray(v));
+  // an object of objects of scalars (e.g. {before: {A_deg: 5}, after: {A_deg: 1}}) -> one table
+  if (inner.length === entries.length && inner.every(([, v]) => Object.values(v).every((x) => x === null || typeof x !== "object"))) {
+    const cols = [...new Set(inner.flatMap(([, v]) => Object.keys(v)))];
+    return el("div", { class: "table-wrap" }, el("table", { class: "fit" },
+      el("thead", {}, el("tr", {}, el("th", {}, ""), cols.map((c) => el("th", {}, c)))),
+      el("tbody", {}, inner.map(([k, v]) => el("tr", {}, el("th", { class: "rowhead" }, k), cols.map((c) => el("td", { class: "num" }, v[c] === undefined ? "—" : (typeof v[c] === "number" ? fmt(v[c], 4) : String(v[c])))))))));
+  }
+  return el("dl", { class: "nested" }, entries.map(([k, v]) => [el("dt", {}, k.replaceAll("_", " ")), el("dd", {}, nested(v, depth + 1))]));
+}
+
+export function renderDiagnosis(jobId, report) {
+  $("diag-empty").hidden = true;
+  renderVerdict(report);
+  renderExplanations(report);
+  renderResidualMap(report);
+  renderOverlay(report);
+  renderFit(report);
+  filesList("diag-files", jobId, report.files, jobFileUrl);
+}
+
+export async function showDiagnoseJob(job) {
+  const report = await api(`/api/jobs/${encodeURIComponent(job.id)}/result`);
+  renderDiagnosis(job.id, report && report.report ? { ...report.report, files: report.files } : report);
+}
+
+// ---------- run ----------
+
+async function run(ev) {
+  ev.preventDefault();
+  const form = ev.currentTarget;
+  showMsg("diag-msg", "");
+  const recordings = selectedValues(form.elements.recordings);
+  if (!recordings.length) { showMsg("diag-msg", "recordings: choose at least one recording (synthesise or upload one)"); return; }
+  const params = { recordings };
+  if (form.elements.holdout.value) params.holdout = form.elements.holdout.value;
+  if (form.elements.model.value) params.model = form.elements.model.value;
+  if (current) current.stop();
+  const button = $("diag-run");
+  button.disabled = true;
+  try {
+    const sub = await submitJob("diagnose", params);
+    noteJob(sub);
+    renderJobLine("diag-job", { kind: "diagnose", status: "queued", progress: 0, ...sub });
+    current = followJob(sub.id, { onJob: (job) => renderJobLine("diag-job", job) });
+    const job = await current.promise;
+    if (isSuccess(job.status)) await showDiagnoseJob(job);
+    else showMsg("diag-msg", jobFailureText("diagnosis", job));
+  } catch (err) {
+    showMsg("diag-msg", errorText(err));
+  } finally {
+    button.disabled = false;
+  }
+}
+
+export function initDiagnose() {
+  $("synth-form").addEventListener("submit", synthesise);
+  $("diag-form").addEventListener("submit", run);
+}

@@ -1,0 +1,79 @@
+// Entry point: tab switching (kept in the URL hash), the health badge, and wiring the tabs.
+
+import { api } from "./api.js";
+import { $, refreshRecordings, refreshModels, wireUploads, toast, errorText } from "./ui.js";
+import { resizeWithin } from "./plots.js";
+import { initSimulate, showSimulationJob } from "./simulate.js";
+import { initTrain, showTrainJob } from "./train.js";
+import { initDiagnose, showDiagnoseJob } from "./diagnose.js";
+import { initJobs, refreshJobs, setOpener } from "./jobs.js";
+
+const TABS = ["simulate", "train", "diagnose", "jobs"];
+
+export function showTab(name) {
+  if (!TABS.includes(name)) name = "simulate";
+  for (const t of TABS) {
+    const panel = $(`panel-${t}`);
+    const tab = $(`tab-${t}`);
+    const on = t === name;
+    panel.hidden = !on;
+    tab.setAttribute("aria-selected", on ? "true" : "false");
+    tab.classList.toggle("active", on);
+  }
+  if (location.hash !== `#${name}`) history.replaceState(null, "", `#${name}`);
+  // Plotly sized hidden plots to a default; fit them to the now-visible panel.
+  requestAnimationFrame(() => resizeWithin($(`panel-${name}`)));
+  if (name === "jobs") refreshJobs();
+}
+
+async function health() {
+  const box = $("health");
+  try {
+    const h = await api("/api/health");
+    const status = (h && (h.status || h.state)) || "ok";
+    box.textContent = `● ${status}`;
+    box.title = h && typeof h === "object" ? Object.entries(h).map(([k, v]) => `${k}: ${typeof v === "object" ? JSON.stringify(v) : v}`).join("\n") : String(h);
+    box.className = "health ok";
+  } catch (err) {
+    box.textContent = "● offline";
+    box.title = errorText(err);
+    box.className = "health down";
+  }
+}
+
+async function openJob(job) {
+  try {
+    if (job.kind === "simulate") { showTab("simulate"); await showSimulationJob(job.id); }
+    else if (job.kind === "train" || job.kind === "reproduce") { showTab("train"); await showTrainJob(job); }
+    else if (job.kind === "diagnose") { showTab("diagnose"); await showDiagnoseJob(job); }
+    else toast(`no view for ${job.kind} jobs`);
+  } catch (err) {
+    toast(`could not open the result: ${errorText(err)}`, "error");
+  }
+}
+
+function init() {
+  for (const t of TABS) $(`tab-${t}`).addEventListener("click", () => showTab(t));
+  window.addEventListener("hashchange", () => showTab(location.hash.slice(1)));
+  // Narrow windows: refit plots when the layout reflows.
+  let resizeTimer = null;
+  window.addEventListener("resize", () => {
+    clearTimeout(resizeTimer);
+    resizeTimer = setTimeout(() => resizeWithin(document.querySelector(".panel:not([hidden])")), 150);
+  });
+  initSimulate();
+  initTrain();
+  initDiagnose();
+  wireUploads();
+  setOpener(openJob);
+  showTab(location.hash.slice(1) || "simulate");
+  initJobs();
+  refreshRecordings();
+  refreshModels();
+  health();
+  setInterval(health, 30000);
+  if (typeof window.Plotly === "undefined") toast("Plotly did not load from /vendor/plotly.min.js: plots are unavailable", "error");
+  document.body.dataset.ready = "1";
+}
+
+init();

@@ -1,0 +1,84 @@
+// Plotly helpers: one look for every plot, responsive sizing, and resizing when a hidden tab
+// becomes visible (Plotly measures its container when it draws).
+
+const CONFIG = { responsive: true, displaylogo: false, scrollZoom: false,
+  modeBarButtonsToRemove: ["lasso2d", "select2d"] };
+
+const COLORS = {
+  alpha: "#6f42c1", recorded: "#212529", model: "#d6336c", nominal: "#868e96",
+  corrected: "#2b8a3e", beta: "#1971c2", H: "#e67700", V: "#0c8599", train: "#1971c2",
+  validation: "#e8590c", error: "#c92a2a",
+};
+export { COLORS };
+
+function plotly() {
+  if (typeof window.Plotly === "undefined") throw new Error("Plotly did not load from /vendor/plotly.min.js");
+  return window.Plotly;
+}
+
+export function baseLayout(title, extra = {}) {
+  return {
+    title: title ? { text: title, x: 0.01, xanchor: "left", y: 0.99, yref: "container", yanchor: "top", font: { size: 14 } } : undefined,
+    margin: { l: 64, r: 16, t: title ? 58 : 30, b: 44 },
+    autosize: true,
+    hovermode: "x unified",
+    legend: { orientation: "h", x: 0, xanchor: "left", y: 1.0, yanchor: "bottom", bgcolor: "rgba(255,255,255,0)" },
+    paper_bgcolor: "rgba(0,0,0,0)",
+    plot_bgcolor: "#fff",
+    font: { family: "system-ui, -apple-system, Segoe UI, Roboto, sans-serif", size: 12 },
+    ...extra,
+  };
+}
+
+export function axis(title, extra = {}) {
+  return { title: { text: title }, zeroline: false, gridcolor: "#e9ecef", automargin: true, ...extra };
+}
+
+export function line(x, y, name, color, extra = {}) {
+  return { type: "scatter", mode: "lines", x, y, name, line: { color, width: 1.6, ...(extra.line || {}) },
+    ...Object.fromEntries(Object.entries(extra).filter(([k]) => k !== "line")) };
+}
+
+/** Draw (or redraw) a plot into a container by id; shows the container. */
+export function draw(id, traces, layout) {
+  const node = document.getElementById(id);
+  if (!node) return null;
+  node.hidden = false;
+  node.classList.add("has-plot");
+  return plotly().react(node, traces, layout, CONFIG);
+}
+
+export function purge(id) {
+  const node = document.getElementById(id);
+  if (!node) return;
+  if (window.Plotly && node.classList.contains("js-plotly-plot")) window.Plotly.purge(node);
+  node.classList.remove("has-plot");
+  node.replaceChildren();
+}
+
+/** Append points to a live plot's traces (one array per trace). */
+export function extend(id, xs, ys) {
+  const node = document.getElementById(id);
+  if (!node || !node.classList.contains("js-plotly-plot")) return;
+  const idx = ys.map((_, i) => i);
+  plotly().extendTraces(node, { x: xs, y: ys }, idx);
+}
+
+/** Resize the plots inside a container (after its tab became visible). */
+export function resizeWithin(root) {
+  if (!window.Plotly || !root) return;
+  for (const node of root.querySelectorAll(".js-plotly-plot")) {
+    try { window.Plotly.Plots.resize(node); } catch (_) { /* not drawn yet */ }
+  }
+}
+
+/** Relative time in seconds from the first sample, so mission time 419 s reads as 0. */
+export function relTime(t) {
+  if (!Array.isArray(t) || !t.length) return [];
+  const t0 = Number(t[0]);
+  return t.map((v) => Number(v) - t0);
+}
+
+export function isNumArray(a) {
+  return Array.isArray(a) && a.length > 0 && a.some((v) => v !== null && Number.isFinite(Number(v)));
+}

@@ -1,0 +1,124 @@
+// Simulate tab: choose α (a generated signal or a recording), run a `simulate` job, plot
+// α(t), A(t), β(t), H(t) and V(t) from the job's result columns.
+
+import { api, submitJob, followJob, isSuccess, jobFileUrl } from "./api.js";
+import { $, el, showMsg, errorText, renderJobLine, formValues, intOr, floatOr, fmt, jobFailureText } from "./ui.js";
+import { draw, baseLayout, axis, line, COLORS, isNumArray } from "./plots.js";
+import { noteJob } from "./jobs.js";
+
+let current = null;
+
+function paramsFromForm(form) {
+  const v = formValues(form);
+  const params = {
+    steps: intOr(v.steps, 400),
+    dt: floatOr(v.dt, 0.2),
+    stages: intOr(v.stages, 3),
+    reduction: v.reduction || "baumgarte",
+  };
+  if (v.model) params.model = v.model;
+  if (v.source === "recording") {
+    if (!v.recording) throw new Error("recording: choose a stored recording or upload a CSV first");
+    params.recording = v.recording;
+    // The recording fixes the control sequence and its length.
+    delete params.steps;
+    delete params.dt;
+  } else {
+    params.signal = { kind: v.source, seed: intOr(v.seed, 0) };
+  }
+  return params;
+}
+
+function syncSource() {
+  const form = $("sim-form");
+  const rec = form.elements.source.value === "recording";
+  for (const n of form.querySelectorAll(".rec-only")) n.hidden = !rec;
+  for (const n of form.querySelectorAll(".sig-only")) n.hidden = rec;
+  form.elements.steps.disabled = rec;
+  form.elements.dt.disabled = rec;
+}
+
+export function renderSimulation(jobId, result) {
+  const cols = (result && result.columns) || {};
+  const t = cols.t || [];
+  if (!isNumArray(t)) {
+    showMsg("sim-msg", "the result holds no time column `t` to plot");
+    return;
+  }
+  $("sim-empty").hidden = true;
+  const xa = axis("t (s)");
+  const plot = (id, title, traces, yTitle, extra = {}) =>
+    draw(id, traces, baseLayout(title, { xaxis: xa, yaxis: axis(yTitle), showlegend: traces.length > 1,
+      ...(traces.length > 1 ? {} : { margin: { l: 64, r: 16, t: 38, b: 44 } }), ...extra }));
+
+  if (isNumArray(cols.alpha_deg)) {
+    plot("sim-plot-alpha", "Angle of attack α(t)",
+      [line(t, cols.alpha_deg, "α", COLORS.alpha, { line: { shape: "hv" } })], "α (deg)");
+  }
+  if (isNumArray(cols.A_deg)) plot("sim-plot-A", "Azimuth A(t)", [line(t, cols.A_deg, "A", COLORS.model)], "A (deg)");
+  if (isNumArray(cols.beta_deg)) plot("sim-plot-beta", "Bank angle β(t)", [line(t, cols.beta_deg, "β", COLORS.beta)], "β (deg)");
+  const hv = [];
+  if (isNumArray(cols.H_m)) hv.push(line(t, cols.H_m.map((h) => h / 1000), "H (km)", COLORS.H));
+  if (isNumArray(cols.V_mps)) hv.push(line(t, cols.V_mps, "V (m/s)", COLORS.V, { yaxis: "y2" }));
+  if (hv.length) {
+    plot("sim-plot-HV", "Altitude H(t) and velocity V(t)", hv, "H (km)", {
+      yaxis: axis("H (km)", { tickfont: { color: COLORS.H } }),
+      yaxis2: axis("V (m/s)", { overlaying: "y", side: "right", showgrid: false, tickfont: { color: COLORS.V } }),
+      margin: { l: 64, r: 64, t: 58, b: 44 },
+    });
+  }
+
+  const summary = $("sim-summary");
+  summary.replaceChildren();
+  const facts = [];
+  if (result.beta0_deg !== undefined) facts.push(["β0 consistent", `${fmt(result.beta0_deg, 6)}°`]);
+  if (result.beta0_paper_deg !== undefined) facts.push(["β0 in the paper", `${fmt(result.beta0_paper_deg, 6)}°`]);
+  if (result.beta0_deg !== undefined && result.beta0_paper_deg !== undefined) {
+    facts.push(["difference", `${fmt(Number(result.beta0_deg) - Number(result.beta0_paper_deg), 4)}°`]);
+  }
+  facts.push(["samples", String(t.length)]);
+  facts.push(["span", `${fmt(t[0], 6)} – ${fmt(t[t.length - 1], 6)} s`]);
+  summary.append(el("dl", { class: "facts" }, facts.map(([k, v]) => [el("dt", {}, k), el("dd", {}, v)])));
+  const files = Array.isArray(result.files) ? result.files : [];
+  if (files.length) {
+    summary.append(el("div", { class: "filelinks" }, "Download: ",
+      files.map((n) => el("a", { href: jobFileUrl(jobId, n), target: "_blank", rel: "noopener" }, n))));
+  }
+  summary.hidden = false;
+}
+
+export async function showSimulationJob(jobId) {
+  const result = await api(`/api/jobs/${encodeURIComponent(jobId)}/result`);
+  renderSimulation(jobId, result);
+}
+
+async function run(ev) {
+  ev.preventDefault();
+  const form = $("sim-form");
+  showMsg("sim-msg", "");
+  let params;
+  try { params = paramsFromForm(form); } catch (err) { showMsg("sim-msg", errorText(err)); return; }
+  if (current) current.stop();
+  const button = $("sim-run");
+  button.disabled = true;
+  try {
+    const sub = await submitJob("simulate", params);
+    noteJob(sub);
+    renderJobLine("sim-job", { kind: "simulate", status: "queued", progress: 0, ...sub });
+    current = followJob(sub.id, { onJob: (job) => renderJobLine("sim-job", job) });
+    const job = await current.promise;
+    if (isSuccess(job.status)) await showSimulationJob(job.id);
+    else showMsg("sim-msg", jobFailureText("simulation", job));
+  } catch (err) {
+    showMsg("sim-msg", errorText(err));
+  } finally {
+    button.disabled = false;
+  }
+}
+
+export function initSimulate() {
+  const form = $("sim-form");
+  form.addEventListener("submit", run);
+  form.elements.source.addEventListener("change", syncSource);
+  syncSource();
+}

@@ -1,0 +1,67 @@
+"""The Dask backend: the same :func:`app.jobs.worker.execute`, run on a dask.distributed cluster.
+
+Workers must see the server's data directory at the same absolute path (a shared volume in
+docker-compose). Cancellation: the supervisor marks the job in the store first, so the
+worker's next progress report is refused and it stops; ``Future.cancel`` removes a task not
+yet started. A worker that dies is retried by Dask's own policy and, past it, reported as a
+failure with Dask's reason (e.g. ``KilledWorker``).
+"""
+from __future__ import annotations
+
+from app.jobs.executor import Executor, Handle
+from app.jobs.registry import JobKind
+from app.jobs.worker import execute
+
+
+class DaskExecutor(Executor):
+    """Submit jobs to the scheduler at ``address`` (``tcp://host:8786``)."""
+
+    name = "dask"
+
+    def __init__(self, address: str, connect_timeout_s: float = 10.0) -> None:
+        super().__init__()
+        self.address = address
+        self.connect_timeout_s = connect_timeout_s
+        self.client = None
+
+    def start(self) -> None:
+        from distributed import Client
+
+        self.client = Client(self.address, timeout=self.connect_timeout_s, set_as_default=False)
+
+    def submit(self, job_id: str, token: str, data_dir: str, kind: JobKind, params: dict) -> None:
+        future = self.client.submit(
+            execute, job_id, token, data_dir, kind.run, params, kind.registers_recordings, False,
+            key=f"semidae-job-{job_id}-{token}", pure=False,
+        )
+        self.handles[job_id] = Handle(job_id, token, ref=future)
+
+    def reap(self) -> list[tuple[Handle, str | None]]:
+        done = []
+        for job_id, h in list(self.handles.items()):
+            fut = h.ref
+            if not fut.done():
+                continue
+            reason = None
+            if fut.status == "error":
+                try:
+                    exc = fut.exception(timeout=5)
+                except Exception as err:  # noqa: BLE001
+                    exc = err
+                reason = f"the Dask task failed: {type(exc).__name__}: {exc}"
+            elif fut.status == "cancelled":
+                reason = "the Dask task was cancelled by the cluster"
+            done.append((h, reason))
+            del self.handles[job_id]
+        return done
+
+    def stop(self, job_id: str) -> None:
+        h = self.handles.pop(job_id, None)
+        if h is not None:
+            h.ref.cancel()
+
+    def shutdown(self) -> None:
+        super().shutdown()
+        if self.client is not None:
+            self.client.close()
+            self.client = None

@@ -1,0 +1,98 @@
+"""Job kinds: what a job of each kind runs and how its parameters are checked at submit time.
+
+The registry maps a kind name to a :class:`JobKind`. The core kinds (``simulate``, ``train``,
+``reproduce``, ``diagnose``, ``synth``) come from :mod:`core.tasks` when it is importable;
+tests and diagnostics add their own with :func:`register_kind` (in-process) or the setting
+``SEMIDAE_EXTRA_KINDS='{"sleep": "app.jobs.fakes:sleep"}'`` (for a server in a subprocess).
+
+``JobKind.run`` must be picklable (a module-level function or a ``functools.partial`` of
+one): the local executor hands it to a spawned process and the Dask executor to a worker.
+This module imports nothing heavy so that worker processes start quickly.
+"""
+from __future__ import annotations
+
+import functools
+import importlib
+from dataclasses import dataclass
+from typing import Any, Callable
+
+#: progress(fraction in [0, 1], message, event dict or None)
+Progress = Callable[[float, str, "dict | None"], None]
+#: run(params, out_dir, progress) -> JSON-able result dict; files it declares go in result["files"]
+Runner = Callable[[dict, str, Progress], dict]
+#: validate(params) -> params with defaults filled; raises TaskInputError/ValueError naming the field
+Validator = Callable[[dict], dict]
+
+#: Core kinds whose output CSV files are registered as recordings when the job succeeds.
+RECORDING_KINDS = frozenset({"synth"})
+
+
+@dataclass(frozen=True)
+class JobKind:
+    """One kind of job."""
+
+    name: str
+    run: Runner
+    validate: Validator | None = None
+    registers_recordings: bool = False
+
+
+def _core_run(kind: str, params: dict, out_dir: str, progress: Progress) -> dict:
+    from core import tasks
+
+    return tasks.run_task(kind, params, out_dir, progress)
+
+
+def _core_validate(kind: str, params: dict) -> dict:
+    from core import tasks
+
+    return tasks.validate_params(kind, params)
+
+
+def core_kinds() -> dict[str, JobKind]:
+    """The kinds :mod:`core.tasks` offers; empty when the core facade is not importable."""
+    try:
+        from core import tasks
+    except ImportError:
+        return {}
+    kinds = {}
+    for name in getattr(tasks, "KINDS", ()):
+        validate = functools.partial(_core_validate, name) if hasattr(tasks, "validate_params") else None
+        kinds[name] = JobKind(
+            name, functools.partial(_core_run, name), validate, registers_recordings=name in RECORDING_KINDS
+        )
+    return kinds
+
+
+#: Kinds registered in this process (tests use this); they take precedence over core's.
+EXTRA: dict[str, JobKind] = {}
+
+
+def register_kind(name: str, run: Runner, validate: Validator | None = None,
+                  registers_recordings: bool = False) -> JobKind:
+    """Add (or replace) a job kind in this process."""
+    kind = JobKind(name, run, validate, registers_recordings)
+    EXTRA[name] = kind
+    return kind
+
+
+def unregister_kind(name: str) -> None:
+    EXTRA.pop(name, None)
+
+
+def load_target(spec: str) -> Any:
+    """Import ``'package.module:attribute'``."""
+    module, _, attr = spec.partition(":")
+    if not module or not attr:
+        raise ValueError(f"expected 'module:function', got {spec!r}")
+    return getattr(importlib.import_module(module), attr)
+
+
+def all_kinds(extra_specs: dict[str, str] | None = None) -> dict[str, JobKind]:
+    """Core kinds, then kinds from settings (``{kind: 'module:function'}``), then :data:`EXTRA`."""
+    kinds = core_kinds()
+    for name, spec in (extra_specs or {}).items():
+        target = load_target(spec)
+        kinds[name] = target if isinstance(target, JobKind) else JobKind(name, target)
+    kinds.update(EXTRA)
+    return kinds

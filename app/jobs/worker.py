@@ -1,0 +1,164 @@
+"""What runs inside a job's process (local backend) or on a Dask worker: :func:`execute`.
+
+The worker talks to the server only through the store. It reports progress (which doubles
+as the cancellation check: a report the store refuses means "stop"), writes outputs into a
+staging directory, and publishes them atomically: result.json, rename staging -> out, then
+one conditional UPDATE to ``succeeded``. Failures become ``failed`` with a message in words;
+numerics and bad parameters found late are reported the same way.
+"""
+from __future__ import annotations
+
+import json
+import logging
+import math
+import os
+import shutil
+import signal
+import threading
+import time
+import traceback
+from pathlib import Path
+from typing import Any
+
+from app.store import FAILED, SUCCEEDED, Store, atomic_write
+
+log = logging.getLogger("semidae.worker")
+
+#: Least interval between two stored progress reports without an event, s (keeps SQLite calm).
+PROGRESS_INTERVAL_S = 0.1
+#: How often an orphaned local worker checks whether its server is still alive, s.
+PARENT_CHECK_S = 0.5
+
+
+class JobAbandoned(Exception):
+    """The job was cancelled, timed out or interrupted: this run must stop."""
+
+
+def jsonable(value: Any) -> Any:
+    """Plain JSON types: NumPy arrays and scalars to lists/floats, NaN and inf to None."""
+    if isinstance(value, dict):
+        return {str(k): jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [jsonable(v) for v in value]
+    if isinstance(value, bool) or value is None or isinstance(value, (int, str)):
+        return value
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, os.PathLike):
+        return os.fspath(value)
+    tolist = getattr(value, "tolist", None)
+    if callable(tolist):
+        return jsonable(tolist())
+    try:
+        return jsonable(float(value))
+    except (TypeError, ValueError):
+        return str(value)
+
+
+def _watch_parent(ppid: int) -> None:
+    while True:
+        time.sleep(PARENT_CHECK_S)
+        if os.getppid() != ppid:
+            os._exit(3)  # the server died: a new one will mark this job interrupted
+
+
+def _declared_files(result: dict, staging: Path) -> list[str]:
+    files = result.get("files", [])
+    if not isinstance(files, list):
+        raise ValueError("the job's result lists 'files' that is not a list")
+    for name in files:
+        if (not isinstance(name, str) or not name or name in (".", "..") or "/" in name
+                or "\\" in name or "\x00" in name or not (staging / name).is_file()):
+            raise ValueError(f"the job declared an output file {name!r} that it did not write")
+    return files
+
+
+def _describe(exc: BaseException) -> str:
+    field = getattr(exc, "field", None)
+    message = getattr(exc, "message", None)
+    if field and message:
+        return f"{field}: {message}"
+    text = str(exc) or type(exc).__name__
+    if type(exc).__name__ in ("RecordingError", "TaskInputError", "ValueError"):
+        return text
+    return f"{type(exc).__name__}: {text}"
+
+
+def execute(job_id: str, token: str, data_dir: str, run, params: dict,
+            registers_recordings: bool = False, watch_parent: bool = False) -> str:
+    """Run one job to its end and record the outcome; returns the final status word.
+
+    Parameters
+    ----------
+    job_id, token : str
+        The job and this run of it (from :meth:`app.store.Store.claim_next`).
+    data_dir : str
+        The shared data directory (same absolute path on every worker).
+    run : callable
+        ``run(params, out_dir, progress) -> dict`` (see :mod:`app.jobs.registry`).
+    params : dict
+        Parameters with stored ids already translated to paths/dicts.
+    registers_recordings : bool
+        Store every declared ``.csv`` output as a recording; ids go to ``result["recording_ids"]``.
+    watch_parent : bool
+        Exit when the parent process dies (local backend; never on a Dask worker).
+    """
+    if watch_parent:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the server's to handle
+        threading.Thread(target=_watch_parent, args=(os.getppid(),), daemon=True).start()
+    store = Store(data_dir)
+    staging = store.staging_dir(job_id, token)
+    last = [0.0]
+
+    def progress(fraction: float = 0.0, message: str = "", event: dict | None = None) -> None:
+        now = time.monotonic()
+        try:
+            fraction = min(max(float(fraction), 0.0), 1.0)
+        except (TypeError, ValueError):
+            fraction = 0.0
+        if event is None and fraction < 1.0 and now - last[0] < PROGRESS_INTERVAL_S:
+            return
+        last[0] = now
+        event = jsonable(event) if isinstance(event, dict) else None
+        if not store.report_progress(job_id, token, fraction, str(message)[:1000], event):
+            raise JobAbandoned()
+
+    try:
+        staging.mkdir(parents=True, exist_ok=True)
+        if not store.still_mine(job_id, token):
+            raise JobAbandoned()
+        result = run(params, str(staging), progress)
+        result = jsonable(result if result is not None else {})
+        if not isinstance(result, dict):
+            raise TypeError(f"the job returned {type(result).__name__}, not a dict")
+        files = _declared_files(result, staging)
+        if not store.still_mine(job_id, token):
+            raise JobAbandoned()
+        if registers_recordings:
+            from app.recording_files import import_recording
+
+            result["recording_ids"] = [
+                import_recording(store, (staging / f).read_bytes(), Path(f).stem, source_job=job_id)["id"]
+                for f in files if f.endswith(".csv")
+            ]
+        atomic_write(staging / "result.json", json.dumps(result, allow_nan=False).encode())
+        out = store.output_dir(job_id)
+        if out.exists():
+            shutil.rmtree(out)
+        os.replace(staging, out)
+        if store.finish(job_id, token, SUCCEEDED, result=result, message="done"):
+            return SUCCEEDED
+        return "abandoned"
+    except JobAbandoned:
+        shutil.rmtree(staging, ignore_errors=True)
+        return "abandoned"
+    except BaseException as exc:  # noqa: BLE001 - every failure must reach the store
+        log.warning("job %s failed: %s", job_id, traceback.format_exc())
+        shutil.rmtree(staging, ignore_errors=True)
+        try:
+            store.finish(job_id, token, FAILED, error=_describe(exc), message="failed")
+        except Exception:  # the store itself is failing; the supervisor will mark the job
+            log.exception("could not record the failure of job %s", job_id)
+        if isinstance(exc, (KeyboardInterrupt, SystemExit)):
+            raise
+        return FAILED

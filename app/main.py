@@ -1,0 +1,149 @@
+"""The FastAPI application: :func:`create_app` wires settings, store, supervisor and routers.
+
+Run it with ``semidae serve`` (:func:`app.serve.run`) or
+``python -m uvicorn app.main:create_app --factory``. ``app.main.app`` also exists (built on
+first access) for ``uvicorn app.main:app``.
+
+The dashboard is the package ``app.static`` (the top-level ``static/`` folder, mapped in
+pyproject), served at ``/``; Plotly's own bundle is served from the installed plotly package
+at ``/vendor/plotly.min.js`` so the tool works offline.
+"""
+from __future__ import annotations
+
+import errno
+import logging
+import sqlite3
+import uuid
+from contextlib import asynccontextmanager
+from importlib import resources
+from pathlib import Path
+
+from fastapi import FastAPI, Request
+from fastapi.concurrency import run_in_threadpool
+from fastapi.middleware.cors import CORSMiddleware
+from fastapi.responses import FileResponse, JSONResponse
+from fastapi.staticfiles import StaticFiles
+
+from app.config import Settings, get_settings
+from app.deps import require_token
+from app.jobs.executor import LocalExecutor
+from app.jobs.registry import all_kinds, core_kinds
+from app.jobs.supervisor import Supervisor
+from app.middleware import BodyLimit, SecurityHeaders
+from app.routers import health, jobs, models, recordings
+from app.store import Store
+
+log = logging.getLogger("semidae.app")
+
+#: Slack above max_upload_bytes for multipart framing and form fields.
+BODY_SLACK_BYTES = 64 * 1024
+
+
+def static_dir() -> Path | None:
+    """The dashboard files: the installed package ``app.static``, else the source tree's ``static/``."""
+    try:
+        path = Path(str(resources.files("app.static")))
+        if (path / "index.html").is_file():
+            return path
+    except (ModuleNotFoundError, TypeError):
+        pass
+    tree = Path(__file__).resolve().parent.parent / "static"
+    return tree if tree.is_dir() else None
+
+
+def plotly_js() -> Path | None:
+    """Plotly's bundled ``plotly.min.js`` from the installed plotly package."""
+    try:
+        import plotly
+    except ImportError:
+        return None
+    path = Path(plotly.__file__).parent / "package_data" / "plotly.min.js"
+    return path if path.is_file() else None
+
+
+def _executor(settings: Settings):
+    if settings.dask_scheduler:
+        from app.jobs.dask_executor import DaskExecutor
+
+        return DaskExecutor(settings.dask_scheduler)
+    return LocalExecutor()
+
+
+def _store_error(request: Request, exc: Exception) -> JSONResponse:
+    full = isinstance(exc, OSError) and exc.errno == errno.ENOSPC or "full" in str(exc)
+    log.error("data store failure on %s %s: %s", request.method, request.url.path, exc)
+    return JSONResponse(
+        {"detail": f"the data store failed ({'disk full' if full else exc}); the request was not "
+                   "completed - free space or fix the data directory's permissions and retry"},
+        status_code=507 if full else 503)
+
+
+def _internal_error(request: Request, exc: Exception) -> JSONResponse:
+    ref = uuid.uuid4().hex[:12]
+    log.exception("internal error %s on %s %s", ref, request.method, request.url.path, exc_info=exc)
+    return JSONResponse({"detail": f"internal server error (reference {ref}; see the server log)"},
+                        status_code=500)
+
+
+def create_app(settings: Settings | None = None) -> FastAPI:
+    """Build the app. Nothing touches the disk until the lifespan starts."""
+    settings = settings or get_settings()
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI):
+        store = Store(settings.data_dir)
+        try:
+            await run_in_threadpool(store.open)
+        except (OSError, sqlite3.Error) as exc:
+            raise RuntimeError(f"cannot open the data directory {settings.data_dir}: {exc}") from exc
+        app.state.store = store
+        app.state.core_kinds = core_kinds()
+        app.state.kinds = lambda: all_kinds(settings.extra_kinds)
+        supervisor = Supervisor(store, _executor(settings), app.state.kinds,
+                                settings.max_concurrent_jobs, settings.job_wall_time_s)
+        app.state.supervisor = supervisor
+        app.state.interrupted_at_start = await run_in_threadpool(supervisor.start)
+        try:
+            yield
+        finally:
+            await run_in_threadpool(supervisor.stop)
+
+    app = FastAPI(title="semidae", version="0.1.0", lifespan=lifespan,
+                  description="Grey-box DAE models: simulate, train, reproduce and diagnose as jobs.")
+    app.state.settings = settings
+
+    from fastapi import Depends
+
+    for module in (health, models, recordings, jobs):
+        app.include_router(module.router, dependencies=[Depends(require_token)])
+
+    app.add_exception_handler(sqlite3.OperationalError, _store_error)
+    app.add_exception_handler(OSError, _store_error)
+    app.add_exception_handler(Exception, _internal_error)
+
+    js = plotly_js()
+    if js is not None:
+        @app.get("/vendor/plotly.min.js", include_in_schema=False)
+        def plotly_bundle():
+            return FileResponse(js, media_type="text/javascript",
+                                headers={"Cache-Control": "public, max-age=86400"})
+
+    static = static_dir()
+    if static is not None:
+        app.mount("/", StaticFiles(directory=static, html=True), name="dashboard")
+
+    app.add_middleware(BodyLimit, limit=settings.max_upload_bytes + BODY_SLACK_BYTES)
+    if settings.cors_origins:
+        app.add_middleware(CORSMiddleware, allow_origins=settings.cors_origins,
+                           allow_methods=["GET", "POST", "DELETE"],
+                           allow_headers=["Authorization", "Content-Type", "Last-Event-ID"])
+    app.add_middleware(SecurityHeaders)
+    return app
+
+
+def __getattr__(name: str):
+    if name == "app":  # built lazily so that importing this module has no side effects
+        value = create_app()
+        globals()["app"] = value
+        return value
+    raise AttributeError(name)

@@ -1,0 +1,131 @@
+"""Durability: the real server as a subprocess, SIGKILLed mid-job and restarted.
+
+Checks that the store opens again, the job that was running is marked interrupted with a
+reason (never left "running"), the queued job is run by the new server, a finished job's
+result and files are intact, and the orphaned worker neither survives nor writes.
+"""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import sqlite3
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import httpx
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+TIMEOUT_S = 30.0
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def start_server(data_dir: Path, port: int) -> subprocess.Popen:
+    env = {**os.environ, "SEMIDAE_DATA_DIR": str(data_dir), "SEMIDAE_MAX_CONCURRENT_JOBS": "1",
+           "SEMIDAE_EXTRA_KINDS": json.dumps({"sleep": "app.jobs.fakes:sleep"}),
+           "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "uvicorn", "app.main:create_app", "--factory",
+         "--host", "127.0.0.1", "--port", str(port), "--log-level", "warning"],
+        cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    deadline = time.monotonic() + TIMEOUT_S
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            raise AssertionError(f"server exited: {proc.stdout.read().decode()}")
+        try:
+            if httpx.get(f"http://127.0.0.1:{port}/api/health", timeout=1).status_code == 200:
+                return proc
+        except httpx.HTTPError:
+            time.sleep(0.1)
+    proc.kill()
+    raise AssertionError("server did not start")
+
+
+def wait(base, job_id, until):
+    deadline = time.monotonic() + TIMEOUT_S
+    while time.monotonic() < deadline:
+        job = httpx.get(f"{base}/api/jobs/{job_id}").json()
+        if job["status"] in until:
+            return job
+        time.sleep(0.05)
+    raise AssertionError(f"job {job_id} never reached {until}: {job}")
+
+
+def children(pid: int) -> list[int]:
+    out = []
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        text = (task / "children").read_text().split()
+        out.extend(int(x) for x in text)
+    return out
+
+
+def alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except FileNotFoundError:
+        return False
+    return state not in ("Z", "X")
+
+
+@pytest.mark.skipif(not Path("/proc/self/task").exists(), reason="needs Linux /proc")
+def test_sigkill_mid_job_then_restart(tmp_path):
+    data = tmp_path / "data"
+    port = free_port()
+    base = f"http://127.0.0.1:{port}"
+    server = start_server(data, port)
+    try:
+        done = httpx.post(f"{base}/api/jobs", json={"kind": "sleep", "params": {"seconds": 0.1, "ticks": 2}}).json()
+        wait(base, done["id"], ("succeeded",))
+        before = httpx.get(f"{base}/api/jobs/{done['id']}/result").json()
+        table = httpx.get(f"{base}/api/jobs/{done['id']}/files/table.csv").content
+
+        slow = httpx.post(f"{base}/api/jobs", json={"kind": "sleep", "params": {"seconds": 60, "ticks": 600}}).json()
+        queued = httpx.post(f"{base}/api/jobs", json={"kind": "sleep", "params": {"seconds": 0.1}}).json()
+        deadline = time.monotonic() + TIMEOUT_S
+        while httpx.get(f"{base}/api/jobs/{slow['id']}").json()["progress"] == 0:
+            assert time.monotonic() < deadline
+            time.sleep(0.05)
+        workers = children(server.pid)
+        assert workers, "the running job should have a worker process"
+    finally:
+        server.send_signal(signal.SIGKILL)
+        server.wait()
+
+    deadline = time.monotonic() + 10
+    while any(alive(w) for w in workers):
+        assert time.monotonic() < deadline, "an orphaned worker outlived its server"
+        time.sleep(0.1)
+    # the dead server left the job "running": nothing has corrected it yet
+    with sqlite3.connect(data / "semidae.sqlite3") as db:
+        assert db.execute("SELECT status FROM jobs WHERE id=?", (slow["id"],)).fetchone()[0] == "running"
+
+    server = start_server(data, port)
+    try:
+        job = httpx.get(f"{base}/api/jobs/{slow['id']}").json()
+        assert job["status"] == "interrupted"
+        assert "server stopped" in job["error"] and job["finished_at"] is not None
+        assert httpx.get(f"{base}/api/jobs/{slow['id']}/result").status_code == 409
+        assert not (data / "jobs" / slow["id"] / "out").exists()
+
+        assert httpx.get(f"{base}/api/jobs/{done['id']}/result").json() == before
+        assert httpx.get(f"{base}/api/jobs/{done['id']}/files/table.csv").content == table
+
+        assert wait(base, queued["id"], ("succeeded", "failed"))["status"] == "succeeded"
+        again = httpx.post(f"{base}/api/jobs", json={"kind": "sleep", "params": {"seconds": 0.05}}).json()
+        assert wait(base, again["id"], ("succeeded", "failed"))["status"] == "succeeded"
+        assert httpx.get(f"{base}/api/jobs/{slow['id']}").json()["status"] == "interrupted"
+    finally:
+        server.send_signal(signal.SIGTERM)
+        server.wait(20)
+    with sqlite3.connect(data / "semidae.sqlite3") as db:
+        assert db.execute("PRAGMA integrity_check").fetchone()[0] == "ok"
+        assert db.execute("SELECT COUNT(*) FROM jobs WHERE status IN ('running')").fetchone()[0] == 0

@@ -1,0 +1,89 @@
+"""The Dask executor on a real dask.distributed LocalCluster (worker processes, not threads):
+the same job semantics as the local backend - progress events, results, files, failures,
+cancellation - with the worker writing into the shared data directory."""
+from __future__ import annotations
+
+import json
+import time
+
+import pytest
+
+distributed = pytest.importorskip("distributed")
+
+from fastapi.testclient import TestClient  # noqa: E402
+
+from app.config import Settings  # noqa: E402
+from app.main import create_app  # noqa: E402
+
+TIMEOUT_S = 60.0
+KINDS = {"sleep": "app.jobs.fakes:sleep", "fail": "app.jobs.fakes:fail", "synth": "app.jobs.fakes:synth_like"}
+
+
+@pytest.fixture(scope="module")
+def cluster():
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=True,
+                                  dashboard_address=None, worker_dashboard_address=None) as c:
+        yield c
+
+
+@pytest.fixture
+def client(cluster, tmp_path):
+    settings = Settings(data_dir=tmp_path / "data", dask_scheduler=cluster.scheduler_address, extra_kinds=KINDS)
+    with TestClient(create_app(settings)) as c:
+        yield c
+
+
+def wait(client, job_id, until=("succeeded", "failed", "cancelled", "interrupted")):
+    deadline = time.monotonic() + TIMEOUT_S
+    while True:
+        job = client.get(f"/api/jobs/{job_id}").json()
+        if job["status"] in until:
+            return job
+        assert time.monotonic() < deadline, f"job still {job['status']}: {job}"
+        time.sleep(0.05)
+
+
+def submit(client, kind, **params):
+    r = client.post("/api/jobs", json={"kind": kind, "params": params})
+    assert r.status_code == 202, r.text
+    return r.json()["id"]
+
+
+def test_job_runs_on_the_cluster_end_to_end(client):
+    assert client.get("/api/health").json()["executor"] == "dask"
+    job_id = submit(client, "sleep", seconds=0.2, ticks=2)
+    job = wait(client, job_id)
+    assert job["status"] == "succeeded", job
+    assert client.get(f"/api/jobs/{job_id}/result").json()["result"]["ticks"] == 2
+    assert client.get(f"/api/jobs/{job_id}/files/table.csv").text.startswith("t,alpha_deg")
+    events = client.get(f"/api/jobs/{job_id}/events", params={"format": "json"}).json()
+    assert [e["iteration"] for e in events if e["type"] == "loss"] == [1, 2]
+    assert [e["status"] for e in events if e["type"] == "status"] == ["queued", "running", "succeeded"]
+
+
+def test_failure_on_the_cluster_is_reported_in_words(client):
+    job = wait(client, submit(client, "fail", message="dt: must be positive"))
+    assert job["status"] == "failed" and job["error"] == "dt: must be positive"
+
+
+def test_cancel_stops_the_cluster_task(client):
+    slow = submit(client, "sleep", seconds=60, ticks=600)
+    wait(client, slow, until=("running",))
+    deadline = time.monotonic() + TIMEOUT_S
+    while client.get(f"/api/jobs/{slow}").json()["progress"] == 0:
+        assert time.monotonic() < deadline
+        time.sleep(0.05)
+    r = client.delete(f"/api/jobs/{slow}")
+    assert r.status_code == 200 and r.json()["status"] == "cancelled"
+    # one worker thread: the next job can only run once the cancelled one has really stopped
+    nxt = wait(client, submit(client, "sleep", seconds=0.05))
+    assert nxt["status"] == "succeeded"
+    assert wait(client, slow)["status"] == "cancelled"
+
+
+def test_synthetic_recording_from_a_cluster_worker(client):
+    r = client.post("/api/recordings/synthetic", json={"rows": 5})
+    job = wait(client, r.json()["id"])
+    assert job["status"] == "succeeded", job
+    ids = client.get(f"/api/jobs/{job['id']}/result").json()["result"]["recording_ids"]
+    assert json.loads(json.dumps(client.get(f"/api/recordings/{ids[0]}").json()))["rows"] == 5

@@ -1,0 +1,106 @@
+"""DAE test problems with published answers, for the integrator (SPEC.md, "Test problems").
+
+- :func:`closed_form_index2` — y1' = y1 y2² z², y2' = y1² y2² − 3 y2² z, 0 = y1² y2 − 1;
+  exact solution y1 = e^t, y2 = e^(−2t), z = e^(2t) (Hairer, Lubich & Roche).
+- :func:`robertson` — Robertson's kinetics as an index-1 DAE, y3 = 1 − y1 − y2.
+- :func:`chemical_akzo_nobel` — problem ``chemakzo`` of the Test Set for IVP Solvers
+  (Mazzia & Magherini), 5 differential + 1 algebraic equation.
+- :func:`van_der_pol` — the stiff ODE y1' = y2, y2' = μ (1 − y1²) y2 − y1, for benchmarks.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import sympy as sp
+
+from core.dae import Variable
+from core.symbolic import Constant, SymbolicDAE
+
+
+def _vars(names: str, kind: str):
+    syms = sp.symbols(names, real=True)
+    syms = syms if isinstance(syms, tuple) else (syms,)
+    return [(Variable(str(s), f"{s}", "1", 1.0, f"{kind} {s}"), s) for s in syms], syms
+
+
+def closed_form_index2(baumgarte: float = 2.0) -> SymbolicDAE:
+    """The index-2 problem with closed-form solution; y(0) = (1, 1), z(0) = 1."""
+    t = sp.Symbol("t", real=True)
+    yv, (y1, y2) = _vars("y1 y2", "state")
+    zv, (z,) = _vars("z", "algebraic")
+    return SymbolicDAE(
+        name="closed_form_index2", time=t, states=yv, algebraic=zv, controls=[], constants=[],
+        rhs=[y1 * y2**2 * z**2, y1**2 * y2**2 - 3 * y2**2 * z],
+        constraint=[y1**2 * y2 - 1], baumgarte=baumgarte, cache_key=f"closed_form_index2|k={baumgarte}",
+    )
+
+
+def closed_form_index2_solution(t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Exact y (len(t), 2) and z (len(t), 1)."""
+    t = np.asarray(t, dtype=float)
+    return np.stack([np.exp(t), np.exp(-2 * t)], axis=-1), np.exp(2 * t)[..., None]
+
+
+def robertson() -> SymbolicDAE:
+    """Robertson as index 1: y1' = −k1 y1 + k3 y2 y3, y2' = k1 y1 − k3 y2 y3 − k2 y2², 0 = y1 + y2 + y3 − 1."""
+    t = sp.Symbol("t", real=True)
+    yv, (y1, y2) = _vars("y1 y2", "concentration")
+    zv, (y3,) = _vars("y3", "concentration")
+    k1, k2, k3 = sp.symbols("k1 k2 k3", real=True)
+    consts = [Constant("k1", k1, 0.04, "1/s"), Constant("k2", k2, 3e7, "1/s"), Constant("k3", k3, 1e4, "1/s")]
+    return SymbolicDAE(
+        name="robertson", time=t, states=yv, algebraic=zv, controls=[], constants=consts,
+        rhs=[-k1 * y1 + k3 * y2 * y3, k1 * y1 - k3 * y2 * y3 - k2 * y2**2],
+        algebraic_equations=[y1 + y2 + y3 - 1], cache_key="robertson",
+    )
+
+
+#: published values at t = 40 and t = 4e5 (SPEC.md, 10 significant digits)
+ROBERTSON_REFERENCE = {
+    40.0: (0.7158270687, 9.185534765e-6, 0.2841637457),
+    4e5: (4.938274521e-3, 1.984994088e-8, 0.9950617056),
+}
+
+
+def chemical_akzo_nobel() -> SymbolicDAE:
+    """Chemical Akzo Nobel, t in [0, 180] (Mazzia & Magherini, Test Set for IVP Solvers)."""
+    t = sp.Symbol("t", real=True)
+    yv, ys = _vars("y1 y2 y3 y4 y5", "concentration")
+    zv, (y6,) = _vars("y6", "concentration")
+    y1, y2, y3, y4, y5 = ys
+    names = ("k1", "k2", "k3", "k4", "K", "klA", "Ks", "pCO2", "H")
+    values = (18.7, 0.58, 0.09, 0.42, 34.4, 3.3, 115.83, 0.9, 737.0)
+    syms = sp.symbols(" ".join(names), real=True)
+    k1, k2, k3, k4, K, klA, Ks, pCO2, Hc = syms
+    r1 = k1 * y1**4 * sp.sqrt(y2)
+    r2 = k2 * y3 * y4
+    r3 = k2 / K * y1 * y5
+    r4 = k3 * y1 * y4**2
+    r5 = k4 * y6**2 * sp.sqrt(y2)
+    F_in = klA * (pCO2 / Hc - y2)
+    return SymbolicDAE(
+        name="chemical_akzo_nobel", time=t, states=yv, algebraic=zv, controls=[],
+        constants=[Constant(n, s, v, "") for n, s, v in zip(names, syms, values)],
+        rhs=[-2 * r1 + r2 - r3 - r4, -r1 / 2 - r4 - r5 / 2 + F_in, r1 - r2 + r3, -r2 + r3 - 2 * r4, r2 - r3 + r5],
+        algebraic_equations=[Ks * y1 * y4 - y6], cache_key="chemakzo",
+    )
+
+
+AKZO_Y0 = np.array([0.444, 0.00123, 0.0, 0.007, 0.0])
+AKZO_Z0 = np.array([115.83 * 0.444 * 0.007])
+AKZO_REFERENCE_T180 = np.array([
+    0.1150794920661702, 0.1203831471567715e-2, 0.1611562887407974,
+    0.3656156421249283e-3, 0.1708010885264404e-1, 0.4873531310307455e-2,
+])
+
+
+def van_der_pol(mu: float = 1000.0) -> SymbolicDAE:
+    """Van der Pol y1' = y2, y2' = μ (1 − y1²) y2 − y1 as an ODE (no algebraic variables); y(0) = (2, 0)."""
+    t = sp.Symbol("t", real=True)
+    yv, (y1, y2) = _vars("y1 y2", "state")
+    m = sp.Symbol("mu", real=True)
+    return SymbolicDAE(
+        name="van_der_pol", time=t, states=yv, algebraic=[], controls=[],
+        constants=[Constant("mu", m, float(mu), "1")],
+        rhs=[y2, m * (1 - y1**2) * y2 - y1], cache_key="van_der_pol",
+    )

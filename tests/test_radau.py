@@ -1,0 +1,100 @@
+"""Radau IIA: tableau, measured orders on the closed-form index-2 problem, adaptive mode on
+Robertson and Chemical Akzo Nobel against their published solutions."""
+
+import numpy as np
+import pytest
+
+from core.adaptive import integrate_adaptive
+from core.models.test_problems import (
+    AKZO_REFERENCE_T180, AKZO_Y0, AKZO_Z0, ROBERTSON_REFERENCE, chemical_akzo_nobel,
+    closed_form_index2, closed_form_index2_solution, robertson,
+)
+from core.radau import NewtonSettings, radau_tableau
+from core.simulate import simulate
+
+
+@pytest.mark.parametrize("s", [1, 2, 3, 4])
+def test_tableau_is_collocation_of_order_2s_minus_1(s):
+    tab = radau_tableau(s)
+    assert tab.c[-1] == 1.0 and np.all(np.diff(tab.c) > 0)
+    # B(2s-1): quadrature exact for polynomials of degree <= 2s-2
+    for q in range(1, 2 * s):
+        assert abs(tab.b @ tab.c ** (q - 1) - 1.0 / q) < 1e-13
+    # C(s): sum_j a_ij c_j^(q-1) = c_i^q / q
+    for q in range(1, s + 1):
+        np.testing.assert_allclose(tab.A @ tab.c ** (q - 1), tab.c**q / q, atol=1e-13)
+    np.testing.assert_allclose(tab.A[-1], tab.b)
+
+
+def test_tableau_matches_radau5_constants():
+    # Hairer's RADAU5 (and scipy's radau.py): c = (4 - sqrt 6)/10, (4 + sqrt 6)/10, 1 and the
+    # error-estimate weights E = (-13 - 7 sqrt6, -13 + 7 sqrt6, -1)/3 scaled by gamma0 = 1/MU_REAL.
+    tab = radau_tableau(3)
+    np.testing.assert_allclose(tab.c, [(4 - 6**0.5) / 10, (4 + 6**0.5) / 10, 1.0], atol=1e-15)
+    mu_real = 3 + 3 ** (2 / 3) - 3 ** (1 / 3)
+    assert abs(tab.gamma0 - 1 / mu_real) < 1e-14
+    E = np.array([-13 - 7 * 6**0.5, -13 + 7 * 6**0.5, -1]) / 3
+    np.testing.assert_allclose(tab.e, E / mu_real, rtol=1e-12)
+
+
+def test_bad_stage_count_is_rejected():
+    with pytest.raises(ValueError, match="stages"):
+        radau_tableau(0)
+
+
+def _global_errors(form, s, Ns):
+    m = closed_form_index2()
+    errs = []
+    for N in Ns:
+        tr = simulate(m, np.zeros((N + 1, 0)), np.array([1.0, 1.0]), t0=0.0, h=1.0 / N, stages=s, form=form,
+                      z0_guess=np.array([[1.0]]), newton=NewtonSettings(rtol=1e-13, atol=1e-13))
+        ye, ze = closed_form_index2_solution(tr.t_s)
+        errs.append((np.abs(tr.y[0] - ye).max(), np.abs(tr.z[0] - ze).max()))
+    errs = np.array(errs)
+    return np.log2(errs[-2] / errs[-1])
+
+
+# Theory (Hairer, Lubich & Roche 1989): index 2 -> y 2s-1, z s; index 1 (after 0 = 2g' + g) -> 2s-1 both.
+ORDER_CASES = [
+    ("index2", 1, (1, 1), [160, 320, 640]),
+    ("index2", 2, (3, 2), [40, 80, 160]),
+    ("index2", 3, (5, 3), [20, 40, 80]),
+    ("baumgarte", 1, (1, 1), [160, 320, 640]),
+    ("baumgarte", 2, (3, 3), [20, 40, 80]),
+    ("baumgarte", 3, (5, 5), [10, 20, 40]),
+]
+
+
+@pytest.mark.parametrize("form,s,expected,Ns", ORDER_CASES)
+def test_measured_global_orders_match_theory(form, s, expected, Ns):
+    order_y, order_z = _global_errors(form, s, Ns)
+    assert abs(order_y - expected[0]) <= 0.3, (order_y, expected)
+    assert abs(order_z - expected[1]) <= 0.3, (order_z, expected)
+
+
+def test_robertson_adaptive_matches_reference():
+    res = integrate_adaptive(robertson(), (0.0, 4e5), np.array([1.0, 0.0]), np.array([0.0]),
+                             rtol=1e-10, atol=1e-14, t_eval=[40.0, 4e5])
+    assert res.status == "success"
+    for k, t in enumerate(res.t):
+        ref = np.array(ROBERTSON_REFERENCE[t])
+        got = np.concatenate([res.y[k], res.z[k]])
+        # the reference has 10 significant digits: relative error <= 1e-6 is the requirement
+        assert np.max(np.abs(got - ref) / ref) <= 1e-6
+    assert res.counters["rejected"] < res.counters["steps"]
+
+
+def test_chemical_akzo_nobel_adaptive_matches_reference():
+    res = integrate_adaptive(chemical_akzo_nobel(), (0.0, 180.0), AKZO_Y0, AKZO_Z0, rtol=1e-9, atol=1e-12,
+                             t_eval=[180.0])
+    assert res.status == "success"
+    got = np.concatenate([res.y[-1], res.z[-1]])
+    assert np.max(np.abs(got - AKZO_REFERENCE_T180) / AKZO_REFERENCE_T180) <= 1e-6
+
+
+def test_adaptive_index2_form_follows_exact_solution():
+    res = integrate_adaptive(closed_form_index2(), (0.0, 1.0), np.array([1.0, 1.0]), np.array([1.0]),
+                             form="index2", rtol=1e-8, atol=1e-10)
+    ye, ze = closed_form_index2_solution(res.t)
+    assert np.max(np.abs(res.y - ye) / np.abs(ye)) < 1e-6
+    assert np.max(np.abs(res.z - ze) / ze) < 1e-4

@@ -143,6 +143,15 @@ export function cancelJob(id) {
   return api(`/api/jobs/${encodeURIComponent(id)}`, { method: "DELETE" });
 }
 
+/** The JSON result of a succeeded job; the service wraps it as {id, kind, status, result}. */
+export async function jobResult(id) {
+  const data = await api(`/api/jobs/${encodeURIComponent(id)}/result`);
+  if (data && typeof data === "object" && data.result && typeof data.result === "object" && "status" in data) {
+    return data.result;
+  }
+  return data;
+}
+
 export function jobFileUrl(id, name) {
   return `/api/jobs/${encodeURIComponent(id)}/files/${encodeURIComponent(name)}`;
 }
@@ -163,22 +172,24 @@ export function followJob(id, handlers = {}) {
   let lastEventId = -1;
   let pollTimer = null;
   let reconnectTimer = null;
+  let streamEnded = false;
   const seen = new Set();
   const enc = encodeURIComponent(id);
 
   const deliver = (raw, evType, evId) => {
-    if (evId !== undefined && evId !== null && evId !== "") {
-      const n = Number(evId);
+    const seq = evId !== undefined && evId !== null && evId !== "" ? evId : raw && raw.seq;
+    if (seq !== undefined && seq !== null && seq !== "") {
+      const n = Number(seq);
       if (Number.isFinite(n)) {
         if (seen.has(n)) return;
         seen.add(n);
         lastEventId = Math.max(lastEventId, n);
       }
     }
-    let data = raw;
     if (typeof raw === "string") {
-      try { data = JSON.parse(raw); } catch (_) { data = { message: raw }; }
+      try { raw = JSON.parse(raw); } catch (_) { raw = { message: raw }; }
     }
+    let data = raw;
     if (!data || typeof data !== "object") return;
     if (!data.type && evType && evType !== "message") data = { ...data, type: evType };
     if (handlers.onEvent) handlers.onEvent(data);
@@ -186,18 +197,21 @@ export function followJob(id, handlers = {}) {
 
   const openStream = () => {
     if (stopped || typeof EventSource === "undefined") return;
-    const url = `/api/jobs/${enc}/events` + (lastEventId >= 0 ? `?after=${lastEventId}` : "");
+    const url = `/api/jobs/${enc}/events` + (lastEventId > 0 ? `?after=${lastEventId}` : "");
     source = new EventSource(url);
-    const onMsg = (ev) => deliver(ev.data, ev.type, ev.lastEventId);
+    const onMsg = (ev) => {
+      deliver(ev.data, ev.type, ev.lastEventId);
+      if (ev.type === "end") { streamEnded = true; if (source) source.close(); source = null; }
+    };
     source.onmessage = onMsg;
-    for (const t of ["progress", "loss", "status", "log", "done", "end", "result"]) {
+    for (const t of ["progress", "loss", "status", "log", "end"]) {
       source.addEventListener(t, onMsg);
     }
     source.onerror = () => {
       // The server closes the stream when the job ends; reopen from the last event while active.
       if (source) source.close();
       source = null;
-      if (!stopped) reconnectTimer = setTimeout(openStream, 2000);
+      if (!stopped && !streamEnded) reconnectTimer = setTimeout(openStream, 2000);
     };
   };
 

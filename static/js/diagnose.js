@@ -3,7 +3,7 @@
 // the ranked explanations with parameter uncertainty and evidence, the equation x time residual
 // map and the before/after overlay on the holdout.
 
-import { api, submitJob, followJob, isSuccess, isActive, jobFileUrl } from "./api.js";
+import { api, jobResult, submitJob, followJob, isSuccess, jobFileUrl } from "./api.js";
 import { $, el, showMsg, errorText, renderJobLine, intOr, floatOr, fmt, selectedValues, toast,
   refreshRecordings, filesList, jobFailureText } from "./ui.js";
 import { draw, purge, baseLayout, axis, line, COLORS, isNumArray } from "./plots.js";
@@ -28,15 +28,17 @@ async function synthesise(ev) {
   const made = [];
   try {
     for (const s of seeds) {
-      let rec = await api("/api/recordings/synthetic", { json: { ...base, seed: s } });
-      // The generator may run as a job: wait for it, then take the recording it made.
-      if (rec && rec.status && rec.kind && !rec.channels && isActive(rec.status)) {
-        const job = await followJob(rec.id, {}).promise;
-        if (!isSuccess(job.status)) throw new Error(jobFailureText("synthesis", job));
-        rec = await api(`/api/jobs/${encodeURIComponent(job.id)}/result`);
-        rec = rec.recording || rec;
-      }
-      made.push(String(rec.id ?? rec.recording_id ?? ""));
+      const sub = await api("/api/recordings/synthetic", { json: { ...base, seed: s } });
+      if (sub && Array.isArray(sub.columns)) { made.push(String(sub.id)); continue; }  // stored at once
+      // The generator runs as a `synth` job; its CSVs become stored recordings (result.recording_ids).
+      noteJob(sub);
+      renderJobLine("diag-job", { kind: "synth", status: "queued", progress: 0, ...sub });
+      const job = await followJob(sub.id, { onJob: (j) => renderJobLine("diag-job", j) }).promise;
+      if (!isSuccess(job.status)) throw new Error(jobFailureText("synthesis", job));
+      const result = await jobResult(job.id);
+      const ids = result.recording_ids || (result.recording_id ? [result.recording_id] : []);
+      if (!ids.length) throw new Error("the synth job stored no recording");
+      made.push(String(ids[0]));
     }
     await refreshRecordings();
     const diag = $("diag-form");
@@ -211,7 +213,7 @@ export function renderDiagnosis(jobId, report) {
 }
 
 export async function showDiagnoseJob(job) {
-  const report = await api(`/api/jobs/${encodeURIComponent(job.id)}/result`);
+  const report = await jobResult(job.id);
   renderDiagnosis(job.id, report && report.report ? { ...report.report, files: report.files } : report);
 }
 

@@ -46,6 +46,7 @@ async function openJob(job) {
     if (job.kind === "simulate") { showTab("simulate"); await showSimulationJob(job.id); }
     else if (job.kind === "train" || job.kind === "reproduce") { showTab("train"); await showTrainJob(job); }
     else if (job.kind === "diagnose") { showTab("diagnose"); await showDiagnoseJob(job); }
+    else if (job.kind === "synth") { await refreshRecordings(); showTab("diagnose"); toast("its recordings are in the Diagnose pickers"); }
     else toast(`no view for ${job.kind} jobs`);
   } catch (err) {
     toast(`could not open the result: ${errorText(err)}`, "error");

@@ -1,7 +1,7 @@
 // Simulate tab: choose α (a generated signal or a recording), run a `simulate` job, plot
 // α(t), A(t), β(t), H(t) and V(t) from the job's result columns.
 
-import { api, submitJob, followJob, isSuccess, jobFileUrl } from "./api.js";
+import { api, jobResult, submitJob, followJob, isSuccess, jobFileUrl } from "./api.js";
 import { $, el, showMsg, errorText, renderJobLine, formValues, intOr, floatOr, fmt, jobFailureText } from "./ui.js";
 import { draw, baseLayout, axis, line, COLORS, isNumArray } from "./plots.js";
 import { noteJob } from "./jobs.js";
@@ -88,7 +88,7 @@ export function renderSimulation(jobId, result) {
 }
 
 export async function showSimulationJob(jobId) {
-  const result = await api(`/api/jobs/${encodeURIComponent(jobId)}/result`);
+  const result = await jobResult(jobId);
   renderSimulation(jobId, result);
 }
 

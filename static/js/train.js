@@ -3,7 +3,7 @@
 // Fig. 2 (α, A recorded against the model, β, |error of A|) and the MSE/RMSE table beside the
 // paper's numbers.
 
-import { api, submitJob, followJob, isSuccess, jobFileUrl } from "./api.js";
+import { api, jobResult, submitJob, followJob, isSuccess, jobFileUrl } from "./api.js";
 import { $, el, showMsg, errorText, renderJobLine, formValues, intOr, fmt, selectedValues,
   filesList, jobFailureText } from "./ui.js";
 import { draw, purge, baseLayout, axis, line, COLORS, isNumArray } from "./plots.js";
@@ -85,7 +85,7 @@ export function drawFig2(plots, title) {
   const rows = [];
   if (isNumArray(plots.alpha_deg)) {
     rows.push("α (deg)");
-    traces.push(line(t, plots.alpha_deg, "α", COLORS.alpha, { line: { shape: "hv" }, yaxis: `y${rows.length === 1 ? "" : rows.length}` }));
+    traces.push(line(t, plots.alpha_deg, "α", COLORS.alpha, { showlegend: false, line: { shape: "hv" }, yaxis: `y${rows.length === 1 ? "" : rows.length}` }));
   }
   if (isNumArray(plots.A_recorded_deg) || isNumArray(plots.A_model_deg)) {
     rows.push("A (deg)");
@@ -95,7 +95,7 @@ export function drawFig2(plots, title) {
   }
   if (isNumArray(plots.beta_deg)) {
     rows.push("β (deg)");
-    traces.push(line(t, plots.beta_deg, "β", COLORS.beta, { yaxis: `y${rows.length === 1 ? "" : rows.length}` }));
+    traces.push(line(t, plots.beta_deg, "β", COLORS.beta, { showlegend: false, yaxis: `y${rows.length === 1 ? "" : rows.length}` }));
   }
   let err = plots.error_deg;
   if (!isNumArray(err) && isNumArray(plots.A_recorded_deg) && isNumArray(plots.A_model_deg)) {
@@ -104,7 +104,7 @@ export function drawFig2(plots, title) {
   if (isNumArray(err)) {
     rows.push("|error of A| (deg)");
     traces.push(line(t, err.map((e) => Math.abs(Number(e))), "|A model − A recorded|", COLORS.error,
-      { yaxis: `y${rows.length === 1 ? "" : rows.length}` }));
+      { showlegend: false, yaxis: `y${rows.length === 1 ? "" : rows.length}` }));
   }
   if (!rows.length) return;
   const n = rows.length;
@@ -181,7 +181,7 @@ function renderTrain(jobId, result) {
 }
 
 export async function showTrainJob(job) {
-  const result = await api(`/api/jobs/${encodeURIComponent(job.id)}/result`);
+  const result = await jobResult(job.id);
   $("train-empty").hidden = true;
   if (job.kind === "reproduce") renderReproduce(job.id, result);
   else renderTrain(job.id, result);

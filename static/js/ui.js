@@ -144,7 +144,8 @@ let recordingsCache = [];
 function recordingLabel(r) {
   const name = r.name || r.filename || r.id;
   const rows = r.rows ?? r.n_rows ?? r.samples;
-  const chans = Array.isArray(r.channels) ? r.channels.filter((c) => c !== "t" && c !== "alpha_deg") : null;
+  const cols = Array.isArray(r.columns) ? r.columns : r.channels;
+  const chans = Array.isArray(cols) ? cols.filter((c) => c !== "t" && c !== "alpha_deg") : null;
   let label = String(name);
   if (rows !== undefined) label += ` · ${rows} rows`;
   if (chans && chans.length) label += ` · ${chans.join(", ")}`;

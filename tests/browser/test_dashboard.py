@@ -1,0 +1,506 @@
+"""The dashboard in a real browser: the system Chromium driven by Playwright (sync API).
+
+Two servers, each the real app under uvicorn in a subprocess on a free loopback port with its
+own temporary data directory:
+
+* ``fake_server`` replaces the dashboard's job kinds with the stand-ins of ``fake_kinds.py``
+  (documented result shapes, deterministic, fast): every tab's rendering, the live training
+  curve, the jobs table with cancel and errors, the token prompt and the narrow layout.
+* ``core_server`` runs the core's own kinds: a simulation and a short training end to end
+  (skipped, with the reason, while ``core.tasks`` is not importable by the server).
+
+Every page must load with no console error and no uncaught exception (the CSP is the
+service's: scripts from the origin only). Screenshots go to tests/browser/screenshots/
+(gitignored) at 1280x800 and 420x800.
+
+Chromium is never downloaded: without it the tests skip, unless the environment variable CI
+is set, when they fail.
+"""
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import os
+import shutil
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import httpx
+import pytest
+
+pytestmark = pytest.mark.browser
+
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parent.parent
+SHOTS = HERE / "screenshots"
+CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
+CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+                 "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+DESKTOP = {"width": 1280, "height": 800}
+NARROW = {"width": 420, "height": 800}
+#: Diagnostic kinds of the service itself (app.jobs.fakes): a slow job to cancel, one that fails.
+SERVICE_FAKES = {"sleep": "app.jobs.fakes:sleep", "fail": "app.jobs.fakes:fail"}
+TOKEN = "browser-test-token"
+
+
+def _require_chromium() -> None:
+    if os.path.exists(CHROMIUM) and os.access(CHROMIUM, os.X_OK):
+        return
+    why = f"system Chromium not found at {CHROMIUM} (apt-get install chromium); the tests never download a browser"
+    if os.environ.get("CI"):
+        pytest.fail(why + " - CI is set, so this is a failure")
+    pytest.skip(why)
+
+
+def _free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@contextlib.contextmanager
+def _serve(data_dir: Path, extra_kinds: dict[str, str], token: str | None = None):
+    """The real app under uvicorn in a subprocess; yields its base URL."""
+    port = _free_port()
+    env = {**os.environ, "SEMIDAE_DATA_DIR": str(data_dir), "SEMIDAE_EXTRA_KINDS": json.dumps(extra_kinds),
+           "PYTHONPATH": os.pathsep.join([str(ROOT), str(HERE), os.environ.get("PYTHONPATH", "")])}
+    env.pop("SEMIDAE_API_TOKEN", None)
+    if token:
+        env["SEMIDAE_API_TOKEN"] = token
+    log = open(data_dir.parent / f"{data_dir.name}.log", "wb")
+    proc = subprocess.Popen([sys.executable, "-m", "uvicorn", "app.main:create_app", "--factory",
+                             "--host", "127.0.0.1", "--port", str(port), "--log-level", "warning"],
+                            cwd=ROOT, env=env, stdout=log, stderr=subprocess.STDOUT)
+    base = f"http://127.0.0.1:{port}"
+    try:
+        deadline = time.monotonic() + 30
+        while True:
+            if proc.poll() is not None:
+                log.flush()
+                raise RuntimeError(f"the server exited ({proc.returncode}): "
+                                   + (data_dir.parent / f"{data_dir.name}.log").read_text()[-2000:])
+            try:
+                if httpx.get(f"{base}/api/health", timeout=1).status_code == 200:
+                    break
+            except httpx.HTTPError:
+                pass
+            if time.monotonic() > deadline:
+                raise RuntimeError("the server did not answer /api/health within 30 s")
+            time.sleep(0.2)
+        yield base
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(timeout=15)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+        log.close()
+
+
+@pytest.fixture(scope="module")
+def browser():
+    _require_chromium()
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as p:
+        b = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+        yield b
+        b.close()
+
+
+@pytest.fixture(scope="module")
+def fake_server(tmp_path_factory):
+    _require_chromium()
+    import fake_kinds  # noqa: F401  (fails early, here, if the stand-ins cannot be imported)
+
+    with _serve(tmp_path_factory.mktemp("fake") / "data", {**fake_kinds.KINDS, **SERVICE_FAKES}) as base:
+        yield base
+
+
+@pytest.fixture(scope="module")
+def core_server(tmp_path_factory):
+    _require_chromium()
+    with _serve(tmp_path_factory.mktemp("core") / "data", SERVICE_FAKES) as base:
+        if not httpx.get(f"{base}/api/health").json().get("core"):
+            pytest.skip("the server reports core=false: core.tasks (the lead's job facade) is not importable yet")
+        yield base
+
+
+class Page:
+    """A browser page with its console errors collected; ``check()`` asserts there were none."""
+
+    def __init__(self, browser, base: str, viewport=DESKTOP):
+        self.context = browser.new_context(viewport=viewport)
+        self.page = self.context.new_page()
+        self.base = base
+        self.errors: list[str] = []
+        self.allowed: list[str] = []
+        self.page.on("console", lambda m: m.type == "error" and self.errors.append(m.text))
+        self.page.on("pageerror", lambda e: self.errors.append(f"uncaught: {e}"))
+        self.page.set_default_timeout(20_000)
+
+    def open(self, tab: str = "simulate"):
+        self.page.goto(f"{self.base}/#{tab}")
+        self.page.wait_for_selector("body[data-ready='1']")
+        return self.page
+
+    def shot(self, name: str, full_page: bool = True) -> None:
+        SHOTS.mkdir(parents=True, exist_ok=True)
+        self.page.screenshot(path=str(SHOTS / f"{name}.png"), full_page=full_page)
+
+    def check(self) -> None:
+        errors = [e for e in self.errors if not any(a in e for a in self.allowed)]
+        assert not errors, f"console errors: {errors}"
+
+    def close(self) -> None:
+        self.context.close()
+
+
+@pytest.fixture
+def fake_page(browser, fake_server):
+    p = Page(browser, fake_server)
+    yield p
+    p.close()
+
+
+# ---------------------------------------------------------------- helpers on the DOM
+
+
+def plot_traces(page, plot_id: str) -> list[dict]:
+    """Trace name, point count and first/last y of a drawn Plotly plot (by container id)."""
+    return page.evaluate("""(id) => {
+        const n = document.getElementById(id);
+        if (!n || !n.data) return [];
+        return n.data.map((t) => ({name: t.name || '', type: t.type || 'scatter',
+            n: (t.type === 'heatmap' ? (t.z || []).length : (t.y || []).length),
+            first: t.type === 'heatmap' ? null : (t.y || [])[0],
+            last: t.type === 'heatmap' ? null : (t.y || [])[(t.y || []).length - 1]}));
+    }""", plot_id)
+
+
+def svg_trace_count(page, plot_id: str) -> int:
+    """Traces Plotly actually drew into the SVG/canvas of a plot (not just data attached to it)."""
+    return page.evaluate("""(id) => {
+        const n = document.getElementById(id);
+        if (!n || !n.classList.contains('js-plotly-plot')) return 0;
+        const lines = [...n.querySelectorAll('.scatterlayer .trace path.js-line')]
+            .filter((p) => (p.getAttribute('d') || '').length > 10).length;
+        const pts = n.querySelectorAll('.scatterlayer .trace .points path').length ? 1 : 0;
+        const heat = n.querySelectorAll('.heatmaplayer .hm image, .heatmaplayer image').length;
+        return lines + pts + heat;
+    }""", plot_id)
+
+
+def wait_plot(page, plot_id: str, timeout_ms: int = 30_000) -> None:
+    page.wait_for_selector(f"#{plot_id}.js-plotly-plot .main-svg", timeout=timeout_ms)
+
+
+def job_status(page, box_id: str) -> str:
+    return page.locator(f"#{box_id} .status").first.inner_text().strip()
+
+
+def wait_job_end(page, box_id: str, timeout_ms: int = 60_000) -> str:
+    page.wait_for_function("""(id) => {
+        const s = document.querySelector('#' + id + ' .status');
+        return s && !['queued', 'running'].includes(s.textContent.trim());
+    }""", arg=box_id, timeout=timeout_ms)
+    return job_status(page, box_id)
+
+
+def latest_job(base: str, kind: str) -> dict:
+    jobs = httpx.get(f"{base}/api/jobs", params={"kind": kind}).json()
+    assert jobs, f"no {kind} job was submitted"
+    return jobs[0]
+
+
+def job_result(base: str, job_id: str) -> dict:
+    r = httpx.get(f"{base}/api/jobs/{job_id}/result")
+    assert r.status_code == 200, r.text
+    return r.json()["result"]
+
+
+# ---------------------------------------------------------------- stand-in kinds: every tab
+
+
+def test_dashboard_loads_with_plotly_and_no_console_errors(fake_page):
+    page = fake_page.open()
+    assert page.title() == "semidae dashboard"
+    assert page.evaluate("() => typeof window.Plotly === 'object' && typeof Plotly.react === 'function'")
+    page.wait_for_selector("#health.ok")
+    for tab in ("simulate", "train", "diagnose", "jobs"):
+        page.click(f"#tab-{tab}")
+        assert page.is_visible(f"#panel-{tab}")
+        assert page.get_attribute(f"#tab-{tab}", "aria-selected") == "true"
+        assert page.url.endswith(f"#{tab}")
+    # the CSP the page runs under is the service's: scripts from the origin only
+    csp = httpx.get(fake_page.base + "/").headers.get("content-security-policy", "")
+    assert "script-src 'self'" in csp and "unsafe-eval" not in csp
+    fake_page.check()
+
+
+def test_simulation_draws_alpha_A_beta_H_V_from_the_job_result(fake_page):
+    page = fake_page.open("simulate")
+    page.select_option("#sim-source", "doublet")
+    page.fill("#sim-form input[name=seed]", "3")
+    page.fill("#sim-form input[name=steps]", "200")
+    page.click("#sim-run")
+    assert wait_job_end(page, "sim-job") == "succeeded"
+    for pid in ("sim-plot-alpha", "sim-plot-A", "sim-plot-beta", "sim-plot-HV"):
+        wait_plot(page, pid)
+    job = latest_job(fake_page.base, "simulate")
+    assert job["params"]["signal"] == {"kind": "doublet", "seed": 3} and job["params"]["steps"] == 200
+    cols = job_result(fake_page.base, job["id"])["columns"]
+    rows = len(cols["t"])
+    assert rows == 201
+    a = plot_traces(page, "sim-plot-A")
+    assert a[0]["n"] == rows and a[0]["first"] == pytest.approx(cols["A_deg"][0]) and a[0]["last"] == pytest.approx(cols["A_deg"][-1])
+    beta = plot_traces(page, "sim-plot-beta")
+    assert beta[0]["last"] == pytest.approx(cols["beta_deg"][-1])
+    hv = plot_traces(page, "sim-plot-HV")
+    assert [t["name"] for t in hv] == ["H (km)", "V (m/s)"]
+    assert hv[0]["first"] == pytest.approx(cols["H_m"][0] / 1000) and hv[1]["last"] == pytest.approx(cols["V_mps"][-1])
+    for pid in ("sim-plot-alpha", "sim-plot-A", "sim-plot-beta"):
+        assert svg_trace_count(page, pid) >= 1, pid
+    assert svg_trace_count(page, "sim-plot-HV") >= 2
+    summary = page.inner_text("#sim-summary")
+    assert "75.54" in summary and "62.0399" in summary
+    href = page.get_attribute("#sim-summary a", "href")
+    assert httpx.get(fake_page.base + href).status_code == 200
+    fake_page.shot("simulate_1280x800")
+    page.set_viewport_size(NARROW)
+    page.wait_for_timeout(400)
+    # narrow: controls and plots stack in one column, nothing wider than the window
+    assert page.evaluate("() => document.documentElement.scrollWidth") <= NARROW["width"] + 1
+    box = page.locator("#sim-plot-A").bounding_box()
+    assert box["width"] <= NARROW["width"]
+    fake_page.shot("simulate_420x800")
+    fake_page.check()
+
+
+def test_reproduce_shows_live_curve_fig2_and_the_table_beside_the_paper(fake_page):
+    page = fake_page.open("train")
+    assert page.is_checked("#repro-form input[name=quick]")
+    page.click("#repro-run")
+    # the training curve appears while the job is still running (server-sent loss events)
+    wait_plot(page, "train-plot-loss")
+    assert job_status(page, "train-job") == "running"
+    assert wait_job_end(page, "train-job") == "succeeded"
+    job = latest_job(fake_page.base, "reproduce")
+    assert job["params"]["quick"] is True
+    result = job_result(fake_page.base, job["id"])
+    curve = plot_traces(page, "train-plot-loss")
+    assert [t["name"] for t in curve] == ["train", "validation"]
+    assert curve[0]["n"] == len(result["history"])
+    assert curve[0]["last"] == pytest.approx(result["history"][-1]["train_rmse_deg"])
+    wait_plot(page, "train-plot-fig2")
+    fig2 = plot_traces(page, "train-plot-fig2")
+    assert [t["name"] for t in fig2] == ["α", "A recorded", "A model", "β", "|A model − A recorded|"]
+    err = result["plots"]["error_deg"]
+    assert fig2[-1]["n"] == len(err) and fig2[-1]["last"] == pytest.approx(abs(err[-1]))
+    assert svg_trace_count(page, "train-plot-fig2") >= 5
+    # the table: the paper's row, then each model, MSE and RMSE per set
+    rows = page.locator("#metrics-table tbody tr")
+    assert rows.count() == 5
+    paper = rows.nth(0).inner_text()
+    assert "0.0018368" in paper and "0.0021458" in paper and "0.0025168" in paper
+    best = rows.nth(2).inner_text()
+    assert "2.3000e-4" in best  # test RMSE of semi_empirical_best
+    assert "5.2900e-8" in best  # its MSE (deg²)
+    links = page.locator("#train-files a")
+    assert {links.nth(i).inner_text() for i in range(links.count())} == set(result["files"])
+    fake_page.shot("reproduce_1280x800")
+    page.set_viewport_size(NARROW)
+    page.wait_for_timeout(400)
+    fake_page.shot("reproduce_420x800")
+    fake_page.check()
+
+
+def test_training_on_an_uploaded_recording(fake_page, tmp_path):
+    import fake_kinds
+
+    cols = fake_kinds.trajectory(50)
+    csv = tmp_path / "flight.csv"
+    csv.write_text("t,alpha_deg,A_deg\n" + "\n".join(f"{t!r},{a!r},{A!r}" for t, a, A in zip(cols["t"], cols["alpha_deg"], cols["A_deg"])))
+    page = fake_page.open("train")
+    page.set_input_files("#train-form input[type=file]", str(csv))
+    page.wait_for_function("() => document.querySelector('#train-form select[name=recordings]').selectedOptions.length === 1")
+    assert "51 rows" in page.inner_text("#train-form select[name=recordings]")
+    page.fill("#train-form input[name=hidden]", "3")
+    page.fill("#train-form input[name=max_iterations]", "4")
+    page.click("#train-run")
+    assert wait_job_end(page, "train-job") == "succeeded"
+    job = latest_job(fake_page.base, "train")
+    assert job["params"]["hidden"] == 3 and job["params"]["max_iterations"] == 4
+    assert job["params"]["observe"] == ["A_deg"] and len(job["params"]["recordings"]) == 1
+    wait_plot(page, "train-plot-fig2")
+    assert plot_traces(page, "train-plot-loss")[0]["n"] == 4
+    assert page.locator("#metrics-table tbody tr").count() == 1
+    fake_page.check()
+
+
+def test_upload_of_a_bad_csv_says_what_is_wrong(fake_page, tmp_path):
+    bad = tmp_path / "bad.csv"
+    bad.write_text("time,alpha\n0,40\n")
+    page = fake_page.open("train")
+    fake_page.allowed.append("status of 422")  # the browser logs the refused upload itself
+    page.set_input_files("#train-form input[type=file]", str(bad))
+    page.wait_for_selector("#train-msg.error")
+    msg = page.inner_text("#train-msg")
+    assert "bad.csv" in msg and "file" in msg and "422" in msg
+    fake_page.check()
+
+
+def test_diagnose_synthesise_run_and_report(fake_page):
+    page = fake_page.open("diagnose")
+    page.fill("#synth-form textarea[name=effects]", "lift_coefficient\nsensor_bias=channel:A_deg")
+    page.fill("#synth-form input[name=steps]", "120")
+    page.click("#synth-run")
+    page.wait_for_function("() => document.querySelector('#diag-form select[name=holdout]').value !== ''", timeout=30_000)
+    synth = httpx.get(f"{fake_page.base}/api/jobs", params={"kind": "synth"}).json()
+    assert len(synth) == 2 and {j["params"]["seed"] for j in synth} == {1, 2}
+    assert synth[0]["params"]["effects"] == ["lift_coefficient", "sensor_bias=channel:A_deg"]
+    page.click("#diag-run")
+    assert wait_job_end(page, "diag-job") == "succeeded"
+    job = latest_job(fake_page.base, "diagnose")
+    assert len(job["params"]["recordings"]) == 1 and isinstance(job["params"]["holdout"], str)
+    report = job_result(fake_page.base, job["id"])
+    page.wait_for_selector("#diag-verdict-text")
+    assert page.inner_text("#diag-verdict-text") == "Mismatch detected"
+    verdict = page.inner_text("#diag-verdict")
+    for text in ("912.4", "458.3", "A_deg, beta_deg", "gamma, A", "20 s after the first sample", "alpha_deg"):
+        assert text in verdict, text
+    items = page.locator("#diag-explanation-list > li")
+    assert items.count() == len(report["explanation"])
+    first = items.nth(0).inner_text()
+    assert "lift_coefficient" in first and "0.0127" in first and "4.00e-4" in first and "likelihood ratio 430.1" in first
+    wait_plot(page, "diag-plot-map")
+    heat = plot_traces(page, "diag-plot-map")
+    assert heat[0]["type"] == "heatmap" and heat[0]["n"] == len(report["residual_map"]["equations"])
+    assert svg_trace_count(page, "diag-plot-map") >= 1
+    assert page.locator("#diag-overlay .js-plotly-plot").count() == len(report["holdout_overlay"]["channels"])
+    overlay = plot_traces(page, "diag-overlay-0")
+    assert [t["name"] for t in overlay] == ["recorded", "nominal model", "corrected model"]
+    assert "0.97" in page.inner_text("#diag-fit")
+    fake_page.shot("diagnose_1280x800")
+    page.set_viewport_size(NARROW)
+    page.wait_for_timeout(400)
+    assert page.evaluate("() => document.documentElement.scrollWidth") <= NARROW["width"] + 1
+    fake_page.shot("diagnose_420x800")
+    fake_page.check()
+
+
+def test_jobs_tab_progress_cancel_and_errors_in_words(fake_page):
+    base = fake_page.base
+    slow = httpx.post(f"{base}/api/jobs", json={"kind": "sleep", "params": {"seconds": 30, "ticks": 60}}).json()
+    failed = httpx.post(f"{base}/api/jobs", json={"kind": "fail", "params": {"message": "params.steps: must be at least 1"}}).json()
+    page = fake_page.open("jobs")
+    row = page.locator(f"tr[data-job-id='{slow['id']}']")
+    page.wait_for_function("""(id) => {
+        const r = document.querySelector(`tr[data-job-id='${id}']`);
+        return r && r.querySelector('.status').textContent === 'running'
+            && Number(r.querySelector('[role=progressbar]').getAttribute('aria-valuenow')) > 0;
+    }""", arg=slow["id"], timeout=30_000)
+    assert page.is_visible("#jobs-active-count")
+    fail_row = page.locator(f"tr[data-job-id='{failed['id']}']")
+    page.wait_for_function("(id) => document.querySelector(`tr[data-job-id='${id}'] .status`)?.textContent === 'failed'",
+                           arg=failed["id"], timeout=30_000)
+    assert "params.steps: must be at least 1" in fail_row.inner_text()
+    fake_page.shot("jobs_1280x800")
+    row.locator("button[data-action=cancel]").click()
+    page.wait_for_function("(id) => document.querySelector(`tr[data-job-id='${id}'] .status`)?.textContent === 'cancelled'",
+                           arg=slow["id"], timeout=30_000)
+    assert httpx.get(f"{base}/api/jobs/{slow['id']}").json()["status"] == "cancelled"
+    page.select_option("#jobs-status", "failed")
+    page.wait_for_function("() => [...document.querySelectorAll('#jobs-table tbody .status')].every((s) => s.textContent === 'failed')")
+    fake_page.check()
+
+
+def test_token_is_asked_once_and_sent_as_bearer(browser, tmp_path):
+    import fake_kinds
+
+    with _serve(tmp_path / "data", fake_kinds.KINDS, token=TOKEN) as base:
+        p = Page(browser, base)
+        try:
+            p.allowed.append("status of 401")  # the first, refused submission
+            page = p.open("simulate")
+            page.fill("#sim-form input[name=steps]", "20")
+            page.click("#sim-run")
+            page.wait_for_selector("#token-dialog[open]")
+            page.fill("#token-input", TOKEN)
+            page.click("#token-form button.primary")
+            assert wait_job_end(page, "sim-job") == "succeeded"
+            wait_plot(page, "sim-plot-A")
+            assert page.evaluate("() => sessionStorage.getItem('semidae.token')") == TOKEN
+            # a second submission reuses the stored token: no dialog
+            page.click("#sim-run")
+            page.wait_for_timeout(300)
+            assert not page.is_visible("#token-dialog")
+            page.wait_for_function("() => document.querySelectorAll('#sim-job .status').length === 1")
+            assert wait_job_end(page, "sim-job") == "succeeded"
+            assert len(httpx.get(f"{base}/api/jobs", params={"kind": "simulate"}).json()) == 2
+            p.check()
+        finally:
+            p.close()
+
+
+# ---------------------------------------------------------------- the core's own kinds
+
+
+@pytest.fixture
+def core_page(browser, core_server):
+    p = Page(browser, core_server)
+    yield p
+    p.close()
+
+
+def test_core_simulation_of_the_paper_scenario(core_page):
+    page = core_page.open("simulate")
+    page.click("#sim-run")  # the paper's scenario: random steps, 400 steps of 0.2 s
+    assert wait_job_end(page, "sim-job", timeout_ms=180_000) == "succeeded", page.inner_text("#sim-job")
+    for pid in ("sim-plot-alpha", "sim-plot-A", "sim-plot-beta", "sim-plot-HV"):
+        wait_plot(page, pid)
+        assert svg_trace_count(page, pid) >= 1, pid
+    job = latest_job(core_page.base, "simulate")
+    cols = job_result(core_page.base, job["id"])["columns"]
+    assert len(cols["t"]) == 401 and cols["t"][0] == pytest.approx(419.0)
+    a = plot_traces(page, "sim-plot-A")[0]
+    assert a["n"] == 401 and a["first"] == pytest.approx(67.681, abs=0.01)
+    beta = plot_traces(page, "sim-plot-beta")[0]
+    assert 0 < beta["first"] < 180 and math.isfinite(beta["last"])
+    core_page.shot("core_simulate_1280x800")
+    page.set_viewport_size(NARROW)
+    page.wait_for_timeout(400)
+    core_page.shot("core_simulate_420x800")
+    core_page.check()
+
+
+def test_core_short_training_on_a_simulated_recording(core_page, tmp_path):
+    base = core_page.base
+    # a short recording made by the core itself, downloaded and uploaded through the page
+    sub = httpx.post(f"{base}/api/jobs", json={"kind": "simulate", "params": {"steps": 60, "signal": {"kind": "steps", "seed": 4}}}).json()
+    deadline = time.monotonic() + 180
+    while httpx.get(f"{base}/api/jobs/{sub['id']}").json()["status"] in ("queued", "running"):
+        assert time.monotonic() < deadline, "the simulation for the training data did not finish"
+        time.sleep(0.5)
+    csv = tmp_path / "short.csv"
+    csv.write_bytes(httpx.get(f"{base}/api/jobs/{sub['id']}/files/simulation.csv").content)
+    page = core_page.open("train")
+    page.set_input_files("#train-form input[type=file]", str(csv))
+    page.wait_for_function("() => document.querySelector('#train-form select[name=recordings]').selectedOptions.length === 1")
+    page.fill("#train-form input[name=hidden]", "3")
+    page.fill("#train-form input[name=max_iterations]", "3")
+    page.click("#train-run")
+    status = wait_job_end(page, "train-job", timeout_ms=300_000)
+    assert status == "succeeded", page.inner_text("#train-job") + page.inner_text("#train-msg")
+    wait_plot(page, "train-plot-loss")
+    assert plot_traces(page, "train-plot-loss")[0]["n"] >= 1
+    wait_plot(page, "train-plot-fig2")
+    assert svg_trace_count(page, "train-plot-fig2") >= 3
+    assert page.locator("#metrics-table tbody tr").count() == 1
+    core_page.shot("core_train_1280x800")
+    core_page.check()

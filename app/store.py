@@ -53,7 +53,7 @@ CREATE TABLE IF NOT EXISTS jobs (
     progress REAL NOT NULL DEFAULT 0, message TEXT NOT NULL DEFAULT '',
     params TEXT NOT NULL, exec_params TEXT NOT NULL, result TEXT, error TEXT,
     created_at REAL NOT NULL, started_at REAL, finished_at REAL,
-    run_token TEXT, cancel_requested INTEGER NOT NULL DEFAULT 0);
+    run_token TEXT, cancel_requested INTEGER NOT NULL DEFAULT 0, files TEXT);
 CREATE INDEX IF NOT EXISTS jobs_status ON jobs(status);
 CREATE TABLE IF NOT EXISTS events (
     job_id TEXT NOT NULL, seq INTEGER NOT NULL, data TEXT NOT NULL, created_at REAL NOT NULL,
@@ -240,14 +240,19 @@ class Store:
     def staging_dir(self, job_id: str, token: str) -> Path:
         return self.job_dir(job_id) / f"work-{token}"
 
+    #: Columns of a job summary: everything but the (possibly large) result and resolved params.
+    _SUMMARY = ("id, kind, status, progress, message, params, error, created_at, started_at,"
+                " finished_at, run_token, cancel_requested, files")
+
     @staticmethod
     def _job(r: sqlite3.Row | None) -> dict | None:
         if r is None:
             return None
         d = dict(r)
-        d["params"] = _loads(d["params"])
-        d["exec_params"] = _loads(d["exec_params"])
-        d["result"] = _loads(d["result"])
+        for key in ("params", "exec_params", "result"):
+            if key in d:
+                d[key] = _loads(d[key])
+        d["files"] = _loads(d["files"]) or []
         d["cancel_requested"] = bool(d["cancel_requested"])
         return d
 
@@ -263,8 +268,10 @@ class Store:
             self._event(c, job_id, {"type": "status", "status": QUEUED})
         return self.get_job(job_id)
 
-    def get_job(self, job_id: str) -> dict | None:
-        return self._job(self._one("SELECT * FROM jobs WHERE id=?", (job_id,)))
+    def get_job(self, job_id: str, full: bool = True) -> dict | None:
+        """One job; ``full=False`` leaves out ``result`` and ``exec_params`` (cheap status reads)."""
+        cols = "*" if full else self._SUMMARY
+        return self._job(self._one(f"SELECT {cols} FROM jobs WHERE id=?", (job_id,)))
 
     def list_jobs(self, kind: str | None = None, status: str | None = None, limit: int = 1000) -> list[dict]:
         where, args = [], []
@@ -274,7 +281,7 @@ class Store:
         if status is not None:
             where.append("status=?")
             args.append(status)
-        sql = "SELECT * FROM jobs" + (" WHERE " + " AND ".join(where) if where else "")
+        sql = f"SELECT {self._SUMMARY} FROM jobs" + (" WHERE " + " AND ".join(where) if where else "")
         sql += " ORDER BY rowid DESC LIMIT ?"
         return [self._job(r) for r in self._all(sql, (*args, limit))]
 
@@ -318,13 +325,14 @@ class Store:
                error: str | None = None, message: str = "") -> bool:
         """A worker's final word; ignored (False) unless the job is still running under ``token``."""
         assert status in TERMINAL
+        files = result.get("files") if isinstance(result, dict) else None
         with self._tx() as c:
             n = c.execute(
-                "UPDATE jobs SET status=?, result=?, error=?, message=?, finished_at=?,"
+                "UPDATE jobs SET status=?, result=?, files=?, error=?, message=?, finished_at=?,"
                 " progress=CASE WHEN ?='succeeded' THEN 1.0 ELSE progress END"
                 " WHERE id=? AND run_token=? AND status=?",
-                (status, None if result is None else _dumps(result), error, message, time.time(),
-                 status, job_id, token, RUNNING),
+                (status, None if result is None else _dumps(result), None if files is None else _dumps(files),
+                 error, message, time.time(), status, job_id, token, RUNNING),
             ).rowcount
             if n:
                 self._event(c, job_id, {"type": "status", "status": status, "error": error})

@@ -33,7 +33,7 @@ def lifespan():
 
 
 @schema.parametrize()
-@settings(max_examples=12, deadline=None, suppress_health_check=list(HealthCheck))
+@settings(max_examples=12, deadline=None, derandomize=True, suppress_health_check=list(HealthCheck))
 def test_no_500_and_responses_match_the_schema(case):
     case.call_and_validate(checks=[not_a_server_error, response_schema_conformance,
                                    status_code_conformance, content_type_conformance])

@@ -99,7 +99,7 @@ class Supervisor:
                     log.error("job %s: worker exited cleanly but left the job running", h.job_id)
             now = time.monotonic()
             for job_id, h in list(self.executor.handles.items()):
-                job = self.store.get_job(job_id)
+                job = self.store.get_job(job_id, full=False)
                 if job is None or job["status"] != RUNNING or job["run_token"] != h.token:
                     self.executor.stop(job_id)
                 elif job["cancel_requested"]:

@@ -21,7 +21,8 @@ from app.schemas.api import ErrorOut, Event, JobCreate, JobOut, JobResult
 from app.store import QUEUED, RUNNING, STATUSES, SUCCEEDED, TERMINAL, Store, is_id
 
 router = APIRouter(prefix="/api/jobs", tags=["jobs"],
-                   responses={401: {"model": ErrorOut}, 422: {"model": ErrorOut}})
+                   responses={400: {"model": ErrorOut}, 401: {"model": ErrorOut}, 413: {"model": ErrorOut},
+                              422: {"model": ErrorOut}})
 
 #: Seconds between two store polls of an open event stream; and between keep-alive comments.
 EVENT_POLL_S = 0.25
@@ -36,7 +37,7 @@ REPORT_CSP = ("sandbox allow-scripts; default-src 'none'; script-src 'self' 'uns
 
 
 def job_out(job: dict) -> dict:
-    files = (job["result"] or {}).get("files", []) if job["status"] == SUCCEEDED else []
+    files = job["files"] if job["status"] == SUCCEEDED else []
     return {"id": job["id"], "kind": job["kind"], "status": job["status"], "progress": job["progress"],
             "message": job["message"], "error": job["error"], "params": job["params"],
             "created_at": iso(job["created_at"]), "started_at": iso(job["started_at"]),
@@ -44,8 +45,8 @@ def job_out(job: dict) -> dict:
             "files": files if isinstance(files, list) else []}
 
 
-def _job(store: Store, job_id: str) -> dict:
-    job = store.get_job(job_id) if is_id(job_id) else None
+def _job(store: Store, job_id: str, full: bool = False) -> dict:
+    job = store.get_job(job_id, full) if is_id(job_id) else None
     if job is None:
         raise not_found("job", job_id)
     return job
@@ -103,7 +104,7 @@ def read_job(job_id: str, store: Store = Depends(get_store)):
             responses={404: {"model": ErrorOut}, 409: {"model": ErrorOut}})
 def read_result(job_id: str, store: Store = Depends(get_store)):
     """The JSON result of a succeeded job (409 while it is not)."""
-    job = _job(store, job_id)
+    job = _job(store, job_id, full=True)
     if job["status"] != SUCCEEDED:
         why = f": {job['error']}" if job["error"] else ""
         raise HTTPException(409, f"job {job_id} is {job['status']}{why}; a result exists only once it succeeded")
@@ -117,8 +118,8 @@ def read_file(job_id: str, name: str, store: Store = Depends(get_store)):
     job = _job(store, job_id)
     if job["status"] != SUCCEEDED:
         raise HTTPException(409, f"job {job_id} is {job['status']}; its files exist only once it succeeded")
-    declared = (job["result"] or {}).get("files", [])
-    if not isinstance(declared, list) or name not in declared:
+    declared = job["files"]
+    if name not in declared:
         raise HTTPException(404, f"job {job_id} declared no file named {name!r}; its files: {declared}")
     out = store.output_dir(job_id).resolve()
     path = (out / name).resolve()
@@ -161,7 +162,7 @@ async def job_events(job_id: str, request: Request,
             if events:
                 idle = 0.0
                 continue
-            job_now = await run_in_threadpool(store.get_job, job_id)
+            job_now = await run_in_threadpool(store.get_job, job_id, False)
             if job_now is None or job_now["status"] in TERMINAL:
                 if not await run_in_threadpool(store.events, job_id, last, 1):
                     yield f"event: end\ndata: {json.dumps({'status': job_now and job_now['status']})}\n\n"
@@ -189,4 +190,4 @@ def cancel_job(job_id: str, request: Request, store: Store = Depends(get_store))
         request.app.state.supervisor.cancel(job_id)
     elif status in TERMINAL and status != "cancelled":
         raise HTTPException(409, f"job {job_id} has already ended ({status}); nothing to cancel")
-    return job_out(store.get_job(job_id))
+    return job_out(store.get_job(job_id, False))

@@ -9,7 +9,8 @@ from app.schemas.api import ErrorOut, ModelCreate, ModelOut
 from app.store import Store, is_id
 
 router = APIRouter(prefix="/api/models", tags=["models"],
-                   responses={401: {"model": ErrorOut}, 422: {"model": ErrorOut}})
+                   responses={400: {"model": ErrorOut}, 401: {"model": ErrorOut}, 413: {"model": ErrorOut},
+                              422: {"model": ErrorOut}})
 
 
 def _paper() -> ModelOut:

@@ -20,7 +20,8 @@ from app.schemas.api import ErrorOut, JobOut, RecordingData, RecordingOut
 from app.store import Store, is_id
 
 router = APIRouter(prefix="/api/recordings", tags=["recordings"],
-                   responses={401: {"model": ErrorOut}, 422: {"model": ErrorOut}})
+                   responses={400: {"model": ErrorOut}, 401: {"model": ErrorOut}, 413: {"model": ErrorOut},
+                              422: {"model": ErrorOut}})
 
 MAX_NAME = 200
 

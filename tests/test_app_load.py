@@ -1,0 +1,30 @@
+"""A short load test against a real server on loopback (the long version is
+``python -m app.loadtest``): concurrent clients mixing polls, uploads and small jobs while a
+long job runs; no request fails and every job finishes. Latency is printed, not asserted."""
+from __future__ import annotations
+
+import asyncio
+import json
+import signal
+
+from app.loadtest import run_load
+from test_app_restart import free_port, start_server
+
+
+def test_short_load_no_errors_every_job_finishes(tmp_path, capsys):
+    port = free_port()
+    server = start_server(tmp_path / "data", port)
+    try:
+        summary = asyncio.run(run_load(
+            f"http://127.0.0.1:{port}", clients=10, seconds=4.0,
+            small={"kind": "sleep", "params": {"seconds": 0.05, "ticks": 1}},
+            long={"kind": "sleep", "params": {"seconds": 3.0, "ticks": 30}}, settle_s=120))
+    finally:
+        server.send_signal(signal.SIGTERM)
+        server.wait(20)
+    with capsys.disabled():
+        print("\nload:", json.dumps(summary))
+    assert summary["errors"] == 0, summary["first_errors"]
+    assert summary["requests"].get("upload", 0) > 0 and summary["requests"].get("submit", 0) > 0
+    assert summary["poll_latency_ms"]["n"] > 0
+    assert summary["jobs"]["ended"] == {"succeeded": summary["jobs"]["submitted"]}

@@ -164,7 +164,8 @@ export async function uploadRecording(file) {
 
 /**
  * Follow a job to its end. handlers: {onJob(job), onEvent(event)}. Resolves with the final job
- * record; rejects only on a network failure that outlasts retries. Returns {promise, stop}.
+ * record (marked `detached` when stop() came first); rejects only on a network failure that
+ * outlasts retries or an unknown job. Returns {id, promise, stop}.
  */
 export function followJob(id, handlers = {}) {
   let stopped = false;
@@ -215,17 +216,21 @@ export function followJob(id, handlers = {}) {
     };
   };
 
+  let settle = null;
+  let lastJob = { id };
   const promise = new Promise((resolve, reject) => {
+    settle = resolve;
     let failures = 0;
     const poll = async () => {
       if (stopped) return;
       try {
         const job = await api(`/api/jobs/${enc}`);
         failures = 0;
+        lastJob = job;
         if (handlers.onJob) handlers.onJob(job);
         if (!isActive(job.status)) {
           // Let the events stream drain briefly so the last losses are drawn.
-          setTimeout(() => { stop(); resolve(job); }, 400);
+          setTimeout(() => { resolve(job); stop(); }, 400);
           return;
         }
       } catch (err) {
@@ -238,7 +243,9 @@ export function followJob(id, handlers = {}) {
     poll();
   });
 
+  /** Stop following; a caller still awaiting the promise gets the last job marked detached. */
   function stop() {
+    if (!stopped && settle) settle({ ...lastJob, detached: true });
     stopped = true;
     if (source) source.close();
     source = null;
@@ -247,5 +254,5 @@ export function followJob(id, handlers = {}) {
   }
 
   openStream();
-  return { promise, stop };
+  return { id, promise, stop };
 }

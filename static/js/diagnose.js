@@ -25,6 +25,7 @@ async function synthesise(ev) {
   if (channels.length) base.channels = channels;
   const seeds = form.elements.pair.checked ? [seed, seed + 1] : [seed];
   button.disabled = true;
+  renderJobLine("diag-job", null);
   const made = [];
   try {
     for (const s of seeds) {
@@ -228,22 +229,30 @@ async function run(ev) {
   const params = { recordings };
   if (form.elements.holdout.value) params.holdout = form.elements.holdout.value;
   if (form.elements.model.value) params.model = form.elements.model.value;
-  if (current) current.stop();
   const button = $("diag-run");
   button.disabled = true;
+  renderJobLine("diag-job", null);
   try {
     const sub = await submitJob("diagnose", params);
     noteJob(sub);
-    renderJobLine("diag-job", { kind: "diagnose", status: "queued", progress: 0, ...sub });
-    current = followJob(sub.id, { onJob: (job) => renderJobLine("diag-job", job) });
-    const job = await current.promise;
-    if (isSuccess(job.status)) await showDiagnoseJob(job);
-    else showMsg("diag-msg", jobFailureText("diagnosis", job));
+    await followDiagnosis(sub);
   } catch (err) {
     showMsg("diag-msg", errorText(err));
   } finally {
     button.disabled = false;
   }
+}
+
+/** Follow a diagnose job (just submitted, or opened from the Jobs tab) and draw its report. */
+export async function followDiagnosis(job) {
+  if (current) current.stop();
+  showMsg("diag-msg", "");
+  renderJobLine("diag-job", { kind: "diagnose", status: "queued", progress: 0, ...job });
+  current = followJob(job.id, { onJob: (j) => renderJobLine("diag-job", j) });
+  const done = await current.promise;
+  if (done.detached) return;
+  if (isSuccess(done.status)) await showDiagnoseJob(done);
+  else showMsg("diag-msg", jobFailureText("diagnosis", done));
 }
 
 export function initDiagnose() {

@@ -6,6 +6,7 @@ import { api, asList, cancelJob, isActive, isSuccess, describeDetail } from "./a
 import { $, el, toast, errorText, fmtTime, duration, progressBar, statusBadge } from "./ui.js";
 
 let opener = () => {};
+const VIEWABLE = new Set(["simulate", "train", "reproduce", "diagnose"]);
 let timer = null;
 let lastActive = 0;
 
@@ -39,7 +40,10 @@ function jobRow(job) {
       } catch (err) { toast(errorText(err), "error"); }
       schedule(200);
     } }, "Cancel"));
-  } else if (isSuccess(job.status)) {
+    if (VIEWABLE.has(job.kind)) {
+      actions.append(" ", el("button", { type: "button", class: "small", "data-action": "watch", onclick: () => opener(job) }, "Watch"));
+    }
+  } else if (isSuccess(job.status) && (VIEWABLE.has(job.kind) || job.kind === "synth")) {
     actions.append(el("button", { type: "button", class: "small", "data-action": "show", onclick: () => opener(job) }, "Show"));
   }
   const pct = Math.round((Number(job.progress) || 0) * 100);

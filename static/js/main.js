@@ -1,11 +1,11 @@
 // Entry point: tab switching (kept in the URL hash), the health badge, and wiring the tabs.
 
-import { api } from "./api.js";
+import { api, isActive } from "./api.js";
 import { $, refreshRecordings, refreshModels, wireUploads, toast, errorText } from "./ui.js";
 import { resizeWithin } from "./plots.js";
-import { initSimulate, showSimulationJob } from "./simulate.js";
-import { initTrain, showTrainJob } from "./train.js";
-import { initDiagnose, showDiagnoseJob } from "./diagnose.js";
+import { initSimulate, showSimulationJob, followSimulation } from "./simulate.js";
+import { initTrain, showTrainJob, followTraining } from "./train.js";
+import { initDiagnose, showDiagnoseJob, followDiagnosis } from "./diagnose.js";
 import { initJobs, refreshJobs, setOpener } from "./jobs.js";
 
 const TABS = ["simulate", "train", "diagnose", "jobs"];
@@ -41,13 +41,26 @@ async function health() {
   }
 }
 
+/** "Show" / "Watch" in the Jobs tab: open the job in its tab, following it while it runs. */
 async function openJob(job) {
+  const running = isActive(job.status);
   try {
-    if (job.kind === "simulate") { showTab("simulate"); await showSimulationJob(job.id); }
-    else if (job.kind === "train" || job.kind === "reproduce") { showTab("train"); await showTrainJob(job); }
-    else if (job.kind === "diagnose") { showTab("diagnose"); await showDiagnoseJob(job); }
-    else if (job.kind === "synth") { await refreshRecordings(); showTab("diagnose"); toast("its recordings are in the Diagnose pickers"); }
-    else toast(`no view for ${job.kind} jobs`);
+    if (job.kind === "simulate") {
+      showTab("simulate");
+      await (running ? followSimulation(job) : showSimulationJob(job.id));
+    } else if (job.kind === "train" || job.kind === "reproduce") {
+      showTab("train");
+      await (running ? followTraining(job) : showTrainJob(job));
+    } else if (job.kind === "diagnose") {
+      showTab("diagnose");
+      await (running ? followDiagnosis(job) : showDiagnoseJob(job));
+    } else if (job.kind === "synth") {
+      await refreshRecordings();
+      showTab("diagnose");
+      toast("its recordings are in the Diagnose pickers");
+    } else {
+      toast(`no view for ${job.kind} jobs`);
+    }
   } catch (err) {
     toast(`could not open the result: ${errorText(err)}`, "error");
   }

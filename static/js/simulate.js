@@ -92,23 +92,31 @@ export async function showSimulationJob(jobId) {
   renderSimulation(jobId, result);
 }
 
+/** Follow a simulate job (just submitted, or opened from the Jobs tab) and draw its result. */
+export async function followSimulation(job) {
+  if (current) current.stop();
+  showMsg("sim-msg", "");
+  renderJobLine("sim-job", { kind: "simulate", status: "queued", progress: 0, ...job });
+  current = followJob(job.id, { onJob: (j) => renderJobLine("sim-job", j) });
+  const done = await current.promise;
+  if (done.detached) return;
+  if (isSuccess(done.status)) await showSimulationJob(done.id);
+  else showMsg("sim-msg", jobFailureText("simulation", done));
+}
+
 async function run(ev) {
   ev.preventDefault();
   const form = $("sim-form");
   showMsg("sim-msg", "");
   let params;
   try { params = paramsFromForm(form); } catch (err) { showMsg("sim-msg", errorText(err)); return; }
-  if (current) current.stop();
   const button = $("sim-run");
   button.disabled = true;
+  renderJobLine("sim-job", null);
   try {
     const sub = await submitJob("simulate", params);
     noteJob(sub);
-    renderJobLine("sim-job", { kind: "simulate", status: "queued", progress: 0, ...sub });
-    current = followJob(sub.id, { onJob: (job) => renderJobLine("sim-job", job) });
-    const job = await current.promise;
-    if (isSuccess(job.status)) await showSimulationJob(job.id);
-    else showMsg("sim-msg", jobFailureText("simulation", job));
+    await followSimulation(sub);
   } catch (err) {
     showMsg("sim-msg", errorText(err));
   } finally {

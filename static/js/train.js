@@ -182,32 +182,50 @@ function renderTrain(jobId, result) {
 
 export async function showTrainJob(job) {
   const result = await jobResult(job.id);
+  if (!current || current.id !== job.id) {
+    // opened from the Jobs tab: forget what the tab showed before
+    if (current) current.stop();
+    current = null;
+    clearResults();
+  }
   $("train-empty").hidden = true;
   if (job.kind === "reproduce") renderReproduce(job.id, result);
   else renderTrain(job.id, result);
   filesList("train-files", job.id, result.files, jobFileUrl);
 }
 
-async function launch(kind, params, button) {
-  showMsg("train-msg", "");
-  if (current) current.stop();
+function clearResults() {
   resetCurve();
   $("train-metrics").hidden = true;
   $("train-files").hidden = true;
   purge("train-plot-fig2");
+}
+
+/** Follow a train/reproduce job (just submitted, or opened from the Jobs tab): live curve, then results. */
+export async function followTraining(job) {
+  if (current) current.stop();
+  showMsg("train-msg", "");
+  clearResults();
+  renderJobLine("train-job", { status: "queued", progress: 0, ...job });
+  current = followJob(job.id, {
+    onJob: (j) => renderJobLine("train-job", j),
+    onEvent: (ev) => { if (ev.type === "loss") addLossPoint(ev); },
+  });
+  const done = await current.promise;
+  if (done.detached) return;
+  renderJobLine("train-job", done);
+  if (isSuccess(done.status)) await showTrainJob(done);
+  else showMsg("train-msg", jobFailureText(done.kind || job.kind, done));
+}
+
+async function launch(kind, params, button) {
+  showMsg("train-msg", "");
   button.disabled = true;
+  renderJobLine("train-job", null);
   try {
     const sub = await submitJob(kind, params);
     noteJob(sub);
-    renderJobLine("train-job", { kind, status: "queued", progress: 0, ...sub });
-    current = followJob(sub.id, {
-      onJob: (job) => renderJobLine("train-job", job),
-      onEvent: (ev) => { if (ev.type === "loss") addLossPoint(ev); },
-    });
-    const job = await current.promise;
-    renderJobLine("train-job", job);
-    if (isSuccess(job.status)) await showTrainJob(job);
-    else showMsg("train-msg", jobFailureText(kind, job));
+    await followTraining({ kind, ...sub });
   } catch (err) {
     showMsg("train-msg", errorText(err));
   } finally {

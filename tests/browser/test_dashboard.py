@@ -420,6 +420,46 @@ def test_jobs_tab_progress_cancel_and_errors_in_words(fake_page):
     fake_page.check()
 
 
+def test_watch_from_the_jobs_tab_follows_a_running_training(fake_page):
+    base = fake_page.base
+    sub = httpx.post(f"{base}/api/jobs", json={"kind": "train", "params": {"max_iterations": 10}}).json()
+    page = fake_page.open("jobs")
+    page.wait_for_selector(f"tr[data-job-id='{sub['id']}'] button[data-action=watch]")
+    page.click(f"tr[data-job-id='{sub['id']}'] button[data-action=watch]")
+    assert page.url.endswith("#train") and page.is_visible("#panel-train")
+    wait_plot(page, "train-plot-loss")  # live, from the events stream
+    assert wait_job_end(page, "train-job") == "succeeded"
+    assert plot_traces(page, "train-plot-loss")[0]["n"] == 10
+    wait_plot(page, "train-plot-fig2")
+    # a finished job opens with "Show"
+    page.click("#tab-jobs")
+    page.click(f"tr[data-job-id='{sub['id']}'] button[data-action=show]")
+    wait_plot(page, "train-plot-fig2")
+    assert page.locator("#metrics-table tbody tr").count() == 1
+    fake_page.check()
+
+
+def test_simulation_driven_by_an_uploaded_recording(fake_page, tmp_path):
+    import fake_kinds
+
+    cols = fake_kinds.trajectory(30)
+    csv = tmp_path / "alpha.csv"
+    csv.write_text("t,alpha_deg\n" + "\n".join(f"{t!r},{a!r}" for t, a in zip(cols["t"], cols["alpha_deg"])))
+    page = fake_page.open("simulate")
+    page.select_option("#sim-source", "recording")
+    assert page.is_disabled("#sim-form input[name=steps]") and not page.is_visible("#sim-form input[name=seed]")
+    page.set_input_files("#sim-form input[type=file]", str(csv))
+    page.wait_for_function("() => document.querySelector('#sim-form select[name=recording]').value !== ''")
+    rec_id = page.eval_on_selector("#sim-form select[name=recording]", "(s) => s.value")
+    page.click("#sim-run")
+    assert wait_job_end(page, "sim-job") == "succeeded"
+    params = latest_job(fake_page.base, "simulate")["params"]
+    assert params["recording"] == rec_id and "signal" not in params and "steps" not in params
+    stored = httpx.get(f"{fake_page.base}/api/recordings/{rec_id}").json()
+    assert stored["rows"] == 31
+    fake_page.check()
+
+
 def test_token_is_asked_once_and_sent_as_bearer(browser, tmp_path):
     import fake_kinds
 

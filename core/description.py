@@ -36,6 +36,7 @@ CONSTANT_FIELDS = {
     "earth_rotation_rate_radps": "earth_rotation_rate",
     "gravitational_parameter_m3ps2": "gravitational_parameter",
     "J2": "J2",
+    "actuator_time_constant_s": "actuator_time_constant",
 }
 _DEFAULTS = {c[0]: c[1] for c in CONSTANTS}
 
@@ -48,6 +49,7 @@ class Physics(_Strict):
     earth_rotation: bool = True
     gravity: Literal["spherical", "j2"] = "spherical"
     baumgarte: float = Field(2.0, gt=0, description="k in the reduction 0 = k g' + g")
+    actuator_lag: bool = Field(False, description="α flown lags the commanded α (first order)")
 
 
 class Constants(_Strict):
@@ -57,6 +59,7 @@ class Constants(_Strict):
     earth_rotation_rate_radps: float = Field(_DEFAULTS["earth_rotation_rate"], ge=0, lt=1e-2)
     gravitational_parameter_m3ps2: float = Field(_DEFAULTS["gravitational_parameter"], gt=0)
     J2: float = Field(_DEFAULTS["J2"], ge=-0.1, le=0.1)
+    actuator_time_constant_s: float = Field(_DEFAULTS["actuator_time_constant"], gt=0, le=100)
 
 
 class InitialState(_Strict):
@@ -179,6 +182,7 @@ def build_model(desc: ModelDescription) -> tuple[SymbolicDAE, Setup]:
     """The model and its run setup from a validated description."""
     physics = ReentryPhysics(
         earth_rotation=desc.physics.earth_rotation, gravity=desc.physics.gravity, baumgarte=desc.physics.baumgarte,
+        actuator_lag=desc.physics.actuator_lag,
         corrections=tuple((c.state, tuple(c.inputs)) for c in desc.corrections))
     consts = {CONSTANT_FIELDS[k]: v for k, v in desc.constants.model_dump().items()}
     consts["t0"] = desc.initial_state.t0_s
@@ -187,7 +191,7 @@ def build_model(desc: ModelDescription) -> tuple[SymbolicDAE, Setup]:
     modules = {k: module_from_dict(v, slot_inputs.get(k)) for k, v in desc.modules.items()}
     model = build_reentry(physics, modules=modules, constants=consts)
     st = desc.initial_state
-    y0 = np.array([getattr(st, v.column) / v.scale for v in STATES])
+    y0 = np.array([getattr(st, v.column) / v.scale for v in STATES] + [np.nan] * (model.n_y - len(STATES)))
     setup = Setup(st.t0_s, y0, desc.integrator.dt_s, desc.integrator.stages, desc.integrator.reduction,
                   np.array([st.beta_guess_deg * DEG]), dict(desc.observation_offsets))
     return model, setup

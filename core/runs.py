@@ -69,9 +69,11 @@ def simulate_model(
     tr = simulate(model, a[:, :, None] * DEG, overrides.get("y0", setup.y0), t0=t0, h=dt,
                   stages=overrides.get("stages", setup.stages), form=overrides.get("form", setup.form),
                   progress=progress)
+    from core.recordings import OUTPUT_ORDER
+
     cols = []
     for b in range(a.shape[0]):
-        c = tr.columns(b)
+        c = {k: v for k, v in tr.columns(b).items() if k in OUTPUT_ORDER}
         for ch, off in setup.observation_offsets.items():
             c[ch] = c[ch] + off
         cols.append(c)

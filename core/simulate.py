@@ -142,6 +142,10 @@ def simulate(
     B = max(u.shape[0], y0.shape[0])
     u = np.broadcast_to(u, (B,) + u.shape[1:]).copy()
     y0 = np.broadcast_to(y0, (B, y0.shape[1])).copy()
+    if model.initial_state_hook is not None:
+        y0 = model.initial_state_hook(y0, u[:, 0])
+    if y0.shape[1] != model.n_y or not np.all(np.isfinite(y0)):
+        raise ValueError(f"initial state must have {model.n_y} finite values, got {y0.shape[1]}: {y0[0]}")
     N = u.shape[1] - 1
     if N < 1:
         raise ValueError("controls need at least 2 rows (one step)")
@@ -178,6 +182,7 @@ def simulate(
         dz[:, 0], _ = resolve_sens(times[:, 0], y0, z[:, 0], u[:, 0], dy[:, 0])
 
     exact = use_sens and sensitivity_mode == "exact"
+    refresh_each_step = True
     extrap = _extrapolation_matrix(tab.c)
     Minv = None
     prev = None  # (y_n, Y, Z) of the previous step, for the predictor
@@ -190,7 +195,8 @@ def simulate(
             Yp = np.einsum("ij,bjn->bin", extrap, np.concatenate([y_prev[:, None], Y_prev], axis=1))
             predictor = (Yp, np.repeat(z[:, k][:, None, :], tab.s, axis=1))
         sol = solve_stages(model, tab, form, t_k, h, y[:, k], z[:, k], u[:, k], settings, counters,
-                           matrix_inverse=Minv, predictor=predictor, exact=exact, parameters=selection,
+                           matrix_inverse=Minv, predictor=predictor, exact=exact or refresh_each_step,
+                           parameters=selection if exact else None,
                            step=k)
         counters.steps += 1
         Minv = sol.matrix_inverse

@@ -113,6 +113,7 @@ class SymbolicDAE:
     baumgarte: float = 2.0
     algebraic_initializer: Callable | None = None
     infeasibility_check: Callable | None = None
+    initial_state_hook: Callable | None = None
     cache_key: str | None = None
     stats: dict = field(default_factory=lambda: {"evaluations": 0, "jacobians": 0})
 

@@ -48,6 +48,7 @@ CONSTANTS = (
     ("gravitational_parameter", 3.9860319994e14, "m^3/s^2", "gravitational constant μ"),
     ("t0", T0_S, "s", "start of the constrained segment"),
     ("J2", 1.08263e-3, "1", "Earth oblateness coefficient (used when gravity = j2)"),
+    ("actuator_time_constant", 0.5, "s", "first-order lag of the flown α behind the command (actuator_lag)"),
 )
 
 STATES = (
@@ -60,6 +61,8 @@ STATES = (
 )
 ALGEBRAIC = (Variable("beta", "beta_deg", "deg", RAD2DEG, "bank angle", 1.0),)
 CONTROLS = (Variable("alpha", "alpha_deg", "deg", RAD2DEG, "angle of attack", 1.0),)
+#: the extra state of the actuator_lag term: α actually flown (its column is not in the CSV schema)
+ALPHA_FLOWN = Variable("alpha_flown", "alpha_flown_deg", "deg", RAD2DEG, "angle of attack flown (lagged)", 1.0)
 
 #: Typical ranges (SI) of quantities a module may take as input, for input scaling.
 INPUT_RANGES = {
@@ -77,9 +80,11 @@ class ReentryPhysics:
     gravity: str = "spherical"  # "spherical" | "j2"
     baumgarte: float = 2.0
     corrections: tuple[tuple[str, tuple[str, ...]], ...] = ()  # (state, input names)
+    actuator_lag: bool = False  # α flown lags the command: α_f' = (α − α_f)/T
 
     def key(self) -> str:
-        return f"reentry|rot={self.earth_rotation}|grav={self.gravity}|k={self.baumgarte}|corr={self.corrections}"
+        return (f"reentry|rot={self.earth_rotation}|grav={self.gravity}|k={self.baumgarte}|corr={self.corrections}"
+                f"|lag={self.actuator_lag}")
 
 
 def gamma_ref(tau_s: np.ndarray | sp.Expr, lib=np):
@@ -134,9 +139,11 @@ def build_reentry(
     t = sp.Symbol("t", real=True)
     H, xi, lat, V, gam, A = sp.symbols("H xi lambda V gamma A", real=True)
     beta, alpha = sp.symbols("beta alpha", real=True)
-    S, m, ae, Om, mu, t0, J2 = sp.symbols("S m a_e Omega mu t_0 J_2", real=True)
+    S, m, ae, Om, mu, t0, J2, T_lag = sp.symbols("S m a_e Omega mu t_0 J_2 T_alpha", real=True)
     CL, CD, rho = sp.symbols("C_L C_D rho", real=True)
-    named = {"alpha": alpha, "H": H, "V": V, "beta": beta, "gamma": gam, "A": A, "xi": xi, "lambda": lat,
+    alpha_f = sp.Symbol("alpha_f", real=True)
+    alpha_aero = alpha_f if physics.actuator_lag else alpha  # the α the aerodynamics see
+    named = {"alpha": alpha_aero, "H": H, "V": V, "beta": beta, "gamma": gam, "A": A, "xi": xi, "lambda": lat,
              "tau": t - t0}
 
     r = H + ae
@@ -168,8 +175,8 @@ def build_reentry(
     rhs = [dH, dxi, dlat, dV, dgam, dA]
 
     slots = [
-        Slot("lift_coefficient", CL, (alpha,), ("alpha",), (INPUT_RANGES["alpha"],), "1", "lift coefficient C_L(α)"),
-        Slot("drag_coefficient", CD, (alpha,), ("alpha",), (INPUT_RANGES["alpha"],), "1", "drag coefficient C_D(α)"),
+        Slot("lift_coefficient", CL, (alpha_aero,), ("alpha",), (INPUT_RANGES["alpha"],), "1", "lift coefficient C_L(α)"),
+        Slot("drag_coefficient", CD, (alpha_aero,), ("alpha",), (INPUT_RANGES["alpha"],), "1", "drag coefficient C_D(α)"),
         Slot("atmosphere_density", rho, (H,), ("H",), (INPUT_RANGES["H"],), "kg/m^3", "air density ρ(H)"),
     ]
     mods = default_modules()
@@ -194,19 +201,35 @@ def build_reentry(
     unknown = set(overrides) - names
     if unknown:
         raise ValueError(f"unknown constant(s) {sorted(unknown)}; known: {sorted(names)}")
-    for (name, value, unit, desc), sym in zip(CONSTANTS, (S, m, ae, Om, mu, t0, J2)):
+    for (name, value, unit, desc), sym in zip(CONSTANTS, (S, m, ae, Om, mu, t0, J2, T_lag)):
         consts.append(Constant(name, sym, float(overrides.get(name, value)), unit, desc))
 
     tau = t - t0
     constraint = [gam - gamma_ref(tau, lib=sp)]
+    states = list(zip(STATES, (H, xi, lat, V, gam, A)))
+    hook = None
+    if physics.actuator_lag:
+        states.append((ALPHA_FLOWN, alpha_f))
+        rhs.append((alpha - alpha_f) / T_lag)
+        hook = _alpha_flown_starts_at_command
     return SymbolicDAE(
         name="reentry", time=t,
-        states=list(zip(STATES, (H, xi, lat, V, gam, A))),
+        states=states,
         algebraic=[(ALGEBRAIC[0], beta)], controls=[(CONTROLS[0], alpha)],
         constants=consts, rhs=rhs, constraint=constraint, slots=slots, modules=mods,
         baumgarte=physics.baumgarte, algebraic_initializer=_consistent_bank_angle,
-        cache_key=physics.key(),
+        initial_state_hook=hook, cache_key=physics.key(),
     )
+
+
+def _alpha_flown_starts_at_command(y0: np.ndarray, u0: np.ndarray) -> np.ndarray:
+    """With actuator lag, a missing (NaN) initial α flown starts at the first command (trim)."""
+    y0 = np.array(y0, dtype=float)
+    if y0.shape[1] == len(STATES):
+        y0 = np.concatenate([y0, np.full((len(y0), 1), np.nan)], axis=1)
+    missing = ~np.isfinite(y0[:, -1])
+    y0[missing, -1] = u0[missing, 0]
+    return y0
 
 
 def initial_state_si(state: dict[str, float] | None = None) -> np.ndarray:

@@ -1,0 +1,133 @@
+"""Issue 2, batched simulation: N reentry trajectories in one ``core.simulate.simulate`` call
+against scipy's Radau run trajectory by trajectory on the γ-prescribed ODE form.
+
+Ours: the paper's model (default description: Radau IIA s = 3, Baumgarte form, h = 0.2 s),
+controls (N, 401, 1) from ``core.signals.random_steps`` seeds 0..N-1, one call.
+
+Peer: ``solve_ivp(method="Radau", rtol=1e-8, atol=1e-8·typical)`` on the ODE form (β in closed
+form), one trajectory at a time, one ``solve_ivp`` call per zero-order-hold interval — the fair
+way with control switches (an integrator stepping across a switch loses order and wastes
+rejected steps; restarting at each switch is what a careful user does). Best settings given:
+``vectorized=True`` (its finite-difference Jacobian is one call), each interval starts with the
+previous interval's last step size, C_L and C_D evaluated once per interval (α is held).
+scipy's cost per trajectory is measured on a subset of the trajectories (it does not depend on
+N: they are independent runs) and reported per trajectory.
+
+Accuracy: max abs error in H_m, A_deg, beta_deg at every sample against DOP853 rtol 1e-12 on
+the ODE form, for a subset of trajectories.
+
+Prints one JSON object. Timings: median of several runs on a shared machine.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from _common import D2R, emit, integrate_zoh, lift_nominal, machine, median_time, outputs
+
+from core.dae import DEG
+from core.description import build_model, default_description
+from core.signals import random_steps
+from core.simulate import simulate
+
+CHANNELS = ("H_m", "A_deg", "beta_deg")
+
+
+def _errors(pred: dict, ref: dict, rows: range) -> dict:
+    return {c: float(max(np.max(np.abs(np.asarray(pred[c])[i] - np.asarray(ref[c])[i])) for i in rows))
+            for c in CHANNELS}
+
+
+def main(argv=None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="tiny sizes for CI smoke runs")
+    args = ap.parse_args(argv)
+    quick = args.quick
+    steps = 40 if quick else 400
+    Ns = (1, 4) if quick else (1, 16, 64, 256)
+    repeats = 1 if quick else 3
+    n_scipy = 2 if quick else 4
+    n_ref = 2 if quick else 4
+    rtol = 1e-8
+
+    model, setup = build_model(default_description())
+    alpha_deg = np.stack([random_steps(steps, seed=s) for s in range(max(Ns))])
+    u_all = alpha_deg[:, :, None] * DEG
+
+    def ours(N):
+        return simulate(model, u_all[:N], setup.y0, t0=setup.t0_s, h=setup.dt_s, stages=setup.stages,
+                        form=setup.form)
+
+    t = time.perf_counter()
+    ours(1)  # kernels are generated and cached on first use
+    warmup = time.perf_counter() - t
+
+    ours_rows = []
+    tr_big = None
+    for N in Ns:
+        med, all_t, tr = median_time(lambda: ours(N), repeats)
+        ours_rows.append({"N": N, "seconds": med, "seconds_per_trajectory": med / N, "runs": all_t,
+                          "newton_iterations": tr.counters["newton_iterations"]})
+        tr_big = tr
+
+    # peer: scipy Radau, one trajectory at a time
+    peer_times, peer_out, peer_stats = [], [], []
+    for b in range(n_scipy):
+        a = alpha_deg[b] * D2R
+        med, _, (X, st) = median_time(lambda: integrate_zoh(a, lift_nominal, method="Radau", rtol=rtol,
+                                                            vectorized=True), 1)
+        peer_times.append(med)
+        peer_out.append(outputs(X, a, lift_nominal))
+        peer_stats.append(st)
+    scipy_per_traj = float(np.median(peer_times))
+
+    # reference: DOP853 rtol 1e-12
+    refs = []
+    for b in range(n_ref):
+        a = alpha_deg[b] * D2R
+        X, _ = integrate_zoh(a, lift_nominal, method="DOP853", rtol=1e-12, atol=1e-12 * np.array([1e4, 1, 1, 1e3, 1]))
+        refs.append(outputs(X, a, lift_nominal))
+    ref = {c: np.concatenate([r[c] for r in refs]) for c in CHANNELS}
+    ours_cols = {c: tr_big.channel(c)[:n_ref] for c in CHANNELS}
+    peer_cols = {c: np.concatenate([p[c] for p in peer_out[:n_ref]]) for c in CHANNELS}
+    n_cmp = min(n_ref, n_scipy)
+
+    t_one = ours_rows[0]["seconds"]
+    t_big = ours_rows[-1]
+    result = {
+        "benchmark": "batched_simulation",
+        "issue": 2,
+        "quick": quick,
+        "steps": steps,
+        "ours": {"method": f"core.simulate.simulate, Radau IIA s={setup.stages}, form {setup.form}, h={setup.dt_s} s, "
+                           "all N trajectories in one call",
+                 "warmup_seconds": warmup, "runs": ours_rows},
+        "peer": {"method": f"scipy solve_ivp Radau rtol={rtol}, atol=rtol*(1e5 m, 1 rad, 1 rad, 1e4 m/s, 1 rad), "
+                           "vectorized=True, one call per hold interval, step size carried over, one trajectory "
+                           "at a time on the gamma-prescribed ODE form",
+                 "trajectories_timed": n_scipy, "seconds_per_trajectory": scipy_per_traj, "runs": peer_times,
+                 "nfev_per_trajectory": float(np.mean([s["nfev"] for s in peer_stats])),
+                 "njev_per_trajectory": float(np.mean([s["njev"] for s in peer_stats])),
+                 "nlu_per_trajectory": float(np.mean([s["nlu"] for s in peer_stats]))},
+        "throughput_ratio_N": t_big["N"],
+        "throughput_ratio": scipy_per_traj / t_big["seconds_per_trajectory"],
+        "single_trajectory_time_ratio": t_one / scipy_per_traj,
+        "targets": {"throughput_ratio": ">= 20 (N=256)", "single_trajectory_time_ratio": "<= 2"},
+        "accuracy": {
+            "reference": "DOP853 rtol 1e-12 on the gamma-prescribed ODE form, per hold interval",
+            "trajectories": n_cmp,
+            "ours_max_abs_error": _errors(ours_cols, ref, range(n_cmp)),
+            "peer_max_abs_error": _errors(peer_cols, ref, range(n_cmp)),
+        },
+        "timing": f"median of {repeats} runs (ours); scipy: median over {n_scipy} trajectories, one run each",
+        "machine": machine(),
+    }
+    emit(result)
+    return result
+
+
+if __name__ == "__main__":
+    main()

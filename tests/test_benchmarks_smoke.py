@@ -1,0 +1,69 @@
+"""Smoke runs of the benchmark scripts (``--quick``, tiny sizes) through :mod:`core.bench`.
+
+They check the plumbing only: each script exits 0, prints one JSON object with the documented
+keys, the counts are consistent and the accuracy figures are finite. No timing is asserted
+(times on a shared machine say nothing); ratios are only checked to be positive numbers.
+"""
+
+import json
+import math
+
+import pytest
+
+from core.bench import benchmarks_dir, markdown, run_all, run_script
+
+
+def _positive(x) -> bool:
+    return isinstance(x, (int, float)) and math.isfinite(x) and x > 0
+
+
+@pytest.fixture(scope="module")
+def bench_dir():
+    return benchmarks_dir()
+
+
+def test_batched_quick(bench_dir):
+    r = run_script(bench_dir / "bench_batched.py", quick=True)
+    assert r["error"] is None, r["stderr_tail"]
+    (res,) = r["results"]
+    assert res["benchmark"] == "batched_simulation" and res["quick"] is True
+    for key in ("throughput_ratio", "single_trajectory_time_ratio"):
+        assert _positive(res[key])
+    runs = res["ours"]["runs"]
+    assert [row["N"] for row in runs] == sorted(row["N"] for row in runs)
+    assert res["throughput_ratio_N"] == runs[-1]["N"]
+    assert res["peer"]["njev_per_trajectory"] >= 1
+    for side in ("ours_max_abs_error", "peer_max_abs_error"):
+        errs = res["accuracy"][side]
+        assert set(errs) == {"H_m", "A_deg", "beta_deg"}
+        # both integrate the same trajectory at rtol 1e-8 or better; noise levels (SPEC.md) are
+        # 5 m, 1e-3 deg, 0.05 deg, so anything close to those means a wrong model, not a tolerance
+        assert errs["H_m"] < 0.5 and errs["A_deg"] < 1e-4 and errs["beta_deg"] < 5e-3
+
+
+def test_adaptive_quick_and_report(bench_dir, tmp_path):
+    summary = run_all(tmp_path, quick=True, scripts=[bench_dir / "bench_adaptive.py"])
+    assert summary["failures"] == []
+    (res,) = summary["benchmarks"]
+    assert res["benchmark"] == "adaptive_van_der_pol"
+    for row in res["runs"]:
+        for side in ("ours", "peer"):
+            s = row[side]
+            assert s["steps"] >= 1 and s["function_evaluations"] >= s["steps"] and s["jacobians"] >= 1
+            # error at the end relative to the solution, against a 100x tighter reference
+            assert s["error_end_rel"] < 1e3 * row["rtol"]
+        assert _positive(row["time_ratio"])
+    saved = json.loads((tmp_path / "bench.json").read_text())
+    assert saved["benchmarks"][0]["runs"][0]["ours"]["steps"] == res["runs"][0]["ours"]["steps"]
+    md = (tmp_path / "bench.md").read_text()
+    assert "## adaptive_van_der_pol" in md and "| runs.0.time_ratio |" in md
+
+
+def test_failing_script_is_reported(tmp_path):
+    bad = tmp_path / "benchmarks" / "bench_broken.py"
+    bad.parent.mkdir()
+    bad.write_text("import sys\nprint('{\"benchmark\": \"half\"}')\nsys.exit('broken on purpose')\n")
+    summary = run_all(tmp_path / "out", scripts=[bad])
+    (fail,) = summary["failures"]
+    assert fail["error"] == "exit code 1" and "broken on purpose" in fail["stderr_tail"]
+    assert "bench_broken.py: exit code 1" in markdown(summary)

@@ -31,7 +31,7 @@ class DaskExecutor(Executor):
 
     def submit(self, job_id: str, token: str, data_dir: str, kind: JobKind, params: dict) -> None:
         future = self.client.submit(
-            execute, job_id, token, data_dir, kind.run, params, kind.registers_recordings, False,
+            execute, job_id, token, data_dir, kind.run, params, kind.registers_recordings, None,
             key=f"semidae-job-{job_id}-{token}", pure=False,
         )
         self.handles[job_id] = Handle(job_id, token, ref=future)

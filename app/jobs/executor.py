@@ -13,6 +13,7 @@ The :class:`app.jobs.supervisor.Supervisor` drives either one from a single thre
 from __future__ import annotations
 
 import multiprocessing
+import os
 import signal
 import time
 from abc import ABC, abstractmethod
@@ -81,18 +82,28 @@ class Executor(ABC):
 
 
 class LocalExecutor(Executor):
-    """One spawned process per job on this machine."""
+    """One process per job on this machine.
+
+    Processes come from a ``forkserver`` where the platform has one: a clean process, spawned
+    once, that has already imported the worker and the core (preload), forks each job in a
+    few milliseconds instead of starting and importing a fresh interpreter. Elsewhere plain
+    ``spawn``. Either way the job never shares memory or threads with the server.
+    """
 
     name = "local"
 
-    def __init__(self) -> None:
+    def __init__(self, preload: tuple[str, ...] = ("app.jobs.worker", "core.tasks")) -> None:
         super().__init__()
-        self._ctx = multiprocessing.get_context("spawn")
+        if "forkserver" in multiprocessing.get_all_start_methods():
+            self._ctx = multiprocessing.get_context("forkserver")
+            self._ctx.set_forkserver_preload(list(preload))
+        else:
+            self._ctx = multiprocessing.get_context("spawn")
 
     def submit(self, job_id: str, token: str, data_dir: str, kind: JobKind, params: dict) -> None:
         proc = self._ctx.Process(
             target=execute,
-            args=(job_id, token, data_dir, kind.run, params, kind.registers_recordings, True),
+            args=(job_id, token, data_dir, kind.run, params, kind.registers_recordings, os.getpid()),
             name=f"semidae-job-{job_id}",
         )
         proc.start()

@@ -10,6 +10,7 @@ Every problem is a :class:`ParamError` whose ``loc`` names the field (``["params
 """
 from __future__ import annotations
 
+import re
 from typing import Any
 
 from app.config import Settings
@@ -96,6 +97,24 @@ def translate(store: Store, params: dict, lookup_model) -> dict:
     return out
 
 
+def field_loc(field: str | None) -> list:
+    """``"params.alpha_deg[3]"`` -> ``["params", "alpha_deg", 3]``; bare names go under params."""
+    if not field:
+        return ["params"]
+    loc: list = []
+    for part in str(field).split("."):
+        m = re.fullmatch(r"([^\[\]]*)((?:\[\d+\])*)", part)
+        if m is None:
+            loc.append(part)
+            continue
+        if m.group(1):
+            loc.append(m.group(1))
+        loc.extend(int(i) for i in re.findall(r"\[(\d+)\]", m.group(2)))
+    if loc and loc[0] not in ("params", "kind"):
+        loc = ["params", *loc]
+    return loc
+
+
 def validate(kind, params: dict) -> dict:
     """Run the kind's own validator; its errors become :class:`ParamError` naming the field."""
     if kind.validate is None:
@@ -105,10 +124,7 @@ def validate(kind, params: dict) -> dict:
     except (ValueError, TypeError, KeyError) as exc:
         field = getattr(exc, "field", None)
         msg = getattr(exc, "message", None) or str(exc) or type(exc).__name__
-        loc = str(field).split(".") if field else ["params"]
-        if loc[0] != "params":
-            loc = ["params", *loc]
-        raise ParamError(loc, msg) from None
+        raise ParamError(field_loc(field), msg) from None
     if not isinstance(validated, dict):
         return params
     return validated

@@ -55,10 +55,30 @@ def jsonable(value: Any) -> Any:
         return str(value)
 
 
-def _watch_parent(ppid: int) -> None:
+def process_alive(pid: int) -> bool:
+    """True while ``pid`` runs (a zombie counts as dead)."""
+    try:
+        with open(f"/proc/{pid}/stat", "rb") as fh:
+            return fh.read().rsplit(b")", 1)[1].split()[0] not in (b"Z", b"X")
+    except FileNotFoundError:
+        return False
+    except OSError:
+        pass
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def _watch_server(server_pid: int) -> None:
+    # The server, not the direct parent: under a forkserver the parent outlives the server as
+    # long as any job it forked is alive, so only the server's own death is the signal.
     while True:
         time.sleep(PARENT_CHECK_S)
-        if os.getppid() != ppid:
+        if not process_alive(server_pid):
             os._exit(3)  # the server died: a new one will mark this job interrupted
 
 
@@ -85,7 +105,7 @@ def _describe(exc: BaseException) -> str:
 
 
 def execute(job_id: str, token: str, data_dir: str, run, params: dict,
-            registers_recordings: bool = False, watch_parent: bool = False) -> str:
+            registers_recordings: bool = False, server_pid: int | None = None) -> str:
     """Run one job to its end and record the outcome; returns the final status word.
 
     Parameters
@@ -100,12 +120,12 @@ def execute(job_id: str, token: str, data_dir: str, run, params: dict,
         Parameters with stored ids already translated to paths/dicts.
     registers_recordings : bool
         Store every declared ``.csv`` output as a recording; ids go to ``result["recording_ids"]``.
-    watch_parent : bool
-        Exit when the parent process dies (local backend; never on a Dask worker).
+    server_pid : int, optional
+        Exit when this process (the server) dies: local backend only, never on a Dask worker.
     """
-    if watch_parent:
+    if server_pid is not None:
         signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the server's to handle
-        threading.Thread(target=_watch_parent, args=(os.getppid(),), daemon=True).start()
+        threading.Thread(target=_watch_server, args=(server_pid,), daemon=True).start()
     store = Store(data_dir)
     staging = store.staging_dir(job_id, token)
     last = [0.0]

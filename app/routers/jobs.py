@@ -95,8 +95,11 @@ def list_jobs(kind: str | None = Query(None, max_length=100),
 
 
 @router.get("/{job_id}", response_model=JobOut, responses={404: {"model": ErrorOut}})
-def read_job(job_id: str, store: Store = Depends(get_store)):
+async def read_job(job_id: str, store: Store = Depends(get_store)):
     """Status, progress (0-1), message, timestamps and error of one job."""
+    # The hottest endpoint (every dashboard polls it). One primary-key read of a small row in
+    # WAL mode never waits for a writer, so it runs on the event loop: no thread hop, and no
+    # queueing behind uploads in the thread pool.
     return job_out(_job(store, job_id))
 
 

@@ -229,8 +229,13 @@ export function followJob(id, handlers = {}) {
         lastJob = job;
         if (handlers.onJob) handlers.onJob(job);
         if (!isActive(job.status)) {
-          // Let the events stream drain briefly so the last losses are drawn.
-          setTimeout(() => { resolve(job); stop(); }, 400);
+          // Let the events stream drain (its `end` event) so the last losses are drawn.
+          const started = Date.now();
+          const finish = () => {
+            if (streamEnded || !source || Date.now() - started > 3000) { resolve(job); stop(); }
+            else setTimeout(finish, 100);
+          };
+          setTimeout(finish, 100);
           return;
         }
       } catch (err) {

@@ -82,3 +82,21 @@ export function relTime(t) {
 export function isNumArray(a) {
   return Array.isArray(a) && a.length > 0 && a.some((v) => v !== null && Number.isFinite(Number(v)));
 }
+
+/** First element of a list (batched results), the value itself otherwise. */
+export function first(v) {
+  return Array.isArray(v) ? v[0] : v;
+}
+
+/**
+ * The Fig. 2 series of a result: `plots` may be one set of columns, a list of them (one per
+ * recording) or sets by name ({test: {...}, train: {...}}); prefer the test set.
+ */
+export function pickSeries(plots) {
+  if (!plots || typeof plots !== "object") return null;
+  if (Array.isArray(plots)) return pickSeries(plots[0]);
+  if (Array.isArray(plots.t)) return plots;
+  for (const key of ["test", "validation", "train"]) if (plots[key] && Array.isArray(plots[key].t)) return plots[key];
+  const named = Object.values(plots).find((v) => v && typeof v === "object" && Array.isArray(v.t));
+  return named || null;
+}

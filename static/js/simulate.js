@@ -3,7 +3,7 @@
 
 import { api, jobResult, submitJob, followJob, isSuccess, jobFileUrl } from "./api.js";
 import { $, el, showMsg, errorText, renderJobLine, formValues, intOr, floatOr, fmt, jobFailureText } from "./ui.js";
-import { draw, baseLayout, axis, line, COLORS, isNumArray } from "./plots.js";
+import { draw, baseLayout, axis, line, COLORS, isNumArray, first } from "./plots.js";
 import { noteJob } from "./jobs.js";
 
 let current = null;
@@ -39,7 +39,7 @@ function syncSource() {
 }
 
 export function renderSimulation(jobId, result) {
-  const cols = (result && result.columns) || {};
+  const cols = first((result && result.columns) || {}) || {};
   const t = cols.t || [];
   if (!isNumArray(t)) {
     showMsg("sim-msg", "the result holds no time column `t` to plot");
@@ -71,6 +71,7 @@ export function renderSimulation(jobId, result) {
   const summary = $("sim-summary");
   summary.replaceChildren();
   const facts = [];
+  result = { ...result, beta0_deg: first(result.beta0_deg) };
   if (result.beta0_deg !== undefined) facts.push(["β0 consistent", `${fmt(result.beta0_deg, 6)}°`]);
   if (result.beta0_paper_deg !== undefined) facts.push(["β0 in the paper", `${fmt(result.beta0_paper_deg, 6)}°`]);
   if (result.beta0_deg !== undefined && result.beta0_paper_deg !== undefined) {

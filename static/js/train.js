@@ -6,7 +6,7 @@
 import { api, jobResult, submitJob, followJob, isSuccess, jobFileUrl } from "./api.js";
 import { $, el, showMsg, errorText, renderJobLine, formValues, intOr, fmt, selectedValues,
   filesList, jobFailureText } from "./ui.js";
-import { draw, purge, baseLayout, axis, line, COLORS, isNumArray } from "./plots.js";
+import { draw, purge, baseLayout, axis, line, COLORS, isNumArray, pickSeries } from "./plots.js";
 import { noteJob } from "./jobs.js";
 
 let current = null;
@@ -28,18 +28,23 @@ function resetCurve() {
   purge("train-plot-loss");
 }
 
+const RUN_COLORS = ["#1971c2", "#2b8a3e", "#ae3ec9", "#e8590c", "#0c8599", "#c92a2a", "#5c940d", "#862e9c"];
+
 function addLossPoint(ev) {
   const it = Number(ev.iteration);
-  let run = runs[runs.length - 1];
-  if (!run || (Number.isFinite(it) && run.train.x.length && it <= run.train.x[run.train.x.length - 1])) {
-    run = { train: { x: [], y: [] }, validation: { x: [], y: [] } };
+  // the experiment trains several arms one after the other; each is its own pair of curves
+  const label = ev.arm ?? ev.model ?? ev.phase ?? ev.run ?? null;
+  let run = label !== null ? runs.find((r) => r.label === String(label)) : runs[runs.length - 1];
+  const restarted = run && label === null && Number.isFinite(it) && run.train.x.length && it <= run.train.x[run.train.x.length - 1];
+  if (!run || restarted) {
+    run = { label: label === null ? null : String(label), train: { x: [], y: [] }, validation: { x: [], y: [] } };
     runs.push(run);
   }
   const x = Number.isFinite(it) ? it : run.train.x.length;
-  const tr = ev.train ?? ev.train_rmse_deg ?? ev.loss;
-  const va = ev.validation ?? ev.validation_rmse_deg ?? ev.val;
-  if (tr !== undefined && tr !== null) { run.train.x.push(x); run.train.y.push(Number(tr)); }
-  if (va !== undefined && va !== null) { run.validation.x.push(x); run.validation.y.push(Number(va)); }
+  const tr = ev.train ?? ev.train_rmse_deg ?? ev.train_rmse ?? ev.loss;
+  const va = ev.validation ?? ev.validation_rmse_deg ?? ev.validation_rmse ?? ev.val;
+  if (tr !== undefined && tr !== null && Number.isFinite(Number(tr))) { run.train.x.push(x); run.train.y.push(Number(tr)); }
+  if (va !== undefined && va !== null && Number.isFinite(Number(va))) { run.validation.x.push(x); run.validation.y.push(Number(va)); }
   scheduleCurve();
 }
 
@@ -49,28 +54,40 @@ function scheduleCurve() {
   requestAnimationFrame(() => { drawPending = false; drawCurve(); });
 }
 
-function drawCurve(yTitle = "error (train, validation)") {
+function drawCurve(yTitle = "RMSE (train, validation)") {
   const traces = [];
   runs.forEach((run, i) => {
-    const suffix = runs.length > 1 ? ` (run ${i + 1})` : "";
-    const dash = i % 2 ? "dot" : "solid";
-    if (run.train.x.length) traces.push(line(run.train.x, run.train.y, `train${suffix}`, COLORS.train, { mode: "lines+markers", line: { dash }, marker: { size: 4 } }));
-    if (run.validation.x.length) traces.push(line(run.validation.x, run.validation.y, `validation${suffix}`, COLORS.validation, { mode: "lines+markers", line: { dash }, marker: { size: 4 } }));
+    const prefix = run.label ? `${run.label} ` : runs.length > 1 ? `run ${i + 1} ` : "";
+    const color = runs.length > 1 ? RUN_COLORS[i % RUN_COLORS.length] : null;
+    const style = (base) => ({ mode: "lines+markers", marker: { size: 4 }, line: base });
+    if (run.train.x.length) {
+      traces.push(line(run.train.x, run.train.y, `${prefix}train`, color || COLORS.train, style({ dash: "solid" })));
+    }
+    if (run.validation.x.length) {
+      traces.push(line(run.validation.x, run.validation.y, `${prefix}validation`, color || COLORS.validation, style({ dash: color ? "dash" : "solid" })));
+    }
   });
   if (!traces.length) return;
   $("train-empty").hidden = true;
   const allPositive = traces.every((t) => t.y.every((v) => v > 0));
+  const maxIt = Math.max(1, ...traces.map((t) => Math.max(...t.x)));
   draw("train-plot-loss", traces, baseLayout("Training curve", {
-    xaxis: axis("iteration"), yaxis: axis(yTitle, { type: allPositive ? "log" : "linear", exponentformat: "power" }),
+    xaxis: axis("iteration", { dtick: Math.max(1, Math.ceil(maxIt / 10)) }), yaxis: axis(yTitle, { type: allPositive ? "log" : "linear", exponentformat: "power" }),
     hovermode: "closest",
   }));
 }
 
+/** The curve from a result's history: a list of rows, or lists by arm ({semi_empirical_5: [...]}). */
 function curveFromHistory(history) {
-  if (!Array.isArray(history) || !history.length) return false;
+  const groups = Array.isArray(history) ? [[null, history]]
+    : history && typeof history === "object" ? Object.entries(history).filter(([, v]) => Array.isArray(v)) : [];
+  if (!groups.some(([, rows]) => rows.length)) return false;
   runs = [];
-  for (const h of history) {
-    addLossPoint({ iteration: h.iteration, train: h.train_rmse_deg ?? h.train, validation: h.validation_rmse_deg ?? h.validation });
+  for (const [label, rows] of groups) {
+    for (const h of rows) {
+      addLossPoint({ arm: label, iteration: h.iteration, train: h.train_rmse_deg ?? h.train_rmse ?? h.train,
+        validation: h.validation_rmse_deg ?? h.validation_rmse ?? h.validation });
+    }
   }
   drawCurve("RMSE of A (deg)");
   return true;
@@ -78,33 +95,61 @@ function curveFromHistory(history) {
 
 // ---------- Fig. 2 ----------
 
-export function drawFig2(plots, title) {
+const SYMBOLS = { A_deg: "A", beta_deg: "β", V_mps: "V", H_m: "H", gamma_deg: "γ", xi_deg: "ξ", lambda_deg: "λ" };
+
+/** The recorded/model pair of the plots: A by preference, else the first `<channel>_recorded`. */
+function observedPair(plots) {
+  if (isNumArray(plots.A_recorded_deg) || isNumArray(plots.A_model_deg)) {
+    return { channel: "A_deg", recorded: plots.A_recorded_deg, model: plots.A_model_deg, nominal: plots.A_nominal_deg };
+  }
+  const key = Object.keys(plots).find((k) => k.endsWith("_recorded") && isNumArray(plots[k]));
+  if (!key) return null;
+  const channel = key.slice(0, -"_recorded".length);
+  return { channel, recorded: plots[key], model: plots[`${channel}_model`], nominal: plots[`${channel}_nominal`] };
+}
+
+function unitOf(channel) {
+  if (channel.endsWith("_deg")) return "deg";
+  if (channel.endsWith("_mps")) return "m/s";
+  if (channel.endsWith("_m")) return "m";
+  return "";
+}
+
+export function drawFig2(allPlots, title) {
+  const plots = pickSeries(allPlots);
   if (!plots || !isNumArray(plots.t)) return;
   const t = plots.t;
   const traces = [];
   const rows = [];
+  const yref = () => `y${rows.length === 1 ? "" : rows.length}`;
   if (isNumArray(plots.alpha_deg)) {
     rows.push("α (deg)");
-    traces.push(line(t, plots.alpha_deg, "α", COLORS.alpha, { showlegend: false, line: { shape: "hv" }, yaxis: `y${rows.length === 1 ? "" : rows.length}` }));
+    traces.push(line(t, plots.alpha_deg, "α", COLORS.alpha, { showlegend: false, line: { shape: "hv" }, yaxis: yref() }));
   }
-  if (isNumArray(plots.A_recorded_deg) || isNumArray(plots.A_model_deg)) {
-    rows.push("A (deg)");
-    const ya = `y${rows.length === 1 ? "" : rows.length}`;
-    if (isNumArray(plots.A_recorded_deg)) traces.push(line(t, plots.A_recorded_deg, "A recorded", COLORS.recorded, { yaxis: ya }));
-    if (isNumArray(plots.A_model_deg)) traces.push(line(t, plots.A_model_deg, "A model", COLORS.model, { yaxis: ya, line: { dash: "dash" } }));
+  const pair = observedPair(plots);
+  let sym = "A";
+  let unit = "deg";
+  if (pair) {
+    sym = SYMBOLS[pair.channel] || pair.channel;
+    unit = unitOf(pair.channel);
+    rows.push(`${sym} (${unit})`);
+    const ya = yref();
+    if (isNumArray(pair.recorded)) traces.push(line(t, pair.recorded, `${sym} recorded`, COLORS.recorded, { yaxis: ya }));
+    if (isNumArray(pair.model)) traces.push(line(t, pair.model, `${sym} model`, COLORS.model, { yaxis: ya, line: { dash: "dash" } }));
+    if (isNumArray(pair.nominal)) traces.push(line(t, pair.nominal, `${sym} nominal (untrained)`, COLORS.nominal, { yaxis: ya, line: { dash: "dot" } }));
   }
   if (isNumArray(plots.beta_deg)) {
     rows.push("β (deg)");
-    traces.push(line(t, plots.beta_deg, "β", COLORS.beta, { showlegend: false, yaxis: `y${rows.length === 1 ? "" : rows.length}` }));
+    traces.push(line(t, plots.beta_deg, "β", COLORS.beta, { showlegend: false, yaxis: yref() }));
   }
-  let err = plots.error_deg;
-  if (!isNumArray(err) && isNumArray(plots.A_recorded_deg) && isNumArray(plots.A_model_deg)) {
-    err = plots.A_model_deg.map((m, i) => Number(m) - Number(plots.A_recorded_deg[i]));
+  let err = pair && pair.channel === "A_deg" ? plots.error_deg : undefined;
+  if (!isNumArray(err) && pair && isNumArray(pair.recorded) && isNumArray(pair.model)) {
+    err = pair.model.map((m, i) => Number(m) - Number(pair.recorded[i]));
   }
   if (isNumArray(err)) {
-    rows.push("|error of A| (deg)");
-    traces.push(line(t, err.map((e) => Math.abs(Number(e))), "|A model − A recorded|", COLORS.error,
-      { showlegend: false, yaxis: `y${rows.length === 1 ? "" : rows.length}` }));
+    rows.push(`|error of ${sym}| (${unit})`);
+    traces.push(line(t, err.map((e) => Math.abs(Number(e))), `|${sym} model − ${sym} recorded|`, COLORS.error,
+      { showlegend: false, yaxis: yref() }));
   }
   if (!rows.length) return;
   const n = rows.length;
@@ -113,14 +158,16 @@ export function drawFig2(plots, title) {
   const layout = baseLayout(title || "The paper's Fig. 2", {
     height: Math.max(380, 170 * n),
     margin: { l: 72, r: 16, t: 58, b: 44 },
+    // every row shares the one x axis, drawn under the bottom row
     xaxis: axis("t (s)", { anchor: `y${n === 1 ? "" : n}` }),
   });
-  rows.forEach((title, i) => {
+  rows.forEach((rowTitle, i) => {
     const key = i === 0 ? "yaxis" : `yaxis${i + 1}`;
     const top = 1 - i * (h + gap);
-    layout[key] = axis(title, { domain: [Math.max(0, top - h), top], exponentformat: "power" });
+    layout[key] = axis(rowTitle, { domain: [Math.max(0, top - h), top], exponentformat: "power" });
   });
-  // every trace shares the x axis; only the bottom row shows its tick labels
+  const node = $("train-plot-fig2");
+  node.style.minHeight = `${layout.height + 10}px`;
   draw("train-plot-fig2", traces, layout);
 }
 
@@ -133,55 +180,107 @@ function metricPair(entry) {
     const rmse = entry.rmse_deg ?? entry.rmse;
     const mse = entry.mse_deg2 ?? entry.mse;
     if (rmse === undefined && mse === undefined) return null;
-    return { rmse: rmse ?? (mse !== undefined ? Math.sqrt(mse) : undefined), mse: mse ?? (rmse !== undefined ? rmse * rmse : undefined) };
+    return { rmse: rmse ?? (mse !== undefined ? Math.sqrt(mse) : undefined), mse: mse ?? (rmse !== undefined ? rmse * rmse : undefined),
+      noise: entry.rms_noise_units };
   }
   return null;
 }
 
-function metricsTable(rows, note) {
+/**
+ * rows: [{label, metrics: {train, validation, test}, cls, title}]; opts: {heading, sets, unit, note}.
+ * A column of RMS in noise units appears when the metrics carry it.
+ */
+function metricsTable(rows, opts = {}) {
+  const sets = (opts.sets || SETS).filter((s) => rows.some((r) => metricPair(r.metrics ? r.metrics[s] : undefined)));
+  const shown = sets.length ? sets : (opts.sets || SETS);
+  const withNoise = rows.some((r) => shown.some((s) => metricPair(r.metrics ? r.metrics[s] : undefined)?.noise !== undefined));
+  const unit = opts.unit === undefined ? "deg" : opts.unit;
+  const cols = [`MSE${unit ? ` (${unit}²)` : ""}`, `RMSE${unit ? ` (${unit})` : ""}`].concat(withNoise ? ["RMS (σ)"] : []);
   const head = el("tr", {}, el("th", { rowspan: "2" }, "model"),
-    SETS.map((s) => el("th", { colspan: "2", class: "center" }, s)));
-  const sub = el("tr", {}, SETS.map(() => [el("th", {}, "MSE (deg²)"), el("th", {}, "RMSE (deg)")]));
-  const body = rows.map(([label, metrics, cls]) => el("tr", { class: cls || "" }, el("th", { class: "rowhead" }, label),
-    SETS.map((s) => {
-      const m = metricPair(metrics ? metrics[s] : undefined);
-      if (!m) return [el("td", {}, "—"), el("td", {}, "—")];
-      return [el("td", { class: "num" }, fmt(m.mse, 5) + (m.derived ? "*" : "")), el("td", { class: "num" }, fmt(m.rmse, 5))];
+    shown.map((s) => el("th", { colspan: String(cols.length), class: "center" }, s)));
+  const sub = el("tr", {}, shown.map(() => cols.map((c) => el("th", {}, c))));
+  const body = rows.map((r) => el("tr", { class: r.cls || "", title: r.title || null }, el("th", { class: "rowhead" }, r.label),
+    shown.map((s) => {
+      const m = metricPair(r.metrics ? r.metrics[s] : undefined);
+      if (!m) return cols.map(() => el("td", {}, "—"));
+      const cells = [el("td", { class: "num" }, fmt(m.mse, 5) + (m.derived ? "*" : "")), el("td", { class: "num" }, fmt(m.rmse, 5))];
+      if (withNoise) cells.push(el("td", { class: "num" }, m.noise === undefined ? "—" : fmt(m.noise, 3)));
+      return cells;
     })));
   const box = $("train-metrics");
-  box.replaceChildren(el("h3", {}, "Errors of A"),
+  box.replaceChildren(el("h3", {}, opts.heading || "Errors of A"),
     el("div", { class: "table-wrap" }, el("table", { class: "metrics", id: "metrics-table" }, el("thead", {}, head, sub), el("tbody", {}, body))));
-  if (note) box.append(el("p", { class: "hint" }, note));
+  for (const line of [].concat(opts.note || [])) if (line) box.append(el("p", { class: "hint" }, line));
   box.hidden = false;
 }
 
 function renderReproduce(jobId, result) {
   const rows = [];
-  if (result.paper) rows.push(["paper (reported)", result.paper, "paper-row"]);
+  const used = new Set(["paper"]);
+  if (result.paper) rows.push({ label: "paper (reported)", metrics: result.paper, cls: "paper-row", title: result.paper.note });
   for (const [key, label] of MODEL_ROWS) {
-    if (result[key]) {
-      const hidden = result[key].hidden ?? result[key].hidden_units;
-      rows.push([hidden !== undefined ? `${label} (${hidden} hidden)` : label, result[key]]);
-    }
+    const arm = result[key];
+    if (!arm) continue;
+    used.add(key);
+    const hidden = arm.hidden ?? arm.hidden_units;
+    const extra = key === "semi_empirical_best" && arm.chosen ? ` → ${arm.chosen}` : hidden !== undefined ? ` (${hidden} hidden)` : "";
+    rows.push({ label: label + extra, metrics: arm, title: arm.description });
   }
   for (const [key, val] of Object.entries(result)) {
-    if (rows.some((r) => r[1] === val) || key === "paper" || !val || typeof val !== "object") continue;
-    if (SETS.some((s) => metricPair(val[s]))) rows.push([key.replaceAll("_", " "), val]);
+    if (used.has(key) || !val || typeof val !== "object" || Array.isArray(val)) continue;
+    if (SETS.some((s) => metricPair(val[s]))) rows.push({ label: key.replaceAll("_", " "), metrics: val, title: val.description });
   }
-  metricsTable(rows, "The paper states no units; its numbers are read as RMSE of A in degrees (SPEC.md), so * marks MSE derived as their square.");
+  const notes = [];
+  const paperNote = result.paper && result.paper.note;
+  notes.push(paperNote ? `Paper: ${paperNote}.` : "The paper states no units; its numbers are read as RMSE of A in degrees (SPEC.md); * marks MSE derived as their square.");
+  const ratios = result.ratios && typeof result.ratios === "object" ? result.ratios : null;
+  if (ratios) {
+    const parts = Object.entries(ratios).filter(([, v]) => v !== null && v !== undefined)
+      .map(([k, v]) => `${k.replaceAll("_", " ")}: ${fmt(v, 3)}`);
+    if (parts.length) notes.push(`Ratios of test RMSE — ${parts.join(" · ")}.`);
+  }
+  const best = result.semi_empirical_best;
+  if (best && best.candidates && typeof best.candidates === "object") {
+    const parts = Object.entries(best.candidates).map(([name, c]) =>
+      `${name}: validation ${fmt(c.validation_rmse_deg, 3)}°, test ${fmt(c.test_rmse_deg, 3)}°`);
+    if (parts.length) notes.push(`Module sizes tried (chosen by validation RMSE): ${parts.join(" · ")}.`);
+  }
+  metricsTable(rows, { heading: "Errors of A beside the paper's", note: notes });
   drawFig2(result.plots, "The paper's Fig. 2 on the test set");
   if (!curveFromHistory(result.history) && !runs.length) drawCurve();
 }
 
+/** Train metrics come per set, either one {mse, rmse} or one per observed channel. */
 function renderTrain(jobId, result) {
   const metrics = result.metrics || {};
-  metricsTable([["trained model", metrics]]);
-  drawFig2(result.plots, "Fig. 2 on the training data");
+  const sets = ["train", "validation"];
+  const perChannel = sets.some((s) => metrics[s] && typeof metrics[s] === "object" && !metricPair(metrics[s])
+    && Object.values(metrics[s]).some((v) => metricPair(v)));
+  const module = result.module && typeof result.module === "object" ? result.module : null;
+  const what = module ? `trained ${module.slot || "module"}${module.hidden ? ` (${module.hidden} hidden)` : ""}` : "trained model";
+  let rows;
+  let unit = "deg";
+  if (perChannel) {
+    const channels = [...new Set(sets.flatMap((s) => (metrics[s] ? Object.keys(metrics[s]) : [])))];
+    const units = new Set(channels.map(unitOf));
+    unit = units.size === 1 ? [...units][0] : "";
+    rows = channels.map((ch) => ({ label: `${what}, ${SYMBOLS[ch] || ch}${unit ? "" : ` (${unitOf(ch)})`}`,
+      metrics: Object.fromEntries(sets.map((s) => [s, metrics[s] ? metrics[s][ch] : undefined])) }));
+  } else {
+    rows = [{ label: what, metrics }];
+  }
+  const notes = [];
+  if (result.status) notes.push(`Optimiser: ${typeof result.status === "object" ? JSON.stringify(result.status) : result.status}.`);
+  if (result.seconds !== undefined) notes.push(`Training took ${fmt(result.seconds, 3)} s.`);
+  metricsTable(rows, { heading: "Errors of the observed channels", sets, unit, note: notes });
+  drawFig2(result.plots, "Fig. 2 on the first training recording");
   curveFromHistory(result.history);
 }
 
 export async function showTrainJob(job) {
-  const result = await jobResult(job.id);
+  let result = await jobResult(job.id);
+  // results.json may come nested under `results` beside plots and files
+  if (result && result.results && typeof result.results === "object") result = { ...result.results, ...result, results: undefined };
   if (!current || current.id !== job.id) {
     // opened from the Jobs tab: forget what the tab showed before
     if (current) current.stop();

@@ -155,6 +155,8 @@ function recordingLabel(r) {
 export async function refreshRecordings() {
   try {
     recordingsCache = asList(await api("/api/recordings"), "recordings");
+    // newest first: a fresh upload or synthesis is the default choice
+    recordingsCache.reverse().sort((a, b) => String(b.created_at || "").localeCompare(String(a.created_at || "")));
   } catch (err) {
     toast(`could not list recordings: ${errorText(err)}`, "error");
     return;

@@ -290,6 +290,7 @@ def test_reproduce_shows_live_curve_fig2_and_the_table_beside_the_paper(fake_pag
     wait_plot(page, "train-plot-loss")
     assert job_status(page, "train-job") == "running"
     assert wait_job_end(page, "train-job") == "succeeded"
+    wait_plot(page, "train-plot-fig2")
     job = latest_job(fake_page.base, "reproduce")
     assert job["params"]["quick"] is True
     result = job_result(fake_page.base, job["id"])
@@ -334,6 +335,7 @@ def test_training_on_an_uploaded_recording(fake_page, tmp_path):
     page.fill("#train-form input[name=max_iterations]", "4")
     page.click("#train-run")
     assert wait_job_end(page, "train-job") == "succeeded"
+    wait_plot(page, "train-plot-fig2")
     job = latest_job(fake_page.base, "train")
     assert job["params"]["hidden"] == 3 and job["params"]["max_iterations"] == 4
     assert job["params"]["observe"] == ["A_deg"] and len(job["params"]["recordings"]) == 1
@@ -429,8 +431,8 @@ def test_watch_from_the_jobs_tab_follows_a_running_training(fake_page):
     assert page.url.endswith("#train") and page.is_visible("#panel-train")
     wait_plot(page, "train-plot-loss")  # live, from the events stream
     assert wait_job_end(page, "train-job") == "succeeded"
+    wait_plot(page, "train-plot-fig2")  # drawn with the final curve, from the result's history
     assert plot_traces(page, "train-plot-loss")[0]["n"] == 10
-    wait_plot(page, "train-plot-fig2")
     # a finished job opens with "Show"
     page.click("#tab-jobs")
     page.click(f"tr[data-job-id='{sub['id']}'] button[data-action=show]")
@@ -449,7 +451,7 @@ def test_simulation_driven_by_an_uploaded_recording(fake_page, tmp_path):
     page.select_option("#sim-source", "recording")
     assert page.is_disabled("#sim-form input[name=steps]") and not page.is_visible("#sim-form input[name=seed]")
     page.set_input_files("#sim-form input[type=file]", str(csv))
-    page.wait_for_function("() => document.querySelector('#sim-form select[name=recording]').value !== ''")
+    page.wait_for_function("() => document.querySelector('#sim-form select[name=recording]').selectedOptions[0]?.textContent.startsWith('alpha ')")
     rec_id = page.eval_on_selector("#sim-form select[name=recording]", "(s) => s.value")
     page.click("#sim-run")
     assert wait_job_end(page, "sim-job") == "succeeded"
@@ -541,6 +543,10 @@ def test_core_short_training_on_a_simulated_recording(core_page, tmp_path):
     assert plot_traces(page, "train-plot-loss")[0]["n"] >= 1
     wait_plot(page, "train-plot-fig2")
     assert svg_trace_count(page, "train-plot-fig2") >= 3
-    assert page.locator("#metrics-table tbody tr").count() == 1
+    # the table shows the job's numbers: RMSE of A on the training set, as the result has it
+    result = job_result(base, latest_job(base, "train")["id"])
+    rmse = result["metrics"]["train"]["A_deg"]["rmse"] if "A_deg" in result["metrics"]["train"] else result["metrics"]["train"]["rmse_deg"]
+    cells = page.locator("#metrics-table tbody tr").first.locator("td.num").all_inner_texts()
+    assert cells and float(cells[1].rstrip("*")) == pytest.approx(rmse, rel=1e-3)
     core_page.shot("core_train_1280x800")
     core_page.check()

@@ -27,7 +27,8 @@ from fastapi.staticfiles import StaticFiles
 from app.config import Settings, get_settings
 from app.deps import require_token
 from app.jobs.executor import LocalExecutor
-from app.jobs.registry import all_kinds, core_kinds
+from app.jobs import registry
+from app.jobs.registry import core_kinds, load_specs
 from app.jobs.supervisor import Supervisor
 from app.middleware import BodyLimit, SecurityHeaders
 from app.routers import health, jobs, models, recordings
@@ -97,8 +98,13 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         except (OSError, sqlite3.Error) as exc:
             raise RuntimeError(f"cannot open the data directory {settings.data_dir}: {exc}") from exc
         app.state.store = store
-        app.state.core_kinds = core_kinds()
-        app.state.kinds = lambda: all_kinds(settings.extra_kinds)
+        core = app.state.core_kinds = core_kinds()
+        try:
+            extra = load_specs(settings.extra_kinds)
+        except ValueError as exc:
+            raise RuntimeError(str(exc)) from None
+        # registry.EXTRA is read on every call so that tests can register kinds at any time
+        app.state.kinds = lambda: {**core, **extra, **registry.EXTRA}
         supervisor = Supervisor(store, _executor(settings), app.state.kinds,
                                 settings.max_concurrent_jobs, settings.job_wall_time_s)
         app.state.supervisor = supervisor

@@ -87,3 +87,18 @@ def test_synthetic_recording_from_a_cluster_worker(client):
     assert job["status"] == "succeeded", job
     ids = client.get(f"/api/jobs/{job['id']}/result").json()["result"]["recording_ids"]
     assert json.loads(json.dumps(client.get(f"/api/recordings/{ids[0]}").json()))["rows"] == 5
+
+
+def test_unreachable_scheduler_keeps_jobs_queued(tmp_path):
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]  # nothing listens here once the socket is closed
+    settings = Settings(data_dir=tmp_path / "data", dask_scheduler=f"tcp://127.0.0.1:{port}", extra_kinds=KINDS)
+    with TestClient(create_app(settings)) as c:
+        health = c.get("/api/health").json()
+        assert health["status"] == "degraded" and "cannot reach the Dask scheduler" in health["problem"]
+        job_id = submit(c, "sleep", seconds=0.01)
+        time.sleep(0.5)
+        assert c.get(f"/api/jobs/{job_id}").json()["status"] == "queued"

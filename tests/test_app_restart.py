@@ -129,3 +129,34 @@ def test_sigkill_mid_job_then_restart(tmp_path):
     with sqlite3.connect(data / "semidae.sqlite3") as db:
         assert db.execute("PRAGMA integrity_check").fetchone()[0] == "ok"
         assert db.execute("SELECT COUNT(*) FROM jobs WHERE status IN ('running')").fetchone()[0] == 0
+
+
+def test_semidae_serve_and_orderly_shutdown(tmp_path):
+    pytest.importorskip("core.cli")
+    data = tmp_path / "data"
+    port = free_port()
+    base = f"http://127.0.0.1:{port}"
+    env = {**os.environ, "SEMIDAE_EXTRA_KINDS": json.dumps({"sleep": "app.jobs.fakes:sleep"}),
+           "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    proc = subprocess.Popen([sys.executable, "-m", "core.cli", "serve", "--port", str(port), "--data-dir", str(data)],
+                            cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    try:
+        deadline = time.monotonic() + TIMEOUT_S
+        while True:
+            assert proc.poll() is None, proc.stdout.read().decode()
+            try:
+                if httpx.get(f"{base}/api/health", timeout=1).json()["status"] == "ok":
+                    break
+            except httpx.HTTPError:
+                pass
+            assert time.monotonic() < deadline, "semidae serve did not start"
+            time.sleep(0.1)
+        slow = httpx.post(f"{base}/api/jobs", json={"kind": "sleep", "params": {"seconds": 60, "ticks": 600}}).json()
+        wait(base, slow["id"], ("running",))
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        code = proc.wait(30)
+    assert code in (0, -signal.SIGTERM)  # uvicorn re-raises the signal after a graceful shutdown
+    with sqlite3.connect(data / "semidae.sqlite3") as db:
+        status, error = db.execute("SELECT status, error FROM jobs WHERE id=?", (slow["id"],)).fetchone()
+    assert status == "interrupted" and "shut down" in error

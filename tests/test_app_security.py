@@ -221,3 +221,10 @@ def test_unusable_data_dir_is_a_one_line_error(tmp_path, capsys):
     assert run(data_dir=blocker / "data") == 2
     err = capsys.readouterr().err
     assert err.startswith("semidae serve: cannot create the data directory") and "Traceback" not in err
+
+
+def test_bad_extra_kind_setting_stops_start_up_with_the_name(tmp_path):
+    app = create_app(Settings(data_dir=tmp_path / "data", extra_kinds={"x": "no_such_module:f"}))
+    with pytest.raises(RuntimeError, match=r"SEMIDAE_EXTRA_KINDS\['x'\]: cannot load 'no_such_module:f'"):
+        with TestClient(app):
+            pass

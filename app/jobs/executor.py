@@ -59,7 +59,17 @@ class Executor(ABC):
         self.handles: dict[str, Handle] = {}
 
     def start(self) -> None:  # noqa: B027 - optional hook
-        """Connect or prepare; called once before the first submit."""
+        """Connect or prepare; called once before the first submit. Must not raise for a
+        backend that is merely unreachable (see :meth:`ready`)."""
+
+    def ready(self) -> bool:
+        """Whether jobs can be started now; the supervisor leaves jobs queued while False."""
+        return True
+
+    @property
+    def problem(self) -> str | None:
+        """Why :meth:`ready` is False, in words (for /api/health)."""
+        return None
 
     @abstractmethod
     def submit(self, job_id: str, token: str, data_dir: str, kind: JobKind, params: dict) -> None:

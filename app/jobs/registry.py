@@ -88,11 +88,20 @@ def load_target(spec: str) -> Any:
     return getattr(importlib.import_module(module), attr)
 
 
+def load_specs(specs: dict[str, str]) -> dict[str, JobKind]:
+    """Kinds from settings (``{kind: 'module:function'}``); ValueError naming the bad entry."""
+    kinds = {}
+    for name, spec in specs.items():
+        try:
+            target = load_target(spec)
+        except (ImportError, AttributeError, ValueError) as exc:
+            raise ValueError(f"SEMIDAE_EXTRA_KINDS[{name!r}]: cannot load {spec!r}: {exc}") from None
+        if not (isinstance(target, JobKind) or callable(target)):
+            raise ValueError(f"SEMIDAE_EXTRA_KINDS[{name!r}]: {spec!r} is not a function")
+        kinds[name] = target if isinstance(target, JobKind) else JobKind(name, target)
+    return kinds
+
+
 def all_kinds(extra_specs: dict[str, str] | None = None) -> dict[str, JobKind]:
     """Core kinds, then kinds from settings (``{kind: 'module:function'}``), then :data:`EXTRA`."""
-    kinds = core_kinds()
-    for name, spec in (extra_specs or {}).items():
-        target = load_target(spec)
-        kinds[name] = target if isinstance(target, JobKind) else JobKind(name, target)
-    kinds.update(EXTRA)
-    return kinds
+    return {**core_kinds(), **load_specs(extra_specs or {}), **EXTRA}

@@ -112,7 +112,8 @@ class Supervisor:
                         " (setting SEMIDAE_JOB_WALL_TIME_S)",
                         only_from=(RUNNING,), token=h.token)
                     self.executor.stop(job_id)
-            while self.executor.active() < self.max_concurrent and not self._stopping.is_set():
+            while (self.executor.active() < self.max_concurrent and not self._stopping.is_set()
+                   and self.executor.ready()):
                 claimed = self.store.claim_next()
                 if claimed is None:
                     break

@@ -30,7 +30,13 @@ def health(request: Request):
     except Exception:  # noqa: BLE001 - health must answer even when the store does not
         queued = running = 0
         store_ok = False
-    return Health(status="ok" if writable and store_ok else "degraded", version=_version(),
-                  executor=state.supervisor.executor.name, core=bool(state.core_kinds),
+    executor = state.supervisor.executor
+    problem = executor.problem
+    if not writable:
+        problem = f"the data directory {state.store.data_dir} is not writable"
+    elif not store_ok:
+        problem = "the store does not answer"
+    return Health(status="ok" if problem is None else "degraded", version=_version(), problem=problem,
+                  executor=executor.name, core=bool(state.core_kinds),
                   queued=queued, running=running, data_dir_writable=writable,
                   auth_required=bool(state.settings.api_token))

@@ -13,7 +13,8 @@ class ErrorOut(BaseModel):
 
 
 class Health(BaseModel):
-    status: str
+    status: str = Field(..., description='"ok", or "degraded" with the reason in problem')
+    problem: str | None = None
     version: str
     executor: str
     core: bool

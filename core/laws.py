@@ -150,7 +150,8 @@ class ExpressionLaw:
 
 
 class NeuralModule:
-    """An MLP in the slot (the paper's R-layer module); the MLP weights are the parameters."""
+    """A neural network in the slot (the paper's R-layer module): an MLP (``core.modules``) or an
+    RBF network (``core.rbf``); its weights are the parameters."""
 
     kind = "mlp"
 
@@ -174,8 +175,7 @@ class NeuralModule:
         return self.mlp.value(np.asarray(x, dtype=float).reshape(len(x), -1))
 
     def describe(self) -> str:
-        widths = "–".join(str(w) for w in (self.mlp.n_inputs, *self.mlp.hidden, 1))
-        return f"{widths} {self.mlp.activation} perceptron ({self.n_params} weights)"
+        return f"{self.mlp.describe()} ({self.n_params} weights)"
 
     def to_dict(self) -> dict:
         return {"kind": "mlp", "mlp": self.mlp.to_dict()}
@@ -218,12 +218,18 @@ class CorrectedLaw:
 def module_from_dict(d: dict, n_inputs: int | None = None) -> SlotModule:
     """Rebuild a slot module from :meth:`to_dict` output (raises ValueError naming the field)."""
     from core.modules import MLP
+    from core.rbf import RBFNetwork
+
+    def network(nd: dict):
+        if not isinstance(nd, dict):
+            raise ValueError("the network description must be an object")
+        return RBFNetwork.from_dict(nd) if nd.get("type") == "rbf" else MLP.from_dict(nd)
 
     kind = d.get("kind")
     if kind == "law":
         return ExpressionLaw(d.get("law", ""), d.get("params") or {}, n_inputs)
     if kind == "mlp":
-        return NeuralModule(MLP.from_dict(d["mlp"]))
+        return NeuralModule(network(d.get("mlp")))
     if kind == "law+mlp":
-        return CorrectedLaw(module_from_dict(d["law"], n_inputs), NeuralModule(MLP.from_dict(d["mlp"])))
+        return CorrectedLaw(module_from_dict(d["law"], n_inputs), NeuralModule(network(d.get("mlp"))))
     raise ValueError(f"module kind {kind!r} is not one of 'law', 'mlp', 'law+mlp'")

@@ -45,7 +45,7 @@ from scipy.optimize import least_squares
 
 from core.modules import MLP
 
-__all__ = ["NARX", "evaluate", "sequences_from_recordings", "narmax_sysidentpy", "SELECTION_GRID"]
+__all__ = ["NARX", "evaluate", "narx_baseline", "sequences_from_recordings", "narmax_sysidentpy", "SELECTION_GRID"]
 
 #: (output_lags, input_lags, hidden) candidates tried by ``fit(select=True)``
 SELECTION_GRID: tuple[tuple[int, int, tuple[int, ...]], ...] = (
@@ -436,42 +436,86 @@ def evaluate(model: NARX, sequences: Sequence[Seq]) -> dict[str, float]:
             "n_samples": int(e.size)}
 
 
+def narx_baseline(train: Sequence[Seq], validation: Sequence[Seq] | None, test: Sequence[Seq] | None,
+                  *, select: bool = True, seed: int = 0, **fit_kw: Any) -> dict[str, Any]:
+    """Fit a NARX the default way and report free-run errors per set (results.json shape).
+
+    Returns
+    -------
+    dict
+        ``{"train": {mse_deg2, rmse_deg, ...}, "validation": {...}, "test": {...},
+        "architecture": str, "model": NARX.to_dict(), "report": fit report}``; sets that are
+        None are left out. ``select`` needs ``validation``.
+    """
+    fit_kw.setdefault("mode", "parallel")
+    m = NARX(seed=seed).fit(train, validation, select=select and validation is not None, **fit_kw)
+    out: dict[str, Any] = {"train": evaluate(m, train)}
+    if validation is not None:
+        out["validation"] = evaluate(m, validation)
+    if test is not None:
+        out["test"] = evaluate(m, test)
+    out.update(architecture=m.describe(), model=m.to_dict(), report=m.report_)
+    return out
+
+
 def narmax_sysidentpy(train: Sequence[Seq], test: Sequence[Seq], *, ylag: int = 2, xlag: int = 2,
                       degree: int = 2, n_terms: int | None = None) -> dict[str, dict[str, float]]:
-    """Polynomial NARMAX peer (sysidentpy FROLS), free-run errors on ``train`` and ``test``.
+    """Polynomial NARMAX peer (sysidentpy FROLS + least squares), free-run errors of A.
 
-    sysidentpy fits one series, so the sequences (A relative to its first value) are
-    concatenated, each preceded by ``max(ylag, xlag)`` rows of constant history (alpha_0, 0) as
-    for :class:`NARX`; only the targets inside those padding rows straddle two sequences.
-    Raises ImportError when sysidentpy is missing (it is in the bench extra, not required).
+    Parameters
+    ----------
+    train, test : list of (alpha_deg (N+1,), A_deg (N+1,))
+    ylag, xlag, degree : int
+        Lags and polynomial degree of the candidate regressors.
+    n_terms : int, optional
+        Fixed model size; by default FROLS chooses it by AIC.
+
+    Returns
+    -------
+    dict
+        ``{"train": {mse_deg2, rmse_deg}, "test": {...}, "terms": int}``.
+
+    Notes
+    -----
+    sysidentpy fits one series, and concatenating the sequences puts jumps of ~8 deg in A at the
+    junctions that dominate the orthogonal least squares (AIC then keeps 2-3 terms and the free
+    run diverges). So one model is fitted per training sequence (A relative to its first value,
+    alpha mapped to ``alpha/50 - 1``) and the one with the best free run over *all* training
+    sequences is kept (``fitted_on``). sysidentpy's free run (``predict`` with no
+    ``steps_ahead``) starts from the first ``max(ylag, xlag)`` *recorded* samples, one or two
+    more than the NARX gets (it starts from A_0 alone). Padding with a constant history
+    instead, as the NARX does, makes FROLS pick a pure autoregression that never leaves 0.
+    Raises ImportError when sysidentpy (bench extra, not required) is missing.
     """
-    from sysidentpy.model_structure_selection import FROLS   # ImportError when not installed
-    from sysidentpy.basis_function import Polynomial
+    from sysidentpy.basis_function import Polynomial   # ImportError when not installed
+    from sysidentpy.model_structure_selection import FROLS
+    from sysidentpy.parameter_estimation import LeastSquares
 
     tr, te = _check_sequences(train, "train"), _check_sequences(test, "test")
     lag = max(ylag, xlag)
+    if any(a.size <= lag for a, _ in tr + te):
+        raise ValueError(f"narmax_sysidentpy: every sequence needs more than max(ylag, xlag)={lag} rows")
+    kw = {"n_terms": n_terms, "order_selection": False} if n_terms is not None else {"order_selection": True}
 
-    def stack(seqs):
-        xs, ys = [], []
-        for alpha, A in seqs:       # constant history, as for NARX
-            xs.append(np.concatenate([np.full(lag, alpha[0]), alpha]))
-            ys.append(np.concatenate([np.zeros(lag), A - A[0]]))
-        return np.concatenate(xs)[:, None], np.concatenate(ys)[:, None]
+    def fit_one(alpha, A):
+        m = FROLS(ylag=ylag, xlag=xlag, basis_function=Polynomial(degree=degree),
+                  estimator=LeastSquares(), **kw)
+        return m.fit(X=(alpha / 50.0 - 1.0)[:, None], y=(A - A[0])[:, None])
 
-    kw = {"n_terms": n_terms} if n_terms is not None else {"order_selection": True}
-    model = FROLS(ylag=ylag, xlag=xlag, basis_function=Polynomial(degree=degree), **kw)
-    Xtr, Ytr = stack(tr)
-    model.fit(X=Xtr, y=Ytr)
-
-    def metrics(seqs):
+    def metrics(model, seqs):
         e = []
         for alpha, A in seqs:
-            x = np.concatenate([np.full(lag, alpha[0]), alpha])[:, None]
-            y0 = np.zeros((lag, 1))
-            yhat = np.asarray(model.predict(X=x, y=y0)).reshape(-1)[lag:]
-            e.append(yhat + A[0] - A)
+            y = (A - A[0])[:, None]
+            yhat = np.asarray(model.predict(X=(alpha / 50.0 - 1.0)[:, None], y=y[:lag])).reshape(-1)
+            e.append(yhat[:A.size] - y[:, 0])
         e = np.concatenate(e)
         mse = float(np.mean(e * e)) if np.all(np.isfinite(e)) else float("inf")
         return {"mse_deg2": mse, "rmse_deg": float(np.sqrt(mse))}
 
-    return {"train": metrics(tr), "test": metrics(te)}
+    with np.errstate(all="ignore"):
+        fits = [fit_one(a, A) for a, A in tr]
+        scores = [metrics(m, tr)["mse_deg2"] for m in fits]
+        best = int(np.argmin(scores))
+        model = fits[best]
+        return {"train": metrics(model, tr), "test": metrics(model, te),
+                "terms": int(len(model.final_model)), "fitted_on": best}

@@ -77,7 +77,10 @@ class Objective:
         Channels with a constant sensor offset to estimate (shared by all recordings).
     sensitivity_mode : "exact" (default) or "h_identity" (the paper's approximation).
     ridge : float
-        Weight of a ridge penalty ‖θ_sel − prior‖² on the selected parameters (0: none).
+        Weight of a penalty ‖R (θ_sel − prior)‖² on the selected parameters (0: none).
+    penalty : ndarray (q, n_model) or None
+        R in the penalty; default the identity (ridge). A second-difference matrix gives a
+        smoothness penalty for RBF modules.
     """
 
     model: SymbolicDAE
@@ -90,6 +93,7 @@ class Objective:
     sensitivity_mode: str = "exact"
     ridge: float = 0.0
     prior: np.ndarray | None = None
+    penalty: np.ndarray | None = None
     stats: dict = field(default_factory=lambda: {"simulations": 0, "jacobians": 0, "seconds": 0.0})
 
     def __post_init__(self) -> None:
@@ -183,11 +187,11 @@ class Objective:
                 if jacobian:
                     Js.append(jacs[i][c] / self.sigma[c])
         if self.ridge > 0:
-            w = np.sqrt(self.ridge)
-            rs.append(w * (np.asarray(theta)[: self.n_model] - self.prior))
+            R = np.sqrt(self.ridge) * (self.penalty if self.penalty is not None else np.eye(self.n_model))
+            rs.append(R @ (np.asarray(theta)[: self.n_model] - self.prior))
             if jacobian:
-                Jr = np.zeros((self.n_model, self.n_params))
-                Jr[:, : self.n_model] = w * np.eye(self.n_model)
+                Jr = np.zeros((R.shape[0], self.n_params))
+                Jr[:, : self.n_model] = R
                 Js.append(Jr)
         r = np.concatenate(rs)
         return (r, np.concatenate(Js, axis=0)) if jacobian else (r, None)

@@ -1,0 +1,342 @@
+"""Linearised localisation around the fitted nominal model: channels, effects, onset, equations, drivers.
+
+One RTRL pass of an *augmented* model (the nominal one with every library parameter free at its
+neutral value: C_L0 and the τ of τ sin(80 α), C_D0 and k_D, ρ0 and Hs, J2, Ω, S) gives, at every
+sample, the output sensitivities X(t) to those parameters, the output sensitivities C(t) to the
+initial states, and the state transition Φ(t) = dx(t)/dx(t0) on the constraint manifold
+(x = H, ξ, λ, V, A; γ follows its prescribed path). From these, without more simulation:
+
+- **score (Lagrange-multiplier) tests** of each candidate: the χ² gain of regressing the nominal
+  residual r0 on the candidate's columns, orthogonal to the initial-state columns;
+- **onset profiles**: a change of θ from sample k_on on has output sensitivity
+  X(t) − C(t) Φ(k_on)⁻¹ x_θ(k_on) for t ≥ k_on and 0 before (the pre-onset part of the
+  perturbation, propagated by the flow, is removed); the gain as a function of k_on locates it;
+- **equation errors**: an additive error δf_i(s) in state equation i moves the state by
+  h v_i(s) δf_i(s) (v_i = e_i, and for the constrained γ equation the bank angle absorbs it:
+  v_γ = e_γ − f_β k/G_β with the direct output δβ = −k/G_β δf_γ); its output signature is
+  C(t) Σ_{s<t} Φ(s)⁻¹ h v_i(s) δf_i(s). Fitting δf_i on time bins per equation gives the
+  equation × time map; fitting it on features of a candidate driver (α, H, V, q, τ, β) ranks
+  the drivers.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from core.dae import DEG
+from core.diagnose.effects import Candidate
+from core.diagnose.residuals import EST_STATES, FitResult, HypothesisObjective, Term
+from core.models.reentry import STATES
+from core.simulate import simulate
+
+MANIFOLD = EST_STATES  # H, xi, lambda, V, A
+EQUATIONS = ("H", "xi", "lambda", "V", "gamma", "A")
+DRIVERS = ("alpha", "H", "V", "q", "tau", "beta")
+
+
+@dataclass
+class Screening:
+    """Sensitivities at the nominal fit, stacked over recordings and channels (noise units)."""
+
+    rows: list[tuple[int, str]]          # (recording, channel) per block, in residual order
+    n_rows: list[int]                    # samples per block
+    r0: np.ndarray                       # (K,) nominal residual
+    Q: np.ndarray                        # (K, q) orthonormal basis of the initial-state columns
+    X: dict[str, np.ndarray]             # augmented parameter name -> (K,) output column
+    Xs: dict[str, list[np.ndarray]]      # name -> per recording (N+1, 5) manifold state sensitivity
+    C: list[dict[str, np.ndarray]]       # per recording: channel -> (N+1, 5) output sens. to x(t0)
+    Phi: list[np.ndarray]                # per recording (N+1, 5, 5)
+    traj: list[dict]                     # per recording: t, y (N+1, n), z, u, tau
+    v_eq: list[np.ndarray]               # per recording (N+1, 6 eq, 5) manifold effect of δf_i
+    dbeta_eq: list[np.ndarray]           # per recording (N+1, 6) direct β effect (rad per unit δf_i)
+    sigma: dict[str, float]
+    dt: list[float]
+
+    @property
+    def K(self) -> int:
+        return len(self.r0)
+
+    def stack(self, per_rec_channel) -> np.ndarray:
+        """Stack a function (i, channel) -> (N+1,) into a column in residual order."""
+        return np.concatenate([per_rec_channel(i, c) for i, c in self.rows])
+
+    def gain(self, cols: np.ndarray) -> tuple[float, np.ndarray]:
+        """χ² gain and coefficients of regressing r0 on ``cols`` (K, p) ⟂ the initial-state columns."""
+        cols = np.atleast_2d(cols.T).T
+        Xp = cols - self.Q @ (self.Q.T @ cols)
+        scale = np.sqrt(np.maximum(np.einsum("ij,ij->j", Xp, Xp), 1e-300))
+        keep = scale > 1e-9 * max(scale.max(), 1e-300)
+        if not keep.any():
+            return 0.0, np.zeros(cols.shape[1])
+        A = Xp[:, keep] / scale[keep]
+        coef, *_ = np.linalg.lstsq(A, self.r0, rcond=1e-10)
+        fitted = A @ coef
+        beta = np.zeros(cols.shape[1])
+        beta[keep] = coef / scale[keep]
+        return float(2 * self.r0 @ fitted - fitted @ fitted), beta
+
+
+#: augmented parameter names of each candidate (screening columns)
+def candidate_columns(cand: Candidate) -> list[str]:
+    if cand.id == "lift_coefficient":
+        return ["C_L0"] if cand.variant == "scale" else ["C_L0", "tau"]
+    return {"drag_coefficient": ["C_D0", "k_D"], "atmosphere_density": ["rho0", "scale_height"],
+            "gravity_j2": ["J2"], "earth_rotation": ["earth_rotation_rate"],
+            "aero_force_scale": ["reference_area"]}.get(cand.id, [])
+
+
+def screen(nominal_fit: FitResult, library: list[Candidate]) -> Screening:
+    """One RTRL pass of the augmented model at the nominal fit (see the module docstring)."""
+    obj0 = nominal_fit.objective
+    recs, sigma = obj0.recs, obj0.sigma
+    by_key = {c.key: c for c in library}
+    aug = [by_key[k] for k in ("lift_coefficient:ripple", "drag_coefficient:profile", "atmosphere_density:exponential",
+                               "gravity_j2:J2", "earth_rotation:omega", "aero_force_scale:reference_area")
+           if k in by_key]
+    obj = HypothesisObjective(obj0.nominal, [Term(c) for c in aug], recs, sigma)
+    model, setup, sel = obj.model, obj.setup, obj.sel
+    names = sel.names()
+    short = [n.split(".")[-1].split(":")[-1] for n in names]
+    n = model.n_y
+    init = nominal_fit.theta[obj0.init_slice()].reshape(len(recs), -1)
+    X_rec: list[dict] = []
+    Xs: dict[str, list] = {s: [] for s in short}
+    C, Phi, traj, v_eq, db_eq = [], [], [], [], []
+    kb = float(obj0.desc.physics.baumgarte)
+    from core.diagnose.residuals import first_row_state
+    for i, r in enumerate(recs):
+        y0 = first_row_state(r, obj0.nominal)
+        y0[list(EST_STATES)] = init[i]
+        tr = simulate(model, r.alpha_rad[:, None], y0, t0=r.t0_s, h=r.dt_s, stages=setup.stages, form=setup.form,
+                      parameters=sel, initial_state_parameters=tuple(range(n)))
+        ps = sel.size
+        cols = {}
+        Ci = {}
+        for c in r.observed:
+            S = tr.channel_sensitivity(c)[0]
+            cols[c] = S[:, :ps]
+            Ci[c] = S[:, ps:][:, list(MANIFOLD)]
+        X_rec.append(cols)
+        C.append(Ci)
+        dy = tr.dy_dp[0]  # (N+1, n, ps + n)
+        Phi.append(dy[:, list(MANIFOLD)][:, :, [ps + s for s in MANIFOLD]])
+        for j, s in enumerate(short):
+            Xs[s].append(dy[:, list(MANIFOLD), j])
+        t = r.t0_s + r.dt_s * np.arange(r.n_steps + 1)
+        y, z, u = tr.y[0], tr.z[0], tr.u[0]
+        ev = model.evaluate(t, y, z, u, jacobian=True)
+        fz = ev.f_z[:, :, 0]          # (M, n)
+        Gz = ev.G_z[:, 0, 0]          # (M,)
+        dbeta = np.zeros((len(t), 6))
+        dbeta[:, 4] = -kb / Gz
+        v = np.zeros((len(t), 6, 5))
+        for e in range(6):
+            full = np.zeros((len(t), n))
+            full[:, e] = 1.0
+            full += fz * dbeta[:, e][:, None]
+            v[:, e] = full[:, list(MANIFOLD)]
+        v_eq.append(v)
+        db_eq.append(dbeta)
+        rho = model.modules["atmosphere_density"].value(y[:, :1])
+        traj.append({"t": t, "y": y, "z": z, "u": u, "tau": t - obj0.desc.initial_state.t0_s,
+                     "q": 0.5 * rho * y[:, 3] ** 2})
+    rows = [(i, c) for i, r in enumerate(recs) for c in sorted(r.observed)]
+    n_rows = [len(recs[i].observed[c]) for i, c in rows]
+    X = {}
+    for j, s in enumerate(short):
+        X[s] = np.concatenate([X_rec[i][c][:, j] / sigma[c] for i, c in rows])
+    Jinit = nominal_fit.jacobian[:, obj0.init_slice()]
+    Q, R = np.linalg.qr(Jinit)
+    keep = np.abs(np.diag(R)) > 1e-10 * np.abs(np.diag(R)).max()
+    return Screening(rows, n_rows, nominal_fit.residual.copy(), Q[:, keep], X, Xs, C, Phi, traj, v_eq, db_eq,
+                     dict(sigma), [r.dt_s for r in recs])
+
+
+def _onset_cols(sc: Screening, names: list[str], offsets: list[str], onset_s: float | None) -> np.ndarray:
+    """Columns (K, p) of a candidate switching on at ``onset_s`` (None: from the start)."""
+    cols = []
+    for nm in names:
+        if onset_s is None:
+            cols.append(sc.X[nm])
+            continue
+        parts = []
+        start = 0
+        for (i, c), m in zip(sc.rows, sc.n_rows):
+            k = int(np.clip(round(onset_s / sc.dt[i]), 0, m - 1))
+            col = sc.X[nm][start:start + m].copy()
+            w = np.linalg.solve(sc.Phi[i][k], sc.Xs[nm][i][k])
+            col = col - (sc.C[i][c] @ w) / sc.sigma[c]
+            col[:k] = 0.0
+            parts.append(col)
+            start += m
+        cols.append(np.concatenate(parts))
+    for ch in offsets:
+        parts = []
+        for (i, c), m in zip(sc.rows, sc.n_rows):
+            col = np.zeros(m)
+            if c == ch:
+                k = 0 if onset_s is None else int(np.clip(round(onset_s / sc.dt[i]), 0, m - 1))
+                col[k:] = 1.0 / sc.sigma[c]
+            parts.append(col)
+        cols.append(np.concatenate(parts))
+    return np.stack(cols, axis=1)
+
+
+@dataclass
+class Score:
+    cand: Candidate
+    gain: float
+    gain_from_start: float
+    onset_s: float | None
+    onset_std_s: float | None
+    coef: np.ndarray
+    profile: tuple[np.ndarray, np.ndarray] | None
+    n_params: int
+
+
+def score_candidate(sc: Screening, cand: Candidate, extra_cols: np.ndarray | None = None,
+                    onset_threshold: float = 10.0) -> Score:
+    """Score test of a candidate (with an onset profile when it may start mid-flight)."""
+    names = candidate_columns(cand)
+    offs = list(cand.offsets)
+    if cand.id == "actuator_lag":
+        cols0 = sc.X.get("__lag__")[:, None]
+    else:
+        cols0 = _onset_cols(sc, names, offs, None)
+    g0, b0 = sc.gain(cols0)
+    p = cols0.shape[1]
+    best = (g0, None, b0)
+    profile = None
+    if cand.onset_ok and cand.id != "actuator_lag":
+        dt = sc.dt[0]
+        n_min = min(sc.n_rows)
+        ks = np.arange(max(2, int(round(1.0 / dt))), n_min - max(3, int(round(2.0 / dt))))
+        gains = np.empty(len(ks))
+        betas = []
+        for j, k in enumerate(ks):
+            g, b = sc.gain(_onset_cols(sc, names, offs, k * dt))
+            gains[j] = g
+            betas.append(b)
+        profile = (ks * dt, gains)
+        j = int(np.argmax(gains))
+        if gains[j] - g0 > onset_threshold + np.log(sc.K):
+            best = (gains[j], float(ks[j] * dt), betas[j])
+    onset_std = None
+    if best[1] is not None and profile is not None:
+        inside = profile[0][profile[1] >= best[0] - 1.0]
+        onset_std = float(max((inside.max() - inside.min()) / 2, sc.dt[0] / 2))
+    return Score(cand, best[0], g0, best[1], onset_std, best[2], profile, p + (1 if best[1] is not None else 0))
+
+
+def lag_column(nominal_fit: FitResult, cand: Candidate, T: float = 0.3) -> np.ndarray:
+    """Secant column of the actuator lag: (prediction with lag T − nominal prediction)/σ."""
+    obj0 = nominal_fit.objective
+    obj = HypothesisObjective(obj0.nominal, [Term(cand)], obj0.recs, obj0.sigma,
+                              start={"actuator_time_constant": T})
+    th = obj.initial_theta(nominal_fit.theta[obj0.init_slice()])
+    r, _ = obj.residuals(th)
+    return r - nominal_fit.residual
+
+
+# ---------------------------------------------------------------------------- equations and drivers
+def equation_columns(sc: Screening, eq: int, basis_fn) -> np.ndarray:
+    """Output columns (K, p) of δf_eq(s) = Σ_b c_b φ_b(s) with φ = basis_fn(i) -> (N+1, p)."""
+    cols = None
+    parts: list[list[np.ndarray]] = []
+    for i in range(len(sc.traj)):
+        phi = basis_fn(i)  # (N+1, p)
+        h = sc.dt[i]
+        w = np.linalg.solve(sc.Phi[i], sc.v_eq[i][:, eq, :][:, :, None])[:, :, 0]  # (N+1, 5)
+        contrib = h * w[:, :, None] * phi[:, None, :]          # (N+1, 5, p)
+        cum = np.concatenate([np.zeros((1,) + contrib.shape[1:]), np.cumsum(contrib[:-1], axis=0)])
+        parts.append([cum, phi * sc.dbeta_eq[i][:, eq][:, None]])
+    blocks = []
+    for (i, c), m in zip(sc.rows, sc.n_rows):
+        cum, direct = parts[i]
+        col = np.einsum("tk,tkp->tp", sc.C[i][c], cum)
+        if c == "beta_deg":
+            col = col + direct / DEG
+        blocks.append(col / sc.sigma[c])
+    cols = np.concatenate(blocks, axis=0)
+    return cols
+
+
+def equation_map(sc: Screening, n_bins: int = 16) -> dict:
+    """Per equation: χ² gain of a piecewise-constant-in-time additive error, the estimate per bin (SI/s), z."""
+    out = {"equations": [], "gain": [], "t": None, "values": [], "estimate_si": [], "units": []}
+    N = min(sc.n_rows) - 1
+    edges = np.linspace(0, N + 1, n_bins + 1).astype(int)
+
+    def bins(i):
+        m = len(sc.traj[i]["t"])
+        B = np.zeros((m, n_bins))
+        for b in range(n_bins):
+            B[edges[b]:edges[b + 1], b] = 1.0
+        return B
+
+    t_mid = [float(0.5 * (edges[b] + edges[b + 1] - 1) * sc.dt[0]) for b in range(n_bins)]
+    units = {"H": "m/s", "xi": "rad/s", "lambda": "rad/s", "V": "m/s^2", "gamma": "rad/s", "A": "rad/s"}
+    for e, name in enumerate(EQUATIONS):
+        cols = equation_columns(sc, e, bins)
+        Xp = cols - sc.Q @ (sc.Q.T @ cols)
+        G = Xp.T @ Xp
+        lam = 1e-6 * np.trace(G) / n_bins + 1e-300
+        coef = np.linalg.solve(G + lam * np.eye(n_bins), Xp.T @ sc.r0)
+        cov = np.linalg.pinv(G + lam * np.eye(n_bins))
+        fitted = Xp @ coef
+        gain = float(2 * sc.r0 @ fitted - fitted @ fitted)
+        z = coef / np.sqrt(np.maximum(np.diag(cov), 1e-300))
+        out["equations"].append(name)
+        out["gain"].append(gain)
+        out["values"].append([float(v) for v in z])
+        out["estimate_si"].append([float(v) for v in coef])
+        out["units"].append(units[name])
+    out["t"] = t_mid
+    return out
+
+
+def driver_features(sc: Screening, i: int, name: str) -> np.ndarray:
+    tr = sc.traj[i]
+    x = {"alpha": tr["u"][:, 0], "H": tr["y"][:, 0], "V": tr["y"][:, 3], "q": tr["q"], "tau": tr["tau"],
+         "beta": tr["z"][:, 0]}[name]
+    return x
+
+
+def rank_drivers(sc: Screening, eq: int) -> list[dict]:
+    """χ² gain of δf_eq = c0 + c1 x̃ + c2 x̃² over the constant alone, per candidate driver x."""
+    def feats(name):
+        allx = np.concatenate([driver_features(sc, i, name) for i in range(len(sc.traj))])
+        mu, sd = float(allx.mean()), float(allx.std() or 1.0)
+
+        def fn(i):
+            x = (driver_features(sc, i, name) - mu) / sd
+            return np.stack([np.ones_like(x), x, x**2], axis=1)
+        return fn
+
+    base = sc.gain(equation_columns(sc, eq, lambda i: np.ones((len(sc.traj[i]["t"]), 1))))[0]
+    out = []
+    for d in DRIVERS:
+        g = sc.gain(equation_columns(sc, eq, feats(d)))[0]
+        out.append({"driver": d, "gain": float(g - base)})
+    out.sort(key=lambda r: -r["gain"])
+    return out
+
+
+def channel_table(fit: FitResult, sigma: dict) -> dict[str, dict]:
+    """Per channel: RMS residual in noise units and a whiteness z (see :mod:`core.diagnose.detect`)."""
+    from core.diagnose.detect import variance_ratio
+
+    obj = fit.objective
+    preds, _ = obj.predict(fit.theta)
+    out = {}
+    for c in obj.channels:
+        zs, rms = [], []
+        for i, r in enumerate(obj.recs):
+            if c in r.observed:
+                e = (preds[i][c] - r.observed[c]) / sigma[c]
+                zs.append(variance_ratio(e, r.alpha_rad)[1])
+                rms.append(np.mean(e**2))
+        out[c] = {"rms_noise_units": float(np.sqrt(np.mean(rms))), "z": float(np.sum(zs) / np.sqrt(len(zs)))}
+    return out

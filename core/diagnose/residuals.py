@@ -1,0 +1,285 @@
+"""Residuals of a hypothesis (nominal model + effects) with initial states re-estimated.
+
+:class:`HypothesisObjective` is the weighted output error r = (model − recorded)/σ over every
+recorded sample of every recording, with its exact Jacobian from RTRL (:func:`core.simulate.simulate`
+sensitivities), for θ = (effect parameters, sensor offsets, per-recording initial states H, ξ, λ,
+V, A). γ0 is not estimated: it sits on the prescribed path (the constraint). Effects with an
+onset are off (at their neutral values) before the onset sample and on after it: the flight is
+simulated in segments and the sensitivities are chained through the state at the onset
+(dy(t)/dθ = S_θ(t) + S_y0(t) dy(t_on)/dθ). It offers ``residuals(theta, jacobian)`` so
+:func:`core.train.levenberg_marquardt` minimises it.
+
+:func:`estimate_noise` gives σ per channel from the data alone: the median of squared second
+differences (stencils that straddle an α switch are left out, since β jumps and V' kinks
+there), scaled by the χ²₁ median so it is unbiased for white Gaussian noise.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from core.dae import DEG, SemidaeError
+from core.description import ModelDescription, build_model, parse_description
+from core.models.reentry import STATES, gamma_ref
+from core.simulate import simulate
+from core.train import DEFAULT_SIGMA, Recorded, levenberg_marquardt
+from core.diagnose.effects import Candidate, apply_candidates
+
+#: states whose initial value is estimated per recording (γ0 is fixed by the constraint)
+EST_STATES = (0, 1, 2, 3, 5)
+_CHI2_1_MEDIAN = 0.454936423119572
+
+
+def switch_mask(alpha: np.ndarray) -> np.ndarray:
+    """(N+1,) bool: True at interior samples k whose stencil k−1..k+1 has no α switch."""
+    a = np.asarray(alpha)
+    ok = np.zeros(len(a), bool)
+    same = a[1:] == a[:-1]
+    ok[1:-1] = same[:-1] & same[1:]
+    return ok
+
+
+def estimate_noise(rec: Recorded) -> dict[str, float]:
+    """σ per recorded channel from masked second differences (robust, unbiased for white noise)."""
+    ok = switch_mask(rec.alpha_rad)
+    out = {}
+    for c, x in rec.observed.items():
+        d2 = x[2:] - 2 * x[1:-1] + x[:-2]
+        d2 = d2[ok[1:-1]]
+        if len(d2) < 10:
+            d2 = x[2:] - 2 * x[1:-1] + x[:-2]
+        s = np.sqrt(np.median(d2**2) / (6 * _CHI2_1_MEDIAN))
+        out[c] = float(max(s, 1e-3 * DEFAULT_SIGMA.get(c, 1.0)))
+    return out
+
+
+def pooled_noise(recs: list[Recorded]) -> dict[str, float]:
+    """σ per channel pooled over recordings (root of the mean of the per-recording variances)."""
+    acc: dict[str, list[float]] = {}
+    for r in recs:
+        for c, s in estimate_noise(r).items():
+            acc.setdefault(c, []).append(s**2)
+    return {c: float(np.sqrt(np.mean(v))) for c, v in acc.items()}
+
+
+@dataclass
+class Term:
+    """A candidate in a hypothesis, with its onset (s after the first sample) or None."""
+
+    cand: Candidate
+    onset_s: float | None = None
+
+
+@dataclass
+class HypothesisObjective:
+    """Weighted residuals of nominal + ``terms`` over ``recs``, θ = (model params, offsets, initial states)."""
+
+    nominal: ModelDescription
+    terms: list[Term]
+    recs: list[Recorded]
+    sigma: dict[str, float]
+    start: dict = field(default_factory=dict)
+    stats: dict = field(default_factory=lambda: {"simulations": 0, "jacobians": 0})
+
+    def __post_init__(self) -> None:
+        cands = [t.cand for t in self.terms]
+        self.desc_dict = apply_candidates(self.nominal, cands, self.start)
+        self.desc = parse_description(self.desc_dict)
+        self.model, self.setup = build_model(self.desc)
+        mods, consts, offs = [], [], []
+        self._owner: list[int] = []  # term index per selection entry
+        for j, c in enumerate(cands):
+            for s in c.fit_modules:
+                mods.append((s, j))
+            for k in c.fit_constants:
+                consts.append((k, j))
+            offs += [(ch, j) for ch in c.offsets]
+        self.sel = self.model.select(modules=[m for m, _ in mods], constants=[k for k, _ in consts])
+        self._entry_term = [j for _, j in mods] + [j for _, j in consts]
+        self.neutral = self.model.parameter_vector(self.sel)
+        sizes = [n for (_, _, n) in self.sel.entries]
+        self._col_term = np.repeat(self._entry_term, sizes) if sizes else np.zeros(0, int)
+        self.offsets = offs
+        self.n_model = self.sel.size
+        self.n_off = len(offs)
+        self.n_init_each = len(EST_STATES)
+        self.n_params = self.n_model + self.n_off + self.n_init_each * len(self.recs)
+        self.channels = sorted({c for r in self.recs for c in r.observed})
+        groups: dict[tuple, list[int]] = {}
+        for i, r in enumerate(self.recs):
+            groups.setdefault((r.n_steps, round(r.dt_s, 12)), []).append(i)
+        self._groups = list(groups.values())
+        self.n_y = self.model.n_y
+
+    # ----------------------------------------------------------------- θ
+    def initial_theta(self, init_states: np.ndarray | None = None) -> np.ndarray:
+        """Neutral model parameters, zero offsets, initial states from the first rows (or given)."""
+        th = [self.neutral, np.zeros(self.n_off)]
+        if init_states is not None:
+            th.append(np.asarray(init_states, float).ravel())
+        else:
+            th.append(np.concatenate([first_row_state(r, self.nominal)[list(EST_STATES)] for r in self.recs]))
+        return np.concatenate(th)
+
+    def parameter_names(self) -> list[str]:
+        names = self.sel.names() + [f"offset_{ch}" for ch, _ in self.offsets]
+        for r in self.recs:
+            names += [f"{r.name}:{STATES[i].name}0" for i in EST_STATES]
+        return names
+
+    def init_slice(self) -> slice:
+        return slice(self.n_model + self.n_off, self.n_params)
+
+    def _onset_index(self, j: int, rec: Recorded) -> int:
+        o = self.terms[j].onset_s
+        return 0 if o is None else int(np.clip(round(o / rec.dt_s), 0, rec.n_steps))
+
+    # ----------------------------------------------------------------- simulation
+    def predict(self, theta: np.ndarray, jacobian: bool = False):
+        """Per recording {channel: (N+1,)} and with ``jacobian`` {channel: (N+1, P)} (boundary units)."""
+        theta = np.asarray(theta, float)
+        th_model = theta[: self.n_model]
+        th_off = theta[self.n_model:self.n_model + self.n_off]
+        th_init = theta[self.n_model + self.n_off:].reshape(len(self.recs), self.n_init_each)
+        preds: list = [None] * len(self.recs)
+        jacs: list = [None] * len(self.recs)
+        P = self.n_params
+        n = self.n_y
+        for idx in self._groups:
+            recs = [self.recs[i] for i in idx]
+            B, N = len(idx), recs[0].n_steps
+            ons = sorted({self._onset_index(j, recs[0]) for j in range(len(self.terms))} - {0, N})
+            bounds = [0] + ons + [N]
+            y0 = np.stack([first_row_state(r, self.nominal) for r in recs])
+            y0[:, list(EST_STATES)] = th_init[idx]
+            if n > y0.shape[1]:
+                y0 = np.concatenate([y0, np.full((B, n - y0.shape[1]), np.nan)], axis=1)
+            u = np.stack([r.alpha_rad for r in recs])[:, :, None]
+            t0s = np.array([r.t0_s for r in recs])
+            out = {c: np.zeros((B, N + 1)) for c in self.channels}
+            J = {c: np.zeros((B, N + 1, P)) for c in self.channels} if jacobian else None
+            dY = None
+            if jacobian:
+                dY = np.zeros((B, n, P))
+                for b, i in enumerate(idx):
+                    for k, s in enumerate(EST_STATES):
+                        dY[b, s, self.n_model + self.n_off + i * self.n_init_each + k] = 1.0
+            y_start = y0
+            for seg in range(len(bounds) - 1):
+                k0, k1 = bounds[seg], bounds[seg + 1]
+                active = np.array([self._onset_index(j, recs[0]) <= k0 for j in range(len(self.terms))], bool)
+                th_seg = th_model.copy()
+                if len(th_seg):
+                    off_cols = ~active[self._col_term]
+                    th_seg[off_cols] = self.neutral[off_cols]
+                self.model.set_parameter_vector(self.sel, th_seg)
+                tr = simulate(self.model, u[:, k0:k1 + 1], y_start, t0=t0s + k0 * recs[0].dt_s, h=recs[0].dt_s,
+                              stages=self.setup.stages, form=self.setup.form,
+                              parameters=self.sel if jacobian else None,
+                              initial_state_parameters=tuple(range(n)) if jacobian else ())
+                y_start = tr.y[:, -1]
+                lo = k0 if seg == 0 else k0  # the onset sample belongs to the new segment
+                for c in self.channels:
+                    out[c][:, lo:k1 + 1] = tr.channel(c)
+                if jacobian:
+                    ps = self.sel.size
+                    act_cols = np.where(active[self._col_term])[0] if ps else np.zeros(0, int)
+                    for c in self.channels:
+                        S = tr.channel_sensitivity(c)  # (B, M, ps + n)
+                        Jc = np.einsum("bmk,bkp->bmp", S[:, :, ps:], dY)
+                        Jc[:, :, act_cols] += S[:, :, act_cols]
+                        J[c][:, lo:k1 + 1] = Jc
+                    dYn = np.einsum("bik,bkp->bip", tr.dy_dp[:, -1, :, ps:], dY)
+                    dYn[:, :, act_cols] += tr.dy_dp[:, -1][:, :, act_cols]
+                    dY = dYn
+            self.stats["jacobians" if jacobian else "simulations"] += 1
+            for b, i in enumerate(idx):
+                r = self.recs[i]
+                preds[i] = {c: out[c][b].copy() for c in r.observed}
+                if jacobian:
+                    jacs[i] = {c: J[c][b] for c in r.observed}
+                for q, (ch, j) in enumerate(self.offsets):
+                    if ch in r.observed:
+                        k_on = self._onset_index(j, r)
+                        preds[i][ch][k_on:] += th_off[q]
+                        if jacobian:
+                            jacs[i][ch][k_on:, self.n_model + q] += 1.0
+        return preds, jacs
+
+    def residuals(self, theta: np.ndarray, jacobian: bool = False):
+        """r (K,) = (prediction − recorded)/σ; J (K, P) with ``jacobian``."""
+        theta = np.asarray(theta, float)
+        cached = getattr(self, "_cache", None)
+        if cached is not None and np.array_equal(cached[0], theta) and (cached[2] is not None or not jacobian):
+            return cached[1], (cached[2] if jacobian else None)
+        preds, jacs = self.predict(theta, jacobian)
+        rs, Js = [], []
+        for i, r in enumerate(self.recs):
+            for c in sorted(r.observed):
+                rs.append((preds[i][c] - r.observed[c]) / self.sigma[c])
+                if jacobian:
+                    Js.append(jacs[i][c] / self.sigma[c])
+        r = np.concatenate(rs)
+        if not np.all(np.isfinite(r)):
+            raise SemidaeError("non-finite prediction")
+        Jall = np.concatenate(Js, axis=0) if jacobian else None
+        self._cache = (theta.copy(), r, Jall)
+        return r, Jall
+
+    def set_theta(self, theta: np.ndarray) -> None:
+        """Leave the model at the post-onset (fully active) parameters of θ."""
+        self.model.set_parameter_vector(self.sel, np.asarray(theta)[: self.n_model])
+
+
+def first_row_state(rec: Recorded, nominal: ModelDescription) -> np.ndarray:
+    """Initial state guess (SI, (6,)): recorded first-row values where recorded, the description's else;
+    γ0 on the prescribed path at the recording's start."""
+    st = nominal.initial_state
+    y = np.array([getattr(st, v.column) / v.scale for v in STATES])
+    for k, v in enumerate(STATES):
+        if v.column in rec.observed and k in EST_STATES:
+            y[k] = rec.observed[v.column][0] / v.scale
+    y[4] = gamma_ref(rec.t0_s - st.t0_s)
+    return y
+
+
+@dataclass
+class FitResult:
+    """A fitted hypothesis: θ, χ² (= ‖r‖²), K samples, P parameters, covariance, residual vector."""
+
+    objective: HypothesisObjective
+    theta: np.ndarray
+    chi2: float
+    n_samples: int
+    n_params: int
+    cov: np.ndarray
+    residual: np.ndarray
+    jacobian: np.ndarray
+    iterations: int
+    status: str
+
+    @property
+    def bic(self) -> float:
+        return self.chi2 + self.n_params * np.log(self.n_samples)
+
+    def std(self) -> np.ndarray:
+        return np.sqrt(np.maximum(np.diag(self.cov), 0.0))
+
+
+def fit(obj: HypothesisObjective, theta0: np.ndarray | None = None, max_iterations: int = 12,
+        ftol: float = 1e-5) -> FitResult:
+    """LM on the hypothesis; covariance from the Fisher information (JᵀJ)⁻¹ scaled by the residual variance."""
+    th0 = obj.initial_theta() if theta0 is None else theta0
+    lm = levenberg_marquardt(obj, th0, max_iterations=max_iterations, ftol=ftol)
+    r, J = obj.residuals(lm.theta, jacobian=True)
+    chi2 = float(r @ r)
+    K, P = len(r), len(lm.theta)
+    s2 = max(chi2 / max(K - P, 1), 1.0) if K > P else 1.0
+    # scale columns before inverting (parameters span many orders of magnitude)
+    d = np.sqrt(np.maximum(np.einsum("ij,ij->j", J, J), 1e-300))
+    Js = J / d
+    cov = np.linalg.pinv(Js.T @ Js, rcond=1e-12) / np.outer(d, d) * s2
+    obj.set_theta(lm.theta)
+    return FitResult(obj, lm.theta, chi2, K, P, cov, r, J, lm.iterations, lm.status)

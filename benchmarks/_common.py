@@ -96,7 +96,7 @@ def rhs(t, x, CL, CD):
 
 
 def integrate_zoh(alpha_rad: np.ndarray, cl: Callable, *, method: str, rtol: float, h: float = 0.2,
-                  atol: np.ndarray | None = None, vectorized: bool = False, carry_step: bool = True,
+                  atol: np.ndarray | None = None, vectorized: bool = False, carry_step: bool | str = True,
                   x0: np.ndarray = X0, t0: float = T0) -> tuple[np.ndarray, dict]:
     """Integrate B trajectories as one stacked system, one ``solve_ivp`` call per hold interval.
 
@@ -105,8 +105,10 @@ def integrate_zoh(alpha_rad: np.ndarray, cl: Callable, *, method: str, rtol: flo
     alpha_rad : ndarray, shape (N+1,) or (B, N+1)   controls, row k held over [t_k, t_{k+1})
     cl : callable α (B,) -> C_L (B,)
     method, rtol, atol : solve_ivp settings (atol default rtol · TYPICAL)
-    carry_step : start each interval with the last step size of the previous one (saves the
-        start-up step selection at every control switch; it is what a user would do)
+    carry_step : True: start each interval with the last step size of the previous one (saves
+        the start-up step selection at every control switch; it is what a user would do);
+        "interval": try the whole interval as the first step (one step per interval when the
+        error test passes, which also makes the result a smooth function of parameters)
 
     Returns
     -------
@@ -132,8 +134,11 @@ def integrate_zoh(alpha_rad: np.ndarray, cl: Callable, *, method: str, rtol: flo
         else:
             def f(t, y, CL=CL, CD=CD):
                 return rhs(t, y.reshape(5, B), CL, CD).reshape(-1)
+        t_next = t0 + h * (k + 1)
+        if carry_step == "interval":
+            first = t_next - tk
         kw = {"first_step": first} if first else {}
-        sol = solve_ivp(f, (tk, tk + h), x.reshape(-1), method=method, rtol=rtol, atol=atol_v,
+        sol = solve_ivp(f, (tk, t_next), x.reshape(-1), method=method, rtol=rtol, atol=atol_v,
                         vectorized=vectorized, **kw)
         if sol.status != 0:
             raise RuntimeError(f"solve_ivp {method} failed on interval {k}: {sol.message}")
@@ -142,8 +147,8 @@ def integrate_zoh(alpha_rad: np.ndarray, cl: Callable, *, method: str, rtol: flo
         stats["nfev"] += sol.nfev
         stats["njev"] += sol.njev
         stats["nlu"] += sol.nlu
-        if carry_step and len(sol.t) > 2:
-            first = min(h, float(sol.t[-2] - sol.t[-3]))
+        if carry_step is True and len(sol.t) > 2:
+            first = min(t_next - tk, float(sol.t[-2] - sol.t[-3]))
     return X, stats
 
 

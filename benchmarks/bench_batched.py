@@ -8,8 +8,10 @@ Peer: ``solve_ivp(method="Radau", rtol=1e-8, atol=1e-8·typical)`` on the ODE fo
 form), one trajectory at a time, one ``solve_ivp`` call per zero-order-hold interval — the fair
 way with control switches (an integrator stepping across a switch loses order and wastes
 rejected steps; restarting at each switch is what a careful user does). Best settings given:
-``vectorized=True`` (its finite-difference Jacobian is one call), each interval starts with the
-previous interval's last step size, C_L and C_D evaluated once per interval (α is held).
+``vectorized=True`` (its finite-difference Jacobian is one call), ``first_step`` = the whole
+interval (the error test then accepts one step per interval: fastest setting found; the
+alternative, starting each interval with the previous interval's last step, is also timed and
+reported as ``peer_alternative``), C_L and C_D evaluated once per interval (α is held).
 scipy's cost per trajectory is measured on a subset of the trajectories (it does not depend on
 N: they are independent runs) and reported per trajectory.
 
@@ -74,14 +76,19 @@ def main(argv=None) -> dict:
         tr_big = tr
 
     # peer: scipy Radau, one trajectory at a time
-    peer_times, peer_out, peer_stats = [], [], []
-    for b in range(n_scipy):
-        a = alpha_deg[b] * D2R
-        med, _, (X, st) = median_time(lambda: integrate_zoh(a, lift_nominal, method="Radau", rtol=rtol,
-                                                            vectorized=True), 1)
-        peer_times.append(med)
-        peer_out.append(outputs(X, a, lift_nominal))
-        peer_stats.append(st)
+    def peer(carry):
+        times, outs, stats = [], [], []
+        for b in range(n_scipy):
+            a = alpha_deg[b] * D2R
+            med, _, (X, st) = median_time(lambda: integrate_zoh(a, lift_nominal, method="Radau", rtol=rtol,
+                                                                vectorized=True, carry_step=carry), 1)
+            times.append(med)
+            outs.append(outputs(X, a, lift_nominal))
+            stats.append(st)
+        return times, outs, stats
+
+    peer_times, peer_out, peer_stats = peer("interval")
+    alt_times, alt_out, alt_stats = peer(True)
     scipy_per_traj = float(np.median(peer_times))
 
     # reference: DOP853 rtol 1e-12
@@ -93,6 +100,7 @@ def main(argv=None) -> dict:
     ref = {c: np.concatenate([r[c] for r in refs]) for c in CHANNELS}
     ours_cols = {c: tr_big.channel(c)[:n_ref] for c in CHANNELS}
     peer_cols = {c: np.concatenate([p[c] for p in peer_out[:n_ref]]) for c in CHANNELS}
+    alt_cols = {c: np.concatenate([p[c] for p in alt_out[:n_ref]]) for c in CHANNELS}
     n_cmp = min(n_ref, n_scipy)
 
     t_one = ours_rows[0]["seconds"]
@@ -105,9 +113,16 @@ def main(argv=None) -> dict:
         "ours": {"method": f"core.simulate.simulate, Radau IIA s={setup.stages}, form {setup.form}, h={setup.dt_s} s, "
                            "all N trajectories in one call",
                  "warmup_seconds": warmup, "runs": ours_rows},
+        "peer_alternative": {
+            "method": "as peer, but each interval starts with the previous interval's last step size",
+            "seconds_per_trajectory": float(np.median(alt_times)), "runs": alt_times,
+            "nfev_per_trajectory": float(np.mean([s["nfev"] for s in alt_stats])),
+            "throughput_ratio": float(np.median(alt_times)) / t_big["seconds_per_trajectory"],
+            "single_trajectory_time_ratio": t_one / float(np.median(alt_times)),
+            "max_abs_error": _errors(alt_cols, ref, range(n_cmp))},
         "peer": {"method": f"scipy solve_ivp Radau rtol={rtol}, atol=rtol*(1e5 m, 1 rad, 1 rad, 1e4 m/s, 1 rad), "
-                           "vectorized=True, one call per hold interval, step size carried over, one trajectory "
-                           "at a time on the gamma-prescribed ODE form",
+                           "vectorized=True, one call per hold interval with first_step = the interval, one "
+                           "trajectory at a time on the gamma-prescribed ODE form",
                  "trajectories_timed": n_scipy, "seconds_per_trajectory": scipy_per_traj, "runs": peer_times,
                  "nfev_per_trajectory": float(np.mean([s["nfev"] for s in peer_stats])),
                  "njev_per_trajectory": float(np.mean([s["njev"] for s in peer_stats])),

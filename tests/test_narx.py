@@ -162,3 +162,23 @@ def test_bad_input_names_the_entry(recordings):
         NARX().fit([(alpha, A)], mode="closed")
     with pytest.raises(RuntimeError, match="not fitted"):
         NARX().simulate(alpha, A[0])
+
+
+def test_narmax_peer_when_sysidentpy_is_installed(recordings):
+    pytest.importorskip("sysidentpy")
+    from core.narx import narmax_sysidentpy
+
+    r = narmax_sysidentpy(recordings["train"], recordings["test"], degree=2)
+    const = np.concatenate([A[0] - A for _, A in recordings["test"]])
+    assert np.isfinite(r["test"]["mse_deg2"])
+    assert r["test"]["rmse_deg"] < 0.1 * np.sqrt(np.mean(const ** 2))
+
+
+def test_narx_baseline_reports_every_set(recordings):
+    from core.narx import narx_baseline
+
+    r = narx_baseline(recordings["train"], None, recordings["test"], select=False,
+                      mode="series-parallel", restarts=1, max_nfev=50)
+    assert set(r) >= {"train", "test", "architecture", "model"} and "validation" not in r
+    m = NARX.from_dict(r["model"])
+    assert evaluate(m, recordings["test"]) == r["test"]

@@ -29,6 +29,9 @@ class Settings(BaseSettings):
         None, description="when set, every mutating request needs 'Authorization: Bearer <token>'"
     )
     cors_origins: list[str] = Field(default_factory=list, description="CORS is off when empty")
+    allowed_hosts: list[str] | None = Field(
+        None, description="Host header values accepted; None = loopback names when bound to loopback, else any"
+    )
     max_upload_bytes: int = Field(20 * 1024 * 1024, gt=0, description="largest accepted upload or JSON body")
     max_steps_per_job: int = Field(20_000, gt=0, description="largest integration step count of one job")
     max_trajectories_per_job: int = Field(64, gt=0, description="most recordings/trajectories one job may use")
@@ -44,6 +47,14 @@ class Settings(BaseSettings):
     @classmethod
     def _empty_token_is_none(cls, v: str | None) -> str | None:
         return v or None
+
+    def effective_allowed_hosts(self) -> list[str]:
+        """The Host allowlist in force (DNS-rebinding protection for a loopback-bound server)."""
+        if self.allowed_hosts is not None:
+            return self.allowed_hosts
+        if self.host in ("127.0.0.1", "localhost", "::1"):
+            return ["127.0.0.1", "localhost", "::1", "[::1]"]
+        return ["*"]
 
     @property
     def db_path(self) -> Path:

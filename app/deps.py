@@ -5,6 +5,7 @@ from __future__ import annotations
 import hmac
 from datetime import datetime, timezone
 from typing import Any
+from urllib.parse import urlsplit
 
 from fastapi import HTTPException, Request
 
@@ -22,10 +23,26 @@ def get_app_settings(request: Request) -> Settings:
     return request.app.state.settings
 
 
+def _same_origin(request: Request, origin: str) -> bool:
+    parts = urlsplit(origin)
+    return parts.netloc.lower() == request.headers.get("host", "").lower()
+
+
 def require_token(request: Request) -> None:
-    """401 on a mutating request without ``Authorization: Bearer <SEMIDAE_API_TOKEN>`` (when set)."""
-    token = request.app.state.settings.api_token
-    if not token or request.method not in MUTATING:
+    """Guard of every mutating request.
+
+    403 when a browser sends it from another origin (not this server, not in
+    SEMIDAE_CORS_ORIGINS): a page elsewhere must not upload or submit through a user's
+    browser. 401 without ``Authorization: Bearer <SEMIDAE_API_TOKEN>`` when a token is set.
+    """
+    if request.method not in MUTATING:
+        return
+    settings = request.app.state.settings
+    origin = request.headers.get("origin")
+    if origin and not _same_origin(request, origin) and origin not in settings.cors_origins:
+        raise HTTPException(403, f"cross-origin request from {origin!r} refused; allow it with SEMIDAE_CORS_ORIGINS")
+    token = settings.api_token
+    if not token:
         return
     header = request.headers.get("authorization", "")
     scheme, _, given = header.partition(" ")

@@ -30,7 +30,7 @@ from app.jobs.executor import LocalExecutor
 from app.jobs import registry
 from app.jobs.registry import core_kinds, load_specs
 from app.jobs.supervisor import Supervisor
-from app.middleware import BodyLimit, SecurityHeaders
+from app.middleware import BodyLimit, HostCheck, SecurityHeaders
 from app.routers import health, jobs, models, recordings
 from app.store import Store
 
@@ -143,6 +143,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.add_middleware(CORSMiddleware, allow_origins=settings.cors_origins,
                            allow_methods=["GET", "POST", "DELETE"],
                            allow_headers=["Authorization", "Content-Type", "Last-Event-ID"])
+    hosts = settings.effective_allowed_hosts()
+    if hosts != ["*"]:
+        app.add_middleware(HostCheck, allowed=hosts)
     app.add_middleware(SecurityHeaders)
     return app
 

@@ -84,3 +84,27 @@ class BodyLimit:
             return message
 
         await self.app(scope, limited, send)
+
+
+class HostCheck:
+    """400 (JSON) for a Host header outside ``allowed``: DNS-rebinding protection for a server
+    on loopback, where a hostile page could otherwise reach it through a name it controls."""
+
+    def __init__(self, app, allowed: list[str]):
+        self.app = app
+        self.allowed = {h.lower() for h in allowed}
+
+    async def __call__(self, scope, receive, send):
+        if scope["type"] not in ("http", "websocket"):
+            return await self.app(scope, receive, send)
+        host = ""
+        for key, value in scope.get("headers", []):
+            if key == b"host":
+                host = value.decode("latin-1").lower()
+                break
+        name = host.rsplit(":", 1)[0] if not host.endswith("]") else host
+        if name not in self.allowed and host not in self.allowed:
+            detail = (f"host {host!r} is not served here; allowed: {sorted(self.allowed)} "
+                      "(setting SEMIDAE_ALLOWED_HOSTS)")
+            return await JSONResponse({"detail": detail}, status_code=400)(scope, receive, send)
+        await self.app(scope, receive, send)

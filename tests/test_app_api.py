@@ -37,7 +37,7 @@ def fake_kinds():
 
 def make_client(tmp_path: Path, **overrides) -> TestClient:
     settings = Settings(data_dir=tmp_path / "data", **overrides)
-    return TestClient(create_app(settings))
+    return TestClient(create_app(settings), base_url="http://localhost")
 
 
 @pytest.fixture

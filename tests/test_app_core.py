@@ -17,7 +17,7 @@ TIMEOUT_S = 120.0
 
 @pytest.fixture(scope="module")
 def client(tmp_path_factory):
-    with TestClient(create_app(Settings(data_dir=tmp_path_factory.mktemp("core") / "data"))) as c:
+    with TestClient(create_app(Settings(data_dir=tmp_path_factory.mktemp("core") / "data")), base_url="http://localhost") as c:
         yield c
 
 

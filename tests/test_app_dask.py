@@ -29,7 +29,7 @@ def cluster():
 @pytest.fixture
 def client(cluster, tmp_path):
     settings = Settings(data_dir=tmp_path / "data", dask_scheduler=cluster.scheduler_address, extra_kinds=KINDS)
-    with TestClient(create_app(settings)) as c:
+    with TestClient(create_app(settings), base_url="http://localhost") as c:
         yield c
 
 
@@ -96,7 +96,7 @@ def test_unreachable_scheduler_keeps_jobs_queued(tmp_path):
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]  # nothing listens here once the socket is closed
     settings = Settings(data_dir=tmp_path / "data", dask_scheduler=f"tcp://127.0.0.1:{port}", extra_kinds=KINDS)
-    with TestClient(create_app(settings)) as c:
+    with TestClient(create_app(settings), base_url="http://localhost") as c:
         health = c.get("/api/health").json()
         assert health["status"] == "degraded" and "cannot reach the Dask scheduler" in health["problem"]
         job_id = submit(c, "sleep", seconds=0.01)

@@ -22,7 +22,8 @@ from app.main import create_app  # noqa: E402
 
 DATA_DIR = Path(tempfile.mkdtemp(prefix="semidae-fuzz-"))
 # Jobs the fuzzer manages to queue must stay cheap: one at a time, short wall time.
-APP = create_app(Settings(data_dir=DATA_DIR, max_concurrent_jobs=1, job_wall_time_s=5, max_upload_bytes=100_000))
+APP = create_app(Settings(data_dir=DATA_DIR, max_concurrent_jobs=1, job_wall_time_s=5, max_upload_bytes=100_000,
+                          allowed_hosts=["testserver", "localhost"]))
 schema = schemathesis.openapi.from_asgi("/openapi.json", APP)
 
 

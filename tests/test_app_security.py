@@ -29,7 +29,7 @@ def fake_kinds():
 
 
 def client_for(tmp_path: Path, **kw) -> TestClient:
-    return TestClient(create_app(Settings(data_dir=tmp_path / "data", **kw)))
+    return TestClient(create_app(Settings(data_dir=tmp_path / "data", **kw)), base_url="http://localhost")
 
 
 def finished(c, job_id):
@@ -206,7 +206,7 @@ def test_real_bugs_get_a_generic_500(tmp_path, monkeypatch):
 
     monkeypatch.setattr(models_router, "paper_description", lambda: 1 / 0)
     app = create_app(Settings(data_dir=tmp_path / "data"))
-    with TestClient(app, raise_server_exceptions=False) as c:
+    with TestClient(app, raise_server_exceptions=False, base_url="http://localhost") as c:
         r = c.get("/api/models/paper")
         assert r.status_code == 500
         assert r.json()["detail"].startswith("internal server error (reference ")
@@ -228,3 +228,26 @@ def test_bad_extra_kind_setting_stops_start_up_with_the_name(tmp_path):
     with pytest.raises(RuntimeError, match=r"SEMIDAE_EXTRA_KINDS\['x'\]: cannot load 'no_such_module:f'"):
         with TestClient(app):
             pass
+
+
+def test_foreign_host_header_is_refused_on_loopback(tmp_path):
+    with client_for(tmp_path) as c:
+        assert c.get("/api/health", headers={"Host": "127.0.0.1:8000"}).status_code == 200
+        assert c.get("/api/health", headers={"Host": "[::1]:8000"}).status_code == 200
+        r = c.get("/api/health", headers={"Host": "rebind.evil.example:8000"})
+        assert r.status_code == 400 and "SEMIDAE_ALLOWED_HOSTS" in r.json()["detail"]
+    with client_for(tmp_path, host="0.0.0.0") as c:  # behind compose: any name reaches it
+        assert c.get("/api/health", headers={"Host": "api.internal"}).status_code == 200
+
+
+def test_cross_origin_mutations_are_refused(tmp_path):
+    with client_for(tmp_path, cors_origins=["http://lab.example"]) as c:
+        body = {"kind": "sleep", "params": {"seconds": 0.01}}
+        r = c.post("/api/jobs", json=body, headers={"Origin": "http://evil.example"})
+        assert r.status_code == 403 and "SEMIDAE_CORS_ORIGINS" in r.json()["detail"]
+        r = c.post("/api/recordings", headers={"Origin": "null"},
+                   files={"file": ("a.csv", b"t,alpha_deg\n419,40\n419.2,41\n", "text/csv")})
+        assert r.status_code == 403
+        assert c.get("/api/jobs").json() == [] and c.get("/api/recordings").json() == []
+        assert c.post("/api/jobs", json=body, headers={"Origin": "http://localhost"}).status_code == 202
+        assert c.post("/api/jobs", json=body, headers={"Origin": "http://lab.example"}).status_code == 202

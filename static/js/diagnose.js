@@ -214,6 +214,7 @@ export function renderDiagnosis(jobId, report) {
 }
 
 export async function showDiagnoseJob(job) {
+  renderJobLine("diag-job", job);
   const report = await jobResult(job.id);
   renderDiagnosis(job.id, report && report.report ? { ...report.report, files: report.files } : report);
 }

@@ -1,7 +1,7 @@
 // Entry point: tab switching (kept in the URL hash), the health badge, and wiring the tabs.
 
 import { api, isActive } from "./api.js";
-import { $, refreshRecordings, refreshModels, wireUploads, toast, errorText } from "./ui.js";
+import { $, renderJobLine, refreshRecordings, refreshModels, wireUploads, toast, errorText } from "./ui.js";
 import { resizeWithin } from "./plots.js";
 import { initSimulate, showSimulationJob, followSimulation } from "./simulate.js";
 import { initTrain, showTrainJob, followTraining } from "./train.js";
@@ -47,6 +47,7 @@ async function openJob(job) {
   try {
     if (job.kind === "simulate") {
       showTab("simulate");
+      if (!running) renderJobLine("sim-job", job);
       await (running ? followSimulation(job) : showSimulationJob(job.id));
     } else if (job.kind === "train" || job.kind === "reproduce") {
       showTab("train");

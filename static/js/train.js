@@ -278,6 +278,7 @@ function renderTrain(jobId, result) {
 }
 
 export async function showTrainJob(job) {
+  renderJobLine("train-job", job);
   let result = await jobResult(job.id);
   // results.json may come nested under `results` beside plots and files
   if (result && result.results && typeof result.results === "object") result = { ...result.results, ...result, results: undefined };

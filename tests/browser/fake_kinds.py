@@ -91,7 +91,7 @@ def train(params: dict, out_dir: str, progress) -> dict:
 
 
 def reproduce(params: dict, out_dir: str, progress) -> dict:
-    history = _train_loop(progress, 6, 0.2)
+    history = _train_loop(progress, 8, 0.4)
     out = Path(out_dir)
     for name in ("model.json", "results.json"):
         (out / name).write_text("{}")

@@ -286,9 +286,12 @@ def test_reproduce_shows_live_curve_fig2_and_the_table_beside_the_paper(fake_pag
     page = fake_page.open("train")
     assert page.is_checked("#repro-form input[name=quick]")
     page.click("#repro-run")
-    # the training curve appears while the job is still running (server-sent loss events)
-    wait_plot(page, "train-plot-loss")
-    assert job_status(page, "train-job") == "running"
+    # the training curve grows while the job is still running (server-sent loss events)
+    page.wait_for_function("""() => {
+        const n = document.getElementById('train-plot-loss');
+        const s = document.querySelector('#train-job .status');
+        return n && n.data && n.data[0] && n.data[0].y.length >= 2 && s && s.textContent === 'running';
+    }""", timeout=30_000)
     assert wait_job_end(page, "train-job") == "succeeded"
     wait_plot(page, "train-plot-fig2")
     job = latest_job(fake_page.base, "reproduce")
@@ -424,7 +427,7 @@ def test_jobs_tab_progress_cancel_and_errors_in_words(fake_page):
 
 def test_watch_from_the_jobs_tab_follows_a_running_training(fake_page):
     base = fake_page.base
-    sub = httpx.post(f"{base}/api/jobs", json={"kind": "train", "params": {"max_iterations": 10}}).json()
+    sub = httpx.post(f"{base}/api/jobs", json={"kind": "train", "params": {"max_iterations": 20}}).json()
     page = fake_page.open("jobs")
     page.wait_for_selector(f"tr[data-job-id='{sub['id']}'] button[data-action=watch]")
     page.click(f"tr[data-job-id='{sub['id']}'] button[data-action=watch]")
@@ -432,7 +435,7 @@ def test_watch_from_the_jobs_tab_follows_a_running_training(fake_page):
     wait_plot(page, "train-plot-loss")  # live, from the events stream
     assert wait_job_end(page, "train-job") == "succeeded"
     wait_plot(page, "train-plot-fig2")  # drawn with the final curve, from the result's history
-    assert plot_traces(page, "train-plot-loss")[0]["n"] == 10
+    assert plot_traces(page, "train-plot-loss")[0]["n"] == 20
     # a finished job opens with "Show"
     page.click("#tab-jobs")
     page.click(f"tr[data-job-id='{sub['id']}'] button[data-action=show]")
@@ -549,4 +552,54 @@ def test_core_short_training_on_a_simulated_recording(core_page, tmp_path):
     cells = page.locator("#metrics-table tbody tr").first.locator("td.num").all_inner_texts()
     assert cells and float(cells[1].rstrip("*")) == pytest.approx(rmse, rel=1e-3)
     core_page.shot("core_train_1280x800")
+    core_page.check()
+
+
+def test_core_reproduce_quick_shows_fig2_and_the_table_beside_the_paper(core_page):
+    page = core_page.open("train")
+    page.click("#repro-run")  # "quick" is ticked by default
+    wait_plot(page, "train-plot-loss", timeout_ms=300_000)  # live, while the arms train
+    assert wait_job_end(page, "train-job", timeout_ms=600_000) == "succeeded", page.inner_text("#train-job")
+    wait_plot(page, "train-plot-fig2")
+    result = job_result(core_page.base, latest_job(core_page.base, "reproduce")["id"])
+    rows = page.locator("#metrics-table tbody tr")
+    assert "paper" in rows.nth(0).inner_text() and "0.0025168" in rows.nth(0).inner_text()
+    labels = rows.all_inner_texts()
+    for key, words in (("semi_empirical_5", "1–5–1"), ("semi_empirical_best", "chosen by validation"),
+                       ("nominal", "nominal"), ("narx", "NARX")):
+        if key in result:
+            assert any(words in label for label in labels), (key, labels)
+    fig2 = plot_traces(page, "train-plot-fig2")
+    names = [t["name"] for t in fig2]
+    assert "A recorded" in names and "A model" in names
+    assert fig2[names.index("A model")]["n"] == len(result["plots"]["t"])
+    assert svg_trace_count(page, "train-plot-fig2") >= 4
+    core_page.shot("core_reproduce_1280x800")
+    core_page.check()
+
+
+def test_core_synthesise_and_diagnose(core_page):
+    base = core_page.base
+    probe = httpx.post(f"{base}/api/recordings/synthetic", json={"effects": ["lift_coefficient"], "seed": 1, "steps": 20}).json()
+    deadline = time.monotonic() + 120
+    while (job := httpx.get(f"{base}/api/jobs/{probe['id']}").json())["status"] in ("queued", "running"):
+        assert time.monotonic() < deadline
+        time.sleep(0.5)
+    if job["status"] == "failed" and "not available" in (job["error"] or ""):
+        pytest.skip(f"the core cannot synthesise or diagnose yet: {job['error']}")
+    page = core_page.open("diagnose")
+    page.fill("#synth-form input[name=steps]", "200")
+    page.click("#synth-run")
+    page.wait_for_function("() => document.querySelector('#diag-form select[name=holdout]').value !== ''", timeout=240_000)
+    page.click("#diag-run")
+    assert wait_job_end(page, "diag-job", timeout_ms=600_000) == "succeeded", page.inner_text("#diag-job") + page.inner_text("#diag-msg")
+    page.wait_for_selector("#diag-verdict-text")
+    report = job_result(base, latest_job(base, "diagnose")["id"])
+    assert page.inner_text("#diag-verdict-text") == ("Mismatch detected" if report["mismatch_detected"] else "No significant mismatch")
+    if report.get("explanation"):
+        assert report["explanation"][0]["effect"] in page.inner_text("#diag-explanation-list > li:first-child")
+    if report.get("residual_map"):
+        wait_plot(page, "diag-plot-map")
+        assert svg_trace_count(page, "diag-plot-map") >= 1
+    core_page.shot("core_diagnose_1280x800")
     core_page.check()

@@ -83,8 +83,8 @@ def candidate_columns(cand: Candidate) -> list[str]:
     if cand.id == "lift_coefficient":
         return ["C_L0"] if cand.variant == "scale" else ["C_L0", "tau"]
     return {"drag_coefficient": ["C_D0", "k_D"], "atmosphere_density": ["rho0", "scale_height"],
-            "gravity_j2": ["J2"], "earth_rotation": ["earth_rotation_rate"],
-            "aero_force_scale": ["reference_area"]}.get(cand.id, [])
+            "gravity_j2": ["J2"], "earth_rotation": ["earth_rotation_rate_radps"],
+            "aero_force_scale": ["reference_area_m2"]}.get(cand.id, [])
 
 
 def screen(nominal_fit: FitResult, library: list[Candidate]) -> Screening:
@@ -97,8 +97,7 @@ def screen(nominal_fit: FitResult, library: list[Candidate]) -> Screening:
            if k in by_key]
     obj = HypothesisObjective(obj0.nominal, [Term(c) for c in aug], recs, sigma)
     model, setup, sel = obj.model, obj.setup, obj.sel
-    names = sel.names()
-    short = [n.split(".")[-1].split(":")[-1] for n in names]
+    short = obj.parameter_names()[: sel.size]
     n = model.n_y
     init = nominal_fit.theta[obj0.init_slice()].reshape(len(recs), -1)
     X_rec: list[dict] = []
@@ -304,18 +303,25 @@ def driver_features(sc: Screening, i: int, name: str) -> np.ndarray:
     return x
 
 
-def rank_drivers(sc: Screening, eq: int) -> list[dict]:
-    """χ² gain of δf_eq = c0 + c1 x̃ + c2 x̃² over the constant alone, per candidate driver x."""
+def rank_drivers(sc: Screening, eq: int, onset_s: float | None = None) -> list[dict]:
+    """χ² gain of δf_eq = c0 + c1 x̃ + c2 x̃² over the constant alone, per candidate driver x
+    (after the onset only, when there is one)."""
+    def window(i):
+        w = np.ones(len(sc.traj[i]["t"]))
+        if onset_s is not None:
+            w[: int(round(onset_s / sc.dt[i]))] = 0.0
+        return w
+
     def feats(name):
-        allx = np.concatenate([driver_features(sc, i, name) for i in range(len(sc.traj))])
+        allx = np.concatenate([driver_features(sc, i, name)[window(i) > 0] for i in range(len(sc.traj))])
         mu, sd = float(allx.mean()), float(allx.std() or 1.0)
 
         def fn(i):
             x = (driver_features(sc, i, name) - mu) / sd
-            return np.stack([np.ones_like(x), x, x**2], axis=1)
+            return np.stack([np.ones_like(x), x, x**2], axis=1) * window(i)[:, None]
         return fn
 
-    base = sc.gain(equation_columns(sc, eq, lambda i: np.ones((len(sc.traj[i]["t"]), 1))))[0]
+    base = sc.gain(equation_columns(sc, eq, lambda i: window(i)[:, None]))[0]
     out = []
     for d in DRIVERS:
         g = sc.gain(equation_columns(sc, eq, feats(d)))[0]

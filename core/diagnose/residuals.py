@@ -124,7 +124,20 @@ class HypothesisObjective:
         return np.concatenate(th)
 
     def parameter_names(self) -> list[str]:
-        names = self.sel.names() + [f"offset_{ch}" for ch, _ in self.offsets]
+        """Law parameter names (``C_L0``), ``slot.w<i>`` for neural weights, constants by their
+        description field (``reference_area_m2``), ``offset_<channel>``, ``<rec>:<state>0``."""
+        from core.description import CONSTANT_FIELDS
+
+        field_of = {v: k for k, v in CONSTANT_FIELDS.items()}
+        names = []
+        for kind, name, size in self.sel.entries:
+            if kind == "constant":
+                names.append(field_of.get(name, name))
+            else:
+                mod = self.model.modules[name]
+                names += list(mod.param_names) if getattr(mod, "kind", "") == "law" else [
+                    f"{name}.w{i}" for i in range(size)]
+        names += [f"offset_{ch}" for ch, _ in self.offsets]
         for r in self.recs:
             names += [f"{r.name}:{STATES[i].name}0" for i in EST_STATES]
         return names

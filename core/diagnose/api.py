@@ -1,0 +1,292 @@
+"""Diagnosis entry points: :func:`diagnose` (recordings in, report dict out) and :func:`diagnose_to_dir`.
+
+Pipeline: noise levels from the data → nominal fit (initial states re-estimated) → one
+linearised screening pass (score tests, onset profiles, equation × time map, drivers) →
+detection (two stated tests, :mod:`core.diagnose.detect`) → nonlinear fits of the promising
+effects and forward selection (:mod:`core.diagnose.select`) → neural correction when the library
+leaves a significant mismatch (:mod:`core.diagnose.neural`) → holdout predictions by the
+nominal and the corrected model (initial states re-estimated on the whole holdout, effect
+parameters frozen) → report.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Callable, Sequence
+
+import numpy as np
+
+from core.dae import DEG
+from core.description import ModelDescription, default_description, describe_model, parse_description
+from core.diagnose import detect, locate
+from core.diagnose.effects import library
+from core.diagnose.residuals import EST_STATES, FitResult, HypothesisObjective, Term, fit, pooled_noise
+from core.diagnose.select import Explained, describe_terms, separating_experiment, stepwise
+from core.train import Recorded, levenberg_marquardt, recorded_from
+
+AMBIGUITY_DBIC = 6.0
+
+
+class _InitOnly:
+    """An objective over the initial states only (model parameters and offsets frozen)."""
+
+    def __init__(self, obj: HypothesisObjective, theta: np.ndarray):
+        self.obj, self.theta = obj, np.asarray(theta, float).copy()
+        self.sl = obj.init_slice()
+
+    def residuals(self, th_init, jacobian=False):
+        th = self.theta.copy()
+        th[self.sl] = th_init
+        r, J = self.obj.residuals(th, jacobian)
+        return r, (J[:, self.sl] if jacobian else None)
+
+
+def _channel_errors(obj: HypothesisObjective, theta: np.ndarray, truth: list[dict] | None = None) -> dict:
+    preds, _ = obj.predict(theta)
+    out = {}
+    for c in obj.channels:
+        e, et = [], []
+        for i, r in enumerate(obj.recs):
+            if c in r.observed:
+                e.append((preds[i][c] - r.observed[c]) / obj.sigma[c])
+                if truth is not None and c in truth[i]:
+                    et.append((preds[i][c] - truth[i][c]) / obj.sigma[c])
+        e = np.concatenate(e)
+        out[c] = {"rms_noise_units": float(np.sqrt(np.mean(e**2)))}
+        if et:
+            out[c]["rms_vs_truth_noise_units"] = float(np.sqrt(np.mean(np.concatenate(et) ** 2)))
+    return out
+
+
+def predict_holdout(hyp_fit: FitResult, terms: list[Term], rec: Recorded, sigma: dict,
+                    iterations: int = 3) -> tuple[dict, np.ndarray, HypothesisObjective]:
+    """Predictions (every channel) of one holdout by a fitted hypothesis, initial states fitted on it."""
+    o = hyp_fit.objective
+    obj = HypothesisObjective(o.nominal, terms, [rec], sigma, start={})
+    th = obj.initial_theta()
+    th[: obj.n_model + obj.n_off] = hyp_fit.theta[: o.n_model + o.n_off]
+    inner = _InitOnly(obj, th)
+    lm = levenberg_marquardt(inner, th[obj.init_slice()], max_iterations=iterations, ftol=1e-4)
+    th[obj.init_slice()] = lm.theta
+    # every channel, not only the recorded ones
+    full = Recorded(rec.name, rec.t0_s, rec.dt_s, rec.alpha_rad,
+                    {c: np.zeros(len(rec.alpha_rad)) for c in ("H_m", "xi_deg", "lambda_deg", "V_mps", "gamma_deg",
+                                                              "A_deg", "beta_deg")})
+    obj_all = HypothesisObjective(o.nominal, terms, [full], {**sigma, **{c: 1.0 for c in full.observed
+                                                                          if c not in sigma}})
+    preds, _ = obj_all.predict(th)
+    return preds[0], th, obj
+
+
+def diagnose(recordings: Sequence, holdouts: Sequence = (), description: ModelDescription | dict | None = None,
+             progress: Callable[[float, str], None] | None = None, *, sigma: dict | None = None,
+             truths: Sequence[dict] | None = None, holdout_truths: Sequence[dict] | None = None,
+             budget_s: float = 40.0) -> dict:
+    """Diagnose the mismatch between a nominal model and recordings.
+
+    Parameters
+    ----------
+    recordings, holdouts : sequences of :class:`core.recordings.Recording` (or Recorded)
+    description : nominal model (default: the paper's)
+    sigma : noise levels per channel (boundary units); estimated from the data when None
+    truths, holdout_truths : optional noise-free columns per recording (benchmarks: error vs truth)
+
+    Returns
+    -------
+    dict with the keys of the report (see :mod:`core.diagnose.report`) plus ``_internal``
+    (fitted objects, for writing files); JSON-able apart from ``_internal``.
+    """
+    t_start = time.perf_counter()
+    say = (lambda f, m: progress(f, m)) if progress else (lambda f, m: None)
+    nominal = parse_description(description) if isinstance(description, dict) else (description or
+                                                                                     default_description())
+    recs = [r if isinstance(r, Recorded) else recorded_from(r) for r in recordings]
+    hold = [r if isinstance(r, Recorded) else recorded_from(r) for r in holdouts]
+    if not recs:
+        raise ValueError("recordings: at least one recording is needed")
+    est_sigma = pooled_noise(recs)
+    sig = {**est_sigma, **(sigma or {})}
+    channels = sorted({c for r in recs for c in r.observed})
+    say(0.05, "fitting the nominal model (initial states)")
+    nom_obj = HypothesisObjective(nominal, [], recs, sig)
+    nom = fit(nom_obj, max_iterations=8)
+    say(0.15, "screening the effect library")
+    lib = library(nominal, channels)
+    sc = locate.screen(nom, lib)
+    lag = [c for c in lib if c.id == "actuator_lag"]
+    if lag:
+        sc.X["__lag__"] = locate.lag_column(nom, lag[0])
+    scores = [locate.score_candidate(sc, c) for c in lib]
+    n_onsets = max(1, min(sc.n_rows) - 15)
+    white = detect.whiteness_test([((nom.residual[s:s + m]), recs[i].alpha_rad)
+                                   for (i, c), m, s in zip(sc.rows, sc.n_rows, np.cumsum([0] + sc.n_rows[:-1]))])
+    score_t = detect.score_test(scores, n_onsets)
+    detected = bool(white["reject"] or score_t["reject"])
+    chan_table = locate.channel_table(nom, sig)
+    eqmap = locate.equation_map(sc)
+    eq_order = np.argsort(eqmap["gain"])[::-1]
+    say(0.3, "locating")
+    result: dict = {
+        "mismatch_detected": detected,
+        "verdict": "mismatch detected" if detected else "no significant mismatch",
+        "test": {"decision": "reject the nominal model if either test rejects at level 0.001 (family ≤ 0.002)",
+                 "whiteness": white, "score": score_t,
+                 "statistic": white["statistic"], "threshold": white["threshold"]},
+        "noise": {"sigma": sig, "estimated_from_data": sigma is None, "estimated": est_sigma},
+    }
+    onset = None
+    drivers: list = []
+    singles: list[Explained] = []
+    best: Explained | None = None
+    if detected:
+        say(0.35, "fitting candidate effects")
+        singles, best = stepwise(nom, sc, scores, budget_s=budget_s,
+                                 progress=lambda m: say(0.5, m))
+        top_eq = int(eq_order[0])
+        ons = [t.onset_s for t in best.terms if t.onset_s is not None] if best is not None else []
+        drivers = locate.rank_drivers(sc, top_eq, min(ons) if ons else None)
+    neural_info = None
+    if detected:
+        from core.diagnose import neural
+
+        final_chi = best.fit if best is not None else nom
+        rest = detect.whiteness_test([(final_chi.residual[s:s + m], recs[i].alpha_rad)
+                                      for (i, c), m, s in zip(sc.rows, sc.n_rows, np.cumsum([0] + sc.n_rows[:-1]))])
+        if best is None or (rest["reject"] and rest["statistic"] > 3 * rest["threshold"]):
+            say(0.75, "library leaves a mismatch: neural correction")
+            neural_info = neural.neural_fallback(nom, best, sc, eqmap, drivers, budget_s=max(10.0, budget_s / 2))
+            if neural_info is not None and neural_info["explained"] is not None:
+                best = neural_info["explained"]
+    # ---------------------------------------------------------------- located
+    sig_channels = [c for c, v in chan_table.items() if v["z"] > 3.0 or v["rms_noise_units"] > 1.5]
+    if best is not None:
+        ons = [t.onset_s for t in best.terms if t.onset_s is not None]
+        onset = float(min(ons)) if ons else None
+    result["located"] = {
+        "channels": sig_channels if detected else [],
+        "channel_table": chan_table,
+        "equations": [eqmap["equations"][k] for k in eq_order
+                      if eqmap["gain"][k] > 0.5 * eqmap["gain"][eq_order[0]] and eqmap["gain"][k] > 20][:3]
+        if detected else [],
+        "equation_gain": dict(zip(eqmap["equations"], eqmap["gain"])),
+        "onset_s": onset if detected else None,
+        "drivers": [d["driver"] for d in drivers if drivers and d["gain"] >= 0.5 * drivers[0]["gain"]
+                    and d["gain"] > 10][:3],
+        "driver_gain": drivers,
+    }
+    for s in scores:
+        if s.cand.key in [t.cand.key for t in (best.terms if best else [])] and s.onset_std_s is not None:
+            result["located"]["onset_std_s"] = s.onset_std_s
+    result["residual_map"] = {"equations": eqmap["equations"], "t": eqmap["t"], "values": eqmap["values"],
+                              "estimate_si": eqmap["estimate_si"], "units": eqmap["units"],
+                              "note": "z-scores of a piecewise-constant additive error in each state equation"}
+    # ---------------------------------------------------------------- explanation
+    expl = []
+    if best is not None:
+        for e in describe_terms(best, nominal):
+            e["evidence"] = {"lr": float(best.lr), "delta_bic": float(best.dbic),
+                             "p_value": None, "joint": len(best.terms) > 1}
+            expl.append(e)
+    others = []
+    for ex in singles:
+        if best is not None and ex.key in [t.cand.key for t in best.terms] and len(best.terms) == 1:
+            continue
+        d = describe_terms(ex, nominal)[0]
+        d["evidence"] = {"lr": float(ex.lr), "delta_bic": float(ex.dbic), "joint": False}
+        others.append(d)
+    from scipy import stats
+    for e in expl + others:
+        k = sum(1 for p in e["parameters"].values() if p.get("std") is not None) or 1
+        e["evidence"]["p_value"] = float(stats.chi2.sf(max(e["evidence"]["lr"], 0.0), k))
+    result["explanation"] = expl
+    result["alternatives"] = others
+    # ambiguity: a different single explanation within AMBIGUITY_DBIC of the best single one
+    ambiguous, amb = False, None
+    if best is not None and singles:
+        s0 = singles[0]
+        for ex in singles[1:]:
+            close = s0.dbic - ex.dbic < AMBIGUITY_DBIC or abs(s0.lr - ex.lr) < AMBIGUITY_DBIC
+            if ex.ids[0] != s0.ids[0] and close and ex.dbic > 6:
+                ambiguous = True
+                say(0.85, "separating experiment")
+                amb = {"between": [s0.key, ex.key], "delta_bic": float(s0.dbic - ex.dbic),
+                       "experiment": separating_experiment(s0, ex, channels)}
+                break
+    result["ambiguous"] = ambiguous
+    result["ambiguity"] = amb
+    result["neural"] = None if neural_info is None else neural_info.get("report")
+    # ---------------------------------------------------------------- fit before/after
+    final = best.fit if best is not None else nom
+    truths = list(truths) if truths else None
+    fit_tab = {"recordings": {"nominal": _channel_errors(nom_obj, nom.theta, truths),
+                              "corrected": _channel_errors(final.objective, final.theta, truths)},
+               "initial_state": "re-estimated per recording (H, ξ, λ, V, A; γ0 on the prescribed path)"}
+    say(0.9, "holdout predictions")
+    hold_out = []
+    overlay = None
+    terms = best.terms if best is not None else []
+    for j, h in enumerate(hold):
+        p_nom, _, o_nom = predict_holdout(nom, [], h, sig)
+        p_cor, th_c, o_cor = predict_holdout(final, terms, h, sig)
+        errs = {}
+        truth = holdout_truths[j] if holdout_truths else None
+        for c in h.observed:
+            row = {}
+            for lab, p in (("nominal", p_nom), ("corrected", p_cor)):
+                row[lab] = float(np.sqrt(np.mean(((p[c] - h.observed[c]) / sig.get(c, 1.0)) ** 2)))
+                if truth is not None and c in truth:
+                    row[lab + "_vs_truth"] = float(np.sqrt(np.mean(((p[c] - truth[c]) / sig.get(c, 1.0)) ** 2)))
+            errs[c] = row
+        hold_out.append({"name": h.name, "errors_noise_units": errs, "nominal": p_nom, "corrected": p_cor,
+                         "t": h.t0_s + h.dt_s * np.arange(h.n_steps + 1), "alpha_deg": h.alpha_rad / DEG})
+        if overlay is None:
+            t = h.t0_s + h.dt_s * np.arange(h.n_steps + 1)
+            overlay = {"t": t.tolist(), "channels": {c: {"recorded": h.observed[c].tolist(),
+                                                         "nominal": p_nom[c].tolist(),
+                                                         "corrected": p_cor[c].tolist()} for c in h.observed}}
+    fit_tab["holdouts"] = [{"name": h["name"], "errors_noise_units": h["errors_noise_units"]} for h in hold_out]
+    fit_tab["holdout_initial_state"] = "re-estimated on all samples of each holdout; effect parameters frozen"
+    result["fit"] = fit_tab
+    result["holdout_overlay"] = overlay
+    # residual overlay of the first recording (for the dashboard)
+    p0, _ = nom_obj.predict(nom.theta)
+    pf, _ = final.objective.predict(final.theta)
+    r0 = recs[0]
+    t = r0.t0_s + r0.dt_s * np.arange(r0.n_steps + 1)
+    result["residuals"] = {"t": t.tolist(), "channels": {c: {"nominal": ((p0[0][c] - r0.observed[c]) / sig[c]).tolist(),
+                                                             "corrected": ((pf[0][c] - r0.observed[c]) / sig[c]).tolist()}
+                                                         for c in r0.observed}}
+    result["screening"] = sorted([{"candidate": s.cand.key, "gain": float(s.gain), "gain_without_onset":
+                                   float(s.gain_from_start), "onset_s": s.onset_s, "n_params": s.n_params}
+                                  for s in scores], key=lambda d: -d["gain"])
+    # corrected model description
+    final.objective.set_theta(final.theta)
+    setup = final.objective.setup
+    offsets = dict(setup.observation_offsets)
+    for q, (ch, _j) in enumerate(final.objective.offsets):
+        offsets[ch] = offsets.get(ch, 0.0) + float(final.theta[final.objective.n_model + q])
+    from dataclasses import replace as dc_replace
+    text = "corrected by diagnosis: " + ("; ".join(e["description"] for e in expl) if expl else "no change")
+    if onset is not None:
+        text += (f" [the effect starts {onset:.1f} s after the first sample; this model has it from the start]")
+    corrected = describe_model(final.objective.model, dc_replace(setup, observation_offsets=offsets),
+                               name="corrected", description=text[:2000], base=final.objective.desc)
+    result["corrected_model"] = corrected.model_dump(mode="json")
+    result["seconds"] = float(time.perf_counter() - t_start)
+    result["_internal"] = {"holdouts": hold_out, "nominal_fit": nom, "final": final}
+    say(1.0, "done")
+    return result
+
+
+def diagnose_to_dir(paths: Sequence[str | Path], out_dir: str | Path, holdouts: Sequence[str | Path] = (),
+                    model: str | Path | dict | None = None, progress=None) -> dict:
+    """Read CSVs, diagnose, write report.json, report.html, model.json and holdout CSVs into ``out_dir``."""
+    from core.diagnose.report import write_outputs
+    from core.recordings import read_recording
+
+    recs = [read_recording(Path(p), name=Path(p).stem) for p in paths]
+    hold = [read_recording(Path(p), name=Path(p).stem) for p in holdouts]
+    desc = parse_description(model) if model is not None and not isinstance(model, ModelDescription) else model
+    res = diagnose(recs, hold, desc, progress)
+    return write_outputs(res, out_dir, [r.name for r in hold])

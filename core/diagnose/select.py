@@ -1,0 +1,228 @@
+"""Stepwise selection of effects: score-test screening, nonlinear fits, BIC, ambiguity, separating experiments.
+
+1. Every candidate is scored from the linearisation (:func:`core.diagnose.locate.score_candidate`).
+2. The most promising (by linearised ΔBIC; at most ``n_fit`` of them) are fitted through the
+   dynamics (RTRL + LM, initial states re-estimated). Evidence: LR = χ²_nominal − χ²_effect
+   (2 Δ log-likelihood, noise estimated from the data) and ΔBIC = BIC_nominal − BIC_effect.
+3. Forward step: with the best hypothesis fitted, the remaining candidates are scored on its
+   residual orthogonal to its Jacobian; the best is added when its score passes the Bonferroni
+   χ² threshold and the joint fit lowers the BIC by more than ``min_dbic``. Up to ``max_effects``.
+4. Two explanations whose ΔBIC differ by less than ``ambiguity_dbic`` are *ambiguous*; a
+   separating experiment is proposed by simulating both fitted models on other α programs and
+   reporting where their predictions differ most (in noise units).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+from scipy import stats
+
+from core.dae import DEG, SemidaeError
+from core.diagnose.effects import Candidate, fitted_names, physical_parameters
+from core.diagnose.locate import Score, Screening, score_candidate
+from core.diagnose.residuals import FitResult, HypothesisObjective, Term, fit
+
+
+@dataclass
+class Explained:
+    """A fitted hypothesis and its evidence against the nominal fit."""
+
+    terms: list[Term]
+    fit: FitResult
+    lr: float
+    dbic: float
+    seconds: float
+
+    @property
+    def key(self) -> str:
+        return "+".join(t.cand.key for t in self.terms)
+
+    @property
+    def ids(self) -> list[str]:
+        return [t.cand.id for t in self.terms]
+
+
+def _start_theta(obj: HypothesisObjective, base: FitResult, prev: "Explained | None" = None) -> np.ndarray:
+    th = obj.initial_theta(base.theta[base.objective.init_slice()])
+    if prev is not None:  # carry the parameters of terms already fitted
+        names_new = obj.parameter_names()
+        names_old = prev.fit.objective.parameter_names()
+        old = dict(zip(names_old, prev.fit.theta))
+        for k, nm in enumerate(names_new):
+            if nm in old:
+                th[k] = old[nm]
+    return th
+
+
+def fit_terms(nominal_fit: FitResult, terms: list[Term], start: dict | None = None, prev: Explained | None = None,
+              max_iterations: int = 12) -> Explained | None:
+    """Fit nominal + terms through the dynamics; None when the fit fails numerically."""
+    t0 = time.perf_counter()
+    o0 = nominal_fit.objective
+    try:
+        obj = HypothesisObjective(o0.nominal, terms, o0.recs, o0.sigma, start=start or {})
+        th = _start_theta(obj, nominal_fit if prev is None else prev.fit, prev)
+        f = fit(obj, th, max_iterations=max_iterations, ftol=1e-4)
+    except (SemidaeError, ValueError, np.linalg.LinAlgError):
+        return None
+    lr = nominal_fit.chi2 - f.chi2
+    return Explained(terms, f, lr, nominal_fit.bic - f.bic, time.perf_counter() - t0)
+
+
+def _start_for(score: Score) -> dict:
+    if score.cand.id == "actuator_lag":
+        T = float(np.clip(0.3 * (score.coef[0] if len(score.coef) else 1.0), 0.05, 5.0))
+        return {"actuator_time_constant": T}
+    return {}
+
+
+def stepwise(nominal_fit: FitResult, sc: Screening, scores: list[Score], *, n_fit: int = 3, max_effects: int = 3,
+             min_dbic: float = 6.0, level: float = 1e-3, budget_s: float = 45.0, max_iterations: int = 8,
+             progress=None) -> tuple[list[Explained], Explained | None]:
+    """Single-effect fits of the top candidates and the forward-selected final hypothesis."""
+    t_start = time.perf_counter()
+    K = sc.K
+    ranked = sorted(scores, key=lambda s: -(s.gain - s.n_params * np.log(K)))
+    # best variant per id (a richer variant only when its score beats the simpler one clearly)
+    per_id: dict[str, Score] = {}
+    for s in ranked:
+        cur = per_id.get(s.cand.id)
+        if cur is None:
+            per_id[s.cand.id] = s
+        elif s.cand.id != "sensor_bias" and s.n_params < cur.n_params and \
+                cur.gain - s.gain < 10 + (cur.n_params - s.n_params) * np.log(K):
+            per_id[s.cand.id] = s
+    firsts = sorted(per_id.values(), key=lambda s: -(s.gain - s.n_params * np.log(K)))
+    # sensor biases on several channels are separate candidates: keep the best two
+    biases = sorted([s for s in scores if s.cand.id == "sensor_bias"], key=lambda s: -s.gain)[:2]
+    firsts += [b for b in biases if b not in firsts]
+    firsts.sort(key=lambda s: -(s.gain - s.n_params * np.log(K)))
+    top_gain = firsts[0].gain if firsts else 0.0
+    to_fit = [s for s in firsts if s.gain >= 0.5 * top_gain][:n_fit] or firsts[:1]
+    singles: list[Explained] = []
+    for s in to_fit:
+        if time.perf_counter() - t_start > budget_s and singles:
+            break
+        if progress:
+            progress(f"fitting {s.cand.key}")
+        ex = fit_terms(nominal_fit, [Term(s.cand, s.onset_s)], _start_for(s), max_iterations=max_iterations)
+        if ex is not None:
+            singles.append(ex)
+    singles.sort(key=lambda e: -e.dbic)
+    if not singles or singles[0].dbic < min_dbic:
+        return singles, None
+    best = singles[0]
+    m = len(scores)
+    while len(best.terms) < max_effects and time.perf_counter() - t_start < budget_s:
+        used = set(best.ids)
+        sc2 = replace(sc, r0=best.fit.residual, Q=np.linalg.qr(best.fit.jacobian)[0])
+        cands = [s.cand for s in scores if s.cand.id not in used or
+                 (s.cand.id == "sensor_bias" and s.cand.key not in [t.cand.key for t in best.terms])]
+        rescored = []
+        for c in cands:
+            if c.id == "actuator_lag" and "__lag__" not in sc.X:
+                continue
+            s2 = score_candidate(sc2, c)
+            thr = stats.chi2.ppf(1 - level / m, s2.n_params)
+            if s2.gain > thr:
+                rescored.append(s2)
+        if not rescored:
+            break
+        rescored.sort(key=lambda s: -(s.gain - s.n_params * np.log(K)))
+        added = False
+        for s2 in rescored[:2]:
+            if progress:
+                progress(f"fitting {best.key} + {s2.cand.key}")
+            start = _start_for(s2)
+            for t in best.terms:
+                if t.cand.id == "actuator_lag":
+                    start["actuator_time_constant"] = float(best.fit.objective.model.constant("actuator_time_constant"))
+            ex = fit_terms(nominal_fit, best.terms + [Term(s2.cand, s2.onset_s)], start, prev=best,
+                           max_iterations=max_iterations)
+            if ex is not None and best.fit.bic - ex.fit.bic > min_dbic:
+                best = ex
+                added = True
+                break
+        if not added:
+            break
+    return singles, best
+
+
+def describe_terms(ex: Explained, nominal) -> list[dict]:
+    """Report entries for each term of a fitted hypothesis (parameters with Fisher std)."""
+    obj, f = ex.fit.objective, ex.fit
+    names = obj.parameter_names()
+    vals = dict(zip(names, f.theta))
+    stds = dict(zip(names, f.std()))
+    out = []
+    for t in ex.terms:
+        v = {nm: vals[nm] for nm, _ in fitted_names(obj.model, t.cand) if nm in vals}
+        s = {nm: stds[nm] for nm in v}
+        try:
+            params, text = physical_parameters(t.cand, v, s, nominal)
+        except KeyError:
+            params, text = {k: {"value": float(x), "std": float(s.get(k, np.nan)), "unit": ""} for k, x in v.items()}, \
+                t.cand.meaning
+        if t.onset_s is not None:
+            params["onset_s"] = {"value": float(t.onset_s), "std": None, "unit": "s from the first sample"}
+            text += f", from {t.onset_s:.1f} s after the first sample"
+        out.append({"effect": t.cand.id, "variant": t.cand.variant, "description": f"{t.cand.meaning}: {text}",
+                    "parameters": params})
+    return out
+
+
+#: alternative α programs used to separate two explanations
+def _programs(n_steps: int, dt: float) -> dict[str, np.ndarray]:
+    from core.signals import make_signal
+
+    return {
+        "random steps 30–45°": make_signal("steps", n_steps, seed=101, low_deg=30.0, high_deg=45.0, dt_s=dt),
+        "random steps 55–70°": make_signal("steps", n_steps, seed=102, low_deg=55.0, high_deg=70.0, dt_s=dt),
+        "doublets about 50°": make_signal("doublet", n_steps, seed=103, dt_s=dt),
+        "polyharmonic 38–65°": make_signal("polyharmonic", n_steps, seed=104, dt_s=dt),
+    }
+
+
+def separating_experiment(a: Explained, b: Explained, recorded: list[str]) -> dict:
+    """Where the two fitted models' predictions differ most, over alternative α programs (noise units)."""
+    from core.simulate import simulate
+
+    r0 = a.fit.objective.recs[0]
+    progs = _programs(r0.n_steps, r0.dt_s)
+    u = np.stack(list(progs.values()))[:, :, None] * DEG
+    outs = []
+    sig = a.fit.objective.sigma
+    from core.train import DEFAULT_SIGMA
+    for ex in (a, b):
+        obj = ex.fit.objective
+        obj.set_theta(ex.fit.theta)
+        y0 = obj.setup.y0.copy()
+        y0[[0, 1, 2, 3, 5]] = ex.fit.theta[obj.init_slice()][:5]
+        try:
+            tr = simulate(obj.model, u, y0, t0=r0.t0_s, h=r0.dt_s, stages=obj.setup.stages, form=obj.setup.form)
+        except SemidaeError:
+            return {"note": "one of the models cannot fly the alternative programs"}
+        cols = {c: tr.channel(c) for c in DEFAULT_SIGMA}
+        for q, (ch, _j) in enumerate(obj.offsets):
+            cols[ch] = cols[ch] + ex.fit.theta[obj.n_model + q]
+        outs.append(cols)
+    table = []
+    for k, name in enumerate(progs):
+        for c in DEFAULT_SIGMA:
+            d = outs[0][c][k] - outs[1][c][k]
+            table.append((float(np.sqrt(np.mean((d - d[0]) ** 2)) / sig.get(c, DEFAULT_SIGMA[c])), name, c))
+    table.sort(reverse=True)
+    best = table[0]
+    unrec = sorted({c for _, _, c in table[:5]} - set(recorded))
+    text = (f"fly {best[1]} and record {best[2]}: the two fitted models then differ by {best[0]:.2g} σ RMS "
+            f"(after removing the initial offset)")
+    if unrec:
+        text += f"; channels not recorded now that would help: {', '.join(unrec)}"
+    if best[0] < 1.0:
+        text = ("no α program tried separates them (< 1 σ): they are confounded in this flight; an independent "
+                "measurement is needed (e.g. air data for density, a weighed mass, a wind-tunnel C_L)")
+    return {"text": text, "best": {"program": best[1], "channel": best[2], "rms_noise_units": best[0]},
+            "top": [{"program": n, "channel": c, "rms_noise_units": v} for v, n, c in table[:5]]}

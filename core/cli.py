@@ -178,7 +178,8 @@ def _load_extra_commands() -> None:
             if exc.name != mod:
                 raise
             continue
-        _EXTRA_COMMANDS.append(m.register)
+        if m.register not in _EXTRA_COMMANDS:
+            _EXTRA_COMMANDS.append(m.register)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1,0 +1,104 @@
+"""Training through the dynamics: the Objective's Jacobian, recovery of C_L from A, save/load."""
+
+import json
+
+import numpy as np
+import pytest
+
+from core.dae import DEG
+from core.description import build_model, default_description, describe_model, parse_description, save_description
+from core.experiment import ALPHA_RANGE, lift_module, make_recordings
+from core.laws import ExpressionLaw
+from core.runs import simulate_model
+from core.signals import random_steps
+from core.train import Objective, Recorded, train
+from core.training_run import module_penalty
+
+
+def _A_only(recs):
+    return [Recorded(r.name, r.t0_s, r.dt_s, r.alpha_rad, {"A_deg": r.observed["A_deg"]}) for r in recs]
+
+
+@pytest.fixture(scope="module")
+def data():
+    alphas = [random_steps(200, seed=s) for s in (1, 2, 3, 4, 5, 6)]
+    recs = make_recordings(alphas, [f"r{k}" for k in range(6)])
+    return _A_only(recs[:4]), _A_only(recs[4:5]), _A_only(recs[5:])
+
+
+def test_objective_jacobian_matches_finite_differences(data):
+    train_recs, _, _ = data
+    model, setup = build_model(default_description())
+    model.modules["lift_coefficient"] = lift_module("mlp", 3)
+    sel = model.select(modules=["lift_coefficient"])
+    recs = [Recorded(r.name, r.t0_s, r.dt_s, r.alpha_rad[:41], {"A_deg": r.observed["A_deg"][:41]}) for r in train_recs[:2]]
+    obj = Objective(model, setup, sel, recs, initial_states=(5,), offsets=("A_deg",))
+    th = obj.initial_theta()
+    th[-1] = 1e-3
+    r, J = obj.residuals(th, jacobian=True)
+    for j in range(obj.n_params):
+        step = 1e-4 * max(1.0, abs(th[j]))
+        e = np.zeros_like(th)
+        e[j] = step
+        fd = (obj.residuals(th + e)[0] - obj.residuals(th - e)[0]) / (2 * step)
+        assert np.max(np.abs(J[:, j] - fd)) <= 1e-5 * max(np.max(np.abs(fd)), 1e-3), obj.parameter_names()[j]
+
+
+def test_training_recovers_lift_law_and_beats_nominal(data):
+    train_recs, val_recs, test_recs = data
+    model, setup = build_model(default_description())
+    sel0 = model.select(modules=[])
+    nominal_test = Objective(model, setup, sel0, test_recs).errors(np.zeros(0))["A_deg"]["rmse"]
+    model.modules["lift_coefficient"] = lift_module("rbf", 40)
+    sel = model.select(modules=["lift_coefficient"])
+    obj = Objective(model, setup, sel, train_recs, ridge=1.0, penalty=module_penalty(model.modules["lift_coefficient"]))
+    res = train(obj, validation=Objective(model, setup, sel, val_recs), max_iterations=6, patience=3)
+    test = Objective(model, setup, sel, test_recs).errors(res.theta)["A_deg"]["rmse"]
+    # noise-free data: the model must explain most of the failure signature on unseen sequences
+    assert test < nominal_test / 4, (test, nominal_test)
+    # C_L recovered where the data visit: compare on the alpha levels of the training sequences
+    visited = np.unique(np.concatenate([r.alpha_rad for r in train_recs]))
+    learned = model.modules["lift_coefficient"].value(visited[:, None])
+    truth = ExpressionLaw("lift_failure").value(visited[:, None])
+    nominal = ExpressionLaw("lift_nominal").value(visited[:, None])
+    err, err0 = np.sqrt(np.mean((learned - truth) ** 2)), np.sqrt(np.mean((nominal - truth) ** 2))
+    assert err < err0 / 3, (err, err0)  # the failure term (tau = 0.0128) is mostly recovered
+
+
+def test_paper_module_trains_and_keeps_best_validation(data):
+    train_recs, val_recs, _ = data
+    model, setup = build_model(default_description())
+    model.modules["lift_coefficient"] = lift_module("mlp", 5)
+    sel = model.select(modules=["lift_coefficient"])
+    obj = Objective(model, setup, sel, train_recs[:2])
+    val = Objective(model, setup, sel, val_recs)
+    res = train(obj, validation=val, max_iterations=3, patience=2)
+    vals = [r["validation_rmse"] for r in res.history]
+    assert res.validation_errors["A_deg"]["rmse"] == pytest.approx(min(vals), rel=1e-9)
+    assert res.history[0]["iteration"] == 0 and len(res.history) >= 2
+
+
+def test_save_and_load_give_bit_identical_simulations(tmp_path):
+    model, setup = build_model(default_description())
+    model.modules["lift_coefficient"] = lift_module("mlp", 5, seed=3)
+    th = model.parameter_vector(model.select(modules=["lift_coefficient"]))
+    model.set_parameter_vector(model.select(modules=["lift_coefficient"]), th + 1e-3 * np.sin(np.arange(th.size)))
+    desc = describe_model(model, setup, name="trained")
+    path = save_description(desc, tmp_path / "model.json")
+    loaded, setup2 = build_model(parse_description(json.loads(path.read_text())))
+    a = random_steps(50, seed=9)
+    one = simulate_model(model, setup, a).trajectory
+    two = simulate_model(loaded, setup2, a).trajectory
+    assert np.array_equal(one.y, two.y) and np.array_equal(one.z, two.z)
+
+
+def test_rbf_module_round_trips(tmp_path):
+    model, setup = build_model(default_description())
+    mod = lift_module("rbf", 20)
+    net = mod.correction.mlp
+    net.set_params(np.linspace(-1, 1, 20))
+    model.modules["lift_coefficient"] = mod
+    desc = describe_model(model, setup, name="rbf")
+    loaded, _ = build_model(parse_description(desc.model_dump(mode="json")))
+    x = np.linspace(*ALPHA_RANGE, 33)[:, None]
+    assert np.array_equal(loaded.modules["lift_coefficient"].value(x), mod.value(x))

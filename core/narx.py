@@ -47,9 +47,11 @@ from core.modules import MLP
 
 __all__ = ["NARX", "evaluate", "narx_baseline", "sequences_from_recordings", "narmax_sysidentpy", "SELECTION_GRID"]
 
-#: (output_lags, input_lags, hidden) candidates tried by ``fit(select=True)``
+#: (output_lags, input_lags, hidden) candidates tried by ``fit(select=True)``. Measured on the
+#: paper's scenario (3 training sequences): (4, 4, (10,)), (6, 6, (10,)) and (2, 2, (10, 10))
+#: fit the training data as well but free-run worse on unseen sequences, some diverging by degrees.
 SELECTION_GRID: tuple[tuple[int, int, tuple[int, ...]], ...] = (
-    (1, 1, (5,)), (2, 2, (5,)), (2, 2, (10,)), (3, 3, (10,)), (2, 4, (20,)),
+    (1, 1, (5,)), (1, 1, (10,)), (2, 2, (5,)), (2, 2, (10,)), (4, 2, (5,)),
 )
 
 Seq = tuple[np.ndarray, np.ndarray]

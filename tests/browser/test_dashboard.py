@@ -45,6 +45,11 @@ NARROW = {"width": 420, "height": 800}
 #: Diagnostic kinds of the service itself (app.jobs.fakes): a slow job to cancel, one that fails.
 SERVICE_FAKES = {"sleep": "app.jobs.fakes:sleep", "fail": "app.jobs.fakes:fail"}
 TOKEN = "browser-test-token"
+#: Playwright's wait for one UI step; generous because CI machines may be loaded.
+STEP_TIMEOUT_MS = 45_000
+
+if str(HERE) not in sys.path:  # fake_kinds, whatever pytest's import mode
+    sys.path.insert(0, str(HERE))
 
 
 def _require_chromium() -> None:
@@ -77,7 +82,7 @@ def _serve(data_dir: Path, extra_kinds: dict[str, str], token: str | None = None
                             cwd=ROOT, env=env, stdout=log, stderr=subprocess.STDOUT)
     base = f"http://127.0.0.1:{port}"
     try:
-        deadline = time.monotonic() + 30
+        deadline = time.monotonic() + 60
         while True:
             if proc.poll() is not None:
                 log.flush()
@@ -89,7 +94,7 @@ def _serve(data_dir: Path, extra_kinds: dict[str, str], token: str | None = None
             except httpx.HTTPError:
                 pass
             if time.monotonic() > deadline:
-                raise RuntimeError("the server did not answer /api/health within 30 s")
+                raise RuntimeError("the server did not answer /api/health within 60 s")
             time.sleep(0.2)
         yield base
     finally:
@@ -142,7 +147,7 @@ class Page:
         self.allowed: list[str] = []
         self.page.on("console", lambda m: m.type == "error" and self.errors.append(m.text))
         self.page.on("pageerror", lambda e: self.errors.append(f"uncaught: {e}"))
-        self.page.set_default_timeout(20_000)
+        self.page.set_default_timeout(STEP_TIMEOUT_MS)
 
     def open(self, tab: str = "simulate"):
         self.page.goto(f"{self.base}/#{tab}")
@@ -196,7 +201,7 @@ def svg_trace_count(page, plot_id: str) -> int:
     }""", plot_id)
 
 
-def wait_plot(page, plot_id: str, timeout_ms: int = 30_000) -> None:
+def wait_plot(page, plot_id: str, timeout_ms: int = STEP_TIMEOUT_MS) -> None:
     page.wait_for_selector(f"#{plot_id}.js-plotly-plot .main-svg", timeout=timeout_ms)
 
 
@@ -204,7 +209,7 @@ def job_status(page, box_id: str) -> str:
     return page.locator(f"#{box_id} .status").first.inner_text().strip()
 
 
-def wait_job_end(page, box_id: str, timeout_ms: int = 60_000) -> str:
+def wait_job_end(page, box_id: str, timeout_ms: int = 90_000) -> str:
     page.wait_for_function("""(id) => {
         const s = document.querySelector('#' + id + ' .status');
         return s && !['queued', 'running'].includes(s.textContent.trim());
@@ -291,7 +296,7 @@ def test_reproduce_shows_live_curve_fig2_and_the_table_beside_the_paper(fake_pag
         const n = document.getElementById('train-plot-loss');
         const s = document.querySelector('#train-job .status');
         return n && n.data && n.data[0] && n.data[0].y.length >= 2 && s && s.textContent === 'running';
-    }""", timeout=30_000)
+    }""", timeout=STEP_TIMEOUT_MS)
     assert wait_job_end(page, "train-job") == "succeeded"
     wait_plot(page, "train-plot-fig2")
     job = latest_job(fake_page.base, "reproduce")
@@ -365,7 +370,7 @@ def test_diagnose_synthesise_run_and_report(fake_page):
     page.fill("#synth-form textarea[name=effects]", "lift_coefficient\nsensor_bias=channel:A_deg")
     page.fill("#synth-form input[name=steps]", "120")
     page.click("#synth-run")
-    page.wait_for_function("() => document.querySelector('#diag-form select[name=holdout]').value !== ''", timeout=30_000)
+    page.wait_for_function("() => document.querySelector('#diag-form select[name=holdout]').value !== ''", timeout=STEP_TIMEOUT_MS)
     synth = httpx.get(f"{fake_page.base}/api/jobs", params={"kind": "synth"}).json()
     assert len(synth) == 2 and {j["params"]["seed"] for j in synth} == {1, 2}
     assert synth[0]["params"]["effects"] == ["lift_coefficient", "sensor_bias=channel:A_deg"]
@@ -409,19 +414,24 @@ def test_jobs_tab_progress_cancel_and_errors_in_words(fake_page):
         const r = document.querySelector(`tr[data-job-id='${id}']`);
         return r && r.querySelector('.status').textContent === 'running'
             && Number(r.querySelector('[role=progressbar]').getAttribute('aria-valuenow')) > 0;
-    }""", arg=slow["id"], timeout=30_000)
+    }""", arg=slow["id"], timeout=STEP_TIMEOUT_MS)
     assert page.is_visible("#jobs-active-count")
     fail_row = page.locator(f"tr[data-job-id='{failed['id']}']")
     page.wait_for_function("(id) => document.querySelector(`tr[data-job-id='${id}'] .status`)?.textContent === 'failed'",
-                           arg=failed["id"], timeout=30_000)
+                           arg=failed["id"], timeout=STEP_TIMEOUT_MS)
     assert "params.steps: must be at least 1" in fail_row.inner_text()
     fake_page.shot("jobs_1280x800")
     row.locator("button[data-action=cancel]").click()
     page.wait_for_function("(id) => document.querySelector(`tr[data-job-id='${id}'] .status`)?.textContent === 'cancelled'",
-                           arg=slow["id"], timeout=30_000)
+                           arg=slow["id"], timeout=STEP_TIMEOUT_MS)
     assert httpx.get(f"{base}/api/jobs/{slow['id']}").json()["status"] == "cancelled"
     page.select_option("#jobs-status", "failed")
     page.wait_for_function("() => [...document.querySelectorAll('#jobs-table tbody .status')].every((s) => s.textContent === 'failed')")
+    page.set_viewport_size(NARROW)
+    page.wait_for_timeout(300)
+    # the table scrolls inside its card; the page itself stays as wide as the window
+    assert page.evaluate("() => document.documentElement.scrollWidth") <= NARROW["width"] + 1
+    fake_page.shot("jobs_420x800")
     fake_page.check()
 
 

@@ -41,6 +41,8 @@ TERMINAL = frozenset({SUCCEEDED, FAILED, CANCELLED, INTERRUPTED})
 
 #: Seconds a connection waits for a competing writer before giving up.
 BUSY_TIMEOUT_S = 30.0
+#: A recording file without a row is removed at start-up once it is this old, s.
+ORPHAN_AGE_S = 60.0
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS models (
@@ -385,6 +387,26 @@ class Store:
         for job_id in ids:
             self.mark(job_id, INTERRUPTED, reason, only_from=(RUNNING,))
         return ids
+
+    def sweep(self) -> int:
+        """Remove leftovers of a crash: temp files of atomic writes and staging directories of
+        jobs that are not running. Returns how many were removed. Call after :meth:`recover`."""
+        running = {r["id"] for r in self._all("SELECT id FROM jobs WHERE status=?", (RUNNING,))}
+        removed = 0
+        for tmp in self.recordings_dir.glob(".*.tmp"):
+            tmp.unlink(missing_ok=True)
+            removed += 1
+        # a CSV whose row never committed; old enough not to be a remote worker's write in flight
+        known = {r["id"] for r in self._all("SELECT id FROM recordings")}
+        for csv in self.recordings_dir.glob("*.csv"):
+            if csv.stem not in known and time.time() - csv.stat().st_mtime > ORPHAN_AGE_S:
+                csv.unlink(missing_ok=True)
+                removed += 1
+        for staging in self.jobs_dir.glob("*/work-*"):
+            if staging.parent.name not in running:
+                shutil.rmtree(staging, ignore_errors=True)
+                removed += 1
+        return removed
 
     def delete_job_files(self, job_id: str) -> None:
         shutil.rmtree(self.job_dir(job_id), ignore_errors=True)

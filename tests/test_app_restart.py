@@ -160,3 +160,56 @@ def test_semidae_serve_and_orderly_shutdown(tmp_path):
     with sqlite3.connect(data / "semidae.sqlite3") as db:
         status, error = db.execute("SELECT status, error FROM jobs WHERE id=?", (slow["id"],)).fetchone()
     assert status == "interrupted" and "shut down" in error
+
+
+@pytest.mark.skipif(not Path("/proc/self/task").exists(), reason="needs Linux /proc")
+def test_sigkill_during_uploads_leaves_nothing_half_written(tmp_path):
+    import threading
+
+    data = tmp_path / "data"
+    port = free_port()
+    base = f"http://127.0.0.1:{port}"
+    csv = ("t,alpha_deg,A_deg\n" + "".join(f"{419 + k * 0.25!r},{40 + k % 7},{10 + k / 8!r}\n"
+                                            for k in range(4000))).encode()
+    server = start_server(data, port)
+    stop = threading.Event()
+    accepted: list[str] = []
+
+    def uploader():
+        with httpx.Client(base_url=base, timeout=10) as c:
+            while not stop.is_set():
+                try:
+                    r = c.post("/api/recordings", files={"file": ("burst.csv", csv, "text/csv")})
+                except httpx.HTTPError:
+                    return
+                if r.status_code == 201:
+                    accepted.append(r.json()["id"])
+
+    threads = [threading.Thread(target=uploader) for _ in range(4)]
+    for t in threads:
+        t.start()
+    try:
+        deadline = time.monotonic() + TIMEOUT_S
+        while len(accepted) < 8:
+            assert time.monotonic() < deadline, "uploads did not go through"
+            time.sleep(0.02)
+    finally:
+        server.send_signal(signal.SIGKILL)
+        server.wait()
+        stop.set()
+        for t in threads:
+            t.join()
+
+    server = start_server(data, port)
+    try:
+        listed = httpx.get(f"{base}/api/recordings").json()
+        ids = {r["id"] for r in listed}
+        assert set(accepted) <= ids  # an acknowledged upload is never lost
+        for rec in listed:           # and every listed one is whole
+            assert httpx.get(f"{base}/api/recordings/{rec['id']}/csv").content == csv
+        leftovers = [p.name for p in (data / "recordings").iterdir() if not p.name.endswith(".csv")]
+        assert leftovers == []
+        assert {p.stem for p in (data / "recordings").glob("*.csv")} >= ids
+    finally:
+        server.send_signal(signal.SIGTERM)
+        server.wait(20)

@@ -56,6 +56,9 @@ class Supervisor:
         interrupted = self.store.recover(CRASH_REASON)
         if interrupted:
             log.warning("marked %d job(s) interrupted after an unclean stop: %s", len(interrupted), interrupted)
+        swept = self.store.sweep()
+        if swept:
+            log.warning("removed %d half-written file(s) or staging director(ies) left by a crash", swept)
         self.executor.start()
         self._thread = threading.Thread(target=self._loop, name="semidae-supervisor", daemon=True)
         self._thread.start()

@@ -1,0 +1,317 @@
+"""Issue 3, speed goals: training the paper's experiment side by side with two peers.
+
+The experiment (SPEC.md): a 1-5-1 tanh MLP (``core.modules.MLP``, 16 weights) pretrained on
+the nominal C_L law sits in the slot ``lift_coefficient``; it is retrained through the dynamics
+on 3 random-step sequences of 400 steps (seeds 101-103), A_deg observed (σ = 1e-3 deg),
+truth = the failure law ``ExpressionLaw("lift_failure")`` simulated by the core (noise-free).
+Validation: 1 sequence (seed 201); test: 3 sequences (seeds 301-303).
+
+Trainers, all from the same pretrained weights, with the same stopping protocol — keep the
+weights with the best validation RMSE(A), stop after 6 iterations without improvement or 40
+iterations (``core.train.train``'s rule; the peers get it through their Jacobian callback,
+each Jacobian being evaluated at an accepted iterate):
+
+- ours: ``core.train.train`` (Levenberg–Marquardt, exact RTRL Jacobian of the Radau IIA s = 3
+  map, Baumgarte form, h = 0.2 s);
+- peer (a) "scipy_fd": ``scipy.optimize.least_squares(method="lm")`` (MINPACK) with 2-point
+  forward-difference Jacobians (step √eps·max(1, |θ_i|), scipy's rule; f(θ) reused), each
+  residual a ``solve_ivp`` simulation of the γ-prescribed ODE form (β closed form) with the
+  same MLP: RK45, rtol 1e-8, atol 1e-8·typical, one call per hold interval with the whole
+  interval as first step, the 3 sequences stacked into one ODE system (fastest settings found);
+- peer (b) "casadi": single shooting on the same ODE form, one RK4 step per interval with its
+  exact sensitivity recursion, CasADi SX, ``mapaccum``, C code compiled by gcc (each of -O0,
+  -O1, -O2 timed; the best compile-included total is the headline), ``least_squares(method="lm")``
+  with that Jacobian. Also reported: the same peer run to scipy's default convergence
+  tolerances without early stopping.
+
+Test RMSE(A) of every trained network is measured by one evaluator (the core model on the
+test sequences), so "the same or a worse test error" compares like with like.
+
+Also: the cost of one RTRL pass (3 x 400 steps, states + 16 sensitivities) relative to a plain
+simulation of the same batch.
+
+Prints one JSON object. The long runs (ours, scipy_fd) are timed once by default
+(``--repeats``), the short ones (CasADi, RTRL ratio) as the median of 3; shared machine.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from _common import D2R, emit, integrate_zoh, machine, median_time
+
+from core.dae import DEG
+from core.description import build_model, default_description
+from core.laws import ExpressionLaw, NeuralModule
+from core.modules import MLP, lift_coefficient_nominal
+from core.signals import random_steps
+from core.simulate import simulate
+from core.train import Objective, Recorded, train
+
+SIGMA_A = 1e-3
+TRAIN_SEEDS, VAL_SEEDS, TEST_SEEDS = (101, 102, 103), (201,), (301, 302, 303)
+PATIENCE, MAX_ITERATIONS = 6, 40
+EPS = np.finfo(float).eps
+
+
+class _Stop(Exception):
+    pass
+
+
+class Watch:
+    """Validation early stopping for a peer: call at every Jacobian (= every accepted iterate)."""
+
+    def __init__(self, validation_rmse, patience: int, max_iterations: int):
+        self.validation_rmse, self.patience, self.max_iterations = validation_rmse, patience, max_iterations
+        self.jacobians, self.since, self.best, self.best_theta, self.history = 0, 0, np.inf, None, []
+
+    def __call__(self, theta: np.ndarray) -> None:
+        it = self.jacobians
+        self.jacobians += 1
+        v = self.validation_rmse(theta)
+        self.history.append(v)
+        if v < self.best:
+            self.best, self.best_theta, self.since = v, theta.copy(), 0
+        else:
+            self.since += 1
+        if (it > 0 and self.since >= self.patience) or it >= self.max_iterations:
+            raise _Stop
+
+
+def _least_squares_watched(fun, jac, theta0, watch: Watch | None, **kw) -> dict:
+    from scipy.optimize import least_squares
+
+    def jac_watched(th):
+        J = jac(th)
+        if watch is not None:
+            watch(th)
+        return J
+
+    status = "converged"
+    theta = None
+    try:
+        sol = least_squares(fun, theta0, jac=jac_watched, method="lm", **kw)
+        theta, status = sol.x, f"least_squares status {sol.status}"
+    except _Stop:
+        status = "early_stopping"
+    if watch is not None and watch.best_theta is not None:
+        theta = watch.best_theta
+    return {"theta": theta, "status": status}
+
+
+def main(argv=None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="short sequences and few iterations (CI smoke run)")
+    ap.add_argument("--repeats", type=int, default=1, help="runs of the long trainings (ours, scipy_fd)")
+    ap.add_argument("--skip-fd", action="store_true", help="leave out the finite-difference peer")
+    args = ap.parse_args(argv)
+    quick = args.quick
+    steps = 60 if quick else 400
+    max_it = 4 if quick else MAX_ITERATIONS
+    short_repeats = 1 if quick else 3
+    opts = ("-O1",) if quick else ("-O0", "-O1", "-O2")
+
+    # ---------------------------------------------------------------- data and network
+    model, setup = build_model(default_description())
+    seeds = TRAIN_SEEDS + VAL_SEEDS + TEST_SEEDS
+    alpha_deg = np.stack([random_steps(steps, seed=s) for s in seeds])
+    model.modules["lift_coefficient"] = ExpressionLaw("lift_failure")
+    truth = simulate(model, alpha_deg[:, :, None] * DEG, setup.y0, t0=setup.t0_s, h=setup.dt_s,
+                     stages=setup.stages, form=setup.form).channel("A_deg")
+    mlp = MLP(1, (5,), "tanh", input_low=[38 * DEG], input_high=[65 * DEG], seed=0)
+    pre = mlp.pretrain(lambda x: lift_coefficient_nominal(x[:, 0]))
+    theta0 = mlp.get_params()
+    model.modules["lift_coefficient"] = NeuralModule(mlp)
+    sel = model.select(modules=["lift_coefficient"])
+    groups = {"train": slice(0, 3), "validation": slice(3, 4), "test": slice(4, 7)}
+    data = {k: (alpha_deg[s] * D2R, truth[s]) for k, s in groups.items()}
+
+    def objective(name):
+        a, A = data[name]
+        recs = [Recorded(f"{name}{i}", setup.t0_s, setup.dt_s, a[i], {"A_deg": A[i]}) for i in range(len(a))]
+        return Objective(model, setup, sel, recs, sigma={"A_deg": SIGMA_A})
+
+    tr_obj, val_obj, test_obj = objective("train"), objective("validation"), objective("test")
+
+    def rmse(obj, theta):
+        return obj.errors(np.asarray(theta, dtype=float))["A_deg"]["rmse"]
+
+    def scores(theta):
+        return {"train_rmse_A_deg": rmse(tr_obj, theta), "validation_rmse_A_deg": rmse(val_obj, theta),
+                "test_rmse_A_deg": rmse(test_obj, theta)}
+
+    nominal = scores(theta0)
+
+    # ---------------------------------------------------------------- RTRL pass vs plain simulation
+    u3 = data["train"][0][:, :, None]
+    model.set_parameter_vector(sel, theta0)
+    kw = dict(t0=setup.t0_s, h=setup.dt_s, stages=setup.stages, form=setup.form)
+    simulate(model, u3, setup.y0, parameters=sel, **kw)  # warm-up (kernels)
+    t_plain, runs_plain, _ = median_time(lambda: simulate(model, u3, setup.y0, **kw), short_repeats)
+    t_rtrl, runs_rtrl, _ = median_time(lambda: simulate(model, u3, setup.y0, parameters=sel, **kw), short_repeats)
+    rtrl = {"batch": "3 sequences x %d steps in one call" % steps, "parameters": sel.size,
+            "plain_seconds": t_plain, "rtrl_seconds": t_rtrl, "ratio": t_rtrl / t_plain,
+            "plain_runs": runs_plain, "rtrl_runs": runs_rtrl, "target": "<= 3"}
+
+    # ---------------------------------------------------------------- ours
+    def run_ours():
+        model.set_parameter_vector(sel, theta0)
+        for o in (tr_obj, val_obj):
+            o.stats.update(simulations=0, jacobians=0, seconds=0.0)
+        res = train(tr_obj, validation=val_obj, max_iterations=max_it, patience=PATIENCE)
+        return res, dict(tr_obj.stats), dict(val_obj.stats)
+
+    t_ours, runs_ours, (res, st_tr, st_val) = median_time(run_ours, args.repeats)
+    iterations = max(r["iteration"] for r in res.history)
+    ours = {"method": "core.train.train: LM with the exact RTRL Jacobian, Radau IIA s=3, Baumgarte form, h=0.2 s, "
+                      "validation early stopping",
+            "seconds": t_ours, "runs": runs_ours, "iterations": iterations, "jacobians": st_tr["jacobians"],
+            "simulations": st_tr["simulations"] + st_val["simulations"],
+            "seconds_in_simulation_and_rtrl": st_tr["seconds"] + st_val["seconds"], "status": res.status,
+            **scores(res.theta)}
+
+    # ---------------------------------------------------------------- peer (a): scipy FD over solve_ivp
+    def peer_sim(name, theta):
+        a, _ = data[name]
+        X, _ = integrate_zoh(a, lambda al: mlp.value(al[:, None], theta), method="RK45", rtol=1e-8,
+                             carry_step="interval")
+        return X[:, :, 4] / D2R
+
+    def peer_resid(name, theta):
+        return ((peer_sim(name, theta) - data[name][1]) / SIGMA_A).ravel()
+
+    fd = None
+    if not args.skip_fd:
+        def run_fd():
+            count = {"residuals": 0}
+            cache = {}
+
+            def fun(th):
+                count["residuals"] += 1
+                r = peer_resid("train", th)
+                cache.clear()
+                cache[th.tobytes()] = r
+                return r
+
+            def jac(th):
+                f0 = cache.get(th.tobytes())
+                f0 = fun(th) if f0 is None else f0
+                J = np.empty((f0.size, th.size))
+                for i in range(th.size):
+                    hi = EPS**0.5 * max(1.0, abs(th[i]))
+                    e = th.copy()
+                    e[i] += hi
+                    count["residuals"] += 1
+                    J[:, i] = (peer_resid("train", e) - f0) / hi
+                return J
+
+            def val_rmse(th):
+                count["residuals"] += 1
+                return float(np.sqrt(np.mean((peer_resid("validation", th) * SIGMA_A) ** 2)))
+
+            watch = Watch(val_rmse, PATIENCE, max_it)
+            out = _least_squares_watched(fun, jac, theta0.copy(), watch)
+            return out, watch, count
+
+        t_fd, runs_fd, (out, watch, count) = median_time(run_fd, args.repeats)
+        fd = {"method": "scipy least_squares(method='lm') with 2-point forward differences; residuals from solve_ivp "
+                        "RK45 rtol=1e-8 per hold interval (first_step = interval), 3 sequences stacked; "
+                        "same validation early stopping",
+              "seconds": t_fd, "runs": runs_fd, "jacobians": watch.jacobians, "residual_evaluations": count["residuals"],
+              "status": out["status"], **scores(out["theta"]),
+              "peer_model_train_rmse_at_start_A_deg": float(np.sqrt(np.mean((peer_resid("train", theta0) * SIGMA_A) ** 2)))}
+
+    # ---------------------------------------------------------------- peer (b): CasADi
+    cas = _casadi_peer(mlp, data, theta0, max_it, opts, short_repeats, scores, quick)
+
+    result = {
+        "benchmark": "training_paper_experiment",
+        "issue": 3,
+        "quick": quick,
+        "steps": steps,
+        "protocol": f"same data, network and pretrained start; keep best validation RMSE(A), patience {PATIENCE}, "
+                    f"at most {max_it} iterations; test RMSE by the core model on the test sequences",
+        "pretraining": pre,
+        "nominal_start": nominal,
+        "rtrl_vs_plain": rtrl,
+        "ours": ours,
+        "scipy_fd": fd,
+        "casadi": cas,
+        "ratios": {
+            "scipy_fd_time_over_ours": (fd["seconds"] / t_ours) if fd else None,
+            "casadi_time_compile_included_over_ours": (cas["seconds_compile_included"] / t_ours) if cas.get("ok") else None,
+            "casadi_time_compile_excluded_over_ours": (cas["seconds_compile_excluded"] / t_ours) if cas.get("ok") else None,
+            "targets": {"scipy_fd_time_over_ours": ">= 10", "casadi_time_compile_included_over_ours": ">= 1",
+                        "rtrl_vs_plain.ratio": "<= 3"},
+        },
+        "timing": f"ours and scipy_fd: {args.repeats} run(s) (median); CasADi and RTRL ratio: median of {short_repeats}",
+        "machine": machine(),
+    }
+    emit(result)
+    return result
+
+
+def _casadi_peer(mlp, data, theta0, max_it, opts, repeats, scores, quick) -> dict:
+    try:
+        import casadi  # noqa: F401
+    except ImportError:
+        return {"ok": False, "reason": "casadi is not installed (pip install casadi; bench extra)"}
+    import _casadi_peer as cp
+
+    t = time.perf_counter()
+    funcs = cp.build(mlp, {"train": data["train"], "validation": data["validation"]}, SIGMA_A)
+    t_build = time.perf_counter() - t
+    variants = []
+    for opt in opts:
+        loaded, t_compile, how = cp.compile_functions(funcs, opt)
+        r_tr, rJ_tr, r_val = loaded["train_r"], loaded["train_rJ"], loaded["validation_r"]
+
+        def run(early=True):
+            count = {"residuals": 0, "jacobians": 0}
+
+            def fun(th):
+                count["residuals"] += 1
+                return np.asarray(r_tr(th)).ravel()
+
+            def jac(th):
+                count["jacobians"] += 1
+                return np.asarray(rJ_tr(th)[1])
+
+            def val_rmse(th):
+                return float(np.sqrt(np.mean((np.asarray(r_val(th)).ravel() * SIGMA_A) ** 2)))
+
+            watch = Watch(val_rmse, PATIENCE, max_it) if early else None
+            out = _least_squares_watched(fun, jac, theta0.copy(), watch)
+            return out, count
+
+        t_fit, runs_fit, (out, count) = median_time(run, repeats)
+        variants.append({"compiler_flags": opt, "how": how, "compile_seconds": t_compile, "fit_seconds": t_fit,
+                         "fit_runs": runs_fit, "seconds_compile_included": t_build + t_compile + t_fit,
+                         "jacobians": count["jacobians"], "residual_evaluations": count["residuals"],
+                         "status": out["status"], "theta": out["theta"], "run": run})
+    best = min(variants, key=lambda v: v["seconds_compile_included"])
+    result = {"ok": True,
+              "method": "CasADi SX single shooting, one RK4 step per interval with its exact sensitivity recursion "
+                        "(mapaccum), C code by gcc, scipy least_squares(method='lm') with that Jacobian; "
+                        "same validation early stopping",
+              "casadi_version": casadi.__version__, "build_seconds": t_build, "compiler_flags": best["compiler_flags"],
+              "how": best["how"],
+              "seconds_compile_included": best["seconds_compile_included"],
+              "seconds_compile_excluded": best["fit_seconds"],
+              "compile_seconds": best["compile_seconds"], "jacobians": best["jacobians"],
+              "residual_evaluations": best["residual_evaluations"], "status": best["status"],
+              **scores(best["theta"]),
+              "variants": [{k: v for k, v in x.items() if k not in ("theta", "run")} for x in variants]}
+    if not quick:
+        t_conv, _, (out, count) = median_time(lambda: best["run"](early=False), 1)
+        result["to_convergence"] = {"note": "no early stopping, scipy's default tolerances and max_nfev",
+                                    "fit_seconds": t_conv, "jacobians": count["jacobians"], "status": out["status"],
+                                    **scores(out["theta"])}
+    return result
+
+
+if __name__ == "__main__":
+    main()

@@ -18,7 +18,8 @@ N: they are independent runs) and reported per trajectory.
 Accuracy: max abs error in H_m, A_deg, beta_deg at every sample against DOP853 rtol 1e-12 on
 the ODE form, for a subset of trajectories.
 
-Prints one JSON object. Timings: median of several runs on a shared machine.
+Prints one JSON object. Timings on a shared machine: interleaved rounds (ours for every N, then
+scipy), ratios formed within a round, median over rounds.
 """
 
 from __future__ import annotations
@@ -67,16 +68,8 @@ def main(argv=None) -> dict:
     ours(1)  # kernels are generated and cached on first use
     warmup = time.perf_counter() - t
 
-    ours_rows = []
-    tr_big = None
-    for N in Ns:
-        med, all_t, tr = median_time(lambda: ours(N), repeats)
-        ours_rows.append({"N": N, "seconds": med, "seconds_per_trajectory": med / N, "runs": all_t,
-                          "newton_iterations": tr.counters["newton_iterations"]})
-        tr_big = tr
-
-    # peer: scipy Radau, one trajectory at a time
     def peer(carry):
+        """scipy on the subset, one trajectory at a time: (seconds each, outputs, stats)."""
         times, outs, stats = [], [], []
         for b in range(n_scipy):
             a = alpha_deg[b] * D2R
@@ -87,9 +80,29 @@ def main(argv=None) -> dict:
             stats.append(st)
         return times, outs, stats
 
-    peer_times, peer_out, peer_stats = peer("interval")
+    # Interleaved rounds: each round times ours for every N, then the peer on its subset, so
+    # both sides of a ratio see the same machine load; ratios are formed per round, then the
+    # median over rounds is reported.
+    ours_runs = {N: [] for N in Ns}
+    peer_rounds, ratio_tp, ratio_one = [], [], []
+    tr_big, newton = None, {}
+    for _ in range(repeats):
+        for N in Ns:
+            t_N, _, tr = median_time(lambda: ours(N), 1)
+            ours_runs[N].append(t_N)
+            if N == Ns[-1]:
+                tr_big = tr
+            newton[N] = tr.counters["newton_iterations"]
+        peer_times, peer_out, peer_stats = peer("interval")
+        per = float(np.median(peer_times))
+        peer_rounds.append(per)
+        ratio_tp.append(per / (ours_runs[Ns[-1]][-1] / Ns[-1]))
+        ratio_one.append(ours_runs[Ns[0]][-1] / per)
     alt_times, alt_out, alt_stats = peer(True)
-    scipy_per_traj = float(np.median(peer_times))
+    ours_rows = [{"N": N, "seconds": float(np.median(ours_runs[N])), "seconds_per_trajectory":
+                  float(np.median(ours_runs[N])) / N, "runs": ours_runs[N], "newton_iterations": newton[N]}
+                 for N in Ns]
+    scipy_per_traj = float(np.median(peer_rounds))
 
     # reference: DOP853 rtol 1e-12
     refs = []
@@ -118,18 +131,21 @@ def main(argv=None) -> dict:
             "seconds_per_trajectory": float(np.median(alt_times)), "runs": alt_times,
             "nfev_per_trajectory": float(np.mean([s["nfev"] for s in alt_stats])),
             "throughput_ratio": float(np.median(alt_times)) / t_big["seconds_per_trajectory"],
+            "note": "timed once after the rounds, against the median times of ours",
             "single_trajectory_time_ratio": t_one / float(np.median(alt_times)),
             "max_abs_error": _errors(alt_cols, ref, range(n_cmp))},
         "peer": {"method": f"scipy solve_ivp Radau rtol={rtol}, atol=rtol*(1e5 m, 1 rad, 1 rad, 1e4 m/s, 1 rad), "
                            "vectorized=True, one call per hold interval with first_step = the interval, one "
                            "trajectory at a time on the gamma-prescribed ODE form",
-                 "trajectories_timed": n_scipy, "seconds_per_trajectory": scipy_per_traj, "runs": peer_times,
+                 "trajectories_timed": n_scipy, "seconds_per_trajectory": scipy_per_traj,
+                 "seconds_per_trajectory_per_round": peer_rounds, "last_round": peer_times,
                  "nfev_per_trajectory": float(np.mean([s["nfev"] for s in peer_stats])),
                  "njev_per_trajectory": float(np.mean([s["njev"] for s in peer_stats])),
                  "nlu_per_trajectory": float(np.mean([s["nlu"] for s in peer_stats]))},
         "throughput_ratio_N": t_big["N"],
-        "throughput_ratio": scipy_per_traj / t_big["seconds_per_trajectory"],
-        "single_trajectory_time_ratio": t_one / scipy_per_traj,
+        "throughput_ratio": float(np.median(ratio_tp)),
+        "single_trajectory_time_ratio": float(np.median(ratio_one)),
+        "ratios_per_round": {"throughput_ratio": ratio_tp, "single_trajectory_time_ratio": ratio_one},
         "targets": {"throughput_ratio": ">= 20 (N=256)", "single_trajectory_time_ratio": "<= 2"},
         "accuracy": {
             "reference": "DOP853 rtol 1e-12 on the gamma-prescribed ODE form, per hold interval",
@@ -137,7 +153,8 @@ def main(argv=None) -> dict:
             "ours_max_abs_error": _errors(ours_cols, ref, range(n_cmp)),
             "peer_max_abs_error": _errors(peer_cols, ref, range(n_cmp)),
         },
-        "timing": f"median of {repeats} runs (ours); scipy: median over {n_scipy} trajectories, one run each",
+        "timing": f"{repeats} interleaved rounds (ours for every N, then scipy on {n_scipy} trajectories, one run "
+                  "each, per-trajectory median); ratios formed per round, median over rounds reported",
         "machine": machine(),
     }
     emit(result)

@@ -57,42 +57,77 @@ async function synthesise(ev) {
 
 function list(values) {
   if (values === null || values === undefined) return "—";
-  if (Array.isArray(values)) return values.length ? values.join(", ") : "none";
+  if (Array.isArray(values)) {
+    if (!values.length) return "none";
+    return values.map((v) => (v && typeof v === "object" ? (v.driver ?? v.name ?? v.channel ?? JSON.stringify(v)) : v)).join(", ");
+  }
   if (typeof values === "object") return Object.entries(values).map(([k, v]) => `${k} (${fmt(v, 3)})`).join(", ");
   return String(values);
+}
+
+const EVIDENCE_NAMES = { delta_bic: "ΔBIC", dbic: "ΔBIC", bic: "BIC", lr: "LR", likelihood_ratio: "likelihood ratio",
+  p_value: "p", joint: "joint fit" };
+
+/** One statistical test in words: "T = 812 (threshold 451, p = 1e-9)". */
+function testText(t) {
+  const parts = [];
+  if (t.statistic !== undefined) parts.push(`T = ${fmt(t.statistic, 4)}`);
+  const extra = [];
+  if (t.threshold !== undefined && t.threshold !== null) extra.push(`threshold ${fmt(t.threshold, 4)}`);
+  if (t.p_value !== undefined && t.p_value !== null) extra.push(`p = ${fmt(t.p_value, 2)}`);
+  if (t.dof !== undefined) extra.push(`${t.dof} dof`);
+  if (t.reject !== undefined) extra.push(t.reject ? "rejects the nominal model" : "consistent with noise");
+  let text = parts.join("");
+  if (extra.length) text += ` (${extra.join(", ")})`;
+  if (t.candidate) text = `${t.candidate}: ${text}`;
+  return text || JSON.stringify(t);
 }
 
 function renderVerdict(report) {
   const box = $("diag-verdict");
   box.replaceChildren();
   const detected = report.mismatch_detected;
-  const test = report.test || {};
+  const test = report.test && typeof report.test === "object" ? report.test : {};
   box.className = `card verdict ${detected ? "bad" : "good"}`;
   box.append(el("h2", { id: "diag-verdict-text" }, detected === undefined ? "No verdict in the report"
     : detected ? "Mismatch detected" : "No significant mismatch"));
+  if (report.verdict && typeof report.verdict === "string") box.append(el("p", { class: "verdict-words" }, report.verdict));
   const facts = [];
   if (test.name || test.kind || test.method) facts.push(["test", String(test.name || test.kind || test.method)]);
   if (test.statistic !== undefined) facts.push(["statistic", fmt(test.statistic, 5)]);
   if (test.threshold !== undefined) facts.push(["threshold", fmt(test.threshold, 5)]);
   for (const [k, v] of Object.entries(test)) {
-    if (["name", "kind", "method", "statistic", "threshold"].includes(k) || (v && typeof v === "object")) continue;
-    facts.push([k.replaceAll("_", " "), typeof v === "number" ? fmt(v, 4) : String(v)]);
+    if (["name", "kind", "method", "statistic", "threshold"].includes(k) || v === null || v === undefined) continue;
+    // nested tests (e.g. whiteness, score) each get a line of their own
+    if (typeof v === "object" && !Array.isArray(v)) facts.push([`${k.replaceAll("_", " ")} test`, testText(v)]);
+    else if (typeof v !== "object") facts.push([k.replaceAll("_", " "), typeof v === "number" ? fmt(v, 4) : String(v)]);
   }
   const loc = report.located || {};
   if (detected || Object.keys(loc).length) {
     facts.push(["channels", list(loc.channels)]);
     facts.push(["equations", list(loc.equations)]);
-    facts.push(["onset", loc.onset_s === null || loc.onset_s === undefined ? "from the start (none found)" : `${fmt(loc.onset_s, 4)} s after the first sample`]);
+    let onset = "from the start (none found)";
+    if (loc.onset_s !== null && loc.onset_s !== undefined) {
+      onset = `${fmt(loc.onset_s, 4)} s after the first sample`;
+      if (loc.onset_std_s !== undefined && loc.onset_std_s !== null) onset += ` (± ${fmt(loc.onset_std_s, 2)} s)`;
+    }
+    facts.push(["onset", onset]);
     facts.push(["drivers", list(loc.drivers)]);
   }
   box.append(el("dl", { class: "facts" }, facts.map(([k, v]) => [el("dt", {}, k), el("dd", {}, v)])));
-  if (report.ambiguous) {
-    const amb = report.ambiguous;
+  const amb = report.ambiguity || (report.ambiguous && report.ambiguous !== true ? report.ambiguous : null);
+  if (report.ambiguous || amb) {
     let text = "Two or more explanations cannot be told apart on this data.";
     if (typeof amb === "string") text = amb;
     else if (Array.isArray(amb)) text = `Cannot be told apart on this data: ${amb.map((a) => (typeof a === "object" ? JSON.stringify(a) : a)).join("; ")}`;
-    else if (typeof amb === "object") text = Object.entries(amb).map(([k, v]) => `${k}: ${typeof v === "object" ? JSON.stringify(v) : v}`).join(" · ");
-    box.append(el("p", { class: "ambiguous" }, "⚠ ", text));
+    else if (amb && typeof amb === "object") {
+      const between = Array.isArray(amb.between) ? amb.between.join(" and ") : null;
+      const exp = amb.experiment && typeof amb.experiment === "object" ? amb.experiment.text : amb.experiment;
+      text = (between ? `${between} cannot be told apart on this data` : "Ambiguous explanation")
+        + (amb.delta_bic !== undefined ? ` (ΔBIC ${fmt(amb.delta_bic, 3)})` : "") + "."
+        + (exp ? ` To separate them: ${exp}` : "");
+    }
+    box.append(el("p", { class: "ambiguous", id: "diag-ambiguity" }, "⚠ ", text));
   }
   box.hidden = false;
 }
@@ -100,8 +135,33 @@ function renderVerdict(report) {
 function evidenceText(ev) {
   if (ev === null || ev === undefined) return "—";
   if (typeof ev === "number") return fmt(ev, 4);
-  if (typeof ev === "object") return Object.entries(ev).map(([k, v]) => `${k.replaceAll("_", " ")} ${typeof v === "number" ? fmt(v, 4) : v}`).join(" · ");
+  if (typeof ev === "object") {
+    return Object.entries(ev).filter(([, v]) => v !== null && v !== undefined && v !== false)
+      .map(([k, v]) => (v === true ? (EVIDENCE_NAMES[k] || k) : `${EVIDENCE_NAMES[k] || k.replaceAll("_", " ")} ${typeof v === "number" ? fmt(v, 4) : v}`))
+      .join(" · ");
+  }
   return String(ev);
+}
+
+function paramsTable(parameters) {
+  const params = parameters && typeof parameters === "object" ? Object.entries(parameters) : [];
+  if (!params.length) return null;
+  return el("table", { class: "params" },
+    el("thead", {}, el("tr", {}, el("th", {}, "parameter"), el("th", {}, "value"), el("th", {}, "± std"), el("th", {}, "unit"))),
+    el("tbody", {}, params.map(([name, p]) => {
+      const pv = p && typeof p === "object" ? p : { value: p };
+      return el("tr", {}, el("td", { class: "mono" }, name), el("td", { class: "num" }, fmt(pv.value, 5)),
+        el("td", { class: "num" }, pv.std === undefined || pv.std === null ? "—" : fmt(pv.std, 3)), el("td", {}, pv.unit || ""));
+    })));
+}
+
+function explanationItem(item, cls) {
+  return el("li", { class: cls },
+    el("div", { class: "expl-head" }, el("span", { class: "effect mono" }, item.effect || "unnamed"),
+      el("span", { class: "evidence" }, "evidence: ", evidenceText(item.evidence))),
+    item.description ? el("p", {}, item.description) : null,
+    item.formula ? el("p", { class: "mono" }, item.formula) : null,
+    paramsTable(item.parameters));
 }
 
 function renderExplanations(report) {
@@ -110,26 +170,18 @@ function renderExplanations(report) {
   box.replaceChildren(el("h3", {}, "Explanations, best first"));
   if (!items.length) {
     box.append(el("p", { class: "hint" }, report.mismatch_detected ? "No explanation in the report." : "Nothing to explain."));
-    box.hidden = false;
-    return;
+  } else {
+    box.append(el("ol", { class: "explanations", id: "diag-explanation-list" },
+      items.map((item, i) => explanationItem(item, i === 0 ? "best" : ""))));
   }
-  const ol = el("ol", { class: "explanations", id: "diag-explanation-list" });
-  items.forEach((item, i) => {
-    const params = item.parameters && typeof item.parameters === "object" ? Object.entries(item.parameters) : [];
-    const table = params.length ? el("table", { class: "params" },
-      el("thead", {}, el("tr", {}, el("th", {}, "parameter"), el("th", {}, "value"), el("th", {}, "± std"), el("th", {}, "unit"))),
-      el("tbody", {}, params.map(([name, p]) => {
-        const pv = p && typeof p === "object" ? p : { value: p };
-        return el("tr", {}, el("td", { class: "mono" }, name), el("td", { class: "num" }, fmt(pv.value, 5)),
-          el("td", { class: "num" }, pv.std === undefined || pv.std === null ? "—" : fmt(pv.std, 3)), el("td", {}, pv.unit || ""));
-      }))) : null;
-    ol.append(el("li", { class: i === 0 ? "best" : "" },
-      el("div", { class: "expl-head" }, el("span", { class: "effect mono" }, item.effect || "unnamed"),
-        el("span", { class: "evidence" }, "evidence: ", evidenceText(item.evidence))),
-      item.description ? el("p", {}, item.description) : null,
-      table));
-  });
-  box.append(ol);
+  const alts = Array.isArray(report.alternatives) ? report.alternatives : [];
+  if (alts.length) {
+    box.append(el("details", { class: "alternatives" }, el("summary", {}, `Alternatives considered (${alts.length})`),
+      el("ol", { class: "explanations", id: "diag-alternatives" }, alts.map((a) => explanationItem(a, "alt")))));
+  }
+  if (report.neural && typeof report.neural === "object") {
+    box.append(el("h3", {}, "Neural correction (nothing in the library explained it)"), nested(report.neural));
+  }
   box.hidden = false;
 }
 
@@ -148,7 +200,7 @@ function renderResidualMap(report) {
   }
   draw("diag-plot-map", [{
     type: "heatmap", x: t, y: eqs, z: map.values, zmin: -zmax, zmax, colorscale: "RdBu", reversescale: true,
-    colorbar: { title: { text: map.unit || "residual" }, thickness: 12 }, hovertemplate: "%{y} at t = %{x}: %{z:.3g}<extra></extra>",
+    colorbar: { title: { text: typeof map.unit === "string" ? map.unit : /z-score/.test(map.note || "") ? "z" : "residual" }, thickness: 12 }, hovertemplate: "%{y} at t = %{x}: %{z:.3g}<extra></extra>",
   }], baseLayout("Residuals: equation × time" + (shapes.length ? " (dashed: onset)" : ""), {
     xaxis: axis("t (s)"), yaxis: axis("equation", { type: "category", automargin: true, autorange: "reversed" }), shapes, hovermode: "closest",
     height: Math.max(260, 60 + 34 * eqs.length),
@@ -159,28 +211,110 @@ function renderOverlay(report) {
   const box = $("diag-overlay");
   for (const node of box.querySelectorAll(".js-plotly-plot")) window.Plotly && window.Plotly.purge(node);
   box.replaceChildren();
-  const ov = report.holdout_overlay;
-  if (!ov || !ov.channels || typeof ov.channels !== "object") return;
-  const t = ov.t;
+  // one overlay, or one per holdout
+  const overlays = [].concat(report.holdout_overlay || []).filter((o) => o && o.channels && typeof o.channels === "object");
   let i = 0;
-  for (const [name, series] of Object.entries(ov.channels)) {
+  for (const ov of overlays) for (const [name, series] of Object.entries(ov.channels)) {
+    const t = ov.t;
     if (!series || !isNumArray(t)) continue;
     const id = `diag-overlay-${i++}`;
     box.append(el("div", { class: "card plot", id }));
     const traces = [];
-    if (isNumArray(series.recorded)) traces.push(line(t, series.recorded, "recorded", COLORS.recorded, { mode: "markers", marker: { size: 3, color: COLORS.recorded } }));
+    const rec = series.recorded;
+    if (isNumArray(rec)) traces.push(line(t, rec, "recorded", COLORS.recorded, { mode: "markers", marker: { size: 3, color: COLORS.recorded } }));
     if (isNumArray(series.nominal)) traces.push(line(t, series.nominal, "nominal model", COLORS.nominal, { line: { dash: "dash" } }));
     if (isNumArray(series.corrected)) traces.push(line(t, series.corrected, "corrected model", COLORS.corrected));
-    draw(id, traces, baseLayout(`Holdout ${name}: before / after`, { xaxis: axis("t (s)"), yaxis: axis(name) }));
+    // the misfit is tiny beside the channel's range: draw model − recorded underneath
+    const diff = (m) => m.map((v, k) => (v === null || rec[k] === null ? null : Number(v) - Number(rec[k])));
+    const lower = isNumArray(rec) ? [["nominal", COLORS.nominal, "dash"], ["corrected", COLORS.corrected, "solid"]]
+      .filter(([key]) => isNumArray(series[key]))
+      .map(([key, color, dash]) => line(t, diff(series[key]), `${key} − recorded`, color, { yaxis: "y2", showlegend: false, line: { dash } })) : [];
+    const which = overlays.length > 1 && ov.name ? ` (${ov.name})` : "";
+    const layout = baseLayout(`Holdout ${name}${which}: before / after`, { xaxis: axis("t (s)", { anchor: lower.length ? "y2" : "y" }) });
+    layout.yaxis = axis(name, lower.length ? { domain: [0.4, 1] } : {});
+    if (lower.length) layout.yaxis2 = axis("model − recorded", { domain: [0, 0.32] });
+    layout.height = lower.length ? 420 : undefined;
+    draw(id, traces.concat(lower), layout);
   }
+}
+
+function noiseUnits(v) {
+  if (v === null || v === undefined) return undefined;
+  if (typeof v === "number") return v;
+  if (typeof v === "object") return v.rms_noise_units ?? v.rms ?? v.value;
+  return undefined;
+}
+
+/** Rows [data, channel, nominal, corrected] from the report's `fit`, in noise units. */
+function fitRows(fit) {
+  const rows = [];
+  const pairOf = (tab) => [tab.nominal ?? tab.before, tab.corrected ?? tab.after];
+  if (fit.recordings && typeof fit.recordings === "object") {
+    const [nom, cor] = pairOf(fit.recordings);
+    for (const ch of Object.keys(nom || cor || {})) {
+      rows.push(["recordings", ch, noiseUnits(nom?.[ch]), noiseUnits(cor?.[ch])]);
+    }
+  }
+  const holds = Array.isArray(fit.holdouts) ? fit.holdouts : fit.holdouts && typeof fit.holdouts === "object" ? [fit.holdouts] : [];
+  holds.forEach((h, i) => {
+    const name = h.name ? `holdout ${h.name}` : `holdout ${i + 1}`;
+    if (h.errors_noise_units) {
+      for (const [ch, v] of Object.entries(h.errors_noise_units)) {
+        rows.push([name, ch, v.nominal, v.corrected, v.nominal_vs_truth, v.corrected_vs_truth]);
+      }
+    } else {
+      const [nom, cor] = pairOf(h);
+      for (const ch of Object.keys(nom || cor || {})) rows.push([name, ch, noiseUnits(nom?.[ch]), noiseUnits(cor?.[ch])]);
+    }
+  });
+  return rows;
 }
 
 function renderFit(report) {
   const box = $("diag-fit");
   const fit = report.fit;
   if (!fit || typeof fit !== "object") { box.hidden = true; return; }
-  box.replaceChildren(el("h3", {}, "Fit before and after (noise units where the report says so)"), nested(fit));
+  const rows = fitRows(fit);
+  box.replaceChildren(el("h3", {}, "Fit before and after: RMS error in noise units (σ)"));
+  if (!rows.length) {
+    box.append(nested(fit));
+  } else {
+    const truth = rows.some((r) => r[4] !== undefined || r[5] !== undefined);
+    const head = ["data", "channel", "nominal", "corrected", "better ×"].concat(truth ? ["nominal vs truth", "corrected vs truth"] : []);
+    box.append(el("div", { class: "table-wrap" }, el("table", { class: "fit", id: "diag-fit-table" },
+      el("thead", {}, el("tr", {}, head.map((h) => el("th", {}, h)))),
+      el("tbody", {}, rows.map(([data, ch, nom, cor, nt, ct]) => {
+        const ratio = Number(nom) > 0 && Number(cor) > 0 ? Number(nom) / Number(cor) : undefined;
+        const cells = [el("td", {}, data), el("td", { class: "mono" }, ch), el("td", { class: "num" }, fmt(nom, 3)),
+          el("td", { class: `num ${Number(cor) <= 1.5 ? "ok" : ""}` }, fmt(cor, 3)), el("td", { class: "num" }, ratio === undefined ? "—" : fmt(ratio, 3))];
+        if (truth) cells.push(el("td", { class: "num" }, fmt(nt, 3)), el("td", { class: "num" }, fmt(ct, 3)));
+        return el("tr", {}, cells);
+      })))));
+  }
+  for (const [k, v] of Object.entries(fit)) {
+    if (typeof v === "string") box.append(el("p", { class: "hint" }, `${k.replaceAll("_", " ")}: ${v}`));
+  }
   box.hidden = false;
+}
+
+/** Residuals of the first recording in noise units, nominal against corrected, one plot per channel. */
+function renderResiduals(report) {
+  const box = $("diag-residuals");
+  for (const node of box.querySelectorAll(".js-plotly-plot")) window.Plotly && window.Plotly.purge(node);
+  box.replaceChildren();
+  const res = report.residuals;
+  if (!res || !res.channels || !isNumArray(res.t)) return;
+  const t = res.t;
+  let i = 0;
+  for (const [name, series] of Object.entries(res.channels)) {
+    if (!series) continue;
+    const id = `diag-residual-${i++}`;
+    box.append(el("div", { class: "card plot", id }));
+    const traces = [];
+    if (isNumArray(series.nominal)) traces.push(line(t, series.nominal, "nominal model", COLORS.nominal));
+    if (isNumArray(series.corrected)) traces.push(line(t, series.corrected, "corrected model", COLORS.corrected));
+    draw(id, traces, baseLayout(`Residual of ${name} (noise units)`, { xaxis: axis("t (s)"), yaxis: axis("residual / σ") }));
+  }
 }
 
 /** A readable rendering of an arbitrary nested JSON object: tables for flat objects of numbers. */
@@ -209,6 +343,7 @@ export function renderDiagnosis(jobId, report) {
   renderExplanations(report);
   renderResidualMap(report);
   renderOverlay(report);
+  renderResiduals(report);
   renderFit(report);
   filesList("diag-files", jobId, report.files, jobFileUrl);
 }

@@ -19,6 +19,7 @@ export function showTab(name) {
     panel.hidden = !on;
     tab.setAttribute("aria-selected", on ? "true" : "false");
     tab.classList.toggle("active", on);
+    tab.tabIndex = on ? 0 : -1;
   }
   if (location.hash !== `#${name}`) history.replaceState(null, "", `#${name}`);
   // Plotly sized hidden plots to a default; fit them to the now-visible panel.
@@ -69,6 +70,15 @@ async function openJob(job) {
 
 function init() {
   for (const t of TABS) $(`tab-${t}`).addEventListener("click", () => showTab(t));
+  // arrow keys move between tabs (WAI-ARIA tabs pattern)
+  document.querySelector(".tabs").addEventListener("keydown", (ev) => {
+    if (ev.key !== "ArrowRight" && ev.key !== "ArrowLeft") return;
+    const current = TABS.findIndex((t) => $(`tab-${t}`).getAttribute("aria-selected") === "true");
+    const next = TABS[(current + (ev.key === "ArrowRight" ? 1 : TABS.length - 1)) % TABS.length];
+    showTab(next);
+    $(`tab-${next}`).focus();
+    ev.preventDefault();
+  });
   window.addEventListener("hashchange", () => showTab(location.hash.slice(1)));
   // Narrow windows: refit plots when the layout reflows.
   let resizeTimer = null;

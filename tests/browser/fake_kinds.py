@@ -118,7 +118,10 @@ def diagnose(params: dict, out_dir: str, progress) -> dict:
                    "corrected": [v + 1e-4 for v in cols[c]]} for c in ("A_deg", "beta_deg")}
     report = {
         "mismatch_detected": True,
-        "test": {"name": "chi-square on innovations", "statistic": 912.4, "threshold": 458.3, "dof": 401},
+        "verdict": "the nominal model is inconsistent with the recording",
+        "test": {"statistic": 912.4, "threshold": 458.3,
+                 "whiteness": {"statistic": 912.4, "threshold": 458.3, "p_value": 1e-12, "reject": True},
+                 "score": {"candidate": "lift_coefficient", "statistic": 401.0, "threshold": 11.3}},
         "located": {"channels": ["A_deg", "beta_deg"], "equations": ["gamma", "A"], "onset_s": 20.0,
                     "drivers": ["alpha_deg"]},
         "explanation": [
@@ -130,8 +133,18 @@ def diagnose(params: dict, out_dir: str, progress) -> dict:
              "parameters": {"scale": {"value": 1.004, "std": 0.002, "unit": "1"}},
              "evidence": {"delta_bic": -35.2, "likelihood_ratio": 51.0}},
         ],
-        "ambiguous": False,
-        "fit": {"recordings": {"before": {"A_deg": 6.1, "beta_deg": 2.9}, "after": {"A_deg": 0.97, "beta_deg": 1.02}}},
+        "alternatives": [{"effect": "drag_coefficient", "description": "C_D(alpha) differs", "parameters": {},
+                          "evidence": {"lr": 12.0, "delta_bic": 3.1, "joint": False}}],
+        "ambiguous": True,
+        "ambiguity": {"between": ["lift_coefficient", "aero_force_scale"], "delta_bic": 4.2,
+                      "experiment": {"text": "fly a doublet in alpha between 40 and 60 deg"}},
+        "fit": {"recordings": {"nominal": {"A_deg": {"rms_noise_units": 6.1}, "beta_deg": {"rms_noise_units": 2.9}},
+                               "corrected": {"A_deg": {"rms_noise_units": 0.97}, "beta_deg": {"rms_noise_units": 1.02}}},
+                "initial_state": "re-estimated per recording",
+                "holdouts": [{"name": "holdout", "errors_noise_units": {"A_deg": {"nominal": 7.0, "corrected": 1.1}}}]},
+        "residuals": {"t": t, "channels": {c: {"nominal": [0.02 * k for k in range(len(t))],
+                                               "corrected": [0.3 * math.sin(k) for k in range(len(t))]}
+                                           for c in ("A_deg", "beta_deg")}},
         "residual_map": {"equations": eqs, "t": t, "values": values},
         "holdout_overlay": {"t": t, "channels": overlay},
     }

@@ -154,9 +154,11 @@ class Page:
         self.page.wait_for_selector("body[data-ready='1']")
         return self.page
 
-    def shot(self, name: str, full_page: bool = True) -> None:
+    def shot(self, name: str) -> None:
+        """The window as the user sees it (``name.png``) and the whole page (``name_full.png``)."""
         SHOTS.mkdir(parents=True, exist_ok=True)
-        self.page.screenshot(path=str(SHOTS / f"{name}.png"), full_page=full_page)
+        self.page.screenshot(path=str(SHOTS / f"{name}.png"))
+        self.page.screenshot(path=str(SHOTS / f"{name}_full.png"), full_page=True)
 
     def check(self) -> None:
         errors = [e for e in self.errors if not any(a in e for a in self.allowed)]
@@ -242,6 +244,11 @@ def test_dashboard_loads_with_plotly_and_no_console_errors(fake_page):
         assert page.is_visible(f"#panel-{tab}")
         assert page.get_attribute(f"#tab-{tab}", "aria-selected") == "true"
         assert page.url.endswith(f"#{tab}")
+    page.focus("#tab-jobs")
+    page.keyboard.press("ArrowRight")  # wraps round to the first tab
+    assert page.is_visible("#panel-simulate") and not page.is_visible("#panel-jobs")
+    page.keyboard.press("ArrowLeft")
+    assert page.is_visible("#panel-jobs")
     # the CSP the page runs under is the service's: scripts from the origin only
     csp = httpx.get(fake_page.base + "/").headers.get("content-security-policy", "")
     assert "script-src 'self'" in csp and "unsafe-eval" not in csp
@@ -394,8 +401,15 @@ def test_diagnose_synthesise_run_and_report(fake_page):
     assert svg_trace_count(page, "diag-plot-map") >= 1
     assert page.locator("#diag-overlay .js-plotly-plot").count() == len(report["holdout_overlay"]["channels"])
     overlay = plot_traces(page, "diag-overlay-0")
-    assert [t["name"] for t in overlay] == ["recorded", "nominal model", "corrected model"]
-    assert "0.97" in page.inner_text("#diag-fit")
+    assert [t["name"] for t in overlay] == ["recorded", "nominal model", "corrected model", "nominal − recorded", "corrected − recorded"]
+    assert "whiteness test" in verdict and "p = 1.0e-12" in verdict and "score test" in verdict
+    amb = page.inner_text("#diag-ambiguity")
+    assert "lift_coefficient and aero_force_scale cannot be told apart" in amb and "doublet" in amb
+    assert page.locator("#diag-alternatives > li").count() == 1
+    fit_rows = page.locator("#diag-fit-table tbody tr").all_inner_texts()
+    assert len(fit_rows) == 3  # two channels on the recordings, one on the holdout
+    assert "A_deg" in fit_rows[0] and "6.1" in fit_rows[0] and "0.97" in fit_rows[0] and "6.29" in fit_rows[0]
+    assert page.locator("#diag-residuals .js-plotly-plot").count() == 2
     fake_page.shot("diagnose_1280x800")
     page.set_viewport_size(NARROW)
     page.wait_for_timeout(400)

@@ -136,7 +136,11 @@ def train_arm(name: str, kind: str, hidden: int, train_recs, val_recs, test_recs
               [{"iteration": r["iteration"], "train_rmse_deg": r["train_rmse"], "validation_rmse_deg": r.get("validation_rmse")}
                for r in res.history], time.perf_counter() - t_start,
               {"module": kind, "hidden": hidden, "ridge": ridge, "parameters": int(sel.size), "lm_status": res.status,
-               "objective_stats": dict(obj.stats)})
+               "objective_stats": dict(obj.stats),
+               # the last LM iterate, before validation-based stopping chose the kept parameters:
+               # shows whether training fitted the training data but generalised worse
+               "final_iterate": {"train": _errors(obj, res.last_theta), "validation": _errors(val, res.last_theta),
+                                 "test": _errors(tst, res.last_theta), "iterations": len(res.history) - 1}})
     model.set_parameter_vector(sel, res.theta)
     return arm, model, setup
 

@@ -182,7 +182,6 @@ def simulate(
         dz[:, 0], _ = resolve_sens(times[:, 0], y0, z[:, 0], u[:, 0], dy[:, 0])
 
     exact = use_sens and sensitivity_mode == "exact"
-    refresh_each_step = True
     extrap = _extrapolation_matrix(tab.c)
     Minv = None
     prev = None  # (y_n, Y, Z) of the previous step, for the predictor
@@ -195,7 +194,9 @@ def simulate(
             Yp = np.einsum("ij,bjn->bin", extrap, np.concatenate([y_prev[:, None], Y_prev], axis=1))
             predictor = (Yp, np.repeat(z[:, k][:, None, :], tab.s, axis=1))
         sol = solve_stages(model, tab, form, t_k, h, y[:, k], z[:, k], u[:, k], settings, counters,
-                           matrix_inverse=Minv, predictor=predictor, exact=exact or refresh_each_step,
+                           # the stage matrix at the converged stages serves the sensitivities and,
+                           # reused, the next step's Newton (fewer iterations than a stale one)
+                           matrix_inverse=Minv, predictor=predictor, exact=True,
                            parameters=selection if exact else None,
                            step=k)
         counters.steps += 1

@@ -307,6 +307,7 @@ class TrainingResult:
     best_restart: int
     seconds: float
     status: str
+    last_theta: np.ndarray | None = None  # the last LM iterate of the kept restart (before early-stopping choice)
 
 
 def train(
@@ -367,7 +368,7 @@ def train(
         record(0, theta0, float("nan"))
         lm = levenberg_marquardt(objective, theta0, max_iterations=max_iterations, callback=record)
         runs.append({"restart": k, "best": state["best_val"], "iterations": lm.iterations, "status": lm.status,
-                     "theta": state["best_theta"], "history": rows})
+                     "theta": state["best_theta"], "last_theta": lm.theta, "history": rows})
         if best is None or state["best_val"] < best["best"]:
             best = runs[-1]
     objective._unpack(best["theta"])
@@ -378,5 +379,6 @@ def train(
     return TrainingResult(
         theta=theta, history=[row for run in runs for row in run["history"]],
         train_errors=objective.errors(theta), validation_errors=val_err,
-        restarts=[{kk: v for kk, v in run.items() if kk not in ("theta", "history")} for run in runs],
-        best_restart=best["restart"], seconds=time.perf_counter() - t_start, status=best["status"])
+        restarts=[{kk: v for kk, v in run.items() if kk not in ("theta", "last_theta", "history")} for run in runs],
+        best_restart=best["restart"], seconds=time.perf_counter() - t_start, status=best["status"],
+        last_theta=best["last_theta"])

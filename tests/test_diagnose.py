@@ -1,0 +1,83 @@
+"""End-to-end diagnosis on concealed effects: no false alarm, effect ranked first, onset, holdout.
+
+Tolerances follow the benchmark criteria of the issue: onset within 3 s; holdout prediction of
+the corrected model within 1 σ RMS of the noise-free truth or 5x better than the nominal model.
+"""
+
+import json
+
+import numpy as np
+import pytest
+
+from core.diagnose.api import diagnose
+from core.synth import synthesize
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_null_case_no_false_alarm(seed):
+    rec, _, _ = synthesize([], seed=seed, steps=300)
+    rep = diagnose([rec])
+    assert rep["mismatch_detected"] is False, rep["test"]
+    assert rep["verdict"] == "no significant mismatch"
+    assert rep["explanation"] == [] and rep["located"]["onset_s"] is None
+
+
+def _holdout_rms(rep, key):
+    h = rep["fit"]["holdouts"][0]["errors_noise_units"]
+    return float(np.sqrt(np.mean([v[key] ** 2 for v in h.values()])))
+
+
+def test_lift_loss_with_onset_is_named_timed_and_fixed():
+    effects = ["lift_coefficient=scale:0.9@onset_s=30"]
+    rec, truth, _ = synthesize(effects, seed=21)
+    hold, htruth, _ = synthesize(effects, seed=22)
+    rep = diagnose([rec], [hold], truths=[truth], holdout_truths=[htruth])
+    assert rep["mismatch_detected"]
+    best = rep["explanation"][0]
+    assert best["effect"] == "lift_coefficient"
+    k = best["parameters"]["C_L_scale"]
+    assert abs(k["value"] - 0.9) < max(4 * k["std"], 2e-3)
+    assert abs(rep["located"]["onset_s"] - 30.0) <= 3.0
+    nom, cor = _holdout_rms(rep, "nominal_vs_truth"), _holdout_rms(rep, "corrected_vs_truth")
+    assert cor <= 1.0 or 5 * cor <= nom, (nom, cor)
+    assert nom > 5.0  # the effect is large on the holdout
+
+
+def test_partial_channels_drag_ranked_first():
+    rec, _, _ = synthesize(["drag_coefficient=scale:1.05"], seed=31, channels=["V_mps", "A_deg", "beta_deg"])
+    rep = diagnose([rec])
+    assert rep["mismatch_detected"]
+    assert rep["explanation"][0]["effect"] == "drag_coefficient"
+    assert "V" in rep["located"]["equations"]
+
+
+def test_cli_diagnose_writes_report_model_and_holdout_csvs(tmp_path):
+    from core.cli import main
+    from core.recordings import read_recording
+
+    for name, seed in (("rec", 41), ("hold", 42)):
+        assert main(["synth", "--effect", "sensor_bias=A_deg:0.02", "--seed", str(seed), "--steps", "200",
+                     "--out", str(tmp_path / f"{name}.csv")]) == 0
+    out = tmp_path / "out"
+    assert main(["diagnose", str(tmp_path / "rec.csv"), "--holdout", str(tmp_path / "hold.csv"),
+                 "--out", str(out), "--quiet"]) == 0
+    rep = json.loads((out / "report.json").read_text())
+    for key in ("mismatch_detected", "test", "located", "explanation", "ambiguous", "fit", "residual_map",
+                "holdout_overlay"):
+        assert key in rep
+    assert rep["explanation"][0]["effect"] == "sensor_bias"
+    bias = rep["explanation"][0]["parameters"]["bias_A_deg"]
+    assert abs(bias["value"] - 0.02) < 4 * bias["std"]
+    assert "plotly" in (out / "report.html").read_text()[:2_000_000].lower()
+    for lab in ("nominal", "corrected"):
+        h = read_recording(out / f"holdout_{lab}.csv")
+        assert len(h.channels) == 7 and h.n_steps == 200
+    # the corrected model is loadable by `semidae simulate`
+    assert main(["simulate", "--alpha", str(tmp_path / "hold.csv"), "--model", str(out / "model.json"),
+                 "--out", str(tmp_path / "sim.csv")]) == 0
+    model = json.loads((out / "model.json").read_text())
+    assert abs(model["observation_offsets"]["A_deg"] - bias["value"]) < 1e-12
+    assert main(["simulate", "--alpha", str(tmp_path / "hold.csv"), "--out", str(tmp_path / "sim0.csv")]) == 0
+    sim, sim0 = read_recording(tmp_path / "sim.csv"), read_recording(tmp_path / "sim0.csv")
+    np.testing.assert_allclose(sim.columns["A_deg"] - sim0.columns["A_deg"], bias["value"], atol=1e-9)
+    assert main(["diagnose", str(tmp_path / "missing.csv"), "--out", str(out)]) == 2

@@ -1,0 +1,71 @@
+"""Pieces of the diagnosis: noise estimate, whiteness test calibration and power, onset columns."""
+
+import numpy as np
+import pytest
+
+from core.description import default_description
+from core.diagnose import detect, locate
+from core.diagnose.effects import library
+from core.diagnose.residuals import HypothesisObjective, Term, estimate_noise, fit
+from core.signals import make_signal
+from core.synth import synthesize
+from core.train import DEFAULT_SIGMA, recorded_from
+
+
+def test_noise_estimate_from_second_differences():
+    rec, _, _ = synthesize([], seed=7, noise=2.0)
+    est = estimate_noise(recorded_from(rec))
+    for c, s in est.items():
+        # median-of-squares estimator on ~370 overlapping differences: relative sd about 0.08
+        assert abs(s / (2.0 * DEFAULT_SIGMA[c]) - 1) < 0.25, (c, s)
+
+
+def test_whiteness_test_false_alarm_rate_and_power():
+    rng = np.random.default_rng(0)
+    alpha = make_signal("steps", 400, seed=1)
+    level, trials = 0.05, 60
+    rejections = sum(detect.whiteness_test([(rng.standard_normal(401), alpha) for _ in range(3)], level=level,
+                                           draws=1000, seed=k)["reject"] for k in range(trials))
+    # binomial(60, 0.05): mean 3, sd 1.7; 11 is beyond 4.6 sd
+    assert rejections <= 11
+    t = np.linspace(-1, 1, 401)
+    structured = [(rng.standard_normal(401) + 0.8 * np.sqrt(3) * t, alpha)]  # slow drift of 0.8 σ RMS
+    assert detect.whiteness_test(structured, level=1e-3)["reject"]
+    assert detect.variance_ratio(structured[0][0], alpha)[0] > 1.3
+
+
+@pytest.fixture(scope="module")
+def clean_fit():
+    nom = default_description()
+    rec, truth, _ = synthesize([], seed=4, noise=0.0, steps=200)
+    R = recorded_from(rec)
+    sigma = {c: DEFAULT_SIGMA[c] for c in R.observed}
+    f = fit(HypothesisObjective(nom, [], [R], sigma), max_iterations=4)
+    return nom, R, sigma, f
+
+
+def test_onset_column_matches_a_simulated_change(clean_fit):
+    """The linearised signature of a C_L0 change switching on at 12 s equals the simulated one."""
+    nom, R, sigma, f = clean_fit
+    lib = library(nom, list(R.observed))
+    sc = locate.screen(f, lib)
+    cand = next(c for c in lib if c.key == "lift_coefficient:scale")
+    col = locate._onset_cols(sc, ["C_L0"], [], 12.0)[:, 0]
+    obj = HypothesisObjective(nom, [Term(cand, 12.0)], [R], sigma)
+    th = obj.initial_theta(f.theta[f.objective.init_slice()])
+    r0, _ = obj.residuals(th)
+    d = 1e-4 * th[0]
+    th[0] += d
+    r1, _ = obj.residuals(th)
+    sim = (r1 - r0) / d
+    # first-order agreement: the remainder is O(d) relative (d = 1e-4 of C_L0)
+    assert np.linalg.norm(sim - col) < 2e-3 * np.linalg.norm(sim)
+    k = 60  # 12 s at 0.2 s: nothing before the onset
+    for (i, c), m, s in zip(sc.rows, sc.n_rows, np.cumsum([0] + sc.n_rows[:-1])):
+        assert np.all(col[s:s + k] == 0.0)
+
+
+def test_clean_data_nominal_fit_has_no_residual(clean_fit):
+    _, R, _, f = clean_fit
+    # noise-free data from the same model: residual is integrator round-off, far below 1 σ
+    assert np.sqrt(np.mean(f.residual**2)) < 1e-3

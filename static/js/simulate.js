@@ -77,6 +77,11 @@ export function renderSimulation(jobId, result) {
   if (result.beta0_deg !== undefined && result.beta0_paper_deg !== undefined) {
     facts.push(["difference", `${fmt(Number(result.beta0_deg) - Number(result.beta0_paper_deg), 4)}°`]);
   }
+  if (result.model) facts.push(["model", String(result.model)]);
+  if (result.source) facts.push(["α from", String(result.source)]);
+  if (result.stages !== undefined || result.reduction) {
+    facts.push(["integrator", `Radau IIA, ${result.stages ?? "?"} stage(s), ${result.reduction === "index2" ? "index 2" : result.reduction ? "0 = 2g′ + g" : "?"}`]);
+  }
   facts.push(["samples", String(t.length)]);
   facts.push(["span", `${fmt(t[0], 6)} – ${fmt(t[t.length - 1], 6)} s`]);
   summary.append(el("dl", { class: "facts" }, facts.map(([k, v]) => [el("dt", {}, k), el("dd", {}, v)])));

@@ -360,6 +360,18 @@ def test_training_on_an_uploaded_recording(fake_page, tmp_path):
     fake_page.check()
 
 
+def test_a_refused_submission_names_the_field(fake_page):
+    page = fake_page.open("simulate")
+    fake_page.allowed.append("status of 422")  # the browser logs the refused request itself
+    page.fill("#sim-form input[name=steps]", "30000")  # over the service's per-job limit
+    page.click("#sim-run")
+    page.wait_for_selector("#sim-msg.error")
+    msg = page.inner_text("#sim-msg")
+    assert msg.startswith("params.steps: at most 20000 steps per job") and "(HTTP 422)" in msg
+    assert page.is_enabled("#sim-run") and page.inner_text("#sim-job") == ""
+    fake_page.check()
+
+
 def test_upload_of_a_bad_csv_says_what_is_wrong(fake_page, tmp_path):
     bad = tmp_path / "bad.csv"
     bad.write_text("time,alpha\n0,40\n")
@@ -579,6 +591,7 @@ def test_core_short_training_on_a_simulated_recording(core_page, tmp_path):
     core_page.check()
 
 
+@pytest.mark.slow
 def test_core_reproduce_quick_shows_fig2_and_the_table_beside_the_paper(core_page):
     page = core_page.open("train")
     page.click("#repro-run")  # "quick" is ticked by default

@@ -160,13 +160,19 @@ def outputs(X: np.ndarray, alpha_rad: np.ndarray, cl: Callable, h: float = 0.2, 
     return {"H_m": X[:, :, 0], "A_deg": X[:, :, 4] / D2R, "beta_deg": np.arccos(np.clip(cb, -1, 1)) / D2R}
 
 
-def median_time(fn: Callable[[], object], repeats: int) -> tuple[float, list[float], object]:
-    """Run ``fn`` ``repeats`` times; (median seconds, all seconds, last result)."""
+def median_time(fn: Callable[[], object], repeats: int, cpu: list | None = None) -> tuple[float, list[float], object]:
+    """Run ``fn`` ``repeats`` times; (median wall seconds, all wall seconds, last result).
+
+    ``cpu``, if given, receives the CPU seconds of this process for each run (less sensitive
+    than wall time to other jobs on a shared machine; children such as gcc are not included).
+    """
     times, out = [], None
     for _ in range(max(1, repeats)):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         out = fn()
         times.append(time.perf_counter() - t)
+        if cpu is not None:
+            cpu.append(time.process_time() - c)
     return statistics.median(times), times, out
 
 

@@ -84,16 +84,20 @@ def main(argv=None) -> dict:
     # both sides of a ratio see the same machine load; ratios are formed per round, then the
     # median over rounds is reported.
     ours_runs = {N: [] for N in Ns}
+    ours_cpu = {N: [] for N in Ns}
+    peer_cpu = []
     peer_rounds, ratio_tp, ratio_one = [], [], []
     tr_big, newton = None, {}
     for _ in range(repeats):
         for N in Ns:
-            t_N, _, tr = median_time(lambda: ours(N), 1)
+            t_N, _, tr = median_time(lambda: ours(N), 1, ours_cpu[N])
             ours_runs[N].append(t_N)
             if N == Ns[-1]:
                 tr_big = tr
             newton[N] = tr.counters["newton_iterations"]
+        c0 = time.process_time()
         peer_times, peer_out, peer_stats = peer("interval")
+        peer_cpu.append((time.process_time() - c0) / n_scipy)
         per = float(np.median(peer_times))
         peer_rounds.append(per)
         ratio_tp.append(per / (ours_runs[Ns[-1]][-1] / Ns[-1]))
@@ -146,6 +150,10 @@ def main(argv=None) -> dict:
         "throughput_ratio": float(np.median(ratio_tp)),
         "single_trajectory_time_ratio": float(np.median(ratio_one)),
         "ratios_per_round": {"throughput_ratio": ratio_tp, "single_trajectory_time_ratio": ratio_one},
+        "cpu_time_ratios": {
+            "note": "the same ratios from this process's CPU time (medians over rounds)",
+            "throughput_ratio": float(np.median(peer_cpu) / (np.median(ours_cpu[Ns[-1]]) / Ns[-1])),
+            "single_trajectory_time_ratio": float(np.median(ours_cpu[Ns[0]]) / np.median(peer_cpu))},
         "targets": {"throughput_ratio": ">= 20 (N=256)", "single_trajectory_time_ratio": "<= 2"},
         "accuracy": {
             "reference": "DOP853 rtol 1e-12 on the gamma-prescribed ODE form, per hold interval",

@@ -150,11 +150,14 @@ def main(argv=None) -> dict:
     model.set_parameter_vector(sel, theta0)
     kw = dict(t0=setup.t0_s, h=setup.dt_s, stages=setup.stages, form=setup.form)
     simulate(model, u3, setup.y0, parameters=sel, **kw)  # warm-up (kernels)
-    t_plain, runs_plain, _ = median_time(lambda: simulate(model, u3, setup.y0, **kw), short_repeats)
-    t_rtrl, runs_rtrl, _ = median_time(lambda: simulate(model, u3, setup.y0, parameters=sel, **kw), short_repeats)
+    cpu_plain, cpu_rtrl = [], []
+    t_plain, runs_plain, _ = median_time(lambda: simulate(model, u3, setup.y0, **kw), short_repeats, cpu_plain)
+    t_rtrl, runs_rtrl, _ = median_time(lambda: simulate(model, u3, setup.y0, parameters=sel, **kw), short_repeats,
+                                       cpu_rtrl)
     rtrl = {"batch": "3 sequences x %d steps in one call" % steps, "parameters": sel.size,
             "plain_seconds": t_plain, "rtrl_seconds": t_rtrl, "ratio": t_rtrl / t_plain,
-            "plain_runs": runs_plain, "rtrl_runs": runs_rtrl, "target": "<= 3"}
+            "plain_runs": runs_plain, "rtrl_runs": runs_rtrl,
+            "cpu_ratio": float(np.median(cpu_rtrl) / np.median(cpu_plain)), "target": "<= 3"}
 
     # ---------------------------------------------------------------- ours
     def run_ours():
@@ -164,11 +167,12 @@ def main(argv=None) -> dict:
         res = train(tr_obj, validation=val_obj, max_iterations=max_it, patience=PATIENCE)
         return res, dict(tr_obj.stats), dict(val_obj.stats)
 
-    t_ours, runs_ours, (res, st_tr, st_val) = median_time(run_ours, args.repeats)
+    cpu_ours: list = []
+    t_ours, runs_ours, (res, st_tr, st_val) = median_time(run_ours, args.repeats, cpu_ours)
     iterations = max(r["iteration"] for r in res.history)
     ours = {"method": "core.train.train: LM with the exact RTRL Jacobian, Radau IIA s=3, Baumgarte form, h=0.2 s, "
                       "validation early stopping",
-            "seconds": t_ours, "runs": runs_ours, "iterations": iterations, "jacobians": st_tr["jacobians"],
+            "seconds": t_ours, "runs": runs_ours, "cpu_seconds": float(np.median(cpu_ours)), "iterations": iterations, "jacobians": st_tr["jacobians"],
             "simulations": st_tr["simulations"] + st_val["simulations"],
             "seconds_in_simulation_and_rtrl": st_tr["seconds"] + st_val["seconds"], "status": res.status,
             **scores(res.theta)}
@@ -216,11 +220,12 @@ def main(argv=None) -> dict:
             out = _least_squares_watched(fun, jac, theta0.copy(), watch)
             return out, watch, count
 
-        t_fd, runs_fd, (out, watch, count) = median_time(run_fd, args.repeats)
+        cpu_fd: list = []
+        t_fd, runs_fd, (out, watch, count) = median_time(run_fd, args.repeats, cpu_fd)
         fd = {"method": "scipy least_squares(method='lm') with 2-point forward differences; residuals from solve_ivp "
                         "RK45 rtol=1e-8 per hold interval (first_step = interval), 3 sequences stacked; "
                         "same validation early stopping",
-              "seconds": t_fd, "runs": runs_fd, "jacobians": watch.jacobians, "residual_evaluations": count["residuals"],
+              "seconds": t_fd, "runs": runs_fd, "cpu_seconds": float(np.median(cpu_fd)), "jacobians": watch.jacobians, "residual_evaluations": count["residuals"],
               "status": out["status"], **scores(out["theta"]),
               "peer_model_train_rmse_at_start_A_deg": float(np.sqrt(np.mean((peer_resid("train", theta0) * SIGMA_A) ** 2)))}
 
@@ -244,6 +249,9 @@ def main(argv=None) -> dict:
             "scipy_fd_time_over_ours": (fd["seconds"] / t_ours) if fd else None,
             "casadi_time_compile_included_over_ours": (cas["seconds_compile_included"] / t_ours) if cas.get("ok") else None,
             "casadi_time_compile_excluded_over_ours": (cas["seconds_compile_excluded"] / t_ours) if cas.get("ok") else None,
+            "scipy_fd_cpu_over_ours": (fd["cpu_seconds"] / ours["cpu_seconds"]) if fd else None,
+            "casadi_fit_cpu_over_ours": (cas["fit_cpu_seconds"] / ours["cpu_seconds"]) if cas.get("ok") else None,
+            "note": "time ratios are peer/ours (above 1: ours faster); cpu ratios use this process's CPU time",
             "targets": {"scipy_fd_time_over_ours": ">= 10", "casadi_time_compile_included_over_ours": ">= 1",
                         "rtrl_vs_plain.ratio": "<= 3"},
         },
@@ -287,9 +295,11 @@ def _casadi_peer(mlp, data, theta0, max_it, opts, repeats, scores, quick) -> dic
             out = _least_squares_watched(fun, jac, theta0.copy(), watch)
             return out, count
 
-        t_fit, runs_fit, (out, count) = median_time(run, repeats)
+        cpu_fit: list = []
+        t_fit, runs_fit, (out, count) = median_time(run, repeats, cpu_fit)
         variants.append({"compiler_flags": opt, "how": how, "compile_seconds": t_compile, "fit_seconds": t_fit,
-                         "fit_runs": runs_fit, "seconds_compile_included": t_build + t_compile + t_fit,
+                         "fit_runs": runs_fit, "fit_cpu_seconds": float(np.median(cpu_fit)),
+                         "seconds_compile_included": t_build + t_compile + t_fit,
                          "jacobians": count["jacobians"], "residual_evaluations": count["residuals"],
                          "status": out["status"], "theta": out["theta"], "run": run})
     best = min(variants, key=lambda v: v["seconds_compile_included"])
@@ -301,7 +311,8 @@ def _casadi_peer(mlp, data, theta0, max_it, opts, repeats, scores, quick) -> dic
               "how": best["how"],
               "seconds_compile_included": best["seconds_compile_included"],
               "seconds_compile_excluded": best["fit_seconds"],
-              "compile_seconds": best["compile_seconds"], "jacobians": best["jacobians"],
+              "compile_seconds": best["compile_seconds"], "fit_cpu_seconds": best["fit_cpu_seconds"],
+              "jacobians": best["jacobians"],
               "residual_evaluations": best["residual_evaluations"], "status": best["status"],
               **scores(best["theta"]),
               "variants": [{k: v for k, v in x.items() if k not in ("theta", "run")} for x in variants]}

@@ -84,7 +84,7 @@ export function renderSimulation(jobId, result) {
   }
   facts.push(["samples", String(t.length)]);
   facts.push(["span", `${fmt(t[0], 6)} – ${fmt(t[t.length - 1], 6)} s`]);
-  summary.append(el("dl", { class: "facts" }, facts.map(([k, v]) => [el("dt", {}, k), el("dd", {}, v)])));
+  summary.append(el("div", { class: "chips" }, facts.map(([k, v]) => el("div", { class: "chip" }, el("span", { class: "k" }, k), el("span", { class: "v" }, v)))));
   const files = Array.isArray(result.files) ? result.files : [];
   if (files.length) {
     summary.append(el("div", { class: "filelinks" }, "Download: ",

@@ -136,7 +136,7 @@ async def run_load(url: str, clients: int = 50, seconds: float = 60.0, small: di
                    settle_s: float = 300.0, think_s: float = 0.2) -> dict:
     """Run the load and return the summary dict (see the module docstring)."""
     small = small or {"kind": "simulate", "params": {"steps": 20}}
-    long = long or {"kind": "train", "params": {}}
+    long = long or {"kind": "reproduce", "params": {"quick": True}}
     auth = {"Authorization": f"Bearer {token}"} if token else {}
     parts = urlsplit(url)
     host, port = parts.hostname or "127.0.0.1", parts.port or 80
@@ -185,7 +185,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--clients", type=int, default=50)
     p.add_argument("--seconds", type=float, default=60.0)
     p.add_argument("--small", default='{"kind": "simulate", "params": {"steps": 20}}', help="JSON job body")
-    p.add_argument("--long", default='{"kind": "train", "params": {}}', help="JSON job body")
+    p.add_argument("--long", default='{"kind": "reproduce", "params": {"quick": true}}',
+                   help="JSON body of the long job (default: the paper's experiment, quick, which trains)")
     p.add_argument("--token", default=None)
     p.add_argument("--think", type=float, default=0.2, help="mean pause of a client between requests, s")
     args = p.parse_args(argv)

@@ -100,8 +100,3 @@ def load_specs(specs: dict[str, str]) -> dict[str, JobKind]:
             raise ValueError(f"SEMIDAE_EXTRA_KINDS[{name!r}]: {spec!r} is not a function")
         kinds[name] = target if isinstance(target, JobKind) else JobKind(name, target)
     return kinds
-
-
-def all_kinds(extra_specs: dict[str, str] | None = None) -> dict[str, JobKind]:
-    """Core kinds, then kinds from settings (``{kind: 'module:function'}``), then :data:`EXTRA`."""
-    return {**core_kinds(), **load_specs(extra_specs or {}), **EXTRA}

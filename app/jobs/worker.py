@@ -28,6 +28,9 @@ log = logging.getLogger("semidae.worker")
 PROGRESS_INTERVAL_S = 0.1
 #: How often an orphaned local worker checks whether its server is still alive, s.
 PARENT_CHECK_S = 0.5
+#: Niceness added to local job processes: the jobs take what CPU the API leaves, so status
+#: polls stay fast while both cores integrate.
+JOB_NICENESS = 10
 
 
 class JobAbandoned(Exception):
@@ -125,6 +128,10 @@ def execute(job_id: str, token: str, data_dir: str, run, params: dict,
     """
     if server_pid is not None:
         signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the server's to handle
+        try:
+            os.nice(JOB_NICENESS)
+        except (AttributeError, OSError):
+            pass
         threading.Thread(target=_watch_server, args=(server_pid,), daemon=True).start()
     store = Store(data_dir)
     staging = store.staging_dir(job_id, token)

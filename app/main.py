@@ -18,7 +18,7 @@ from contextlib import asynccontextmanager
 from importlib import resources
 from pathlib import Path
 
-from fastapi import FastAPI, Request
+from fastapi import Depends, FastAPI, Request
 from fastapi.concurrency import run_in_threadpool
 from fastapi.middleware.cors import CORSMiddleware
 from fastapi.responses import FileResponse, JSONResponse
@@ -71,7 +71,7 @@ def _executor(settings: Settings):
 
 
 def _store_error(request: Request, exc: Exception) -> JSONResponse:
-    full = isinstance(exc, OSError) and exc.errno == errno.ENOSPC or "full" in str(exc)
+    full = (isinstance(exc, OSError) and exc.errno == errno.ENOSPC) or "full" in str(exc)
     log.error("data store failure on %s %s: %s", request.method, request.url.path, exc)
     return JSONResponse(
         {"detail": f"the data store failed ({'disk full' if full else exc}); the request was not "
@@ -117,8 +117,6 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app = FastAPI(title="semidae", version="0.1.0", lifespan=lifespan,
                   description="Grey-box DAE models: simulate, train, reproduce and diagnose as jobs.")
     app.state.settings = settings
-
-    from fastapi import Depends
 
     for module in (health, models, recordings, jobs):
         app.include_router(module.router, dependencies=[Depends(require_token)])

@@ -429,4 +429,4 @@ class Store:
             "SELECT seq, data FROM events WHERE job_id=? AND seq>? ORDER BY seq LIMIT ?",
             (job_id, after, limit),
         )
-        return [{"seq": r["seq"], **json.loads(r["data"])} for r in rows]
+        return [{"type": "event", **json.loads(r["data"]), "seq": r["seq"]} for r in rows]

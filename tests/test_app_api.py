@@ -243,7 +243,8 @@ def test_job_lifecycle_result_files_and_events(client):
 
     stream = client.get(f"/api/jobs/{job['id']}/events")
     assert stream.headers["content-type"].startswith("text/event-stream")
-    events = [json.loads(line[6:]) for line in stream.text.splitlines() if line.startswith("data: {\"seq")]
+    events = [e for e in (json.loads(line[6:]) for line in stream.text.splitlines() if line.startswith("data: {"))
+              if "seq" in e]
     seqs = [e["seq"] for e in events]
     assert seqs == list(range(1, len(seqs) + 1))
     assert [e["iteration"] for e in events if e["type"] == "loss"] == [1, 2, 3]
@@ -404,3 +405,14 @@ def test_concurrency_limit_holds(tmp_path):
             assert not any(s in ("failed", "cancelled") for s in states), states
             time.sleep(0.02)
         assert peak == 1
+
+
+def test_hostile_event_types_cannot_break_the_stream(client):
+    store = client.app.state.store
+    job = submit(client, "sleep", seconds=0.01)
+    wait(client, job["id"])
+    store.add_event(job["id"], {"type": "loss\ndata: forged", "seq": 999, "train": 1.0})
+    text = client.get(f"/api/jobs/{job['id']}/events").text
+    assert "\ndata: forged" not in text and "event: message\n" in text
+    last = client.get(f"/api/jobs/{job['id']}/events", params={"format": "json"}).json()[-1]
+    assert last["seq"] != 999 and last["train"] == 1.0

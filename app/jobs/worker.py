@@ -146,7 +146,7 @@ def execute(job_id: str, token: str, data_dir: str, run, params: dict,
         if event is None and fraction < 1.0 and now - last[0] < PROGRESS_INTERVAL_S:
             return
         last[0] = now
-        event = jsonable(event) if isinstance(event, dict) else None
+        event = {"type": "event", **jsonable(event)} if isinstance(event, dict) else None
         if not store.report_progress(job_id, token, fraction, str(message)[:1000], event):
             raise JobAbandoned()
 

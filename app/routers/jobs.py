@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import re
 from typing import Any, Literal
 
 from fastapi import APIRouter, Depends, HTTPException, Query, Request, Response
@@ -136,7 +137,10 @@ def read_file(job_id: str, name: str, store: Store = Depends(get_store)):
 
 
 def _sse(ev: dict) -> str:
-    return f"id: {ev['seq']}\nevent: {ev.get('type', 'message')}\ndata: {json.dumps(ev)}\n\n"
+    kind = str(ev.get("type", "message"))
+    if not re.fullmatch(r"[A-Za-z0-9_.-]{1,64}", kind):
+        kind = "message"  # never let a type break the event-stream framing
+    return f"id: {ev['seq']}\nevent: {kind}\ndata: {json.dumps(ev)}\n\n"
 
 
 @router.get("/{job_id}/events", responses={200: {"content": {"text/event-stream": {}, "application/json": {}}},

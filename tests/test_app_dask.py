@@ -16,14 +16,19 @@ from app.config import Settings  # noqa: E402
 from app.main import create_app  # noqa: E402
 
 TIMEOUT_S = 60.0
-KINDS = {"sleep": "app.jobs.fakes:sleep", "fail": "app.jobs.fakes:fail", "synth": "app.jobs.fakes:synth_like"}
+KINDS = {"sleep": "app.jobs.fakes:sleep", "fail": "app.jobs.fakes:fail", "crash": "app.jobs.fakes:crash",
+         "synth": "app.jobs.fakes:synth_like"}
 
 
 @pytest.fixture(scope="module")
 def cluster():
-    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=True,
-                                  dashboard_address=None, worker_dashboard_address=None) as c:
-        yield c
+    import dask
+
+    # a task that kills its worker fails at once instead of being retried on restarted workers
+    with dask.config.set({"distributed.scheduler.allowed-failures": 0}):
+        with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=True,
+                                      dashboard_address=None, worker_dashboard_address=None) as c:
+            yield c
 
 
 @pytest.fixture
@@ -64,6 +69,13 @@ def test_job_runs_on_the_cluster_end_to_end(client):
 def test_failure_on_the_cluster_is_reported_in_words(client):
     job = wait(client, submit(client, "fail", message="dt: must be positive"))
     assert job["status"] == "failed" and job["error"] == "dt: must be positive"
+
+
+def test_killed_dask_worker_fails_only_its_job(client):
+    job = wait(client, submit(client, "crash", delay=0.1))
+    assert job["status"] == "failed" and "KilledWorker" in job["error"], job
+    # the nanny restarts the worker; the cluster and the server keep going
+    assert wait(client, submit(client, "sleep", seconds=0.05))["status"] == "succeeded"
 
 
 def test_cancel_stops_the_cluster_task(client):

@@ -6,7 +6,10 @@
 import { api, jobResult, submitJob, followJob, isSuccess, jobFileUrl } from "./api.js";
 import { $, el, showMsg, errorText, renderJobLine, intOr, floatOr, fmt, selectedValues, toast,
   refreshRecordings, filesList, jobFailureText } from "./ui.js";
-import { draw, purge, baseLayout, axis, line, COLORS, isNumArray } from "./plots.js";
+import { draw, purge, baseLayout, axis, line, COLORS, isNumArray, relTime } from "./plots.js";
+
+/** Onsets are reported from the first sample: every time axis of this tab counts from there. */
+const REL_T = "t − t₀ (s, from the first sample)";
 import { noteJob } from "./jobs.js";
 
 let current = null;
@@ -91,7 +94,10 @@ function renderVerdict(report) {
   box.className = `card verdict ${detected ? "bad" : "good"}`;
   box.append(el("h2", { id: "diag-verdict-text" }, detected === undefined ? "No verdict in the report"
     : detected ? "Mismatch detected" : "No significant mismatch"));
-  if (report.verdict && typeof report.verdict === "string") box.append(el("p", { class: "verdict-words" }, report.verdict));
+  const heading = box.firstChild.textContent.toLowerCase();
+  if (report.verdict && typeof report.verdict === "string" && report.verdict.toLowerCase() !== heading) {
+    box.append(el("p", { class: "verdict-words" }, report.verdict));
+  }
   const facts = [];
   if (test.name || test.kind || test.method) facts.push(["test", String(test.name || test.kind || test.method)]);
   if (test.statistic !== undefined) facts.push(["statistic", fmt(test.statistic, 5)]);
@@ -188,21 +194,21 @@ function renderExplanations(report) {
 function renderResidualMap(report) {
   const map = report.residual_map;
   if (!map || !Array.isArray(map.values) || !map.values.length) { purge("diag-plot-map"); return; }
-  const t = isNumArray(map.t) ? map.t : map.values[0].map((_, i) => i);
+  const t = isNumArray(map.t) ? relTime(map.t) : map.values[0].map((_, i) => i);
   const eqs = Array.isArray(map.equations) ? map.equations : map.values.map((_, i) => `eq ${i + 1}`);
   const flat = map.values.flat().map((v) => Math.abs(Number(v))).filter(Number.isFinite).sort((a, b) => a - b);
   const zmax = flat.length ? Math.max(flat[Math.floor(0.99 * (flat.length - 1))], 1e-12) : 1;
   const shapes = [];
   const onset = report.located ? report.located.onset_s : null;
   if (onset !== null && onset !== undefined && Number.isFinite(Number(onset)) && t.length) {
-    const x = Number(t[0]) + Number(onset);
+    const x = Number(onset);
     shapes.push({ type: "line", xref: "x", yref: "paper", x0: x, x1: x, y0: 0, y1: 1, line: { color: "#000", width: 2, dash: "dash" } });
   }
   draw("diag-plot-map", [{
     type: "heatmap", x: t, y: eqs, z: map.values, zmin: -zmax, zmax, colorscale: "RdBu", reversescale: true,
     colorbar: { title: { text: typeof map.unit === "string" ? map.unit : /z-score/.test(map.note || "") ? "z" : "residual" }, thickness: 12 }, hovertemplate: "%{y} at t = %{x}: %{z:.3g}<extra></extra>",
   }], baseLayout("Residuals: equation × time" + (shapes.length ? " (dashed: onset)" : ""), {
-    xaxis: axis("t (s)"), yaxis: axis("equation", { type: "category", automargin: true, autorange: "reversed" }), shapes, hovermode: "closest",
+    xaxis: axis(REL_T), yaxis: axis("equation", { type: "category", automargin: true, autorange: "reversed" }), shapes, hovermode: "closest",
     height: Math.max(260, 60 + 34 * eqs.length),
   }));
 }
@@ -215,7 +221,7 @@ function renderOverlay(report) {
   const overlays = [].concat(report.holdout_overlay || []).filter((o) => o && o.channels && typeof o.channels === "object");
   let i = 0;
   for (const ov of overlays) for (const [name, series] of Object.entries(ov.channels)) {
-    const t = ov.t;
+    const t = relTime(ov.t);
     if (!series || !isNumArray(t)) continue;
     const id = `diag-overlay-${i++}`;
     box.append(el("div", { class: "card plot", id }));
@@ -230,7 +236,7 @@ function renderOverlay(report) {
       .filter(([key]) => isNumArray(series[key]))
       .map(([key, color, dash]) => line(t, diff(series[key]), `${key} − recorded`, color, { yaxis: "y2", showlegend: false, line: { dash } })) : [];
     const which = overlays.length > 1 && ov.name ? ` (${ov.name})` : "";
-    const layout = baseLayout(`Holdout ${name}${which}: before / after`, { xaxis: axis("t (s)", { anchor: lower.length ? "y2" : "y" }) });
+    const layout = baseLayout(`Holdout ${name}${which}: before / after`, { xaxis: axis(REL_T, { anchor: lower.length ? "y2" : "y" }) });
     layout.yaxis = axis(name, lower.length ? { domain: [0.4, 1] } : {});
     if (lower.length) layout.yaxis2 = axis("model − recorded", { domain: [0, 0.32] });
     layout.height = lower.length ? 420 : undefined;
@@ -297,24 +303,28 @@ function renderFit(report) {
   box.hidden = false;
 }
 
-/** Residuals of the first recording in noise units, nominal against corrected, one plot per channel. */
+/** Residuals of the first recording in noise units, nominal against corrected, one channel at a time. */
 function renderResiduals(report) {
   const box = $("diag-residuals");
-  for (const node of box.querySelectorAll(".js-plotly-plot")) window.Plotly && window.Plotly.purge(node);
-  box.replaceChildren();
   const res = report.residuals;
-  if (!res || !res.channels || !isNumArray(res.t)) return;
-  const t = res.t;
-  let i = 0;
-  for (const [name, series] of Object.entries(res.channels)) {
-    if (!series) continue;
-    const id = `diag-residual-${i++}`;
-    box.append(el("div", { class: "card plot", id }));
+  const channels = res && res.channels && typeof res.channels === "object" ? Object.keys(res.channels) : [];
+  if (!channels.length || !isNumArray(res.t)) { purge("diag-plot-residual"); box.hidden = true; return; }
+  const located = (report.located && Array.isArray(report.located.channels)) ? report.located.channels : [];
+  const picker = $("diag-residual-channel");
+  picker.replaceChildren(...channels.map((c) => el("option", { value: c }, c)));
+  picker.value = located.find((c) => channels.includes(c)) || channels[0];
+  const t = relTime(res.t);
+  const plot = () => {
+    const series = res.channels[picker.value] || {};
     const traces = [];
     if (isNumArray(series.nominal)) traces.push(line(t, series.nominal, "nominal model", COLORS.nominal));
     if (isNumArray(series.corrected)) traces.push(line(t, series.corrected, "corrected model", COLORS.corrected));
-    draw(id, traces, baseLayout(`Residual of ${name} (noise units)`, { xaxis: axis("t (s)"), yaxis: axis("residual / σ") }));
-  }
+    draw("diag-plot-residual", traces, baseLayout(`Residual of ${picker.value} on the first recording (noise units)`,
+      { xaxis: axis(REL_T), yaxis: axis("(model − recorded) / σ") }));
+  };
+  picker.onchange = plot;
+  box.hidden = false;
+  plot();
 }
 
 /** A readable rendering of an arbitrary nested JSON object: tables for flat objects of numbers. */

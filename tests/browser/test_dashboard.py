@@ -421,7 +421,17 @@ def test_diagnose_synthesise_run_and_report(fake_page):
     fit_rows = page.locator("#diag-fit-table tbody tr").all_inner_texts()
     assert len(fit_rows) == 3  # two channels on the recordings, one on the holdout
     assert "A_deg" in fit_rows[0] and "6.1" in fit_rows[0] and "0.97" in fit_rows[0] and "6.29" in fit_rows[0]
-    assert page.locator("#diag-residuals .js-plotly-plot").count() == 2
+    # residuals of the first recording, a channel at a time, the first located channel first
+    assert page.locator("#diag-residual-channel option").count() == 2
+    wait_plot(page, "diag-plot-residual")
+    assert page.input_value("#diag-residual-channel") == "A_deg"
+    page.select_option("#diag-residual-channel", "beta_deg")
+    page.wait_for_function("() => document.getElementById('diag-plot-residual').layout.title.text.includes('beta_deg')")
+    res = plot_traces(page, "diag-plot-residual")
+    assert [t["name"] for t in res] == ["nominal model", "corrected model"]
+    assert res[1]["last"] == pytest.approx(report["residuals"]["channels"]["beta_deg"]["corrected"][-1])
+    # every time axis of the tab counts from the first sample, as the onset does
+    assert page.evaluate("() => document.getElementById('diag-overlay-0').data[0].x[0]") == 0
     fake_page.shot("diagnose_1280x800")
     page.set_viewport_size(NARROW)
     page.wait_for_timeout(400)

@@ -6,6 +6,7 @@ only two places that know how core spells this.
 """
 from __future__ import annotations
 
+import copy
 from functools import lru_cache
 from typing import Any
 
@@ -33,12 +34,16 @@ def _core():
 
 
 @lru_cache(maxsize=1)
-def paper_description() -> dict:
-    """The paper's model as a JSON dict (``core.description.default_description()``)."""
+def _paper_cached() -> dict:
     default_description = _core()
     if default_description is None:
         return dict(_PLACEHOLDER)
     return default_description().model_dump(mode="json")
+
+
+def paper_description() -> dict:
+    """The paper's model as a JSON dict (``core.description.default_description()``); a fresh copy."""
+    return copy.deepcopy(_paper_cached())
 
 
 def validate_description(body: Any) -> dict:

@@ -8,6 +8,7 @@ CPU) and CPU work never runs in a request handler.
 from __future__ import annotations
 
 from functools import lru_cache
+from pathlib import Path
 from typing import Any
 
 from fastapi import APIRouter, Body, Depends, File, Form, HTTPException, Request, Response, UploadFile
@@ -38,9 +39,9 @@ def _row(store: Store, rec_id: str) -> dict:
     return row
 
 
-@lru_cache(maxsize=64)
+@lru_cache(maxsize=16)
 def _columns(path: str, mtime_ns: int) -> dict[str, list]:
-    return recording_columns(parse_recording(open(path, "rb").read(), None))
+    return recording_columns(parse_recording(Path(path).read_bytes(), None))
 
 
 @router.get("", response_model=list[RecordingOut])

@@ -132,7 +132,8 @@ def execute(job_id: str, token: str, data_dir: str, run, params: dict,
             os.nice(JOB_NICENESS)
         except (AttributeError, OSError):
             pass
-        threading.Thread(target=_watch_server, args=(server_pid,), daemon=True).start()
+        if os.name == "posix":  # os.kill(pid, 0) would send CTRL_C_EVENT on Windows
+            threading.Thread(target=_watch_server, args=(server_pid,), daemon=True).start()
     store = Store(data_dir)
     staging = store.staging_dir(job_id, token)
     last = [0.0]

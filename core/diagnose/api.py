@@ -147,12 +147,32 @@ def diagnose(recordings: Sequence, holdouts: Sequence = (), description: ModelDe
         ons = [t.onset_s for t in best.terms if t.onset_s is not None] if best is not None else []
         drivers = locate.rank_drivers(sc, top_eq, min(ons) if ons else None)
     neural_info = None
+    result_rest = None
     if detected:
         from core.diagnose import neural
 
         final_chi = best.fit if best is not None else nom
         rest = detect.whiteness_test([(final_chi.residual[s:s + m], recs[i].alpha_rad)
                                       for (i, c), m, s in zip(sc.rows, sc.n_rows, np.cumsum([0] + sc.n_rows[:-1]))])
+        coef_terms = [k for k, t in enumerate(best.terms) if t.cand.id in ("lift_coefficient", "drag_coefficient")] \
+            if best is not None else []
+        if rest["reject"] and coef_terms:
+            # the formula leaves structure: the paper's way, a neural module in the coefficient slot
+            from core.diagnose.effects import neural_slot_candidate
+            from core.diagnose.select import fit_terms
+            k = coef_terms[0]
+            nc = neural_slot_candidate(nominal, best.terms[k].cand.id)
+            if nc is not None:
+                say(0.7, f"neural module for {nc.id}")
+                terms = list(best.terms)
+                terms[k] = Term(nc, best.terms[k].onset_s)
+                ex = fit_terms(nom, terms, prev=None, max_iterations=10)
+                if ex is not None and best.fit.bic - ex.fit.bic > 6.0:
+                    best = ex
+                    final_chi = best.fit
+                    rest = detect.whiteness_test([(final_chi.residual[s:s + m], recs[i].alpha_rad) for (i, c), m, s
+                                                  in zip(sc.rows, sc.n_rows, np.cumsum([0] + sc.n_rows[:-1]))])
+        result_rest = rest
         if best is None or (rest["reject"] and rest["statistic"] > 3 * rest["threshold"]):
             say(0.75, "library leaves a mismatch: neural correction")
             neural_info = neural.neural_fallback(nom, best, sc, eqmap, drivers, budget_s=max(10.0, budget_s / 2))
@@ -171,8 +191,10 @@ def diagnose(recordings: Sequence, holdouts: Sequence = (), description: ModelDe
         if detected else [],
         "equation_gain": dict(zip(eqmap["equations"], eqmap["gain"])),
         "onset_s": onset if detected else None,
-        "drivers": [d["driver"] for d in drivers if drivers and d["gain"] >= 0.5 * drivers[0]["gain"]
-                    and d["gain"] > 10][:3],
+        "drivers": [d["driver"] for d in drivers if d["gain"] > 30.0][:3],
+        "drivers_note": ("gain of an equation error piecewise constant in each variable (10 bins): τ against a "
+                         "constant, the others beyond the time trend; H, V and q fall monotonically along one "
+                         "flight, so they cannot be told from τ here"),
         "driver_gain": drivers,
     }
     for s in scores:
@@ -214,6 +236,7 @@ def diagnose(recordings: Sequence, holdouts: Sequence = (), description: ModelDe
                        "experiment": separating_experiment(s0, ex, channels)}
                 break
     result["ambiguous"] = ambiguous
+    result["test"]["after_correction"] = result_rest
     result["ambiguity"] = amb
     result["neural"] = None if neural_info is None else neural_info.get("report")
     # ---------------------------------------------------------------- fit before/after

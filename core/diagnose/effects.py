@@ -140,17 +140,30 @@ def library(nominal: ModelDescription, channels: list[str]) -> list[Candidate]:
     return out
 
 
-def neural_lift_candidate(nominal: ModelDescription, hidden: int = 8, seed: int = 0) -> Candidate | None:
-    """C_L(α) = nominal law + MLP(α) correction (the paper's module), starting at zero correction."""
-    lift = _law(nominal, "lift_coefficient", ("lift_nominal", "lift_failure"))
-    if not lift:
+def neural_slot_candidate(nominal: ModelDescription, slot: str, hidden: int = 8, seed: int = 0) -> Candidate | None:
+    """C_L(α) or C_D(α) = nominal law + MLP(α) correction (the paper's module), starting at zero correction."""
+    laws = {"lift_coefficient": ("lift_nominal", "lift_failure"), "drag_coefficient": ("drag_nominal",)}
+    law = _law(nominal, slot, laws.get(slot, ()))
+    if not law:
         return None
     mlp = _zero_mlp(1, hidden, [38 * np.pi / 180], [65 * np.pi / 180], 0.02, seed)
-    return Candidate("lift_coefficient", "neural", "C_L(α) differs by a shape learned by a neural module "
+    sym = "C_L" if slot == "lift_coefficient" else "C_D"
+    return Candidate(slot, "neural", f"{sym}(α) differs by a shape learned by a neural module "
                      f"(1–{hidden}–1 tanh) added to the nominal law",
-                     modules={"lift_coefficient": {"kind": "law+mlp", "law": dict(lift), "mlp": mlp}},
-                     fit_modules=("lift_coefficient",), onset_ok=True,
-                     extra={"n_module_params": {"lift_coefficient": 3 * hidden + 1}})
+                     modules={slot: {"kind": "law+mlp", "law": dict(law), "mlp": mlp}},
+                     fit_modules=(slot,), onset_ok=True,
+                     extra={"n_module_params": {slot: 3 * hidden + 1}})
+
+
+def coefficient_shape(model, slot: str, nominal_model) -> dict:
+    """Δ of a coefficient slot against the nominal module over α = 38..65° (the fitted shape)."""
+    a_deg = np.linspace(38.0, 65.0, 28)
+    x = (a_deg * np.pi / 180)[:, None]
+    d = model.modules[slot].value(x) - nominal_model.modules[slot].value(x)
+    base = nominal_model.modules[slot].value(x)
+    return {"alpha_deg": a_deg.tolist(), "delta": [float(v) for v in d],
+            "relative": [float(v) for v in d / base],
+            "max_abs_delta": float(np.max(np.abs(d)))}
 
 
 def _zero_mlp(n_in: int, hidden: int, low, high, scale: float, seed: int) -> dict:

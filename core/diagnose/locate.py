@@ -303,9 +303,9 @@ def driver_features(sc: Screening, i: int, name: str) -> np.ndarray:
     return x
 
 
-def rank_drivers(sc: Screening, eq: int, onset_s: float | None = None) -> list[dict]:
-    """χ² gain of δf_eq = c0 + c1 x̃ + c2 x̃² over the constant alone, per candidate driver x
-    (after the onset only, when there is one)."""
+def rank_drivers(sc: Screening, eq: int, onset_s: float | None = None, n_bins: int = 10) -> list[dict]:
+    """χ² gain of δf_eq = piecewise constant in x (``n_bins`` quantile bins) over a constant δf_eq,
+    per candidate driver x (after the onset only, when there is one)."""
     def window(i):
         w = np.ones(len(sc.traj[i]["t"]))
         if onset_s is not None:
@@ -313,19 +313,33 @@ def rank_drivers(sc: Screening, eq: int, onset_s: float | None = None) -> list[d
         return w
 
     def feats(name):
+        # piecewise-constant in the driver: n_bins quantile bins (any shape, same size for every driver)
         allx = np.concatenate([driver_features(sc, i, name)[window(i) > 0] for i in range(len(sc.traj))])
-        mu, sd = float(allx.mean()), float(allx.std() or 1.0)
+        edges = np.unique(np.quantile(allx, np.linspace(0, 1, n_bins + 1)))
 
         def fn(i):
-            x = (driver_features(sc, i, name) - mu) / sd
-            return np.stack([np.ones_like(x), x, x**2], axis=1) * window(i)[:, None]
+            x = driver_features(sc, i, name)
+            k = np.clip(np.searchsorted(edges, x, side="right") - 1, 0, max(len(edges) - 2, 0))
+            B = np.zeros((len(x), max(len(edges) - 1, 1)))
+            B[np.arange(len(x)), k] = 1.0
+            return B * window(i)[:, None]
         return fn
 
-    base = sc.gain(equation_columns(sc, eq, lambda i: window(i)[:, None]))[0]
-    out = []
+    const = sc.gain(equation_columns(sc, eq, lambda i: window(i)[:, None]))[0]
+    Tcols = equation_columns(sc, eq, feats("tau"))
+    g_time = sc.gain(Tcols)[0]
+    out = [{"driver": "tau", "gain": float(g_time - const), "over": "constant"}]
     for d in DRIVERS:
-        g = sc.gain(equation_columns(sc, eq, feats(d)))[0]
-        out.append({"driver": d, "gain": float(g - base)})
+        if d == "tau":
+            continue
+        g = sc.gain(np.concatenate([Tcols, equation_columns(sc, eq, feats(d))], axis=1))[0]
+        out.append({"driver": d, "gain": float(g - g_time), "over": "time trend"})
+    # drivers monotone along the flight are confounded with time: flag them
+    for row in out:
+        if row["driver"] in ("H", "V", "q"):
+            x = np.concatenate([driver_features(sc, i, row["driver"]) for i in range(len(sc.traj))])
+            t = np.concatenate([sc.traj[i]["tau"] for i in range(len(sc.traj))])
+            row["collinear_with_time"] = bool(abs(np.corrcoef(x, t)[0, 1]) > 0.95)
     out.sort(key=lambda r: -r["gain"])
     return out
 

@@ -39,7 +39,13 @@ def neural_fallback(nominal_fit: FitResult, best: Explained | None, sc, eqmap: d
     state = EQUATIONS[int(order[0])]
     if state in ("xi", "lambda"):  # kinematic equations: a correction there is not physical; next best
         state = next(EQUATIONS[int(k)] for k in order if EQUATIONS[int(k)] not in ("xi", "lambda"))
-    ins = [d["driver"] for d in drivers[:2] if d["gain"] > 0] or ["tau"]
+    # q = ρV²/2 is not available as a correction input (ρ is itself a slot): use H and V for it
+    ins: list[str] = []
+    for d in drivers:
+        for x in (("H", "V") if d["driver"] == "q" else (d["driver"],)):
+            if x not in ins and len(ins) < 2 and d["gain"] > 0:
+                ins.append(x)
+    ins = ins or ["tau"]
     lows, highs = [], []
     for d in ins:
         x = np.concatenate([driver_features(sc, i, d) for i in range(len(sc.traj))])

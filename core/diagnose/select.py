@@ -166,11 +166,22 @@ def describe_terms(ex: Explained, nominal) -> list[dict]:
         except KeyError:
             params, text = {k: {"value": float(x), "std": float(s.get(k, np.nan)), "unit": ""} for k, x in v.items()}, \
                 t.cand.meaning
+        entry_shape = None
+        if t.cand.id in ("lift_coefficient", "drag_coefficient"):
+            from core.description import build_model
+            from core.diagnose.effects import coefficient_shape
+            entry_shape = coefficient_shape(obj.model, t.cand.id, build_model(nominal)[0])
         if t.onset_s is not None:
             params["onset_s"] = {"value": float(t.onset_s), "std": None, "unit": "s from the first sample"}
             text += f", from {t.onset_s:.1f} s after the first sample"
         out.append({"effect": t.cand.id, "variant": t.cand.variant, "description": f"{t.cand.meaning}: {text}",
                     "parameters": params})
+        if entry_shape is not None:
+            out[-1]["shape"] = entry_shape
+            if t.cand.variant == "neural":
+                k = int(np.argmax(np.abs(entry_shape["delta"])))
+                out[-1]["description"] += (f"; largest change {entry_shape['delta'][k]:+.3g} at α = "
+                                           f"{entry_shape['alpha_deg'][k]:.1f}°")
     return out
 
 

@@ -204,12 +204,14 @@ function renderResidualMap(report) {
     const x = Number(onset);
     shapes.push({ type: "line", xref: "x", yref: "paper", x0: x, x1: x, y0: 0, y1: 1, line: { color: "#000", width: 2, dash: "dash" } });
   }
+  const mapHeight = Math.max(260, 60 + 34 * eqs.length);
+  $("diag-plot-map").style.minHeight = `${mapHeight + 10}px`;
   draw("diag-plot-map", [{
     type: "heatmap", x: t, y: eqs, z: map.values, zmin: -zmax, zmax, colorscale: "RdBu", reversescale: true,
     colorbar: { title: { text: typeof map.unit === "string" ? map.unit : /z-score/.test(map.note || "") ? "z" : "residual" }, thickness: 12 }, hovertemplate: "%{y} at t = %{x}: %{z:.3g}<extra></extra>",
   }], baseLayout("Residuals: equation × time" + (shapes.length ? " (dashed: onset)" : ""), {
     xaxis: axis(REL_T), yaxis: axis("equation", { type: "category", automargin: true, autorange: "reversed" }), shapes, hovermode: "closest",
-    height: Math.max(260, 60 + 34 * eqs.length),
+    height: mapHeight,
   }));
 }
 

@@ -1,7 +1,7 @@
 // Simulate tab: choose α (a generated signal or a recording), run a `simulate` job, plot
 // α(t), A(t), β(t), H(t) and V(t) from the job's result columns.
 
-import { api, jobResult, submitJob, followJob, isSuccess, jobFileUrl } from "./api.js";
+import { jobResult, submitJob, followJob, isSuccess, jobFileUrl } from "./api.js";
 import { $, el, showMsg, errorText, renderJobLine, formValues, intOr, floatOr, fmt, jobFailureText } from "./ui.js";
 import { draw, baseLayout, axis, line, COLORS, isNumArray, first } from "./plots.js";
 import { noteJob } from "./jobs.js";

@@ -3,7 +3,7 @@
 // Fig. 2 (α, A recorded against the model, β, |error of A|) and the MSE/RMSE table beside the
 // paper's numbers.
 
-import { api, jobResult, submitJob, followJob, isSuccess, jobFileUrl } from "./api.js";
+import { jobResult, submitJob, followJob, isSuccess, jobFileUrl } from "./api.js";
 import { $, el, showMsg, errorText, renderJobLine, formValues, intOr, fmt, selectedValues,
   filesList, jobFailureText } from "./ui.js";
 import { draw, purge, baseLayout, axis, line, COLORS, isNumArray, pickSeries } from "./plots.js";

@@ -62,12 +62,12 @@ export async function refreshJobs() {
   clearTimeout(timer);
   const kind = $("jobs-kind").value;
   const status = $("jobs-status").value;
-  const q = new URLSearchParams();
+  const q = new URLSearchParams({ limit: "100" });
   if (kind) q.set("kind", kind);
   if (status) q.set("status", status);
   let jobs = [];
   try {
-    jobs = asList(await api(`/api/jobs${q.toString() ? `?${q}` : ""}`), "jobs");
+    jobs = asList(await api(`/api/jobs?${q}`), "jobs");
   } catch (err) {
     if (tabVisible()) toast(`could not list jobs: ${errorText(err)}`, "error");
     schedule(5000);

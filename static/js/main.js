@@ -1,4 +1,13 @@
 // Entry point: tab switching (kept in the URL hash), the health badge, and wiring the tabs.
+//
+// The dashboard is plain ES modules, no build step, and talks to the REST API alone:
+//   api.js       fetch wrapper (token prompt on 401, errors in words), job results, following a job
+//                (server-sent events with ?after=N resumption, plus polling of the job record)
+//   ui.js        DOM helpers, job progress line, recording/model pickers, uploads
+//   plots.js     Plotly helpers (Plotly itself is /vendor/plotly.min.js from the installed package)
+//   simulate.js  Simulate tab        train.js  Train / Reproduce tab
+//   diagnose.js  Diagnose tab        jobs.js   Jobs tab
+// The service's CSP allows scripts from the origin only: no inline code anywhere.
 
 import { api, isActive } from "./api.js";
 import { $, renderJobLine, refreshRecordings, refreshModels, wireUploads, toast, errorText } from "./ui.js";

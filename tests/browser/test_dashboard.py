@@ -625,6 +625,7 @@ def test_core_reproduce_quick_shows_fig2_and_the_table_beside_the_paper(core_pag
     core_page.check()
 
 
+@pytest.mark.slow
 def test_core_synthesise_and_diagnose(core_page):
     base = core_page.base
     probe = httpx.post(f"{base}/api/recordings/synthetic", json={"effects": ["lift_coefficient"], "seed": 1, "steps": 20}).json()

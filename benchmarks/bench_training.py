@@ -175,6 +175,7 @@ def main(argv=None) -> dict:
             "seconds": t_ours, "runs": runs_ours, "cpu_seconds": float(np.median(cpu_ours)), "iterations": iterations, "jacobians": st_tr["jacobians"],
             "simulations": st_tr["simulations"] + st_val["simulations"],
             "seconds_in_simulation_and_rtrl": st_tr["seconds"] + st_val["seconds"], "status": res.status,
+            "seconds_per_jacobian_iteration": t_ours / max(1, st_tr["jacobians"]),
             **scores(res.theta)}
 
     # ---------------------------------------------------------------- peer (a): scipy FD over solve_ivp
@@ -227,11 +228,15 @@ def main(argv=None) -> dict:
                         "same validation early stopping",
               "seconds": t_fd, "runs": runs_fd, "cpu_seconds": float(np.median(cpu_fd)), "jacobians": watch.jacobians, "residual_evaluations": count["residuals"],
               "status": out["status"], **scores(out["theta"]),
+              "seconds_per_jacobian_iteration": t_fd / max(1, watch.jacobians),
               "peer_model_train_rmse_at_start_A_deg": float(np.sqrt(np.mean((peer_resid("train", theta0) * SIGMA_A) ** 2)))}
 
     # ---------------------------------------------------------------- peer (b): CasADi
     cas = _casadi_peer(mlp, data, theta0, max_it, opts, short_repeats, scores, quick)
 
+    test_ours = ours["test_rmse_A_deg"]
+    condition = {name: (peer["test_rmse_A_deg"] >= test_ours) for name, peer in (("scipy_fd", fd), ("casadi", cas))
+                 if peer and peer.get("ok", True)}
     result = {
         "benchmark": "training_paper_experiment",
         "issue": 3,
@@ -242,6 +247,7 @@ def main(argv=None) -> dict:
         "pretraining": pre,
         "nominal_start": nominal,
         "rtrl_vs_plain": rtrl,
+        "peer_test_error_same_or_worse": condition,
         "ours": ours,
         "scipy_fd": fd,
         "casadi": cas,
@@ -314,6 +320,7 @@ def _casadi_peer(mlp, data, theta0, max_it, opts, repeats, scores, quick) -> dic
               "compile_seconds": best["compile_seconds"], "fit_cpu_seconds": best["fit_cpu_seconds"],
               "jacobians": best["jacobians"],
               "residual_evaluations": best["residual_evaluations"], "status": best["status"],
+              "fit_seconds_per_jacobian_iteration": best["fit_seconds"] / max(1, best["jacobians"]),
               **scores(best["theta"]),
               "variants": [{k: v for k, v in x.items() if k not in ("theta", "run")} for x in variants]}
     if not quick:

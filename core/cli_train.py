@@ -47,7 +47,8 @@ def cmd_train(args) -> int:
             raise CliError(f"{r.name}.csv does not record {missing} (--observe); it has {r.channels}")
     res = train_from_recordings(desc, recs, vals, out_dir=args.out, module=args.module, module_kind=args.module_kind,
                                 hidden=args.hidden, observe=args.observe, max_iterations=args.max_iterations,
-                                seed=args.seed, ridge=args.ridge, progress=ProgressBar("train", args.verbose))
+                                seed=args.seed, ridge=args.ridge, restarts=args.restarts,
+                                progress=ProgressBar("train", args.verbose))
     m = res["metrics"]
     for name in ("train", "validation"):
         if m.get(name):
@@ -98,6 +99,8 @@ def register(sub) -> None:
                    help="Levenberg-Marquardt iterations (default 30)")
     s.add_argument("--ridge", type=float, default=0.0, help="weight of the ridge / smoothness penalty (default 0)")
     s.add_argument("--seed", type=int, default=0, help="seed of the module initialisation (default 0)")
+    s.add_argument("--restarts", type=int, default=0,
+                   help="extra starts from fresh initialisations (seed+1, ...); the best on validation is kept")
     s.add_argument("--model", metavar="MODEL.json", help="model description (default the paper's)")
     s.add_argument("--out", required=True, metavar="DIR", help="output directory")
     s.add_argument("--verbose", action="store_true", help="one progress line per iteration even without a terminal")

@@ -160,8 +160,9 @@ def validate_params(kind: str, params: dict) -> dict:
             raise TaskInputError("params.module", "must be 'lift_coefficient' or 'drag_coefficient'")
         p["hidden"] = _get(p, "hidden", 5, int, low=1, high=200)
         p["module_kind"] = _get(p, "module_kind", "mlp", str)
-        if p["module_kind"] not in ("mlp", "correction"):
-            raise TaskInputError("params.module_kind", "must be 'mlp' (replace the law) or 'correction' (law + MLP)")
+        if p["module_kind"] not in ("mlp", "correction", "rbf"):
+            raise TaskInputError("params.module_kind",
+                                 "must be 'mlp' (replace the law), 'correction' (law + MLP) or 'rbf' (law + RBF network)")
         obs = p.get("observe") or ["A_deg"]
         obs = [obs] if isinstance(obs, str) else obs
         from core.train import DEFAULT_SIGMA
@@ -171,6 +172,8 @@ def validate_params(kind: str, params: dict) -> dict:
         p["observe"] = obs
         p["max_iterations"] = _get(p, "max_iterations", 30, int, low=1, high=1000)
         p["seed"] = _get(p, "seed", 0, int, low=0)
+        p["restarts"] = _get(p, "restarts", 0, int, low=0, high=20)
+        p["ridge"] = _get(p, "ridge", 0.0, float, low=0.0)
     elif kind == "reproduce":
         p["quick"] = _get(p, "quick", False, bool)
         p["seed"] = _get(p, "seed", 0, int, low=0)
@@ -239,7 +242,8 @@ def _train(p: dict, out_dir: str, progress: Progress) -> dict:
     vals = [_read(path, "params.validation") for path in _paths(p, "validation")]
     return train_from_recordings(_description(p), recs, vals, out_dir=out_dir, module=p["module"],
                                  module_kind=p["module_kind"], hidden=p["hidden"], observe=p["observe"],
-                                 max_iterations=p["max_iterations"], seed=p["seed"], progress=progress)
+                                 max_iterations=p["max_iterations"], seed=p["seed"], restarts=p["restarts"],
+                                 ridge=p["ridge"], progress=progress)
 
 
 def _reproduce(p: dict, out_dir: str, progress: Progress) -> dict:

@@ -62,6 +62,7 @@ def train_from_recordings(
     max_iterations: int = 30,
     seed: int = 0,
     ridge: float = 0.0,
+    restarts: int = 0,
     progress: Callable[[float, str, dict | None], None] | None = None,
 ) -> dict:
     """Train; returns the job result (history, metrics, plots, files)."""
@@ -85,7 +86,13 @@ def train_from_recordings(
             {"type": "loss", "iteration": row["iteration"], "train": row["train_rmse"],
              "validation": row.get("validation_rmse")})
 
-    res = train(obj, validation=val, max_iterations=max_iterations, progress=on_row)
+    def fresh_start(k: int) -> np.ndarray:
+        """Restart k: the same module kind initialised (and pretrained) from seed + k."""
+        return np.concatenate([neural_module(module_kind, hidden, base, low, high, seed + k).get_params(),
+                               obj.initial_theta()[obj.n_model:]])
+
+    res = train(obj, validation=val, max_iterations=max_iterations, progress=on_row, restarts=restarts,
+                initializer=fresh_start)
     model.set_parameter_vector(sel, res.theta)
     trained = describe_model(model, setup, name=f"{desc.name}-trained",
                              description=f"{desc.name} with {module} trained on {len(recordings)} recording(s)", base=desc)
@@ -114,4 +121,4 @@ def train_from_recordings(
     return {"history": history, "metrics": {"train": metrics(res.train_errors), "validation": metrics(res.validation_errors)},
             "files": ["model.json", "history.json"], "plots": plots, "seconds": res.seconds,
             "module": {"slot": module, "kind": module_kind, "hidden": hidden, "parameters": int(sel.size)},
-            "status": res.status}
+            "status": res.status, "restarts": res.restarts, "best_restart": res.best_restart}

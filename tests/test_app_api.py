@@ -217,10 +217,13 @@ def test_synthetic_recording_runs_a_job_and_stores_its_csv(client):
     assert r.status_code == 202 and r.json()["kind"] == "synth"
     job = wait(client, r.json()["id"])
     assert job["status"] == "succeeded", job
-    ids = client.get(f"/api/jobs/{job['id']}/result").json()["result"]["recording_ids"]
-    assert len(ids) == 1
+    result = client.get(f"/api/jobs/{job['id']}/result").json()["result"]
+    ids = result["recording_ids"]
+    assert len(ids) == 1  # the truth table has no alpha_deg: a plain file, not a recording
+    assert "alpha_deg" in result["unregistered"]["truth.csv"]
     rec = client.get(f"/api/recordings/{ids[0]}").json()
-    assert rec["rows"] == 7 and rec["source_job"] == job["id"]
+    assert rec["rows"] == 7 and rec["source_job"] == job["id"] and rec["name"] == "synthetic"
+    assert client.get(f"/api/jobs/{job['id']}/files/truth.csv").status_code == 200
 
 
 # ---------------------------------------------------------------- jobs: happy path
@@ -416,3 +419,16 @@ def test_hostile_event_types_cannot_break_the_stream(client):
     assert "\ndata: forged" not in text and "event: message\n" in text
     last = client.get(f"/api/jobs/{job['id']}/events", params={"format": "json"}).json()[-1]
     assert last["seq"] != 999 and last["train"] == 1.0
+
+
+def listed_bad_recording(params, out_dir, progress):
+    """A recording-producing kind that names a file that is not a valid recording."""
+    (Path(out_dir) / "rec.csv").write_text("t,alpha_deg\n419,abc\n419.2,41\n")
+    return {"files": ["rec.csv"], "recordings": ["rec.csv"]}
+
+
+def test_explicitly_listed_recordings_must_be_valid(client):
+    registry.register_kind("strict", listed_bad_recording, registers_recordings=True)
+    job = wait(client, submit(client, "strict")["id"])
+    assert job["status"] == "failed" and "rec.csv is not a valid recording" in job["error"]
+    assert "line 2" in job["error"] and client.get("/api/recordings").json() == []

@@ -53,11 +53,13 @@ def bad_file(params: dict, out_dir: str, progress) -> dict:
 
 
 def make_recording(params: dict, out_dir: str, progress) -> dict:
-    """Write a small valid recording CSV (like the synth kind) and declare it."""
+    """Write a small valid recording CSV plus a truth table without alpha (like the synth kind)."""
     n = int(params.get("rows", 11))
     lines = ["t,alpha_deg,A_deg"] + [f"{round(419 + 0.2 * k, 6)!r},{40 + k % 3},{10 + 0.1 * k}" for k in range(n)]
     (Path(out_dir) / "synthetic.csv").write_text("\n".join(lines) + "\n")
-    return {"files": ["synthetic.csv"], "rows": n}
+    truth = ["t,A_deg"] + [f"{round(419 + 0.2 * k, 6)!r},{10 + 0.1 * k}" for k in range(n)]
+    (Path(out_dir) / "truth.csv").write_text("\n".join(truth) + "\n")
+    return {"files": ["synthetic.csv", "truth.csv"], "rows": n}
 
 
 #: ``make_recording`` as a kind whose CSV outputs become stored recordings (like ``synth``).

@@ -107,6 +107,34 @@ def _describe(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {text}"
 
 
+def _register_recordings(store: Store, job_id: str, staging: Path, result: dict, files: list[str]) -> None:
+    """Store the job's CSV outputs as recordings; ids (in order) go to ``result["recording_ids"]``.
+
+    ``result["recordings"]``, when the job gives it, names exactly which declared files to
+    store (a defect in one fails the job). Otherwise every declared ``.csv`` is tried and one
+    that is not a valid recording (e.g. a truth table without ``alpha_deg``) is left as a
+    plain file, noted in ``result["unregistered"]``.
+    """
+    from app.recording_files import UploadError, import_recording
+
+    explicit = result.get("recordings")
+    names = explicit if isinstance(explicit, list) else [f for f in files if f.endswith(".csv")]
+    ids, skipped = [], {}
+    for name in names:
+        if name not in files:
+            raise ValueError(f"the job lists {name!r} as a recording but did not declare it in files")
+        try:
+            ids.append(import_recording(store, (staging / name).read_bytes(), Path(name).stem,
+                                        source_job=job_id)["id"])
+        except UploadError as exc:
+            if explicit is not None:
+                raise ValueError(f"output {name} is not a valid recording: {exc}") from None
+            skipped[name] = str(exc)
+    result["recording_ids"] = ids
+    if skipped:
+        result["unregistered"] = skipped
+
+
 def execute(job_id: str, token: str, data_dir: str, run, params: dict,
             registers_recordings: bool = False, server_pid: int | None = None) -> str:
     """Run one job to its end and record the outcome; returns the final status word.
@@ -163,12 +191,7 @@ def execute(job_id: str, token: str, data_dir: str, run, params: dict,
         if not store.still_mine(job_id, token):
             raise JobAbandoned()
         if registers_recordings:
-            from app.recording_files import import_recording
-
-            result["recording_ids"] = [
-                import_recording(store, (staging / f).read_bytes(), Path(f).stem, source_job=job_id)["id"]
-                for f in files if f.endswith(".csv")
-            ]
+            _register_recordings(store, job_id, staging, result, files)
         atomic_write(staging / "result.json", json.dumps(result, allow_nan=False).encode())
         out = store.output_dir(job_id)
         if out.exists():

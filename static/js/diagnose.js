@@ -5,7 +5,7 @@
 
 import { api, jobResult, submitJob, followJob, isSuccess, jobFileUrl } from "./api.js";
 import { $, el, showMsg, errorText, renderJobLine, intOr, floatOr, fmt, selectedValues, toast,
-  refreshRecordings, filesList, jobFailureText } from "./ui.js";
+  refreshRecordings, filesList, jobFailureText, rememberJob } from "./ui.js";
 import { draw, purge, baseLayout, axis, line, COLORS, isNumArray, relTime } from "./plots.js";
 
 /** Onsets are reported from the first sample: every time axis of this tab counts from there. */
@@ -361,6 +361,7 @@ export function renderDiagnosis(jobId, report) {
 }
 
 export async function showDiagnoseJob(job) {
+  rememberJob("diagnose", job.id);
   renderJobLine("diag-job", job);
   const report = await jobResult(job.id);
   renderDiagnosis(job.id, report && report.report ? { ...report.report, files: report.files } : report);
@@ -394,6 +395,7 @@ async function run(ev) {
 /** Follow a diagnose job (just submitted, or opened from the Jobs tab) and draw its report. */
 export async function followDiagnosis(job) {
   if (current) current.stop();
+  rememberJob("diagnose", job.id);
   showMsg("diag-msg", "");
   renderJobLine("diag-job", { kind: "diagnose", status: "queued", progress: 0, ...job });
   current = followJob(job.id, { onJob: (j) => renderJobLine("diag-job", j) });

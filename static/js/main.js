@@ -9,8 +9,8 @@
 //   diagnose.js  Diagnose tab        jobs.js   Jobs tab
 // The service's CSP allows scripts from the origin only: no inline code anywhere.
 
-import { api, isActive } from "./api.js";
-import { $, renderJobLine, refreshRecordings, refreshModels, wireUploads, toast, errorText } from "./ui.js";
+import { api, isActive, isSuccess } from "./api.js";
+import { $, renderJobLine, rememberedJobs, refreshRecordings, refreshModels, wireUploads, toast, errorText } from "./ui.js";
 import { resizeWithin } from "./plots.js";
 import { initSimulate, showSimulationJob, followSimulation } from "./simulate.js";
 import { initTrain, showTrainJob, followTraining } from "./train.js";
@@ -77,6 +77,27 @@ async function openJob(job) {
   }
 }
 
+/** After a reload: show (or keep following) the last job each tab had. */
+async function restoreJobs() {
+  const views = {
+    simulate: (job, running) => (running ? followSimulation(job) : showSimulationJob(job.id)),
+    train: (job, running) => (running ? followTraining(job) : showTrainJob(job)),
+    diagnose: (job, running) => (running ? followDiagnosis(job) : showDiagnoseJob(job)),
+  };
+  for (const [tab, id] of Object.entries(rememberedJobs())) {
+    if (!views[tab] || !id) continue;
+    api(`/api/jobs/${encodeURIComponent(id)}`)
+      .then((job) => {
+        renderJobLine(JOB_LINES[tab], job);
+        if (!isActive(job.status) && !isSuccess(job.status)) return null;
+        return views[tab](job, isActive(job.status));
+      })
+      .catch(() => { /* the job is gone (deleted, new data dir): nothing to restore */ });
+  }
+}
+
+const JOB_LINES = { simulate: "sim-job", train: "train-job", diagnose: "diag-job" };
+
 function init() {
   for (const t of TABS) $(`tab-${t}`).addEventListener("click", () => showTab(t));
   // arrow keys move between tabs (WAI-ARIA tabs pattern)
@@ -106,6 +127,7 @@ function init() {
   refreshModels();
   health();
   setInterval(health, 30000);
+  restoreJobs();
   if (typeof window.Plotly === "undefined") toast("Plotly did not load from /vendor/plotly.min.js: plots are unavailable", "error");
   document.body.dataset.ready = "1";
 }

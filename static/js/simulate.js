@@ -2,7 +2,7 @@
 // α(t), A(t), β(t), H(t) and V(t) from the job's result columns.
 
 import { jobResult, submitJob, followJob, isSuccess, jobFileUrl } from "./api.js";
-import { $, el, showMsg, errorText, renderJobLine, formValues, intOr, floatOr, fmt, jobFailureText } from "./ui.js";
+import { $, el, showMsg, errorText, renderJobLine, formValues, intOr, floatOr, fmt, jobFailureText, rememberJob } from "./ui.js";
 import { draw, baseLayout, axis, line, COLORS, isNumArray, first } from "./plots.js";
 import { noteJob } from "./jobs.js";
 
@@ -94,6 +94,7 @@ export function renderSimulation(jobId, result) {
 }
 
 export async function showSimulationJob(jobId) {
+  rememberJob("simulate", jobId);
   const result = await jobResult(jobId);
   renderSimulation(jobId, result);
 }
@@ -101,6 +102,7 @@ export async function showSimulationJob(jobId) {
 /** Follow a simulate job (just submitted, or opened from the Jobs tab) and draw its result. */
 export async function followSimulation(job) {
   if (current) current.stop();
+  rememberJob("simulate", job.id);
   showMsg("sim-msg", "");
   renderJobLine("sim-job", { kind: "simulate", status: "queued", progress: 0, ...job });
   current = followJob(job.id, { onJob: (j) => renderJobLine("sim-job", j) });

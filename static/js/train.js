@@ -5,7 +5,7 @@
 
 import { jobResult, submitJob, followJob, isSuccess, jobFileUrl } from "./api.js";
 import { $, el, showMsg, errorText, renderJobLine, formValues, intOr, fmt, selectedValues,
-  filesList, jobFailureText } from "./ui.js";
+  filesList, jobFailureText, rememberJob } from "./ui.js";
 import { draw, purge, baseLayout, axis, line, COLORS, isNumArray, pickSeries } from "./plots.js";
 import { noteJob } from "./jobs.js";
 
@@ -278,6 +278,7 @@ function renderTrain(jobId, result) {
 }
 
 export async function showTrainJob(job) {
+  rememberJob("train", job.id);
   renderJobLine("train-job", job);
   let result = await jobResult(job.id);
   // results.json may come nested under `results` beside plots and files
@@ -304,6 +305,7 @@ function clearResults() {
 /** Follow a train/reproduce job (just submitted, or opened from the Jobs tab): live curve, then results. */
 export async function followTraining(job) {
   if (current) current.stop();
+  rememberJob("train", job.id);
   showMsg("train-msg", "");
   clearResults();
   renderJobLine("train-job", { status: "queued", progress: 0, ...job });

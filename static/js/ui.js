@@ -112,6 +112,22 @@ export function jobFailureText(what, job) {
   return reason ? `${what} ${job.status}: ${reason}` : `${what} ${job.status}`;
 }
 
+// ---------- the last job of each tab, kept for this browser tab (survives a reload) ----------
+
+const LAST_KEY = "semidae.last";
+
+export function rememberJob(tab, jobId) {
+  try {
+    const last = JSON.parse(sessionStorage.getItem(LAST_KEY) || "{}");
+    last[tab] = jobId;
+    sessionStorage.setItem(LAST_KEY, JSON.stringify(last));
+  } catch (_) { /* storage unavailable: nothing to restore later */ }
+}
+
+export function rememberedJobs() {
+  try { return JSON.parse(sessionStorage.getItem(LAST_KEY) || "{}"); } catch (_) { return {}; }
+}
+
 export function formValues(form) {
   const fd = new FormData(form);
   const out = {};

@@ -291,6 +291,12 @@ def test_simulation_draws_alpha_A_beta_H_V_from_the_job_result(fake_page):
     box = page.locator("#sim-plot-A").bounding_box()
     assert box["width"] <= NARROW["width"]
     fake_page.shot("simulate_420x800")
+    # a reload shows the tab's last job again (kept for this browser tab only)
+    page.reload()
+    page.wait_for_selector("body[data-ready='1']")
+    wait_plot(page, "sim-plot-A")
+    assert plot_traces(page, "sim-plot-A")[0]["n"] == rows
+    assert job["id"][:8] in page.inner_text("#sim-job")
     fake_page.check()
 
 

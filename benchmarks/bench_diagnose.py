@@ -42,6 +42,7 @@ CASES = [
     ("drag_scale_0.98", ["drag_coefficient=scale:0.98"], {}),
     ("density_Hs_7800", ["atmosphere_density=scale_height:7800"], {}),
     ("density_Hs_7150", ["atmosphere_density=scale_height:7150"], {}),
+    ("density_rho0_1.1", ["atmosphere_density=rho0:1.1"], {}),
     ("gravity_j2", ["gravity_j2"], {}),
     ("gravity_j2_half", ["gravity_j2=J2:5.4e-4"], {}),
     ("earth_rotation", ["earth_rotation"], {"description": NOROT}),

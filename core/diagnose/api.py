@@ -154,7 +154,8 @@ def diagnose(recordings: Sequence, holdouts: Sequence = (), description: ModelDe
         final_chi = best.fit if best is not None else nom
         rest = detect.whiteness_test([(final_chi.residual[s:s + m], recs[i].alpha_rad)
                                       for (i, c), m, s in zip(sc.rows, sc.n_rows, np.cumsum([0] + sc.n_rows[:-1]))])
-        coef_terms = [k for k, t in enumerate(best.terms) if t.cand.id in ("lift_coefficient", "drag_coefficient")] \
+        coef_terms = [k for k, t in enumerate(best.terms)
+                      if t.cand.id in ("lift_coefficient", "drag_coefficient", "atmosphere_density")] \
             if best is not None else []
         if rest["reject"] and coef_terms:
             # the formula leaves structure: the paper's way, a neural module in the coefficient slot

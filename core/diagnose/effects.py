@@ -142,13 +142,20 @@ def library(nominal: ModelDescription, channels: list[str]) -> list[Candidate]:
 
 def neural_slot_candidate(nominal: ModelDescription, slot: str, hidden: int = 8, seed: int = 0) -> Candidate | None:
     """C_L(α) or C_D(α) = nominal law + MLP(α) correction (the paper's module), starting at zero correction."""
-    laws = {"lift_coefficient": ("lift_nominal", "lift_failure"), "drag_coefficient": ("drag_nominal",)}
+    laws = {"lift_coefficient": ("lift_nominal", "lift_failure"), "drag_coefficient": ("drag_nominal",),
+            "atmosphere_density": ("density_exponential",)}
     law = _law(nominal, slot, laws.get(slot, ()))
     if not law:
         return None
-    mlp = _zero_mlp(1, hidden, [38 * np.pi / 180], [65 * np.pi / 180], 0.02, seed)
-    sym = "C_L" if slot == "lift_coefficient" else "C_D"
-    return Candidate(slot, "neural", f"{sym}(α) differs by a shape learned by a neural module "
+    if slot == "atmosphere_density":
+        p = law["params"]
+        rho70 = p["rho0"] * np.exp(-70e3 / p["scale_height"])
+        mlp = _zero_mlp(1, hidden, [60e3], [80e3], 0.1 * rho70, seed)
+        what = "ρ(H)"
+    else:
+        mlp = _zero_mlp(1, hidden, [38 * np.pi / 180], [65 * np.pi / 180], 0.02, seed)
+        what = ("C_L" if slot == "lift_coefficient" else "C_D") + "(α)"
+    return Candidate(slot, "neural", f"{what} differs by a shape learned by a neural module "
                      f"(1–{hidden}–1 tanh) added to the nominal law",
                      modules={slot: {"kind": "law+mlp", "law": dict(law), "mlp": mlp}},
                      fit_modules=(slot,), onset_ok=True,

@@ -211,21 +211,34 @@ def score_candidate(sc: Screening, cand: Candidate, extra_cols: np.ndarray | Non
     if cand.onset_ok and cand.id != "actuator_lag":
         dt = sc.dt[0]
         n_min = min(sc.n_rows)
-        ks = np.arange(max(2, int(round(1.0 / dt))), n_min - max(3, int(round(2.0 / dt))))
-        gains = np.empty(len(ks))
-        betas = []
-        for j, k in enumerate(ks):
-            g, b = sc.gain(_onset_cols(sc, names, offs, k * dt))
-            gains[j] = g
-            betas.append(b)
+        lo, hi = max(2, int(round(1.0 / dt))), n_min - max(3, int(round(2.0 / dt)))
+        # coarse grid (every `stride` samples), then every sample around the best coarse point
+        stride = 4
+        evals: dict[int, tuple[float, np.ndarray]] = {}
+
+        def at(k: int):
+            if k not in evals:
+                evals[k] = sc.gain(_onset_cols(sc, names, offs, k * dt))
+            return evals[k]
+
+        for k in range(lo, hi, stride):
+            at(k)
+        kc = max(evals, key=lambda k: evals[k][0])
+        for k in range(max(lo, kc - stride), min(hi, kc + stride + 1)):
+            at(k)
+        ks = np.array(sorted(evals))
+        gains = np.array([evals[k][0] for k in ks])
         profile = (ks * dt, gains)
         j = int(np.argmax(gains))
         if gains[j] - g0 > onset_threshold + np.log(sc.K):
-            best = (gains[j], float(ks[j] * dt), betas[j])
+            best = (gains[j], float(ks[j] * dt), evals[int(ks[j])][1])
     onset_std = None
     if best[1] is not None and profile is not None:
-        inside = profile[0][profile[1] >= best[0] - 1.0]
+        fine = np.abs(profile[0] - best[1]) <= 4 * sc.dt[0] + 1e-9
+        inside = profile[0][fine & (profile[1] >= best[0] - 1.0)]
         onset_std = float(max((inside.max() - inside.min()) / 2, sc.dt[0] / 2))
+        if inside.min() <= profile[0][fine].min() + 1e-9 or inside.max() >= profile[0][fine].max() - 1e-9:
+            onset_std = float(max(onset_std, 4 * sc.dt[0]))  # flat profile: at least the refined window
     return Score(cand, best[0], g0, best[1], onset_std, best[2], profile, p + (1 if best[1] is not None else 0))
 
 

@@ -354,9 +354,13 @@ export function initTrain() {
     const observe = Array.from(form.querySelectorAll('input[name="observe"]:checked')).map((i) => i.value);
     if (!observe.length) { showMsg("train-msg", "observe: tick at least one observed channel"); return; }
     const params = {
-      recordings, module: v.module || "lift_coefficient", hidden: intOr(v.hidden, 5), observe,
-      max_iterations: intOr(v.max_iterations, 30), seed: intOr(v.seed, 0),
+      recordings, module: v.module || "lift_coefficient", module_kind: v.module_kind || "mlp", hidden: intOr(v.hidden, 5),
+      observe, max_iterations: intOr(v.max_iterations, 30), seed: intOr(v.seed, 0),
     };
+    const restarts = intOr(v.restarts, 0);
+    const ridge = Number.parseFloat(v.ridge);
+    if (restarts > 0) params.restarts = restarts;
+    if (Number.isFinite(ridge) && ridge > 0) params.ridge = ridge;
     if (v.validation) params.validation = v.validation;
     launch("train", params, $("train-run"));
   });

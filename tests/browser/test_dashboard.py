@@ -354,12 +354,15 @@ def test_training_on_an_uploaded_recording(fake_page, tmp_path):
     assert "51 rows" in page.inner_text("#train-form select[name=recordings]")
     page.fill("#train-form input[name=hidden]", "3")
     page.fill("#train-form input[name=max_iterations]", "4")
+    page.select_option("#train-form select[name=module_kind]", "correction")
+    page.fill("#train-form input[name=restarts]", "2")
     page.click("#train-run")
     assert wait_job_end(page, "train-job") == "succeeded"
     wait_plot(page, "train-plot-fig2")
     job = latest_job(fake_page.base, "train")
     assert job["params"]["hidden"] == 3 and job["params"]["max_iterations"] == 4
     assert job["params"]["observe"] == ["A_deg"] and len(job["params"]["recordings"]) == 1
+    assert job["params"]["module_kind"] == "correction" and job["params"]["restarts"] == 2 and "ridge" not in job["params"]
     wait_plot(page, "train-plot-fig2")
     assert plot_traces(page, "train-plot-loss")[0]["n"] == 4
     assert page.locator("#metrics-table tbody tr").count() == 1

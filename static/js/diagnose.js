@@ -357,7 +357,7 @@ export function renderDiagnosis(jobId, report) {
   renderOverlay(report);
   renderResiduals(report);
   renderFit(report);
-  filesList("diag-files", jobId, report.files, jobFileUrl);
+  filesList("diag-files", jobId, report.files, jobFileUrl, "corrected");
 }
 
 export async function showDiagnoseJob(job) {

@@ -244,7 +244,25 @@ export function wireUploads() {
   }
 }
 
-export function filesList(boxId, jobId, files, urlOf) {
+/** Store a job's model.json as a model of /api/models, so Simulate and Diagnose can pick it. */
+async function keepModel(jobId, url, label, button) {
+  button.disabled = true;
+  try {
+    const resp = await fetch(url);
+    if (!resp.ok) throw new Error(`model.json: HTTP ${resp.status}`);
+    const description = await resp.json();
+    const name = `${label} ${String(jobId).slice(0, 8)}${description && description.name ? ` (${description.name})` : ""}`;
+    const stored = await api("/api/models", { json: { name: name.slice(0, 200), description } });
+    await refreshModels();
+    toast(`stored as model ${stored.id}: pick it in Simulate or Diagnose`);
+    button.textContent = "Stored as a model ✓";
+  } catch (err) {
+    toast(`could not store the model: ${errorText(err)}`, "error");
+    button.disabled = false;
+  }
+}
+
+export function filesList(boxId, jobId, files, urlOf, modelLabel = "trained") {
   const box = $(boxId);
   if (!box) return;
   box.replaceChildren();
@@ -253,6 +271,11 @@ export function filesList(boxId, jobId, files, urlOf) {
   box.hidden = false;
   box.append(el("h3", {}, "Files"),
     el("ul", {}, names.map((n) => el("li", {}, el("a", { href: urlOf(jobId, n), target: "_blank", rel: "noopener" }, n)))));
+  if (names.includes("model.json")) {
+    const button = el("button", { type: "button", class: "small", "data-action": "keep-model" }, "Keep model.json as a model");
+    button.addEventListener("click", () => keepModel(jobId, urlOf(jobId, "model.json"), modelLabel, button));
+    box.append(button);
+  }
 }
 
 export { isActive, isSuccess };

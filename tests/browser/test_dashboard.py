@@ -607,6 +607,18 @@ def test_core_short_training_on_a_simulated_recording(core_page, tmp_path):
     cells = page.locator("#metrics-table tbody tr").first.locator("td.num").all_inner_texts()
     assert cells and float(cells[1].rstrip("*")) == pytest.approx(rmse, rel=1e-3)
     core_page.shot("core_train_1280x800")
+    # keep the trained model and simulate with it
+    page.click("#train-files button[data-action=keep-model]")
+    page.wait_for_selector("#train-files button[data-action=keep-model]:has-text('Stored')")
+    stored = [m for m in httpx.get(f"{base}/api/models").json() if not m["builtin"]]
+    assert len(stored) == 1
+    page.click("#tab-simulate")
+    page.select_option("#sim-form select[name=model]", stored[0]["id"])
+    page.fill("#sim-form input[name=steps]", "60")
+    page.click("#sim-run")
+    assert wait_job_end(page, "sim-job", timeout_ms=180_000) == "succeeded", page.inner_text("#sim-job") + page.inner_text("#sim-msg")
+    assert latest_job(base, "simulate")["params"]["model"] == stored[0]["id"]
+    wait_plot(page, "sim-plot-A")
     core_page.check()
 
 

@@ -217,7 +217,7 @@ function renderResidualMap(report) {
 
 function renderOverlay(report) {
   const box = $("diag-overlay");
-  for (const node of box.querySelectorAll(".js-plotly-plot")) window.Plotly && window.Plotly.purge(node);
+  for (const node of box.querySelectorAll(".js-plotly-plot")) purge(node.id);
   box.replaceChildren();
   // one overlay, or one per holdout
   const overlays = [].concat(report.holdout_overlay || []).filter((o) => o && o.channels && typeof o.channels === "object");

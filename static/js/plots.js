@@ -39,16 +39,32 @@ export function line(x, y, name, color, extra = {}) {
     ...Object.fromEntries(Object.entries(extra).filter(([k]) => k !== "line")) };
 }
 
-/** Draw (or redraw) a plot into a container by id; shows the container. */
+const pending = new Map();
+const generation = new Map();  // bumped by purge(): queued redraws of the old content are dropped
+
+/**
+ * Draw (or redraw) a plot into a container by id; shows the container. Redraws of one plot are
+ * queued: Plotly.react is asynchronous and two overlapping calls can leave stale axes.
+ * Arrays are copied so that Plotly sees new data even when the caller grows its arrays in place.
+ */
 export function draw(id, traces, layout) {
   const node = document.getElementById(id);
   if (!node) return null;
   node.hidden = false;
   node.classList.add("has-plot");
-  return plotly().react(node, traces, layout, CONFIG);
+  const data = traces.map((t) => ({ ...t, x: Array.isArray(t.x) ? t.x.slice() : t.x, y: Array.isArray(t.y) ? t.y.slice() : t.y }));
+  const lib = plotly();
+  const gen = generation.get(id) || 0;
+  const next = (pending.get(id) || Promise.resolve())
+    .catch(() => undefined)
+    .then(() => ((generation.get(id) || 0) === gen ? lib.react(node, data, layout, CONFIG) : undefined));
+  pending.set(id, next);
+  next.finally(() => { if (pending.get(id) === next) pending.delete(id); }).catch(() => undefined);
+  return next;
 }
 
 export function purge(id) {
+  generation.set(id, (generation.get(id) || 0) + 1);
   const node = document.getElementById(id);
   if (!node) return;
   if (window.Plotly && node.classList.contains("js-plotly-plot")) window.Plotly.purge(node);

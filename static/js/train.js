@@ -30,7 +30,7 @@ function resetCurve() {
 
 const RUN_COLORS = ["#1971c2", "#2b8a3e", "#ae3ec9", "#e8590c", "#0c8599", "#c92a2a", "#5c940d", "#862e9c"];
 
-function addLossPoint(ev) {
+function addLossPoint(ev, redraw = true) {
   const it = Number(ev.iteration);
   // the experiment trains several arms one after the other; each is its own pair of curves
   const label = ev.arm ?? ev.model ?? ev.phase ?? ev.run ?? null;
@@ -45,7 +45,7 @@ function addLossPoint(ev) {
   const va = ev.validation ?? ev.validation_rmse_deg ?? ev.validation_rmse ?? ev.val;
   if (tr !== undefined && tr !== null && Number.isFinite(Number(tr))) { run.train.x.push(x); run.train.y.push(Number(tr)); }
   if (va !== undefined && va !== null && Number.isFinite(Number(va))) { run.validation.x.push(x); run.validation.y.push(Number(va)); }
-  scheduleCurve();
+  if (redraw) scheduleCurve();
 }
 
 function scheduleCurve() {
@@ -86,7 +86,7 @@ function curveFromHistory(history) {
   for (const [label, rows] of groups) {
     for (const h of rows) {
       addLossPoint({ arm: label, iteration: h.iteration, train: h.train_rmse_deg ?? h.train_rmse ?? h.train,
-        validation: h.validation_rmse_deg ?? h.validation_rmse ?? h.validation });
+        validation: h.validation_rmse_deg ?? h.validation_rmse ?? h.validation }, false);
     }
   }
   drawCurve("RMSE of A (deg)");

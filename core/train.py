@@ -23,6 +23,7 @@ import numpy as np
 
 from core.dae import DEG, ParameterSelection, SemidaeError
 from core.description import Setup
+from core.radau import NewtonSettings
 from core.simulate import simulate
 from core.symbolic import SymbolicDAE
 
@@ -81,6 +82,9 @@ class Objective:
     penalty : ndarray (q, n_model) or None
         R in the penalty; default the identity (ridge). A second-difference matrix gives a
         smoothness penalty for RBF modules.
+    newton_tolerance : float
+        Stage Newton rtol/atol. 1e-10 leaves iteration errors (~1e-10 rad) far below any sensor
+        noise while saving about a quarter of the iterations of the simulation default 1e-12.
     """
 
     model: SymbolicDAE
@@ -94,6 +98,7 @@ class Objective:
     ridge: float = 0.0
     prior: np.ndarray | None = None
     penalty: np.ndarray | None = None
+    newton_tolerance: float = 1e-10
     stats: dict = field(default_factory=lambda: {"simulations": 0, "jacobians": 0, "seconds": 0.0})
 
     def __post_init__(self) -> None:
@@ -157,7 +162,8 @@ class Objective:
                           stages=self.setup.stages, form=self.setup.form,
                           parameters=self.selection if jacobian else None,
                           initial_state_parameters=self.initial_states if jacobian else (),
-                          sensitivity_mode=self.sensitivity_mode)
+                          sensitivity_mode=self.sensitivity_mode,
+                          newton=NewtonSettings(rtol=self.newton_tolerance, atol=self.newton_tolerance))
             for b, i in enumerate(idx):
                 r = self.recordings[i]
                 preds[i] = {c: tr.channel(c)[b] + offsets.get(c, 0.0) for c in r.observed}

@@ -42,8 +42,23 @@ class _InitOnly:
         return r, (J[:, self.sl] if jacobian else None)
 
 
-def _channel_errors(obj: HypothesisObjective, theta: np.ndarray, truth: list[dict] | None = None) -> dict:
-    preds, _ = obj.predict(theta)
+def _predictions_from_fit(f: FitResult) -> list[dict]:
+    """Predictions per recording and channel recovered from the fit's residual (no simulation)."""
+    obj = f.objective
+    out, pos = [], 0
+    for r in obj.recs:
+        d = {}
+        for c in sorted(r.observed):
+            m = len(r.observed[c])
+            d[c] = f.residual[pos:pos + m] * obj.sigma[c] + r.observed[c]
+            pos += m
+        out.append(d)
+    return out
+
+
+def _channel_errors(f: FitResult, truth: list[dict] | None = None) -> dict:
+    obj = f.objective
+    preds = _predictions_from_fit(f)
     out = {}
     for c in obj.channels:
         e, et = [], []
@@ -60,22 +75,17 @@ def _channel_errors(obj: HypothesisObjective, theta: np.ndarray, truth: list[dic
 
 
 def predict_holdout(hyp_fit: FitResult, terms: list[Term], rec: Recorded, sigma: dict,
-                    iterations: int = 3) -> tuple[dict, np.ndarray, HypothesisObjective]:
+                    iterations: int = 2) -> tuple[dict, np.ndarray, HypothesisObjective]:
     """Predictions (every channel) of one holdout by a fitted hypothesis, initial states fitted on it."""
     o = hyp_fit.objective
     obj = HypothesisObjective(o.nominal, terms, [rec], sigma, start={})
+    obj.freeze_model = True
     th = obj.initial_theta()
     th[: obj.n_model + obj.n_off] = hyp_fit.theta[: o.n_model + o.n_off]
     inner = _InitOnly(obj, th)
     lm = levenberg_marquardt(inner, th[obj.init_slice()], max_iterations=iterations, ftol=1e-4)
     th[obj.init_slice()] = lm.theta
-    # every channel, not only the recorded ones
-    full = Recorded(rec.name, rec.t0_s, rec.dt_s, rec.alpha_rad,
-                    {c: np.zeros(len(rec.alpha_rad)) for c in ("H_m", "xi_deg", "lambda_deg", "V_mps", "gamma_deg",
-                                                              "A_deg", "beta_deg")})
-    obj_all = HypothesisObjective(o.nominal, terms, [full], {**sigma, **{c: 1.0 for c in full.observed
-                                                                          if c not in sigma}})
-    preds, _ = obj_all.predict(th)
+    preds, _ = obj.predict(th, all_channels=True)
     return preds[0], th, obj
 
 
@@ -243,8 +253,8 @@ def diagnose(recordings: Sequence, holdouts: Sequence = (), description: ModelDe
     # ---------------------------------------------------------------- fit before/after
     final = best.fit if best is not None else nom
     truths = list(truths) if truths else None
-    fit_tab = {"recordings": {"nominal": _channel_errors(nom_obj, nom.theta, truths),
-                              "corrected": _channel_errors(final.objective, final.theta, truths)},
+    fit_tab = {"recordings": {"nominal": _channel_errors(nom, truths),
+                              "corrected": _channel_errors(final, truths)},
                "initial_state": "re-estimated per recording (H, ξ, λ, V, A; γ0 on the prescribed path)"}
     say(0.9, "holdout predictions")
     hold_out = []
@@ -274,8 +284,7 @@ def diagnose(recordings: Sequence, holdouts: Sequence = (), description: ModelDe
     result["fit"] = fit_tab
     result["holdout_overlay"] = overlay
     # residual overlay of the first recording (for the dashboard)
-    p0, _ = nom_obj.predict(nom.theta)
-    pf, _ = final.objective.predict(final.theta)
+    p0, pf = _predictions_from_fit(nom), _predictions_from_fit(final)
     r0 = recs[0]
     t = r0.t0_s + r0.dt_s * np.arange(r0.n_steps + 1)
     result["residuals"] = {"t": t.tolist(), "channels": {c: {"nominal": ((p0[0][c] - r0.observed[c]) / sig[c]).tolist(),
@@ -314,3 +323,21 @@ def diagnose_to_dir(paths: Sequence[str | Path], out_dir: str | Path, holdouts: 
     desc = parse_description(model) if model is not None and not isinstance(model, ModelDescription) else model
     res = diagnose(recs, hold, desc, progress)
     return write_outputs(res, out_dir, [r.name for r in hold])
+
+
+def diagnose_task(params: dict, out_dir: str, progress: Callable | None = None) -> dict:
+    """Job entry for core.tasks: params ``recordings`` (path or list of paths), ``holdout`` (path or list),
+    ``model`` (description dict, optional). Writes report.json, report.html, model.json, holdout CSVs;
+    returns the report (JSON-able, without the large overlay arrays)."""
+    def as_list(v):
+        return [] if v is None else ([v] if isinstance(v, (str, Path)) else list(v))
+
+    recs = as_list(params.get("recordings") or params.get("recording"))
+    if not recs:
+        raise ValueError("params.recordings: at least one recording is needed")
+    say = (lambda f, m: progress(f, m, None)) if progress else None
+    rep = diagnose_to_dir(recs, out_dir, as_list(params.get("holdout") or params.get("holdouts")),
+                          params.get("model"), say)
+    small = {k: v for k, v in rep.items() if k not in ("holdout_overlay", "residuals", "residual_map",
+                                                          "corrected_model")}
+    return small

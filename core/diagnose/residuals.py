@@ -29,6 +29,7 @@ from core.diagnose.effects import Candidate, apply_candidates
 
 #: states whose initial value is estimated per recording (γ0 is fixed by the constraint)
 EST_STATES = (0, 1, 2, 3, 5)
+ALL_CHANNELS = ("H_m", "xi_deg", "lambda_deg", "V_mps", "gamma_deg", "A_deg", "beta_deg")
 _CHI2_1_MEDIAN = 0.454936423119572
 
 
@@ -150,8 +151,14 @@ class HypothesisObjective:
         return 0 if o is None else int(np.clip(round(o / rec.dt_s), 0, rec.n_steps))
 
     # ----------------------------------------------------------------- simulation
-    def predict(self, theta: np.ndarray, jacobian: bool = False):
-        """Per recording {channel: (N+1,)} and with ``jacobian`` {channel: (N+1, P)} (boundary units)."""
+    freeze_model: bool = False  # True: no sensitivities for model parameters (their J columns are 0)
+
+    def predict(self, theta: np.ndarray, jacobian: bool = False, all_channels: bool = False):
+        """Per recording {channel: (N+1,)} and with ``jacobian`` {channel: (N+1, P)} (boundary units).
+
+        ``all_channels``: predictions of every output channel, recorded or not (no Jacobian)."""
+        chans = list(ALL_CHANNELS) if all_channels else self.channels
+        jacobian = jacobian and not all_channels
         theta = np.asarray(theta, float)
         th_model = theta[: self.n_model]
         th_off = theta[self.n_model:self.n_model + self.n_off]
@@ -171,8 +178,9 @@ class HypothesisObjective:
                 y0 = np.concatenate([y0, np.full((B, n - y0.shape[1]), np.nan)], axis=1)
             u = np.stack([r.alpha_rad for r in recs])[:, :, None]
             t0s = np.array([r.t0_s for r in recs])
-            out = {c: np.zeros((B, N + 1)) for c in self.channels}
-            J = {c: np.zeros((B, N + 1, P)) for c in self.channels} if jacobian else None
+            out = {c: np.zeros((B, N + 1)) for c in chans}
+            J = {c: np.zeros((B, N + 1, P)) for c in chans} if jacobian else None
+            sens_sel = self.sel if (jacobian and not self.freeze_model) else None
             dY = None
             if jacobian:
                 dY = np.zeros((B, n, P))
@@ -190,16 +198,16 @@ class HypothesisObjective:
                 self.model.set_parameter_vector(self.sel, th_seg)
                 tr = simulate(self.model, u[:, k0:k1 + 1], y_start, t0=t0s + k0 * recs[0].dt_s, h=recs[0].dt_s,
                               stages=self.setup.stages, form=self.setup.form,
-                              parameters=self.sel if jacobian else None,
+                              parameters=sens_sel,
                               initial_state_parameters=tuple(range(n)) if jacobian else ())
                 y_start = tr.y[:, -1]
                 lo = k0 if seg == 0 else k0  # the onset sample belongs to the new segment
-                for c in self.channels:
+                for c in chans:
                     out[c][:, lo:k1 + 1] = tr.channel(c)
                 if jacobian:
-                    ps = self.sel.size
+                    ps = self.sel.size if sens_sel is not None else 0
                     act_cols = np.where(active[self._col_term])[0] if ps else np.zeros(0, int)
-                    for c in self.channels:
+                    for c in chans:
                         S = tr.channel_sensitivity(c)  # (B, M, ps + n)
                         Jc = np.einsum("bmk,bkp->bmp", S[:, :, ps:], dY)
                         Jc[:, :, act_cols] += S[:, :, act_cols]
@@ -210,14 +218,14 @@ class HypothesisObjective:
             self.stats["jacobians" if jacobian else "simulations"] += 1
             for b, i in enumerate(idx):
                 r = self.recs[i]
-                preds[i] = {c: out[c][b].copy() for c in r.observed}
+                preds[i] = {c: out[c][b].copy() for c in (chans if all_channels else r.observed)}
                 if jacobian:
                     jacs[i] = {c: J[c][b] for c in r.observed}
                 for q, (ch, j) in enumerate(self.offsets):
-                    if ch in r.observed:
+                    if ch in preds[i]:
                         k_on = self._onset_index(j, r)
                         preds[i][ch][k_on:] += th_off[q]
-                        if jacobian:
+                        if jacobian and ch in r.observed:
                             jacs[i][ch][k_on:, self.n_model + q] += 1.0
         return preds, jacs
 

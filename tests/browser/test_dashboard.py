@@ -190,6 +190,17 @@ def plot_traces(page, plot_id: str) -> list[dict]:
     }""", plot_id)
 
 
+def axes_cover_data(page, plot_id: str) -> bool:
+    """The drawn x and y ranges contain every point (no stale axes after live redraws)."""
+    return page.evaluate("""(id) => {
+        const n = document.getElementById(id), L = n._fullLayout;
+        const xs = n.data.flatMap((t) => t.x), ys = n.data.flatMap((t) => t.y).filter((v) => v > 0 || L.yaxis.type !== 'log');
+        const conv = (v, ax) => (ax.type === 'log' ? Math.log10(v) : v);
+        const inside = (vals, ax) => vals.every((v) => conv(v, ax) >= ax.range[0] - 1e-9 && conv(v, ax) <= ax.range[1] + 1e-9);
+        return inside(xs, L.xaxis) && inside(ys, L.yaxis);
+    }""", plot_id)
+
+
 def svg_trace_count(page, plot_id: str) -> int:
     """Traces Plotly actually drew into the SVG/canvas of a plot (not just data attached to it)."""
     return page.evaluate("""(id) => {
@@ -319,6 +330,7 @@ def test_reproduce_shows_live_curve_fig2_and_the_table_beside_the_paper(fake_pag
     assert [t["name"] for t in curve] == ["train", "validation"]
     assert curve[0]["n"] == len(result["history"])
     assert curve[0]["last"] == pytest.approx(result["history"][-1]["train_rmse_deg"])
+    assert axes_cover_data(page, "train-plot-loss")
     wait_plot(page, "train-plot-fig2")
     fig2 = plot_traces(page, "train-plot-fig2")
     assert [t["name"] for t in fig2] == ["α", "A recorded", "A model", "β", "|A model − A recorded|"]
@@ -640,6 +652,7 @@ def test_core_reproduce_quick_shows_fig2_and_the_table_beside_the_paper(core_pag
     fig2 = plot_traces(page, "train-plot-fig2")
     names = [t["name"] for t in fig2]
     assert "A recorded" in names and "A model" in names
+    assert axes_cover_data(page, "train-plot-loss")  # the final curve, from the result's history
     assert fig2[names.index("A model")]["n"] == len(result["plots"]["t"])
     assert svg_trace_count(page, "train-plot-fig2") >= 4
     core_page.shot("core_reproduce_1280x800")

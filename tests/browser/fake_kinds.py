@@ -68,14 +68,16 @@ def simulate(params: dict, out_dir: str, progress) -> dict:
     return {"columns": cols, "files": ["simulation.csv"], "beta0_deg": 75.54, "beta0_paper_deg": 62.0399}
 
 
-def _train_loop(progress, iterations: int, pause_s: float) -> list[dict]:
+def _train_loop(progress, iterations: int, pause_s: float, live_scale: float = 1.0) -> list[dict]:
+    """Loss events while it runs; ``live_scale`` != 1 sends them in other units than the history
+    (as an objective in noise units would), so the final curve must come from the result."""
     history = []
     for i in range(iterations):
         time.sleep(pause_s)
         tr, va = 3e-3 * 0.6 ** i + 2e-4, 3.5e-3 * 0.62 ** i + 3e-4
         history.append({"iteration": i, "train_rmse_deg": tr, "validation_rmse_deg": va})
         progress((i + 1) / iterations, f"iteration {i + 1} of {iterations}",
-                 {"type": "loss", "iteration": i, "train": tr, "validation": va})
+                 {"type": "loss", "iteration": i, "train": tr * live_scale, "validation": va * live_scale})
     return history
 
 
@@ -91,7 +93,7 @@ def train(params: dict, out_dir: str, progress) -> dict:
 
 
 def reproduce(params: dict, out_dir: str, progress) -> dict:
-    history = _train_loop(progress, 8, 0.4)
+    history = _train_loop(progress, 8, 0.4, live_scale=1e5)
     out = Path(out_dir)
     for name in ("model.json", "results.json"):
         (out / name).write_text("{}")

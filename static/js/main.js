@@ -58,7 +58,7 @@ async function openJob(job) {
     if (job.kind === "simulate") {
       showTab("simulate");
       if (!running) renderJobLine("sim-job", job);
-      await (running ? followSimulation(job) : showSimulationJob(job.id));
+      await (running ? followSimulation(job) : showSimulationJob(job.id, job.params));
     } else if (job.kind === "train" || job.kind === "reproduce") {
       showTab("train");
       await (running ? followTraining(job) : showTrainJob(job));
@@ -80,7 +80,7 @@ async function openJob(job) {
 /** After a reload: show (or keep following) the last job each tab had. */
 async function restoreJobs() {
   const views = {
-    simulate: (job, running) => (running ? followSimulation(job) : showSimulationJob(job.id)),
+    simulate: (job, running) => (running ? followSimulation(job) : showSimulationJob(job.id, job.params)),
     train: (job, running) => (running ? followTraining(job) : showTrainJob(job)),
     diagnose: (job, running) => (running ? followDiagnosis(job) : showDiagnoseJob(job)),
   };

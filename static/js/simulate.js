@@ -1,7 +1,7 @@
 // Simulate tab: choose α (a generated signal or a recording), run a `simulate` job, plot
 // α(t), A(t), β(t), H(t) and V(t) from the job's result columns.
 
-import { jobResult, submitJob, followJob, isSuccess, jobFileUrl } from "./api.js";
+import { api, jobResult, submitJob, followJob, isSuccess, jobFileUrl } from "./api.js";
 import { $, el, showMsg, errorText, renderJobLine, formValues, intOr, floatOr, fmt, jobFailureText, rememberJob } from "./ui.js";
 import { draw, baseLayout, axis, line, COLORS, isNumArray, first } from "./plots.js";
 import { noteJob } from "./jobs.js";
@@ -38,7 +38,11 @@ function syncSource() {
   form.elements.dt.disabled = rec;
 }
 
-export function renderSimulation(jobId, result) {
+/**
+ * recorded: the columns of the recording that drove the simulation (if any); its channels are
+ * drawn as markers beside the simulated ones, so a model-data mismatch shows at once.
+ */
+export function renderSimulation(jobId, result, recorded = null) {
   const cols = first((result && result.columns) || {}) || {};
   const t = cols.t || [];
   if (!isNumArray(t)) {
@@ -55,11 +59,26 @@ export function renderSimulation(jobId, result) {
     plot("sim-plot-alpha", "Angle of attack α(t)",
       [line(t, cols.alpha_deg, "α", COLORS.alpha, { line: { shape: "hv" } })], "α (deg)");
   }
-  if (isNumArray(cols.A_deg)) plot("sim-plot-A", "Azimuth A(t)", [line(t, cols.A_deg, "A", COLORS.model)], "A (deg)");
-  if (isNumArray(cols.beta_deg)) plot("sim-plot-beta", "Bank angle β(t)", [line(t, cols.beta_deg, "β", COLORS.beta)], "β (deg)");
+  const rec = recorded && isNumArray(recorded.t) ? recorded : null;
+  const withRecorded = (traces, key, scale = 1, extra = {}) => {
+    if (rec && isNumArray(rec[key])) {
+      const label = { A_deg: "A", beta_deg: "β", V_mps: "V (m/s)", H_m: "H (km)" }[key] || key;
+      traces.unshift(line(rec.t, rec[key].map((v) => (v === null ? null : v * scale)), `${label} recorded`, COLORS.recorded,
+        { mode: "markers", marker: { size: 3, color: COLORS.recorded }, ...extra }));
+    }
+    return traces;
+  };
+  if (isNumArray(cols.A_deg)) {
+    plot("sim-plot-A", "Azimuth A(t)", withRecorded([line(t, cols.A_deg, rec ? "A simulated" : "A", COLORS.model)], "A_deg"), "A (deg)");
+  }
+  if (isNumArray(cols.beta_deg)) {
+    plot("sim-plot-beta", "Bank angle β(t)", withRecorded([line(t, cols.beta_deg, rec ? "β simulated" : "β", COLORS.beta)], "beta_deg"), "β (deg)");
+  }
   const hv = [];
   if (isNumArray(cols.H_m)) hv.push(line(t, cols.H_m.map((h) => h / 1000), "H (km)", COLORS.H));
   if (isNumArray(cols.V_mps)) hv.push(line(t, cols.V_mps, "V (m/s)", COLORS.V, { yaxis: "y2" }));
+  withRecorded(hv, "V_mps", 1, { yaxis: "y2" });
+  withRecorded(hv, "H_m", 1e-3);
   if (hv.length) {
     plot("sim-plot-HV", "Altitude H(t) and velocity V(t)", hv, "H (km)", {
       yaxis: axis("H (km)", { tickfont: { color: COLORS.H } }),
@@ -93,10 +112,18 @@ export function renderSimulation(jobId, result) {
   summary.hidden = false;
 }
 
-export async function showSimulationJob(jobId) {
+export async function showSimulationJob(jobId, params = null) {
   rememberJob("simulate", jobId);
   const result = await jobResult(jobId);
-  renderSimulation(jobId, result);
+  let recorded = null;
+  const recId = params && typeof params.recording === "string" ? params.recording : null;
+  if (recId) {
+    try {
+      const rec = await api(`/api/recordings/${encodeURIComponent(recId)}`);
+      recorded = rec && (rec.data || rec.columns);
+    } catch (_) { /* the recording was deleted: draw the simulation alone */ }
+  }
+  renderSimulation(jobId, result, recorded && !Array.isArray(recorded) ? recorded : null);
 }
 
 /** Follow a simulate job (just submitted, or opened from the Jobs tab) and draw its result. */
@@ -108,7 +135,7 @@ export async function followSimulation(job) {
   current = followJob(job.id, { onJob: (j) => renderJobLine("sim-job", j) });
   const done = await current.promise;
   if (done.detached) return;
-  if (isSuccess(done.status)) await showSimulationJob(done.id);
+  if (isSuccess(done.status)) await showSimulationJob(done.id, done.params || job.params);
   else showMsg("sim-msg", jobFailureText("simulation", done));
 }
 

@@ -516,7 +516,7 @@ def test_simulation_driven_by_an_uploaded_recording(fake_page, tmp_path):
 
     cols = fake_kinds.trajectory(30)
     csv = tmp_path / "alpha.csv"
-    csv.write_text("t,alpha_deg\n" + "\n".join(f"{t!r},{a!r}" for t, a in zip(cols["t"], cols["alpha_deg"])))
+    csv.write_text("t,alpha_deg,A_deg\n" + "\n".join(f"{t!r},{a!r},{A + 0.01!r}" for t, a, A in zip(cols["t"], cols["alpha_deg"], cols["A_deg"])))
     page = fake_page.open("simulate")
     page.select_option("#sim-source", "recording")
     assert page.is_disabled("#sim-form input[name=steps]") and not page.is_visible("#sim-form input[name=seed]")
@@ -529,6 +529,12 @@ def test_simulation_driven_by_an_uploaded_recording(fake_page, tmp_path):
     assert params["recording"] == rec_id and "signal" not in params and "steps" not in params
     stored = httpx.get(f"{fake_page.base}/api/recordings/{rec_id}").json()
     assert stored["rows"] == 31
+    # the recorded A is drawn beside the simulated one; β was not recorded
+    wait_plot(page, "sim-plot-A")
+    a = plot_traces(page, "sim-plot-A")
+    assert [t["name"] for t in a] == ["A recorded", "A simulated"]
+    assert a[0]["n"] == 31 and a[0]["first"] == pytest.approx(cols["A_deg"][0] + 0.01)
+    assert [t["name"] for t in plot_traces(page, "sim-plot-beta")] == ["β simulated"]
     fake_page.check()
 
 

@@ -253,18 +253,20 @@ def _reproduce(p: dict, out_dir: str, progress: Progress) -> dict:
 
 
 def _diagnose(p: dict, out_dir: str, progress: Progress) -> dict:
-    try:
-        from core.diagnose.api import diagnose_to_dir
-    except ImportError as exc:
-        raise TaskInputError("kind", f"diagnosis is not available in this installation: {exc}") from None
-    return diagnose_to_dir(_paths(p, "recordings", required=True), out_dir, holdouts=_paths(p, "holdout"),
-                           description=_description(p), progress=progress)
+    from core.diagnose.api import diagnose_task
+
+    for path in _paths(p, "recordings", required=True) + _paths(p, "holdout"):
+        _read(path, "params.recordings")  # a clear error naming the row before any numerics
+    params = {**p, "model": _description(p).model_dump(mode="json")}
+    return diagnose_task(params, out_dir, progress)
 
 
 def _synth(p: dict, out_dir: str, progress: Progress) -> dict:
+    from core.synth import EffectError, synth_task
+
     try:
-        from core.synth import synth_to_dir
-    except ImportError as exc:
-        raise TaskInputError("kind", f"the concealed-effect generator is not available: {exc}") from None
-    return synth_to_dir(out_dir, effects=p["effects"], seed=p["seed"], noise=p["noise"],
-                        channels=p.get("channels"), steps=p["steps"], progress=progress)
+        result = synth_task(p, out_dir, progress)
+    except EffectError as exc:
+        raise TaskInputError("params.effects", str(exc)) from None
+    # only the noisy recording becomes a stored recording; truth.csv stays a job file
+    return {**result, "recordings": ["recording.csv"]}

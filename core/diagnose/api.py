@@ -93,6 +93,7 @@ def diagnose(recordings: Sequence, holdouts: Sequence = (), description: ModelDe
              progress: Callable[[float, str], None] | None = None, *, sigma: dict | None = None,
              truths: Sequence[dict] | None = None, holdout_truths: Sequence[dict] | None = None,
              budget_s: float = 40.0) -> dict:
+    # budget_s: CPU seconds for the effect fits (wall time depends on the machine's load)
     """Diagnose the mismatch between a nominal model and recordings.
 
     Parameters
@@ -108,6 +109,7 @@ def diagnose(recordings: Sequence, holdouts: Sequence = (), description: ModelDe
     (fitted objects, for writing files); JSON-able apart from ``_internal``.
     """
     t_start = time.perf_counter()
+    c_start = time.process_time()
     say = (lambda f, m: progress(f, m)) if progress else (lambda f, m: None)
     nominal = parse_description(description) if isinstance(description, dict) else (description or
                                                                                      default_description())
@@ -246,6 +248,7 @@ def diagnose(recordings: Sequence, holdouts: Sequence = (), description: ModelDe
                 amb = {"between": [s0.key, ex.key], "delta_bic": float(s0.dbic - ex.dbic),
                        "experiment": separating_experiment(s0, ex, channels)}
                 break
+    result["selection_path"] = list(getattr(stepwise, "last_path", []))
     result["ambiguous"] = ambiguous
     result["test"]["after_correction"] = result_rest
     result["ambiguity"] = amb
@@ -307,6 +310,7 @@ def diagnose(recordings: Sequence, holdouts: Sequence = (), description: ModelDe
                                name="corrected", description=text[:2000], base=final.objective.desc)
     result["corrected_model"] = corrected.model_dump(mode="json")
     result["seconds"] = float(time.perf_counter() - t_start)
+    result["cpu_seconds"] = float(time.process_time() - c_start)
     result["_internal"] = {"holdouts": hold_out, "nominal_fit": nom, "final": final}
     say(1.0, "done")
     return result

@@ -83,8 +83,9 @@ def stepwise(nominal_fit: FitResult, sc: Screening, scores: list[Score], *, n_fi
              min_dbic: float = 6.0, level: float = 1e-3, budget_s: float = 45.0, max_iterations: int = 8,
              progress=None) -> tuple[list[Explained], Explained | None]:
     """Single-effect fits of the top candidates and the forward-selected final hypothesis."""
-    t_start = time.perf_counter()
+    t_start = time.process_time()  # CPU budget: wall time depends on the machine's load
     K = sc.K
+    path: list[dict] = []
     ranked = sorted(scores, key=lambda s: -(s.gain - s.n_params * np.log(K)))
     # best variant per id (a richer variant only when its score beats the simpler one clearly)
     per_id: dict[str, Score] = {}
@@ -104,7 +105,7 @@ def stepwise(nominal_fit: FitResult, sc: Screening, scores: list[Score], *, n_fi
     to_fit = [s for s in firsts if s.gain >= 0.5 * top_gain][:n_fit] or firsts[:1]
     singles: list[Explained] = []
     for s in to_fit:
-        if time.perf_counter() - t_start > budget_s and singles:
+        if time.process_time() - t_start > budget_s and singles:
             break
         if progress:
             progress(f"fitting {s.cand.key}")
@@ -112,11 +113,12 @@ def stepwise(nominal_fit: FitResult, sc: Screening, scores: list[Score], *, n_fi
         if ex is not None:
             singles.append(ex)
     singles.sort(key=lambda e: -e.dbic)
+    stepwise.last_path = path
     if not singles or singles[0].dbic < min_dbic:
         return singles, None
     best = singles[0]
     m = len(scores)
-    while len(best.terms) < max_effects and time.perf_counter() - t_start < budget_s:
+    while len(best.terms) < max_effects and time.process_time() - t_start < budget_s:
         used = set(best.ids)
         sc2 = replace(sc, r0=best.fit.residual, Q=np.linalg.qr(best.fit.jacobian)[0])
         cands = [s.cand for s in scores if s.cand.id not in used or
@@ -130,6 +132,7 @@ def stepwise(nominal_fit: FitResult, sc: Screening, scores: list[Score], *, n_fi
             if s2.gain > thr:
                 rescored.append(s2)
         if not rescored:
+            path.append({"step": len(best.terms) + 1, "candidate": None, "note": "no candidate passes the score test"})
             break
         rescored.sort(key=lambda s: -(s.gain - s.n_params * np.log(K)))
         added = False
@@ -142,13 +145,35 @@ def stepwise(nominal_fit: FitResult, sc: Screening, scores: list[Score], *, n_fi
                     start["actuator_time_constant"] = float(best.fit.objective.model.constant("actuator_time_constant"))
             ex = fit_terms(nominal_fit, best.terms + [Term(s2.cand, s2.onset_s)], start, prev=best,
                            max_iterations=max_iterations)
+            path.append({"step": len(best.terms) + 1, "candidate": s2.cand.key, "score_gain": float(s2.gain),
+                         "delta_bic": None if ex is None else float(best.fit.bic - ex.fit.bic),
+                         "accepted": bool(ex is not None and best.fit.bic - ex.fit.bic > min_dbic)})
             if ex is not None and best.fit.bic - ex.fit.bic > min_dbic:
                 best = ex
                 added = True
                 break
         if not added:
             break
+    # simplification: a richer shape variant is replaced by the simpler one when that has the lower BIC
+    by_key = {s.cand.key: s.cand for s in scores}
+    for k, t in enumerate(list(best.terms)):
+        simpler = SIMPLER.get(t.cand.key)
+        if simpler in by_key and time.process_time() - t_start < 1.5 * budget_s:
+            terms = list(best.terms)
+            terms[k] = Term(by_key[simpler], t.onset_s)
+            if progress:
+                progress(f"trying the simpler {simpler}")
+            ex = fit_terms(nominal_fit, terms, prev=best, max_iterations=max_iterations)
+            ok = ex is not None and ex.fit.bic < best.fit.bic
+            path.append({"step": "simplify", "candidate": simpler, "replaces": t.cand.key,
+                         "delta_bic": None if ex is None else float(best.fit.bic - ex.fit.bic), "accepted": ok})
+            if ok:
+                best = ex
     return singles, best
+
+
+#: richer variant -> simpler variant of the same id
+SIMPLER = {"lift_coefficient:ripple": "lift_coefficient:scale"}
 
 
 def describe_terms(ex: Explained, nominal) -> list[dict]:

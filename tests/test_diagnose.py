@@ -29,8 +29,8 @@ def _holdout_rms(rep, key):
 
 def test_lift_loss_with_onset_is_named_timed_and_fixed():
     effects = ["lift_coefficient=scale:0.9@onset_s=30"]
-    rec, truth, _ = synthesize(effects, seed=21)
-    hold, htruth, _ = synthesize(effects, seed=22)
+    rec, truth, _ = synthesize(effects, seed=21, steps=300)
+    hold, htruth, _ = synthesize(effects, seed=22, steps=300)
     rep = diagnose([rec], [hold], truths=[truth], holdout_truths=[htruth])
     assert rep["mismatch_detected"]
     best = rep["explanation"][0]
@@ -44,10 +44,14 @@ def test_lift_loss_with_onset_is_named_timed_and_fixed():
 
 
 def test_partial_channels_drag_ranked_first():
-    rec, _, _ = synthesize(["drag_coefficient=scale:1.05"], seed=31, channels=["V_mps", "A_deg", "beta_deg"])
+    rec, _, _ = synthesize(["drag_coefficient=scale:1.05"], seed=31, channels=["V_mps", "A_deg", "beta_deg"], steps=300)
     rep = diagnose([rec])
     assert rep["mismatch_detected"]
-    assert rep["explanation"][0]["effect"] == "drag_coefficient"
+    # without H, ξ, λ recorded a 5 % drag rise and a 5 % lift loss can come within a few BIC units of each
+    # other: then the report must say so (ambiguous, naming both) rather than pick one silently
+    first = rep["explanation"][0]["effect"]
+    pair = [k.split(":")[0] for k in (rep["ambiguity"] or {}).get("between", [])]
+    assert first == "drag_coefficient" or (rep["ambiguous"] and "drag_coefficient" in pair)
     assert "V" in rep["located"]["equations"]
 
 

@@ -407,5 +407,12 @@ export async function followDiagnosis(job) {
 
 export function initDiagnose() {
   $("synth-form").addEventListener("submit", synthesise);
+  $("synth-template").addEventListener("change", (ev) => {
+    const text = $("synth-form").elements.effects;
+    const pick = ev.currentTarget.value;
+    if (!pick) return;
+    text.value = text.value.trim() ? `${text.value.trim()}\n${pick}` : pick;
+    ev.currentTarget.value = "";
+  });
   $("diag-form").addEventListener("submit", run);
 }

@@ -407,13 +407,15 @@ def test_upload_of_a_bad_csv_says_what_is_wrong(fake_page, tmp_path):
 
 def test_diagnose_synthesise_run_and_report(fake_page):
     page = fake_page.open("diagnose")
-    page.fill("#synth-form textarea[name=effects]", "lift_coefficient\nsensor_bias=channel:A_deg")
+    page.fill("#synth-form textarea[name=effects]", "lift_coefficient=failure")
+    page.select_option("#synth-template", "sensor_bias=A_deg:0.01")  # appends a line
+    assert page.input_value("#synth-form textarea[name=effects]") == "lift_coefficient=failure\nsensor_bias=A_deg:0.01"
     page.fill("#synth-form input[name=steps]", "120")
     page.click("#synth-run")
     page.wait_for_function("() => document.querySelector('#diag-form select[name=holdout]').value !== ''", timeout=STEP_TIMEOUT_MS)
     synth = httpx.get(f"{fake_page.base}/api/jobs", params={"kind": "synth"}).json()
     assert len(synth) == 2 and {j["params"]["seed"] for j in synth} == {1, 2}
-    assert synth[0]["params"]["effects"] == ["lift_coefficient", "sensor_bias=channel:A_deg"]
+    assert synth[0]["params"]["effects"] == ["lift_coefficient=failure", "sensor_bias=A_deg:0.01"]
     page.click("#diag-run")
     assert wait_job_end(page, "diag-job") == "succeeded"
     job = latest_job(fake_page.base, "diagnose")
@@ -668,17 +670,21 @@ def test_core_reproduce_quick_shows_fig2_and_the_table_beside_the_paper(core_pag
 @pytest.mark.slow
 def test_core_synthesise_and_diagnose(core_page):
     base = core_page.base
-    probe = httpx.post(f"{base}/api/recordings/synthetic", json={"effects": ["lift_coefficient"], "seed": 1, "steps": 20}).json()
+    probe = httpx.post(f"{base}/api/recordings/synthetic", json={"effects": ["lift_coefficient=failure"], "seed": 1, "steps": 20}).json()
     deadline = time.monotonic() + 120
     while (job := httpx.get(f"{base}/api/jobs/{probe['id']}").json())["status"] in ("queued", "running"):
         assert time.monotonic() < deadline
         time.sleep(0.5)
     if job["status"] == "failed" and "not available" in (job["error"] or ""):
         pytest.skip(f"the core cannot synthesise or diagnose yet: {job['error']}")
+    assert job["status"] == "succeeded", f"synth job {job['status']}: {job['error']}"
     page = core_page.open("diagnose")
     page.fill("#synth-form input[name=steps]", "200")
     page.click("#synth-run")
-    page.wait_for_function("() => document.querySelector('#diag-form select[name=holdout]').value !== ''", timeout=240_000)
+    # a recording and its holdout are synthesised and picked, or the tab says why not
+    page.wait_for_function("""() => document.querySelector('#diag-form select[name=holdout]').value !== ''
+        || document.querySelector('#diag-msg').textContent !== ''""", timeout=240_000)
+    assert page.inner_text("#diag-msg") == ""
     page.click("#diag-run")
     assert wait_job_end(page, "diag-job", timeout_ms=600_000) == "succeeded", page.inner_text("#diag-job") + page.inner_text("#diag-msg")
     page.wait_for_selector("#diag-verdict-text")

@@ -31,7 +31,8 @@ Also: the cost of one RTRL pass (3 x 400 steps, states + 16 sensitivities) relat
 simulation of the same batch.
 
 Prints one JSON object. The long runs (ours, scipy_fd) are timed once by default
-(``--repeats``), the short ones (CasADi, RTRL ratio) as the median of 3; shared machine.
+(``--repeats``), CasADi as the median of 3, the RTRL ratio as the median over 5 alternating
+plain/RTRL pairs; shared machine.
 """
 
 from __future__ import annotations
@@ -150,14 +151,16 @@ def main(argv=None) -> dict:
     model.set_parameter_vector(sel, theta0)
     kw = dict(t0=setup.t0_s, h=setup.dt_s, stages=setup.stages, form=setup.form)
     simulate(model, u3, setup.y0, parameters=sel, **kw)  # warm-up (kernels)
-    cpu_plain, cpu_rtrl = [], []
-    t_plain, runs_plain, _ = median_time(lambda: simulate(model, u3, setup.y0, **kw), short_repeats, cpu_plain)
-    t_rtrl, runs_rtrl, _ = median_time(lambda: simulate(model, u3, setup.y0, parameters=sel, **kw), short_repeats,
-                                       cpu_rtrl)
+    # alternate plain and RTRL runs in pairs so both see the same load; ratio per pair, median
+    cpu_plain, cpu_rtrl, runs_plain, runs_rtrl = [], [], [], []
+    for _ in range(1 if quick else 5):
+        runs_plain.append(median_time(lambda: simulate(model, u3, setup.y0, **kw), 1, cpu_plain)[0])
+        runs_rtrl.append(median_time(lambda: simulate(model, u3, setup.y0, parameters=sel, **kw), 1, cpu_rtrl)[0])
+    pair = [r / p for r, p in zip(runs_rtrl, runs_plain)]
     rtrl = {"batch": "3 sequences x %d steps in one call" % steps, "parameters": sel.size,
-            "plain_seconds": t_plain, "rtrl_seconds": t_rtrl, "ratio": t_rtrl / t_plain,
-            "plain_runs": runs_plain, "rtrl_runs": runs_rtrl,
-            "cpu_ratio": float(np.median(cpu_rtrl) / np.median(cpu_plain)), "target": "<= 3"}
+            "plain_seconds": float(np.median(runs_plain)), "rtrl_seconds": float(np.median(runs_rtrl)),
+            "ratio": float(np.median(pair)), "ratio_per_pair": pair, "plain_runs": runs_plain, "rtrl_runs": runs_rtrl,
+            "cpu_ratio": float(np.median([r / p for r, p in zip(cpu_rtrl, cpu_plain)])), "target": "<= 3"}
 
     # ---------------------------------------------------------------- ours
     def run_ours():
@@ -261,7 +264,8 @@ def main(argv=None) -> dict:
             "targets": {"scipy_fd_time_over_ours": ">= 10", "casadi_time_compile_included_over_ours": ">= 1",
                         "rtrl_vs_plain.ratio": "<= 3"},
         },
-        "timing": f"ours and scipy_fd: {args.repeats} run(s) (median); CasADi and RTRL ratio: median of {short_repeats}",
+        "timing": f"ours and scipy_fd: {args.repeats} run(s) (median); CasADi: median of {short_repeats}; RTRL ratio: "
+                  "median over alternating plain/RTRL pairs",
         "machine": machine(),
     }
     emit(result)

@@ -171,7 +171,7 @@ _EXTRA_COMMANDS: list = []
 def _load_extra_commands() -> None:
     import importlib
 
-    for mod in ("core.cli_train", "core.cli_diagnose"):
+    for mod in ("core.cli_train", "core.cli_diagnose", "core.bench"):
         try:
             m = importlib.import_module(mod)
         except ModuleNotFoundError as exc:

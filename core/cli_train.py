@@ -1,4 +1,4 @@
-"""CLI subcommands ``train``, ``reproduce`` and ``bench`` (registered by :mod:`core.cli`)."""
+"""CLI subcommands ``train`` and ``reproduce`` (registered by :mod:`core.cli`)."""
 
 from __future__ import annotations
 
@@ -70,15 +70,6 @@ def cmd_reproduce(args) -> int:
     return 0
 
 
-def cmd_bench(args) -> int:
-    try:
-        from core.bench import run_all
-    except ImportError as exc:
-        raise CliError(f"benchmarks are not available: {exc}") from None
-    run_all(args.out, quick=args.quick)
-    return 0
-
-
 def register(sub) -> None:
     s = sub.add_parser("train", help="train a neural module of the model through the dynamics on recordings",
                        description="Train a neural module (RTRL + Levenberg-Marquardt through the Radau IIA F-layer) "
@@ -116,10 +107,3 @@ def register(sub) -> None:
     s.add_argument("--seed", type=int, default=0, help="seed of the control sequences (default 0)")
     s.add_argument("--verbose", action="store_true", help="one progress line per event even without a terminal")
     s.set_defaults(func=cmd_reproduce)
-
-    s = sub.add_parser("bench", help="run every benchmark and write JSON and a readable table",
-                       description="Run the benchmarks in benchmarks/ (each prints JSON) side by side with their "
-                                   "peers; writes DIR/bench.json and DIR/bench.md.")
-    s.add_argument("--out", required=True, metavar="DIR", help="output directory")
-    s.add_argument("--quick", action="store_true", help="small sizes (a smoke run)")
-    s.set_defaults(func=cmd_bench)

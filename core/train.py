@@ -202,12 +202,24 @@ class Objective:
         r = np.concatenate(rs)
         return (r, np.concatenate(Js, axis=0)) if jacobian else (r, None)
 
-    def errors(self, theta: np.ndarray) -> dict[str, dict[str, float]]:
-        """Per channel: MSE and RMSE (boundary units) over all samples of all recordings."""
-        preds, _ = self.predict(theta)
+    def errors(self, theta: np.ndarray, residuals: np.ndarray | None = None) -> dict[str, dict[str, float]]:
+        """Per channel: MSE and RMSE (boundary units) over all samples of all recordings.
+
+        ``residuals`` from :meth:`residuals` at the same θ saves the simulation.
+        """
+        if residuals is None:
+            preds, _ = self.predict(theta)
+            diffs = {(i, c): preds[i][c] - r.observed[c] for i, r in enumerate(self.recordings) for c in r.observed}
+        else:
+            diffs, pos = {}, 0
+            for i, r in enumerate(self.recordings):
+                for c in sorted(r.observed):
+                    n = len(r.observed[c])
+                    diffs[(i, c)] = residuals[pos:pos + n] * self.sigma[c]
+                    pos += n
         out = {}
         for c in self.channels:
-            e = np.concatenate([preds[i][c] - r.observed[c] for i, r in enumerate(self.recordings) if c in r.observed])
+            e = np.concatenate([diffs[(i, c)] for i, r in enumerate(self.recordings) if c in r.observed])
             mse = float(np.mean(e**2))
             unit = c.rsplit("_", 1)[-1]
             out[c] = {f"mse_{unit}2": mse, f"rmse_{unit}": float(np.sqrt(mse)), "mse": mse, "rmse": float(np.sqrt(mse)),
@@ -247,13 +259,13 @@ def levenberg_marquardt(
     ftol: float = 1e-10,
     xtol: float = 1e-10,
     lambda0: float = 1e-3,
-    callback: Callable[[int, np.ndarray, float], bool] | None = None,
+    callback: Callable[[int, np.ndarray, float, np.ndarray], bool] | None = None,
 ) -> LMResult:
     """Minimise ½‖r(θ)‖² by Levenberg–Marquardt with the RTRL Jacobian.
 
     Steps solve min ‖J δ + r‖² + λ ‖D δ‖², D² = diag(JᵀJ) (Marquardt scaling), through an
-    augmented least-squares problem; λ follows Nielsen's update. ``callback(iteration, θ, cost)``
-    runs after every accepted step and may return True to stop (early stopping).
+    augmented least-squares problem; λ follows Nielsen's update. ``callback(iteration, θ, cost, r)``
+    runs after every accepted step (r: the residuals there) and may return True to stop.
     """
     theta = np.asarray(theta0, dtype=float).copy()
     r, J = objective.residuals(theta, jacobian=True)
@@ -283,7 +295,7 @@ def levenberg_marquardt(
             lam *= max(1 / 3, 1 - (2 * rho - 1) ** 3)
             nu = 2.0
             history.append({"iteration": it, "cost": cost, "lambda": lam})
-            if callback is not None and callback(it, theta, cost):
+            if callback is not None and callback(it, theta, cost, r):
                 status = "stopped_by_callback"
                 break
             if improvement < ftol:
@@ -345,8 +357,8 @@ def train(
     t_start = time.perf_counter()
     channel = score_channel or objective.channels[0]
 
-    def score(obj: Objective, theta: np.ndarray) -> float:
-        return obj.errors(transfer(objective, obj, theta))[channel]["rmse"]
+    def score(obj: Objective, theta: np.ndarray, residuals: np.ndarray | None = None) -> float:
+        return obj.errors(transfer(objective, obj, theta), residuals)[channel]["rmse"]
 
     runs = []
     best = None
@@ -355,8 +367,8 @@ def train(
         rows: list[dict] = []
         state = {"best_val": np.inf, "best_theta": theta0.copy(), "since": 0}
 
-        def record(it: int, theta: np.ndarray, cost: float) -> bool:
-            train_rmse = score(objective, theta)
+        def record(it: int, theta: np.ndarray, cost: float, residuals: np.ndarray | None = None) -> bool:
+            train_rmse = score(objective, theta, residuals)  # the LM residuals: no extra simulation
             row = {"restart": k, "iteration": it, "cost": cost, "train_rmse": train_rmse}
             value = train_rmse
             if validation is not None:

@@ -215,18 +215,23 @@ function renderResidualMap(report) {
   }));
 }
 
+/** The holdout(s) before / after, one channel at a time (the located ones first). */
 function renderOverlay(report) {
   const box = $("diag-overlay");
-  for (const node of box.querySelectorAll(".js-plotly-plot")) purge(node.id);
-  box.replaceChildren();
   // one overlay, or one per holdout
-  const overlays = [].concat(report.holdout_overlay || []).filter((o) => o && o.channels && typeof o.channels === "object");
-  let i = 0;
-  for (const ov of overlays) for (const [name, series] of Object.entries(ov.channels)) {
+  const overlays = [].concat(report.holdout_overlay || []).filter((o) => o && o.channels && typeof o.channels === "object" && isNumArray(o.t));
+  const choices = overlays.flatMap((ov, i) => Object.keys(ov.channels).map((c) => ({ ov, channel: c,
+    label: overlays.length > 1 ? `${c} (${ov.name || `holdout ${i + 1}`})` : c })));
+  if (!choices.length) { purge("diag-plot-overlay"); box.hidden = true; return; }
+  const located = (report.located && Array.isArray(report.located.channels)) ? report.located.channels : [];
+  choices.sort((a, b) => (located.includes(b.channel) ? 1 : 0) - (located.includes(a.channel) ? 1 : 0));
+  const picker = $("diag-overlay-channel");
+  picker.replaceChildren(...choices.map((c, i) => el("option", { value: String(i) }, c.label)));
+  picker.value = "0";
+  const plot = () => {
+    const { ov, channel, label } = choices[Number(picker.value)] || choices[0];
+    const series = ov.channels[channel] || {};
     const t = relTime(ov.t);
-    if (!series || !isNumArray(t)) continue;
-    const id = `diag-overlay-${i++}`;
-    box.append(el("div", { class: "card plot", id }));
     const traces = [];
     const rec = series.recorded;
     if (isNumArray(rec)) traces.push(line(t, rec, "recorded", COLORS.recorded, { mode: "markers", marker: { size: 3, color: COLORS.recorded } }));
@@ -237,13 +242,16 @@ function renderOverlay(report) {
     const lower = isNumArray(rec) ? [["nominal", COLORS.nominal, "dash"], ["corrected", COLORS.corrected, "solid"]]
       .filter(([key]) => isNumArray(series[key]))
       .map(([key, color, dash]) => line(t, diff(series[key]), `${key} − recorded`, color, { yaxis: "y2", showlegend: false, line: { dash } })) : [];
-    const which = overlays.length > 1 && ov.name ? ` (${ov.name})` : "";
-    const layout = baseLayout(`Holdout ${name}${which}: before / after`, { xaxis: axis(REL_T, { anchor: lower.length ? "y2" : "y" }) });
-    layout.yaxis = axis(name, lower.length ? { domain: [0.4, 1] } : {});
+    const layout = baseLayout(`Holdout ${label}: before / after`, { xaxis: axis(REL_T, { anchor: lower.length ? "y2" : "y" }) });
+    layout.yaxis = axis(channel, lower.length ? { domain: [0.4, 1] } : {});
     if (lower.length) layout.yaxis2 = axis("model − recorded", { domain: [0, 0.32] });
-    layout.height = lower.length ? 420 : undefined;
-    draw(id, traces.concat(lower), layout);
-  }
+    layout.height = lower.length ? 440 : undefined;
+    $("diag-plot-overlay").style.minHeight = lower.length ? "450px" : "";
+    draw("diag-plot-overlay", traces.concat(lower), layout);
+  };
+  picker.onchange = plot;
+  box.hidden = false;
+  plot();
 }
 
 function noiseUnits(v) {
@@ -363,8 +371,18 @@ export function renderDiagnosis(jobId, report) {
 export async function showDiagnoseJob(job) {
   rememberJob("diagnose", job.id);
   renderJobLine("diag-job", job);
-  const report = await jobResult(job.id);
-  renderDiagnosis(job.id, report && report.report ? { ...report.report, files: report.files } : report);
+  let report = await jobResult(job.id);
+  if (report && report.report) report = { ...report.report, files: report.files };
+  // The job result may be a summary without the plotted arrays; report.json has them all.
+  const files = Array.isArray(report && report.files) ? report.files : [];
+  const lacksPlots = !report.residual_map && !report.holdout_overlay && !report.residuals;
+  if (lacksPlots && files.includes("report.json")) {
+    try {
+      const resp = await fetch(jobFileUrl(job.id, "report.json"));
+      if (resp.ok) report = { ...(await resp.json()), ...report, files };
+    } catch (_) { /* draw what the summary has */ }
+  }
+  renderDiagnosis(job.id, report);
 }
 
 // ---------- run ----------

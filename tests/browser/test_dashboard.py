@@ -434,8 +434,11 @@ def test_diagnose_synthesise_run_and_report(fake_page):
     heat = plot_traces(page, "diag-plot-map")
     assert heat[0]["type"] == "heatmap" and heat[0]["n"] == len(report["residual_map"]["equations"])
     assert svg_trace_count(page, "diag-plot-map") >= 1
-    assert page.locator("#diag-overlay .js-plotly-plot").count() == len(report["holdout_overlay"]["channels"])
-    overlay = plot_traces(page, "diag-overlay-0")
+    # the holdout before/after, a channel at a time, located channels first
+    assert page.locator("#diag-overlay-channel option").count() == len(report["holdout_overlay"]["channels"])
+    wait_plot(page, "diag-plot-overlay")
+    assert page.inner_text("#diag-overlay-channel option:checked") == "A_deg"
+    overlay = plot_traces(page, "diag-plot-overlay")
     assert [t["name"] for t in overlay] == ["recorded", "nominal model", "corrected model", "nominal − recorded", "corrected − recorded"]
     assert "whiteness test" in verdict and "p = 1.0e-12" in verdict and "score test" in verdict
     amb = page.inner_text("#diag-ambiguity")
@@ -454,7 +457,7 @@ def test_diagnose_synthesise_run_and_report(fake_page):
     assert [t["name"] for t in res] == ["nominal model", "corrected model"]
     assert res[1]["last"] == pytest.approx(report["residuals"]["channels"]["beta_deg"]["corrected"][-1])
     # every time axis of the tab counts from the first sample, as the onset does
-    assert page.evaluate("() => document.getElementById('diag-overlay-0').data[0].x[0]") == 0
+    assert page.evaluate("() => document.getElementById('diag-plot-overlay').data[0].x[0]") == 0
     fake_page.shot("diagnose_1280x800")
     page.set_viewport_size(NARROW)
     page.wait_for_timeout(400)
@@ -692,8 +695,10 @@ def test_core_synthesise_and_diagnose(core_page):
     assert page.inner_text("#diag-verdict-text") == ("Mismatch detected" if report["mismatch_detected"] else "No significant mismatch")
     if report.get("explanation"):
         assert report["explanation"][0]["effect"] in page.inner_text("#diag-explanation-list > li:first-child")
-    if report.get("residual_map"):
-        wait_plot(page, "diag-plot-map")
-        assert svg_trace_count(page, "diag-plot-map") >= 1
+    # the summary result may leave the arrays to report.json; the tab draws them either way
+    wait_plot(page, "diag-plot-map")
+    assert svg_trace_count(page, "diag-plot-map") >= 1
+    wait_plot(page, "diag-plot-overlay")
+    assert svg_trace_count(page, "diag-plot-overlay") >= 3
     core_page.shot("core_diagnose_1280x800")
     core_page.check()

@@ -162,7 +162,7 @@ function recordingLabel(r) {
   const rows = r.rows ?? r.n_rows ?? r.samples;
   const cols = Array.isArray(r.columns) ? r.columns : r.channels;
   const chans = Array.isArray(cols) ? cols.filter((c) => c !== "t" && c !== "alpha_deg") : null;
-  let label = String(name);
+  let label = name === r.id ? String(name) : `${name} (${String(r.id).slice(0, 6)})`;
   if (rows !== undefined) label += ` · ${rows} rows`;
   if (chans && chans.length) label += ` · ${chans.join(", ")}`;
   return label;

@@ -14,6 +14,7 @@ import numpy as np
 from core.description import ModelDescription, build_model, describe_model, save_description
 from core.laws import CorrectedLaw, NeuralModule, SlotModule
 from core.modules import MLP
+from core.runs import simulate_model
 from core.train import Objective, recorded_from, train
 
 
@@ -110,12 +111,13 @@ def train_from_recordings(
             return None
         return {c: {"mse": e["mse"], "rmse": e["rmse"], "rms_noise_units": e["rms_noise_units"]} for c, e in errors.items()}
 
-    preds, _ = obj.predict(res.theta)
+    # the paper's Fig. 2 on the first training recording: alpha, recorded vs model, beta, |error|
     first = train_recs[0]
+    sim = simulate_model(model, setup, np.degrees(first.alpha_rad), t0_s=first.t0_s, dt_s=first.dt_s).columns[0]
     channel = observe[0]
-    plots = {"t": (first.t0_s + first.dt_s * np.arange(first.n_steps + 1)).tolist(),
-             "alpha_deg": (np.degrees(first.alpha_rad)).tolist(),
-             f"{channel}_recorded": first.observed[channel].tolist(), f"{channel}_model": preds[0][channel].tolist()}
+    plots = {"t": sim["t"].tolist(), "alpha_deg": sim["alpha_deg"].tolist(), "beta_deg": sim["beta_deg"].tolist(),
+             f"{channel}_recorded": first.observed[channel].tolist(), f"{channel}_model": sim[channel].tolist(),
+             "error_deg": np.abs(sim[channel] - first.observed[channel]).tolist()}
     if channel == "A_deg":
         plots["A_recorded_deg"], plots["A_model_deg"] = plots["A_deg_recorded"], plots["A_deg_model"]
     return {"history": history, "metrics": {"train": metrics(res.train_errors), "validation": metrics(res.validation_errors)},

@@ -113,6 +113,11 @@ def stepwise(nominal_fit: FitResult, sc: Screening, scores: list[Score], *, n_fi
         if ex is not None:
             singles.append(ex)
     singles.sort(key=lambda e: -e.dbic)
+    if singles and any(t.onset_s is not None for t in singles[0].terms):
+        if progress:
+            progress("refining the onset")
+        singles[0] = refine_onset(singles[0], nominal_fit, max_iterations=max_iterations)
+        singles.sort(key=lambda e: -e.dbic)
     stepwise.last_path = path
     if not singles or singles[0].dbic < min_dbic:
         return singles, None
@@ -170,6 +175,70 @@ def stepwise(nominal_fit: FitResult, sc: Screening, scores: list[Score], *, n_fi
             if ok:
                 best = ex
     return singles, best
+
+
+def refine_onset(ex: Explained, nominal_fit: FitResult, span_s: float = 2.0, max_iterations: int = 8) -> Explained:
+    """Re-time the onset around the linearised estimate (large effects bias the linear profile).
+
+    Each shifted onset costs one simulation: its χ² after a Gauss–Newton correction of every
+    parameter with the fitted Jacobian, χ²(k) ≈ ‖(I − Q Qᵀ) r_k‖² (Q spans J). The best shift is refitted.
+    """
+    obj, f = ex.fit.objective, ex.fit
+    Q = np.linalg.qr(f.jacobian)[0]
+    best_terms = None
+    for j, t in enumerate(obj.terms):
+        if t.onset_s is None:
+            continue
+        dt = obj.recs[0].dt_s
+        base = t.onset_s
+        n_min = min(r.n_steps for r in obj.recs)
+        trials = {}
+        for k in range(-int(round(span_s / dt)), int(round(span_s / dt)) + 1, 2):
+            o = base + k * dt
+            if not dt < o < (n_min - 2) * dt:
+                continue
+            obj.terms[j] = Term(t.cand, o)
+            obj._cache = None
+            try:
+                r, _ = obj.residuals(f.theta)
+            except SemidaeError:
+                continue
+            rp = r - Q @ (Q.T @ r)
+            trials[o] = float(rp @ rp)
+        obj.terms[j] = t
+        obj._cache = None
+        if trials:
+            o_best = min(trials, key=trials.get)
+            # one-sample resolution around the best even step
+            for o in (o_best - dt, o_best + dt):
+                if dt < o < (n_min - 2) * dt and o not in trials:
+                    obj.terms[j] = Term(t.cand, o)
+                    obj._cache = None
+                    try:
+                        r, _ = obj.residuals(f.theta)
+                        rp = r - Q @ (Q.T @ r)
+                        trials[o] = float(rp @ rp)
+                    except SemidaeError:
+                        pass
+            obj.terms[j] = t
+            obj._cache = None
+            o_best = min(trials, key=trials.get)
+            if abs(o_best - base) > 1e-9:
+                best_terms = [Term(u.cand, u.onset_s) for u in obj.terms]
+                best_terms[j] = Term(t.cand, float(o_best))
+    if best_terms is None:
+        return ex
+    new = fit_terms(nominal_fit, best_terms, prev=ex, max_iterations=max_iterations,
+                    start=_start_like(ex))
+    return new if new is not None and new.fit.chi2 < ex.fit.chi2 else ex
+
+
+def _start_like(ex: Explained) -> dict:
+    start = {}
+    for t in ex.terms:
+        if t.cand.id == "actuator_lag":
+            start["actuator_time_constant"] = float(ex.fit.objective.model.constant("actuator_time_constant"))
+    return start
 
 
 #: richer variant -> simpler variant of the same id

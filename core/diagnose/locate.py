@@ -208,8 +208,8 @@ def score_candidate(sc: Screening, cand: Candidate, extra_cols: np.ndarray | Non
     p = cols0.shape[1]
     best = (g0, None, b0)
     profile = None
-    if cand.onset_ok and cand.id != "actuator_lag":
-        dt = sc.dt[0]
+    dt = sc.dt[0]
+    if cand.onset_ok and cand.id != "actuator_lag" and min(sc.n_rows) - 1 > int(round(3.0 / dt)) + 8:
         n_min = min(sc.n_rows)
         lo, hi = max(2, int(round(1.0 / dt))), n_min - max(3, int(round(2.0 / dt)))
         # coarse grid (every `stride` samples), then every sample around the best coarse point

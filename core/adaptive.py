@@ -1,7 +1,8 @@
 """Adaptive Radau IIA for general DAE use, in the manner of Hairer's RADAU5.
 
 The step is the same stage solve as the fixed-step F-layer (:func:`core.radau.solve_stages`),
-with the Newton matrix built from one Jacobian at the step start and reused across stages.
+with the Newton matrix built from one Jacobian at the step start and reused across stages; the
+Jacobian itself is kept over steps while Newton converges fast (as RADAU5 does).
 Local error: with M = diag(I_n, 0_m) and J = ∂(f, G)/∂(y, z) at (t_n, y_n, z_n),
 
     err = (M / (γ0 h) − J)⁻¹ [F(t_n, y_n, z_n) + M Σ_j e_j (W_j − w_n) / (γ0 h)]
@@ -100,6 +101,7 @@ def integrate_adaptive(
     h = h0 or min(1e-6 * max(1.0, abs(t_end - t0)), abs(t_end - t0))
     t = t0
     first, last_rejected = True, False
+    jac, reuse_jacobian = None, False
     h_acc = err_acc = None
     exponent = 1.0 / (tab.s + 1)
     while t < t_end - 1e-14 * max(1.0, abs(t_end)):
@@ -109,8 +111,15 @@ def integrate_adaptive(
         target = pending[0] if pending else t_end
         h = min(h, target - t)
         uk = u_of(t)[None]
-        ev0 = model.evaluate(np.array([t]), y, z, uk, form=form, jacobian=True)
-        counters.jacobian_evaluations += 1
+        if jac is not None and reuse_jacobian:
+            # RADAU5's economy: the last Newton converged fast, so the Jacobian is still good;
+            # only the values at the new point are needed (error estimate right-hand side)
+            vals = model.evaluate(np.array([t]), y, z, uk, form=form)
+            counters.function_evaluations += 1
+            ev0 = replace(jac, f=vals.f, G=vals.G)
+        else:
+            ev0 = jac = model.evaluate(np.array([t]), y, z, uk, form=form, jacobian=True)
+            counters.jacobian_evaluations += 1
         ev_st = replace(ev0, f_y=np.repeat(ev0.f_y, tab.s, 0), f_z=np.repeat(ev0.f_z, tab.s, 0),
                         G_y=np.repeat(ev0.G_y, tab.s, 0), G_z=np.repeat(ev0.G_z, tab.s, 0))
         Minv = np.linalg.inv(stage_matrix(tab, h, ev_st, 1, n, m))
@@ -121,6 +130,7 @@ def integrate_adaptive(
             counters.rejected += 1
             h *= 0.5
             last_rejected = True
+            reuse_jacobian = False
             if h < 1e-14 * max(1.0, abs(t)):
                 return AdaptiveResult(np.array(outs_t), np.array(outs_y), np.array(outs_z), counters.as_dict(),
                                       "newton_failure", f"Newton failed with h = {h:.3g} at t = {t:.6g}")
@@ -145,6 +155,9 @@ def integrate_adaptive(
             err_norm = float(np.sqrt(np.mean((err / sc) ** 2)))
         fac = min(SAFETY, SAFETY * (2 * newton.max_iterations + 1) / (2 * newton.max_iterations + sol.iterations))
         quot = min(1 / FAC_MIN, max(1 / FAC_MAX, max(err_norm, 1e-10) ** exponent / fac))
+        # keep the Jacobian while Newton converges in at most two iterations (RADAU5 keeps it
+        # while the contraction rate is below 1e-3; two iterations is this solver's analogue)
+        reuse_jacobian = sol.iterations <= 2 and err_norm < 1.0
         if err_norm < 1.0:
             if h_acc is not None and not first:
                 facgus = (h_acc / h) * (err_norm**2 / err_acc) ** exponent / SAFETY

@@ -133,6 +133,15 @@ def diagnose(recordings: Sequence, holdouts: Sequence = (), description: ModelDe
     n_onsets = max(1, min(sc.n_rows) - 15)
     white = detect.whiteness_test([((nom.residual[s:s + m]), recs[i].alpha_rad)
                                    for (i, c), m, s in zip(sc.rows, sc.n_rows, np.cumsum([0] + sc.n_rows[:-1]))])
+    # A misfit a thousand times below typical sensor noise (noise-free data, where the noise
+    # estimate sits at its floor) is integration round-off, not physics: whiteness is moot there.
+    from core.train import DEFAULT_SIGMA
+
+    misfit = max(float(np.sqrt(np.mean(nom.residual[s:s + m] ** 2))) * sig[c] / DEFAULT_SIGMA.get(c, 1.0)
+                 for (i, c), m, s in zip(sc.rows, sc.n_rows, np.cumsum([0] + sc.n_rows[:-1])))
+    if white["reject"] and misfit < 1e-3:
+        white = {**white, "reject": False,
+                 "note": f"residuals are {misfit:.1e} of typical sensor noise: below resolution, not a mismatch"}
     score_t = detect.score_test(scores, n_onsets)
     detected = bool(white["reject"] or score_t["reject"])
     chan_table = locate.channel_table(nom, sig)

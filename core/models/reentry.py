@@ -148,7 +148,9 @@ def build_reentry(
 
     r = H + ae
     q = rho * V**2 / 2
-    named["q"] = q
+    # q as a module input is a feature, computed with the reference atmosphere of SPEC.md: slot
+    # inputs cannot depend on another slot's value (the density slot may hold any module)
+    named["q"] = sp.Float(1.2255708) * sp.exp(-H / sp.Float(7254.24)) * V**2 / 2
     L = q * S * CL
     D = q * S * CD
     if physics.gravity == "spherical":

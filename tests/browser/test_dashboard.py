@@ -682,7 +682,7 @@ def test_core_synthesise_and_diagnose(core_page):
         pytest.skip(f"the core cannot synthesise or diagnose yet: {job['error']}")
     assert job["status"] == "succeeded", f"synth job {job['status']}: {job['error']}"
     page = core_page.open("diagnose")
-    page.fill("#synth-form input[name=steps]", "100")
+    page.fill("#synth-form input[name=steps]", "150")
     page.click("#synth-run")
     # a recording and its holdout are synthesised and picked, or the tab says why not
     page.wait_for_function("""() => document.querySelector('#diag-form select[name=holdout]').value !== ''

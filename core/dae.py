@@ -95,10 +95,6 @@ class NewtonError(SemidaeError):
         self.step = step
 
 
-#: algebraic forms a model may offer to the integrator
-FORMS = ("index1", "baumgarte", "index2")
-
-
 class DAE(Protocol):
     """What an integrator needs from a model (see :class:`core.symbolic.SymbolicDAE`)."""
 

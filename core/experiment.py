@@ -90,12 +90,8 @@ def make_recordings(alphas: list[np.ndarray], names: list[str], noise_A_deg: flo
     out = []
     for b, (a, name) in enumerate(zip(alphas, names)):
         A = res.columns[b]["A_deg"] + (rng.normal(0, noise_A_deg, len(a)) if noise_A_deg > 0 else 0.0)
-        out.append(Recorded(name, setup.t0_s, setup.dt_s, a * DEG, {"A_deg": A, "beta_true_deg": res.columns[b]["beta_deg"]}))
+        out.append(Recorded(name, setup.t0_s, setup.dt_s, a * DEG, {"A_deg": A}))
     return out
-
-
-def _observe_A(recs: list[Recorded]) -> list[Recorded]:
-    return [Recorded(r.name, r.t0_s, r.dt_s, r.alpha_rad, {"A_deg": r.observed["A_deg"]}) for r in recs]
 
 
 def lift_module(kind: str, hidden: int, seed: int = 0):
@@ -121,10 +117,10 @@ def train_arm(name: str, kind: str, hidden: int, train_recs, val_recs, test_recs
     model, setup = build_model(default_description())
     model.modules["lift_coefficient"] = lift_module(kind, hidden, cfg.seed)
     sel = model.select(modules=["lift_coefficient"])
-    obj = Objective(model, setup, sel, _observe_A(train_recs), ridge=ridge,
+    obj = Objective(model, setup, sel, train_recs, ridge=ridge,
                     penalty=module_penalty(model.modules["lift_coefficient"]))
-    val = Objective(model, setup, sel, _observe_A(val_recs))
-    tst = Objective(model, setup, sel, _observe_A(test_recs))
+    val = Objective(model, setup, sel, val_recs)
+    tst = Objective(model, setup, sel, test_recs)
 
     def report(row: dict) -> None:
         if progress is not None:
@@ -182,7 +178,7 @@ def run_experiment(cfg: ExperimentConfig | None = None, progress: Callable[[floa
     model0, setup0 = build_model(default_description())
     sel0 = model0.select(modules=[])
     nominal = Arm("nominal", "nominal C_L law, untrained", {
-        k: _errors(Objective(model0, setup0, sel0, _observe_A(r)), np.zeros(0))
+        k: _errors(Objective(model0, setup0, sel0, r), np.zeros(0))
         for k, r in (("train", train_paper), ("validation", val), ("test", test))})
 
     paper5, model5, setup5 = train_arm("semi_empirical_5", "mlp", cfg.hidden_paper, train_paper, val, test, cfg, arm_progress)
@@ -212,7 +208,7 @@ def run_experiment(cfg: ExperimentConfig | None = None, progress: Callable[[floa
     narx = _narx_arm(train_all, val, test, cfg)
 
     # plots for the paper's Fig. 2: first test sequence, best model
-    tst_obj = Objective(best_model, best_setup, best_model.select(modules=[]), _observe_A(test[:1]))
+    tst_obj = Objective(best_model, best_setup, best_model.select(modules=[]), test[:1])
     pred = tst_obj.predict(np.zeros(0))[0][0]["A_deg"]
     sim = simulate_model(best_model, best_setup, test[0].alpha_rad / DEG)
     t = sim.columns[0]["t"]
@@ -220,7 +216,7 @@ def run_experiment(cfg: ExperimentConfig | None = None, progress: Callable[[floa
              "A_recorded_deg": test[0].observed["A_deg"].tolist(), "A_model_deg": pred.tolist(),
              "beta_deg": sim.columns[0]["beta_deg"].tolist(),
              "error_deg": np.abs(pred - test[0].observed["A_deg"]).tolist(),
-             "A_nominal_deg": Objective(model0, setup0, sel0, _observe_A(test[:1])).predict(np.zeros(0))[0][0]["A_deg"].tolist()}
+             "A_nominal_deg": Objective(model0, setup0, sel0, test[:1]).predict(np.zeros(0))[0][0]["A_deg"].tolist()}
     arms = {a.name: a for a in (nominal, paper5, chosen, shape_only, narx)}
     results = {
         "paper": {"train": {"rmse_deg": PAPER_RMSE_DEG["train"], "mse_deg2": PAPER_RMSE_DEG["train"] ** 2},

@@ -115,7 +115,6 @@ class SymbolicDAE:
     infeasibility_check: Callable | None = None
     initial_state_hook: Callable | None = None
     cache_key: str | None = None
-    stats: dict = field(default_factory=lambda: {"evaluations": 0, "jacobians": 0})
 
     def __post_init__(self) -> None:
         self._y = [s for _, s in self.states]
@@ -150,7 +149,6 @@ class SymbolicDAE:
             self._slot_kernels = self._build_slot_kernels()
             if self.cache_key:
                 _SLOT_CACHE[slot_key] = self._slot_kernels
-        self.states_vars = tuple(v for v, _ in self.states)
 
     # ------------------------------------------------------------------ sizes and names
     @property
@@ -336,11 +334,9 @@ class SymbolicDAE:
         c = self.constant_values
         need_grads = jacobian or parameters is not None
         S, grads = self._slot_values(tcol, y, z, u, need_grads)
-        self.stats["evaluations"] += 1
         if not need_grads:
             f, G = k.values(tcol, y, z, u, c, S)
             return Evaluation(f=f, G=G)
-        self.stats["jacobians"] += 1
         f, G, f_y, f_z, f_u, f_s, G_y, G_z, G_u, G_s = k.jacobian(tcol, y, z, u, c, S)
         for j, (dv_dx, _, X_y, X_z, X_u, _) in enumerate(grads or []):
             # d(slot j)/d(y, z, u) through the slot inputs: (M, n_in) x (M, n_in, n)

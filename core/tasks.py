@@ -227,7 +227,6 @@ def _simulate(p: dict, out_dir: str, progress: Progress) -> dict:
     res = simulate_description(desc, alpha, t0_s=t0, dt_s=dt, stages=p["stages"], form=p["reduction"],
                                progress=lambda f: progress(0.05 + 0.9 * f, "simulating", None))
     cols = res.columns[0]
-    Path(out_dir).mkdir(parents=True, exist_ok=True)
     write_recording(Path(out_dir) / "simulation.csv", cols["t"], {k: v for k, v in cols.items() if k != "t"},
                     precision=15)
     return {"columns": _lists(cols), "files": ["simulation.csv"], "beta0_deg": res.beta0_deg[0],

@@ -15,15 +15,11 @@ from core.train import Objective, Recorded, train
 from core.training_run import module_penalty
 
 
-def _A_only(recs):
-    return [Recorded(r.name, r.t0_s, r.dt_s, r.alpha_rad, {"A_deg": r.observed["A_deg"]}) for r in recs]
-
-
 @pytest.fixture(scope="module")
 def data():
     alphas = [random_steps(200, seed=s) for s in (1, 2, 3, 4, 5, 6)]
     recs = make_recordings(alphas, [f"r{k}" for k in range(6)])
-    return _A_only(recs[:4]), _A_only(recs[4:5]), _A_only(recs[5:])
+    return recs[:4], recs[4:5], recs[5:]
 
 
 def test_objective_jacobian_matches_finite_differences(data):

@@ -18,6 +18,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 import sympy as sp
+from sympy.printing.c import C99CodePrinter
 from sympy.printing.numpy import NumPyPrinter
 
 
@@ -82,6 +83,15 @@ def output(name: str, exprs: sp.Matrix | Sequence, matrix: bool = False) -> Kern
     return KernelOutput(name, tuple(m.shape), _matrix_entries(m))
 
 
+def _reduce(args: Sequence[KernelArg], outputs: Sequence[KernelOutput]):
+    """Safe argument symbols, then CSE of every output entry: (safe map, replacements, reduced)."""
+    # Bind every argument symbol to a safe identifier (model names such as ``lambda`` are not).
+    safe = {s: sp.Symbol(f"_a{i}_{k}") for i, a in enumerate(args) for k, s in enumerate(a.symbols)}
+    flat_exprs = [sp.sympify(e).xreplace(safe) for o in outputs for _, e in o.entries]
+    replacements, reduced = sp.cse(flat_exprs, symbols=sp.numbered_symbols("_x"), optimizations="basic")
+    return safe, replacements, reduced
+
+
 def build_kernel(args: Sequence[KernelArg], outputs: Sequence[KernelOutput], name: str = "kernel") -> Callable:
     """Compile a batched kernel ``fn(*arrays) -> tuple of arrays``.
 
@@ -98,10 +108,7 @@ def build_kernel(args: Sequence[KernelArg], outputs: Sequence[KernelOutput], nam
     callable
         The compiled kernel; ``kernel.source`` holds the generated Python source.
     """
-    # Bind every argument symbol to a safe identifier (model names such as ``lambda`` are not).
-    safe = {s: sp.Symbol(f"_a{i}_{k}") for i, a in enumerate(args) for k, s in enumerate(a.symbols)}
-    flat_exprs = [sp.sympify(e).xreplace(safe) for o in outputs for _, e in o.entries]
-    replacements, reduced = sp.cse(flat_exprs, symbols=sp.numbered_symbols("_x"), optimizations="basic")
+    safe, replacements, reduced = _reduce(args, outputs)
     printer = _Printer()
     lines = [f"def {name}({', '.join(a.name for a in args)}):"]
     first_point = next((a for a in args if a.per_point), None)
@@ -134,3 +141,52 @@ def build_kernel(args: Sequence[KernelArg], outputs: Sequence[KernelOutput], nam
     fn.source = source  # type: ignore[attr-defined]
     _CACHE[key] = fn
     return fn
+
+
+class _CPrinter(C99CodePrinter):
+    """C99 printer with multiplications for small integer powers (``pow`` is slow)."""
+
+    def _print_Pow(self, expr: sp.Pow) -> str:
+        base, exp = expr.as_base_exp()
+        if exp.is_Integer and 2 <= int(exp) <= 4:
+            b = self._print(base)
+            return "(" + "*".join([f"({b})"] * int(exp)) + ")"
+        if exp.is_Integer and -4 <= int(exp) <= -1:
+            b = self._print(base)
+            return "(1.0/(" + "*".join([f"({b})"] * -int(exp)) + "))"
+        if exp == sp.Rational(1, 2):
+            return f"sqrt({self._print(base)})"
+        if exp == sp.Rational(-1, 2):
+            return f"(1.0/sqrt({self._print(base)}))"
+        return super()._print_Pow(expr)
+
+
+def c_kernel_source(args: Sequence[KernelArg], outputs: Sequence[KernelOutput], name: str) -> str:
+    """C source of a one-point kernel ``static void name(const double *arg..., double *out...)``.
+
+    The C twin of :func:`build_kernel` for the compiled F-layer (:mod:`core.native`): every
+    argument is a pointer to its values at one point (constants likewise); every output is a
+    dense row-major array of ``prod(shape)`` doubles, zeroed, then its non-zero entries written.
+    """
+    safe, replacements, reduced = _reduce(args, outputs)
+    printer = _CPrinter()
+    params = [f"const double *restrict {a.name}" for a in args]
+    params += [f"double *restrict {o.name}" for o in outputs]
+    lines = [f"static void {name}({', '.join(params)})", "{"]
+    for a in args:
+        for k, s in enumerate(a.symbols):
+            lines.append(f"    const double {printer.doprint(safe[s])} = {a.name}[{k}];")
+    for sym, e in replacements:
+        lines.append(f"    const double {printer.doprint(sym)} = {printer.doprint(e)};")
+    pos = 0
+    for o in outputs:
+        size = int(np.prod(o.shape)) if o.shape else 1
+        if size:
+            lines.append(f"    memset({o.name}, 0, {size} * sizeof(double));")
+        strides = [int(np.prod(o.shape[i + 1:])) for i in range(len(o.shape))]
+        for idx, _ in o.entries:
+            flat = sum(i * st for i, st in zip(idx, strides))
+            lines.append(f"    {o.name}[{flat}] = {printer.doprint(reduced[pos])};")
+            pos += 1
+    lines.append("}")
+    return "\n".join(lines) + "\n"

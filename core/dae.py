@@ -42,6 +42,9 @@ class Variable:
         What it is, in the user's words.
     typical : float
         Typical magnitude in SI units; floor of the scale used in Newton convergence tests.
+    low, high : float
+        Open interval the value must lie in (SI), e.g. the bank angle's branch 0 < β < π; a
+        solver that lands outside has found another root.
     """
 
     name: str
@@ -50,6 +53,8 @@ class Variable:
     scale: float = 1.0
     description: str = ""
     typical: float = 1.0
+    low: float = -np.inf
+    high: float = np.inf
 
 
 @dataclass(frozen=True)

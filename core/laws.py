@@ -82,8 +82,8 @@ LAWS: dict[str, LawDefinition] = {
 }
 
 
-@lru_cache(maxsize=None)
-def _law_kernel(law_name: str, n_inputs: int):
+def law_kernel_spec(law_name: str, n_inputs: int):
+    """Arguments and outputs (v, dv_dx, dv_dp) of a law's kernel; shared with :mod:`core.native`."""
     law = LAWS[law_name]
     xs = sp.symbols(f"x0:{n_inputs}", real=True)
     ps = sp.symbols(f"p0:{len(law.params)}", real=True) if law.params else ()
@@ -91,7 +91,12 @@ def _law_kernel(law_name: str, n_inputs: int):
     outs = [output("v", [expr]), output("dv_dx", [sp.diff(expr, x) for x in xs])]
     if ps:
         outs.append(output("dv_dp", [sp.diff(expr, p) for p in ps]))
-    return build_kernel([KernelArg("x", xs), KernelArg("p", tuple(ps), per_point=False)], outs, f"law_{law_name}")
+    return [KernelArg("x", xs), KernelArg("p", tuple(ps), per_point=False)], outs
+
+
+@lru_cache(maxsize=None)
+def _law_kernel(law_name: str, n_inputs: int):
+    return build_kernel(*law_kernel_spec(law_name, n_inputs), f"law_{law_name}")
 
 
 class ExpressionLaw:

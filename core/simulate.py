@@ -14,10 +14,14 @@ from typing import Callable
 
 import numpy as np
 
+from core import native
 from core.dae import ParameterSelection
 from core.radau import Counters, NewtonSettings, radau_tableau, solve_stages
 from core.sensitivity import MODES, algebraic_sensitivity, h_identity_sensitivity, step_sensitivity
 from core.symbolic import SymbolicDAE
+
+
+BACKENDS = ("auto", "native", "numpy")
 
 
 @dataclass(frozen=True)
@@ -104,6 +108,7 @@ def simulate(
     sensitivity_mode: str = "exact",
     newton: NewtonSettings | None = None,
     progress: Callable[[float], None] | None = None,
+    backend: str = "auto",
 ) -> Trajectory:
     """Simulate B trajectories with zero-order-hold controls.
 
@@ -125,7 +130,13 @@ def simulate(
     initial_state_parameters : tuple of int
         Also sensitivities with respect to these initial states (appended after ``parameters``).
     sensitivity_mode : "exact" or "h_identity"
+    backend : "auto", "native" or "numpy"
+        "auto" runs the compiled loop (:mod:`core.native`) when it can and NumPy otherwise;
+        "native" requires the compiled loop (RuntimeError when unavailable); "numpy" never
+        uses it. Both give the same trajectories to the Newton tolerance.
     """
+    if backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {BACKENDS}, not {backend!r}")
     if sensitivity_mode not in MODES:
         raise ValueError(f"sensitivity_mode must be one of {MODES}, not {sensitivity_mode!r}")
     if not np.isfinite(h) or h <= 0:
@@ -174,6 +185,19 @@ def simulate(
         for k, i in enumerate(initial_state_parameters):
             dy[:, 0, i, selection.size + k] = 1.0
 
+    extrap = _extrapolation_matrix(tab.c)
+    if backend != "numpy" and not (use_sens and sensitivity_mode != "exact"):
+        native_counters = native.run(model, form, tab, h, t0_arr, u, y, z, dy, dz, selection, settings, typical,
+                                     extrap, required=backend == "native")
+        if native_counters is not None:
+            if progress is not None:
+                progress(1.0)
+            return Trajectory(times[0] if np.all(times == times[:1]) else times, y, z, u, model.variables,
+                              dy, dz, selection if use_sens else None, native_counters)
+    elif backend == "native":
+        raise RuntimeError("the compiled F-layer computes exact sensitivities only, not 'h_identity'")
+
+    if use_sens:
         def resolve_sens(t_k, y_k, z_k, u_k, S_y):
             ev = model.evaluate(t_k, y_k, z_k, u_k, jacobian=True, parameters=selection)
             counters.jacobian_evaluations += 1
@@ -182,7 +206,6 @@ def simulate(
         dz[:, 0], _ = resolve_sens(times[:, 0], y0, z[:, 0], u[:, 0], dy[:, 0])
 
     exact = use_sens and sensitivity_mode == "exact"
-    extrap = _extrapolation_matrix(tab.c)
     Minv = None
     prev = None  # (y_n, Y, Z) of the previous step, for the predictor
     report_every = max(1, N // 50)

@@ -228,49 +228,50 @@ class SymbolicDAE:
             KernelArg("c", tuple(self._c), per_point=False),
         ]
 
+    def slot_kernel_specs(self) -> dict[str, tuple[list[KernelArg], list]]:
+        """Arguments and outputs of the slot-input kernels: "values" (X) and "jacobian"
+        (X, X_y, X_z, X_u, X_c); shared by the NumPy kernels and :mod:`core.native`."""
+        X = sp.Matrix([e for s in self.slots for e in s.inputs])
+        args = self._point_args()
+        return {
+            "values": (args, [output("X", X)]),
+            "jacobian": (args, [output("X", X), output("X_y", _jac(X, self._y), True),
+                                output("X_z", _jac(X, self._z), True), output("X_u", _jac(X, self._u), True),
+                                output("X_c", _jac(X, self._c), True)]),
+        }
+
     def _build_slot_kernels(self) -> tuple[Callable, Callable] | None:
         if not self.slots:
             return None
-        X = sp.Matrix([e for s in self.slots for e in s.inputs])
-        args = self._point_args()
-        vals = build_kernel(args, [output("X", X)], f"{self.name}_slot_inputs")
-        jac = build_kernel(
-            args,
-            [
-                output("X", X),
-                output("X_y", _jac(X, self._y), True),
-                output("X_z", _jac(X, self._z), True),
-                output("X_u", _jac(X, self._u), True),
-                output("X_c", _jac(X, self._c), True),
-            ],
-            f"{self.name}_slot_inputs_jac",
-        )
-        return vals, jac
+        specs = self.slot_kernel_specs()
+        return (build_kernel(*specs["values"], f"{self.name}_slot_inputs"),
+                build_kernel(*specs["jacobian"], f"{self.name}_slot_inputs_jac"))
+
+    def kernel_specs(self, form: str) -> dict[str, tuple[list[KernelArg], list]]:
+        """Arguments and outputs of the kernels of one algebraic form: "values" (f, G),
+        "jacobian" (f, G, f_y, f_z, f_u, f_s, G_y, G_z, G_u, G_s) and "constants" (f_c, G_c)."""
+        if form not in self._residuals:
+            raise ValueError(f"model {self.name!r} offers forms {self.forms()}, not {form!r}")
+        G = self._residuals[form]
+        f = self._f
+        args = self._point_args() + [KernelArg("s", tuple(self._s))]
+        return {
+            "values": (args, [output("f", f), output("G", G)]),
+            "jacobian": (args, [
+                output("f", f), output("G", G),
+                output("f_y", _jac(f, self._y), True), output("f_z", _jac(f, self._z), True),
+                output("f_u", _jac(f, self._u), True), output("f_s", _jac(f, self._s), True),
+                output("G_y", _jac(G, self._y), True), output("G_z", _jac(G, self._z), True),
+                output("G_u", _jac(G, self._u), True), output("G_s", _jac(G, self._s), True)]),
+            "constants": (args, [output("f_c", _jac(f, self._c), True), output("G_c", _jac(G, self._c), True)]),
+        }
 
     def _kernels_for(self, form: str) -> _Kernels:
         if form in self._kernels:
             return self._kernels[form]
-        if form not in self._residuals:
-            raise ValueError(f"model {self.name!r} offers forms {self.forms()}, not {form!r}")
-        G = self._residuals[form]
-        args = self._point_args() + [KernelArg("s", tuple(self._s))]
-
-        f = self._f
-        values = build_kernel(args, [output("f", f), output("G", G)], f"{self.name}_{form}_values")
-        jacobian = build_kernel(
-            args,
-            [output("f", f), output("G", G),
-             output("f_y", _jac(f, self._y), True), output("f_z", _jac(f, self._z), True),
-             output("f_u", _jac(f, self._u), True), output("f_s", _jac(f, self._s), True),
-             output("G_y", _jac(G, self._y), True), output("G_z", _jac(G, self._z), True),
-             output("G_u", _jac(G, self._u), True), output("G_s", _jac(G, self._s), True)],
-            f"{self.name}_{form}_jacobian",
-        )
-        constants = build_kernel(
-            args, [output("f_c", _jac(f, self._c), True), output("G_c", _jac(G, self._c), True)],
-            f"{self.name}_{form}_constants",
-        )
-        self._kernels[form] = _Kernels(values, jacobian, constants)
+        specs = self.kernel_specs(form)
+        self._kernels[form] = _Kernels(*(build_kernel(*specs[k], f"{self.name}_{form}_{k}")
+                                         for k in ("values", "jacobian", "constants")))
         return self._kernels[form]
 
     # ------------------------------------------------------------------ evaluation

@@ -1,5 +1,6 @@
 """RTRL: the exact sensitivities of the discrete Radau map against central finite differences of
-the whole simulation, for both reductions and s = 1, 2, 3; the paper's h·I approximation differs."""
+the whole simulation, for both reductions, s = 1, 2, 3 and both backends (compiled and NumPy);
+the paper's h·I approximation differs."""
 
 import numpy as np
 import pytest
@@ -27,18 +28,19 @@ def model():
     return _model()
 
 
-def _run(model, sel, theta, u, form, s, **kw):
+def _run(model, sel, theta, u, form, s, backend="auto", **kw):
     model.set_parameter_vector(sel, theta)
-    return simulate(model, u, initial_state_si(), t0=T0, h=0.2, stages=s, form=form, newton=TIGHT, **kw)
+    return simulate(model, u, initial_state_si(), t0=T0, h=0.2, stages=s, form=form, newton=TIGHT, backend=backend, **kw)
 
 
+@pytest.mark.parametrize("backend", ["native", "numpy"])
 @pytest.mark.parametrize("form", ["baumgarte", "index2"])
 @pytest.mark.parametrize("s", [1, 2, 3])
-def test_exact_rtrl_matches_finite_differences(model, form, s):
+def test_exact_rtrl_matches_finite_differences(model, form, s, backend):
     u = random_steps(40, seed=5, hold_min_s=0.6, hold_max_s=1.6) * DEG  # several control switches
     sel = model.select(modules=["lift_coefficient"], constants=["mass"])
     theta0 = model.parameter_vector(sel)
-    tr = _run(model, sel, theta0, u, form, s, parameters=sel, initial_state_parameters=(3,))
+    tr = _run(model, sel, theta0, u, form, s, backend, parameters=sel, initial_state_parameters=(3,))
     exact = np.concatenate([tr.dy_dp[0], tr.dz_dp[0]], axis=1)  # (N+1, n+m, P)
     P = exact.shape[2]
     for j in range(P):
@@ -48,7 +50,7 @@ def test_exact_rtrl_matches_finite_differences(model, form, s):
             def at(delta):
                 th = theta0.copy()
                 th[j] += delta
-                t = _run(model, sel, th, u, form, s)
+                t = _run(model, sel, th, u, form, s, backend)
                 return np.concatenate([t.y[0], t.z[0]], axis=1)
         else:
             step = 0.1  # initial velocity, m/s
@@ -57,7 +59,7 @@ def test_exact_rtrl_matches_finite_differences(model, form, s):
                 y0 = initial_state_si()
                 y0[3] += delta
                 model.set_parameter_vector(sel, theta0)
-                t = simulate(model, u, y0, t0=T0, h=0.2, stages=s, form=form, newton=TIGHT)
+                t = simulate(model, u, y0, t0=T0, h=0.2, stages=s, form=form, newton=TIGHT, backend=backend)
                 return np.concatenate([t.y[0], t.z[0]], axis=1)
         # Richardson-extrapolated central differences: truncation O(step^4)
         d1 = (at(step) - at(-step)) / (2 * step)

@@ -59,7 +59,7 @@ STATES = (
     Variable("gamma", "gamma_deg", "deg", RAD2DEG, "relative flight-path angle", 1.0),
     Variable("A", "A_deg", "deg", RAD2DEG, "relative azimuth (heading from north)", 1.0),
 )
-ALGEBRAIC = (Variable("beta", "beta_deg", "deg", RAD2DEG, "bank angle", 1.0),)
+ALGEBRAIC = (Variable("beta", "beta_deg", "deg", RAD2DEG, "bank angle", 1.0, 0.0, np.pi),)
 CONTROLS = (Variable("alpha", "alpha_deg", "deg", RAD2DEG, "angle of attack", 1.0),)
 #: the extra state of the actuator_lag term: α actually flown (its column is not in the CSV schema)
 ALPHA_FLOWN = Variable("alpha_flown", "alpha_flown_deg", "deg", RAD2DEG, "angle of attack flown (lagged)", 1.0)

@@ -1,0 +1,202 @@
+"""The compiled F-layer (core.native) against the NumPy path it replaces.
+
+Point kernels must agree to round-off (same SymPy expressions, same CSE, C instead of NumPy);
+whole simulations to the Newton tolerance (each trajectory iterates on its own in C, the batch
+jointly in NumPy); sensitivities likewise. Where the compiled path cannot run, the NumPy path
+must take over without changing results; a step it cannot finish must surface the NumPy
+path's error, naming time and step.
+"""
+
+import os
+import warnings
+
+import numpy as np
+import pytest
+
+from core import native
+from core.dae import DEG, ConstraintError
+from core.laws import CorrectedLaw, ExpressionLaw, NeuralModule
+from core.models.reentry import ReentryPhysics, build_reentry, initial_state_si
+from core.modules import MLP
+from core.radau import NewtonSettings
+from core.rbf import RBFNetwork
+from core.signals import random_steps
+from core.simulate import simulate
+
+T0 = 419.0
+TIGHT = NewtonSettings(rtol=1e-13, atol=1e-13)
+pytestmark = pytest.mark.skipif(native._compiler() is None, reason="no C compiler (cc) on this machine")
+
+
+def _mlp(n_in, hidden, act, seed, offset=0.9):
+    """A random network near the nominal coefficients (C_L, C_D ≈ 0.9 at α ≈ 40°)."""
+    lo = [38 * DEG, 0.0, 0.0][:n_in]
+    hi = [65 * DEG, 1.0, 2.0][:n_in]
+    return MLP(n_in, hidden, act, input_low=lo, input_high=hi, output_scale=0.05, output_offset=offset, seed=seed)
+
+
+def _models():
+    """Models covering every module kind the compiled path encodes."""
+    rbf = RBFNetwork(12, 30 * DEG, 70 * DEG, output_scale=0.05, output_offset=0.9)
+    rbf.set_params(np.random.default_rng(1).normal(size=12))
+    corr_mlp = MLP(2, (4,), "sigmoid", input_low=[30 * DEG, 0.0], input_high=[70 * DEG, 1e5], output_scale=1e-4,
+                   seed=4)
+    return {
+        "laws": build_reentry(),
+        "mlp_2_layers": build_reentry(modules={"lift_coefficient": NeuralModule(_mlp(1, (4, 3), "tanh", 2))}),
+        "softplus_relu": build_reentry(
+            modules={"lift_coefficient": NeuralModule(_mlp(1, (5,), "softplus", 3)),
+                     "drag_coefficient": NeuralModule(_mlp(1, (3,), "relu", 5))}),
+        "rbf": build_reentry(modules={"lift_coefficient": NeuralModule(rbf)}),
+        "law_plus_mlp_correction": build_reentry(
+            ReentryPhysics(corrections=(("A", ("alpha", "H")),)),
+            modules={"lift_coefficient": CorrectedLaw(ExpressionLaw("lift_nominal"),
+                                                      NeuralModule(_mlp(1, (3,), "linear", 6, 0.01))),
+                     "correction_A": NeuralModule(corr_mlp)}),
+    }
+
+
+@pytest.fixture(scope="module")
+def models():
+    return _models()
+
+
+def _selection(model):
+    mods = [s.name for s in model.slots]
+    return model.select(modules=mods, constants=["mass", "reference_area"])
+
+
+@pytest.mark.parametrize("name", list(_models()))
+@pytest.mark.parametrize("form", ["baumgarte", "index2"])
+def test_point_kernels_equal_numpy_to_roundoff(models, name, form):
+    model = models[name]
+    sel = _selection(model)
+    rng = np.random.default_rng(0)
+    y = initial_state_si() * (1 + 0.01 * rng.normal(size=6))
+    z = np.array([1.2])
+    u = np.array([47 * DEG])
+    ev = model.evaluate(np.array([T0 + 3.0]), y[None], z[None], u[None], form=form, jacobian=True, parameters=sel)
+    got = native.evaluate_point(model, form, 0, T0 + 3.0, y, z, u, sel)
+    for key in ("f", "G", "f_y", "f_z", "G_y", "G_z", "f_p", "G_p"):
+        ref = getattr(ev, key)[0]
+        scale = np.max(np.abs(ref)) or 1.0
+        assert np.max(np.abs(got[key] - ref)) <= 1e-13 * scale, (key, got[key], ref)
+
+
+@pytest.mark.parametrize("name", list(_models()))
+def test_simulation_and_sensitivities_equal_numpy(models, name):
+    model = models[name]
+    sel = _selection(model)
+    u = np.stack([random_steps(80, seed=k) for k in (1, 2, 3)])[:, :, None] * DEG
+    kw = dict(t0=T0, h=0.2, stages=3, newton=TIGHT, parameters=sel, initial_state_parameters=(3, 5))
+    a = simulate(model, u, initial_state_si(), backend="native", **kw)
+    b = simulate(model, u, initial_state_si(), backend="numpy", **kw)
+    assert a.counters["backend"] == "native" and "backend" not in b.counters
+    # both solve the same stage equations to rtol 1e-13: the trajectories agree to ~1e-11
+    for col in ("H_m", "V_mps", "gamma_deg", "A_deg", "xi_deg", "beta_deg"):
+        x, r = a.channel(col), b.channel(col)
+        assert np.max(np.abs(x - r)) <= 1e-10 * max(1.0, np.max(np.abs(r))), col
+    for col in ("A_deg", "beta_deg", "V_mps"):
+        x, r = a.channel_sensitivity(col), b.channel_sensitivity(col)
+        scale = np.maximum(np.max(np.abs(r), axis=(0, 1)), 1e-300)
+        assert np.all(np.max(np.abs(x - r), axis=(0, 1)) <= 1e-7 * scale), col
+
+
+@pytest.mark.parametrize("s", [1, 2, 3, 5])
+@pytest.mark.parametrize("form", ["baumgarte", "index2"])
+def test_every_stage_count_and_form(models, s, form):
+    model = models["laws"]
+    u = random_steps(40, seed=9)[:, None] * DEG
+    kw = dict(t0=T0, h=0.2, stages=s, form=form, newton=TIGHT)
+    a = simulate(model, u, initial_state_si(), backend="native", **kw)
+    b = simulate(model, u, initial_state_si(), backend="numpy", **kw)
+    assert np.max(np.abs(a.y - b.y) / np.maximum(1.0, np.abs(b.y))) <= 1e-11
+    assert np.max(np.abs(a.z - b.z)) <= 1e-10
+
+
+def test_trajectories_are_independent_of_the_batch(models):
+    """Each trajectory iterates on its own: simulating it alone gives the same bits."""
+    model = models["laws"]
+    u = np.stack([random_steps(60, seed=k) for k in (4, 5)])[:, :, None] * DEG
+    both = simulate(model, u, initial_state_si(), t0=T0, h=0.2, backend="native")
+    one = simulate(model, u[1:], initial_state_si(), t0=T0, h=0.2, backend="native")
+    assert np.array_equal(both.y[1], one.y[0]) and np.array_equal(both.z[1], one.z[0])
+
+
+def test_switch_off_and_no_compiler_fall_back_to_numpy(models, monkeypatch):
+    model = models["laws"]
+    u = random_steps(20, seed=3)[:, None] * DEG
+    ref = simulate(model, u, initial_state_si(), t0=T0, h=0.2, backend="numpy")
+    monkeypatch.setenv("SEMIDAE_NATIVE", "0")
+    off = simulate(model, u, initial_state_si(), t0=T0, h=0.2)
+    assert "backend" not in off.counters and np.array_equal(off.y, ref.y)
+    with pytest.raises(RuntimeError, match="SEMIDAE_NATIVE"):
+        simulate(model, u, initial_state_si(), t0=T0, h=0.2, backend="native")
+    monkeypatch.delenv("SEMIDAE_NATIVE")
+    monkeypatch.setenv("CC", "/nonexistent/cc")
+    with warnings.catch_warnings(record=True):
+        warnings.simplefilter("always")
+        nocc = simulate(model, u, initial_state_si(), t0=T0, h=0.2)
+    assert "backend" not in nocc.counters and np.array_equal(nocc.y, ref.y)
+    with pytest.raises(RuntimeError, match="no C compiler"):
+        simulate(model, u, initial_state_si(), t0=T0, h=0.2, backend="native")
+
+
+def test_h_identity_mode_runs_in_numpy(models):
+    model = models["laws"]
+    u = random_steps(20, seed=3)[:, None] * DEG
+    sel = model.select(constants=["mass"])
+    tr = simulate(model, u, initial_state_si(), t0=T0, h=0.2, parameters=sel, sensitivity_mode="h_identity")
+    assert "backend" not in tr.counters
+    with pytest.raises(RuntimeError, match="exact sensitivities only"):
+        simulate(model, u, initial_state_si(), t0=T0, h=0.2, parameters=sel, sensitivity_mode="h_identity",
+                 backend="native")
+
+
+class Foreign:
+    """A slot module of a kind the compiled path does not know (delegates to a law)."""
+
+    kind = "foreign"
+
+    def __init__(self):
+        self.inner = ExpressionLaw("lift_nominal")
+
+    def __getattr__(self, name):
+        return getattr(self.inner, name)
+
+
+def test_unsupported_module_falls_back_with_a_warning():
+    model = build_reentry(modules={"lift_coefficient": Foreign()})
+    u = random_steps(10, seed=3)[:, None] * DEG
+    with pytest.warns(RuntimeWarning, match="compiled F-layer not used"):
+        tr = simulate(model, u, initial_state_si(), t0=T0, h=0.2)
+    assert "backend" not in tr.counters
+
+
+def test_infeasible_constraint_reports_the_numpy_error():
+    """A failing step in C hands over to NumPy, whose error names the time."""
+    model = build_reentry()
+    u = np.full(20, 40 * DEG)
+    u[10:] = 5 * DEG  # too little lift to follow γ_ref: |cos β| > 1 from step 10
+    with pytest.raises(ConstraintError, match=r"t = "):
+        simulate(model, u[:, None], initial_state_si(), t0=T0, h=0.2)
+
+
+def test_library_is_cached_on_disk_and_survives_an_unwritable_cache(tmp_path, monkeypatch):
+    model = build_reentry(ReentryPhysics(gravity="j2"))
+    u = random_steps(10, seed=3)[:, None] * DEG
+    monkeypatch.setenv("SEMIDAE_CACHE_DIR", str(tmp_path / "cache"))
+    monkeypatch.setattr(native, "_LIBRARIES", {})
+    simulate(model, u, initial_state_si(), t0=T0, h=0.2, backend="native")
+    libs = list((tmp_path / "cache" / "native").glob("semidae_*.so"))
+    assert len(libs) == 1
+    stamp = libs[0].stat().st_mtime_ns
+    monkeypatch.setattr(native, "_LIBRARIES", {})
+    simulate(model, u, initial_state_si(), t0=T0, h=0.2, backend="native")
+    assert libs[0].stat().st_mtime_ns == stamp  # loaded, not rebuilt
+    blocked = tmp_path / "blocked"
+    blocked.write_text("a file where the cache directory should be")
+    monkeypatch.setenv("SEMIDAE_CACHE_DIR", str(blocked))
+    monkeypatch.setattr(native, "_LIBRARIES", {})
+    tr = simulate(model, u, initial_state_si(), t0=T0, h=0.2, backend="native")
+    assert tr.counters["backend"] == "native"

@@ -11,8 +11,10 @@ weights with the best validation RMSE(A), stop after 6 iterations without improv
 iterations (``core.train.train``'s rule; the peers get it through their Jacobian callback,
 each Jacobian being evaluated at an accepted iterate):
 
-- ours: ``core.train.train`` (Levenberg–Marquardt, exact RTRL Jacobian of the Radau IIA s = 3
-  map, Baumgarte form, h = 0.2 s);
+- ours: ``core.train.train(optimizer="minpack")``: MINPACK's LM (the peers' optimizer) with the
+  exact RTRL Jacobian of the Radau IIA s = 3 map, Baumgarte form, h = 0.2 s, the simulation loop
+  compiled (``core.native``); also reported: ``optimizer="lm"`` (the core's Nielsen-damped LM)
+  and the NumPy loop (``SEMIDAE_NATIVE=0``-equivalent ``backend="numpy"``) for the Jacobian cost;
 - peer (a) "scipy_fd": ``scipy.optimize.least_squares(method="lm")`` (MINPACK) with 2-point
   forward-difference Jacobians (step √eps·max(1, |θ_i|), scipy's rule; f(θ) reused), each
   residual a ``solve_ivp`` simulation of the γ-prescribed ODE form (β closed form) with the
@@ -23,6 +25,11 @@ each Jacobian being evaluated at an accepted iterate):
   -O1, -O2 timed; the best compile-included total is the headline), ``least_squares(method="lm")``
   with that Jacobian. Also reported: the same peer run to scipy's default convergence
   tolerances without early stopping.
+
+One-time costs of ours are timed separately in this process, with a fresh compile cache: the
+SymPy model build, kernel generation (CSE, shared by the NumPy and C kernels) and the C compile.
+``seconds_compile_included`` adds generation and compile to the training time (the library is
+cached on disk per model structure, so later processes only load it).
 
 Test RMSE(A) of every trained network is measured by one evaluator (the core model on the
 test sequences), so "the same or a worse test error" compares like with like.
@@ -38,6 +45,8 @@ plain/RTRL pairs; shared machine.
 from __future__ import annotations
 
 import argparse
+import os
+import tempfile
 import time
 
 import numpy as np
@@ -45,6 +54,7 @@ import numpy as np
 from _common import D2R, emit, integrate_zoh, machine, median_time
 
 from core.dae import DEG
+from core import native
 from core.description import build_model, default_description
 from core.laws import ExpressionLaw, NeuralModule
 from core.modules import MLP, lift_coefficient_nominal
@@ -115,8 +125,24 @@ def main(argv=None) -> dict:
     short_repeats = 1 if quick else 3
     opts = ("-O1",) if quick else ("-O0", "-O1", "-O2")
 
-    # ---------------------------------------------------------------- data and network
+    # ---------------------------------------------------------------- one-time costs, cold cache
+    os.environ["SEMIDAE_CACHE_DIR"] = tempfile.mkdtemp(prefix="semidae-bench-cache-")
+    t = time.perf_counter()
     model, setup = build_model(default_description())
+    t_build = time.perf_counter() - t
+    t = time.perf_counter()
+    model._kernels_for(setup.form)  # SymPy Jacobians + CSE (shared by the NumPy and the C kernels)
+    t_kernels = time.perf_counter() - t
+    t = time.perf_counter()
+    compiled = native.library(model, setup.form) is not None
+    t_compile = time.perf_counter() - t
+    one_time = {"model_build_seconds": t_build, "kernel_generation_seconds": t_kernels,
+                "c_source_and_compile_seconds": t_compile, "compiled": compiled,
+                "compiler_flags": os.environ.get("SEMIDAE_CFLAGS", "-O2"),
+                "note": "cold: a fresh compile cache; generation + compile are paid once per model structure "
+                        "and machine, later processes load the cached library"}
+
+    # ---------------------------------------------------------------- data and network
     seeds = TRAIN_SEEDS + VAL_SEEDS + TEST_SEEDS
     alpha_deg = np.stack([random_steps(steps, seed=s) for s in seeds])
     model.modules["lift_coefficient"] = ExpressionLaw("lift_failure")
@@ -150,36 +176,57 @@ def main(argv=None) -> dict:
     u3 = data["train"][0][:, :, None]
     model.set_parameter_vector(sel, theta0)
     kw = dict(t0=setup.t0_s, h=setup.dt_s, stages=setup.stages, form=setup.form)
-    simulate(model, u3, setup.y0, parameters=sel, **kw)  # warm-up (kernels)
-    # alternate plain and RTRL runs in pairs so both see the same load; ratio per pair, median
-    cpu_plain, cpu_rtrl, runs_plain, runs_rtrl = [], [], [], []
-    for _ in range(1 if quick else 5):
-        runs_plain.append(median_time(lambda: simulate(model, u3, setup.y0, **kw), 1, cpu_plain)[0])
-        runs_rtrl.append(median_time(lambda: simulate(model, u3, setup.y0, parameters=sel, **kw), 1, cpu_rtrl)[0])
-    pair = [r / p for r, p in zip(runs_rtrl, runs_plain)]
-    rtrl = {"batch": "3 sequences x %d steps in one call" % steps, "parameters": sel.size,
-            "plain_seconds": float(np.median(runs_plain)), "rtrl_seconds": float(np.median(runs_rtrl)),
-            "ratio": float(np.median(pair)), "ratio_per_pair": pair, "plain_runs": runs_plain, "rtrl_runs": runs_rtrl,
-            "cpu_ratio": float(np.median([r / p for r, p in zip(cpu_rtrl, cpu_plain)])), "target": "<= 3"}
+
+    def rtrl_ratio(backend):
+        simulate(model, u3, setup.y0, parameters=sel, backend=backend, **kw)  # warm-up
+        # alternate plain and RTRL runs in pairs so both see the same load; ratio per pair, median
+        cpu_plain, cpu_rtrl, runs_plain, runs_rtrl = [], [], [], []
+        for _ in range(1 if quick else 5):
+            runs_plain.append(median_time(lambda: simulate(model, u3, setup.y0, backend=backend, **kw), 1,
+                                          cpu_plain)[0])
+            runs_rtrl.append(median_time(lambda: simulate(model, u3, setup.y0, parameters=sel, backend=backend,
+                                                          **kw), 1, cpu_rtrl)[0])
+        pair = [r / p for r, p in zip(runs_rtrl, runs_plain)]
+        return {"backend": backend, "batch": "3 sequences x %d steps in one call" % steps, "parameters": sel.size,
+                "plain_seconds": float(np.median(runs_plain)), "rtrl_seconds": float(np.median(runs_rtrl)),
+                "ratio": float(np.median(pair)), "ratio_per_pair": pair, "plain_runs": runs_plain,
+                "rtrl_runs": runs_rtrl, "cpu_ratio": float(np.median([r / p for r, p in zip(cpu_rtrl, cpu_plain)])),
+                "target": "<= 3"}
+
+    rtrl = rtrl_ratio("native" if compiled else "numpy")
+    rtrl_numpy = rtrl_ratio("numpy") if compiled else None
 
     # ---------------------------------------------------------------- ours
-    def run_ours():
-        model.set_parameter_vector(sel, theta0)
-        for o in (tr_obj, val_obj):
-            o.stats.update(simulations=0, jacobians=0, seconds=0.0)
-        res = train(tr_obj, validation=val_obj, max_iterations=max_it, patience=PATIENCE)
-        return res, dict(tr_obj.stats), dict(val_obj.stats)
+    def run_ours(optimizer, use_native=True, repeats=args.repeats):
+        def once():
+            model.set_parameter_vector(sel, theta0)
+            for o in (tr_obj, val_obj):
+                o.stats.update(simulations=0, jacobians=0, seconds=0.0)
+            res = train(tr_obj, validation=val_obj, max_iterations=max_it, patience=PATIENCE, optimizer=optimizer)
+            return res, dict(tr_obj.stats), dict(val_obj.stats)
 
-    cpu_ours: list = []
-    t_ours, runs_ours, (res, st_tr, st_val) = median_time(run_ours, args.repeats, cpu_ours)
-    iterations = max(r["iteration"] for r in res.history)
-    ours = {"method": "core.train.train: LM with the exact RTRL Jacobian, Radau IIA s=3, Baumgarte form, h=0.2 s, "
-                      "validation early stopping",
-            "seconds": t_ours, "runs": runs_ours, "cpu_seconds": float(np.median(cpu_ours)), "iterations": iterations, "jacobians": st_tr["jacobians"],
-            "simulations": st_tr["simulations"] + st_val["simulations"],
-            "seconds_in_simulation_and_rtrl": st_tr["seconds"] + st_val["seconds"], "status": res.status,
-            "seconds_per_jacobian_iteration": t_ours / max(1, st_tr["jacobians"]),
-            **scores(res.theta)}
+        if not use_native:
+            os.environ["SEMIDAE_NATIVE"] = "0"
+        try:
+            cpu: list = []
+            t_run, runs, (res, st_tr, st_val) = median_time(once, repeats, cpu)
+        finally:
+            os.environ.pop("SEMIDAE_NATIVE", None)
+        name = {"minpack": "MINPACK LM (scipy least_squares method='lm')", "lm": "the core's Nielsen-damped LM"}
+        return {"method": f"core.train.train(optimizer={optimizer!r}): {name[optimizer]} with the exact RTRL "
+                          f"Jacobian, Radau IIA s=3, Baumgarte form, h=0.2 s, validation early stopping; simulation "
+                          f"loop {'compiled (core.native)' if use_native and compiled else 'in NumPy'}",
+                "seconds": t_run, "runs": runs, "cpu_seconds": float(np.median(cpu)),
+                "seconds_compile_included": t_run + (t_compile if use_native and compiled else 0.0),
+                "iterations": max(r["iteration"] for r in res.history), "jacobians": st_tr["jacobians"],
+                "simulations": st_tr["simulations"] + st_val["simulations"],
+                "seconds_in_simulation_and_rtrl": st_tr["seconds"] + st_val["seconds"], "status": res.status,
+                "seconds_per_jacobian_iteration": t_run / max(1, st_tr["jacobians"]), **scores(res.theta)}
+
+    ours = run_ours("minpack", repeats=max(args.repeats, short_repeats))
+    t_ours = ours["seconds"]
+    ours_lm = run_ours("lm")
+    ours_numpy = run_ours("minpack", use_native=False, repeats=1) if compiled and not quick else None
 
     # ---------------------------------------------------------------- peer (a): scipy FD over solve_ivp
     def peer_sim(name, theta):
@@ -249,22 +296,31 @@ def main(argv=None) -> dict:
                     f"at most {max_it} iterations; test RMSE by the core model on the test sequences",
         "pretraining": pre,
         "nominal_start": nominal,
+        "one_time_costs": one_time,
         "rtrl_vs_plain": rtrl,
+        "rtrl_vs_plain_numpy_loop": rtrl_numpy,
         "peer_test_error_same_or_worse": condition,
         "ours": ours,
+        "ours_nielsen_lm": ours_lm,
+        "ours_numpy_loop": ours_numpy,
         "scipy_fd": fd,
         "casadi": cas,
         "ratios": {
             "scipy_fd_time_over_ours": (fd["seconds"] / t_ours) if fd else None,
             "casadi_time_compile_included_over_ours": (cas["seconds_compile_included"] / t_ours) if cas.get("ok") else None,
+            "casadi_time_compile_included_over_ours_compile_included":
+                (cas["seconds_compile_included"] / ours["seconds_compile_included"]) if cas.get("ok") else None,
             "casadi_time_compile_excluded_over_ours": (cas["seconds_compile_excluded"] / t_ours) if cas.get("ok") else None,
             "scipy_fd_cpu_over_ours": (fd["cpu_seconds"] / ours["cpu_seconds"]) if fd else None,
             "casadi_fit_cpu_over_ours": (cas["fit_cpu_seconds"] / ours["cpu_seconds"]) if cas.get("ok") else None,
-            "note": "time ratios are peer/ours (above 1: ours faster); cpu ratios use this process's CPU time",
+            "note": "time ratios are peer/ours (above 1: ours faster); 'ours' is training with the compiled library "
+                    "loaded, 'ours_compile_included' adds C source generation and gcc from a cold cache; cpu ratios "
+                    "use this process's CPU time",
             "targets": {"scipy_fd_time_over_ours": ">= 10", "casadi_time_compile_included_over_ours": ">= 1",
                         "rtrl_vs_plain.ratio": "<= 3"},
         },
-        "timing": f"ours and scipy_fd: {args.repeats} run(s) (median); CasADi: median of {short_repeats}; RTRL ratio: "
+        "timing": f"ours: median of {max(args.repeats, short_repeats)}; scipy_fd and the other variants of ours: "
+                  f"{args.repeats} run(s); CasADi: median of {short_repeats}; RTRL ratio: "
                   "median over alternating plain/RTRL pairs",
         "machine": machine(),
     }

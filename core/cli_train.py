@@ -47,7 +47,7 @@ def cmd_train(args) -> int:
             raise CliError(f"{r.name}.csv does not record {missing} (--observe); it has {r.channels}")
     res = train_from_recordings(desc, recs, vals, out_dir=args.out, module=args.module, module_kind=args.module_kind,
                                 hidden=args.hidden, observe=args.observe, max_iterations=args.max_iterations,
-                                seed=args.seed, ridge=args.ridge, restarts=args.restarts,
+                                seed=args.seed, ridge=args.ridge, restarts=args.restarts, optimizer=args.optimizer,
                                 progress=ProgressBar("train", args.verbose))
     m = res["metrics"]
     for name in ("train", "validation"):
@@ -92,6 +92,9 @@ def register(sub) -> None:
     s.add_argument("--seed", type=int, default=0, help="seed of the module initialisation (default 0)")
     s.add_argument("--restarts", type=int, default=0,
                    help="extra starts from fresh initialisations (seed+1, ...); the best on validation is kept")
+    s.add_argument("--optimizer", default="lm", choices=["lm", "minpack"],
+                   help="Levenberg-Marquardt variant: 'lm' (Nielsen damping, default) or 'minpack' (MINPACK's trust "
+                        "region, scipy least_squares); both use the RTRL Jacobian")
     s.add_argument("--model", metavar="MODEL.json", help="model description (default the paper's)")
     s.add_argument("--out", required=True, metavar="DIR", help="output directory")
     s.add_argument("--verbose", action="store_true", help="one progress line per iteration even without a terminal")

@@ -83,8 +83,21 @@ def output(name: str, exprs: sp.Matrix | Sequence, matrix: bool = False) -> Kern
     return KernelOutput(name, tuple(m.shape), _matrix_entries(m))
 
 
+_REDUCED: dict[tuple, tuple] = {}
+
+
 def _reduce(args: Sequence[KernelArg], outputs: Sequence[KernelOutput]):
-    """Safe argument symbols, then CSE of every output entry: (safe map, replacements, reduced)."""
+    """Safe argument symbols, then CSE of every output entry: (safe map, replacements, reduced).
+
+    Memoised: the NumPy and the C kernels of a model share one CSE (the costly part).
+    """
+    key = (tuple(args), tuple(outputs))
+    if key not in _REDUCED:
+        _REDUCED[key] = _reduce_uncached(args, outputs)
+    return _REDUCED[key]
+
+
+def _reduce_uncached(args: Sequence[KernelArg], outputs: Sequence[KernelOutput]):
     # Bind every argument symbol to a safe identifier (model names such as ``lambda`` are not).
     safe = {s: sp.Symbol(f"_a{i}_{k}") for i, a in enumerate(args) for k, s in enumerate(a.symbols)}
     flat_exprs = [sp.sympify(e).xreplace(safe) for o in outputs for _, e in o.entries]

@@ -9,7 +9,7 @@ Modules in slots (MLP, RBF network, closed-form law, law + network) are passed a
 a small program of ints and doubles, so new weights never need a recompile.
 
 The shared library is compiled once per model structure and form with the system C compiler
-(``$CC``, default ``cc``) and kept in ``$SEMIDAE_CACHE_DIR`` (default ``~/.cache/semidae``),
+(``$CC``, default ``cc``; flags ``$SEMIDAE_CFLAGS``, default ``-O2``) and kept in ``$SEMIDAE_CACHE_DIR`` (default ``~/.cache/semidae``),
 keyed by a hash of its source; processes load it in milliseconds. Without a compiler, for
 modules it cannot express, or in the paper's ``h_identity`` sensitivity mode, :func:`run`
 returns None and the caller uses the NumPy path. A step the C loop cannot finish (Newton
@@ -120,7 +120,8 @@ def _compile(src: str, target: Path, cc: str) -> None:
         c_file = Path(tmp) / "model.c"
         c_file.write_text(src)
         out = Path(tmp) / target.name
-        cmd = [cc, "-O2", "-shared", "-fPIC", "-std=c99", "-o", str(out), str(c_file), "-lm"]
+        flags = os.environ.get("SEMIDAE_CFLAGS", "-O2").split()
+        cmd = [cc, *flags, "-shared", "-fPIC", "-std=c99", "-o", str(out), str(c_file), "-lm"]
         proc = subprocess.run(cmd, capture_output=True, text=True)
         if proc.returncode != 0:
             raise _Unsupported(f"C compiler failed ({' '.join(cmd)}): {proc.stderr[-2000:]}")
@@ -134,7 +135,8 @@ def library(model, form: str):
         _warn_once("no C compiler (set CC or install gcc): simulations use the slower NumPy path")
         return None
     src = source(model, form)
-    digest = hashlib.sha256((src + cc).encode()).hexdigest()[:24]
+    flags = os.environ.get("SEMIDAE_CFLAGS", "-O2")
+    digest = hashlib.sha256((src + cc + flags).encode()).hexdigest()[:24]
     with _LOCK:
         if digest in _LIBRARIES:
             return _LIBRARIES[digest]
@@ -239,15 +241,16 @@ def _ptr(a: np.ndarray | None):
 def run(model, form: str, tab, h: float, t0: np.ndarray, u: np.ndarray, y: np.ndarray, z: np.ndarray,
         dy: np.ndarray | None, dz: np.ndarray | None, selection: ParameterSelection, settings,
         typical: np.ndarray, extrapolation: np.ndarray, required: bool = False) -> dict | None:
-    """Fill y, z (and dy, dz) in place for all steps; row 0 must be set. Returns the counters,
-    or None when the compiled path cannot run or a step fails (rows after 0 may then hold
-    partial results; the caller simulates again with NumPy). ``required``: raise RuntimeError
-    instead of returning None when the compiled path is unavailable.
+    """Fill y, z (and dy, dz) in place for all steps; row 0 must be set. Returns the counters;
+    None when the compiled path cannot run; or, when a step fails, ``{"failed": code, "step": k,
+    "trajectory": b}`` with code 2 for the algebraic re-solve after a switch (rows up to k of
+    trajectory b are valid), another code for the stage Newton iteration. ``required``: raise
+    RuntimeError instead of returning None when the compiled path is unavailable.
 
     Shapes: t0 (B,), u (B, N+1, n_u), y (B, N+1, n), z (B, N+1, m), dy (B, N+1, n, P),
     dz (B, N+1, m, P).
     """
-    reason = None
+    reason = fn = None
     if not enabled():
         reason = "SEMIDAE_NATIVE turns the compiled path off"
     else:
@@ -280,7 +283,7 @@ def run(model, form: str, tab, h: float, t0: np.ndarray, u: np.ndarray, y: np.nd
                 _ptr(Ec), _ptr(typ), float(settings.rtol), float(settings.atol), int(settings.max_iterations),
                 _ptr(zlow), _ptr(zhigh), _ptr(counters), _ptr(fail))
     if status != 0:
-        return None
+        return {"failed": int(status), "step": int(fail[0]), "trajectory": int(fail[1])}
     names = ("steps", "rejected", "newton_iterations", "function_evaluations", "jacobian_evaluations",
              "factorizations", "algebraic_solves")
     out = {k: int(v) for k, v in zip(names, counters)}

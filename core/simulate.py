@@ -189,7 +189,9 @@ def simulate(
     if backend != "numpy" and not (use_sens and sensitivity_mode != "exact"):
         native_counters = native.run(model, form, tab, h, t0_arr, u, y, z, dy, dz, selection, settings, typical,
                                      extrap, required=backend == "native")
-        if native_counters is not None:
+        if native_counters is not None and "failed" in native_counters:
+            _raise_native_failure(model, native_counters, times, y, z, u)
+        elif native_counters is not None:
             if progress is not None:
                 progress(1.0)
             return Trajectory(times[0] if np.all(times == times[:1]) else times, y, z, u, model.variables,
@@ -248,6 +250,21 @@ def simulate(
             progress((k + 1) / N)
     return Trajectory(times[0] if np.all(times == times[:1]) else times, y, z, u, model.variables,
                       dy, dz, selection if use_sens else None, counters.as_dict())
+
+
+def _raise_native_failure(model, failure: dict, times, y, z, u) -> None:
+    """Raise the NumPy path's error for a step the compiled loop could not finish.
+
+    When the re-solve after a switch failed (code 2), the states up to that step are valid, so
+    the NumPy solver at that step raises the error (ConstraintError naming time and step) without
+    simulating again. Otherwise, or if it succeeds there, return: the caller then runs NumPy.
+    """
+    k, b = failure["step"], failure["trajectory"]
+    if failure["failed"] == 2 and k > 0:
+        sl = slice(b, b + 1)
+        model.solve_algebraic(times[sl, k], y[sl, k], u[sl, k], z[sl, k - 1], step=k)
+    y[:, 1:] = np.nan  # nothing from the failed run is kept
+    z[:, 1:] = np.nan
 
 
 def _pad(ev, P: int):

@@ -174,6 +174,9 @@ def validate_params(kind: str, params: dict) -> dict:
         p["seed"] = _get(p, "seed", 0, int, low=0)
         p["restarts"] = _get(p, "restarts", 0, int, low=0, high=20)
         p["ridge"] = _get(p, "ridge", 0.0, float, low=0.0)
+        p["optimizer"] = p.get("optimizer", "lm")
+        if p["optimizer"] not in ("lm", "minpack"):
+            raise TaskInputError("params.optimizer", "must be 'lm' (Nielsen-damped LM) or 'minpack' (MINPACK's LM)")
     elif kind == "reproduce":
         p["quick"] = _get(p, "quick", False, bool)
         p["seed"] = _get(p, "seed", 0, int, low=0)
@@ -242,7 +245,7 @@ def _train(p: dict, out_dir: str, progress: Progress) -> dict:
     return train_from_recordings(_description(p), recs, vals, out_dir=out_dir, module=p["module"],
                                  module_kind=p["module_kind"], hidden=p["hidden"], observe=p["observe"],
                                  max_iterations=p["max_iterations"], seed=p["seed"], restarts=p["restarts"],
-                                 ridge=p["ridge"], progress=progress)
+                                 ridge=p["ridge"], optimizer=p["optimizer"], progress=progress)
 
 
 def _reproduce(p: dict, out_dir: str, progress: Progress) -> dict:

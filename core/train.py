@@ -9,8 +9,10 @@ states (optional) and constant sensor offsets (optional). Its Jacobian comes fro
 
 :func:`levenberg_marquardt` is a plain Marquardt-scaled LM (Nielsen's damping update) written
 out so that each iteration can be watched (loss history, validation error, early stopping,
-a progress callback); :func:`train` runs it with restarts and keeps the parameters that did
-best on the validation recordings (or on the training ones without validation).
+a progress callback); :func:`minpack` runs MINPACK's trust-region LM (``scipy.optimize.
+least_squares(method="lm")``, Moré 1978) with the same RTRL Jacobian and the same callback.
+:func:`train` runs either with restarts and keeps the parameters that did best on the
+validation recordings (or on the training ones without validation).
 """
 
 from __future__ import annotations
@@ -313,6 +315,75 @@ def levenberg_marquardt(
     return LMResult(theta, cost, it, status, history)
 
 
+class _Stop(Exception):
+    pass
+
+
+def minpack(
+    objective: Objective,
+    theta0: np.ndarray,
+    *,
+    max_iterations: int = 50,
+    callback: Callable[[int, np.ndarray, float, np.ndarray], bool] | None = None,
+) -> LMResult:
+    """Minimise ½‖r(θ)‖² by MINPACK's LM (``lmder``) with the RTRL Jacobian.
+
+    MINPACK asks for the Jacobian once per accepted iterate, so that is where ``callback``
+    (same contract as in :func:`levenberg_marquardt`) runs. Each residual evaluation carries
+    its sensitivities (one RTRL pass costs about 1.4 plain simulations), so an accepted point
+    is not simulated twice. A trial point that makes the constraint infeasible returns large
+    residuals, which makes MINPACK shrink its trust region.
+    """
+    from scipy.optimize import least_squares
+
+    theta0 = np.asarray(theta0, dtype=float).copy()
+    r0, J0 = objective.residuals(theta0, jacobian=True)
+    cache = {theta0.tobytes(): (r0, J0)}
+    state = {"it": 0, "theta": theta0, "cost": 0.5 * float(r0 @ r0), "status": "max_iterations"}
+    history = [{"iteration": 0, "cost": state["cost"]}]
+
+    def fun(th):
+        key = th.tobytes()
+        if key not in cache:
+            cache.clear()
+            try:
+                cache[key] = objective.residuals(th, jacobian=True)
+            except SemidaeError:
+                return np.full(r0.shape, 1e8)
+        return cache[key][0]
+
+    def jac(th):
+        key = th.tobytes()
+        if key not in cache:
+            fun(th)
+        if key not in cache:  # only an infeasible point lands here; MINPACK never accepts one
+            raise _Stop
+        r, J = cache[key]
+        if not np.array_equal(th, theta0) or state["it"] > 0:
+            state["it"] += 1
+            state.update(theta=th.copy(), cost=0.5 * float(r @ r))
+            history.append({"iteration": state["it"], "cost": state["cost"]})
+            if callback is not None and callback(state["it"], th.copy(), state["cost"], r):
+                state["status"] = "stopped_by_callback"
+                raise _Stop
+            if state["it"] >= max_iterations:
+                raise _Stop
+        return J
+
+    try:
+        sol = least_squares(fun, theta0, jac=jac, method="lm")
+        state["status"] = f"converged (MINPACK status {sol.status})"
+        if not np.array_equal(sol.x, state["theta"]) and sol.x.tobytes() in cache:
+            r = cache[sol.x.tobytes()][0]
+            state.update(theta=sol.x.copy(), cost=0.5 * float(r @ r))
+    except _Stop:
+        pass
+    return LMResult(state["theta"], state["cost"], state["it"], state["status"], history)
+
+
+OPTIMIZERS = {"lm": levenberg_marquardt, "minpack": minpack}
+
+
 @dataclass
 class TrainingResult:
     """The kept parameters and how training went (``history``: one row per LM iteration)."""
@@ -338,6 +409,7 @@ def train(
     initializer: Callable[[int], np.ndarray] | None = None,
     progress: Callable[[dict], None] | None = None,
     score_channel: str | None = None,
+    optimizer: str = "lm",
 ) -> TrainingResult:
     """Fit with LM, watching a validation set; keep the best parameters seen.
 
@@ -353,7 +425,12 @@ def train(
         Extra starts from ``initializer(k)``, k = 1..restarts (start 0 is the current θ).
     progress : callable(dict) or None
         Receives each history row (iteration, train_rmse, validation_rmse, restart).
+    optimizer : "lm" or "minpack"
+        :func:`levenberg_marquardt` (Nielsen damping) or :func:`minpack` (MINPACK's trust
+        region); both use the RTRL Jacobian and stop on the same validation rule.
     """
+    if optimizer not in OPTIMIZERS:
+        raise ValueError(f"optimizer must be one of {sorted(OPTIMIZERS)}, not {optimizer!r}")
     t_start = time.perf_counter()
     channel = score_channel or objective.channels[0]
 
@@ -384,7 +461,7 @@ def train(
             return validation is not None and state["since"] >= patience
 
         record(0, theta0, float("nan"))
-        lm = levenberg_marquardt(objective, theta0, max_iterations=max_iterations, callback=record)
+        lm = OPTIMIZERS[optimizer](objective, theta0, max_iterations=max_iterations, callback=record)
         runs.append({"restart": k, "best": state["best_val"], "iterations": lm.iterations, "status": lm.status,
                      "theta": state["best_theta"], "last_theta": lm.theta, "history": rows})
         if best is None or state["best_val"] < best["best"]:

@@ -64,6 +64,7 @@ def train_from_recordings(
     seed: int = 0,
     ridge: float = 0.0,
     restarts: int = 0,
+    optimizer: str = "lm",
     progress: Callable[[float, str, dict | None], None] | None = None,
 ) -> dict:
     """Train; returns the job result (history, metrics, plots, files)."""
@@ -93,7 +94,7 @@ def train_from_recordings(
                                obj.initial_theta()[obj.n_model:]])
 
     res = train(obj, validation=val, max_iterations=max_iterations, progress=on_row, restarts=restarts,
-                initializer=fresh_start)
+                initializer=fresh_start, optimizer=optimizer)
     model.set_parameter_vector(sel, res.theta)
     trained = describe_model(model, setup, name=f"{desc.name}-trained",
                              description=f"{desc.name} with {module} trained on {len(recordings)} recording(s)", base=desc)
@@ -123,4 +124,4 @@ def train_from_recordings(
     return {"history": history, "metrics": {"train": metrics(res.train_errors), "validation": metrics(res.validation_errors)},
             "files": ["model.json", "history.json"], "plots": plots, "seconds": res.seconds,
             "module": {"slot": module, "kind": module_kind, "hidden": hidden, "parameters": int(sel.size)},
-            "status": res.status, "restarts": res.restarts, "best_restart": res.best_restart}
+            "status": res.status, "restarts": res.restarts, "best_restart": res.best_restart, "optimizer": optimizer}

@@ -73,7 +73,8 @@ def test_train_cli_writes_loadable_model(tmp_path):
         _run("simulate", "--alpha", a, "--out", r)
         recs.append(r)
     out = tmp_path / "trained"
-    assert _run("train", recs[0], "--val", recs[1], "--hidden", 3, "--max-iterations", 2, "--out", out) == 0
+    assert _run("train", recs[0], "--val", recs[1], "--hidden", 3, "--max-iterations", 2, "--optimizer", "minpack",
+                "--out", out) == 0
     hist = json.loads((out / "history.json").read_text())
     assert hist[0]["iteration"] == 0
     assert _run("simulate", "--alpha", recs[0], "--model", out / "model.json", "--out", tmp_path / "s.csv") == 0
@@ -88,6 +89,7 @@ def test_train_cli_writes_loadable_model(tmp_path):
     ("simulate", {"model": {"physics": {"gravity": "flat"}}}, "params.model.physics.gravity"),
     ("train", {}, "params.recordings"),
     ("train", {"recordings": ["x.csv"], "hidden": -1}, "params.hidden"),
+    ("train", {"recordings": ["x.csv"], "optimizer": "adam"}, "params.optimizer"),
     ("reproduce", {"quick": "yes"}, "params.quick"),
     ("nope", {}, "kind"),
 ])

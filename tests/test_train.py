@@ -74,6 +74,32 @@ def test_paper_module_trains_and_keeps_best_validation(data):
     assert res.history[0]["iteration"] == 0 and len(res.history) >= 2
 
 
+def test_minpack_optimizer_trains_keeps_best_validation_and_matches_lm_minimum(data):
+    """MINPACK's LM with the RTRL Jacobian: on a problem linear in its weights (an RBF module),
+    both optimizers must reach the same least-squares minimum; early stopping and the history
+    work as with the core's LM."""
+    train_recs, val_recs, _ = data
+    results = {}
+    for optimizer in ("lm", "minpack"):
+        model, setup = build_model(default_description())
+        model.modules["lift_coefficient"] = lift_module("rbf", 20)
+        sel = model.select(modules=["lift_coefficient"])
+        obj = Objective(model, setup, sel, train_recs[:2], ridge=1.0,
+                        penalty=module_penalty(model.modules["lift_coefficient"]))
+        val = Objective(model, setup, sel, val_recs)
+        res = train(obj, validation=val, max_iterations=12, patience=12, optimizer=optimizer)
+        vals = [r["validation_rmse"] for r in res.history]
+        assert res.validation_errors["A_deg"]["rmse"] == pytest.approx(min(vals), rel=1e-9)
+        costs = [r["cost"] for r in res.history[1:]]
+        assert all(b <= a for a, b in zip(costs, costs[1:])), costs  # accepted iterates only
+        results[optimizer] = (obj.residuals(res.last_theta)[0], res)
+    (r_lm, _), (r_mp, _) = results["lm"], results["minpack"]
+    c_lm, c_mp = 0.5 * r_lm @ r_lm, 0.5 * r_mp @ r_mp
+    assert abs(c_lm - c_mp) <= 1e-3 * max(c_lm, c_mp), (c_lm, c_mp)
+    with pytest.raises(ValueError, match="optimizer"):
+        train(obj, optimizer="adam")
+
+
 def test_save_and_load_give_bit_identical_simulations(tmp_path):
     model, setup = build_model(default_description())
     model.modules["lift_coefficient"] = lift_module("mlp", 5, seed=3)

@@ -362,6 +362,7 @@ export function initTrain() {
     if (restarts > 0) params.restarts = restarts;
     if (Number.isFinite(ridge) && ridge > 0) params.ridge = ridge;
     if (v.validation) params.validation = v.validation;
+    if (v.optimizer && v.optimizer !== "lm") params.optimizer = v.optimizer;
     launch("train", params, $("train-run"));
   });
 }

@@ -9,18 +9,27 @@ errors, latency percentiles of the status poll, and how the jobs ended.
 The clients speak HTTP/1.1 over keep-alive asyncio streams directly (a few dozen lines below)
 rather than through httpx: on a small machine httpx's async client spends more CPU per
 request than the server does, so the load generator, not the server, would be measured.
+
+:func:`start_server` (with :func:`free_port`) runs the real app under uvicorn in a subprocess
+for the tests and benchmarks that need a live server.
 """
 from __future__ import annotations
 
 import argparse
 import asyncio
+import http.client
 import json
+import os
 import random
+import socket
+import subprocess
 import sys
 import time
 import uuid
+from pathlib import Path
 from urllib.parse import urlencode, urlsplit
 
+ROOT = Path(__file__).resolve().parent.parent
 CSV = "t,alpha_deg,A_deg\n" + "".join(f"{round(419 + 0.2 * k, 6)!r},{40 + k % 5},{10 + 0.1 * k}\n" for k in range(51))
 
 
@@ -81,6 +90,54 @@ def percentile(values: list[float], q: float) -> float | None:
         return None
     s = sorted(values)
     return s[min(len(s) - 1, int(round(q / 100 * (len(s) - 1))))]
+
+
+def free_port() -> int:
+    """A TCP port on 127.0.0.1 that the OS reports free right now."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _healthy(port: int) -> bool:
+    conn = http.client.HTTPConnection("127.0.0.1", port, timeout=1)
+    try:
+        conn.request("GET", "/api/health")
+        return conn.getresponse().status == 200
+    except (OSError, http.client.HTTPException):
+        return False
+    finally:
+        conn.close()
+
+
+def start_server(data_dir: str | Path, port: int, env: dict[str, str] | None = None,
+                 timeout_s: float = 30.0, capture_output: bool = False) -> subprocess.Popen:
+    """Start ``uvicorn app.main:create_app --factory`` on 127.0.0.1:``port`` in a subprocess.
+
+    Returns once ``GET /api/health`` answers 200; the caller stops the process. ``env`` adds
+    variables (e.g. ``SEMIDAE_EXTRA_KINDS``) to this process's environment, with
+    ``SEMIDAE_DATA_DIR=data_dir`` and the repository first on ``PYTHONPATH``.
+    ``capture_output`` pipes the server's stdout and stderr so that an early exit can show them.
+    Raises RuntimeError when the server exits first or is not healthy within ``timeout_s``
+    seconds (it is killed then).
+    """
+    full_env = {**os.environ, "SEMIDAE_DATA_DIR": str(data_dir), **(env or {}),
+                "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    output = {"stdout": subprocess.PIPE, "stderr": subprocess.STDOUT} if capture_output else {}
+    proc = subprocess.Popen([sys.executable, "-m", "uvicorn", "app.main:create_app", "--factory",
+                             "--host", "127.0.0.1", "--port", str(port), "--log-level", "warning"],
+                            cwd=ROOT, env=full_env, **output)
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            said = ": " + proc.stdout.read().decode(errors="replace") if proc.stdout else ""
+            raise RuntimeError(f"the server exited ({proc.returncode}){said}")
+        if _healthy(port):
+            return proc
+        time.sleep(0.1)
+    proc.kill()
+    proc.wait()
+    raise RuntimeError(f"the server did not answer /api/health within {timeout_s} s")
 
 
 def _multipart(name: str, data: bytes) -> tuple[bytes, str]:

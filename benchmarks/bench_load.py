@@ -12,18 +12,9 @@ import argparse
 import asyncio
 import json
 import os
-import socket
-import subprocess
-import sys
 import tempfile
-import time
-from pathlib import Path
 
-import httpx
-
-from app.loadtest import run_load
-
-ROOT = Path(__file__).resolve().parent.parent
+from app.loadtest import free_port, run_load, start_server
 
 
 def main() -> int:
@@ -33,26 +24,14 @@ def main() -> int:
     ap.add_argument("--seconds", type=float, default=60.0)
     args = ap.parse_args()
     clients, seconds = (10, 10.0) if args.quick else (args.clients, args.seconds)
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
+    port = free_port()
     with tempfile.TemporaryDirectory() as data:
-        env = {**os.environ, "SEMIDAE_DATA_DIR": data, "PYTHONPATH": str(ROOT)}
-        proc = subprocess.Popen([sys.executable, "-m", "uvicorn", "app.main:create_app", "--factory", "--host",
-                                 "127.0.0.1", "--port", str(port), "--log-level", "warning"], cwd=ROOT, env=env)
         try:
-            url = f"http://127.0.0.1:{port}"
-            deadline = time.monotonic() + 60
-            while True:
-                try:
-                    if httpx.get(f"{url}/api/health", timeout=2).status_code == 200:
-                        break
-                except httpx.HTTPError:
-                    pass
-                if time.monotonic() > deadline or proc.poll() is not None:
-                    raise SystemExit("the server did not start")
-                time.sleep(0.3)
-            summary = asyncio.run(run_load(url, clients, seconds))
+            proc = start_server(data, port, timeout_s=60)
+        except RuntimeError as exc:
+            raise SystemExit(f"the server did not start: {exc}")
+        try:
+            summary = asyncio.run(run_load(f"http://127.0.0.1:{port}", clients, seconds))
         finally:
             proc.terminate()
             proc.wait(timeout=30)

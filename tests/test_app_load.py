@@ -7,48 +7,13 @@ import asyncio
 import json
 import signal
 
-import os
-import socket
-import subprocess
-import sys
-import time
-from pathlib import Path
-
-import httpx
-
-from app.loadtest import run_load
-
-ROOT = Path(__file__).resolve().parent.parent
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def start_server(data_dir: Path, port: int) -> subprocess.Popen:
-    env = {**os.environ, "SEMIDAE_DATA_DIR": str(data_dir),
-           "SEMIDAE_EXTRA_KINDS": json.dumps({"sleep": "app.jobs.fakes:sleep"}),
-           "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
-    proc = subprocess.Popen([sys.executable, "-m", "uvicorn", "app.main:create_app", "--factory",
-                             "--host", "127.0.0.1", "--port", str(port), "--log-level", "warning"],
-                            cwd=ROOT, env=env)
-    deadline = time.monotonic() + 30
-    while time.monotonic() < deadline:
-        assert proc.poll() is None, "the server exited"
-        try:
-            if httpx.get(f"http://127.0.0.1:{port}/api/health", timeout=1).status_code == 200:
-                return proc
-        except httpx.HTTPError:
-            time.sleep(0.1)
-    proc.kill()
-    raise AssertionError("server did not start")
+from app.loadtest import free_port, run_load, start_server
 
 
 def test_short_load_no_errors_every_job_finishes(tmp_path, capsys):
     port = free_port()
-    server = start_server(tmp_path / "data", port)
+    server = start_server(tmp_path / "data", port,
+                          {"SEMIDAE_EXTRA_KINDS": json.dumps({"sleep": "app.jobs.fakes:sleep"})})
     try:
         summary = asyncio.run(run_load(
             f"http://127.0.0.1:{port}", clients=10, seconds=4.0,

@@ -9,7 +9,6 @@ from __future__ import annotations
 import json
 import os
 import signal
-import socket
 import sqlite3
 import subprocess
 import sys
@@ -19,35 +18,17 @@ from pathlib import Path
 import httpx
 import pytest
 
+from app import loadtest
+from app.loadtest import free_port
+
 ROOT = Path(__file__).resolve().parent.parent
 TIMEOUT_S = 30.0
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def start_server(data_dir: Path, port: int) -> subprocess.Popen:
-    env = {**os.environ, "SEMIDAE_DATA_DIR": str(data_dir), "SEMIDAE_MAX_CONCURRENT_JOBS": "1",
-           "SEMIDAE_EXTRA_KINDS": json.dumps({"sleep": "app.jobs.fakes:sleep"}),
-           "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "uvicorn", "app.main:create_app", "--factory",
-         "--host", "127.0.0.1", "--port", str(port), "--log-level", "warning"],
-        cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
-    deadline = time.monotonic() + TIMEOUT_S
-    while time.monotonic() < deadline:
-        if proc.poll() is not None:
-            raise AssertionError(f"server exited: {proc.stdout.read().decode()}")
-        try:
-            if httpx.get(f"http://127.0.0.1:{port}/api/health", timeout=1).status_code == 200:
-                return proc
-        except httpx.HTTPError:
-            time.sleep(0.1)
-    proc.kill()
-    raise AssertionError("server did not start")
+    return loadtest.start_server(data_dir, port, {"SEMIDAE_MAX_CONCURRENT_JOBS": "1",
+                                                  "SEMIDAE_EXTRA_KINDS": json.dumps({"sleep": "app.jobs.fakes:sleep"})},
+                                 timeout_s=TIMEOUT_S, capture_output=True)
 
 
 def wait(base, job_id, until):

@@ -26,7 +26,6 @@ import os
 import secrets
 import shutil
 import sqlite3
-import tempfile
 import threading
 import time
 from contextlib import contextmanager
@@ -78,21 +77,14 @@ def is_id(value: object) -> bool:
 
 
 def atomic_write(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` so readers see either the old file or the whole new one."""
+    """Write ``data`` to ``path`` so readers see either the old file or the whole new one.
+
+    Creates the parent directories; the file is readable by the server's user only (0o600).
+    """
+    from core.recordings import atomic_write as write  # core on demand: the server starts without numpy
+
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
+    write(path, data, mode=0o600)
 
 
 def _loads(text: str | None) -> Any:

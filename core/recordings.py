@@ -54,6 +54,7 @@ __all__ = [
     "Recording",
     "read_recording",
     "write_recording",
+    "atomic_write",
     "recording_to_csv_text",
     "from_arrays",
     "check_compatible",
@@ -580,16 +581,44 @@ def write_recording(
         The written file.
     """
     text = recording_to_csv_text(t_s, columns, precision=precision)
+    return atomic_write(path, text.encode("utf-8"))
+
+
+def atomic_write(path: str | os.PathLike, data: bytes, *, mode: int | None = None) -> Path:
+    """Write ``data`` to ``path`` so that readers see either the old file or the whole new one.
+
+    The bytes go to a temporary file ``.<name>.<random>.tmp`` in the same directory, are
+    fsynced and then replace ``path`` in one rename; on any error the temporary file is removed
+    and the old file is left alone. The parent directory must exist.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        Destination file.
+    data : bytes
+        The whole new content.
+    mode : int or None
+        Permission bits of the new file; None = what ``open(path, "w")`` would give
+        (``0o666`` less the umask). Reading the umask briefly sets it to 0, so a multithreaded
+        caller should pass ``mode``.
+
+    Returns
+    -------
+    pathlib.Path
+        The written file.
+    """
     dest = Path(path)
     fd, tmp = tempfile.mkstemp(prefix=f".{dest.name}.", suffix=".tmp", dir=dest.parent or ".")
     try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="") as fh:
-            fh.write(text)
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
             fh.flush()
             os.fsync(fh.fileno())
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)
+        if mode is None:
+            umask = os.umask(0)
+            os.umask(umask)
+            mode = 0o666 & ~umask
+        os.chmod(tmp, mode)
         os.replace(tmp, dest)
     except BaseException:
         try:

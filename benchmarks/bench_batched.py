@@ -2,7 +2,8 @@
 against scipy's Radau run trajectory by trajectory on the γ-prescribed ODE form.
 
 Ours: the paper's model (default description: Radau IIA s = 3, Baumgarte form, h = 0.2 s),
-controls (N, 401, 1) from ``core.signals.random_steps`` seeds 0..N-1, one call.
+controls (N, 401, 1) from ``core.signals.random_steps`` seeds 0..N-1, one call; the step loop
+compiled (``core.native``) when a C compiler is present (``backend`` in the output says which).
 
 Peer: ``solve_ivp(method="Radau", rtol=1e-8, atol=1e-8·typical)`` on the ODE form (β in closed
 form), one trajectory at a time, one ``solve_ivp`` call per zero-order-hold interval — the fair
@@ -87,7 +88,7 @@ def main(argv=None) -> dict:
     ours_cpu = {N: [] for N in Ns}
     peer_cpu = []
     peer_rounds, ratio_tp, ratio_one = [], [], []
-    tr_big, newton = None, {}
+    tr_big, newton, backend = None, {}, None
     for _ in range(repeats):
         for N in Ns:
             t_N, _, tr = median_time(lambda: ours(N), 1, ours_cpu[N])
@@ -95,6 +96,7 @@ def main(argv=None) -> dict:
             if N == Ns[-1]:
                 tr_big = tr
             newton[N] = tr.counters["newton_iterations"]
+            backend = tr.counters.get("backend", "numpy")
         c0 = time.process_time()
         peer_times, peer_out, peer_stats = peer("interval")
         peer_cpu.append((time.process_time() - c0) / n_scipy)
@@ -129,7 +131,7 @@ def main(argv=None) -> dict:
         "steps": steps,
         "ours": {"method": f"core.simulate.simulate, Radau IIA s={setup.stages}, form {setup.form}, h={setup.dt_s} s, "
                            "all N trajectories in one call",
-                 "warmup_seconds": warmup, "runs": ours_rows},
+                 "backend": backend, "warmup_seconds": warmup, "runs": ours_rows},
         "peer_alternative": {
             "method": "as peer, but each interval starts with the previous interval's last step size",
             "seconds_per_trajectory": float(np.median(alt_times)), "runs": alt_times,

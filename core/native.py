@@ -51,9 +51,15 @@ class _Unsupported(Exception):
 
 
 # ------------------------------------------------------------------ source and library
+_WHICH: dict[str, str | None] = {}
+_DIGESTS: dict[tuple, str] = {}
+
+
 def _compiler() -> str | None:
     cc = os.environ.get("CC", "cc")
-    return shutil.which(cc)
+    if cc not in _WHICH:
+        _WHICH[cc] = shutil.which(cc)
+    return _WHICH[cc]
 
 
 def enabled() -> bool:
@@ -136,7 +142,9 @@ def library(model, form: str):
         return None
     src = source(model, form)
     flags = os.environ.get("SEMIDAE_CFLAGS", "-O2")
-    digest = hashlib.sha256((src + cc + flags).encode()).hexdigest()[:24]
+    if (id(src), cc, flags) not in _DIGESTS:
+        _DIGESTS[(id(src), cc, flags)] = hashlib.sha256((src + cc + flags).encode()).hexdigest()[:24]
+    digest = _DIGESTS[(id(src), cc, flags)]
     with _LOCK:
         if digest in _LIBRARIES:
             return _LIBRARIES[digest]

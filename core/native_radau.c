@@ -269,24 +269,43 @@ static int lu_factor(double *A, int *piv, int n)
 }
 
 /* Solve in place for nrhs right-hand sides stored row-major as X (n x nrhs). */
-static void lu_solve(const double *A, const int *piv, int n, double *X, int nrhs)
+static void lu_solve(const double *A, const int *piv, int n, double *restrict X, int nrhs)
 {
     /* rows were swapped whole during the factorisation (L too): permute first, then substitute */
     for (int k = 0; k < n; k++)
         if (piv[k] != k) for (int q = 0; q < nrhs; q++) { double t = X[k * nrhs + q]; X[k * nrhs + q] = X[piv[k] * nrhs + q]; X[piv[k] * nrhs + q] = t; }
-    for (int k = 0; k < n; k++) {
-        for (int i = k + 1; i < n; i++) {
+    if (nrhs == 1) {
+        for (int i = 1; i < n; i++) {
+            double acc = X[i];
+            for (int k = 0; k < i; k++) acc -= A[i * n + k] * X[k];
+            X[i] = acc;
+        }
+        for (int k = n - 1; k >= 0; k--) {
+            double acc = X[k];
+            for (int j = k + 1; j < n; j++) acc -= A[k * n + j] * X[j];
+            X[k] = acc / A[k * n + k];
+        }
+        return;
+    }
+    for (int i = 1; i < n; i++) { /* row i -= sum_k L[i,k] row k, rows contiguous in q */
+        double *xi = X + i * nrhs;
+        for (int k = 0; k < i; k++) {
             const double l = A[i * n + k];
-            if (l != 0.0) for (int q = 0; q < nrhs; q++) X[i * nrhs + q] -= l * X[k * nrhs + q];
+            if (l == 0.0) continue;
+            const double *xk = X + k * nrhs;
+            for (int q = 0; q < nrhs; q++) xi[q] -= l * xk[q];
         }
     }
     for (int k = n - 1; k >= 0; k--) {
-        const double inv = 1.0 / A[k * n + k];
-        for (int q = 0; q < nrhs; q++) {
-            double acc = X[k * nrhs + q];
-            for (int j = k + 1; j < n; j++) acc -= A[k * n + j] * X[j * nrhs + q];
-            X[k * nrhs + q] = acc * inv;
+        double *xk = X + k * nrhs;
+        for (int j = k + 1; j < n; j++) {
+            const double a = A[k * n + j];
+            if (a == 0.0) continue;
+            const double *xj = X + j * nrhs;
+            for (int q = 0; q < nrhs; q++) xk[q] -= a * xj[q];
         }
+        const double inv = 1.0 / A[k * n + k];
+        for (int q = 0; q < nrhs; q++) xk[q] *= inv;
     }
 }
 

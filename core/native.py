@@ -73,9 +73,11 @@ def cache_dir() -> Path:
 
 def source(model, form: str) -> str:
     """The complete C source of ``model``'s compiled F-layer integrating ``form``."""
-    key = (model.cache_key, id(model) if model.cache_key is None else None, form, tuple(sorted(LAWS)))
-    if key in _SOURCES:
-        return _SOURCES[key]
+    # models without a structural cache key keep their sources on themselves (an id() could be reused)
+    store = _SOURCES if model.cache_key is not None else model.__dict__.setdefault("_native_sources", {})
+    key = (model.cache_key, form, tuple(sorted(LAWS)))
+    if key in store:
+        return store[key]
     n, m, nu, nc, ns = model.n_y, model.n_z, model.n_u, len(model.constants), len(model.slots)
     nins = [len(s.inputs) for s in model.slots]
     pos = np.concatenate([[0], np.cumsum(nins)]).astype(int)
@@ -116,7 +118,7 @@ def source(model, form: str) -> str:
                  "    if (dv_dp) for (int i = 0; i < np_; i++) dv_dp[i] = dp[i];\n}")
     parts.append(TEMPLATE.read_text())
     src = "\n".join(parts) + "\n"
-    _SOURCES[key] = src
+    store[key] = src
     return src
 
 

@@ -26,10 +26,12 @@ each Jacobian being evaluated at an accepted iterate):
   with that Jacobian. Also reported: the same peer run to scipy's default convergence
   tolerances without early stopping.
 
-One-time costs of ours are timed separately in this process, with a fresh compile cache: the
+One-time costs of ours are timed separately in this process, with a fresh cache directory: the
 SymPy model build, kernel generation (CSE, shared by the NumPy and C kernels) and the C compile.
-``seconds_compile_included`` adds generation and compile to the training time (the library is
-cached on disk per model structure, so later processes only load it).
+``seconds_compile_included`` adds generation and compile to the training time. Kernels and the
+library are kept on disk per model structure, so ``ours_fresh_process`` runs the training again
+in a new Python process with that cache warm and times model build + loading + training (imports
+apart), the like of the CasADi peer's build + compile + fit.
 
 Test RMSE(A) of every trained network is measured by one evaluator (the core model on the
 test sequences), so "the same or a worse test error" compares like with like.
@@ -111,6 +113,53 @@ def _least_squares_watched(fun, jac, theta0, watch: Watch | None, **kw) -> dict:
     if watch is not None and watch.best_theta is not None:
         theta = watch.best_theta
     return {"theta": theta, "status": status}
+
+
+def fresh_process_training(data_file: str) -> dict:
+    """In a new process with the kernel and library caches warm: build the model, load its
+    kernels and compiled loop, train as ``ours`` does. Timed from before the model build
+    (imports excluded and timed apart, as for the CasADi peer)."""
+    t_start = time.perf_counter()
+    saved = np.load(data_file)
+    alpha, truth, theta0 = saved["alpha_rad"], saved["truth_A_deg"], saved["theta0"]
+    max_it = int(saved["max_iterations"])
+    t0 = time.perf_counter()
+    model, setup = build_model(default_description())
+    mlp = MLP(1, (5,), "tanh", input_low=[38 * DEG], input_high=[65 * DEG], seed=0)
+    mlp.set_params(theta0)
+    model.modules["lift_coefficient"] = NeuralModule(mlp)
+    sel = model.select(modules=["lift_coefficient"])
+
+    def objective(rows):
+        recs = [Recorded(f"r{i}", setup.t0_s, setup.dt_s, alpha[i], {"A_deg": truth[i]}) for i in rows]
+        return Objective(model, setup, sel, recs, sigma={"A_deg": SIGMA_A})
+
+    res = train(objective(range(0, 3)), validation=objective(range(3, 4)), max_iterations=max_it,
+                patience=PATIENCE, optimizer="minpack")
+    seconds = time.perf_counter() - t0
+    return {"seconds": seconds, "data_load_seconds": t0 - t_start, "theta": res.theta.tolist()}
+
+
+def _fresh_process(alpha_rad, truth_A_deg, theta0, max_it) -> dict:
+    import json
+    import subprocess
+    import sys
+
+    with tempfile.TemporaryDirectory() as tmp:
+        data_file = os.path.join(tmp, "data.npz")
+        np.savez(data_file, alpha_rad=alpha_rad, truth_A_deg=truth_A_deg, theta0=theta0, max_iterations=max_it)
+        code = ("import time; t = time.perf_counter(); import json, sys; sys.path.insert(0, {here!r}); "
+                "import bench_training as b, scipy.optimize; imports = time.perf_counter() - t; "
+                "r = b.fresh_process_training({f!r}); r['import_seconds'] = imports; print(json.dumps(r))"
+                ).format(here=os.path.dirname(os.path.abspath(__file__)), f=data_file)
+        t = time.perf_counter()
+        out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=dict(os.environ))
+        wall = time.perf_counter() - t
+    if out.returncode != 0:
+        return {"ok": False, "reason": out.stderr[-2000:]}
+    r = json.loads(out.stdout.strip().splitlines()[-1])
+    r.update(ok=True, process_wall_seconds=wall)
+    return r
 
 
 def main(argv=None) -> dict:
@@ -221,12 +270,23 @@ def main(argv=None) -> dict:
                 "iterations": max(r["iteration"] for r in res.history), "jacobians": st_tr["jacobians"],
                 "simulations": st_tr["simulations"] + st_val["simulations"],
                 "seconds_in_simulation_and_rtrl": st_tr["seconds"] + st_val["seconds"], "status": res.status,
-                "seconds_per_jacobian_iteration": t_run / max(1, st_tr["jacobians"]), **scores(res.theta)}
+                "seconds_per_jacobian_iteration": t_run / max(1, st_tr["jacobians"]), **scores(res.theta),
+                "_theta": res.theta}
 
     ours = run_ours("minpack", repeats=max(args.repeats, short_repeats))
     t_ours = ours["seconds"]
+    theta_ours = ours.pop("_theta")
+    fresh = _fresh_process(np.concatenate([data["train"][0], data["validation"][0]]),
+                           np.concatenate([data["train"][1], data["validation"][1]]), theta0, max_it)
+    if fresh.get("ok"):
+        fresh["same_weights_as_ours"] = bool(np.allclose(fresh.pop("theta"), theta_ours, rtol=1e-6, atol=1e-9))
+        fresh["note"] = ("a new Python process, kernel and library caches warm (any earlier run on this machine): "
+                         "model build + kernel and library load + training; imports timed apart")
     ours_lm = run_ours("lm")
     ours_numpy = run_ours("minpack", use_native=False, repeats=1) if compiled and not quick else None
+    for r in (ours_lm, ours_numpy):
+        if r:
+            r.pop("_theta")
 
     # ---------------------------------------------------------------- peer (a): scipy FD over solve_ivp
     def peer_sim(name, theta):
@@ -303,6 +363,7 @@ def main(argv=None) -> dict:
         "ours": ours,
         "ours_nielsen_lm": ours_lm,
         "ours_numpy_loop": ours_numpy,
+        "ours_fresh_process": fresh,
         "scipy_fd": fd,
         "casadi": cas,
         "ratios": {
@@ -310,6 +371,8 @@ def main(argv=None) -> dict:
             "casadi_time_compile_included_over_ours": (cas["seconds_compile_included"] / t_ours) if cas.get("ok") else None,
             "casadi_time_compile_included_over_ours_compile_included":
                 (cas["seconds_compile_included"] / ours["seconds_compile_included"]) if cas.get("ok") else None,
+            "casadi_time_compile_included_over_ours_fresh_process":
+                (cas["seconds_compile_included"] / fresh["seconds"]) if cas.get("ok") and fresh.get("ok") else None,
             "casadi_time_compile_excluded_over_ours": (cas["seconds_compile_excluded"] / t_ours) if cas.get("ok") else None,
             "scipy_fd_cpu_over_ours": (fd["cpu_seconds"] / ours["cpu_seconds"]) if fd else None,
             "casadi_fit_cpu_over_ours": (cas["fit_cpu_seconds"] / ours["cpu_seconds"]) if cas.get("ok") else None,

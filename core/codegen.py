@@ -121,6 +121,11 @@ def build_kernel(args: Sequence[KernelArg], outputs: Sequence[KernelOutput], nam
     callable
         The compiled kernel; ``kernel.source`` holds the generated Python source.
     """
+    return kernel_from_source(kernel_source(args, outputs, name), name)
+
+
+def kernel_source(args: Sequence[KernelArg], outputs: Sequence[KernelOutput], name: str = "kernel") -> str:
+    """The Python source of :func:`build_kernel`'s kernel."""
     safe, replacements, reduced = _reduce(args, outputs)
     printer = _Printer()
     lines = [f"def {name}({', '.join(a.name for a in args)}):"]
@@ -143,13 +148,17 @@ def build_kernel(args: Sequence[KernelArg], outputs: Sequence[KernelOutput], nam
             lines.append(f"    {o.name}[:, {', '.join(map(str, idx))}] = {printer.doprint(reduced[pos])}")
             pos += 1
     lines.append(f"    return ({', '.join(o.name for o in outputs)}{',' if len(outputs) == 1 else ''})")
-    source = "\n".join(lines) + "\n"
+    return "\n".join(lines) + "\n"
+
+
+def kernel_from_source(source: str, name: str) -> Callable:
+    """Compile a kernel from its generated source (see :func:`kernel_source`)."""
     key = hashlib.sha256(source.encode()).hexdigest()
     if key in _CACHE:
         return _CACHE[key]
     namespace: dict = {"numpy": np}
     code = compile(source, f"<semidae kernel {name} {key[:8]}>", "exec")
-    exec(code, namespace)  # noqa: S102 - source generated here from SymPy, never from user text
+    exec(code, namespace)  # noqa: S102 - source generated here from SymPy (or cached by us), never user text
     fn = namespace[name]
     fn.source = source  # type: ignore[attr-defined]
     _CACHE[key] = fn

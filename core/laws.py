@@ -24,7 +24,8 @@ from typing import Callable, Protocol
 import numpy as np
 import sympy as sp
 
-from core.codegen import KernelArg, build_kernel, output
+from core import kernel_cache
+from core.codegen import KernelArg, kernel_from_source, kernel_source, output
 
 
 class SlotModule(Protocol):
@@ -82,12 +83,17 @@ LAWS: dict[str, LawDefinition] = {
 }
 
 
-def law_kernel_spec(law_name: str, n_inputs: int):
-    """Arguments and outputs (v, dv_dx, dv_dp) of a law's kernel; shared with :mod:`core.native`."""
+def law_expression(law_name: str, n_inputs: int):
+    """(input symbols x0.., parameter symbols p0.., the law's SymPy expression)."""
     law = LAWS[law_name]
     xs = sp.symbols(f"x0:{n_inputs}", real=True)
     ps = sp.symbols(f"p0:{len(law.params)}", real=True) if law.params else ()
-    expr = law.build(*xs[: len(law.inputs)], *ps)
+    return xs, ps, law.build(*xs[: len(law.inputs)], *ps)
+
+
+def law_kernel_spec(law_name: str, n_inputs: int):
+    """Arguments and outputs (v, dv_dx, dv_dp) of a law's kernel; shared with :mod:`core.native`."""
+    xs, ps, expr = law_expression(law_name, n_inputs)
     outs = [output("v", [expr]), output("dv_dx", [sp.diff(expr, x) for x in xs])]
     if ps:
         outs.append(output("dv_dp", [sp.diff(expr, p) for p in ps]))
@@ -96,7 +102,14 @@ def law_kernel_spec(law_name: str, n_inputs: int):
 
 @lru_cache(maxsize=None)
 def _law_kernel(law_name: str, n_inputs: int):
-    return build_kernel(*law_kernel_spec(law_name, n_inputs), f"law_{law_name}")
+    """The law's NumPy kernel, its source kept on disk between processes (:mod:`core.kernel_cache`)."""
+    name = f"law_{law_name}"
+    key = kernel_cache.fingerprint("law", name, str(n_inputs), law_expression(law_name, n_inputs)[2])
+    entry = kernel_cache.load(key)
+    if entry is None or "source" not in entry:
+        entry = {"source": kernel_source(*law_kernel_spec(law_name, n_inputs), name)}
+        kernel_cache.save(key, entry)
+    return kernel_from_source(entry["source"], name)
 
 
 class ExpressionLaw:

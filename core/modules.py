@@ -40,7 +40,6 @@ from __future__ import annotations
 from typing import Any, Callable, Sequence
 
 import numpy as np
-from scipy.optimize import least_squares
 from scipy.special import expit
 
 __all__ = [
@@ -473,6 +472,8 @@ class MLP:
         rng = np.random.default_rng(seed)
         best_theta, best_cost, best_k = None, np.inf, 0
         errors, nfev = [], 0
+        from scipy.optimize import least_squares  # imported here: it costs ~0.5 s at start-up
+
         for k in range(restarts):
             theta0 = self._theta.copy() if k == 0 else self._glorot_init(rng)
             sol = least_squares(resid, theta0, jac=jac, method="lm", max_nfev=max_nfev,

@@ -33,7 +33,8 @@ import numpy as np
 
 from core.codegen import c_kernel_source
 from core.dae import ParameterSelection
-from core.laws import LAWS, CorrectedLaw, ExpressionLaw, NeuralModule, law_kernel_spec
+from core import kernel_cache
+from core.laws import LAWS, CorrectedLaw, ExpressionLaw, NeuralModule, law_expression, law_kernel_spec
 
 TEMPLATE = Path(__file__).with_name("native_radau.c")
 #: activations of core.modules.MLP by their number in native_radau.c
@@ -68,7 +69,7 @@ def enabled() -> bool:
 
 
 def cache_dir() -> Path:
-    return Path(os.environ.get("SEMIDAE_CACHE_DIR") or Path.home() / ".cache" / "semidae") / "native"
+    return kernel_cache.cache_dir() / "native"
 
 
 def source(model, form: str) -> str:
@@ -77,6 +78,12 @@ def source(model, form: str) -> str:
     store = _SOURCES if model.cache_key is not None else model.__dict__.setdefault("_native_sources", {})
     key = (model.cache_key, form, tuple(sorted(LAWS)))
     if key in store:
+        return store[key]
+    disk_key = kernel_cache.fingerprint(model.structure_key(), "native", form,
+                                        *(k for name in sorted(LAWS) for k in (name, law_expression(name, 1)[2])))
+    entry = kernel_cache.load(disk_key)
+    if entry is not None and "source" in entry:
+        store[key] = entry["source"]
         return store[key]
     n, m, nu, nc, ns = model.n_y, model.n_z, model.n_u, len(model.constants), len(model.slots)
     nins = [len(s.inputs) for s in model.slots]
@@ -119,6 +126,7 @@ def source(model, form: str) -> str:
     parts.append(TEMPLATE.read_text())
     src = "\n".join(parts) + "\n"
     store[key] = src
+    kernel_cache.save(disk_key, {"source": src})
     return src
 
 

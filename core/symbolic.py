@@ -21,7 +21,8 @@ from typing import Callable, Sequence
 import numpy as np
 import sympy as sp
 
-from core.codegen import KernelArg, build_kernel, output
+from core import kernel_cache
+from core.codegen import KernelArg, kernel_from_source, kernel_source, output
 from core.dae import ConstraintError, Evaluation, NewtonError, ParameterSelection, Variable
 from core.laws import SlotModule
 
@@ -240,12 +241,31 @@ class SymbolicDAE:
                                 output("X_c", _jac(X, self._c), True)]),
         }
 
+    def structure_key(self) -> str:
+        """Fingerprint of everything the generated kernels depend on (expressions, symbols, code)."""
+        if getattr(self, "_structure_key", None) is None:
+            self._structure_key = kernel_cache.fingerprint(
+                self.name, self.time, tuple(self._y), tuple(self._z), tuple(self._u), tuple(self._c),
+                tuple(self._s), self._f, tuple(self._residuals.items()),
+                tuple((s.name, s.symbol, tuple(s.inputs)) for s in self.slots))
+        return self._structure_key
+
+    def _cached_kernels(self, what: str, specs: Callable[[], dict]) -> dict[str, Callable]:
+        """Kernels by kind, from the on-disk cache (:mod:`core.kernel_cache`) or generated and stored."""
+        key = kernel_cache.fingerprint(self.structure_key(), what)
+        entry = kernel_cache.load(key)
+        made = None
+        if entry is None:
+            made = specs()
+            entry = {k: kernel_source(*spec, f"{self.name}_{what}_{k}") for k, spec in made.items()}
+            kernel_cache.save(key, entry)
+        return {k: kernel_from_source(src, f"{self.name}_{what}_{k}") for k, src in entry.items()}
+
     def _build_slot_kernels(self) -> tuple[Callable, Callable] | None:
         if not self.slots:
             return None
-        specs = self.slot_kernel_specs()
-        return (build_kernel(*specs["values"], f"{self.name}_slot_inputs"),
-                build_kernel(*specs["jacobian"], f"{self.name}_slot_inputs_jac"))
+        k = self._cached_kernels("slot_inputs", self.slot_kernel_specs)
+        return k["values"], k["jacobian"]
 
     def kernel_specs(self, form: str) -> dict[str, tuple[list[KernelArg], list]]:
         """Arguments and outputs of the kernels of one algebraic form: "values" (f, G),
@@ -269,9 +289,10 @@ class SymbolicDAE:
     def _kernels_for(self, form: str) -> _Kernels:
         if form in self._kernels:
             return self._kernels[form]
-        specs = self.kernel_specs(form)
-        self._kernels[form] = _Kernels(*(build_kernel(*specs[k], f"{self.name}_{form}_{k}")
-                                         for k in ("values", "jacobian", "constants")))
+        if form not in self._residuals:
+            raise ValueError(f"model {self.name!r} offers forms {self.forms()}, not {form!r}")
+        k = self._cached_kernels(form, lambda: self.kernel_specs(form))
+        self._kernels[form] = _Kernels(k["values"], k["jacobian"], k["constants"])
         return self._kernels[form]
 
     # ------------------------------------------------------------------ evaluation

@@ -21,7 +21,7 @@ COPY static ./static
 RUN pip install ".[distributed]" && rm -rf /src
 
 RUN useradd --create-home --uid 10001 semidae \
-    && mkdir -p /data && chown semidae:semidae /data
+    && mkdir -p /data /home/semidae/.cache/semidae && chown semidae:semidae /data /home/semidae/.cache /home/semidae/.cache/semidae
 USER semidae
 WORKDIR /home/semidae
 VOLUME ["/data"]

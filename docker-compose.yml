@@ -12,6 +12,7 @@ services:
       # SEMIDAE_API_TOKEN: change-me        # require a bearer token on every mutating request
     volumes:
       - semidae-data:/data
+      - semidae-cache:/home/semidae/.cache/semidae   # generated kernels and compiled F-layers
     depends_on:
       - scheduler
     restart: unless-stopped
@@ -27,6 +28,7 @@ services:
               "--name", "worker-1", "--no-dashboard"]
     volumes:
       - semidae-data:/data
+      - semidae-cache:/home/semidae/.cache/semidae
     depends_on:
       - scheduler
     restart: unless-stopped
@@ -38,3 +40,4 @@ services:
 
 volumes:
   semidae-data:
+  semidae-cache:

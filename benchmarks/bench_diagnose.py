@@ -24,6 +24,8 @@ import time
 
 import numpy as np
 
+from _common import emit
+
 from core.description import default_description
 from core.diagnose.api import diagnose
 from core.synth import synthesize
@@ -116,7 +118,7 @@ def main(argv=None) -> int:
     summary = {k: f"{sum(map(bool, ok(k)))}/{len(ok(k))}" for k in ("detected_ok", "ranked_ok", "onset_ok", "holdout_ok")}
     summary["median_wall_s"] = float(np.median([r["wall_s"] for r in rows if "wall_s" in r] or [0]))
     summary["median_cpu_s"] = float(np.median([r["cpu_s"] for r in rows if "cpu_s" in r] or [0]))
-    print(json.dumps({"summary": summary, "cases": rows}, indent=1))
+    emit({"benchmark": "diagnose_sweep", "issue": 4, "quick": a.quick, "summary": summary, "cases": rows})
     return 0
 
 

@@ -59,6 +59,28 @@ def test_adaptive_quick_and_report(bench_dir, tmp_path):
     assert "## adaptive_van_der_pol" in md and "| runs.0.time_ratio |" in md
 
 
+def test_training_quick(bench_dir):
+    r = run_script(bench_dir / "bench_training.py", quick=True)
+    assert r["error"] is None, r["stderr_tail"]
+    (res,) = r["results"]
+    assert res["benchmark"] == "training_paper_experiment" and res["quick"] is True
+    ours = res["ours"]
+    assert ours["jacobians"] >= 1 and ours["iterations"] >= 1
+    # every trainer starts from the same pretrained weights: none may end worse on the data it fits
+    assert ours["train_rmse_A_deg"] <= res["nominal_start"]["train_rmse_A_deg"] * (1 + 1e-9)
+    assert res["ours_fresh_process"]["ok"] and res["ours_fresh_process"]["same_weights_as_ours"]
+    assert _positive(res["rtrl_vs_plain"]["ratio"])
+    assert res["one_time_costs"]["compiled"] in (True, False)
+
+
+def test_diagnose_quick_prints_one_json_line(bench_dir):
+    r = run_script(bench_dir / "bench_diagnose.py", quick=True)
+    assert r["error"] is None, r["stderr_tail"]
+    (res,) = r["results"]
+    assert res["benchmark"] == "diagnose_sweep" and len(res["cases"]) == 5
+    assert all("error" not in row for row in res["cases"])
+
+
 def test_failing_script_is_reported(tmp_path):
     bad = tmp_path / "benchmarks" / "bench_broken.py"
     bad.parent.mkdir()

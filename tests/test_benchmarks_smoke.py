@@ -81,6 +81,16 @@ def test_diagnose_quick_prints_one_json_line(bench_dir):
     assert all("error" not in row for row in res["cases"])
 
 
+def test_reproduce_on_a_foreign_simulator_quick(bench_dir):
+    r = run_script(bench_dir / "bench_reproduce_foreign.py", quick=True)
+    assert r["error"] is None, r["stderr_tail"]
+    (res,) = r["results"]
+    assert len(res["best_model"]["per_sequence"]) == len(res["sequences"]["seeds"]) == 2
+    # the nominal model against the failure truth: the failure term must show (SPEC.md: ~1e-3 deg)
+    assert 1e-4 < res["nominal_model"]["rmse_A_deg"] < 1e-1
+    assert _positive(res["best_model"]["rmse_A_deg"])
+
+
 def test_failing_script_is_reported(tmp_path):
     bad = tmp_path / "benchmarks" / "bench_broken.py"
     bad.parent.mkdir()

@@ -288,20 +288,20 @@ static void lu_solve(const double *A, const int *piv, int n, double *restrict X,
         return;
     }
     for (int i = 1; i < n; i++) { /* row i -= sum_k L[i,k] row k, rows contiguous in q */
-        double *xi = X + i * nrhs;
+        double *restrict xi = X + i * nrhs;
         for (int k = 0; k < i; k++) {
             const double l = A[i * n + k];
             if (l == 0.0) continue;
-            const double *xk = X + k * nrhs;
+            const double *restrict xk = X + k * nrhs;
             for (int q = 0; q < nrhs; q++) xi[q] -= l * xk[q];
         }
     }
     for (int k = n - 1; k >= 0; k--) {
-        double *xk = X + k * nrhs;
+        double *restrict xk = X + k * nrhs;
         for (int j = k + 1; j < n; j++) {
             const double a = A[k * n + j];
             if (a == 0.0) continue;
-            const double *xj = X + j * nrhs;
+            const double *restrict xj = X + j * nrhs;
             for (int q = 0; q < nrhs; q++) xk[q] -= a * xj[q];
         }
         const double inv = 1.0 / A[k * n + k];
@@ -489,12 +489,16 @@ static int run_one(Ctx *cx, const Method *me, int N, double t0, const double *u,
         if (sens) {
             const double *Sy = dy + (size_t)k * NY * P;
             for (int i = 0; i < s; i++) {
-                for (int r = 0; r < NY; r++)
-                    for (int p = 0; p < P; p++) {
-                        double acc = 0.0;
-                        for (int j = 0; j < s; j++) acc += me->A[i * s + j] * ev[j].f_p[r * P + p];
-                        rhs[(i * NW + r) * P + p] = Sy[r * P + p] + me->h * acc;
+                for (int r = 0; r < NY; r++) { /* S_y + h Σ_j a_ij f_p(stage j), P contiguous */
+                    double *restrict row = rhs + (i * NW + r) * P;
+                    const double *restrict sy = Sy + r * P;
+                    for (int p = 0; p < P; p++) row[p] = sy[p];
+                    for (int j = 0; j < s; j++) {
+                        const double ha = me->h * me->A[i * s + j];
+                        const double *restrict fp_j = ev[j].f_p + r * P;
+                        for (int p = 0; p < P; p++) row[p] += ha * fp_j[p];
                     }
+                }
                 for (int r = 0; r < NZ; r++)
                     for (int p = 0; p < P; p++) rhs[(i * NW + NY + r) * P + p] = -ev[i].G_p[r * P + p];
             }

@@ -26,12 +26,15 @@ Scores per run (a case is run with several training seeds; the holdout of seed s
   ranked_ok     the top explanation names the physics of the truth (``RIGHT`` maps each case to
                 the report keys that do; for a ``CONFOUNDED`` case the top one may be the
                 confounded id when the report flags the ambiguity and names a right one of the two)
+  named_ok      ranked_ok, or the report flags an ambiguity and a right explanation is one of the two
+  single_term   where the truth has an exact library equivalent: the explanation has one term only
   param_ok      where the truth has an exact library equivalent (``TRUE_PARAMS``): each fitted
                 parameter of the top explanation within 4 of its reported standard deviations
   onset_ok      the reported onset within 3 s of the truth's (lift_loss_onset_40)
   holdout       RMS over channels of the holdout prediction against the noise-free truth, in
                 noise units, by the nominal and by the corrected model (initial states
                 re-estimated on the holdout); holdout_ok: corrected <= 1 or 5x better than nominal
+With ``--channels``, cases whose only effect is a bias on an unrecorded channel are skipped.
 The JSON has ``cases`` (one row per case over its seeds), ``runs`` (every run) and ``summary``,
 and ``nominal_agreement``: the noise-free nominal flight against core.runs.simulate_model.
 
@@ -306,7 +309,10 @@ RIGHT = {
     "alpha_offset_0.1": ["lift_coefficient", "drag_coefficient"],  # C(α) shapes changed
 }
 #: accepted only when the report flags the ambiguity and names an accepted key among the two
-CONFOUNDED = {"mass_1.01": ["atmosphere_density"], "atmosphere_us76": ["aero_force_scale"]}
+#: (with an exponential atmosphere a constant H-sensor bias b is ρ0 × exp(b/Hs), i.e. S or 1/m scaled,
+#: apart from r = H + a_e in gravity and curvature: the three are near-exactly confounded)
+CONFOUNDED = {"mass_1.01": ["atmosphere_density", "sensor_bias:H_m"], "atmosphere_us76": ["aero_force_scale"],
+              "bias_H_25": ["aero_force_scale", "atmosphere_density"]}
 QUICK = ["null_a", "lift_scale_0.97", "drag_scale_1.05"]
 QUICK_STEPS = 250
 
@@ -339,9 +345,11 @@ def score(case: Case, rep: dict) -> dict:
         ranked = not expl
     else:
         ranked = bool(expl) and _matches(expl[0], RIGHT[case.name])
-        if not ranked and rep.get("ambiguous") and case.name in CONFOUNDED:
-            pair = rep["ambiguity"]["between"]
-            ranked = any(_matches(k, RIGHT[case.name]) for k in pair)
+        if not ranked and expl and rep.get("ambiguous") and _matches(expl[0], CONFOUNDED.get(case.name, [])):
+            ranked = any(_matches(k, RIGHT[case.name]) for k in rep["ambiguity"]["between"])
+    # the right physics at least named: first, or one of the two the report flags as ambiguous
+    named = ranked or (has_effect and bool(rep.get("ambiguous")) and
+                       any(_matches(k, RIGHT[case.name]) for k in rep["ambiguity"]["between"]))
     params = {f"{e['effect']}:{e['variant']}": {k: [v["value"], v["std"]] for k, v in e["parameters"].items()}
               for e in rep["explanation"]}
     param_ok = None
@@ -361,7 +369,9 @@ def score(case: Case, rep: dict) -> dict:
            for lab in ("nominal", "corrected")} if h else {"nominal": np.nan, "corrected": np.nan}
     return {"case": case.name, "truth_has_effect": has_effect,
             "detected": rep["mismatch_detected"], "detected_ok": rep["mismatch_detected"] == has_effect,
-            "explanation": expl, "ranked_ok": bool(ranked), "param_ok": param_ok, "onset_ok": onset_ok,
+            "explanation": expl, "ranked_ok": bool(ranked), "named_ok": bool(named),
+            "single_term": (len(expl) == 1) if case.name in TRUE_PARAMS else None,
+            "param_ok": param_ok, "onset_ok": onset_ok,
             "ambiguous": rep["ambiguous"], "ambiguity": (rep["ambiguity"] or {}).get("between"),
             "alternatives": [f"{e['effect']}:{e['variant']}" for e in rep.get("alternatives", [])][:3],
             "params": params, "onset_s": rep["located"]["onset_s"],
@@ -407,6 +417,7 @@ def aggregate(case: Case, runs: list[dict]) -> dict:
     med = lambda k: float(np.median([r[k] for r in ok])) if ok else None  # noqa: E731
     return {"case": case.name, "note": case.note, "truth_has_effect": case.name in RIGHT, "seeds": len(runs),
             "detected": frac("detected"), "detected_ok": frac("detected_ok"), "ranked_ok": frac("ranked_ok"),
+            "named_ok": frac("named_ok"), "single_term": frac("single_term"),
             "param_ok": frac("param_ok"), "onset_ok": frac("onset_ok"), "holdout_ok": frac("holdout_ok"),
             "holdout_rms_nominal_median": med("holdout_rms_nominal"),
             "holdout_rms_corrected_median": med("holdout_rms_corrected"),
@@ -465,9 +476,12 @@ def main(argv=None) -> int:
         result["nominal_agreement"] = check_nominal(steps)
         print(f"nominal agreement (max |Δ| / σ): {result['nominal_agreement']['max_abs_diff_noise_units']}",
               file=sys.stderr, flush=True)
-    runs, table = [], []
+    runs, table, skipped = [], [], []
     for case in CASES:
         if case.name not in names:
+            continue
+        if a.channels and case.bias and not set(case.bias) & set(a.channels):
+            skipped.append(case.name)  # a bias on a channel not recorded is no effect at all
             continue
         mine = []
         for j in range(n_seeds):
@@ -488,8 +502,9 @@ def main(argv=None) -> int:
         return f"{sum(v)}/{len(v)}"
 
     eff = [r for r in runs if r.get("truth_has_effect")]
-    summary = {k: frac(k) for k in ("detected_ok", "ranked_ok", "param_ok", "onset_ok", "holdout_ok")}
-    summary.update(runs=len(runs), false_alarms=[f"{r['case']}/s{r['seed']}" for r in runs
+    summary = {k: frac(k) for k in ("detected_ok", "ranked_ok", "named_ok", "single_term", "param_ok", "onset_ok",
+                                    "holdout_ok")}
+    summary.update(runs=len(runs), skipped=skipped, false_alarms=[f"{r['case']}/s{r['seed']}" for r in runs
                                                  if r.get("truth_has_effect") is False and r["detected"]],
                    missed=[f"{r['case']}/s{r['seed']}" for r in eff if not r["detected"]],
                    misranked=[f"{r['case']}/s{r['seed']}" for r in eff if r["detected"] and not r["ranked_ok"]],

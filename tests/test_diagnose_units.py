@@ -57,7 +57,7 @@ def test_onset_column_matches_a_simulated_change(clean_fit):
     d = 1e-4 * th[0]
     th[0] += d
     r1, _ = obj.residuals(th)
-    sim = (r1 - r0) / d
+    sim = ((r1 - r0) / d)[: obj.n_data]  # data rows (the initial-state prior rows follow)
     # first-order agreement: the remainder is O(d) relative (d = 1e-4 of C_L0)
     assert np.linalg.norm(sim - col) < 2e-3 * np.linalg.norm(sim)
     k = 60  # 12 s at 0.2 s: nothing before the onset
@@ -69,3 +69,31 @@ def test_clean_data_nominal_fit_has_no_residual(clean_fit):
     _, R, _, f = clean_fit
     # noise-free data from the same model: residual is integrator round-off, far below 1 σ
     assert np.sqrt(np.mean(f.residual**2)) < 1e-3
+
+
+def test_initial_state_prior_rows_and_what_they_prevent():
+    """The prior rows follow the data rows, with Jacobian diag(1/σ0); with A alone they keep an
+    initial state the data cannot see (V0) at its navigation value, where the unregularised fit
+    lets it wander by many σ0 while trading off a 3 % lift loss against H0."""
+    from core.diagnose.residuals import EST_STATES, INIT_PRIOR_SIGMA, first_row_state
+    from core.models.reentry import STATES
+
+    rec, _, _ = synthesize(["lift_coefficient=scale:0.97"], seed=3, channels=["A_deg"], steps=250)
+    R = recorded_from(rec)
+    nom = default_description()
+    sigma = {"A_deg": DEFAULT_SIGMA["A_deg"]}
+    obj = HypothesisObjective(nom, [], [R], sigma)
+    th = obj.initial_theta()
+    r, J = obj.residuals(th, jacobian=True)
+    assert len(r) == obj.n_data + len(EST_STATES) == 251 + 5
+    sd = np.array([INIT_PRIOR_SIGMA[STATES[k].column] / STATES[k].scale for k in EST_STATES])
+    assert np.allclose(np.diag(J[obj.n_data:, obj.init_slice()]), 1.0 / sd)
+    assert np.all(r[obj.n_data:] == 0.0)  # the start guess is the prior mean
+    shifts = {}
+    for label, prior in (("prior", None), ("none", {})):
+        o = HypothesisObjective(nom, [], [R], sigma, **({} if prior is None else {"init_prior_sigma": prior}))
+        f = fit(o, max_iterations=8)
+        shifts[label] = f.theta[o.init_slice()] - first_row_state(R, nom)[list(EST_STATES)]
+    V = EST_STATES.index(3)
+    assert abs(shifts["prior"][V]) <= 3 * sd[V], shifts  # within 3 σ0 = 3 m/s
+    assert abs(shifts["none"][V]) > 5 * sd[V], shifts    # without: unconstrained by A alone

@@ -146,10 +146,11 @@ def screen(nominal_fit: FitResult, library: list[Candidate]) -> Screening:
     X = {}
     for j, s in enumerate(short):
         X[s] = np.concatenate([X_rec[i][c][:, j] / sigma[c] for i, c in rows])
-    Jinit = nominal_fit.jacobian[:, obj0.init_slice()]
+    nd = obj0.n_data  # data rows only: the screening columns have no prior rows
+    Jinit = nominal_fit.jacobian[:nd, obj0.init_slice()]
     Q, R = np.linalg.qr(Jinit)
     keep = np.abs(np.diag(R)) > 1e-10 * np.abs(np.diag(R)).max()
-    return Screening(rows, n_rows, nominal_fit.residual.copy(), Q[:, keep], X, Xs, C, Phi, traj, v_eq, db_eq,
+    return Screening(rows, n_rows, nominal_fit.residual[:nd].copy(), Q[:, keep], X, Xs, C, Phi, traj, v_eq, db_eq,
                      dict(sigma), [r.dt_s for r in recs])
 
 
@@ -249,7 +250,7 @@ def lag_column(nominal_fit: FitResult, cand: Candidate, T: float = 0.3) -> np.nd
                               start={"actuator_time_constant": T})
     th = obj.initial_theta(nominal_fit.theta[obj0.init_slice()])
     r, _ = obj.residuals(th)
-    return r - nominal_fit.residual
+    return (r - nominal_fit.residual)[: obj0.n_data]
 
 
 # ---------------------------------------------------------------------------- equations and drivers

@@ -29,6 +29,12 @@ from core.diagnose.effects import Candidate, apply_candidates
 
 #: states whose initial value is estimated per recording (γ0 is fixed by the constraint)
 EST_STATES = (0, 1, 2, 3, 5)
+#: 1 σ of the prior on each estimated initial state (boundary units), centred on the first
+#: recorded sample, or on the description's initial state for a channel not recorded: what
+#: navigation knows at the start of a recording, taken as ten sensor noise levels (SPEC.md).
+#: Without it an unrecorded initial state absorbs effects: with A alone, a 3 % lift loss is
+#: matched by starting 220 m higher (ρ ∝ exp(−H/Hs)).
+INIT_PRIOR_SIGMA = {"H_m": 50.0, "xi_deg": 5e-4, "lambda_deg": 5e-4, "V_mps": 1.0, "A_deg": 1e-2}
 ALL_CHANNELS = ("H_m", "xi_deg", "lambda_deg", "V_mps", "gamma_deg", "A_deg", "beta_deg")
 _CHI2_1_MEDIAN = 0.454936423119572
 
@@ -83,6 +89,7 @@ class HypothesisObjective:
     sigma: dict[str, float]
     start: dict = field(default_factory=dict)
     stats: dict = field(default_factory=lambda: {"simulations": 0, "jacobians": 0})
+    init_prior_sigma: dict = field(default_factory=lambda: dict(INIT_PRIOR_SIGMA))
 
     def __post_init__(self) -> None:
         cands = [t.cand for t in self.terms]
@@ -113,6 +120,11 @@ class HypothesisObjective:
             groups.setdefault((r.n_steps, round(r.dt_s, 12)), []).append(i)
         self._groups = list(groups.values())
         self.n_y = self.model.n_y
+        # the data rows come first in every residual vector, then one prior row per initial state
+        self.n_data = sum(len(v) for r in self.recs for v in r.observed.values())
+        self._prior_mean = np.concatenate([first_row_state(r, self.nominal)[list(EST_STATES)] for r in self.recs])
+        sd = [self.init_prior_sigma.get(STATES[k].column, np.inf) / STATES[k].scale for k in EST_STATES]
+        self._prior_sd = np.tile(np.asarray(sd, float), len(self.recs))
 
     # ----------------------------------------------------------------- θ
     def initial_theta(self, init_states: np.ndarray | None = None) -> np.ndarray:
@@ -230,7 +242,9 @@ class HypothesisObjective:
         return preds, jacs
 
     def residuals(self, theta: np.ndarray, jacobian: bool = False):
-        """r (K,) = (prediction − recorded)/σ; J (K, P) with ``jacobian``."""
+        """r (K,) = (prediction − recorded)/σ, then the initial-state prior rows; J (K, P) with ``jacobian``.
+
+        The first ``n_data`` entries are the data (recording by recording, channels sorted)."""
         theta = np.asarray(theta, float)
         cached = getattr(self, "_cache", None)
         if cached is not None and np.array_equal(cached[0], theta) and (cached[2] is not None or not jacobian):
@@ -242,6 +256,11 @@ class HypothesisObjective:
                 rs.append((preds[i][c] - r.observed[c]) / self.sigma[c])
                 if jacobian:
                     Js.append(jacs[i][c] / self.sigma[c])
+        rs.append((theta[self.init_slice()] - self._prior_mean) / self._prior_sd)
+        if jacobian:
+            Jp = np.zeros((len(self._prior_sd), self.n_params))
+            Jp[:, self.init_slice()] = np.diag(1.0 / self._prior_sd)
+            Js.append(Jp)
         r = np.concatenate(rs)
         if not np.all(np.isfinite(r)):
             raise SemidaeError("non-finite prediction")
@@ -268,7 +287,8 @@ def first_row_state(rec: Recorded, nominal: ModelDescription) -> np.ndarray:
 
 @dataclass
 class FitResult:
-    """A fitted hypothesis: θ, χ² (= ‖r‖²), K samples, P parameters, covariance, residual vector."""
+    """A fitted hypothesis: θ, χ² (= ‖r‖², prior rows included), K data samples, P parameters,
+    covariance, residual vector (data rows first, :attr:`HypothesisObjective.n_data`)."""
 
     objective: HypothesisObjective
     theta: np.ndarray
@@ -295,8 +315,8 @@ def fit(obj: HypothesisObjective, theta0: np.ndarray | None = None, max_iteratio
     th0 = obj.initial_theta() if theta0 is None else theta0
     lm = levenberg_marquardt(obj, th0, max_iterations=max_iterations, ftol=ftol)
     r, J = obj.residuals(lm.theta, jacobian=True)
-    chi2 = float(r @ r)
-    K, P = len(r), len(lm.theta)
+    chi2 = float(r @ r)  # data and initial-state prior
+    K, P = obj.n_data, len(lm.theta)
     s2 = max(chi2 / max(K - P, 1), 1.0) if K > P else 1.0
     # scale columns before inverting (parameters span many orders of magnitude)
     d = np.sqrt(np.maximum(np.einsum("ij,ij->j", J, J), 1e-300))

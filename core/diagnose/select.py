@@ -125,7 +125,8 @@ def stepwise(nominal_fit: FitResult, sc: Screening, scores: list[Score], *, n_fi
     m = len(scores)
     while len(best.terms) < max_effects and time.process_time() - t_start < budget_s:
         used = set(best.ids)
-        sc2 = replace(sc, r0=best.fit.residual, Q=np.linalg.qr(best.fit.jacobian)[0])
+        nd = best.fit.objective.n_data  # the screening's columns are data rows only
+        sc2 = replace(sc, r0=best.fit.residual[:nd], Q=np.linalg.qr(best.fit.jacobian[:nd])[0])
         cands = [s.cand for s in scores if s.cand.id not in used or
                  (s.cand.id == "sensor_bias" and s.cand.key not in [t.cand.key for t in best.terms])]
         rescored = []

@@ -300,10 +300,12 @@ class FitResult:
     jacobian: np.ndarray
     iterations: int
     status: str
+    n_onsets: int = 0
 
     @property
     def bic(self) -> float:
-        return self.chi2 + self.n_params * np.log(self.n_samples)
+        """χ² + (P + onsets) ln K: an onset time searched over the flight is a fitted parameter too."""
+        return self.chi2 + (self.n_params + self.n_onsets) * np.log(self.n_samples)
 
     def std(self) -> np.ndarray:
         return np.sqrt(np.maximum(np.diag(self.cov), 0.0))
@@ -323,4 +325,5 @@ def fit(obj: HypothesisObjective, theta0: np.ndarray | None = None, max_iteratio
     Js = J / d
     cov = np.linalg.pinv(Js.T @ Js, rcond=1e-12) / np.outer(d, d) * s2
     obj.set_theta(lm.theta)
-    return FitResult(obj, lm.theta, chi2, K, P, cov, r, J, lm.iterations, lm.status)
+    n_on = sum(t.onset_s is not None for t in obj.terms)
+    return FitResult(obj, lm.theta, chi2, K, P, cov, r, J, lm.iterations, lm.status, n_on)

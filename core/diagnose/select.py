@@ -123,6 +123,7 @@ def stepwise(nominal_fit: FitResult, sc: Screening, scores: list[Score], *, n_fi
         return singles, None
     best = singles[0]
     m = len(scores)
+    n_onsets = max(1, min(sc.n_rows) - 15)  # onset positions searched (api.diagnose's score test)
     while len(best.terms) < max_effects and time.process_time() - t_start < budget_s:
         used = set(best.ids)
         nd = best.fit.objective.n_data  # the screening's columns are data rows only
@@ -134,7 +135,9 @@ def stepwise(nominal_fit: FitResult, sc: Screening, scores: list[Score], *, n_fi
             if c.id == "actuator_lag" and "__lag__" not in sc.X:
                 continue
             s2 = score_candidate(sc2, c)
-            thr = stats.chi2.ppf(1 - level / m, s2.n_params)
+            # Bonferroni over candidates and, for a mid-flight onset, over the onset times searched
+            # (as the detection's score test does)
+            thr = stats.chi2.ppf(1 - level / (m * (n_onsets if s2.onset_s is not None else 1)), s2.n_params)
             if s2.gain > thr:
                 rescored.append(s2)
         if not rescored:

@@ -79,3 +79,15 @@ def test_clear_coefficient_change_is_detected_named_and_sized(foreign, tmp_path,
         assert abs(value - v) <= 4 * std, (k, value, std, v)  # 4 Fisher standard deviations
     assert row["holdout_rms_nominal"] > 3.0  # the effect is visible on the holdout
     assert row["holdout_rms_corrected"] <= HOLDOUT_RIGHT_MODEL
+
+
+def test_a_density_profile_outside_the_library_gets_a_neural_density(foreign, tmp_path):
+    """The truth flies the US76 atmosphere, which no library law is: the diagnosis must put the
+    missing shape where it is, a neural ρ(H) in the density slot (not patches on C_L, C_D or a
+    constant aero scale), and predict the holdout far better than the nominal model. Bound: a
+    right-form model of ~30 fitted parameters on 251 samples errs by ≈ √(30/251) ≈ 0.35 σ."""
+    row = foreign.run_case(_case(foreign, "atmosphere_us76"), tmp_path, STEPS)
+    assert row["detected"] is True, row["test"]
+    assert row["explanation"] == ["atmosphere_density:neural"], row["explanation"]
+    assert row["holdout_rms_nominal"] > 3.0
+    assert row["holdout_rms_corrected"] <= 0.5

@@ -89,6 +89,71 @@ def predict_holdout(hyp_fit: FitResult, terms: list[Term], rec: Recorded, sigma:
     return preds[0], th, obj
 
 
+#: library effects whose slot can take a neural module: a constant aero-force scale is a
+#: constant density scale, so a density shape ρ(H) generalises it
+_NEURAL_SLOT_OF = {"lift_coefficient": "lift_coefficient", "drag_coefficient": "drag_coefficient",
+                   "atmosphere_density": "atmosphere_density", "aero_force_scale": "atmosphere_density"}
+
+
+def _whiteness(f: FitResult, sc, recs) -> dict:
+    return detect.whiteness_test([(f.residual[s:s + m], recs[i].alpha_rad)
+                                  for (i, c), m, s in zip(sc.rows, sc.n_rows, np.cumsum([0] + sc.n_rows[:-1]))])
+
+
+def _try_neural_slots(nom: FitResult, best: Explained, rest: dict, nominal, sc, recs, say):
+    """The formula leaves structure: the paper's way, a neural module in a coefficient slot.
+
+    Each slot behind a term of the best hypothesis gets a neural module in place of that term,
+    with the other terms kept and, separately, alone (the other terms may be patches of the
+    same missing shape). The lowest BIC wins when it beats the hypothesis by 6; then each
+    remaining term is dropped if that lowers the BIC further.
+    """
+    from core.diagnose.effects import neural_slot_candidate
+    from core.diagnose.select import fit_terms
+
+    trials = []
+    seen = set()
+    for k, t in enumerate(best.terms):
+        slot = _NEURAL_SLOT_OF.get(t.cand.id)
+        if slot is None or slot in seen:
+            continue
+        seen.add(slot)
+        nc = neural_slot_candidate(nominal, slot)
+        if nc is None:
+            continue
+        say(0.7, f"neural module for {slot}")
+        with_rest = list(best.terms)
+        with_rest[k] = Term(nc, t.onset_s)
+        for terms in (with_rest, [Term(nc, None)]) if len(best.terms) > 1 else (with_rest,):
+            ex = fit_terms(nom, terms, prev=None, max_iterations=10)
+            if ex is not None:
+                trials.append(ex)
+    if not trials:
+        return best, rest
+    cand = min(trials, key=lambda e: e.fit.bic)
+    if best.fit.bic - cand.fit.bic <= 6.0:
+        return best, rest
+    best = cand
+    improved = True
+    while improved and len(best.terms) > 1:  # backward: drop terms the neural module made redundant
+        improved = False
+        for k in range(len(best.terms)):
+            if best.terms[k].cand.key.endswith(":neural"):
+                continue
+            ex = fit_terms(nom, best.terms[:k] + best.terms[k + 1:], prev=None, max_iterations=10)
+            if ex is not None and ex.fit.bic < best.fit.bic:
+                best, improved = ex, True
+                break
+    for k, t in enumerate(best.terms):  # an onset inherited from a replaced term must earn its place
+        if t.onset_s is not None and t.cand.key.endswith(":neural"):
+            terms = list(best.terms)
+            terms[k] = Term(t.cand, None)
+            ex = fit_terms(nom, terms, prev=None, max_iterations=10)
+            if ex is not None and ex.fit.bic < best.fit.bic:
+                best = ex
+    return best, _whiteness(best.fit, sc, recs)
+
+
 def diagnose(recordings: Sequence, holdouts: Sequence = (), description: ModelDescription | dict | None = None,
              progress: Callable[[float, str], None] | None = None, *, sigma: dict | None = None,
              truths: Sequence[dict] | None = None, holdout_truths: Sequence[dict] | None = None,
@@ -131,8 +196,7 @@ def diagnose(recordings: Sequence, holdouts: Sequence = (), description: ModelDe
         sc.X["__lag__"] = locate.lag_column(nom, lag[0])
     scores = [locate.score_candidate(sc, c) for c in lib]
     n_onsets = max(1, min(sc.n_rows) - 15)
-    white = detect.whiteness_test([((nom.residual[s:s + m]), recs[i].alpha_rad)
-                                   for (i, c), m, s in zip(sc.rows, sc.n_rows, np.cumsum([0] + sc.n_rows[:-1]))])
+    white = _whiteness(nom, sc, recs)
     # A misfit a thousand times below typical sensor noise (noise-free data, where the noise
     # estimate sits at its floor) is integration round-off, not physics: whiteness is moot there.
     from core.train import DEFAULT_SIGMA
@@ -172,28 +236,9 @@ def diagnose(recordings: Sequence, holdouts: Sequence = (), description: ModelDe
     if detected:
         from core.diagnose import neural
 
-        final_chi = best.fit if best is not None else nom
-        rest = detect.whiteness_test([(final_chi.residual[s:s + m], recs[i].alpha_rad)
-                                      for (i, c), m, s in zip(sc.rows, sc.n_rows, np.cumsum([0] + sc.n_rows[:-1]))])
-        coef_terms = [k for k, t in enumerate(best.terms)
-                      if t.cand.id in ("lift_coefficient", "drag_coefficient", "atmosphere_density")] \
-            if best is not None else []
-        if rest["reject"] and coef_terms:
-            # the formula leaves structure: the paper's way, a neural module in the coefficient slot
-            from core.diagnose.effects import neural_slot_candidate
-            from core.diagnose.select import fit_terms
-            k = coef_terms[0]
-            nc = neural_slot_candidate(nominal, best.terms[k].cand.id)
-            if nc is not None:
-                say(0.7, f"neural module for {nc.id}")
-                terms = list(best.terms)
-                terms[k] = Term(nc, best.terms[k].onset_s)
-                ex = fit_terms(nom, terms, prev=None, max_iterations=10)
-                if ex is not None and best.fit.bic - ex.fit.bic > 6.0:
-                    best = ex
-                    final_chi = best.fit
-                    rest = detect.whiteness_test([(final_chi.residual[s:s + m], recs[i].alpha_rad) for (i, c), m, s
-                                                  in zip(sc.rows, sc.n_rows, np.cumsum([0] + sc.n_rows[:-1]))])
+        rest = _whiteness(best.fit if best is not None else nom, sc, recs)
+        if rest["reject"] and best is not None:
+            best, rest = _try_neural_slots(nom, best, rest, nominal, sc, recs, say)
         result_rest = rest
         if best is None or (rest["reject"] and rest["statistic"] > 3 * rest["threshold"]):
             say(0.75, "library leaves a mismatch: neural correction")

@@ -97,3 +97,11 @@ def test_initial_state_prior_rows_and_what_they_prevent():
     V = EST_STATES.index(3)
     assert abs(shifts["prior"][V]) <= 3 * sd[V], shifts  # within 3 σ0 = 3 m/s
     assert abs(shifts["none"][V]) > 5 * sd[V], shifts    # without: unconstrained by A alone
+
+
+def test_a_constant_of_nature_far_from_its_value_is_flagged():
+    from core.diagnose.effects import J2_EARTH, _implausible
+
+    assert _implausible(2.2e-3, 1e-5, J2_EARTH, "J2") != ""           # twice Earth's: another force
+    assert _implausible(1.09e-3, 1e-5, J2_EARTH, "J2") == ""          # within 25 %
+    assert _implausible(1.5e-3, 1e-4, J2_EARTH, "J2") == ""           # 39 % off but only 4 σ

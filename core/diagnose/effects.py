@@ -214,6 +214,15 @@ def fitted_names(model, cand: Candidate) -> list[tuple[str, str]]:
     return out
 
 
+def _implausible(value: float, std: float, known: float, what: str) -> str:
+    """A warning when a fitted constant of nature lands far from its known value (> 25 % and > 5 σ):
+    the term then stands in for some other force with a similar signature."""
+    if abs(value - known) > max(0.25 * abs(known), 5 * (std if np.isfinite(std) else 0.0)):
+        return (f"; implausible: {what} is {known:.5g}, so this term probably stands in for another force "
+                f"with a similar signature")
+    return ""
+
+
 def physical_parameters(cand: Candidate, values: dict[str, float], stds: dict[str, float],
                         nominal: ModelDescription) -> tuple[dict, str]:
     """Report parameters {name: {value, std, unit}} and a one-line description with numbers."""
@@ -245,12 +254,14 @@ def physical_parameters(cand: Candidate, values: dict[str, float], stds: dict[st
         return P, f"ρ = {values['rho0']:.4g} kg/m³ exp(−H / {values['scale_height']:.5g} m)"
     if cand.id == "gravity_j2":
         P["J2"] = item(values["J2"], stds["J2"], "1")
-        return P, f"gravity with J2 = {values['J2']:.4g} (Earth: {J2_EARTH:.5g})"
+        return P, f"gravity with J2 = {values['J2']:.4g} (Earth: {J2_EARTH:.5g})" + _implausible(
+            values["J2"], stds["J2"], J2_EARTH, "Earth's J2")
     if cand.id == "earth_rotation":
         w, s = values["earth_rotation_rate_radps"], stds["earth_rotation_rate_radps"]
         P["earth_rotation_rate"] = item(w, s, "rad/s")
         P["rotation_scale"] = item(w / OMEGA_EARTH, s / OMEGA_EARTH, "1 (of Earth's)")
-        return P, f"Earth rotation Ω = {w:.4g} rad/s ({w / OMEGA_EARTH:.3g} × Earth's) in the Coriolis/centrifugal terms"
+        return P, (f"Earth rotation Ω = {w:.4g} rad/s ({w / OMEGA_EARTH:.3g} × Earth's) in the Coriolis/centrifugal "
+                   f"terms" + _implausible(w, s, OMEGA_EARTH, "Earth's rotation rate"))
     if cand.id == "actuator_lag":
         P["time_constant"] = item(values["actuator_time_constant_s"], stds["actuator_time_constant_s"], "s")
         return P, f"α flown = first-order lag of the command, T = {values['actuator_time_constant_s']:.3g} s"

@@ -152,9 +152,10 @@ def library(model, form: str):
         return None
     src = source(model, form)
     flags = os.environ.get("SEMIDAE_CFLAGS", "-O2")
-    if (id(src), cc, flags) not in _DIGESTS:
-        _DIGESTS[(id(src), cc, flags)] = hashlib.sha256((src + cc + flags).encode()).hexdigest()[:24]
-    digest = _DIGESTS[(id(src), cc, flags)]
+    # keyed by the text itself (its hash is cached on the string): an id() is reused once freed
+    if (src, cc, flags) not in _DIGESTS:
+        _DIGESTS[(src, cc, flags)] = hashlib.sha256((src + cc + flags).encode()).hexdigest()[:24]
+    digest = _DIGESTS[(src, cc, flags)]
     with _LOCK:
         if digest in _LIBRARIES:
             return _LIBRARIES[digest]

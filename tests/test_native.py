@@ -200,3 +200,23 @@ def test_library_is_cached_on_disk_and_survives_an_unwritable_cache(tmp_path, mo
     monkeypatch.setattr(native, "_LIBRARIES", {})
     tr = simulate(model, u, initial_state_si(), t0=T0, h=0.2, backend="native")
     assert tr.counters["backend"] == "native"
+
+
+def test_distinct_structures_get_distinct_libraries_after_sources_are_freed(monkeypatch):
+    """The library is found by its source text, never by an object id: once a source is freed its
+    id can be reused by another model's source (this loaded a wrong library and crashed once)."""
+    import gc
+
+    monkeypatch.setattr(native, "_SOURCES", {})
+    lib_a = native.library(build_reentry(), "baumgarte")
+    native._SOURCES.clear()
+    gc.collect()
+    other = build_reentry(ReentryPhysics(corrections=(("V", ("alpha",)),)),
+                          modules={"correction_V": NeuralModule(_mlp(1, (2,), "tanh", 1, 0.0))})
+    for _ in range(20):  # many fresh strings: one of them may take a freed id
+        native._SOURCES.clear()
+        assert native.library(other, "baumgarte") is not lib_a
+    u = random_steps(10, seed=1)[:, None] * DEG
+    a = simulate(other, u, initial_state_si(), t0=T0, h=0.2, backend="native")
+    b = simulate(other, u, initial_state_si(), t0=T0, h=0.2, backend="numpy")
+    assert np.max(np.abs(a.y - b.y) / np.maximum(1.0, np.abs(b.y))) <= 1e-11

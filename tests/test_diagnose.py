@@ -20,6 +20,10 @@ def test_null_case_no_false_alarm(seed):
     assert rep["mismatch_detected"] is False, rep["test"]
     assert rep["verdict"] == "no significant mismatch"
     assert rep["explanation"] == [] and rep["located"]["onset_s"] is None
+    # synthesize starts every recording on the description's state: the fitted start stays within
+    # the noise of the first samples, far inside its prior
+    (shifts,) = rep["fit"]["initial_state_shifts"]["nominal"]
+    assert all(abs(shifts[c]["in_prior_sigma"]) < 1.0 for c in ("H_m", "xi_deg", "lambda_deg", "V_mps", "A_deg"))
 
 
 def _holdout_rms(rep, key):

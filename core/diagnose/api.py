@@ -74,6 +74,27 @@ def _channel_errors(f: FitResult, truth: list[dict] | None = None) -> dict:
     return out
 
 
+def _initial_state_shifts(f: FitResult) -> list[dict]:
+    """Per recording and estimated state: the fitted initial value's shift from the prior centre,
+    in boundary units and in prior σ (a shift of several σ says the start, or an unrecorded state,
+    is doing the work of an effect)."""
+    from core.models.reentry import STATES
+
+    obj = f.objective
+    n = len(obj.recs)
+    th = f.theta[obj.init_slice()].reshape(n, -1)
+    mean, sd = obj._prior_mean.reshape(n, -1), obj._prior_sd.reshape(n, -1)
+    out = []
+    for i, r in enumerate(obj.recs):
+        row = {"recording": r.name}
+        for k, s in enumerate(EST_STATES):
+            v = STATES[s]
+            d = th[i, k] - mean[i, k]
+            row[v.column] = {"shift": float(d * v.scale), "in_prior_sigma": float(d / sd[i, k])}
+        out.append(row)
+    return out
+
+
 def predict_holdout(hyp_fit: FitResult, terms: list[Term], rec: Recorded, sigma: dict,
                     iterations: int = 2) -> tuple[dict, np.ndarray, HypothesisObjective]:
     """Predictions (every channel) of one holdout by a fitted hypothesis, initial states fitted on it."""
@@ -312,7 +333,10 @@ def diagnose(recordings: Sequence, holdouts: Sequence = (), description: ModelDe
     truths = list(truths) if truths else None
     fit_tab = {"recordings": {"nominal": _channel_errors(nom, truths),
                               "corrected": _channel_errors(final, truths)},
-               "initial_state": "re-estimated per recording (H, ξ, λ, V, A; γ0 on the prescribed path)"}
+               "initial_state": "re-estimated per recording (H, ξ, λ, V, A; γ0 on the prescribed path) under a "
+                                "Gaussian prior centred on the first recorded sample, else the description's start",
+               "initial_state_prior_sigma": dict(nom.objective.init_prior_sigma),
+               "initial_state_shifts": {"nominal": _initial_state_shifts(nom), "corrected": _initial_state_shifts(final)}}
     say(0.9, "holdout predictions")
     hold_out = []
     overlay = None

@@ -43,9 +43,17 @@ def cmd_synth(args) -> int:
     return 0
 
 
+def _key_value(text: str, option: str) -> tuple[str, str]:
+    key, sep, value = text.partition("=")
+    if not sep or not key:
+        raise CliError(f"{option}: expected CHANNEL=SIGMA (e.g. H_m=200), got {text!r}")
+    return key, value
+
+
 def cmd_diagnose(args) -> int:
     from core.diagnose.api import diagnose
     from core.diagnose.report import write_outputs
+    from core.diagnose.residuals import initial_state_prior
 
     desc = _load_description(args.model)
     recs = [_read_recording(p, "REC.csv") for p in args.recordings]
@@ -64,7 +72,11 @@ def cmd_diagnose(args) -> int:
         if not args.quiet:
             print(f"[{f * 100:5.1f}%] {m}", file=sys.stderr)
 
-    res = diagnose(recs, hold, desc, progress)
+    try:
+        prior = initial_state_prior(dict(_key_value(v, "--initial-state-sigma") for v in args.initial_state_sigma or []))
+    except ValueError as exc:
+        raise CliError(f"--initial-state-sigma: {exc}") from None
+    res = diagnose(recs, hold, desc, progress, initial_state_sigma=prior)
     rep = write_outputs(res, args.out, names)
     print(json.dumps({"mismatch_detected": rep["mismatch_detected"], "verdict": rep["verdict"],
                       "explanation": [f"{e['effect']}: {e['description']}" for e in rep["explanation"]],
@@ -83,6 +95,9 @@ def register(sub) -> None:
     s.add_argument("recordings", nargs="+", metavar="REC.csv", help="recordings (SPEC.md CSV, any channels)")
     s.add_argument("--holdout", action="append", metavar="H.csv", help="holdout recording (repeatable)")
     s.add_argument("--model", metavar="M.json", help="nominal model description (default: the paper's)")
+    s.add_argument("--initial-state-sigma", nargs="+", metavar="CHANNEL=SIGMA",
+                   help="1 sigma of the prior on a re-estimated initial state, boundary units (default ten sensor "
+                        "sigma: H_m=50 xi_deg=5e-4 lambda_deg=5e-4 V_mps=1 A_deg=0.01; inf: no prior)")
     s.add_argument("--out", required=True, metavar="DIR", help="output directory")
     s.add_argument("--quiet", action="store_true", help="no progress on stderr")
     s.set_defaults(func=cmd_diagnose)

@@ -184,6 +184,16 @@ def validate_params(kind: str, params: dict) -> dict:
         _description(p)
         _paths(p, "recordings", required=True)
         _paths(p, "holdout")
+        if p.get("initial_state_sigma") is not None:
+            from core.diagnose.residuals import initial_state_prior
+
+            if not isinstance(p["initial_state_sigma"], dict):
+                raise TaskInputError("params.initial_state_sigma", "must be an object {channel: sigma}")
+            try:
+                initial_state_prior(p["initial_state_sigma"])
+            except ValueError as exc:
+                field, _, msg = str(exc).partition(": ")
+                raise TaskInputError(f"params.{field}", msg) from None
     elif kind == "synth":
         eff = p.get("effects") or []
         if not isinstance(eff, list) or not all(isinstance(e, str) for e in eff):

@@ -91,6 +91,10 @@ def test_train_cli_writes_loadable_model(tmp_path):
     ("train", {"recordings": ["x.csv"], "hidden": -1}, "params.hidden"),
     ("train", {"recordings": ["x.csv"], "optimizer": "adam"}, "params.optimizer"),
     ("reproduce", {"quick": "yes"}, "params.quick"),
+    ("diagnose", {"recordings": ["x.csv"], "initial_state_sigma": {"H_m": -1}}, "params.initial_state_sigma.H_m"),
+    ("diagnose", {"recordings": ["x.csv"], "initial_state_sigma": {"gamma_deg": 1}},
+     "params.initial_state_sigma.gamma_deg"),
+    ("diagnose", {"recordings": ["x.csv"], "initial_state_sigma": [50]}, "params.initial_state_sigma"),
     ("nope", {}, "kind"),
 ])
 def test_task_validation_names_the_field(kind, params, field):

@@ -85,6 +85,14 @@ def test_cli_diagnose_writes_report_model_and_holdout_csvs(tmp_path):
                  "--out", str(tmp_path / "sim.csv")]) == 0
     model = json.loads((out / "model.json").read_text())
     assert abs(model["observation_offsets"]["A_deg"] - bias["value"]) < 1e-12
+    # the initial-state prior is the user's to set; inf removes it (reported as null: strict JSON)
+    out2 = tmp_path / "out2"
+    assert main(["diagnose", str(tmp_path / "rec.csv"), "--initial-state-sigma", "H_m=inf", "V_mps=3",
+                 "--out", str(out2), "--quiet"]) == 0
+    prior = json.loads((out2 / "report.json").read_text())["fit"]["initial_state_prior_sigma"]
+    assert prior["H_m"] is None and prior["V_mps"] == 3.0 and prior["A_deg"] == 0.01
+    assert main(["diagnose", str(tmp_path / "rec.csv"), "--initial-state-sigma", "H_m=-5",
+                 "--out", str(out2), "--quiet"]) == 2
     assert main(["simulate", "--alpha", str(tmp_path / "hold.csv"), "--out", str(tmp_path / "sim0.csv")]) == 0
     sim, sim0 = read_recording(tmp_path / "sim.csv"), read_recording(tmp_path / "sim0.csv")
     np.testing.assert_allclose(sim.columns["A_deg"] - sim0.columns["A_deg"], bias["value"], atol=1e-9)

@@ -21,7 +21,8 @@ from core.dae import DEG
 from core.description import ModelDescription, default_description, describe_model, parse_description
 from core.diagnose import detect, locate
 from core.diagnose.effects import library
-from core.diagnose.residuals import EST_STATES, FitResult, HypothesisObjective, Term, fit, pooled_noise
+from core.diagnose.residuals import (EST_STATES, FitResult, HypothesisObjective, Term, fit, initial_state_prior,
+                                    pooled_noise)
 from core.diagnose.select import Explained, describe_terms, separating_experiment, stepwise
 from core.train import Recorded, levenberg_marquardt, recorded_from
 
@@ -99,7 +100,7 @@ def predict_holdout(hyp_fit: FitResult, terms: list[Term], rec: Recorded, sigma:
                     iterations: int = 2) -> tuple[dict, np.ndarray, HypothesisObjective]:
     """Predictions (every channel) of one holdout by a fitted hypothesis, initial states fitted on it."""
     o = hyp_fit.objective
-    obj = HypothesisObjective(o.nominal, terms, [rec], sigma, start={})
+    obj = HypothesisObjective(o.nominal, terms, [rec], sigma, start={}, init_prior_sigma=o.init_prior_sigma)
     obj.freeze_model = True
     th = obj.initial_theta()
     th[: obj.n_model + obj.n_off] = hyp_fit.theta[: o.n_model + o.n_off]
@@ -178,7 +179,7 @@ def _try_neural_slots(nom: FitResult, best: Explained, rest: dict, nominal, sc, 
 def diagnose(recordings: Sequence, holdouts: Sequence = (), description: ModelDescription | dict | None = None,
              progress: Callable[[float, str], None] | None = None, *, sigma: dict | None = None,
              truths: Sequence[dict] | None = None, holdout_truths: Sequence[dict] | None = None,
-             budget_s: float = 40.0) -> dict:
+             budget_s: float = 40.0, initial_state_sigma: dict | None = None) -> dict:
     # budget_s: CPU seconds for the effect fits (wall time depends on the machine's load)
     """Diagnose the mismatch between a nominal model and recordings.
 
@@ -187,6 +188,9 @@ def diagnose(recordings: Sequence, holdouts: Sequence = (), description: ModelDe
     recordings, holdouts : sequences of :class:`core.recordings.Recording` (or Recorded)
     description : nominal model (default: the paper's)
     sigma : noise levels per channel (boundary units); estimated from the data when None
+    initial_state_sigma : 1 σ of the prior on each re-estimated initial state, by channel in
+        boundary units (``{"H_m": 200}``; ``inf`` for none); defaults
+        :data:`core.diagnose.residuals.INIT_PRIOR_SIGMA` (ten sensor σ)
     truths, holdout_truths : optional noise-free columns per recording (benchmarks: error vs truth)
 
     Returns
@@ -207,7 +211,7 @@ def diagnose(recordings: Sequence, holdouts: Sequence = (), description: ModelDe
     sig = {**est_sigma, **(sigma or {})}
     channels = sorted({c for r in recs for c in r.observed})
     say(0.05, "fitting the nominal model (initial states)")
-    nom_obj = HypothesisObjective(nominal, [], recs, sig)
+    nom_obj = HypothesisObjective(nominal, [], recs, sig, init_prior_sigma=initial_state_prior(initial_state_sigma))
     nom = fit(nom_obj, max_iterations=8)
     say(0.15, "screening the effect library")
     lib = library(nominal, channels)
@@ -335,7 +339,8 @@ def diagnose(recordings: Sequence, holdouts: Sequence = (), description: ModelDe
                               "corrected": _channel_errors(final, truths)},
                "initial_state": "re-estimated per recording (H, ξ, λ, V, A; γ0 on the prescribed path) under a "
                                 "Gaussian prior centred on the first recorded sample, else the description's start",
-               "initial_state_prior_sigma": dict(nom.objective.init_prior_sigma),
+               "initial_state_prior_sigma": {k: (float(v) if np.isfinite(v) else None)  # None: no prior
+                                             for k, v in nom.objective.init_prior_sigma.items()},
                "initial_state_shifts": {"nominal": _initial_state_shifts(nom), "corrected": _initial_state_shifts(final)}}
     say(0.9, "holdout predictions")
     hold_out = []
@@ -395,7 +400,8 @@ def diagnose(recordings: Sequence, holdouts: Sequence = (), description: ModelDe
 
 
 def diagnose_to_dir(paths: Sequence[str | Path], out_dir: str | Path, holdouts: Sequence[str | Path] = (),
-                    model: str | Path | dict | None = None, progress=None) -> dict:
+                    model: str | Path | dict | None = None, progress=None,
+                    initial_state_sigma: dict | None = None) -> dict:
     """Read CSVs, diagnose, write report.json, report.html, model.json and holdout CSVs into ``out_dir``."""
     from core.diagnose.report import write_outputs
     from core.recordings import read_recording
@@ -403,7 +409,7 @@ def diagnose_to_dir(paths: Sequence[str | Path], out_dir: str | Path, holdouts: 
     recs = [read_recording(Path(p), name=Path(p).stem) for p in paths]
     hold = [read_recording(Path(p), name=Path(p).stem) for p in holdouts]
     desc = parse_description(model) if model is not None and not isinstance(model, ModelDescription) else model
-    res = diagnose(recs, hold, desc, progress)
+    res = diagnose(recs, hold, desc, progress, initial_state_sigma=initial_state_sigma)
     return write_outputs(res, out_dir, [r.name for r in hold])
 
 
@@ -419,7 +425,7 @@ def diagnose_task(params: dict, out_dir: str, progress: Callable | None = None) 
         raise ValueError("params.recordings: at least one recording is needed")
     say = (lambda f, m: progress(f, m, None)) if progress else None
     rep = diagnose_to_dir(recs, out_dir, as_list(params.get("holdout") or params.get("holdouts")),
-                          params.get("model"), say)
+                          params.get("model"), say, initial_state_sigma=params.get("initial_state_sigma"))
     small = {k: v for k, v in rep.items() if k not in ("holdout_overlay", "residuals", "residual_map",
                                                           "corrected_model")}
     return small

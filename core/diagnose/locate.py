@@ -95,7 +95,8 @@ def screen(nominal_fit: FitResult, library: list[Candidate]) -> Screening:
     aug = [by_key[k] for k in ("lift_coefficient:ripple", "drag_coefficient:profile", "atmosphere_density:exponential",
                                "gravity_j2:J2", "earth_rotation:omega", "aero_force_scale:reference_area")
            if k in by_key]
-    obj = HypothesisObjective(obj0.nominal, [Term(c) for c in aug], recs, sigma)
+    obj = HypothesisObjective(obj0.nominal, [Term(c) for c in aug], recs, sigma,
+                              init_prior_sigma=obj0.init_prior_sigma)
     model, setup, sel = obj.model, obj.setup, obj.sel
     short = obj.parameter_names()[: sel.size]
     n = model.n_y
@@ -247,7 +248,7 @@ def lag_column(nominal_fit: FitResult, cand: Candidate, T: float = 0.3) -> np.nd
     """Secant column of the actuator lag: (prediction with lag T − nominal prediction)/σ."""
     obj0 = nominal_fit.objective
     obj = HypothesisObjective(obj0.nominal, [Term(cand)], obj0.recs, obj0.sigma,
-                              start={"actuator_time_constant": T})
+                              start={"actuator_time_constant": T}, init_prior_sigma=obj0.init_prior_sigma)
     th = obj.initial_theta(nominal_fit.theta[obj0.init_slice()])
     r, _ = obj.residuals(th)
     return (r - nominal_fit.residual)[: obj0.n_data]

@@ -36,6 +36,26 @@ EST_STATES = (0, 1, 2, 3, 5)
 #: matched by starting 220 m higher (ρ ∝ exp(−H/Hs)).
 INIT_PRIOR_SIGMA = {"H_m": 50.0, "xi_deg": 5e-4, "lambda_deg": 5e-4, "V_mps": 1.0, "A_deg": 1e-2}
 ALL_CHANNELS = ("H_m", "xi_deg", "lambda_deg", "V_mps", "gamma_deg", "A_deg", "beta_deg")
+
+
+def initial_state_prior(overrides: dict | None) -> dict[str, float]:
+    """:data:`INIT_PRIOR_SIGMA` with the user's values (boundary units, > 0; inf: no prior).
+
+    Raises ValueError naming the key for an unknown channel or a value that is not positive."""
+    out = dict(INIT_PRIOR_SIGMA)
+    for k, v in (overrides or {}).items():
+        if k not in INIT_PRIOR_SIGMA:
+            raise ValueError(f"initial_state_sigma.{k}: not an estimated initial state; use {sorted(INIT_PRIOR_SIGMA)}")
+        try:
+            v = float(v)
+        except (TypeError, ValueError):
+            raise ValueError(f"initial_state_sigma.{k}: must be a number, got {v!r}") from None
+        if not v > 0:
+            raise ValueError(f"initial_state_sigma.{k}: must be positive (inf for no prior), got {v!r}")
+        out[k] = v
+    return out
+
+
 _CHI2_1_MEDIAN = 0.454936423119572
 
 

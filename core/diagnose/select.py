@@ -63,7 +63,8 @@ def fit_terms(nominal_fit: FitResult, terms: list[Term], start: dict | None = No
     t0 = time.perf_counter()
     o0 = nominal_fit.objective
     try:
-        obj = HypothesisObjective(o0.nominal, terms, o0.recs, o0.sigma, start=start or {})
+        obj = HypothesisObjective(o0.nominal, terms, o0.recs, o0.sigma, start=start or {},
+                                  init_prior_sigma=o0.init_prior_sigma)
         th = _start_theta(obj, nominal_fit if prev is None else prev.fit, prev)
         f = fit(obj, th, max_iterations=max_iterations, ftol=1e-4)
     except (SemidaeError, ValueError, np.linalg.LinAlgError):

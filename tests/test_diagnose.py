@@ -45,6 +45,8 @@ def test_lift_loss_with_onset_is_named_timed_and_fixed():
     nom, cor = _holdout_rms(rep, "nominal_vs_truth"), _holdout_rms(rep, "corrected_vs_truth")
     assert cor <= 1.0 or 5 * cor <= nom, (nom, cor)
     assert nom > 5.0  # the effect is large on the holdout
+    summary = rep["fit"]["holdout_summary"]
+    assert summary["improves"] and summary["rms_noise_units_corrected"] < summary["rms_noise_units_nominal"]
 
 
 def test_partial_channels_drag_ranked_first():

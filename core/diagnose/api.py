@@ -96,6 +96,20 @@ def _initial_state_shifts(f: FitResult) -> list[dict]:
     return out
 
 
+def _holdout_summary(hold_out: list[dict]) -> dict:
+    """Does the correction generalise? RMS over every holdout channel (noise units), nominal and
+    corrected, and a plain verdict: the test the mission sets for an explanation."""
+    nom = [v["nominal"] ** 2 for h in hold_out for v in h["errors_noise_units"].values()]
+    cor = [v["corrected"] ** 2 for h in hold_out for v in h["errors_noise_units"].values()]
+    rn, rc = float(np.sqrt(np.mean(nom))), float(np.sqrt(np.mean(cor)))
+    better = rc < 0.9 * rn
+    return {"rms_noise_units_nominal": rn, "rms_noise_units_corrected": rc, "improves": bool(better),
+            "verdict": (f"the corrected model predicts the holdout better: {rn:.3g} → {rc:.3g} noise units"
+                        if better else
+                        f"the correction does not carry over to the holdout ({rn:.3g} → {rc:.3g} noise units): "
+                        f"treat the explanation as unconfirmed")}
+
+
 def predict_holdout(hyp_fit: FitResult, terms: list[Term], rec: Recorded, sigma: dict,
                     iterations: int = 2) -> tuple[dict, np.ndarray, HypothesisObjective]:
     """Predictions (every channel) of one holdout by a fitted hypothesis, initial states fitted on it."""
@@ -367,6 +381,7 @@ def diagnose(recordings: Sequence, holdouts: Sequence = (), description: ModelDe
                                                          "corrected": p_cor[c].tolist()} for c in h.observed}}
     fit_tab["holdouts"] = [{"name": h["name"], "errors_noise_units": h["errors_noise_units"]} for h in hold_out]
     fit_tab["holdout_initial_state"] = "re-estimated on all samples of each holdout; effect parameters frozen"
+    fit_tab["holdout_summary"] = _holdout_summary(hold_out) if hold_out and best is not None else None
     result["fit"] = fit_tab
     result["holdout_overlay"] = overlay
     # residual overlay of the first recording (for the dashboard)

@@ -128,6 +128,8 @@ def render_html(rep: dict) -> str:
         for c, v in h["errors_noise_units"].items():
             fit_rows.append(f"<tr><td>holdout {html.escape(str(h['name']))}</td><td>{c}</td>"
                             f"<td>{v['nominal']:.3g}</td><td>{v['corrected']:.3g}</td></tr>")
+    summary = fit.get("holdout_summary")
+    holdout_html = f"<p><b>Holdout:</b> {html.escape(summary['verdict'])}</p>" if summary else ""
     amb = rep.get("ambiguity")
     amb_html = ""
     if amb:
@@ -147,7 +149,7 @@ score test ({html.escape(str(s.get('candidate')))}): χ² = {s.get('statistic', 
 {html.escape(', '.join(loc.get('equations', [])) or '–')}; onset {loc.get('onset_s') if loc.get('onset_s') is not None else '–'} s;
 drivers {html.escape(', '.join(loc.get('drivers', [])) or '–')}.</p>
 <h2>Explanation</h2><table><tr><th>effect</th><th>description</th><th>parameters (± 1σ, Fisher)</th><th>evidence</th></tr>
-{''.join(rows) or '<tr><td colspan=4>none</td></tr>'}</table>{amb_html}
+{''.join(rows) or '<tr><td colspan=4>none</td></tr>'}</table>{amb_html}{holdout_html}
 <h2>Fit (RMS error in noise units)</h2><table><tr><th>data</th><th>channel</th><th>nominal</th><th>corrected</th></tr>
 {''.join(fit_rows)}</table>
 {divs}

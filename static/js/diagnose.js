@@ -307,6 +307,10 @@ function renderFit(report) {
         return el("tr", {}, cells);
       })))));
   }
+  const summary = fit.holdout_summary;
+  if (summary && typeof summary === "object" && typeof summary.verdict === "string") {
+    box.append(el("p", { class: summary.improves ? "ok" : "warn", id: "diag-holdout-verdict" }, `Holdout: ${summary.verdict}`));
+  }
   for (const [k, v] of Object.entries(fit)) {
     if (typeof v === "string") box.append(el("p", { class: "hint" }, `${k.replaceAll("_", " ")}: ${v}`));
   }

@@ -196,11 +196,11 @@ def _network_term(net, ints: list, doubles: list, trainable: bool) -> tuple:
             raise _Unsupported(f"MLP {net.describe()} is larger than the compiled path allows")
         ints += [len(net.sizes) - 1, ACTIVATION_CODES[net.activation], *net.sizes]
         doubles += [*net._mid, *net._inv_half, net.output_scale, net.output_offset, *net.get_params()]
-        return (1, ioff, doff, int(trainable), 0)
+        return (1, ioff, doff, int(trainable))
     if isinstance(net, RBFNetwork):
         ints += [net.n_centers]
         doubles += [net.width, net.output_scale, net.output_offset, *net.centers, *net.get_params()]
-        return (2, ioff, doff, int(trainable), 0)
+        return (2, ioff, doff, int(trainable))
     raise _Unsupported(f"network {type(net).__name__} has no compiled form")
 
 
@@ -210,7 +210,7 @@ def _law_term(law: ExpressionLaw, ints: list, doubles: list, trainable: bool) ->
     ioff, doff = len(ints), len(doubles)
     ints += [_LAW_IDS[law.law.name]]
     doubles += [*law.get_params()]
-    return (0, ioff, doff, int(trainable), 0)
+    return (0, ioff, doff, int(trainable))
 
 
 def _encode_modules(model) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -289,14 +289,13 @@ def run(model, form: str, tab, h: float, t0: np.ndarray, u: np.ndarray, y: np.nd
     P = dy.shape[3] if dy is not None else 0
     entries = _encode_parameters(model, selection)
     n_entries = len(selection.entries) if dy is not None else 0
-    E = extrapolation
     alg = model.variables[1]
     zlow = np.array([v.low for v in alg] or [0.0], dtype=float)
     zhigh = np.array([v.high for v in alg] or [0.0], dtype=float)
     counters = np.zeros(7, dtype=np.int64)
     fail = np.zeros(2, dtype=np.int32)
-    arrays = [np.ascontiguousarray(a, dtype=float) for a in (t0, u, model.constant_values, tab.A, tab.c, E, typical)]
-    t0c, uc, cc, Ac, cn, Ec, typ = arrays
+    t0c, uc, cc, Ac, cn, Ec, typ = (np.ascontiguousarray(a, dtype=float) for a in
+                                    (t0, u, model.constant_values, tab.A, tab.c, extrapolation, typical))
     status = fn(B, N1 - 1, tab.s, float(h), _ptr(t0c), _ptr(uc), _ptr(y), _ptr(z), _ptr(cc), _ptr(mspec),
                 _ptr(mdata), _ptr(slot_spec), P, n_entries, _ptr(entries), _ptr(dy), _ptr(dz), _ptr(Ac), _ptr(cn),
                 _ptr(Ec), _ptr(typ), float(settings.rtol), float(settings.atol), int(settings.max_iterations),

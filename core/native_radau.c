@@ -137,7 +137,7 @@ static double rbf_eval(const int *I, const double *D, const double *x, double *d
     return offset + scale * v;
 }
 
-/* Slot j's module: mspec[slot_spec[j]] = n_terms, then per term (type, ioff, doff, trainable, nin_law).
+/* Slot j's module: mspec[slot_spec[j]] = n_terms, then per term (type, ioff, doff, trainable).
  * The value is the sum of the terms; dv_dw (when given) receives the trainable term's derivatives. */
 static double slot_eval(Ctx *cx, int j, const double *x, int nin, double *dv_dx, double *dv_dw)
 {
@@ -146,7 +146,7 @@ static double slot_eval(Ctx *cx, int j, const double *x, int nin, double *dv_dx,
     double v = 0.0, tmp[NX1 > 0 ? NX1 : 1];
     if (dv_dx) for (int i = 0; i < nin; i++) dv_dx[i] = 0.0;
     for (int k = 0; k < n_terms; k++) {
-        const int *t = T + 1 + 5 * k;
+        const int *t = T + 1 + 4 * k;
         const int type = t[0], trainable = t[3];
         const int *I = cx->mspec + t[1];
         const double *D = cx->mdata + t[2];
@@ -521,6 +521,19 @@ static int run_one(Ctx *cx, const Method *me, int N, double t0, const double *u,
     return OK;
 }
 
+/* The call's constants, module programs and parameter entries; which slots and constants are parameters. */
+static void ctx_init(Ctx *cx, const double *c, const int *mspec, const double *mdata, const int *slot_spec,
+                     int P, int n_entries, const int *entries)
+{
+    cx->c = c; cx->mspec = mspec; cx->mdata = mdata; cx->slot_spec = slot_spec;
+    cx->P = P; cx->n_entries = n_entries; cx->entries = entries; cx->any_constant = 0;
+    for (int j = 0; j < NS1; j++) cx->slot_param[j] = -1;
+    for (int q = 0; q < n_entries; q++) {
+        if (entries[4 * q] == 0) cx->slot_param[entries[4 * q + 1]] = entries[4 * q + 2];
+        else cx->any_constant = 1;
+    }
+}
+
 /* Entry point (ctypes). Arrays are C-contiguous doubles: t0 (B), u (B, N+1, NU), y (B, N+1, NY)
  * and z (B, N+1, NZ) with row 0 filled, dy (B, N+1, NY, P) with row 0 filled and dz (B, N+1, NZ, P)
  * (both NULL without sensitivities), A (s, s), cn (s), E (s, s+1), typ (NY+NZ), zlow/zhigh (NZ).
@@ -536,13 +549,7 @@ int semidae_run(int B, int N, int s, double h, const double *t0, const double *u
     Method me = {s, s * NW, h, A, cn, E, typ, rtol, atol, maxit, counters};
     const int D = s * NW;
     if (s < 1 || s > 7) return FAIL_MEMORY;
-    cx.c = c; cx.mspec = mspec; cx.mdata = mdata; cx.slot_spec = slot_spec;
-    cx.P = P; cx.n_entries = n_entries; cx.entries = entries; cx.any_constant = 0;
-    for (int j = 0; j < NS1; j++) cx.slot_param[j] = -1;
-    for (int q = 0; q < n_entries; q++) {
-        if (entries[4 * q] == 0) cx.slot_param[entries[4 * q + 1]] = entries[4 * q + 2];
-        else cx.any_constant = 1;
-    }
+    ctx_init(&cx, c, mspec, mdata, slot_spec, P, n_entries, entries);
     const size_t nd = (size_t)3 * D + (size_t)D * D + (size_t)D * (P > 0 ? P : 1) + NY1 + (size_t)(s + 1) * (NY + NZ) * P + D + 8;
     double *work = malloc(sizeof(double) * nd);
     double *dvdw = malloc(sizeof(double) * (P > 0 ? P : 1));
@@ -570,14 +577,8 @@ int semidae_eval(int form, double t, const double *y, const double *z, const dou
     Eval e;
     double dvdw[4096], mlp_work[2 * MAX_UNITS];
     if (P > 4096) return FAIL_MEMORY;
-    cx.c = c; cx.mspec = mspec; cx.mdata = mdata; cx.slot_spec = slot_spec;
-    cx.P = P; cx.n_entries = n_entries; cx.entries = entries; cx.any_constant = 0;
+    ctx_init(&cx, c, mspec, mdata, slot_spec, P, n_entries, entries);
     cx.dvdw = dvdw; cx.mlp_work = mlp_work;
-    for (int j = 0; j < NS1; j++) cx.slot_param[j] = -1;
-    for (int q = 0; q < n_entries; q++) {
-        if (entries[4 * q] == 0) cx.slot_param[entries[4 * q + 1]] = entries[4 * q + 2];
-        else cx.any_constant = 1;
-    }
     double *o = out + NY + NZ + NY * NY + NY * NZ + NZ * NY + NZ * NZ;
     e.f_p = o;
     e.G_p = o + NY * P;

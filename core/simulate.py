@@ -185,6 +185,10 @@ def simulate(
         for k, i in enumerate(initial_state_parameters):
             dy[:, 0, i, selection.size + k] = 1.0
 
+    def finish(counts: dict) -> Trajectory:
+        return Trajectory(times[0] if np.all(times == times[:1]) else times, y, z, u, model.variables,
+                          dy, dz, selection if use_sens else None, counts)
+
     extrap = _extrapolation_matrix(tab.c)
     if backend != "numpy" and not (use_sens and sensitivity_mode != "exact"):
         native_counters = native.run(model, form, tab, h, t0_arr, u, y, z, dy, dz, selection, settings, typical,
@@ -194,8 +198,7 @@ def simulate(
         elif native_counters is not None:
             if progress is not None:
                 progress(1.0)
-            return Trajectory(times[0] if np.all(times == times[:1]) else times, y, z, u, model.variables,
-                              dy, dz, selection if use_sens else None, native_counters)
+            return finish(native_counters)
     elif backend == "native":
         raise RuntimeError("the compiled F-layer computes exact sensitivities only, not 'h_identity'")
 
@@ -248,8 +251,7 @@ def simulate(
                 dz[:, k + 1] = dz_end
         if progress is not None and (k % report_every == 0 or k == N - 1):
             progress((k + 1) / N)
-    return Trajectory(times[0] if np.all(times == times[:1]) else times, y, z, u, model.variables,
-                      dy, dz, selection if use_sens else None, counters.as_dict())
+    return finish(counters.as_dict())
 
 
 def _raise_native_failure(model, failure: dict, times, y, z, u) -> None:

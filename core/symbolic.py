@@ -254,10 +254,8 @@ class SymbolicDAE:
         """Kernels by kind, from the on-disk cache (:mod:`core.kernel_cache`) or generated and stored."""
         key = kernel_cache.fingerprint(self.structure_key(), what)
         entry = kernel_cache.load(key)
-        made = None
         if entry is None:
-            made = specs()
-            entry = {k: kernel_source(*spec, f"{self.name}_{what}_{k}") for k, spec in made.items()}
+            entry = {k: kernel_source(*spec, f"{self.name}_{what}_{k}") for k, spec in specs().items()}
             kernel_cache.save(key, entry)
         return {k: kernel_from_source(src, f"{self.name}_{what}_{k}") for k, src in entry.items()}
 

@@ -188,12 +188,7 @@ class Objective:
     def residuals(self, theta: np.ndarray, jacobian: bool = False):
         """r (K,) = (prediction − recorded)/σ stacked, plus the ridge rows; J (K, P) with ``jacobian``."""
         preds, jacs = self.predict(theta, jacobian)
-        rs, Js = [], []
-        for i, r in enumerate(self.recordings):
-            for c in sorted(r.observed):
-                rs.append((preds[i][c] - r.observed[c]) / self.sigma[c])
-                if jacobian:
-                    Js.append(jacs[i][c] / self.sigma[c])
+        rs, Js = weighted_rows(self.recordings, preds, jacs, self.sigma)
         if self.ridge > 0:
             R = np.sqrt(self.ridge) * (self.penalty if self.penalty is not None else np.eye(self.n_model))
             rs.append(R @ (np.asarray(theta)[: self.n_model] - self.prior))
@@ -227,6 +222,19 @@ class Objective:
             out[c] = {f"mse_{unit}2": mse, f"rmse_{unit}": float(np.sqrt(mse)), "mse": mse, "rmse": float(np.sqrt(mse)),
                       "rms_noise_units": float(np.sqrt(mse)) / self.sigma[c]}
         return out
+
+
+def weighted_rows(recordings: Sequence, preds: list[dict], jacs: list[dict] | None,
+                  sigma: dict[str, float]) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """The data rows of a residual vector: (prediction − recorded)/σ per recording and sorted
+    channel, and, when ``jacs`` is given, their Jacobian rows (shapes (N+1,) and (N+1, P))."""
+    rs, Js = [], []
+    for i, r in enumerate(recordings):
+        for c in sorted(r.observed):
+            rs.append((preds[i][c] - r.observed[c]) / sigma[c])
+            if jacs is not None:
+                Js.append(jacs[i][c] / sigma[c])
+    return rs, Js
 
 
 def transfer(source: Objective, target: Objective, theta: np.ndarray) -> np.ndarray:

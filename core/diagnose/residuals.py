@@ -24,7 +24,7 @@ from core.dae import DEG, SemidaeError
 from core.description import ModelDescription, build_model, parse_description
 from core.models.reentry import STATES, gamma_ref
 from core.simulate import simulate
-from core.train import DEFAULT_SIGMA, Recorded, levenberg_marquardt
+from core.train import DEFAULT_SIGMA, Recorded, levenberg_marquardt, weighted_rows
 from core.diagnose.effects import Candidate, apply_candidates
 
 #: states whose initial value is estimated per recording (γ0 is fixed by the constraint)
@@ -270,12 +270,7 @@ class HypothesisObjective:
         if cached is not None and np.array_equal(cached[0], theta) and (cached[2] is not None or not jacobian):
             return cached[1], (cached[2] if jacobian else None)
         preds, jacs = self.predict(theta, jacobian)
-        rs, Js = [], []
-        for i, r in enumerate(self.recs):
-            for c in sorted(r.observed):
-                rs.append((preds[i][c] - r.observed[c]) / self.sigma[c])
-                if jacobian:
-                    Js.append(jacs[i][c] / self.sigma[c])
+        rs, Js = weighted_rows(self.recs, preds, jacs if jacobian else None, self.sigma)
         rs.append((theta[self.init_slice()] - self._prior_mean) / self._prior_sd)
         if jacobian:
             Jp = np.zeros((len(self._prior_sd), self.n_params))

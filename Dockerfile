@@ -7,7 +7,7 @@ ENV PYTHONDONTWRITEBYTECODE=1 \
     PIP_DISABLE_PIP_VERSION_CHECK=1 \
     SEMIDAE_DATA_DIR=/data
 
-# a C compiler: the F-layer's simulation loop is compiled per model at first use (core/native.py)
+# a C compiler: the F-layer's simulation loop is compiled per model at first use (core/flayer/native.py)
 RUN apt-get update \
     && apt-get install -y --no-install-recommends gcc libc6-dev \
     && rm -rf /var/lib/apt/lists/*

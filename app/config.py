@@ -3,7 +3,7 @@
 Each field can be set as ``SEMIDAE_<FIELD>`` (for example ``SEMIDAE_DATA_DIR=/data``,
 ``SEMIDAE_API_TOKEN=...``, ``SEMIDAE_CORS_ORIGINS='["http://localhost:3000"]'``).
 :func:`get_settings` is the cached accessor the routers depend on; tests build their own
-:class:`Settings` and pass it to :func:`app.main.create_app`.
+:class:`Settings` and pass it to :func:`semidae.app.main.create_app`.
 """
 from __future__ import annotations
 

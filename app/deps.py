@@ -9,8 +9,8 @@ from urllib.parse import urlsplit
 
 from fastapi import HTTPException, Request
 
-from app.config import Settings
-from app.store import Store
+from semidae.app.config import Settings
+from semidae.app.store import Store
 
 MUTATING = frozenset({"POST", "PUT", "PATCH", "DELETE"})
 

@@ -1,6 +1,6 @@
 """Model descriptions at the service boundary: the built-in "paper" model and validation.
 
-Both go through :mod:`core.description` when it is importable; until then a placeholder
+Both go through :mod:`semidae.core.models.description` when it is importable; until then a placeholder
 keeps the service usable. :func:`paper_description` and :func:`validate_description` are the
 only two places that know how core spells this.
 """
@@ -14,7 +14,7 @@ from typing import Any
 PAPER_ID = "paper"
 PAPER_NAME = "Reentry vehicle of the paper (SPEC.md)"
 
-_PLACEHOLDER = {"model": "reentry", "note": "placeholder until core.description is available"}
+_PLACEHOLDER = {"model": "reentry", "note": "placeholder until semidae.core.models.description is available"}
 
 
 class DescriptionError(ValueError):
@@ -27,7 +27,7 @@ class DescriptionError(ValueError):
 
 def _core():
     try:
-        from core.description import default_description
+        from semidae.core.models.description import default_description
     except ImportError:
         return None
     return default_description
@@ -42,7 +42,7 @@ def _paper_cached() -> dict:
 
 
 def paper_description() -> dict:
-    """The paper's model as a JSON dict (``core.description.default_description()``); a fresh copy."""
+    """The paper's model as a JSON dict (``semidae.core.models.description.default_description()``); a fresh copy."""
     return copy.deepcopy(_paper_cached())
 
 

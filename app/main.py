@@ -1,10 +1,10 @@
 """The FastAPI application: :func:`create_app` wires settings, store, supervisor and routers.
 
-Run it with ``semidae serve`` (:func:`app.serve.run`) or
-``python -m uvicorn app.main:create_app --factory``. ``app.main.app`` also exists (built on
-first access) for ``uvicorn app.main:app``.
+Run it with ``semidae serve`` (:func:`semidae.app.serve.run`) or
+``python -m uvicorn semidae.app.main:create_app --factory``. ``semidae.app.main.app`` also exists (built on
+first access) for ``uvicorn semidae.app.main:app``.
 
-The dashboard is the package ``app.static`` (the top-level ``static/`` folder, mapped in
+The dashboard is the package ``semidae.app.static`` (the top-level ``static/`` folder, mapped in
 pyproject), served at ``/``; Plotly's own bundle is served from the installed plotly package
 at ``/vendor/plotly.min.js`` so the tool works offline.
 """
@@ -24,15 +24,15 @@ from fastapi.middleware.cors import CORSMiddleware
 from fastapi.responses import FileResponse, JSONResponse
 from fastapi.staticfiles import StaticFiles
 
-from app.config import Settings, get_settings
-from app.deps import require_token
-from app.jobs.executor import LocalExecutor
-from app.jobs import registry
-from app.jobs.registry import core_kinds, load_specs
-from app.jobs.supervisor import Supervisor
-from app.middleware import BodyLimit, HostCheck, SecurityHeaders
-from app.routers import health, jobs, models, recordings
-from app.store import Store
+from semidae.app.config import Settings, get_settings
+from semidae.app.deps import require_token
+from semidae.app.jobs.executor import LocalExecutor
+from semidae.app.jobs import registry
+from semidae.app.jobs.registry import core_kinds, load_specs
+from semidae.app.jobs.supervisor import Supervisor
+from semidae.app.middleware import BodyLimit, HostCheck, SecurityHeaders
+from semidae.app.routers import health, jobs, models, recordings
+from semidae.app.store import Store
 
 log = logging.getLogger("semidae.app")
 
@@ -41,9 +41,9 @@ BODY_SLACK_BYTES = 64 * 1024
 
 
 def static_dir() -> Path | None:
-    """The dashboard files: the installed package ``app.static``, else the source tree's ``static/``."""
+    """The dashboard files: the installed package ``semidae.app.static``, else the source tree's ``static/``."""
     try:
-        path = Path(str(resources.files("app.static")))
+        path = Path(str(resources.files("semidae.app.static")))
         if (path / "index.html").is_file():
             return path
     except (ModuleNotFoundError, TypeError):
@@ -64,7 +64,7 @@ def plotly_js() -> Path | None:
 
 def _executor(settings: Settings):
     if settings.dask_scheduler:
-        from app.jobs.dask_executor import DaskExecutor
+        from semidae.app.jobs.dask_executor import DaskExecutor
 
         return DaskExecutor(settings.dask_scheduler)
     return LocalExecutor()

@@ -1,4 +1,4 @@
-"""Recordings at the service boundary: parse an upload with :mod:`core.recordings`, describe
+"""Recordings at the service boundary: parse an upload with :mod:`semidae.core.data.recordings`, describe
 it, store it. Shared by the upload route and by workers that register synthesised CSVs.
 
 Uploads are parsed as text and numbers only (never executed or unpickled); the stored file
@@ -9,7 +9,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from app.store import Store
+from semidae.app.store import Store
 
 
 class UploadError(ValueError):
@@ -27,8 +27,8 @@ class UploadError(ValueError):
 
 
 def parse_recording(data: bytes, name: str | None, max_bytes: int | None = None):
-    """Validate CSV bytes; returns a ``core.recordings.Recording`` or raises :class:`UploadError`."""
-    from core.recordings import RecordingError, read_recording
+    """Validate CSV bytes; returns a ``semidae.core.data.recordings.Recording`` or raises :class:`UploadError`."""
+    from semidae.core.data.recordings import RecordingError, read_recording
 
     try:
         return read_recording(data, name=name, max_bytes=max_bytes)

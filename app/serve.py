@@ -9,7 +9,7 @@ import os
 import sys
 from pathlib import Path
 
-from app.config import Settings
+from semidae.app.config import Settings
 
 
 def check_data_dir(data_dir: Path) -> str | None:
@@ -31,7 +31,7 @@ def run(host: str | None = None, port: int | None = None, data_dir: str | os.Pat
     """
     import uvicorn
 
-    from app.main import create_app
+    from semidae.app.main import create_app
 
     overrides = {k: v for k, v in (("host", host), ("port", port), ("data_dir", data_dir)) if v is not None}
     try:

@@ -32,6 +32,8 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, Iterator
 
+from semidae.core.common import files
+
 #: Job states. Terminal ones never change again.
 QUEUED, RUNNING = "queued", "running"
 SUCCEEDED, FAILED, CANCELLED, INTERRUPTED = "succeeded", "failed", "cancelled", "interrupted"
@@ -81,10 +83,7 @@ def atomic_write(path: Path, data: bytes) -> None:
 
     Creates the parent directories; the file is readable by the server's user only (0o600).
     """
-    from core.recordings import atomic_write as write  # core on demand: the server starts without numpy
-
-    path.parent.mkdir(parents=True, exist_ok=True)
-    write(path, data, mode=0o600)
+    files.atomic_write(path, data, mode=0o600, make_parents=True)
 
 
 def _loads(text: str | None) -> Any:

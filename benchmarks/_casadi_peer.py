@@ -62,7 +62,7 @@ def build(mlp, sequences: dict[str, tuple[np.ndarray, np.ndarray]], sigma: float
 
     Parameters
     ----------
-    mlp : core.modules.MLP   shape and fixed input/output maps of the network (1-H-1, tanh)
+    mlp : semidae.core.modules.mlp.MLP   shape and fixed input/output maps of the network (1-H-1, tanh)
     sequences : name -> (alpha_rad (B, N+1), A_obs_deg (B, N+1))
     sigma : residual weight (deg)
 

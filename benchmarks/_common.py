@@ -28,6 +28,8 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:  # run as a script from a source checkout
     sys.path.insert(0, str(ROOT))
 
+from semidae.core.common.files import jsonable  # noqa: E402
+
 S, MASS, AE, OMEGA, MU = 249.9092, 87045.283, 6371203.92, 7.29211585e-5, 3.9860319994e14
 RHO0, HS, CL0, CD0, KD, T0 = 1.2255708, 7254.24, 2.7705917645, 0.29344667, 2.0, 419.0
 TAU_FAIL, FREQ_FAIL = 0.0128, 80.0
@@ -178,15 +180,7 @@ def median_time(fn: Callable[[], object], repeats: int, cpu: list | None = None)
 
 def emit(obj: dict) -> None:
     """Print one benchmark result as one JSON line on stdout."""
-    print(json.dumps(obj, default=_jsonable), flush=True)
-
-
-def _jsonable(v):
-    if isinstance(v, np.generic):
-        return v.item()
-    if isinstance(v, np.ndarray):
-        return v.tolist()
-    raise TypeError(f"not JSON serialisable: {type(v)}")
+    print(json.dumps(jsonable(obj)), flush=True)
 
 
 def machine() -> dict:

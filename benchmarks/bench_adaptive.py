@@ -1,4 +1,4 @@
-"""Issue 2, adaptive mode: ``core.adaptive.integrate_adaptive`` (Radau IIA s = 3) on Van der Pol
+"""Issue 2, adaptive mode: ``semidae.core.numerics.adaptive.integrate_adaptive`` (Radau IIA s = 3) on Van der Pol
 (μ = 1000, t in [0, 3000], y0 = (2, 0)) against scipy's ``solve_ivp(method="Radau")`` at equal
 rtol = atol (1e-6 and 1e-8).
 
@@ -19,8 +19,8 @@ import numpy as np
 
 from _common import emit, machine, median_time
 
-from core.adaptive import integrate_adaptive
-from core.models.test_problems import van_der_pol
+from semidae.core.numerics.adaptive import integrate_adaptive
+from semidae.core.models.test_problems import van_der_pol
 
 MU = 1000.0
 Y0 = np.array([2.0, 0.0])
@@ -80,7 +80,7 @@ def main(argv=None) -> dict:
         "issue": 2,
         "quick": quick,
         "problem": {"mu": MU, "t_span": [0.0, t_end], "y0": Y0},
-        "ours": {"method": "core.adaptive.integrate_adaptive, Radau IIA s=3 (RADAU5-style control); "
+        "ours": {"method": "semidae.core.numerics.adaptive.integrate_adaptive, Radau IIA s=3 (RADAU5-style control); "
                            "counts: a Jacobian and two LU (stage matrix, error matrix) per attempted step"},
         "peer": {"method": "scipy solve_ivp Radau (order 5), analytic jac, default options otherwise"},
         "reference": f"scipy Radau rtol=atol={ref_tol:g}, analytic jac", "y_ref": y_ref,

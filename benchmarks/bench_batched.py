@@ -1,9 +1,9 @@
-"""Issue 2, batched simulation: N reentry trajectories in one ``core.simulate.simulate`` call
+"""Issue 2, batched simulation: N reentry trajectories in one ``semidae.core.flayer.simulate.simulate`` call
 against scipy's Radau run trajectory by trajectory on the γ-prescribed ODE form.
 
 Ours: the paper's model (default description: Radau IIA s = 3, Baumgarte form, h = 0.2 s),
-controls (N, 401, 1) from ``core.signals.random_steps`` seeds 0..N-1, one call; the step loop
-compiled (``core.native``) when a C compiler is present (``backend`` in the output says which).
+controls (N, 401, 1) from ``semidae.core.data.signals.random_steps`` seeds 0..N-1, one call; the step loop
+compiled (``semidae.core.flayer.native``) when a C compiler is present (``backend`` in the output says which).
 
 Peer: ``solve_ivp(method="Radau", rtol=1e-8, atol=1e-8·typical)`` on the ODE form (β in closed
 form), one trajectory at a time, one ``solve_ivp`` call per zero-order-hold interval — the fair
@@ -32,10 +32,10 @@ import numpy as np
 
 from _common import D2R, emit, integrate_zoh, lift_nominal, machine, median_time, outputs
 
-from core.dae import DEG
-from core.description import build_model, default_description
-from core.signals import random_steps
-from core.simulate import simulate
+from semidae.core.numerics.dae import DEG
+from semidae.core.models.description import build_model, default_description
+from semidae.core.data.signals import random_steps
+from semidae.core.flayer.simulate import simulate
 
 CHANNELS = ("H_m", "A_deg", "beta_deg")
 
@@ -129,7 +129,7 @@ def main(argv=None) -> dict:
         "issue": 2,
         "quick": quick,
         "steps": steps,
-        "ours": {"method": f"core.simulate.simulate, Radau IIA s={setup.stages}, form {setup.form}, h={setup.dt_s} s, "
+        "ours": {"method": f"semidae.core.flayer.simulate.simulate, Radau IIA s={setup.stages}, form {setup.form}, h={setup.dt_s} s, "
                            "all N trajectories in one call",
                  "backend": backend, "warmup_seconds": warmup, "runs": ours_rows},
         "peer_alternative": {

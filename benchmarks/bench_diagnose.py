@@ -2,7 +2,7 @@
 
 Cases: a null case (three seeds), every library effect at two magnitudes, onsets, two effects at
 once, only V, A and β recorded, and 3x the default noise. For each case a training recording
-(seed s) and a holdout (seed s + 100, same effects) are synthesised (:mod:`core.synth`).
+(seed s) and a holdout (seed s + 100, same effects) are synthesised (:mod:`semidae.core.data.synth`).
 
 Scores per case:
   detected_ok   mismatch_detected equals "the truth has an effect"
@@ -26,9 +26,9 @@ import numpy as np
 
 from _common import emit
 
-from core.description import default_description
-from core.diagnose.api import diagnose
-from core.synth import synthesize
+from semidae.core.models.description import default_description
+from semidae.core.diagnose.api import diagnose
+from semidae.core.data.synth import synthesize
 
 NOROT = default_description().model_copy(update={"physics": default_description().physics.model_copy(
     update={"earth_rotation": False})})

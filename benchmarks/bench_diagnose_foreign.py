@@ -1,12 +1,12 @@
 """Diagnosis on recordings of an independent simulator ("foreign" truth): score table as JSON.
 
-The diagnosis (:func:`core.diagnose.api.diagnose`) is otherwise tested on recordings of the
-project's own simulator (:mod:`core.synth`), which shares the model code, the Radau integrator
+The diagnosis (:func:`semidae.core.diagnose.api.diagnose`) is otherwise tested on recordings of the
+project's own simulator (:mod:`semidae.core.data.synth`), which shares the model code, the Radau integrator
 and the effect parametrisations with the diagnosis. Here the truth is flown by a separate
 reentry simulator written from SPEC.md alone: NumPy right-hand side, scipy ``solve_ivp``
 (DOP853, rtol 1e-10) over each zero-order-hold interval, γ held on the prescribed path
 γ_ref(τ) with the bank angle in closed form (as in :mod:`benchmarks._common`; it must not
-import core.models, core.simulate, core.synth or core.symbolic). Its concealed effects are
+import the vehicle model, the F-layer, the kernels or the synthesiser of semidae). Its concealed effects are
 physical changes a real vehicle could show, parametrised its own way (not with the library's
 laws): C_L or C_D scaled, the paper's lift failure law, the US Standard Atmosphere 1976 instead
 of the exponential one, a heavier vehicle, a small along-track thrust (venting), sensor biases
@@ -18,7 +18,7 @@ off the nominal one by a random offset of about 2 σ of each sensor (the diagnos
 Recordings follow SPEC.md's CSV schema (t0 = 419 s, dt 0.2 s, 400 steps, random-step α in
 [38, 65]°, Gaussian noise with SPEC.md's 1 σ), one training and one holdout recording (other α
 and noise seeds) per case, written to ``--out`` (default a temporary directory) and read back
-with :func:`core.recordings.read_recording`. The noise level is *not* given to the diagnosis
+with :func:`semidae.core.data.recordings.read_recording`. The noise level is *not* given to the diagnosis
 (it estimates it, as it would on a real flight).
 
 Scores per run (a case is run with several training seeds; the holdout of seed s is seed s + 1000):
@@ -36,7 +36,7 @@ Scores per run (a case is run with several training seeds; the holdout of seed s
                 re-estimated on the holdout); holdout_ok: corrected <= 1 or 5x better than nominal
 With ``--channels``, cases whose only effect is a bias on an unrecorded channel are skipped.
 The JSON has ``cases`` (one row per case over its seeds), ``runs`` (every run) and ``summary``,
-and ``nominal_agreement``: the noise-free nominal flight against core.runs.simulate_model.
+and ``nominal_agreement``: the noise-free nominal flight against semidae.core.data.runs.simulate_model.
 
 Usage: python benchmarks/bench_diagnose_foreign.py [--quick] [--only NAME ...] [--seeds N]
        [--steps N] [--channels CH ...] [--out DIR] [--no-check-nominal]
@@ -389,8 +389,8 @@ def score(case: Case, rep: dict) -> dict:
 
 def run_case(case: Case, out: Path, steps: int, seed: int | None = None, channels: list[str] | None = None) -> dict:
     """Fly a training and a holdout recording of ``case``, diagnose, score (one row)."""
-    from core.diagnose.api import diagnose
-    from core.recordings import read_recording
+    from semidae.core.diagnose.api import diagnose
+    from semidae.core.data.recordings import read_recording
 
     seed = case.seed if seed is None else seed
     t_sim = time.perf_counter()
@@ -428,11 +428,11 @@ def aggregate(case: Case, runs: list[dict]) -> dict:
 def check_nominal(steps: int = 400, seed: int = 42) -> dict:
     """Noise-free nominal flight of this simulator against the project's model on the same α.
 
-    The only use of the project's simulator here (core.runs → core.simulate), as the reference the
+    The only use of the project's simulator here (semidae.core.data.runs → semidae.core.flayer.simulate), as the reference the
     independent one must reproduce when no effect is applied.
     """
-    from core.description import build_model, default_description
-    from core.runs import simulate_model
+    from semidae.core.models.description import build_model, default_description
+    from semidae.core.data.runs import simulate_model
 
     alpha = random_steps(steps, seed)
     mine = fly(alpha, Physics())
@@ -451,7 +451,7 @@ def main(argv=None) -> int:
     ap.add_argument("--steps", type=int, default=None)
     ap.add_argument("--channels", nargs="*", default=None, help=f"record only these of {list(SIGMA)}")
     ap.add_argument("--out", default=None, help="directory for the recordings (default: a temporary one)")
-    ap.add_argument("--no-check-nominal", action="store_true", help="skip the comparison with core.runs")
+    ap.add_argument("--no-check-nominal", action="store_true", help="skip the comparison with semidae.core.data.runs")
     a = ap.parse_args(argv)
     names = a.only or (QUICK if a.quick else [c.name for c in CASES])
     unknown = sorted(set(names) - {c.name for c in CASES})

@@ -1,8 +1,8 @@
 """Load (issue 6): a real server on loopback, 50 clients for 60 s mixing status polls, job
 lists, uploads and small simulation jobs while the quick paper experiment trains.
 
-Starts ``uvicorn app.main:create_app --factory`` on a free loopback port with a temporary data
-directory, runs :func:`app.loadtest.run_load` and prints one JSON object (latency percentiles
+Starts ``uvicorn semidae.app.main:create_app --factory`` on a free loopback port with a temporary data
+directory, runs :func:`tests.support.loadtest.run_load` and prints one JSON object (latency percentiles
 of ``GET /api/jobs/{id}``, errors, how the jobs ended). ``--quick``: 10 clients for 10 s.
 """
 
@@ -14,7 +14,7 @@ import json
 import os
 import tempfile
 
-from app.loadtest import free_port, run_load, start_server
+from tests.support.loadtest import free_port, run_load, start_server
 
 
 def main() -> int:

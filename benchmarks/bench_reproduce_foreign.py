@@ -22,9 +22,9 @@ import numpy as np
 
 from _common import D2R, emit, integrate_zoh, lift_failure, machine
 
-from core.description import build_model, default_description, parse_description
-from core.runs import simulate_model
-from core.signals import random_steps
+from semidae.core.models.description import build_model, default_description, parse_description
+from semidae.core.data.runs import simulate_model
+from semidae.core.data.signals import random_steps
 
 SEEDS = (7001, 7002, 7003, 7004, 7005)
 
@@ -46,7 +46,7 @@ def main(argv=None) -> dict:
     if args.model:
         model_path, experiment = args.model, None
     else:
-        from core.reproduce import reproduce_to_dir
+        from semidae.core.learning.reproduce import reproduce_to_dir
 
         tmp = tempfile.mkdtemp(prefix="semidae-reproduce-")
         out = reproduce_to_dir(tmp, quick=args.quick)

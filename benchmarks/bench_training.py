@@ -1,6 +1,6 @@
 """Issue 3, speed goals: training the paper's experiment side by side with two peers.
 
-The experiment (SPEC.md): a 1-5-1 tanh MLP (``core.modules.MLP``, 16 weights) pretrained on
+The experiment (SPEC.md): a 1-5-1 tanh MLP (``semidae.core.modules.mlp.MLP``, 16 weights) pretrained on
 the nominal C_L law sits in the slot ``lift_coefficient``; it is retrained through the dynamics
 on 3 random-step sequences of 400 steps (seeds 101-103), A_deg observed (σ = 1e-3 deg),
 truth = the failure law ``ExpressionLaw("lift_failure")`` simulated by the core (noise-free).
@@ -8,12 +8,12 @@ Validation: 1 sequence (seed 201); test: 3 sequences (seeds 301-303).
 
 Trainers, all from the same pretrained weights, with the same stopping protocol — keep the
 weights with the best validation RMSE(A), stop after 6 iterations without improvement or 40
-iterations (``core.train.train``'s rule; the peers get it through their Jacobian callback,
+iterations (``semidae.core.learning.train.train``'s rule; the peers get it through their Jacobian callback,
 each Jacobian being evaluated at an accepted iterate):
 
-- ours: ``core.train.train(optimizer="minpack")``: MINPACK's LM (the peers' optimizer) with the
+- ours: ``semidae.core.learning.train.train(optimizer="minpack")``: MINPACK's LM (the peers' optimizer) with the
   exact RTRL Jacobian of the Radau IIA s = 3 map, Baumgarte form, h = 0.2 s, the simulation loop
-  compiled (``core.native``); also reported: ``optimizer="lm"`` (the core's Nielsen-damped LM)
+  compiled (``semidae.core.flayer.native``); also reported: ``optimizer="lm"`` (the core's Nielsen-damped LM)
   and the NumPy loop (``SEMIDAE_NATIVE=0``-equivalent ``backend="numpy"``) for the Jacobian cost;
 - peer (a) "scipy_fd": ``scipy.optimize.least_squares(method="lm")`` (MINPACK) with 2-point
   forward-difference Jacobians (step √eps·max(1, |θ_i|), scipy's rule; f(θ) reused), each
@@ -55,14 +55,14 @@ import numpy as np
 
 from _common import D2R, emit, integrate_zoh, machine, median_time
 
-from core.dae import DEG
-from core import native
-from core.description import build_model, default_description
-from core.laws import ExpressionLaw, NeuralModule
-from core.modules import MLP, lift_coefficient_nominal
-from core.signals import random_steps
-from core.simulate import simulate
-from core.train import Objective, Recorded, train
+from semidae.core.numerics.dae import DEG
+from semidae.core.flayer import native
+from semidae.core.models.description import build_model, default_description
+from semidae.core.modules.laws import ExpressionLaw, NeuralModule
+from semidae.core.modules.mlp import MLP, lift_coefficient_nominal
+from semidae.core.data.signals import random_steps
+from semidae.core.flayer.simulate import simulate
+from semidae.core.learning.train import Objective, Recorded, train
 
 SIGMA_A = 1e-3
 TRAIN_SEEDS, VAL_SEEDS, TEST_SEEDS = (101, 102, 103), (201,), (301, 302, 303)
@@ -262,9 +262,9 @@ def main(argv=None) -> dict:
         finally:
             os.environ.pop("SEMIDAE_NATIVE", None)
         name = {"minpack": "MINPACK LM (scipy least_squares method='lm')", "lm": "the core's Nielsen-damped LM"}
-        return {"method": f"core.train.train(optimizer={optimizer!r}): {name[optimizer]} with the exact RTRL "
+        return {"method": f"semidae.core.learning.train.train(optimizer={optimizer!r}): {name[optimizer]} with the exact RTRL "
                           f"Jacobian, Radau IIA s=3, Baumgarte form, h=0.2 s, validation early stopping; simulation "
-                          f"loop {'compiled (core.native)' if use_native and compiled else 'in NumPy'}",
+                          f"loop {'compiled (semidae.core.flayer.native)' if use_native and compiled else 'in NumPy'}",
                 "seconds": t_run, "runs": runs, "cpu_seconds": float(np.median(cpu)),
                 "seconds_compile_included": t_run + (t_compile if use_native and compiled else 0.0),
                 "iterations": max(r["iteration"] for r in res.history), "jacobians": st_tr["jacobians"],

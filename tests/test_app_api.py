@@ -1,6 +1,6 @@
 """REST API over every endpoint, errors included, with fake job kinds (no numerics needed).
 
-Fake kinds (app.jobs.fakes) run in real spawned worker processes, so these tests exercise the
+Fake kinds (tests.support.fakes) run in real spawned worker processes, so these tests exercise the
 same executor, supervisor and store as production; only the CPU work is a stand-in.
 """
 from __future__ import annotations
@@ -13,9 +13,11 @@ from pathlib import Path
 import pytest
 from fastapi.testclient import TestClient
 
-from app.config import Settings
-from app.jobs import fakes, registry
-from app.main import create_app
+from semidae.app.config import Settings
+from semidae.app.jobs import registry
+from tests.support import fakes
+from semidae.app.main import create_app
+from tests.support.jobs import TERMINAL, wait_job
 
 TIMEOUT_S = 30.0
 
@@ -46,15 +48,8 @@ def client(tmp_path):
         yield c
 
 
-def wait(client, job_id, until=("succeeded", "failed", "cancelled", "interrupted"), timeout=TIMEOUT_S):
-    deadline = time.monotonic() + timeout
-    while True:
-        job = client.get(f"/api/jobs/{job_id}").json()
-        if job["status"] in until:
-            return job
-        if time.monotonic() > deadline:
-            raise AssertionError(f"job {job_id} still {job['status']} after {timeout} s: {job}")
-        time.sleep(0.05)
+def wait(client, job_id, until=TERMINAL, timeout=TIMEOUT_S):
+    return wait_job(client.get, job_id, until, timeout)
 
 
 def submit(client, kind, **params):
@@ -134,8 +129,8 @@ def test_model_create_rejects_bad_bodies(client, payload, field):
 
 
 def test_model_create_reports_core_validation_with_the_field(client, monkeypatch):
-    from app.descriptions import DescriptionError
-    from app.routers import models as models_router
+    from semidae.app.descriptions import DescriptionError
+    from semidae.app.routers import models as models_router
 
     def reject(body):
         raise DescriptionError([{"loc": ["modules", 0, "hidden"], "msg": "must be >= 1", "type": "greater_than"}])

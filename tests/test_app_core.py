@@ -7,10 +7,11 @@ import time
 import pytest
 from fastapi.testclient import TestClient
 
-tasks = pytest.importorskip("core.tasks")
+tasks = pytest.importorskip("semidae.core.interfaces.tasks")
 
-from app.config import Settings  # noqa: E402
-from app.main import create_app  # noqa: E402
+from semidae.app.config import Settings  # noqa: E402
+from semidae.app.main import create_app  # noqa: E402
+from tests.support.jobs import wait_job
 
 TIMEOUT_S = 120.0
 
@@ -22,13 +23,7 @@ def client(tmp_path_factory):
 
 
 def wait(client, job_id):
-    deadline = time.monotonic() + TIMEOUT_S
-    while True:
-        job = client.get(f"/api/jobs/{job_id}").json()
-        if job["status"] not in ("queued", "running"):
-            return job
-        assert time.monotonic() < deadline, job
-        time.sleep(0.1)
+    return wait_job(client.get, job_id, timeout_s=TIMEOUT_S)
 
 
 def test_core_kinds_are_offered(client):
@@ -38,7 +33,7 @@ def test_core_kinds_are_offered(client):
 
 
 def test_small_simulation_end_to_end(client):
-    from core.recordings import read_recording
+    from semidae.core.data.recordings import read_recording
 
     alpha = [40.0, 45.0, 50.0, 50.0, 45.0, 40.0]
     r = client.post("/api/jobs", json={"kind": "simulate", "params": {"alpha_deg": alpha, "model": "paper"}})

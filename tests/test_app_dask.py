@@ -12,12 +12,13 @@ distributed = pytest.importorskip("distributed")
 
 from fastapi.testclient import TestClient  # noqa: E402
 
-from app.config import Settings  # noqa: E402
-from app.main import create_app  # noqa: E402
+from semidae.app.config import Settings  # noqa: E402
+from semidae.app.main import create_app  # noqa: E402
+from tests.support.jobs import TERMINAL, wait_job
 
 TIMEOUT_S = 60.0
-KINDS = {"sleep": "app.jobs.fakes:sleep", "fail": "app.jobs.fakes:fail", "crash": "app.jobs.fakes:crash",
-         "synth": "app.jobs.fakes:synth_like"}
+KINDS = {"sleep": "tests.support.fakes:sleep", "fail": "tests.support.fakes:fail", "crash": "tests.support.fakes:crash",
+         "synth": "tests.support.fakes:synth_like"}
 
 
 @pytest.fixture(scope="module")
@@ -38,14 +39,8 @@ def client(cluster, tmp_path):
         yield c
 
 
-def wait(client, job_id, until=("succeeded", "failed", "cancelled", "interrupted")):
-    deadline = time.monotonic() + TIMEOUT_S
-    while True:
-        job = client.get(f"/api/jobs/{job_id}").json()
-        if job["status"] in until:
-            return job
-        assert time.monotonic() < deadline, f"job still {job['status']}: {job}"
-        time.sleep(0.05)
+def wait(client, job_id, until=TERMINAL):
+    return wait_job(client.get, job_id, until, TIMEOUT_S)
 
 
 def submit(client, kind, **params):

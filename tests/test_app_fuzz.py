@@ -18,8 +18,8 @@ from schemathesis.specs.openapi.checks import (  # noqa: E402
     status_code_conformance,
 )
 
-from app.config import Settings  # noqa: E402
-from app.main import create_app  # noqa: E402
+from semidae.app.config import Settings  # noqa: E402
+from semidae.app.main import create_app  # noqa: E402
 
 DATA_DIR = Path(tempfile.mkdtemp(prefix="semidae-fuzz-"))
 # Jobs the fuzzer manages to queue must stay cheap: one at a time, short wall time.

@@ -1,5 +1,5 @@
 """A short load test against a real server on loopback (the long version is
-``python -m app.loadtest``): concurrent clients mixing polls, uploads and small jobs while a
+``python -m tests.support.loadtest``): concurrent clients mixing polls, uploads and small jobs while a
 long job runs; no request fails and every job finishes. Latency is printed, not asserted."""
 from __future__ import annotations
 
@@ -7,13 +7,13 @@ import asyncio
 import json
 import signal
 
-from app.loadtest import free_port, run_load, start_server
+from tests.support.loadtest import free_port, run_load, start_server
 
 
 def test_short_load_no_errors_every_job_finishes(tmp_path, capsys):
     port = free_port()
     server = start_server(tmp_path / "data", port,
-                          {"SEMIDAE_EXTRA_KINDS": json.dumps({"sleep": "app.jobs.fakes:sleep"})})
+                          {"SEMIDAE_EXTRA_KINDS": json.dumps({"sleep": "tests.support.fakes:sleep"})})
     try:
         summary = asyncio.run(run_load(
             f"http://127.0.0.1:{port}", clients=10, seconds=4.0,

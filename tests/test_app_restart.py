@@ -18,8 +18,9 @@ from pathlib import Path
 import httpx
 import pytest
 
-from app import loadtest
-from app.loadtest import free_port
+from tests.support import loadtest
+from tests.support.loadtest import free_port
+from tests.support.jobs import wait_job
 
 ROOT = Path(__file__).resolve().parent.parent
 TIMEOUT_S = 30.0
@@ -27,18 +28,12 @@ TIMEOUT_S = 30.0
 
 def start_server(data_dir: Path, port: int) -> subprocess.Popen:
     return loadtest.start_server(data_dir, port, {"SEMIDAE_MAX_CONCURRENT_JOBS": "1",
-                                                  "SEMIDAE_EXTRA_KINDS": json.dumps({"sleep": "app.jobs.fakes:sleep"})},
+                                                  "SEMIDAE_EXTRA_KINDS": json.dumps({"sleep": "tests.support.fakes:sleep"})},
                                  timeout_s=TIMEOUT_S, capture_output=True)
 
 
 def wait(base, job_id, until):
-    deadline = time.monotonic() + TIMEOUT_S
-    while time.monotonic() < deadline:
-        job = httpx.get(f"{base}/api/jobs/{job_id}").json()
-        if job["status"] in until:
-            return job
-        time.sleep(0.05)
-    raise AssertionError(f"job {job_id} never reached {until}: {job}")
+    return wait_job(lambda path: httpx.get(base + path), job_id, until, TIMEOUT_S)
 
 
 def children(pid: int) -> list[int]:
@@ -113,13 +108,13 @@ def test_sigkill_mid_job_then_restart(tmp_path):
 
 
 def test_semidae_serve_and_orderly_shutdown(tmp_path):
-    pytest.importorskip("core.cli")
+    pytest.importorskip("semidae.core.interfaces.cli")
     data = tmp_path / "data"
     port = free_port()
     base = f"http://127.0.0.1:{port}"
-    env = {**os.environ, "SEMIDAE_EXTRA_KINDS": json.dumps({"sleep": "app.jobs.fakes:sleep"}),
+    env = {**os.environ, "SEMIDAE_EXTRA_KINDS": json.dumps({"sleep": "tests.support.fakes:sleep"}),
            "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
-    proc = subprocess.Popen([sys.executable, "-m", "core.cli", "serve", "--port", str(port), "--data-dir", str(data)],
+    proc = subprocess.Popen([sys.executable, "-m", "semidae.core.interfaces.cli", "serve", "--port", str(port), "--data-dir", str(data)],
                             cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
     try:
         deadline = time.monotonic() + TIMEOUT_S

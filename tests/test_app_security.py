@@ -10,11 +10,12 @@ from pathlib import Path
 import pytest
 from fastapi.testclient import TestClient
 
-from app.config import Settings
-from app.jobs import fakes, registry
-from app.main import create_app
-from app.middleware import DASHBOARD_CSP
-from app.serve import check_data_dir, run
+from semidae.app.config import Settings
+from semidae.app.jobs import registry
+from tests.support import fakes
+from semidae.app.main import create_app
+from semidae.app.middleware import DASHBOARD_CSP
+from semidae.app.serve import check_data_dir, run
 
 TOKEN = "s3cret-token-value"
 
@@ -74,7 +75,7 @@ def test_token_required_on_every_mutating_endpoint(tmp_path):
 def test_token_comparison_is_constant_time(monkeypatch, tmp_path):
     import hmac
 
-    from app import deps
+    from semidae.app import deps
 
     calls = []
     real = hmac.compare_digest
@@ -119,7 +120,7 @@ def test_plotly_is_served_locally(tmp_path):
 
 
 def test_dashboard_is_served_at_root(tmp_path):
-    from app.main import static_dir
+    from semidae.app.main import static_dir
 
     index = static_dir() / "index.html"
     if not index.is_file():
@@ -186,7 +187,7 @@ def test_hostile_uploads_are_rejected_not_executed(tmp_path, payload):
 
 
 def test_store_failure_is_a_clear_error_not_a_crash(tmp_path, monkeypatch):
-    from app.store import Store
+    from semidae.app.store import Store
 
     def full(self, *a, **k):
         raise sqlite3.OperationalError("database or disk is full")
@@ -202,7 +203,7 @@ def test_store_failure_is_a_clear_error_not_a_crash(tmp_path, monkeypatch):
 
 
 def test_real_bugs_get_a_generic_500(tmp_path, monkeypatch):
-    from app.routers import models as models_router
+    from semidae.app.routers import models as models_router
 
     monkeypatch.setattr(models_router, "paper_description", lambda: 1 / 0)
     app = create_app(Settings(data_dir=tmp_path / "data"))

@@ -1,4 +1,4 @@
-"""Smoke runs of the benchmark scripts (``--quick``, tiny sizes) through :mod:`core.bench`.
+"""Smoke runs of the benchmark scripts (``--quick``, tiny sizes) through :mod:`semidae.core.interfaces.bench`.
 
 They check the plumbing only: each script exits 0, prints one JSON object with the documented
 keys, the counts are consistent and the accuracy figures are finite. No timing is asserted
@@ -10,7 +10,7 @@ import math
 
 import pytest
 
-from core.bench import benchmarks_dir, markdown, run_all, run_script
+from semidae.core.interfaces.bench import benchmarks_dir, markdown, run_all, run_script
 
 
 def _positive(x) -> bool:
@@ -70,7 +70,9 @@ def test_training_quick(bench_dir):
     assert ours["train_rmse_A_deg"] <= res["nominal_start"]["train_rmse_A_deg"] * (1 + 1e-9)
     assert res["ours_fresh_process"]["ok"] and res["ours_fresh_process"]["same_weights_as_ours"]
     assert _positive(res["rtrl_vs_plain"]["ratio"])
-    assert res["one_time_costs"]["compiled"] in (True, False)
+    from semidae.core.flayer import native
+
+    assert res["one_time_costs"]["compiled"] is native.available()  # compiled exactly when a compiler is there
 
 
 def test_diagnose_quick_prints_one_json_line(bench_dir):

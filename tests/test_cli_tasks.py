@@ -7,9 +7,9 @@ import sys
 import numpy as np
 import pytest
 
-from core import tasks
-from core.cli import main
-from core.recordings import read_recording
+from semidae.core.interfaces import tasks
+from semidae.core.interfaces.cli import main
+from semidae.core.data.recordings import read_recording
 
 
 def _run(*args):
@@ -56,10 +56,10 @@ def test_bad_model_json_names_field(tmp_path, capsys):
 
 
 def test_help_explains_every_option():
-    out = subprocess.run([sys.executable, "-m", "core.cli", "simulate", "--help"], capture_output=True, text=True)
+    out = subprocess.run([sys.executable, "-m", "semidae.core.interfaces.cli", "simulate", "--help"], capture_output=True, text=True)
     for opt in ("--alpha", "--out", "--model", "--stages", "--reduction"):
         assert opt in out.stdout
-    out = subprocess.run([sys.executable, "-m", "core.cli", "train", "--help"], capture_output=True, text=True)
+    out = subprocess.run([sys.executable, "-m", "semidae.core.interfaces.cli", "train", "--help"], capture_output=True, text=True)
     for opt in ("--val", "--module", "--hidden", "--observe", "--out"):
         assert opt in out.stdout
 
@@ -108,7 +108,9 @@ def test_simulate_task_defaults_to_the_paper(tmp_path):
     res = tasks.run_task("simulate", {"steps": 20}, str(tmp_path), lambda f, m, e=None: events.append(f))
     assert res["files"] == ["simulation.csv"] and (tmp_path / "simulation.csv").exists()
     assert len(res["columns"]["A_deg"]) == 21 and abs(res["beta0_deg"] - 77.18) < 0.5
-    assert events[-1] == pytest.approx(0.95) or events[-1] <= 1.0
+    # progress is a fraction that never runs backwards and reaches the end of the simulation
+    assert events and all(0.0 <= f <= 1.0 for f in events) and events == sorted(events)
+    assert events[-1] == pytest.approx(0.95)
 
 
 def test_reproduce_quick_writes_results(tmp_path):

@@ -9,8 +9,8 @@ import json
 import numpy as np
 import pytest
 
-from core.diagnose.api import diagnose
-from core.synth import synthesize
+from semidae.core.diagnose.api import diagnose
+from semidae.core.data.synth import synthesize
 
 
 @pytest.mark.parametrize("seed", [1, 2, 3])
@@ -62,8 +62,8 @@ def test_partial_channels_drag_ranked_first():
 
 
 def test_cli_diagnose_writes_report_model_and_holdout_csvs(tmp_path):
-    from core.cli import main
-    from core.recordings import read_recording
+    from semidae.core.interfaces.cli import main
+    from semidae.core.data.recordings import read_recording
 
     for name, seed in (("rec", 41), ("hold", 42)):
         assert main(["synth", "--effect", "sensor_bias=A_deg:0.02", "--seed", str(seed), "--steps", "200",

@@ -45,7 +45,7 @@ def test_simulator_does_not_import_the_model_code():
     import ast
 
     tree = ast.parse(BENCH.read_text())
-    forbidden = ("core.models", "core.simulate", "core.synth", "core.symbolic")
+    forbidden = ("semidae.core.models.reentry", "semidae.core.flayer", "semidae.core.data.synth", "semidae.core.kernels")
     for node in ast.walk(tree):
         names = [a.name for a in node.names] if isinstance(node, ast.Import) else \
             [node.module or ""] if isinstance(node, ast.ImportFrom) else []

@@ -3,13 +3,13 @@
 import numpy as np
 import pytest
 
-from core.description import default_description
-from core.diagnose import detect, locate
-from core.diagnose.effects import library
-from core.diagnose.residuals import HypothesisObjective, Term, estimate_noise, fit
-from core.signals import make_signal
-from core.synth import synthesize
-from core.train import DEFAULT_SIGMA, recorded_from
+from semidae.core.models.description import default_description
+from semidae.core.diagnose import detect, locate
+from semidae.core.diagnose.effects import library
+from semidae.core.diagnose.residuals import HypothesisObjective, Term, estimate_noise, fit
+from semidae.core.data.signals import make_signal
+from semidae.core.data.synth import synthesize
+from semidae.core.learning.train import DEFAULT_SIGMA, recorded_from
 
 
 def test_noise_estimate_from_second_differences():
@@ -75,8 +75,8 @@ def test_initial_state_prior_rows_and_what_they_prevent():
     """The prior rows follow the data rows, with Jacobian diag(1/σ0); with A alone they keep an
     initial state the data cannot see (V0) at its navigation value, where the unregularised fit
     lets it wander by many σ0 while trading off a 3 % lift loss against H0."""
-    from core.diagnose.residuals import EST_STATES, INIT_PRIOR_SIGMA, first_row_state
-    from core.models.reentry import STATES
+    from semidae.core.diagnose.residuals import EST_STATES, INIT_PRIOR_SIGMA, first_row_state
+    from semidae.core.models.reentry import STATES
 
     rec, _, _ = synthesize(["lift_coefficient=scale:0.97"], seed=3, channels=["A_deg"], steps=250)
     R = recorded_from(rec)
@@ -100,7 +100,7 @@ def test_initial_state_prior_rows_and_what_they_prevent():
 
 
 def test_a_constant_of_nature_far_from_its_value_is_flagged():
-    from core.diagnose.effects import J2_EARTH, _implausible
+    from semidae.core.diagnose.effects import J2_EARTH, _implausible
 
     assert _implausible(2.2e-3, 1e-5, J2_EARTH, "J2") != ""           # twice Earth's: another force
     assert _implausible(1.09e-3, 1e-5, J2_EARTH, "J2") == ""          # within 25 %

@@ -1,15 +1,18 @@
-"""Generated kernels kept on disk between processes (core.kernel_cache): a new process loads
+"""Generated kernels kept on disk between processes (semidae.core.kernels.kernel_cache): a new process loads
 them instead of generating them, with identical results; a corrupt entry is regenerated; the
 cache can be switched off."""
 
 import numpy as np
 import pytest
 
-from core import codegen, kernel_cache, native, symbolic
-from core.dae import DEG
-from core.models.reentry import ReentryPhysics, build_reentry, initial_state_si
-from core.signals import random_steps
-from core.simulate import simulate
+from semidae.core.kernels import codegen
+from semidae.core.kernels import kernel_cache
+from semidae.core.flayer import native
+from semidae.core.kernels import symbolic
+from semidae.core.numerics.dae import DEG
+from semidae.core.models.reentry import ReentryPhysics, build_reentry, initial_state_si
+from semidae.core.data.signals import random_steps
+from semidae.core.flayer.simulate import simulate
 
 PHYSICS = ReentryPhysics(gravity="j2", corrections=(("V", ("alpha", "H")),))
 

@@ -1,4 +1,4 @@
-"""Tests for core.modules: MLP values, exact derivatives, scaling, persistence, pretraining."""
+"""Tests for semidae.core.modules.mlp: MLP values, exact derivatives, scaling, persistence, pretraining."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from core.modules import (
+from semidae.core.modules.mlp import (
     ACTIVATIONS,
     MLP,
     lift_coefficient_failure,

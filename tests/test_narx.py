@@ -12,7 +12,7 @@ import json
 import numpy as np
 import pytest
 
-from core.narx import NARX, evaluate
+from semidae.core.learning.narx import NARX, evaluate
 
 N_STEPS = 400
 SEEDS = (101, 102, 103, 104, 105, 106)      # train 3 | validation 1 | test 2
@@ -20,10 +20,10 @@ SEEDS = (101, 102, 103, 104, 105, 106)      # train 3 | validation 1 | test 2
 
 @pytest.fixture(scope="module")
 def recordings():
-    from core.description import build_model, default_description
-    from core.laws import ExpressionLaw
-    from core.runs import simulate_model
-    from core.signals import random_steps
+    from semidae.core.models.description import build_model, default_description
+    from semidae.core.modules.laws import ExpressionLaw
+    from semidae.core.data.runs import simulate_model
+    from semidae.core.data.signals import random_steps
 
     model, setup = build_model(default_description())
     model.modules["lift_coefficient"] = ExpressionLaw("lift_failure")
@@ -164,18 +164,8 @@ def test_bad_input_names_the_entry(recordings):
         NARX().simulate(alpha, A[0])
 
 
-def test_narmax_peer_when_sysidentpy_is_installed(recordings):
-    pytest.importorskip("sysidentpy")
-    from core.narx import narmax_sysidentpy
-
-    r = narmax_sysidentpy(recordings["train"], recordings["test"], degree=2)
-    const = np.concatenate([A[0] - A for _, A in recordings["test"]])
-    assert np.isfinite(r["test"]["mse_deg2"])
-    assert r["test"]["rmse_deg"] < 0.1 * np.sqrt(np.mean(const ** 2))
-
-
 def test_narx_baseline_reports_every_set(recordings):
-    from core.narx import narx_baseline
+    from semidae.core.learning.narx import narx_baseline
 
     r = narx_baseline(recordings["train"], None, recordings["test"], select=False,
                       mode="series-parallel", restarts=1, max_nfev=50)

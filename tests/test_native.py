@@ -1,4 +1,4 @@
-"""The compiled F-layer (core.native) against the NumPy path it replaces.
+"""The compiled F-layer (semidae.core.flayer.native) against the NumPy path it replaces.
 
 Point kernels must agree to round-off (same SymPy expressions, same CSE, C instead of NumPy);
 whole simulations to the Newton tolerance (each trajectory iterates on its own in C, the batch
@@ -13,15 +13,15 @@ import warnings
 import numpy as np
 import pytest
 
-from core import native
-from core.dae import DEG, ConstraintError
-from core.laws import CorrectedLaw, ExpressionLaw, NeuralModule
-from core.models.reentry import ReentryPhysics, build_reentry, initial_state_si
-from core.modules import MLP
-from core.radau import NewtonSettings
-from core.rbf import RBFNetwork
-from core.signals import random_steps
-from core.simulate import simulate
+from semidae.core.flayer import native
+from semidae.core.numerics.dae import DEG, ConstraintError
+from semidae.core.modules.laws import CorrectedLaw, ExpressionLaw, NeuralModule
+from semidae.core.models.reentry import ReentryPhysics, build_reentry, initial_state_si
+from semidae.core.modules.mlp import MLP
+from semidae.core.numerics.radau import NewtonSettings
+from semidae.core.modules.rbf import RBFNetwork
+from semidae.core.data.signals import random_steps
+from semidae.core.flayer.simulate import simulate
 
 T0 = 419.0
 TIGHT = NewtonSettings(rtol=1e-13, atol=1e-13)
@@ -171,6 +171,11 @@ def test_unsupported_module_falls_back_with_a_warning():
     with pytest.warns(RuntimeWarning, match="compiled F-layer not used"):
         tr = simulate(model, u, initial_state_si(), t0=T0, h=0.2)
     assert "backend" not in tr.counters
+    # the fallback computes what the NumPy path computes with the module it delegates to
+    ref = simulate(build_reentry(modules={"lift_coefficient": ExpressionLaw("lift_nominal")}), u,
+                   initial_state_si(), t0=T0, h=0.2, backend="numpy")
+    np.testing.assert_array_equal(tr.y, ref.y)
+    np.testing.assert_array_equal(tr.z, ref.z)
 
 
 def test_infeasible_constraint_reports_the_numpy_error():

@@ -4,13 +4,13 @@ Robertson and Chemical Akzo Nobel against their published solutions."""
 import numpy as np
 import pytest
 
-from core.adaptive import integrate_adaptive
-from core.models.test_problems import (
+from semidae.core.numerics.adaptive import integrate_adaptive
+from semidae.core.models.test_problems import (
     AKZO_REFERENCE_T180, AKZO_Y0, AKZO_Z0, ROBERTSON_REFERENCE, chemical_akzo_nobel,
     closed_form_index2, closed_form_index2_solution, robertson,
 )
-from core.radau import NewtonSettings, radau_tableau
-from core.simulate import simulate
+from semidae.core.numerics.radau import NewtonSettings, radau_tableau
+from semidae.core.flayer.simulate import simulate
 
 
 @pytest.mark.parametrize("s", [1, 2, 3, 4])

@@ -1,4 +1,4 @@
-"""Tests of core.recordings: CSV round trips, every rejection with its line and column, sources."""
+"""Tests of semidae.core.data.recordings: CSV round trips, every rejection with its line and column, sources."""
 from __future__ import annotations
 
 import io
@@ -10,7 +10,7 @@ import pytest
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
-from core.recordings import (
+from semidae.core.data.recordings import (
     CHANNELS,
     OUTPUT_ORDER,
     Recording,

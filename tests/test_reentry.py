@@ -4,12 +4,12 @@ consistent initial bank angle, SPEC.md's table, the independent DOP853 reference
 import numpy as np
 import pytest
 
-from core.dae import DEG, ConstraintError
-from core.laws import CorrectedLaw, ExpressionLaw, NeuralModule
-from core.models.reentry import PAPER_BETA0_DEG, ReentryPhysics, build_reentry, initial_state_si
-from core.modules import MLP
-from core.signals import random_steps
-from core.simulate import simulate
+from semidae.core.numerics.dae import DEG, ConstraintError
+from semidae.core.modules.laws import CorrectedLaw, ExpressionLaw, NeuralModule
+from semidae.core.models.reentry import PAPER_BETA0_DEG, ReentryPhysics, build_reentry, initial_state_si
+from semidae.core.modules.mlp import MLP
+from semidae.core.data.signals import random_steps
+from semidae.core.flayer.simulate import simulate
 from tests.reference_reentry import reference_trajectory
 
 T0 = 419.0

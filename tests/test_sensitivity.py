@@ -5,13 +5,13 @@ the paper's h·I approximation differs."""
 import numpy as np
 import pytest
 
-from core.dae import DEG
-from core.laws import NeuralModule
-from core.models.reentry import build_reentry, initial_state_si
-from core.modules import MLP, lift_coefficient_nominal
-from core.radau import NewtonSettings
-from core.signals import random_steps
-from core.simulate import simulate
+from semidae.core.numerics.dae import DEG
+from semidae.core.modules.laws import NeuralModule
+from semidae.core.models.reentry import build_reentry, initial_state_si
+from semidae.core.modules.mlp import MLP, lift_coefficient_nominal
+from semidae.core.numerics.radau import NewtonSettings
+from semidae.core.data.signals import random_steps
+from semidae.core.flayer.simulate import simulate
 
 T0 = 419.0
 TIGHT = NewtonSettings(rtol=1e-14, atol=1e-14)

@@ -1,12 +1,12 @@
-"""Tests of core.signals: shapes, bounds, seeds, hold times, doublet shape, multisine spectrum."""
+"""Tests of semidae.core.data.signals: shapes, bounds, seeds, hold times, doublet shape, multisine spectrum."""
 from __future__ import annotations
 
 import numpy as np
 import pytest
 from scipy import stats
 
-from core.recordings import from_arrays
-from core.signals import (
+from semidae.core.data.recordings import from_arrays
+from semidae.core.data.signals import (
     SIGNAL_KINDS,
     doublet,
     make_signal,

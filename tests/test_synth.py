@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from core.synth import EffectError, parse_effect, synthesize
-from core.train import DEFAULT_SIGMA
+from semidae.core.data.synth import EffectError, parse_effect, synthesize
+from semidae.core.learning.train import DEFAULT_SIGMA
 
 
 def test_parse_effect_forms():
@@ -61,8 +61,8 @@ def test_synth_is_deterministic_per_seed():
 
 
 def test_cli_synth_writes_csv_and_rejects_bad_effect(tmp_path):
-    from core.cli import main
-    from core.recordings import read_recording
+    from semidae.core.interfaces.cli import main
+    from semidae.core.data.recordings import read_recording
 
     out = tmp_path / "rec.csv"
     assert main(["synth", "--effect", "gravity_j2", "--steps", "30", "--channels", "V_mps,A_deg",

@@ -5,14 +5,14 @@ import json
 import numpy as np
 import pytest
 
-from core.dae import DEG
-from core.description import build_model, default_description, describe_model, parse_description, save_description
-from core.experiment import ALPHA_RANGE, lift_module, make_recordings
-from core.laws import ExpressionLaw
-from core.runs import simulate_model
-from core.signals import random_steps
-from core.train import Objective, Recorded, train
-from core.training_run import module_penalty
+from semidae.core.numerics.dae import DEG
+from semidae.core.models.description import build_model, default_description, describe_model, parse_description, save_description
+from semidae.core.learning.experiment import ALPHA_RANGE, lift_module, make_recordings
+from semidae.core.modules.laws import ExpressionLaw
+from semidae.core.data.runs import simulate_model
+from semidae.core.data.signals import random_steps
+from semidae.core.learning.train import Objective, Recorded, train
+from semidae.core.learning.training_run import module_penalty
 
 
 @pytest.fixture(scope="module")

@@ -1,4 +1,4 @@
-"""The Dask backend: the same :func:`app.jobs.worker.execute`, run on a dask.distributed cluster.
+"""The Dask backend: the same :func:`semidae.app.jobs.worker.execute`, run on a dask.distributed cluster.
 
 Workers must see the server's data directory at the same absolute path (a shared volume in
 docker-compose). Cancellation: the supervisor marks the job in the store first, so the
@@ -14,9 +14,9 @@ from __future__ import annotations
 import logging
 import time
 
-from app.jobs.executor import Executor, Handle
-from app.jobs.registry import JobKind
-from app.jobs.worker import execute
+from semidae.app.jobs.executor import Executor, Handle
+from semidae.app.jobs.registry import JobKind
+from semidae.app.jobs.worker import execute
 
 log = logging.getLogger("semidae.dask")
 

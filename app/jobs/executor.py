@@ -5,10 +5,10 @@
   the wall-time limit are ``terminate()``; a worker killed by the OOM killer or a signal is
   seen by its exit code and only that job fails; nothing a job does can wedge the server.
   The start-up cost (a fresh interpreter) is small next to a simulation or a training.
-* :class:`app.jobs.dask_executor.DaskExecutor` submits the same :func:`app.jobs.worker.execute`
+* :class:`semidae.app.jobs.dask_executor.DaskExecutor` submits the same :func:`semidae.app.jobs.worker.execute`
   to a ``dask.distributed`` cluster whose workers share the data directory.
 
-The :class:`app.jobs.supervisor.Supervisor` drives either one from a single thread.
+The :class:`semidae.app.jobs.supervisor.Supervisor` drives either one from a single thread.
 """
 from __future__ import annotations
 
@@ -20,8 +20,8 @@ from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 from typing import Any
 
-from app.jobs.registry import JobKind
-from app.jobs.worker import execute
+from semidae.app.jobs.registry import JobKind
+from semidae.app.jobs.worker import execute
 
 #: Seconds to wait after SIGTERM before SIGKILL when stopping a local job.
 TERMINATE_GRACE_S = 2.0
@@ -102,7 +102,7 @@ class LocalExecutor(Executor):
 
     name = "local"
 
-    def __init__(self, preload: tuple[str, ...] = ("app.jobs.worker", "core.tasks")) -> None:
+    def __init__(self, preload: tuple[str, ...] = ("semidae.app.jobs.worker", "semidae.core.interfaces.tasks")) -> None:
         super().__init__()
         if "forkserver" in multiprocessing.get_all_start_methods():
             self._ctx = multiprocessing.get_context("forkserver")

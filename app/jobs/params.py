@@ -13,9 +13,9 @@ from __future__ import annotations
 import re
 from typing import Any
 
-from app.config import Settings
-from app.descriptions import DescriptionError, validate_description
-from app.store import Store, is_id
+from semidae.app.config import Settings
+from semidae.app.descriptions import DescriptionError, validate_description
+from semidae.app.store import Store, is_id
 
 RECORDING_KEYS = ("recording", "recordings", "validation", "holdout")
 

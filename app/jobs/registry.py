@@ -1,9 +1,9 @@
 """Job kinds: what a job of each kind runs and how its parameters are checked at submit time.
 
 The registry maps a kind name to a :class:`JobKind`. The core kinds (``simulate``, ``train``,
-``reproduce``, ``diagnose``, ``synth``) come from :mod:`core.tasks` when it is importable;
+``reproduce``, ``diagnose``, ``synth``) come from :mod:`semidae.core.interfaces.tasks` when it is importable;
 tests and diagnostics add their own with :func:`register_kind` (in-process) or the setting
-``SEMIDAE_EXTRA_KINDS='{"sleep": "app.jobs.fakes:sleep"}'`` (for a server in a subprocess).
+``SEMIDAE_EXTRA_KINDS='{"sleep": "tests.support.fakes:sleep"}'`` (for a server in a subprocess).
 
 ``JobKind.run`` must be picklable (a module-level function or a ``functools.partial`` of
 one): the local executor hands it to a spawned process and the Dask executor to a worker.
@@ -38,21 +38,21 @@ class JobKind:
 
 
 def _core_run(kind: str, params: dict, out_dir: str, progress: Progress) -> dict:
-    from core import tasks
+    from semidae.core.interfaces import tasks
 
     return tasks.run_task(kind, params, out_dir, progress)
 
 
 def _core_validate(kind: str, params: dict) -> dict:
-    from core import tasks
+    from semidae.core.interfaces import tasks
 
     return tasks.validate_params(kind, params)
 
 
 def core_kinds() -> dict[str, JobKind]:
-    """The kinds :mod:`core.tasks` offers; empty when the core facade is not importable."""
+    """The kinds :mod:`semidae.core.interfaces.tasks` offers; empty when the core facade is not importable."""
     try:
-        from core import tasks
+        from semidae.core.interfaces import tasks
     except ImportError:
         return {}
     kinds = {}

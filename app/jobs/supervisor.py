@@ -20,9 +20,9 @@ import threading
 import time
 from typing import Callable
 
-from app.jobs.executor import Executor
-from app.jobs.registry import JobKind
-from app.store import CANCELLED, FAILED, INTERRUPTED, RUNNING, Store
+from semidae.app.jobs.executor import Executor
+from semidae.app.jobs.registry import JobKind
+from semidae.app.store import CANCELLED, FAILED, INTERRUPTED, RUNNING, Store
 
 log = logging.getLogger("semidae.supervisor")
 

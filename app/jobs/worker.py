@@ -20,7 +20,8 @@ import traceback
 from pathlib import Path
 from typing import Any
 
-from app.store import FAILED, SUCCEEDED, Store, atomic_write
+from semidae.core.common.files import jsonable
+from semidae.app.store import FAILED, SUCCEEDED, Store, atomic_write
 
 log = logging.getLogger("semidae.worker")
 
@@ -35,27 +36,6 @@ JOB_NICENESS = 10
 
 class JobAbandoned(Exception):
     """The job was cancelled, timed out or interrupted: this run must stop."""
-
-
-def jsonable(value: Any) -> Any:
-    """Plain JSON types: NumPy arrays and scalars to lists/floats, NaN and inf to None."""
-    if isinstance(value, dict):
-        return {str(k): jsonable(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [jsonable(v) for v in value]
-    if isinstance(value, bool) or value is None or isinstance(value, (int, str)):
-        return value
-    if isinstance(value, float):
-        return value if math.isfinite(value) else None
-    if isinstance(value, os.PathLike):
-        return os.fspath(value)
-    tolist = getattr(value, "tolist", None)
-    if callable(tolist):
-        return jsonable(tolist())
-    try:
-        return jsonable(float(value))
-    except (TypeError, ValueError):
-        return str(value)
 
 
 def process_alive(pid: int) -> bool:
@@ -115,7 +95,7 @@ def _register_recordings(store: Store, job_id: str, staging: Path, result: dict,
     that is not a valid recording (e.g. a truth table without ``alpha_deg``) is left as a
     plain file, noted in ``result["unregistered"]``.
     """
-    from app.recording_files import UploadError, import_recording
+    from semidae.app.recording_files import UploadError, import_recording
 
     explicit = result.get("recordings")
     names = explicit if isinstance(explicit, list) else [f for f in files if f.endswith(".csv")]
@@ -142,11 +122,11 @@ def execute(job_id: str, token: str, data_dir: str, run, params: dict,
     Parameters
     ----------
     job_id, token : str
-        The job and this run of it (from :meth:`app.store.Store.claim_next`).
+        The job and this run of it (from :meth:`semidae.app.store.Store.claim_next`).
     data_dir : str
         The shared data directory (same absolute path on every worker).
     run : callable
-        ``run(params, out_dir, progress) -> dict`` (see :mod:`app.jobs.registry`).
+        ``run(params, out_dir, progress) -> dict`` (see :mod:`semidae.app.jobs.registry`).
     params : dict
         Parameters with stored ids already translated to paths/dicts.
     registers_recordings : bool

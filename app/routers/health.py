@@ -6,8 +6,8 @@ from importlib import metadata
 
 from fastapi import APIRouter, Request
 
-from app.schemas.api import Health
-from app.store import QUEUED, RUNNING
+from semidae.app.schemas.api import Health
+from semidae.app.store import QUEUED, RUNNING
 
 router = APIRouter(prefix="/api", tags=["health"])
 

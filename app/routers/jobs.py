@@ -15,11 +15,11 @@ from fastapi import APIRouter, Depends, HTTPException, Query, Request, Response
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import FileResponse, StreamingResponse
 
-from app.deps import field_error, get_store, iso, not_found
-from app.jobs.params import ParamError, check_limits, translate, validate
-from app.routers.models import lookup_model
-from app.schemas.api import ErrorOut, Event, JobCreate, JobOut, JobResult
-from app.store import QUEUED, RUNNING, STATUSES, SUCCEEDED, TERMINAL, Store, is_id
+from semidae.app.deps import field_error, get_store, iso, not_found
+from semidae.app.jobs.params import ParamError, check_limits, translate, validate
+from semidae.app.routers.models import lookup_model
+from semidae.app.schemas.api import ErrorOut, Event, JobCreate, JobOut, JobResult
+from semidae.app.store import QUEUED, RUNNING, STATUSES, SUCCEEDED, TERMINAL, Store, is_id
 
 router = APIRouter(prefix="/api/jobs", tags=["jobs"],
                    responses={400: {"model": ErrorOut}, 401: {"model": ErrorOut}, 413: {"model": ErrorOut},

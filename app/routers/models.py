@@ -3,10 +3,10 @@ from __future__ import annotations
 
 from fastapi import APIRouter, Depends, HTTPException, Response
 
-from app.deps import get_store, iso, not_found
-from app.descriptions import PAPER_ID, PAPER_NAME, DescriptionError, paper_description, validate_description
-from app.schemas.api import ErrorOut, ModelCreate, ModelOut
-from app.store import Store, is_id
+from semidae.app.deps import get_store, iso, not_found
+from semidae.app.descriptions import PAPER_ID, PAPER_NAME, DescriptionError, paper_description, validate_description
+from semidae.app.schemas.api import ErrorOut, ModelCreate, ModelOut
+from semidae.app.store import Store, is_id
 
 router = APIRouter(prefix="/api/models", tags=["models"],
                    responses={400: {"model": ErrorOut}, 401: {"model": ErrorOut}, 413: {"model": ErrorOut},

@@ -14,11 +14,11 @@ from typing import Any
 from fastapi import APIRouter, Body, Depends, File, Form, HTTPException, Request, Response, UploadFile
 from fastapi.responses import FileResponse
 
-from app.config import Settings
-from app.deps import field_error, get_app_settings, get_store, iso, not_found
-from app.recording_files import UploadError, import_recording, parse_recording, recording_columns
-from app.schemas.api import ErrorOut, JobOut, RecordingData, RecordingOut
-from app.store import Store, is_id
+from semidae.app.config import Settings
+from semidae.app.deps import field_error, get_app_settings, get_store, iso, not_found
+from semidae.app.recording_files import UploadError, import_recording, parse_recording, recording_columns
+from semidae.app.schemas.api import ErrorOut, JobOut, RecordingData, RecordingOut
+from semidae.app.store import Store, is_id
 
 router = APIRouter(prefix="/api/recordings", tags=["recordings"],
                    responses={400: {"model": ErrorOut}, 401: {"model": ErrorOut}, 413: {"model": ErrorOut},
@@ -75,7 +75,7 @@ def synthesise_recording(request: Request, response: Response,
                          params: dict[str, Any] = Body(default_factory=dict,
                                                        description="synth parameters: effects, seed, noise, channels, steps")):
     """Start a ``synth`` job; when it succeeds its CSVs are stored recordings (``result.recording_ids``)."""
-    from app.routers.jobs import submit
+    from semidae.app.routers.jobs import submit
 
     return submit(request, response, "synth", params)
 

@@ -1,1 +1,1 @@
-"""Request and response bodies of the REST API (storage rows live in :mod:`app.store`)."""
+"""Request and response bodies of the REST API (storage rows live in :mod:`semidae.app.store`)."""

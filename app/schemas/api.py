@@ -27,7 +27,7 @@ class Health(BaseModel):
 class ModelCreate(BaseModel):
     model_config = ConfigDict(extra="forbid")
     name: str = Field(..., min_length=1, max_length=200, description="a label for the model")
-    description: dict[str, Any] = Field(..., description="the model description (see core.description)")
+    description: dict[str, Any] = Field(..., description="the model description (see semidae.core.models.description)")
 
 
 class ModelOut(BaseModel):

@@ -2,9 +2,9 @@
 
 Pipeline: noise levels from the data → nominal fit (initial states re-estimated) → one
 linearised screening pass (score tests, onset profiles, equation × time map, drivers) →
-detection (two stated tests, :mod:`core.diagnose.detect`) → nonlinear fits of the promising
-effects and forward selection (:mod:`core.diagnose.select`) → neural correction when the library
-leaves a significant mismatch (:mod:`core.diagnose.neural`) → holdout predictions by the
+detection (two stated tests, :mod:`semidae.core.diagnose.detect`) → nonlinear fits of the promising
+effects and forward selection (:mod:`semidae.core.diagnose.select`) → neural correction when the library
+leaves a significant mismatch (:mod:`semidae.core.diagnose.neural`) → holdout predictions by the
 nominal and the corrected model (initial states re-estimated on the whole holdout, effect
 parameters frozen) → report.
 """
@@ -17,14 +17,14 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from core.dae import DEG
-from core.description import ModelDescription, default_description, describe_model, parse_description
-from core.diagnose import detect, locate
-from core.diagnose.effects import library
-from core.diagnose.residuals import (EST_STATES, FitResult, HypothesisObjective, Term, fit, initial_state_prior,
+from semidae.core.numerics.dae import DEG
+from semidae.core.models.description import ModelDescription, default_description, describe_model, parse_description
+from semidae.core.diagnose import detect, locate
+from semidae.core.diagnose.effects import library
+from semidae.core.diagnose.residuals import (EST_STATES, FitResult, HypothesisObjective, Term, fit, initial_state_prior,
                                     pooled_noise)
-from core.diagnose.select import Explained, describe_terms, separating_experiment, stepwise
-from core.train import Recorded, levenberg_marquardt, recorded_from
+from semidae.core.diagnose.select import Explained, describe_terms, separating_experiment, stepwise
+from semidae.core.learning.train import Recorded, levenberg_marquardt, recorded_from
 
 AMBIGUITY_DBIC = 6.0
 
@@ -79,7 +79,7 @@ def _initial_state_shifts(f: FitResult) -> list[dict]:
     """Per recording and estimated state: the fitted initial value's shift from the prior centre,
     in boundary units and in prior σ (a shift of several σ says the start, or an unrecorded state,
     is doing the work of an effect)."""
-    from core.models.reentry import STATES
+    from semidae.core.models.reentry import STATES
 
     obj = f.objective
     n = len(obj.recs)
@@ -144,8 +144,8 @@ def _try_neural_slots(nom: FitResult, best: Explained, rest: dict, nominal, sc, 
     same missing shape). The lowest BIC wins when it beats the hypothesis by 6; then each
     remaining term is dropped if that lowers the BIC further.
     """
-    from core.diagnose.effects import neural_slot_candidate
-    from core.diagnose.select import fit_terms
+    from semidae.core.diagnose.effects import neural_slot_candidate
+    from semidae.core.diagnose.select import fit_terms
 
     trials = []
     seen = set()
@@ -199,17 +199,17 @@ def diagnose(recordings: Sequence, holdouts: Sequence = (), description: ModelDe
 
     Parameters
     ----------
-    recordings, holdouts : sequences of :class:`core.recordings.Recording` (or Recorded)
+    recordings, holdouts : sequences of :class:`semidae.core.data.recordings.Recording` (or Recorded)
     description : nominal model (default: the paper's)
     sigma : noise levels per channel (boundary units); estimated from the data when None
     initial_state_sigma : 1 σ of the prior on each re-estimated initial state, by channel in
         boundary units (``{"H_m": 200}``; ``inf`` for none); defaults
-        :data:`core.diagnose.residuals.INIT_PRIOR_SIGMA` (ten sensor σ)
+        :data:`semidae.core.diagnose.residuals.INIT_PRIOR_SIGMA` (ten sensor σ)
     truths, holdout_truths : optional noise-free columns per recording (benchmarks: error vs truth)
 
     Returns
     -------
-    dict with the keys of the report (see :mod:`core.diagnose.report`) plus ``_internal``
+    dict with the keys of the report (see :mod:`semidae.core.diagnose.report`) plus ``_internal``
     (fitted objects, for writing files); JSON-able apart from ``_internal``.
     """
     t_start = time.perf_counter()
@@ -238,7 +238,7 @@ def diagnose(recordings: Sequence, holdouts: Sequence = (), description: ModelDe
     white = _whiteness(nom, sc, recs)
     # A misfit a thousand times below typical sensor noise (noise-free data, where the noise
     # estimate sits at its floor) is integration round-off, not physics: whiteness is moot there.
-    from core.train import DEFAULT_SIGMA
+    from semidae.core.learning.train import DEFAULT_SIGMA
 
     misfit = max(float(np.sqrt(np.mean(nom.residual[s:s + m] ** 2))) * sig[c] / DEFAULT_SIGMA.get(c, 1.0)
                  for (i, c), m, s in zip(sc.rows, sc.n_rows, np.cumsum([0] + sc.n_rows[:-1])))
@@ -273,7 +273,7 @@ def diagnose(recordings: Sequence, holdouts: Sequence = (), description: ModelDe
     neural_info = None
     result_rest = None
     if detected:
-        from core.diagnose import neural
+        from semidae.core.diagnose import neural
 
         rest = _whiteness(best.fit if best is not None else nom, sc, recs)
         if rest["reject"] and best is not None:
@@ -418,8 +418,8 @@ def diagnose_to_dir(paths: Sequence[str | Path], out_dir: str | Path, holdouts: 
                     model: str | Path | dict | None = None, progress=None,
                     initial_state_sigma: dict | None = None) -> dict:
     """Read CSVs, diagnose, write report.json, report.html, model.json and holdout CSVs into ``out_dir``."""
-    from core.diagnose.report import write_outputs
-    from core.recordings import read_recording
+    from semidae.core.diagnose.report import write_outputs
+    from semidae.core.data.recordings import read_recording
 
     recs = [read_recording(Path(p), name=Path(p).stem) for p in paths]
     hold = [read_recording(Path(p), name=Path(p).stem) for p in holdouts]
@@ -429,7 +429,7 @@ def diagnose_to_dir(paths: Sequence[str | Path], out_dir: str | Path, holdouts: 
 
 
 def diagnose_task(params: dict, out_dir: str, progress: Callable | None = None) -> dict:
-    """Job entry for core.tasks: params ``recordings`` (path or list of paths), ``holdout`` (path or list),
+    """Job entry for semidae.core.interfaces.tasks: params ``recordings`` (path or list of paths), ``holdout`` (path or list),
     ``model`` (description dict, optional). Writes report.json, report.html, model.json, holdout CSVs;
     returns the report (JSON-able, without the large overlay arrays)."""
     def as_list(v):

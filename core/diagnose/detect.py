@@ -1,6 +1,6 @@
 """Is the nominal model inconsistent with the data beyond noise? Two stated tests.
 
-After the initial states are re-estimated (:mod:`core.diagnose.residuals`), the residual of a
+After the initial states are re-estimated (:mod:`semidae.core.diagnose.residuals`), the residual of a
 correct model is white noise. Two tests, each at level α (default 0.001), reject the nominal
 model when either does (family level ≤ 2α):
 
@@ -10,7 +10,7 @@ model when either does (family level ≤ 2α):
    statistic T = Σ_c √n_c (R_c − 1) is referred to its null distribution, computed by Monte Carlo
    on white Gaussian noise with the same sample counts and switch masks (4000 draws, seeded).
 2. **Score (Lagrange-multiplier) likelihood-ratio test** against the effect library
-   (:mod:`core.diagnose.locate`): the χ² gain of the best candidate, against the χ²_p quantile at
+   (:mod:`semidae.core.diagnose.locate`): the χ² gain of the best candidate, against the χ²_p quantile at
    α / (number of candidates) (Bonferroni); candidates scanned over onset times are referred to
    α / (candidates × onset positions). Weights are the noise levels estimated from the data.
 """

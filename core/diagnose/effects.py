@@ -5,7 +5,7 @@ the module in a slot, a correction slot, a sensor offset) so that at its *neutra
 is the nominal model (or, for the actuator lag, its limit), and which parameters are fitted.
 Ids are the report's: lift_coefficient, drag_coefficient, atmosphere_density, gravity_j2,
 earth_rotation, actuator_lag, sensor_bias, aero_force_scale (and ``neural_correction`` for the
-fallback of :mod:`core.diagnose.neural`). Several *variants* of one id are alternative shapes
+fallback of :mod:`semidae.core.diagnose.neural`). Several *variants* of one id are alternative shapes
 (for C_L: a scale of C_L0, or C_L0 plus the paper's τ sin(ω α) term, or a neural correction).
 """
 
@@ -15,8 +15,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from core.description import CONSTANT_FIELDS, ModelDescription
-from core.laws import LAWS
+from semidae.core.models.description import CONSTANT_FIELDS, ModelDescription
+from semidae.core.modules.laws import LAWS
 
 LIBRARY_IDS = ("lift_coefficient", "drag_coefficient", "atmosphere_density", "gravity_j2", "earth_rotation",
                "actuator_lag", "sensor_bias", "aero_force_scale")
@@ -175,7 +175,7 @@ def coefficient_shape(model, slot: str, nominal_model) -> dict:
 
 def _zero_mlp(n_in: int, hidden: int, low, high, scale: float, seed: int) -> dict:
     """An MLP dict whose output layer is zero (so the correction starts at 0)."""
-    from core.modules import MLP
+    from semidae.core.modules.mlp import MLP
 
     m = MLP(n_in, (hidden,), "tanh", input_low=low, input_high=high, output_scale=scale, seed=seed)
     th = m.get_params()

@@ -25,11 +25,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from core.dae import DEG
-from core.diagnose.effects import Candidate
-from core.diagnose.residuals import EST_STATES, FitResult, HypothesisObjective, Term
-from core.models.reentry import STATES
-from core.simulate import simulate
+from semidae.core.numerics.dae import DEG
+from semidae.core.diagnose.effects import Candidate
+from semidae.core.diagnose.residuals import EST_STATES, FitResult, HypothesisObjective, Term
+from semidae.core.models.reentry import STATES
+from semidae.core.flayer.simulate import simulate
 
 MANIFOLD = EST_STATES  # H, xi, lambda, V, A
 EQUATIONS = ("H", "xi", "lambda", "V", "gamma", "A")
@@ -105,7 +105,7 @@ def screen(nominal_fit: FitResult, library: list[Candidate]) -> Screening:
     Xs: dict[str, list] = {s: [] for s in short}
     C, Phi, traj, v_eq, db_eq = [], [], [], [], []
     kb = float(obj0.desc.physics.baumgarte)
-    from core.diagnose.residuals import first_row_state
+    from semidae.core.diagnose.residuals import first_row_state
     for i, r in enumerate(recs):
         y0 = first_row_state(r, obj0.nominal)
         y0[list(EST_STATES)] = init[i]
@@ -360,8 +360,8 @@ def rank_drivers(sc: Screening, eq: int, onset_s: float | None = None, n_bins: i
 
 
 def channel_table(fit: FitResult, sigma: dict) -> dict[str, dict]:
-    """Per channel: RMS residual in noise units and a whiteness z (see :mod:`core.diagnose.detect`)."""
-    from core.diagnose.detect import variance_ratio
+    """Per channel: RMS residual in noise units and a whiteness z (see :mod:`semidae.core.diagnose.detect`)."""
+    from semidae.core.diagnose.detect import variance_ratio
 
     obj = fit.objective
     preds, _ = obj.predict(fit.theta)

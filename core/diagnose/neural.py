@@ -1,7 +1,7 @@
 """Neural correction when the library does not explain the mismatch.
 
 The located equation (largest gain of the equation × time map) gets an additive correction
-δf = MLP(drivers) (a ``correction_<state>`` slot of :mod:`core.models.reentry`), with the
+δf = MLP(drivers) (a ``correction_<state>`` slot of :mod:`semidae.core.models.reentry`), with the
 located drivers as inputs (at most two), trained through the dynamics with RTRL + LM from a zero
 output layer, and kept when it lowers the BIC. It is described by its inputs, size and shape
 (its values over each input's range, the others at their mean).
@@ -11,10 +11,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from core.diagnose.effects import Candidate, _zero_mlp
-from core.diagnose.residuals import FitResult, Term
-from core.diagnose.select import Explained, fit_terms
-from core.models.reentry import INPUT_RANGES
+from semidae.core.diagnose.effects import Candidate, _zero_mlp
+from semidae.core.diagnose.residuals import FitResult, Term
+from semidae.core.diagnose.select import Explained, fit_terms
+from semidae.core.models.reentry import INPUT_RANGES
 
 _UNITS = {"H": "m/s", "xi": "rad/s", "lambda": "rad/s", "V": "m/s^2", "gamma": "rad/s", "A": "rad/s"}
 
@@ -33,7 +33,7 @@ def neural_candidate(state: str, inputs: list[str], lows, highs, scale: float, h
 def neural_fallback(nominal_fit: FitResult, best: Explained | None, sc, eqmap: dict, drivers: list[dict],
                     budget_s: float = 20.0) -> dict | None:
     """Fit a neural correction on the located equation; return {"explained", "report"} or None."""
-    from core.diagnose.locate import EQUATIONS, driver_features
+    from semidae.core.diagnose.locate import EQUATIONS, driver_features
 
     order = np.argsort(eqmap["gain"])[::-1]
     state = EQUATIONS[int(order[0])]

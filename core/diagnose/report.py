@@ -16,27 +16,11 @@ from pathlib import Path
 
 import numpy as np
 
-from core.description import parse_description, save_description
-from core.recordings import write_recording
+from semidae.core.models.description import parse_description, save_description
+from semidae.core.common.files import jsonable
+from semidae.core.data.recordings import write_recording
 
 ALL = ("H_m", "xi_deg", "lambda_deg", "V_mps", "gamma_deg", "A_deg", "beta_deg")
-
-
-def _jsonable(x):
-    if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return _jsonable(x.tolist())
-    if isinstance(x, (np.floating, float)):
-        v = float(x)
-        return v if np.isfinite(v) else None
-    if isinstance(x, (np.integer,)):
-        return int(x)
-    if isinstance(x, np.bool_):
-        return bool(x)
-    return x
 
 
 def write_outputs(result: dict, out_dir: str | Path, holdout_names: list[str]) -> dict:
@@ -65,7 +49,7 @@ def write_outputs(result: dict, out_dir: str | Path, holdout_names: list[str]) -
             files.append(f"{stem}_{lab}.csv")
     report = {k: v for k, v in result.items() if k != "_internal"}
     report["files"] = files
-    report = _jsonable(report)
+    report = jsonable(report)
     (out / "report.json").write_text(json.dumps(report, indent=1))
     (out / "report.html").write_text(render_html(report))
     return report

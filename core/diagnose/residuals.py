@@ -1,13 +1,13 @@
 """Residuals of a hypothesis (nominal model + effects) with initial states re-estimated.
 
 :class:`HypothesisObjective` is the weighted output error r = (model − recorded)/σ over every
-recorded sample of every recording, with its exact Jacobian from RTRL (:func:`core.simulate.simulate`
+recorded sample of every recording, with its exact Jacobian from RTRL (:func:`semidae.core.flayer.simulate.simulate`
 sensitivities), for θ = (effect parameters, sensor offsets, per-recording initial states H, ξ, λ,
 V, A). γ0 is not estimated: it sits on the prescribed path (the constraint). Effects with an
 onset are off (at their neutral values) before the onset sample and on after it: the flight is
 simulated in segments and the sensitivities are chained through the state at the onset
 (dy(t)/dθ = S_θ(t) + S_y0(t) dy(t_on)/dθ). It offers ``residuals(theta, jacobian)`` so
-:func:`core.train.levenberg_marquardt` minimises it.
+:func:`semidae.core.learning.train.levenberg_marquardt` minimises it.
 
 :func:`estimate_noise` gives σ per channel from the data alone: the median of squared second
 differences (stencils that straddle an α switch are left out, since β jumps and V' kinks
@@ -20,12 +20,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from core.dae import DEG, SemidaeError
-from core.description import ModelDescription, build_model, parse_description
-from core.models.reentry import STATES, gamma_ref
-from core.simulate import simulate
-from core.train import DEFAULT_SIGMA, Recorded, levenberg_marquardt, weighted_rows
-from core.diagnose.effects import Candidate, apply_candidates
+from semidae.core.numerics.dae import DEG, SemidaeError
+from semidae.core.models.description import ModelDescription, build_model, parse_description
+from semidae.core.models.reentry import STATES, gamma_ref
+from semidae.core.flayer.simulate import simulate
+from semidae.core.learning.train import DEFAULT_SIGMA, Recorded, levenberg_marquardt, weighted_rows
+from semidae.core.diagnose.effects import Candidate, apply_candidates
 
 #: states whose initial value is estimated per recording (γ0 is fixed by the constraint)
 EST_STATES = (0, 1, 2, 3, 5)
@@ -159,7 +159,7 @@ class HypothesisObjective:
     def parameter_names(self) -> list[str]:
         """Law parameter names (``C_L0``), ``slot.w<i>`` for neural weights, constants by their
         description field (``reference_area_m2``), ``offset_<channel>``, ``<rec>:<state>0``."""
-        from core.description import CONSTANT_FIELDS
+        from semidae.core.models.description import CONSTANT_FIELDS
 
         field_of = {v: k for k, v in CONSTANT_FIELDS.items()}
         names = []

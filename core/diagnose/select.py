@@ -1,6 +1,6 @@
 """Stepwise selection of effects: score-test screening, nonlinear fits, BIC, ambiguity, separating experiments.
 
-1. Every candidate is scored from the linearisation (:func:`core.diagnose.locate.score_candidate`).
+1. Every candidate is scored from the linearisation (:func:`semidae.core.diagnose.locate.score_candidate`).
 2. The most promising (by linearised ΔBIC; at most ``n_fit`` of them) are fitted through the
    dynamics (RTRL + LM, initial states re-estimated). Evidence: LR = χ²_nominal − χ²_effect
    (2 Δ log-likelihood, noise estimated from the data) and ΔBIC = BIC_nominal − BIC_effect.
@@ -20,10 +20,10 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from scipy import stats
 
-from core.dae import DEG, SemidaeError
-from core.diagnose.effects import Candidate, fitted_names, physical_parameters
-from core.diagnose.locate import Score, Screening, score_candidate
-from core.diagnose.residuals import FitResult, HypothesisObjective, Term, fit
+from semidae.core.numerics.dae import DEG, SemidaeError
+from semidae.core.diagnose.effects import Candidate, fitted_names, physical_parameters
+from semidae.core.diagnose.locate import Score, Screening, score_candidate
+from semidae.core.diagnose.residuals import FitResult, HypothesisObjective, Term, fit
 
 
 @dataclass
@@ -267,8 +267,8 @@ def describe_terms(ex: Explained, nominal) -> list[dict]:
                 t.cand.meaning
         entry_shape = None
         if t.cand.id in ("lift_coefficient", "drag_coefficient"):
-            from core.description import build_model
-            from core.diagnose.effects import coefficient_shape
+            from semidae.core.models.description import build_model
+            from semidae.core.diagnose.effects import coefficient_shape
             entry_shape = coefficient_shape(obj.model, t.cand.id, build_model(nominal)[0])
         if t.onset_s is not None:
             params["onset_s"] = {"value": float(t.onset_s), "std": None, "unit": "s from the first sample"}
@@ -286,7 +286,7 @@ def describe_terms(ex: Explained, nominal) -> list[dict]:
 
 #: alternative α programs used to separate two explanations
 def _programs(n_steps: int, dt: float) -> dict[str, np.ndarray]:
-    from core.signals import make_signal
+    from semidae.core.data.signals import make_signal
 
     return {
         "random steps 30–45°": make_signal("steps", n_steps, seed=101, low_deg=30.0, high_deg=45.0, dt_s=dt),
@@ -298,14 +298,14 @@ def _programs(n_steps: int, dt: float) -> dict[str, np.ndarray]:
 
 def separating_experiment(a: Explained, b: Explained, recorded: list[str]) -> dict:
     """Where the two fitted models' predictions differ most, over alternative α programs (noise units)."""
-    from core.simulate import simulate
+    from semidae.core.flayer.simulate import simulate
 
     r0 = a.fit.objective.recs[0]
     progs = _programs(r0.n_steps, r0.dt_s)
     u = np.stack(list(progs.values()))[:, :, None] * DEG
     outs = []
     sig = a.fit.objective.sigma
-    from core.train import DEFAULT_SIGMA
+    from semidae.core.learning.train import DEFAULT_SIGMA
     for ex in (a, b):
         obj = ex.fit.objective
         obj.set_theta(ex.fit.theta)

@@ -1,4 +1,4 @@
-"""The reentry vehicle of SPEC.md (paper eq. 4-5) as a :class:`~core.symbolic.SymbolicDAE`.
+"""The reentry vehicle of SPEC.md (paper eq. 4-5) as a :class:`~semidae.core.kernels.symbolic.SymbolicDAE`.
 
 States y = (H, ξ, λ, V, γ, A), algebraic z = (β), control u = (α). The flight-path angle is
 prescribed, g(t, y) = γ − γ_ref(t − t0) = 0, which makes the DAE index 2; the paper's reduction
@@ -11,13 +11,13 @@ Physics as named, switchable terms (``ReentryPhysics``):
   components, derived from the potential Φ = −μ/r [1 − J2/2 (a_e/r)² (3 sin²λ − 1)]);
 - slots for the aerodynamic laws and the atmosphere: ``lift_coefficient`` C_L(α),
   ``drag_coefficient`` C_D(α), ``atmosphere_density`` ρ(H) — each filled by a law, a neural
-  module or a law plus a neural correction (:mod:`core.laws`);
+  module or a law plus a neural correction (:mod:`semidae.core.modules.laws`);
 - ``corrections``: optional additive neural corrections to any state equation, with any model
   variables as inputs (slots named ``correction_<state>``).
 
 β is kept on the branch 0 < β < π. G is affine in cos β (no slot depends on β unless a
 correction asks for it), so the consistent β comes in closed form from two evaluations of G;
-an infeasible constraint (|cos β| > 1) is a :class:`~core.dae.ConstraintError` naming the time.
+an infeasible constraint (|cos β| > 1) is a :class:`~semidae.core.numerics.dae.ConstraintError` naming the time.
 """
 
 from __future__ import annotations
@@ -27,13 +27,17 @@ from dataclasses import dataclass, field
 import numpy as np
 import sympy as sp
 
-from core.dae import DEG, ConstraintError, Variable
-from core.laws import ExpressionLaw, SlotModule
-from core.symbolic import Constant, Slot, SymbolicDAE
+from semidae.core.numerics.dae import DEG, ConstraintError, Variable
+from semidae.core.modules.laws import ExpressionLaw, SlotModule
+from semidae.core.kernels.symbolic import Constant, Slot, SymbolicDAE
 
 RAD2DEG = 180.0 / np.pi
 
 #: Paper/SPEC.md initial state (boundary units) and the paper's (inconsistent) bank angle.
+#: the vehicle's sensor noise levels (1 σ, boundary units), used as residual weights
+SENSOR_SIGMA = {"H_m": 5.0, "xi_deg": 5e-5, "lambda_deg": 5e-5, "V_mps": 0.1, "gamma_deg": 1e-3,
+                "A_deg": 1e-3, "beta_deg": 0.05}
+
 INITIAL_STATE = {"H_m": 75883.0, "xi_deg": 183.83878, "lambda_deg": 34.413, "V_mps": 7260.512,
                  "gamma_deg": -1.0, "A_deg": 67.681}
 PAPER_BETA0_DEG = 62.0399

@@ -13,8 +13,8 @@ from __future__ import annotations
 import numpy as np
 import sympy as sp
 
-from core.dae import Variable
-from core.symbolic import Constant, SymbolicDAE
+from semidae.core.numerics.dae import Variable
+from semidae.core.kernels.symbolic import Constant, SymbolicDAE
 
 
 def _vars(names: str, kind: str):

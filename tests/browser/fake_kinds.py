@@ -15,7 +15,7 @@ import math
 import time
 from pathlib import Path
 
-from app.jobs.registry import JobKind
+from semidae.app.jobs.registry import JobKind
 
 T0_S = 419.0
 CHANNELS = ("H_m", "xi_deg", "lambda_deg", "V_mps", "gamma_deg", "A_deg", "beta_deg")

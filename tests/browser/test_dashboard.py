@@ -7,7 +7,7 @@ own temporary data directory:
   (documented result shapes, deterministic, fast): every tab's rendering, the live training
   curve, the jobs table with cancel and errors, the token prompt and the narrow layout.
 * ``core_server`` runs the core's own kinds: a simulation and a short training end to end
-  (skipped, with the reason, while ``core.tasks`` is not importable by the server).
+  (skipped, with the reason, while ``semidae.core.interfaces.tasks`` is not importable by the server).
 
 Every page must load with no console error and no uncaught exception (the CSP is the
 service's: scripts from the origin only). Screenshots go to tests/browser/screenshots/
@@ -42,8 +42,8 @@ CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic"
                  "--disable-background-networking", "--disable-component-update", "--disable-sync"]
 DESKTOP = {"width": 1280, "height": 800}
 NARROW = {"width": 420, "height": 800}
-#: Diagnostic kinds of the service itself (app.jobs.fakes): a slow job to cancel, one that fails.
-SERVICE_FAKES = {"sleep": "app.jobs.fakes:sleep", "fail": "app.jobs.fakes:fail"}
+#: Diagnostic kinds of the service itself (tests.support.fakes): a slow job to cancel, one that fails.
+SERVICE_FAKES = {"sleep": "tests.support.fakes:sleep", "fail": "tests.support.fakes:fail"}
 TOKEN = "browser-test-token"
 #: Playwright's wait for one UI step; generous because CI machines may be loaded.
 STEP_TIMEOUT_MS = 45_000
@@ -77,7 +77,7 @@ def _serve(data_dir: Path, extra_kinds: dict[str, str], token: str | None = None
     if token:
         env["SEMIDAE_API_TOKEN"] = token
     log = open(data_dir.parent / f"{data_dir.name}.log", "wb")
-    proc = subprocess.Popen([sys.executable, "-m", "uvicorn", "app.main:create_app", "--factory",
+    proc = subprocess.Popen([sys.executable, "-m", "uvicorn", "semidae.app.main:create_app", "--factory",
                              "--host", "127.0.0.1", "--port", str(port), "--log-level", "warning"],
                             cwd=ROOT, env=env, stdout=log, stderr=subprocess.STDOUT)
     base = f"http://127.0.0.1:{port}"
@@ -132,7 +132,7 @@ def core_server(tmp_path_factory):
     _require_chromium()
     with _serve(tmp_path_factory.mktemp("core") / "data", SERVICE_FAKES) as base:
         if not httpx.get(f"{base}/api/health").json().get("core"):
-            pytest.skip("the server reports core=false: core.tasks (the lead's job facade) is not importable yet")
+            pytest.skip("the server reports core=false: semidae.core.interfaces.tasks (the lead's job facade) is not importable yet")
         yield base
 
 

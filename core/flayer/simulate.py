@@ -1,0 +1,278 @@
+"""Fixed-step simulation with zero-order-hold controls: the F-layer network's forward pass.
+
+One call advances B trajectories of N steps of size h, each with its own control sequence.
+Control row k applies over [t_k, t_{k+1}) (SPEC.md); after every control switch the algebraic
+variable is re-solved so that the sample at t_k carries the consistent value for u_k (in the
+"index2" form it is re-solved at every sample from the hidden constraint G = 2g' + g with g = 0).
+Optionally the RTRL sensitivities dy/dθ, dz/dθ ride along (:mod:`semidae.core.numerics.sensitivity`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from typing import Callable
+
+import numpy as np
+
+from semidae.core.flayer import native
+from semidae.core.numerics.dae import ParameterSelection
+from semidae.core.numerics.radau import Counters, NewtonSettings, radau_tableau, solve_stages
+from semidae.core.numerics.sensitivity import MODES, algebraic_sensitivity, h_identity_sensitivity, step_sensitivity
+from semidae.core.kernels.symbolic import SymbolicDAE
+
+
+BACKENDS = ("auto", "native", "numpy")
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    """A simulated batch.
+
+    Attributes
+    ----------
+    t_s : ndarray, shape (N+1,) or (B, N+1)   sample times
+    y : ndarray, shape (B, N+1, n)            states (SI)
+    z : ndarray, shape (B, N+1, m)            algebraic variables, consistent with u at each sample
+    u : ndarray, shape (B, N+1, n_u)          controls (row k held over [t_k, t_{k+1}))
+    dy_dp, dz_dp : ndarray (B, N+1, n, P), (B, N+1, m, P) or None
+    parameters : ParameterSelection or None   what dy_dp is with respect to
+    counters : dict                            cost counters (steps, Newton iterations, ...)
+    """
+
+    t_s: np.ndarray
+    y: np.ndarray
+    z: np.ndarray
+    u: np.ndarray
+    variables: tuple
+    dy_dp: np.ndarray | None = None
+    dz_dp: np.ndarray | None = None
+    parameters: ParameterSelection | None = None
+    counters: dict | None = None
+
+    def columns(self, b: int = 0) -> dict[str, np.ndarray]:
+        """Every channel of trajectory b in boundary units, keyed by CSV column (``t`` first)."""
+        states, algebraic, controls = self.variables
+        t = self.t_s if self.t_s.ndim == 1 else self.t_s[b]
+        out = {"t": t.copy()}
+        for k, v in enumerate(controls):
+            out[v.column] = self.u[b, :, k] * v.scale
+        for k, v in enumerate(states):
+            out[v.column] = self.y[b, :, k] * v.scale
+        for k, v in enumerate(algebraic):
+            out[v.column] = self.z[b, :, k] * v.scale
+        return out
+
+    def channel(self, column: str) -> np.ndarray:
+        """One channel for all trajectories, shape (B, N+1), boundary units."""
+        states, algebraic, controls = self.variables
+        for arr, vs in ((self.y, states), (self.z, algebraic), (self.u, controls)):
+            for k, v in enumerate(vs):
+                if v.column == column:
+                    return arr[:, :, k] * v.scale
+        raise KeyError(f"no channel {column!r}")
+
+    def channel_sensitivity(self, column: str) -> np.ndarray:
+        """d(channel)/dθ in boundary units, shape (B, N+1, P)."""
+        states, algebraic, _ = self.variables
+        for arr, vs in ((self.dy_dp, states), (self.dz_dp, algebraic)):
+            for k, v in enumerate(vs):
+                if v.column == column:
+                    return arr[:, :, k, :] * v.scale
+        raise KeyError(f"no sensitivity for channel {column!r}")
+
+
+def _extrapolation_matrix(c: np.ndarray) -> np.ndarray:
+    """P (s, s+1): values at 1 + c_i of the polynomial through (0, c_1..c_s), for the predictor."""
+    nodes = np.concatenate([[0.0], c])
+    targets = 1.0 + c
+    P = np.ones((len(c), len(nodes)))
+    for j, xj in enumerate(nodes):
+        for k, xk in enumerate(nodes):
+            if k != j:
+                P[:, j] *= (targets - xk) / (xj - xk)
+    return P
+
+
+def simulate(
+    model: SymbolicDAE,
+    controls: np.ndarray,
+    y0: np.ndarray,
+    *,
+    t0: float = 0.0,
+    h: float = 0.2,
+    stages: int = 3,
+    form: str | None = None,
+    z0_guess: np.ndarray | None = None,
+    parameters: ParameterSelection | None = None,
+    initial_state_parameters: tuple[int, ...] = (),
+    sensitivity_mode: str = "exact",
+    newton: NewtonSettings | None = None,
+    progress: Callable[[float], None] | None = None,
+    backend: str = "auto",
+) -> Trajectory:
+    """Simulate B trajectories with zero-order-hold controls.
+
+    Parameters
+    ----------
+    model : SymbolicDAE
+    controls : ndarray, shape (B, N+1, n_u) or (N+1, n_u) or (N+1,)
+        Control samples in SI units; row k is held over [t_k, t_{k+1}).
+    y0 : ndarray, shape (B, n) or (n,)
+        Initial states (SI).
+    t0, h : float
+        Start time and step (s).
+    stages : int
+        Radau IIA stages s (order 2s − 1).
+    form : str
+        Algebraic form ("baumgarte" or "index2" for an index-2 model); default the index-1 form.
+    parameters : ParameterSelection or None
+        Compute dy/dθ and dz/dθ for these parameters (RTRL).
+    initial_state_parameters : tuple of int
+        Also sensitivities with respect to these initial states (appended after ``parameters``).
+    sensitivity_mode : "exact" or "h_identity"
+    backend : "auto", "native" or "numpy"
+        "auto" runs the compiled loop (:mod:`semidae.core.flayer.native`) when it can and NumPy otherwise;
+        "native" requires the compiled loop (RuntimeError when unavailable); "numpy" never
+        uses it. Both give the same trajectories to the Newton tolerance.
+    """
+    if backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {BACKENDS}, not {backend!r}")
+    if sensitivity_mode not in MODES:
+        raise ValueError(f"sensitivity_mode must be one of {MODES}, not {sensitivity_mode!r}")
+    if not np.isfinite(h) or h <= 0:
+        raise ValueError(f"step h must be positive and finite, got {h!r}")
+    form = form or model.index1_form
+    if form not in model.forms():
+        raise ValueError(f"form {form!r} not offered by model {model.name!r}; offers {model.forms()}")
+    u = np.asarray(controls, dtype=float)
+    if u.ndim == 1:
+        u = u[:, None]
+    if u.ndim == 2:
+        u = u[None]
+    y0 = np.atleast_2d(np.asarray(y0, dtype=float))
+    B = max(u.shape[0], y0.shape[0])
+    u = np.broadcast_to(u, (B,) + u.shape[1:]).copy()
+    y0 = np.broadcast_to(y0, (B, y0.shape[1])).copy()
+    if model.initial_state_hook is not None:
+        y0 = model.initial_state_hook(y0, u[:, 0])
+    if y0.shape[1] != model.n_y or not np.all(np.isfinite(y0)):
+        raise ValueError(f"initial state must have {model.n_y} finite values, got {y0.shape[1]}: {y0[0]}")
+    N = u.shape[1] - 1
+    if N < 1:
+        raise ValueError("controls need at least 2 rows (one step)")
+    n, m = model.n_y, model.n_z
+    tab = radau_tableau(stages)
+    counters = Counters()
+    typical = np.array([v.typical for v in model.variables[0]] + [v.typical for v in model.variables[1]])
+    settings = newton or NewtonSettings()
+    settings.typical = typical
+    t0_arr = np.broadcast_to(np.asarray(t0, dtype=float), (B,)).copy()
+    times = t0_arr[:, None] + h * np.arange(N + 1)[None, :]
+
+    y = np.empty((B, N + 1, n))
+    z = np.empty((B, N + 1, m))
+    y[:, 0] = y0
+    z[:, 0] = model.solve_algebraic(times[:, 0], y0, u[:, 0], z0_guess, step=0)
+    counters.algebraic_solves += 1
+
+    use_sens = parameters is not None or bool(initial_state_parameters)
+    selection = parameters or ParameterSelection(())
+    P = selection.size + len(initial_state_parameters)
+    dy = dz = None
+    if use_sens:
+        dy = np.zeros((B, N + 1, n, P))
+        dz = np.zeros((B, N + 1, m, P))
+        for k, i in enumerate(initial_state_parameters):
+            dy[:, 0, i, selection.size + k] = 1.0
+
+    def finish(counts: dict) -> Trajectory:
+        return Trajectory(times[0] if np.all(times == times[:1]) else times, y, z, u, model.variables,
+                          dy, dz, selection if use_sens else None, counts)
+
+    extrap = _extrapolation_matrix(tab.c)
+    if backend != "numpy" and not (use_sens and sensitivity_mode != "exact"):
+        native_counters = native.run(model, form, tab, h, t0_arr, u, y, z, dy, dz, selection, settings, typical,
+                                     extrap, required=backend == "native")
+        if native_counters is not None and "failed" in native_counters:
+            _raise_native_failure(model, native_counters, times, y, z, u)
+        elif native_counters is not None:
+            if progress is not None:
+                progress(1.0)
+            return finish(native_counters)
+    elif backend == "native":
+        raise RuntimeError("the compiled F-layer computes exact sensitivities only, not 'h_identity'")
+
+    if use_sens:
+        def resolve_sens(t_k, y_k, z_k, u_k, S_y):
+            ev = model.evaluate(t_k, y_k, z_k, u_k, jacobian=True, parameters=selection)
+            counters.jacobian_evaluations += 1
+            return algebraic_sensitivity(_pad(ev, P), S_y), ev
+
+        dz[:, 0], _ = resolve_sens(times[:, 0], y0, z[:, 0], u[:, 0], dy[:, 0])
+
+    exact = use_sens and sensitivity_mode == "exact"
+    Minv = None
+    prev = None  # (y_n, Y, Z) of the previous step, for the predictor
+    report_every = max(1, N // 50)
+    for k in range(N):
+        t_k = times[:, k]
+        predictor = None
+        if prev is not None:
+            y_prev, Y_prev, Z_prev = prev
+            Yp = np.einsum("ij,bjn->bin", extrap, np.concatenate([y_prev[:, None], Y_prev], axis=1))
+            predictor = (Yp, np.repeat(z[:, k][:, None, :], tab.s, axis=1))
+        sol = solve_stages(model, tab, form, t_k, h, y[:, k], z[:, k], u[:, k], settings, counters,
+                           # the stage matrix at the converged stages serves the sensitivities and,
+                           # reused, the next step's Newton (fewer iterations than a stale one)
+                           matrix_inverse=Minv, predictor=predictor, exact=True,
+                           parameters=selection if exact else None,
+                           step=k)
+        counters.steps += 1
+        Minv = sol.matrix_inverse
+        prev = (y[:, k], sol.Y, sol.Z)
+        y[:, k + 1] = sol.Y[:, -1]
+        z_end = sol.Z[:, -1]
+        if use_sens:
+            if exact:
+                dy[:, k + 1], dz_end = step_sensitivity(tab, h, sol, _pad(sol.evaluation, P), dy[:, k], n, m)
+            else:
+                ev0 = model.evaluate(t_k, y[:, k], z[:, k], u[:, k], jacobian=True, parameters=selection)
+                dy[:, k + 1] = h_identity_sensitivity(h, _pad(ev0, P), dy[:, k], dz[:, k])
+                dz_end = None
+        switched = not np.array_equal(u[:, k + 1], u[:, k])
+        if switched or (use_sens and not exact):
+            z[:, k + 1] = model.solve_algebraic(times[:, k + 1], y[:, k + 1], u[:, k + 1], z_end, step=k + 1)
+            counters.algebraic_solves += 1
+            if use_sens:
+                dz[:, k + 1], _ = resolve_sens(times[:, k + 1], y[:, k + 1], z[:, k + 1], u[:, k + 1], dy[:, k + 1])
+        else:
+            z[:, k + 1] = z_end
+            if use_sens:
+                dz[:, k + 1] = dz_end
+        if progress is not None and (k % report_every == 0 or k == N - 1):
+            progress((k + 1) / N)
+    return finish(counters.as_dict())
+
+
+def _raise_native_failure(model, failure: dict, times, y, z, u) -> None:
+    """Raise the NumPy path's error for a step the compiled loop could not finish.
+
+    When the re-solve after a switch failed (code 2), the states up to that step are valid, so
+    the NumPy solver at that step raises the error (ConstraintError naming time and step) without
+    simulating again. Otherwise, or if it succeeds there, return: the caller then runs NumPy.
+    """
+    k, b = failure["step"], failure["trajectory"]
+    if failure["failed"] == 2 and k > 0:
+        sl = slice(b, b + 1)
+        model.solve_algebraic(times[sl, k], y[sl, k], u[sl, k], z[sl, k - 1], step=k)
+    y[:, 1:] = np.nan  # nothing from the failed run is kept
+    z[:, 1:] = np.nan
+
+
+def _pad(ev, P: int):
+    """Append zero columns for initial-state parameters (they do not enter f or G directly)."""
+    if ev.f_p is None or ev.f_p.shape[2] == P:
+        return ev
+    extra = P - ev.f_p.shape[2]
+    return replace(ev, f_p=np.concatenate([ev.f_p, np.zeros(ev.f_p.shape[:2] + (extra,))], axis=2),
+                   G_p=np.concatenate([ev.G_p, np.zeros(ev.G_p.shape[:2] + (extra,))], axis=2))

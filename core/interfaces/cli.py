@@ -1,0 +1,213 @@
+"""``semidae`` command line: a thin layer over the core functions the jobs call.
+
+Every subcommand validates its input at the boundary; bad input ends with a one-line message
+naming the file, row, column or option and exit code 2 (never a traceback). Numerical failures
+(infeasible constraint, Newton divergence) end with exit code 3 and the time they happened.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+EXIT_INPUT, EXIT_NUMERICAL = 2, 3
+
+
+class CliError(Exception):
+    """Bad input from the user; printed without a traceback, exit code 2."""
+
+
+def _load_description(path: str | None):
+    from semidae.core.models.description import DescriptionError, default_description, parse_description
+
+    if path is None:
+        return default_description()
+    p = Path(path)
+    if not p.is_file():
+        raise CliError(f"--model: no such file {path}")
+    try:
+        return parse_description(p)
+    except DescriptionError as exc:
+        raise CliError(f"--model {path}: {exc}") from None
+
+
+def _read_recording(path: str, option: str, require_alpha: bool = True):
+    from semidae.core.data.recordings import RecordingError, read_recording
+
+    p = Path(path)
+    if not p.is_file():
+        raise CliError(f"{option}: no such file {path}")
+    try:
+        return read_recording(p, name=p.stem, require_alpha=require_alpha)
+    except RecordingError as exc:
+        raise CliError(f"{option} {path}: {exc}") from None
+
+
+def _positive_int(name: str, upper: int):
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be an integer, got {text!r}") from None
+        if not 1 <= v <= upper:
+            raise argparse.ArgumentTypeError(f"{name} must be in 1..{upper}, got {v}")
+        return v
+    return parse
+
+
+def _positive_float(name: str):
+    def parse(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be a number, got {text!r}") from None
+        if not (np.isfinite(v) and v > 0):
+            raise argparse.ArgumentTypeError(f"{name} must be positive and finite, got {text}")
+        return v
+    return parse
+
+
+# ---------------------------------------------------------------------------- subcommands
+def cmd_signal(args) -> int:
+    from semidae.core.data.recordings import write_recording
+    from semidae.core.data.signals import make_signal, signal_times
+
+    opts = {"low_deg": args.low_deg, "high_deg": args.high_deg}
+    if args.kind == "steps":
+        opts.update(hold_min_s=args.hold_min_s, hold_max_s=args.hold_max_s, dt_s=args.dt)
+    elif args.kind == "doublet":
+        opts.update(dt_s=args.dt)
+    else:
+        opts.update(dt_s=args.dt)
+    try:
+        alpha = make_signal(args.kind, args.steps, seed=args.seed, **opts)
+    except ValueError as exc:
+        raise CliError(str(exc)) from None
+    write_recording(args.out, signal_times(args.steps, args.t0, args.dt), {"alpha_deg": alpha})
+    print(f"wrote {args.steps + 1} rows of alpha_deg ({args.kind}, seed {args.seed}) to {args.out}")
+    return 0
+
+
+def cmd_simulate(args) -> int:
+    from semidae.core.data.recordings import write_recording
+    from semidae.core.data.runs import simulate_description
+
+    desc = _load_description(args.model)
+    rec = _read_recording(args.alpha, "--alpha")
+    res = simulate_description(desc, rec.alpha_deg, t0_s=float(rec.t_s[0]), dt_s=float(rec.dt_s),
+                               stages=args.stages or desc.integrator.stages,
+                               form=args.reduction or desc.integrator.reduction)
+    write_recording(args.out, res.columns[0]["t"], {k: v for k, v in res.columns[0].items() if k != "t"},
+                    precision=15)
+    print(f"wrote {len(rec.t_s)} samples to {args.out}; beta0 = {res.beta0_deg[0]:.6f} deg solved from the "
+          f"constraint (the paper's {res.beta0_paper_deg} deg is only the starting guess)")
+    return 0
+
+
+def cmd_serve(args) -> int:
+    from semidae.app.serve import run
+
+    return run(host=args.host, port=args.port, data_dir=args.data_dir)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="semidae",
+        description="Semi-empirical neural network models of controlled DAE systems (Radau IIA F-layer, "
+                    "RTRL training, mismatch diagnosis). Angles in degrees, times in seconds at every boundary.")
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    s = sub.add_parser("signal", help="write a control sequence (alpha_deg) as CSV",
+                       description="Write a control sequence in SPEC.md's CSV schema: columns t and alpha_deg, "
+                                   "STEPS+1 rows (the last repeats the last value).")
+    s.add_argument("--kind", choices=["steps", "doublet", "polyharmonic"], default="steps",
+                   help="random piecewise-constant steps (default), repeated doublets, or a Schroeder multisine")
+    s.add_argument("--seed", type=int, default=1, help="random seed (default 1)")
+    s.add_argument("--steps", type=_positive_int("--steps", 1_000_000), default=400, help="number of steps (default 400)")
+    s.add_argument("--dt", type=_positive_float("--dt"), default=0.2, help="step in seconds (default 0.2)")
+    s.add_argument("--t0", type=float, default=419.0, help="mission time of the first row, s (default 419)")
+    s.add_argument("--low-deg", type=float, default=38.0, help="lowest alpha, deg (default 38)")
+    s.add_argument("--high-deg", type=float, default=65.0, help="highest alpha, deg (default 65)")
+    s.add_argument("--hold-min-s", type=_positive_float("--hold-min-s"), default=1.0,
+                   help="shortest hold of a step, s (steps only; default 1)")
+    s.add_argument("--hold-max-s", type=_positive_float("--hold-max-s"), default=5.0,
+                   help="longest hold of a step, s (steps only; default 5)")
+    s.add_argument("--out", required=True, help="output CSV path")
+    s.set_defaults(func=cmd_signal)
+
+    s = sub.add_parser("simulate", help="simulate a model on a recorded or generated alpha sequence",
+                       description="Read t and alpha_deg from a CSV (SPEC.md schema; other columns are ignored), "
+                                   "simulate the model with the Radau IIA F-layer and write every channel at every "
+                                   "sample in the same schema.")
+    s.add_argument("--alpha", required=True, metavar="IN.csv", help="CSV with columns t and alpha_deg")
+    s.add_argument("--out", required=True, metavar="OUT.csv", help="output CSV with every channel")
+    s.add_argument("--model", metavar="MODEL.json", help="model description (default: the paper's model)")
+    s.add_argument("--stages", type=_positive_int("--stages", 7), default=None,
+                   help="Radau IIA stages s, order 2s-1 (default from the model: 3)")
+    s.add_argument("--reduction", choices=["baumgarte", "index2"], default=None,
+                   help="algebraic form: the paper's 0 = 2g' + g (baumgarte, default) or 0 = g at every stage")
+    s.set_defaults(func=cmd_simulate)
+
+    s = sub.add_parser("serve", help="start the REST service and the dashboard",
+                       description="Start the FastAPI service (SQLite store, process-pool executor, or Dask when "
+                                   "SEMIDAE_DASK_SCHEDULER is set) with the dashboard at /.")
+    s.add_argument("--host", default=None, help="bind address (default 127.0.0.1)")
+    s.add_argument("--port", type=_positive_int("--port", 65535), default=None, help="port (default 8000)")
+    s.add_argument("--data-dir", default=None, help="data directory (default ./semidae-data)")
+    s.set_defaults(func=cmd_serve)
+
+    for register in _EXTRA_COMMANDS:
+        register(sub)
+    return p
+
+
+#: subcommands contributed by other modules (training, reproduction, diagnosis, benchmarks)
+_EXTRA_COMMANDS: list = []
+
+
+def _load_extra_commands() -> None:
+    import importlib
+
+    for mod in ("semidae.core.interfaces.cli_train", "semidae.core.interfaces.cli_diagnose", "semidae.core.interfaces.bench"):
+        try:
+            m = importlib.import_module(mod)
+        except ModuleNotFoundError as exc:
+            if exc.name != mod:
+                raise
+            continue
+        if m.register not in _EXTRA_COMMANDS:
+            _EXTRA_COMMANDS.append(m.register)
+
+
+def main(argv: list[str] | None = None) -> int:
+    from semidae.core.numerics.dae import SemidaeError
+    from semidae.core.models.description import DescriptionError
+    from semidae.core.data.recordings import RecordingError
+
+    _load_extra_commands()
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except (CliError, RecordingError, DescriptionError) as exc:
+        print(f"semidae {args.command}: error: {exc}", file=sys.stderr)
+        return EXIT_INPUT
+    except SemidaeError as exc:
+        print(f"semidae {args.command}: numerical failure: {exc}", file=sys.stderr)
+        return EXIT_NUMERICAL
+    except ValueError as exc:
+        print(f"semidae {args.command}: error: {exc}", file=sys.stderr)
+        return EXIT_INPUT
+    except OSError as exc:
+        print(f"semidae {args.command}: error: {exc}", file=sys.stderr)
+        return EXIT_INPUT
+    except KeyboardInterrupt:
+        print(f"semidae {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,120 @@
+"""``semidae diagnose`` and ``semidae synth`` subcommands (loaded by :mod:`semidae.core.interfaces.cli`)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from semidae.core.interfaces.cli import CliError, _load_description, _positive_int, _read_recording
+
+
+def _noise(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--noise must be a number, got {text!r}") from None
+    if not (v >= 0 and v < 1e3):
+        raise argparse.ArgumentTypeError(f"--noise must be >= 0 (a multiple of the default noise), got {text}")
+    return v
+
+
+def cmd_synth(args) -> int:
+    from semidae.core.data.recordings import write_recording
+    from semidae.core.data.synth import CHANNELS, EffectError, synthesize
+
+    chans = [c.strip() for c in args.channels.split(",") if c.strip()] if args.channels else list(CHANNELS)
+    bad = [c for c in chans if c not in CHANNELS]
+    if bad:
+        raise CliError(f"--channels: unknown {', '.join(bad)}; allowed: {', '.join(CHANNELS)}")
+    desc = _load_description(args.model)
+    try:
+        rec, truth, info = synthesize(args.effect or [], args.seed, args.noise, chans, args.steps, description=desc)
+    except EffectError as exc:
+        raise CliError(f"--effect: {exc}") from None
+    write_recording(args.out, rec.t_s, rec.columns)
+    if args.truth_out:
+        write_recording(args.truth_out, truth["t"], {k: v for k, v in truth.items() if k != "t"})
+    if args.truth_model_out:
+        Path(args.truth_model_out).write_text(json.dumps(info["model"], indent=1))
+    print(f"wrote {len(rec.t_s)} rows ({', '.join(chans)}) with effects [{', '.join(info['effects']) or 'none'}], "
+          f"noise {args.noise:g} x default, seed {args.seed} to {args.out}")
+    return 0
+
+
+def _key_value(text: str, option: str) -> tuple[str, str]:
+    key, sep, value = text.partition("=")
+    if not sep or not key:
+        raise CliError(f"{option}: expected CHANNEL=SIGMA (e.g. H_m=200), got {text!r}")
+    return key, value
+
+
+def cmd_diagnose(args) -> int:
+    from semidae.core.diagnose.api import diagnose
+    from semidae.core.diagnose.report import write_outputs
+    from semidae.core.diagnose.residuals import initial_state_prior
+
+    desc = _load_description(args.model)
+    recs = [_read_recording(p, "REC.csv") for p in args.recordings]
+    hold = [_read_recording(p, "--holdout") for p in (args.holdout or [])]
+    for r, p in zip(recs + hold, list(args.recordings) + list(args.holdout or [])):
+        if not r.channels:
+            raise CliError(f"{p}: no output channel recorded (need at least one of H_m, xi_deg, lambda_deg, V_mps, "
+                           f"gamma_deg, A_deg, beta_deg)")
+        if r.n_steps < 20:
+            raise CliError(f"{p}: {r.n_steps} steps is too short to diagnose (need at least 20)")
+    names = [r.name for r in hold]
+    if len(set(names)) != len(names):
+        raise CliError("--holdout: holdout files need distinct names (file stems)")
+
+    def progress(f, m):
+        if not args.quiet:
+            print(f"[{f * 100:5.1f}%] {m}", file=sys.stderr)
+
+    try:
+        prior = initial_state_prior(dict(_key_value(v, "--initial-state-sigma") for v in args.initial_state_sigma or []))
+    except ValueError as exc:
+        raise CliError(f"--initial-state-sigma: {exc}") from None
+    res = diagnose(recs, hold, desc, progress, initial_state_sigma=prior)
+    rep = write_outputs(res, args.out, names)
+    print(json.dumps({"mismatch_detected": rep["mismatch_detected"], "verdict": rep["verdict"],
+                      "explanation": [f"{e['effect']}: {e['description']}" for e in rep["explanation"]],
+                      "ambiguous": rep["ambiguous"], "located": {k: rep["located"][k] for k in
+                                                                 ("channels", "equations", "onset_s", "drivers")},
+                      "seconds": round(rep["seconds"], 1), "files": rep["files"], "out": str(args.out)}, indent=1))
+    return 0
+
+
+def register(sub) -> None:
+    s = sub.add_parser("diagnose", help="locate and explain a model-data mismatch, fit the missing physics",
+                       description="Fit the nominal model to recordings (initial states re-estimated, noise estimated "
+                                   "from the data), test for a mismatch, locate it (channels, equations, onset, "
+                                   "drivers), explain it with the effect library (fitted through the dynamics), and "
+                                   "write DIR/report.json, report.html, model.json and holdout predictions.")
+    s.add_argument("recordings", nargs="+", metavar="REC.csv", help="recordings (SPEC.md CSV, any channels)")
+    s.add_argument("--holdout", action="append", metavar="H.csv", help="holdout recording (repeatable)")
+    s.add_argument("--model", metavar="M.json", help="nominal model description (default: the paper's)")
+    s.add_argument("--initial-state-sigma", nargs="+", metavar="CHANNEL=SIGMA",
+                   help="1 sigma of the prior on a re-estimated initial state, boundary units (default ten sensor "
+                        "sigma: H_m=50 xi_deg=5e-4 lambda_deg=5e-4 V_mps=1 A_deg=0.01; inf: no prior)")
+    s.add_argument("--out", required=True, metavar="DIR", help="output directory")
+    s.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    s.set_defaults(func=cmd_diagnose)
+
+    s = sub.add_parser("synth", help="make recordings from a truth model with concealed effects",
+                       description="Simulate the nominal model plus effects (ID[=PARAMS][@onset_s=T], e.g. "
+                                   "lift_coefficient=scale:0.9, lift_coefficient=failure@onset_s=30, "
+                                   "atmosphere_density=scale_height:7800, gravity_j2, actuator_lag=time_constant_s:0.8, "
+                                   "sensor_bias=A_deg:0.01, aero_force_scale=0.95) on a seeded random-steps alpha, "
+                                   "add SPEC.md's noise times --noise and keep --channels.")
+    s.add_argument("--effect", action="append", metavar="ID[=PARAMS]", help="concealed effect (repeatable)")
+    s.add_argument("--seed", type=int, default=1, help="seed of the alpha signal and the noise (default 1)")
+    s.add_argument("--noise", type=_noise, default=1.0, help="multiple of the default noise (default 1)")
+    s.add_argument("--channels", default=None, help="comma-separated channels to keep (default all)")
+    s.add_argument("--steps", type=_positive_int("--steps", 100_000), default=400, help="steps (default 400)")
+    s.add_argument("--model", metavar="M.json", help="nominal model description (default: the paper's)")
+    s.add_argument("--out", required=True, metavar="REC.csv", help="output recording CSV")
+    s.add_argument("--truth-out", metavar="TRUTH.csv", help="also write the noise-free truth (every channel)")
+    s.add_argument("--truth-model-out", metavar="TRUTH.json", help="also write the truth model description")
+    s.set_defaults(func=cmd_synth)

@@ -1,0 +1,112 @@
+"""CLI subcommands ``train`` and ``reproduce`` (registered by :mod:`semidae.core.interfaces.cli`)."""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+from semidae.core.interfaces.cli import CliError, _load_description, _positive_int, _read_recording
+
+
+class ProgressBar:
+    """A one-line progress bar on stderr (no dependency); silent when stderr is not a terminal
+    unless ``always``: then one line per event."""
+
+    def __init__(self, label: str, always: bool = False):
+        self.label, self.always = label, always
+        self.tty = sys.stderr.isatty()
+        self.t0 = time.perf_counter()
+
+    def __call__(self, fraction: float, message: str, event: dict | None = None) -> None:
+        fraction = min(max(float(fraction), 0.0), 1.0)
+        extra = ""
+        if event and event.get("type") == "loss":
+            v = event.get("validation")
+            extra = f" train {event['train']:.3e}" + (f" val {v:.3e}" if v is not None else "")
+        bar = "#" * int(30 * fraction)
+        line = f"{self.label} [{bar:<30}] {100 * fraction:5.1f}% {time.perf_counter() - self.t0:6.1f}s {message}{extra}"
+        if self.tty:
+            sys.stderr.write("\r" + line[:150].ljust(150))
+            if fraction >= 1.0:
+                sys.stderr.write("\n")
+        elif self.always or fraction >= 1.0:
+            sys.stderr.write(line + "\n")
+        sys.stderr.flush()
+
+
+def cmd_train(args) -> int:
+    from semidae.core.learning.training_run import train_from_recordings
+
+    desc = _load_description(args.model)
+    recs = [_read_recording(p, "REC.csv") for p in args.recordings]
+    vals = [_read_recording(p, "--val") for p in (args.val or [])]
+    for r in recs + vals:
+        missing = [c for c in args.observe if c not in r.columns]
+        if missing:
+            raise CliError(f"{r.name}.csv does not record {missing} (--observe); it has {r.channels}")
+    res = train_from_recordings(desc, recs, vals, out_dir=args.out, module=args.module, module_kind=args.module_kind,
+                                hidden=args.hidden, observe=args.observe, max_iterations=args.max_iterations,
+                                seed=args.seed, ridge=args.ridge, restarts=args.restarts, optimizer=args.optimizer,
+                                progress=ProgressBar("train", args.verbose))
+    m = res["metrics"]
+    for name in ("train", "validation"):
+        if m.get(name):
+            print(f"{name}: " + ", ".join(f"{c} RMSE {e['rmse']:.4g}" for c, e in m[name].items()))
+    print(f"wrote {Path(args.out) / 'model.json'} and {Path(args.out) / 'history.json'} ({res['status']})")
+    return 0
+
+
+def cmd_reproduce(args) -> int:
+    from semidae.core.learning.reproduce import reproduce_to_dir
+
+    res = reproduce_to_dir(args.out, quick=args.quick, seed=args.seed, progress=ProgressBar("reproduce", args.verbose))
+    print(f"{'':28s}{'train RMSE':>14s}{'validation':>14s}{'test RMSE':>14s}   (deg)")
+    for name in ("paper", "semi_empirical_5", "semi_empirical_best", "semi_empirical_shape_paper_data", "nominal", "narx"):
+        r = res.get(name) or {}
+        cells = "".join(f"{(r.get(s) or {}).get('rmse_deg', float('nan')):14.4e}" for s in ("train", "validation", "test"))
+        print(f"{name:28s}{cells}")
+    print(f"wrote results.json, model.json, report.html to {args.out}")
+    return 0
+
+
+def register(sub) -> None:
+    s = sub.add_parser("train", help="train a neural module of the model through the dynamics on recordings",
+                       description="Train a neural module (RTRL + Levenberg-Marquardt through the Radau IIA F-layer) "
+                                   "on one or more recordings; the validation recordings stop training early. Writes "
+                                   "DIR/model.json (loadable by semidae simulate --model) and DIR/history.json.")
+    s.add_argument("recordings", nargs="+", metavar="REC.csv", help="training recordings (SPEC.md CSV schema)")
+    s.add_argument("--val", nargs="*", metavar="VAL.csv", help="validation recordings (early stopping)")
+    s.add_argument("--module", default="lift_coefficient", choices=["lift_coefficient", "drag_coefficient"],
+                   help="the slot to train (default lift_coefficient, the paper's C_L(alpha))")
+    s.add_argument("--module-kind", default="mlp", choices=["mlp", "correction", "rbf"],
+                   help="mlp: an MLP pretrained on the current law, replacing it (the paper's way, default); "
+                        "correction: the law plus an MLP correction; rbf: the law plus an RBF-network correction")
+    s.add_argument("--hidden", type=_positive_int("--hidden", 500), default=5,
+                   help="hidden neurons (MLP) or Gaussian units (RBF); default 5")
+    s.add_argument("--observe", nargs="+", default=["A_deg"], metavar="CHANNEL",
+                   help="observed channels, weighted by their noise level (default A_deg)")
+    s.add_argument("--max-iterations", type=_positive_int("--max-iterations", 10000), default=30,
+                   help="Levenberg-Marquardt iterations (default 30)")
+    s.add_argument("--ridge", type=float, default=0.0, help="weight of the ridge / smoothness penalty (default 0)")
+    s.add_argument("--seed", type=int, default=0, help="seed of the module initialisation (default 0)")
+    s.add_argument("--restarts", type=int, default=0,
+                   help="extra starts from fresh initialisations (seed+1, ...); the best on validation is kept")
+    s.add_argument("--optimizer", default="lm", choices=["lm", "minpack"],
+                   help="Levenberg-Marquardt variant: 'lm' (Nielsen damping, default) or 'minpack' (MINPACK's trust "
+                        "region, scipy least_squares); both use the RTRL Jacobian")
+    s.add_argument("--model", metavar="MODEL.json", help="model description (default the paper's)")
+    s.add_argument("--out", required=True, metavar="DIR", help="output directory")
+    s.add_argument("--verbose", action="store_true", help="one progress line per iteration even without a terminal")
+    s.set_defaults(func=cmd_train)
+
+    s = sub.add_parser("reproduce", help="the paper's experiment end to end, beside the paper's numbers",
+                       description="Make training/validation/test recordings with the failure law, train the 1-5-1 "
+                                   "module (the paper's protocol) and the module the tool chooses by validation, "
+                                   "compare with the nominal model and a NARX model. Writes DIR/results.json, "
+                                   "DIR/model.json and DIR/report.html (Plotly, works offline).")
+    s.add_argument("--out", required=True, metavar="DIR", help="output directory")
+    s.add_argument("--quick", action="store_true", help="small sizes for a demo (about a minute)")
+    s.add_argument("--seed", type=int, default=0, help="seed of the control sequences (default 0)")
+    s.add_argument("--verbose", action="store_true", help="one progress line per event even without a terminal")
+    s.set_defaults(func=cmd_reproduce)

@@ -1,0 +1,76 @@
+"""Generated code kept on disk between processes: kernel sources and compiled libraries.
+
+Generating a model's kernels (symbolic Jacobians, common sub-expressions, printing) costs a
+few tenths of a second per process; every job of the service runs in a fresh process, and so
+does every CLI command. The generated sources depend only on the model's defining expressions
+and on the code that prints them, so they are stored under a fingerprint of both:
+``$SEMIDAE_CACHE_DIR`` (default ``~/.cache/semidae``), ``kernels/<fingerprint>.json``. A missing,
+unreadable or corrupt entry is regenerated; an unwritable directory only costs the time.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from functools import lru_cache
+from pathlib import Path
+
+import sympy as sp
+
+#: code whose change must invalidate every stored kernel
+_PRINTERS = ("kernels/codegen.py", "kernels/symbolic.py", "modules/laws.py", "flayer/native.py",
+             "flayer/native_radau.c", "kernels/kernel_cache.py")  # relative to core/
+
+
+def cache_dir() -> Path:
+    """Root of the cache (``$SEMIDAE_CACHE_DIR`` or ``~/.cache/semidae``)."""
+    return Path(os.environ.get("SEMIDAE_CACHE_DIR") or Path.home() / ".cache" / "semidae")
+
+
+def enabled() -> bool:
+    """``SEMIDAE_KERNEL_CACHE=0`` turns the on-disk kernel cache off."""
+    return os.environ.get("SEMIDAE_KERNEL_CACHE", "1") not in ("0", "false", "no", "off")
+
+
+@lru_cache(maxsize=1)
+def _code_version() -> str:
+    here = Path(__file__).resolve().parents[1]
+    h = hashlib.sha256(sp.__version__.encode())
+    for name in _PRINTERS:
+        h.update((here / name).read_bytes())
+    return h.hexdigest()
+
+
+def fingerprint(*parts) -> str:
+    """A hex digest of SymPy objects / strings (``srepr``) and of the code that prints kernels."""
+    h = hashlib.sha256(_code_version().encode())
+    for p in parts:
+        h.update(b"\0")
+        h.update((p if isinstance(p, str) else sp.srepr(p)).encode())
+    return h.hexdigest()[:32]
+
+
+def load(key: str) -> dict | None:
+    """The stored entry (a dict of strings) or None."""
+    if not enabled():
+        return None
+    try:
+        data = json.loads((cache_dir() / "kernels" / f"{key}.json").read_text())
+    except (OSError, ValueError):
+        return None
+    return data if isinstance(data, dict) and all(isinstance(v, str) for v in data.values()) else None
+
+
+def save(key: str, entry: dict) -> None:
+    """Store an entry atomically; failures (read-only or full disk) are ignored."""
+    if not enabled():
+        return
+    from semidae.core.common.files import atomic_write
+
+    try:
+        folder = cache_dir() / "kernels"
+        folder.mkdir(parents=True, exist_ok=True)
+        atomic_write(folder / f"{key}.json", json.dumps(entry).encode())
+    except OSError:
+        pass

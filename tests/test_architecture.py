@@ -1,0 +1,54 @@
+"""The layer order of pyproject.toml's import-linter contracts holds, and the checker can fail.
+
+Layers (top to bottom): interfaces > diagnose > learning > data > models > flayer > modules >
+kernels > numerics > common; the service (semidae.app) sits on the core. A module importing
+from a layer above its own breaks CI here.
+"""
+
+from __future__ import annotations
+
+import ast
+import re
+from pathlib import Path
+
+import pytest
+
+importlinter_cli = pytest.importorskip("importlinter.cli")
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _lint(config: Path) -> int:
+    return importlinter_cli.lint_imports(config_filename=str(config), no_cache=True, no_logo=True)
+
+
+def test_layer_contracts_are_kept():
+    assert _lint(ROOT / "pyproject.toml") == 0
+
+
+def test_an_upward_import_is_caught(tmp_path):
+    """The same contract with two layers swapped must be reported broken (kernels use numerics)."""
+    text = (ROOT / "pyproject.toml").read_text()
+    swapped = text.replace('"semidae.core.kernels",\n    "semidae.core.numerics",',
+                           '"semidae.core.numerics",\n    "semidae.core.kernels",')
+    assert swapped != text
+    config = tmp_path / "pyproject.toml"
+    config.write_text(swapped)
+    assert _lint(config) != 0
+
+
+def _imports(path: Path) -> list[str]:
+    names = []
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            names += [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom) and node.level == 0:
+            names.append(node.module or "")
+    return names
+
+
+@pytest.mark.parametrize("folder", ["tests", "benchmarks", "core", "app"])
+def test_everything_imports_through_the_semidae_namespace(folder):
+    bad = [(str(p.relative_to(ROOT)), n) for p in (ROOT / folder).rglob("*.py")
+           for n in _imports(p) if re.match(r"(core|app|static)(\.|$)", n)]
+    assert not bad, bad

@@ -31,7 +31,7 @@ from semidae.app.jobs import registry
 from semidae.app.jobs.registry import core_kinds, load_specs
 from semidae.app.jobs.supervisor import Supervisor
 from semidae.app.middleware import BodyLimit, HostCheck, SecurityHeaders
-from semidae.app.routers import health, jobs, models, recordings
+from semidae.app.routers import health, jobs, kinds, models, recordings
 from semidae.app.store import Store
 
 log = logging.getLogger("semidae.app")
@@ -118,8 +118,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                   description="Grey-box DAE models: simulate, train, reproduce and diagnose as jobs.")
     app.state.settings = settings
 
-    for module in (health, models, recordings, jobs):
+    for module in (health, kinds, models, recordings, jobs):
         app.include_router(module.router, dependencies=[Depends(require_token)])
+    kinds.publish_schemas(app)
 
     app.add_exception_handler(sqlite3.OperationalError, _store_error)
     app.add_exception_handler(OSError, _store_error)

@@ -13,6 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
+from semidae.core.interfaces.job_params import MAX_STEPS
+
 EXIT_INPUT, EXIT_NUMERICAL = 2, 3
 
 
@@ -126,7 +128,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--kind", choices=["steps", "doublet", "polyharmonic"], default="steps",
                    help="random piecewise-constant steps (default), repeated doublets, or a Schroeder multisine")
     s.add_argument("--seed", type=int, default=1, help="random seed (default 1)")
-    s.add_argument("--steps", type=_positive_int("--steps", 1_000_000), default=400, help="number of steps (default 400)")
+    s.add_argument("--steps", type=_positive_int("--steps", MAX_STEPS), default=400, help="number of steps (default 400)")
     s.add_argument("--dt", type=_positive_float("--dt"), default=0.2, help="step in seconds (default 0.2)")
     s.add_argument("--t0", type=float, default=419.0, help="mission time of the first row, s (default 419)")
     s.add_argument("--low-deg", type=float, default=38.0, help="lowest alpha, deg (default 38)")

@@ -2,22 +2,12 @@
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 from pathlib import Path
 
-from semidae.core.interfaces.cli import CliError, _load_description, _positive_int, _read_recording
-
-
-def _noise(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--noise must be a number, got {text!r}") from None
-    if not (v >= 0 and v < 1e3):
-        raise argparse.ArgumentTypeError(f"--noise must be >= 0 (a multiple of the default noise), got {text}")
-    return v
+from semidae.core.interfaces.cli import CliError, _load_description, _read_recording
+from semidae.core.interfaces.job_params import SynthParams, add_option
 
 
 def cmd_synth(args) -> int:
@@ -109,10 +99,10 @@ def register(sub) -> None:
                                    "sensor_bias=A_deg:0.01, aero_force_scale=0.95) on a seeded random-steps alpha, "
                                    "add SPEC.md's noise times --noise and keep --channels.")
     s.add_argument("--effect", action="append", metavar="ID[=PARAMS]", help="concealed effect (repeatable)")
-    s.add_argument("--seed", type=int, default=1, help="seed of the alpha signal and the noise (default 1)")
-    s.add_argument("--noise", type=_noise, default=1.0, help="multiple of the default noise (default 1)")
+    add_option(s, SynthParams, "seed")
+    add_option(s, SynthParams, "noise")
     s.add_argument("--channels", default=None, help="comma-separated channels to keep (default all)")
-    s.add_argument("--steps", type=_positive_int("--steps", 100_000), default=400, help="steps (default 400)")
+    add_option(s, SynthParams, "steps")
     s.add_argument("--model", metavar="M.json", help="nominal model description (default: the paper's)")
     s.add_argument("--out", required=True, metavar="REC.csv", help="output recording CSV")
     s.add_argument("--truth-out", metavar="TRUTH.csv", help="also write the noise-free truth (every channel)")

@@ -6,7 +6,8 @@ import sys
 import time
 from pathlib import Path
 
-from semidae.core.interfaces.cli import CliError, _load_description, _positive_int, _read_recording
+from semidae.core.interfaces.cli import CliError, _load_description, _read_recording
+from semidae.core.interfaces.job_params import ReproduceParams, TrainParams, add_option
 
 
 class ProgressBar:
@@ -77,24 +78,15 @@ def register(sub) -> None:
                                    "DIR/model.json (loadable by semidae simulate --model) and DIR/history.json.")
     s.add_argument("recordings", nargs="+", metavar="REC.csv", help="training recordings (SPEC.md CSV schema)")
     s.add_argument("--val", nargs="*", metavar="VAL.csv", help="validation recordings (early stopping)")
-    s.add_argument("--module", default="lift_coefficient", choices=["lift_coefficient", "drag_coefficient"],
-                   help="the slot to train (default lift_coefficient, the paper's C_L(alpha))")
-    s.add_argument("--module-kind", default="mlp", choices=["mlp", "correction", "rbf"],
-                   help="mlp: an MLP pretrained on the current law, replacing it (the paper's way, default); "
-                        "correction: the law plus an MLP correction; rbf: the law plus an RBF-network correction")
-    s.add_argument("--hidden", type=_positive_int("--hidden", 500), default=5,
-                   help="hidden neurons (MLP) or Gaussian units (RBF); default 5")
-    s.add_argument("--observe", nargs="+", default=["A_deg"], metavar="CHANNEL",
-                   help="observed channels, weighted by their noise level (default A_deg)")
-    s.add_argument("--max-iterations", type=_positive_int("--max-iterations", 10000), default=30,
-                   help="Levenberg-Marquardt iterations (default 30)")
-    s.add_argument("--ridge", type=float, default=0.0, help="weight of the ridge / smoothness penalty (default 0)")
-    s.add_argument("--seed", type=int, default=0, help="seed of the module initialisation (default 0)")
-    s.add_argument("--restarts", type=int, default=0,
-                   help="extra starts from fresh initialisations (seed+1, ...); the best on validation is kept")
-    s.add_argument("--optimizer", default="lm", choices=["lm", "minpack"],
-                   help="Levenberg-Marquardt variant: 'lm' (Nielsen damping, default) or 'minpack' (MINPACK's trust "
-                        "region, scipy least_squares); both use the RTRL Jacobian")
+    add_option(s, TrainParams, "module", choices=["lift_coefficient", "drag_coefficient"])
+    add_option(s, TrainParams, "module_kind")
+    add_option(s, TrainParams, "hidden")
+    add_option(s, TrainParams, "observe", nargs="+", metavar="CHANNEL")
+    add_option(s, TrainParams, "max_iterations")
+    add_option(s, TrainParams, "ridge")
+    add_option(s, TrainParams, "seed")
+    add_option(s, TrainParams, "restarts")
+    add_option(s, TrainParams, "optimizer")
     s.add_argument("--model", metavar="MODEL.json", help="model description (default the paper's)")
     s.add_argument("--out", required=True, metavar="DIR", help="output directory")
     s.add_argument("--verbose", action="store_true", help="one progress line per iteration even without a terminal")
@@ -106,7 +98,7 @@ def register(sub) -> None:
                                    "compare with the nominal model and a NARX model. Writes DIR/results.json, "
                                    "DIR/model.json and DIR/report.html (Plotly, works offline).")
     s.add_argument("--out", required=True, metavar="DIR", help="output directory")
-    s.add_argument("--quick", action="store_true", help="small sizes for a demo (about a minute)")
-    s.add_argument("--seed", type=int, default=0, help="seed of the control sequences (default 0)")
+    add_option(s, ReproduceParams, "quick")
+    add_option(s, ReproduceParams, "seed")
     s.add_argument("--verbose", action="store_true", help="one progress line per event even without a terminal")
     s.set_defaults(func=cmd_reproduce)

@@ -17,39 +17,16 @@ from typing import Any, Callable
 import numpy as np
 
 from semidae.core.common.files import write_json
-KINDS = ("simulate", "train", "reproduce", "diagnose", "synth")
+from semidae.core.interfaces.job_params import PARAMS, ParamsError, parse_params
+KINDS = tuple(PARAMS)
 Progress = Callable[[float, str, "dict | None"], None]
 
 
-class TaskInputError(ValueError):
-    """Bad job parameters; ``field`` is a dotted path such as ``params.steps``."""
-
-    def __init__(self, field: str, message: str):
-        super().__init__(f"{field}: {message}")
-        self.field = field
-        self.message = message
+#: bad job parameters (``field`` a dotted path such as ``params.steps``): one error type for every door
+TaskInputError = ParamsError
 
 
 # ----------------------------------------------------------------------------- helpers
-def _get(params: dict, key: str, default, kind: type | tuple, *, low=None, high=None):
-    v = params.get(key, default)
-    if v is None:
-        return default
-    if kind is float and isinstance(v, int) and not isinstance(v, bool):
-        v = float(v)
-    if isinstance(v, bool) and kind is not bool:
-        raise TaskInputError(f"params.{key}", f"must be {getattr(kind, '__name__', kind)}, not a boolean")
-    if not isinstance(v, kind):
-        raise TaskInputError(f"params.{key}", f"must be {getattr(kind, '__name__', kind)}, got {type(v).__name__}")
-    if isinstance(v, float) and not np.isfinite(v):
-        raise TaskInputError(f"params.{key}", "must be finite")
-    if low is not None and v < low:
-        raise TaskInputError(f"params.{key}", f"must be >= {low}, got {v}")
-    if high is not None and v > high:
-        raise TaskInputError(f"params.{key}", f"must be <= {high}, got {v}")
-    return v
-
-
 def _paths(params: dict, key: str, required: bool = False) -> list[str]:
     v = params.get(key)
     if v is None:
@@ -99,99 +76,34 @@ def _lists(columns: dict) -> dict:
 
 
 # ----------------------------------------------------------------------------- validation
-SIGNAL_KINDS = ("steps", "doublet", "polyharmonic")
-
-
 def validate_params(kind: str, params: dict) -> dict:
-    """Check and complete the parameters of a job (no numerics); raises TaskInputError."""
-    if kind not in KINDS:
-        raise TaskInputError("kind", f"unknown kind {kind!r}; kinds: {', '.join(KINDS)}")
-    if not isinstance(params, dict):
-        raise TaskInputError("params", "must be an object")
-    p = dict(params)
-    if kind == "simulate":
-        _description(p)
-        sources = [k for k in ("alpha_deg", "recording", "signal") if p.get(k) is not None]
-        if len(sources) > 1:
-            raise TaskInputError("params", f"give one control source, not {sources}")
-        p["steps"] = _get(p, "steps", 400, int, low=1, high=1_000_000)
-        p["dt"] = _get(p, "dt", 0.2, float, low=1e-6, high=60.0)
-        p["stages"] = _get(p, "stages", 3, int, low=1, high=7)
-        red = p.get("reduction") or "baumgarte"
-        if red not in ("baumgarte", "index2"):
-            raise TaskInputError("params.reduction", f"must be 'baumgarte' or 'index2', not {red!r}")
-        p["reduction"] = red
-        if p.get("alpha_deg") is not None:
-            a = p["alpha_deg"]
-            if not isinstance(a, list) or len(a) < 2:
-                raise TaskInputError("params.alpha_deg", "must be a list of at least 2 numbers (one per row)")
-            for i, x in enumerate(a):
-                if isinstance(x, bool) or not isinstance(x, (int, float)) or not np.isfinite(x) or abs(x) > 90:
-                    raise TaskInputError(f"params.alpha_deg[{i}]", f"must be a finite angle in [-90, 90] deg, got {x!r}")
-        elif p.get("recording") is not None:
-            _paths(p, "recording")
-        else:
-            sig = p.get("signal") or {"kind": "steps", "seed": 1}
-            if not isinstance(sig, dict):
-                raise TaskInputError("params.signal", "must be an object {kind, seed}")
-            if sig.get("kind", "steps") not in SIGNAL_KINDS:
-                raise TaskInputError("params.signal.kind", f"must be one of {SIGNAL_KINDS}")
-            seed = sig.get("seed", 1)
-            if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-                raise TaskInputError("params.signal.seed", "must be a non-negative integer")
-            p["signal"] = {"kind": sig.get("kind", "steps"), "seed": seed,
-                           **{k: v for k, v in sig.items() if k not in ("kind", "seed")}}
-    elif kind == "train":
-        _description(p)
-        _paths(p, "recordings", required=True)
-        _paths(p, "validation")
-        p["module"] = _get(p, "module", "lift_coefficient", str)
+    """Check and complete the parameters of a job (no numerics); raises TaskInputError.
+
+    Types, defaults and limits come from the kind's parameter model (:mod:`.job_params`); what
+    depends on the model (a valid description, its slots and channels, the prior's states) is
+    checked here.
+    """
+    p = parse_params(kind, params).model_dump(exclude_none=True)
+    if kind in ("simulate", "train", "diagnose", "synth"):
+        _description(params)
+    if kind == "train":
         if p["module"] not in ("lift_coefficient", "drag_coefficient"):
             raise TaskInputError("params.module", "must be 'lift_coefficient' or 'drag_coefficient'")
-        p["hidden"] = _get(p, "hidden", 5, int, low=1, high=200)
-        p["module_kind"] = _get(p, "module_kind", "mlp", str)
-        if p["module_kind"] not in ("mlp", "correction", "rbf"):
-            raise TaskInputError("params.module_kind",
-                                 "must be 'mlp' (replace the law), 'correction' (law + MLP) or 'rbf' (law + RBF network)")
-        obs = p.get("observe") or ["A_deg"]
-        obs = [obs] if isinstance(obs, str) else obs
         from semidae.core.learning.train import DEFAULT_SIGMA
 
-        if not isinstance(obs, list) or not obs or any(o not in DEFAULT_SIGMA for o in obs):
-            raise TaskInputError("params.observe", f"must be a list of channels from {sorted(DEFAULT_SIGMA)}")
-        p["observe"] = obs
-        p["max_iterations"] = _get(p, "max_iterations", 30, int, low=1, high=1000)
-        p["seed"] = _get(p, "seed", 0, int, low=0)
-        p["restarts"] = _get(p, "restarts", 0, int, low=0, high=20)
-        p["ridge"] = _get(p, "ridge", 0.0, float, low=0.0)
-        p["optimizer"] = p.get("optimizer", "lm")
-        if p["optimizer"] not in ("lm", "minpack"):
-            raise TaskInputError("params.optimizer", "must be 'lm' (Nielsen-damped LM) or 'minpack' (MINPACK's LM)")
-    elif kind == "reproduce":
-        p["quick"] = _get(p, "quick", False, bool)
-        p["seed"] = _get(p, "seed", 0, int, low=0)
-    elif kind == "diagnose":
-        _description(p)
-        _paths(p, "recordings", required=True)
-        _paths(p, "holdout")
-        if p.get("initial_state_sigma") is not None:
-            from semidae.core.diagnose.residuals import initial_state_prior
+        bad = [o for o in p["observe"] if o not in DEFAULT_SIGMA]
+        if bad:
+            raise TaskInputError("params.observe", f"unknown channel(s) {bad}; channels: {sorted(DEFAULT_SIGMA)}")
+    elif kind == "diagnose" and p.get("initial_state_sigma") is not None:
+        from semidae.core.diagnose.residuals import initial_state_prior
 
-            if not isinstance(p["initial_state_sigma"], dict):
-                raise TaskInputError("params.initial_state_sigma", "must be an object {channel: sigma}")
-            try:
-                initial_state_prior(p["initial_state_sigma"])
-            except ValueError as exc:
-                field, _, msg = str(exc).partition(": ")
-                raise TaskInputError(f"params.{field}", msg) from None
-    elif kind == "synth":
-        eff = p.get("effects") or []
-        if not isinstance(eff, list) or not all(isinstance(e, str) for e in eff):
-            raise TaskInputError("params.effects", "must be a list of 'id=params' strings")
-        p["effects"] = eff
-        p["seed"] = _get(p, "seed", 0, int, low=0)
-        p["noise"] = _get(p, "noise", 1.0, float, low=0.0, high=100.0)
-        p["steps"] = _get(p, "steps", 400, int, low=1, high=100_000)
+        try:
+            initial_state_prior(p["initial_state_sigma"])
+        except ValueError as exc:
+            field, _, msg = str(exc).partition(": ")
+            raise TaskInputError(f"params.{field}", msg) from None
+    if "model" in params and params["model"] is not None:
+        p["model"] = params["model"]
     return p
 
 

@@ -23,9 +23,10 @@ async function synthesise(ev) {
   showMsg("diag-msg", "");
   const effects = form.elements.effects.value.split(/[\n;]+/).map((s) => s.trim()).filter(Boolean);
   const channels = form.elements.channels.value.split(/[\s,]+/).map((s) => s.trim()).filter(Boolean);
-  const seed = intOr(form.elements.seed.value, 1);
-  const base = { effects, noise: floatOr(form.elements.noise.value, 1), steps: intOr(form.elements.steps.value, 400) };
+  const seed = intOr(form.elements.seed.value, undefined);
+  const base = { effects, noise: floatOr(form.elements.noise.value, undefined), steps: intOr(form.elements.steps.value, undefined) };
   if (channels.length) base.channels = channels;
+  if (form.elements.pair.checked && seed === undefined) { showMsg("diag-msg", "seed: give a seed to make a pair"); return; }
   const seeds = form.elements.pair.checked ? [seed, seed + 1] : [seed];
   button.disabled = true;
   renderJobLine("diag-job", null);

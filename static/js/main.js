@@ -7,6 +7,7 @@
 //   plots.js     Plotly helpers (Plotly itself is /vendor/plotly.min.js from the installed package)
 //   simulate.js  Simulate tab        train.js  Train / Reproduce tab
 //   diagnose.js  Diagnose tab        jobs.js   Jobs tab
+//   params.js    form defaults and limits from the server's parameter models (GET /api/kinds)
 // The service's CSP allows scripts from the origin only: no inline code anywhere.
 
 import { api, isActive, isSuccess } from "./api.js";
@@ -16,6 +17,7 @@ import { initSimulate, showSimulationJob, followSimulation } from "./simulate.js
 import { initTrain, showTrainJob, followTraining } from "./train.js";
 import { initDiagnose, showDiagnoseJob, followDiagnosis } from "./diagnose.js";
 import { initJobs, refreshJobs, setOpener } from "./jobs.js";
+import { applyParameterDefaults } from "./params.js";
 
 const TABS = ["simulate", "train", "diagnose", "jobs"];
 
@@ -126,6 +128,7 @@ function init() {
   refreshRecordings();
   refreshModels();
   health();
+  applyParameterDefaults();
   setInterval(health, 30000);
   restoreJobs();
   if (typeof window.Plotly === "undefined") toast("Plotly did not load from /vendor/plotly.min.js: plots are unavailable", "error");

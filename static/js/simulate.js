@@ -11,10 +11,10 @@ let current = null;
 function paramsFromForm(form) {
   const v = formValues(form);
   const params = {
-    steps: intOr(v.steps, 400),
-    dt: floatOr(v.dt, 0.2),
-    stages: intOr(v.stages, 3),
-    reduction: v.reduction || "baumgarte",
+    steps: intOr(v.steps, undefined),
+    dt: floatOr(v.dt, undefined),
+    stages: intOr(v.stages, undefined),
+    reduction: v.reduction || undefined,
   };
   if (v.model) params.model = v.model;
   if (v.source === "recording") {
@@ -24,7 +24,7 @@ function paramsFromForm(form) {
     delete params.steps;
     delete params.dt;
   } else {
-    params.signal = { kind: v.source, seed: intOr(v.seed, 0) };
+    params.signal = { kind: v.source, seed: intOr(v.seed, undefined) };
   }
   return params;
 }

@@ -339,7 +339,7 @@ export function initTrain() {
   $("repro-form").addEventListener("submit", (ev) => {
     ev.preventDefault();
     const form = ev.currentTarget;
-    const params = { quick: form.elements.quick.checked, seed: intOr(form.elements.seed.value, 0) };
+    const params = { quick: form.elements.quick.checked, seed: intOr(form.elements.seed.value, undefined) };
     launch("reproduce", params, $("repro-run"));
   });
   $("train-form").addEventListener("submit", (ev) => {
@@ -353,16 +353,15 @@ export function initTrain() {
     }
     const observe = Array.from(form.querySelectorAll('input[name="observe"]:checked')).map((i) => i.value);
     if (!observe.length) { showMsg("train-msg", "observe: tick at least one observed channel"); return; }
+    // values the user left empty are left out: the server's parameter model fills them (GET /api/kinds)
     const params = {
-      recordings, module: v.module || "lift_coefficient", module_kind: v.module_kind || "mlp", hidden: intOr(v.hidden, 5),
-      observe, max_iterations: intOr(v.max_iterations, 30), seed: intOr(v.seed, 0),
+      recordings, module: v.module || undefined, module_kind: v.module_kind || undefined, hidden: intOr(v.hidden, undefined),
+      observe, max_iterations: intOr(v.max_iterations, undefined), seed: intOr(v.seed, undefined),
+      restarts: intOr(v.restarts, undefined), optimizer: v.optimizer || undefined,
     };
-    const restarts = intOr(v.restarts, 0);
     const ridge = Number.parseFloat(v.ridge);
-    if (restarts > 0) params.restarts = restarts;
-    if (Number.isFinite(ridge) && ridge > 0) params.ridge = ridge;
+    if (Number.isFinite(ridge)) params.ridge = ridge;
     if (v.validation) params.validation = v.validation;
-    if (v.optimizer && v.optimizer !== "lm") params.optimizer = v.optimizer;
     launch("train", params, $("train-run"));
   });
 }

@@ -361,6 +361,8 @@ def test_training_on_an_uploaded_recording(fake_page, tmp_path):
     csv = tmp_path / "flight.csv"
     csv.write_text("t,alpha_deg,A_deg\n" + "\n".join(f"{t!r},{a!r},{A!r}" for t, a, A in zip(cols["t"], cols["alpha_deg"], cols["A_deg"])))
     page = fake_page.open("train")
+    # limits and defaults come from the server's parameter model (GET /api/kinds), not the page
+    page.wait_for_function("() => document.querySelector('#train-form input[name=hidden]').max === '500'")
     page.set_input_files("#train-form input[type=file]", str(csv))
     page.wait_for_function("() => document.querySelector('#train-form select[name=recordings]').selectedOptions.length === 1")
     assert "51 rows" in page.inner_text("#train-form select[name=recordings]")
@@ -374,7 +376,8 @@ def test_training_on_an_uploaded_recording(fake_page, tmp_path):
     job = latest_job(fake_page.base, "train")
     assert job["params"]["hidden"] == 3 and job["params"]["max_iterations"] == 4
     assert job["params"]["observe"] == ["A_deg"] and len(job["params"]["recordings"]) == 1
-    assert job["params"]["module_kind"] == "correction" and job["params"]["restarts"] == 2 and "ridge" not in job["params"]
+    assert job["params"]["module_kind"] == "correction" and job["params"]["restarts"] == 2
+    assert job["params"].get("ridge", 0.0) == 0.0  # the default the form was filled with from /api/kinds
     wait_plot(page, "train-plot-fig2")
     assert plot_traces(page, "train-plot-loss")[0]["n"] == 4
     assert page.locator("#metrics-table tbody tr").count() == 1

@@ -1,0 +1,234 @@
+"""One parameter model per job kind: the single source of defaults, limits and meanings.
+
+The same pydantic models serve every door:
+
+- the service validates a job's ``params`` with them (:func:`semidae.core.interfaces.tasks.validate_params`)
+  and publishes their JSON Schemas (``GET /api/kinds``, and the OpenAPI components), from which
+  the dashboard fills its forms' defaults and limits;
+- the CLI takes its option defaults, choices and bounds from them (:func:`add_option`).
+
+Units are in the field descriptions (the REST names are kept as they were: ``dt`` is seconds).
+Unknown parameters are refused with their name, so a misspelt option never passes silently.
+Ids of stored recordings and models are strings here; the service replaces them by file paths
+and description dicts before the job runs (``semidae.app.jobs.params.translate``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+from typing import Annotated, Any, Literal, Optional, Union
+
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+#: the most steps one simulation or synthesis may take (the service has a lower, configurable limit)
+MAX_STEPS = 1_000_000
+
+
+
+def _at_least_one(v):
+    if v == "" or v == []:
+        raise ValueError("at least one recording is required")
+    return v
+
+
+#: one recording id (a path once the service has translated it) or several
+RecordingRefs = Annotated[Union[str, list[str]], AfterValidator(_at_least_one)]
+ModelRef = Union[str, dict[str, Any]]
+
+
+def _angle(x: float) -> float:
+    if not math.isfinite(x) or abs(x) > 90:
+        raise ValueError(f"must be a finite angle in [-90, 90] deg, got {x!r}")
+    return x
+
+
+AngleDeg = Annotated[float, AfterValidator(_angle)]
+
+
+class _Params(BaseModel):
+    # strict: JSON types as they are ("yes" is no boolean, 1.0 no step count); finite numbers only
+    model_config = ConfigDict(extra="forbid", validate_default=True, strict=True, allow_inf_nan=False)
+
+
+class SignalSpec(BaseModel):
+    """A generated control sequence: ``kind`` and ``seed``; other generator options by name."""
+
+    model_config = ConfigDict(extra="allow")
+
+    kind: Literal["steps", "doublet", "polyharmonic"] = Field("steps", description="generator")
+    seed: int = Field(1, ge=0, description="seed of the PCG64 generator")
+
+
+class SimulateParams(_Params):
+    """Simulate a model on one control sequence: ``alpha_deg`` values, a recording, or a signal."""
+
+    model: Optional[ModelRef] = Field(None, description="stored model id, 'paper', or an inline description")
+    alpha_deg: Optional[list[AngleDeg]] = Field(None, min_length=2, description="alpha per row, deg (row k held over [t_k, t_k+1))")
+    recording: Optional[str] = Field(None, description="recording whose t and alpha_deg drive the simulation")
+    signal: Optional[SignalSpec] = Field(None, description="generated control sequence (default: random steps, seed 1)")
+    steps: int = Field(400, ge=1, le=MAX_STEPS, description="number of steps of a generated signal")
+    dt: float = Field(0.2, ge=1e-6, le=60.0, description="step of a generated signal, s")
+    stages: int = Field(3, ge=1, le=7, description="Radau IIA stages s (order 2s-1)")
+    reduction: Literal["baumgarte", "index2"] = Field(
+        "baumgarte", description="algebraic form: the paper's 0 = 2g' + g (baumgarte) or 0 = g at every stage")
+
+    @model_validator(mode="after")
+    def _one_source(self):
+        sources = [k for k in ("alpha_deg", "recording", "signal") if getattr(self, k) is not None]
+        if len(sources) > 1:
+            raise ValueError(f"give one control source, not {sources}")
+        if not sources:
+            self.signal = SignalSpec()
+        return self
+
+
+class TrainParams(_Params):
+    """Train a neural module of the model through the dynamics on recordings."""
+
+    model: Optional[ModelRef] = Field(None, description="stored model id, 'paper', or an inline description")
+    recordings: RecordingRefs = Field(..., description="training recordings")
+    validation: Optional[RecordingRefs] = Field(None, description="validation recordings (early stopping)")
+    module: str = Field("lift_coefficient", description="the slot to train (the paper's C_L(alpha) by default)")
+    module_kind: Literal["mlp", "correction", "rbf"] = Field(
+        "mlp", description="mlp: an MLP pretrained on the law, replacing it (the paper's way); correction: the law "
+                           "plus an MLP correction; rbf: the law plus an RBF-network correction")
+    hidden: int = Field(5, ge=1, le=500, description="hidden neurons (MLP) or Gaussian units (RBF)")
+    observe: list[str] = Field(["A_deg"], min_length=1, description="observed channels, weighted by their noise level")
+    max_iterations: int = Field(30, ge=1, le=10_000, description="Levenberg-Marquardt iterations")
+    seed: int = Field(0, ge=0, description="seed of the module initialisation")
+    restarts: int = Field(0, ge=0, le=20, description="extra starts from fresh initialisations; the best on validation is kept")
+    ridge: float = Field(0.0, ge=0.0, description="weight of the ridge / smoothness penalty")
+    optimizer: Literal["lm", "minpack"] = Field(
+        "lm", description="Levenberg-Marquardt variant: 'lm' (Nielsen damping) or 'minpack' (MINPACK's trust region); "
+                          "both use the RTRL Jacobian")
+
+    @field_validator("observe", mode="before")
+    @classmethod
+    def _one_channel(cls, v):
+        return [v] if isinstance(v, str) else v
+
+
+class ReproduceParams(_Params):
+    """The paper's experiment end to end."""
+
+    quick: bool = Field(False, description="small sizes for a demo (a few seconds)")
+    seed: int = Field(0, ge=0, description="seed of the control sequences")
+
+
+class DiagnoseParams(_Params):
+    """Locate and explain a model-data mismatch."""
+
+    model: Optional[ModelRef] = Field(None, description="nominal model: stored id, 'paper', or an inline description")
+    recordings: RecordingRefs = Field(..., description="recordings to diagnose")
+    holdout: Optional[RecordingRefs] = Field(None, description="holdout recordings the correction must predict")
+    initial_state_sigma: Optional[dict[str, Any]] = Field(
+        None, description="1 sigma of the prior on each re-estimated initial state by channel, boundary units "
+                          "(\"inf\": no prior); checked against the model's states")
+
+
+class SynthParams(_Params):
+    """Make a recording from a truth model with concealed effects."""
+
+    model: Optional[ModelRef] = Field(None, description="nominal model: stored id, 'paper', or an inline description")
+    effects: list[str] = Field([], description="concealed effects, 'ID[=PARAMS][@onset_s=T]' each")
+    seed: int = Field(1, ge=0, description="seed of the control signal and the noise")
+    noise: float = Field(1.0, ge=0.0, le=100.0, description="multiple of the default sensor noise")
+    steps: int = Field(400, ge=1, le=MAX_STEPS, description="number of steps")
+    channels: Optional[list[str]] = Field(None, min_length=1, description="channels to keep (default all)")
+
+
+#: the parameter model of each job kind the core offers
+PARAMS: dict[str, type[_Params]] = {
+    "simulate": SimulateParams, "train": TrainParams, "reproduce": ReproduceParams,
+    "diagnose": DiagnoseParams, "synth": SynthParams,
+}
+
+
+class ParamsError(ValueError):
+    """Bad job parameters; ``field`` is a dotted path such as ``params.steps`` or ``params.alpha_deg[3]``."""
+
+    def __init__(self, field: str, message: str):
+        super().__init__(f"{field}: {message}")
+        self.field = field
+        self.message = message
+
+
+def _is_type_tag(part) -> bool:
+    """Pydantic puts union members and validators into an error's location (``str``, ``list[str]``)."""
+    return isinstance(part, str) and (part in ("str", "int", "float", "bool", "dict", "list")
+                                      or any(c in part for c in "[(-"))
+
+
+def _field_path(loc: tuple) -> str:
+    path = "params"
+    for part in loc:
+        path += f"[{part}]" if isinstance(part, int) else f".{part}"
+    return path
+
+
+def parse_params(kind: str, params: Any) -> _Params:
+    """The validated parameter model of ``kind``; :class:`ParamsError` naming the first bad field."""
+    if kind not in PARAMS:
+        raise ParamsError("kind", f"unknown kind {kind!r}; kinds: {', '.join(PARAMS)}")
+    if not isinstance(params, dict):
+        raise ParamsError("params", "must be an object")
+    try:
+        return PARAMS[kind].model_validate(params)
+    except ValidationError as exc:
+        err = exc.errors()[0]
+        loc = tuple(p for p in err["loc"] if not _is_type_tag(p))
+        msg = err["msg"].removeprefix("Value error, ")
+        if err["type"] == "extra_forbidden":
+            msg = f"unknown parameter; {kind} takes {', '.join(PARAMS[kind].model_fields)}"
+        raise ParamsError(_field_path(loc), msg) from None
+
+
+def schemas() -> dict[str, dict]:
+    """JSON Schema of every kind's parameters (defaults, limits, descriptions)."""
+    return {kind: model.model_json_schema() for kind, model in PARAMS.items()}
+
+
+# ------------------------------------------------------------------------------- the CLI side
+def _bounded(model: type[_Params], name: str, flag: str):
+    """An argparse ``type`` that applies the field's type and bounds, naming the option."""
+    info = model.model_fields[name]
+    base = int if info.annotation is int else float
+    low = next((m.ge for m in info.metadata if getattr(m, "ge", None) is not None), None)
+    high = next((m.le for m in info.metadata if getattr(m, "le", None) is not None), None)
+
+    def parse(text: str):
+        try:
+            v = base(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"{flag} must be {'an integer' if base is int else 'a number'}, got {text!r}") from None
+        if base is float and not math.isfinite(v):
+            raise argparse.ArgumentTypeError(f"{flag} must be finite, got {text}")
+        if (low is not None and v < low) or (high is not None and v > high):
+            span = f"{low if low is not None else '-inf'}..{high if high is not None else 'inf'}"
+            raise argparse.ArgumentTypeError(f"{flag} must be in {span}, got {text}")
+        return v
+    return parse
+
+
+def add_option(parser: argparse.ArgumentParser, model: type[_Params], name: str, *flags: str,
+               help: str | None = None, **kwargs) -> argparse.Action:
+    """Add ``--name`` (or ``flags``) with the default, bounds, choices and meaning of ``model.name``.
+
+    ``help`` replaces the field's description; other keyword arguments go to ``add_argument``.
+    """
+    info = model.model_fields[name]
+    flags = flags or (f"--{name.replace('_', '-')}",)
+    default = info.default
+    ann = info.annotation
+    choices = getattr(ann, "__args__", None) if getattr(ann, "__origin__", None) is Literal else None
+    text = help or info.description or ""
+    if ann is bool:
+        return parser.add_argument(*flags, action="store_true", help=text, **kwargs)
+    if choices is not None:
+        kwargs.setdefault("choices", list(choices))
+    elif ann in (int, float):
+        kwargs.setdefault("type", _bounded(model, name, flags[0]))
+    shown = " ".join(default) if isinstance(default, list) else default
+    return parser.add_argument(*flags, default=default, help=f"{text} (default {shown})", **kwargs)

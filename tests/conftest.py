@@ -36,3 +36,35 @@ def pytest_sessionfinish(session, exitstatus):
 def cache_dir() -> Path:
     """The session's kernel cache folder (``$SEMIDAE_CACHE_DIR``)."""
     return Path(_CACHE)
+
+
+@pytest.fixture
+def serve(tmp_path):
+    """A factory of real servers (uvicorn in a subprocess on a free loopback port), stopped at the end.
+
+    ``base = serve(extra_kinds={"sleep": "tests.support.fakes:sleep"}, env={...})`` returns the
+    base URL once ``/api/health`` answers; the data directory is ``tmp_path / "data-N"``.
+    """
+    import json
+    import signal
+
+    from tests.support.loadtest import free_port, start_server
+
+    procs = []
+
+    def start(extra_kinds: dict | None = None, env: dict | None = None) -> str:
+        port = free_port()
+        more = dict(env or {})
+        if extra_kinds:
+            more["SEMIDAE_EXTRA_KINDS"] = json.dumps(extra_kinds)
+        procs.append(start_server(tmp_path / f"data-{len(procs)}", port, more))
+        return f"http://127.0.0.1:{port}"
+
+    yield start
+    for proc in procs:
+        proc.send_signal(signal.SIGTERM)
+        try:
+            proc.wait(20)
+        except Exception:  # noqa: BLE001 - a server that does not stop is killed
+            proc.kill()
+            proc.wait()

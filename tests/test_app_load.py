@@ -4,26 +4,17 @@ long job runs; no request fails and every job finishes. Latency is printed, not 
 from __future__ import annotations
 
 import asyncio
-import json
-import signal
 
-from tests.support.loadtest import free_port, run_load, start_server
+from tests.support.loadtest import run_load
 
 
-def test_short_load_no_errors_every_job_finishes(tmp_path, capsys):
-    port = free_port()
-    server = start_server(tmp_path / "data", port,
-                          {"SEMIDAE_EXTRA_KINDS": json.dumps({"sleep": "tests.support.fakes:sleep"})})
-    try:
-        summary = asyncio.run(run_load(
-            f"http://127.0.0.1:{port}", clients=10, seconds=4.0,
-            small={"kind": "sleep", "params": {"seconds": 0.05, "ticks": 1}},
-            long={"kind": "sleep", "params": {"seconds": 3.0, "ticks": 30}}, settle_s=120))
-    finally:
-        server.send_signal(signal.SIGTERM)
-        server.wait(20)
-    with capsys.disabled():
-        print("\nload:", json.dumps(summary))
+def test_short_load_no_errors_every_job_finishes(serve):
+    base = serve(extra_kinds={"sleep": "tests.support.fakes:sleep"})
+    summary = asyncio.run(run_load(
+        base, clients=10, seconds=4.0,
+        small={"kind": "sleep", "params": {"seconds": 0.05, "ticks": 1}},
+        long={"kind": "sleep", "params": {"seconds": 3.0, "ticks": 30}}, settle_s=120))
+    # the latencies are the benchmark's to report (benchmarks/bench_load.py), not the suite's
     assert summary["errors"] == 0, summary["first_errors"]
     assert summary["requests"].get("upload", 0) > 0 and summary["requests"].get("submit", 0) > 0
     assert summary["poll_latency_ms"]["n"] > 0

@@ -52,3 +52,23 @@ def test_everything_imports_through_the_semidae_namespace(folder):
     bad = [(str(p.relative_to(ROOT)), n) for p in (ROOT / folder).rglob("*.py")
            for n in _imports(p) if re.match(r"(core|app|static)(\.|$)", n)]
     assert not bad, bad
+
+
+@pytest.mark.slow
+def test_the_wheel_installs_one_namespace_and_no_test_code(tmp_path):
+    """``pip install .`` puts ``semidae`` and nothing else at top level; test-only code stays out."""
+    import subprocess
+    import sys
+    import zipfile
+
+    out = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "-q",
+                          "-w", str(tmp_path), str(ROOT)], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr[-2000:]
+    (wheel,) = tmp_path.glob("semidae-*.whl")
+    names = zipfile.ZipFile(wheel).namelist()
+    top = {n.split("/")[0] for n in names if not n.split("/")[0].endswith(".dist-info")}
+    assert top == {"semidae"}, top
+    info = next(n for n in names if n.endswith(".dist-info/top_level.txt"))
+    assert zipfile.ZipFile(wheel).read(info).decode().split() == ["semidae"]
+    assert not [n for n in names if "/tests/" in n or n.endswith(("fakes.py", "loadtest.py"))]
+    assert "semidae/core/flayer/native_radau.c" in names and "semidae/app/static/index.html" in names

@@ -98,3 +98,20 @@ def test_adaptive_index2_form_follows_exact_solution():
     ye, ze = closed_form_index2_solution(res.t)
     assert np.max(np.abs(res.y - ye) / np.abs(ye)) < 1e-6
     assert np.max(np.abs(res.z - ze) / ze) < 1e-4
+
+
+def test_models_satisfy_the_dae_contract():
+    """Every model the integrators are given offers what the DAE protocol promises."""
+    import inspect
+
+    from semidae.core.models import test_problems
+    from semidae.core.models.description import build_model, default_description
+    from semidae.core.numerics.dae import DAE
+
+    models = [build_model(default_description())[0], test_problems.robertson(), test_problems.closed_form_index2()]
+    for model in models:
+        assert isinstance(model, DAE), model.name
+        assert model.index1_form in model.forms()
+        assert [len(v) for v in model.variables] == [model.n_y, model.n_z, model.n_u]
+        assert "step" in inspect.signature(model.solve_algebraic).parameters
+        assert "form" in inspect.signature(model.evaluate).parameters

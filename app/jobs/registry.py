@@ -16,8 +16,8 @@ import importlib
 from dataclasses import dataclass
 from typing import Any, Callable
 
-#: progress(fraction in [0, 1], message, event dict or None)
-Progress = Callable[[float, str, "dict | None"], None]
+from semidae.core.common.progress import Progress  # progress(fraction, message, event=None)
+
 #: run(params, out_dir, progress) -> JSON-able result dict; files it declares go in result["files"]
 Runner = Callable[[dict, str, Progress], dict]
 #: validate(params) -> params with defaults filled; raises TaskInputError/ValueError naming the field

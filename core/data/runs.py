@@ -8,10 +8,10 @@ the sensors of the described model would record).
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 
+from semidae.core.common.progress import Progress
 from semidae.core.numerics.dae import DEG
 from semidae.core.models.description import ModelDescription, Setup, build_model
 from semidae.core.models.reentry import PAPER_BETA0_DEG
@@ -54,7 +54,7 @@ def simulate_model(
     setup: Setup,
     alpha_deg: np.ndarray,
     *,
-    progress: Callable[[float], None] | None = None,
+    progress: Progress | None = None,
     **overrides,
 ) -> SimulationResult:
     """Simulate B control sequences (B, N+1) in degrees with the model and its setup.

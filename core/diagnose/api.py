@@ -13,10 +13,11 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
-from typing import Callable, Sequence
+from typing import Sequence
 
 import numpy as np
 
+from semidae.core.common.progress import Progress, scaled, silent
 from semidae.core.numerics.dae import DEG
 from semidae.core.models.description import ModelDescription, default_description, describe_model, parse_description
 from semidae.core.diagnose import detect, locate
@@ -191,7 +192,7 @@ def _try_neural_slots(nom: FitResult, best: Explained, rest: dict, nominal, sc, 
 
 
 def diagnose(recordings: Sequence, holdouts: Sequence = (), description: ModelDescription | dict | None = None,
-             progress: Callable[[float, str], None] | None = None, *, sigma: dict | None = None,
+             progress: Progress | None = None, *, sigma: dict | None = None,
              truths: Sequence[dict] | None = None, holdout_truths: Sequence[dict] | None = None,
              budget_s: float = 40.0, initial_state_sigma: dict | None = None) -> dict:
     # budget_s: CPU seconds for the effect fits (wall time depends on the machine's load)
@@ -214,7 +215,7 @@ def diagnose(recordings: Sequence, holdouts: Sequence = (), description: ModelDe
     """
     t_start = time.perf_counter()
     c_start = time.process_time()
-    say = (lambda f, m: progress(f, m)) if progress else (lambda f, m: None)
+    say = progress or silent
     nominal = parse_description(description) if isinstance(description, dict) else (description or
                                                                                      default_description())
     recs = [r if isinstance(r, Recorded) else recorded_from(r) for r in recordings]
@@ -228,12 +229,65 @@ def diagnose(recordings: Sequence, holdouts: Sequence = (), description: ModelDe
     nom_obj = HypothesisObjective(nominal, [], recs, sig, init_prior_sigma=initial_state_prior(initial_state_sigma))
     nom = fit(nom_obj, max_iterations=8)
     say(0.15, "screening the effect library")
+    sc, scores = _screen(nom, nominal, channels)
+    test = _mismatch_test(nom, sc, scores, recs, sig)
+    detected = test["reject"]
+    chan_table = locate.channel_table(nom, sig)
+    eqmap = locate.equation_map(sc)
+    eq_order = np.argsort(eqmap["gain"])[::-1]
+    say(0.3, "locating")
+    result: dict = {
+        "mismatch_detected": detected,
+        "verdict": "mismatch detected" if detected else "no significant mismatch",
+        "test": test["report"],
+        "noise": {"sigma": sig, "estimated_from_data": sigma is None, "estimated": est_sigma},
+    }
+    found = _explain(nom, sc, scores, int(eq_order[0]), nominal, eqmap, recs, budget_s, say) if detected else None
+    singles = found["singles"] if found else []
+    best = found["best"] if found else None
+    drivers = found["drivers"] if found else []
+    ons = [t.onset_s for t in best.terms if t.onset_s is not None] if best is not None else []
+    onset = float(min(ons)) if ons else None
+    result["located"] = _located(detected, chan_table, eqmap, eq_order, onset, drivers, scores, best)
+    result["residual_map"] = {"equations": eqmap["equations"], "t": eqmap["t"], "values": eqmap["values"],
+                              "estimate_si": eqmap["estimate_si"], "units": eqmap["units"],
+                              "note": "z-scores of a piecewise-constant additive error in each state equation"}
+    result["explanation"], result["alternatives"] = _explanations(best, singles, nominal)
+    result["selection_path"] = found["path"] if found else []
+    result["ambiguity"] = _ambiguity(best, singles, channels, say)
+    result["ambiguous"] = result["ambiguity"] is not None
+    result["test"]["after_correction"] = found["rest"] if found else None
+    neural_info = found["neural"] if found else None
+    result["neural"] = None if neural_info is None else neural_info.get("report")
+    final = best.fit if best is not None else nom
+    say(0.9, "holdout predictions")
+    hold_out = _holdout_predictions(nom, final, best.terms if best is not None else [], hold, sig, holdout_truths)
+    result["fit"] = _fit_table(nom, final, truths, hold_out, best is not None)
+    result["holdout_overlay"] = _overlay(hold_out)
+    result["residuals"] = _residual_overlay(nom, final, recs[0], sig)
+    result["screening"] = sorted([{"candidate": s.cand.key, "gain": float(s.gain), "gain_without_onset":
+                                   float(s.gain_from_start), "onset_s": s.onset_s, "n_params": s.n_params}
+                                  for s in scores], key=lambda d: -d["gain"])
+    result["corrected_model"] = _corrected_model(final, result["explanation"], onset).model_dump(mode="json")
+    result["seconds"] = float(time.perf_counter() - t_start)
+    result["cpu_seconds"] = float(time.process_time() - c_start)
+    result["_internal"] = {"holdouts": hold_out, "nominal_fit": nom, "final": final}
+    say(1.0, "done")
+    return result
+
+
+def _screen(nom: FitResult, nominal: ModelDescription, channels: list[str]):
+    """The effect library linearised at the nominal fit: the screening and each candidate's score."""
     lib = library(nominal, channels)
     sc = locate.screen(nom, lib)
     lag = [c for c in lib if c.id == "actuator_lag"]
     if lag:
         sc.X["__lag__"] = locate.lag_column(nom, lag[0])
-    scores = [locate.score_candidate(sc, c) for c in lib]
+    return sc, [locate.score_candidate(sc, c) for c in lib]
+
+
+def _mismatch_test(nom: FitResult, sc, scores, recs, sig: dict) -> dict:
+    """Whiteness of the residuals and the score test of the library: ``{"reject", "report"}``."""
     n_onsets = max(1, min(sc.n_rows) - 15)
     white = _whiteness(nom, sc, recs)
     # A misfit a thousand times below typical sensor noise (noise-free data, where the noise
@@ -246,50 +300,38 @@ def diagnose(recordings: Sequence, holdouts: Sequence = (), description: ModelDe
         white = {**white, "reject": False,
                  "note": f"residuals are {misfit:.1e} of typical sensor noise: below resolution, not a mismatch"}
     score_t = detect.score_test(scores, n_onsets)
-    detected = bool(white["reject"] or score_t["reject"])
-    chan_table = locate.channel_table(nom, sig)
-    eqmap = locate.equation_map(sc)
-    eq_order = np.argsort(eqmap["gain"])[::-1]
-    say(0.3, "locating")
-    result: dict = {
-        "mismatch_detected": detected,
-        "verdict": "mismatch detected" if detected else "no significant mismatch",
-        "test": {"decision": "reject the nominal model if either test rejects at level 0.001 (family ≤ 0.002)",
-                 "whiteness": white, "score": score_t,
-                 "statistic": white["statistic"], "threshold": white["threshold"]},
-        "noise": {"sigma": sig, "estimated_from_data": sigma is None, "estimated": est_sigma},
-    }
-    onset = None
-    drivers: list = []
-    singles: list[Explained] = []
-    best: Explained | None = None
-    if detected:
-        say(0.35, "fitting candidate effects")
-        singles, best = stepwise(nom, sc, scores, budget_s=budget_s,
-                                 progress=lambda m: say(0.5, m))
-        top_eq = int(eq_order[0])
-        ons = [t.onset_s for t in best.terms if t.onset_s is not None] if best is not None else []
-        drivers = locate.rank_drivers(sc, top_eq, min(ons) if ons else None)
-    neural_info = None
-    result_rest = None
-    if detected:
-        from semidae.core.diagnose import neural
+    return {"reject": bool(white["reject"] or score_t["reject"]),
+            "report": {"decision": "reject the nominal model if either test rejects at level 0.001 (family ≤ 0.002)",
+                       "whiteness": white, "score": score_t,
+                       "statistic": white["statistic"], "threshold": white["threshold"]}}
 
-        rest = _whiteness(best.fit if best is not None else nom, sc, recs)
-        if rest["reject"] and best is not None:
-            best, rest = _try_neural_slots(nom, best, rest, nominal, sc, recs, say)
-        result_rest = rest
-        if best is None or (rest["reject"] and rest["statistic"] > 3 * rest["threshold"]):
-            say(0.75, "library leaves a mismatch: neural correction")
-            neural_info = neural.neural_fallback(nom, best, sc, eqmap, drivers, budget_s=max(10.0, budget_s / 2))
-            if neural_info is not None and neural_info["explained"] is not None:
-                best = neural_info["explained"]
-    # ---------------------------------------------------------------- located
+
+def _explain(nom: FitResult, sc, scores, top_eq: int, nominal, eqmap, recs, budget_s: float, say) -> dict:
+    """The library's best hypothesis (stepwise), its drivers, and a neural module where it leaves structure."""
+    from semidae.core.diagnose import neural
+
+    say(0.35, "fitting candidate effects")
+    selection = stepwise(nom, sc, scores, budget_s=budget_s, progress=scaled(say, 0.35, 0.7))
+    best = selection.best
+    ons = [t.onset_s for t in best.terms if t.onset_s is not None] if best is not None else []
+    drivers = locate.rank_drivers(sc, top_eq, min(ons) if ons else None)
+    rest = _whiteness(best.fit if best is not None else nom, sc, recs)
+    if rest["reject"] and best is not None:
+        best, rest = _try_neural_slots(nom, best, rest, nominal, sc, recs, say)
+    neural_info = None
+    if best is None or (rest["reject"] and rest["statistic"] > 3 * rest["threshold"]):
+        say(0.75, "library leaves a mismatch: neural correction")
+        neural_info = neural.neural_fallback(nom, best, sc, eqmap, drivers, budget_s=max(10.0, budget_s / 2))
+        if neural_info is not None and neural_info["explained"] is not None:
+            best = neural_info["explained"]
+    return {"singles": selection.singles, "best": best, "path": selection.path, "drivers": drivers, "rest": rest,
+            "neural": neural_info}
+
+
+def _located(detected: bool, chan_table: dict, eqmap: dict, eq_order, onset, drivers, scores, best) -> dict:
+    """Which channels, which equations, from when, driven by what."""
     sig_channels = [c for c, v in chan_table.items() if v["z"] > 3.0 or v["rms_noise_units"] > 1.5]
-    if best is not None:
-        ons = [t.onset_s for t in best.terms if t.onset_s is not None]
-        onset = float(min(ons)) if ons else None
-    result["located"] = {
+    located = {
         "channels": sig_channels if detected else [],
         "channel_table": chan_table,
         "equations": [eqmap["equations"][k] for k in eq_order
@@ -305,11 +347,14 @@ def diagnose(recordings: Sequence, holdouts: Sequence = (), description: ModelDe
     }
     for s in scores:
         if s.cand.key in [t.cand.key for t in (best.terms if best else [])] and s.onset_std_s is not None:
-            result["located"]["onset_std_s"] = s.onset_std_s
-    result["residual_map"] = {"equations": eqmap["equations"], "t": eqmap["t"], "values": eqmap["values"],
-                              "estimate_si": eqmap["estimate_si"], "units": eqmap["units"],
-                              "note": "z-scores of a piecewise-constant additive error in each state equation"}
-    # ---------------------------------------------------------------- explanation
+            located["onset_std_s"] = s.onset_std_s
+    return located
+
+
+def _explanations(best, singles: list[Explained], nominal) -> tuple[list[dict], list[dict]]:
+    """The final hypothesis' terms and the other single-effect fits, with their evidence."""
+    from scipy import stats
+
     expl = []
     if best is not None:
         for e in describe_terms(best, nominal):
@@ -323,48 +368,34 @@ def diagnose(recordings: Sequence, holdouts: Sequence = (), description: ModelDe
         d = describe_terms(ex, nominal)[0]
         d["evidence"] = {"lr": float(ex.lr), "delta_bic": float(ex.dbic), "joint": False}
         others.append(d)
-    from scipy import stats
     for e in expl + others:
         k = sum(1 for p in e["parameters"].values() if p.get("std") is not None) or 1
         e["evidence"]["p_value"] = float(stats.chi2.sf(max(e["evidence"]["lr"], 0.0), k))
-    result["explanation"] = expl
-    result["alternatives"] = others
-    # ambiguity: a different single explanation within AMBIGUITY_DBIC of the best single one
-    ambiguous, amb = False, None
-    if best is not None and singles:
-        s0 = singles[0]
-        for ex in singles[1:]:
-            close = s0.dbic - ex.dbic < AMBIGUITY_DBIC or abs(s0.lr - ex.lr) < AMBIGUITY_DBIC
-            if ex.ids[0] != s0.ids[0] and close and ex.dbic > 6:
-                ambiguous = True
-                say(0.85, "separating experiment")
-                amb = {"between": [s0.key, ex.key], "delta_bic": float(s0.dbic - ex.dbic),
-                       "experiment": separating_experiment(s0, ex, channels)}
-                break
-    result["selection_path"] = list(getattr(stepwise, "last_path", []))
-    result["ambiguous"] = ambiguous
-    result["test"]["after_correction"] = result_rest
-    result["ambiguity"] = amb
-    result["neural"] = None if neural_info is None else neural_info.get("report")
-    # ---------------------------------------------------------------- fit before/after
-    final = best.fit if best is not None else nom
-    truths = list(truths) if truths else None
-    fit_tab = {"recordings": {"nominal": _channel_errors(nom, truths),
-                              "corrected": _channel_errors(final, truths)},
-               "initial_state": "re-estimated per recording (H, ξ, λ, V, A; γ0 on the prescribed path) under a "
-                                "Gaussian prior centred on the first recorded sample, else the description's start",
-               "initial_state_prior_sigma": {k: (float(v) if np.isfinite(v) else None)  # None: no prior
-                                             for k, v in nom.objective.init_prior_sigma.items()},
-               "initial_state_shifts": {"nominal": _initial_state_shifts(nom), "corrected": _initial_state_shifts(final)}}
-    say(0.9, "holdout predictions")
-    hold_out = []
-    overlay = None
-    terms = best.terms if best is not None else []
+    return expl, others
+
+
+def _ambiguity(best, singles: list[Explained], channels, say) -> dict | None:
+    """A different single explanation within AMBIGUITY_DBIC of the best one, and the experiment that separates them."""
+    if best is None or not singles:
+        return None
+    s0 = singles[0]
+    for ex in singles[1:]:
+        close = s0.dbic - ex.dbic < AMBIGUITY_DBIC or abs(s0.lr - ex.lr) < AMBIGUITY_DBIC
+        if ex.ids[0] != s0.ids[0] and close and ex.dbic > 6:
+            say(0.85, "separating experiment")
+            return {"between": [s0.key, ex.key], "delta_bic": float(s0.dbic - ex.dbic),
+                    "experiment": separating_experiment(s0, ex, channels)}
+    return None
+
+
+def _holdout_predictions(nom: FitResult, final: FitResult, terms, hold, sig: dict, truths) -> list[dict]:
+    """Each holdout predicted by the nominal and the corrected model (initial states fitted on it)."""
+    out = []
     for j, h in enumerate(hold):
-        p_nom, _, o_nom = predict_holdout(nom, [], h, sig)
-        p_cor, th_c, o_cor = predict_holdout(final, terms, h, sig)
+        p_nom, _, _ = predict_holdout(nom, [], h, sig)
+        p_cor, _, _ = predict_holdout(final, terms, h, sig)
         errs = {}
-        truth = holdout_truths[j] if holdout_truths else None
+        truth = truths[j] if truths else None
         for c in h.observed:
             row = {}
             for lab, p in (("nominal", p_nom), ("corrected", p_cor)):
@@ -372,46 +403,59 @@ def diagnose(recordings: Sequence, holdouts: Sequence = (), description: ModelDe
                 if truth is not None and c in truth:
                     row[lab + "_vs_truth"] = float(np.sqrt(np.mean(((p[c] - truth[c]) / sig.get(c, 1.0)) ** 2)))
             errs[c] = row
-        hold_out.append({"name": h.name, "errors_noise_units": errs, "nominal": p_nom, "corrected": p_cor,
-                         "t": h.t0_s + h.dt_s * np.arange(h.n_steps + 1), "alpha_deg": h.alpha_rad / DEG})
-        if overlay is None:
-            t = h.t0_s + h.dt_s * np.arange(h.n_steps + 1)
-            overlay = {"t": t.tolist(), "channels": {c: {"recorded": h.observed[c].tolist(),
-                                                         "nominal": p_nom[c].tolist(),
-                                                         "corrected": p_cor[c].tolist()} for c in h.observed}}
-    fit_tab["holdouts"] = [{"name": h["name"], "errors_noise_units": h["errors_noise_units"]} for h in hold_out]
-    fit_tab["holdout_initial_state"] = "re-estimated on all samples of each holdout; effect parameters frozen"
-    fit_tab["holdout_summary"] = _holdout_summary(hold_out) if hold_out and best is not None else None
-    result["fit"] = fit_tab
-    result["holdout_overlay"] = overlay
-    # residual overlay of the first recording (for the dashboard)
+        out.append({"name": h.name, "errors_noise_units": errs, "nominal": p_nom, "corrected": p_cor,
+                    "t": h.t0_s + h.dt_s * np.arange(h.n_steps + 1), "alpha_deg": h.alpha_rad / DEG,
+                    "recorded": h.observed})
+    return out
+
+
+def _fit_table(nom: FitResult, final: FitResult, truths, hold_out: list[dict], explained: bool) -> dict:
+    """Errors before and after the correction on the recordings and the holdouts, initial-state shifts."""
+    truths = list(truths) if truths else None
+    return {"recordings": {"nominal": _channel_errors(nom, truths), "corrected": _channel_errors(final, truths)},
+            "initial_state": "re-estimated per recording (H, ξ, λ, V, A; γ0 on the prescribed path) under a "
+                             "Gaussian prior centred on the first recorded sample, else the description's start",
+            "initial_state_prior_sigma": {k: (float(v) if np.isfinite(v) else None)  # None: no prior
+                                          for k, v in nom.objective.init_prior_sigma.items()},
+            "initial_state_shifts": {"nominal": _initial_state_shifts(nom), "corrected": _initial_state_shifts(final)},
+            "holdouts": [{"name": h["name"], "errors_noise_units": h["errors_noise_units"]} for h in hold_out],
+            "holdout_initial_state": "re-estimated on all samples of each holdout; effect parameters frozen",
+            "holdout_summary": _holdout_summary(hold_out) if hold_out and explained else None}
+
+
+def _overlay(hold_out: list[dict]) -> dict | None:
+    """Recorded, nominal and corrected channels of the first holdout (for the plots)."""
+    if not hold_out:
+        return None
+    h = hold_out[0]
+    return {"t": h["t"].tolist(), "channels": {c: {"recorded": h["recorded"][c].tolist(),
+                                                   "nominal": h["nominal"][c].tolist(),
+                                                   "corrected": h["corrected"][c].tolist()} for c in h["recorded"]}}
+
+
+def _residual_overlay(nom: FitResult, final: FitResult, r0, sig: dict) -> dict:
+    """Residuals of the first recording in noise units, nominal and corrected (for the dashboard)."""
     p0, pf = _predictions_from_fit(nom), _predictions_from_fit(final)
-    r0 = recs[0]
     t = r0.t0_s + r0.dt_s * np.arange(r0.n_steps + 1)
-    result["residuals"] = {"t": t.tolist(), "channels": {c: {"nominal": ((p0[0][c] - r0.observed[c]) / sig[c]).tolist(),
-                                                             "corrected": ((pf[0][c] - r0.observed[c]) / sig[c]).tolist()}
-                                                         for c in r0.observed}}
-    result["screening"] = sorted([{"candidate": s.cand.key, "gain": float(s.gain), "gain_without_onset":
-                                   float(s.gain_from_start), "onset_s": s.onset_s, "n_params": s.n_params}
-                                  for s in scores], key=lambda d: -d["gain"])
-    # corrected model description
+    return {"t": t.tolist(), "channels": {c: {"nominal": ((p0[0][c] - r0.observed[c]) / sig[c]).tolist(),
+                                              "corrected": ((pf[0][c] - r0.observed[c]) / sig[c]).tolist()}
+                                          for c in r0.observed}}
+
+
+def _corrected_model(final: FitResult, expl: list[dict], onset) -> ModelDescription:
+    """The nominal description with the fitted terms, constants and sensor offsets written in."""
+    from dataclasses import replace as dc_replace
+
     final.objective.set_theta(final.theta)
     setup = final.objective.setup
     offsets = dict(setup.observation_offsets)
     for q, (ch, _j) in enumerate(final.objective.offsets):
         offsets[ch] = offsets.get(ch, 0.0) + float(final.theta[final.objective.n_model + q])
-    from dataclasses import replace as dc_replace
     text = "corrected by diagnosis: " + ("; ".join(e["description"] for e in expl) if expl else "no change")
     if onset is not None:
         text += (f" [the effect starts {onset:.1f} s after the first sample; this model has it from the start]")
-    corrected = describe_model(final.objective.model, dc_replace(setup, observation_offsets=offsets),
-                               name="corrected", description=text[:2000], base=final.objective.desc)
-    result["corrected_model"] = corrected.model_dump(mode="json")
-    result["seconds"] = float(time.perf_counter() - t_start)
-    result["cpu_seconds"] = float(time.process_time() - c_start)
-    result["_internal"] = {"holdouts": hold_out, "nominal_fit": nom, "final": final}
-    say(1.0, "done")
-    return result
+    return describe_model(final.objective.model, dc_replace(setup, observation_offsets=offsets),
+                          name="corrected", description=text[:2000], base=final.objective.desc)
 
 
 def diagnose_to_dir(paths: Sequence[str | Path], out_dir: str | Path, holdouts: Sequence[str | Path] = (),
@@ -428,7 +472,7 @@ def diagnose_to_dir(paths: Sequence[str | Path], out_dir: str | Path, holdouts: 
     return write_outputs(res, out_dir, [r.name for r in hold])
 
 
-def diagnose_task(params: dict, out_dir: str, progress: Callable | None = None) -> dict:
+def diagnose_task(params: dict, out_dir: str, progress: Progress | None = None) -> dict:
     """Job entry for semidae.core.interfaces.tasks: params ``recordings`` (path or list of paths), ``holdout`` (path or list),
     ``model`` (description dict, optional). Writes report.json, report.html, model.json, holdout CSVs;
     returns the report (JSON-able, without the large overlay arrays)."""
@@ -438,9 +482,8 @@ def diagnose_task(params: dict, out_dir: str, progress: Callable | None = None) 
     recs = as_list(params.get("recordings") or params.get("recording"))
     if not recs:
         raise ValueError("params.recordings: at least one recording is needed")
-    say = (lambda f, m: progress(f, m, None)) if progress else None
     rep = diagnose_to_dir(recs, out_dir, as_list(params.get("holdout") or params.get("holdouts")),
-                          params.get("model"), say, initial_state_sigma=params.get("initial_state_sigma"))
+                          params.get("model"), progress, initial_state_sigma=params.get("initial_state_sigma"))
     small = {k: v for k, v in rep.items() if k not in ("holdout_overlay", "residuals", "residual_map",
                                                           "corrected_model")}
     return small

@@ -16,10 +16,12 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field, replace
+from typing import Callable
 
 import numpy as np
 from scipy import stats
 
+from semidae.core.common.progress import Progress, scaled, silent
 from semidae.core.numerics.dae import DEG, SemidaeError
 from semidae.core.diagnose.effects import Candidate, fitted_names, physical_parameters
 from semidae.core.diagnose.locate import Score, Screening, score_candidate
@@ -80,52 +82,65 @@ def _start_for(score: Score) -> dict:
     return {}
 
 
-def stepwise(nominal_fit: FitResult, sc: Screening, scores: list[Score], *, n_fit: int = 3, max_effects: int = 3,
-             min_dbic: float = 6.0, level: float = 1e-3, budget_s: float = 45.0, max_iterations: int = 8,
-             progress=None) -> tuple[list[Explained], Explained | None]:
-    """Single-effect fits of the top candidates and the forward-selected final hypothesis."""
-    t_start = time.process_time()  # CPU budget: wall time depends on the machine's load
-    K = sc.K
-    path: list[dict] = []
-    ranked = sorted(scores, key=lambda s: -(s.gain - s.n_params * np.log(K)))
-    # best variant per id (a richer variant only when its score beats the simpler one clearly)
+@dataclass
+class Selection:
+    """What :func:`stepwise` found: the single-effect fits (best first), the final hypothesis
+    (None when no single effect pays its parameters), and each step of the forward selection."""
+
+    singles: list[Explained]
+    best: Explained | None
+    path: list[dict]
+
+
+def _first_candidates(scores: list[Score], K: int, n_fit: int) -> list[Score]:
+    """The candidates worth a nonlinear fit: the best variant of each effect id (a richer variant
+    only when it beats the simpler one clearly), the best two sensor biases, within half the top gain."""
+    def worth(s: Score) -> float:
+        return s.gain - s.n_params * np.log(K)
+
     per_id: dict[str, Score] = {}
-    for s in ranked:
+    for s in sorted(scores, key=lambda s: -worth(s)):
         cur = per_id.get(s.cand.id)
         if cur is None:
             per_id[s.cand.id] = s
         elif s.cand.id != "sensor_bias" and s.n_params < cur.n_params and \
                 cur.gain - s.gain < 10 + (cur.n_params - s.n_params) * np.log(K):
             per_id[s.cand.id] = s
-    firsts = sorted(per_id.values(), key=lambda s: -(s.gain - s.n_params * np.log(K)))
+    firsts = list(per_id.values())
     # sensor biases on several channels are separate candidates: keep the best two
     biases = sorted([s for s in scores if s.cand.id == "sensor_bias"], key=lambda s: -s.gain)[:2]
     firsts += [b for b in biases if b not in firsts]
-    firsts.sort(key=lambda s: -(s.gain - s.n_params * np.log(K)))
+    firsts.sort(key=lambda s: -worth(s))
     top_gain = firsts[0].gain if firsts else 0.0
-    to_fit = [s for s in firsts if s.gain >= 0.5 * top_gain][:n_fit] or firsts[:1]
+    return [s for s in firsts if s.gain >= 0.5 * top_gain][:n_fit] or firsts[:1]
+
+
+def _fit_singles(nominal_fit: FitResult, to_fit: list[Score], budget: Callable[[], bool], max_iterations: int,
+                 say: Progress) -> list[Explained]:
+    """Each candidate fitted alone through the dynamics, best ΔBIC first; a mid-flight onset refined."""
     singles: list[Explained] = []
-    for s in to_fit:
-        if time.process_time() - t_start > budget_s and singles:
+    for k, s in enumerate(to_fit):
+        if budget() and singles:
             break
-        if progress:
-            progress(f"fitting {s.cand.key}")
+        say(k / (len(to_fit) + 1), f"fitting {s.cand.key}")
         ex = fit_terms(nominal_fit, [Term(s.cand, s.onset_s)], _start_for(s), max_iterations=max_iterations)
         if ex is not None:
             singles.append(ex)
     singles.sort(key=lambda e: -e.dbic)
     if singles and any(t.onset_s is not None for t in singles[0].terms):
-        if progress:
-            progress("refining the onset")
+        say(len(to_fit) / (len(to_fit) + 1), "refining the onset")
         singles[0] = refine_onset(singles[0], nominal_fit, max_iterations=max_iterations)
         singles.sort(key=lambda e: -e.dbic)
-    stepwise.last_path = path
-    if not singles or singles[0].dbic < min_dbic:
-        return singles, None
-    best = singles[0]
+    return singles
+
+
+def _forward_select(best: Explained, nominal_fit: FitResult, sc: Screening, scores: list[Score], *, max_effects: int,
+                    min_dbic: float, level: float, budget: Callable[[], bool], max_iterations: int,
+                    path: list[dict], say: Progress) -> Explained:
+    """Add effects one at a time while one passes the score test and lowers the BIC by ``min_dbic``."""
     m = len(scores)
     n_onsets = max(1, min(sc.n_rows) - 15)  # onset positions searched (api.diagnose's score test)
-    while len(best.terms) < max_effects and time.process_time() - t_start < budget_s:
+    while len(best.terms) < max_effects and not budget():
         used = set(best.ids)
         nd = best.fit.objective.n_data  # the screening's columns are data rows only
         sc2 = replace(sc, r0=best.fit.residual[:nd], Q=np.linalg.qr(best.fit.jacobian[:nd])[0])
@@ -144,11 +159,10 @@ def stepwise(nominal_fit: FitResult, sc: Screening, scores: list[Score], *, n_fi
         if not rescored:
             path.append({"step": len(best.terms) + 1, "candidate": None, "note": "no candidate passes the score test"})
             break
-        rescored.sort(key=lambda s: -(s.gain - s.n_params * np.log(K)))
+        rescored.sort(key=lambda s: -(s.gain - s.n_params * np.log(sc.K)))
         added = False
         for s2 in rescored[:2]:
-            if progress:
-                progress(f"fitting {best.key} + {s2.cand.key}")
+            say(len(best.terms) / max_effects, f"fitting {best.key} + {s2.cand.key}")
             start = _start_for(s2)
             for t in best.terms:
                 if t.cand.id == "actuator_lag":
@@ -164,22 +178,52 @@ def stepwise(nominal_fit: FitResult, sc: Screening, scores: list[Score], *, n_fi
                 break
         if not added:
             break
-    # simplification: a richer shape variant is replaced by the simpler one when that has the lower BIC
+    return best
+
+
+def _simplify(best: Explained, nominal_fit: FitResult, scores: list[Score], *, budget: Callable[[], bool],
+              max_iterations: int, path: list[dict], say: Progress) -> Explained:
+    """A richer shape variant is replaced by the simpler one when that has the lower BIC."""
     by_key = {s.cand.key: s.cand for s in scores}
     for k, t in enumerate(list(best.terms)):
         simpler = SIMPLER.get(t.cand.key)
-        if simpler in by_key and time.process_time() - t_start < 1.5 * budget_s:
+        if simpler in by_key and not budget():
             terms = list(best.terms)
             terms[k] = Term(by_key[simpler], t.onset_s)
-            if progress:
-                progress(f"trying the simpler {simpler}")
+            say(1.0, f"trying the simpler {simpler}")
             ex = fit_terms(nominal_fit, terms, prev=best, max_iterations=max_iterations)
             ok = ex is not None and ex.fit.bic < best.fit.bic
             path.append({"step": "simplify", "candidate": simpler, "replaces": t.cand.key,
                          "delta_bic": None if ex is None else float(best.fit.bic - ex.fit.bic), "accepted": ok})
             if ok:
                 best = ex
-    return singles, best
+    return best
+
+
+def stepwise(nominal_fit: FitResult, sc: Screening, scores: list[Score], *, n_fit: int = 3, max_effects: int = 3,
+             min_dbic: float = 6.0, level: float = 1e-3, budget_s: float = 45.0, max_iterations: int = 8,
+             progress: Progress | None = None) -> Selection:
+    """Single-effect fits of the top candidates and the forward-selected final hypothesis.
+
+    Steps: the candidates worth a fit (:func:`_first_candidates`), each fitted alone
+    (:func:`_fit_singles`), forward selection from the best (:func:`_forward_select`), then
+    simpler shape variants tried (:func:`_simplify`). ``budget_s`` is CPU time (wall time depends
+    on the machine's load); the simplification may use up to 1.5 budgets.
+    """
+    t_start = time.process_time()
+    say = progress or silent
+    path: list[dict] = []
+    to_fit = _first_candidates(scores, sc.K, n_fit)
+    singles = _fit_singles(nominal_fit, to_fit, lambda: time.process_time() - t_start > budget_s,
+                           max_iterations, scaled(say, 0.0, 0.5))
+    if not singles or singles[0].dbic < min_dbic:
+        return Selection(singles, None, path)
+    best = _forward_select(singles[0], nominal_fit, sc, scores, max_effects=max_effects, min_dbic=min_dbic,
+                           level=level, budget=lambda: time.process_time() - t_start >= budget_s,
+                           max_iterations=max_iterations, path=path, say=scaled(say, 0.5, 0.9))
+    best = _simplify(best, nominal_fit, scores, budget=lambda: time.process_time() - t_start >= 1.5 * budget_s,
+                     max_iterations=max_iterations, path=path, say=scaled(say, 0.9, 1.0))
+    return Selection(singles, best, path)
 
 
 def refine_onset(ex: Explained, nominal_fit: FitResult, span_s: float = 2.0, max_iterations: int = 8) -> Explained:

@@ -10,10 +10,10 @@ Optionally the RTRL sensitivities dy/dθ, dz/dθ ride along (:mod:`semidae.core.
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
-from typing import Callable
 
 import numpy as np
 
+from semidae.core.common.progress import Progress
 from semidae.core.flayer import native
 from semidae.core.numerics.dae import ParameterSelection
 from semidae.core.numerics.radau import Counters, NewtonSettings, radau_tableau, solve_stages
@@ -107,7 +107,7 @@ def simulate(
     initial_state_parameters: tuple[int, ...] = (),
     sensitivity_mode: str = "exact",
     newton: NewtonSettings | None = None,
-    progress: Callable[[float], None] | None = None,
+    progress: Progress | None = None,
     backend: str = "auto",
 ) -> Trajectory:
     """Simulate B trajectories with zero-order-hold controls.
@@ -144,28 +144,13 @@ def simulate(
     form = form or model.index1_form
     if form not in model.forms():
         raise ValueError(f"form {form!r} not offered by model {model.name!r}; offers {model.forms()}")
-    u = np.asarray(controls, dtype=float)
-    if u.ndim == 1:
-        u = u[:, None]
-    if u.ndim == 2:
-        u = u[None]
-    y0 = np.atleast_2d(np.asarray(y0, dtype=float))
-    B = max(u.shape[0], y0.shape[0])
-    u = np.broadcast_to(u, (B,) + u.shape[1:]).copy()
-    y0 = np.broadcast_to(y0, (B, y0.shape[1])).copy()
-    if model.initial_state_hook is not None:
-        y0 = model.initial_state_hook(y0, u[:, 0])
-    if y0.shape[1] != model.n_y or not np.all(np.isfinite(y0)):
-        raise ValueError(f"initial state must have {model.n_y} finite values, got {y0.shape[1]}: {y0[0]}")
-    N = u.shape[1] - 1
-    if N < 1:
-        raise ValueError("controls need at least 2 rows (one step)")
+    u, y0 = _controls_and_start(model, controls, y0)
+    B, N = u.shape[0], u.shape[1] - 1
     n, m = model.n_y, model.n_z
     tab = radau_tableau(stages)
     counters = Counters()
     typical = np.array([v.typical for v in model.variables[0]] + [v.typical for v in model.variables[1]])
-    settings = newton or NewtonSettings()
-    settings.typical = typical
+    settings = replace(newton or NewtonSettings(), typical=typical)  # the caller's settings stay as they were
     t0_arr = np.broadcast_to(np.asarray(t0, dtype=float), (B,)).copy()
     times = t0_arr[:, None] + h * np.arange(N + 1)[None, :]
 
@@ -177,9 +162,9 @@ def simulate(
 
     use_sens = parameters is not None or bool(initial_state_parameters)
     selection = parameters or ParameterSelection(())
-    P = selection.size + len(initial_state_parameters)
     dy = dz = None
     if use_sens:
+        P = selection.size + len(initial_state_parameters)
         dy = np.zeros((B, N + 1, n, P))
         dz = np.zeros((B, N + 1, m, P))
         for k, i in enumerate(initial_state_parameters):
@@ -197,20 +182,55 @@ def simulate(
             _raise_native_failure(model, native_counters, times, y, z, u)
         elif native_counters is not None:
             if progress is not None:
-                progress(1.0)
+                progress(1.0, "simulated")
             return finish(native_counters)
     elif backend == "native":
         raise RuntimeError("the compiled F-layer computes exact sensitivities only, not 'h_identity'")
+    _numpy_loop(model, form, tab, h, times, u, y, z, dy, dz, selection if use_sens else None,
+                sensitivity_mode == "exact", settings, counters, extrap, progress)
+    return finish(counters.as_dict())
+
+
+def _controls_and_start(model: SymbolicDAE, controls, y0) -> tuple[np.ndarray, np.ndarray]:
+    """Controls as (B, N+1, n_u) and initial states as (B, n), broadcast to one B, checked."""
+    u = np.asarray(controls, dtype=float)
+    if u.ndim == 1:
+        u = u[:, None]
+    if u.ndim == 2:
+        u = u[None]
+    y0 = np.atleast_2d(np.asarray(y0, dtype=float))
+    B = max(u.shape[0], y0.shape[0])
+    u = np.broadcast_to(u, (B,) + u.shape[1:]).copy()
+    y0 = np.broadcast_to(y0, (B, y0.shape[1])).copy()
+    if model.initial_state_hook is not None:
+        y0 = model.initial_state_hook(y0, u[:, 0])
+    if y0.shape[1] != model.n_y or not np.all(np.isfinite(y0)):
+        raise ValueError(f"initial state must have {model.n_y} finite values, got {y0.shape[1]}: {y0[0]}")
+    if u.shape[1] < 2:
+        raise ValueError("controls need at least 2 rows (one step)")
+    return u, y0
+
+
+def _numpy_loop(model, form, tab, h, times, u, y, z, dy, dz, selection, exact_mode, settings, counters, extrap,
+                progress) -> None:
+    """The step loop in NumPy, filling y, z (and dy, dz when ``selection`` is given) in place.
+
+    Each step: predictor from the previous stages, stage Newton reusing the last converged stage
+    matrix, the sensitivities (exact through the implicit function theorem, or the paper's h·I),
+    and the algebraic re-solve after a control switch.
+    """
+    N, n, m = u.shape[1] - 1, model.n_y, model.n_z
+    use_sens = selection is not None
+    P = dy.shape[-1] if use_sens else 0
+    exact = use_sens and exact_mode
+
+    def resolve_sens(t_k, y_k, z_k, u_k, S_y):
+        ev = model.evaluate(t_k, y_k, z_k, u_k, jacobian=True, parameters=selection)
+        counters.jacobian_evaluations += 1
+        return algebraic_sensitivity(_pad(ev, P), S_y), ev
 
     if use_sens:
-        def resolve_sens(t_k, y_k, z_k, u_k, S_y):
-            ev = model.evaluate(t_k, y_k, z_k, u_k, jacobian=True, parameters=selection)
-            counters.jacobian_evaluations += 1
-            return algebraic_sensitivity(_pad(ev, P), S_y), ev
-
-        dz[:, 0], _ = resolve_sens(times[:, 0], y0, z[:, 0], u[:, 0], dy[:, 0])
-
-    exact = use_sens and sensitivity_mode == "exact"
+        dz[:, 0], _ = resolve_sens(times[:, 0], y[:, 0], z[:, 0], u[:, 0], dy[:, 0])
     Minv = None
     prev = None  # (y_n, Y, Z) of the previous step, for the predictor
     report_every = max(1, N // 50)
@@ -250,8 +270,7 @@ def simulate(
             if use_sens:
                 dz[:, k + 1] = dz_end
         if progress is not None and (k % report_every == 0 or k == N - 1):
-            progress((k + 1) / N)
-    return finish(counters.as_dict())
+            progress((k + 1) / N, f"step {k + 1} of {N}")
 
 
 def _raise_native_failure(model, failure: dict, times, y, z, u) -> None:

@@ -21,7 +21,8 @@ import subprocess
 import sys
 import time
 from pathlib import Path
-from typing import Callable
+
+from semidae.core.common.progress import Progress, silent
 
 #: per-script wall-clock limit (s); a benchmark that exceeds it is reported as a failure
 TIMEOUT_S = 1800.0
@@ -89,7 +90,7 @@ def _tail(text, n: int = 2000) -> str:
 
 
 def run_all(out_dir: str | Path, quick: bool = False, *, scripts: list[Path] | None = None,
-            progress: Callable[[str], None] | None = None) -> dict:
+            progress: Progress | None = None) -> dict:
     """Run every benchmark script, write ``bench.json`` and ``bench.md`` into ``out_dir``.
 
     Parameters
@@ -97,7 +98,7 @@ def run_all(out_dir: str | Path, quick: bool = False, *, scripts: list[Path] | N
     out_dir : path, created if missing
     quick : pass ``--quick`` to every script (tiny sizes, for CI smoke runs)
     scripts : run these instead of every ``benchmarks/bench_*.py``
-    progress : called with a line of text before and after each script
+    progress : :class:`~semidae.core.common.progress.Progress`, told before and after each script
 
     Returns
     -------
@@ -108,14 +109,13 @@ def run_all(out_dir: str | Path, quick: bool = False, *, scripts: list[Path] | N
     out.mkdir(parents=True, exist_ok=True)
     paths = list(scripts) if scripts is not None else discover()
     runs, benchmarks = [], []
-    for p in paths:
-        if progress:
-            progress(f"running {p.name}{' --quick' if quick else ''}")
+    say = progress or silent
+    for k, p in enumerate(paths):
+        say(k / len(paths), f"running {p.name}{' --quick' if quick else ''}")
         r = run_script(Path(p), quick)
         benchmarks.extend(r["results"])
         runs.append({k: v for k, v in r.items() if k != "results"} | {"n_results": len(r["results"])})
-        if progress:
-            progress(f"{p.name}: {'ok' if r['error'] is None else r['error']} ({r['seconds']:.1f} s)")
+        say((k + 1) / len(paths), f"{p.name}: {'ok' if r['error'] is None else r['error']} ({r['seconds']:.1f} s)")
     summary = {"quick": quick, "benchmarks": benchmarks, "runs": runs,
                "failures": [r for r in runs if r["error"] is not None]}
     (out / "bench.json").write_text(json.dumps(summary, indent=1))
@@ -176,7 +176,7 @@ def cmd_bench(args) -> int:
     from semidae.core.interfaces.cli import CliError
 
     try:
-        summary = run_all(args.out, quick=args.quick, progress=lambda s: print(s, file=sys.stderr, flush=True))
+        summary = run_all(args.out, quick=args.quick, progress=lambda f, m, e=None: print(m, file=sys.stderr, flush=True))
     except BenchmarkError as exc:
         raise CliError(str(exc)) from None
     print(f"wrote {Path(args.out) / 'bench.json'} and {Path(args.out) / 'bench.md'}: "

@@ -58,7 +58,7 @@ def cmd_diagnose(args) -> int:
     if len(set(names)) != len(names):
         raise CliError("--holdout: holdout files need distinct names (file stems)")
 
-    def progress(f, m):
+    def progress(f, m, event=None):
         if not args.quiet:
             print(f"[{f * 100:5.1f}%] {m}", file=sys.stderr)
 

@@ -12,14 +12,14 @@ from __future__ import annotations
 import json
 import os
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
 from semidae.core.common.files import write_json
+from semidae.core.common.progress import Progress, scaled
 from semidae.core.interfaces.job_params import PARAMS, ParamsError, parse_params
 KINDS = tuple(PARAMS)
-Progress = Callable[[float, str, "dict | None"], None]
 
 
 #: bad job parameters (``field`` a dotted path such as ``params.steps``): one error type for every door
@@ -140,7 +140,7 @@ def _simulate(p: dict, out_dir: str, progress: Progress) -> dict:
         source = f"{sig['kind']} signal, seed {sig['seed']}"
     progress(0.05, f"simulating {len(alpha) - 1} steps ({source})", None)
     res = simulate_description(desc, alpha, t0_s=t0, dt_s=dt, stages=p["stages"], form=p["reduction"],
-                               progress=lambda f: progress(0.05 + 0.9 * f, "simulating", None))
+                               progress=scaled(progress, 0.05, 0.95))
     cols = res.columns[0]
     write_recording(Path(out_dir) / "simulation.csv", cols["t"], {k: v for k, v in cols.items() if k != "t"},
                     precision=15)

@@ -26,10 +26,10 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
-from typing import Callable
 
 import numpy as np
 
+from semidae.core.common.progress import Progress
 from semidae.core.numerics.dae import DEG
 from semidae.core.models.description import build_model, default_description, describe_model
 from semidae.core.modules.laws import ExpressionLaw
@@ -111,7 +111,7 @@ def _errors(obj: Objective, theta: np.ndarray) -> dict:
 
 
 def train_arm(name: str, kind: str, hidden: int, train_recs, val_recs, test_recs, cfg: ExperimentConfig,
-              progress: Callable[[dict], None] | None = None, ridge: float = 0.0):
+              progress: Progress | None = None, ridge: float = 0.0):
     """Train one semi-empirical model; returns (Arm, model, setup)."""
     t_start = time.perf_counter()
     model, setup = build_model(default_description())
@@ -122,9 +122,9 @@ def train_arm(name: str, kind: str, hidden: int, train_recs, val_recs, test_recs
     val = Objective(model, setup, sel, val_recs)
     tst = Objective(model, setup, sel, test_recs)
 
-    def report(row: dict) -> None:
+    def report(fraction: float, message: str, row: dict | None = None) -> None:
         if progress is not None:
-            progress({**row, "arm": name})
+            progress(fraction, f"training {name}: {message}", {**row, "arm": name})
 
     res = train(obj, validation=val, max_iterations=cfg.max_iterations, patience=cfg.patience, progress=report)
     arm = Arm(name, f"{_module_description(kind, hidden, ridge)}, {len(train_recs)} training sequences",
@@ -150,7 +150,7 @@ def lift_curve_error(model) -> dict:
             "max_abs_error": float(np.max(np.abs(learned - truth))), "rms_error": float(np.sqrt(np.mean((learned - truth) ** 2)))}
 
 
-def run_experiment(cfg: ExperimentConfig | None = None, progress: Callable[[float, str, dict | None], None] | None = None) -> dict:
+def run_experiment(cfg: ExperimentConfig | None = None, progress: Progress | None = None) -> dict:
     """Run every arm; returns results (JSON-able) plus the best model and test plots."""
     cfg = cfg or ExperimentConfig()
     say = progress or (lambda f, m, e=None: None)
@@ -168,9 +168,8 @@ def run_experiment(cfg: ExperimentConfig | None = None, progress: Callable[[floa
     n_jobs = 3 + len(cfg.candidates)
     done = [0]
 
-    def arm_progress(row: dict) -> None:
-        say(min(0.97, 0.05 + 0.9 * (done[0] + min(1.0, row["iteration"] / max(1, cfg.max_iterations))) / n_jobs),
-            f"training {row['arm']}: iteration {row['iteration']}",
+    def arm_progress(fraction: float, message: str, row: dict | None = None) -> None:
+        say(min(0.97, 0.05 + 0.9 * (done[0] + fraction) / n_jobs), message,
             {"type": "loss", "arm": row["arm"], "iteration": row["iteration"], "train": row["train_rmse"],
              "validation": row.get("validation_rmse")})
 

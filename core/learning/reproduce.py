@@ -8,8 +8,8 @@ import html
 import json
 import os
 from pathlib import Path
-from typing import Callable
 
+from semidae.core.common.progress import Progress
 from semidae.core.common.files import atomic_write
 from semidae.core.models.description import save_description
 from semidae.core.learning.experiment import ExperimentConfig, run_experiment
@@ -90,7 +90,7 @@ def report_html(results: dict) -> str:
 
 def reproduce_to_dir(out_dir: str | os.PathLike, *, quick: bool = False, seed: int = 0,
                      config: ExperimentConfig | None = None,
-                     progress: Callable[[float, str, dict | None], None] | None = None) -> dict:
+                     progress: Progress | None = None) -> dict:
     """Run the experiment and write results.json, model.json, report.html; returns results + files."""
     cfg = config or (ExperimentConfig.quick_config(seed) if quick else ExperimentConfig(seed=seed))
     out = run_experiment(cfg, progress)

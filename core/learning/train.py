@@ -27,6 +27,7 @@ from semidae.core.numerics.dae import DEG, ParameterSelection, SemidaeError
 from semidae.core.models.description import Setup
 from semidae.core.numerics.radau import NewtonSettings
 from semidae.core.flayer.simulate import simulate
+from semidae.core.common.progress import Progress
 from semidae.core.kernels.symbolic import SymbolicDAE
 from semidae.core.models.reentry import SENSOR_SIGMA
 
@@ -415,7 +416,7 @@ def train(
     patience: int = 6,
     restarts: int = 0,
     initializer: Callable[[int], np.ndarray] | None = None,
-    progress: Callable[[dict], None] | None = None,
+    progress: Progress | None = None,
     score_channel: str | None = None,
     optimizer: str = "lm",
 ) -> TrainingResult:
@@ -431,8 +432,9 @@ def train(
         stops after ``patience`` iterations without a validation improvement.
     restarts : int
         Extra starts from ``initializer(k)``, k = 1..restarts (start 0 is the current θ).
-    progress : callable(dict) or None
-        Receives each history row (iteration, train_rmse, validation_rmse, restart).
+    progress : Progress or None
+        ``progress(fraction, message, event)`` after each iteration; ``event`` is the history row
+        with ``type="loss"`` (iteration, train_rmse, validation_rmse, restart, ...).
     optimizer : "lm" or "minpack"
         :func:`levenberg_marquardt` (Nielsen damping) or :func:`minpack` (MINPACK's trust
         region); both use the RTRL Jacobian and stop on the same validation rule.
@@ -461,7 +463,8 @@ def train(
             row["seconds"] = time.perf_counter() - t_start
             rows.append(row)
             if progress is not None:
-                progress(row)
+                done = (k + min(1.0, it / max(1, max_iterations))) / (restarts + 1)
+                progress(done, f"iteration {it}" + (f" (restart {k})" if k else ""), {"type": "loss", **row})
             if value < state["best_val"]:
                 state.update(best_val=value, best_theta=theta.copy(), since=0)
             else:

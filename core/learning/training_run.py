@@ -7,10 +7,10 @@ from __future__ import annotations
 import json
 import os
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
+from semidae.core.common.progress import Progress
 from semidae.core.common.files import write_json
 from semidae.core.models.description import ModelDescription, build_model, describe_model, save_description
 from semidae.core.modules.laws import CorrectedLaw, NeuralModule, SlotModule
@@ -66,7 +66,7 @@ def train_from_recordings(
     ridge: float = 0.0,
     restarts: int = 0,
     optimizer: str = "lm",
-    progress: Callable[[float, str, dict | None], None] | None = None,
+    progress: Progress | None = None,
 ) -> dict:
     """Train; returns the job result (history, metrics, plots, files)."""
     say = progress or (lambda f, m, e=None: None)
@@ -84,10 +84,9 @@ def train_from_recordings(
     obj = Objective(model, setup, sel, train_recs, ridge=ridge, penalty=module_penalty(model.modules[module]))
     val = Objective(model, setup, sel, val_recs) if val_recs else None
 
-    def on_row(row: dict) -> None:
-        say(min(0.95, 0.05 + 0.9 * row["iteration"] / max_iterations), f"iteration {row['iteration']}",
-            {"type": "loss", "iteration": row["iteration"], "train": row["train_rmse"],
-             "validation": row.get("validation_rmse")})
+    def on_row(fraction: float, message: str, row: dict | None = None) -> None:
+        say(0.05 + 0.9 * fraction, message, {"type": "loss", "iteration": row["iteration"], "train": row["train_rmse"],
+                                             "validation": row.get("validation_rmse")})
 
     def fresh_start(k: int) -> np.ndarray:
         """Restart k: the same module kind initialised (and pretrained) from seed + k."""

@@ -17,7 +17,7 @@ to its boundary unit (degrees for angles) and its CSV column name.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import Callable, Optional, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -100,12 +100,17 @@ class NewtonError(SemidaeError):
         self.step = step
 
 
+@runtime_checkable
 class DAE(Protocol):
-    """What an integrator needs from a model (see :class:`semidae.core.kernels.symbolic.SymbolicDAE`)."""
+    """What the integrators need from a model (:mod:`semidae.core.flayer.simulate`,
+    :mod:`semidae.core.numerics.adaptive`); :class:`semidae.core.kernels.symbolic.SymbolicDAE`
+    is the implementation. Shapes: M points, n states, m algebraic variables, n_u controls.
+    """
 
-    states: tuple[Variable, ...]
-    algebraic: tuple[Variable, ...]
-    controls: tuple[Variable, ...]
+    name: str
+    #: ``y0 (B, n), u0 (B, n_u) -> y0`` completing an initial state (e.g. a state the model
+    #: derives from the controls), or None
+    initial_state_hook: Optional[Callable[[np.ndarray, np.ndarray], np.ndarray]]
 
     @property
     def n_y(self) -> int: ...
@@ -116,8 +121,18 @@ class DAE(Protocol):
     @property
     def n_u(self) -> int: ...
 
+    @property
+    def variables(self) -> tuple[tuple[Variable, ...], tuple[Variable, ...], tuple[Variable, ...]]:
+        """(states, algebraic variables, controls), each in the model's order."""
+        ...
+
     def forms(self) -> tuple[str, ...]:
         """Algebraic forms available: ("index1",) or ("baumgarte", "index2")."""
+        ...
+
+    @property
+    def index1_form(self) -> str:
+        """The form whose algebraic equation is index 1 (``"index1"`` or ``"baumgarte"``)."""
         ...
 
     def evaluate(
@@ -127,15 +142,17 @@ class DAE(Protocol):
         z: np.ndarray,
         u: np.ndarray,
         *,
-        form: str,
+        form: Optional[str] = None,
         jacobian: bool = False,
-        parameters: "ParameterSelection | None" = None,
+        parameters: Optional["ParameterSelection"] = None,
     ) -> Evaluation:
-        """Evaluate at M points: t (M,), y (M, n), z (M, m), u (M, n_u)."""
+        """f and the residual of ``form`` (default :attr:`index1_form`) at M points:
+        t (M,), y (M, n), z (M, m), u (M, n_u); derivatives when asked."""
         ...
 
-    def solve_algebraic(self, t: np.ndarray, y: np.ndarray, u: np.ndarray, z_guess: np.ndarray) -> np.ndarray:
-        """Consistent z for the index-1 equation at given (t, y, u); shape (M, m)."""
+    def solve_algebraic(self, t: np.ndarray, y: np.ndarray, u: np.ndarray, z_guess: Optional[np.ndarray] = None,
+                        *, step: Optional[int] = None) -> np.ndarray:
+        """Consistent z (M, m) for the index-1 equation at (t, y, u); errors name ``step``."""
         ...
 
 

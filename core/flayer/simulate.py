@@ -37,6 +37,9 @@ class Trajectory:
     dy_dp, dz_dp : ndarray (B, N+1, n, P), (B, N+1, m, P) or None
     parameters : ParameterSelection or None   what dy_dp is with respect to
     counters : dict                            cost counters (steps, Newton iterations, ...)
+    h : ndarray, shape (B, N+1, n_o) or None   the model's output equations y = h(t, y, z, u)
+    dh_dp : ndarray (B, N+1, n_o, P) or None   their sensitivities
+    output_variables : tuple of Variable       what h's columns are
     """
 
     t_s: np.ndarray
@@ -48,6 +51,9 @@ class Trajectory:
     dz_dp: np.ndarray | None = None
     parameters: ParameterSelection | None = None
     counters: dict | None = None
+    h: np.ndarray | None = None
+    dh_dp: np.ndarray | None = None
+    output_variables: tuple = ()
 
     def columns(self, b: int = 0) -> dict[str, np.ndarray]:
         """Every channel of trajectory b in boundary units, keyed by CSV column (``t`` first)."""
@@ -60,12 +66,14 @@ class Trajectory:
             out[v.column] = self.y[b, :, k] * v.scale
         for k, v in enumerate(algebraic):
             out[v.column] = self.z[b, :, k] * v.scale
+        for k, v in enumerate(self.output_variables):
+            out.setdefault(v.column, self.h[b, :, k] * v.scale)
         return out
 
     def channel(self, column: str) -> np.ndarray:
         """One channel for all trajectories, shape (B, N+1), boundary units."""
         states, algebraic, controls = self.variables
-        for arr, vs in ((self.y, states), (self.z, algebraic), (self.u, controls)):
+        for arr, vs in ((self.y, states), (self.z, algebraic), (self.u, controls), (self.h, self.output_variables)):
             for k, v in enumerate(vs):
                 if v.column == column:
                     return arr[:, :, k] * v.scale
@@ -74,7 +82,7 @@ class Trajectory:
     def channel_sensitivity(self, column: str) -> np.ndarray:
         """d(channel)/dθ in boundary units, shape (B, N+1, P)."""
         states, algebraic, _ = self.variables
-        for arr, vs in ((self.dy_dp, states), (self.dz_dp, algebraic)):
+        for arr, vs in ((self.dy_dp, states), (self.dz_dp, algebraic), (self.dh_dp, self.output_variables)):
             for k, v in enumerate(vs):
                 if v.column == column:
                     return arr[:, :, k, :] * v.scale
@@ -171,8 +179,9 @@ def simulate(
             dy[:, 0, i, selection.size + k] = 1.0
 
     def finish(counts: dict) -> Trajectory:
+        h_out, dh = _outputs(model, times, y, z, u, dy, dz, selection) if model.outputs else (None, None)
         return Trajectory(times[0] if np.all(times == times[:1]) else times, y, z, u, model.variables,
-                          dy, dz, selection if use_sens else None, counts)
+                          dy, dz, selection if use_sens else None, counts, h_out, dh, model.output_variables)
 
     extrap = _extrapolation_matrix(tab.c)
     if backend != "numpy" and not (use_sens and sensitivity_mode != "exact"):
@@ -271,6 +280,26 @@ def _numpy_loop(model, form, tab, h, times, u, y, z, dy, dz, selection, exact_mo
                 dz[:, k + 1] = dz_end
         if progress is not None and (k % report_every == 0 or k == N - 1):
             progress((k + 1) / N, f"step {k + 1} of {N}")
+
+
+def _outputs(model: SymbolicDAE, times, y, z, u, dy, dz, selection: ParameterSelection):
+    """The output equations along the batch, (B, N+1, n_o), and with dy, dz their sensitivities
+    (B, N+1, n_o, P): dh/dθ = h_y dy/dθ + h_z dz/dθ + ∂h/∂c for the selected constants."""
+    B, N1, n = y.shape
+    flat = lambda a: a.reshape(B * N1, -1)  # noqa: E731
+    args = (times.reshape(-1), flat(y), flat(z), flat(u))
+    if dy is None:
+        return model.evaluate_outputs(*args).reshape(B, N1, -1), None
+    h, h_y, h_z, _, h_c = model.evaluate_outputs(*args, jacobian=True)
+    P = dy.shape[-1]
+    dh = np.einsum("mon,mnp->mop", h_y, dy.reshape(B * N1, n, P))
+    if z.shape[-1]:
+        dh += np.einsum("mok,mkp->mop", h_z, dz.reshape(B * N1, -1, P))
+    const_index = {c.name: i for i, c in enumerate(model.constants)}
+    for kind, name, sl in selection.slices():
+        if kind == "constant":
+            dh[:, :, sl.start] += h_c[:, :, const_index[name]]
+    return h.reshape(B, N1, -1), dh.reshape(B, N1, -1, P)
 
 
 def _raise_native_failure(model, failure: dict, times, y, z, u) -> None:

@@ -121,6 +121,9 @@ class SymbolicDAE:
     modules : dict slot name -> SlotModule
     baumgarte : float
         k in 0 = k g' + g.
+    outputs : sequence of (Variable, sympy.Expr)
+        Output equations y = h(t, y, z, u, c) (what sensors measure; no slot values in them),
+        evaluated with their Jacobians by :meth:`evaluate_outputs`.
     """
 
     name: str
@@ -139,6 +142,7 @@ class SymbolicDAE:
     infeasibility_check: Callable | None = None
     initial_state_hook: Callable | None = None
     cache_key: str | None = None
+    outputs: Sequence[tuple[Variable, sp.Expr]] = ()
 
     def __post_init__(self) -> None:
         self._y = [s for _, s in self.states]
@@ -154,6 +158,11 @@ class SymbolicDAE:
             if s.name not in self.modules:
                 raise ValueError(f"slot {s.name!r} has no module")
         self._f = sp.Matrix(list(self.rhs))
+        self._h = sp.Matrix([sp.sympify(e) for _, e in self.outputs])
+        in_slots = set(self._s) & set().union(*(sp.sympify(e).free_symbols for _, e in self.outputs))
+        if in_slots:
+            raise ValueError(f"output equations may not use slot values ({', '.join(map(str, in_slots))})")
+        self._output_kernels: tuple | None = None
         self._residuals: dict[str, sp.Matrix] = {}
         if self.constraint is not None:
             g = sp.Matrix(list(self.constraint))
@@ -190,6 +199,10 @@ class SymbolicDAE:
     @property
     def variables(self) -> tuple[tuple[Variable, ...], tuple[Variable, ...], tuple[Variable, ...]]:
         return tuple(v for v, _ in self.states), tuple(v for v, _ in self.algebraic), tuple(v for v, _ in self.controls)
+
+    @property
+    def output_variables(self) -> tuple[Variable, ...]:
+        return tuple(v for v, _ in self.outputs)
 
     def forms(self) -> tuple[str, ...]:
         return tuple(self._residuals)
@@ -422,6 +435,28 @@ class SymbolicDAE:
                 f_p[:, :, sl.start] = col_f
                 G_p[:, :, sl.start] = col_G
         return f_p, G_p
+
+    def output_kernel_specs(self) -> dict[str, tuple[list[KernelArg], list]]:
+        """Arguments and outputs of the output-equation kernels: "values" (h) and "jacobian"
+        (h, h_y, h_z, h_u, h_c)."""
+        h, args = self._h, self._point_args()
+        return {"values": (args, [output("h", h)]),
+                "jacobian": (args, [output("h", h), output("h_y", _jac(h, self._y), True),
+                                    output("h_z", _jac(h, self._z), True), output("h_u", _jac(h, self._u), True),
+                                    output("h_c", _jac(h, self._c), True)])}
+
+    def evaluate_outputs(self, t: np.ndarray, y: np.ndarray, z: np.ndarray, u: np.ndarray, *,
+                         jacobian: bool = False):
+        """The output equations at M points: h (M, n_o); with ``jacobian`` also h_y (M, n_o, n),
+        h_z (M, n_o, m), h_u (M, n_o, n_u) and h_c (M, n_o, n_c) as a tuple (h, h_y, h_z, h_u, h_c)."""
+        if self._output_kernels is None:
+            what = "outputs_" + kernel_cache.fingerprint(tuple(self._h))
+            k = self._cached_kernels(what, self.output_kernel_specs)
+            self._output_kernels = (k["values"], k["jacobian"])
+        tcol = np.asarray(t, dtype=float).reshape(-1, 1)
+        if not jacobian:
+            return self._output_kernels[0](tcol, y, z, u, self.constant_values)[0]
+        return self._output_kernels[1](tcol, y, z, u, self.constant_values)
 
     # ------------------------------------------------------------------ consistency
     def solve_algebraic(

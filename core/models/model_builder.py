@@ -1,0 +1,239 @@
+"""From a model file to a :class:`~semidae.core.kernels.symbolic.SymbolicDAE` and its run setup.
+
+The validated :class:`~semidae.core.models.model_file.ModelFile` names every symbol; this module
+parses each expression with :mod:`semidae.core.models.expressions` (never evaluating text) and
+assembles the same model object a power user writes by hand with the Python API:
+
+- a slot with only a ``law`` is that expression, inlined where the slot's name is used (its
+  constants are then trainable like any constant);
+- a slot with only ``neural`` is a :class:`~semidae.core.kernels.symbolic.Slot` holding the
+  network (:class:`~semidae.core.modules.laws.NeuralModule`);
+- a slot with both is the law plus a slot for an additive neural correction that starts at
+  zero, so the model starts exactly at the law;
+- outputs become the model's output equations (their Jacobians drive training);
+- alternatives, when switched on by name, add their parameters as constants and their terms to
+  the derivatives or outputs they name.
+
+Units: a variable declared in "deg" is in degrees in the file and the CSV and in radians in the
+equations; every other unit is used as declared.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Sequence
+
+import numpy as np
+import sympy as sp
+
+from semidae.core.kernels.symbolic import Constant, Slot, SlotModule, SymbolicDAE
+from semidae.core.models.description import Setup
+from semidae.core.models.expressions import ExpressionError, parse_expression
+from semidae.core.models.model_file import (InitialValue, ModelFile, ModelFileError, NeuralSpec, SourceText,
+                                            VariableSpec, column_name, read_model_file, unit_scale)
+from semidae.core.modules.laws import NeuralModule
+from semidae.core.numerics.dae import Variable
+
+
+@dataclass
+class FileModel:
+    """What a model file builds.
+
+    Attributes
+    ----------
+    model : SymbolicDAE
+    setup : Setup
+        Initial state (SI), step, stages, form, starting guess for the algebraic variables.
+    spec : ModelFile
+    sigma : dict column -> float
+        Sensor noise (1σ, boundary units) of every output that declares one.
+    estimated : tuple of int
+        Indices of the states whose initial value is estimated per recording.
+    prior_sigma : dict state index -> float
+        Prior 1σ (SI) of the estimated initial values that declare one.
+    alternatives : tuple of str
+        The alternatives switched on.
+    equations : dict key path -> sympy expression
+        Every parsed expression, for reports (``states.x1.derivative``, ``outputs.y.equation``).
+    """
+
+    model: SymbolicDAE
+    setup: Setup
+    spec: ModelFile
+    sigma: dict[str, float]
+    estimated: tuple[int, ...]
+    prior_sigma: dict[int, float]
+    alternatives: tuple[str, ...] = ()
+    equations: dict[str, sp.Expr] = field(default_factory=dict)
+
+    @property
+    def control_columns(self) -> list[str]:
+        return [v.column for v in self.model.variables[2]]
+
+    @property
+    def output_columns(self) -> list[str]:
+        return [v.column for v in self.model.output_variables]
+
+
+def load_model(source, format: str | None = None, *, alternatives: Sequence[str] = ()) -> FileModel:
+    """Read, validate and build a model file in one call (path, or text with ``format``)."""
+    spec, src = read_model_file(source, format)
+    return build_file_model(spec, src, alternatives=alternatives)
+
+
+def _variable(name: str, spec: VariableSpec, default_typical: float = 1.0) -> Variable:
+    scale = unit_scale(spec.unit)
+    low, high = (spec.range if spec.range is not None else (-np.inf, np.inf))
+    typical = spec.typical
+    if typical is None:
+        typical = max(abs(low), abs(high)) if spec.range is not None else default_typical
+        typical = typical if typical > 0 else default_typical
+    return Variable(name, column_name(name, spec), spec.unit, scale, spec.description, typical / scale,
+                    low / scale, high / scale)
+
+
+def _network(spec: NeuralSpec, ranges: list[tuple[float, float]], correction: bool):
+    """The network of a neural slot; as a correction its output starts at zero."""
+    from semidae.core.modules.mlp import MLP
+    from semidae.core.modules.rbf import RBFNetwork
+
+    if spec.type == "rbf":
+        (lo, hi), = ranges
+        return RBFNetwork(spec.centers, lo, hi, output_scale=spec.scale)
+    net = MLP(len(ranges), tuple(spec.hidden), spec.activation, input_low=[r[0] for r in ranges],
+              input_high=[r[1] for r in ranges], output_scale=spec.scale, seed=spec.seed)
+    if correction:
+        params = net.get_params()
+        last = spec.hidden[-1] if spec.hidden else len(ranges)
+        params[-1 - last:] = 0.0  # the output layer's weights and bias
+        net.set_params(params)
+    return net
+
+
+class _Parser:
+    """Parses the file's expressions, turning an ExpressionError into a located ModelFileError."""
+
+    def __init__(self, src: SourceText | None):
+        self.src = src
+        self.parsed: dict[str, sp.Expr] = {}
+
+    def __call__(self, text: str, names: dict, *path) -> sp.Expr:
+        try:
+            expr = parse_expression(text, names)
+        except ExpressionError as exc:
+            raise self.error(exc.message, path, exc.line, exc.column) from None
+        self.parsed[".".join(map(str, path))] = expr
+        return expr
+
+    def error(self, message: str, path: tuple, line: int = 1, column: int = 1) -> ModelFileError:
+        file_line = file_col = None
+        if self.src is not None:
+            file_line, file_col = self.src.locate(path)
+            if file_line is not None:
+                file_col = (file_col + column - 1) if line == 1 else column
+                file_line += line - 1
+        return ModelFileError(message, ".".join(map(str, path)), file_line, file_col,
+                              self.src.file if self.src else None)
+
+
+def build_file_model(spec: ModelFile, src: SourceText | None = None, *, alternatives: Sequence[str] = (),
+                     modules: dict[str, SlotModule] | None = None) -> FileModel:
+    """Build the model of a validated file.
+
+    Parameters
+    ----------
+    spec : ModelFile
+    src : SourceText or None
+        The file's text, so that expression errors name the line and column in the file.
+    alternatives : sequence of str
+        Names of ``spec.alternatives`` to switch on.
+    modules : dict slot name -> SlotModule, optional
+        Modules to put in neural slots instead of freshly initialised networks (trained ones).
+
+    Raises
+    ------
+    ModelFileError
+        For an expression the grammar refuses, naming key path, line and column.
+    """
+    parse = _Parser(src)
+    unknown = [a for a in alternatives if a not in spec.alternatives]
+    if unknown:
+        raise ModelFileError(f"unknown alternative(s) {unknown}; the file declares {list(spec.alternatives)}",
+                             "alternatives")
+    t = sp.Symbol("t", real=True)
+    sym = lambda n: sp.Symbol(n, real=True)  # noqa: E731
+    states = [(_variable(n, s), sym(n)) for n, s in spec.states.items()]
+    algebraic = [(_variable(n, s), sym(n)) for n, s in spec.algebraic.items()]
+    controls = [(_variable(n, s), sym(n)) for n, s in spec.controls.items()]
+    constant_specs = dict(spec.constants)
+    for a in alternatives:
+        constant_specs.update(spec.alternatives[a].parameters)
+    constants = [Constant(n, sym(n), c.value / unit_scale(c.unit), c.unit, c.description)
+                 for n, c in constant_specs.items()]
+    names: dict[str, sp.Expr] = {"t": t}
+    names.update({v.name: s for v, s in states + algebraic + controls})
+    names.update({c.name: c.symbol for c in constants})
+    plain = dict(names)  # what slot inputs and outputs may use
+
+    slots, mods = [], {}
+    for n, s in spec.slots.items():
+        inputs, input_names = [], dict(plain)
+        for i, inp in s.inputs.items():
+            text = inp.expression if inp.expression is not None else i
+            e = parse(text, plain, "slots", n, "inputs", i, "expression" if inp.expression is not None else "range")
+            inputs.append(e)
+            input_names[i] = e
+        law = parse(s.law, input_names, "slots", n, "law") if s.law is not None else None
+        if s.neural is None:
+            names[n] = law
+            continue
+        ranges = [tuple(inp.range) for inp in s.inputs.values()]
+        symbol = sym(f"Delta_{n}" if law is not None else n)
+        slots.append(Slot(n, symbol, tuple(inputs), tuple(s.inputs), tuple(ranges), s.unit,
+                          s.description or (f"neural correction of {n}" if law is not None else n)))
+        mods[n] = (modules or {}).get(n) or NeuralModule(_network(s.neural, ranges, law is not None))
+        names[n] = law + symbol if law is not None else symbol
+
+    extra: dict[str, list[sp.Expr]] = {}
+    for a in alternatives:
+        for target, term in spec.alternatives[a].add.items():
+            extra.setdefault(target, []).append(parse(term, names if target in spec.states else plain,
+                                                      "alternatives", a, "add", target))
+    rhs = [parse(s.derivative, names, "states", n, "derivative") + sum(extra.get(n, []), sp.Integer(0))
+           for n, s in spec.states.items()]
+    kind = "constraints" if spec.constraints else "algebraic_equations"
+    residuals = [parse(e, names, kind, n) for n, e in (spec.constraints or spec.algebraic_equations).items()]
+    if spec.constraints:
+        allowed = {t} | {s for _, s in states} | {c.symbol for c in constants}
+        for (n, _), g in zip(spec.constraints.items(), residuals):
+            bad = g.free_symbols - allowed
+            if bad:
+                raise parse.error(f"an index-2 constraint g(t, states) may not use {sorted(map(str, bad))}",
+                                  ("constraints", n))
+    outputs = []
+    for n, o in spec.outputs.items():
+        e = parse(o.equation, {k: v for k, v in names.items() if k not in mods}, "outputs", n, "equation")
+        outputs.append((_variable(n, o), e + sum(extra.get(n, []), sp.Integer(0))))
+    if not np.all([np.isfinite(float(c.value)) for c in constants]):
+        raise ModelFileError("constants must be finite", "constants")
+
+    model = SymbolicDAE(
+        name=spec.name, time=t, states=states, algebraic=algebraic, controls=controls, constants=constants,
+        rhs=rhs, constraint=residuals if spec.constraints else None,
+        algebraic_equations=residuals if spec.algebraic_equations else None,
+        slots=slots, modules=mods, baumgarte=spec.integrator.baumgarte, outputs=outputs)
+
+    y0, estimated, prior = [], [], {}
+    for k, (v, _) in enumerate(states):
+        init = spec.initial_state[v.name]
+        init = init if isinstance(init, InitialValue) else InitialValue(value=init)
+        y0.append(init.value / v.scale)
+        if init.estimate:
+            estimated.append(k)
+            if init.sigma is not None:
+                prior[k] = init.sigma / v.scale
+    z0 = np.array([a.guess / v.scale for (v, _), a in zip(algebraic, spec.algebraic.values())])
+    form = spec.integrator.form or model.index1_form
+    setup = Setup(spec.integrator.t0_s, np.array(y0), spec.integrator.dt_s, spec.integrator.stages, form, z0, {})
+    sigma = {v.column: o.sigma for (v, _), o in zip(outputs, spec.outputs.values()) if o.sigma is not None}
+    return FileModel(model, setup, spec, sigma, tuple(estimated), prior, tuple(alternatives), parse.parsed)

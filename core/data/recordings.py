@@ -61,6 +61,9 @@ __all__ = [
     "from_arrays",
     "check_compatible",
     "noise_sigma",
+    "RecordingSchema",
+    "VEHICLE",
+    "model_schema",
 ]
 
 
@@ -94,6 +97,39 @@ CHANNELS: "OrderedDict[str, ChannelInfo]" = OrderedDict(
     ]
 )
 OUTPUT_ORDER: tuple[str, ...] = tuple(CHANNELS)
+
+
+@dataclass(frozen=True)
+class RecordingSchema:
+    """The columns a recording may have: ``channels`` (``t`` first, in output order) and the
+    control columns every control recording needs. :data:`VEHICLE` is SPEC.md's; any other
+    model's comes from :func:`model_schema`. ``radians_check`` turns on the vehicle's
+    degrees-not-radians heuristics."""
+
+    channels: "Mapping[str, ChannelInfo]"
+    controls: tuple[str, ...]
+    radians_check: bool = False
+
+    @property
+    def allowed(self) -> str:
+        return ", ".join(self.channels)
+
+
+def model_schema(model, sigma: Mapping[str, float] | None = None, bounds: bool = True) -> RecordingSchema:
+    """The recording schema of a model (:class:`~semidae.core.kernels.symbolic.SymbolicDAE`):
+    ``t``, its controls, states, algebraic variables and outputs, each with its unit, description,
+    valid range (boundary units; ``bounds=False`` drops them, for writing simulated channels that
+    may leave them) and noise σ (from ``sigma``, column -> value)."""
+    states, algebraic, controls = model.variables
+    chans: "OrderedDict[str, ChannelInfo]" = OrderedDict([("t", ChannelInfo("s", "time", None, None, None))])
+    for v in (*controls, *states, *algebraic, *getattr(model, "output_variables", ())):
+        lo, hi = sorted((v.low * v.scale, v.high * v.scale)) if bounds else (np.nan, np.nan)
+        chans.setdefault(v.column, ChannelInfo(v.unit, v.description or v.name, (sigma or {}).get(v.column),
+                                               lo if np.isfinite(lo) else None, hi if np.isfinite(hi) else None))
+    return RecordingSchema(chans, tuple(v.column for v in controls))
+
+#: the reentry vehicle's schema (SPEC.md "Recording CSV")
+VEHICLE = RecordingSchema(CHANNELS, ("alpha_deg",), radians_check=True)
 
 #: Relative tolerance on the spacing of ``t`` (fraction of the mean step).
 DT_RTOL = 1e-6
@@ -145,6 +181,11 @@ class Recording:
     t_s: np.ndarray
     columns: dict[str, np.ndarray]
     name: str | None = None
+    schema: RecordingSchema = None  # type: ignore[assignment]  # VEHICLE when not given
+
+    def __post_init__(self) -> None:
+        if self.schema is None:
+            self.schema = VEHICLE
 
     @property
     def dt_s(self) -> float:
@@ -163,11 +204,20 @@ class Recording:
 
     @property
     def channels(self) -> list[str]:
-        """Recorded output channels (every column except ``t`` and ``alpha_deg``), in output order."""
-        return [c for c in OUTPUT_ORDER if c in self.columns and c not in ("t", "alpha_deg")]
+        """Recorded output channels (every column except ``t`` and the controls), in output order."""
+        return [c for c in self.schema.channels if c in self.columns and c != "t" and c not in self.schema.controls]
+
+    def controls(self) -> np.ndarray:
+        """The control columns of the schema, shape (N, n_u), CSV units (KeyError naming a missing one)."""
+        missing = [c for c in self.schema.controls if c not in self.columns]
+        if missing:
+            raise KeyError(f"recording {self.name or ''} has no control column(s) {missing}")
+        return np.stack([self.columns[c] for c in self.schema.controls], axis=1)
 
     def noise_sigma(self, channel: str) -> float | None:
         """Default 1-sigma measurement noise of ``channel`` in its CSV unit (None for t and alpha)."""
+        if self.schema is not VEHICLE:
+            return self.schema.channels[channel].default_noise_sigma if channel in self.schema.channels else None
         return noise_sigma(channel)
 
 
@@ -242,29 +292,30 @@ def _load_text(source: Source, max_bytes: int | None) -> tuple[str, str | None]:
     return _decode(data), path.stem
 
 
-def _parse_header(cells: list[str], line: int, require_alpha: bool) -> list[str]:
+def _parse_header(cells: list[str], line: int, require_alpha: bool, schema: RecordingSchema = None) -> list[str]:
+    schema = schema or VEHICLE
+    allowed = schema.allowed
     names = [c.strip() for c in cells]
     if all(_NUMBER.match(n) for n in names if n) and any(names):
         raise RecordingError(
-            f"no header row: expected column names ({_ALLOWED}), got numbers", row=line
+            f"no header row: expected column names ({allowed}), got numbers", row=line
         )
     seen: set[str] = set()
     for name in names:
         if name == "":
-            raise RecordingError(f"empty column name in the header; allowed: {_ALLOWED}", row=line)
-        if name not in CHANNELS:
+            raise RecordingError(f"empty column name in the header; allowed: {allowed}", row=line)
+        if name not in schema.channels:
             raise RecordingError(
-                f"unknown column {name!r}; allowed: {_ALLOWED}", row=line, column=name
+                f"unknown column {name!r}; allowed: {allowed}", row=line, column=name
             )
         if name in seen:
             raise RecordingError("column appears more than once in the header", row=line, column=name)
         seen.add(name)
     if "t" not in seen:
         raise RecordingError("the header has no time column 't'", row=line, column="t")
-    if require_alpha and "alpha_deg" not in seen:
-        raise RecordingError(
-            "the header has no control column 'alpha_deg'", row=line, column="alpha_deg"
-        )
+    for control in (schema.controls if require_alpha else ()):
+        if control not in seen:
+            raise RecordingError(f"the header has no control column {control!r}", row=line, column=control)
     return names
 
 
@@ -287,6 +338,7 @@ def read_recording(
     require_alpha: bool = True,
     max_rows: int = 1_000_000,
     max_bytes: int | None = None,
+    schema: RecordingSchema | None = None,
 ) -> Recording:
     """Read and validate a recording CSV.
 
@@ -298,11 +350,13 @@ def read_recording(
     name : str, optional
         Label of the recording; defaults to the file stem for paths.
     require_alpha : bool
-        Reject files without ``alpha_deg``.
+        Reject files without ``alpha_deg`` (without the schema's control columns).
     max_rows : int
         Largest number of data rows accepted.
     max_bytes : int, optional
         Largest input size accepted.
+    schema : RecordingSchema, optional
+        The allowed columns; default the vehicle's (:data:`VEHICLE`); a model's from :func:`model_schema`.
 
     Returns
     -------
@@ -327,7 +381,7 @@ def read_recording(
             if not record or (len(record) == 1 and not record[0].strip()):
                 continue
             if header is None:
-                header = _parse_header(record, line, require_alpha)
+                header = _parse_header(record, line, require_alpha, schema)
                 header_line = line
                 continue
             if len(record) != len(header):
@@ -342,7 +396,7 @@ def read_recording(
     except csv.Error as exc:
         raise RecordingError(f"malformed CSV: {exc}", row=reader.line_num or None) from None
     if header is None:
-        raise RecordingError("the input has no header row; expected column names " + _ALLOWED)
+        raise RecordingError("the input has no header row; expected column names " + (schema or VEHICLE).allowed)
     if len(rows) < 2:
         raise RecordingError(
             f"found {len(rows)} data row(s); a recording needs at least 2",
@@ -351,7 +405,7 @@ def read_recording(
     values = {
         col: _parse_cells([r[j] for r in rows], lines, col) for j, col in enumerate(header)
     }
-    return _validated(values, lines, name if name is not None else default_name, require_alpha)
+    return _validated(values, lines, name if name is not None else default_name, require_alpha, schema)
 
 
 # --------------------------------------------------------------------------- validation
@@ -369,8 +423,8 @@ def _num(x: float) -> str:
     return repr(float(x))
 
 
-def _check_bounds(values: np.ndarray, lines: Sequence[int], column: str) -> None:
-    info = CHANNELS[column]
+def _check_bounds(values: np.ndarray, lines: Sequence[int], column: str, schema: RecordingSchema = None) -> None:
+    info = (schema or VEHICLE).channels[column]
     if info.lower is not None:
         low_bad = values < info.lower if info.lower_inclusive else values <= info.lower
         op = ">=" if info.lower_inclusive else ">"
@@ -436,17 +490,21 @@ def _validated(
     lines: Sequence[int],
     name: str | None,
     require_alpha: bool,
+    schema: RecordingSchema | None = None,
 ) -> Recording:
     """Checks shared by files and arrays: bounds, time grid, radians."""
-    for col in OUTPUT_ORDER:
+    schema = schema or VEHICLE
+    for col in schema.channels:
         if col in values and col != "t":
-            _check_bounds(values[col], lines, col)
+            _check_bounds(values[col], lines, col, schema)
     _check_time(values["t"], lines)
-    _check_radians(values)
-    if require_alpha and "alpha_deg" not in values:
-        raise RecordingError("no control column 'alpha_deg'", column="alpha_deg")
-    columns = {c: values[c] for c in OUTPUT_ORDER if c in values and c != "t"}
-    return Recording(t_s=values["t"], columns=columns, name=name)
+    if schema.radians_check:
+        _check_radians(values)
+    for control in (schema.controls if require_alpha else ()):
+        if control not in values:
+            raise RecordingError(f"no control column {control!r}", column=control)
+    columns = {c: values[c] for c in schema.channels if c in values and c != "t"}
+    return Recording(t_s=values["t"], columns=columns, name=name, schema=schema)
 
 
 def from_arrays(
@@ -455,6 +513,7 @@ def from_arrays(
     *,
     name: str | None = None,
     require_alpha: bool = True,
+    schema: RecordingSchema | None = None,
 ) -> Recording:
     """Build a Recording from arrays with the checks of :func:`read_recording`.
 
@@ -475,8 +534,8 @@ def from_arrays(
     for col, data in columns.items():
         if col == "t":
             raise RecordingError("give time as t_s, not as a column", column="t")
-        if col not in CHANNELS:
-            raise RecordingError(f"unknown column {col!r}; allowed: {_ALLOWED}", column=str(col))
+        if col not in (schema or VEHICLE).channels:
+            raise RecordingError(f"unknown column {col!r}; allowed: {(schema or VEHICLE).allowed}", column=str(col))
         arrays[col] = _as_column(data, col)
         if arrays[col].shape[0] != n:
             raise RecordingError(f"has {arrays[col].shape[0]} values but t has {n}", column=col)
@@ -485,7 +544,7 @@ def from_arrays(
     lines = range(2, n + 2)
     for col, arr in arrays.items():
         _check_finite(arr, lines, col)
-    return _validated(arrays, lines, name, require_alpha)
+    return _validated(arrays, lines, name, require_alpha, schema)
 
 
 def _as_column(data, column: str) -> np.ndarray:
@@ -518,7 +577,7 @@ def check_compatible(recordings: Sequence[Recording]) -> None:
 
 
 def _format_rows(rec: Recording, precision: int | None) -> Iterable[list[str]]:
-    order = ["t"] + [c for c in OUTPUT_ORDER if c in rec.columns]
+    order = ["t"] + [c for c in rec.schema.channels if c in rec.columns and c != "t"]
     yield order
     fmt = None if precision is None else f"%.{int(precision)}g"
     cols = [rec.t_s.tolist()] + [rec.columns[c].tolist() for c in order[1:]]
@@ -529,14 +588,15 @@ def _format_rows(rec: Recording, precision: int | None) -> Iterable[list[str]]:
         yield row
 
 
-def _coerce(t_s, columns, require_alpha: bool = False) -> Recording:
+def _coerce(t_s, columns, require_alpha: bool = False, schema: RecordingSchema | None = None) -> Recording:
     if isinstance(t_s, Recording):
         if columns is not None:
             raise TypeError("give either a Recording or (t_s, columns), not both")
-        return from_arrays(t_s.t_s, t_s.columns, name=t_s.name, require_alpha=require_alpha)
+        return from_arrays(t_s.t_s, t_s.columns, name=t_s.name, require_alpha=require_alpha,
+                           schema=schema or t_s.schema)
     if columns is None:
         raise TypeError("columns is required when t_s is an array")
-    return from_arrays(t_s, columns, require_alpha=require_alpha)
+    return from_arrays(t_s, columns, require_alpha=require_alpha, schema=schema)
 
 
 def recording_to_csv_text(
@@ -544,6 +604,7 @@ def recording_to_csv_text(
     columns: Mapping[str, np.ndarray] | None = None,
     *,
     precision: int | None = 12,
+    schema: RecordingSchema | None = None,
 ) -> str:
     """CSV text of a recording (``t_s`` may be a Recording, then ``columns`` is omitted).
 
@@ -551,7 +612,7 @@ def recording_to_csv_text(
     """
     if precision is not None and (not isinstance(precision, int) or precision < 1):
         raise ValueError(f"precision must be a positive integer or None, got {precision!r}")
-    rec = _coerce(t_s, columns)
+    rec = _coerce(t_s, columns, schema=schema)
     buf = io.StringIO(newline="")
     csv.writer(buf, lineterminator="\n").writerows(_format_rows(rec, precision))
     return buf.getvalue()
@@ -563,6 +624,7 @@ def write_recording(
     columns: Mapping[str, np.ndarray] | None = None,
     *,
     precision: int | None = 12,
+    schema: RecordingSchema | None = None,
 ) -> Path:
     """Validate and write a recording CSV atomically (temp file in the same directory, then replace).
 
@@ -582,5 +644,5 @@ def write_recording(
     pathlib.Path
         The written file.
     """
-    text = recording_to_csv_text(t_s, columns, precision=precision)
+    text = recording_to_csv_text(t_s, columns, precision=precision, schema=schema)
     return atomic_write(path, text.encode("utf-8"))

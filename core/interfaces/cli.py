@@ -96,7 +96,12 @@ def cmd_signal(args) -> int:
 def cmd_simulate(args) -> int:
     from semidae.core.data.recordings import write_recording
     from semidae.core.data.runs import simulate_description
+    from semidae.core.interfaces.cli_model import is_model_file, simulate_file
 
+    if is_model_file(args.model):
+        return simulate_file(args)
+    if args.alpha is None:
+        raise CliError("--alpha: give a CSV with columns t and alpha_deg (or --model FILE --controls CSV)")
     desc = _load_description(args.model)
     rec = _read_recording(args.alpha, "--alpha")
     res = simulate_description(desc, rec.alpha_deg, t0_s=float(rec.t_s[0]), dt_s=float(rec.dt_s),
@@ -144,9 +149,13 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Read t and alpha_deg from a CSV (SPEC.md schema; other columns are ignored), "
                                    "simulate the model with the Radau IIA F-layer and write every channel at every "
                                    "sample in the same schema.")
-    s.add_argument("--alpha", required=True, metavar="IN.csv", help="CSV with columns t and alpha_deg")
+    s.add_argument("--alpha", metavar="IN.csv", help="CSV with columns t and alpha_deg (the vehicle)")
+    s.add_argument("--controls", metavar="IN.csv",
+                   help="with a model file: CSV with t and the model's control columns")
     s.add_argument("--out", required=True, metavar="OUT.csv", help="output CSV with every channel")
-    s.add_argument("--model", metavar="MODEL.json", help="model description (default: the paper's model)")
+    s.add_argument("--model", metavar="MODEL",
+                   help="model description JSON (default: the paper's model) or a model file (.toml/.json, "
+                        "docs/model-file.md)")
     s.add_argument("--stages", type=_positive_int("--stages", 7), default=None,
                    help="Radau IIA stages s, order 2s-1 (default from the model: 3)")
     s.add_argument("--reduction", choices=["baumgarte", "index2"], default=None,
@@ -173,7 +182,8 @@ _EXTRA_COMMANDS: list = []
 def _load_extra_commands() -> None:
     import importlib
 
-    for mod in ("semidae.core.interfaces.cli_train", "semidae.core.interfaces.cli_diagnose", "semidae.core.interfaces.bench"):
+    for mod in ("semidae.core.interfaces.cli_train", "semidae.core.interfaces.cli_diagnose", "semidae.core.interfaces.bench",
+                "semidae.core.interfaces.cli_model"):
         try:
             m = importlib.import_module(mod)
         except ModuleNotFoundError as exc:

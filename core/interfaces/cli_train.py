@@ -36,9 +36,26 @@ class ProgressBar:
         sys.stderr.flush()
 
 
+VEHICLE_MODULES = ("lift_coefficient", "drag_coefficient")
+
+
 def cmd_train(args) -> int:
+    from semidae.core.interfaces.cli_model import is_model_file, train_file
     from semidae.core.learning.training_run import train_from_recordings
 
+    if is_model_file(args.model):
+        # the vehicle's defaults (a str, the parameter model's list object) mean "not given" here
+        args.module = [] if isinstance(args.module, str) else args.module
+        if args.observe is TrainParams.model_fields["observe"].default:
+            args.observe = None
+        return train_file(args)
+    modules = [args.module] if isinstance(args.module, str) else args.module
+    if len(modules) != 1 or modules[0] not in VEHICLE_MODULES:
+        raise CliError(f"--module: invalid choice {' '.join(modules)!r} for the vehicle (choose one of "
+                       f"{', '.join(VEHICLE_MODULES)}; a model file offers its own slots)")
+    args.module = modules[0]
+    if args.constants:
+        raise CliError("--constants: only with a model file (--model FILE)")
     desc = _load_description(args.model)
     recs = [_read_recording(p, "REC.csv") for p in args.recordings]
     vals = [_read_recording(p, "--val") for p in (args.val or [])]
@@ -78,16 +95,21 @@ def register(sub) -> None:
                                    "DIR/model.json (loadable by semidae simulate --model) and DIR/history.json.")
     s.add_argument("recordings", nargs="+", metavar="REC.csv", help="training recordings (SPEC.md CSV schema)")
     s.add_argument("--val", nargs="*", metavar="VAL.csv", help="validation recordings (early stopping)")
-    add_option(s, TrainParams, "module", choices=["lift_coefficient", "drag_coefficient"])
+    add_option(s, TrainParams, "module", nargs="+", metavar="SLOT",
+               help="the slot to train: for the vehicle lift_coefficient (the paper's C_L(alpha)) or "
+                    "drag_coefficient; for a model file one or more of its neural slots (none by default)")
+    s.add_argument("--constants", nargs="+", metavar="NAME", help="with a model file: constants to fit as well")
     add_option(s, TrainParams, "module_kind")
     add_option(s, TrainParams, "hidden")
-    add_option(s, TrainParams, "observe", nargs="+", metavar="CHANNEL")
+    add_option(s, TrainParams, "observe", nargs="+", metavar="CHANNEL",
+               help="observed channels, weighted by their noise level (for a model file by default its outputs, "
+                    "weighted by their sigma)")
     add_option(s, TrainParams, "max_iterations")
     add_option(s, TrainParams, "ridge")
     add_option(s, TrainParams, "seed")
     add_option(s, TrainParams, "restarts")
     add_option(s, TrainParams, "optimizer")
-    s.add_argument("--model", metavar="MODEL.json", help="model description (default the paper's)")
+    s.add_argument("--model", metavar="MODEL", help="model description (default the paper's) or a model file")
     s.add_argument("--out", required=True, metavar="DIR", help="output directory")
     s.add_argument("--verbose", action="store_true", help="one progress line per iteration even without a terminal")
     s.set_defaults(func=cmd_train)

@@ -37,29 +37,48 @@ DEFAULT_SIGMA = SENSOR_SIGMA
 
 @dataclass(frozen=True)
 class Recorded:
-    """One recording prepared for fitting: α (rad, (N+1,)), observed channels (boundary units)."""
+    """One recording prepared for fitting: the controls (SI) and observed channels (boundary units).
+
+    The vehicle's recordings give α (``alpha_rad``, (N+1,)); any other model's give ``controls``
+    (SI, (N+1, n_u)) in the order of the model's controls.
+    """
 
     name: str
     t0_s: float
     dt_s: float
-    alpha_rad: np.ndarray
+    alpha_rad: np.ndarray | None
     observed: dict[str, np.ndarray]
+    controls: np.ndarray | None = None
+
+    @property
+    def u(self) -> np.ndarray:
+        """Controls, SI, shape (N+1, n_u)."""
+        return self.controls if self.controls is not None else np.asarray(self.alpha_rad)[:, None]
 
     @property
     def n_steps(self) -> int:
-        return len(self.alpha_rad) - 1
+        return len(self.u) - 1
 
 
-def recorded_from(recording, observe: Sequence[str] | None = None) -> Recorded:
-    """From a :class:`semidae.core.data.recordings.Recording`; ``observe`` picks channels (default: all recorded)."""
+def recorded_from(recording, observe: Sequence[str] | None = None, model: SymbolicDAE | None = None) -> Recorded:
+    """From a :class:`semidae.core.data.recordings.Recording`; ``observe`` picks channels (default: all
+    recorded). With ``model``, the controls are the model's control columns converted to SI."""
     chans = list(observe) if observe else list(recording.channels)
     missing = [c for c in chans if c not in recording.columns]
     if missing:
         raise ValueError(f"recording {recording.name or ''}: observed channel(s) {missing} not recorded; "
                          f"it has {list(recording.channels)}")
-    return Recorded(recording.name or "recording", float(recording.t_s[0]), float(recording.dt_s),
-                    np.asarray(recording.alpha_deg, dtype=float) * DEG,
-                    {c: np.asarray(recording.columns[c], dtype=float) for c in chans})
+    observed = {c: np.asarray(recording.columns[c], dtype=float) for c in chans}
+    if model is None:
+        return Recorded(recording.name or "recording", float(recording.t_s[0]), float(recording.dt_s),
+                        np.asarray(recording.alpha_deg, dtype=float) * DEG, observed)
+    controls = model.variables[2]
+    absent = [v.column for v in controls if v.column not in recording.columns]
+    if absent:
+        raise ValueError(f"recording {recording.name or ''}: no control column(s) {absent}")
+    u = np.stack([np.asarray(recording.columns[v.column], dtype=float) / v.scale for v in controls], axis=1)
+    return Recorded(recording.name or "recording", float(recording.t_s[0]), float(recording.dt_s), None, observed,
+                    u.reshape(len(recording.t_s), len(controls)))
 
 
 @dataclass
@@ -88,6 +107,12 @@ class Objective:
     newton_tolerance : float
         Stage Newton rtol/atol. 1e-10 leaves iteration errors (~1e-10 rad) far below any sensor
         noise while saving about a quarter of the iterations of the simulation default 1e-12.
+    initial_prior_sigma : dict state index -> σ (SI)
+        Gaussian priors on the estimated initial states around ``setup.y0``: one residual row
+        (y0_est − y0)/σ per recording and state.
+    initial_state_of : Objective or None
+        Records that start where the first recording of that objective starts (a validation
+        record of the same rig): :func:`transfer` gives them its estimated initial state.
     """
 
     model: SymbolicDAE
@@ -102,6 +127,8 @@ class Objective:
     prior: np.ndarray | None = None
     penalty: np.ndarray | None = None
     newton_tolerance: float = 1e-10
+    initial_prior_sigma: dict[int, float] = field(default_factory=dict)
+    initial_state_of: "Objective | None" = None
     stats: dict = field(default_factory=lambda: {"simulations": 0, "jacobians": 0, "seconds": 0.0})
 
     def __post_init__(self) -> None:
@@ -160,7 +187,7 @@ class Objective:
         n_init_each = len(self.initial_states)
         for idx in self._groups:
             recs = [self.recordings[i] for i in idx]
-            u = np.stack([r.alpha_rad for r in recs])[:, :, None]
+            u = np.stack([r.u for r in recs])
             tr = simulate(self.model, u, y0s[idx], t0=np.array([r.t0_s for r in recs]), h=recs[0].dt_s,
                           stages=self.setup.stages, form=self.setup.form,
                           parameters=self.selection if jacobian else None,
@@ -190,6 +217,8 @@ class Objective:
         """r (K,) = (prediction − recorded)/σ stacked, plus the ridge rows; J (K, P) with ``jacobian``."""
         preds, jacs = self.predict(theta, jacobian)
         rs, Js = weighted_rows(self.recordings, preds, jacs, self.sigma)
+        if self.initial_prior_sigma:
+            self._prior_rows(np.asarray(theta, dtype=float), rs, Js if jacobian else None)
         if self.ridge > 0:
             R = np.sqrt(self.ridge) * (self.penalty if self.penalty is not None else np.eye(self.n_model))
             rs.append(R @ (np.asarray(theta)[: self.n_model] - self.prior))
@@ -199,6 +228,21 @@ class Objective:
                 Js.append(Jr)
         r = np.concatenate(rs)
         return (r, np.concatenate(Js, axis=0)) if jacobian else (r, None)
+
+    def _prior_rows(self, theta: np.ndarray, rs: list, Js: list | None) -> None:
+        """Append (y0_est − y0)/σ for every recording and estimated state with a prior."""
+        n_each = len(self.initial_states)
+        for i in range(len(self.recordings)):
+            for k, state in enumerate(self.initial_states):
+                sigma = self.initial_prior_sigma.get(state)
+                if sigma is None:
+                    continue
+                col = self.n_model + i * n_each + k
+                rs.append(np.array([(theta[col] - self._y0_default[state]) / sigma]))
+                if Js is not None:
+                    row = np.zeros((1, self.n_params))
+                    row[0, col] = 1.0 / sigma
+                    Js.append(row)
 
     def errors(self, theta: np.ndarray, residuals: np.ndarray | None = None) -> dict[str, dict[str, float]]:
         """Per channel: MSE and RMSE (boundary units) over all samples of all recordings.
@@ -245,6 +289,10 @@ def transfer(source: Objective, target: Objective, theta: np.ndarray) -> np.ndar
     """
     if source is target:
         return theta
+    if target.initial_state_of is source and source.initial_states:
+        y0 = source._y0_default.copy()
+        y0[list(source.initial_states)] = theta[source.n_model:source.n_model + len(source.initial_states)]
+        target._y0_default = y0
     out = target.initial_theta()
     out[: target.n_model] = theta[: source.n_model]
     for j, c in enumerate(target.offsets):

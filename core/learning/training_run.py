@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 import os
 from pathlib import Path
+from typing import Sequence
 
 import numpy as np
 
@@ -123,3 +124,142 @@ def train_from_recordings(
             "files": ["model.json", "history.json"], "plots": plots, "seconds": res.seconds,
             "module": {"slot": module, "kind": module_kind, "hidden": hidden, "parameters": int(sel.size)},
             "status": res.status, "restarts": res.restarts, "best_restart": res.best_restart, "optimizer": optimizer}
+
+
+def _block_penalty(model, selection) -> np.ndarray | None:
+    """R of the penalty over the whole selection: each RBF module's roughness (second
+    differences), each other module's identity (ridge), constants unpenalised; None without modules."""
+    blocks = []
+    for kind, name, sl in selection.slices():
+        if kind != "module":
+            continue
+        mod = model.modules[name]
+        net = getattr(mod, "mlp", None) or getattr(getattr(mod, "correction", None), "mlp", None)
+        D = net.smoothness_matrix() if hasattr(net, "smoothness_matrix") else np.eye(sl.stop - sl.start)
+        block = np.zeros((D.shape[0], selection.size))
+        block[:, sl] = D
+        blocks.append(block)
+    return np.vstack(blocks) if blocks else None
+
+
+def train_model_file(
+    fm,
+    recordings: list,
+    validation: list,
+    *,
+    out_dir: str | os.PathLike,
+    modules: Sequence[str] = (),
+    constants: Sequence[str] = (),
+    observe: Sequence[str] = (),
+    max_iterations: int = 30,
+    ridge: float = 0.0,
+    restarts: int = 0,
+    seed: int = 0,
+    optimizer: str = "lm",
+    progress: Progress | None = None,
+) -> dict:
+    """Train neural modules in slots (and/or constants) of a model file's model on recordings.
+
+    ``fm`` is a :class:`~semidae.core.models.model_builder.FileModel`; ``recordings`` and
+    ``validation`` are :class:`~semidae.core.data.recordings.Recording` with the model's columns.
+    The observed channels are weighted by the outputs' ``sigma``; the initial states the file
+    marks ``estimate`` are fitted per training recording (with their priors), and the validation
+    recordings start from the first training recording's fitted state (one rig, one start).
+    Writes DIR/model.json (the model file with the trained weights, constants and initial state,
+    JSON), DIR/history.json and DIR/results.json; returns the results.
+    """
+    from semidae.core.models.model_builder import network_for
+
+    say = progress or (lambda f, m, e=None: None)
+    model, setup = fm.model, fm.setup
+    modules = list(modules)
+    if not modules and not constants:
+        raise ValueError("nothing to train: give --module SLOT and/or --constants NAME ...")
+    for module in modules:
+        if module not in model.modules:
+            raise ValueError(f"--module {module!r} is not a neural slot of {model.name}; neural slots: "
+                             f"{sorted(model.modules) or 'none'}")
+    unknown = [c for c in constants if c not in {k.name for k in model.constants}]
+    if unknown:
+        raise ValueError(f"--constants {unknown}: not constants of {model.name}; constants: "
+                         f"{[k.name for k in model.constants]}")
+    sel = model.select(modules=modules, constants=list(constants))
+    channels = [v.column for v in (*model.variables[0], *model.variables[1], *model.output_variables)]
+    observe = list(observe) or [v.column for v in model.output_variables]
+    unknown = [c for c in observe if c not in channels]
+    if unknown:
+        raise ValueError(f"--observe {unknown}: not a channel of {model.name}; channels: {channels}")
+    no_sigma = [c for c in observe if c not in fm.sigma]
+    if no_sigma:
+        raise ValueError(f"--observe {no_sigma}: declare the sensor noise ('sigma') of these outputs in the model file")
+    sigma = {c: fm.sigma[c] for c in observe}
+    train_recs = [recorded_from(r, observe, model) for r in recordings]
+    val_recs = [recorded_from(r, observe, model) for r in validation]
+    penalty = _block_penalty(model, sel) if ridge > 0 else None
+    obj = Objective(model, setup, sel, train_recs, sigma=sigma, initial_states=fm.estimated,
+                    initial_prior_sigma=fm.prior_sigma, ridge=ridge, penalty=penalty)
+    val = Objective(model, setup, sel, val_recs, sigma=sigma, initial_state_of=obj) if val_recs else None
+
+    def on_row(fraction: float, message: str, row: dict | None = None) -> None:
+        say(0.05 + 0.9 * fraction, message, {"type": "loss", "iteration": row["iteration"], "train": row["train_rmse"],
+                                             "validation": row.get("validation_rmse")})
+
+    start = obj.initial_theta()
+
+    def fresh_start(k: int) -> np.ndarray:
+        """Restart k: the modules' networks initialised from seed + k (an RBF starts at zero again)."""
+        theta = start.copy()
+        for kind, name, sl in sel.slices():
+            if kind == "module":
+                slot = fm.spec.slots[name]
+                net = network_for(slot.neural.model_copy(update={"seed": seed + k, "weights": None}),
+                                  [tuple(i.range) for i in slot.inputs.values()], slot.law is not None)
+                theta[sl] = net.get_params()
+        return theta
+
+    say(0.02, f"training {', '.join(sel.names()[:1] + list(constants))} of {model.name}", None)
+    res = train(obj, validation=val, max_iterations=max_iterations, progress=on_row, restarts=restarts,
+                initializer=fresh_start if modules else None, optimizer=optimizer)
+    y0s, _ = obj._unpack(res.theta)
+    doc = trained_model_file(fm, y0s[0])
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    write_json(out / "model.json", doc)
+    history = [{"iteration": r["iteration"], "train_rmse": r["train_rmse"], "validation_rmse": r.get("validation_rmse"),
+                "seconds": r["seconds"]} for r in res.history]
+    write_json(out / "history.json", history)
+    states = model.variables[0]
+    result = {
+        "model": model.name, "modules": modules, "constants": {c: model.constant(c) for c in constants},
+        "observe": observe, "status": res.status, "seconds": res.seconds, "optimizer": optimizer,
+        "metrics": {"train": res.train_errors, "validation": res.validation_errors},
+        "initial_states": {r.name: {states[i].column: float(y0s[b, i] * states[i].scale) for i in fm.estimated}
+                           for b, r in enumerate(train_recs)},
+        "parameters": int(sel.size), "restarts": res.restarts, "best_restart": res.best_restart,
+        "files": ["model.json", "history.json", "results.json"]}
+    write_json(out / "results.json", result)
+    return result
+
+
+def trained_model_file(fm, y0: np.ndarray) -> dict:
+    """The model file (as a JSON document) of ``fm`` as it is now: network weights in the
+    neural slots, the constants' current values and ``y0`` (SI) as the initial state."""
+    model = fm.model
+    doc = fm.spec.model_dump(mode="json", exclude_none=True)
+    for name, mod in model.modules.items():
+        doc["slots"][name]["neural"]["weights"] = [float(w) for w in mod.get_params()]
+    for c in model.constants:
+        scale = 180.0 / np.pi if c.unit == "deg" else 1.0
+        target = doc["constants"] if c.name in doc["constants"] else None
+        if target is None:
+            for a in fm.alternatives:
+                if c.name in doc["alternatives"][a]["parameters"]:
+                    target = doc["alternatives"][a]["parameters"]
+        target[c.name]["value"] = float(model.constant(c.name) * scale)
+    for v, value in zip(model.variables[0], y0):
+        init = doc["initial_state"][v.name]
+        if isinstance(init, dict):
+            init["value"] = float(value * v.scale)
+        else:
+            doc["initial_state"][v.name] = float(value * v.scale)
+    return doc

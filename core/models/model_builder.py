@@ -92,17 +92,22 @@ def _variable(name: str, spec: VariableSpec, default_typical: float = 1.0) -> Va
                     low / scale, high / scale)
 
 
-def _network(spec: NeuralSpec, ranges: list[tuple[float, float]], correction: bool):
+def network_for(spec: NeuralSpec, ranges: list[tuple[float, float]], correction: bool):
     """The network of a neural slot; as a correction its output starts at zero."""
     from semidae.core.modules.mlp import MLP
     from semidae.core.modules.rbf import RBFNetwork
 
     if spec.type == "rbf":
         (lo, hi), = ranges
-        return RBFNetwork(spec.centers, lo, hi, output_scale=spec.scale)
+        net = RBFNetwork(spec.centers, lo, hi, output_scale=spec.scale)
+        if spec.weights is not None:
+            net.set_params(spec.weights)
+        return net
     net = MLP(len(ranges), tuple(spec.hidden), spec.activation, input_low=[r[0] for r in ranges],
               input_high=[r[1] for r in ranges], output_scale=spec.scale, seed=spec.seed)
-    if correction:
+    if spec.weights is not None:
+        net.set_params(spec.weights)
+    elif correction:
         params = net.get_params()
         last = spec.hidden[-1] if spec.hidden else len(ranges)
         params[-1 - last:] = 0.0  # the output layer's weights and bias
@@ -191,7 +196,10 @@ def build_file_model(spec: ModelFile, src: SourceText | None = None, *, alternat
         symbol = sym(f"Delta_{n}" if law is not None else n)
         slots.append(Slot(n, symbol, tuple(inputs), tuple(s.inputs), tuple(ranges), s.unit,
                           s.description or (f"neural correction of {n}" if law is not None else n)))
-        mods[n] = (modules or {}).get(n) or NeuralModule(_network(s.neural, ranges, law is not None))
+        try:
+            mods[n] = (modules or {}).get(n) or NeuralModule(network_for(s.neural, ranges, law is not None))
+        except ValueError as exc:
+            raise parse.error(str(exc), ("slots", n, "neural")) from None
         names[n] = law + symbol if law is not None else symbol
 
     extra: dict[str, list[sp.Expr]] = {}

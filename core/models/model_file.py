@@ -131,6 +131,8 @@ class NeuralSpec(_Strict):
     centers: int = Field(10, ge=2, le=500, description="RBF centres on the input range")
     scale: float = Field(1.0, gt=0, description="output scale (unit of the slot)")
     seed: int = Field(0, ge=0, description="seed of the MLP initialisation")
+    weights: list[float] | None = Field(None, max_length=200_000,
+                                        description="trained parameters (as semidae train writes them)")
 
     @field_validator("hidden")
     @classmethod

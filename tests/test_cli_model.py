@@ -14,8 +14,7 @@ from semidae.core.interfaces.cli import main
 from semidae.core.models.model_builder import load_model
 
 ROOT = Path(__file__).resolve().parents[1]
-TANKS = ROOT / "examples" / "cascaded_tanks" / "tanks.toml"
-DATA = ROOT.parent / "shared" / "data" / "cascaded_tanks.csv"
+TANKS = ROOT / "tests" / "support" / "torricelli.toml"
 
 
 def _run(*args):

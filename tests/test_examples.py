@@ -62,3 +62,35 @@ def test_pendulum_index2_model_file_matches_the_angle_ode(form, force_order):
     assert e2[0] < 2e-9
     assert e1[0] / e2[0] > 2 ** 4.5
     assert e1[1] / e2[1] > 2 ** (force_order - 0.5)
+
+
+#: ../shared/data beside the repository (or beside the worktrees' folder, for a git worktree)
+TANKS_DATA = next((p / "shared" / "data" / "cascaded_tanks.csv" for p in (ROOT.parent, ROOT.parent.parent)
+                   if (p / "shared" / "data" / "cascaded_tanks.csv").is_file()),
+                  ROOT.parent / "shared" / "data" / "cascaded_tanks.csv")
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not TANKS_DATA.is_file(), reason="../shared/data/cascaded_tanks.csv is not here")
+def test_cascaded_tanks_from_the_cli(tmp_path, capsys):
+    """The README's protocol on the real records: the fitted Torricelli + overflow model, then two
+    neural outflow corrections; the validation record only evaluated. The neural model must beat
+    the nominal one and the issue's target of 0.32 V (measured: 0.360 and 0.263 V)."""
+    import json
+
+    from semidae.core.interfaces.cli import main
+
+    model = ROOT / "examples" / "cascaded_tanks" / "tanks.toml"
+    run = lambda *a: main([str(x) for x in a])  # noqa: E731
+    for rec, u, y in (("est", "uEst", "yEst"), ("val", "uVal", "yVal")):
+        assert run("convert", TANKS_DATA, "--model", model, "--column", f"u_V={u}", "--column", f"y_V={y}",
+                   "--dt", 4, "--out", tmp_path / f"{rec}.csv") == 0
+    est, val = tmp_path / "est.csv", tmp_path / "val.csv"
+    assert run("train", "--model", model, "--alternative", "overflow", est, "--test", val, "--constants", "k1", "k2",
+               "k3", "k4", "offset", "x1_max", "overflow_share", "--max-iterations", 80, "--out", tmp_path / "nominal") == 0
+    assert run("train", "--model", tmp_path / "nominal" / "model.json", est, "--test", val, "--module",
+               "upper_outflow", "lower_outflow", "--ridge", 10, "--max-iterations", 30, "--out", tmp_path / "neural") == 0
+    rmse = {k: json.loads((tmp_path / k / "results.json").read_text())["metrics"]["test"]["y_V"]["rmse"]
+            for k in ("nominal", "neural")}
+    assert 0.3 < rmse["nominal"] < 0.42
+    assert rmse["neural"] < 0.32 and rmse["neural"] < rmse["nominal"] - 0.05

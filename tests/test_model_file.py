@@ -20,7 +20,7 @@ from semidae.core.modules.rbf import RBFNetwork
 from semidae.core.numerics.dae import Variable
 
 ROOT = Path(__file__).resolve().parents[1]
-TANKS = ROOT / "examples" / "cascaded_tanks" / "tanks.toml"
+TANKS = ROOT / "tests" / "support" / "torricelli.toml"
 
 MINIMAL = """schema_version = 1
 name = "decay"
@@ -60,6 +60,12 @@ def test_every_function_and_operator_matches_numpy(text, numeric):
     f = sp.lambdify(X, expr, "numpy")
     v = np.array([0.1, 0.7, 1.2, 2.0, 2.7])
     np.testing.assert_allclose(np.broadcast_to(f(v), v.shape), numeric(v), rtol=1e-14, atol=1e-15)
+
+
+def test_the_docs_complete_example_is_the_shipped_tanks_file():
+    doc = (ROOT / "docs" / "model-file.md").read_text()
+    block = doc.split("```toml\n", 1)[1].split("```\n", 1)[0]
+    assert block == (ROOT / "examples" / "cascaded_tanks" / "tanks.toml").read_text()
 
 
 def test_function_table_is_what_the_docs_list():

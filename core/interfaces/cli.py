@@ -156,6 +156,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--model", metavar="MODEL",
                    help="model description JSON (default: the paper's model) or a model file (.toml/.json, "
                         "docs/model-file.md)")
+    s.add_argument("--alternative", action="append", metavar="NAME",
+                   help="with a model file: switch on a named alternative")
     s.add_argument("--stages", type=_positive_int("--stages", 7), default=None,
                    help="Radau IIA stages s, order 2s-1 (default from the model: 3)")
     s.add_argument("--reduction", choices=["baumgarte", "index2"], default=None,

@@ -173,7 +173,7 @@ def simulate_file(args) -> int:
     from semidae.core.data.recordings import model_schema, write_recording
     from semidae.core.flayer.simulate import simulate
 
-    fm = load_file_model(args.model)
+    fm = load_file_model(args.model, alternatives=getattr(args, "alternative", None) or ())
     source = args.controls or args.alpha
     if source is None:
         raise CliError("--controls: give a CSV with t and the model's control columns "
@@ -204,19 +204,20 @@ def train_file(args) -> int:
     from semidae.core.interfaces.cli_train import ProgressBar
     from semidae.core.learning.training_run import train_model_file
 
-    fm = load_file_model(args.model)
+    fm = load_file_model(args.model, alternatives=args.alternative or ())
     recs = [read_model_recording(fm, p, "REC.csv") for p in args.recordings]
     vals = [read_model_recording(fm, p, "--val") for p in (args.val or [])]
+    tests = [read_model_recording(fm, p, "--test") for p in (args.test or [])]
     observe = args.observe or fm.output_columns
-    for r in recs + vals:
+    for r in recs + vals + tests:
         missing = [c for c in observe if c not in r.columns]
         if missing:
             raise CliError(f"{r.name}.csv does not record {missing} (--observe); it has {r.channels}")
-    res = train_model_file(fm, recs, vals, out_dir=args.out, modules=args.module or (), constants=args.constants or (),
+    res = train_model_file(fm, recs, vals, out_dir=args.out, test=tests, modules=args.module or (), constants=args.constants or (),
                            observe=observe, max_iterations=args.max_iterations, ridge=args.ridge,
                            restarts=args.restarts, seed=args.seed, optimizer=args.optimizer,
                            progress=ProgressBar("train", args.verbose))
-    for name in ("train", "validation"):
+    for name in ("train", "validation", "test"):
         errs = res["metrics"].get(name)
         if errs:
             print(f"{name}: " + ", ".join(f"{c} RMSE {e['rmse']:.4g}" for c, e in errs.items()))

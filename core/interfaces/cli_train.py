@@ -54,8 +54,9 @@ def cmd_train(args) -> int:
         raise CliError(f"--module: invalid choice {' '.join(modules)!r} for the vehicle (choose one of "
                        f"{', '.join(VEHICLE_MODULES)}; a model file offers its own slots)")
     args.module = modules[0]
-    if args.constants:
-        raise CliError("--constants: only with a model file (--model FILE)")
+    for option in ("constants", "test", "alternative"):
+        if getattr(args, option):
+            raise CliError(f"--{option}: only with a model file (--model FILE)")
     desc = _load_description(args.model)
     recs = [_read_recording(p, "REC.csv") for p in args.recordings]
     vals = [_read_recording(p, "--val") for p in (args.val or [])]
@@ -99,6 +100,11 @@ def register(sub) -> None:
                help="the slot to train: for the vehicle lift_coefficient (the paper's C_L(alpha)) or "
                     "drag_coefficient; for a model file one or more of its neural slots (none by default)")
     s.add_argument("--constants", nargs="+", metavar="NAME", help="with a model file: constants to fit as well")
+    s.add_argument("--test", nargs="+", metavar="TEST.csv",
+                   help="with a model file: recordings evaluated only after training (free run from the fitted "
+                        "initial state of the first training recording)")
+    s.add_argument("--alternative", action="append", metavar="NAME",
+                   help="with a model file: switch on a named alternative (it becomes part of the trained model)")
     add_option(s, TrainParams, "module_kind")
     add_option(s, TrainParams, "hidden")
     add_option(s, TrainParams, "observe", nargs="+", metavar="CHANNEL",

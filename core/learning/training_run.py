@@ -17,7 +17,7 @@ from semidae.core.models.description import ModelDescription, build_model, descr
 from semidae.core.modules.laws import CorrectedLaw, NeuralModule, SlotModule
 from semidae.core.modules.mlp import MLP
 from semidae.core.data.runs import simulate_model
-from semidae.core.learning.train import Objective, recorded_from, train
+from semidae.core.learning.train import Objective, recorded_from, train, transfer
 
 
 def neural_module(kind: str, hidden: int, base: SlotModule, low: float, high: float, seed: int = 0) -> SlotModule:
@@ -148,6 +148,7 @@ def train_model_file(
     validation: list,
     *,
     out_dir: str | os.PathLike,
+    test: Sequence = (),
     modules: Sequence[str] = (),
     constants: Sequence[str] = (),
     observe: Sequence[str] = (),
@@ -161,7 +162,9 @@ def train_model_file(
     """Train neural modules in slots (and/or constants) of a model file's model on recordings.
 
     ``fm`` is a :class:`~semidae.core.models.model_builder.FileModel`; ``recordings`` and
-    ``validation`` are :class:`~semidae.core.data.recordings.Recording` with the model's columns.
+    ``validation`` are :class:`~semidae.core.data.recordings.Recording` with the model's columns;
+    ``validation`` stops training early, ``test`` recordings are only evaluated at the end (free
+    run from the first training recording's fitted initial state: the benchmark protocol).
     The observed channels are weighted by the outputs' ``sigma``; the initial states the file
     marks ``estimate`` are fitted per training recording (with their priors), and the validation
     recordings start from the first training recording's fitted state (one rig, one start).
@@ -220,6 +223,11 @@ def train_model_file(
     say(0.02, f"training {', '.join(sel.names()[:1] + list(constants))} of {model.name}", None)
     res = train(obj, validation=val, max_iterations=max_iterations, progress=on_row, restarts=restarts,
                 initializer=fresh_start if modules else None, optimizer=optimizer)
+    test_errors = None
+    if test:
+        test_obj = Objective(model, setup, sel, [recorded_from(r, observe, model) for r in test], sigma=sigma,
+                             initial_state_of=obj)
+        test_errors = test_obj.errors(transfer(obj, test_obj, res.theta))
     y0s, _ = obj._unpack(res.theta)
     doc = trained_model_file(fm, y0s[0])
     out = Path(out_dir)
@@ -232,7 +240,7 @@ def train_model_file(
     result = {
         "model": model.name, "modules": modules, "constants": {c: model.constant(c) for c in constants},
         "observe": observe, "status": res.status, "seconds": res.seconds, "optimizer": optimizer,
-        "metrics": {"train": res.train_errors, "validation": res.validation_errors},
+        "metrics": {"train": res.train_errors, "validation": res.validation_errors, "test": test_errors},
         "initial_states": {r.name: {states[i].column: float(y0s[b, i] * states[i].scale) for i in fm.estimated}
                            for b, r in enumerate(train_recs)},
         "parameters": int(sel.size), "restarts": res.restarts, "best_restart": res.best_restart,
@@ -246,16 +254,18 @@ def trained_model_file(fm, y0: np.ndarray) -> dict:
     neural slots, the constants' current values and ``y0`` (SI) as the initial state."""
     model = fm.model
     doc = fm.spec.model_dump(mode="json", exclude_none=True)
+    for a in fm.alternatives:  # switched-on alternatives become part of the trained model
+        alt = doc["alternatives"].pop(a)
+        doc["constants"].update(alt["parameters"])
+        for target, term in alt["add"].items():
+            group = "states" if target in doc["states"] else "outputs"
+            key = "derivative" if group == "states" else "equation"
+            doc[group][target][key] = f"({doc[group][target][key]}) + ({term})"
     for name, mod in model.modules.items():
         doc["slots"][name]["neural"]["weights"] = [float(w) for w in mod.get_params()]
     for c in model.constants:
         scale = 180.0 / np.pi if c.unit == "deg" else 1.0
-        target = doc["constants"] if c.name in doc["constants"] else None
-        if target is None:
-            for a in fm.alternatives:
-                if c.name in doc["alternatives"][a]["parameters"]:
-                    target = doc["alternatives"][a]["parameters"]
-        target[c.name]["value"] = float(model.constant(c.name) * scale)
+        doc["constants"][c.name]["value"] = float(model.constant(c.name) * scale)
     for v, value in zip(model.variables[0], y0):
         init = doc["initial_state"][v.name]
         if isinstance(init, dict):

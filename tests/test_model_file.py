@@ -238,3 +238,29 @@ def test_alternative_adds_its_term_and_parameters():
     np.testing.assert_allclose(diff, [[0.0, 0.1 * (11.0 - 10.0)]], rtol=1e-14)
     with pytest.raises(ModelFileError, match="unknown alternative"):
         load_model(TANKS, alternatives=["leak"])
+
+
+# ----------------------------------------------------------------------------- the vehicle as a model file
+@pytest.mark.slow
+@pytest.mark.parametrize("alternatives, gravity, forms", [((), "spherical", ("baumgarte",)),
+                                                          (("j2",), "j2", ("baumgarte",))])
+def test_shipped_reentry_file_reproduces_the_python_model(alternatives, gravity, forms):
+    """core/models/reentry.toml against build_reentry(): same trajectories to rounding (the
+    expressions are the same, only their evaluation order differs), J2 as a named alternative."""
+    from semidae.core.data.signals import make_signal
+    from semidae.core.models.model_builder import BUILTIN
+    from semidae.core.models.reentry import PAPER_BETA0_DEG, ReentryPhysics, build_reentry, initial_state_si
+
+    alpha = np.radians(make_signal("steps", 200, seed=3, low_deg=38, high_deg=65, hold_min_s=1, hold_max_s=5,
+                                   dt_s=0.2))
+    fm = load_model(BUILTIN["reentry"], alternatives=alternatives)
+    assert [v.column for v in fm.model.variables[0]] == ["H_m", "xi_deg", "lambda_deg", "V_mps", "gamma_deg", "A_deg"]
+    ref = build_reentry(ReentryPhysics(gravity=gravity))
+    np.testing.assert_allclose(fm.setup.y0, initial_state_si(), rtol=1e-15)
+    for form in forms:
+        a = simulate(fm.model, alpha, fm.setup.y0, t0=fm.setup.t0_s, h=fm.setup.dt_s, form=form,
+                     z0_guess=fm.setup.z0_guess[None])
+        b = simulate(ref, alpha, initial_state_si(), t0=419.0, h=0.2, form=form,
+                     z0_guess=np.radians([[PAPER_BETA0_DEG]]))
+        np.testing.assert_allclose(a.y, b.y, rtol=1e-12, atol=0)
+        np.testing.assert_allclose(a.z, b.z, rtol=1e-12, atol=0)

@@ -21,6 +21,7 @@ equations; every other unit is used as declared.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Sequence
 
 import numpy as np
@@ -33,6 +34,10 @@ from semidae.core.models.model_file import (InitialValue, ModelFile, ModelFileEr
                                             VariableSpec, column_name, read_model_file, unit_scale)
 from semidae.core.modules.laws import NeuralModule
 from semidae.core.numerics.dae import Variable
+
+
+#: model files shipped with the package, by name
+BUILTIN = {"reentry": Path(__file__).with_name("reentry.toml")}
 
 
 @dataclass
@@ -188,7 +193,7 @@ def build_file_model(spec: ModelFile, src: SourceText | None = None, *, alternat
             e = parse(text, plain, "slots", n, "inputs", i, "expression" if inp.expression is not None else "range")
             inputs.append(e)
             input_names[i] = e
-        law = parse(s.law, input_names, "slots", n, "law") if s.law is not None else None
+        law = parse(s.law, {**names, **input_names}, "slots", n, "law") if s.law is not None else None
         if s.neural is None:
             names[n] = law
             continue
@@ -201,6 +206,9 @@ def build_file_model(spec: ModelFile, src: SourceText | None = None, *, alternat
         except ValueError as exc:
             raise parse.error(str(exc), ("slots", n, "neural")) from None
         names[n] = law + symbol if law is not None else symbol
+
+    for n, text in spec.definitions.items():
+        names[n] = parse(text, names, "definitions", n)
 
     extra: dict[str, list[sp.Expr]] = {}
     for a in alternatives:
@@ -225,11 +233,14 @@ def build_file_model(spec: ModelFile, src: SourceText | None = None, *, alternat
     if not np.all([np.isfinite(float(c.value)) for c in constants]):
         raise ModelFileError("constants must be finite", "constants")
 
-    model = SymbolicDAE(
-        name=spec.name, time=t, states=states, algebraic=algebraic, controls=controls, constants=constants,
-        rhs=rhs, constraint=residuals if spec.constraints else None,
-        algebraic_equations=residuals if spec.algebraic_equations else None,
-        slots=slots, modules=mods, baumgarte=spec.integrator.baumgarte, outputs=outputs)
+    try:
+        model = SymbolicDAE(
+            name=spec.name, time=t, states=states, algebraic=algebraic, controls=controls, constants=constants,
+            rhs=rhs, constraint=residuals if spec.constraints else None,
+            algebraic_equations=residuals if spec.algebraic_equations else None,
+            slots=slots, modules=mods, baumgarte=spec.integrator.baumgarte, outputs=outputs)
+    except ValueError as exc:
+        raise parse.error(str(exc), ("outputs",) if "output" in str(exc) else ()) from None
 
     y0, estimated, prior = [], [], {}
     for k, (v, _) in enumerate(states):

@@ -195,6 +195,8 @@ class ModelFile(_Strict):
     outputs: dict[str, OutputSpec] = Field(default_factory=dict, max_length=200)
     constants: dict[str, ConstantSpec] = Field(default_factory=dict, max_length=1000)
     slots: dict[str, SlotSpec] = Field(default_factory=dict, max_length=50)
+    definitions: dict[str, str] = Field(default_factory=dict, max_length=500,
+                                        description="named intermediate expressions (lift = q*S*C_L), in order")
     algebraic_equations: dict[str, str] = Field(default_factory=dict, description="index 1: name -> G, 0 = G")
     constraints: dict[str, str] = Field(default_factory=dict, description="index 2: name -> g(t, states), 0 = g")
     initial_state: dict[str, Union[float, InitialValue]] = Field(description="state name -> value or {value, ...}")
@@ -205,7 +207,8 @@ class ModelFile(_Strict):
     def _consistent(self) -> "ModelFile":
         seen: dict[str, str] = {}
         groups = [("states", self.states), ("algebraic", self.algebraic), ("controls", self.controls),
-                  ("outputs", self.outputs), ("constants", self.constants), ("slots", self.slots)]
+                  ("outputs", self.outputs), ("constants", self.constants), ("slots", self.slots),
+                  ("definitions", self.definitions)]
         groups += [(f"alternatives.{a}.parameters", alt.parameters) for a, alt in self.alternatives.items()]
         for group, names in groups:
             for n in names:
@@ -236,7 +239,7 @@ class ModelFile(_Strict):
         if unknown:
             raise ValueError(f"initial_state: {unknown} are not states; states: {list(self.states)}")
         columns: dict[str, str] = {"t": "time"}
-        for group, names in groups[:4]:
+        for group, names in groups[:4]:  # states, algebraic, controls, outputs have columns
             for n, spec in names.items():
                 c = column_name(n, spec)
                 if c in columns:

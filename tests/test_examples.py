@@ -94,3 +94,46 @@ def test_cascaded_tanks_from_the_cli(tmp_path, capsys):
             for k in ("nominal", "neural")}
     assert 0.3 < rmse["nominal"] < 0.42
     assert rmse["neural"] < 0.32 and rmse["neural"] < rmse["nominal"] - 0.05
+
+
+AIRCRAFT = ROOT / "examples" / "aircraft" / "aircraft.toml"
+#: the synthetic truth: C_m with a nonlinear term and a stronger damping than the file's law
+AIRCRAFT_TRUTH_LAW = "C_m0 + C_ma*alpha + C_mq*q_hat - 0.6*alpha + 3*alpha**2 - 4*q_hat"
+
+
+def _aircraft_record(truth, seed: int, path: Path) -> None:
+    """30 s of elevator steps around trim, the truth simulated, Gaussian noise of each state's σ."""
+    from semidae.core.data.recordings import model_schema, write_recording
+
+    rng = np.random.default_rng(seed)
+    n = 600
+    elevator = 1.35 + np.repeat(rng.uniform(-2.5, 2.5, n // 20 + 1), 20)[:n + 1]
+    cols = simulate(truth.model, np.radians(elevator), truth.setup.y0, h=0.05).columns(0)
+    rec = {"elevator_deg": elevator}
+    rec.update({c: cols[c] + rng.normal(0.0, s, n + 1) for c, s in truth.sigma.items()})
+    write_recording(path, cols["t"], rec, precision=None, schema=model_schema(truth.model, truth.sigma))
+
+
+@pytest.mark.slow
+def test_aircraft_pitching_moment_learned_from_recorded_q_and_alpha(tmp_path):
+    """A C_m correction (MLP 2-6-1) trained by the CLI on one noisy record of q and α, stopped on a
+    second; on a third record the free-run errors fall from the nominal law's to the noise level
+    (σ = 0.05 deg and 0.1 deg/s; measured 0.87 deg before, 0.049 deg and 0.099 deg/s after)."""
+    import json
+
+    from semidae.core.interfaces.cli import main
+
+    text = AIRCRAFT.read_text()
+    truth_file = tmp_path / "truth.toml"
+    truth_file.write_text(text.replace('law = "C_m0 + C_ma*alpha + C_mq*q_hat"', f'law = "{AIRCRAFT_TRUTH_LAW}"'))
+    truth = load_model(truth_file)
+    for k in (1, 2, 3):
+        _aircraft_record(truth, k, tmp_path / f"rec{k}.csv")
+    out = tmp_path / "run"
+    assert main([str(a) for a in ("train", "--model", AIRCRAFT, tmp_path / "rec1.csv", "--val", tmp_path / "rec2.csv",
+                                  "--test", tmp_path / "rec3.csv", "--module", "pitching_moment", "--observe",
+                                  "q_degps", "alpha_deg", "--max-iterations", 30, "--out", out)]) == 0
+    history = json.loads((out / "history.json").read_text())
+    test = json.loads((out / "results.json").read_text())["metrics"]["test"]
+    assert history[0]["validation_rmse"] > 10 * history[-1]["validation_rmse"]
+    assert test["alpha_deg"]["rms_noise_units"] < 1.1 and test["q_degps"]["rms_noise_units"] < 1.1

@@ -254,5 +254,7 @@ def build_file_model(spec: ModelFile, src: SourceText | None = None, *, alternat
     z0 = np.array([a.guess / v.scale for (v, _), a in zip(algebraic, spec.algebraic.values())])
     form = spec.integrator.form or model.index1_form
     setup = Setup(spec.integrator.t0_s, np.array(y0), spec.integrator.dt_s, spec.integrator.stages, form, z0, {})
-    sigma = {v.column: o.sigma for (v, _), o in zip(outputs, spec.outputs.values()) if o.sigma is not None}
+    declared = [*zip(states, spec.states.values()), *zip(algebraic, spec.algebraic.values()),
+                *zip(outputs, spec.outputs.values())]
+    sigma = {v.column: s.sigma for (v, _), s in declared if s.sigma is not None}
     return FileModel(model, setup, spec, sigma, tuple(estimated), prior, tuple(alternatives), parse.parsed)

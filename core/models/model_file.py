@@ -35,7 +35,7 @@ SCHEMA_FILE = Path(__file__).with_name("model_file.schema.json")
 #: largest model file accepted (bytes)
 MAX_BYTES = 2_000_000
 #: units whose numbers in the file and the CSV are degrees while the equations see radians
-DEGREE_UNITS = {"deg"}
+DEGREE_UNITS = {"deg", "deg/s", "deg/s^2"}
 _NAME = re.compile(r"[A-Za-z][A-Za-z0-9_]{0,63}\Z")
 
 
@@ -85,10 +85,12 @@ class VariableSpec(_Strict):
 
 class StateSpec(VariableSpec):
     derivative: str = Field(description="right-hand side: d(state)/dt as an expression")
+    sigma: float | None = Field(None, gt=0, description="noise 1σ (unit) when the state is recorded directly")
 
 
 class AlgebraicSpec(VariableSpec):
     guess: float = Field(0.0, description="starting value of the consistent solve (unit)")
+    sigma: float | None = Field(None, gt=0, description="noise 1σ (unit) when the variable is recorded directly")
 
 
 class ControlSpec(VariableSpec):

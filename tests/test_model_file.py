@@ -10,14 +10,11 @@ import pytest
 import sympy as sp
 
 from semidae.core.flayer.simulate import simulate
-from semidae.core.kernels.symbolic import Constant, Slot, SymbolicDAE
 from semidae.core.models.expressions import FUNCTIONS, ExpressionError, parse_expression
 from semidae.core.models.model_builder import build_file_model, load_model
 from semidae.core.models.model_file import (SCHEMA_FILE, ModelFileError, json_schema, read_model_file,
                                             validate_model_file)
-from semidae.core.modules.laws import NeuralModule
-from semidae.core.modules.rbf import RBFNetwork
-from semidae.core.numerics.dae import Variable
+from semidae.core.models.test_problems import torricelli_tanks
 
 ROOT = Path(__file__).resolve().parents[1]
 TANKS = ROOT / "tests" / "support" / "torricelli.toml"
@@ -164,27 +161,9 @@ def test_exported_json_schema_is_current():
 
 
 # ----------------------------------------------------------------------------- same model as the Python API
-def _tanks_by_hand() -> SymbolicDAE:
-    """The Cascaded Tanks file written with the Python API (SymbolicDAE, Constant, Slot)."""
-    t = sp.Symbol("t", real=True)
-    x1, x2, u = (sp.Symbol(n, real=True) for n in ("x1", "x2", "u"))
-    k1, k2, k3, k4, offset = (sp.Symbol(n, real=True) for n in ("k1", "k2", "k3", "k4", "offset"))
-    delta = sp.Symbol("Delta_outflow", real=True)
-    consts = [Constant("k1", k1, 0.05, "V^0.5/s"), Constant("k2", k2, 0.05, "V^0.5/s"),
-              Constant("k3", k3, 0.05, "V^0.5/s"), Constant("k4", k4, 0.03, "1/s"), Constant("offset", offset, 0.0, "V")]
-    V = lambda n, d: Variable(n, f"{n}_V", "V", 1.0, d, 12.0, 0.0, 12.0)  # noqa: E731
-    slot = Slot("outflow", delta, (x1,), ("x1",), ((0.0, 12.0),), "V/s")
-    return SymbolicDAE(
-        name="cascaded_tanks", time=t, states=[(V("x1", ""), x1), (V("x2", ""), x2)], algebraic=[],
-        controls=[(Variable("u", "u_V", "V", 1.0, "", 10.0, 0.0, 10.0), u)], constants=consts,
-        rhs=[-(k1 * sp.sqrt(x1) + delta) + k4 * u, k2 * sp.sqrt(x1) - k3 * sp.sqrt(x2)],
-        slots=[slot], modules={"outflow": NeuralModule(RBFNetwork(10, 0.0, 12.0, output_scale=0.01))},
-        outputs=[(Variable("y", "y_V", "V", 1.0, "", 1.0), x2 + offset)])
-
-
 def test_file_and_python_api_give_identical_kernels_and_trajectories():
     fm = load_model(TANKS)
-    hand = _tanks_by_hand()
+    hand = torricelli_tanks()  # the same model written with the Python API
     assert fm.model.structure_key() == hand.structure_key()
     assert fm.model.kernel_specs("index1") == hand.kernel_specs("index1")
     rng = np.random.default_rng(3)

@@ -6,6 +6,9 @@
 - :func:`chemical_akzo_nobel` — problem ``chemakzo`` of the Test Set for IVP Solvers
   (Mazzia & Magherini), 5 differential + 1 algebraic equation.
 - :func:`van_der_pol` — the stiff ODE y1' = y2, y2' = μ (1 − y1²) y2 − y1, for benchmarks.
+- :func:`torricelli_tanks` — two cascaded tanks (Torricelli outflows, a law + RBF slot, an
+  output equation) written with the Python API: the twin of the model file
+  ``tests/support/torricelli.toml``, for comparing the two paths.
 """
 
 from __future__ import annotations
@@ -14,7 +17,7 @@ import numpy as np
 import sympy as sp
 
 from semidae.core.numerics.dae import Variable
-from semidae.core.kernels.symbolic import Constant, SymbolicDAE
+from semidae.core.kernels.symbolic import Constant, Slot, SymbolicDAE
 
 
 def _vars(names: str, kind: str):
@@ -104,3 +107,28 @@ def van_der_pol(mu: float = 1000.0) -> SymbolicDAE:
         constants=[Constant("mu", m, float(mu), "1")],
         rhs=[y2, m * (1 - y1**2) * y2 - y1], cache_key="van_der_pol",
     )
+
+
+def torricelli_tanks() -> SymbolicDAE:
+    """x1' = −(k1 √x1 + Δ(x1)) + k4 u, x2' = k2 √x1 − k3 √x2, y = x2 + offset (levels in V);
+    Δ an RBF network of 10 units on [0, 12] V (weights 0): the outflow slot "outflow"."""
+    from semidae.core.modules.laws import NeuralModule
+    from semidae.core.modules.rbf import RBFNetwork
+
+    t = sp.Symbol("t", real=True)
+    x1, x2, u = (sp.Symbol(n, real=True) for n in ("x1", "x2", "u"))
+    k1, k2, k3, k4, offset = (sp.Symbol(n, real=True) for n in ("k1", "k2", "k3", "k4", "offset"))
+    delta = sp.Symbol("Delta_outflow", real=True)
+    consts = [Constant("k1", k1, 0.05, "V^0.5/s"), Constant("k2", k2, 0.05, "V^0.5/s"),
+              Constant("k3", k3, 0.05, "V^0.5/s"), Constant("k4", k4, 0.03, "1/s"), Constant("offset", offset, 0.0, "V")]
+
+    def level(n: str) -> Variable:
+        return Variable(n, f"{n}_V", "V", 1.0, "", 12.0, 0.0, 12.0)
+
+    return SymbolicDAE(
+        name="cascaded_tanks", time=t, states=[(level("x1"), x1), (level("x2"), x2)], algebraic=[],
+        controls=[(Variable("u", "u_V", "V", 1.0, "", 10.0, 0.0, 10.0), u)], constants=consts,
+        rhs=[-(k1 * sp.sqrt(x1) + delta) + k4 * u, k2 * sp.sqrt(x1) - k3 * sp.sqrt(x2)],
+        slots=[Slot("outflow", delta, (x1,), ("x1",), ((0.0, 12.0),), "V/s")],
+        modules={"outflow": NeuralModule(RBFNetwork(10, 0.0, 12.0, output_scale=0.01))},
+        outputs=[(Variable("y", "y_V", "V", 1.0, "", 1.0), x2 + offset)])

@@ -126,6 +126,8 @@ def test_train_refuses_what_the_model_does_not_have(tmp_path, capsys):
     assert "not a neural slot" in capsys.readouterr().err
     assert _run("train", "--model", TANKS, u, "--constants", "k9", "--out", tmp_path / "r") == 2
     assert "not constants" in capsys.readouterr().err
+    assert _run("train", "--model", TANKS, u, "--module", "outflow", "--hidden", 7, "--out", tmp_path / "r") == 2
+    assert "declares its slots' neural modules" in capsys.readouterr().err
 
 
 def test_initial_state_prior_pulls_towards_its_mean(tmp_path):

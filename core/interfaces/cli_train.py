@@ -48,6 +48,10 @@ def cmd_train(args) -> int:
         args.module = [] if isinstance(args.module, str) else args.module
         if args.observe is TrainParams.model_fields["observe"].default:
             args.observe = None
+        for option in ("module_kind", "hidden"):
+            if getattr(args, option) != TrainParams.model_fields[option].default:
+                raise CliError(f"--{option.replace('_', '-')}: a model file declares its slots' neural modules "
+                               "itself (slots.NAME.neural = {type = ..., hidden = ...})")
         return train_file(args)
     modules = [args.module] if isinstance(args.module, str) else args.module
     if len(modules) != 1 or modules[0] not in VEHICLE_MODULES:

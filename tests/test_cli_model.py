@@ -148,3 +148,26 @@ def test_initial_state_prior_pulls_towards_its_mean(tmp_path):
         fits[len(prior) and prior[0]] = train(obj, max_iterations=40).theta[1]
     assert abs(fits[0] - 6.0) < 1e-5
     assert 5.0 < fits[0.01] < fits[2.0] < 6.0 and abs(fits[0.01] - 5.0) < 0.1
+
+
+def test_synth_with_a_model_file_conceals_an_alternative_and_a_constant(tmp_path):
+    """synth --model FILE: the truth with overflow switched on and k4 changed; the noise-free
+    truth equals the API's simulation of that truth; the recording's noise has the declared σ."""
+    model = ROOT / "examples" / "cascaded_tanks" / "tanks.toml"
+    fm = load_model(model, alternatives=["overflow"])
+    u = np.repeat(np.random.default_rng(2).uniform(3.0, 9.0, 40), 10)
+    controls = tmp_path / "u.csv"
+    write_recording(controls, 4.0 * np.arange(len(u)), {"u_V": u}, schema=model_schema(fm.model))
+    out, truth = tmp_path / "rec.csv", tmp_path / "truth.csv"
+    assert _run("synth", "--model", model, "--controls", controls, "--alternative", "overflow", "--set", "k4=0.05",
+                "--seed", 3, "--out", out, "--truth-out", truth) == 0
+    schema = model_schema(fm.model, fm.sigma, bounds=False)
+    rec, tru = read_recording(out, schema=schema), read_recording(truth, schema=schema)
+    fm.model.set_constant("k4", 0.05)
+    u = read_recording(controls, schema=schema).columns["u_V"]  # as written (12 digits)
+    expected = simulate(fm.model, u, fm.setup.y0, h=4.0).channel("y_V")[0]
+    np.testing.assert_array_equal(tru.columns["y_V"], expected)
+    noise = rec.columns["y_V"] - expected
+    # 400 samples of N(0, 0.05²): the sample σ lies within ±15 % with probability > 0.999
+    assert abs(np.std(noise) / 0.05 - 1) < 0.15 and abs(np.mean(noise)) < 4 * 0.05 / np.sqrt(len(u))
+    assert _run("synth", "--model", model, "--controls", controls, "--set", "k9=1", "--out", out) == 2

@@ -13,7 +13,13 @@ from semidae.core.interfaces.job_params import SynthParams, add_option
 def cmd_synth(args) -> int:
     from semidae.core.data.recordings import write_recording
     from semidae.core.data.synth import CHANNELS, EffectError, synthesize
+    from semidae.core.interfaces.cli_model import is_model_file, synth_file
 
+    if is_model_file(args.model):
+        return synth_file(args)
+    for option in ("controls", "alternative", "set"):
+        if getattr(args, option):
+            raise CliError(f"--{option}: only with a model file (--model FILE)")
     chans = [c.strip() for c in args.channels.split(",") if c.strip()] if args.channels else list(CHANNELS)
     bad = [c for c in chans if c not in CHANNELS]
     if bad:
@@ -103,7 +109,13 @@ def register(sub) -> None:
     add_option(s, SynthParams, "noise")
     s.add_argument("--channels", default=None, help="comma-separated channels to keep (default all)")
     add_option(s, SynthParams, "steps")
-    s.add_argument("--model", metavar="M.json", help="nominal model description (default: the paper's)")
+    s.add_argument("--model", metavar="MODEL",
+                   help="nominal model description (default: the paper's) or a model file (docs/model-file.md)")
+    s.add_argument("--controls", metavar="IN.csv", help="with a model file: CSV with t and the model's controls")
+    s.add_argument("--alternative", action="append", metavar="NAME",
+                   help="with a model file: a named alternative switched on in the truth (concealed)")
+    s.add_argument("--set", action="append", metavar="CONSTANT=VALUE",
+                   help="with a model file: a constant of the truth changed (concealed; file units)")
     s.add_argument("--out", required=True, metavar="REC.csv", help="output recording CSV")
     s.add_argument("--truth-out", metavar="TRUTH.csv", help="also write the noise-free truth (every channel)")
     s.add_argument("--truth-model-out", metavar="TRUTH.json", help="also write the truth model description")

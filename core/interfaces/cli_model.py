@@ -227,6 +227,47 @@ def train_file(args) -> int:
     return 0
 
 
+def synth_file(args) -> int:
+    """A recording of a model file's truth: its controls, every channel with a declared σ plus
+    Gaussian noise of σ × ``--noise``; the truth may carry concealed alternatives and constants."""
+    from semidae.core.data.recordings import model_schema, write_recording
+    from semidae.core.flayer.simulate import simulate
+    from semidae.core.models.model_file import unit_scale
+
+    truth = load_file_model(args.model, alternatives=args.alternative or ())
+    for item in args.set or []:
+        name, sep, value = item.partition("=")
+        const = {c.name: c for c in truth.model.constants}.get(name.strip())
+        if not sep or const is None:
+            raise CliError(f"--set {item!r}: write CONSTANT=VALUE with a constant of the model "
+                           f"({', '.join(c.name for c in truth.model.constants)})")
+        try:
+            truth.model.set_constant(const.name, float(value) / unit_scale(const.unit))
+        except ValueError:
+            raise CliError(f"--set {item!r}: {value!r} is not a number") from None
+    if args.controls is None:
+        raise CliError(f"--controls: give a CSV with t and the model's controls ({', '.join(truth.control_columns)})")
+    rec = read_model_recording(truth, args.controls, "--controls")
+    controls = truth.model.variables[2]
+    u = np.stack([rec.columns[v.column] / v.scale for v in controls], axis=1) if controls else np.zeros((len(rec.t_s), 0))
+    tr = simulate(truth.model, u[None], truth.setup.y0, t0=float(rec.t_s[0]), h=float(rec.dt_s),
+                  stages=truth.setup.stages, form=truth.setup.form,
+                  z0_guess=truth.setup.z0_guess[None] if truth.model.n_z else None)
+    cols = tr.columns(0)
+    rng = np.random.default_rng(args.seed)
+    out = {v.column: rec.columns[v.column] for v in controls}
+    for c, sigma in truth.sigma.items():
+        out[c] = cols[c] + rng.normal(0.0, sigma * args.noise, len(rec.t_s))
+    schema = model_schema(truth.model, truth.sigma, bounds=False)
+    write_recording(args.out, rec.t_s, out, precision=None, schema=schema)
+    if args.truth_out:
+        write_recording(args.truth_out, cols.pop("t"), cols, precision=None, schema=schema)
+    print(f"wrote {len(rec.t_s)} rows ({', '.join(out)}) of {truth.model.name} with "
+          f"[{', '.join([*truth.alternatives, *(args.set or [])]) or 'no concealed changes'}], noise {args.noise:g} x sigma, "
+          f"seed {args.seed} to {args.out}")
+    return 0
+
+
 # ---------------------------------------------------------------------------- convert
 def cmd_convert(args) -> int:
     """Columns of a foreign CSV (one record per column pair, no time column) to a recording."""

@@ -65,13 +65,16 @@ class SlotModule(Protocol):
 
 @dataclass(frozen=True)
 class Constant:
-    """A physical constant: symbol, default value (SI), unit and meaning."""
+    """A physical constant: symbol, default value (SI), unit, meaning and the open interval
+    (low, high) of values the model is defined for (fits keep their trials inside it)."""
 
     name: str
     symbol: sp.Symbol
     value: float
     unit: str
     description: str = ""
+    low: float = -np.inf
+    high: float = np.inf
 
 
 @dataclass(frozen=True)

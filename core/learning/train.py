@@ -137,6 +137,21 @@ class Objective:
             names += [f"{r.name}:{self.model.variables[0][i].name}0" for i in self.initial_states]
         return names + [f"offset:{c}" for c in self.offsets]
 
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """Open box (low, high), shape (P,) each, the parameters must stay in: constants from their
+        ``Constant.low/high``, estimated initial states from their state's ``Variable.low/high``
+        (SI), module weights and offsets unbounded. The optimizers keep their trials inside."""
+        low, high = np.full(self.n_params, -np.inf), np.full(self.n_params, np.inf)
+        consts = {c.name: c for c in self.model.constants}
+        for kind, name, sl in self.selection.slices():
+            if kind == "constant":
+                low[sl] = getattr(consts[name], "low", -np.inf)
+                high[sl] = getattr(consts[name], "high", np.inf)
+        states = self.model.variables[0]
+        for k, i in enumerate(self.initial_states * len(self.recordings)):
+            low[self.n_model + k], high[self.n_model + k] = states[i].low, states[i].high
+        return low, high
+
     def _unpack(self, theta: np.ndarray):
         theta = np.asarray(theta, dtype=float)
         if theta.shape != (self.n_params,):
@@ -255,11 +270,91 @@ def transfer(source: Objective, target: Objective, theta: np.ndarray) -> np.ndar
 
 @dataclass
 class LMResult:
+    """Where an optimizer ended: θ, ½‖r‖², accepted iterations, why it stopped.
+
+    ``status`` is one of "ftol", "xtol" (converged), "max_iterations", "stopped_by_callback",
+    "no_progress" (every trial was rejected until the damping reached its ceiling),
+    "infeasible_start" (θ0 itself cannot be simulated) or, for :func:`minpack`, "converged
+    (MINPACK status k)" and the fallback statuses it documents. ``infeasible_trials`` counts
+    trial points rejected because they left a function's domain (NaN/inf residuals or
+    Jacobian, a NewtonError or ConstraintError of the simulation, a parameter outside its bounds).
+    """
+
     theta: np.ndarray
     cost: float
     iterations: int
     status: str
     history: list[dict]
+    infeasible_trials: int = 0
+    message: str = ""
+
+    @property
+    def converged(self) -> bool:
+        """Whether a convergence test ended the run (of the core LM, MINPACK, or the LM MINPACK fell back to)."""
+        return self.status.startswith("converged") or self.status.rsplit("lm: ", 1)[-1] in CONVERGED
+
+
+#: statuses that claim convergence
+CONVERGED = ("ftol", "xtol", "stationary_at_bounds")
+
+
+class Infeasible(Exception):
+    """A trial θ outside the domain of the model's functions (see :func:`feasible_residuals`)."""
+
+
+def feasible_residuals(objective, theta: np.ndarray, jacobian: bool = False,
+                       bounds: tuple[np.ndarray, np.ndarray] | None = None):
+    """``objective.residuals(θ, jacobian)``, raising :class:`Infeasible` when θ leaves the domain.
+
+    The domain is left when θ is outside ``bounds`` (open box), when the simulation fails
+    (:class:`SemidaeError`: a stage Newton iteration met non-finite values, an infeasible
+    constraint) or when the residuals or the Jacobian are not all finite (√ of a negative
+    level, log of zero). Floating-point warnings of such trials are silenced: the optimizer
+    rejects them and retries with more damping, which is their whole consequence.
+    """
+    theta = np.asarray(theta, dtype=float)
+    if not np.all(np.isfinite(theta)):
+        raise Infeasible("non-finite parameters")
+    if bounds is not None and not np.all((theta > bounds[0]) & (theta < bounds[1])):
+        raise Infeasible("parameters outside their bounds")
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        try:
+            r, J = objective.residuals(theta, jacobian=jacobian)
+        except (SemidaeError, FloatingPointError) as exc:
+            raise Infeasible(str(exc)) from None
+    if not np.all(np.isfinite(r)) or (J is not None and not np.all(np.isfinite(J))):
+        raise Infeasible("non-finite residuals or Jacobian (a function evaluated outside its domain)")
+    return r, J
+
+
+def parameter_bounds(objective) -> tuple[np.ndarray, np.ndarray] | None:
+    """The objective's open parameter box (low, high), shape (P,) each, or None when unbounded.
+
+    Objectives expose it as ``bounds()``; without one, or with every bound infinite, None.
+    """
+    get = getattr(objective, "bounds", None)
+    if get is None:
+        return None
+    low, high = (np.asarray(b, dtype=float) for b in get())
+    if not (np.any(np.isfinite(low)) or np.any(np.isfinite(high))):
+        return None
+    return low, high
+
+
+def _margins(theta: np.ndarray, bounds) -> tuple[np.ndarray, np.ndarray]:
+    """Distances kept from the lower and upper bounds: 1e-6 max(|b|, |θ|, 1e-9) (0 for an infinite b)."""
+    out = []
+    for b in bounds:
+        finite = np.isfinite(b)
+        out.append(np.where(finite, 1e-6 * np.maximum(np.maximum(np.abs(np.where(finite, b, 0.0)), np.abs(theta)), 1e-9),
+                            0.0))
+    return out[0], out[1]
+
+
+def _inside(theta: np.ndarray, bounds) -> np.ndarray:
+    """θ projected into the open box, kept :func:`_margins` away from each finite bound."""
+    ml, mh = _margins(theta, bounds)
+    return np.minimum(np.maximum(theta, bounds[0] + ml), bounds[1] - mh)
 
 
 def levenberg_marquardt(
@@ -271,37 +366,79 @@ def levenberg_marquardt(
     xtol: float = 1e-10,
     lambda0: float = 1e-3,
     callback: Callable[[int, np.ndarray, float, np.ndarray], bool] | None = None,
+    bounds: tuple[np.ndarray, np.ndarray] | None | str = "objective",
 ) -> LMResult:
     """Minimise ½‖r(θ)‖² by Levenberg–Marquardt with the RTRL Jacobian.
 
     Steps solve min ‖J δ + r‖² + λ ‖D δ‖², D² = diag(JᵀJ) (Marquardt scaling), through an
     augmented least-squares problem; λ follows Nielsen's update. ``callback(iteration, θ, cost, r)``
     runs after every accepted step (r: the residuals there) and may return True to stop.
+
+    A trial θ + δ outside the domain (:func:`feasible_residuals`: NaN, a failed simulation) is
+    rejected like a step that does not decrease the cost: λ grows (λ ← νλ, ν ← 2ν) and a
+    shorter, more gradient-like step is tried; when λ passes 1e16 without an accepted step the
+    status is "no_progress", never a convergence. With ``bounds`` (default: the objective's
+    ``bounds()``, e.g. tank levels above zero; None: none) the method is the projected LM of
+    Kanzow, Yamashita & Fukushima (J. Comput. Appl. Math. 172, 2004): parameters at a bound whose
+    gradient points out of the box are frozen for the step, the others take the damped step,
+    and the trial is projected into the open box, so an unobserved initial level that wants to
+    go below zero stops at the boundary while the other parameters keep moving. Without finite
+    bounds every operation is the unconstrained method's.
     """
+    if isinstance(bounds, str):
+        bounds = parameter_bounds(objective)
     theta = np.asarray(theta0, dtype=float).copy()
-    r, J = objective.residuals(theta, jacobian=True)
+    if bounds is not None:
+        theta = _inside(theta, bounds)
+    try:
+        r, J = feasible_residuals(objective, theta, jacobian=True, bounds=bounds)
+    except Infeasible as exc:
+        return LMResult(theta, float("nan"), 0, "infeasible_start", [], 0, str(exc))
     cost = 0.5 * float(r @ r)
     lam, nu = lambda0, 2.0
     history = [{"iteration": 0, "cost": cost, "lambda": lam}]
     status = "max_iterations"
-    it = 0
+    it = infeasible = 0
     while it < max_iterations:
         d2 = np.maximum(np.einsum("ij,ij->j", J, J), 1e-12 * max(1.0, float(np.max(np.einsum("ij,ij->j", J, J)))))
-        A = np.vstack([J, np.diag(np.sqrt(lam * d2))])
         b = np.concatenate([-r, np.zeros(len(theta))])
-        delta = np.linalg.lstsq(A, b, rcond=None)[0]
+        if bounds is None:
+            A = np.vstack([J, np.diag(np.sqrt(lam * d2))])
+            delta = np.linalg.lstsq(A, b, rcond=None)[0]
+        else:
+            grad = J.T @ r
+            ml, mh = _margins(theta, bounds)
+            at_low = theta - bounds[0] <= 2 * ml  # on the (projected) lower bound
+            at_high = bounds[1] - theta <= 2 * mh
+            free = ~((at_low & (grad > 0)) | (at_high & (grad < 0)))
+            A = np.vstack([J[:, free], np.diag(np.sqrt(lam * d2[free]))])
+            if not free.any():  # every gradient component points out of the box: a bounded stationary point
+                status = "stationary_at_bounds"
+                break
+            delta = np.zeros_like(theta)
+            delta[free] = np.linalg.lstsq(A, np.concatenate([-r, np.zeros(int(free.sum()))]), rcond=None)[0]
+            delta = _inside(theta + delta, bounds) - theta
         predicted = -(float(r @ (J @ delta)) + 0.5 * float((J @ delta) @ (J @ delta)))
         try:
-            r_new, _ = objective.residuals(theta + delta)
+            r_new, _ = feasible_residuals(objective, theta + delta, bounds=bounds)
             cost_new = 0.5 * float(r_new @ r_new)
-        except SemidaeError:
-            cost_new = np.inf  # the trial parameters make the constraint infeasible: a bad step
+            trial_ok = True
+        except Infeasible:
+            cost_new, trial_ok = np.inf, False  # outside the domain: a bad step, more damping
+            infeasible += 1
         rho = (cost - cost_new) / predicted if predicted > 0 else -1.0
-        if np.isfinite(cost_new) and rho > 0:
+        accepted = trial_ok and rho > 0
+        if accepted:
+            try:
+                r_acc, J_acc = feasible_residuals(objective, theta + delta, jacobian=True, bounds=bounds)
+            except Infeasible:  # its sensitivities leave the domain (an infinite slope): reject it too
+                accepted = False
+                infeasible += 1
+        if accepted:
             it += 1
             theta = theta + delta
             improvement = (cost - cost_new) / max(cost, 1e-300)
-            r, J = objective.residuals(theta, jacobian=True)
+            r, J = r_acc, J_acc
             cost = 0.5 * float(r @ r)
             lam *= max(1 / 3, 1 - (2 * rho - 1) ** 3)
             nu = 2.0
@@ -321,7 +458,7 @@ def levenberg_marquardt(
             if lam > 1e16:
                 status = "no_progress"
                 break
-    return LMResult(theta, cost, it, status, history)
+    return LMResult(theta, cost, it, status, history, infeasible)
 
 
 class _Stop(Exception):
@@ -334,31 +471,54 @@ def minpack(
     *,
     max_iterations: int = 50,
     callback: Callable[[int, np.ndarray, float, np.ndarray], bool] | None = None,
+    bounds: tuple[np.ndarray, np.ndarray] | None | str = "objective",
+    fallback: bool = True,
 ) -> LMResult:
     """Minimise ½‖r(θ)‖² by MINPACK's LM (``lmder``) with the RTRL Jacobian.
 
     MINPACK asks for the Jacobian once per accepted iterate, so that is where ``callback``
     (same contract as in :func:`levenberg_marquardt`) runs. Each residual evaluation carries
     its sensitivities (one RTRL pass costs about 1.4 plain simulations), so an accepted point
-    is not simulated twice. A trial point that makes the constraint infeasible returns large
-    residuals, which makes MINPACK shrink its trust region.
+    is not simulated twice.
+
+    MINPACK knows no domains: a trial point outside one (:func:`feasible_residuals`; also a
+    point outside ``bounds``) gets residuals 100× the current ones, which MINPACK rejects,
+    shrinking its trust region tenfold. Its first trial radius is 100 ‖D θ0‖, so a run of such
+    rejections can shrink the region below ``xtol`` and MINPACK then reports convergence
+    (status 2 or 3) at a point it never tested a feasible step from — on the Cascaded Tanks
+    data that was "converged" at iteration 0 with the fit unchanged. Such an ending (MINPACK
+    stopped on a test while the trials since its last accepted iterate were infeasible) is
+    reported as "minpack: trust region collapsed on infeasible trials" and, with ``fallback``,
+    :func:`levenberg_marquardt` continues from that iterate with the remaining iteration
+    budget; the status then reads "minpack collapsed at iteration k; lm: <its status>".
     """
     from scipy.optimize import least_squares
 
+    if isinstance(bounds, str):
+        bounds = parameter_bounds(objective)
     theta0 = np.asarray(theta0, dtype=float).copy()
-    r0, J0 = objective.residuals(theta0, jacobian=True)
+    if bounds is not None:
+        theta0 = _inside(theta0, bounds)
+    try:
+        r0, J0 = feasible_residuals(objective, theta0, jacobian=True, bounds=bounds)
+    except Infeasible as exc:
+        return LMResult(theta0, float("nan"), 0, "infeasible_start", [], 0, str(exc))
     cache = {theta0.tobytes(): (r0, J0)}
-    state = {"it": 0, "theta": theta0, "cost": 0.5 * float(r0 @ r0), "status": "max_iterations"}
+    state = {"it": 0, "theta": theta0, "r": r0, "cost": 0.5 * float(r0 @ r0), "status": "max_iterations",
+             "infeasible": 0, "infeasible_since_accept": 0, "trials_since_accept": 0}
     history = [{"iteration": 0, "cost": state["cost"]}]
 
     def fun(th):
         key = th.tobytes()
         if key not in cache:
             cache.clear()
+            state["trials_since_accept"] += 1
             try:
-                cache[key] = objective.residuals(th, jacobian=True)
-            except SemidaeError:
-                return np.full(r0.shape, 1e8)
+                cache[key] = feasible_residuals(objective, th, jacobian=True, bounds=bounds)
+            except Infeasible:
+                state["infeasible"] += 1
+                state["infeasible_since_accept"] += 1
+                return 100.0 * state["r"]  # 10⁴× the cost: rejected, the trust region shrinks tenfold
         return cache[key][0]
 
     def jac(th):
@@ -368,9 +528,11 @@ def minpack(
         if key not in cache:  # only an infeasible point lands here; MINPACK never accepts one
             raise _Stop
         r, J = cache[key]
-        if not np.array_equal(th, theta0) or state["it"] > 0:
+        moved = not np.array_equal(th, state["theta"])
+        if moved:
             state["it"] += 1
-            state.update(theta=th.copy(), cost=0.5 * float(r @ r))
+            state.update(theta=th.copy(), r=r, cost=0.5 * float(r @ r), infeasible_since_accept=0,
+                         trials_since_accept=0)
             history.append({"iteration": state["it"], "cost": state["cost"]})
             if callback is not None and callback(state["it"], th.copy(), state["cost"], r):
                 state["status"] = "stopped_by_callback"
@@ -379,15 +541,31 @@ def minpack(
                 raise _Stop
         return J
 
+    collapsed = False
     try:
         sol = least_squares(fun, theta0, jac=jac, method="lm")
-        state["status"] = f"converged (MINPACK status {sol.status})"
-        if not np.array_equal(sol.x, state["theta"]) and sol.x.tobytes() in cache:
+        collapsed = state["infeasible_since_accept"] > 0 and sol.status in (2, 3, 4)
+        state["status"] = f"converged (MINPACK status {sol.status})" if not collapsed else \
+            "minpack: trust region collapsed on infeasible trials"
+        if not collapsed and not np.array_equal(sol.x, state["theta"]) and sol.x.tobytes() in cache:
             r = cache[sol.x.tobytes()][0]
             state.update(theta=sol.x.copy(), cost=0.5 * float(r @ r))
     except _Stop:
         pass
-    return LMResult(state["theta"], state["cost"], state["it"], state["status"], history)
+    result = LMResult(state["theta"], state["cost"], state["it"], state["status"], history, state["infeasible"])
+    if collapsed and fallback and state["it"] < max_iterations:
+        offset = state["it"]
+
+        def shifted(it, th, cost, r):
+            return callback(offset + it, th, cost, r) if callback is not None else False
+
+        lm = levenberg_marquardt(objective, state["theta"], max_iterations=max_iterations - offset,
+                                 callback=shifted, bounds=bounds)
+        history += [{**row, "iteration": offset + row["iteration"], "optimizer": "lm"} for row in lm.history[1:]]
+        result = LMResult(lm.theta, lm.cost, offset + lm.iterations,
+                          f"minpack collapsed at iteration {offset}; lm: {lm.status}", history,
+                          state["infeasible"] + lm.infeasible_trials)
+    return result
 
 
 OPTIMIZERS = {"lm": levenberg_marquardt, "minpack": minpack}
@@ -471,12 +649,22 @@ def train(
                 state["since"] += 1
             return validation is not None and state["since"] >= patience
 
-        record(0, theta0, float("nan"))
+        try:
+            with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+                record(0, theta0, float("nan"))
+        except SemidaeError as exc:  # this start cannot be simulated: say so, try the next one
+            runs.append({"restart": k, "best": np.inf, "iterations": 0, "status": "infeasible_start",
+                         "message": str(exc), "converged": False, "infeasible_trials": 0,
+                         "theta": theta0, "last_theta": theta0, "history": rows})
+            continue
         lm = OPTIMIZERS[optimizer](objective, theta0, max_iterations=max_iterations, callback=record)
         runs.append({"restart": k, "best": state["best_val"], "iterations": lm.iterations, "status": lm.status,
+                     "converged": lm.converged, "infeasible_trials": lm.infeasible_trials,
                      "theta": state["best_theta"], "last_theta": lm.theta, "history": rows})
         if best is None or state["best_val"] < best["best"]:
             best = runs[-1]
+    if best is None:
+        raise SemidaeError(f"no start of {restarts + 1} could be simulated; the first: {runs[0]['message']}")
     objective._unpack(best["theta"])
     theta = best["theta"]
     val_err = None

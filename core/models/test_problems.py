@@ -6,6 +6,9 @@
 - :func:`chemical_akzo_nobel` — problem ``chemakzo`` of the Test Set for IVP Solvers
   (Mazzia & Magherini), 5 differential + 1 algebraic equation.
 - :func:`van_der_pol` — the stiff ODE y1' = y2, y2' = μ (1 − y1²) y2 − y1, for benchmarks.
+- :func:`cascaded_tanks` — two tanks in series (Torricelli outflows), one pump voltage, the
+  Cascaded Tanks benchmark's physics (Schoukens & Noël 2017); optionally the upper tank's
+  outflow as a slot of one or more inputs, for training modules through the dynamics.
 """
 
 from __future__ import annotations
@@ -14,7 +17,8 @@ import numpy as np
 import sympy as sp
 
 from semidae.core.numerics.dae import Variable
-from semidae.core.kernels.symbolic import Constant, SymbolicDAE
+from semidae.core.kernels.symbolic import Constant, Slot, SymbolicDAE
+from semidae.core.modules.laws import ExpressionLaw
 
 
 def _vars(names: str, kind: str):
@@ -103,4 +107,46 @@ def van_der_pol(mu: float = 1000.0) -> SymbolicDAE:
         name="van_der_pol", time=t, states=yv, algebraic=[], controls=[],
         constants=[Constant("mu", m, float(mu), "1")],
         rhs=[y2, m * (1 - y1**2) * y2 - y1], cache_key="van_der_pol",
+    )
+
+
+#: the pump voltage (V) and tank levels (V) the rig's recordings stay in
+TANK_LEVEL_RANGE_V = (0.0, 10.0)
+PUMP_RANGE_V = (0.0, 10.0)
+
+
+def cascaded_tanks(outflow_slot: bool = False, slot_inputs: tuple[str, ...] = ("x1",), module=None) -> SymbolicDAE:
+    """Torricelli's two tanks: x1' = −k1 √x1 + k4 u, x2' = k2 √x1 − k3 √x2 (levels and u in V, t in s).
+
+    The sensor reads y = x2 (column ``x2_V``). √ of a negative level is outside the law's domain
+    (NaN): a simulation whose parameters drain a tank below zero fails, which is what the
+    optimizers must survive. With ``outflow_slot`` the upper tank's √x1 becomes the slot
+    ``upper_outflow`` (unit √V) of the inputs ``slot_inputs`` (any of "x1", "u"; input ranges
+    :data:`TANK_LEVEL_RANGE_V`, :data:`PUMP_RANGE_V`), filled by ``module`` (default: the
+    law ``sqrt_level``).
+    """
+    t = sp.Symbol("t", real=True)
+    x1, x2, u = sp.symbols("x1 x2 u", real=True)
+    k = sp.symbols("k1 k2 k3 k4", real=True)
+    states = [(Variable("x1", "x1_V", "V", 1.0, "upper tank level", 1.0, low=0.0), x1),
+              (Variable("x2", "x2_V", "V", 1.0, "lower tank level (the sensor)", 1.0, low=0.0), x2)]
+    controls = [(Variable("u", "u_V", "V", 1.0, "pump voltage"), u)]
+    defaults = (0.05, 0.05, 0.05, 0.05)
+    consts = [Constant(f"k{i + 1}", k[i], v, "√V/s" if i < 3 else "1/s", low=0.0) for i, v in enumerate(defaults)]
+    outflow = sp.sqrt(x1)
+    slots, modules, key = [], {}, "cascaded_tanks"
+    if outflow_slot:
+        known = {"x1": (x1, TANK_LEVEL_RANGE_V), "u": (u, PUMP_RANGE_V)}
+        unknown = [n for n in slot_inputs if n not in known]
+        if unknown or not slot_inputs:
+            raise ValueError(f"slot_inputs must be a non-empty choice of {sorted(known)}, got {slot_inputs!r}")
+        outflow = sp.Symbol("q_upper", real=True)
+        slots = [Slot("upper_outflow", outflow, tuple(known[n][0] for n in slot_inputs), tuple(slot_inputs),
+                      tuple(known[n][1] for n in slot_inputs), "√V", "upper tank outflow √x1")]
+        modules = {"upper_outflow": module if module is not None else ExpressionLaw("sqrt_level", n_inputs=len(slot_inputs))}
+        key = f"cascaded_tanks|slot={','.join(slot_inputs)}"
+    return SymbolicDAE(
+        name="cascaded_tanks", time=t, states=states, algebraic=[], controls=controls, constants=consts,
+        rhs=[-k[0] * outflow + k[3] * u, k[1] * outflow - k[2] * sp.sqrt(x2)], slots=slots, modules=modules,
+        cache_key=key,
     )

@@ -63,6 +63,9 @@ LAWS: dict[str, LawDefinition] = {
         "density_exponential", ("H",), (("rho0", 1.2255708, "kg/m^3"), ("scale_height", 7254.24, "m")),
         lambda H, rho0, Hs: rho0 * sp.exp(-H / Hs),
         "ρ = ρ0 exp(−H / Hs)", "exponential atmosphere (Brenan, Campbell and Petzold)"),
+    "sqrt_level": LawDefinition(
+        "sqrt_level", ("h",), (), lambda h: sp.sqrt(h),
+        "q = √h", "Torricelli's outflow of a tank of level h (NaN below zero: outside its domain)"),
     "zero": LawDefinition("zero", ("x",), (), lambda x: sp.Integer(0), "0", "no correction"),
 }
 

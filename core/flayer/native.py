@@ -203,8 +203,8 @@ def _network_term(net, ints: list, doubles: list, trainable: bool) -> tuple:
         doubles += [*net._mid, *net._inv_half, net.output_scale, net.output_offset, *net.get_params()]
         return (1, ioff, doff, int(trainable))
     if isinstance(net, RBFNetwork):
-        ints += [net.n_centers]
-        doubles += [net.width, net.output_scale, net.output_offset, *net.centers, *net.get_params()]
+        ints += [net.n_centers, net.n_inputs]
+        doubles += [net.output_scale, net.output_offset, *net.widths, *net.center_grid.reshape(-1), *net.get_params()]
         return (2, ioff, doff, int(trainable))
     raise _Unsupported(f"network {type(net).__name__} has no compiled form")
 

@@ -119,21 +119,27 @@ static double mlp_eval(const int *I, const double *D, const double *x, double *d
     return out_scale * out + out_offset;
 }
 
-/* RBF network of core.rbf: ints [K], doubles [width, scale, offset, centers[K], w[K]]. */
+/* RBF network of core.rbf over nin inputs: ints [K, nin], doubles [scale, offset, widths[nin],
+ * centers[K * nin] (row k: centre k), w[K]]; φ_k = exp(−½ Σ_i ((x_i − c_ki)/s_i)²). */
 static double rbf_eval(const int *I, const double *D, const double *x, double *dv_dx, double *dv_dw)
 {
-    const int K = I[0];
-    const double width = D[0], scale = D[1], offset = D[2];
-    const double *cen = D + 3, *w = D + 3 + K;
-    double v = 0.0, dx = 0.0;
+    const int K = I[0], nin = I[1];
+    const double scale = D[0], offset = D[1];
+    const double *width = D + 2, *cen = D + 2 + nin, *w = D + 2 + nin + (size_t)K * nin;
+    double v = 0.0, dx[NX1 > 0 ? NX1 : 1], d[NX1 > 0 ? NX1 : 1];
+    for (int i = 0; i < nin; i++) dx[i] = 0.0;
     for (int k = 0; k < K; k++) {
-        const double d = (x[0] - cen[k]) / width;
-        const double phi = exp(-0.5 * d * d);
+        double q = 0.0;
+        for (int i = 0; i < nin; i++) {
+            d[i] = (x[i] - cen[k * nin + i]) / width[i];
+            q += d[i] * d[i];
+        }
+        const double phi = exp(-0.5 * q);
         v += w[k] * phi;
-        dx += w[k] * (-d / width) * phi;
+        for (int i = 0; i < nin; i++) dx[i] += w[k] * (-d[i] / width[i]) * phi;
         if (dv_dw) dv_dw[k] = scale * phi;
     }
-    if (dv_dx) dv_dx[0] = scale * dx;
+    if (dv_dx) for (int i = 0; i < nin; i++) dv_dx[i] = scale * dx[i];
     return offset + scale * v;
 }
 

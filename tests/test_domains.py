@@ -113,3 +113,36 @@ def test_train_reports_an_infeasible_start_and_keeps_going(tanks):
     assert by_restart[1]["status"] == "infeasible_start" and not by_restart[1]["converged"]
     assert by_restart[2]["converged"]
     assert res.train_errors["x2_V"]["rmse"] == pytest.approx(np.sqrt(2 * ref.cost / 401) * NOISE_V, rel=1e-6)
+
+
+def test_fitted_initial_states_and_offsets_by_name_and_continued_training_keeps_them(tanks):
+    """Public fitted quantities; continuing from a fitted model keeps its initial states, and the
+    validation record (same unknown start as the estimation record) starts from them."""
+    obj, truth, ref, sd = tanks
+    model, rec = obj.model, obj.recordings[0]
+    rng = np.random.default_rng(8)
+    u_val = np.repeat(rng.uniform(2, 8, 21), 20)[:401]
+    model.set_parameter_vector(obj.selection, truth[:3])
+    y_val = simulate(model, u_val, np.array(TRUE_Y0), h=4.0).channel("x2_V")[0] + NOISE_V * rng.standard_normal(401)
+    fit_obj = Objective(model, obj.setup, obj.selection, [rec], sigma={"x2_V": NOISE_V}, initial_states=(0, 1),
+                        offsets=("x2_V",))
+    val = Objective(model, obj.setup, obj.selection, [Recorded("validation", 0.0, 4.0, u_val, {"x2_V": y_val})],
+                    sigma={"x2_V": NOISE_V}, initial_states=(0, 1))
+    starts = {"validation": "synthetic"}
+    first = train(fit_obj, validation=val, validation_starts=starts, theta0=np.r_[truth * 1.1, 0.0],
+                  max_iterations=30, patience=30)
+    x1, x2 = first.initial_states["synthetic"]["x1_V"], first.initial_states["synthetic"]["x2_V"]
+    assert set(first.initial_states["synthetic"]) == {"x1_V", "x2_V"} and set(first.offsets) == {"x2_V"}
+    assert first.theta[3:5] == pytest.approx([x1, x2], rel=1e-15) and first.offsets["x2_V"] == first.theta[5]
+    assert abs(x2 - TRUE_Y0[1]) < 0.1 and abs(first.offsets["x2_V"]) < 5 * NOISE_V
+    assert set(first.parameters) == {"k1", "k2", "k3"}
+    # the validation record ran from the fitted start: its error is the noise level, not the misfit of Setup.y0
+    assert first.validation_errors["x2_V"]["rmse"] < 1.5 * NOISE_V
+    assert val.errors(val.initial_theta())["x2_V"]["rmse"] > 10 * NOISE_V
+    again = train(fit_obj, validation=val, validation_starts=starts, theta0=first.theta, max_iterations=5, patience=2)
+    row0 = again.history[0]
+    assert row0["train_rmse"] == pytest.approx(first.train_errors["x2_V"]["rmse"], rel=1e-9)
+    assert row0["validation_rmse"] == pytest.approx(first.validation_errors["x2_V"]["rmse"], rel=1e-9)
+    assert again.validation_errors["x2_V"]["rmse"] <= row0["validation_rmse"] * (1 + 1e-12)
+    with pytest.raises(ValueError, match="not fitted"):
+        train(fit_obj, validation=val, validation_starts={"validation": "nope"}, max_iterations=1)

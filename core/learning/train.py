@@ -253,10 +253,13 @@ def weighted_rows(recordings: Sequence, preds: list[dict], jacs: list[dict] | No
     return rs, Js
 
 
-def transfer(source: Objective, target: Objective, theta: np.ndarray) -> np.ndarray:
-    """θ of ``target`` carrying the model parameters and offsets of ``source``'s θ.
+def transfer(source: Objective, target: Objective, theta: np.ndarray, starts: dict[str, str] | None = None) -> np.ndarray:
+    """θ of ``target`` carrying the model parameters, offsets and fitted initial states of ``source``'s θ.
 
-    Initial states are per recording, so ``target`` keeps its own defaults for them.
+    Initial states are per recording: a recording of ``target`` gets the initial states
+    ``source`` fitted for the recording of the same name, or for ``starts[its name]`` (e.g.
+    ``{"validation": "estimation"}`` when both records start from one unknown state), for the
+    states both estimate; other recordings keep ``target``'s defaults (``Setup.y0``).
     """
     if source is target:
         return theta
@@ -265,7 +268,37 @@ def transfer(source: Objective, target: Objective, theta: np.ndarray) -> np.ndar
     for j, c in enumerate(target.offsets):
         if c in source.offsets:
             out[target.n_model + target.n_init + j] = theta[source.n_model + source.n_init + source.offsets.index(c)]
+    src_rec = {r.name: i for i, r in enumerate(source.recordings)}
+    starts = starts or {}
+    unknown = sorted(set(starts.values()) - set(src_rec))
+    if unknown:
+        raise ValueError(f"initial states of recording(s) {unknown} are not fitted; fitted: {sorted(src_rec)}")
+    for i, r in enumerate(target.recordings):
+        name = starts.get(r.name, r.name)
+        if name not in src_rec:
+            continue
+        for k, state in enumerate(target.initial_states):
+            if state in source.initial_states:
+                src = source.n_model + src_rec[name] * len(source.initial_states) + source.initial_states.index(state)
+                out[target.n_model + i * len(target.initial_states) + k] = theta[src]
     return out
+
+
+def fitted_quantities(objective: Objective, theta: np.ndarray) -> dict:
+    """The fitted initial states and sensor offsets of θ, by name, in boundary units.
+
+    Returns ``{"initial_states": {recording: {state column (unit in the name): value}},
+    "offsets": {channel column: value}}`` — e.g. ``{"estimation": {"x1_V": 2.7, "x2_V": 5.1}}``.
+    """
+    theta = np.asarray(theta, dtype=float)
+    states = objective.model.variables[0]
+    init = {}
+    for i, r in enumerate(objective.recordings):
+        base = objective.n_model + i * len(objective.initial_states)
+        init[r.name] = {states[s].column: float(theta[base + k] * states[s].scale)
+                        for k, s in enumerate(objective.initial_states)}
+    start = objective.n_model + objective.n_init
+    return {"initial_states": init, "offsets": {c: float(theta[start + j]) for j, c in enumerate(objective.offsets)}}
 
 
 @dataclass
@@ -584,6 +617,10 @@ class TrainingResult:
     seconds: float
     status: str
     last_theta: np.ndarray | None = None  # the last LM iterate of the kept restart (before early-stopping choice)
+    converged: bool = False  # whether a convergence test ended the kept restart (see LMResult.converged)
+    initial_states: dict = field(default_factory=dict)  # recording -> {state column: fitted value} (boundary units)
+    offsets: dict = field(default_factory=dict)  # channel column -> fitted sensor offset (boundary units)
+    parameters: dict = field(default_factory=dict)  # selected parameter name -> fitted value (SI)
 
 
 def train(
@@ -597,6 +634,8 @@ def train(
     progress: Progress | None = None,
     score_channel: str | None = None,
     optimizer: str = "lm",
+    theta0: np.ndarray | None = None,
+    validation_starts: dict[str, str] | None = None,
 ) -> TrainingResult:
     """Fit with LM, watching a validation set; keep the best parameters seen.
 
@@ -616,6 +655,14 @@ def train(
     optimizer : "lm" or "minpack"
         :func:`levenberg_marquardt` (Nielsen damping) or :func:`minpack` (MINPACK's trust
         region); both use the RTRL Jacobian and stop on the same validation rule.
+    theta0 : ndarray (P,) or None
+        Start 0 (default ``objective.initial_theta()``: current weights, ``Setup.y0``). Pass a
+        previous result's ``theta`` to continue training from a fitted model, its fitted initial
+        states and offsets included.
+    validation_starts : dict or None
+        Validation recording name -> training recording whose fitted initial states it starts
+        from (:func:`transfer`; recordings of the same name match without it). The validation
+        objective must list those states in its ``initial_states`` (they are carried, not fitted).
     """
     if optimizer not in OPTIMIZERS:
         raise ValueError(f"optimizer must be one of {sorted(OPTIMIZERS)}, not {optimizer!r}")
@@ -623,14 +670,17 @@ def train(
     channel = score_channel or objective.channels[0]
 
     def score(obj: Objective, theta: np.ndarray, residuals: np.ndarray | None = None) -> float:
-        return obj.errors(transfer(objective, obj, theta), residuals)[channel]["rmse"]
+        return obj.errors(transfer(objective, obj, theta, validation_starts), residuals)[channel]["rmse"]
 
     runs = []
     best = None
     for k in range(restarts + 1):
-        theta0 = objective.initial_theta() if k == 0 or initializer is None else initializer(k)
+        if k == 0:
+            start = objective.initial_theta() if theta0 is None else np.asarray(theta0, dtype=float).copy()
+        else:
+            start = objective.initial_theta() if initializer is None else initializer(k)
         rows: list[dict] = []
-        state = {"best_val": np.inf, "best_theta": theta0.copy(), "since": 0}
+        state = {"best_val": np.inf, "best_theta": start.copy(), "since": 0}
 
         def record(it: int, theta: np.ndarray, cost: float, residuals: np.ndarray | None = None) -> bool:
             train_rmse = score(objective, theta, residuals)  # the LM residuals: no extra simulation
@@ -651,13 +701,13 @@ def train(
 
         try:
             with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
-                record(0, theta0, float("nan"))
+                record(0, start, float("nan"))
         except SemidaeError as exc:  # this start cannot be simulated: say so, try the next one
             runs.append({"restart": k, "best": np.inf, "iterations": 0, "status": "infeasible_start",
                          "message": str(exc), "converged": False, "infeasible_trials": 0,
-                         "theta": theta0, "last_theta": theta0, "history": rows})
+                         "theta": start, "last_theta": start, "history": rows})
             continue
-        lm = OPTIMIZERS[optimizer](objective, theta0, max_iterations=max_iterations, callback=record)
+        lm = OPTIMIZERS[optimizer](objective, start, max_iterations=max_iterations, callback=record)
         runs.append({"restart": k, "best": state["best_val"], "iterations": lm.iterations, "status": lm.status,
                      "converged": lm.converged, "infeasible_trials": lm.infeasible_trials,
                      "theta": state["best_theta"], "last_theta": lm.theta, "history": rows})
@@ -669,10 +719,12 @@ def train(
     theta = best["theta"]
     val_err = None
     if validation is not None:
-        val_err = validation.errors(transfer(objective, validation, theta))
+        val_err = validation.errors(transfer(objective, validation, theta, validation_starts))
     return TrainingResult(
         theta=theta, history=[row for run in runs for row in run["history"]],
         train_errors=objective.errors(theta), validation_errors=val_err,
         restarts=[{kk: v for kk, v in run.items() if kk not in ("theta", "last_theta", "history")} for run in runs],
         best_restart=best["restart"], seconds=time.perf_counter() - t_start, status=best["status"],
-        last_theta=best["last_theta"])
+        last_theta=best["last_theta"], converged=best["converged"],
+        parameters=dict(zip(objective.selection.names(), map(float, theta[: objective.n_model]))),
+        **fitted_quantities(objective, theta))

@@ -390,6 +390,19 @@ def _inside(theta: np.ndarray, bounds) -> np.ndarray:
     return np.minimum(np.maximum(theta, bounds[0] + ml), bounds[1] - mh)
 
 
+def _start(objective, theta0, bounds):
+    """(θ0 inside the box, the box, (r, J) at θ0 — or the "infeasible_start" LMResult)."""
+    if isinstance(bounds, str):
+        bounds = parameter_bounds(objective)
+    theta = np.asarray(theta0, dtype=float).copy()
+    if bounds is not None:
+        theta = _inside(theta, bounds)
+    try:
+        return theta, bounds, feasible_residuals(objective, theta, jacobian=True, bounds=bounds)
+    except Infeasible as exc:
+        return theta, bounds, LMResult(theta, float("nan"), 0, "infeasible_start", [], 0, str(exc))
+
+
 def levenberg_marquardt(
     objective: Objective,
     theta0: np.ndarray,
@@ -418,15 +431,10 @@ def levenberg_marquardt(
     go below zero stops at the boundary while the other parameters keep moving. Without finite
     bounds every operation is the unconstrained method's.
     """
-    if isinstance(bounds, str):
-        bounds = parameter_bounds(objective)
-    theta = np.asarray(theta0, dtype=float).copy()
-    if bounds is not None:
-        theta = _inside(theta, bounds)
-    try:
-        r, J = feasible_residuals(objective, theta, jacobian=True, bounds=bounds)
-    except Infeasible as exc:
-        return LMResult(theta, float("nan"), 0, "infeasible_start", [], 0, str(exc))
+    theta, bounds, start = _start(objective, theta0, bounds)
+    if isinstance(start, LMResult):
+        return start
+    r, J = start
     cost = 0.5 * float(r @ r)
     lam, nu = lambda0, 2.0
     history = [{"iteration": 0, "cost": cost, "lambda": lam}]
@@ -527,15 +535,10 @@ def minpack(
     """
     from scipy.optimize import least_squares
 
-    if isinstance(bounds, str):
-        bounds = parameter_bounds(objective)
-    theta0 = np.asarray(theta0, dtype=float).copy()
-    if bounds is not None:
-        theta0 = _inside(theta0, bounds)
-    try:
-        r0, J0 = feasible_residuals(objective, theta0, jacobian=True, bounds=bounds)
-    except Infeasible as exc:
-        return LMResult(theta0, float("nan"), 0, "infeasible_start", [], 0, str(exc))
+    theta0, bounds, start = _start(objective, theta0, bounds)
+    if isinstance(start, LMResult):
+        return start
+    r0, J0 = start
     cache = {theta0.tobytes(): (r0, J0)}
     state = {"it": 0, "theta": theta0, "r": r0, "cost": 0.5 * float(r0 @ r0), "status": "max_iterations",
              "infeasible": 0, "infeasible_since_accept": 0, "trials_since_accept": 0}

@@ -61,15 +61,23 @@ def read_tanks(path: Path) -> dict[str, np.ndarray]:
     return cols
 
 
-def main() -> None:
+def arguments_and_data(benchmark: str, quick_help: str):
+    """(parsed --quick arguments, data path, columns) — or (args, None, None) after printing
+    ``{"benchmark", "skipped"}`` when the data are absent."""
     ap = argparse.ArgumentParser()
-    ap.add_argument("--quick", action="store_true", help="3 starts, 20 iterations")
+    ap.add_argument("--quick", action="store_true", help=quick_help)
     args = ap.parse_args()
     path = data_file()
     if path is None:
-        emit({"benchmark": "domains_cascaded_tanks", "skipped": "../shared/data/cascaded_tanks.csv not found"})
+        emit({"benchmark": benchmark, "skipped": "../shared/data/cascaded_tanks.csv not found"})
+        return args, None, None
+    return args, path, read_tanks(path)
+
+
+def main() -> None:
+    args, path, d = arguments_and_data("domains_cascaded_tanks", "3 starts, 20 iterations")
+    if d is None:
         return
-    d = read_tanks(path)
     model = cascaded_tanks()
     setup = Setup(0.0, np.array([d["yEst"][0]] * 2), 4.0, 3, "index1", np.zeros(0), {})
     obj = Objective(model, setup, model.select(constants=["k1", "k2", "k3", "k4"]),

@@ -34,7 +34,8 @@ import numpy as np
 from semidae.core.kernels.codegen import c_kernel_source
 from semidae.core.numerics.dae import ParameterSelection
 from semidae.core.kernels import kernel_cache
-from semidae.core.modules.laws import LAWS, CorrectedLaw, ExpressionLaw, NeuralModule, law_expression, law_kernel_spec
+from semidae.core.modules.laws import (LAWS, CorrectedLaw, ExpressionLaw, NeuralModule, declared_range, law_expression,
+                                       law_kernel_spec)
 
 TEMPLATE = Path(__file__).with_name("native_radau.c")
 #: activations of semidae.core.modules.mlp.MLP by their number in native_radau.c
@@ -218,6 +219,15 @@ def _law_term(law: ExpressionLaw, ints: list, doubles: list, trainable: bool) ->
     return (0, ioff, doff, int(trainable))
 
 
+def _window_term(mod: CorrectedLaw, ints: list, doubles: list) -> tuple:
+    """The fade window of a law + correction (``core.modules.laws.fade_window``) as term type 3."""
+    lo, hi = declared_range(mod.correction.mlp)
+    ioff, doff = len(ints), len(doubles)
+    ints += [len(lo)]
+    doubles += [*mod.visited.low, *mod.visited.high, *(mod.fade * (hi - lo))]
+    return (3, ioff, doff, 0)
+
+
 def _encode_modules(model) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(mspec int32, mdata float64, slot_spec int32): each slot's module as terms (see the C file)."""
     ints: list = []
@@ -230,8 +240,10 @@ def _encode_modules(model) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         elif isinstance(mod, NeuralModule):
             terms = [_network_term(mod.mlp, ints, doubles, True)]
         elif isinstance(mod, CorrectedLaw):
-            terms = [_law_term(mod.base, ints, doubles, False),
-                     _network_term(mod.correction.mlp, ints, doubles, True)]
+            terms = [_law_term(mod.base, ints, doubles, False)]
+            if mod.visited is not None and mod.fade is not None:  # faded outside its visited range
+                terms.append(_window_term(mod, ints, doubles))
+            terms.append(_network_term(mod.correction.mlp, ints, doubles, True))
         else:
             raise _Unsupported(f"module {type(mod).__name__} in slot {s.name!r} has no compiled form")
         tables.append(terms)

@@ -143,31 +143,75 @@ static double rbf_eval(const int *I, const double *D, const double *x, double *d
     return offset + scale * v;
 }
 
+/* Fade window of core.laws.fade_window: ints [nin], doubles [low[nin], high[nin], width[nin]];
+ * w = Π exp(−½ (d_i/ℓ_i)²) with d_i the distance outside [low_i, high_i]; dw/dx into dw. */
+static double window_eval(const int *I, const double *D, const double *x, double *dw)
+{
+    const int nin = I[0];
+    const double *lo = D, *hi = D + nin, *ell = D + 2 * nin;
+    double q2 = 0.0, q[NX1 > 0 ? NX1 : 1], sgn[NX1 > 0 ? NX1 : 1];
+    for (int i = 0; i < nin; i++) {
+        double d = 0.0;
+        sgn[i] = 0.0;
+        if (x[i] > hi[i]) { d = x[i] - hi[i]; sgn[i] = 1.0; }
+        else if (x[i] < lo[i]) { d = lo[i] - x[i]; sgn[i] = -1.0; }
+        q[i] = d / ell[i];
+        q2 += q[i] * q[i];
+    }
+    const double w = exp(-0.5 * q2);
+    for (int i = 0; i < nin; i++) dw[i] = -(q[i] / ell[i]) * sgn[i] * w;
+    return w;
+}
+
+/* Number of weights of a network term (type 1 MLP, 2 RBF). */
+static int term_weights(int type, const int *I)
+{
+    if (type == 2) return I[0];
+    int n = 0;
+    for (int l = 0; l < I[0]; l++) n += I[2 + l + 1] * I[2 + l] + I[2 + l + 1];
+    return n;
+}
+
 /* Slot j's module: mspec[slot_spec[j]] = n_terms, then per term (type, ioff, doff, trainable).
- * The value is the sum of the terms; dv_dw (when given) receives the trainable term's derivatives. */
+ * The value is the sum of the terms; dv_dw (when given) receives the trainable term's derivatives.
+ * A window term (type 3) multiplies the term after it (a law + correction faded outside the
+ * range its data visited). */
 static double slot_eval(Ctx *cx, int j, const double *x, int nin, double *dv_dx, double *dv_dw)
 {
     const int *T = cx->mspec + cx->slot_spec[j];
     const int n_terms = T[0];
-    double v = 0.0, tmp[NX1 > 0 ? NX1 : 1];
+    double v = 0.0, tmp[NX1 > 0 ? NX1 : 1], dwin[NX1 > 0 ? NX1 : 1], win = 1.0;
+    int windowed = 0;
     if (dv_dx) for (int i = 0; i < nin; i++) dv_dx[i] = 0.0;
     for (int k = 0; k < n_terms; k++) {
         const int *t = T + 1 + 4 * k;
         const int type = t[0], trainable = t[3];
         const int *I = cx->mspec + t[1];
         const double *D = cx->mdata + t[2];
+        if (type == 3) {
+            win = window_eval(I, D, x, dwin);
+            windowed = 1;
+            continue;
+        }
         double *gw = trainable ? dv_dw : NULL;
         double *gx = dv_dx ? tmp : NULL;
+        double val;
         if (gx) for (int i = 0; i < nin; i++) gx[i] = 0.0;
         if (type == 0) {
-            double val, dp[64];
+            double dp[64];
             law_eval(I[0], x, D, &val, gx, gw ? gw : dp);
-            v += val;
         } else if (type == 1) {
-            v += mlp_eval(I, D, x, gx, gw, cx->mlp_work);
+            val = mlp_eval(I, D, x, gx, gw, cx->mlp_work);
         } else {
-            v += rbf_eval(I, D, x, gx, gw);
+            val = rbf_eval(I, D, x, gx, gw);
         }
+        if (windowed) {
+            if (gx) for (int i = 0; i < nin; i++) tmp[i] = win * tmp[i] + val * dwin[i];
+            if (gw) { const int nw = term_weights(type, I); for (int i = 0; i < nw; i++) gw[i] *= win; }
+            val *= win;
+            windowed = 0;
+        }
+        v += val;
         if (dv_dx) for (int i = 0; i < nin; i++) dv_dx[i] += tmp[i];
     }
     return v;

@@ -37,6 +37,8 @@ class Trajectory:
     dy_dp, dz_dp : ndarray (B, N+1, n, P), (B, N+1, m, P) or None
     parameters : ParameterSelection or None   what dy_dp is with respect to
     counters : dict                            cost counters (steps, Newton iterations, ...)
+    extrapolation : tuple of dict              where slot inputs left the range their module's
+        training data visited (:func:`extrapolation_flags`); empty when they never did
     """
 
     t_s: np.ndarray
@@ -48,6 +50,7 @@ class Trajectory:
     dz_dp: np.ndarray | None = None
     parameters: ParameterSelection | None = None
     counters: dict | None = None
+    extrapolation: tuple = ()
 
     def columns(self, b: int = 0) -> dict[str, np.ndarray]:
         """Every channel of trajectory b in boundary units, keyed by CSV column (``t`` first)."""
@@ -79,6 +82,42 @@ class Trajectory:
                 if v.column == column:
                     return arr[:, :, k, :] * v.scale
         raise KeyError(f"no sensitivity for channel {column!r}")
+
+
+def extrapolation_flags(model: SymbolicDAE, times: np.ndarray, y: np.ndarray, z: np.ndarray,
+                        u: np.ndarray) -> tuple[dict, ...]:
+    """Where the slot inputs of a simulated batch leave the range their module's data visited.
+
+    For every slot whose module has a ``visited`` range (:class:`semidae.core.modules.laws.VisitedRange`),
+    every input and every trajectory b that leaves it at a sample: ``{"slot", "input",
+    "trajectory", "visited_low", "visited_high", "first_time_s", "first_value", "max_excess",
+    "worst_value"}`` — the first sample time outside, the input there, the largest distance
+    beyond the range and the input at it (SI units of the input). Shapes: times (B, N+1),
+    y (B, N+1, n), z (B, N+1, m), u (B, N+1, n_u).
+    """
+    slots = [s for s in model.slots if getattr(model.modules[s.name], "visited", None) is not None]
+    if not slots or not np.all(np.isfinite(y)):
+        return ()
+    B, N1 = y.shape[:2]
+    flat = lambda a: a.reshape(B * N1, -1)  # noqa: E731
+    X = model.slot_input_values(times.reshape(-1), flat(y), flat(z), flat(u))
+    flags = []
+    for s in slots:
+        rng = model.modules[s.name].visited
+        x = X[s.name].reshape(B, N1, -1)
+        for i, name in enumerate(s.input_names):
+            lo, hi = rng.low[i], rng.high[i]
+            excess = np.maximum(np.maximum(lo - x[:, :, i], x[:, :, i] - hi), 0.0)
+            tol = 1e-9 * max(1.0, abs(lo), abs(hi))
+            for b in range(B):
+                out = np.flatnonzero(excess[b] > tol)
+                if out.size:
+                    k, worst = int(out[0]), int(np.argmax(excess[b]))
+                    flags.append({"slot": s.name, "input": name, "trajectory": b, "visited_low": float(lo),
+                                  "visited_high": float(hi), "first_time_s": float(times[b, k]),
+                                  "first_value": float(x[b, k, i]), "max_excess": float(excess[b, worst]),
+                                  "worst_value": float(x[b, worst, i])})
+    return tuple(flags)
 
 
 def _extrapolation_matrix(c: np.ndarray) -> np.ndarray:
@@ -172,7 +211,7 @@ def simulate(
 
     def finish(counts: dict) -> Trajectory:
         return Trajectory(times[0] if np.all(times == times[:1]) else times, y, z, u, model.variables,
-                          dy, dz, selection if use_sens else None, counts)
+                          dy, dz, selection if use_sens else None, counts, extrapolation_flags(model, times, y, z, u))
 
     extrap = _extrapolation_matrix(tab.c)
     if backend != "numpy" and not (use_sens and sensitivity_mode != "exact"):

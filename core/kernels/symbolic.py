@@ -320,6 +320,20 @@ class SymbolicDAE:
         return self._kernels[form]
 
     # ------------------------------------------------------------------ evaluation
+    def slot_input_values(self, t: np.ndarray, y: np.ndarray, z: np.ndarray, u: np.ndarray) -> dict[str, np.ndarray]:
+        """The inputs each slot's module is evaluated at, by slot name, shape (M, k) (SI).
+
+        t (M,), y (M, n), z (M, m), u (M, n_u).
+        """
+        if not self.slots:
+            return {}
+        (X,) = self._slot_kernels[0](np.asarray(t, dtype=float).reshape(-1, 1), y, z, u, self.constant_values)
+        out, pos = {}, 0
+        for s in self.slots:
+            out[s.name] = X[:, pos:pos + len(s.inputs)]
+            pos += len(s.inputs)
+        return out
+
     def _slot_values(self, t, y, z, u, with_grads: bool):
         """Slot values S (M, n_s) and, with grads, per-slot (dv_dx, dv_dw) and the input Jacobians."""
         M = len(y)

@@ -30,6 +30,7 @@ from semidae.core.flayer.simulate import simulate
 from semidae.core.common.progress import Progress
 from semidae.core.kernels.symbolic import SymbolicDAE
 from semidae.core.models.reentry import SENSOR_SIGMA
+from semidae.core.modules.laws import VisitedRange
 
 #: default residual weights: the vehicle's sensor noise levels (1 σ, boundary units)
 DEFAULT_SIGMA = SENSOR_SIGMA
@@ -173,6 +174,8 @@ class Objective:
         preds: list = [None] * len(self.recordings)
         jacs: list = [None] * len(self.recordings)
         n_init_each = len(self.initial_states)
+        self.last_trajectories = []  # (recording indices, Trajectory) of this call, for visited ranges and flags
+        self.last_theta = np.array(theta, dtype=float)
         for idx in self._groups:
             recs = [self.recordings[i] for i in idx]
             u = np.stack([r.alpha_rad for r in recs])[:, :, None]
@@ -182,6 +185,7 @@ class Objective:
                           initial_state_parameters=self.initial_states if jacobian else (),
                           sensitivity_mode=self.sensitivity_mode,
                           newton=NewtonSettings(rtol=self.newton_tolerance, atol=self.newton_tolerance))
+            self.last_trajectories.append((idx, tr))
             for b, i in enumerate(idx):
                 r = self.recordings[i]
                 preds[i] = {c: tr.channel(c)[b] + offsets.get(c, 0.0) for c in r.observed}
@@ -607,6 +611,36 @@ def minpack(
 OPTIMIZERS = {"lm": levenberg_marquardt, "minpack": minpack}
 
 
+def visited_ranges(objective: Objective, theta: np.ndarray, slots: Sequence[str]) -> dict[str, VisitedRange]:
+    """Per slot, the min and max of each of its inputs over the samples of ``objective``'s
+    trajectories at θ (SI; one simulation, none when the last one was at θ)."""
+    if not slots:
+        return {}
+    if not np.array_equal(getattr(objective, "last_theta", None), theta):
+        objective.predict(theta)
+    model = objective.model
+    lows: dict[str, list] = {s: [] for s in slots}
+    highs: dict[str, list] = {s: [] for s in slots}
+    for _, tr in objective.last_trajectories:
+        B, N1 = tr.y.shape[:2]
+        t = np.broadcast_to(tr.t_s, (B, N1)).reshape(-1)
+        X = model.slot_input_values(t, tr.y.reshape(B * N1, -1), tr.z.reshape(B * N1, -1), tr.u.reshape(B * N1, -1))
+        for s in slots:
+            lows[s].append(X[s].min(axis=0))
+            highs[s].append(X[s].max(axis=0))
+    return {s: VisitedRange(np.min(lows[s], axis=0), np.max(highs[s], axis=0)) for s in slots}
+
+
+def _named_flags(objective: Objective) -> list[dict]:
+    """The extrapolation flags of ``objective``'s last simulations, with recording names."""
+    out = []
+    for idx, tr in objective.last_trajectories:
+        for f in tr.extrapolation:
+            out.append({"recording": objective.recordings[idx[f["trajectory"]]].name,
+                        **{k: v for k, v in f.items() if k != "trajectory"}})
+    return out
+
+
 @dataclass
 class TrainingResult:
     """The kept parameters and how training went (``history``: one row per LM iteration)."""
@@ -624,6 +658,8 @@ class TrainingResult:
     initial_states: dict = field(default_factory=dict)  # recording -> {state column: fitted value} (boundary units)
     offsets: dict = field(default_factory=dict)  # channel column -> fitted sensor offset (boundary units)
     parameters: dict = field(default_factory=dict)  # selected parameter name -> fitted value (SI)
+    visited_ranges: dict = field(default_factory=dict)  # neural slot -> {input: [min, max]} over the training samples (SI)
+    extrapolation: list = field(default_factory=list)  # validation samples outside them (Trajectory.extrapolation + recording)
 
 
 def train(
@@ -671,6 +707,12 @@ def train(
         raise ValueError(f"optimizer must be one of {sorted(OPTIMIZERS)}, not {optimizer!r}")
     t_start = time.perf_counter()
     channel = score_channel or objective.channels[0]
+    # neural modules being fitted: their visited ranges are recorded anew at the end; meanwhile
+    # no window of an earlier range (CorrectedLaw's fade) holds the correction back
+    neural = [name for kind, name, _ in objective.selection.entries
+              if kind == "module" and hasattr(objective.model.modules[name], "visited")]
+    for name in neural:
+        objective.model.modules[name].visited = None
 
     def score(obj: Objective, theta: np.ndarray, residuals: np.ndarray | None = None) -> float:
         return obj.errors(transfer(objective, obj, theta, validation_starts), residuals)[channel]["rmse"]
@@ -690,7 +732,13 @@ def train(
             row = {"restart": k, "iteration": it, "cost": cost, "train_rmse": train_rmse}
             value = train_rmse
             if validation is not None:
+                # judged as it will be used: neural slots know the range this iterate's training
+                # trajectories visited (a CorrectedLaw fades its correction beyond it)
+                for name, rng in visited_ranges(objective, theta, neural).items():
+                    objective.model.modules[name].visited = rng
                 value = row["validation_rmse"] = score(validation, theta)
+                for name in neural:
+                    objective.model.modules[name].visited = None
             row["seconds"] = time.perf_counter() - t_start
             rows.append(row)
             if progress is not None:
@@ -720,9 +768,13 @@ def train(
         raise SemidaeError(f"no start of {restarts + 1} could be simulated; the first: {runs[0]['message']}")
     objective._unpack(best["theta"])
     theta = best["theta"]
-    val_err = None
+    ranges = visited_ranges(objective, theta, neural)
+    for name, rng in ranges.items():
+        objective.model.modules[name].visited = rng
+    val_err, flags = None, []
     if validation is not None:
         val_err = validation.errors(transfer(objective, validation, theta, validation_starts))
+        flags = _named_flags(validation)
     return TrainingResult(
         theta=theta, history=[row for run in runs for row in run["history"]],
         train_errors=objective.errors(theta), validation_errors=val_err,
@@ -730,4 +782,6 @@ def train(
         best_restart=best["restart"], seconds=time.perf_counter() - t_start, status=best["status"],
         last_theta=best["last_theta"], converged=best["converged"],
         parameters=dict(zip(objective.selection.names(), map(float, theta[: objective.n_model]))),
-        **fitted_quantities(objective, theta))
+        visited_ranges={name: {inp: [float(lo), float(hi)] for inp, lo, hi in
+                               zip(objective.model.slot(name).input_names, r.low, r.high)} for name, r in ranges.items()},
+        extrapolation=flags, **fitted_quantities(objective, theta))

@@ -31,7 +31,8 @@ def neural_module(kind: str, hidden: int, base: SlotModule, low: float, high: fl
     if kind == "rbf":
         from semidae.core.modules.rbf import RBFNetwork
 
-        return CorrectedLaw(base, NeuralModule(RBFNetwork(hidden, low, high, output_scale=0.01)))
+        # fade=None: no window beyond the visited range, so the paper's experiment keeps its figures
+        return CorrectedLaw(base, NeuralModule(RBFNetwork(hidden, low, high, output_scale=0.01)), fade=None)
     if kind == "mlp":
         mlp = MLP(1, (hidden,), input_low=[low], input_high=[high], seed=seed)
         mlp.pretrain(lambda x: base.value(x), restarts=2, seed=seed)
@@ -41,7 +42,7 @@ def neural_module(kind: str, hidden: int, base: SlotModule, low: float, high: fl
         params = mlp.get_params()
         params[-1 - hidden:] = 0.0  # output weights and bias: the correction starts at zero
         mlp.set_params(params)
-        return CorrectedLaw(base, NeuralModule(mlp))
+        return CorrectedLaw(base, NeuralModule(mlp), fade=None)
     raise ValueError(f"module kind must be 'mlp', 'correction' or 'rbf', not {kind!r}")
 
 

@@ -9,7 +9,8 @@ Modules here:
 - :class:`ExpressionLaw` — a closed-form law with named physical parameters (the nominal
   C_L and C_D laws of SPEC.md, the exponential atmosphere, the paper's failure law);
 - :class:`NeuralModule` — an MLP (``semidae.core.modules.mlp.MLP``) in the slot, replacing the law;
-- :class:`CorrectedLaw` — a law plus an additive MLP correction (only the MLP is trained).
+- :class:`CorrectedLaw` — a law plus an additive MLP correction (only the MLP is trained),
+  faded out beyond the input range its training data visited (:func:`fade_window`).
 
 All share ``value_and_grads(x) -> (v (M,), dv_dx (M, k), dv_dw (M, P))``, a flat parameter
 vector (``get_params``/``set_params``) and a JSON form (``to_dict``/:func:`module_from_dict`).
@@ -154,14 +155,48 @@ class ExpressionLaw:
         return {"kind": "law", "law": self.law.name, "params": {n: float(v) for n, v in zip(self.param_names, self._p)}}
 
 
+class VisitedRange:
+    """The input range a neural module's training data visited: per input min and max (SI), shapes (k,).
+
+    Recorded by :func:`semidae.core.learning.train.train` from the slot inputs at the samples
+    of the training trajectories; :func:`semidae.core.flayer.simulate.simulate` flags a
+    simulation whose slot inputs leave it (``Trajectory.extrapolation``).
+    """
+
+    def __init__(self, low, high):
+        self.low = np.atleast_1d(np.asarray(low, dtype=float)).copy()
+        self.high = np.atleast_1d(np.asarray(high, dtype=float)).copy()
+        if self.low.shape != self.high.shape or not (np.all(np.isfinite(self.low)) and np.all(np.isfinite(self.high))
+                                                      and np.all(self.high >= self.low)):
+            raise ValueError(f"visited range needs finite low <= high of one length, got {self.low}, {self.high}")
+
+    def to_dict(self) -> dict:
+        return {"low": [float(v) for v in self.low], "high": [float(v) for v in self.high]}
+
+    @classmethod
+    def from_dict(cls, d) -> "VisitedRange | None":
+        if d is None:
+            return None
+        if not isinstance(d, dict) or "low" not in d or "high" not in d:
+            raise ValueError("visited must be an object with 'low' and 'high'")
+        return cls(d["low"], d["high"])
+
+
+def declared_range(net) -> tuple[np.ndarray, np.ndarray]:
+    """The declared input range of a network (MLP or RBF), shapes (k,)."""
+    return np.atleast_1d(np.asarray(net.input_low, dtype=float)), np.atleast_1d(np.asarray(net.input_high, dtype=float))
+
+
 class NeuralModule:
     """A neural network in the slot (the paper's R-layer module): an MLP (``semidae.core.modules.mlp``) or an
-    RBF network (``semidae.core.modules.rbf``); its weights are the parameters."""
+    RBF network (``semidae.core.modules.rbf``); its weights are the parameters. ``visited``: the
+    :class:`VisitedRange` of its training data (None before training)."""
 
     kind = "mlp"
 
-    def __init__(self, mlp):
+    def __init__(self, mlp, visited: VisitedRange | None = None):
         self.mlp = mlp
+        self.visited = visited
 
     @property
     def n_params(self) -> int:
@@ -183,17 +218,68 @@ class NeuralModule:
         return f"{self.mlp.describe()} ({self.n_params} weights)"
 
     def to_dict(self) -> dict:
-        return {"kind": "mlp", "mlp": self.mlp.to_dict()}
+        out = {"kind": "mlp", "mlp": self.mlp.to_dict()}
+        if self.visited is not None:
+            out["visited"] = self.visited.to_dict()
+        return out
+
+
+def fade_window(x: np.ndarray, low: np.ndarray, high: np.ndarray, width: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """w(x) = Π_i exp(−½ (d_i/ℓ_i)²), d_i = max(low_i − x_i, 0, x_i − high_i), and dw/dx.
+
+    1 exactly inside the box [low, high], a Gaussian fade of width ℓ outside (w = 0.61 at
+    one ℓ beyond the range, 0.011 at three); continuously differentiable (dw/dx = 0 at the box
+    edge). x (M, k); returns w (M,), dw_dx (M, k).
+    """
+    x = np.asarray(x, dtype=float)
+    d = np.maximum(np.maximum(low - x, 0.0), x - high)
+    q = d / width
+    w = np.exp(-0.5 * np.sum(q * q, axis=1))
+    dd_dx = np.where(x > high, 1.0, np.where(x < low, -1.0, 0.0))
+    return w, -(q / width) * dd_dx * w[:, None]
 
 
 class CorrectedLaw:
-    """A law plus an additive MLP correction; only the correction's weights are parameters."""
+    """A law plus an additive neural correction; only the correction's weights are parameters.
+
+    Outside the input range its training data visited the correction fades out, so the module
+    falls back to the law where the data said nothing:
+
+        v(x) = law(x) + w(x) c(x),   w = :func:`fade_window` over ``correction.visited`` with
+        fade width ℓ_i = ``fade`` × (declared range of input i)
+
+    (w = 1 inside the visited range, so the fit on the training samples is unchanged by it; Radau
+    stage points that overshoot the sample extremes by d see 1 − ½(d/ℓ)²; it acts once a range is
+    recorded, and ``train`` lifts it while fitting). The alternative, a penalty on c at points
+    outside the range, needs chosen points and a weight and still leaves c free between them;
+    the window bounds |v − law| ≤ w |c| everywhere. ``fade=None`` turns the window off (the
+    module then is law + c everywhere, as descriptions written without a ``fade`` field).
+    """
 
     kind = "law+mlp"
 
-    def __init__(self, base: ExpressionLaw, correction: NeuralModule):
+    def __init__(self, base: ExpressionLaw, correction: NeuralModule, fade: float | None = 0.1):
+        if fade is not None and not fade > 0:
+            raise ValueError(f"fade must be positive or None, got {fade!r}")
         self.base = base
         self.correction = correction
+        self.fade = None if fade is None else float(fade)
+
+    @property
+    def visited(self) -> VisitedRange | None:
+        return self.correction.visited
+
+    @visited.setter
+    def visited(self, value: VisitedRange | None) -> None:
+        self.correction.visited = value
+
+    def window(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+        """(w (M,), dw/dx (M, k)) of the fade outside the visited range, or None without one (or fade None)."""
+        if self.visited is None or self.fade is None:
+            return None
+        lo, hi = declared_range(self.correction.mlp)
+        return fade_window(np.asarray(x, dtype=float).reshape(len(x), -1), self.visited.low, self.visited.high,
+                           self.fade * (hi - lo))
 
     @property
     def n_params(self) -> int:
@@ -208,16 +294,28 @@ class CorrectedLaw:
     def value_and_grads(self, x: np.ndarray):
         v0, d0, _ = self.base.value_and_grads(x)
         v1, d1, w1 = self.correction.value_and_grads(x)
-        return v0 + v1, d0 + d1, w1
+        win = self.window(x)
+        if win is None:
+            return v0 + v1, d0 + d1, w1
+        w, dw = win
+        return v0 + w * v1, d0 + w[:, None] * d1 + v1[:, None] * dw, w[:, None] * w1
 
     def value(self, x: np.ndarray) -> np.ndarray:
-        return self.base.value(x) + self.correction.value(x)
+        win = self.window(x)
+        if win is None:
+            return self.base.value(x) + self.correction.value(x)
+        return self.base.value(x) + win[0] * self.correction.value(x)
 
     def describe(self) -> str:
         return f"{self.base.describe()} + {self.correction.describe()}"
 
     def to_dict(self) -> dict:
-        return {"kind": "law+mlp", "law": self.base.to_dict(), "mlp": self.correction.to_dict()["mlp"]}
+        out = {"kind": "law+mlp", "law": self.base.to_dict(), "mlp": self.correction.to_dict()["mlp"]}
+        if self.fade is not None:
+            out["fade"] = self.fade
+        if self.visited is not None:
+            out["visited"] = self.visited.to_dict()
+        return out
 
 
 def module_from_dict(d: dict, n_inputs: int | None = None) -> SlotModule:
@@ -234,7 +332,9 @@ def module_from_dict(d: dict, n_inputs: int | None = None) -> SlotModule:
     if kind == "law":
         return ExpressionLaw(d.get("law", ""), d.get("params") or {}, n_inputs)
     if kind == "mlp":
-        return NeuralModule(network(d.get("mlp")))
+        return NeuralModule(network(d.get("mlp")), VisitedRange.from_dict(d.get("visited")))
     if kind == "law+mlp":
-        return CorrectedLaw(module_from_dict(d["law"], n_inputs), NeuralModule(network(d.get("mlp"))))
+        return CorrectedLaw(module_from_dict(d["law"], n_inputs),
+                            NeuralModule(network(d.get("mlp")), VisitedRange.from_dict(d.get("visited"))),
+                            None if d.get("fade") is None else float(d["fade"]))
     raise ValueError(f"module kind {kind!r} is not one of 'law', 'mlp', 'law+mlp'")

@@ -34,7 +34,8 @@ import numpy as np
 from semidae.core.kernels.codegen import c_kernel_source
 from semidae.core.numerics.dae import ParameterSelection
 from semidae.core.kernels import kernel_cache
-from semidae.core.modules.laws import LAWS, CorrectedLaw, ExpressionLaw, NeuralModule, law_expression, law_kernel_spec
+from semidae.core.modules.laws import (LAWS, CorrectedLaw, ExpressionLaw, NeuralModule, declared_range, law_expression,
+                                       law_kernel_spec)
 
 TEMPLATE = Path(__file__).with_name("native_radau.c")
 #: activations of semidae.core.modules.mlp.MLP by their number in native_radau.c
@@ -203,8 +204,8 @@ def _network_term(net, ints: list, doubles: list, trainable: bool) -> tuple:
         doubles += [*net._mid, *net._inv_half, net.output_scale, net.output_offset, *net.get_params()]
         return (1, ioff, doff, int(trainable))
     if isinstance(net, RBFNetwork):
-        ints += [net.n_centers]
-        doubles += [net.width, net.output_scale, net.output_offset, *net.centers, *net.get_params()]
+        ints += [net.n_centers, net.n_inputs]
+        doubles += [net.output_scale, net.output_offset, *net.widths, *net.center_grid.reshape(-1), *net.get_params()]
         return (2, ioff, doff, int(trainable))
     raise _Unsupported(f"network {type(net).__name__} has no compiled form")
 
@@ -216,6 +217,15 @@ def _law_term(law: ExpressionLaw, ints: list, doubles: list, trainable: bool) ->
     ints += [_LAW_IDS[law.law.name]]
     doubles += [*law.get_params()]
     return (0, ioff, doff, int(trainable))
+
+
+def _window_term(mod: CorrectedLaw, ints: list, doubles: list) -> tuple:
+    """The fade window of a law + correction (``core.modules.laws.fade_window``) as term type 3."""
+    lo, hi = declared_range(mod.correction.mlp)
+    ioff, doff = len(ints), len(doubles)
+    ints += [len(lo)]
+    doubles += [*mod.visited.low, *mod.visited.high, *(mod.fade * (hi - lo))]
+    return (3, ioff, doff, 0)
 
 
 def _encode_modules(model) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -230,8 +240,10 @@ def _encode_modules(model) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         elif isinstance(mod, NeuralModule):
             terms = [_network_term(mod.mlp, ints, doubles, True)]
         elif isinstance(mod, CorrectedLaw):
-            terms = [_law_term(mod.base, ints, doubles, False),
-                     _network_term(mod.correction.mlp, ints, doubles, True)]
+            terms = [_law_term(mod.base, ints, doubles, False)]
+            if mod.visited is not None and mod.fade is not None:  # faded outside its visited range
+                terms.append(_window_term(mod, ints, doubles))
+            terms.append(_network_term(mod.correction.mlp, ints, doubles, True))
         else:
             raise _Unsupported(f"module {type(mod).__name__} in slot {s.name!r} has no compiled form")
         tables.append(terms)

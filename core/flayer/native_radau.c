@@ -119,49 +119,99 @@ static double mlp_eval(const int *I, const double *D, const double *x, double *d
     return out_scale * out + out_offset;
 }
 
-/* RBF network of core.rbf: ints [K], doubles [width, scale, offset, centers[K], w[K]]. */
+/* RBF network of core.rbf over nin inputs: ints [K, nin], doubles [scale, offset, widths[nin],
+ * centers[K * nin] (row k: centre k), w[K]]; φ_k = exp(−½ Σ_i ((x_i − c_ki)/s_i)²). */
 static double rbf_eval(const int *I, const double *D, const double *x, double *dv_dx, double *dv_dw)
 {
-    const int K = I[0];
-    const double width = D[0], scale = D[1], offset = D[2];
-    const double *cen = D + 3, *w = D + 3 + K;
-    double v = 0.0, dx = 0.0;
+    const int K = I[0], nin = I[1];
+    const double scale = D[0], offset = D[1];
+    const double *width = D + 2, *cen = D + 2 + nin, *w = D + 2 + nin + (size_t)K * nin;
+    double v = 0.0, dx[NX1 > 0 ? NX1 : 1], d[NX1 > 0 ? NX1 : 1];
+    for (int i = 0; i < nin; i++) dx[i] = 0.0;
     for (int k = 0; k < K; k++) {
-        const double d = (x[0] - cen[k]) / width;
-        const double phi = exp(-0.5 * d * d);
+        double q = 0.0;
+        for (int i = 0; i < nin; i++) {
+            d[i] = (x[i] - cen[k * nin + i]) / width[i];
+            q += d[i] * d[i];
+        }
+        const double phi = exp(-0.5 * q);
         v += w[k] * phi;
-        dx += w[k] * (-d / width) * phi;
+        for (int i = 0; i < nin; i++) dx[i] += w[k] * (-d[i] / width[i]) * phi;
         if (dv_dw) dv_dw[k] = scale * phi;
     }
-    if (dv_dx) dv_dx[0] = scale * dx;
+    if (dv_dx) for (int i = 0; i < nin; i++) dv_dx[i] = scale * dx[i];
     return offset + scale * v;
 }
 
+/* Fade window of core.laws.fade_window: ints [nin], doubles [low[nin], high[nin], width[nin]];
+ * w = Π exp(−½ (d_i/ℓ_i)²) with d_i the distance outside [low_i, high_i]; dw/dx into dw. */
+static double window_eval(const int *I, const double *D, const double *x, double *dw)
+{
+    const int nin = I[0];
+    const double *lo = D, *hi = D + nin, *ell = D + 2 * nin;
+    double q2 = 0.0, q[NX1 > 0 ? NX1 : 1], sgn[NX1 > 0 ? NX1 : 1];
+    for (int i = 0; i < nin; i++) {
+        double d = 0.0;
+        sgn[i] = 0.0;
+        if (x[i] > hi[i]) { d = x[i] - hi[i]; sgn[i] = 1.0; }
+        else if (x[i] < lo[i]) { d = lo[i] - x[i]; sgn[i] = -1.0; }
+        q[i] = d / ell[i];
+        q2 += q[i] * q[i];
+    }
+    const double w = exp(-0.5 * q2);
+    for (int i = 0; i < nin; i++) dw[i] = -(q[i] / ell[i]) * sgn[i] * w;
+    return w;
+}
+
+/* Number of weights of a network term (type 1 MLP, 2 RBF). */
+static int term_weights(int type, const int *I)
+{
+    if (type == 2) return I[0];
+    int n = 0;
+    for (int l = 0; l < I[0]; l++) n += I[2 + l + 1] * I[2 + l] + I[2 + l + 1];
+    return n;
+}
+
 /* Slot j's module: mspec[slot_spec[j]] = n_terms, then per term (type, ioff, doff, trainable).
- * The value is the sum of the terms; dv_dw (when given) receives the trainable term's derivatives. */
+ * The value is the sum of the terms; dv_dw (when given) receives the trainable term's derivatives.
+ * A window term (type 3) multiplies the term after it (a law + correction faded outside the
+ * range its data visited). */
 static double slot_eval(Ctx *cx, int j, const double *x, int nin, double *dv_dx, double *dv_dw)
 {
     const int *T = cx->mspec + cx->slot_spec[j];
     const int n_terms = T[0];
-    double v = 0.0, tmp[NX1 > 0 ? NX1 : 1];
+    double v = 0.0, tmp[NX1 > 0 ? NX1 : 1], dwin[NX1 > 0 ? NX1 : 1], win = 1.0;
+    int windowed = 0;
     if (dv_dx) for (int i = 0; i < nin; i++) dv_dx[i] = 0.0;
     for (int k = 0; k < n_terms; k++) {
         const int *t = T + 1 + 4 * k;
         const int type = t[0], trainable = t[3];
         const int *I = cx->mspec + t[1];
         const double *D = cx->mdata + t[2];
+        if (type == 3) {
+            win = window_eval(I, D, x, dwin);
+            windowed = 1;
+            continue;
+        }
         double *gw = trainable ? dv_dw : NULL;
         double *gx = dv_dx ? tmp : NULL;
+        double val;
         if (gx) for (int i = 0; i < nin; i++) gx[i] = 0.0;
         if (type == 0) {
-            double val, dp[64];
+            double dp[64];
             law_eval(I[0], x, D, &val, gx, gw ? gw : dp);
-            v += val;
         } else if (type == 1) {
-            v += mlp_eval(I, D, x, gx, gw, cx->mlp_work);
+            val = mlp_eval(I, D, x, gx, gw, cx->mlp_work);
         } else {
-            v += rbf_eval(I, D, x, gx, gw);
+            val = rbf_eval(I, D, x, gx, gw);
         }
+        if (windowed) {
+            if (gx) for (int i = 0; i < nin; i++) tmp[i] = win * tmp[i] + val * dwin[i];
+            if (gw) { const int nw = term_weights(type, I); for (int i = 0; i < nw; i++) gw[i] *= win; }
+            val *= win;
+            windowed = 0;
+        }
+        v += val;
         if (dv_dx) for (int i = 0; i < nin; i++) dv_dx[i] += tmp[i];
     }
     return v;

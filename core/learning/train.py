@@ -30,6 +30,7 @@ from semidae.core.flayer.simulate import simulate
 from semidae.core.common.progress import Progress
 from semidae.core.kernels.symbolic import SymbolicDAE
 from semidae.core.models.reentry import SENSOR_SIGMA
+from semidae.core.modules.laws import VisitedRange
 
 #: default residual weights: the vehicle's sensor noise levels (1 σ, boundary units)
 DEFAULT_SIGMA = SENSOR_SIGMA
@@ -164,6 +165,21 @@ class Objective:
             names += [f"{r.name}:{self.model.variables[0][i].name}0" for i in self.initial_states]
         return names + [f"offset:{c}" for c in self.offsets]
 
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """Open box (low, high), shape (P,) each, the parameters must stay in: constants from their
+        ``Constant.low/high``, estimated initial states from their state's ``Variable.low/high``
+        (SI), module weights and offsets unbounded. The optimizers keep their trials inside."""
+        low, high = np.full(self.n_params, -np.inf), np.full(self.n_params, np.inf)
+        consts = {c.name: c for c in self.model.constants}
+        for kind, name, sl in self.selection.slices():
+            if kind == "constant":
+                low[sl] = getattr(consts[name], "low", -np.inf)
+                high[sl] = getattr(consts[name], "high", np.inf)
+        states = self.model.variables[0]
+        for k, i in enumerate(self.initial_states * len(self.recordings)):
+            low[self.n_model + k], high[self.n_model + k] = states[i].low, states[i].high
+        return low, high
+
     def _unpack(self, theta: np.ndarray):
         theta = np.asarray(theta, dtype=float)
         if theta.shape != (self.n_params,):
@@ -185,6 +201,8 @@ class Objective:
         preds: list = [None] * len(self.recordings)
         jacs: list = [None] * len(self.recordings)
         n_init_each = len(self.initial_states)
+        self.last_trajectories = []  # (recording indices, Trajectory) of this call, for visited ranges and flags
+        self.last_theta = np.array(theta, dtype=float)
         for idx in self._groups:
             recs = [self.recordings[i] for i in idx]
             u = np.stack([r.u for r in recs])
@@ -194,6 +212,7 @@ class Objective:
                           initial_state_parameters=self.initial_states if jacobian else (),
                           sensitivity_mode=self.sensitivity_mode,
                           newton=NewtonSettings(rtol=self.newton_tolerance, atol=self.newton_tolerance))
+            self.last_trajectories.append((idx, tr))
             for b, i in enumerate(idx):
                 r = self.recordings[i]
                 preds[i] = {c: tr.channel(c)[b] + offsets.get(c, 0.0) for c in r.observed}
@@ -282,10 +301,13 @@ def weighted_rows(recordings: Sequence, preds: list[dict], jacs: list[dict] | No
     return rs, Js
 
 
-def transfer(source: Objective, target: Objective, theta: np.ndarray) -> np.ndarray:
-    """θ of ``target`` carrying the model parameters and offsets of ``source``'s θ.
+def transfer(source: Objective, target: Objective, theta: np.ndarray, starts: dict[str, str] | None = None) -> np.ndarray:
+    """θ of ``target`` carrying the model parameters, offsets and fitted initial states of ``source``'s θ.
 
-    Initial states are per recording, so ``target`` keeps its own defaults for them.
+    Initial states are per recording: a recording of ``target`` gets the initial states
+    ``source`` fitted for the recording of the same name, or for ``starts[its name]`` (e.g.
+    ``{"validation": "estimation"}`` when both records start from one unknown state), for the
+    states both estimate; other recordings keep ``target``'s defaults (``Setup.y0``).
     """
     if source is target:
         return theta
@@ -298,16 +320,139 @@ def transfer(source: Objective, target: Objective, theta: np.ndarray) -> np.ndar
     for j, c in enumerate(target.offsets):
         if c in source.offsets:
             out[target.n_model + target.n_init + j] = theta[source.n_model + source.n_init + source.offsets.index(c)]
+    src_rec = {r.name: i for i, r in enumerate(source.recordings)}
+    starts = starts or {}
+    unknown = sorted(set(starts.values()) - set(src_rec))
+    if unknown:
+        raise ValueError(f"initial states of recording(s) {unknown} are not fitted; fitted: {sorted(src_rec)}")
+    for i, r in enumerate(target.recordings):
+        name = starts.get(r.name, r.name)
+        if name not in src_rec:
+            continue
+        for k, state in enumerate(target.initial_states):
+            if state in source.initial_states:
+                src = source.n_model + src_rec[name] * len(source.initial_states) + source.initial_states.index(state)
+                out[target.n_model + i * len(target.initial_states) + k] = theta[src]
     return out
+
+
+def fitted_quantities(objective: Objective, theta: np.ndarray) -> dict:
+    """The fitted initial states and sensor offsets of θ, by name, in boundary units.
+
+    Returns ``{"initial_states": {recording: {state column (unit in the name): value}},
+    "offsets": {channel column: value}}`` — e.g. ``{"estimation": {"x1_V": 2.7, "x2_V": 5.1}}``.
+    """
+    theta = np.asarray(theta, dtype=float)
+    states = objective.model.variables[0]
+    init = {}
+    for i, r in enumerate(objective.recordings):
+        base = objective.n_model + i * len(objective.initial_states)
+        init[r.name] = {states[s].column: float(theta[base + k] * states[s].scale)
+                        for k, s in enumerate(objective.initial_states)}
+    start = objective.n_model + objective.n_init
+    return {"initial_states": init, "offsets": {c: float(theta[start + j]) for j, c in enumerate(objective.offsets)}}
 
 
 @dataclass
 class LMResult:
+    """Where an optimizer ended: θ, ½‖r‖², accepted iterations, why it stopped.
+
+    ``status`` is one of "ftol", "xtol" (converged), "max_iterations", "stopped_by_callback",
+    "no_progress" (every trial was rejected until the damping reached its ceiling),
+    "infeasible_start" (θ0 itself cannot be simulated) or, for :func:`minpack`, "converged
+    (MINPACK status k)" and the fallback statuses it documents. ``infeasible_trials`` counts
+    trial points rejected because they left a function's domain (NaN/inf residuals or
+    Jacobian, a NewtonError or ConstraintError of the simulation, a parameter outside its bounds).
+    """
+
     theta: np.ndarray
     cost: float
     iterations: int
     status: str
     history: list[dict]
+    infeasible_trials: int = 0
+    message: str = ""
+
+    @property
+    def converged(self) -> bool:
+        """Whether a convergence test ended the run (of the core LM, MINPACK, or the LM MINPACK fell back to)."""
+        return self.status.startswith("converged") or self.status.rsplit("lm: ", 1)[-1] in CONVERGED
+
+
+#: statuses that claim convergence
+CONVERGED = ("ftol", "xtol", "stationary_at_bounds")
+
+
+class Infeasible(Exception):
+    """A trial θ outside the domain of the model's functions (see :func:`feasible_residuals`)."""
+
+
+def feasible_residuals(objective, theta: np.ndarray, jacobian: bool = False,
+                       bounds: tuple[np.ndarray, np.ndarray] | None = None):
+    """``objective.residuals(θ, jacobian)``, raising :class:`Infeasible` when θ leaves the domain.
+
+    The domain is left when θ is outside ``bounds`` (open box), when the simulation fails
+    (:class:`SemidaeError`: a stage Newton iteration met non-finite values, an infeasible
+    constraint) or when the residuals or the Jacobian are not all finite (√ of a negative
+    level, log of zero). Floating-point warnings of such trials are silenced: the optimizer
+    rejects them and retries with more damping, which is their whole consequence.
+    """
+    theta = np.asarray(theta, dtype=float)
+    if not np.all(np.isfinite(theta)):
+        raise Infeasible("non-finite parameters")
+    if bounds is not None and not np.all((theta > bounds[0]) & (theta < bounds[1])):
+        raise Infeasible("parameters outside their bounds")
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        try:
+            r, J = objective.residuals(theta, jacobian=jacobian)
+        except (SemidaeError, FloatingPointError) as exc:
+            raise Infeasible(str(exc)) from None
+    if not np.all(np.isfinite(r)) or (J is not None and not np.all(np.isfinite(J))):
+        raise Infeasible("non-finite residuals or Jacobian (a function evaluated outside its domain)")
+    return r, J
+
+
+def parameter_bounds(objective) -> tuple[np.ndarray, np.ndarray] | None:
+    """The objective's open parameter box (low, high), shape (P,) each, or None when unbounded.
+
+    Objectives expose it as ``bounds()``; without one, or with every bound infinite, None.
+    """
+    get = getattr(objective, "bounds", None)
+    if get is None:
+        return None
+    low, high = (np.asarray(b, dtype=float) for b in get())
+    if not (np.any(np.isfinite(low)) or np.any(np.isfinite(high))):
+        return None
+    return low, high
+
+
+def _margins(theta: np.ndarray, bounds) -> tuple[np.ndarray, np.ndarray]:
+    """Distances kept from the lower and upper bounds: 1e-6 max(|b|, |θ|, 1e-9) (0 for an infinite b)."""
+    out = []
+    for b in bounds:
+        finite = np.isfinite(b)
+        out.append(np.where(finite, 1e-6 * np.maximum(np.maximum(np.abs(np.where(finite, b, 0.0)), np.abs(theta)), 1e-9),
+                            0.0))
+    return out[0], out[1]
+
+
+def _inside(theta: np.ndarray, bounds) -> np.ndarray:
+    """θ projected into the open box, kept :func:`_margins` away from each finite bound."""
+    ml, mh = _margins(theta, bounds)
+    return np.minimum(np.maximum(theta, bounds[0] + ml), bounds[1] - mh)
+
+
+def _start(objective, theta0, bounds):
+    """(θ0 inside the box, the box, (r, J) at θ0 — or the "infeasible_start" LMResult)."""
+    if isinstance(bounds, str):
+        bounds = parameter_bounds(objective)
+    theta = np.asarray(theta0, dtype=float).copy()
+    if bounds is not None:
+        theta = _inside(theta, bounds)
+    try:
+        return theta, bounds, feasible_residuals(objective, theta, jacobian=True, bounds=bounds)
+    except Infeasible as exc:
+        return theta, bounds, LMResult(theta, float("nan"), 0, "infeasible_start", [], 0, str(exc))
 
 
 def levenberg_marquardt(
@@ -319,37 +464,74 @@ def levenberg_marquardt(
     xtol: float = 1e-10,
     lambda0: float = 1e-3,
     callback: Callable[[int, np.ndarray, float, np.ndarray], bool] | None = None,
+    bounds: tuple[np.ndarray, np.ndarray] | None | str = "objective",
 ) -> LMResult:
     """Minimise ½‖r(θ)‖² by Levenberg–Marquardt with the RTRL Jacobian.
 
     Steps solve min ‖J δ + r‖² + λ ‖D δ‖², D² = diag(JᵀJ) (Marquardt scaling), through an
     augmented least-squares problem; λ follows Nielsen's update. ``callback(iteration, θ, cost, r)``
     runs after every accepted step (r: the residuals there) and may return True to stop.
+
+    A trial θ + δ outside the domain (:func:`feasible_residuals`: NaN, a failed simulation) is
+    rejected like a step that does not decrease the cost: λ grows (λ ← νλ, ν ← 2ν) and a
+    shorter, more gradient-like step is tried; when λ passes 1e16 without an accepted step the
+    status is "no_progress", never a convergence. With ``bounds`` (default: the objective's
+    ``bounds()``, e.g. tank levels above zero; None: none) the method is the projected LM of
+    Kanzow, Yamashita & Fukushima (J. Comput. Appl. Math. 172, 2004): parameters at a bound whose
+    gradient points out of the box are frozen for the step, the others take the damped step,
+    and the trial is projected into the open box, so an unobserved initial level that wants to
+    go below zero stops at the boundary while the other parameters keep moving. Without finite
+    bounds every operation is the unconstrained method's.
     """
-    theta = np.asarray(theta0, dtype=float).copy()
-    r, J = objective.residuals(theta, jacobian=True)
+    theta, bounds, start = _start(objective, theta0, bounds)
+    if isinstance(start, LMResult):
+        return start
+    r, J = start
     cost = 0.5 * float(r @ r)
     lam, nu = lambda0, 2.0
     history = [{"iteration": 0, "cost": cost, "lambda": lam}]
     status = "max_iterations"
-    it = 0
+    it = infeasible = 0
     while it < max_iterations:
         d2 = np.maximum(np.einsum("ij,ij->j", J, J), 1e-12 * max(1.0, float(np.max(np.einsum("ij,ij->j", J, J)))))
-        A = np.vstack([J, np.diag(np.sqrt(lam * d2))])
         b = np.concatenate([-r, np.zeros(len(theta))])
-        delta = np.linalg.lstsq(A, b, rcond=None)[0]
+        if bounds is None:
+            A = np.vstack([J, np.diag(np.sqrt(lam * d2))])
+            delta = np.linalg.lstsq(A, b, rcond=None)[0]
+        else:
+            grad = J.T @ r
+            ml, mh = _margins(theta, bounds)
+            at_low = theta - bounds[0] <= 2 * ml  # on the (projected) lower bound
+            at_high = bounds[1] - theta <= 2 * mh
+            free = ~((at_low & (grad > 0)) | (at_high & (grad < 0)))
+            A = np.vstack([J[:, free], np.diag(np.sqrt(lam * d2[free]))])
+            if not free.any():  # every gradient component points out of the box: a bounded stationary point
+                status = "stationary_at_bounds"
+                break
+            delta = np.zeros_like(theta)
+            delta[free] = np.linalg.lstsq(A, np.concatenate([-r, np.zeros(int(free.sum()))]), rcond=None)[0]
+            delta = _inside(theta + delta, bounds) - theta
         predicted = -(float(r @ (J @ delta)) + 0.5 * float((J @ delta) @ (J @ delta)))
         try:
-            r_new, _ = objective.residuals(theta + delta)
+            r_new, _ = feasible_residuals(objective, theta + delta, bounds=bounds)
             cost_new = 0.5 * float(r_new @ r_new)
-        except SemidaeError:
-            cost_new = np.inf  # the trial parameters make the constraint infeasible: a bad step
+            trial_ok = True
+        except Infeasible:
+            cost_new, trial_ok = np.inf, False  # outside the domain: a bad step, more damping
+            infeasible += 1
         rho = (cost - cost_new) / predicted if predicted > 0 else -1.0
-        if np.isfinite(cost_new) and rho > 0:
+        accepted = trial_ok and rho > 0
+        if accepted:
+            try:
+                r_acc, J_acc = feasible_residuals(objective, theta + delta, jacobian=True, bounds=bounds)
+            except Infeasible:  # its sensitivities leave the domain (an infinite slope): reject it too
+                accepted = False
+                infeasible += 1
+        if accepted:
             it += 1
             theta = theta + delta
             improvement = (cost - cost_new) / max(cost, 1e-300)
-            r, J = objective.residuals(theta, jacobian=True)
+            r, J = r_acc, J_acc
             cost = 0.5 * float(r @ r)
             lam *= max(1 / 3, 1 - (2 * rho - 1) ** 3)
             nu = 2.0
@@ -369,7 +551,7 @@ def levenberg_marquardt(
             if lam > 1e16:
                 status = "no_progress"
                 break
-    return LMResult(theta, cost, it, status, history)
+    return LMResult(theta, cost, it, status, history, infeasible)
 
 
 class _Stop(Exception):
@@ -382,31 +564,49 @@ def minpack(
     *,
     max_iterations: int = 50,
     callback: Callable[[int, np.ndarray, float, np.ndarray], bool] | None = None,
+    bounds: tuple[np.ndarray, np.ndarray] | None | str = "objective",
+    fallback: bool = True,
 ) -> LMResult:
     """Minimise ½‖r(θ)‖² by MINPACK's LM (``lmder``) with the RTRL Jacobian.
 
     MINPACK asks for the Jacobian once per accepted iterate, so that is where ``callback``
     (same contract as in :func:`levenberg_marquardt`) runs. Each residual evaluation carries
     its sensitivities (one RTRL pass costs about 1.4 plain simulations), so an accepted point
-    is not simulated twice. A trial point that makes the constraint infeasible returns large
-    residuals, which makes MINPACK shrink its trust region.
+    is not simulated twice.
+
+    MINPACK knows no domains: a trial point outside one (:func:`feasible_residuals`; also a
+    point outside ``bounds``) gets residuals 100× the current ones, which MINPACK rejects,
+    shrinking its trust region tenfold. Its first trial radius is 100 ‖D θ0‖, so a run of such
+    rejections can shrink the region below ``xtol`` and MINPACK then reports convergence
+    (status 2 or 3) at a point it never tested a feasible step from — on the Cascaded Tanks
+    data that was "converged" at iteration 0 with the fit unchanged. Such an ending (MINPACK
+    stopped on a test while the trials since its last accepted iterate were infeasible) is
+    reported as "minpack: trust region collapsed on infeasible trials" and, with ``fallback``,
+    :func:`levenberg_marquardt` continues from that iterate with the remaining iteration
+    budget; the status then reads "minpack collapsed at iteration k; lm: <its status>".
     """
     from scipy.optimize import least_squares
 
-    theta0 = np.asarray(theta0, dtype=float).copy()
-    r0, J0 = objective.residuals(theta0, jacobian=True)
+    theta0, bounds, start = _start(objective, theta0, bounds)
+    if isinstance(start, LMResult):
+        return start
+    r0, J0 = start
     cache = {theta0.tobytes(): (r0, J0)}
-    state = {"it": 0, "theta": theta0, "cost": 0.5 * float(r0 @ r0), "status": "max_iterations"}
+    state = {"it": 0, "theta": theta0, "r": r0, "cost": 0.5 * float(r0 @ r0), "status": "max_iterations",
+             "infeasible": 0, "infeasible_since_accept": 0, "trials_since_accept": 0}
     history = [{"iteration": 0, "cost": state["cost"]}]
 
     def fun(th):
         key = th.tobytes()
         if key not in cache:
             cache.clear()
+            state["trials_since_accept"] += 1
             try:
-                cache[key] = objective.residuals(th, jacobian=True)
-            except SemidaeError:
-                return np.full(r0.shape, 1e8)
+                cache[key] = feasible_residuals(objective, th, jacobian=True, bounds=bounds)
+            except Infeasible:
+                state["infeasible"] += 1
+                state["infeasible_since_accept"] += 1
+                return 100.0 * state["r"]  # 10⁴× the cost: rejected, the trust region shrinks tenfold
         return cache[key][0]
 
     def jac(th):
@@ -416,9 +616,11 @@ def minpack(
         if key not in cache:  # only an infeasible point lands here; MINPACK never accepts one
             raise _Stop
         r, J = cache[key]
-        if not np.array_equal(th, theta0) or state["it"] > 0:
+        moved = not np.array_equal(th, state["theta"])
+        if moved:
             state["it"] += 1
-            state.update(theta=th.copy(), cost=0.5 * float(r @ r))
+            state.update(theta=th.copy(), r=r, cost=0.5 * float(r @ r), infeasible_since_accept=0,
+                         trials_since_accept=0)
             history.append({"iteration": state["it"], "cost": state["cost"]})
             if callback is not None and callback(state["it"], th.copy(), state["cost"], r):
                 state["status"] = "stopped_by_callback"
@@ -427,18 +629,64 @@ def minpack(
                 raise _Stop
         return J
 
+    collapsed = False
     try:
         sol = least_squares(fun, theta0, jac=jac, method="lm")
-        state["status"] = f"converged (MINPACK status {sol.status})"
-        if not np.array_equal(sol.x, state["theta"]) and sol.x.tobytes() in cache:
+        collapsed = state["infeasible_since_accept"] > 0 and sol.status in (2, 3, 4)
+        state["status"] = f"converged (MINPACK status {sol.status})" if not collapsed else \
+            "minpack: trust region collapsed on infeasible trials"
+        if not collapsed and not np.array_equal(sol.x, state["theta"]) and sol.x.tobytes() in cache:
             r = cache[sol.x.tobytes()][0]
             state.update(theta=sol.x.copy(), cost=0.5 * float(r @ r))
     except _Stop:
         pass
-    return LMResult(state["theta"], state["cost"], state["it"], state["status"], history)
+    result = LMResult(state["theta"], state["cost"], state["it"], state["status"], history, state["infeasible"])
+    if collapsed and fallback and state["it"] < max_iterations:
+        offset = state["it"]
+
+        def shifted(it, th, cost, r):
+            return callback(offset + it, th, cost, r) if callback is not None else False
+
+        lm = levenberg_marquardt(objective, state["theta"], max_iterations=max_iterations - offset,
+                                 callback=shifted, bounds=bounds)
+        history += [{**row, "iteration": offset + row["iteration"], "optimizer": "lm"} for row in lm.history[1:]]
+        result = LMResult(lm.theta, lm.cost, offset + lm.iterations,
+                          f"minpack collapsed at iteration {offset}; lm: {lm.status}", history,
+                          state["infeasible"] + lm.infeasible_trials)
+    return result
 
 
 OPTIMIZERS = {"lm": levenberg_marquardt, "minpack": minpack}
+
+
+def visited_ranges(objective: Objective, theta: np.ndarray, slots: Sequence[str]) -> dict[str, VisitedRange]:
+    """Per slot, the min and max of each of its inputs over the samples of ``objective``'s
+    trajectories at θ (SI; one simulation, none when the last one was at θ)."""
+    if not slots:
+        return {}
+    if not np.array_equal(getattr(objective, "last_theta", None), theta):
+        objective.predict(theta)
+    model = objective.model
+    lows: dict[str, list] = {s: [] for s in slots}
+    highs: dict[str, list] = {s: [] for s in slots}
+    for _, tr in objective.last_trajectories:
+        B, N1 = tr.y.shape[:2]
+        t = np.broadcast_to(tr.t_s, (B, N1)).reshape(-1)
+        X = model.slot_input_values(t, tr.y.reshape(B * N1, -1), tr.z.reshape(B * N1, -1), tr.u.reshape(B * N1, -1))
+        for s in slots:
+            lows[s].append(X[s].min(axis=0))
+            highs[s].append(X[s].max(axis=0))
+    return {s: VisitedRange(np.min(lows[s], axis=0), np.max(highs[s], axis=0)) for s in slots}
+
+
+def _named_flags(objective: Objective) -> list[dict]:
+    """The extrapolation flags of ``objective``'s last simulations, with recording names."""
+    out = []
+    for idx, tr in objective.last_trajectories:
+        for f in tr.extrapolation:
+            out.append({"recording": objective.recordings[idx[f["trajectory"]]].name,
+                        **{k: v for k, v in f.items() if k != "trajectory"}})
+    return out
 
 
 @dataclass
@@ -454,6 +702,12 @@ class TrainingResult:
     seconds: float
     status: str
     last_theta: np.ndarray | None = None  # the last LM iterate of the kept restart (before early-stopping choice)
+    converged: bool = False  # whether a convergence test ended the kept restart (see LMResult.converged)
+    initial_states: dict = field(default_factory=dict)  # recording -> {state column: fitted value} (boundary units)
+    offsets: dict = field(default_factory=dict)  # channel column -> fitted sensor offset (boundary units)
+    parameters: dict = field(default_factory=dict)  # selected parameter name -> fitted value (SI)
+    visited_ranges: dict = field(default_factory=dict)  # neural slot -> {input: [min, max]} over the training samples (SI)
+    extrapolation: list = field(default_factory=list)  # validation samples outside them (Trajectory.extrapolation + recording)
 
 
 def train(
@@ -467,6 +721,8 @@ def train(
     progress: Progress | None = None,
     score_channel: str | None = None,
     optimizer: str = "lm",
+    theta0: np.ndarray | None = None,
+    validation_starts: dict[str, str] | None = None,
 ) -> TrainingResult:
     """Fit with LM, watching a validation set; keep the best parameters seen.
 
@@ -486,28 +742,51 @@ def train(
     optimizer : "lm" or "minpack"
         :func:`levenberg_marquardt` (Nielsen damping) or :func:`minpack` (MINPACK's trust
         region); both use the RTRL Jacobian and stop on the same validation rule.
+    theta0 : ndarray (P,) or None
+        Start 0 (default ``objective.initial_theta()``: current weights, ``Setup.y0``). Pass a
+        previous result's ``theta`` to continue training from a fitted model, its fitted initial
+        states and offsets included.
+    validation_starts : dict or None
+        Validation recording name -> training recording whose fitted initial states it starts
+        from (:func:`transfer`; recordings of the same name match without it). The validation
+        objective must list those states in its ``initial_states`` (they are carried, not fitted).
     """
     if optimizer not in OPTIMIZERS:
         raise ValueError(f"optimizer must be one of {sorted(OPTIMIZERS)}, not {optimizer!r}")
     t_start = time.perf_counter()
     channel = score_channel or objective.channels[0]
+    # neural modules being fitted: their visited ranges are recorded anew at the end; meanwhile
+    # no window of an earlier range (CorrectedLaw's fade) holds the correction back
+    neural = [name for kind, name, _ in objective.selection.entries
+              if kind == "module" and hasattr(objective.model.modules[name], "visited")]
+    for name in neural:
+        objective.model.modules[name].visited = None
 
     def score(obj: Objective, theta: np.ndarray, residuals: np.ndarray | None = None) -> float:
-        return obj.errors(transfer(objective, obj, theta), residuals)[channel]["rmse"]
+        return obj.errors(transfer(objective, obj, theta, validation_starts), residuals)[channel]["rmse"]
 
     runs = []
     best = None
     for k in range(restarts + 1):
-        theta0 = objective.initial_theta() if k == 0 or initializer is None else initializer(k)
+        if k == 0:
+            start = objective.initial_theta() if theta0 is None else np.asarray(theta0, dtype=float).copy()
+        else:
+            start = objective.initial_theta() if initializer is None else initializer(k)
         rows: list[dict] = []
-        state = {"best_val": np.inf, "best_theta": theta0.copy(), "since": 0}
+        state = {"best_val": np.inf, "best_theta": start.copy(), "since": 0}
 
         def record(it: int, theta: np.ndarray, cost: float, residuals: np.ndarray | None = None) -> bool:
             train_rmse = score(objective, theta, residuals)  # the LM residuals: no extra simulation
             row = {"restart": k, "iteration": it, "cost": cost, "train_rmse": train_rmse}
             value = train_rmse
             if validation is not None:
+                # judged as it will be used: neural slots know the range this iterate's training
+                # trajectories visited (a CorrectedLaw fades its correction beyond it)
+                for name, rng in visited_ranges(objective, theta, neural).items():
+                    objective.model.modules[name].visited = rng
                 value = row["validation_rmse"] = score(validation, theta)
+                for name in neural:
+                    objective.model.modules[name].visited = None
             row["seconds"] = time.perf_counter() - t_start
             rows.append(row)
             if progress is not None:
@@ -519,20 +798,38 @@ def train(
                 state["since"] += 1
             return validation is not None and state["since"] >= patience
 
-        record(0, theta0, float("nan"))
-        lm = OPTIMIZERS[optimizer](objective, theta0, max_iterations=max_iterations, callback=record)
+        try:
+            with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+                record(0, start, float("nan"))
+        except SemidaeError as exc:  # this start cannot be simulated: say so, try the next one
+            runs.append({"restart": k, "best": np.inf, "iterations": 0, "status": "infeasible_start",
+                         "message": str(exc), "converged": False, "infeasible_trials": 0,
+                         "theta": start, "last_theta": start, "history": rows})
+            continue
+        lm = OPTIMIZERS[optimizer](objective, start, max_iterations=max_iterations, callback=record)
         runs.append({"restart": k, "best": state["best_val"], "iterations": lm.iterations, "status": lm.status,
+                     "converged": lm.converged, "infeasible_trials": lm.infeasible_trials,
                      "theta": state["best_theta"], "last_theta": lm.theta, "history": rows})
         if best is None or state["best_val"] < best["best"]:
             best = runs[-1]
+    if best is None:
+        raise SemidaeError(f"no start of {restarts + 1} could be simulated; the first: {runs[0]['message']}")
     objective._unpack(best["theta"])
     theta = best["theta"]
-    val_err = None
+    ranges = visited_ranges(objective, theta, neural)
+    for name, rng in ranges.items():
+        objective.model.modules[name].visited = rng
+    val_err, flags = None, []
     if validation is not None:
-        val_err = validation.errors(transfer(objective, validation, theta))
+        val_err = validation.errors(transfer(objective, validation, theta, validation_starts))
+        flags = _named_flags(validation)
     return TrainingResult(
         theta=theta, history=[row for run in runs for row in run["history"]],
         train_errors=objective.errors(theta), validation_errors=val_err,
         restarts=[{kk: v for kk, v in run.items() if kk not in ("theta", "last_theta", "history")} for run in runs],
         best_restart=best["restart"], seconds=time.perf_counter() - t_start, status=best["status"],
-        last_theta=best["last_theta"])
+        last_theta=best["last_theta"], converged=best["converged"],
+        parameters=dict(zip(objective.selection.names(), map(float, theta[: objective.n_model]))),
+        visited_ranges={name: {inp: [float(lo), float(hi)] for inp, lo, hi in
+                               zip(objective.model.slot(name).input_names, r.low, r.high)} for name, r in ranges.items()},
+        extrapolation=flags, **fitted_quantities(objective, theta))

@@ -1,0 +1,122 @@
+"""The deployment's contract checked on the files, fast and without an engine, and the checks
+shown to catch each breakage on purpose (the test of tests/deploy/test_compose.py).
+
+The live test fails on the same breakages by running them: a probe of the wrong port keeps a
+container ``unhealthy`` (the wait for healthy fails), a worker without the data volume fails the
+jobs it runs (it cannot open the store), a token not passed answers 202 where 401 is expected,
+a worker wired to another scheduler never takes the jobs (they stay queued past the timeout).
+"""
+from __future__ import annotations
+
+import copy
+from pathlib import Path
+
+import pytest
+
+from tests.support import compose_rules, stand_in
+
+ROOT = compose_rules.ROOT
+
+
+@pytest.fixture(scope="module")
+def doc():
+    return compose_rules.load()
+
+
+def test_the_compose_file_keeps_the_contract(doc):
+    assert compose_rules.problems(doc) == []
+
+
+def test_the_dockerfile_keeps_the_image_small_and_unprivileged():
+    text = (ROOT / "Dockerfile").read_text().replace("\\\n", " ")
+    lines = [ln.strip() for ln in text.splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
+    assert lines[0] == "ARG BASE_IMAGE=python:3.11-slim" and lines[1] == "FROM ${BASE_IMAGE}"
+    user = [ln.split()[1] for ln in lines if ln.startswith("USER ")]
+    assert user and user[-1] not in ("root", "0")
+    assert "127.0.0.1:8000/api/health" in next(ln for ln in lines if ln.startswith("HEALTHCHECK"))
+    assert compose_rules.dockerfile_env()["SEMIDAE_DATA_DIR"] == "/data"
+    ignored = (ROOT / ".dockerignore").read_text().split()
+    for entry in (".git", ".venv", "tests", "benchmarks", "**/__pycache__"):
+        assert entry in ignored
+
+
+def _break(doc, how):
+    d = copy.deepcopy(doc)
+    s = d["services"]
+    if how == "worker probes the API":
+        s["worker-2"]["healthcheck"]["test"] = s["api"]["healthcheck"]["test"]
+    elif how == "scheduler without a probe":
+        del s["scheduler"]["healthcheck"]
+    elif how == "api probe ignores the status":
+        s["api"]["healthcheck"]["test"] = ["CMD", "python", "-c", "import urllib.request as u; "
+                                           "u.urlopen('http://127.0.0.1:8000/api/health')"]
+    elif how == "worker without the data volume":
+        s["worker-1"]["volumes"] = [v for v in s["worker-1"]["volumes"] if not v.startswith("semidae-data")]
+    elif how == "api data elsewhere":
+        s["api"]["volumes"][0] = "semidae-data:/srv/data"
+    elif how == "no kernel cache":
+        del d["volumes"]["semidae-cache"]
+    elif how == "token not passed":
+        del s["api"]["environment"]["SEMIDAE_API_TOKEN"]
+    elif how == "token hard-coded":
+        s["api"]["environment"]["SEMIDAE_API_TOKEN"] = "change-me"
+    elif how == "worker wired to another scheduler":
+        s["worker-2"]["command"][2] = "tcp://localhost:8786"
+    elif how == "one worker":
+        del s["worker-2"]
+    elif how == "api submits elsewhere":
+        s["api"]["environment"]["SEMIDAE_DASK_SCHEDULER"] = "tcp://scheduler:8787"
+    return d
+
+
+BREAKAGES = {
+    "worker probes the API": "worker-2: the health check",
+    "scheduler without a probe": "scheduler: no health check",
+    "api probe ignores the status": "api: the health check",
+    "worker without the data volume": "worker-1: must mount 'semidae-data'",
+    "api data elsewhere": "api: must mount 'semidae-data'",
+    "no kernel cache": "'semidae-cache' is not declared",
+    "token not passed": "SEMIDAE_API_TOKEN must be passed",
+    "token hard-coded": "SEMIDAE_API_TOKEN must be passed",
+    "worker wired to another scheduler": "worker-2: connects to 'tcp://localhost:8786'",
+    "one worker": "at least two Dask workers",
+    "api submits elsewhere": "api: SEMIDAE_DASK_SCHEDULER",
+}
+
+
+@pytest.mark.parametrize("how", sorted(BREAKAGES))
+def test_each_breakage_is_caught(doc, how):
+    found = compose_rules.problems(_break(doc, how))
+    assert any(BREAKAGES[how] in p for p in found), found
+
+
+def test_apt_mirror_is_read_from_both_source_formats(tmp_path: Path):
+    apt = tmp_path / "etc/apt"
+    (apt / "sources.list.d").mkdir(parents=True)
+    (apt / "sources.list").write_text("# nothing here\n")
+    (apt / "sources.list.d/other.list").write_text("deb [arch=amd64] https://example.org/x stable main\n")
+    (apt / "sources.list.d/debian.sources").write_text(
+        "Types: deb\n# a comment\nURIs: http://mirror.example/debian\nSuites: bookworm bookworm-updates\n"
+        "Components: main\n\nTypes: deb\nURIs: http://mirror.example/security\nSuites: bookworm-security\n")
+    (apt / "sources.list.d/off.sources.disabled").write_text("Types: deb\nURIs: http://no/\nSuites: bookworm\n")
+    assert stand_in.apt_mirror(str(tmp_path)) == "http://mirror.example/debian"
+    (apt / "sources.list").write_text("deb http://one-line.example/debian bookworm main contrib\n")
+    assert stand_in.apt_mirror(str(tmp_path)) == "http://one-line.example/debian"
+    (apt / "sources.list").write_text("")
+    (apt / "sources.list.d/debian.sources").write_text("Types: deb\nEnabled: no\nURIs: http://x/\nSuites: bookworm\n")
+    with pytest.raises(RuntimeError, match="bookworm"):
+        stand_in.apt_mirror(str(tmp_path))
+
+
+def test_pip_conf_carries_only_what_a_build_can_reach(monkeypatch):
+    class Run:
+        stdout = ("global.extra-index-url='file:///opt/pypi/simple https://mirror.example/simple'\n"
+                  "global.find-links='/opt/wheels'\n:env:.default-timeout='180'\n"
+                  "global.index-url='file:///only/local'\n")
+
+    monkeypatch.setattr(stand_in.subprocess, "run", lambda *a, **k: Run())
+    settings = stand_in.pip_settings()
+    assert settings == {"extra-index-url": "https://mirror.example/simple", "default-timeout": "180"}
+    conf = stand_in.pip_conf(settings)
+    assert conf.splitlines()[:2] == ["[global]", f"cert = {stand_in.IMAGE_CA}"]
+    assert "extra-index-url = https://mirror.example/simple" in conf and "file://" not in conf

@@ -38,7 +38,8 @@ RUN useradd --create-home --uid 10001 semidae \
     && mkdir -p /data /home/semidae/.cache/semidae && chown semidae:semidae /data /home/semidae/.cache /home/semidae/.cache/semidae
 USER semidae
 WORKDIR /home/semidae
-VOLUME ["/data"]
+# No VOLUME instruction: it would give every container without a /data mount (the scheduler) an
+# anonymous volume that `docker compose down` leaves behind; mount one: -v semidae-data:/data
 EXPOSE 8000
 
 # The image's default command is the API, so its own probe is the API's; docker-compose.yml gives

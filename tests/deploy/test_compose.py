@@ -22,7 +22,9 @@ the wrong port or service leaves a container ``unhealthy`` and :meth:`Deployment
 fails naming it with its last probe output; a worker without the data volume cannot open the
 store, so its jobs fail (3, 4); a token not passed to the
 api gives 202 where 401 is asserted (2); a worker wired to another scheduler is not counted (1)
-and its jobs never run (the polls time out); a data volume not kept loses the jobs at (5).
+and its jobs never run (the polls time out); a data volume not kept loses the jobs at (5); an
+anonymous volume (a ``VOLUME`` in the Dockerfile on a container without that mount) outlives
+``down -v`` when ``down``/``up`` orphaned it (6).
 """
 from __future__ import annotations
 
@@ -36,7 +38,6 @@ import subprocess
 import sys
 import time
 from datetime import datetime, timezone
-from pathlib import Path
 
 import pytest
 
@@ -47,8 +48,9 @@ pytestmark = pytest.mark.docker
 httpx = pytest.importorskip("httpx")
 
 ROOT = compose_rules.ROOT
-#: the image built by the test: a fixed tag, so the engine's layer cache serves the next run
-IMAGE = "semidae:deploy-test"
+#: the latest image built by the test, kept so the engine's layer cache serves the next run;
+#: each run builds and runs a tag of its own (runs from two checkouts at once never mix)
+CACHE_IMAGE = "semidae:deploy-test"
 HEALTHY_TIMEOUT_S = 420.0
 JOB_TIMEOUT_S = 420.0
 BUILD_TIMEOUT_S = 1800.0
@@ -108,11 +110,14 @@ class Deployment:
         self.project = f"semidaetest{os.getpid()}{secrets.token_hex(3)}"
         self.port = free_port()
         self.token = secrets.token_urlsafe(16)
-        self.env = {**os.environ, "SEMIDAE_IMAGE": IMAGE, "SEMIDAE_PORT": str(self.port),
+        self.image = f"{CACHE_IMAGE}-{self.project}"
+        self.env = {**os.environ, "SEMIDAE_IMAGE": self.image, "SEMIDAE_PORT": str(self.port),
                     "SEMIDAE_API_TOKEN": self.token}
         self.base = f"http://127.0.0.1:{self.port}"
         self.http = httpx.Client(base_url=self.base, timeout=30.0)
         self.services = sorted(compose_rules.load()["services"])
+        #: every volume a container of the project mounted (named or anonymous), for ``down -v``
+        self.volumes: set[str] = set()
 
     # -- docker
     def compose(self, *args: str, timeout: float = 600.0, check: bool = True) -> subprocess.CompletedProcess:
@@ -142,6 +147,8 @@ class Deployment:
         while True:
             health = self.health()
             if sorted(health) == self.services and all(h == "healthy" for h in health.values()):
+                self.volumes |= {m["Name"] for c in self.containers().values() for m in c["Mounts"]
+                                 if m["Type"] == "volume"}
                 return time.monotonic() - t0
             if time.monotonic() - t0 > timeout_s:
                 probes = {name: [p.get("Output", "")[-300:] for p in (c["State"].get("Health") or {}).get("Log", [])[-2:]]
@@ -203,17 +210,18 @@ def deployment(request):
     how = stand_in.ensure_base_image(log=lambda line: figure(config, line))
     figure(config, f"base image {stand_in.BASE_IMAGE}: {how} ({time.monotonic() - t0:.0f} s)")
     dep = Deployment(config)
-    before = subprocess.run(["docker", "image", "inspect", "-f", "{{.Id}}", IMAGE], capture_output=True,
+    before = subprocess.run(["docker", "image", "inspect", "-f", "{{.Id}}", CACHE_IMAGE], capture_output=True,
                             text=True).stdout.strip()
     t0 = time.monotonic()
     dep.compose("build", "api", timeout=BUILD_TIMEOUT_S)
     build_s = time.monotonic() - t0
-    after = subprocess.run(["docker", "image", "inspect", "-f", "{{.Id}} {{.Size}}", IMAGE], capture_output=True,
+    after = subprocess.run(["docker", "image", "inspect", "-f", "{{.Id}} {{.Size}}", dep.image], capture_output=True,
                            text=True, check=True).stdout.split()
     figure(config, f"image built from the checkout in {build_s:.0f} s "
                    f"({'layers cached' if before == after[0] else 'rebuilt'}; {int(after[1]) / 1e6:.0f} MB)")
-    if before and before != after[0]:  # the tag moved: drop the old image, so runs do not pile up
-        subprocess.run(["docker", "image", "rm", before], capture_output=True)
+    subprocess.run(["docker", "tag", dep.image, CACHE_IMAGE], check=True)
+    if before and before != after[0]:  # drop the image the cache tag left, so runs do not pile up
+        subprocess.run(["docker", "image", "rm", before], capture_output=True)  # refused while in use: fine
     try:
         t0 = time.monotonic()
         dep.compose("up", "-d", timeout=600)
@@ -222,6 +230,7 @@ def deployment(request):
         yield dep
     finally:
         dep.compose("down", "-v", "--remove-orphans", timeout=300, check=False)
+        subprocess.run(["docker", "image", "rm", dep.image], capture_output=True)  # the run's tag only
         dep.http.close()
 
 
@@ -256,7 +265,7 @@ def test_the_token_is_enforced(deployment, request):
 DONE: dict[str, str] = {}
 
 
-def test_one_job_of_each_kind_succeeds_and_its_files_download(deployment, request):
+def test_one_job_of_each_kind_succeeds_and_its_files_download(deployment, request, tmp_path):
     t0 = time.monotonic()
     r = deployment.request("POST", "/api/recordings/synthetic", json={"steps": 100, "seed": 3})
     assert r.status_code == 202, r.text
@@ -285,8 +294,7 @@ def test_one_job_of_each_kind_succeeds_and_its_files_download(deployment, reques
 
     from semidae.core.interfaces import tasks
 
-    here = tasks.run_task("simulate", {"steps": 50}, str(Path(request.config.cache.mkdir("deploy")) / "sim"),
-                          lambda *a: None)
+    here = tasks.run_task("simulate", {"steps": 50}, str(tmp_path / "sim"), lambda *a: None)
     there = deployment.request("GET", f"/api/jobs/{jobs['simulate']}/result").json()["result"]
     for channel in ("t", "A_deg", "alpha_deg"):
         np.testing.assert_allclose(there["columns"][channel], here["columns"][channel], rtol=1e-9, atol=1e-12)
@@ -351,4 +359,6 @@ def test_down_v_leaves_nothing_behind(deployment, request):
         assert left.stdout.split() == [], (what, left.stdout)
     names = subprocess.run(["docker", "volume", "ls", "-q"], capture_output=True, text=True, check=True).stdout.split()
     assert not [n for n in names if n.startswith(deployment.project)], names
+    # anonymous volumes carry no label: every one a container mounted during the run must be gone
+    assert deployment.volumes and not deployment.volumes & set(names), deployment.volumes & set(names)
     timed(request.config, "down -v: no container, volume or network of the project left", t0)

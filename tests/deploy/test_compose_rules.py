@@ -35,6 +35,8 @@ def test_the_dockerfile_keeps_the_image_small_and_unprivileged():
     assert user and user[-1] not in ("root", "0")
     assert "127.0.0.1:8000/api/health" in next(ln for ln in lines if ln.startswith("HEALTHCHECK"))
     assert compose_rules.dockerfile_env()["SEMIDAE_DATA_DIR"] == "/data"
+    # a VOLUME would leave an anonymous volume behind for every scheduler container
+    assert not [ln for ln in lines if ln.startswith("VOLUME")]
     ignored = (ROOT / ".dockerignore").read_text().split()
     for entry in (".git", ".venv", "tests", "benchmarks", "**/__pycache__"):
         assert entry in ignored

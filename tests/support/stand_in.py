@@ -197,10 +197,11 @@ def ensure_base_image(tag: str = BASE_IMAGE, log=print) -> str:
         make_rootfs(target, mirror)
         try:
             CACHE_DIR.mkdir(parents=True, exist_ok=True)
-            partial = tarball.with_suffix(".tar.partial")
-            with partial.open("wb") as fh:
+            # a name of its own, renamed into place: two runs at once never see half a tarball
+            fd, partial = tempfile.mkstemp(dir=CACHE_DIR, suffix=".tar.partial")
+            with os.fdopen(fd, "wb") as fh:
                 _run(["tar", "--numeric-owner", "-C", str(target), "-c", "."], stdout=fh)
-            partial.rename(tarball)
+            os.replace(partial, tarball)
             source = tarball
         except OSError:  # no writable cache: import straight from the folder
             source = None

@@ -122,3 +122,13 @@ def test_pip_conf_carries_only_what_a_build_can_reach(monkeypatch):
     conf = stand_in.pip_conf(settings)
     assert conf.splitlines()[:2] == ["[global]", f"cert = {stand_in.IMAGE_CA}"]
     assert "extra-index-url = https://mirror.example/simple" in conf and "file://" not in conf
+
+
+def test_the_live_test_skips_with_the_reason_where_it_cannot_run(monkeypatch):
+    from tests.deploy import test_compose
+
+    monkeypatch.setattr(test_compose.os, "geteuid", lambda: 1000)
+    assert "needs root" in test_compose.why_not()
+    monkeypatch.setattr(test_compose.os, "geteuid", lambda: 0)
+    monkeypatch.setattr(test_compose.shutil, "which", lambda name: None)
+    assert "no docker client" in test_compose.why_not()

@@ -311,23 +311,26 @@ def test_a_job_survives_killed_workers(deployment, request):
     synth = deployment.wait(r.json()["id"])
     assert synth["status"] == "succeeded", synth
     rec = deployment.request("GET", f"/api/jobs/{synth['id']}/result").json()["result"]["recording_ids"][0]
-    job_id = deployment.submit("diagnose", recordings=[rec])
-    job = deployment.wait(job_id, until=("running", *TERMINAL))
-    assert job["status"] == "running", f"the job ended before the workers could be killed: {job}"
-    before = {name: c for name, c in deployment.containers().items() if name.startswith("worker")}
-    # both workers, whichever runs the job: a crash (SIGKILL of the container's process), not a
-    # stop, so the restart policy brings them back and Dask runs the job again
-    for c in before.values():
-        os.kill(c["State"]["Pid"], signal.SIGKILL)
-    killed_at = datetime.now(timezone.utc).timestamp()
-    job = deployment.wait(job_id)
-    assert job["status"] == "succeeded", job
-    assert _finished_at(job) > killed_at, job
+    for attempt in range(3):  # a job that ends in the instant before the kill proves nothing: again
+        before = {name: c for name, c in deployment.containers().items() if name.startswith("worker")}
+        job_id = deployment.submit("diagnose", recordings=[rec])
+        job = deployment.wait(job_id, until=("running", *TERMINAL))
+        assert job["status"] in ("running", "succeeded"), job
+        # both workers, whichever runs the job: a crash (SIGKILL of the container's process), not a
+        # stop, so the restart policy brings them back and Dask runs the job again
+        for c in before.values():
+            os.kill(c["State"]["Pid"], signal.SIGKILL)
+        killed_at = datetime.now(timezone.utc).timestamp()
+        job = deployment.wait(job_id)
+        assert job["status"] == "succeeded", job
+        deployment.wait_healthy()
+        after = deployment.containers()
+        for name, c in before.items():
+            assert after[name]["RestartCount"] > c["RestartCount"], (name, after[name]["RestartCount"])
+        if _finished_at(job) > killed_at:
+            break
+    assert _finished_at(job) > killed_at, f"three jobs ended before the workers were killed: {job}"
     json.loads(deployment.file(job_id, "report.json"))
-    deployment.wait_healthy()
-    after = deployment.containers()
-    for name, c in before.items():
-        assert after[name]["RestartCount"] > c["RestartCount"], (name, after[name]["RestartCount"])
     DONE["diagnose after killed workers"] = job_id
     timed(request.config, f"a diagnose job running when {' and '.join(sorted(before))} were killed ended "
                           f"succeeded after they restarted (healthy again)", t0)

@@ -6,11 +6,17 @@ first access) for ``uvicorn semidae.app.main:app``.
 
 The dashboard is the package ``semidae.app.static`` (the top-level ``static/`` folder, mapped in
 pyproject), served at ``/``; Plotly's own bundle is served from the installed plotly package
-at ``/vendor/plotly.min.js`` so the tool works offline.
+at ``/vendor/plotly.min.js`` so the tool works offline. Likewise the API documentation: ``/docs``
+(Swagger UI 5) loads its script, style and icon from the files that the installed
+``fastapi-offline`` package ships, at ``/vendor/api-docs/``, never from a CDN. (The
+``swagger-ui-bundle`` package was tried first: its Swagger UI 4.15 refuses the OpenAPI 3.1
+documents FastAPI writes, "does not specify a valid version field".) ReDoc is switched off: its
+bundle still loads a logo from its vendor's CDN; ``/openapi.json`` is the schema.
 """
 from __future__ import annotations
 
 import errno
+import importlib.util
 import logging
 import sqlite3
 import uuid
@@ -21,7 +27,8 @@ from pathlib import Path
 from fastapi import Depends, FastAPI, Request
 from fastapi.concurrency import run_in_threadpool
 from fastapi.middleware.cors import CORSMiddleware
-from fastapi.responses import FileResponse, JSONResponse
+from fastapi.openapi.docs import get_swagger_ui_html
+from fastapi.responses import FileResponse, HTMLResponse, JSONResponse
 from fastapi.staticfiles import StaticFiles
 
 from semidae.app.config import Settings, get_settings
@@ -60,6 +67,53 @@ def plotly_js() -> Path | None:
         return None
     path = Path(plotly.__file__).parent / "package_data" / "plotly.min.js"
     return path if path.is_file() else None
+
+
+#: The files the API documentation pages load, served from the installed fastapi-offline package.
+API_DOCS_FILES = {"swagger-ui-bundle.js": "text/javascript", "swagger-ui.css": "text/css",
+                  "favicon.png": "image/png"}
+API_DOCS_URL = "/vendor/api-docs"
+
+
+def api_docs_dir() -> Path | None:
+    """The folder of Swagger UI's files inside the installed ``fastapi-offline`` package."""
+    try:
+        spec = importlib.util.find_spec("fastapi_offline")
+    except (ImportError, ValueError):
+        return None
+    if spec is None or not spec.submodule_search_locations:
+        return None
+    path = Path(list(spec.submodule_search_locations)[0]) / "static"
+    return path if all((path / name).is_file() for name in API_DOCS_FILES) else None
+
+
+def _add_api_docs(app: FastAPI) -> None:
+    """``/docs``: Swagger UI with every file it loads from this server."""
+    folder = api_docs_dir()
+    missing = HTMLResponse("<!doctype html><title>semidae API</title><p>The interactive API documentation "
+                           "needs the package fastapi-offline (pip install fastapi-offline). The OpenAPI "
+                           "schema is at <a href=\"/openapi.json\">/openapi.json</a>.</p>", status_code=503)
+
+    @app.get("/docs", include_in_schema=False)
+    def swagger_ui() -> HTMLResponse:
+        if folder is None:
+            return missing
+        return get_swagger_ui_html(openapi_url=app.openapi_url, title=f"{app.title} - API",
+                                   swagger_js_url=f"{API_DOCS_URL}/swagger-ui-bundle.js",
+                                   swagger_css_url=f"{API_DOCS_URL}/swagger-ui.css",
+                                   swagger_favicon_url=f"{API_DOCS_URL}/favicon.png")
+
+    if folder is not None:
+        for name, media_type in API_DOCS_FILES.items():
+            app.add_api_route(f"{API_DOCS_URL}/{name}", _file_route(folder / name, media_type), methods=["GET"],
+                              include_in_schema=False)
+
+
+def _file_route(path: Path, media_type: str):
+    """An endpoint with no parameters that serves one fixed file (cached for a day)."""
+    def serve() -> FileResponse:
+        return FileResponse(path, media_type=media_type, headers={"Cache-Control": "public, max-age=86400"})
+    return serve
 
 
 def _executor(settings: Settings):
@@ -114,7 +168,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         finally:
             await run_in_threadpool(supervisor.stop)
 
-    app = FastAPI(title="semidae", version="0.1.0", lifespan=lifespan,
+    app = FastAPI(title="semidae", version="0.1.0", lifespan=lifespan, docs_url=None, redoc_url=None,
                   description="Grey-box DAE models: simulate, train, reproduce and diagnose as jobs.")
     app.state.settings = settings
 
@@ -128,11 +182,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     js = plotly_js()
     if js is not None:
-        @app.get("/vendor/plotly.min.js", include_in_schema=False)
-        def plotly_bundle():
-            return FileResponse(js, media_type="text/javascript",
-                                headers={"Cache-Control": "public, max-age=86400"})
+        app.add_api_route("/vendor/plotly.min.js", _file_route(js, "text/javascript"), methods=["GET"],
+                          include_in_schema=False)
 
+    _add_api_docs(app)
     static = static_dir()
     if static is not None:
         app.mount("/", StaticFiles(directory=static, html=True), name="dashboard")

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import time
 from pathlib import Path
 
@@ -83,7 +84,13 @@ def test_openapi_lists_every_resource(client):
               "/api/recordings/synthetic", "/api/jobs", "/api/jobs/{job_id}", "/api/jobs/{job_id}/result",
               "/api/jobs/{job_id}/files/{name}", "/api/jobs/{job_id}/events", "/api/health"):
         assert p in paths
-    assert client.get("/docs").status_code == 200
+    docs = client.get("/docs")
+    assert docs.status_code == 200
+    # every script, style and icon of the API docs from this server (no CDN), and each one served
+    urls = re.findall(r'(?:src|href)="([^"]+)"', docs.text)
+    assert len(urls) == 3 and all(u.startswith("/vendor/api-docs/") for u in urls), urls
+    for u in urls:
+        assert client.get(u).status_code == 200 and int(client.get(u).headers["content-length"]) > 500
 
 
 def test_unknown_api_path_is_json_404(client):

@@ -266,6 +266,28 @@ def test_dashboard_loads_with_plotly_and_no_console_errors(fake_page):
     fake_page.check()
 
 
+def test_api_docs_render_with_the_network_closed(fake_page):
+    """/docs is Swagger UI served by the app itself: every request that does not go to this server
+    is aborted, none is attempted, and the page lists the API's operations."""
+    page, local = fake_page.page, fake_page.base
+    outside: list[str] = []
+
+    def route(r):
+        if r.request.url.startswith(local) or r.request.url.startswith("data:"):
+            return r.continue_()
+        outside.append(r.request.url)
+        return r.abort()
+
+    page.route("**/*", route)
+    page.goto(f"{local}/docs")
+    page.wait_for_selector(".opblock-summary-path", timeout=STEP_TIMEOUT_MS)
+    paths = page.locator(".opblock-summary-path").all_inner_texts()
+    assert outside == [], f"/docs tried to reach the network: {outside}"
+    assert "/api/jobs" in [p.strip().replace("\u200b", "") for p in paths], paths
+    assert len(paths) >= 10, paths
+    fake_page.check()
+
+
 def test_simulation_draws_alpha_A_beta_H_V_from_the_job_result(fake_page):
     page = fake_page.open("simulate")
     page.select_option("#sim-source", "doublet")

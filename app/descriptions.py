@@ -12,7 +12,7 @@ from typing import Any
 
 #: Id of the built-in model; always listed, never deletable.
 PAPER_ID = "paper"
-PAPER_NAME = "Reentry vehicle of the paper (SPEC.md)"
+PAPER_NAME = "Reentry vehicle of the paper (docs/vehicle.md)"
 
 _PLACEHOLDER = {"model": "reentry", "note": "placeholder until semidae.core.models.description is available"}
 

@@ -52,7 +52,7 @@ def list_recordings(store: Store = Depends(get_store)):
 
 @router.post("", response_model=RecordingOut, status_code=201,
              responses={413: {"model": ErrorOut}})
-def upload_recording(file: UploadFile = File(..., description="a recording CSV (SPEC.md schema)"),
+def upload_recording(file: UploadFile = File(..., description="a recording CSV (schema: docs/recordings.md)"),
                      name: str | None = Form(None, max_length=MAX_NAME),
                      store: Store = Depends(get_store), settings: Settings = Depends(get_app_settings)):
     """Validate an uploaded CSV against the recording schema and store it unchanged."""

@@ -128,7 +128,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     s = sub.add_parser("signal", help="write a control sequence (alpha_deg) as CSV",
-                       description="Write a control sequence in SPEC.md's CSV schema: columns t and alpha_deg, "
+                       description="Write a control sequence in the recording CSV schema (docs/recordings.md): columns t and alpha_deg, "
                                    "STEPS+1 rows (the last repeats the last value).")
     s.add_argument("--kind", choices=["steps", "doublet", "polyharmonic"], default="steps",
                    help="random piecewise-constant steps (default), repeated doublets, or a Schroeder multisine")
@@ -146,7 +146,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=cmd_signal)
 
     s = sub.add_parser("simulate", help="simulate a model on a recorded or generated alpha sequence",
-                       description="Read t and alpha_deg from a CSV (SPEC.md schema; other columns are ignored), "
+                       description="Read t and alpha_deg from a CSV (recording schema, docs/recordings.md; other columns are ignored), "
                                    "simulate the model with the Radau IIA F-layer and write every channel at every "
                                    "sample in the same schema.")
     s.add_argument("--alpha", metavar="IN.csv", help="CSV with columns t and alpha_deg (the vehicle)")

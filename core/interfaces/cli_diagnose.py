@@ -88,7 +88,7 @@ def register(sub) -> None:
                                    "from the data), test for a mismatch, locate it (channels, equations, onset, "
                                    "drivers), explain it with the effect library (fitted through the dynamics), and "
                                    "write DIR/report.json, report.html, model.json and holdout predictions.")
-    s.add_argument("recordings", nargs="+", metavar="REC.csv", help="recordings (SPEC.md CSV, any channels)")
+    s.add_argument("recordings", nargs="+", metavar="REC.csv", help="recordings (CSV, docs/recordings.md; any channels)")
     s.add_argument("--holdout", action="append", metavar="H.csv", help="holdout recording (repeatable)")
     s.add_argument("--model", metavar="M.json", help="nominal model description (default: the paper's)")
     s.add_argument("--initial-state-sigma", nargs="+", metavar="CHANNEL=SIGMA",
@@ -103,7 +103,7 @@ def register(sub) -> None:
                                    "lift_coefficient=scale:0.9, lift_coefficient=failure@onset_s=30, "
                                    "atmosphere_density=scale_height:7800, gravity_j2, actuator_lag=time_constant_s:0.8, "
                                    "sensor_bias=A_deg:0.01, aero_force_scale=0.95) on a seeded random-steps alpha, "
-                                   "add SPEC.md's noise times --noise and keep --channels.")
+                                   "add the sensor noise of docs/vehicle.md times --noise and keep --channels.")
     s.add_argument("--effect", action="append", metavar="ID[=PARAMS]", help="concealed effect (repeatable)")
     add_option(s, SynthParams, "seed")
     add_option(s, SynthParams, "noise")

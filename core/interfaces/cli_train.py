@@ -98,7 +98,7 @@ def register(sub) -> None:
                        description="Train a neural module (RTRL + Levenberg-Marquardt through the Radau IIA F-layer) "
                                    "on one or more recordings; the validation recordings stop training early. Writes "
                                    "DIR/model.json (loadable by semidae simulate --model) and DIR/history.json.")
-    s.add_argument("recordings", nargs="+", metavar="REC.csv", help="training recordings (SPEC.md CSV schema)")
+    s.add_argument("recordings", nargs="+", metavar="REC.csv", help="training recordings (CSV, docs/recordings.md)")
     s.add_argument("--val", nargs="*", metavar="VAL.csv", help="validation recordings (early stopping)")
     add_option(s, TrainParams, "module", nargs="+", metavar="SLOT",
                help="the slot to train: for the vehicle lift_coefficient (the paper's C_L(alpha)) or "

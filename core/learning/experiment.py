@@ -221,7 +221,7 @@ def run_experiment(cfg: ExperimentConfig | None = None, progress: Progress | Non
         "paper": {"train": {"rmse_deg": PAPER_RMSE_DEG["train"], "mse_deg2": PAPER_RMSE_DEG["train"] ** 2},
                   "validation": {"rmse_deg": PAPER_RMSE_DEG["validation"], "mse_deg2": PAPER_RMSE_DEG["validation"] ** 2},
                   "test": {"rmse_deg": PAPER_RMSE_DEG["test"], "mse_deg2": PAPER_RMSE_DEG["test"] ** 2},
-                  "note": "published 'mean square deviations' read as RMSE(A) in degrees (SPEC.md)"},
+                  "note": "published 'mean square deviations' read as RMSE(A) in degrees (docs/paper-experiment.md)"},
         **{name: {**a.errors, "description": a.description, "seconds": a.seconds, **a.extra} for name, a in arms.items()},
         "ratios": {"best_over_narx_test_rmse": chosen.errors["test"]["rmse_deg"] / narx.errors["test"]["rmse_deg"]
                    if narx.errors.get("test") else None,

@@ -18,6 +18,30 @@ ROWS = ("paper", "semi_empirical_5", "semi_empirical_best", "semi_empirical_shap
 SETS = ("train", "validation", "test")
 
 
+def arm_labels(results: dict) -> dict[str, str]:
+    """The name a reader sees for each arm (tables, legends, the dashboard), with the sizes of this run.
+
+    ``results["config"]`` gives the sequence counts and the paper's hidden-layer size, so a quick
+    run's labels say what that run did.
+    """
+    cfg = results.get("config") or {}
+    n_paper, n_best, hidden = cfg.get("train_sequences", 3), cfg.get("train_sequences_best", 12), cfg.get("hidden_paper", 5)
+    return {
+        "paper": "paper (reported)",
+        "nominal": "nominal model, untrained",
+        "semi_empirical_5": f"semi-empirical, the paper's protocol (1–{hidden}–1 tanh, {n_paper} sequences)",
+        "semi_empirical_best": f"semi-empirical, module chosen by validation ({n_best} sequences)",
+        "semi_empirical_shape_paper_data": f"the chosen module on the paper's {n_paper} sequences",
+        "narx": f"NARX black box, free run ({n_best} sequences)",
+    }
+
+
+def with_labels(results: dict) -> dict:
+    """``results`` with a readable ``label`` in every arm's entry (the JSON keys stay as they are)."""
+    labels = arm_labels(results)
+    return {k: ({**v, "label": labels[k]} if k in labels and isinstance(v, dict) else v) for k, v in results.items()}
+
+
 def _table(results: dict) -> str:
     head = "".join(f"<th>{s} MSE (deg²)</th><th>{s} RMSE (deg)</th>" for s in SETS)
     rows = []
@@ -96,7 +120,7 @@ def reproduce_to_dir(out_dir: str | os.PathLike, *, quick: bool = False, seed: i
     out = run_experiment(cfg, progress)
     d = Path(out_dir)
     d.mkdir(parents=True, exist_ok=True)
-    results = out["results"]
+    results = with_labels(out["results"])
     atomic_write(d / "results.json", json.dumps(results, indent=1))
     save_description(out["best_model"], d / "model.json")
     atomic_write(d / "report.html", report_html(results))

@@ -232,7 +232,7 @@ function renderReproduce(jobId, result) {
   }
   const notes = [];
   const paperNote = result.paper && result.paper.note;
-  notes.push(paperNote ? `Paper: ${paperNote}.` : "The paper states no units; its numbers are read as RMSE of A in degrees (SPEC.md); * marks MSE derived as their square.");
+  notes.push(paperNote ? `Paper: ${paperNote}.` : "The paper states no units; its numbers are read as RMSE of A in degrees (docs/paper-experiment.md); * marks MSE derived as their square.");
   const ratios = result.ratios && typeof result.ratios === "object" ? result.ratios : null;
   if (ratios) {
     const parts = Object.entries(ratios).filter(([, v]) => v !== null && v !== undefined)

@@ -70,8 +70,12 @@ def test_cli_diagnose_writes_report_model_and_holdout_csvs(tmp_path):
                      "--out", str(tmp_path / f"{name}.csv")]) == 0
     out = tmp_path / "out"
     assert main(["diagnose", str(tmp_path / "rec.csv"), "--holdout", str(tmp_path / "hold.csv"),
-                 "--out", str(out), "--quiet"]) == 0
+                 "--out", str(out), "--quiet", "--figures"]) == 0
     rep = json.loads((out / "report.json").read_text())
+    # --figures: the one-page picture as a PNG and an SVG (tests/test_diagnosis_figures.py checks its content)
+    assert {"diagnosis.png", "diagnosis.svg"} <= set(rep["files"])
+    assert (out / "diagnosis.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert (out / "diagnosis.svg").read_text(encoding="utf-8").lstrip().startswith("<?xml")
     for key in ("mismatch_detected", "test", "located", "explanation", "ambiguous", "fit", "residual_map",
                 "holdout_overlay"):
         assert key in rep

@@ -460,8 +460,9 @@ def _corrected_model(final: FitResult, expl: list[dict], onset) -> ModelDescript
 
 def diagnose_to_dir(paths: Sequence[str | Path], out_dir: str | Path, holdouts: Sequence[str | Path] = (),
                     model: str | Path | dict | None = None, progress=None,
-                    initial_state_sigma: dict | None = None) -> dict:
-    """Read CSVs, diagnose, write report.json, report.html, model.json and holdout CSVs into ``out_dir``."""
+                    initial_state_sigma: dict | None = None, figures: bool = False) -> dict:
+    """Read CSVs, diagnose, write report.json, report.html, model.json and holdout CSVs into ``out_dir``
+    (and with ``figures`` the one-page picture diagnosis.png / diagnosis.svg)."""
     from semidae.core.diagnose.report import write_outputs
     from semidae.core.data.recordings import read_recording
 
@@ -469,13 +470,16 @@ def diagnose_to_dir(paths: Sequence[str | Path], out_dir: str | Path, holdouts: 
     hold = [read_recording(Path(p), name=Path(p).stem) for p in holdouts]
     desc = parse_description(model) if model is not None and not isinstance(model, ModelDescription) else model
     res = diagnose(recs, hold, desc, progress, initial_state_sigma=initial_state_sigma)
-    return write_outputs(res, out_dir, [r.name for r in hold])
+    return write_outputs(res, out_dir, [r.name for r in hold], figures=figures)
 
 
 def diagnose_task(params: dict, out_dir: str, progress: Progress | None = None) -> dict:
     """Job entry for semidae.core.interfaces.tasks: params ``recordings`` (path or list of paths), ``holdout`` (path or list),
-    ``model`` (description dict, optional). Writes report.json, report.html, model.json, holdout CSVs;
+    ``model`` (description dict, optional). Writes report.json, report.html, model.json, holdout CSVs,
+    and the one-page picture (diagnosis.png, .svg) when matplotlib is installed, for the dashboard;
     returns the report (JSON-able, without the large overlay arrays)."""
+    from semidae.core.diagnose.figures import figures_available
+
     def as_list(v):
         return [] if v is None else ([v] if isinstance(v, (str, Path)) else list(v))
 
@@ -483,7 +487,8 @@ def diagnose_task(params: dict, out_dir: str, progress: Progress | None = None) 
     if not recs:
         raise ValueError("params.recordings: at least one recording is needed")
     rep = diagnose_to_dir(recs, out_dir, as_list(params.get("holdout") or params.get("holdouts")),
-                          params.get("model"), progress, initial_state_sigma=params.get("initial_state_sigma"))
+                          params.get("model"), progress, initial_state_sigma=params.get("initial_state_sigma"),
+                          figures=figures_available())
     small = {k: v for k, v in rep.items() if k not in ("holdout_overlay", "residuals", "residual_map",
                                                           "corrected_model")}
     return small

@@ -19,12 +19,19 @@ import numpy as np
 from semidae.core.models.description import parse_description, save_description
 from semidae.core.common.files import jsonable
 from semidae.core.data.recordings import write_recording
+from semidae.core.diagnose.figures import most_improved_channel, write_figures
+from semidae.core.diagnose.labels import (TIME_AXIS, channel_label, channel_symbol, channel_unit, driver_label,
+                                          equation_label, unit_text)
 
 ALL = ("H_m", "xi_deg", "lambda_deg", "V_mps", "gamma_deg", "A_deg", "beta_deg")
 
 
-def write_outputs(result: dict, out_dir: str | Path, holdout_names: list[str]) -> dict:
-    """Write every output file; returns the JSON report (with ``files``)."""
+def write_outputs(result: dict, out_dir: str | Path, holdout_names: list[str], figures: bool = False) -> dict:
+    """Write every output file; returns the JSON report (with ``files``).
+
+    ``figures``: also the one-page picture, ``diagnosis.png`` and ``diagnosis.svg``
+    (:mod:`semidae.core.diagnose.figures`, needs matplotlib), shown at the top of report.html.
+    """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     internal = result.get("_internal", {})
@@ -50,68 +57,139 @@ def write_outputs(result: dict, out_dir: str | Path, holdout_names: list[str]) -
     report = {k: v for k, v in result.items() if k != "_internal"}
     report["files"] = files
     report = jsonable(report)
+    if figures:
+        report["files"] = files = files + write_figures(report, out)
     (out / "report.json").write_text(json.dumps(report, indent=1))
-    (out / "report.html").write_text(render_html(report))
+    (out / "report.html").write_text(render_html(report, "diagnosis.png" if figures else None))
     return report
 
 
+#: residual small multiples: at most this many channels in one row of plots
+GRID_COLUMNS = 2
+
+
 def _fig(data, layout) -> str:
-    return json.dumps({"data": data, "layout": layout})
+    base = {"margin": {"l": 70, "r": 20, "t": 30, "b": 50}, "font": {"size": 12}, "legend": {"orientation": "h", "y": 1.08}}
+    return json.dumps({"data": data, "layout": {**base, **layout}})
 
 
-def render_html(rep: dict) -> str:
-    """Self-contained HTML report with Plotly embedded (works offline)."""
+def _rel(t: list) -> list:
+    return [x - t[0] for x in t] if t else []
+
+
+def _small_multiples(channels: dict, t: list, series: list[tuple[str, str, dict]], y_title, height_per_row=190):
+    """One small plot per channel (two columns), the same traces in each: ``series`` is
+    (key, legend name, line style); ``y_title(channel)`` names each y axis with its unit."""
+    names = list(channels)
+    rows = (len(names) + GRID_COLUMNS - 1) // GRID_COLUMNS
+    data, layout = [], {"height": 60 + height_per_row * rows, "showlegend": True}
+    gap_x, gap_y = 0.12, 0.5 / max(rows, 1) * 0.35
+    w = (1 - gap_x * (GRID_COLUMNS - 1)) / GRID_COLUMNS
+    h = (1 - gap_y * (rows - 1)) / rows
+    for i, c in enumerate(names):
+        r, k = divmod(i, GRID_COLUMNS)
+        ax = "" if i == 0 else str(i + 1)
+        x0, top = k * (w + gap_x), 1 - r * (h + gap_y)
+        layout[f"xaxis{ax}"] = {"domain": [x0, x0 + w], "anchor": f"y{ax}",
+                                "title": {"text": TIME_AXIS if r == rows - 1 or i + GRID_COLUMNS >= len(names) else ""}}
+        layout[f"yaxis{ax}"] = {"domain": [max(0.0, top - h), top], "anchor": f"x{ax}",
+                                "title": {"text": y_title(c), "font": {"size": 11}}}
+        for key, name, style in series:
+            if key in channels[c]:
+                data.append({"type": "scatter", "mode": "lines", "name": name, "legendgroup": key, "showlegend": i == 0,
+                             "x": t, "y": channels[c][key], "xaxis": f"x{ax}", "yaxis": f"y{ax}", "line": style})
+    return data, layout
+
+
+def _param_rows(parameters: dict) -> str:
+    """One table row per fitted parameter: name, value, ± 1σ and unit in separate cells."""
+    rows = []
+    for name, p in parameters.items():
+        std = "—" if p.get("std") is None else f"{p['std']:.2g}"
+        rows.append(f"<tr><td>{html.escape(name)}</td><td class=num>{p['value']:.6g}</td><td class=num>{std}</td>"
+                    f"<td>{html.escape(unit_text(p.get('unit')))}</td></tr>")
+    return "".join(rows)
+
+
+def render_html(rep: dict, figure_file: str | None = None) -> str:
+    """Self-contained HTML report with Plotly embedded (works offline).
+
+    Every time axis is t − t₀ with t₀ the first sample (the onset is counted from there too);
+    channels carry their units; residuals are small multiples, one plot per channel.
+    ``figure_file``: the one-page figure written beside it (shown at the top when given).
+    """
     import plotly.offline
 
     figs = []
     rm = rep.get("residual_map") or {}
+    loc = rep.get("located") or {}
     if rm.get("values"):
-        figs.append(("Equation × time map (z of an additive error per state equation)",
-                     _fig([{"type": "heatmap", "z": rm["values"], "x": rm["t"], "y": rm["equations"],
-                            "colorscale": "RdBu", "zmid": 0}],
-                          {"xaxis": {"title": "time since first sample (s)"}, "height": 320})))
+        onset = loc.get("onset_s")
+        shapes = ([{"type": "line", "xref": "x", "yref": "paper", "x0": onset, "x1": onset, "y0": 0, "y1": 1,
+                    "line": {"dash": "dash", "width": 2}}] if onset is not None else [])
+        figs.append(("Where: equation × time map (z-score of an additive error in each state equation"
+                     + ("; dashed: onset" if shapes else "") + ")",
+                     _fig([{"type": "heatmap", "z": rm["values"], "x": rm["t"],
+                            "y": [equation_label(e) for e in rm["equations"]], "colorscale": "RdBu",
+                            "zmid": 0, "colorbar": {"title": {"text": "z-score (σ)"}}}],
+                          {"xaxis": {"title": {"text": TIME_AXIS}}, "shapes": shapes,
+                           "yaxis": {"title": {"text": "state equation"}, "autorange": "reversed"},
+                           "height": 60 + 40 * len(rm["equations"]) + 50})))
     res = rep.get("residuals") or {}
     if res.get("channels"):
-        t0 = res["t"][0]
-        data = []
-        for c, v in res["channels"].items():
-            data.append({"type": "scatter", "mode": "lines", "name": f"{c} nominal",
-                         "x": [t - t0 for t in res["t"]], "y": v["nominal"]})
-            data.append({"type": "scatter", "mode": "lines", "name": f"{c} corrected", "line": {"dash": "dot"},
-                         "x": [t - t0 for t in res["t"]], "y": v["corrected"]})
-        figs.append(("Residuals of the first recording (noise units)",
-                     _fig(data, {"xaxis": {"title": "time since first sample (s)"},
-                                 "yaxis": {"title": "residual / σ"}, "height": 420})))
+        data, layout = _small_multiples(res["channels"], _rel(res["t"]),
+                                        [("nominal", "nominal model", {"color": "#868e96"}),
+                                         ("corrected", "corrected model", {"color": "#2b8a3e"})],
+                                        lambda c: f"{channel_symbol(c)}: residual / σ")
+        figs.append(("Residuals of the first recording, (model − recorded) / σ, one plot per channel", _fig(data, layout)))
     ov = rep.get("holdout_overlay") or {}
-    for c, v in (ov.get("channels") or {}).items():
-        data = [{"type": "scatter", "mode": "markers", "marker": {"size": 3}, "name": "recorded", "x": ov["t"],
-                 "y": v["recorded"]},
-                {"type": "scatter", "mode": "lines", "name": "nominal", "x": ov["t"], "y": v["nominal"]},
-                {"type": "scatter", "mode": "lines", "name": "corrected", "x": ov["t"], "y": v["corrected"]}]
-        figs.append((f"Holdout {c}", _fig(data, {"height": 300, "xaxis": {"title": "t (s)"}, "yaxis": {"title": c}})))
+    if isinstance(ov, list):
+        ov = ov[0] if ov else {}
+    if ov.get("channels"):
+        first = most_improved_channel(ov)
+        order = [first] + [c for c in ov["channels"] if c != first]
+        t = _rel(ov["t"])
+        v = ov["channels"][first]
+        data = [{"type": "scatter", "mode": "lines", "name": "nominal model", "x": t, "y": v["nominal"],
+                 "line": {"color": "#868e96", "dash": "dash"}},
+                {"type": "scatter", "mode": "lines", "name": "corrected model", "x": t, "y": v["corrected"],
+                 "line": {"color": "#2b8a3e"}},
+                {"type": "scatter", "mode": "markers", "marker": {"size": 4, "color": "#212529", "opacity": 0.6},
+                 "name": "recorded", "x": t, "y": v["recorded"]}]
+        figs.append((f"How much: holdout {channel_symbol(first)}, the channel the correction improves most",
+                     _fig(data, {"height": 340, "xaxis": {"title": {"text": TIME_AXIS}},
+                                 "yaxis": {"title": {"text": channel_label(first)}}})))
+        diffs = {c: {k: [m - r for m, r in zip(ov["channels"][c][k], ov["channels"][c]["recorded"])]
+                     for k in ("nominal", "corrected") if k in ov["channels"][c]} for c in order}
+        data, layout = _small_multiples(diffs, t, [("nominal", "nominal model", {"color": "#868e96", "dash": "dash"}),
+                                                   ("corrected", "corrected model", {"color": "#2b8a3e"})],
+                                        lambda c: f"{channel_symbol(c)}: model − recorded"
+                                                  + (f" ({channel_unit(c)})" if channel_unit(c) else ""))
+        figs.append(("Holdout, every channel: model − recorded", _fig(data, layout)))
     rows = []
     for e in rep.get("explanation") or []:
-        ps = ", ".join(f"{k} = {p['value']:.6g}" + (f" ± {p['std']:.2g}" if p.get("std") is not None else "")
-                       + f" {p['unit']}" for k, p in e["parameters"].items())
-        rows.append(f"<tr><td>{html.escape(e['effect'])}</td><td>{html.escape(e['description'])}</td>"
-                    f"<td>{html.escape(ps)}</td><td>ΔBIC {e['evidence']['delta_bic']:.1f}, LR "
-                    f"{e['evidence']['lr']:.1f}</td></tr>")
+        rows.append(f"<tr><td>{html.escape(e['effect'].replace('_', ' '))}"
+                    f"{' (' + html.escape(str(e['variant'])) + ')' if e.get('variant') else ''}</td>"
+                    f"<td>{html.escape(e['description'])}</td>"
+                    f"<td><table class=params><tr><th>parameter</th><th>value</th><th>± 1σ</th><th>unit</th></tr>"
+                    f"{_param_rows(e['parameters'])}</table></td><td>ΔBIC {e['evidence']['delta_bic']:.4g}<br>"
+                    f"likelihood ratio {e['evidence']['lr']:.4g}</td></tr>")
     for e in rep.get("alternatives") or []:
-        rows.append(f"<tr class=alt><td>{html.escape(e['effect'])} (alternative)</td><td>"
-                    f"{html.escape(e['description'])}</td><td></td><td>ΔBIC {e['evidence']['delta_bic']:.1f}</td></tr>")
-    loc = rep.get("located") or {}
+        rows.append(f"<tr class=alt><td>{html.escape(e['effect'].replace('_', ' '))} (alternative)</td><td>"
+                    f"{html.escape(e['description'])}</td><td></td><td>ΔBIC {e['evidence']['delta_bic']:.4g}</td></tr>")
     test = rep.get("test") or {}
-    w, s = test.get("whiteness", {}), test.get("score", {})
+    w, sc = test.get("whiteness", {}), test.get("score", {})
     fit = rep.get("fit") or {}
     fit_rows = []
     for lab, tab in (("recordings", fit.get("recordings", {})),):
         for c in (tab.get("nominal") or {}):
-            fit_rows.append(f"<tr><td>{lab}</td><td>{c}</td><td>{tab['nominal'][c]['rms_noise_units']:.3g}</td>"
-                            f"<td>{tab['corrected'][c]['rms_noise_units']:.3g}</td></tr>")
+            fit_rows.append(f"<tr><td>{lab}</td><td>{html.escape(channel_label(c))}</td>"
+                            f"<td class=num>{tab['nominal'][c]['rms_noise_units']:.3g}</td>"
+                            f"<td class=num>{tab['corrected'][c]['rms_noise_units']:.3g}</td></tr>")
     for h in fit.get("holdouts", []):
         for c, v in h["errors_noise_units"].items():
-            fit_rows.append(f"<tr><td>holdout {html.escape(str(h['name']))}</td><td>{c}</td>"
-                            f"<td>{v['nominal']:.3g}</td><td>{v['corrected']:.3g}</td></tr>")
+            fit_rows.append(f"<tr><td>holdout {html.escape(str(h['name']))}</td><td>{html.escape(channel_label(c))}</td>"
+                            f"<td class=num>{v['nominal']:.3g}</td><td class=num>{v['corrected']:.3g}</td></tr>")
     summary = fit.get("holdout_summary")
     holdout_html = f"<p><b>Holdout:</b> {html.escape(summary['verdict'])}</p>" if summary else ""
     amb = rep.get("ambiguity")
@@ -119,22 +197,35 @@ def render_html(rep: dict) -> str:
     if amb:
         amb_html = (f"<p><b>Ambiguous:</b> {html.escape(' vs '.join(amb['between']))} (ΔBIC {amb['delta_bic']:.1f}). "
                     f"{html.escape(amb['experiment'].get('text', ''))}</p>")
+    onset = loc.get("onset_s")
+    onset_text = (f"{onset:.4g} s after the first sample" + (f" (± {loc['onset_std_s']:.2g} s)" if loc.get("onset_std_s")
+                                                            is not None else "")
+                  if onset is not None else "none found (the mismatch is there from the start)")
+    located = "".join(f"<dt>{k}</dt><dd>{html.escape(v)}</dd>" for k, v in (
+        ("channels", ", ".join(channel_symbol(c) for c in loc.get("channels", [])) or "none"),
+        ("equations", ", ".join(equation_label(e) for e in loc.get("equations", [])) or "none"),
+        ("onset", onset_text),
+        ("drivers", ", ".join(driver_label(d) for d in loc.get("drivers", [])) or "none")))
+    picture = (f"<h2>At a glance</h2><img class=page src='{html.escape(figure_file)}' alt='what the diagnosis found: "
+               "located equation over time, the most improved holdout channel, the fitted effect'>" if figure_file else "")
     divs = "\n".join(f"<h3>{html.escape(t)}</h3><div id=f{i} class=fig></div>" for i, (t, _) in enumerate(figs))
-    scripts = "\n".join(f"Plotly.newPlot('f{i}', ...(function(f){{return [f.data, f.layout]}})({j}));"
+    scripts = "\n".join(f"Plotly.newPlot('f{i}', ...(function(f){{return [f.data, f.layout, {{responsive: true}}]}})({j}));"
                         for i, (_, j) in enumerate(figs))
     return f"""<!doctype html><html><head><meta charset=utf-8><title>semidae diagnosis</title>
-<style>body{{font-family:sans-serif;max-width:1100px;margin:auto}}table{{border-collapse:collapse}}
-td,th{{border:1px solid #ccc;padding:3px 6px;font-size:13px}}.alt{{color:#777}}</style>
+<style>body{{font-family:sans-serif;max-width:1100px;margin:auto;padding:0 1em}}table{{border-collapse:collapse}}
+td,th{{border:1px solid #ccc;padding:3px 6px;font-size:13px;vertical-align:top}}.alt{{color:#777}}td.num{{text-align:right}}
+table.params td,table.params th{{border-color:#e3e3e3}}h3{{margin:1.2em 0 0.2em;font-size:15px}}.fig{{margin:0}}
+dl{{display:grid;grid-template-columns:max-content auto;gap:2px 12px}}dt{{font-weight:bold}}dd{{margin:0}}
+img.page{{max-width:100%;border:1px solid #ddd}}</style>
 <script>{plotly.offline.get_plotlyjs()}</script></head><body>
 <h1>Diagnosis: {html.escape(rep.get('verdict', ''))}</h1>
 <p>Whiteness test: T = {w.get('statistic', 0):.3g} (threshold {w.get('threshold', 0):.3g}, p = {w.get('p_value', 1):.2g});
-score test ({html.escape(str(s.get('candidate')))}): χ² = {s.get('statistic', 0):.3g} (threshold {s.get('threshold') or 0:.3g}).</p>
-<p>Located: channels {html.escape(', '.join(loc.get('channels', [])) or '–')}; equations
-{html.escape(', '.join(loc.get('equations', [])) or '–')}; onset {loc.get('onset_s') if loc.get('onset_s') is not None else '–'} s;
-drivers {html.escape(', '.join(loc.get('drivers', [])) or '–')}.</p>
-<h2>Explanation</h2><table><tr><th>effect</th><th>description</th><th>parameters (± 1σ, Fisher)</th><th>evidence</th></tr>
+score test ({html.escape(str(sc.get('candidate')).replace('_', ' '))}): χ² = {sc.get('statistic', 0):.3g} (threshold {sc.get('threshold') or 0:.3g}).</p>
+<h2>Located</h2><dl>{located}</dl>
+{picture}
+<h2>Explanation</h2><table><tr><th>effect</th><th>description</th><th>fitted parameters (± 1σ from the Fisher information)</th><th>evidence</th></tr>
 {''.join(rows) or '<tr><td colspan=4>none</td></tr>'}</table>{amb_html}{holdout_html}
-<h2>Fit (RMS error in noise units)</h2><table><tr><th>data</th><th>channel</th><th>nominal</th><th>corrected</th></tr>
+<h2>Fit (RMS error in noise units σ)</h2><table><tr><th>data</th><th>channel</th><th>nominal</th><th>corrected</th></tr>
 {''.join(fit_rows)}</table>
 {divs}
 <script>{scripts}</script></body></html>"""

@@ -48,6 +48,7 @@ def _key_value(text: str, option: str) -> tuple[str, str]:
 
 def cmd_diagnose(args) -> int:
     from semidae.core.diagnose.api import diagnose
+    from semidae.core.diagnose.figures import FiguresUnavailable
     from semidae.core.diagnose.report import write_outputs
     from semidae.core.diagnose.residuals import initial_state_prior
 
@@ -73,7 +74,10 @@ def cmd_diagnose(args) -> int:
     except ValueError as exc:
         raise CliError(f"--initial-state-sigma: {exc}") from None
     res = diagnose(recs, hold, desc, progress, initial_state_sigma=prior)
-    rep = write_outputs(res, args.out, names)
+    try:
+        rep = write_outputs(res, args.out, names, figures=args.figures)
+    except FiguresUnavailable as exc:
+        raise CliError(f"--figures: {exc}") from None
     print(json.dumps({"mismatch_detected": rep["mismatch_detected"], "verdict": rep["verdict"],
                       "explanation": [f"{e['effect']}: {e['description']}" for e in rep["explanation"]],
                       "ambiguous": rep["ambiguous"], "located": {k: rep["located"][k] for k in
@@ -95,6 +99,9 @@ def register(sub) -> None:
                    help="1 sigma of the prior on a re-estimated initial state, boundary units (default ten sensor "
                         "sigma: H_m=50 xi_deg=5e-4 lambda_deg=5e-4 V_mps=1 A_deg=0.01; inf: no prior)")
     s.add_argument("--out", required=True, metavar="DIR", help="output directory")
+    s.add_argument("--figures", action="store_true",
+                   help="also write the one-page picture DIR/diagnosis.png and DIR/diagnosis.svg (located equation "
+                        "over time, the most improved holdout channel, the fitted effect; needs matplotlib)")
     s.add_argument("--quiet", action="store_true", help="no progress on stderr")
     s.set_defaults(func=cmd_diagnose)
 

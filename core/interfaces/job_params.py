@@ -112,7 +112,7 @@ class TrainParams(_Params):
 class ReproduceParams(_Params):
     """The paper's experiment end to end."""
 
-    quick: bool = Field(False, description="small sizes for a demo (a few seconds)")
+    quick: bool = Field(False, description="small sizes for a first look (a few seconds of CPU; the full run takes about a minute)")
     seed: int = Field(0, ge=0, description="seed of the control sequences")
 
 

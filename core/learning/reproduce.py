@@ -42,7 +42,13 @@ def with_labels(results: dict) -> dict:
     return {k: ({**v, "label": labels[k]} if k in labels and isinstance(v, dict) else v) for k, v in results.items()}
 
 
+#: short arm names for legends
+ARM_SHORT = {"semi_empirical_5": "paper's protocol (1–5–1)", "semi_empirical_best": "chosen module",
+             "semi_empirical_shape_paper_data": "chosen module, paper's data", "nominal": "nominal", "narx": "NARX"}
+
+
 def _table(results: dict) -> str:
+    labels = arm_labels(results)
     head = "".join(f"<th>{s} MSE (deg²)</th><th>{s} RMSE (deg)</th>" for s in SETS)
     rows = []
     for name in ROWS:
@@ -53,7 +59,7 @@ def _table(results: dict) -> str:
             mse, rmse = e.get("mse_deg2"), e.get("rmse_deg")
             cells.append(f"<td>{'' if mse is None else f'{mse:.3e}'}</td><td>{'' if rmse is None else f'{rmse:.3e}'}</td>")
         desc = html.escape(str(r.get("description", r.get("note", ""))))
-        rows.append(f"<tr><th>{name}</th>{''.join(cells)}<td>{desc}</td></tr>")
+        rows.append(f"<tr><th>{html.escape(r.get('label') or labels[name])}</th>{''.join(cells)}<td>{desc}</td></tr>")
     return f"<table><tr><th></th>{head}<th>what</th></tr>{''.join(rows)}</table>"
 
 
@@ -64,44 +70,47 @@ def report_html(results: dict) -> str:
     from plotly.subplots import make_subplots
 
     p = results["plots"]
-    fig = make_subplots(rows=4, cols=1, shared_xaxes=True, vertical_spacing=0.04,
-                        subplot_titles=("α (control)", "A: recorded vs semi-empirical model", "β (bank angle)",
-                                        "absolute error of A"))
+    fig = make_subplots(rows=4, cols=1, shared_xaxes=True, vertical_spacing=0.06,
+                        subplot_titles=("α (control)", "A: recorded against the chosen semi-empirical model",
+                                        "β (bank angle, solved from the constraint)", "absolute error of A"))
     fig.add_trace(go.Scatter(x=p["t"], y=p["alpha_deg"], name="α", line_shape="hv"), 1, 1)
     fig.add_trace(go.Scatter(x=p["t"], y=p["A_recorded_deg"], name="A recorded"), 2, 1)
     fig.add_trace(go.Scatter(x=p["t"], y=p["A_model_deg"], name="A model", line={"dash": "dash"}), 2, 1)
     fig.add_trace(go.Scatter(x=p["t"], y=p["beta_deg"], name="β model"), 3, 1)
-    fig.add_trace(go.Scatter(x=p["t"], y=p["error_deg"], name="|error A| best model"), 4, 1)
+    fig.add_trace(go.Scatter(x=p["t"], y=p["error_deg"], name="|error of A|, chosen module"), 4, 1)
     nominal_err = [abs(a - b) for a, b in zip(p["A_nominal_deg"], p["A_recorded_deg"])]
-    fig.add_trace(go.Scatter(x=p["t"], y=nominal_err, name="|error A| nominal", line={"dash": "dot"}), 4, 1)
-    for r, unit in ((1, "deg"), (2, "deg"), (3, "deg"), (4, "deg")):
-        fig.update_yaxes(title_text=unit, row=r, col=1)
-    fig.update_xaxes(title_text="t (s)", row=4, col=1)
-    fig.update_layout(height=900, title="Test sequence (the paper's Fig. 2)")
+    fig.add_trace(go.Scatter(x=p["t"], y=nominal_err, name="|error of A|, nominal model", line={"dash": "dot"}), 4, 1)
+    for r, title in ((1, "α (deg)"), (2, "A (deg)"), (3, "β (deg)"), (4, "|error of A| (deg)")):
+        fig.update_yaxes(title_text=title, row=r, col=1)
+    fig.update_xaxes(title_text="t (s, mission time)", row=4, col=1)
+    fig.update_layout(height=900, title="A test sequence (the paper's Fig. 2)", margin={"t": 80, "b": 50})
 
     curves = go.Figure()
     for arm, rows in results["history"].items():
         its = [r["iteration"] for r in rows]
-        curves.add_trace(go.Scatter(x=its, y=[r["train_rmse_deg"] for r in rows], name=f"{arm} train"))
-        curves.add_trace(go.Scatter(x=its, y=[r["validation_rmse_deg"] for r in rows], name=f"{arm} validation",
+        name = ARM_SHORT.get(arm, arm)
+        curves.add_trace(go.Scatter(x=its, y=[r["train_rmse_deg"] for r in rows], name=f"{name}, train"))
+        curves.add_trace(go.Scatter(x=its, y=[r["validation_rmse_deg"] for r in rows], name=f"{name}, validation",
                                     line={"dash": "dash"}))
-    curves.update_layout(title="Training curves: RMSE of A (deg) per LM iteration", yaxis_type="log",
-                         xaxis_title="iteration", yaxis_title="RMSE (deg)")
+    curves.update_layout(title="Training curves: RMSE of A per LM iteration", margin={"t": 60, "b": 50},
+                         xaxis_title="LM iteration", yaxis_title="RMSE of A (deg)")
+    curves.update_yaxes(type="log", dtick=1, exponentformat="power")  # one label per decade: no overlap
 
     lift = go.Figure()
     lc = results["lift_curve"]
     first = next(iter(lc.values()))
     lift.add_trace(go.Scatter(x=first["alpha_deg"], y=first["truth"], name="failure law (truth)"))
     for arm, c in lc.items():
-        lift.add_trace(go.Scatter(x=c["alpha_deg"], y=c["learned"], name=f"{arm} (max error {c['max_abs_error']:.2e})",
+        lift.add_trace(go.Scatter(x=c["alpha_deg"], y=c["learned"],
+                                  name=f"{ARM_SHORT.get(arm, arm)} (max error {c['max_abs_error']:.2g})",
                                   line={"dash": "dash"}))
-    lift.update_layout(title="Lift coefficient learned through the dynamics", xaxis_title="α (deg)", yaxis_title="C_L")
+    lift.update_layout(title="Lift coefficient learned through the dynamics", xaxis_title="α (deg)",
+                       yaxis_title="C_L (dimensionless)", margin={"t": 60, "b": 50})
 
     parts = [f.to_html(full_html=False, include_plotlyjs=False) for f in (fig, curves, lift)]
     ratio = results.get("ratios", {})
-    summary = (f"<p>Best semi-empirical test RMSE(A) / paper: {ratio.get('best_over_paper_test_rmse', float('nan')):.3g}; "
-               f"best / NARX: {ratio.get('best_over_narx_test_rmse') or float('nan'):.3g}. "
-               f"Chosen module: {html.escape(str(results['semi_empirical_best'].get('chosen')))}.</p>")
+    summary = (f"<p>Test RMSE of A, chosen module / paper: {ratio.get('best_over_paper_test_rmse', float('nan')):.3g}; "
+               f"chosen module / NARX: {ratio.get('best_over_narx_test_rmse') or float('nan'):.3g}.</p>")
     return ("<!doctype html><html><head><meta charset='utf-8'><title>semidae: the paper's experiment</title>"
             f"<script>{get_plotlyjs()}</script><style>body{{font-family:sans-serif;margin:1em 2em}}"
             "table{border-collapse:collapse}td,th{border:1px solid #ccc;padding:2px 6px;font-size:13px}</style></head>"

@@ -8,9 +8,11 @@ import { $, el, showMsg, errorText, renderJobLine, intOr, floatOr, fmt, selected
   refreshRecordings, filesList, jobFailureText, rememberJob } from "./ui.js";
 import { draw, purge, baseLayout, axis, line, COLORS, isNumArray, relTime } from "./plots.js";
 
-/** Onsets are reported from the first sample: every time axis of this tab counts from there. */
-const REL_T = "t − t₀ (s, from the first sample)";
 import { noteJob } from "./jobs.js";
+import { channelLabel, channelSymbol, channelUnit, driverLabel, equationLabel } from "./labels.js";
+
+/** Onsets are reported from the first sample: every time axis of this tab counts from there. */
+const REL_T = "t − t₀ (s, t₀ = first sample)";
 
 let current = null;
 
@@ -111,15 +113,15 @@ function renderVerdict(report) {
   }
   const loc = report.located || {};
   if (detected || Object.keys(loc).length) {
-    facts.push(["channels", list(loc.channels)]);
-    facts.push(["equations", list(loc.equations)]);
+    facts.push(["channels", Array.isArray(loc.channels) ? list(loc.channels.map(channelSymbol)) : list(loc.channels)]);
+    facts.push(["equations", Array.isArray(loc.equations) ? list(loc.equations.map(equationLabel)) : list(loc.equations)]);
     let onset = "from the start (none found)";
     if (loc.onset_s !== null && loc.onset_s !== undefined) {
       onset = `${fmt(loc.onset_s, 4)} s after the first sample`;
       if (loc.onset_std_s !== undefined && loc.onset_std_s !== null) onset += ` (± ${fmt(loc.onset_std_s, 2)} s)`;
     }
     facts.push(["onset", onset]);
-    facts.push(["drivers", list(loc.drivers)]);
+    facts.push(["drivers", Array.isArray(loc.drivers) ? list(loc.drivers.map((d) => driverLabel(typeof d === "object" ? d.driver ?? d.name : d))) : list(loc.drivers)]);
   }
   box.append(el("dl", { class: "facts" }, facts.map(([k, v]) => [el("dt", {}, k), el("dd", {}, v)])));
   const amb = report.ambiguity || (report.ambiguous && report.ambiguous !== true ? report.ambiguous : null);
@@ -196,7 +198,7 @@ function renderResidualMap(report) {
   const map = report.residual_map;
   if (!map || !Array.isArray(map.values) || !map.values.length) { purge("diag-plot-map"); return; }
   const t = isNumArray(map.t) ? relTime(map.t) : map.values[0].map((_, i) => i);
-  const eqs = Array.isArray(map.equations) ? map.equations : map.values.map((_, i) => `eq ${i + 1}`);
+  const eqs = Array.isArray(map.equations) ? map.equations.map(equationLabel) : map.values.map((_, i) => `eq ${i + 1}`);
   const flat = map.values.flat().map((v) => Math.abs(Number(v))).filter(Number.isFinite).sort((a, b) => a - b);
   const zmax = flat.length ? Math.max(flat[Math.floor(0.99 * (flat.length - 1))], 1e-12) : 1;
   const shapes = [];
@@ -208,10 +210,11 @@ function renderResidualMap(report) {
   const mapHeight = Math.max(260, 60 + 34 * eqs.length);
   $("diag-plot-map").style.minHeight = `${mapHeight + 10}px`;
   draw("diag-plot-map", [{
-    type: "heatmap", x: t, y: eqs, z: map.values, zmin: -zmax, zmax, colorscale: "RdBu", reversescale: true,
-    colorbar: { title: { text: typeof map.unit === "string" ? map.unit : /z-score/.test(map.note || "") ? "z" : "residual" }, thickness: 12 }, hovertemplate: "%{y} at t = %{x}: %{z:.3g}<extra></extra>",
+    type: "heatmap", x: t, y: eqs, z: map.values, zmin: -zmax, zmax, colorscale: "RdBu",  // plotly.js: blue low, red high (as the one-page figure)
+    colorbar: { title: { text: typeof map.unit === "string" ? map.unit : /z-score/.test(map.note || "") ? "z-score (σ)" : "residual" }, thickness: 12 },
+    hovertemplate: "equation %{y} at t − t₀ = %{x} s: %{z:.3g}<extra></extra>",
   }], baseLayout("Residuals: equation × time" + (shapes.length ? " (dashed: onset)" : ""), {
-    xaxis: axis(REL_T), yaxis: axis("equation", { type: "category", automargin: true, autorange: "reversed" }), shapes, hovermode: "closest",
+    xaxis: axis(REL_T), yaxis: axis("state equation", { type: "category", automargin: true, autorange: "reversed" }), shapes, hovermode: "closest",
     height: mapHeight,
   }));
 }
@@ -222,10 +225,11 @@ function renderOverlay(report) {
   // one overlay, or one per holdout
   const overlays = [].concat(report.holdout_overlay || []).filter((o) => o && o.channels && typeof o.channels === "object" && isNumArray(o.t));
   const choices = overlays.flatMap((ov, i) => Object.keys(ov.channels).map((c) => ({ ov, channel: c,
-    label: overlays.length > 1 ? `${c} (${ov.name || `holdout ${i + 1}`})` : c })));
+    gain: improvement(ov.channels[c]),
+    label: overlays.length > 1 ? `${channelLabel(c)} (${ov.name || `holdout ${i + 1}`})` : channelLabel(c) })));
   if (!choices.length) { purge("diag-plot-overlay"); box.hidden = true; return; }
-  const located = (report.located && Array.isArray(report.located.channels)) ? report.located.channels : [];
-  choices.sort((a, b) => (located.includes(b.channel) ? 1 : 0) - (located.includes(a.channel) ? 1 : 0));
+  // the channel the correction improves most comes first (the one worth looking at)
+  choices.sort((a, b) => b.gain - a.gain);
   const picker = $("diag-overlay-channel");
   picker.replaceChildren(...choices.map((c, i) => el("option", { value: String(i) }, c.label)));
   picker.value = "0";
@@ -235,17 +239,19 @@ function renderOverlay(report) {
     const t = relTime(ov.t);
     const traces = [];
     const rec = series.recorded;
-    if (isNumArray(rec)) traces.push(line(t, rec, "recorded", COLORS.recorded, { mode: "markers", marker: { size: 3, color: COLORS.recorded } }));
     if (isNumArray(series.nominal)) traces.push(line(t, series.nominal, "nominal model", COLORS.nominal, { line: { dash: "dash" } }));
     if (isNumArray(series.corrected)) traces.push(line(t, series.corrected, "corrected model", COLORS.corrected));
+    // the recorded samples on top, so the lines do not hide them
+    if (isNumArray(rec)) traces.push(line(t, rec, "recorded", COLORS.recorded, { mode: "markers", marker: { size: 4, color: COLORS.recorded, opacity: 0.65 } }));
     // the misfit is tiny beside the channel's range: draw model − recorded underneath
     const diff = (m) => m.map((v, k) => (v === null || rec[k] === null ? null : Number(v) - Number(rec[k])));
     const lower = isNumArray(rec) ? [["nominal", COLORS.nominal, "dash"], ["corrected", COLORS.corrected, "solid"]]
       .filter(([key]) => isNumArray(series[key]))
       .map(([key, color, dash]) => line(t, diff(series[key]), `${key} − recorded`, color, { yaxis: "y2", showlegend: false, line: { dash } })) : [];
+    const unit = channelUnit(channel);
     const layout = baseLayout(`Holdout ${label}: before / after`, { xaxis: axis(REL_T, { anchor: lower.length ? "y2" : "y" }) });
-    layout.yaxis = axis(channel, lower.length ? { domain: [0.4, 1] } : {});
-    if (lower.length) layout.yaxis2 = axis("model − recorded", { domain: [0, 0.32] });
+    layout.yaxis = axis(channelLabel(channel), lower.length ? { domain: [0.4, 1] } : {});
+    if (lower.length) layout.yaxis2 = axis(`model − recorded${unit ? ` (${unit})` : ""}`, { domain: [0, 0.32] });
     layout.height = lower.length ? 440 : undefined;
     $("diag-plot-overlay").style.minHeight = lower.length ? "450px" : "";
     draw("diag-plot-overlay", traces.concat(lower), layout);
@@ -253,6 +259,19 @@ function renderOverlay(report) {
   picker.onchange = plot;
   box.hidden = false;
   plot();
+}
+
+/** RMS(nominal − recorded) / RMS(corrected − recorded) of one overlay channel (0 when unknown). */
+function improvement(series) {
+  const rec = series && series.recorded;
+  const rms = (m) => {
+    if (!isNumArray(m) || !isNumArray(rec)) return NaN;
+    let s = 0; let n = 0;
+    m.forEach((v, k) => { if (v !== null && rec[k] !== null) { const d = Number(v) - Number(rec[k]); s += d * d; n += 1; } });
+    return n ? Math.sqrt(s / n) : NaN;
+  };
+  const ratio = rms(series && series.nominal) / rms(series && series.corrected);
+  return Number.isFinite(ratio) ? ratio : 0;
 }
 
 function noiseUnits(v) {
@@ -302,7 +321,7 @@ function renderFit(report) {
       el("thead", {}, el("tr", {}, head.map((h) => el("th", {}, h)))),
       el("tbody", {}, rows.map(([data, ch, nom, cor, nt, ct]) => {
         const ratio = Number(nom) > 0 && Number(cor) > 0 ? Number(nom) / Number(cor) : undefined;
-        const cells = [el("td", {}, data), el("td", { class: "mono" }, ch), el("td", { class: "num" }, fmt(nom, 3)),
+        const cells = [el("td", {}, data), el("td", {}, channelLabel(ch)), el("td", { class: "num" }, fmt(nom, 3)),
           el("td", { class: `num ${Number(cor) <= 1.5 ? "ok" : ""}` }, fmt(cor, 3)), el("td", { class: "num" }, ratio === undefined ? "—" : fmt(ratio, 3))];
         if (truth) cells.push(el("td", { class: "num" }, fmt(nt, 3)), el("td", { class: "num" }, fmt(ct, 3)));
         return el("tr", {}, cells);
@@ -326,7 +345,7 @@ function renderResiduals(report) {
   if (!channels.length || !isNumArray(res.t)) { purge("diag-plot-residual"); box.hidden = true; return; }
   const located = (report.located && Array.isArray(report.located.channels)) ? report.located.channels : [];
   const picker = $("diag-residual-channel");
-  picker.replaceChildren(...channels.map((c) => el("option", { value: c }, c)));
+  picker.replaceChildren(...channels.map((c) => el("option", { value: c }, channelLabel(c))));
   picker.value = located.find((c) => channels.includes(c)) || channels[0];
   const t = relTime(res.t);
   const plot = () => {
@@ -334,7 +353,7 @@ function renderResiduals(report) {
     const traces = [];
     if (isNumArray(series.nominal)) traces.push(line(t, series.nominal, "nominal model", COLORS.nominal));
     if (isNumArray(series.corrected)) traces.push(line(t, series.corrected, "corrected model", COLORS.corrected));
-    draw("diag-plot-residual", traces, baseLayout(`Residual of ${picker.value} on the first recording (noise units)`,
+    draw("diag-plot-residual", traces, baseLayout(`Residual of ${channelSymbol(picker.value)} on the first recording (noise units)`,
       { xaxis: axis(REL_T), yaxis: axis("(model − recorded) / σ") }));
   };
   picker.onchange = plot;
@@ -362,9 +381,21 @@ function nested(obj, depth = 0) {
   return el("dl", { class: "nested" }, entries.map(([k, v]) => [el("dt", {}, k.replaceAll("_", " ")), el("dd", {}, nested(v, depth + 1))]));
 }
 
+/** The one-page picture the job wrote (diagnosis.png), when it wrote one. */
+function renderGlance(jobId, report) {
+  const box = $("diag-glance");
+  const files = Array.isArray(report.files) ? report.files : [];
+  if (!files.includes("diagnosis.png")) { box.hidden = true; return; }
+  const url = jobFileUrl(jobId, "diagnosis.png");
+  $("diag-glance-img").src = url;
+  $("diag-glance-link").href = url;
+  box.hidden = false;
+}
+
 export function renderDiagnosis(jobId, report) {
   $("diag-empty").hidden = true;
   renderVerdict(report);
+  renderGlance(jobId, report);
   renderExplanations(report);
   renderResidualMap(report);
   renderOverlay(report);

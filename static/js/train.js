@@ -8,18 +8,14 @@ import { $, el, showMsg, errorText, renderJobLine, formValues, intOr, fmt, selec
   filesList, jobFailureText, rememberJob } from "./ui.js";
 import { draw, purge, baseLayout, axis, line, COLORS, isNumArray, pickSeries } from "./plots.js";
 import { noteJob } from "./jobs.js";
+import { armLabel, armShort, candidateLabel, ratioLabel, channelSymbol, channelUnit } from "./labels.js";
 
 let current = null;
 let runs = [];          // [{train: {x, y}, validation: {x, y}}], a new run when iterations restart
 let drawPending = false;
 
 const SETS = ["train", "validation", "test"];
-const MODEL_ROWS = [
-  ["semi_empirical_5", "semi-empirical, 1–5–1 (paper's protocol)"],
-  ["semi_empirical_best", "semi-empirical, size chosen by validation"],
-  ["nominal", "nominal model, untrained"],
-  ["narx", "NARX (black box)"],
-];
+const MODEL_ROWS = ["semi_empirical_5", "semi_empirical_best", "semi_empirical_shape_paper_data", "nominal", "narx"];
 
 // ---------- live training curve ----------
 
@@ -57,7 +53,7 @@ function scheduleCurve() {
 function drawCurve(yTitle = "RMSE (train, validation)") {
   const traces = [];
   runs.forEach((run, i) => {
-    const prefix = run.label ? `${run.label} ` : runs.length > 1 ? `run ${i + 1} ` : "";
+    const prefix = run.label ? `${armShort(run.label)}, ` : runs.length > 1 ? `run ${i + 1}, ` : "";
     const color = runs.length > 1 ? RUN_COLORS[i % RUN_COLORS.length] : null;
     const style = (base) => ({ mode: "lines+markers", marker: { size: 4 }, line: base });
     if (run.train.x.length) {
@@ -72,9 +68,23 @@ function drawCurve(yTitle = "RMSE (train, validation)") {
   const allPositive = traces.every((t) => t.y.every((v) => v > 0));
   const maxIt = Math.max(1, ...traces.map((t) => Math.max(...t.x)));
   draw("train-plot-loss", traces, baseLayout("Training curve", {
-    xaxis: axis("iteration", { dtick: Math.max(1, Math.ceil(maxIt / 10)) }), yaxis: axis(yTitle, { type: allPositive ? "log" : "linear", exponentformat: "power" }),
+    xaxis: axis("LM iteration", { dtick: Math.max(1, Math.ceil(maxIt / 10)) }),
+    yaxis: axis(yTitle, allPositive ? logTicks(traces.flatMap((t) => t.y)) : { type: "linear" }),
     hovermode: "closest",
   }));
+}
+
+/**
+ * A log axis whose labels cannot collide: one label per decade (10⁻³, 10⁻²) when the data span a
+ * decade or more, else a few labels in plain numbers (Plotly's default labels every digit, 2 … 9,
+ * beside the power of ten and they overlap on a small plot).
+ */
+function logTicks(values) {
+  const pos = values.filter((v) => v > 0);
+  const lo = Math.log10(Math.min(...pos));
+  const hi = Math.log10(Math.max(...pos));
+  if (hi - lo >= 1) return { type: "log", dtick: hi - lo > 6 ? 2 : 1, exponentformat: "power", minor: { ticks: "outside", dtick: "D1" } };
+  return { type: "log", nticks: 4, tickformat: ".1e" };
 }
 
 /** The curve from a result's history: a list of rows, or lists by arm ({semi_empirical_5: [...]}). */
@@ -95,8 +105,6 @@ function curveFromHistory(history) {
 
 // ---------- Fig. 2 ----------
 
-const SYMBOLS = { A_deg: "A", beta_deg: "β", V_mps: "V", H_m: "H", gamma_deg: "γ", xi_deg: "ξ", lambda_deg: "λ" };
-
 /** The recorded/model pair of the plots: A by preference, else the first `<channel>_recorded`. */
 function observedPair(plots) {
   if (isNumArray(plots.A_recorded_deg) || isNumArray(plots.A_model_deg)) {
@@ -108,12 +116,6 @@ function observedPair(plots) {
   return { channel, recorded: plots[key], model: plots[`${channel}_model`], nominal: plots[`${channel}_nominal`] };
 }
 
-function unitOf(channel) {
-  if (channel.endsWith("_deg")) return "deg";
-  if (channel.endsWith("_mps")) return "m/s";
-  if (channel.endsWith("_m")) return "m";
-  return "";
-}
 
 export function drawFig2(allPlots, title) {
   const plots = pickSeries(allPlots);
@@ -130,8 +132,8 @@ export function drawFig2(allPlots, title) {
   let sym = "A";
   let unit = "deg";
   if (pair) {
-    sym = SYMBOLS[pair.channel] || pair.channel;
-    unit = unitOf(pair.channel);
+    sym = channelSymbol(pair.channel);
+    unit = channelUnit(pair.channel);
     rows.push(`${sym} (${unit})`);
     const ya = yref();
     if (isNumArray(pair.recorded)) traces.push(line(t, pair.recorded, `${sym} recorded`, COLORS.recorded, { yaxis: ya }));
@@ -218,17 +220,16 @@ function renderReproduce(jobId, result) {
   const rows = [];
   const used = new Set(["paper"]);
   if (result.paper) rows.push({ label: "paper (reported)", metrics: result.paper, cls: "paper-row", title: result.paper.note });
-  for (const [key, label] of MODEL_ROWS) {
+  for (const key of MODEL_ROWS) {
     const arm = result[key];
     if (!arm) continue;
     used.add(key);
-    const hidden = arm.hidden ?? arm.hidden_units;
-    const extra = key === "semi_empirical_best" && arm.chosen ? ` → ${arm.chosen}` : hidden !== undefined ? ` (${hidden} hidden)` : "";
-    rows.push({ label: label + extra, metrics: arm, title: arm.description });
+    const chosen = key === "semi_empirical_best" && arm.chosen ? `: ${candidateLabel(arm.chosen)}` : "";
+    rows.push({ label: armLabel(key, arm) + chosen, metrics: arm, title: arm.description });
   }
   for (const [key, val] of Object.entries(result)) {
     if (used.has(key) || !val || typeof val !== "object" || Array.isArray(val)) continue;
-    if (SETS.some((s) => metricPair(val[s]))) rows.push({ label: key.replaceAll("_", " "), metrics: val, title: val.description });
+    if (SETS.some((s) => metricPair(val[s]))) rows.push({ label: armLabel(key, val), metrics: val, title: val.description });
   }
   const notes = [];
   const paperNote = result.paper && result.paper.note;
@@ -236,13 +237,13 @@ function renderReproduce(jobId, result) {
   const ratios = result.ratios && typeof result.ratios === "object" ? result.ratios : null;
   if (ratios) {
     const parts = Object.entries(ratios).filter(([, v]) => v !== null && v !== undefined)
-      .map(([k, v]) => `${k.replaceAll("_", " ")}: ${fmt(v, 3)}`);
+      .map(([k, v]) => `${ratioLabel(k)}: ${fmt(v, 3)}`);
     if (parts.length) notes.push(`Ratios of test RMSE — ${parts.join(" · ")}.`);
   }
   const best = result.semi_empirical_best;
   if (best && best.candidates && typeof best.candidates === "object") {
     const parts = Object.entries(best.candidates).map(([name, c]) =>
-      `${name}: validation ${fmt(c.validation_rmse_deg, 3)}°, test ${fmt(c.test_rmse_deg, 3)}°`);
+      `${candidateLabel(name)}: validation ${fmt(c.validation_rmse_deg, 3)}°, test ${fmt(c.test_rmse_deg, 3)}°`);
     if (parts.length) notes.push(`Module sizes tried (chosen by validation RMSE): ${parts.join(" · ")}.`);
   }
   metricsTable(rows, { heading: "Errors of A beside the paper's", note: notes });
@@ -257,14 +258,15 @@ function renderTrain(jobId, result) {
   const perChannel = sets.some((s) => metrics[s] && typeof metrics[s] === "object" && !metricPair(metrics[s])
     && Object.values(metrics[s]).some((v) => metricPair(v)));
   const module = result.module && typeof result.module === "object" ? result.module : null;
-  const what = module ? `trained ${module.slot || "module"}${module.hidden ? ` (${module.hidden} hidden)` : ""}` : "trained model";
+  const slot = module && module.slot ? String(module.slot).replaceAll("_", " ") : "module";
+  const what = module ? `trained ${slot}${module.hidden ? ` (${module.hidden} hidden units)` : ""}` : "trained model";
   let rows;
   let unit = "deg";
   if (perChannel) {
     const channels = [...new Set(sets.flatMap((s) => (metrics[s] ? Object.keys(metrics[s]) : [])))];
-    const units = new Set(channels.map(unitOf));
+    const units = new Set(channels.map(channelUnit));
     unit = units.size === 1 ? [...units][0] : "";
-    rows = channels.map((ch) => ({ label: `${what}, ${SYMBOLS[ch] || ch}${unit ? "" : ` (${unitOf(ch)})`}`,
+    rows = channels.map((ch) => ({ label: `${what}, ${channelSymbol(ch)}${unit ? "" : ` (${channelUnit(ch)})`}`,
       metrics: Object.fromEntries(sets.map((s) => [s, metrics[s] ? metrics[s][ch] : undefined])) }));
   } else {
     rows = [{ label: what, metrics }];

@@ -19,7 +19,8 @@ class Settings(BaseSettings):
 
     model_config = SettingsConfigDict(env_prefix="SEMIDAE_", extra="ignore")
 
-    data_dir: Path = Field(Path("./semidae-data"), description="SQLite store, recordings and job outputs")
+    data_dir: Path = Field(Path("./semidae-data"), description="SQLite store, recordings and job outputs "
+                                                               "(default ./semidae-data, relative to the working directory)")
     host: str = Field("127.0.0.1", description="bind address; loopback unless asked otherwise")
     port: int = Field(8000, ge=0, le=65535)
     dask_scheduler: str | None = Field(

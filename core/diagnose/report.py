@@ -111,6 +111,17 @@ def _param_rows(parameters: dict) -> str:
     return "".join(rows)
 
 
+def _evidence(ev: dict) -> str:
+    """ΔBIC and the likelihood ratio of an explanation, as far as the report gives them."""
+    parts = []
+    if ev.get("delta_bic") is not None:
+        parts.append(f"ΔBIC {ev['delta_bic']:.4g}")
+    lr = ev.get("lr", ev.get("likelihood_ratio"))
+    if lr is not None:
+        parts.append(f"likelihood ratio {lr:.4g}")
+    return "<br>".join(parts) or "—"
+
+
 def render_html(rep: dict, figure_file: str | None = None) -> str:
     """Self-contained HTML report with Plotly embedded (works offline).
 
@@ -172,11 +183,10 @@ def render_html(rep: dict, figure_file: str | None = None) -> str:
                     f"{' (' + html.escape(str(e['variant'])) + ')' if e.get('variant') else ''}</td>"
                     f"<td>{html.escape(e['description'])}</td>"
                     f"<td><table class=params><tr><th>parameter</th><th>value</th><th>± 1σ</th><th>unit</th></tr>"
-                    f"{_param_rows(e['parameters'])}</table></td><td>ΔBIC {e['evidence']['delta_bic']:.4g}<br>"
-                    f"likelihood ratio {e['evidence']['lr']:.4g}</td></tr>")
+                    f"{_param_rows(e['parameters'])}</table></td><td>{_evidence(e.get('evidence') or {})}</td></tr>")
     for e in rep.get("alternatives") or []:
         rows.append(f"<tr class=alt><td>{html.escape(e['effect'].replace('_', ' '))} (alternative)</td><td>"
-                    f"{html.escape(e['description'])}</td><td></td><td>ΔBIC {e['evidence']['delta_bic']:.4g}</td></tr>")
+                    f"{html.escape(e['description'])}</td><td></td><td>{_evidence(e.get('evidence') or {})}</td></tr>")
     test = rep.get("test") or {}
     w, sc = test.get("whiteness", {}), test.get("score", {})
     fit = rep.get("fit") or {}

@@ -9,7 +9,7 @@ import { $, el, showMsg, errorText, renderJobLine, intOr, floatOr, fmt, selected
 import { draw, purge, baseLayout, axis, line, COLORS, isNumArray, relTime } from "./plots.js";
 
 import { noteJob } from "./jobs.js";
-import { channelLabel, channelSymbol, channelUnit, driverLabel, equationLabel } from "./labels.js";
+import { channelLabel, channelSymbol, channelUnit, driverLabel, equationLabel, readable } from "./labels.js";
 
 /** Onsets are reported from the first sample: every time axis of this tab counts from there. */
 const REL_T = "t − t₀ (s, t₀ = first sample)";
@@ -85,7 +85,7 @@ function testText(t) {
   if (t.reject !== undefined) extra.push(t.reject ? "rejects the nominal model" : "consistent with noise");
   let text = parts.join("");
   if (extra.length) text += ` (${extra.join(", ")})`;
-  if (t.candidate) text = `${t.candidate}: ${text}`;
+  if (t.candidate) text = `${readable(t.candidate)}: ${text}`;
   return text || JSON.stringify(t);
 }
 
@@ -130,7 +130,7 @@ function renderVerdict(report) {
     if (typeof amb === "string") text = amb;
     else if (Array.isArray(amb)) text = `Cannot be told apart on this data: ${amb.map((a) => (typeof a === "object" ? JSON.stringify(a) : a)).join("; ")}`;
     else if (amb && typeof amb === "object") {
-      const between = Array.isArray(amb.between) ? amb.between.join(" and ") : null;
+      const between = Array.isArray(amb.between) ? amb.between.map(readable).join(" and ") : null;
       const exp = amb.experiment && typeof amb.experiment === "object" ? amb.experiment.text : amb.experiment;
       text = (between ? `${between} cannot be told apart on this data` : "Ambiguous explanation")
         + (amb.delta_bic !== undefined ? ` (ΔBIC ${fmt(amb.delta_bic, 3)})` : "") + "."
@@ -156,17 +156,17 @@ function paramsTable(parameters) {
   const params = parameters && typeof parameters === "object" ? Object.entries(parameters) : [];
   if (!params.length) return null;
   return el("table", { class: "params" },
-    el("thead", {}, el("tr", {}, el("th", {}, "parameter"), el("th", {}, "value"), el("th", {}, "± std"), el("th", {}, "unit"))),
+    el("thead", {}, el("tr", {}, el("th", {}, "parameter"), el("th", {}, "value"), el("th", {}, "± 1σ"), el("th", {}, "unit"))),
     el("tbody", {}, params.map(([name, p]) => {
       const pv = p && typeof p === "object" ? p : { value: p };
       return el("tr", {}, el("td", { class: "mono" }, name), el("td", { class: "num" }, fmt(pv.value, 5)),
-        el("td", { class: "num" }, pv.std === undefined || pv.std === null ? "—" : fmt(pv.std, 3)), el("td", {}, pv.unit || ""));
+        el("td", { class: "num" }, pv.std === undefined || pv.std === null ? "—" : fmt(pv.std, 3)), el("td", {}, pv.unit === "1" ? "dimensionless" : pv.unit || ""));
     })));
 }
 
 function explanationItem(item, cls) {
   return el("li", { class: cls },
-    el("div", { class: "expl-head" }, el("span", { class: "effect mono" }, item.effect || "unnamed"),
+    el("div", { class: "expl-head" }, el("span", { class: "effect" }, item.effect ? readable(item.effect) + (item.variant ? ` (${readable(item.variant)})` : "") : "unnamed"),
       el("span", { class: "evidence" }, "evidence: ", evidenceText(item.evidence))),
     item.description ? el("p", {}, item.description) : null,
     item.formula ? el("p", { class: "mono" }, item.formula) : null,

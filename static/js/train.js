@@ -75,16 +75,27 @@ function drawCurve(yTitle = "RMSE (train, validation)") {
 }
 
 /**
- * A log axis whose labels cannot collide: one label per decade (10⁻³, 10⁻²) when the data span a
- * decade or more, else a few labels in plain numbers (Plotly's default labels every digit, 2 … 9,
+ * A log axis whose labels cannot collide: one label per decade (10⁻³, 10⁻²) when the data span two
+ * decades or more, else a few labels at 1-2-5 values (Plotly's default labels every digit, 2 … 9,
  * beside the power of ten and they overlap on a small plot).
  */
 function logTicks(values) {
   const pos = values.filter((v) => v > 0);
   const lo = Math.log10(Math.min(...pos));
   const hi = Math.log10(Math.max(...pos));
-  if (hi - lo >= 1) return { type: "log", dtick: hi - lo > 6 ? 2 : 1, exponentformat: "power", minor: { ticks: "outside", dtick: "D1" } };
-  return { type: "log", nticks: 4, tickformat: ".1e" };
+  if (hi - lo >= 2) return { type: "log", dtick: hi - lo > 6 ? 2 : 1, exponentformat: "power", minor: { ticks: "outside", dtick: "D1" } };
+  // under two decades: a few 1-2-5 (else 1…9) values inside the data range, as 5e-4, 1e-3, 2e-3
+  const inside = (mantissas) => {
+    const vals = [];
+    for (let d = Math.floor(lo); d <= Math.ceil(hi); d++) {
+      for (const m of mantissas) { const v = m * 10 ** d; if (Math.log10(v) >= lo - 0.02 && Math.log10(v) <= hi + 0.02) vals.push(v); }
+    }
+    return vals;
+  };
+  let vals = inside([1, 2, 5]);
+  if (vals.length < 3) vals = inside([1, 2, 3, 4, 5, 6, 7, 8, 9]);
+  if (vals.length > 5) vals = vals.filter((_, i) => i % Math.ceil(vals.length / 5) === 0);
+  return { type: "log", tickvals: vals, ticktext: vals.map((v) => v.toExponential(0).replace("e+", "e")) };
 }
 
 /** The curve from a result's history: a list of rows, or lists by arm ({semi_empirical_5: [...]}). */

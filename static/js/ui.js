@@ -2,6 +2,7 @@
 // the recording and model pickers, number formatting. No framework; CSP-safe (no inline code).
 
 import { api, asList, isActive, isSuccess, uploadRecording, cancelJob, describeDetail } from "./api.js";
+import { channelSymbol } from "./labels.js";
 
 export function el(tag, attrs = {}, ...children) {
   const node = document.createElement(tag);
@@ -164,7 +165,7 @@ function recordingLabel(r) {
   const chans = Array.isArray(cols) ? cols.filter((c) => c !== "t" && c !== "alpha_deg") : null;
   let label = name === r.id ? String(name) : `${name} (${String(r.id).slice(0, 6)})`;
   if (rows !== undefined) label += ` · ${rows} rows`;
-  if (chans && chans.length) label += ` · ${chans.join(", ")}`;
+  if (chans && chans.length) label += ` · ${chans.map(channelSymbol).join(", ")}`;
   return label;
 }
 

@@ -100,7 +100,11 @@ def reproduce(params: dict, out_dir: str, progress) -> dict:
     (out / "report.html").write_text("<!doctype html><title>report</title><p>fake report</p>")
     return {"paper": {"train": 0.0018368, "validation": 0.0021458, "test": 0.0025168},
             "semi_empirical_5": {s: _metric(r) for s, r in (("train", 1.8e-3), ("validation", 2.1e-3), ("test", 2.4e-3))},
-            "semi_empirical_best": {s: _metric(r) for s, r in (("train", 1.9e-4), ("validation", 2.2e-4), ("test", 2.3e-4))},
+            "semi_empirical_best": {**{s: _metric(r) for s, r in (("train", 1.9e-4), ("validation", 2.2e-4), ("test", 2.3e-4))},
+                                    "chosen": "rbf_60_0.01", "hidden": 60,
+                                    "label": "semi-empirical, module chosen by validation (12 sequences)"},
+            "semi_empirical_shape_paper_data": {s: _metric(r) for s, r in (("train", 1e-6), ("validation", 6e-5), ("test", 2.5e-4))},
+            "ratios": {"best_over_narx_test_rmse": 0.038, "best_over_paper_test_rmse": 0.091},
             "nominal": {s: _metric(3.2e-3) for s in ("train", "validation", "test")},
             "narx": {s: _metric(r) for s, r in (("train", 1e-3), ("validation", 4e-3), ("test", 6e-3))},
             "history": history, "plots": _fig2(trajectory(seed=7)),
@@ -116,8 +120,9 @@ def diagnose(params: dict, out_dir: str, progress) -> dict:
     eqs = ["H", "xi", "lambda", "V", "gamma", "A"]
     values = [[(4.0 * math.sin(k / 15.0) if e in ("gamma", "A") and k >= 100 else 0.3 * math.sin(7.1 * k + j))
                for k in range(len(t))] for j, e in enumerate(eqs)]
-    overlay = {c: {"recorded": cols[c], "nominal": [v + 0.02 * k / 400 for k, v in enumerate(cols[c])],
-                   "corrected": [v + 1e-4 for v in cols[c]]} for c in ("A_deg", "beta_deg")}
+    # the correction helps beta most (nominal off by up to 0.2 deg against 0.02 on A): the overlay opens on it
+    overlay = {c: {"recorded": cols[c], "nominal": [v + drift * k / 400 for k, v in enumerate(cols[c])],
+                   "corrected": [v + 1e-4 for v in cols[c]]} for c, drift in (("A_deg", 0.02), ("beta_deg", 0.2))}
     report = {
         "mismatch_detected": True,
         "verdict": "the nominal model is inconsistent with the recording",
@@ -125,7 +130,7 @@ def diagnose(params: dict, out_dir: str, progress) -> dict:
                  "whiteness": {"statistic": 912.4, "threshold": 458.3, "p_value": 1e-12, "reject": True},
                  "score": {"candidate": "lift_coefficient", "statistic": 401.0, "threshold": 11.3}},
         "located": {"channels": ["A_deg", "beta_deg"], "equations": ["gamma", "A"], "onset_s": 20.0,
-                    "drivers": ["alpha_deg"]},
+                    "drivers": ["tau", "alpha"]},
         "explanation": [
             {"effect": "lift_coefficient", "description": "C_L(alpha) differs from the nominal law from t = 20 s",
              "parameters": {"amplitude": {"value": 0.0127, "std": 0.0004, "unit": "1"},

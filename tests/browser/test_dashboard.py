@@ -361,7 +361,11 @@ def test_reproduce_shows_live_curve_fig2_and_the_table_beside_the_paper(fake_pag
     assert svg_trace_count(page, "train-plot-fig2") >= 5
     # the table: the paper's row, then each model, MSE and RMSE per set
     rows = page.locator("#metrics-table tbody tr")
-    assert rows.count() == 5
+    assert rows.count() == 6
+    heads = page.locator("#metrics-table tbody th").all_inner_texts()
+    assert heads[2] == "semi-empirical, module chosen by validation (12 sequences): nominal C_L + 60-unit RBF correction (smoothness 0.01)"
+    assert heads[3] == "the chosen module on the paper's sequences"
+    assert not any(word in " ".join(heads) for word in ("semi_empirical", "rbf_", "hidden)", "narx"))
     paper = rows.nth(0).inner_text()
     assert "0.0018368" in paper and "0.0021458" in paper and "0.0025168" in paper
     best = rows.nth(2).inner_text()
@@ -449,35 +453,38 @@ def test_diagnose_synthesise_run_and_report(fake_page):
     page.wait_for_selector("#diag-verdict-text")
     assert page.inner_text("#diag-verdict-text") == "Mismatch detected"
     verdict = page.inner_text("#diag-verdict")
-    for text in ("912.4", "458.3", "A_deg, beta_deg", "gamma, A", "20 s after the first sample", "alpha_deg"):
+    for text in ("912.4", "458.3", "A, β", "γ′, A′", "20 s after the first sample", "elapsed time t − t₀, α"):
         assert text in verdict, text
+    assert "tau" not in verdict and "_deg" not in verdict
     items = page.locator("#diag-explanation-list > li")
     assert items.count() == len(report["explanation"])
     first = items.nth(0).inner_text()
-    assert "lift_coefficient" in first and "0.0127" in first and "4.00e-4" in first and "likelihood ratio 430.1" in first
+    assert "lift coefficient" in first and "0.0127" in first and "4.00e-4" in first and "likelihood ratio 430.1" in first
     wait_plot(page, "diag-plot-map")
     heat = plot_traces(page, "diag-plot-map")
     assert heat[0]["type"] == "heatmap" and heat[0]["n"] == len(report["residual_map"]["equations"])
     assert svg_trace_count(page, "diag-plot-map") >= 1
-    # the holdout before/after, a channel at a time, located channels first
+    # the holdout before/after, a channel at a time, the channel the correction improves most first
     assert page.locator("#diag-overlay-channel option").count() == len(report["holdout_overlay"]["channels"])
     wait_plot(page, "diag-plot-overlay")
-    assert page.inner_text("#diag-overlay-channel option:checked") == "A_deg"
+    assert page.inner_text("#diag-overlay-channel option:checked") == "β (deg)"
     overlay = plot_traces(page, "diag-plot-overlay")
-    assert [t["name"] for t in overlay] == ["recorded", "nominal model", "corrected model", "nominal − recorded", "corrected − recorded"]
+    assert [t["name"] for t in overlay] == ["nominal model", "corrected model", "recorded", "nominal − recorded", "corrected − recorded"]
+    ylayout = page.evaluate("() => { const L = document.getElementById('diag-plot-overlay').layout; return [L.yaxis.title.text, L.yaxis2.title.text]; }")
+    assert ylayout == ["β (deg)", "model − recorded (deg)"]
     assert "whiteness test" in verdict and "p = 1.0e-12" in verdict and "score test" in verdict
     amb = page.inner_text("#diag-ambiguity")
-    assert "lift_coefficient and aero_force_scale cannot be told apart" in amb and "doublet" in amb
+    assert "lift coefficient and aero force scale cannot be told apart" in amb and "doublet" in amb
     assert page.locator("#diag-alternatives > li").count() == 1
     fit_rows = page.locator("#diag-fit-table tbody tr").all_inner_texts()
     assert len(fit_rows) == 3  # two channels on the recordings, one on the holdout
-    assert "A_deg" in fit_rows[0] and "6.1" in fit_rows[0] and "0.97" in fit_rows[0] and "6.29" in fit_rows[0]
+    assert "A (deg)" in fit_rows[0] and "6.1" in fit_rows[0] and "0.97" in fit_rows[0] and "6.29" in fit_rows[0]
     # residuals of the first recording, a channel at a time, the first located channel first
     assert page.locator("#diag-residual-channel option").count() == 2
     wait_plot(page, "diag-plot-residual")
     assert page.input_value("#diag-residual-channel") == "A_deg"
     page.select_option("#diag-residual-channel", "beta_deg")
-    page.wait_for_function("() => document.getElementById('diag-plot-residual').layout.title.text.includes('beta_deg')")
+    page.wait_for_function("() => document.getElementById('diag-plot-residual').layout.title.text.includes('of β')")
     res = plot_traces(page, "diag-plot-residual")
     assert [t["name"] for t in res] == ["nominal model", "corrected model"]
     assert res[1]["last"] == pytest.approx(report["residuals"]["channels"]["beta_deg"]["corrected"][-1])

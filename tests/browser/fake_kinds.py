@@ -157,7 +157,14 @@ def diagnose(params: dict, out_dir: str, progress) -> dict:
     }
     out = Path(out_dir)
     (out / "report.json").write_text(json.dumps(report))
-    return {**report, "files": ["report.json"]}
+    files = ["report.json"]
+    try:  # the one-page picture, as the core kind writes it when matplotlib is installed
+        from semidae.core.diagnose.figures import figures_available, write_figures
+        if figures_available():
+            files += write_figures(report, out)
+    except ImportError:
+        pass
+    return {**report, "files": files}
 
 
 def _synth(params: dict, out_dir: str, progress) -> dict:

@@ -726,7 +726,8 @@ def test_core_synthesise_and_diagnose(core_page):
     report = job_result(base, latest_job(base, "diagnose")["id"])
     assert page.inner_text("#diag-verdict-text") == ("Mismatch detected" if report["mismatch_detected"] else "No significant mismatch")
     if report.get("explanation"):
-        assert report["explanation"][0]["effect"] in page.inner_text("#diag-explanation-list > li:first-child")
+        # shown in words: lift_coefficient as "lift coefficient"
+        assert report["explanation"][0]["effect"].replace("_", " ") in page.inner_text("#diag-explanation-list > li:first-child")
     # the summary result may leave the arrays to report.json; the tab draws them either way
     wait_plot(page, "diag-plot-map")
     assert svg_trace_count(page, "diag-plot-map") >= 1

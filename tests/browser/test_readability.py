@@ -111,6 +111,11 @@ def _run_diagnose(page):
     assert wait_job_end(page, "diag-job") == "succeeded"
     for pid in ("diag-plot-map", "diag-plot-overlay", "diag-plot-residual"):
         wait_plot(page, pid)
+    # the one-page picture of the diagnosis, as semidae diagnose --figures writes it
+    from semidae.core.diagnose.figures import figures_available
+    if figures_available():
+        page.wait_for_function("() => { const i = document.getElementById('diag-glance-img'); "
+                               "return i && i.complete && i.naturalWidth > 1000; }", timeout=STEP_TIMEOUT_MS)
 
 
 def _run_jobs(page):
@@ -164,11 +169,9 @@ def test_diagnosis_report_html_reads_at_a_glance(browser, tmp_path):  # noqa: F8
     """report.html of a diagnosis (the fake kind's report rendered by the real renderer)."""
     pytest.importorskip("matplotlib")
     import fake_kinds
-    from semidae.core.diagnose.figures import write_figures
     from semidae.core.diagnose.report import render_html
 
-    report = fake_kinds.diagnose({}, str(tmp_path), lambda *a: None)
-    write_figures(report, tmp_path)
+    report = fake_kinds.diagnose({}, str(tmp_path), lambda *a: None)  # writes diagnosis.png too
     (tmp_path / "report.html").write_text(render_html(report, "diagnosis.png"), encoding="utf-8")
     ctx = browser.new_context(viewport=DESKTOP)
     try:

@@ -48,6 +48,7 @@ def _key_value(text: str, option: str) -> tuple[str, str]:
 
 def cmd_diagnose(args) -> int:
     from semidae.core.diagnose.api import diagnose
+    from semidae.core.diagnose.figures import FiguresUnavailable
     from semidae.core.diagnose.report import write_outputs
     from semidae.core.diagnose.residuals import initial_state_prior
 
@@ -73,7 +74,10 @@ def cmd_diagnose(args) -> int:
     except ValueError as exc:
         raise CliError(f"--initial-state-sigma: {exc}") from None
     res = diagnose(recs, hold, desc, progress, initial_state_sigma=prior)
-    rep = write_outputs(res, args.out, names)
+    try:
+        rep = write_outputs(res, args.out, names, figures=args.figures)
+    except FiguresUnavailable as exc:
+        raise CliError(f"--figures: {exc}") from None
     print(json.dumps({"mismatch_detected": rep["mismatch_detected"], "verdict": rep["verdict"],
                       "explanation": [f"{e['effect']}: {e['description']}" for e in rep["explanation"]],
                       "ambiguous": rep["ambiguous"], "located": {k: rep["located"][k] for k in
@@ -88,13 +92,16 @@ def register(sub) -> None:
                                    "from the data), test for a mismatch, locate it (channels, equations, onset, "
                                    "drivers), explain it with the effect library (fitted through the dynamics), and "
                                    "write DIR/report.json, report.html, model.json and holdout predictions.")
-    s.add_argument("recordings", nargs="+", metavar="REC.csv", help="recordings (SPEC.md CSV, any channels)")
+    s.add_argument("recordings", nargs="+", metavar="REC.csv", help="recordings (CSV, docs/recordings.md; any channels)")
     s.add_argument("--holdout", action="append", metavar="H.csv", help="holdout recording (repeatable)")
     s.add_argument("--model", metavar="M.json", help="nominal model description (default: the paper's)")
     s.add_argument("--initial-state-sigma", nargs="+", metavar="CHANNEL=SIGMA",
                    help="1 sigma of the prior on a re-estimated initial state, boundary units (default ten sensor "
                         "sigma: H_m=50 xi_deg=5e-4 lambda_deg=5e-4 V_mps=1 A_deg=0.01; inf: no prior)")
     s.add_argument("--out", required=True, metavar="DIR", help="output directory")
+    s.add_argument("--figures", action="store_true",
+                   help="also write the one-page picture DIR/diagnosis.png and DIR/diagnosis.svg (located equation "
+                        "over time, the most improved holdout channel, the fitted effect; needs matplotlib)")
     s.add_argument("--quiet", action="store_true", help="no progress on stderr")
     s.set_defaults(func=cmd_diagnose)
 
@@ -103,7 +110,7 @@ def register(sub) -> None:
                                    "lift_coefficient=scale:0.9, lift_coefficient=failure@onset_s=30, "
                                    "atmosphere_density=scale_height:7800, gravity_j2, actuator_lag=time_constant_s:0.8, "
                                    "sensor_bias=A_deg:0.01, aero_force_scale=0.95) on a seeded random-steps alpha, "
-                                   "add SPEC.md's noise times --noise and keep --channels.")
+                                   "add the sensor noise of docs/vehicle.md times --noise and keep --channels.")
     s.add_argument("--effect", action="append", metavar="ID[=PARAMS]", help="concealed effect (repeatable)")
     add_option(s, SynthParams, "seed")
     add_option(s, SynthParams, "noise")

@@ -11,7 +11,7 @@ import argparse
 import sys
 from pathlib import Path
 
-import numpy as np
+import math
 
 from semidae.core.interfaces.job_params import MAX_STEPS
 
@@ -66,7 +66,7 @@ def _positive_float(name: str):
             v = float(text)
         except ValueError:
             raise argparse.ArgumentTypeError(f"{name} must be a number, got {text!r}") from None
-        if not (np.isfinite(v) and v > 0):
+        if not (math.isfinite(v) and v > 0):
             raise argparse.ArgumentTypeError(f"{name} must be positive and finite, got {text}")
         return v
     return parse
@@ -196,31 +196,40 @@ def _load_extra_commands() -> None:
             _EXTRA_COMMANDS.append(m.register)
 
 
-def main(argv: list[str] | None = None) -> int:
-    from semidae.core.numerics.dae import SemidaeError
-    from semidae.core.models.description import DescriptionError
-    from semidae.core.data.recordings import RecordingError
+def _is_instance(exc: BaseException, module: str, name: str) -> bool:
+    """``isinstance(exc, module.name)`` without importing ``module``: an exception of a module
+    that was never imported cannot have been raised, and importing the model stack (SymPy,
+    pydantic) only to classify errors would cost every command, ``--help`` too, ~1 s."""
+    mod = sys.modules.get(module)
+    cls = getattr(mod, name, None) if mod is not None else None
+    return cls is not None and isinstance(exc, cls)
 
+
+def _is_input_error(exc: BaseException) -> bool:
+    return isinstance(exc, CliError) or _is_instance(exc, "semidae.core.data.recordings", "RecordingError") \
+        or _is_instance(exc, "semidae.core.models.description", "DescriptionError")
+
+
+def main(argv: list[str] | None = None) -> int:
     _load_extra_commands()
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
         return int(args.func(args) or 0)
-    except (CliError, RecordingError, DescriptionError) as exc:
-        print(f"semidae {args.command}: error: {exc}", file=sys.stderr)
-        return EXIT_INPUT
-    except SemidaeError as exc:
-        print(f"semidae {args.command}: numerical failure: {exc}", file=sys.stderr)
-        return EXIT_NUMERICAL
-    except ValueError as exc:
-        print(f"semidae {args.command}: error: {exc}", file=sys.stderr)
-        return EXIT_INPUT
-    except OSError as exc:
-        print(f"semidae {args.command}: error: {exc}", file=sys.stderr)
-        return EXIT_INPUT
     except KeyboardInterrupt:
         print(f"semidae {args.command}: interrupted", file=sys.stderr)
         return 130
+    except Exception as exc:  # noqa: BLE001 - classified below, anything else re-raised
+        if _is_input_error(exc):
+            print(f"semidae {args.command}: error: {exc}", file=sys.stderr)
+            return EXIT_INPUT
+        if _is_instance(exc, "semidae.core.numerics.dae", "SemidaeError"):
+            print(f"semidae {args.command}: numerical failure: {exc}", file=sys.stderr)
+            return EXIT_NUMERICAL
+        if isinstance(exc, (ValueError, OSError)):
+            print(f"semidae {args.command}: error: {exc}", file=sys.stderr)
+            return EXIT_INPUT
+        raise
 
 
 if __name__ == "__main__":

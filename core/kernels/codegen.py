@@ -14,12 +14,11 @@ from __future__ import annotations
 import hashlib
 import itertools
 from dataclasses import dataclass
+from functools import lru_cache
 from typing import Callable, Sequence
 
 import numpy as np
 import sympy as sp
-from sympy.printing.c import C99CodePrinter
-from sympy.printing.numpy import NumPyPrinter
 
 
 @dataclass(frozen=True)
@@ -40,25 +39,34 @@ class KernelOutput:
     entries: tuple[tuple[tuple[int, ...], sp.Expr], ...]
 
 
-class _Printer(NumPyPrinter):
-    """NumPy printer using the module alias ``np`` and fast ``np.sign``-free Abs."""
+@lru_cache(maxsize=1)
+def _printer_class() -> type:
+    """The NumPy printer class, defined on first use: ``sympy.printing.numpy`` pulls in SymPy's
+    tensor and array-expression packages (~0.2 s of import), which a process that only loads
+    kernels from the cache never needs."""
+    from sympy.printing.numpy import NumPyPrinter
 
-    def __init__(self) -> None:
-        super().__init__({"fully_qualified_modules": True, "inline": True, "allow_unknown_functions": False})
+    class _Printer(NumPyPrinter):
+        """NumPy printer using the module alias ``np`` and fast ``np.sign``-free Abs."""
 
-    def _print_Pow(self, expr: sp.Pow, rational: bool = False) -> str:  # noqa: D401
-        base, exp = expr.as_base_exp()
-        if exp == 2:
-            b = self._print(base)
-            return f"(({b})*({b}))"
-        if exp == -1:
-            return f"(1.0/({self._print(base)}))"
-        if exp == -2:
-            b = self._print(base)
-            return f"(1.0/(({b})*({b})))"
-        if exp == sp.Rational(1, 2):
-            return f"numpy.sqrt({self._print(base)})"
-        return super()._print_Pow(expr, rational=rational)
+        def __init__(self) -> None:
+            super().__init__({"fully_qualified_modules": True, "inline": True, "allow_unknown_functions": False})
+
+        def _print_Pow(self, expr: sp.Pow, rational: bool = False) -> str:  # noqa: D401
+            base, exp = expr.as_base_exp()
+            if exp == 2:
+                b = self._print(base)
+                return f"(({b})*({b}))"
+            if exp == -1:
+                return f"(1.0/({self._print(base)}))"
+            if exp == -2:
+                b = self._print(base)
+                return f"(1.0/(({b})*({b})))"
+            if exp == sp.Rational(1, 2):
+                return f"numpy.sqrt({self._print(base)})"
+            return super()._print_Pow(expr, rational=rational)
+
+    return _Printer
 
 
 _CACHE: dict[str, Callable] = {}
@@ -127,7 +135,7 @@ def build_kernel(args: Sequence[KernelArg], outputs: Sequence[KernelOutput], nam
 def kernel_source(args: Sequence[KernelArg], outputs: Sequence[KernelOutput], name: str = "kernel") -> str:
     """The Python source of :func:`build_kernel`'s kernel."""
     safe, replacements, reduced = _reduce(args, outputs)
-    printer = _Printer()
+    printer = _printer_class()()
     lines = [f"def {name}({', '.join(a.name for a in args)}):"]
     first_point = next((a for a in args if a.per_point), None)
     if first_point is None:
@@ -165,22 +173,29 @@ def kernel_from_source(source: str, name: str) -> Callable:
     return fn
 
 
-class _CPrinter(C99CodePrinter):
-    """C99 printer with multiplications for small integer powers (``pow`` is slow)."""
+@lru_cache(maxsize=1)
+def _c_printer_class() -> type:
+    """The C99 printer class, defined on first use (see :func:`_printer_class`)."""
+    from sympy.printing.c import C99CodePrinter
 
-    def _print_Pow(self, expr: sp.Pow) -> str:
-        base, exp = expr.as_base_exp()
-        if exp.is_Integer and 2 <= int(exp) <= 4:
-            b = self._print(base)
-            return "(" + "*".join([f"({b})"] * int(exp)) + ")"
-        if exp.is_Integer and -4 <= int(exp) <= -1:
-            b = self._print(base)
-            return "(1.0/(" + "*".join([f"({b})"] * -int(exp)) + "))"
-        if exp == sp.Rational(1, 2):
-            return f"sqrt({self._print(base)})"
-        if exp == sp.Rational(-1, 2):
-            return f"(1.0/sqrt({self._print(base)}))"
-        return super()._print_Pow(expr)
+    class _CPrinter(C99CodePrinter):
+        """C99 printer with multiplications for small integer powers (``pow`` is slow)."""
+
+        def _print_Pow(self, expr: sp.Pow) -> str:
+            base, exp = expr.as_base_exp()
+            if exp.is_Integer and 2 <= int(exp) <= 4:
+                b = self._print(base)
+                return "(" + "*".join([f"({b})"] * int(exp)) + ")"
+            if exp.is_Integer and -4 <= int(exp) <= -1:
+                b = self._print(base)
+                return "(1.0/(" + "*".join([f"({b})"] * -int(exp)) + "))"
+            if exp == sp.Rational(1, 2):
+                return f"sqrt({self._print(base)})"
+            if exp == sp.Rational(-1, 2):
+                return f"(1.0/sqrt({self._print(base)}))"
+            return super()._print_Pow(expr)
+
+    return _CPrinter
 
 
 def c_kernel_source(args: Sequence[KernelArg], outputs: Sequence[KernelOutput], name: str) -> str:
@@ -191,7 +206,7 @@ def c_kernel_source(args: Sequence[KernelArg], outputs: Sequence[KernelOutput], 
     dense row-major array of ``prod(shape)`` doubles, zeroed, then its non-zero entries written.
     """
     safe, replacements, reduced = _reduce(args, outputs)
-    printer = _CPrinter()
+    printer = _c_printer_class()()
     params = [f"const double *restrict {a.name}" for a in args]
     params += [f"double *restrict {o.name}" for o in outputs]
     lines = [f"static void {name}({', '.join(params)})", "{"]

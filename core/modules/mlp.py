@@ -40,7 +40,12 @@ from __future__ import annotations
 from typing import Any, Callable, Sequence
 
 import numpy as np
-from scipy.special import expit
+
+
+def expit(z: np.ndarray) -> np.ndarray:
+    """The logistic function 1 / (1 + e^-z), overflow-free (as ``scipy.special.expit``, whose
+    import costs ~0.5 s of a command's start-up)."""
+    return 0.5 * (1.0 + np.tanh(0.5 * z))
 
 __all__ = [
     "ACTIVATIONS",

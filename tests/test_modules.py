@@ -283,3 +283,27 @@ def test_pretrain_several_inputs_uses_space_filling_grid():
     assert info["max_abs_error"] < 1e-9
     with pytest.raises(ValueError, match="n_points must be >= n_params"):
         m.pretrain(target, n_points=5)
+
+
+def test_pretrain_result_is_kept_per_law_architecture_and_start(tmp_path, monkeypatch):
+    monkeypatch.setenv("SEMIDAE_CACHE_DIR", str(tmp_path))
+    law = lambda x: lift_coefficient_nominal(x[:, 0])  # noqa: E731
+    first = cl_module((3,), seed=4)
+    info = first.pretrain(law, restarts=2, max_nfev=200, seed=4)
+    # restart 1 draws from default_rng(4), as the constructor did: the same start is run once
+    assert info["cached"] is False and info["nfev"] <= 200
+    assert info["restart_max_abs_errors"][0] == info["restart_max_abs_errors"][1]
+    again = cl_module((3,), seed=4)
+    stored = again.pretrain(law, restarts=2, max_nfev=200, seed=4)
+    assert stored["cached"] is True
+    np.testing.assert_array_equal(again.get_params(), first.get_params())
+    assert stored["max_abs_error"] == info["max_abs_error"]
+    # another law, start or setting is another entry
+    other = cl_module((3,), seed=4)
+    assert other.pretrain(lambda x: 1.01 * law(x), restarts=2, max_nfev=200, seed=4)["cached"] is False
+    # a corrupt entry is ignored (refitted), never trusted
+    for f in (tmp_path / "pretrain").glob("*.json"):
+        f.write_text('{"result": "{\\"params\\": [1, 2]}"}')
+    fresh = cl_module((3,), seed=4)
+    assert fresh.pretrain(law, restarts=2, max_nfev=200, seed=4)["cached"] is False
+    np.testing.assert_array_equal(fresh.get_params(), first.get_params())

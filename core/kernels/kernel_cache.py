@@ -1,4 +1,5 @@
-"""Generated code kept on disk between processes: kernel sources and compiled libraries.
+"""Generated code kept on disk between processes: kernel sources, compiled libraries, and
+other results that are a pure function of their inputs (a module pretrained on a law).
 
 Generating a model's kernels (symbolic Jacobians, common sub-expressions, printing) costs a
 few tenths of a second per process; every job of the service runs in a fresh process, and so
@@ -16,7 +17,6 @@ import os
 from functools import lru_cache
 from pathlib import Path
 
-import sympy as sp
 
 #: code whose change must invalidate every stored kernel
 _PRINTERS = ("kernels/codegen.py", "kernels/symbolic.py", "modules/laws.py", "flayer/native.py",
@@ -35,6 +35,8 @@ def enabled() -> bool:
 
 @lru_cache(maxsize=1)
 def _code_version() -> str:
+    import sympy as sp  # here, not at import: a process that only loads from the cache needs no SymPy
+
     here = Path(__file__).resolve().parents[1]
     h = hashlib.sha256(sp.__version__.encode())
     for name in _PRINTERS:
@@ -44,6 +46,8 @@ def _code_version() -> str:
 
 def fingerprint(*parts) -> str:
     """A hex digest of SymPy objects / strings (``srepr``) and of the code that prints kernels."""
+    import sympy as sp
+
     h = hashlib.sha256(_code_version().encode())
     for p in parts:
         h.update(b"\0")
@@ -51,25 +55,25 @@ def fingerprint(*parts) -> str:
     return h.hexdigest()[:32]
 
 
-def load(key: str) -> dict | None:
-    """The stored entry (a dict of strings) or None."""
+def load(key: str, kind: str = "kernels") -> dict | None:
+    """The stored entry (a dict of strings) of ``kind`` (a folder of the cache) or None."""
     if not enabled():
         return None
     try:
-        data = json.loads((cache_dir() / "kernels" / f"{key}.json").read_text())
+        data = json.loads((cache_dir() / kind / f"{key}.json").read_text())
     except (OSError, ValueError):
         return None
     return data if isinstance(data, dict) and all(isinstance(v, str) for v in data.values()) else None
 
 
-def save(key: str, entry: dict) -> None:
+def save(key: str, entry: dict, kind: str = "kernels") -> None:
     """Store an entry atomically; failures (read-only or full disk) are ignored."""
     if not enabled():
         return
     from semidae.core.common.files import atomic_write
 
     try:
-        folder = cache_dir() / "kernels"
+        folder = cache_dir() / kind
         folder.mkdir(parents=True, exist_ok=True)
         atomic_write(folder / f"{key}.json", json.dumps(entry).encode())
     except OSError:

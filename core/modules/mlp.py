@@ -434,7 +434,15 @@ class MLP:
         """Fit the module to a known law by Levenberg-Marquardt on a dense grid.
 
         Restart 0 starts from the current weights, restarts 1.. from fresh Glorot draws of
-        ``default_rng(seed)``; the best (lowest sum of squares) is kept and set.
+        ``default_rng(seed)``; the best (lowest sum of squares) is kept and set. A start equal to
+        an earlier one (restart 1 repeats restart 0 when ``seed`` is the module's own seed) is not
+        run again: LM is deterministic, so its result is the earlier one's.
+
+        The fit is a pure function of the grid, the law's values on it, the starting weights, the
+        architecture and the settings; its result is kept in the on-disk cache
+        (:mod:`semidae.core.kernels.kernel_cache`, folder ``pretrain``) under a digest of all of
+        them and of this file, so a later process pretraining the same module on the same law
+        (every ``semidae train`` of the paper's setup) reads the weights instead of refitting.
 
         Parameters
         ----------
@@ -468,6 +476,12 @@ class MLP:
                 f"MLP pretrain: target must return {X.shape[0]} finite values, got shape "
                 f"{np.shape(y)}")
 
+        key = self._pretrain_key(X, y, restarts, seed, max_nfev)
+        stored = _read_pretrained(key, self._n_params)
+        if stored is not None:
+            self.set_params(stored.pop("params"))
+            return stored
+
         def resid(th: np.ndarray) -> np.ndarray:
             return self.value(X, th) - y
 
@@ -479,24 +493,70 @@ class MLP:
         errors, nfev = [], 0
         from scipy.optimize import least_squares  # imported here: it costs ~0.5 s at start-up
 
+        done: list[tuple[np.ndarray, np.ndarray]] = []  # (start, solution) of the starts run
         for k in range(restarts):
             theta0 = self._theta.copy() if k == 0 else self._glorot_init(rng)
-            sol = least_squares(resid, theta0, jac=jac, method="lm", max_nfev=max_nfev,
-                                xtol=1e-15, ftol=1e-15, gtol=1e-15)
-            nfev += int(sol.nfev)
-            r = resid(sol.x)
+            sol_x = next((x for t0, x in done if np.array_equal(t0, theta0)), None)
+            if sol_x is None:
+                sol = least_squares(resid, theta0, jac=jac, method="lm", max_nfev=max_nfev,
+                                    xtol=1e-15, ftol=1e-15, gtol=1e-15)
+                nfev += int(sol.nfev)
+                sol_x = sol.x
+                done.append((theta0, sol_x))
+            r = resid(sol_x)
             errors.append(float(np.max(np.abs(r))))
             cost = float(r @ r)
-            if np.all(np.isfinite(sol.x)) and cost < best_cost:
-                best_theta, best_cost, best_k = sol.x.copy(), cost, k
+            if np.all(np.isfinite(sol_x)) and cost < best_cost:
+                best_theta, best_cost, best_k = sol_x.copy(), cost, k
         if best_theta is None:
             raise RuntimeError(f"MLP {self.describe()} pretrain: every restart diverged")
         self.set_params(best_theta)
         r = self.value(X) - y
-        return {
+        info = {
             "rmse": float(np.sqrt(np.mean(r * r))),
             "max_abs_error": float(np.max(np.abs(r))),
             "best_restart": best_k,
             "restart_max_abs_errors": errors,
             "nfev": nfev,
         }
+        _store_pretrained(key, dict(info, params=best_theta.tolist()))
+        return dict(info, cached=False)
+
+    def _pretrain_key(self, X: np.ndarray, y: np.ndarray, restarts: int, seed: int, max_nfev: int) -> str:
+        """Digest of everything a pretraining result depends on (see :meth:`pretrain`)."""
+        import hashlib
+        from pathlib import Path
+
+        import scipy
+
+        h = hashlib.sha256(Path(__file__).read_bytes())
+        h.update(f"{np.__version__} {scipy.__version__} {self.sizes} {self.activation} {self.output_scale!r} "
+                 f"{self.output_offset!r} {restarts} {seed} {max_nfev}".encode())
+        for a in (self.input_low, self.input_high, self._theta, X, y):
+            h.update(np.ascontiguousarray(a, dtype=float).tobytes())
+        return h.hexdigest()[:32]
+
+
+def _read_pretrained(key: str, n_params: int) -> dict[str, Any] | None:
+    """A stored pretraining result (``params`` and the report of :meth:`MLP.pretrain`) or None."""
+    import json
+
+    from semidae.core.kernels import kernel_cache
+
+    entry = kernel_cache.load(key, kind="pretrain")
+    try:
+        info = json.loads(entry["result"]) if entry else None
+        params = np.asarray(info["params"], dtype=float) if info else None
+    except (KeyError, TypeError, ValueError):
+        return None
+    if params is None or params.shape != (n_params,) or not np.all(np.isfinite(params)):
+        return None
+    return dict(info, params=params, cached=True)
+
+
+def _store_pretrained(key: str, info: dict[str, Any]) -> None:
+    import json
+
+    from semidae.core.kernels import kernel_cache
+
+    kernel_cache.save(key, {"result": json.dumps(info)}, kind="pretrain")

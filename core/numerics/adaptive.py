@@ -12,6 +12,13 @@ Local error: with M = diag(I_n, 0_m) and J = ∂(f, G)/∂(y, z) at (t_n, y_n, z
 one more solve with F at w_n + err. In the "index2" form the algebraic components' scale is
 divided by h (RADAU5's index-2 scaling). Step-size control: the standard controller with the
 Newton-iteration safety factor and Gustafsson's predictive correction.
+
+RADAU5's economy (Hairer & Wanner, §IV.8, and the code's THET, QUOT1, QUOT2): the Jacobian is
+kept over steps while the last Newton iteration contracted by θ ≤ THET (it is then still a good
+one); the stage matrix and the error matrix — their inverses are the "LU" here — are kept while
+h does not change; and a proposed step-size change within QUOT1 ≤ h_new/h ≤ QUOT2 is not made,
+so that nothing is refactored for a gain below 20 %. The Newton iteration starts from the
+collocation polynomial of the last accepted step, extrapolated (RADAU5's STARTN = false).
 """
 
 from __future__ import annotations
@@ -26,6 +33,8 @@ from semidae.core.numerics.radau import Counters, NewtonSettings, radau_tableau,
 
 SAFETY = 0.9
 FAC_MIN, FAC_MAX = 0.2, 8.0  # bounds of h_new / h
+THET = 1e-3                  # keep the Jacobian while Newton contracts by at most this
+QUOT1, QUOT2 = 1.0, 1.2      # keep h (and the matrices) while h_new / h lies in [QUOT1, QUOT2]
 
 
 @dataclass(frozen=True)
@@ -44,6 +53,19 @@ def _error_matrix_inverse(ev: Evaluation, h: float, gamma0: float, n: int, m: in
     Mass = np.diag(np.concatenate([np.ones(n), np.zeros(m)]))
     J = np.block([[ev.f_y[0], ev.f_z[0]], [ev.G_y[0], ev.G_z[0]]])
     return np.linalg.inv(Mass / (gamma0 * h) - J)
+
+
+def _extrapolation(c: np.ndarray, ratio: float) -> np.ndarray:
+    """L (s, s+1): the stages' values at τ_j = 1 + ratio·c_j from the collocation polynomial
+    through the nodes (0, c_1, ..., c_s) of the last step (time in units of its h)."""
+    nodes = np.concatenate([[0.0], c])
+    tau = 1.0 + ratio * c
+    L = np.ones((c.size, nodes.size))
+    for k, xk in enumerate(nodes):
+        for i, xi in enumerate(nodes):
+            if i != k:
+                L[:, k] *= (tau - xi) / (xk - xi)
+    return L
 
 
 def integrate_adaptive(
@@ -101,7 +123,9 @@ def integrate_adaptive(
     h = h0 or min(1e-6 * max(1.0, abs(t_end - t0)), abs(t_end - t0))
     t = t0
     first, last_rejected = True, False
-    jac, reuse_jacobian = None, False
+    jac, need_jacobian = None, True        # Jacobian at the last point where it was evaluated
+    Minv = Einv = h_lu = None              # stage-matrix and error-matrix inverses, built for h_lu
+    last_step = None                       # (h, W at nodes 0, c_1..c_s (s+1, n+m)) of the last accepted step
     h_acc = err_acc = None
     exponent = 1.0 / (tab.s + 1)
     while t < t_end - 1e-14 * max(1.0, abs(t_end)):
@@ -109,35 +133,45 @@ def integrate_adaptive(
             return AdaptiveResult(np.array(outs_t), np.array(outs_y), np.array(outs_z), counters.as_dict(),
                                   "max_steps", f"stopped at t = {t:.6g} after {max_steps} steps; raise max_steps")
         target = pending[0] if pending else t_end
+        h_full = h
         h = min(h, target - t)
         uk = u_of(t)[None]
-        if jac is not None and reuse_jacobian:
-            # RADAU5's economy: the last Newton converged fast, so the Jacobian is still good;
-            # only the values at the new point are needed (error estimate right-hand side)
+        fresh_jacobian = need_jacobian or jac is None
+        if fresh_jacobian:
+            ev0 = jac = model.evaluate(np.array([t]), y, z, uk, form=form, jacobian=True)
+            counters.jacobian_evaluations += 1
+            h_lu = None
+        else:
+            # the Jacobian is still good: only the values at the new point are needed (error estimate)
             vals = model.evaluate(np.array([t]), y, z, uk, form=form)
             counters.function_evaluations += 1
             ev0 = replace(jac, f=vals.f, G=vals.G)
-        else:
-            ev0 = jac = model.evaluate(np.array([t]), y, z, uk, form=form, jacobian=True)
-            counters.jacobian_evaluations += 1
-        ev_st = replace(ev0, f_y=np.repeat(ev0.f_y, tab.s, 0), f_z=np.repeat(ev0.f_z, tab.s, 0),
-                        G_y=np.repeat(ev0.G_y, tab.s, 0), G_z=np.repeat(ev0.G_z, tab.s, 0))
-        Minv = np.linalg.inv(stage_matrix(tab, h, ev_st, 1, n, m))
-        counters.factorizations += 1
+        if h_lu != h:
+            ev_st = replace(jac, f_y=np.repeat(jac.f_y, tab.s, 0), f_z=np.repeat(jac.f_z, tab.s, 0),
+                            G_y=np.repeat(jac.G_y, tab.s, 0), G_z=np.repeat(jac.G_z, tab.s, 0))
+            Minv = np.linalg.inv(stage_matrix(tab, h, ev_st, 1, n, m))
+            Einv = _error_matrix_inverse(jac, h, tab.gamma0, n, m)
+            counters.factorizations += 2
+            h_lu = h
+        predictor = None
+        if last_step is not None:
+            W = _extrapolation(tab.c, h / last_step[0]) @ last_step[1]
+            predictor = (W[None, :, :n].copy(), W[None, :, n:].copy())
         try:
-            sol = solve_stages(model, tab, form, np.array([t]), h, y, z, uk, newton, counters, matrix_inverse=Minv)
+            sol = solve_stages(model, tab, form, np.array([t]), h, y, z, uk, newton, counters,
+                               matrix_inverse=Minv, predictor=predictor)
         except NewtonError:
             counters.rejected += 1
             h *= 0.5
             last_rejected = True
-            reuse_jacobian = False
+            need_jacobian = True
             if h < 1e-14 * max(1.0, abs(t)):
                 return AdaptiveResult(np.array(outs_t), np.array(outs_y), np.array(outs_z), counters.as_dict(),
                                       "newton_failure", f"Newton failed with h = {h:.3g} at t = {t:.6g}")
             continue
+        if sol.matrix_inverse is not Minv:   # the stage solve refreshed its matrix at the stages
+            Minv, h_lu, need_jacobian = sol.matrix_inverse, None, True
         # local error estimate
-        Einv = _error_matrix_inverse(ev0, h, tab.gamma0, n, m)
-        counters.factorizations += 1
         dY = sol.Y[0] - y[0][None, :]
         rhs = np.concatenate([ev0.f[0] + tab.e @ dY / (tab.gamma0 * h), ev0.G[0]])
         err = Einv @ rhs
@@ -155,14 +189,14 @@ def integrate_adaptive(
             err_norm = float(np.sqrt(np.mean((err / sc) ** 2)))
         fac = min(SAFETY, SAFETY * (2 * newton.max_iterations + 1) / (2 * newton.max_iterations + sol.iterations))
         quot = min(1 / FAC_MIN, max(1 / FAC_MAX, max(err_norm, 1e-10) ** exponent / fac))
-        # keep the Jacobian while Newton converges in at most two iterations (RADAU5 keeps it
-        # while the contraction rate is below 1e-3; two iterations is this solver's analogue)
-        reuse_jacobian = sol.iterations <= 2 and err_norm < 1.0
+        fast = sol.rate is None or sol.rate <= THET
         if err_norm < 1.0:
             if h_acc is not None and not first:
                 facgus = (h_acc / h) * (err_norm**2 / err_acc) ** exponent / SAFETY
                 quot = max(quot, min(1 / FAC_MIN, max(1 / FAC_MAX, facgus)))
             h_acc, err_acc = h, max(1e-2, err_norm)
+            last_step = (h, np.concatenate([np.concatenate([y, z], axis=1),
+                                            np.concatenate([sol.Y[0], sol.Z[0]], axis=1)]))
             t = t + h
             y, z = sol.Y[:, -1].copy(), sol.Z[:, -1].copy()
             counters.steps += 1
@@ -176,10 +210,14 @@ def integrate_adaptive(
                 outs_t.append(t), outs_y.append(y[0].copy()), outs_z.append(z[0].copy())
             elif t_eval is None:
                 outs_t.append(t), outs_y.append(y[0].copy()), outs_z.append(z[0].copy())
+            need_jacobian = not fast
+            if fast and h == h_full and QUOT1 <= h_new / h <= QUOT2:
+                h_new = h                   # not worth a new factorisation
             h = h_new
         else:
             counters.rejected += 1
             last_rejected = True
+            need_jacobian = not (fast or fresh_jacobian)
             h = h / quot
     K = len(outs_t)
     return AdaptiveResult(np.array(outs_t), np.array(outs_y).reshape(K, n), np.array(outs_z).reshape(K, m),

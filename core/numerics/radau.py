@@ -93,7 +93,8 @@ class StageSolution:
 
     Y (B, s, n), Z (B, s, m): stage values; iterations: Newton iterations used;
     matrix_inverse (B, N, N): inverse of the stage matrix used last; exact says whether it
-    was evaluated at the converged stages (then it serves the sensitivities).
+    was evaluated at the converged stages (then it serves the sensitivities); rate: the last
+    estimated contraction rate θ of the iteration (None after a single iteration).
     """
 
     Y: np.ndarray
@@ -102,6 +103,7 @@ class StageSolution:
     matrix_inverse: np.ndarray
     exact: bool
     evaluation: Evaluation | None = None
+    rate: float | None = None
 
 
 @dataclass
@@ -269,4 +271,4 @@ def solve_stages(
         counters.jacobian_evaluations += 1
         counters.factorizations += 1
         Minv = np.linalg.inv(stage_matrix(tab, h, ev, B, n, m))
-    return StageSolution(Y, Z, k, Minv, exact, ev)
+    return StageSolution(Y, Z, k, Minv, exact, ev, None if theta is None else float(theta))

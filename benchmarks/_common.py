@@ -162,6 +162,53 @@ def outputs(X: np.ndarray, alpha_rad: np.ndarray, cl: Callable, h: float = 0.2, 
     return {"H_m": X[:, :, 0], "A_deg": X[:, :, 4] / D2R, "beta_deg": np.arccos(np.clip(cb, -1, 1)) / D2R}
 
 
+class _Stop(Exception):
+    pass
+
+
+class Watch:
+    """Validation early stopping for a peer: call at every Jacobian (= every accepted iterate)."""
+
+    def __init__(self, validation_rmse, patience: int, max_iterations: int):
+        self.validation_rmse, self.patience, self.max_iterations = validation_rmse, patience, max_iterations
+        self.jacobians, self.since, self.best, self.best_theta, self.history = 0, 0, np.inf, None, []
+
+    def __call__(self, theta: np.ndarray) -> None:
+        it = self.jacobians
+        self.jacobians += 1
+        v = self.validation_rmse(theta)
+        self.history.append(v)
+        if v < self.best:
+            self.best, self.best_theta, self.since = v, theta.copy(), 0
+        else:
+            self.since += 1
+        if (it > 0 and self.since >= self.patience) or it >= self.max_iterations:
+            raise _Stop
+
+
+def least_squares_watched(fun, jac, theta0, watch: Watch | None, **kw) -> dict:
+    from scipy.optimize import least_squares
+
+    def jac_watched(th):
+        J = jac(th)
+        if watch is not None:
+            watch(th)
+        return J
+
+    """scipy ``least_squares`` with ``watch`` (validation early stopping) called at every Jacobian;
+    {"theta": the watch's best (or the solution), "status"}."""
+    status = "converged"
+    theta = None
+    try:
+        sol = least_squares(fun, theta0, jac=jac_watched, method="lm", **kw)
+        theta, status = sol.x, f"least_squares status {sol.status}"
+    except _Stop:
+        status = "early_stopping"
+    if watch is not None and watch.best_theta is not None:
+        theta = watch.best_theta
+    return {"theta": theta, "status": status}
+
+
 def median_time(fn: Callable[[], object], repeats: int, cpu: list | None = None) -> tuple[float, list[float], object]:
     """Run ``fn`` ``repeats`` times; (median wall seconds, all wall seconds, last result).
 

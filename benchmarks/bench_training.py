@@ -53,7 +53,7 @@ import time
 
 import numpy as np
 
-from _common import D2R, emit, integrate_zoh, machine, median_time
+from _common import D2R, Watch, emit, integrate_zoh, least_squares_watched, machine, median_time
 
 from semidae.core.numerics.dae import DEG
 from semidae.core.flayer import native
@@ -68,51 +68,6 @@ SIGMA_A = 1e-3
 TRAIN_SEEDS, VAL_SEEDS, TEST_SEEDS = (101, 102, 103), (201,), (301, 302, 303)
 PATIENCE, MAX_ITERATIONS = 6, 40
 EPS = np.finfo(float).eps
-
-
-class _Stop(Exception):
-    pass
-
-
-class Watch:
-    """Validation early stopping for a peer: call at every Jacobian (= every accepted iterate)."""
-
-    def __init__(self, validation_rmse, patience: int, max_iterations: int):
-        self.validation_rmse, self.patience, self.max_iterations = validation_rmse, patience, max_iterations
-        self.jacobians, self.since, self.best, self.best_theta, self.history = 0, 0, np.inf, None, []
-
-    def __call__(self, theta: np.ndarray) -> None:
-        it = self.jacobians
-        self.jacobians += 1
-        v = self.validation_rmse(theta)
-        self.history.append(v)
-        if v < self.best:
-            self.best, self.best_theta, self.since = v, theta.copy(), 0
-        else:
-            self.since += 1
-        if (it > 0 and self.since >= self.patience) or it >= self.max_iterations:
-            raise _Stop
-
-
-def _least_squares_watched(fun, jac, theta0, watch: Watch | None, **kw) -> dict:
-    from scipy.optimize import least_squares
-
-    def jac_watched(th):
-        J = jac(th)
-        if watch is not None:
-            watch(th)
-        return J
-
-    status = "converged"
-    theta = None
-    try:
-        sol = least_squares(fun, theta0, jac=jac_watched, method="lm", **kw)
-        theta, status = sol.x, f"least_squares status {sol.status}"
-    except _Stop:
-        status = "early_stopping"
-    if watch is not None and watch.best_theta is not None:
-        theta = watch.best_theta
-    return {"theta": theta, "status": status}
 
 
 def fresh_process_training(data_file: str) -> dict:
@@ -328,7 +283,7 @@ def main(argv=None) -> dict:
                 return float(np.sqrt(np.mean((peer_resid("validation", th) * SIGMA_A) ** 2)))
 
             watch = Watch(val_rmse, PATIENCE, max_it)
-            out = _least_squares_watched(fun, jac, theta0.copy(), watch)
+            out = least_squares_watched(fun, jac, theta0.copy(), watch)
             return out, watch, count
 
         cpu_fd: list = []
@@ -421,7 +376,7 @@ def _casadi_peer(mlp, data, theta0, max_it, opts, repeats, scores, quick) -> dic
                 return float(np.sqrt(np.mean((np.asarray(r_val(th)).ravel() * SIGMA_A) ** 2)))
 
             watch = Watch(val_rmse, PATIENCE, max_it) if early else None
-            out = _least_squares_watched(fun, jac, theta0.copy(), watch)
+            out = least_squares_watched(fun, jac, theta0.copy(), watch)
             return out, count
 
         cpu_fit: list = []

@@ -178,6 +178,48 @@ def test_unsupported_module_falls_back_with_a_warning():
     np.testing.assert_array_equal(tr.z, ref.z)
 
 
+@pytest.mark.parametrize("threads", ["2", "3", "8"])
+def test_a_batch_split_over_threads_gives_the_same_bits(models, monkeypatch, threads):
+    """Blocks of trajectories run by threads at once (SEMIDAE_THREADS): trajectories are
+    independent in C, so values, sensitivities and counters equal the one-thread run's."""
+    model = models["mlp_2_layers"]
+    sel = _selection(model)
+    u = np.stack([random_steps(40, seed=k) for k in range(1, 6)])[:, :, None] * DEG
+    monkeypatch.setenv("SEMIDAE_THREADS", "1")
+    one = simulate(model, u, initial_state_si(), t0=T0, h=0.2, parameters=sel, backend="native")
+    monkeypatch.setenv("SEMIDAE_THREADS", threads)
+    split = simulate(model, u, initial_state_si(), t0=T0, h=0.2, parameters=sel, backend="native")
+    assert native.threads() == int(threads)
+    for a, b in ((one.y, split.y), (one.z, split.z), (one.dy_dp, split.dy_dp), (one.dz_dp, split.dz_dp)):
+        assert np.array_equal(a, b)
+    assert one.counters == split.counters
+    monkeypatch.setenv("SEMIDAE_THREADS", "two")
+    with pytest.raises(ValueError, match="SEMIDAE_THREADS"):
+        native.threads()
+
+
+def test_a_failure_in_a_later_block_names_its_trajectory(monkeypatch):
+    """The failing trajectory's index is counted over the whole batch, not within its block."""
+    model = build_reentry()
+    good = np.full(21, 40 * DEG)
+    bad = good.copy()
+    bad[10:] = 5 * DEG  # too little lift to follow γ_ref from step 10
+    import semidae.core.flayer.simulate as flayer_simulate
+
+    seen = []
+    original = flayer_simulate._raise_native_failure
+
+    def spy(model, failure, *rest):
+        seen.append(failure)
+        return original(model, failure, *rest)
+
+    monkeypatch.setattr(flayer_simulate, "_raise_native_failure", spy)
+    monkeypatch.setenv("SEMIDAE_THREADS", "2")
+    with pytest.raises(ConstraintError, match=r"t = "):
+        simulate(model, np.stack([good, good, good, bad])[:, :, None], initial_state_si(), t0=T0, h=0.2)
+    assert seen and seen[0]["trajectory"] == 3 and seen[0]["step"] >= 10
+
+
 def test_infeasible_constraint_reports_the_numpy_error():
     """A failing step in C hands over to NumPy, whose error names the time."""
     model = build_reentry()

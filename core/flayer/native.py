@@ -8,6 +8,11 @@ expressions and common sub-expressions the NumPy kernels use (:func:`semidae.cor
 Modules in slots (MLP, RBF network, closed-form law, law + network) are passed at every call as
 a small program of ints and doubles, so new weights never need a recompile.
 
+Trajectories of a batch are independent in the C loop, so :func:`run` splits a batch into
+contiguous blocks run by threads at once (ctypes releases the GIL during the call; the C code
+keeps no state outside its arguments): as many threads as the process may use cores,
+``$SEMIDAE_THREADS`` to set the number (1: one thread).
+
 The shared library is compiled once per model structure and form with the system C compiler
 (``$CC``, default ``cc``; flags ``$SEMIDAE_CFLAGS``, default ``-O2``) and kept in ``$SEMIDAE_CACHE_DIR`` (default ``~/.cache/semidae``),
 keyed by a hash of its source; processes load it in milliseconds. Without a compiler, for
@@ -297,22 +302,64 @@ def run(model, form: str, tab, h: float, t0: np.ndarray, u: np.ndarray, y: np.nd
     alg = model.variables[1]
     zlow = np.array([v.low for v in alg] or [0.0], dtype=float)
     zhigh = np.array([v.high for v in alg] or [0.0], dtype=float)
-    counters = np.zeros(7, dtype=np.int64)
-    fail = np.zeros(2, dtype=np.int32)
     t0c, uc, cc, Ac, cn, Ec, typ = (np.ascontiguousarray(a, dtype=float) for a in
                                     (t0, u, model.constant_values, tab.A, tab.c, extrapolation, typical))
-    status = fn(B, N1 - 1, tab.s, float(h), _ptr(t0c), _ptr(uc), _ptr(y), _ptr(z), _ptr(cc), _ptr(mspec),
-                _ptr(mdata), _ptr(slot_spec), P, n_entries, _ptr(entries), _ptr(dy), _ptr(dz), _ptr(Ac), _ptr(cn),
-                _ptr(Ec), _ptr(typ), float(settings.rtol), float(settings.atol), int(settings.max_iterations),
-                _ptr(zlow), _ptr(zhigh), _ptr(counters), _ptr(fail))
-    if status != 0:
-        return {"failed": int(status), "step": int(fail[0]), "trajectory": int(fail[1])}
+    for a in (y, z, dy, dz):
+        if a is not None and not a.flags.c_contiguous:
+            raise ValueError("native.run: y, z, dy and dz must be C-contiguous (they are filled in place)")
+
+    def block(b0: int, b1: int) -> tuple[int, np.ndarray, np.ndarray]:
+        """Trajectories b0..b1-1: (status, counters, fail (step, trajectory in the block))."""
+        counters = np.zeros(7, dtype=np.int64)
+        fail = np.zeros(2, dtype=np.int32)
+        at = lambda a: None if a is None else a[b0:b1]  # noqa: E731 - contiguous rows of a C array
+        status = fn(b1 - b0, N1 - 1, tab.s, float(h), _ptr(t0c[b0:b1]), _ptr(uc[b0:b1]), _ptr(y[b0:b1]),
+                    _ptr(z[b0:b1]), _ptr(cc), _ptr(mspec), _ptr(mdata), _ptr(slot_spec), P, n_entries,
+                    _ptr(entries), _ptr(at(dy)), _ptr(at(dz)), _ptr(Ac), _ptr(cn), _ptr(Ec), _ptr(typ),
+                    float(settings.rtol), float(settings.atol), int(settings.max_iterations), _ptr(zlow),
+                    _ptr(zhigh), _ptr(counters), _ptr(fail))
+        return status, counters, fail
+
+    k = min(threads(), B)
+    bounds = [(B * i // k, B * (i + 1) // k) for i in range(k)]
+    results = [block(*bounds[0])] if k == 1 else list(_pool(k).map(lambda bb: block(*bb), bounds))
+    for (b0, _), (status, _, fail) in zip(bounds, results):
+        if status != 0:
+            return {"failed": int(status), "step": int(fail[0]), "trajectory": b0 + int(fail[1])}
+    counters = np.sum([c for _, c, _ in results], axis=0)
     names = ("steps", "rejected", "newton_iterations", "function_evaluations", "jacobian_evaluations",
              "factorizations", "algebraic_solves")
     out = {k: int(v) for k, v in zip(names, counters)}
     out["steps"] = N1 - 1  # steps of the batch, as the NumPy path counts them
     out["backend"] = "native"
     return out
+
+
+def threads() -> int:
+    """Threads a batch is spread over: ``$SEMIDAE_THREADS``, else the cores this process may use."""
+    text = os.environ.get("SEMIDAE_THREADS", "").strip()
+    if text:
+        try:
+            return max(1, int(text))
+        except ValueError:
+            raise ValueError(f"SEMIDAE_THREADS must be a whole number of threads, got {text!r}") from None
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):
+        return max(1, os.cpu_count() or 1)
+
+
+_POOLS: dict[int, object] = {}
+
+
+def _pool(k: int):
+    """A process-wide pool of ``k`` threads (made once; its threads wait idle between runs)."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    with _LOCK:
+        if k not in _POOLS:
+            _POOLS[k] = ThreadPoolExecutor(max_workers=k, thread_name_prefix="semidae-native")
+        return _POOLS[k]
 
 
 def evaluate_point(model, form: str, which: int, t: float, y, z, u, selection: ParameterSelection | None = None):

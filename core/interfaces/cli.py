@@ -3,11 +3,18 @@
 Every subcommand validates its input at the boundary; bad input ends with a one-line message
 naming the file, row, column or option and exit code 2 (never a traceback). Numerical failures
 (infeasible constraint, Newton divergence) end with exit code 3 and the time they happened.
+
+A command imports only what it uses (``--help`` loads neither NumPy nor SymPy), and runs its
+linear algebra single-threaded unless ``OPENBLAS_NUM_THREADS`` / ``OMP_NUM_THREADS`` say otherwise:
+the matrices here are small (at most a few thousand rows by tens of columns), and OpenBLAS's
+threads, spinning on a shared 2-core machine, made a 1,200 × 16 least-squares solve 3× slower
+at the median and up to 100 ms at worst (``semidae train`` 1.5-2× slower in all).
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 
@@ -210,7 +217,15 @@ def _is_input_error(exc: BaseException) -> bool:
         or _is_instance(exc, "semidae.core.models.description", "DescriptionError")
 
 
+def _single_threaded_blas() -> None:
+    """One BLAS thread unless the user set a number (effective when NumPy is not yet imported)."""
+    for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(var, "1")
+
+
 def main(argv: list[str] | None = None) -> int:
+    if "numpy" not in sys.modules:
+        _single_threaded_blas()
     _load_extra_commands()
     parser = build_parser()
     args = parser.parse_args(argv)

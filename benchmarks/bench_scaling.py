@@ -1,0 +1,147 @@
+"""Long and many recordings (issue 14): cost per sample against length, memory, and both cores.
+
+Length: one reentry trajectory (the paper's model, C_L the 1–5–1 MLP pretrained on the nominal
+law, compiled loop) of N = 400, 4,000, 40,000 and 100,000 samples over the paper's 80 s
+(h = 80 s / N: the same flight recorded at a higher rate, since the model's flight does not go
+on past it), random α steps held 1–5 s. Per N: seconds per sample of a plain simulation and of
+an RTRL pass (16 sensitivities), Newton iterations per step (a smaller h needs fewer: the
+predictor is closer), and the peak of Python-tracked memory (tracemalloc, NumPy arrays
+included) per sample — flat when nothing grows like N².
+
+Cores: a batch of 64 trajectories × 400 steps (h = 0.2 s, seeds 1–64) in one call, plain and
+RTRL, with ``SEMIDAE_THREADS=1`` and ``=2`` interleaved (the batch split into two blocks run by
+two threads, :mod:`semidae.core.flayer.native`); the speed-up is the ratio of medians, and the
+results of both are compared (trajectories are independent: they must agree bit for bit). The
+1-minute load average is printed beside each round (the machine is shared).
+
+    python benchmarks/bench_scaling.py [--quick]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import time
+import tracemalloc
+
+import numpy as np
+
+from _common import emit, machine
+
+from semidae.core.data.signals import random_steps
+from semidae.core.flayer import native
+from semidae.core.flayer.simulate import simulate
+from semidae.core.learning.training_run import neural_module
+from semidae.core.models.description import build_model, default_description
+from semidae.core.numerics.dae import DEG
+
+SPAN_S = 80.0
+
+
+def _model():
+    model, setup = build_model(default_description())
+    (low, high), = model.slot("lift_coefficient").input_ranges
+    model.modules["lift_coefficient"] = neural_module("mlp", 5, model.modules["lift_coefficient"], low, high, 0)
+    return model, setup, model.select(modules=["lift_coefficient"])
+
+
+def _median_run(fn, repeats):
+    times, out = [], None
+    for _ in range(repeats):
+        t = time.perf_counter()
+        out = fn()
+        times.append(time.perf_counter() - t)
+    return statistics.median(times), times, out
+
+
+def length_curve(model, setup, sel, lengths, repeats) -> list[dict]:
+    rows = []
+    for N in lengths:
+        h = SPAN_S / N
+        alpha = random_steps(N, seed=1, dt_s=h)[None, :, None] * DEG
+        kw = dict(t0=setup.t0_s, h=h, stages=setup.stages, form=setup.form)
+        plain = lambda: simulate(model, alpha, setup.y0, **kw)  # noqa: E731
+        rtrl = lambda: simulate(model, alpha, setup.y0, parameters=sel, **kw)  # noqa: E731
+        plain()  # warm (library load, pools)
+        t_plain, runs_plain, tr = _median_run(plain, repeats)
+        t_rtrl, runs_rtrl, _ = _median_run(rtrl, repeats)
+        peaks = {}
+        for name, fn in (("plain", plain), ("rtrl", rtrl)):
+            tracemalloc.start()
+            fn()
+            peaks[name] = tracemalloc.get_traced_memory()[1]
+            tracemalloc.stop()
+        c = tr.counters
+        rows.append({"samples": N + 1, "h_s": h, "backend": c.get("backend"),
+                     "plain_seconds": t_plain, "rtrl_seconds": t_rtrl,
+                     "plain_us_per_sample": 1e6 * t_plain / (N + 1), "rtrl_us_per_sample": 1e6 * t_rtrl / (N + 1),
+                     "newton_iterations_per_step": c["newton_iterations"] / N,
+                     "peak_bytes_per_sample": {k: v / (N + 1) for k, v in peaks.items()},
+                     "plain_runs": runs_plain, "rtrl_runs": runs_rtrl})
+    base = rows[0]
+    for r in rows:
+        r["plain_per_sample_vs_400"] = r["plain_us_per_sample"] / base["plain_us_per_sample"]
+        r["rtrl_per_sample_vs_400"] = r["rtrl_us_per_sample"] / base["rtrl_us_per_sample"]
+    return rows
+
+
+def cores(model, setup, sel, batch, steps, rounds) -> dict:
+    alpha = np.stack([random_steps(steps, seed=s) for s in range(1, batch + 1)])[:, :, None] * DEG
+    kw = dict(t0=setup.t0_s, h=setup.dt_s, stages=setup.stages, form=setup.form)
+    out = {}
+    saved = os.environ.get("SEMIDAE_THREADS")
+    try:
+        for name, params in (("plain", None), ("rtrl", sel)):
+            times = {1: [], 2: []}
+            results = {}
+            loads = []
+            for _ in range(rounds):
+                loads.append(os.getloadavg()[0])
+                for k in (1, 2):
+                    os.environ["SEMIDAE_THREADS"] = str(k)
+                    t = time.perf_counter()
+                    results[k] = simulate(model, alpha, setup.y0, parameters=params, **kw)
+                    times[k].append(time.perf_counter() - t)
+            same = bool(np.array_equal(results[1].y, results[2].y)
+                        and (params is None or np.array_equal(results[1].dy_dp, results[2].dy_dp)))
+            m1, m2 = statistics.median(times[1]), statistics.median(times[2])
+            out[name] = {"one_thread_seconds": m1, "two_threads_seconds": m2, "speedup": m1 / m2,
+                         "speedup_per_round": [a / b for a, b in zip(times[1], times[2])],
+                         "identical_results": same, "loadavg_1min": loads}
+    finally:
+        if saved is None:
+            os.environ.pop("SEMIDAE_THREADS", None)
+        else:
+            os.environ["SEMIDAE_THREADS"] = saved
+    return out
+
+
+def main(argv=None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="400 and 4,000 samples, a batch of 8, one round")
+    args = ap.parse_args(argv)
+    quick = args.quick
+    model, setup, sel = _model()
+    lengths = (400, 4000) if quick else (400, 4000, 40000, 100000)
+    curve = length_curve(model, setup, sel, lengths, 1 if quick else 3)
+    batch = cores(model, setup, sel, 8 if quick else 64, 60 if quick else 400, 1 if quick else 5)
+    result = {
+        "benchmark": "scaling",
+        "issue": 14,
+        "quick": quick,
+        "compiled": native.available(),
+        "length_curve": curve,
+        "per_sample_spread": {k: max(r[k] for r in curve) / min(r[k] for r in curve)
+                              for k in ("plain_us_per_sample", "rtrl_us_per_sample")},
+        "cores": batch,
+        "targets": {"per_sample_spread": "<= 1.2", "cores.*.speedup": ">= 1.7 (batch of 64, 2 cores)"},
+        "usable_cores": native.threads() if "SEMIDAE_THREADS" not in os.environ else None,
+        "machine": machine(),
+    }
+    emit(result)
+    return result
+
+
+if __name__ == "__main__":
+    main()

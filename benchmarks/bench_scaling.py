@@ -4,7 +4,8 @@ Length: one reentry trajectory (the paper's model, C_L the 1–5–1 MLP pretrai
 law, compiled loop) of N = 400, 4,000, 40,000 and 100,000 samples over the paper's 80 s
 (h = 80 s / N: the same flight recorded at a higher rate, since the model's flight does not go
 on past it), random α steps held 1–5 s. Per N: seconds per sample of a plain simulation and of
-an RTRL pass (16 sensitivities), Newton iterations per step (a smaller h needs fewer: the
+an RTRL pass (16 sensitivities), wall and CPU of this process (CPU is what the loop costs;
+wall adds whatever else the shared machine runs), Newton iterations per step (a smaller h needs fewer: the
 predictor is closer), and the peak of Python-tracked memory (tracemalloc, NumPy arrays
 included) per sample — flat when nothing grows like N².
 
@@ -47,12 +48,14 @@ def _model():
 
 
 def _median_run(fn, repeats):
-    times, out = [], None
+    """(median wall s, median CPU s of this process, wall runs, last result)."""
+    times, cpu, out = [], [], None
     for _ in range(repeats):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         out = fn()
         times.append(time.perf_counter() - t)
-    return statistics.median(times), times, out
+        cpu.append(time.process_time() - c)
+    return statistics.median(times), statistics.median(cpu), times, out
 
 
 def length_curve(model, setup, sel, lengths, repeats) -> list[dict]:
@@ -64,8 +67,8 @@ def length_curve(model, setup, sel, lengths, repeats) -> list[dict]:
         plain = lambda: simulate(model, alpha, setup.y0, **kw)  # noqa: E731
         rtrl = lambda: simulate(model, alpha, setup.y0, parameters=sel, **kw)  # noqa: E731
         plain()  # warm (library load, pools)
-        t_plain, runs_plain, tr = _median_run(plain, repeats)
-        t_rtrl, runs_rtrl, _ = _median_run(rtrl, repeats)
+        t_plain, cpu_plain, runs_plain, tr = _median_run(plain, repeats)
+        t_rtrl, cpu_rtrl, runs_rtrl, _ = _median_run(rtrl, repeats)
         peaks = {}
         for name, fn in (("plain", plain), ("rtrl", rtrl)):
             tracemalloc.start()
@@ -76,13 +79,15 @@ def length_curve(model, setup, sel, lengths, repeats) -> list[dict]:
         rows.append({"samples": N + 1, "h_s": h, "backend": c.get("backend"),
                      "plain_seconds": t_plain, "rtrl_seconds": t_rtrl,
                      "plain_us_per_sample": 1e6 * t_plain / (N + 1), "rtrl_us_per_sample": 1e6 * t_rtrl / (N + 1),
+                     "plain_cpu_us_per_sample": 1e6 * cpu_plain / (N + 1),
+                     "rtrl_cpu_us_per_sample": 1e6 * cpu_rtrl / (N + 1),
                      "newton_iterations_per_step": c["newton_iterations"] / N,
                      "peak_bytes_per_sample": {k: v / (N + 1) for k, v in peaks.items()},
                      "plain_runs": runs_plain, "rtrl_runs": runs_rtrl})
     base = rows[0]
     for r in rows:
-        r["plain_per_sample_vs_400"] = r["plain_us_per_sample"] / base["plain_us_per_sample"]
-        r["rtrl_per_sample_vs_400"] = r["rtrl_us_per_sample"] / base["rtrl_us_per_sample"]
+        for k in ("plain_us_per_sample", "rtrl_us_per_sample", "plain_cpu_us_per_sample", "rtrl_cpu_us_per_sample"):
+            r[k.replace("us_per_sample", "per_sample_vs_400")] = r[k] / base[k]
     return rows
 
 
@@ -133,7 +138,8 @@ def main(argv=None) -> dict:
         "compiled": native.available(),
         "length_curve": curve,
         "per_sample_spread": {k: max(r[k] for r in curve) / min(r[k] for r in curve)
-                              for k in ("plain_us_per_sample", "rtrl_us_per_sample")},
+                              for k in ("plain_us_per_sample", "rtrl_us_per_sample", "plain_cpu_us_per_sample",
+                                        "rtrl_cpu_us_per_sample")},
         "cores": batch,
         "targets": {"per_sample_spread": "<= 1.2", "cores.*.speedup": ">= 1.7 (batch of 64, 2 cores)"},
         "usable_cores": native.threads() if "SEMIDAE_THREADS" not in os.environ else None,

@@ -101,3 +101,31 @@ def test_failing_script_is_reported(tmp_path):
     (fail,) = summary["failures"]
     assert fail["error"] == "exit code 1" and "broken on purpose" in fail["stderr_tail"]
     assert "bench_broken.py: exit code 1" in markdown(summary)
+
+
+def test_startup_scaling_and_first_run_quick(bench_dir):
+    """Issue 14's benchmarks: plumbing and the facts they state (no timing asserted)."""
+    (start,) = run_script(bench_dir / "bench_startup.py", quick=True)["results"]
+    assert start["benchmark"] == "startup"
+    assert all(_positive(v) for v in start["median_s"].values())
+    # --help imports none of the heavy packages; simulate loads numpy and (still) SymPy
+    assert all(v is None for v in start["import_s"]["semidae --help"].values())
+    assert start["import_s"]["semidae simulate (400 samples)"]["numpy"] is not None
+    (scal,) = run_script(bench_dir / "bench_scaling.py", quick=True)["results"]
+    assert [r["samples"] for r in scal["length_curve"]] == [401, 4001]
+    for side in scal["cores"].values():
+        assert side["identical_results"] is True and _positive(side["speedup"])
+    # memory grows like N: tracked bytes per sample of the two lengths within a factor of 2
+    a, b = (r["peak_bytes_per_sample"]["rtrl"] for r in scal["length_curve"])
+    assert 0.5 < a / b < 2
+    (first,) = run_script(bench_dir / "bench_first_run.py", quick=True)["results"]
+    assert first["best"] == "-O1" and _positive(first["compilers"][0]["compile_seconds"])
+
+
+@pytest.mark.slow
+def test_end_to_end_quick(bench_dir):
+    (res,) = run_script(bench_dir / "bench_end_to_end.py", quick=True)["results"]
+    assert res["benchmark"] == "end_to_end"
+    for key in ("train_warm_over_peer", "train_cold_over_peer"):
+        assert _positive(res[key])
+    assert _positive(res["median_wall_s"]["diagnose_warm"])

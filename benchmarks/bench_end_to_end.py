@@ -15,6 +15,7 @@ recording (seed 201); ``semidae train r1.csv r2.csv r3.csv --val v.csv --observe
   ``bench_training.py``), and scipy's LM with the same validation early stopping (patience 6,
   at most 40 Jacobians), from the weights our run pretrained (the peer does not pay
   pretraining). The peer compiles in every run (its user has no cache), so warm = cold for it.
+  It runs with one BLAS thread, as our CLI does by default (``semidae.core.interfaces.cli``).
 
 Diagnosis: ``semidae diagnose rec.csv --holdout hold.csv`` of a 400-step all-channel recording
 (``semidae synth --effect drag_coefficient=scale:1.05``, seeds 7 and 107), warm caches.
@@ -125,13 +126,16 @@ def main(argv=None) -> None:
     theta0 = neural_module("mlp", 5, nominal.modules["lift_coefficient"], low, high, 0).get_params()
     (tmp / "peer.json").write_text(json.dumps({**names, "theta0": theta0.tolist()}))
     peer_cmd = [py, str(Path(__file__).resolve()), "--peer", str(tmp)]
+    # the peer gets the single-threaded BLAS our CLI sets for itself (fair on a shared machine)
+    peer_env = dict(env, **{v: os.environ.get(v, "1") for v in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS",
+                                                                  "MKL_NUM_THREADS")})
 
     rows: dict[str, list[float]] = {"ours_warm": [], "ours_cold": [], "peer": [], "diagnose_warm": []}
     loads, outs = [], {}
     for k in range(repeats):
         loads.append(os.getloadavg()[0])
         rows["ours_warm"].append(_timed(train_cmd + ["--out", f"warm{k}"], env, tmp)[0])
-        wall, outs["peer"] = _timed(peer_cmd, env, tmp)
+        wall, outs["peer"] = _timed(peer_cmd, peer_env, tmp)
         rows["peer"].append(wall)
         cold = tmp / f"cold{k}"
         rows["ours_cold"].append(_timed(train_cmd + ["--out", f"coldrun{k}"], dict(env, SEMIDAE_CACHE_DIR=str(cold)), tmp)[0])

@@ -50,22 +50,25 @@ class AdaptiveResult:
 
 
 def _error_matrix_inverse(ev: Evaluation, h: float, gamma0: float, n: int, m: int) -> np.ndarray:
-    Mass = np.diag(np.concatenate([np.ones(n), np.zeros(m)]))
-    J = np.block([[ev.f_y[0], ev.f_z[0]], [ev.G_y[0], ev.G_z[0]]])
-    return np.linalg.inv(Mass / (gamma0 * h) - J)
+    """(M / (γ0 h) − J)⁻¹ with M = diag(I_n, 0_m) and J = ∂(f, G)/∂(y, z) of ``ev`` (point 0)."""
+    E = np.empty((n + m, n + m))
+    E[:n, :n] = -ev.f_y[0]
+    E[:n, n:] = -ev.f_z[0]
+    E[n:, :n] = -ev.G_y[0]
+    E[n:, n:] = -ev.G_z[0]
+    E[np.arange(n), np.arange(n)] += 1.0 / (gamma0 * h)
+    return np.linalg.inv(E)
 
 
 def _extrapolation(c: np.ndarray, ratio: float) -> np.ndarray:
     """L (s, s+1): the stages' values at τ_j = 1 + ratio·c_j from the collocation polynomial
-    through the nodes (0, c_1, ..., c_s) of the last step (time in units of its h)."""
+    through the nodes (0, c_1, ..., c_s) of the last step (time in units of its h); Lagrange
+    basis L_jk = Π_{i≠k} (τ_j − x_i)/(x_k − x_i), and τ_j > 1 ≥ every node, so no factor is zero."""
     nodes = np.concatenate([[0.0], c])
-    tau = 1.0 + ratio * c
-    L = np.ones((c.size, nodes.size))
-    for k, xk in enumerate(nodes):
-        for i, xi in enumerate(nodes):
-            if i != k:
-                L[:, k] *= (tau - xi) / (xk - xi)
-    return L
+    diff = (1.0 + ratio * c)[:, None] - nodes[None, :]          # (s, s+1), all > 0
+    gaps = nodes[:, None] - nodes[None, :]
+    np.fill_diagonal(gaps, 1.0)
+    return np.prod(diff, axis=1, keepdims=True) / diff / np.prod(gaps, axis=1)[None, :]
 
 
 def integrate_adaptive(
@@ -143,9 +146,8 @@ def integrate_adaptive(
             h_lu = None
         else:
             # the Jacobian is still good: only the values at the new point are needed (error estimate)
-            vals = model.evaluate(np.array([t]), y, z, uk, form=form)
+            ev0 = model.evaluate(np.array([t]), y, z, uk, form=form)
             counters.function_evaluations += 1
-            ev0 = replace(jac, f=vals.f, G=vals.G)
         if h_lu != h:
             ev_st = replace(jac, f_y=np.repeat(jac.f_y, tab.s, 0), f_z=np.repeat(jac.f_z, tab.s, 0),
                             G_y=np.repeat(jac.G_y, tab.s, 0), G_z=np.repeat(jac.G_z, tab.s, 0))

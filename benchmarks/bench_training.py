@@ -142,7 +142,7 @@ def main(argv=None) -> dict:
     t_compile = time.perf_counter() - t
     one_time = {"model_build_seconds": t_build, "kernel_generation_seconds": t_kernels,
                 "c_source_and_compile_seconds": t_compile, "compiled": compiled,
-                "compiler_flags": os.environ.get("SEMIDAE_CFLAGS", "-O2"),
+                "compiler_flags": native.cflags(),
                 "note": "cold: a fresh compile cache; generation + compile are paid once per model structure "
                         "and machine, later processes load the cached library"}
 

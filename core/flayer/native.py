@@ -14,7 +14,8 @@ keeps no state outside its arguments): as many threads as the process may use co
 ``$SEMIDAE_THREADS`` to set the number (1: one thread).
 
 The shared library is compiled once per model structure and form with the system C compiler
-(``$CC``, default ``cc``; flags ``$SEMIDAE_CFLAGS``, default ``-O2``) and kept in ``$SEMIDAE_CACHE_DIR`` (default ``~/.cache/semidae``),
+(``$CC``, default ``cc``; flags ``$SEMIDAE_CFLAGS``, default ``-O1``: it compiles in half the
+time of ``-O2`` and gives the same loop speed, ``benchmarks/bench_first_run.py``) and kept in ``$SEMIDAE_CACHE_DIR`` (default ``~/.cache/semidae``),
 keyed by a hash of its source; processes load it in milliseconds. Without a compiler, for
 modules it cannot express, or in the paper's ``h_identity`` sensitivity mode, :func:`run`
 returns None and the caller uses the NumPy path. A step the C loop cannot finish (Newton
@@ -66,6 +67,14 @@ def _compiler() -> str | None:
     if cc not in _WHICH:
         _WHICH[cc] = shutil.which(cc)
     return _WHICH[cc]
+
+
+DEFAULT_CFLAGS = "-O1"
+
+
+def cflags() -> str:
+    """The compiler flags: ``$SEMIDAE_CFLAGS`` or :data:`DEFAULT_CFLAGS`."""
+    return os.environ.get("SEMIDAE_CFLAGS", DEFAULT_CFLAGS)
 
 
 def enabled() -> bool:
@@ -146,7 +155,7 @@ def _compile(src: str, target: Path, cc: str) -> None:
         c_file = Path(tmp) / "model.c"
         c_file.write_text(src)
         out = Path(tmp) / target.name
-        flags = os.environ.get("SEMIDAE_CFLAGS", "-O2").split()
+        flags = cflags().split()
         cmd = [cc, *flags, "-shared", "-fPIC", "-std=c99", "-o", str(out), str(c_file), "-lm"]
         proc = subprocess.run(cmd, capture_output=True, text=True)
         if proc.returncode != 0:
@@ -161,7 +170,7 @@ def library(model, form: str):
         _warn_once("no C compiler (set CC or install gcc): simulations use the slower NumPy path")
         return None
     src = source(model, form)
-    flags = os.environ.get("SEMIDAE_CFLAGS", "-O2")
+    flags = cflags()
     # keyed by the text itself (its hash is cached on the string): an id() is reused once freed
     if (src, cc, flags) not in _DIGESTS:
         _DIGESTS[(src, cc, flags)] = hashlib.sha256((src + cc + flags).encode()).hexdigest()[:24]

@@ -108,8 +108,10 @@ def test_startup_scaling_and_first_run_quick(bench_dir):
     (start,) = run_script(bench_dir / "bench_startup.py", quick=True)["results"]
     assert start["benchmark"] == "startup"
     assert all(_positive(v) for v in start["median_s"].values())
-    # --help imports none of the heavy packages; simulate loads numpy and (still) SymPy
-    assert all(v is None for v in start["import_s"]["semidae --help"].values())
+    # --help imports no numerical package (pydantic: the CLI's parameter models); simulate loads
+    # numpy and (still) SymPy
+    helped = start["import_s"]["semidae --help"]
+    assert all(helped[k] is None for k in ("sympy", "numpy", "scipy", "plotly", "semidae.app"))
     assert start["import_s"]["semidae simulate (400 samples)"]["numpy"] is not None
     (scal,) = run_script(bench_dir / "bench_scaling.py", quick=True)["results"]
     assert [r["samples"] for r in scal["length_curve"]] == [401, 4001]

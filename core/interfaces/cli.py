@@ -3,15 +3,22 @@
 Every subcommand validates its input at the boundary; bad input ends with a one-line message
 naming the file, row, column or option and exit code 2 (never a traceback). Numerical failures
 (infeasible constraint, Newton divergence) end with exit code 3 and the time they happened.
+
+A command imports only what it uses (``--help`` loads neither NumPy nor SymPy), and runs its
+linear algebra single-threaded unless ``OPENBLAS_NUM_THREADS`` / ``OMP_NUM_THREADS`` say otherwise:
+the matrices here are small (at most a few thousand rows by tens of columns), and OpenBLAS's
+threads, spinning on a shared 2-core machine, made a 1,200 × 16 least-squares solve 3× slower
+at the median and up to 100 ms at worst (``semidae train`` 1.5-2× slower in all).
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 
-import numpy as np
+import math
 
 from semidae.core.interfaces.job_params import MAX_STEPS
 
@@ -66,7 +73,7 @@ def _positive_float(name: str):
             v = float(text)
         except ValueError:
             raise argparse.ArgumentTypeError(f"{name} must be a number, got {text!r}") from None
-        if not (np.isfinite(v) and v > 0):
+        if not (math.isfinite(v) and v > 0):
             raise argparse.ArgumentTypeError(f"{name} must be positive and finite, got {text}")
         return v
     return parse
@@ -196,31 +203,48 @@ def _load_extra_commands() -> None:
             _EXTRA_COMMANDS.append(m.register)
 
 
-def main(argv: list[str] | None = None) -> int:
-    from semidae.core.numerics.dae import SemidaeError
-    from semidae.core.models.description import DescriptionError
-    from semidae.core.data.recordings import RecordingError
+def _is_instance(exc: BaseException, module: str, name: str) -> bool:
+    """``isinstance(exc, module.name)`` without importing ``module``: an exception of a module
+    that was never imported cannot have been raised, and importing the model stack (SymPy,
+    pydantic) only to classify errors would cost every command, ``--help`` too, ~1 s."""
+    mod = sys.modules.get(module)
+    cls = getattr(mod, name, None) if mod is not None else None
+    return cls is not None and isinstance(exc, cls)
 
+
+def _is_input_error(exc: BaseException) -> bool:
+    return isinstance(exc, CliError) or _is_instance(exc, "semidae.core.data.recordings", "RecordingError") \
+        or _is_instance(exc, "semidae.core.models.description", "DescriptionError")
+
+
+def _single_threaded_blas() -> None:
+    """One BLAS thread unless the user set a number (effective when NumPy is not yet imported)."""
+    for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(var, "1")
+
+
+def main(argv: list[str] | None = None) -> int:
+    if "numpy" not in sys.modules:
+        _single_threaded_blas()
     _load_extra_commands()
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
         return int(args.func(args) or 0)
-    except (CliError, RecordingError, DescriptionError) as exc:
-        print(f"semidae {args.command}: error: {exc}", file=sys.stderr)
-        return EXIT_INPUT
-    except SemidaeError as exc:
-        print(f"semidae {args.command}: numerical failure: {exc}", file=sys.stderr)
-        return EXIT_NUMERICAL
-    except ValueError as exc:
-        print(f"semidae {args.command}: error: {exc}", file=sys.stderr)
-        return EXIT_INPUT
-    except OSError as exc:
-        print(f"semidae {args.command}: error: {exc}", file=sys.stderr)
-        return EXIT_INPUT
     except KeyboardInterrupt:
         print(f"semidae {args.command}: interrupted", file=sys.stderr)
         return 130
+    except Exception as exc:  # noqa: BLE001 - classified below, anything else re-raised
+        if _is_input_error(exc):
+            print(f"semidae {args.command}: error: {exc}", file=sys.stderr)
+            return EXIT_INPUT
+        if _is_instance(exc, "semidae.core.numerics.dae", "SemidaeError"):
+            print(f"semidae {args.command}: numerical failure: {exc}", file=sys.stderr)
+            return EXIT_NUMERICAL
+        if isinstance(exc, (ValueError, OSError)):
+            print(f"semidae {args.command}: error: {exc}", file=sys.stderr)
+            return EXIT_INPUT
+        raise
 
 
 if __name__ == "__main__":

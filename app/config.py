@@ -20,6 +20,11 @@ class Settings(BaseSettings):
     model_config = SettingsConfigDict(env_prefix="SEMIDAE_", extra="ignore")
 
     data_dir: Path = Field(Path("./semidae-data"), description="SQLite store, recordings and job outputs")
+    database_url: str | None = Field(
+        None, description="postgresql://user:password@host/dbname selects the PostgreSQL store (several "
+        "servers, several hosts); None keeps the embedded SQLite store in data_dir (one host)")
+    server_id: str | None = Field(
+        None, description="this server's name among several sharing a database; default host:data_dir")
     host: str = Field("127.0.0.1", description="bind address; loopback unless asked otherwise")
     port: int = Field(8000, ge=0, le=65535)
     dask_scheduler: str | None = Field(
@@ -55,6 +60,15 @@ class Settings(BaseSettings):
         if self.host in ("127.0.0.1", "localhost", "::1"):
             return ["127.0.0.1", "localhost", "::1", "[::1]"]
         return ["*"]
+
+    @field_validator("database_url")
+    @classmethod
+    def _postgres_url(cls, v: str | None) -> str | None:
+        if not v:
+            return None
+        if not v.startswith(("postgresql://", "postgres://")):
+            raise ValueError("must be a postgresql://user:password@host:port/dbname URL")
+        return v
 
     @property
     def db_path(self) -> Path:

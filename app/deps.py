@@ -10,12 +10,12 @@ from urllib.parse import urlsplit
 from fastapi import HTTPException, Request
 
 from semidae.app.config import Settings
-from semidae.app.store import Store
+from semidae.app.store import SqlStore
 
 MUTATING = frozenset({"POST", "PUT", "PATCH", "DELETE"})
 
 
-def get_store(request: Request) -> Store:
+def get_store(request: Request) -> SqlStore:
     return request.app.state.store
 
 

@@ -32,7 +32,7 @@ from semidae.app.jobs.registry import core_kinds, load_specs
 from semidae.app.jobs.supervisor import Supervisor
 from semidae.app.middleware import BodyLimit, HostCheck, SecurityHeaders
 from semidae.app.routers import health, jobs, kinds, models, recordings
-from semidae.app.store import Store
+from semidae.app.store import StoreError, StoreLocator, open_store
 
 log = logging.getLogger("semidae.app")
 
@@ -70,6 +70,15 @@ def _executor(settings: Settings):
     return LocalExecutor()
 
 
+def _store_exceptions() -> tuple[type[Exception], ...]:
+    """Errors of the database drivers in use: sqlite3's, and psycopg's when it is installed."""
+    try:
+        import psycopg
+    except ImportError:
+        return (sqlite3.Error,)
+    return (sqlite3.Error, psycopg.Error)
+
+
 def _store_error(request: Request, exc: Exception) -> JSONResponse:
     full = (isinstance(exc, OSError) and exc.errno == errno.ENOSPC) or "full" in str(exc)
     log.error("data store failure on %s %s: %s", request.method, request.url.path, exc)
@@ -92,11 +101,14 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     @asynccontextmanager
     async def lifespan(app: FastAPI):
-        store = Store(settings.data_dir)
+        store = open_store(StoreLocator(str(settings.data_dir), settings.database_url, settings.server_id))
         try:
             await run_in_threadpool(store.open)
-        except (OSError, sqlite3.Error) as exc:
-            raise RuntimeError(f"cannot open the data directory {settings.data_dir}: {exc}") from exc
+        except StoreError as exc:
+            raise RuntimeError(f"cannot open the store: {exc}") from exc
+        except (OSError, *_store_exceptions()) as exc:
+            where = "the database" if settings.database_url else f"the data directory {settings.data_dir}"
+            raise RuntimeError(f"cannot open {where}: {exc}") from exc
         app.state.store = store
         core = app.state.core_kinds = core_kinds()
         try:
@@ -123,6 +135,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     kinds.publish_schemas(app)
 
     app.add_exception_handler(sqlite3.OperationalError, _store_error)
+    for error in _store_exceptions()[1:]:
+        app.add_exception_handler(error, _store_error)
     app.add_exception_handler(OSError, _store_error)
     app.add_exception_handler(Exception, _internal_error)
 

@@ -9,7 +9,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from semidae.app.store import Store
+from semidae.app.store import SqlStore
 
 
 class UploadError(ValueError):
@@ -61,7 +61,7 @@ def recording_columns(rec: Any) -> dict[str, list[float | None]]:
     return cols
 
 
-def import_recording(store: Store, data: bytes, name: str, *, max_bytes: int | None = None,
+def import_recording(store: SqlStore, data: bytes, name: str, *, max_bytes: int | None = None,
                      source_job: str | None = None) -> dict:
     """Validate and store; returns the stored row. Raises :class:`UploadError`; stores nothing then."""
     rec = parse_recording(data, name, max_bytes)

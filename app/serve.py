@@ -10,6 +10,7 @@ import sys
 from pathlib import Path
 
 from semidae.app.config import Settings
+from semidae.app.store import sqlite_location_problem
 
 
 def check_data_dir(data_dir: Path) -> str | None:
@@ -43,6 +44,11 @@ def run(host: str | None = None, port: int | None = None, data_dir: str | os.Pat
     if problem:
         print(f"semidae serve: {problem}", file=sys.stderr)
         return 2
+    if not settings.database_url:
+        problem = sqlite_location_problem(Path(settings.data_dir).resolve())
+        if problem:
+            print(f"semidae serve: {problem}", file=sys.stderr)
+            return 2
     if settings.dask_scheduler:
         print(f"semidae serve: jobs run on the Dask cluster at {settings.dask_scheduler}", file=sys.stderr)
     uvicorn.run(create_app(settings), host=settings.host, port=settings.port, log_level=log_level,

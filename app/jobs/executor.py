@@ -5,8 +5,9 @@
   the wall-time limit are ``terminate()``; a worker killed by the OOM killer or a signal is
   seen by its exit code and only that job fails; nothing a job does can wedge the server.
   The start-up cost (a fresh interpreter) is small next to a simulation or a training.
-* :class:`semidae.app.jobs.dask_executor.DaskExecutor` submits the same :func:`semidae.app.jobs.worker.execute`
-  to a ``dask.distributed`` cluster whose workers share the data directory.
+* :class:`semidae.app.jobs.dask_executor.DaskExecutor` sends the job's inputs to a
+  ``dask.distributed`` cluster whose workers are stateless (no store, no data directory) and
+  records what comes back.
 
 The :class:`semidae.app.jobs.supervisor.Supervisor` drives either one from a single thread.
 """
@@ -20,8 +21,10 @@ from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 from typing import Any
 
+from semidae.app.jobs.params import localize
 from semidae.app.jobs.registry import JobKind
 from semidae.app.jobs.worker import execute
+from semidae.app.store import SqlStore
 
 #: Seconds to wait after SIGTERM before SIGKILL when stopping a local job.
 TERMINATE_GRACE_S = 2.0
@@ -57,10 +60,12 @@ class Executor(ABC):
 
     def __init__(self) -> None:
         self.handles: dict[str, Handle] = {}
+        self.store: SqlStore | None = None
 
-    def start(self) -> None:  # noqa: B027 - optional hook
-        """Connect or prepare; called once before the first submit. Must not raise for a
-        backend that is merely unreachable (see :meth:`ready`)."""
+    def start(self, store: SqlStore) -> None:
+        """Connect or prepare; called once before the first submit, with the server's store.
+        Must not raise for a backend that is merely unreachable (see :meth:`ready`)."""
+        self.store = store
 
     def ready(self) -> bool:
         """Whether jobs can be started now; the supervisor leaves jobs queued while False."""
@@ -72,8 +77,8 @@ class Executor(ABC):
         return None
 
     @abstractmethod
-    def submit(self, job_id: str, token: str, data_dir: str, kind: JobKind, params: dict) -> None:
-        """Start running one claimed job."""
+    def submit(self, job_id: str, token: str, kind: JobKind, params: dict) -> None:
+        """Start running one claimed job (``params`` as translated at submit time)."""
 
     @abstractmethod
     def reap(self) -> list[tuple[Handle, str | None]]:
@@ -110,10 +115,11 @@ class LocalExecutor(Executor):
         else:
             self._ctx = multiprocessing.get_context("spawn")
 
-    def submit(self, job_id: str, token: str, data_dir: str, kind: JobKind, params: dict) -> None:
+    def submit(self, job_id: str, token: str, kind: JobKind, params: dict) -> None:
         proc = self._ctx.Process(
             target=execute,
-            args=(job_id, token, data_dir, kind.run, params, kind.registers_recordings, os.getpid()),
+            args=(job_id, token, self.store.locator, kind.run, localize(self.store, params),
+                  kind.registers_recordings, os.getpid()),
             name=f"semidae-job-{job_id}",
         )
         proc.start()

@@ -11,11 +11,12 @@ Every problem is a :class:`ParamError` whose ``loc`` names the field (``["params
 from __future__ import annotations
 
 import re
-from typing import Any
+from pathlib import Path
+from typing import Any, Callable
 
 from semidae.app.config import Settings
 from semidae.app.descriptions import DescriptionError, validate_description
-from semidae.app.store import Store, is_id
+from semidae.app.store import SqlStore, is_id
 
 RECORDING_KEYS = ("recording", "recordings", "validation", "holdout")
 
@@ -59,7 +60,7 @@ def check_limits(params: dict, settings: Settings) -> None:
                          f"{settings.max_trajectories_per_job} are allowed (setting SEMIDAE_MAX_TRAJECTORIES_PER_JOB)")
 
 
-def _recording_path(store: Store, value: Any, loc: list) -> str:
+def _recording_path(store: SqlStore, value: Any, loc: list) -> str:
     if not isinstance(value, str):
         raise ParamError(loc, f"must be a recording id (a string), got {type(value).__name__}", type_="string_type")
     if not (is_id(value) and store.get_recording(value) is not None):
@@ -67,7 +68,7 @@ def _recording_path(store: Store, value: Any, loc: list) -> str:
     return str(store.recording_path(value))
 
 
-def translate(store: Store, params: dict, lookup_model) -> dict:
+def translate(store: SqlStore, params: dict, lookup_model) -> dict:
     """Replace recording and model ids by paths and descriptions (``lookup_model(id) -> dict | None``)."""
     out = dict(params)
     for key in RECORDING_KEYS:
@@ -95,6 +96,32 @@ def translate(store: Store, params: dict, lookup_model) -> dict:
         raise ParamError(["params", "model"], "must be a model id or an inline model description (object)",
                          type_="model_type")
     return out
+
+
+def map_recordings(params: dict, fn: Callable[[str], str]) -> dict:
+    """``params`` with every recording path (under :data:`RECORDING_KEYS`) replaced by ``fn(path)``."""
+    out = dict(params)
+    for key in RECORDING_KEYS:
+        v = params.get(key)
+        if isinstance(v, str):
+            out[key] = fn(v)
+        elif isinstance(v, list):
+            out[key] = [fn(x) if isinstance(x, str) else x for x in v]
+    return out
+
+
+def recording_id(path: str) -> str:
+    """The stored recording a translated path names (its file stem is the id)."""
+    rec_id = Path(path).stem
+    if not is_id(rec_id):
+        raise ValueError(f"{path!r} does not name a stored recording")
+    return rec_id
+
+
+def localize(store: SqlStore, params: dict) -> dict:
+    """Translated params with each recording at a path on this host: the claiming server's own
+    copy (with PostgreSQL the job may have been submitted to another server)."""
+    return map_recordings(params, lambda p: str(store.recording_path(recording_id(p))))
 
 
 def field_loc(field: str | None) -> list:

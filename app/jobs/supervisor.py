@@ -8,8 +8,10 @@ Every tick (or when woken by a submit or a cancel) it
    then stopped, so a worker that finishes in between cannot overwrite the verdict);
 3. dispatches queued jobs, oldest first, while fewer than ``max_concurrent_jobs`` run.
 
-At start-up, jobs the store shows ``running`` belonged to a server that died: they are marked
-``interrupted`` with a reason. Jobs still ``queued`` are kept and run by this server: nothing
+At start-up, jobs the store shows ``running`` under this server's id belonged to its former
+life, and jobs of servers whose heartbeat stopped (several servers on one PostgreSQL) to a
+server that died: they are marked ``interrupted`` with a reason; every few seconds the
+supervisor beats and looks again for jobs of servers that died meanwhile. Jobs still ``queued`` are kept and run by this server: nothing
 had started, so re-queuing loses nothing and spares the user a resubmission. At an orderly
 shutdown, running jobs are stopped and marked ``interrupted``; queued ones stay queued.
 """
@@ -28,8 +30,12 @@ log = logging.getLogger("semidae.supervisor")
 
 #: Seconds between ticks when nothing wakes the supervisor.
 TICK_S = 0.2
+#: Seconds between two heartbeats of this server (and looks for jobs of dead servers).
+HEARTBEAT_S = 5.0
 
 CRASH_REASON = "the server stopped while this job was running; submit it again to rerun it"
+DEAD_SERVER_REASON = ("the server running this job stopped answering (no heartbeat); submit it again "
+                      "to rerun it")
 SHUTDOWN_REASON = "the server shut down while this job was running; submit it again to rerun it"
 
 
@@ -48,18 +54,21 @@ class Supervisor:
         self._stopping = threading.Event()
         self._thread: threading.Thread | None = None
         self.ticks = 0
+        self._next_beat = 0.0
 
     # ------------------------------------------------------------------ life
 
     def start(self) -> list[str]:
         """Recover from a dead predecessor, connect the executor, start the thread."""
         interrupted = self.store.recover(CRASH_REASON)
+        self.store.heartbeat()
+        self._next_beat = time.monotonic() + HEARTBEAT_S
         if interrupted:
             log.warning("marked %d job(s) interrupted after an unclean stop: %s", len(interrupted), interrupted)
         swept = self.store.sweep()
         if swept:
             log.warning("removed %d half-written file(s) or staging director(ies) left by a crash", swept)
-        self.executor.start()
+        self.executor.start(self.store)
         self._thread = threading.Thread(target=self._loop, name="semidae-supervisor", daemon=True)
         self._thread.start()
         return interrupted
@@ -94,6 +103,12 @@ class Supervisor:
     def tick(self) -> None:
         with self._lock:
             self.ticks += 1
+            if time.monotonic() >= self._next_beat:
+                self._next_beat = time.monotonic() + HEARTBEAT_S
+                self.store.heartbeat()
+                lost = self.store.recover(DEAD_SERVER_REASON, own=False)
+                if lost:
+                    log.warning("marked %d job(s) of a stopped server interrupted: %s", len(lost), lost)
             for h, reason in self.executor.reap():
                 if reason is not None:
                     self.store.mark(h.job_id, FAILED, reason, only_from=(RUNNING,), token=h.token)
@@ -127,7 +142,7 @@ class Supervisor:
                                     token=token)
                     continue
                 try:
-                    self.executor.submit(job["id"], token, str(self.store.data_dir), kind, job["exec_params"])
+                    self.executor.submit(job["id"], token, kind, job["exec_params"])
                 except Exception as exc:  # noqa: BLE001
                     log.exception("could not start job %s", job["id"])
                     self.store.mark(job["id"], FAILED, f"could not start the job: {exc}", token=token)

@@ -1,10 +1,13 @@
-"""What runs inside a job's process (local backend) or on a Dask worker: :func:`execute`.
+"""What runs inside a local job process: :func:`execute`; and :func:`publish_run`, the last
+step of every run, which the Dask executor calls too (in the server, with the bytes the
+stateless Dask worker returned).
 
-The worker talks to the server only through the store. It reports progress (which doubles
-as the cancellation check: a report the store refuses means "stop"), writes outputs into a
-staging directory, and publishes them atomically: result.json, rename staging -> out, then
-one conditional UPDATE to ``succeeded``. Failures become ``failed`` with a message in words;
-numerics and bad parameters found late are reported the same way.
+A local worker talks to the server only through the store. It reports progress (which
+doubles as the cancellation check: a report the store refuses means "stop"), writes outputs
+into a staging directory, and publishes them atomically: result.json, then one transaction
+that marks the job ``succeeded`` and makes the staging files its outputs. Failures become
+``failed`` with a message in words; numerics and bad parameters found late are reported the
+same way.
 """
 from __future__ import annotations
 
@@ -21,7 +24,7 @@ from pathlib import Path
 from typing import Any
 
 from semidae.core.common.files import jsonable
-from semidae.app.store import FAILED, SUCCEEDED, Store, atomic_write
+from semidae.app.store import FAILED, SUCCEEDED, SqlStore, StoreLocator, atomic_write, open_store
 
 log = logging.getLogger("semidae.worker")
 
@@ -76,7 +79,8 @@ def _declared_files(result: dict, staging: Path) -> list[str]:
     return files
 
 
-def _describe(exc: BaseException) -> str:
+def describe(exc: BaseException) -> str:
+    """A job's failure in words: the field and message of an input error, else type and text."""
     field = getattr(exc, "field", None)
     message = getattr(exc, "message", None)
     if field and message:
@@ -87,7 +91,7 @@ def _describe(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {text}"
 
 
-def _register_recordings(store: Store, job_id: str, staging: Path, result: dict, files: list[str]) -> None:
+def _register_recordings(store: SqlStore, job_id: str, staging: Path, result: dict, files: list[str]) -> None:
     """Store the job's CSV outputs as recordings; ids (in order) go to ``result["recording_ids"]``.
 
     ``result["recordings"]``, when the job gives it, names exactly which declared files to
@@ -115,24 +119,56 @@ def _register_recordings(store: Store, job_id: str, staging: Path, result: dict,
         result["unregistered"] = skipped
 
 
-def execute(job_id: str, token: str, data_dir: str, run, params: dict,
+def publish_run(store: SqlStore, job_id: str, token: str, staging: Path, result: Any,
+                registers_recordings: bool) -> str:
+    """A finished run's result and the files in ``staging`` become the job's outcome.
+
+    Checks the declared files, registers CSV outputs as recordings when the kind asks,
+    writes ``result.json`` and publishes in one transaction (:meth:`SqlStore.publish`).
+    Returns ``succeeded``, or ``abandoned`` when the job is no longer this run's (it was
+    cancelled, timed out or interrupted meanwhile). Raises what a bad result raises.
+    """
+    result = jsonable(result if result is not None else {})
+    if not isinstance(result, dict):
+        raise TypeError(f"the job returned {type(result).__name__}, not a dict")
+    files = _declared_files(result, staging)
+    if not store.still_mine(job_id, token):
+        raise JobAbandoned()
+    if registers_recordings:
+        _register_recordings(store, job_id, staging, result, files)
+    atomic_write(staging / "result.json", json.dumps(result, allow_nan=False).encode())
+    if store.publish(job_id, token, staging, result):
+        return SUCCEEDED
+    raise JobAbandoned()
+
+
+def record_failure(store: SqlStore, job_id: str, token: str, error: str) -> None:
+    """A run's failure in words; logged, not raised, when the store itself fails (the
+    supervisor then marks the job with the worker's exit)."""
+    try:
+        store.finish(job_id, token, FAILED, error=error, message="failed")
+    except Exception:  # noqa: BLE001
+        log.exception("could not record the failure of job %s", job_id)
+
+
+def execute(job_id: str, token: str, locator: StoreLocator, run, params: dict,
             registers_recordings: bool = False, server_pid: int | None = None) -> str:
-    """Run one job to its end and record the outcome; returns the final status word.
+    """Run one job to its end in this process and record the outcome; returns the final status word.
 
     Parameters
     ----------
     job_id, token : str
-        The job and this run of it (from :meth:`semidae.app.store.Store.claim_next`).
-    data_dir : str
-        The shared data directory (same absolute path on every worker).
+        The job and this run of it (from :meth:`semidae.app.store.SqlStore.claim_next`).
+    locator : StoreLocator
+        The server's store (its data directory on this host; the database URL with PostgreSQL).
     run : callable
         ``run(params, out_dir, progress) -> dict`` (see :mod:`semidae.app.jobs.registry`).
     params : dict
-        Parameters with stored ids already translated to paths/dicts.
+        Parameters with stored ids already translated to local paths/dicts.
     registers_recordings : bool
         Store every declared ``.csv`` output as a recording; ids go to ``result["recording_ids"]``.
     server_pid : int, optional
-        Exit when this process (the server) dies: local backend only, never on a Dask worker.
+        Exit when this process (the server) dies.
     """
     if server_pid is not None:
         signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the server's to handle
@@ -142,7 +178,7 @@ def execute(job_id: str, token: str, data_dir: str, run, params: dict,
             pass
         if os.name == "posix":  # os.kill(pid, 0) would send CTRL_C_EVENT on Windows
             threading.Thread(target=_watch_server, args=(server_pid,), daemon=True).start()
-    store = Store(data_dir)
+    store = open_store(locator)
     staging = store.staging_dir(job_id, token)
     last = [0.0]
 
@@ -163,33 +199,15 @@ def execute(job_id: str, token: str, data_dir: str, run, params: dict,
         staging.mkdir(parents=True, exist_ok=True)
         if not store.still_mine(job_id, token):
             raise JobAbandoned()
-        result = run(params, str(staging), progress)
-        result = jsonable(result if result is not None else {})
-        if not isinstance(result, dict):
-            raise TypeError(f"the job returned {type(result).__name__}, not a dict")
-        files = _declared_files(result, staging)
-        if not store.still_mine(job_id, token):
-            raise JobAbandoned()
-        if registers_recordings:
-            _register_recordings(store, job_id, staging, result, files)
-        atomic_write(staging / "result.json", json.dumps(result, allow_nan=False).encode())
-        out = store.output_dir(job_id)
-        if out.exists():
-            shutil.rmtree(out)
-        os.replace(staging, out)
-        if store.finish(job_id, token, SUCCEEDED, result=result, message="done"):
-            return SUCCEEDED
-        return "abandoned"
+        return publish_run(store, job_id, token, staging, run(params, str(staging), progress),
+                           registers_recordings)
     except JobAbandoned:
         shutil.rmtree(staging, ignore_errors=True)
         return "abandoned"
     except BaseException as exc:  # noqa: BLE001 - every failure must reach the store
         log.warning("job %s failed: %s", job_id, traceback.format_exc())
         shutil.rmtree(staging, ignore_errors=True)
-        try:
-            store.finish(job_id, token, FAILED, error=_describe(exc), message="failed")
-        except Exception:  # the store itself is failing; the supervisor will mark the job
-            log.exception("could not record the failure of job %s", job_id)
+        record_failure(store, job_id, token, describe(exc))
         if isinstance(exc, (KeyboardInterrupt, SystemExit)):
             raise
         return FAILED

@@ -19,7 +19,7 @@ from semidae.app.deps import field_error, get_store, iso, not_found
 from semidae.app.jobs.params import ParamError, check_limits, translate, validate
 from semidae.app.routers.models import lookup_model
 from semidae.app.schemas.api import ErrorOut, Event, JobCreate, JobOut, JobResult
-from semidae.app.store import QUEUED, RUNNING, STATUSES, SUCCEEDED, TERMINAL, Store, is_id
+from semidae.app.store import QUEUED, RUNNING, STATUSES, SUCCEEDED, TERMINAL, SqlStore, is_id
 
 router = APIRouter(prefix="/api/jobs", tags=["jobs"],
                    responses={400: {"model": ErrorOut}, 401: {"model": ErrorOut}, 413: {"model": ErrorOut},
@@ -46,7 +46,7 @@ def job_out(job: dict) -> dict:
             "files": files if isinstance(files, list) else []}
 
 
-def _job(store: Store, job_id: str, full: bool = False) -> dict:
+def _job(store: SqlStore, job_id: str, full: bool = False) -> dict:
     job = store.get_job(job_id, full) if is_id(job_id) else None
     if job is None:
         raise not_found("job", job_id)
@@ -56,7 +56,7 @@ def _job(store: Store, job_id: str, full: bool = False) -> dict:
 def submit(request: Request, response: Response, kind_name: str, params: dict[str, Any]) -> dict:
     """Check and queue one job; shared by POST /api/jobs and POST /api/recordings/synthetic."""
     state = request.app.state
-    store: Store = state.store
+    store: SqlStore = state.store
     kinds = state.kinds()
     kind = kinds.get(kind_name)
     if kind is None:
@@ -90,13 +90,13 @@ def create_job(body: JobCreate, request: Request, response: Response):
 @router.get("", response_model=list[JobOut])
 def list_jobs(kind: str | None = Query(None, max_length=100),
               status: Literal[STATUSES] | None = Query(None),  # type: ignore[valid-type]
-              limit: int = Query(200, ge=1, le=1000), store: Store = Depends(get_store)):
+              limit: int = Query(200, ge=1, le=1000), store: SqlStore = Depends(get_store)):
     """Jobs, newest first, optionally of one kind and/or status."""
     return [job_out(j) for j in store.list_jobs(kind, status, limit)]
 
 
 @router.get("/{job_id}", response_model=JobOut, responses={404: {"model": ErrorOut}})
-async def read_job(job_id: str, store: Store = Depends(get_store)):
+async def read_job(job_id: str, store: SqlStore = Depends(get_store)):
     """Status, progress (0-1), message, timestamps and error of one job."""
     # The hottest endpoint (every dashboard polls it). One primary-key read of a small row in
     # WAL mode never waits for a writer, so it runs on the event loop: no thread hop, and no
@@ -106,7 +106,7 @@ async def read_job(job_id: str, store: Store = Depends(get_store)):
 
 @router.get("/{job_id}/result", response_model=JobResult,
             responses={404: {"model": ErrorOut}, 409: {"model": ErrorOut}})
-def read_result(job_id: str, store: Store = Depends(get_store)):
+def read_result(job_id: str, store: SqlStore = Depends(get_store)):
     """The JSON result of a succeeded job (409 while it is not)."""
     job = _job(store, job_id, full=True)
     if job["status"] != SUCCEEDED:
@@ -117,7 +117,7 @@ def read_result(job_id: str, store: Store = Depends(get_store)):
 
 @router.get("/{job_id}/files/{name}", response_class=FileResponse,
             responses={404: {"model": ErrorOut}, 409: {"model": ErrorOut}})
-def read_file(job_id: str, name: str, store: Store = Depends(get_store)):
+def read_file(job_id: str, name: str, store: SqlStore = Depends(get_store)):
     """One output file the job declared in its result (CSV, HTML, JSON)."""
     job = _job(store, job_id)
     if job["status"] != SUCCEEDED:
@@ -125,9 +125,8 @@ def read_file(job_id: str, name: str, store: Store = Depends(get_store)):
     declared = job["files"]
     if name not in declared:
         raise HTTPException(404, f"job {job_id} declared no file named {name!r}; its files: {declared}")
-    out = store.output_dir(job_id).resolve()
-    path = (out / name).resolve()
-    if path.parent != out or not path.is_file():
+    path = store.output_file(job_id, name)
+    if path is None or path.resolve().parent != store.output_dir(job_id).resolve():
         raise HTTPException(404, f"the file {name!r} of job {job_id} is missing")
     suffix = path.suffix.lower()
     headers = {"Content-Security-Policy": REPORT_CSP, "X-Frame-Options": "SAMEORIGIN"} if suffix == ".html" else {}
@@ -148,7 +147,7 @@ def _sse(ev: dict) -> str:
 async def job_events(job_id: str, request: Request,
                      after: int = Query(0, ge=0, description="only events with seq > after"),
                      format: Literal["sse", "json"] = Query("sse", description="sse streams until the job ends; json returns what exists"),
-                     store: Store = Depends(get_store)):
+                     store: SqlStore = Depends(get_store)):
     """Progress, training-loss and status events as server-sent events (``?after=N`` resumes)."""
     job = await run_in_threadpool(_job, store, job_id)
     last_id = request.headers.get("last-event-id", "")
@@ -189,7 +188,7 @@ async def job_events(job_id: str, request: Request,
 
 
 @router.delete("/{job_id}", response_model=JobOut, responses={404: {"model": ErrorOut}, 409: {"model": ErrorOut}})
-def cancel_job(job_id: str, request: Request, store: Store = Depends(get_store)):
+def cancel_job(job_id: str, request: Request, store: SqlStore = Depends(get_store)):
     """Cancel a queued or running job; 409 when it has already ended."""
     _job(store, job_id)
     status = store.request_cancel(job_id)

@@ -6,7 +6,7 @@ from fastapi import APIRouter, Depends, HTTPException, Response
 from semidae.app.deps import get_store, iso, not_found
 from semidae.app.descriptions import PAPER_ID, PAPER_NAME, DescriptionError, paper_description, validate_description
 from semidae.app.schemas.api import ErrorOut, ModelCreate, ModelOut
-from semidae.app.store import Store, is_id
+from semidae.app.store import SqlStore, is_id
 
 router = APIRouter(prefix="/api/models", tags=["models"],
                    responses={400: {"model": ErrorOut}, 401: {"model": ErrorOut}, 413: {"model": ErrorOut},
@@ -22,7 +22,7 @@ def _out(row: dict) -> ModelOut:
                     description=row["body"])
 
 
-def lookup_model(store: Store, model_id: str) -> dict | None:
+def lookup_model(store: SqlStore, model_id: str) -> dict | None:
     """The description of a stored or built-in model, None when unknown."""
     if model_id == PAPER_ID:
         return paper_description()
@@ -31,14 +31,14 @@ def lookup_model(store: Store, model_id: str) -> dict | None:
 
 
 @router.get("", response_model=list[ModelOut])
-def list_models(store: Store = Depends(get_store)):
+def list_models(store: SqlStore = Depends(get_store)):
     """Every model: the built-in paper model first, then the stored ones, oldest first."""
     return [_paper(), *(_out(r) for r in store.list_models())]
 
 
 @router.post("", response_model=ModelOut, status_code=201)
-def create_model(body: ModelCreate, store: Store = Depends(get_store)):
-    """Store a model description after validating it with the core's schema."""
+def create_model(body: ModelCreate, store: SqlStore = Depends(get_store)):
+    """SqlStore a model description after validating it with the core's schema."""
     try:
         description = validate_description(body.description)
     except DescriptionError as exc:
@@ -47,7 +47,7 @@ def create_model(body: ModelCreate, store: Store = Depends(get_store)):
 
 
 @router.get("/{model_id}", response_model=ModelOut, responses={404: {"model": ErrorOut}})
-def read_model(model_id: str, store: Store = Depends(get_store)):
+def read_model(model_id: str, store: SqlStore = Depends(get_store)):
     if model_id == PAPER_ID:
         return _paper()
     row = store.get_model(model_id) if is_id(model_id) else None
@@ -57,7 +57,7 @@ def read_model(model_id: str, store: Store = Depends(get_store)):
 
 
 @router.delete("/{model_id}", status_code=204, responses={404: {"model": ErrorOut}, 409: {"model": ErrorOut}})
-def delete_model(model_id: str, store: Store = Depends(get_store)):
+def delete_model(model_id: str, store: SqlStore = Depends(get_store)):
     if model_id == PAPER_ID:
         raise HTTPException(409, "the built-in model 'paper' cannot be deleted")
     if not (is_id(model_id) and store.delete_model(model_id)):

@@ -18,7 +18,7 @@ from semidae.app.config import Settings
 from semidae.app.deps import field_error, get_app_settings, get_store, iso, not_found
 from semidae.app.recording_files import UploadError, import_recording, parse_recording, recording_columns
 from semidae.app.schemas.api import ErrorOut, JobOut, RecordingData, RecordingOut
-from semidae.app.store import Store, is_id
+from semidae.app.store import SqlStore, is_id
 
 router = APIRouter(prefix="/api/recordings", tags=["recordings"],
                    responses={400: {"model": ErrorOut}, 401: {"model": ErrorOut}, 413: {"model": ErrorOut},
@@ -32,7 +32,7 @@ def _out(row: dict) -> dict:
             "source_job": row.get("source_job"), **row["meta"]}
 
 
-def _row(store: Store, rec_id: str) -> dict:
+def _row(store: SqlStore, rec_id: str) -> dict:
     row = store.get_recording(rec_id) if is_id(rec_id) else None
     if row is None:
         raise not_found("recording", rec_id)
@@ -45,7 +45,7 @@ def _columns(path: str, mtime_ns: int) -> dict[str, list]:
 
 
 @router.get("", response_model=list[RecordingOut])
-def list_recordings(store: Store = Depends(get_store)):
+def list_recordings(store: SqlStore = Depends(get_store)):
     """Every stored recording (metadata only), oldest first."""
     return [_out(r) for r in store.list_recordings()]
 
@@ -54,7 +54,7 @@ def list_recordings(store: Store = Depends(get_store)):
              responses={413: {"model": ErrorOut}})
 def upload_recording(file: UploadFile = File(..., description="a recording CSV (SPEC.md schema)"),
                      name: str | None = Form(None, max_length=MAX_NAME),
-                     store: Store = Depends(get_store), settings: Settings = Depends(get_app_settings)):
+                     store: SqlStore = Depends(get_store), settings: Settings = Depends(get_app_settings)):
     """Validate an uploaded CSV against the recording schema and store it unchanged."""
     limit = settings.max_upload_bytes
     data = file.file.read(limit + 1)
@@ -81,11 +81,11 @@ def synthesise_recording(request: Request, response: Response,
 
 
 @router.get("/{rec_id}", response_model=RecordingData, responses={404: {"model": ErrorOut}})
-def read_recording(rec_id: str, store: Store = Depends(get_store)):
+def read_recording(rec_id: str, store: SqlStore = Depends(get_store)):
     """Metadata plus every column as JSON lists."""
     row = _row(store, rec_id)
-    path = store.recording_path(rec_id)
     try:
+        path = store.recording_path(rec_id)
         data = _columns(str(path), path.stat().st_mtime_ns)
     except (FileNotFoundError, UploadError):
         raise HTTPException(410, f"the file of recording {rec_id!r} is missing or damaged") from None
@@ -93,15 +93,19 @@ def read_recording(rec_id: str, store: Store = Depends(get_store)):
 
 
 @router.get("/{rec_id}/csv", response_class=FileResponse, responses={404: {"model": ErrorOut}})
-def download_recording(rec_id: str, store: Store = Depends(get_store)):
+def download_recording(rec_id: str, store: SqlStore = Depends(get_store)):
     """The CSV exactly as uploaded."""
     row = _row(store, rec_id)
     safe = "".join(c if c.isalnum() or c in "-_." else "_" for c in row["name"]) or "recording"
-    return FileResponse(store.recording_path(rec_id), media_type="text/csv", filename=f"{safe}.csv")
+    try:
+        path = store.recording_path(rec_id)
+    except FileNotFoundError:
+        raise HTTPException(410, f"the file of recording {rec_id!r} is missing") from None
+    return FileResponse(path, media_type="text/csv", filename=f"{safe}.csv")
 
 
 @router.delete("/{rec_id}", status_code=204, responses={404: {"model": ErrorOut}})
-def delete_recording(rec_id: str, store: Store = Depends(get_store)):
+def delete_recording(rec_id: str, store: SqlStore = Depends(get_store)):
     if not (is_id(rec_id) and store.delete_recording(rec_id)):
         raise not_found("recording", rec_id)
     return Response(status_code=204)

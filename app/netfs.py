@@ -63,11 +63,11 @@ def is_network_type(fstype: str | None) -> bool:
     return fstype is not None and (fstype in NETWORK_TYPES or fstype.startswith("fuse."))
 
 
-def network_filesystem(path: str | os.PathLike, mountinfo_path: str = MOUNTINFO) -> str | None:
+def network_filesystem(path: str | os.PathLike, mountinfo_path: str | None = None) -> str | None:
     """The network filesystem type ``path`` lives on, None when it is local (or unknown:
-    no /proc, as on macOS)."""
+    no /proc, as on macOS). ``mountinfo_path`` defaults to :data:`MOUNTINFO`."""
     try:
-        text = Path(mountinfo_path).read_text()
+        text = Path(mountinfo_path or MOUNTINFO).read_text()
     except OSError:
         return None
     fstype = mount_type(path, text)

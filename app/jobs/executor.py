@@ -109,11 +109,19 @@ class LocalExecutor(Executor):
 
     def __init__(self, preload: tuple[str, ...] = ("semidae.app.jobs.worker", "semidae.core.interfaces.tasks")) -> None:
         super().__init__()
+        self._preload = list(preload)
         if "forkserver" in multiprocessing.get_all_start_methods():
             self._ctx = multiprocessing.get_context("forkserver")
-            self._ctx.set_forkserver_preload(list(preload))
         else:
             self._ctx = multiprocessing.get_context("spawn")
+
+    def start(self, store: SqlStore) -> None:
+        super().start(store)
+        if self._ctx.get_start_method() == "forkserver":
+            # a job process is niced: importing the database driver in each one would be slow
+            # on a busy machine, so the forkserver imports it once
+            extra = ["psycopg", "semidae.app.store_pg"] if store.locator.database_url else []
+            self._ctx.set_forkserver_preload(self._preload + extra)
 
     def submit(self, job_id: str, token: str, kind: JobKind, params: dict) -> None:
         proc = self._ctx.Process(

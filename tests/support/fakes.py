@@ -64,3 +64,14 @@ def make_recording(params: dict, out_dir: str, progress) -> dict:
 
 #: ``make_recording`` as a kind whose CSV outputs become stored recordings (like ``synth``).
 synth_like = JobKind("synth_like", make_recording, registers_recordings=True)
+
+
+def tally(params: dict, out_dir: str, progress) -> dict:
+    """Append ``params['n']`` as one line to the file ``params['tally']`` (O_APPEND: one write
+    per run, whole), so a test can count how often each job really ran."""
+    fd = os.open(params["tally"], os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o600)
+    try:
+        os.write(fd, f"{int(params['n'])} {os.getpid()}\n".encode())
+    finally:
+        os.close(fd)
+    return {"n": params["n"]}

@@ -1,8 +1,11 @@
 """The Dask executor on a real dask.distributed LocalCluster (worker processes, not threads):
 the same job semantics as the local backend - progress events, results, files, failures,
-cancellation - with the worker writing into the shared data directory."""
+cancellation, a killed worker - on both stores (SQLite; PostgreSQL when a test server is
+configured). The workers never touch the store: inputs and outputs travel through Dask
+(tests/test_app_dask_isolated.py proves it with a worker that cannot see the data directory)."""
 from __future__ import annotations
 
+import contextlib
 import json
 import time
 
@@ -15,6 +18,7 @@ from fastapi.testclient import TestClient  # noqa: E402
 from semidae.app.config import Settings  # noqa: E402
 from semidae.app.main import create_app  # noqa: E402
 from tests.support.jobs import TERMINAL, wait_job
+from tests.support.postgres import fresh_database
 
 TIMEOUT_S = 60.0
 KINDS = {"sleep": "tests.support.fakes:sleep", "fail": "tests.support.fakes:fail", "crash": "tests.support.fakes:crash",
@@ -32,11 +36,13 @@ def cluster():
             yield c
 
 
-@pytest.fixture
-def client(cluster, tmp_path):
-    settings = Settings(data_dir=tmp_path / "data", dask_scheduler=cluster.scheduler_address, extra_kinds=KINDS)
-    with TestClient(create_app(settings), base_url="http://localhost") as c:
-        yield c
+@pytest.fixture(params=["sqlite", "postgres"])
+def client(cluster, tmp_path, request):
+    with contextlib.ExitStack() as stack:
+        url = stack.enter_context(fresh_database()) if request.param == "postgres" else None
+        settings = Settings(data_dir=tmp_path / "data", dask_scheduler=cluster.scheduler_address, extra_kinds=KINDS,
+                            database_url=url)
+        yield stack.enter_context(TestClient(create_app(settings), base_url="http://localhost"))
 
 
 def wait(client, job_id, until=TERMINAL):

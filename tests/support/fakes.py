@@ -75,3 +75,19 @@ def tally(params: dict, out_dir: str, progress) -> dict:
     finally:
         os.close(fd)
     return {"n": params["n"]}
+
+
+
+def probe(params: dict, out_dir: str, progress) -> dict:
+    """What the process running the job can see (for the isolated-worker test): the entries
+    and device of the folder ``params['path']``, and whether 127.0.0.1:``params['port']`` answers."""
+    import socket
+
+    path = params["path"]
+    try:
+        with socket.create_connection(("127.0.0.1", int(params["port"])), timeout=2):
+            reached = True
+    except OSError:
+        reached = False
+    return {"listing": sorted(os.listdir(path)) if os.path.isdir(path) else None,
+            "device": os.stat(path).st_dev if os.path.exists(path) else None, "loopback_reached": reached}

@@ -22,7 +22,7 @@ from tests.support.postgres import fresh_database
 
 TIMEOUT_S = 60.0
 KINDS = {"sleep": "tests.support.fakes:sleep", "fail": "tests.support.fakes:fail", "crash": "tests.support.fakes:crash",
-         "synth": "tests.support.fakes:synth_like"}
+         "synth": "tests.support.fakes:synth_like", "read_input": "tests.support.fakes:read_input"}
 
 
 @pytest.fixture(scope="module")
@@ -115,3 +115,27 @@ def test_unreachable_scheduler_keeps_jobs_queued(tmp_path):
         job_id = submit(c, "sleep", seconds=0.01)
         time.sleep(0.5)
         assert c.get(f"/api/jobs/{job_id}").json()["status"] == "queued"
+
+
+def test_wall_time_limit_stops_the_cluster_task(cluster, tmp_path):
+    settings = Settings(data_dir=tmp_path / "data", dask_scheduler=cluster.scheduler_address, extra_kinds=KINDS,
+                        job_wall_time_s=1.0)
+    with TestClient(create_app(settings), base_url="http://localhost") as c:
+        job = wait(c, submit(c, "sleep", seconds=60, ticks=600))
+        assert job["status"] == "failed" and "wall-time limit of 1 s" in job["error"], job
+        # the flag reached the task: the single worker thread is free for the next job
+        assert wait(c, submit(c, "sleep", seconds=0.05))["status"] == "succeeded"
+
+
+@pytest.mark.parametrize("scatter", [False, True], ids=["inside-the-task", "scattered"])
+def test_recordings_travel_to_the_worker_as_bytes(client, monkeypatch, scatter):
+    from semidae.app.jobs import dask_executor
+
+    if scatter:
+        monkeypatch.setattr(dask_executor, "SCATTER_MIN_BYTES", 0)
+    csv = "t,alpha_deg,A_deg\n" + "".join(f"{419 + 0.2 * k!r},{40 + k % 3},{10 + 0.1 * k!r}\n" for k in range(50))
+    rec = client.post("/api/recordings", files={"file": ("r.csv", csv.encode(), "text/csv")}).json()["id"]
+    job = wait(client, submit(client, "read_input", recording=rec))
+    assert job["status"] == "succeeded", job
+    assert client.get(f"/api/jobs/{job['id']}/result").json()["result"] == {
+        "bytes": len(csv.encode()), "first_line": "t,alpha_deg,A_deg"}

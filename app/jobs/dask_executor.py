@@ -2,7 +2,8 @@
 
 A job sent to Dask carries its inputs and returns its outputs through Dask itself
 (:func:`semidae.app.jobs.remote.run_job` is the task): the recordings it reads are read from
-the store here and scattered to the cluster as bytes, the model description travels inline
+the store here and sent as bytes (inside the task, or scattered to a worker first when they
+are large), the model description travels inline
 in the parameters, and the result comes back as the task's value with the bytes of every
 declared file (gathered through the scheduler or straight from the worker). This server alone
 writes the store: progress and training events arrive on the cluster's event topic of this
@@ -47,6 +48,9 @@ RECONNECT_S = 5.0
 #: How long a finished run waits for progress messages still in flight before its outcome is
 #: recorded (they travel on another stream than the result), s.
 EVENT_GRACE_S = 2.0
+#: Inputs at least this large are scattered to the cluster ahead of the task (when it has
+#: workers); smaller ones travel inside the task, bytes.
+SCATTER_MIN_BYTES = 1 << 20
 
 
 def cancel_flag_name(job_id: str, token: str) -> str:
@@ -114,9 +118,12 @@ class DaskExecutor(Executor):
             return f"{rec_id}.csv"
 
         shipped = map_recordings(params, ship)
-        scattered = self.client.scatter(inputs, hash=False) if inputs else {}
+        scattered: dict = {}
+        if sum(map(len, inputs.values())) >= SCATTER_MIN_BYTES and self.client.scheduler_info().get("workers"):
+            # large inputs go to a worker once, outside the task graph (the scheduler never holds them)
+            inputs = scattered = self.client.scatter(inputs, hash=False)
         future = self.client.submit(
-            run_job, job_id, token, kind.run, shipped, scattered, self.topic, cancel_flag_name(job_id, token),
+            run_job, job_id, token, kind.run, shipped, inputs, self.topic, cancel_flag_name(job_id, token),
             key=f"semidae-job-{job_id}-{token}", pure=False,
         )
         self.handles[job_id] = Handle(job_id, token, ref=DaskRun(future, kind.registers_recordings, scattered))

@@ -91,3 +91,10 @@ def probe(params: dict, out_dir: str, progress) -> dict:
         reached = False
     return {"listing": sorted(os.listdir(path)) if os.path.isdir(path) else None,
             "device": os.stat(path).st_dev if os.path.exists(path) else None, "loopback_reached": reached}
+
+
+def read_input(params: dict, out_dir: str, progress) -> dict:
+    """Read the recording ``params['recording']`` (a path once translated) and return its size
+    and first line: what the process running the job received."""
+    data = Path(params["recording"]).read_bytes()
+    return {"bytes": len(data), "first_line": data.decode().splitlines()[0]}

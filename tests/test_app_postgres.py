@@ -11,7 +11,6 @@ from __future__ import annotations
 import collections
 import json
 import signal
-import time
 
 import httpx
 import pytest

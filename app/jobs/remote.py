@@ -23,7 +23,7 @@ from pathlib import Path
 
 from semidae.core.common.files import jsonable
 from semidae.app.jobs.params import map_recordings
-from semidae.app.jobs.worker import PROGRESS_INTERVAL_S, JobAbandoned, describe
+from semidae.app.jobs.worker import JobAbandoned, ProgressThrottle, describe
 
 #: Least interval between two looks at the run's cancel flag (one scheduler round trip), s.
 CANCEL_CHECK_S = 0.1
@@ -72,7 +72,8 @@ def run_job(job_id: str, token: str, run, params: dict, inputs: dict[str, bytes]
 
     worker = get_worker()
     cancel = Event(cancel_name)
-    sent, last, checked = [0], [0.0], [time.monotonic()]
+    throttle = ProgressThrottle()
+    sent, checked = [0], [time.monotonic()]
 
     def progress(fraction: float = 0.0, message: str = "", event: dict | None = None) -> None:
         now = time.monotonic()
@@ -80,17 +81,11 @@ def run_job(job_id: str, token: str, run, params: dict, inputs: dict[str, bytes]
             checked[0] = now
             if cancel.is_set():
                 raise JobAbandoned()
-        try:
-            fraction = min(max(float(fraction), 0.0), 1.0)
-        except (TypeError, ValueError):
-            fraction = 0.0
-        if event is None and fraction < 1.0 and now - last[0] < PROGRESS_INTERVAL_S:
-            return
-        last[0] = now
-        sent[0] += 1
-        worker.log_event(topic, {
-            "job": job_id, "token": token, "n": sent[0], "progress": fraction, "message": str(message)[:1000],
-            "event": {"type": "event", **jsonable(event)} if isinstance(event, dict) else None})
+        report = throttle(fraction, message, event)
+        if report is not None:
+            sent[0] += 1
+            worker.log_event(topic, {"job": job_id, "token": token, "n": sent[0], "progress": report[0],
+                                     "message": report[1], "event": report[2]})
 
     with tempfile.TemporaryDirectory(prefix=f"semidae-{job_id}-") as scratch:
         here, out = Path(scratch) / "in", Path(scratch) / "out"

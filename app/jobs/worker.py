@@ -119,6 +119,27 @@ def _register_recordings(store: SqlStore, job_id: str, staging: Path, result: di
         result["unregistered"] = skipped
 
 
+class ProgressThrottle:
+    """A job's progress callback arguments made fit to store: the fraction clamped to [0, 1],
+    the message cut to 1000 characters, the event JSON-able and typed ``event``; and at most
+    one report per :data:`PROGRESS_INTERVAL_S` unless it carries an event or is the last."""
+
+    def __init__(self) -> None:
+        self.last = 0.0
+
+    def __call__(self, fraction: Any, message: Any, event: Any) -> tuple[float, str, dict | None] | None:
+        """``(fraction, message, event)`` to report now, or None to skip this one."""
+        now = time.monotonic()
+        try:
+            fraction = min(max(float(fraction), 0.0), 1.0)
+        except (TypeError, ValueError):
+            fraction = 0.0
+        if event is None and fraction < 1.0 and now - self.last < PROGRESS_INTERVAL_S:
+            return None
+        self.last = now
+        return fraction, str(message)[:1000], ({"type": "event", **jsonable(event)} if isinstance(event, dict) else None)
+
+
 def publish_run(store: SqlStore, job_id: str, token: str, staging: Path, result: Any,
                 registers_recordings: bool) -> str:
     """A finished run's result and the files in ``staging`` become the job's outcome.
@@ -180,19 +201,11 @@ def execute(job_id: str, token: str, locator: StoreLocator, run, params: dict,
             threading.Thread(target=_watch_server, args=(server_pid,), daemon=True).start()
     store = open_store(locator)
     staging = store.staging_dir(job_id, token)
-    last = [0.0]
+    throttle = ProgressThrottle()
 
     def progress(fraction: float = 0.0, message: str = "", event: dict | None = None) -> None:
-        now = time.monotonic()
-        try:
-            fraction = min(max(float(fraction), 0.0), 1.0)
-        except (TypeError, ValueError):
-            fraction = 0.0
-        if event is None and fraction < 1.0 and now - last[0] < PROGRESS_INTERVAL_S:
-            return
-        last[0] = now
-        event = {"type": "event", **jsonable(event)} if isinstance(event, dict) else None
-        if not store.report_progress(job_id, token, fraction, str(message)[:1000], event):
+        report = throttle(fraction, message, event)
+        if report is not None and not store.report_progress(job_id, token, *report):
             raise JobAbandoned()
 
     try:

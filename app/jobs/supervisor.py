@@ -24,7 +24,7 @@ from typing import Callable
 
 from semidae.app.jobs.executor import Executor
 from semidae.app.jobs.registry import JobKind
-from semidae.app.store import CANCELLED, FAILED, INTERRUPTED, RUNNING, Store
+from semidae.app.store import CANCELLED, FAILED, INTERRUPTED, RUNNING, SqlStore
 
 log = logging.getLogger("semidae.supervisor")
 
@@ -42,7 +42,7 @@ SHUTDOWN_REASON = "the server shut down while this job was running; submit it ag
 class Supervisor:
     """Runs queued jobs on ``executor`` respecting the concurrency and wall-time limits."""
 
-    def __init__(self, store: Store, executor: Executor, kinds: Callable[[], dict[str, JobKind]],
+    def __init__(self, store: SqlStore, executor: Executor, kinds: Callable[[], dict[str, JobKind]],
                  max_concurrent: int, wall_time_s: float):
         self.store = store
         self.executor = executor

@@ -102,7 +102,7 @@ class PostgresStore(SqlStore):
         from psycopg.rows import dict_row
 
         conn = getattr(self._local, "conn", None)
-        if conn is None or conn.raw.closed or getattr(self._local, "pid", None) != os.getpid():
+        if conn is None or conn.raw.closed or conn.raw.broken or getattr(self._local, "pid", None) != os.getpid():
             conn = _Conn(psycopg.connect(self.url, autocommit=True, row_factory=dict_row,
                                          connect_timeout=10, application_name="semidae"))
             self._local.conn, self._local.pid = conn, os.getpid()

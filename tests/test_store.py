@@ -229,3 +229,16 @@ def test_sqlite_on_a_network_filesystem_is_refused_with_the_reason(tmp_path, mon
     with pytest.raises(RuntimeError, match="network filesystem"):
         with TestClient(create_app(Settings(data_dir=data))):
             pass
+
+
+def test_a_lost_database_connection_is_replaced(store, make_store):
+    if isinstance(store, Store):
+        pytest.skip("PostgreSQL only: SQLite has no server connection to lose")
+    import psycopg
+
+    pid = store._one("SELECT pg_backend_pid() AS pid")["pid"]
+    other = make_store("server-b")
+    other._one("SELECT pg_terminate_backend(?) AS done", (pid,))  # the database restarted, say
+    with pytest.raises(psycopg.OperationalError):
+        store.count_jobs(QUEUED)  # that request fails (the API answers 503 with the reason)
+    assert store.count_jobs(QUEUED) == 0  # and the next one has a new connection

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import os
 import time
 
 import pytest
@@ -18,6 +19,7 @@ from fastapi.testclient import TestClient  # noqa: E402
 from semidae.app.config import Settings  # noqa: E402
 from semidae.app.main import create_app  # noqa: E402
 from tests.support.jobs import TERMINAL, wait_job
+from tests.support import postgres
 from tests.support.postgres import fresh_database
 
 TIMEOUT_S = 60.0
@@ -72,11 +74,19 @@ def test_failure_on_the_cluster_is_reported_in_words(client):
     assert job["status"] == "failed" and job["error"] == "dt: must be positive"
 
 
-def test_killed_dask_worker_fails_only_its_job(client):
-    job = wait(client, submit(client, "crash", delay=0.1))
-    assert job["status"] == "failed" and "KilledWorker" in job["error"], job
-    # the nanny restarts the worker; the cluster and the server keep going
-    assert wait(client, submit(client, "sleep", seconds=0.05))["status"] == "succeeded"
+def test_killed_dask_worker_fails_only_its_job(cluster, tmp_path):
+    # once per cluster (a worker restart is slow on a busy machine): on PostgreSQL when a test
+    # server is configured; tests/test_app_dask_isolated.py kills a worker on SQLite
+    with contextlib.ExitStack() as stack:
+        url = stack.enter_context(fresh_database()) if os.environ.get(postgres.ENV) else None
+        settings = Settings(data_dir=tmp_path / "data", dask_scheduler=cluster.scheduler_address, extra_kinds=KINDS,
+                            database_url=url)
+        client = stack.enter_context(TestClient(create_app(settings), base_url="http://localhost"))
+        job = wait(client, submit(client, "crash", delay=0.1))
+        assert job["status"] == "failed" and "KilledWorker" in job["error"], job
+        # the nanny restarts the worker; the cluster and the server keep going
+        job = wait_job(client.get, submit(client, "sleep", seconds=0.05), TERMINAL, 3 * TIMEOUT_S)
+        assert job["status"] == "succeeded"
 
 
 def test_cancel_stops_the_cluster_task(client):

@@ -1,9 +1,13 @@
 """The Dask executor on a real dask.distributed LocalCluster (worker processes, not threads):
 the same job semantics as the local backend - progress events, results, files, failures,
-cancellation - with the worker writing into the shared data directory."""
+cancellation, a killed worker - on both stores (SQLite; PostgreSQL when a test server is
+configured). The workers never touch the store: inputs and outputs travel through Dask
+(tests/test_app_dask_isolated.py proves it with a worker that cannot see the data directory)."""
 from __future__ import annotations
 
+import contextlib
 import json
+import os
 import time
 
 import pytest
@@ -15,10 +19,12 @@ from fastapi.testclient import TestClient  # noqa: E402
 from semidae.app.config import Settings  # noqa: E402
 from semidae.app.main import create_app  # noqa: E402
 from tests.support.jobs import TERMINAL, wait_job
+from tests.support import postgres
+from tests.support.postgres import fresh_database
 
 TIMEOUT_S = 60.0
 KINDS = {"sleep": "tests.support.fakes:sleep", "fail": "tests.support.fakes:fail", "crash": "tests.support.fakes:crash",
-         "synth": "tests.support.fakes:synth_like"}
+         "synth": "tests.support.fakes:synth_like", "read_input": "tests.support.fakes:read_input"}
 
 
 @pytest.fixture(scope="module")
@@ -32,11 +38,13 @@ def cluster():
             yield c
 
 
-@pytest.fixture
-def client(cluster, tmp_path):
-    settings = Settings(data_dir=tmp_path / "data", dask_scheduler=cluster.scheduler_address, extra_kinds=KINDS)
-    with TestClient(create_app(settings), base_url="http://localhost") as c:
-        yield c
+@pytest.fixture(params=["sqlite", "postgres"])
+def client(cluster, tmp_path, request):
+    with contextlib.ExitStack() as stack:
+        url = stack.enter_context(fresh_database()) if request.param == "postgres" else None
+        settings = Settings(data_dir=tmp_path / "data", dask_scheduler=cluster.scheduler_address, extra_kinds=KINDS,
+                            database_url=url)
+        yield stack.enter_context(TestClient(create_app(settings), base_url="http://localhost"))
 
 
 def wait(client, job_id, until=TERMINAL):
@@ -66,11 +74,19 @@ def test_failure_on_the_cluster_is_reported_in_words(client):
     assert job["status"] == "failed" and job["error"] == "dt: must be positive"
 
 
-def test_killed_dask_worker_fails_only_its_job(client):
-    job = wait(client, submit(client, "crash", delay=0.1))
-    assert job["status"] == "failed" and "KilledWorker" in job["error"], job
-    # the nanny restarts the worker; the cluster and the server keep going
-    assert wait(client, submit(client, "sleep", seconds=0.05))["status"] == "succeeded"
+def test_killed_dask_worker_fails_only_its_job(cluster, tmp_path):
+    # once per cluster (a worker restart is slow on a busy machine): on PostgreSQL when a test
+    # server is configured; tests/test_app_dask_isolated.py kills a worker on SQLite
+    with contextlib.ExitStack() as stack:
+        url = stack.enter_context(fresh_database()) if os.environ.get(postgres.ENV) else None
+        settings = Settings(data_dir=tmp_path / "data", dask_scheduler=cluster.scheduler_address, extra_kinds=KINDS,
+                            database_url=url)
+        client = stack.enter_context(TestClient(create_app(settings), base_url="http://localhost"))
+        job = wait(client, submit(client, "crash", delay=0.1))
+        assert job["status"] == "failed" and "KilledWorker" in job["error"], job
+        # the nanny restarts the worker; the cluster and the server keep going
+        job = wait_job(client.get, submit(client, "sleep", seconds=0.05), TERMINAL, 3 * TIMEOUT_S)
+        assert job["status"] == "succeeded"
 
 
 def test_cancel_stops_the_cluster_task(client):
@@ -109,3 +125,27 @@ def test_unreachable_scheduler_keeps_jobs_queued(tmp_path):
         job_id = submit(c, "sleep", seconds=0.01)
         time.sleep(0.5)
         assert c.get(f"/api/jobs/{job_id}").json()["status"] == "queued"
+
+
+def test_wall_time_limit_stops_the_cluster_task(cluster, tmp_path):
+    settings = Settings(data_dir=tmp_path / "data", dask_scheduler=cluster.scheduler_address, extra_kinds=KINDS,
+                        job_wall_time_s=1.0)
+    with TestClient(create_app(settings), base_url="http://localhost") as c:
+        job = wait(c, submit(c, "sleep", seconds=60, ticks=600))
+        assert job["status"] == "failed" and "wall-time limit of 1 s" in job["error"], job
+        # the flag reached the task: the single worker thread is free for the next job
+        assert wait(c, submit(c, "sleep", seconds=0.05))["status"] == "succeeded"
+
+
+@pytest.mark.parametrize("scatter", [False, True], ids=["inside-the-task", "scattered"])
+def test_recordings_travel_to_the_worker_as_bytes(client, monkeypatch, scatter):
+    from semidae.app.jobs import dask_executor
+
+    if scatter:
+        monkeypatch.setattr(dask_executor, "SCATTER_MIN_BYTES", 0)
+    csv = "t,alpha_deg,A_deg\n" + "".join(f"{419 + 0.2 * k!r},{40 + k % 3},{10 + 0.1 * k!r}\n" for k in range(50))
+    rec = client.post("/api/recordings", files={"file": ("r.csv", csv.encode(), "text/csv")}).json()["id"]
+    job = wait(client, submit(client, "read_input", recording=rec))
+    assert job["status"] == "succeeded", job
+    assert client.get(f"/api/jobs/{job['id']}/result").json()["result"] == {
+        "bytes": len(csv.encode()), "first_line": "t,alpha_deg,A_deg"}

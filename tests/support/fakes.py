@@ -64,3 +64,37 @@ def make_recording(params: dict, out_dir: str, progress) -> dict:
 
 #: ``make_recording`` as a kind whose CSV outputs become stored recordings (like ``synth``).
 synth_like = JobKind("synth_like", make_recording, registers_recordings=True)
+
+
+def tally(params: dict, out_dir: str, progress) -> dict:
+    """Append ``params['n']`` as one line to the file ``params['tally']`` (O_APPEND: one write
+    per run, whole), so a test can count how often each job really ran."""
+    fd = os.open(params["tally"], os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o600)
+    try:
+        os.write(fd, f"{int(params['n'])} {os.getpid()}\n".encode())
+    finally:
+        os.close(fd)
+    return {"n": params["n"]}
+
+
+
+def probe(params: dict, out_dir: str, progress) -> dict:
+    """What the process running the job can see (for the isolated-worker test): the entries
+    and device of the folder ``params['path']``, and whether 127.0.0.1:``params['port']`` answers."""
+    import socket
+
+    path = params["path"]
+    try:
+        with socket.create_connection(("127.0.0.1", int(params["port"])), timeout=2):
+            reached = True
+    except OSError:
+        reached = False
+    return {"listing": sorted(os.listdir(path)) if os.path.isdir(path) else None,
+            "device": os.stat(path).st_dev if os.path.exists(path) else None, "loopback_reached": reached}
+
+
+def read_input(params: dict, out_dir: str, progress) -> dict:
+    """Read the recording ``params['recording']`` (a path once translated) and return its size
+    and first line: what the process running the job received."""
+    data = Path(params["recording"]).read_bytes()
+    return {"bytes": len(data), "first_line": data.decode().splitlines()[0]}

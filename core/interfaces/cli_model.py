@@ -10,8 +10,6 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import numpy as np
-
 from semidae.core.interfaces.cli import CliError, _positive_float
 
 
@@ -59,6 +57,8 @@ def read_model_recording(fm, path: str, option: str, require_controls: bool = Tr
 
 # ---------------------------------------------------------------------------- model check / show
 def _variables_table(fm) -> list[str]:
+    import numpy as np  # here, not at import: `semidae --help` loads no numerics
+
     states, algebraic, controls = fm.model.variables
     lines = []
     for kind, vs in (("state", states), ("algebraic", algebraic), ("control", controls),
@@ -93,6 +93,8 @@ def _equations(fm) -> list[str]:
 
 def model_report(fm, u0: np.ndarray | None = None) -> tuple[list[str], list[str]]:
     """(report lines, problems) of ``semidae model check``: index, consistency at t0, kernels."""
+    import numpy as np  # here, not at import: `semidae --help` loads no numerics
+
     from semidae.core.flayer import native
     from semidae.core.numerics.dae import SemidaeError
 
@@ -170,6 +172,8 @@ def cmd_model(args) -> int:
 
 # ---------------------------------------------------------------------------- simulate / train with a model file
 def simulate_file(args) -> int:
+    import numpy as np  # here, not at import: `semidae --help` loads no numerics
+
     from semidae.core.data.recordings import model_schema, write_recording
     from semidae.core.flayer.simulate import simulate
 
@@ -230,6 +234,8 @@ def train_file(args) -> int:
 def synth_file(args) -> int:
     """A recording of a model file's truth: its controls, every channel with a declared σ plus
     Gaussian noise of σ × ``--noise``; the truth may carry concealed alternatives and constants."""
+    import numpy as np  # here, not at import: `semidae --help` loads no numerics
+
     from semidae.core.data.recordings import model_schema, write_recording
     from semidae.core.flayer.simulate import simulate
     from semidae.core.models.model_file import unit_scale
@@ -271,6 +277,8 @@ def synth_file(args) -> int:
 # ---------------------------------------------------------------------------- convert
 def cmd_convert(args) -> int:
     """Columns of a foreign CSV (one record per column pair, no time column) to a recording."""
+    import numpy as np  # here, not at import: `semidae --help` loads no numerics
+
     from semidae.core.data.recordings import RecordingError, model_schema, write_recording
     from semidae.core.data.columns import read_columns
 

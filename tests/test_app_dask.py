@@ -22,6 +22,9 @@ from tests.support.jobs import TERMINAL, wait_job
 from tests.support import postgres
 from tests.support.postgres import fresh_database
 
+#: a cluster, a property-based fuzzer or fresh processes: outside the quick loop (pytest -m 'not slow')
+pytestmark = pytest.mark.slow
+
 TIMEOUT_S = 60.0
 KINDS = {"sleep": "tests.support.fakes:sleep", "fail": "tests.support.fakes:fail", "crash": "tests.support.fakes:crash",
          "synth": "tests.support.fakes:synth_like", "read_input": "tests.support.fakes:read_input"}

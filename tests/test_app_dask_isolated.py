@@ -35,9 +35,9 @@ from tests.support.jobs import TERMINAL, wait_job  # noqa: E402
 TIMEOUT_S = 120.0
 KINDS = {"sleep": "tests.support.fakes:sleep", "probe": "tests.support.fakes:probe"}
 
-pytestmark = pytest.mark.skipif(
+pytestmark = [pytest.mark.slow, pytest.mark.skipif(
     os.geteuid() != 0 or not shutil.which("ip") or not shutil.which("unshare"),
-    reason="needs root with ip (netns, veth) and unshare (mount namespace) to isolate a worker")
+    reason="needs root with ip (netns, veth) and unshare (mount namespace) to isolate a worker")]
 
 
 def sh(*args: str) -> None:

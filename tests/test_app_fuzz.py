@@ -46,6 +46,9 @@ def test_no_500_and_responses_match_the_schema(case):
 from hypothesis import given  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
+#: a cluster, a property-based fuzzer or fresh processes: outside the quick loop (pytest -m 'not slow')
+pytestmark = pytest.mark.slow
+
 JSON_VALUES = st.recursive(
     st.none() | st.booleans() | st.integers(-10**12, 10**12) | st.floats(allow_nan=False, allow_infinity=False)
     | st.text(max_size=20),

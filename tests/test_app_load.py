@@ -3,9 +3,14 @@
 long job runs; no request fails and every job finishes. Latency is printed, not asserted."""
 from __future__ import annotations
 
+import pytest
+
 import asyncio
 
 from tests.support.loadtest import run_load
+
+#: subprocesses, servers and whole benchmark scripts: outside the quick loop (pytest -m 'not slow')
+pytestmark = pytest.mark.slow
 
 
 def test_short_load_no_errors_every_job_finishes(serve):

@@ -53,6 +53,7 @@ def stop(proc, sig=signal.SIGTERM):
     proc.wait(30)
 
 
+@pytest.mark.slow
 def test_two_servers_share_100_queued_jobs_each_runs_once(tmp_path, database):
     ports = [loadtest.free_port(), loadtest.free_port()]
     bases = [f"http://127.0.0.1:{p}" for p in ports]

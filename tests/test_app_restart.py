@@ -22,6 +22,9 @@ from tests.support import loadtest
 from tests.support.loadtest import free_port
 from tests.support.jobs import wait_job
 
+#: subprocesses, servers and whole benchmark scripts: outside the quick loop (pytest -m 'not slow')
+pytestmark = pytest.mark.slow
+
 ROOT = Path(__file__).resolve().parent.parent
 TIMEOUT_S = 30.0
 

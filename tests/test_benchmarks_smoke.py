@@ -12,6 +12,9 @@ import pytest
 
 from semidae.core.interfaces.bench import benchmarks_dir, markdown, run_all, run_script
 
+#: subprocesses, servers and whole benchmark scripts: outside the quick loop (pytest -m 'not slow')
+pytestmark = pytest.mark.slow
+
 
 def _positive(x) -> bool:
     return isinstance(x, (int, float)) and math.isfinite(x) and x > 0

@@ -16,6 +16,9 @@ from pathlib import Path
 
 import pytest
 
+#: subprocesses, servers and whole benchmark scripts: outside the quick loop (pytest -m 'not slow')
+pytestmark = pytest.mark.slow
+
 BENCH = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_diagnose_foreign.py"
 STEPS = 250
 

@@ -14,6 +14,9 @@ from semidae.core.models.reentry import ReentryPhysics, build_reentry, initial_s
 from semidae.core.data.signals import random_steps
 from semidae.core.flayer.simulate import simulate
 
+#: a cluster, a property-based fuzzer or fresh processes: outside the quick loop (pytest -m 'not slow')
+pytestmark = pytest.mark.slow
+
 PHYSICS = ReentryPhysics(gravity="j2", corrections=(("V", ("alpha", "H")),))
 
 

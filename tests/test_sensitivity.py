@@ -33,7 +33,7 @@ def _run(model, sel, theta, u, form, s, backend="auto", **kw):
     return simulate(model, u, initial_state_si(), t0=T0, h=0.2, stages=s, form=form, newton=TIGHT, backend=backend, **kw)
 
 
-@pytest.mark.parametrize("backend", ["native", "numpy"])
+@pytest.mark.parametrize("backend", ["native", pytest.param("numpy", marks=pytest.mark.slow)])
 @pytest.mark.parametrize("form", ["baumgarte", "index2"])
 @pytest.mark.parametrize("s", [1, 2, 3])
 def test_exact_rtrl_matches_finite_differences(model, form, s, backend):

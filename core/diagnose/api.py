@@ -20,7 +20,8 @@ import numpy as np
 from semidae.core.common.progress import Progress, scaled, silent
 from semidae.core.numerics.dae import DEG
 from semidae.core.models.description import ModelDescription, default_description, describe_model, parse_description
-from semidae.core.diagnose import detect, locate
+from semidae.core.diagnose import detect, locate, outliers
+from semidae.core.diagnose.noise import MODES as NOISE_MODES, Prewhitener, noise_models
 from semidae.core.diagnose.effects import library
 from semidae.core.diagnose.residuals import (EST_STATES, FitResult, HypothesisObjective, Term, fit, initial_state_prior,
                                     pooled_noise)
@@ -47,12 +48,13 @@ class _InitOnly:
 def _predictions_from_fit(f: FitResult) -> list[dict]:
     """Predictions per recording and channel recovered from the fit's residual (no simulation)."""
     obj = f.objective
+    res = f.data_residual()
     out, pos = [], 0
     for r in obj.recs:
         d = {}
         for c in sorted(r.observed):
             m = len(r.observed[c])
-            d[c] = f.residual[pos:pos + m] * obj.sigma[c] + r.observed[c]
+            d[c] = res[pos:pos + m] * obj.sigma[c] + r.observed[c]
             pos += m
         out.append(d)
     return out
@@ -132,12 +134,12 @@ _NEURAL_SLOT_OF = {"lift_coefficient": "lift_coefficient", "drag_coefficient": "
                    "atmosphere_density": "atmosphere_density", "aero_force_scale": "atmosphere_density"}
 
 
-def _whiteness(f: FitResult, sc, recs) -> dict:
-    return detect.whiteness_test([(f.residual[s:s + m], recs[i].alpha_rad)
-                                  for (i, c), m, s in zip(sc.rows, sc.n_rows, np.cumsum([0] + sc.n_rows[:-1]))])
+def _whiteness(f: FitResult, pw: Prewhitener, recs) -> dict:
+    """The variance-ratio test on the fit's whitened residual (outliers left out)."""
+    return detect.whiteness_test([(e, recs[i].alpha_rad, v) for i, c, e, v in pw.blocks(f.data_residual())])
 
 
-def _try_neural_slots(nom: FitResult, best: Explained, rest: dict, nominal, sc, recs, say):
+def _try_neural_slots(nom: FitResult, best: Explained, rest: dict, nominal, pw, recs, say):
     """The formula leaves structure: the paper's way, a neural module in a coefficient slot.
 
     Each slot behind a term of the best hypothesis gets a neural module in place of that term,
@@ -188,13 +190,14 @@ def _try_neural_slots(nom: FitResult, best: Explained, rest: dict, nominal, sc, 
             ex = fit_terms(nom, terms, prev=None, max_iterations=10)
             if ex is not None and ex.fit.bic < best.fit.bic:
                 best = ex
-    return best, _whiteness(best.fit, sc, recs)
+    return best, _whiteness(best.fit, pw, recs)
 
 
 def diagnose(recordings: Sequence, holdouts: Sequence = (), description: ModelDescription | dict | None = None,
              progress: Progress | None = None, *, sigma: dict | None = None,
              truths: Sequence[dict] | None = None, holdout_truths: Sequence[dict] | None = None,
-             budget_s: float = 40.0, initial_state_sigma: dict | None = None) -> dict:
+             budget_s: float = 40.0, initial_state_sigma: dict | None = None, noise_model: str = "auto",
+             robust: str = "huber") -> dict:
     # budget_s: CPU seconds for the effect fits (wall time depends on the machine's load)
     """Diagnose the mismatch between a nominal model and recordings.
 
@@ -207,6 +210,9 @@ def diagnose(recordings: Sequence, holdouts: Sequence = (), description: ModelDe
         boundary units (``{"H_m": 200}``; ``inf`` for none); defaults
         :data:`semidae.core.diagnose.residuals.INIT_PRIOR_SIGMA` (ten sensor σ)
     truths, holdout_truths : optional noise-free columns per recording (benchmarks: error vs truth)
+    noise_model : ``auto`` (AR(p) per channel where BIC supports it, else white), ``ar`` (AR(p ≥ 1)
+        on every channel) or ``white``; see :mod:`semidae.core.diagnose.noise`
+    robust : ``huber`` (spikes found and down-weighted, :mod:`semidae.core.diagnose.outliers`) or ``none``
 
     Returns
     -------
@@ -222,15 +228,24 @@ def diagnose(recordings: Sequence, holdouts: Sequence = (), description: ModelDe
     hold = [r if isinstance(r, Recorded) else recorded_from(r) for r in holdouts]
     if not recs:
         raise ValueError("recordings: at least one recording is needed")
+    if noise_model not in NOISE_MODES:
+        raise ValueError(f"noise_model: must be one of {', '.join(NOISE_MODES)}, got {noise_model!r}")
+    if robust not in outliers.ROBUST:
+        raise ValueError(f"robust: must be one of {', '.join(outliers.ROBUST)}, got {robust!r}")
     est_sigma = pooled_noise(recs)
     sig = {**est_sigma, **(sigma or {})}
     channels = sorted({c for r in recs for c in r.observed})
     say(0.05, "fitting the nominal model (initial states)")
     nom_obj = HypothesisObjective(nominal, [], recs, sig, init_prior_sigma=initial_state_prior(initial_state_sigma))
     nom = fit(nom_obj, max_iterations=8)
+    nom, outlier_mask, outlier_list = _robust_weights(nom, robust)
     say(0.15, "screening the effect library")
     sc, scores = _screen(nom, nominal, channels)
-    test = _mismatch_test(nom, sc, scores, recs, sig)
+    pw = _noise(nom, sc, noise_model, outlier_mask)
+    nom_obj.noise = pw.models  # the hypotheses' covariances are corrected for coloured residuals
+    for o in outlier_list:  # sizes in σ of the noise itself (the weights' σ is low for coloured noise)
+        o["size_sigma"] /= pw.models[o["channel"]].marginal_sigma_units()
+    test = _mismatch_test(nom, sc, scores, recs, sig, pw)
     detected = test["reject"]
     chan_table = locate.channel_table(nom, sig)
     eqmap = locate.equation_map(sc)
@@ -240,9 +255,19 @@ def diagnose(recordings: Sequence, holdouts: Sequence = (), description: ModelDe
         "mismatch_detected": detected,
         "verdict": "mismatch detected" if detected else "no significant mismatch",
         "test": test["report"],
-        "noise": {"sigma": sig, "estimated_from_data": sigma is None, "estimated": est_sigma},
+        "noise": {"sigma": sig, "estimated_from_data": sigma is None, "estimated": est_sigma,
+                  "model": noise_model, "channels": {c: m.summary() for c, m in pw.models.items()},
+                  "note": ("sigma: the weights' σ per channel (from second differences, unbiased for white noise); "
+                           "channels: the noise model, AR(p) per channel fitted to the nominal residual with what "
+                           "the effect library and the initial states can explain removed, p ≤ 5 by BIC, with "
+                           "sigma the σ of the noise and innovation_sigma that of its white driver (boundary "
+                           "units); outliers: samples treated as spikes, size in σ of the noise"),
+                  "robust": robust, "huber_k": outliers.HUBER_K if robust == "huber" else None,
+                  "outlier_threshold_z": outliers.OUTLIER_Z if robust == "huber" else None,
+                  "n_outliers": len(outlier_list), "outliers": outlier_list[:500]},
     }
-    found = _explain(nom, sc, scores, int(eq_order[0]), nominal, eqmap, recs, budget_s, say) if detected else None
+    found = (_explain(nom, sc, scores, int(eq_order[0]), nominal, eqmap, recs, budget_s, say, pw, test["screening"])
+             if detected else None)
     singles = found["singles"] if found else []
     best = found["best"] if found else None
     drivers = found["drivers"] if found else []
@@ -267,7 +292,7 @@ def diagnose(recordings: Sequence, holdouts: Sequence = (), description: ModelDe
     result["residuals"] = _residual_overlay(nom, final, recs[0], sig)
     result["screening"] = sorted([{"candidate": s.cand.key, "gain": float(s.gain), "gain_without_onset":
                                    float(s.gain_from_start), "onset_s": s.onset_s, "n_params": s.n_params}
-                                  for s in scores], key=lambda d: -d["gain"])
+                                  for s in test["screening"][1]], key=lambda d: -d["gain"])
     result["corrected_model"] = _corrected_model(final, result["explanation"], onset).model_dump(mode="json")
     result["seconds"] = float(time.perf_counter() - t_start)
     result["cpu_seconds"] = float(time.process_time() - c_start)
@@ -286,38 +311,95 @@ def _screen(nom: FitResult, nominal: ModelDescription, channels: list[str]):
     return sc, [locate.score_candidate(sc, c) for c in lib]
 
 
-def _mismatch_test(nom: FitResult, sc, scores, recs, sig: dict) -> dict:
-    """Whiteness of the residuals and the score test of the library: ``{"reject", "report"}``."""
+def _robust_weights(nom: FitResult, robust: str) -> tuple[FitResult, np.ndarray | None, list[dict]]:
+    """Huber weights from the nominal fit's spike scores, the nominal model refitted with them
+    (one IRLS step; the weights are then frozen): (fit, outlier mask, outlier list)."""
+    if robust == "none":
+        return nom, None, []
+    obj = nom.objective
+    rows = [(i, c) for i, r in enumerate(obj.recs) for c in sorted(r.observed)]
+    n_rows = [len(obj.recs[i].observed[c]) for i, c in rows]
+    sw, mask, listed = outliers.find_outliers(nom.data_residual(), rows, n_rows, obj.recs)
+    if np.all(sw == 1.0):
+        return nom, mask, listed
+    obj.set_row_weight(sw)
+    return fit(obj, nom.theta, max_iterations=4), mask, listed
+
+
+def _noise(nom: FitResult, sc, mode: str, outlier_mask) -> Prewhitener:
+    """Noise models of the nominal residual (library and initial-state directions removed) and
+    the prewhitening they define (:mod:`semidae.core.diagnose.noise`)."""
+    nd = nom.objective.n_data
+    w = nom.objective.row_weight
+    J0 = nom.jacobian[:nd, nom.objective.init_slice()]
+    if w is not None:
+        J0 = J0 / w[:, None]
+    explain = np.concatenate([J0] + [v[:, None] for v in sc.X.values()], axis=1)
+    models = noise_models(nom.data_residual(), sc.rows, sc.n_rows, sc.dt, sc.sigma, mode, explain, outlier_mask)
+    return Prewhitener(sc.rows, sc.n_rows, models, outlier_mask)
+
+
+def _whitened_screening(nom: FitResult, sc, pw: Prewhitener):
+    """The screening in generalised least squares: residual, initial-state and candidate columns
+    all through the prewhitening (outliers left out)."""
+    from dataclasses import replace as dc_replace
+
+    nd = nom.objective.n_data
+    w = nom.objective.row_weight
+    J0 = nom.jacobian[:nd, nom.objective.init_slice()]
+    if w is not None:
+        J0 = J0 / w[:, None]
+    Q, R = np.linalg.qr(pw(J0))
+    keep = np.abs(np.diag(R)) > 1e-10 * np.abs(np.diag(R)).max()
+    return dc_replace(sc, r0=pw(nom.data_residual()), Q=Q[:, keep], transform=pw, whitened=True)
+
+
+def _mismatch_test(nom: FitResult, sc, scores, recs, sig: dict, pw: Prewhitener) -> dict:
+    """The three tests of :mod:`semidae.core.diagnose.detect` on the whitened residual: ``{"reject", "report"}``."""
     n_onsets = max(1, min(sc.n_rows) - 15)
-    white = _whiteness(nom, sc, recs)
+    white = _whiteness(nom, pw, recs)
+    scw = sc
+    if not pw.identity:
+        scw = _whitened_screening(nom, sc, pw)
+        scores = [locate.score_candidate(scw, s.cand) for s in scores]
+    blocks = pw.blocks(nom.data_residual())
+    inp = detect.input_correlation_test(
+        [(e, v, pw.models[c].whiten(recs[i].alpha_rad - recs[i].alpha_rad.mean())) for i, c, e, v in blocks])
     # A misfit a thousand times below typical sensor noise (noise-free data, where the noise
     # estimate sits at its floor) is integration round-off, not physics: whiteness is moot there.
     from semidae.core.learning.train import DEFAULT_SIGMA
 
-    misfit = max(float(np.sqrt(np.mean(nom.residual[s:s + m] ** 2))) * sig[c] / DEFAULT_SIGMA.get(c, 1.0)
+    r_data = nom.data_residual()
+    misfit = max(float(np.sqrt(np.mean(r_data[s:s + m] ** 2))) * sig[c] / DEFAULT_SIGMA.get(c, 1.0)
                  for (i, c), m, s in zip(sc.rows, sc.n_rows, np.cumsum([0] + sc.n_rows[:-1])))
-    if white["reject"] and misfit < 1e-3:
-        white = {**white, "reject": False,
-                 "note": f"residuals are {misfit:.1e} of typical sensor noise: below resolution, not a mismatch"}
+    if misfit < 1e-3:
+        note = f"residuals are {misfit:.1e} of typical sensor noise: below resolution, not a mismatch"
+        if white["reject"]:
+            white = {**white, "reject": False, "note": note}
+        if inp["reject"]:
+            inp = {**inp, "reject": False, "note": note}
     score_t = detect.score_test(scores, n_onsets)
-    return {"reject": bool(white["reject"] or score_t["reject"]),
-            "report": {"decision": "reject the nominal model if either test rejects at level 0.001 (family ≤ 0.002)",
-                       "whiteness": white, "score": score_t,
+    return {"reject": bool(white["reject"] or score_t["reject"] or inp["reject"]), "screening": (scw, scores),
+            "report": {"decision": "reject the nominal model if any of the three tests rejects at level 0.001 "
+                                   "(family ≤ 0.003), on residuals whitened by the noise model, outliers left out",
+                       "whiteness": white, "score": score_t, "input_correlation": inp,
                        "statistic": white["statistic"], "threshold": white["threshold"]}}
 
 
-def _explain(nom: FitResult, sc, scores, top_eq: int, nominal, eqmap, recs, budget_s: float, say) -> dict:
-    """The library's best hypothesis (stepwise), its drivers, and a neural module where it leaves structure."""
+def _explain(nom: FitResult, sc, scores, top_eq: int, nominal, eqmap, recs, budget_s: float, say,
+             pw: Prewhitener, whitened: tuple) -> dict:
+    """The library's best hypothesis (stepwise, its score tests on the whitened screening
+    ``whitened`` = (screening, scores)), its drivers, and a neural module where it leaves structure."""
     from semidae.core.diagnose import neural
 
     say(0.35, "fitting candidate effects")
-    selection = stepwise(nom, sc, scores, budget_s=budget_s, progress=scaled(say, 0.35, 0.7))
+    selection = stepwise(nom, whitened[0], whitened[1], budget_s=budget_s, progress=scaled(say, 0.35, 0.7))
     best = selection.best
     ons = [t.onset_s for t in best.terms if t.onset_s is not None] if best is not None else []
     drivers = locate.rank_drivers(sc, top_eq, min(ons) if ons else None)
-    rest = _whiteness(best.fit if best is not None else nom, sc, recs)
+    rest = _whiteness(best.fit if best is not None else nom, pw, recs)
     if rest["reject"] and best is not None:
-        best, rest = _try_neural_slots(nom, best, rest, nominal, sc, recs, say)
+        best, rest = _try_neural_slots(nom, best, rest, nominal, pw, recs, say)
     neural_info = None
     if best is None or (rest["reject"] and rest["statistic"] > 3 * rest["threshold"]):
         say(0.75, "library leaves a mismatch: neural correction")
@@ -460,7 +542,8 @@ def _corrected_model(final: FitResult, expl: list[dict], onset) -> ModelDescript
 
 def diagnose_to_dir(paths: Sequence[str | Path], out_dir: str | Path, holdouts: Sequence[str | Path] = (),
                     model: str | Path | dict | None = None, progress=None,
-                    initial_state_sigma: dict | None = None, figures: bool = False) -> dict:
+                    initial_state_sigma: dict | None = None, figures: bool = False, noise_model: str = "auto",
+                    robust: str = "huber") -> dict:
     """Read CSVs, diagnose, write report.json, report.html, model.json and holdout CSVs into ``out_dir``
     (and with ``figures`` the one-page picture diagnosis.png / diagnosis.svg)."""
     from semidae.core.diagnose.report import write_outputs
@@ -469,13 +552,15 @@ def diagnose_to_dir(paths: Sequence[str | Path], out_dir: str | Path, holdouts: 
     recs = [read_recording(Path(p), name=Path(p).stem) for p in paths]
     hold = [read_recording(Path(p), name=Path(p).stem) for p in holdouts]
     desc = parse_description(model) if model is not None and not isinstance(model, ModelDescription) else model
-    res = diagnose(recs, hold, desc, progress, initial_state_sigma=initial_state_sigma)
+    res = diagnose(recs, hold, desc, progress, initial_state_sigma=initial_state_sigma, noise_model=noise_model,
+                   robust=robust)
     return write_outputs(res, out_dir, [r.name for r in hold], figures=figures)
 
 
 def diagnose_task(params: dict, out_dir: str, progress: Progress | None = None) -> dict:
     """Job entry for semidae.core.interfaces.tasks: params ``recordings`` (path or list of paths), ``holdout`` (path or list),
-    ``model`` (description dict, optional). Writes report.json, report.html, model.json, holdout CSVs,
+    ``model`` (description dict, optional), ``noise_model``, ``robust`` (see :func:`diagnose`). Writes report.json,
+    report.html, model.json, holdout CSVs,
     and the one-page picture (diagnosis.png, .svg) when matplotlib is installed, for the dashboard;
     returns the report (JSON-able, without the large overlay arrays)."""
     from semidae.core.diagnose.figures import figures_available
@@ -488,7 +573,8 @@ def diagnose_task(params: dict, out_dir: str, progress: Progress | None = None) 
         raise ValueError("params.recordings: at least one recording is needed")
     rep = diagnose_to_dir(recs, out_dir, as_list(params.get("holdout") or params.get("holdouts")),
                           params.get("model"), progress, initial_state_sigma=params.get("initial_state_sigma"),
-                          figures=figures_available())
+                          figures=figures_available(), noise_model=params.get("noise_model") or "auto",
+                          robust=params.get("robust") or "huber")
     small = {k: v for k, v in rep.items() if k not in ("holdout_overlay", "residuals", "residual_map",
                                                           "corrected_model")}
     return small

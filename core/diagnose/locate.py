@@ -22,6 +22,7 @@ initial states, and the state transition Φ(t) = dx(t)/dx(t0) on the constraint 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 
@@ -53,6 +54,20 @@ class Screening:
     dbeta_eq: list[np.ndarray]           # per recording (N+1, 6) direct β effect (rad per unit δf_i)
     sigma: dict[str, float]
     dt: list[float]
+    #: applied to every column set before regressing (robust row weights; for the mismatch test
+    #: also the prewhitening of :mod:`semidae.core.diagnose.noise`); r0 and Q are stored transformed
+    transform: Callable[[np.ndarray], np.ndarray] | None = None
+    #: True: ``transform`` is a prewhitening of unweighted rows (r0 = transform(raw residual))
+    whitened: bool = False
+
+    def refit_basis(self, fit: FitResult) -> tuple[np.ndarray, np.ndarray]:
+        """(r0, Q) of this screening at another fit of the same rows (for forward selection)."""
+        nd = fit.objective.n_data
+        if not self.whitened:
+            return fit.residual[:nd], np.linalg.qr(fit.jacobian[:nd])[0]
+        w = fit.objective.row_weight
+        J = fit.jacobian[:nd] if w is None else fit.jacobian[:nd] / w[:, None]
+        return self.transform(fit.data_residual()), np.linalg.qr(self.transform(J))[0]
 
     @property
     def K(self) -> int:
@@ -65,6 +80,8 @@ class Screening:
     def gain(self, cols: np.ndarray) -> tuple[float, np.ndarray]:
         """χ² gain and coefficients of regressing r0 on ``cols`` (K, p) ⟂ the initial-state columns."""
         cols = np.atleast_2d(cols.T).T
+        if self.transform is not None:
+            cols = self.transform(cols)
         Xp = cols - self.Q @ (self.Q.T @ cols)
         scale = np.sqrt(np.maximum(np.einsum("ij,ij->j", Xp, Xp), 1e-300))
         keep = scale > 1e-9 * max(scale.max(), 1e-300)
@@ -151,8 +168,10 @@ def screen(nominal_fit: FitResult, library: list[Candidate]) -> Screening:
     Jinit = nominal_fit.jacobian[:nd, obj0.init_slice()]
     Q, R = np.linalg.qr(Jinit)
     keep = np.abs(np.diag(R)) > 1e-10 * np.abs(np.diag(R)).max()
+    w = obj0.row_weight
     return Screening(rows, n_rows, nominal_fit.residual[:nd].copy(), Q[:, keep], X, Xs, C, Phi, traj, v_eq, db_eq,
-                     dict(sigma), [r.dt_s for r in recs])
+                     dict(sigma), [r.dt_s for r in recs],
+                     None if w is None else (lambda cols: cols * (w[:, None] if cols.ndim == 2 else w)))
 
 
 def _onset_cols(sc: Screening, names: list[str], offsets: list[str], onset_s: float | None) -> np.ndarray:
@@ -251,7 +270,7 @@ def lag_column(nominal_fit: FitResult, cand: Candidate, T: float = 0.3) -> np.nd
                               start={"actuator_time_constant": T}, init_prior_sigma=obj0.init_prior_sigma)
     th = obj.initial_theta(nominal_fit.theta[obj0.init_slice()])
     r, _ = obj.residuals(th)
-    return (r - nominal_fit.residual)[: obj0.n_data]
+    return r[: obj0.n_data] - nominal_fit.data_residual()  # unweighted, like every screening column
 
 
 # ---------------------------------------------------------------------------- equations and drivers
@@ -294,6 +313,8 @@ def equation_map(sc: Screening, n_bins: int = 16) -> dict:
     units = {"H": "m/s", "xi": "rad/s", "lambda": "rad/s", "V": "m/s^2", "gamma": "rad/s", "A": "rad/s"}
     for e, name in enumerate(EQUATIONS):
         cols = equation_columns(sc, e, bins)
+        if sc.transform is not None:
+            cols = sc.transform(cols)
         Xp = cols - sc.Q @ (sc.Q.T @ cols)
         G = Xp.T @ Xp
         lam = 1e-6 * np.trace(G) / n_bins + 1e-300

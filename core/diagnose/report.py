@@ -1,6 +1,9 @@
 """Diagnosis outputs: report.json, report.html (Plotly, offline), model.json, holdout CSVs.
 
-report.json keys: mismatch_detected, verdict, test, noise, located {channels, equations,
+report.json keys: mismatch_detected, verdict, test (whiteness, score, input_correlation), noise (σ per
+channel; model, channels {order, ar_coefficients, sigma, innovation_sigma, lag1_correlation,
+correlation_time_s, bandwidth_hz}; robust, huber_k, outliers [{recording, row, t, channel,
+size_sigma}]), located {channels, equations,
 onset_s, drivers, ...}, residual_map {equations, t, values}, explanation (best first:
 {effect, description, parameters {name: {value, std, unit}}, evidence}), alternatives,
 ambiguous, ambiguity, neural, fit (errors before/after in noise units on the recordings and
@@ -66,6 +69,27 @@ def write_outputs(result: dict, out_dir: str | Path, holdout_names: list[str], f
 
 #: residual small multiples: at most this many channels in one row of plots
 GRID_COLUMNS = 2
+
+
+def _noise_html(noise: dict) -> str:
+    """The sensor noise models and the samples treated as outliers."""
+    chans = noise.get("channels") or {}
+    if not chans:
+        return ""
+    rows = "".join(
+        f"<tr><td>{html.escape(c)}</td><td>{'white' if v['white'] else 'AR(' + str(v['order']) + ')'}"
+        f"</td><td>{v['sigma']:.3g}</td><td>{v['lag1_correlation']:.2f}</td><td>{v['correlation_time_s']:.2g}</td>"
+        f"<td>{v['bandwidth_hz']:.2g}</td></tr>" for c, v in chans.items())
+    outl = noise.get("outliers") or []
+    o_rows = "".join(f"<tr><td>{html.escape(str(o['recording']))}</td><td>{o['row']}</td><td>{html.escape(o['channel'])}"
+                     f"</td><td>{o['size_sigma']:+.1f}</td></tr>" for o in outl[:50])
+    more = f"<p>… and {len(outl) - 50} more (report.json)</p>" if len(outl) > 50 else ""
+    o_html = (f"<h3>Outliers ({noise.get('n_outliers', len(outl))}, Huber k = {noise.get('huber_k')}, listed beyond "
+              f"|z| > {noise.get('outlier_threshold_z')})</h3><table><tr><th>recording</th><th>row</th><th>channel</th>"
+              f"<th>size (σ)</th></tr>{o_rows}</table>{more}") if outl else "<p>No samples treated as outliers.</p>"
+    return (f"<h2>Sensor noise (model: {html.escape(str(noise.get('model')))})</h2><table><tr><th>channel</th>"
+            f"<th>model</th><th>σ</th><th>lag-1 correlation</th><th>correlation time (s)</th><th>bandwidth (Hz)</th>"
+            f"</tr>{rows}</table>{o_html}")
 
 
 def _fig(data, layout) -> str:
@@ -218,6 +242,7 @@ def render_html(rep: dict, figure_file: str | None = None) -> str:
         ("drivers", ", ".join(driver_label(d) for d in loc.get("drivers", [])) or "none")))
     picture = (f"<h2>At a glance</h2><img class=page src='{html.escape(figure_file)}' alt='what the diagnosis found: "
                "located equation over time, the most improved holdout channel, the fitted effect'>" if figure_file else "")
+    noise_html = _noise_html(rep.get("noise") or {})
     divs = "\n".join(f"<h3>{html.escape(t)}</h3><div id=f{i} class=fig></div>" for i, (t, _) in enumerate(figs))
     scripts = "\n".join(f"Plotly.newPlot('f{i}', ...(function(f){{return [f.data, f.layout, {{responsive: true}}]}})({j}));"
                         for i, (_, j) in enumerate(figs))
@@ -235,6 +260,7 @@ score test ({html.escape(str(sc.get('candidate')).replace('_', ' '))}): χ² = {
 {picture}
 <h2>Explanation</h2><table><tr><th>effect</th><th>description</th><th>fitted parameters (± 1σ from the Fisher information)</th><th>evidence</th></tr>
 {''.join(rows) or '<tr><td colspan=4>none</td></tr>'}</table>{amb_html}{holdout_html}
+{noise_html}
 <h2>Fit (RMS error in noise units σ)</h2><table><tr><th>data</th><th>channel</th><th>nominal</th><th>corrected</th></tr>
 {''.join(fit_rows)}</table>
 {divs}

@@ -110,6 +110,20 @@ class HypothesisObjective:
     start: dict = field(default_factory=dict)
     stats: dict = field(default_factory=lambda: {"simulations": 0, "jacobians": 0})
     init_prior_sigma: dict = field(default_factory=lambda: dict(INIT_PRIOR_SIGMA))
+    #: (n_data,) √ of the robust (Huber) weight of each data row, or None (see
+    #: :mod:`semidae.core.diagnose.outliers`); frozen, so χ² of hypotheses on the same rows compare
+    row_weight: np.ndarray | None = None
+    #: channel -> :class:`semidae.core.diagnose.noise.NoiseModel`: the fit's covariance is corrected
+    #: for coloured residuals (:func:`fit`); None: white residuals
+    noise: dict | None = None
+
+    def weighting(self) -> dict:
+        """The keyword arguments that give another hypothesis on the same rows the same weighting."""
+        return {"row_weight": self.row_weight, "noise": self.noise}
+
+    def set_row_weight(self, w: np.ndarray | None) -> None:
+        self.row_weight = None if w is None else np.asarray(w, float)
+        self._cache = None
 
     def __post_init__(self) -> None:
         cands = [t.cand for t in self.terms]
@@ -271,6 +285,11 @@ class HypothesisObjective:
             return cached[1], (cached[2] if jacobian else None)
         preds, jacs = self.predict(theta, jacobian)
         rs, Js = weighted_rows(self.recs, preds, jacs if jacobian else None, self.sigma)
+        if self.row_weight is not None:
+            w = self.row_weight
+            rs = [np.concatenate(rs) * w]
+            if jacobian:
+                Js = [np.concatenate(Js, axis=0) * w[:, None]]
         rs.append((theta[self.init_slice()] - self._prior_mean) / self._prior_sd)
         if jacobian:
             Jp = np.zeros((len(self._prior_sd), self.n_params))
@@ -325,10 +344,47 @@ class FitResult:
     def std(self) -> np.ndarray:
         return np.sqrt(np.maximum(np.diag(self.cov), 0.0))
 
+    def data_residual(self) -> np.ndarray:
+        """(n_data,) (prediction − recorded)/σ, without the robust weights."""
+        r = self.residual[: self.objective.n_data]
+        w = self.objective.row_weight
+        return r / w if w is not None else r.copy()
+
+
+def coloured_covariance(obj: HypothesisObjective, r: np.ndarray, J: np.ndarray, G_inv: np.ndarray) -> np.ndarray:
+    """Parameter covariance of a least-squares fit whose residuals are coloured.
+
+    (JᵀJ)⁻¹ (Σ_{|k|≤L} Σ_t γ_b(k) J_t J_{t+k}ᵀ) (JᵀJ)⁻¹ over the blocks b (recording × channel),
+    γ_b(k) = ρ_c(k) · mean(r_b²): the autocovariance of the residual from the channel's noise model
+    (:mod:`semidae.core.diagnose.noise`) scaled by the block's residual variance; L where ρ falls
+    below 0.01 (at most 200). The output-error correction of Morelli & Klein, *Aircraft System
+    Identification* (2nd ed., §6.6, after Maine & Iliff 1985), with the model's autocorrelation in
+    place of the sample one. The prior rows are independent (their own block, γ(0) = 1)."""
+    nd = obj.n_data
+    M = J[nd:].T @ J[nd:]
+    s = 0
+    for rec in obj.recs:
+        for c in sorted(rec.observed):
+            m = len(rec.observed[c])
+            Jb, rb = J[s:s + m], r[s:s + m]
+            nm = obj.noise.get(c) if obj.noise else None
+            rho = nm.autocorrelation(min(200, m - 1)) if nm is not None else np.ones(1)
+            cut = np.where(np.abs(rho) < 0.01)[0]
+            L = int(cut[0]) if len(cut) else len(rho)
+            g0 = max(float(rb @ rb / m), 1.0 if nm is None or nm.p == 0 else 0.0)
+            Mb = Jb.T @ Jb
+            for k in range(1, L):
+                C = Jb[:-k].T @ Jb[k:]
+                Mb = Mb + rho[k] * (C + C.T)
+            M += g0 * Mb
+            s += m
+    return G_inv @ M @ G_inv
+
 
 def fit(obj: HypothesisObjective, theta0: np.ndarray | None = None, max_iterations: int = 12,
         ftol: float = 1e-5) -> FitResult:
-    """LM on the hypothesis; covariance from the Fisher information (JᵀJ)⁻¹ scaled by the residual variance."""
+    """LM on the hypothesis; covariance from the Fisher information (JᵀJ)⁻¹ scaled by the residual
+    variance, or, with a coloured noise model on the objective, :func:`coloured_covariance`."""
     th0 = obj.initial_theta() if theta0 is None else theta0
     lm = levenberg_marquardt(obj, th0, max_iterations=max_iterations, ftol=ftol)
     r, J = obj.residuals(lm.theta, jacobian=True)
@@ -338,7 +394,11 @@ def fit(obj: HypothesisObjective, theta0: np.ndarray | None = None, max_iteratio
     # scale columns before inverting (parameters span many orders of magnitude)
     d = np.sqrt(np.maximum(np.einsum("ij,ij->j", J, J), 1e-300))
     Js = J / d
-    cov = np.linalg.pinv(Js.T @ Js, rcond=1e-12) / np.outer(d, d) * s2
+    G_inv = np.linalg.pinv(Js.T @ Js, rcond=1e-12) / np.outer(d, d)
+    if obj.noise and any(m.p > 0 for m in obj.noise.values()):
+        cov = coloured_covariance(obj, r, J, G_inv)
+    else:
+        cov = G_inv * s2
     obj.set_theta(lm.theta)
     n_on = sum(t.onset_s is not None for t in obj.terms)
     return FitResult(obj, lm.theta, chi2, K, P, cov, r, J, lm.iterations, lm.status, n_on)

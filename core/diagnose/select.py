@@ -66,7 +66,7 @@ def fit_terms(nominal_fit: FitResult, terms: list[Term], start: dict | None = No
     o0 = nominal_fit.objective
     try:
         obj = HypothesisObjective(o0.nominal, terms, o0.recs, o0.sigma, start=start or {},
-                                  init_prior_sigma=o0.init_prior_sigma)
+                                  init_prior_sigma=o0.init_prior_sigma, **o0.weighting())
         th = _start_theta(obj, nominal_fit if prev is None else prev.fit, prev)
         f = fit(obj, th, max_iterations=max_iterations, ftol=1e-4)
     except (SemidaeError, ValueError, np.linalg.LinAlgError):
@@ -142,8 +142,8 @@ def _forward_select(best: Explained, nominal_fit: FitResult, sc: Screening, scor
     n_onsets = max(1, min(sc.n_rows) - 15)  # onset positions searched (api.diagnose's score test)
     while len(best.terms) < max_effects and not budget():
         used = set(best.ids)
-        nd = best.fit.objective.n_data  # the screening's columns are data rows only
-        sc2 = replace(sc, r0=best.fit.residual[:nd], Q=np.linalg.qr(best.fit.jacobian[:nd])[0])
+        r0, Q = sc.refit_basis(best.fit)  # the screening's columns are data rows only
+        sc2 = replace(sc, r0=r0, Q=Q)
         cands = [s.cand for s in scores if s.cand.id not in used or
                  (s.cand.id == "sensor_bias" and s.cand.key not in [t.cand.key for t in best.terms])]
         rescored = []

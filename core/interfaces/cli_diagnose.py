@@ -7,7 +7,7 @@ import sys
 from pathlib import Path
 
 from semidae.core.interfaces.cli import CliError, _load_description, _read_recording
-from semidae.core.interfaces.job_params import SynthParams, add_option
+from semidae.core.interfaces.job_params import DiagnoseParams, SynthParams, add_option
 
 
 def cmd_synth(args) -> int:
@@ -73,7 +73,8 @@ def cmd_diagnose(args) -> int:
         prior = initial_state_prior(dict(_key_value(v, "--initial-state-sigma") for v in args.initial_state_sigma or []))
     except ValueError as exc:
         raise CliError(f"--initial-state-sigma: {exc}") from None
-    res = diagnose(recs, hold, desc, progress, initial_state_sigma=prior)
+    res = diagnose(recs, hold, desc, progress, initial_state_sigma=prior, noise_model=args.noise_model,
+                   robust=args.robust)
     try:
         rep = write_outputs(res, args.out, names, figures=args.figures)
     except FiguresUnavailable as exc:
@@ -98,6 +99,8 @@ def register(sub) -> None:
     s.add_argument("--initial-state-sigma", nargs="+", metavar="CHANNEL=SIGMA",
                    help="1 sigma of the prior on a re-estimated initial state, boundary units (default ten sensor "
                         "sigma: H_m=50 xi_deg=5e-4 lambda_deg=5e-4 V_mps=1 A_deg=0.01; inf: no prior)")
+    add_option(s, DiagnoseParams, "noise_model")
+    add_option(s, DiagnoseParams, "robust")
     s.add_argument("--out", required=True, metavar="DIR", help="output directory")
     s.add_argument("--figures", action="store_true",
                    help="also write the one-page picture DIR/diagnosis.png and DIR/diagnosis.svg (located equation "

@@ -125,6 +125,11 @@ class DiagnoseParams(_Params):
     initial_state_sigma: Optional[dict[str, Any]] = Field(
         None, description="1 sigma of the prior on each re-estimated initial state by channel, boundary units "
                           "(\"inf\": no prior); checked against the model's states")
+    noise_model: Literal["auto", "ar", "white"] = Field(
+        "auto", description="sensor noise model per channel: auto (AR(p) where the data support it, else white), "
+                            "ar (AR(p >= 1), p by BIC), white")
+    robust: Literal["huber", "none"] = Field(
+        "huber", description="spikes: huber (found and down-weighted, listed in the report) or none")
 
 
 class SynthParams(_Params):

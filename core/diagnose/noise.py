@@ -1,0 +1,239 @@
+"""Sensor noise models from residuals: AR(p) per channel, the order by BIC; prewhitening.
+
+A channel's residual (noise units, the rows of :class:`semidae.core.diagnose.residuals.FitResult`)
+is modelled as an autoregression
+
+    x_t = φ_1 x_{t−1} + … + φ_p x_{t−p} + e_t,   e white, variance σ_e²,
+
+pooled over the recordings that record the channel: conditional least squares on the samples
+t ≥ P_MAX of each recording whose stencil t−P_MAX..t holds no outlier (a common sample for every
+order, so the criteria compare), p ∈ {0, …, P_MAX} chosen by the Bayesian information criterion
+n ln σ̂²_p + p ln n (Schwarz 1978; Box, Jenkins & Reinsel, *Time Series Analysis*, ch. 6–7).
+``mode``: ``white`` (p = 0), ``ar`` (p ≥ 1, by BIC), ``auto`` (p ≥ 0 by BIC: AR only where the
+data support it). An estimate that is not stationary has its roots pulled inside radius 0.98.
+
+What the model is fitted to: the nominal residual with its projection on everything the effect
+library and the initial states can explain removed (the screening's linearised columns and a
+constant per channel), so that a library effect in the data does not pass for coloured noise;
+σ_e² is corrected for the removed columns (× K/(K − q)). For a channel found white (p = 0)
+σ_e = 1: the σ from second differences (:func:`semidae.core.diagnose.residuals.estimate_noise`)
+is unbiased for white noise and, unlike the residual's RMS, not inflated by model error.
+
+The prewhitening filter A(q) = 1 − Σ φ_k q^{−k} applied to a residual series and to regression
+columns turns the output-error least squares into generalised least squares (the prediction-error
+form of an output-error model with an AR noise model; Ljung, *System Identification*, 2nd ed.,
+§4.2, 7.3; Morelli & Klein, *Aircraft System Identification*, 2nd ed., ch. 6); the first p rows of a
+series and the p rows after an outlier are left out (``valid``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.signal import lfilter
+
+P_MAX = 5
+MODES = ("white", "ar", "auto")
+
+
+@dataclass
+class NoiseModel:
+    """AR(p) noise of one channel; the residual was in units of ``sigma_units`` (boundary units)."""
+
+    channel: str
+    phi: np.ndarray          # (p,) AR coefficients
+    sigma_e: float           # innovation σ in noise units (weights' σ)
+    sigma_units: float       # the weights' σ, boundary units
+    dt_s: float
+    n: int                   # samples in the estimate
+    bic: list = field(default_factory=list)  # per order 0..P_MAX (None for orders not tried)
+
+    @property
+    def p(self) -> int:
+        return len(self.phi)
+
+    def autocorrelation(self, lags: int) -> np.ndarray:
+        """ρ(0..lags) of the AR process (from its impulse response)."""
+        if self.p == 0:
+            out = np.zeros(lags + 1)
+            out[0] = 1.0
+            return out
+        n_imp = 4000
+        imp = np.zeros(n_imp)
+        imp[0] = 1.0
+        psi = lfilter([1.0], np.concatenate([[1.0], -self.phi]), imp)
+        g = np.array([psi[: n_imp - k] @ psi[k:] for k in range(lags + 1)])
+        return g / g[0]
+
+    def marginal_sigma_units(self) -> float:
+        """σ of the noise itself (not the innovation), noise units."""
+        if self.p == 0:
+            return self.sigma_e
+        n_imp = 4000
+        imp = np.zeros(n_imp)
+        imp[0] = 1.0
+        psi = lfilter([1.0], np.concatenate([[1.0], -self.phi]), imp)
+        return float(self.sigma_e * np.sqrt(psi @ psi))
+
+    def whiten(self, x: np.ndarray) -> np.ndarray:
+        """A(q) x / σ_e along axis 0 (rows t < p come out as zero: they are not valid)."""
+        x = np.asarray(x, float)
+        if self.p == 0:
+            return x / self.sigma_e
+        y = lfilter(np.concatenate([[1.0], -self.phi]), [1.0], x, axis=0) / self.sigma_e
+        y[: self.p] = 0.0
+        return y
+
+    def correlation_time_s(self) -> float:
+        """dt (1/2 + Σ_{k≥1} ρ(k)): the time constant of the equivalent first-order process
+        (−dt/ln ρ for AR(1) as dt → 0); dt/2 for white noise."""
+        rho = self.autocorrelation(2000)
+        return float(self.dt_s * (0.5 + rho[1:].sum()))
+
+    def bandwidth_hz(self) -> float:
+        """Half-power (−3 dB) frequency of the noise spectrum σ_e²/|A(e^{iωdt})|²; Nyquist when flat."""
+        nyq = 0.5 / self.dt_s
+        if self.p == 0:
+            return nyq
+        f = np.linspace(0.0, nyq, 2001)
+        z = np.exp(-2j * np.pi * f * self.dt_s)
+        A = 1 - sum(self.phi[k] * z ** (k + 1) for k in range(self.p))
+        S = 1.0 / np.abs(A) ** 2
+        below = np.where(S <= S[0] / 2)[0]
+        return float(f[below[0]]) if len(below) and S[0] >= S.max() * 0.999 else nyq
+
+    def summary(self) -> dict:
+        """The report's entry for this channel (boundary units where it says so)."""
+        rho = self.autocorrelation(1)
+        return {"order": self.p, "white": self.p == 0, "ar_coefficients": [float(v) for v in self.phi],
+                "sigma": float(self.marginal_sigma_units() * self.sigma_units),
+                "innovation_sigma": float(self.sigma_e * self.sigma_units),
+                "lag1_correlation": float(rho[1]), "correlation_time_s": self.correlation_time_s(),
+                "bandwidth_hz": self.bandwidth_hz(), "samples": int(self.n),
+                "bic_by_order": [None if b is None else float(b) for b in self.bic]}
+
+
+def _stationary(phi: np.ndarray, radius: float = 0.98) -> np.ndarray:
+    """φ with the roots of its characteristic polynomial inside ``radius`` (scaled when outside)."""
+    if len(phi) == 0:
+        return phi
+    comp = np.zeros((len(phi), len(phi)))
+    comp[0] = phi
+    comp[1:, :-1] = np.eye(len(phi) - 1)
+    r = np.max(np.abs(np.linalg.eigvals(comp)))
+    if r <= radius:
+        return phi
+    c = radius / r
+    return phi * c ** np.arange(1, len(phi) + 1)
+
+
+def fit_ar(channel: str, blocks: list[tuple[np.ndarray, np.ndarray]], dt_s: float, sigma_units: float,
+           mode: str = "auto", dof_factor: float = 1.0) -> NoiseModel:
+    """AR model of one channel from (residual (m,), usable (m,) bool) blocks; see the module docstring."""
+    if mode not in MODES:
+        raise ValueError(f"noise_model: must be one of {', '.join(MODES)}, got {mode!r}")
+    ys, Xs = [], []
+    for x, ok in blocks:
+        m = len(x)
+        if m <= P_MAX + 5:
+            continue
+        bad = ~np.asarray(ok, bool)
+        badwin = np.convolve(bad.astype(float), np.ones(P_MAX + 1))[:m] > 0  # any bad in t−P..t
+        t = np.arange(P_MAX, m)
+        t = t[~badwin[t]]
+        ys.append(x[t])
+        Xs.append(np.stack([x[t - k] for k in range(1, P_MAX + 1)], axis=1))
+    if not ys or sum(len(y) for y in ys) < 4 * P_MAX:
+        return NoiseModel(channel, np.zeros(0), 1.0, sigma_units, dt_s, 0, [None] * (P_MAX + 1))
+    y, X = np.concatenate(ys), np.concatenate(Xs)
+    n = len(y)
+    bic: list = [None] * (P_MAX + 1)
+    fits = {}
+    orders = [0] if mode == "white" else (range(1, P_MAX + 1) if mode == "ar" else range(P_MAX + 1))
+    for p in orders:
+        if p == 0:
+            phi, s2 = np.zeros(0), float(y @ y / n)
+        else:
+            phi = np.linalg.lstsq(X[:, :p], y, rcond=None)[0]
+            e = y - X[:, :p] @ phi
+            s2 = float(e @ e / (n - p))
+        bic[p] = n * np.log(max(s2, 1e-300)) + p * np.log(n)
+        fits[p] = (phi, s2)
+    p = min(fits, key=lambda k: bic[k])
+    phi, s2 = fits[p]
+    if p == 0:
+        return NoiseModel(channel, np.zeros(0), 1.0, sigma_units, dt_s, n, bic)
+    phi = _stationary(phi)
+    e = y - X[:, :p] @ phi
+    s2 = float(e @ e / (n - p)) * dof_factor
+    return NoiseModel(channel, phi, float(np.sqrt(s2)), sigma_units, dt_s, n, bic)
+
+
+class Prewhitener:
+    """Whitening of stacked residual vectors and columns, block by (recording, channel).
+
+    ``rows``/``n_rows``: the block layout of the data rows (screening order); ``models``: channel →
+    :class:`NoiseModel`; ``outlier`` (K,) bool: samples treated as outliers. ``valid`` (K,): rows
+    usable after whitening (not among the first p of a block, not within p rows after an outlier)."""
+
+    def __init__(self, rows, n_rows, models: dict[str, NoiseModel], outlier: np.ndarray | None = None):
+        self.rows, self.n_rows, self.models = list(rows), list(n_rows), models
+        K = int(sum(n_rows))
+        self.outlier = np.zeros(K, bool) if outlier is None else np.asarray(outlier, bool)
+        self.starts = np.cumsum([0] + self.n_rows[:-1]).astype(int)
+        valid = np.ones(K, bool)
+        for (i, c), m, s in zip(self.rows, self.n_rows, self.starts):
+            p = models[c].p
+            bad = self.outlier[s:s + m].astype(float)
+            hit = np.convolve(bad, np.ones(p + 1))[:m] > 0  # outlier in t−p..t
+            v = ~hit
+            v[:p] = False
+            valid[s:s + m] = v
+        self.valid = valid
+        self.identity = all(m.p == 0 and m.sigma_e == 1.0 for m in models.values()) and not self.outlier.any()
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        """Whitened copy of x (K,) or (K, q); invalid rows set to zero."""
+        if self.identity:
+            return x
+        x = np.asarray(x, float)
+        out = np.zeros_like(x)
+        for (i, c), m, s in zip(self.rows, self.n_rows, self.starts):
+            blk = x[s:s + m].copy()
+            ob = self.outlier[s:s + m]
+            if ob.any():  # an outlier enters the filter as zero (its rows are invalid anyway)
+                blk[ob] = 0.0
+            out[s:s + m] = self.models[c].whiten(blk)
+        out[~self.valid] = 0.0
+        return out
+
+    def blocks(self, r: np.ndarray) -> list[tuple[int, str, np.ndarray, np.ndarray]]:
+        """Whitened residual per block: (recording, channel, e (m,), valid (m,))."""
+        e = self(r)
+        return [(i, c, e[s:s + m], self.valid[s:s + m]) for (i, c), m, s in zip(self.rows, self.n_rows, self.starts)]
+
+
+def noise_models(residual: np.ndarray, rows, n_rows, dt: list[float], sigma: dict[str, float], mode: str,
+                 explain: np.ndarray | None = None, outlier: np.ndarray | None = None) -> dict[str, NoiseModel]:
+    """Per channel :class:`NoiseModel` of the data residual (K,) after removing its least-squares
+    projection on ``explain`` (K, q) columns (and a constant per block)."""
+    K = len(residual)
+    starts = np.cumsum([0] + list(n_rows[:-1])).astype(int)
+    ok = np.ones(K, bool) if outlier is None else ~np.asarray(outlier, bool)
+    consts = np.zeros((K, len(rows)))
+    for b, (m, s) in enumerate(zip(n_rows, starts)):
+        consts[s:s + m, b] = 1.0
+    cols = consts if explain is None else np.concatenate([explain, consts], axis=1)
+    scale = np.sqrt(np.maximum(np.einsum("ij,ij->j", cols, cols), 1e-300))
+    A = (cols / scale)[ok]
+    coef, _, rank, _ = np.linalg.lstsq(A, residual[ok], rcond=1e-10)
+    r = residual.copy()
+    r[ok] = residual[ok] - A @ coef
+    dof = K / max(K - rank, 1)
+    out = {}
+    for c in sorted({c for _, c in rows}):
+        blocks = [(r[s:s + m], ok[s:s + m]) for (i, cc), m, s in zip(rows, n_rows, starts) if cc == c]
+        i0 = next(i for i, cc in rows if cc == c)
+        out[c] = fit_ar(c, blocks, dt[i0], sigma[c], mode, dof)
+    return out

@@ -67,14 +67,16 @@ QUICK = ["null_s1", "lift_scale_0.97", "lift_onset_30", "partial_VAbeta_lift", "
 CONFOUNDED = {("atmosphere_density", "aero_force_scale")}
 
 
-def run_case(name: str, effects: list[str], kw: dict) -> dict:
+def run_case(name: str, effects: list[str], kw: dict, make=synthesize, **diagnose_kw) -> dict:
+    """One case: ``make(effects, seed, noise=, channels=, description=)`` -> (recording, truth, info)
+    (default :func:`synthesize`; the calibration benchmark passes a corrupting one), then diagnose."""
     seed = kw.get("seed", 11)
     args = {"noise": kw.get("noise", 1.0), "channels": kw.get("channels"), "description": kw.get("description")}
-    rec, truth, info = synthesize(effects, seed, **args)
-    hold, htruth, _ = synthesize(effects, seed + 100, **args)
+    rec, truth, info = make(effects, seed, **args)
+    hold, htruth, _ = make(effects, seed + 100, **args)
     t0 = time.perf_counter()
     c0 = time.process_time()
-    rep = diagnose([rec], [hold], kw.get("description"), truths=[truth], holdout_truths=[htruth])
+    rep = diagnose([rec], [hold], kw.get("description"), truths=[truth], holdout_truths=[htruth], **diagnose_kw)
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     true_ids = sorted(set(info["ids"]))
     got = [e["effect"] for e in rep["explanation"]]

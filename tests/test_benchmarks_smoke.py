@@ -83,6 +83,18 @@ def test_diagnose_quick_prints_one_json_line(bench_dir):
     assert all("error" not in row for row in res["cases"])
 
 
+def test_diagnose_calibration_quick(bench_dir):
+    r = run_script(bench_dir / "bench_diagnose_calibration.py", quick=True)
+    assert r["error"] is None, r["stderr_tail"]
+    (res,) = r["results"]
+    assert res["benchmark"] == "diagnose_calibration" and res["quick"] is True
+    assert [row["condition"] for row in res["null"]] == ["white", "ar1_0.3", "ar1_0.6", "ar1_0.9", "spikes_1pct"]
+    for row in res["null"]:
+        assert 0 <= row["alarms"] <= row["recordings"] == 2 and row["bound_99"] >= 0
+    assert len(res["effects"]) == 1 and "error" not in res["effects"][0]
+    assert _positive(res["cost"]["null_cpu_ratio"])
+
+
 def test_reproduce_on_a_foreign_simulator_quick(bench_dir):
     r = run_script(bench_dir / "bench_reproduce_foreign.py", quick=True)
     assert r["error"] is None, r["stderr_tail"]

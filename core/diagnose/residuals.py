@@ -357,7 +357,7 @@ def coloured_covariance(obj: HypothesisObjective, r: np.ndarray, J: np.ndarray, 
     (JᵀJ)⁻¹ (Σ_{|k|≤L} Σ_t γ_b(k) J_t J_{t+k}ᵀ) (JᵀJ)⁻¹ over the blocks b (recording × channel),
     γ_b(k) = ρ_c(k) · mean(r_b²): the autocovariance of the residual from the channel's noise model
     (:mod:`semidae.core.diagnose.noise`) scaled by the block's residual variance; L where ρ falls
-    below 0.01 (at most 200). The output-error correction of Morelli & Klein, *Aircraft System
+    below 0.001 (at most 200). The output-error correction of Morelli & Klein, *Aircraft System
     Identification* (2nd ed., §6.6, after Maine & Iliff 1985), with the model's autocorrelation in
     place of the sample one. The prior rows are independent (their own block, γ(0) = 1)."""
     nd = obj.n_data
@@ -369,7 +369,7 @@ def coloured_covariance(obj: HypothesisObjective, r: np.ndarray, J: np.ndarray, 
             Jb, rb = J[s:s + m], r[s:s + m]
             nm = obj.noise.get(c) if obj.noise else None
             rho = nm.autocorrelation(min(200, m - 1)) if nm is not None else np.ones(1)
-            cut = np.where(np.abs(rho) < 0.01)[0]
+            cut = np.where(np.abs(rho) < 1e-3)[0]
             L = int(cut[0]) if len(cut) else len(rho)
             g0 = max(float(rb @ rb / m), 1.0 if nm is None or nm.p == 0 else 0.0)
             Mb = Jb.T @ Jb

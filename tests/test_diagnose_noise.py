@@ -1,0 +1,133 @@
+"""Noise models, prewhitening, spikes and the tests of the diagnosis on coloured noise (issue 13)."""
+
+from types import SimpleNamespace
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy import stats
+
+from semidae.core.diagnose import detect, noise, outliers
+from semidae.core.diagnose.residuals import coloured_covariance
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+from _corrupt import ar1_noise, corrupt  # noqa: E402
+
+
+def _ar1(n, rho, seed):
+    return ar1_noise(n, rho, np.random.default_rng(seed))
+
+
+def test_ar1_recovered_and_order_by_bic():
+    n, rho = 4000, 0.6
+    x = _ar1(n, rho, 1)
+    m = noise.fit_ar("H_m", [(x, np.ones(n, bool))], 0.2, 5.0, "auto")
+    se = np.sqrt((1 - rho**2) / n)  # LS standard error of φ̂ for AR(1)
+    assert m.p == 1 and abs(m.phi[0] - rho) < 4 * se
+    assert abs(m.sigma_e - np.sqrt(1 - rho**2)) < 4 * np.sqrt(1 - rho**2) / np.sqrt(2 * n)
+    assert abs(m.marginal_sigma_units() - 1.0) < 0.05
+    # AR(1) autocorrelation ρ^k, correlation time dt (1/2 + ρ/(1 − ρ)), half-power frequency of 1/|1 − ρ z|²
+    assert np.allclose(m.autocorrelation(5), m.phi[0] ** np.arange(6), atol=1e-9)
+    assert m.correlation_time_s() == pytest.approx(0.2 * (0.5 + m.phi[0] / (1 - m.phi[0])), rel=1e-3)
+    p = m.phi[0]
+    f3 = np.arccos(1 - (1 - p) ** 2 / (2 * p)) / (2 * np.pi * 0.2)  # |1 − p e^{−iω}|² = 2 (1 − p)²
+    assert m.bandwidth_hz() == pytest.approx(f3, abs=2.5 / 2000 / 0.2 / 2)
+    white = noise.fit_ar("H_m", [(np.random.default_rng(2).standard_normal(n), np.ones(n, bool))], 0.2, 5.0, "auto")
+    assert white.p == 0 and white.sigma_e == 1.0
+    assert noise.fit_ar("H_m", [(x, np.ones(n, bool))], 0.2, 5.0, "white").p == 0
+    assert noise.fit_ar("H_m", [(np.random.default_rng(2).standard_normal(n), np.ones(n, bool))], 0.2, 5.0,
+                        "ar").p >= 1
+    with pytest.raises(ValueError, match="noise_model"):
+        noise.fit_ar("H_m", [(x, np.ones(n, bool))], 0.2, 5.0, "pink")
+
+
+def test_whitened_series_is_white_and_outlier_rows_are_left_out():
+    n = 3000
+    x = _ar1(n, 0.8, 3)
+    m = noise.NoiseModel("H_m", np.array([0.8]), 0.6, 5.0, 0.2, n)
+    out = np.zeros(n, bool)
+    out[[100, 2000]] = True
+    pw = noise.Prewhitener([(0, "H_m")], [n], {"H_m": m}, out)
+    e = pw(x)
+    v = pw.valid
+    assert not v[0] and not v[100] and not v[101] and v[102] and not v[2001]
+    ev = e[v]
+    r1 = np.corrcoef(ev[:-1], ev[1:])[0, 1]
+    assert abs(r1) < 4 / np.sqrt(n) and abs(np.std(ev) - 1) < 0.05
+
+
+def test_spikes_found_with_their_size_and_switch_transients_spared():
+    rng = np.random.default_rng(4)
+    m = 400
+    alpha = np.repeat(rng.uniform(38, 65, m // 10), 10)
+    r = _ar1(m, 0.5, 5)
+    rows = [7, 150, 333]
+    r[rows] += np.array([20.0, -20.0, 12.0])
+    z, dev = outliers.spike_scores(r, alpha)
+    assert set(np.where(np.abs(z) > outliers.OUTLIER_Z)[0]) == set(rows)
+    assert np.allclose(dev[rows], [20.0, -20.0, 12.0], atol=3.0)
+    # a sharp residual after every α switch (an actuator lag's transient) is dynamics, not a spike
+    lag = np.zeros(m)
+    sw = np.where(np.diff(alpha) != 0)[0] + 1
+    lag[sw] = 15.0
+    z2, _ = outliers.spike_scores(lag + rng.standard_normal(m), alpha)
+    assert not (np.abs(z2[sw]) > outliers.OUTLIER_Z).any()
+    sw_w, mask, listed = outliers.find_outliers(r, [(0, "A_deg")], [m], [SimpleNamespace(alpha_rad=alpha, name="x",
+                                                                                     t0_s=0.0, dt_s=0.2)])
+    assert mask.sum() == 3 and {o["row"] for o in listed} == set(rows)
+    assert sw_w[150] == pytest.approx(np.sqrt(outliers.HUBER_K / abs(z[150])))
+    assert {o["size_sigma"] for o in listed if o["row"] == 150} and listed[1]["size_sigma"] > 15  # recorded − local
+
+
+def test_input_correlation_test_level_and_power():
+    rng = np.random.default_rng(6)
+    m = 300
+    u = np.repeat(rng.uniform(38, 65, m // 10), 10) * np.pi / 180
+    ps = [detect.input_correlation_test([(rng.standard_normal(m), np.ones(m, bool), u)])["p_value"]
+          for _ in range(200)]
+    # under the null the p-values are uniform (Kolmogorov–Smirnov at 1 %)
+    assert stats.kstest(ps, "uniform").pvalue > 0.01
+    e = rng.standard_normal(m) + 0.5 * np.roll((u - u.mean()) / u.std(), 2)
+    assert detect.input_correlation_test([(e, np.ones(m, bool), u)])["reject"]
+
+
+def test_coloured_covariance_is_the_variance_of_a_mean_of_ar1_noise():
+    m, rho = 500, 0.7
+    nm = noise.NoiseModel("H_m", np.array([rho]), np.sqrt(1 - rho**2), 1.0, 0.2, m)
+    obj = SimpleNamespace(n_data=m, recs=[SimpleNamespace(observed={"H_m": np.zeros(m)})], noise={"H_m": nm})
+    J = np.ones((m, 1))
+    r = _ar1(m, rho, 7)
+    cov = coloured_covariance(obj, r, J, np.array([[1.0 / m]]))
+    k = np.arange(m)
+    exact = (r @ r / m) * np.sum(rho ** np.abs(k[:, None] - k[None, :])) / m**2  # Var(mean) of AR(1)
+    # lags beyond ρ^k < 0.001 are dropped: Σ_{k>L} 2ρ^k / Σ_k ρ^|k| ≲ 2e-3 of the sum here
+    assert cov[0, 0] == pytest.approx(exact, rel=3e-3)
+    assert cov[0, 0] > 4 * (r @ r / m) / m  # (1 + ρ)/(1 − ρ) ≈ 5.7 times the white-noise value
+
+
+def test_null_recording_with_coloured_noise_and_spikes_does_not_alarm():
+    from semidae.core.data.synth import synthesize
+    from semidae.core.diagnose.api import diagnose
+    from semidae.core.learning.train import DEFAULT_SIGMA
+
+    _, truth, _ = synthesize([], 21, noise=0.0, steps=150)
+    chans = [c for c in DEFAULT_SIGMA if c in truth]
+    rec, spikes = corrupt(truth, chans, DEFAULT_SIGMA, 22, rho=0.6, spike_fraction=0.01)
+    white = diagnose([rec], [], noise_model="white", robust="none")
+    assert white["mismatch_detected"]  # what the white-noise pipeline does with it
+    rep = diagnose([rec], [])
+    assert not rep["mismatch_detected"] and rep["explanation"] == []
+    ch = rep["noise"]["channels"]
+    assert set(ch) == set(chans)
+    # lag-1 correlation of each channel within 4 standard errors (√((1 − ρ²)/n)) of 0.6, minus the
+    # shrinkage of re-estimated initial states
+    assert all(v["order"] >= 1 and abs(v["lag1_correlation"] - 0.6) < 4 * np.sqrt(0.64 / 151) + 0.05
+               for v in ch.values())
+    found = {(o["channel"], o["row"]) for o in rep["noise"]["outliers"]}
+    assert found <= set(spikes) and len(found) >= len(spikes) - 1
+    assert all(15 < abs(o["size_sigma"]) < 25 for o in rep["noise"]["outliers"])
+    with pytest.raises(ValueError, match="noise_model"):
+        diagnose([rec], [], noise_model="pink")
+    with pytest.raises(ValueError, match="robust"):
+        diagnose([rec], [], robust="tukey")

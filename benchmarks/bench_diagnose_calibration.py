@@ -85,7 +85,7 @@ def null_runs(name: str, rho: float, spikes: float, n: int, steps: int, peer: in
     row = {"condition": name, "rho": rho, "spike_fraction": spikes, "recordings": n, "steps": steps,
            "alarms": alarms, "rate": alarms / n, "bound_99": bound, "within_level": alarms <= bound,
            "named_as_physics": sorted(set(named)), "mean_outliers": float(np.mean(outl)),
-           "expected_spikes": spikes * (steps + 1) * len(DEFAULT_SIGMA), "mean_ar_order": float(np.mean(orders)),
+           "injected_spikes": int(round(spikes * (steps + 1))) * len(DEFAULT_SIGMA), "mean_ar_order": float(np.mean(orders)),
            "cpu_s_median": float(np.median(cpu))}
     if peer:
         row.update(white_only_recordings=min(peer, n), white_only_alarms=peer_alarms,
@@ -114,7 +114,7 @@ def main(argv=None) -> int:
         null.append(row)
         print(f"{name:12s} alarms {row['alarms']:3d}/{n} (99% bound {row['bound_99']}) white-only pipeline "
               f"{row.get('white_only_alarms', '-')}/{row.get('white_only_recordings', 0)}  outliers/rec {row['mean_outliers']:.1f} "
-              f"(spikes {row['expected_spikes']:.0f})  mean AR order {row['mean_ar_order']:.2f}", file=sys.stderr,
+              f"(spikes {row['injected_spikes']})  mean AR order {row['mean_ar_order']:.2f}", file=sys.stderr,
               flush=True)
     effects = []
     if not a.no_effects:

@@ -2,7 +2,7 @@
 
 1. **False alarms.** Null recordings (the nominal model is the truth; :func:`semidae.core.data.synth.synthesize`
    noise-free, then corrupted by :mod:`benchmarks._corrupt`), ``--recordings`` per condition (default 50),
-   ``--steps`` steps (default 150, every channel), each diagnosed with the defaults (``noise_model="auto"``,
+   ``--steps`` steps (default 150, every channel), each diagnosed with ``noise_model="auto"`` (the default is ``white``, see README;
    ``robust="huber"``). Conditions: white noise, AR(1) noise with lag-1 correlation 0.3, 0.6 and 0.9 (SPEC.md's
    marginal σ), white noise with 1 % of the samples of every channel replaced by ±20 σ spikes. The mismatch
    test's nominal family level is 3 × 0.001 (:mod:`semidae.core.diagnose.detect`); a condition passes when its
@@ -70,7 +70,7 @@ def null_runs(name: str, rho: float, spikes: float, n: int, steps: int, peer: in
         seed = 1000 + k
         rec, _, _ = make([], seed)
         c0 = time.process_time()
-        rep = diagnose([rec], [])
+        rep = diagnose([rec], [], noise_model="auto")
         cpu.append(time.process_time() - c0)
         alarms += bool(rep["mismatch_detected"])
         named += [e["effect"] for e in rep["explanation"]]
@@ -123,7 +123,7 @@ def main(argv=None) -> int:
         for name, eff, kw in BD.CASES:
             if name in cases:
                 try:
-                    row = BD.run_case(name, eff, kw, make=make)
+                    row = BD.run_case(name, eff, kw, make=make, noise_model="auto")
                 except Exception as exc:  # a row of the table, not a crash
                     row = {"case": name, "effects": eff, "error": f"{type(exc).__name__}: {exc}"}
                 effects.append(row)
@@ -135,7 +135,7 @@ def main(argv=None) -> int:
         ours, peer = [], []
         for name, eff, kw in BD.CASES:
             if name in ([] if a.quick else COST_CASES):
-                ours.append(BD.run_case(name, eff, kw)["cpu_s"])
+                ours.append(BD.run_case(name, eff, kw, noise_model="auto")["cpu_s"])
                 peer.append(BD.run_case(name, eff, kw, noise_model="white", robust="none")["cpu_s"])
         w = next((r for r in null if r["condition"] == "white"), {})
         cost = {"effect_cases": [] if a.quick else COST_CASES, "cpu_s": ours, "white_only_cpu_s": peer,

@@ -116,7 +116,7 @@ def test_null_recording_with_coloured_noise_and_spikes_does_not_alarm():
     rec, spikes = corrupt(truth, chans, DEFAULT_SIGMA, 22, rho=0.6, spike_fraction=0.01)
     white = diagnose([rec], [], noise_model="white", robust="none")
     assert white["mismatch_detected"]  # what the white-noise pipeline does with it
-    rep = diagnose([rec], [])
+    rep = diagnose([rec], [], noise_model="auto")
     assert not rep["mismatch_detected"] and rep["explanation"] == []
     ch = rep["noise"]["channels"]
     assert set(ch) == set(chans)

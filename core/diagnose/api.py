@@ -196,7 +196,7 @@ def _try_neural_slots(nom: FitResult, best: Explained, rest: dict, nominal, pw, 
 def diagnose(recordings: Sequence, holdouts: Sequence = (), description: ModelDescription | dict | None = None,
              progress: Progress | None = None, *, sigma: dict | None = None,
              truths: Sequence[dict] | None = None, holdout_truths: Sequence[dict] | None = None,
-             budget_s: float = 40.0, initial_state_sigma: dict | None = None, noise_model: str = "auto",
+             budget_s: float = 40.0, initial_state_sigma: dict | None = None, noise_model: str = "white",
              robust: str = "huber") -> dict:
     # budget_s: CPU seconds for the effect fits (wall time depends on the machine's load)
     """Diagnose the mismatch between a nominal model and recordings.
@@ -542,7 +542,7 @@ def _corrected_model(final: FitResult, expl: list[dict], onset) -> ModelDescript
 
 def diagnose_to_dir(paths: Sequence[str | Path], out_dir: str | Path, holdouts: Sequence[str | Path] = (),
                     model: str | Path | dict | None = None, progress=None,
-                    initial_state_sigma: dict | None = None, figures: bool = False, noise_model: str = "auto",
+                    initial_state_sigma: dict | None = None, figures: bool = False, noise_model: str = "white",
                     robust: str = "huber") -> dict:
     """Read CSVs, diagnose, write report.json, report.html, model.json and holdout CSVs into ``out_dir``
     (and with ``figures`` the one-page picture diagnosis.png / diagnosis.svg)."""
@@ -573,7 +573,7 @@ def diagnose_task(params: dict, out_dir: str, progress: Progress | None = None) 
         raise ValueError("params.recordings: at least one recording is needed")
     rep = diagnose_to_dir(recs, out_dir, as_list(params.get("holdout") or params.get("holdouts")),
                           params.get("model"), progress, initial_state_sigma=params.get("initial_state_sigma"),
-                          figures=figures_available(), noise_model=params.get("noise_model") or "auto",
+                          figures=figures_available(), noise_model=params.get("noise_model") or "white",
                           robust=params.get("robust") or "huber")
     small = {k: v for k, v in rep.items() if k not in ("holdout_overlay", "residuals", "residual_map",
                                                           "corrected_model")}

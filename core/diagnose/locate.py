@@ -28,6 +28,7 @@ import numpy as np
 
 from semidae.core.numerics.dae import DEG
 from semidae.core.diagnose.effects import Candidate
+from semidae.core.diagnose.regression import projected_gain, ridge_fit
 from semidae.core.diagnose.residuals import EST_STATES, FitResult, HypothesisObjective, Term
 from semidae.core.models.reentry import STATES
 from semidae.core.flayer.simulate import simulate
@@ -79,20 +80,7 @@ class Screening:
 
     def gain(self, cols: np.ndarray) -> tuple[float, np.ndarray]:
         """χ² gain and coefficients of regressing r0 on ``cols`` (K, p) ⟂ the initial-state columns."""
-        cols = np.atleast_2d(cols.T).T
-        if self.transform is not None:
-            cols = self.transform(cols)
-        Xp = cols - self.Q @ (self.Q.T @ cols)
-        scale = np.sqrt(np.maximum(np.einsum("ij,ij->j", Xp, Xp), 1e-300))
-        keep = scale > 1e-9 * max(scale.max(), 1e-300)
-        if not keep.any():
-            return 0.0, np.zeros(cols.shape[1])
-        A = Xp[:, keep] / scale[keep]
-        coef, *_ = np.linalg.lstsq(A, self.r0, rcond=1e-10)
-        fitted = A @ coef
-        beta = np.zeros(cols.shape[1])
-        beta[keep] = coef / scale[keep]
-        return float(2 * self.r0 @ fitted - fitted @ fitted), beta
+        return projected_gain(self.r0, self.Q, cols, self.transform)
 
 
 #: augmented parameter names of each candidate (screening columns)
@@ -312,17 +300,7 @@ def equation_map(sc: Screening, n_bins: int = 16) -> dict:
     t_mid = [float(0.5 * (edges[b] + edges[b + 1] - 1) * sc.dt[0]) for b in range(n_bins)]
     units = {"H": "m/s", "xi": "rad/s", "lambda": "rad/s", "V": "m/s^2", "gamma": "rad/s", "A": "rad/s"}
     for e, name in enumerate(EQUATIONS):
-        cols = equation_columns(sc, e, bins)
-        if sc.transform is not None:
-            cols = sc.transform(cols)
-        Xp = cols - sc.Q @ (sc.Q.T @ cols)
-        G = Xp.T @ Xp
-        lam = 1e-6 * np.trace(G) / n_bins + 1e-300
-        coef = np.linalg.solve(G + lam * np.eye(n_bins), Xp.T @ sc.r0)
-        cov = np.linalg.pinv(G + lam * np.eye(n_bins))
-        fitted = Xp @ coef
-        gain = float(2 * sc.r0 @ fitted - fitted @ fitted)
-        z = coef / np.sqrt(np.maximum(np.diag(cov), 1e-300))
+        gain, coef, z = ridge_fit(sc.r0, sc.Q, equation_columns(sc, e, bins), sc.transform)
         out["equations"].append(name)
         out["gain"].append(gain)
         out["values"].append([float(v) for v in z])

@@ -146,3 +146,15 @@ def test_end_to_end_quick(bench_dir):
     for key in ("train_warm_over_peer", "train_cold_over_peer"):
         assert _positive(res[key])
     assert _positive(res["median_wall_s"]["diagnose_warm"])
+
+
+def test_model_locate_quick(bench_dir):
+    (res,) = run_script(bench_dir / "bench_model_locate.py", quick=True)["results"]
+    assert res["benchmark"] == "model_locate" and res["quick"] is True
+    for row in res["conditioning"]:
+        # both formulations are exact in exact arithmetic; on the short quick records both agree
+        # with central differences far below any noise level
+        assert row["chain_rel_error"] < 1e-5 and _positive(row["cond_Phi_end"])
+    for rates in res["hit_rates"]:
+        for eq in ("x1", "x2"):
+            assert 0 <= rates[f"term_in_{eq}"]["equation_first"] <= rates["seeds"]

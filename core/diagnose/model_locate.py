@@ -33,7 +33,9 @@ unit noise; ``transform`` prewhitens or re-weights rows, as in locate).
   zero before it), the profile of the gain over t_on, its maximiser and a Δχ² = 1 interval;
 - :func:`rank_drivers`: δf_i piecewise constant in quantile bins of a candidate driver (every
   state, algebraic variable, control, output, ``definitions`` entry of the file, and time t),
-  reported as the gain beyond a time trend of the same size;
+  with its gain over a constant error and beyond a time trend of the same size;
+- :func:`rank_equations`: which equation, from the best driver-shaped error of each (the time
+  map alone often cannot tell equations apart: see there);
 - :func:`channel_table`: RMS and whiteness per channel.
 
 **Constrained (index-2) models.** The additive δ_i enters f_i before the constraint acts: the
@@ -71,9 +73,12 @@ class StepJacobians:
     """The per-step linearisation of one recording (see the module docstring).
 
     A : (N, n, n)     ∂y_{k+1}/∂y_k
-    B : (N+1, n, P)   ∂y_{k+1}/∂p of a parameter acting over step k (row N: zeros, no step after)
-    C : dict channel -> (N+1, n)  ∂channel_k/∂y_k (boundary units per SI)
-    D : dict channel -> (N+1, P)  direct ∂channel_k/∂p (through the algebraic variables, outputs)
+    B : (N, n, P)     ∂y_{k+1}/∂p of a parameter acting over step k
+    C : dict channel -> (N+1, n)  row 0: ∂channel_0/∂y_0; row k ≥ 1: ∂channel_k/∂y_{k−1} (through
+        step k−1, so that the algebraic variable at sample k is the one the run produces: the last
+        stage's, order s in the "index2" form, or the re-solved one after a control switch)
+    D : dict channel -> (N+1, P)  row 0: ∂channel_0/∂p; row k ≥ 1: ∂channel_k/∂p with p acting
+        over step k−1 (direct effects through the algebraic variables and the outputs)
     """
 
     A: np.ndarray
@@ -133,7 +138,7 @@ class ModelScreening:
         """χ² gain and coefficients of regressing r0 on ``cols`` (K, p) ⟂ the nuisance columns."""
         return projected_gain(self.r0, self.Q, cols, self.transform)
 
-    def transition(self, i: int) -> np.ndarray:
+    def transition(self, i: int) -> np.ndarray:  # noqa: D401
         """Φ(t_k) = dy_k/dy_0 of recording i, (N+1, n, n), as the product of the per-step A_k."""
         A = self.steps[i].A
         n = A.shape[1]
@@ -214,22 +219,26 @@ def screen_model(fm, objective, theta: np.ndarray, *, transform: Callable | None
     n = model.n_y
     names = [c.name for c in model.constants]
     sel = aug.select(constants=[c.name for c in aug.constants[len(names):]] + names)
-    settings = NewtonSettings(rtol=obj.newton_tolerance, atol=obj.newton_tolerance)
+    # the stage solves of an index-2 step amplify the Newton tolerance by ~1/h² in the algebraic
+    # variable; the one-step pass is cheap, so it runs tighter than the fit's simulations
+    tol = min(obj.newton_tolerance, 1e-12)
+    settings = NewtonSettings(rtol=tol, atol=tol)
     steps = []
     for i, rec in enumerate(obj.recordings):
         tj = traj[i]
         N = len(tj["t"]) - 1
         u = tj["u"]
-        u2 = np.stack([u, np.concatenate([u[1:], u[-1:]])], axis=1)  # (N+1, 2, n_u)
-        one = simulate(aug, u2, tj["y"], t0=tj["t"], h=rec.dt_s, stages=obj.setup.stages, form=obj.setup.form,
-                       z0_guess=tj["z"], parameters=sel, initial_state_parameters=tuple(range(n)), newton=settings)
+        u2 = np.stack([u[:-1], u[1:]], axis=1)  # (N, 2, n_u): step k from sample k to k+1
+        one = simulate(aug, u2, tj["y"][:-1], t0=tj["t"][:-1], h=rec.dt_s, stages=obj.setup.stages,
+                       form=obj.setup.form, z0_guess=tj["z"][:-1], parameters=sel,
+                       initial_state_parameters=tuple(range(n)), newton=settings)
         P = sel.size
-        A = one.dy_dp[:N, 1, :, P:]
-        B = one.dy_dp[:, 1, :, :P].copy()
-        B[N] = 0.0
+        A = one.dy_dp[:, 1, :, P:]
+        B = one.dy_dp[:, 1, :, :P]
         C, D = {}, {}
         for c in rec.observed:
-            S = one.channel_sensitivity(c)[:, 0]  # (N+1, P + n)
+            S = one.channel_sensitivity(c)  # (N, 2, P + n)
+            S = np.concatenate([S[:1, 0], S[:, 1]], axis=0)  # sample 0, then each step's end
             C[c], D[c] = S[:, P:], S[:, :P]
         steps.append(StepJacobians(A, B, C, D))
     rows = [(i, c) for i, rec in enumerate(obj.recordings) for c in sorted(rec.observed)]
@@ -266,33 +275,42 @@ def _per_recording(sc: ModelScreening, weights, i: int) -> np.ndarray:
 
 
 def _response(sc: ModelScreening, i: int, forcing: np.ndarray, direct: dict[str, np.ndarray]) -> dict:
-    """Channel changes (N+1, p) of recording i for a state forcing (N+1, n, p) applied over each
-    step and direct channel effects (N+1, p): x_{k+1} = A_k x_k + forcing_k, out_k = C_k x_k + direct_k."""
+    """Channel changes (N+1, p) of recording i for a state forcing (N, n, p) applied over each step
+    and direct channel effects (N+1, p) (row k: the effect at sample k, see :class:`StepJacobians`):
+    x_0 = 0, x_{k+1} = A_k x_k + forcing_k; out_0 = direct_0, out_k = C_k x_{k−1} + direct_k."""
     st = sc.steps[i]
-    N1, n, p = forcing.shape
-    X = np.zeros((N1, n, p))
-    for k in range(N1 - 1):
+    N, n, p = forcing.shape
+    X = np.zeros((N + 1, n, p))
+    for k in range(N):
         X[k + 1] = st.A[k] @ X[k] + forcing[k]
-    return {c: np.einsum("kn,knp->kp", st.C[c], X) + direct[c] for c in st.C}
+    prev = np.concatenate([X[:1], X[:-1]], axis=0)  # x_{k−1} (x_0 for row 0, which C_0 maps from x_0 = 0)
+    return {c: np.einsum("kn,knp->kp", st.C[c], prev) + direct[c] for c in st.C}
+
+
+def _shift(w: np.ndarray) -> np.ndarray:
+    """Weights at the samples they reach: row 0 w_0, row k ≥ 1 w_{k−1} (the step that produced it)."""
+    return np.concatenate([w[:1], w[:-1]], axis=0)
 
 
 def parameter_columns(sc: ModelScreening, j: int | Sequence[int], weights=1.0) -> np.ndarray:
     """Output columns (K, p) of screening parameter(s) ``j`` (index into ``sc.parameters``) acting
     with per-step weights: for one index, ``weights`` (N+1,) or (N+1, p) per recording (an array
     for all, a list per recording, or a callable (i, sc) -> array); for several indices, a window
-    (N+1,) shared by them. Row k of the weights acts over step k (zero-order hold, like controls)."""
+    (N+1,) shared by them. Row k of the weights acts over step k (zero-order hold, like controls)
+    and on the sample it produces, k + 1 (row 0 also on sample 0; the last row on nothing else)."""
     parts: list[np.ndarray] = []
     resp = []
     for i in range(sc.n_recordings):
         w = _per_recording(sc, weights, i)
         st = sc.steps[i]
+        ws = _shift(w)
         if np.ndim(j) == 0:
-            forcing = st.B[:, :, j][:, :, None] * w[:, None, :]
-            direct = {c: st.D[c][:, j][:, None] * w for c in st.D}
+            forcing = st.B[:, :, j][:, :, None] * w[:-1, None, :]
+            direct = {c: st.D[c][:, j][:, None] * ws for c in st.D}
         else:
             jj = list(j)
-            forcing = st.B[:, :, jj] * w[:, :1, None]
-            direct = {c: st.D[c][:, jj] * w[:, :1] for c in st.D}
+            forcing = st.B[:, :, jj] * w[:-1, :1, None]
+            direct = {c: st.D[c][:, jj] * ws[:, :1] for c in st.D}
         resp.append(_response(sc, i, forcing, direct))
     for (i, c), m in zip(sc.rows, sc.n_rows):
         parts.append(resp[i][c][:m] / sc.sigma[c])
@@ -444,14 +462,16 @@ def time_bins(sc: ModelScreening, n_bins: int) -> tuple[Callable, list[float]]:
     return fn, [float(0.5 * (edges[b] + edges[b + 1])) for b in range(n_bins)]
 
 
-def equation_map(sc: ModelScreening, n_bins: int = 16) -> dict:
+def equation_map(sc: ModelScreening, n_bins: int = 16, *, drivers: bool = True) -> dict:
     """Per state equation, an additive error piecewise constant on ``n_bins`` time bins.
 
     Returns ``equations`` [state names], ``units`` [rate unit per equation, the units the
     equations see], ``t`` [bin centres, s since the recording's start], ``values`` (n_eq, n_bins)
     z-scores and ``estimate_si`` (n_eq, n_bins) of the error the model lacks (add it to f_i to
     reduce the residual), ``gain`` (n_eq,) χ² gain of each equation's n_bins columns, and
-    ``notes`` (unobservable equations, constrained models).
+    ``notes`` (unobservable equations, constrained models, equations the map cannot tell apart).
+    With ``drivers``, also ``driver`` (n_eq,) and ``driver_gain`` (n_eq,): each equation's best
+    driver-shaped error (:func:`rank_equations`), the evidence for *which* equation.
     """
     fn, centres = time_bins(sc, n_bins)
     out = {"equations": [], "units": [], "t": centres, "values": [], "estimate_si": [], "gain": [],
@@ -469,6 +489,15 @@ def equation_map(sc: ModelScreening, n_bins: int = 16) -> dict:
         out["values"].append([float(x) for x in z])
         out["estimate_si"].append([float(x) for x in coef])
         out["gain"].append(gain)
+    g = sorted(out["gain"], reverse=True)
+    if len(g) > 1 and g[0] - g[1] < max(DISTINCT_CHI2, 0.02 * g[0]):
+        top = out["equations"][int(np.argmax(out["gain"]))]
+        out["notes"].append(f"the time map does not tell the equations apart (best {top}, {g[0]:.1f} against "
+                            f"{g[1]:.1f}): an error in time can move between equations; see rank_equations")
+    if drivers:
+        best = {r["equation"]: r for r in rank_equations(sc)}
+        out["driver"] = [best[e]["driver"] for e in out["equations"]]
+        out["driver_gain"] = [best[e]["gain"] for e in out["equations"]]
     return out
 
 
@@ -520,12 +549,23 @@ def _slot_values(model: SymbolicDAE, t: dict) -> np.ndarray:
     return np.stack([model.modules[s.name].value(X[s.name]) for s in model.slots], axis=1)
 
 
-def _quantile_bins(values: list[np.ndarray], window: list[np.ndarray], n_bins: int) -> Callable:
+def _quantile_bins(values: list[np.ndarray], window: list[np.ndarray], n_bins: int, basis: str = "linear") -> Callable:
+    """Weights (i, sc) -> (N+1, p) of a function of x on knots at the quantiles of x (pooled over
+    the window's samples): "constant" indicators of the n_bins bins (p = n_bins), or "linear"
+    hat functions at the n_bins + 1 knots (p = n_bins + 1; continuous, piecewise linear)."""
     allx = np.concatenate([x[w > 0] for x, w in zip(values, window)])
     edges = np.unique(np.quantile(allx, np.linspace(0, 1, n_bins + 1)))
 
     def fn(i, s):
         x = values[i]
+        if basis == "linear" and len(edges) > 1:
+            xc = np.clip(x, edges[0], edges[-1])
+            k = np.clip(np.searchsorted(edges, xc, side="right") - 1, 0, len(edges) - 2)
+            frac = (xc - edges[k]) / (edges[k + 1] - edges[k])
+            B = np.zeros((len(x), len(edges)))
+            B[np.arange(len(x)), k] = 1.0 - frac
+            B[np.arange(len(x)), k + 1] += frac
+            return B * window[i][:, None]
         k = np.clip(np.searchsorted(edges, x, side="right") - 1, 0, max(len(edges) - 2, 0))
         B = np.zeros((len(x), max(len(edges) - 1, 1)))
         B[np.arange(len(x)), k] = 1.0
@@ -543,22 +583,33 @@ def _spearman(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.corrcoef(_rank(a), _rank(b))[0, 1])
 
 
+#: Δχ² between two fits with as many parameters each below which they are not told apart
+#: (a likelihood ratio of 20, 2 ln 20 ≈ 6.0; Royall 1997's "strong evidence" is 32, "fairly strong" 8)
+DISTINCT_CHI2 = 2 * np.log(20.0)
+
+
 def rank_drivers(sc: ModelScreening, state: str | int, onset_s: float | None = None,
-                 candidates: Sequence[str] | None = None, n_bins: int = 10) -> list[dict]:
+                 candidates: Sequence[str] | None = None, n_bins: int = 10,
+                 basis: str = "linear") -> list[dict]:
     """Which quantity the error in ``state``'s equation is a function of, best first.
 
-    Per candidate x (default: :func:`driver_values`), δf_state is piecewise constant in ``n_bins``
-    quantile bins of x (after ``onset_s`` only, when given); ``gain`` is its χ² gain beyond a time
-    trend with as many bins (quantile bins of t, itself reported as the gain over a constant),
-    ``gain_over_constant`` without the trend. Rows: ``driver``, ``unit``, ``kind``, ``gain``,
-    ``gain_over_constant``, ``over`` ("time trend" | "constant"), ``collinear_with_time``
-    (|rank correlation with t| > 0.95: monotone along the record, indistinguishable from a
-    trend), ``same_as`` (drivers with rank correlation > 0.999: indistinguishable from this one
-    on these records) and ``note`` when either holds.
+    Per candidate x (default: every entry of :func:`driver_values`, time ``t`` included),
+    δf_state = g(x) with g piecewise constant on ``n_bins`` quantile bins of x (fitted after
+    ``onset_s`` only, when given). Every candidate has the same number of coefficients, so their
+    χ² gains over a constant error compare directly (``gain``, the sort key; the maximum-likelihood
+    driver is first). ``gain_beyond_trend`` is the gain of adding x's bins to a time trend with as
+    many bins (as :func:`semidae.core.diagnose.locate.rank_drivers` reports): what x explains that
+    a slow drift cannot. Rows: ``driver``, ``unit``, ``kind``, ``gain``, ``gain_beyond_trend``
+    (None for t), ``collinear_with_time`` (|rank correlation with t| > 0.95: monotone along the
+    record), ``same_as`` (candidates with rank correlation > 0.999: indistinguishable from this
+    one on these records) and ``note`` saying so, or that x does not beat the time trend by
+    :data:`DISTINCT_CHI2`.
     """
     e = state_index(sc, state)
     drivers = driver_values(sc)
-    names = list(candidates) if candidates is not None else [d for d in drivers if d != "t"]
+    names = list(candidates) if candidates is not None else list(drivers)
+    if "t" not in names:
+        names.append("t")
     unknown = [d for d in names if d not in drivers]
     if unknown:
         raise KeyError(f"unknown driver(s) {unknown}; candidates: {sorted(drivers)}")
@@ -573,35 +624,68 @@ def rank_drivers(sc: ModelScreening, state: str | int, onset_s: float | None = N
         return parameter_columns(sc, e, fn)
 
     const = sc.gain(cols(lambda i, s: window[i][:, None]))[0]
-    Tcols = cols(_quantile_bins(drivers["t"]["values"], window, n_bins))
+    Tcols = cols(_quantile_bins(drivers["t"]["values"], window, n_bins, basis))
     g_time = sc.gain(Tcols)[0]
-    pooled = {d: np.concatenate([x[w > 0] for x, w in zip(drivers[d]["values"], window)]) for d in [*names, "t"]}
-    out = [{"driver": "t", "unit": "s", "kind": "time", "gain": float(g_time - const),
-            "gain_over_constant": float(g_time - const), "over": "constant"}]
+    pooled = {d: np.concatenate([x[w > 0] for x, w in zip(drivers[d]["values"], window)]) for d in names}
+    out = []
     for d in names:
         if d == "t":
-            continue
-        Dcols = cols(_quantile_bins(drivers[d]["values"], window, n_bins))
-        g = sc.gain(np.concatenate([Tcols, Dcols], axis=1))[0]
-        out.append({"driver": d, "unit": drivers[d]["unit"], "kind": drivers[d]["kind"], "gain": float(g - g_time),
-                    "gain_over_constant": float(sc.gain(Dcols)[0] - const), "over": "time trend"})
+            g, beyond = g_time, None
+        else:
+            Dcols = cols(_quantile_bins(drivers[d]["values"], window, n_bins, basis))
+            g = sc.gain(Dcols)[0]
+            beyond = float(sc.gain(np.concatenate([Tcols, Dcols], axis=1))[0] - g_time)
+        out.append({"driver": d, "unit": drivers[d]["unit"], "kind": drivers[d]["kind"], "gain": float(g - const),
+                    "gain_beyond_trend": beyond})
     for row in out:
         d = row["driver"]
         notes = []
+        if np.ptp(pooled[d]) == 0:
+            notes.append(f"{d} is constant on these records")
         if d != "t":
             row["collinear_with_time"] = bool(abs(_spearman(pooled[d], pooled["t"])) > 0.95)
             if row["collinear_with_time"]:
                 notes.append(f"{d} is monotone along the record: indistinguishable from a time trend")
+            elif row["gain_beyond_trend"] < DISTINCT_CHI2:
+                notes.append(f"{d} explains no more than a time trend does")
         same = [o for o in names if o != d and abs(_spearman(pooled[d], pooled[o])) > 0.999]
         row["same_as"] = same
         if same:
             notes.append(f"{d} is indistinguishable from {', '.join(same)} on these records")
-        if np.ptp(pooled[d]) == 0:
-            notes.append(f"{d} is constant on these records")
         if notes:
             row["note"] = "; ".join(notes)
     out.sort(key=lambda r: -r["gain"])
     return out
+
+
+def rank_equations(sc: ModelScreening, onset_s: float | None = None, candidates: Sequence[str] | None = None,
+                   n_bins: int = 10, basis: str = "linear") -> list[dict]:
+    """Which state equation lacks a term, from the structure of the error: per equation, the best
+    driver of :func:`rank_drivers` and its gain, best equation first.
+
+    The time-binned :func:`equation_map` says *when*; it often cannot say *which* equation: when
+    the observed channels are downstream of several equations, an error piecewise constant in time
+    in one can mimic one in another (any output change can be produced through the equation of the
+    observed state). An error that is a function of the model's variables, g(x), cannot be moved
+    between equations that way, which is what this ranking uses. Rows: ``equation``, ``unit``,
+    ``driver``, ``gain``, ``gain_beyond_trend``, ``drivers`` (the full ranking); the first row
+    also ``margin`` (its gain minus the second equation's) and, when that is below
+    :data:`DISTINCT_CHI2`, a ``note`` that the data do not tell the two apart.
+    """
+    states = sc.fm.model.variables[0]
+    rows = []
+    for e, v in enumerate(states):
+        ranking = rank_drivers(sc, e, onset_s, candidates, n_bins, basis)
+        best = ranking[0]
+        rows.append({"equation": v.name, "unit": _rate_unit(v.unit), "driver": best["driver"], "gain": best["gain"],
+                     "gain_beyond_trend": best["gain_beyond_trend"], "drivers": ranking})
+    rows.sort(key=lambda r: -r["gain"])
+    if len(rows) > 1:
+        rows[0]["margin"] = float(rows[0]["gain"] - rows[1]["gain"])
+        if rows[0]["margin"] < DISTINCT_CHI2:
+            rows[0]["note"] = (f"the {rows[0]['equation']} and {rows[1]['equation']} equations are not told apart "
+                               f"(gains within {rows[0]['margin']:.1f})")
+    return rows
 
 
 # ----------------------------------------------------------------------------- channels

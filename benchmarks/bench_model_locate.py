@@ -89,8 +89,14 @@ def conditioning(system: str, n: int) -> dict:
     st = sc.steps[0]
     acc = np.zeros(m0.n_y)
     X = np.zeros((n + 1, m0.n_y))
+    singular = False
     for k in range(n):
-        acc = acc + np.linalg.solve(Phi[k + 1], st.B[k, :, e] * w[k])
+        try:
+            acc = acc + np.linalg.solve(Phi[k + 1], st.B[k, :, e] * w[k])
+        except np.linalg.LinAlgError:  # Φ(t) numerically singular: the peer cannot go on
+            singular = True
+            X[k + 1:] = np.nan
+            break
         X[k + 1] = Phi[k + 1] @ acc
     prev = np.concatenate([X[:1], X[:-1]])
     ws = np.concatenate([w[:1], w[:-1]])  # the step that produced each sample (see StepJacobians)
@@ -109,6 +115,7 @@ def conditioning(system: str, n: int) -> dict:
     peer_err = float(np.abs(peer - fd).max() / scale) if np.all(np.isfinite(peer)) else float("inf")
     return {"system": system, "equation": state, "N": n, "record_s": n * h,
             "chain_rel_error": float(np.abs(chain - fd).max() / scale), "inverse_transition_rel_error": peer_err,
+            "inverse_transition_singular": singular,
             "cond_Phi_end": float(np.linalg.cond(Phi[-1]))}
 
 

@@ -247,7 +247,6 @@ def screen_model(fm, objective, theta: np.ndarray, *, transform: Callable | None
     if model.constraint is not None:
         notes.append("constrained (index-2) model: an equation error acts after the constraint force has taken "
                      "its component normal to the constraint manifold; unobservable directions give zero columns")
-    obj.residuals(theta)  # leave the model at θ (the screening simulation does not touch it)
     return ModelScreening(fm, obj, theta, [v.name for v in model.variables[0]],
                           [f"delta:{v.name}" for v in model.variables[0]] + names, rows, n_rows, r0, Q,
                           {c: obj.sigma[c] for c in obj.channels}, traj, steps, [r.dt_s for r in obj.recordings],
@@ -333,12 +332,8 @@ def additive_columns(sc: ModelScreening, state: str | int, weights=1.0) -> np.nd
     over [t_k, t_{k+1}). Returns (K,) for one column, (K, p) for p, in residual order, noise units.
     """
     cols = parameter_columns(sc, state_index(sc, state), weights)
-    return cols[:, 0] if np.ndim(weights if not callable(weights) and not isinstance(weights, (list, tuple))
-                                  else _per_recording_raw(sc, weights)) < 2 else cols
-
-
-def _per_recording_raw(sc: ModelScreening, weights):
-    return weights(0, sc) if callable(weights) else weights[0]
+    first = weights(0, sc) if callable(weights) else weights[0] if isinstance(weights, (list, tuple)) else weights
+    return cols[:, 0] if np.ndim(first) < 2 else cols
 
 
 def additive_fn(sc: ModelScreening, state: str | int, weights=1.0) -> ColumnsFn:
@@ -376,12 +371,18 @@ def onset_columns(sc: ModelScreening, cols_from_start: ColumnsFn, onset_index) -
     return cols_from_start(_windows(sc, onset_index))
 
 
+def _onset_indices(sc: ModelScreening, onset_s: float) -> list[int]:
+    """The sample of each recording at ``onset_s`` seconds after its start."""
+    return [int(round(onset_s / dt)) for dt in sc.dt]
+
+
 def onset_profile(sc: ModelScreening, columns_fn: ColumnsFn, grid: Sequence[float] | None = None, *,
                   refine: bool = True) -> dict:
     """Gain of a change as a function of its onset time.
 
-    ``grid``: onset times (s since each recording's start); default every ~1/48 of the shortest
-    record from its 3rd to its 4th-last sample. With ``refine`` every sample within one grid
+    ``grid``: onset times (s since each recording's start; each recording switches at its sample
+    nearest to it); default every ~1/48 of the shortest record from its 3rd to its 4th-last
+    sample (in steps of the first recording). With ``refine`` every sample within one grid
     spacing of the best point is added. Returns ``t_s`` (G,) sorted onset times, ``gain`` (G,),
     ``onset_s`` (the maximiser), ``onset_std_s`` (half the width of the Δχ² = 1 profile interval
     around it, at least half a step), ``gain_from_start``, ``coef`` (at the maximiser).
@@ -399,7 +400,7 @@ def onset_profile(sc: ModelScreening, columns_fn: ColumnsFn, grid: Sequence[floa
 
     def at(k: int):
         if k not in evals:
-            evals[k] = sc.gain(onset_columns(sc, columns_fn, k))
+            evals[k] = sc.gain(onset_columns(sc, columns_fn, _onset_indices(sc, k * dt)))
         return evals[k]
 
     for k in ks:

@@ -5,20 +5,23 @@ vehicle). Everything is linearised around the fitted nominal model and costs no 
 
 **Per-step linearisation.** At the fit, the discrete Radau map of a model file's DAE is
 y_{k+1} = F_k(y_k, p) (p: screening parameters held over step k). One batched RTRL call of
-N + 1 one-step trajectories, started at the fitted samples y_k with their controls, gives the
-exact per-step Jacobians
+N one-step trajectories, started at the fitted samples y_k with their controls, gives the exact
+per-step Jacobians
 
     A_k = ∂y_{k+1}/∂y_k (n, n),   B_k = ∂y_{k+1}/∂p (n, P),
-    C_k = ∂(channel)_k/∂y_k (through the consistent algebraic variables),  D_k = ∂(channel)_k/∂p,
+    C_{k+1} = ∂(channel)_{k+1}/∂y_k,   D_{k+1} = ∂(channel)_{k+1}/∂p   (through step k),
 
 for P = n additive terms δ_i (a constant added to the right-hand side of state equation i; see
-:func:`augmented_model`) and every declared constant. A change that acts over step k with weight
+:func:`augmented_model`) and every declared constant. Taking the channel at sample k+1 through
+the step that produced it keeps the algebraic variable the run has there (the last stage's: order
+s in the "index2" form, not a fresh consistent solve). A change that acts over step k with weight
 w_k moves the state by the linear recursion x_{k+1} = A_k x_k + B_k w_k (x_0 = 0) and the channel
-at sample k by C_k x_k + D_k w_k. The recursion never inverts the transition Φ(t) = Π A_k: the
-form Φ(t) Σ_s Φ(s)⁻¹ B_s w_s that :mod:`~semidae.core.diagnose.locate` uses blows up for a
-decaying system (‖Φ(s)⁻¹‖ grows like exp(s/τ)); the per-step chain is exact for the discrete map
-and well conditioned. Π A_k equals the full run's initial-state sensitivity to Newton
-tolerance (tested).
+at sample k+1 by C_{k+1} x_k + D_{k+1} w_k. The recursion never inverts the transition
+Φ(t) = Π A_k: the form Φ(t) Σ_s Φ(s)⁻¹ B_s w_s that :mod:`~semidae.core.diagnose.locate` uses
+breaks down for a decaying system (‖Φ(s)⁻¹‖ grows like exp(s/τ); on the aircraft example's
+short-period mode Φ is numerically singular after 15 s, benchmarks/bench_model_locate.py); the
+per-step chain is exact for the discrete map and well conditioned. Π A_k equals the full run's
+initial-state sensitivity to Newton tolerance (tested).
 
 **Score tests.** Output columns X (K, p) of a candidate change, in the objective's residual order
 (recording, then sorted channel; noise units), are regressed against the nominal residual r0 (K,)

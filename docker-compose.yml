@@ -1,5 +1,9 @@
-# The API, a Dask scheduler and two Dask workers sharing one data volume.
-# The workers open the store at the same path (/data) as the API: that is the contract.
+# The API, a Dask scheduler and two Dask workers; the API alone holds the data volume.
+# The workers are stateless compute (issue 16): a job travels to them through the scheduler with
+# its parameters, model and recordings' bytes, and its result and files come back the same way,
+# so no worker mounts the data volume or any disk another service mounts (each keeps a kernel
+# cache of its own: compiled F-layers, a pure cache). The PostgreSQL deployment, two API replicas
+# behind one port, is docker-compose.postgres.yml.
 #   docker compose up --build        then open http://localhost:8000
 # Settings from the environment of `docker compose`:
 #   SEMIDAE_API_TOKEN   require `Authorization: Bearer <token>` on every mutating request
@@ -52,8 +56,7 @@ services:
     command: ["dask", "worker", "tcp://scheduler:8786", "--nthreads", "1", "--nworkers", "1",
               "--name", "worker-1", "--no-dashboard", "--dashboard-address", ":8789"]
     volumes:
-      - semidae-data:/data
-      - semidae-cache:/home/semidae/.cache/semidae
+      - semidae-cache-worker-1:/home/semidae/.cache/semidae   # this worker's own compiled kernels
     healthcheck:
       <<: *probe
       test: ["CMD", "python", "-c", "import sys,urllib.request as u; sys.exit(u.urlopen('http://127.0.0.1:8789/health', timeout=4).read() != b'ok')"]
@@ -66,7 +69,11 @@ services:
     <<: *worker
     command: ["dask", "worker", "tcp://scheduler:8786", "--nthreads", "1", "--nworkers", "1",
               "--name", "worker-2", "--no-dashboard", "--dashboard-address", ":8789"]
+    volumes:
+      - semidae-cache-worker-2:/home/semidae/.cache/semidae
 
 volumes:
   semidae-data:
   semidae-cache:
+  semidae-cache-worker-1:
+  semidae-cache-worker-2:

@@ -1,10 +1,14 @@
-"""The deployment's contract checked on the files, fast and without an engine, and the checks
-shown to catch each breakage on purpose (the test of tests/deploy/test_compose.py).
+"""The deployments' contract checked on the files, fast and without an engine, and the checks
+shown to catch each breakage on purpose (the test of tests/deploy/test_compose.py and
+tests/deploy/test_compose_postgres.py).
 
-The live test fails on the same breakages by running them: a probe of the wrong port keeps a
-container ``unhealthy`` (the wait for healthy fails), a worker without the data volume fails the
-jobs it runs (it cannot open the store), a token not passed answers 202 where 401 is expected,
-a worker wired to another scheduler never takes the jobs (they stay queued past the timeout).
+The live tests fail on the same breakages by running them: a probe of the wrong port keeps a
+container ``unhealthy`` (the wait for healthy fails), a token not passed answers 202 where 401
+is expected, a worker wired to another scheduler never takes the jobs (they stay queued past
+the timeout), an API replica on another database does not see the other's jobs, a proxy
+upstream missing a replica leaves it without requests (the spread check fails). A worker that
+mounts the data volume would still work, which is why the rule, not a run, catches it: the live
+tests assert the same on the running containers' mounts.
 """
 from __future__ import annotations
 
@@ -23,8 +27,22 @@ def doc():
     return compose_rules.load()
 
 
+@pytest.fixture(scope="module")
+def pg_doc():
+    return compose_rules.load(name=compose_rules.POSTGRES_COMPOSE_FILE)
+
+
+@pytest.fixture(scope="module")
+def nginx_conf():
+    return (ROOT / compose_rules.NGINX_CONF).read_text()
+
+
 def test_the_compose_file_keeps_the_contract(doc):
     assert compose_rules.problems(doc) == []
+
+
+def test_the_postgres_compose_file_keeps_the_contract(pg_doc, nginx_conf):
+    assert compose_rules.postgres_problems(pg_doc, nginx_conf) == []
 
 
 def test_the_dockerfile_keeps_the_image_small_and_unprivileged():
@@ -52,8 +70,12 @@ def _break(doc, how):
     elif how == "api probe ignores the status":
         s["api"]["healthcheck"]["test"] = ["CMD", "python", "-c", "import urllib.request as u; "
                                            "u.urlopen('http://127.0.0.1:8000/api/health')"]
-    elif how == "worker without the data volume":
-        s["worker-1"]["volumes"] = [v for v in s["worker-1"]["volumes"] if not v.startswith("semidae-data")]
+    elif how == "worker mounts the data volume":
+        s["worker-1"]["volumes"] = [*s["worker-1"]["volumes"], "semidae-data:/data"]
+    elif how == "workers share a kernel cache":
+        s["worker-2"]["volumes"] = list(s["worker-1"]["volumes"])
+    elif how == "worker without a kernel cache":
+        s["worker-2"]["volumes"] = []
     elif how == "api data elsewhere":
         s["api"]["volumes"][0] = "semidae-data:/srv/data"
     elif how == "no kernel cache":
@@ -75,7 +97,9 @@ BREAKAGES = {
     "worker probes the API": "worker-2: the health check",
     "scheduler without a probe": "scheduler: no health check",
     "api probe ignores the status": "api: the health check",
-    "worker without the data volume": "worker-1: must mount 'semidae-data'",
+    "worker mounts the data volume": "worker-1: mounts the data volume",
+    "workers share a kernel cache": "worker-2: shares ['semidae-cache-worker-1']",
+    "worker without a kernel cache": "worker-2: must mount a kernel cache of its own",
     "api data elsewhere": "api: must mount 'semidae-data'",
     "no kernel cache": "'semidae-cache' is not declared",
     "token not passed": "SEMIDAE_API_TOKEN must be passed",
@@ -90,6 +114,62 @@ BREAKAGES = {
 def test_each_breakage_is_caught(doc, how):
     found = compose_rules.problems(_break(doc, how))
     assert any(BREAKAGES[how] in p for p in found), found
+
+
+def _break_pg(doc, conf, how):
+    d = copy.deepcopy(doc)
+    s = d["services"]
+    if how == "one replica":
+        del s["api-2"]
+        s["proxy"]["depends_on"].pop("api-2")
+    elif how == "replicas share a server id":
+        s["api-2"]["environment"]["SEMIDAE_SERVER_ID"] = "api-1"
+    elif how == "replica on another database":
+        s["api-2"]["environment"]["SEMIDAE_DATABASE_URL"] = "postgresql://semidae:semidae@postgres:5432/other"
+    elif how == "replica with a wrong password":
+        s["api-1"]["environment"]["SEMIDAE_DATABASE_URL"] = "postgresql://semidae:nope@postgres:5432/semidae"
+    elif how == "replica token not passed":
+        del s["api-2"]["environment"]["SEMIDAE_API_TOKEN"]
+    elif how == "replica with a volume":
+        s["api-1"]["volumes"] = ["semidae-pg:/data"]
+    elif how == "postgres without a volume":
+        del s["postgres"]["volumes"]
+    elif how == "postgres probe missing":
+        del s["postgres"]["healthcheck"]
+    elif how == "replica publishes its port":
+        s["api-1"]["ports"] = ["127.0.0.1:8001:8000"]
+    elif how == "proxy misses a replica":
+        conf = conf.replace("server api-2:8000", "# server api-2:8000")
+    elif how == "proxy listens elsewhere":
+        conf = conf.replace("listen 8080", "listen 8081")
+    elif how == "worker mounts the data volume":
+        s["worker-2"]["volumes"] = [*s["worker-2"]["volumes"], "semidae-data:/data"]
+    elif how == "replica submits elsewhere":
+        s["api-1"]["environment"]["SEMIDAE_DASK_SCHEDULER"] = "tcp://other:8786"
+    return d, conf
+
+
+PG_BREAKAGES = {
+    "one replica": "at least two API replicas",
+    "replicas share a server id": "distinct SEMIDAE_SERVER_ID",
+    "replica on another database": "api-2: SEMIDAE_DATABASE_URL must name",
+    "replica with a wrong password": "api-1: the password",
+    "replica token not passed": "api-2: SEMIDAE_API_TOKEN must be passed",
+    "replica with a volume": "api-1: mounts ['semidae-pg']",
+    "postgres without a volume": "postgres: must keep its cluster",
+    "postgres probe missing": "postgres: no health check",
+    "replica publishes its port": "api-1: publishes a port",
+    "proxy misses a replica": "proxy: nginx.conf's upstream is ['api-1:8000']",
+    "proxy listens elsewhere": "proxy: publishes ['8080'], nginx listens on ['8081']",
+    "worker mounts the data volume": "worker-2: mounts the data volume",
+    "replica submits elsewhere": "api-1: SEMIDAE_DASK_SCHEDULER",
+}
+
+
+@pytest.mark.parametrize("how", sorted(PG_BREAKAGES))
+def test_each_postgres_breakage_is_caught(pg_doc, nginx_conf, how):
+    found = compose_rules.postgres_problems(*_break_pg(pg_doc, nginx_conf, how))
+    assert any(PG_BREAKAGES[how] in p for p in found), found
 
 
 def test_apt_mirror_is_read_from_both_source_formats(tmp_path: Path):
@@ -125,10 +205,10 @@ def test_pip_conf_carries_only_what_a_build_can_reach(monkeypatch):
 
 
 def test_the_live_test_skips_with_the_reason_where_it_cannot_run(monkeypatch):
-    from tests.deploy import test_compose
+    from tests.support import deploy
 
-    monkeypatch.setattr(test_compose.os, "geteuid", lambda: 1000)
-    assert "needs root" in test_compose.why_not()
-    monkeypatch.setattr(test_compose.os, "geteuid", lambda: 0)
-    monkeypatch.setattr(test_compose.shutil, "which", lambda name: None)
-    assert "no docker client" in test_compose.why_not()
+    monkeypatch.setattr(deploy.os, "geteuid", lambda: 1000)
+    assert "needs root" in deploy.why_not()
+    monkeypatch.setattr(deploy.os, "geteuid", lambda: 0)
+    monkeypatch.setattr(deploy.shutil, "which", lambda name: None)
+    assert "no docker client" in deploy.why_not()

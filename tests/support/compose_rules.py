@@ -1,34 +1,51 @@
-"""What the deployment must be, read off docker-compose.yml and the Dockerfile without an engine.
+"""What the deployments must be, read off the compose files, the Dockerfile and the proxy's
+nginx.conf without an engine.
 
-:func:`problems` lists, in words, every way the compose file breaks the deployment's contract:
+:func:`problems` lists, in words, every way ``docker-compose.yml`` (one API on SQLite) breaks
+the deployment's contract, :func:`postgres_problems` the same for ``docker-compose.postgres.yml``
+(PostgreSQL, API replicas behind a proxy). The rules:
 
-- health: every service has a health check of its own, probing the port that service serves
-  (the api its ``/api/health`` and its ``"ok"`` status, the scheduler and each worker Dask's
-  ``/health`` on their own ``--dashboard-address``), never the image's API probe where no API runs;
-- volumes: the api and every worker mount the same data volume at the image's
-  ``SEMIDAE_DATA_DIR`` and the kernel cache at the semidae user's cache folder, both declared;
-- token: the api takes ``SEMIDAE_API_TOKEN`` from the environment of ``docker compose``;
-- wiring: every worker connects to the address the api submits to (``SEMIDAE_DASK_SCHEDULER``),
-  which is the scheduler service on its ``--port``; at least two workers with distinct names.
+- health: every service has a health check of its own, probing what that service serves (an
+  API its ``/api/health`` and its ``"ok"`` status, the scheduler and each worker Dask's
+  ``/health`` on their own ``--dashboard-address``, PostgreSQL ``pg_isready``, the proxy its
+  ``/proxy/health``), never the image's API probe where no API runs;
+- volumes: the SQLite api mounts the data volume at the image's ``SEMIDAE_DATA_DIR`` and a
+  kernel cache; the workers are stateless (issue 16: a job's inputs and outputs travel through
+  Dask), so a worker mounts neither the data volume nor any volume another service mounts,
+  only a kernel cache of its own at the semidae user's cache folder; with PostgreSQL the API
+  replicas mount no volume at all (their ``/data`` is a cache of the database) and PostgreSQL
+  keeps its cluster in a declared named volume;
+- token: every API takes ``SEMIDAE_API_TOKEN`` from the environment of ``docker compose``;
+- wiring: every worker connects to the address every API submits to
+  (``SEMIDAE_DASK_SCHEDULER``), the scheduler service on its ``--port``; at least two workers
+  with distinct names; with PostgreSQL at least two API replicas with distinct
+  ``SEMIDAE_SERVER_ID`` on the database the postgres service creates, and the proxy's upstream
+  names exactly those replicas on the port they serve, behind the one published port.
 
 tests/deploy/test_compose_rules.py runs these on the real files and on copies broken on purpose;
-tests/deploy/test_compose.py runs them before building anything.
+the live tests (tests/deploy/test_compose.py, test_compose_postgres.py) run them before building.
 """
 from __future__ import annotations
 
 import re
 from pathlib import Path
+from urllib.parse import urlsplit
 
 import yaml
 
 ROOT = Path(__file__).resolve().parents[2]
+COMPOSE_FILE, POSTGRES_COMPOSE_FILE = "docker-compose.yml", "docker-compose.postgres.yml"
+NGINX_CONF = "deploy/proxy/nginx.conf"
 DATA_VOLUME, CACHE_VOLUME = "semidae-data", "semidae-cache"
 CACHE_PATH = "/home/semidae/.cache/semidae"
+#: where the postgres image (deploy/postgres/Dockerfile) keeps its cluster
+PGDATA = "/var/lib/postgresql/data"
+API_PORT = "8000"
 
 
-def load(root: Path = ROOT) -> dict:
-    """docker-compose.yml as a dict (YAML anchors and merge keys resolved)."""
-    return yaml.safe_load((root / "docker-compose.yml").read_text())
+def load(root: Path = ROOT, name: str = COMPOSE_FILE) -> dict:
+    """A compose file as a dict (YAML anchors and merge keys resolved)."""
+    return yaml.safe_load((root / name).read_text())
 
 
 def dockerfile_env(root: Path = ROOT) -> dict[str, str]:
@@ -39,6 +56,19 @@ def dockerfile_env(root: Path = ROOT) -> dict[str, str]:
         if line.startswith("ENV "):
             env.update(re.findall(r"(\w+)=(\S+)", line))
     return env
+
+
+def nginx_upstreams(text: str) -> list[str]:
+    """``host:port`` of every ``server`` in the ``upstream`` blocks of an nginx.conf."""
+    out = []
+    for block in re.findall(r"upstream\s+\S+\s*\{([^}]*)\}", re.sub(r"#[^\n]*", "", text)):
+        out += re.findall(r"^\s*server\s+([^\s;]+)", block, flags=re.M)
+    return out
+
+
+def nginx_listen(text: str) -> list[str]:
+    """The ports the nginx.conf's servers listen on."""
+    return [m.split(":")[-1] for m in re.findall(r"^\s*listen\s+([^\s;]+)", re.sub(r"#[^\n]*", "", text), flags=re.M)]
 
 
 def _option(command: list[str], flag: str) -> str | None:
@@ -66,26 +96,42 @@ def _mounts(service: dict) -> dict[str, str]:
     return out
 
 
-def problems(doc: dict, env: dict[str, str] | None = None) -> list[str]:
-    """Every broken property of the compose file ``doc`` (empty when the deployment is sound)."""
-    env = dockerfile_env() if env is None else env
-    data_dir = env.get("SEMIDAE_DATA_DIR")
-    services = doc.get("services") or {}
-    found: list[str] = []
-    api = services.get("api")
-    scheduler = services.get("scheduler")
-    if api is None or scheduler is None:
-        return ["the compose file must define the services 'api' and 'scheduler'"]
-    workers = {name: s for name, s in services.items()
-               if isinstance(s.get("command"), list) and s["command"][:2] == ["dask", "worker"]}
+def _env(service: dict) -> dict[str, str]:
+    env = service.get("environment") or {}
+    if isinstance(env, list):
+        env = dict(e.split("=", 1) if "=" in e else (e, "${" + e + "}") for e in env)
+    return {k: str(v) for k, v in env.items()}
 
-    # health checks fit each service
-    for name, service in services.items():
-        if not _probe(service):
-            found.append(f"{name}: no health check of its own (the image's probes the API on port 8000)")
+
+def _workers(services: dict) -> dict[str, dict]:
+    return {name: s for name, s in services.items()
+            if isinstance(s.get("command"), list) and s["command"][:2] == ["dask", "worker"]}
+
+
+def _apis(services: dict) -> dict[str, dict]:
+    """The services that run the API (the image's default command: no ``command`` of their own)."""
+    return {name: s for name, s in services.items()
+            if "command" not in s and "SEMIDAE_DASK_SCHEDULER" in _env(s)}
+
+
+def _api_problems(name: str, api: dict) -> list[str]:
+    found = []
     probe = _probe(api)
-    if "127.0.0.1:8000/api/health" not in probe or "'ok'" not in probe:
-        found.append("api: the health check must probe /api/health on port 8000 and require status 'ok'")
+    if f"127.0.0.1:{API_PORT}/api/health" not in probe or "'ok'" not in probe:
+        found.append(f"{name}: the health check must probe /api/health on port {API_PORT} and require status 'ok'")
+    token = _env(api).get("SEMIDAE_API_TOKEN", "")
+    if not re.fullmatch(r"\$\{SEMIDAE_API_TOKEN(:?-[^}]*)?\}", token):
+        found.append(f"{name}: SEMIDAE_API_TOKEN must be passed from the environment of docker compose "
+                     f"(got {_env(api).get('SEMIDAE_API_TOKEN')!r})")
+    return found
+
+
+def _dask_problems(doc: dict, apis: dict[str, dict]) -> list[str]:
+    """Health, wiring and statelessness of the scheduler and the workers."""
+    services = doc.get("services") or {}
+    scheduler = services["scheduler"]
+    workers = _workers(services)
+    found = []
     dash = _port(_option(scheduler.get("command") or [], "--dashboard-address"))
     if dash is None or f"127.0.0.1:{dash}/health" not in _probe(scheduler):
         found.append(f"scheduler: the health check must probe Dask's /health on its dashboard port ({dash})")
@@ -95,38 +141,126 @@ def problems(doc: dict, env: dict[str, str] | None = None) -> list[str]:
             found.append(f"{name}: the health check must probe Dask's /health on the worker's own "
                          f"--dashboard-address ({port})")
 
-    # the shared volumes
-    declared = doc.get("volumes") or {}
-    for vol in (DATA_VOLUME, CACHE_VOLUME):
-        if vol not in declared:
-            found.append(f"the named volume {vol!r} is not declared")
-    for name, service in {"api": api, **workers}.items():
-        mounts = _mounts(service)
-        if not data_dir or mounts.get(DATA_VOLUME) != data_dir:
-            found.append(f"{name}: must mount {DATA_VOLUME!r} at the image's SEMIDAE_DATA_DIR ({data_dir}), "
-                         f"mounts {mounts}")
-        if mounts.get(CACHE_VOLUME) != CACHE_PATH:
-            found.append(f"{name}: must mount {CACHE_VOLUME!r} at {CACHE_PATH} (compiled kernels), mounts {mounts}")
-
-    # the token comes from the environment
-    api_env = api.get("environment") or {}
-    if isinstance(api_env, list):
-        api_env = dict(e.split("=", 1) if "=" in e else (e, "${" + e + "}") for e in api_env)
-    if not re.fullmatch(r"\$\{SEMIDAE_API_TOKEN(:?-[^}]*)?\}", str(api_env.get("SEMIDAE_API_TOKEN", ""))):
-        found.append("api: SEMIDAE_API_TOKEN must be passed from the environment of docker compose "
-                     f"(got {api_env.get('SEMIDAE_API_TOKEN')!r})")
-
-    # the workers' wiring
-    address = api_env.get("SEMIDAE_DASK_SCHEDULER")
     sched_port = _option(scheduler.get("command") or [], "--port")
-    if address != f"tcp://scheduler:{sched_port}":
-        found.append(f"api: SEMIDAE_DASK_SCHEDULER is {address!r}, the scheduler listens at tcp://scheduler:{sched_port}")
+    addresses = {_env(api).get("SEMIDAE_DASK_SCHEDULER") for api in apis.values()}
+    for name, api in apis.items():
+        address = _env(api).get("SEMIDAE_DASK_SCHEDULER")
+        if address != f"tcp://scheduler:{sched_port}":
+            found.append(f"{name}: SEMIDAE_DASK_SCHEDULER is {address!r}, the scheduler listens at "
+                         f"tcp://scheduler:{sched_port}")
     if len(workers) < 2:
         found.append(f"at least two Dask workers are needed (a job must survive one), found {sorted(workers)}")
     names = [_option(w["command"], "--name") for w in workers.values()]
     if len(set(names)) != len(names) or None in names:
         found.append(f"the workers need distinct --name values, got {names}")
     for name, w in workers.items():
-        if w["command"][2] != address:
-            found.append(f"{name}: connects to {w['command'][2]!r}, the api submits to {address!r}")
+        if {w["command"][2]} != addresses:
+            found.append(f"{name}: connects to {w['command'][2]!r}, the api submits to {sorted(map(str, addresses))}")
+
+    # stateless: nothing a worker mounts is the data volume or mounted by another service
+    declared = doc.get("volumes") or {}
+    for name, w in workers.items():
+        mounts = _mounts(w)
+        if DATA_VOLUME in mounts:
+            found.append(f"{name}: mounts the data volume {DATA_VOLUME!r}; workers are stateless (a job's inputs "
+                         "and outputs travel through Dask), only the API holds the data")
+        shared = {src for src in mounts for other, s in services.items() if other != name and src in _mounts(s)}
+        if shared:
+            found.append(f"{name}: shares {sorted(shared)} with another service; a worker needs no shared disk, "
+                         "only a kernel cache of its own")
+        cache = [src for src, dst in mounts.items() if dst == CACHE_PATH]
+        if not cache:
+            found.append(f"{name}: must mount a kernel cache of its own at {CACHE_PATH} (compiled F-layers), "
+                         f"mounts {mounts}")
+        for src in cache:
+            if src not in declared:
+                found.append(f"{name}: its kernel cache {src!r} is not a declared named volume")
     return found
+
+
+def _every_service_probed(services: dict) -> list[str]:
+    return [f"{name}: no health check of its own (the image's probes the API on port {API_PORT})"
+            for name, s in services.items() if not _probe(s)]
+
+
+def problems(doc: dict, env: dict[str, str] | None = None) -> list[str]:
+    """Every broken property of docker-compose.yml ``doc`` (empty when the deployment is sound)."""
+    env = dockerfile_env() if env is None else env
+    data_dir = env.get("SEMIDAE_DATA_DIR")
+    services = doc.get("services") or {}
+    api = services.get("api")
+    if api is None or "scheduler" not in services:
+        return ["the compose file must define the services 'api' and 'scheduler'"]
+    found = _every_service_probed(services) + _api_problems("api", api)
+
+    declared = doc.get("volumes") or {}
+    for vol in (DATA_VOLUME, CACHE_VOLUME):
+        if vol not in declared:
+            found.append(f"the named volume {vol!r} is not declared")
+    mounts = _mounts(api)
+    if not data_dir or mounts.get(DATA_VOLUME) != data_dir:
+        found.append(f"api: must mount {DATA_VOLUME!r} at the image's SEMIDAE_DATA_DIR ({data_dir}), mounts {mounts}")
+    if mounts.get(CACHE_VOLUME) != CACHE_PATH:
+        found.append(f"api: must mount {CACHE_VOLUME!r} at {CACHE_PATH} (compiled kernels), mounts {mounts}")
+    return found + _dask_problems(doc, {"api": api})
+
+
+def postgres_problems(doc: dict, nginx_conf: str) -> list[str]:
+    """Every broken property of docker-compose.postgres.yml ``doc`` with the proxy's ``nginx_conf``."""
+    services = doc.get("services") or {}
+    missing = [s for s in ("proxy", "postgres", "scheduler") if s not in services]
+    if missing:
+        return [f"the PostgreSQL compose file must define the services {missing}"]
+    apis = _apis(services)
+    found = _every_service_probed(services)
+    if len(apis) < 2:
+        found.append(f"at least two API replicas are needed (one must survive the other), found {sorted(apis)}")
+    for name, api in apis.items():
+        found += _api_problems(name, api)
+
+    # the database
+    pg = services["postgres"]
+    pg_env = _env(pg)
+    if "pg_isready" not in _probe(pg):
+        found.append("postgres: the health check must be pg_isready")
+    pg_mounts = _mounts(pg)
+    kept = [src for src, dst in pg_mounts.items() if dst == PGDATA and src in (doc.get("volumes") or {})]
+    if not kept:
+        found.append(f"postgres: must keep its cluster in a declared named volume at {PGDATA}, mounts {pg_mounts}")
+    ids = []
+    for name, api in apis.items():
+        env = _env(api)
+        url = urlsplit(env.get("SEMIDAE_DATABASE_URL", ""))
+        if (url.scheme not in ("postgresql", "postgres") or url.hostname != "postgres"
+                or url.path.lstrip("/") != pg_env.get("POSTGRES_DB") or url.username != pg_env.get("POSTGRES_USER")):
+            found.append(f"{name}: SEMIDAE_DATABASE_URL must name the postgres service's database "
+                         f"{pg_env.get('POSTGRES_DB')!r} as {pg_env.get('POSTGRES_USER')!r}, "
+                         f"got {env.get('SEMIDAE_DATABASE_URL')!r}")
+        elif url.password != pg_env.get("POSTGRES_PASSWORD"):
+            found.append(f"{name}: the password in SEMIDAE_DATABASE_URL is not postgres' POSTGRES_PASSWORD")
+        ids.append(env.get("SEMIDAE_SERVER_ID"))
+        if _mounts(api):
+            found.append(f"{name}: mounts {sorted(_mounts(api))}; an API replica on PostgreSQL keeps no state "
+                         "of its own (its /data is a cache of the database)")
+    if None in ids or len(set(ids)) != len(ids):
+        found.append(f"the API replicas need distinct SEMIDAE_SERVER_ID values (a dead one's jobs are found by "
+                     f"it), got {ids}")
+
+    # the one port
+    proxy = services["proxy"]
+    if "/proxy/health" not in _probe(proxy):
+        found.append("proxy: the health check must probe the proxy's own /proxy/health")
+    upstreams = sorted(nginx_upstreams(nginx_conf))
+    if upstreams != sorted(f"{name}:{API_PORT}" for name in apis):
+        found.append(f"proxy: nginx.conf's upstream is {upstreams}, the API replicas are "
+                     f"{sorted(f'{n}:{API_PORT}' for n in apis)}")
+    published = [str(p).rsplit(":", 1)[-1] for p in proxy.get("ports") or []]
+    if not published or not set(published) <= set(nginx_listen(nginx_conf)):
+        found.append(f"proxy: publishes {published}, nginx listens on {nginx_listen(nginx_conf)}")
+    for name, s in services.items():
+        if name != "proxy" and s.get("ports"):
+            found.append(f"{name}: publishes a port of its own; only the proxy is the deployment's one port")
+    depends = set(proxy.get("depends_on") or {})
+    if not set(apis) <= depends:
+        found.append(f"proxy: must wait for every API replica (depends_on {sorted(depends)})")
+    return found + _dask_problems(doc, apis)

@@ -28,6 +28,11 @@ COPY pyproject.toml ./
 RUN python -c "import tomllib; p = tomllib.load(open('pyproject.toml', 'rb'))['project']; \
 print('\n'.join(p['dependencies'] + p['optional-dependencies']['distributed']))" > requirements.txt \
     && pip install -r requirements.txt
+# The PostgreSQL driver (docker-compose.postgres.yml: SEMIDAE_DATABASE_URL), in a small layer of its
+# own after the large one
+RUN python -c "import tomllib; print('\n'.join(tomllib.load(open('pyproject.toml', 'rb'))['project']\
+['optional-dependencies']['postgres']))" > requirements-postgres.txt \
+    && pip install -r requirements-postgres.txt
 COPY README.md ./
 COPY core ./core
 COPY app ./app

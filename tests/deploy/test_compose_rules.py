@@ -60,6 +60,19 @@ def test_the_dockerfile_keeps_the_image_small_and_unprivileged():
         assert entry in ignored
 
 
+@pytest.mark.parametrize("folder, user", [("deploy/postgres", "postgres"), ("deploy/proxy", "www-data")])
+def test_the_postgres_and_proxy_images_need_no_registry_and_run_unprivileged(folder, user):
+    """Built on the same base as the semidae image (a user who has python:3.11-slim needs
+    nothing else), as an unprivileged user, with a health check of their own."""
+    text = (ROOT / folder / "Dockerfile").read_text().replace("\\\n", " ")
+    lines = [ln.strip() for ln in text.splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
+    assert lines[0] == "ARG BASE_IMAGE=python:3.11-slim" and lines[1] == "FROM ${BASE_IMAGE}"
+    assert [ln for ln in lines if ln.startswith("FROM ")] == ["FROM ${BASE_IMAGE}"]
+    assert [ln.split()[1] for ln in lines if ln.startswith("USER ")][-1] == user
+    assert any(ln.startswith("HEALTHCHECK ") for ln in lines)
+    assert not [ln for ln in lines if ln.startswith("VOLUME")]
+
+
 def _break(doc, how):
     d = copy.deepcopy(doc)
     s = d["services"]

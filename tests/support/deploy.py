@@ -168,9 +168,18 @@ class Deployment:
                                      f"last probes: {probes}\n{logs}")
             time.sleep(2.0)
 
+    def exec(self, service: str, *command: str, env: dict[str, str] | None = None) -> str:
+        """Run ``command`` in ``service``'s container (``docker exec``: a fraction of a second,
+        against about one for ``docker-compose exec``); its stdout."""
+        opts = [arg for k, v in (env or {}).items() for arg in ("-e", f"{k}={v}")]
+        run = subprocess.run(["docker", "exec", *opts, self.containers()[service]["Id"], *command],
+                             capture_output=True, text=True, timeout=120)
+        assert run.returncode == 0, f"{service}: {command} exited {run.returncode}: {run.stderr[-2000:]}"
+        return run.stdout
+
     def exec_python(self, service: str, code: str) -> str:
         """Run Python ``code`` in ``service``'s container; its stdout."""
-        return self.compose("exec", "-T", service, "python", "-c", code, timeout=120).stdout
+        return self.exec(service, "python", "-c", code)
 
     def worker_count(self) -> int:
         """How many workers the scheduler counts (its own JSON endpoint, read inside its container)."""

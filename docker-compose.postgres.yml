@@ -12,8 +12,9 @@
 #                        project's network; set your own anyway)
 #   SEMIDAE_IMAGE, SEMIDAE_PROXY_IMAGE, SEMIDAE_POSTGRES_IMAGE, BASE_IMAGE   images and base
 # A job runs once whichever replica claims it (SELECT ... FOR UPDATE SKIP LOCKED); a replica
-# that dies is skipped by the proxy, and its running jobs are marked interrupted by the other
-# after 30 s without its heartbeat. tests/deploy/test_compose_postgres.py runs this file.
+# that dies drops out of the proxy's DNS answer (deploy/proxy/nginx.conf), and its running
+# jobs are marked interrupted by the other after 30 s without its heartbeat (submit them
+# again). tests/deploy/test_compose_postgres.py runs this file.
 x-probe: &probe
   interval: 5s
   timeout: 5s
@@ -34,6 +35,9 @@ x-api: &api
       condition: service_healthy
     scheduler:
       condition: service_healthy
+  networks:
+    default:
+      aliases: [semidae-api]   # the name the proxy asks Docker's DNS for: every replica running
   restart: unless-stopped
 
 services:

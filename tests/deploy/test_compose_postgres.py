@@ -16,7 +16,8 @@ healthy are printed. Then, in order, every request going through the one publish
    directly (inside its container), byte for byte the same, whichever replica ran the job;
 4. a replica killed mid-job (SIGKILL of the replica that does not run the job): the proxy
    stops sending it requests, every poll is answered by the other, and the job's result and
-   files are served through the port;
+   files are served through the port; started again, the replica gets requests again (the
+   proxy finds it by name, on whatever address it now has);
 5. the replica running a job killed mid-job: the other marks the job ``interrupted`` with the
    reason once the dead one's heartbeat is 30 s old (app/store.py SERVER_STALE_S), and the same
    job submitted again through the port succeeds - the job is never left ``running``;
@@ -85,6 +86,22 @@ def answered_by(dep, response, where: dict[str, str] | None = None) -> str:
     return (where or addresses(dep))[upstream.split(",")[-1].strip().rsplit(":", 1)[0]]
 
 
+def both_answer(dep, tries: int = 60) -> int:
+    """Poll ``/api/health`` through the port until both replicas have answered (each answer
+    ``ok``); how many requests it took. The proxy spreads requests at random over the addresses
+    Docker's DNS gives, so 60 requests miss a replica with probability 2**-59; after a restart
+    the proxy may keep the old answer for its 5 s (nginx.conf), hence the pause between polls."""
+    where, seen = addresses(dep), set()
+    for n in range(1, tries + 1):
+        r = dep.request("GET", "/api/health")
+        assert r.status_code == 200 and r.json()["status"] == "ok", (r.status_code, r.text[:300])
+        seen.add(answered_by(dep, r, where))
+        if seen == set(REPLICAS):
+            return n
+        time.sleep(0.2)
+    raise AssertionError(f"only {sorted(seen)} answered {tries} requests through the port")
+
+
 def psql(dep, sql: str) -> list[list[str]]:
     """Rows of ``sql`` run in the postgres container (fields split on ``|``)."""
     out = dep.exec("postgres", "psql", "-h", "127.0.0.1", "-U", "semidae", "-d", "semidae", "-Atc", sql,
@@ -124,14 +141,9 @@ def test_every_container_is_healthy_and_the_proxy_spreads_over_both_replicas(dep
     t0 = time.monotonic()
     assert set(deployment.health().values()) == {"healthy"}, deployment.health()
     assert deployment.worker_count() == 2
-    where = addresses(deployment)
-    seen = set()
-    for _ in range(6):
-        r = deployment.request("GET", "/api/health")
-        health = r.json()
-        assert health["status"] == "ok" and health["executor"] == "dask" and health["auth_required"], health
-        seen.add(answered_by(deployment, r, where))
-    assert seen == set(REPLICAS), seen
+    health = deployment.request("GET", "/api/health").json()
+    assert health["status"] == "ok" and health["executor"] == "dask" and health["auth_required"], health
+    both_answer(deployment)
     mounts = deployment.mounts()
     for name in REPLICAS:
         assert mounts[name] == set(), (name, mounts[name])
@@ -146,11 +158,11 @@ def test_the_token_is_enforced_by_both_replicas(deployment, request):
     t0 = time.monotonic()
     where = addresses(deployment)
     refused = set()
-    for _ in range(6):
+    for _ in range(20):
         r = deployment.request("POST", "/api/jobs", auth=False, json={"kind": "simulate", "params": {"steps": 5}})
         assert r.status_code == 401, r.text
         refused.add(answered_by(deployment, r, where))
-    assert refused == set(REPLICAS), refused
+    assert refused == set(REPLICAS), refused  # all 20 on one replica: probability 2**-19
     timed(request.config, "postgres: SEMIDAE_API_TOKEN enforced by both replicas (401 without it)", t0)
 
 
@@ -169,11 +181,13 @@ def test_jobs_submitted_through_the_port_are_visible_from_both_replicas(deployme
     STATE["recording"] = rec
 
     accepted, jobs = set(), [synth["id"]]
-    for i in range(4):
+    for i in range(12):  # at least 4, and until both replicas have accepted one (2**-11 to fail)
         r = deployment.request("POST", "/api/jobs", json={"kind": "simulate", "params": {"steps": 40 + i}})
         assert r.status_code == 202, r.text
         accepted.add(answered_by(deployment, r, where))
         jobs.append(r.json()["id"])
+        if i >= 3 and accepted == set(REPLICAS):
+            break
     r = deployment.request("POST", "/api/jobs", json={"kind": "diagnose", "params": {"recordings": [rec]}})
     assert r.status_code == 202, r.text
     accepted.add(answered_by(deployment, r, where))
@@ -221,15 +235,17 @@ def _ended_after(job: dict, moment: float) -> bool:
 
 
 def _restart(dep, service: str) -> None:
+    """Start a killed replica again; the proxy finds it (maybe on a new address) and sends it requests."""
     dep.compose("start", service)
     dep.wait_healthy()
+    both_answer(dep)
 
 
 def test_a_replica_killed_mid_job_the_other_serves_the_result(deployment, request):
     assert STATE, "needs the recording of the earlier check"
     t0 = time.monotonic()
-    where = addresses(deployment)
     for _attempt in range(3):  # a job that ends in the instant before the kill proves nothing: again
+        where = addresses(deployment)  # a replica started again may have a new address
         started = _running_job(deployment)
         if started is None:
             continue

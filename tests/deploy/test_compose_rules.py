@@ -152,7 +152,11 @@ def _break_pg(doc, conf, how):
     elif how == "replica publishes its port":
         s["api-1"]["ports"] = ["127.0.0.1:8001:8000"]
     elif how == "proxy misses a replica":
-        conf = conf.replace("server api-2:8000", "# server api-2:8000")
+        s["api-2"].pop("networks")
+    elif how == "proxy resolves once":
+        conf = conf.replace("proxy_pass http://$semidae_api:8000", "proxy_pass http://semidae-api:8000")
+    elif how == "proxy to another port":
+        conf = conf.replace("proxy_pass http://$semidae_api:8000", "proxy_pass http://$semidae_api:8080")
     elif how == "proxy listens elsewhere":
         conf = conf.replace("listen 8080", "listen 8081")
     elif how == "worker mounts the data volume":
@@ -172,7 +176,9 @@ PG_BREAKAGES = {
     "postgres without a volume": "postgres: must keep its cluster",
     "postgres probe missing": "postgres: no health check",
     "replica publishes its port": "api-1: publishes a port",
-    "proxy misses a replica": "proxy: nginx.conf's upstream is ['api-1:8000']",
+    "proxy misses a replica": "(carried by ['api-1'], replicas ['api-1', 'api-2'])",
+    "proxy resolves once": "proxy: nginx.conf must resolve the replicas at run time",
+    "proxy to another port": "proxy: nginx.conf proxies to semidae-api:8080",
     "proxy listens elsewhere": "proxy: publishes ['8080'], nginx listens on ['8081']",
     "worker mounts the data volume": "worker-2: mounts the data volume",
     "replica submits elsewhere": "api-1: SEMIDAE_DASK_SCHEDULER",

@@ -19,8 +19,9 @@ the deployment's contract, :func:`postgres_problems` the same for ``docker-compo
 - wiring: every worker connects to the address every API submits to
   (``SEMIDAE_DASK_SCHEDULER``), the scheduler service on its ``--port``; at least two workers
   with distinct names; with PostgreSQL at least two API replicas with distinct
-  ``SEMIDAE_SERVER_ID`` on the database the postgres service creates, and the proxy's upstream
-  names exactly those replicas on the port they serve, behind the one published port.
+  ``SEMIDAE_SERVER_ID`` on the database the postgres service creates, found by the proxy at
+  run time through a network alias only they carry (Docker's DNS, so a restarted replica on a
+  new address is found again), behind the one published port.
 
 tests/deploy/test_compose_rules.py runs these on the real files and on copies broken on purpose;
 the live tests (tests/deploy/test_compose.py, test_compose_postgres.py) run them before building.
@@ -41,6 +42,8 @@ CACHE_PATH = "/home/semidae/.cache/semidae"
 #: where the postgres image (deploy/postgres/Dockerfile) keeps its cluster
 PGDATA = "/var/lib/postgresql/data"
 API_PORT = "8000"
+#: Docker's embedded DNS server, inside every container on a user-defined network
+DOCKER_DNS = "127.0.0.11"
 
 
 def load(root: Path = ROOT, name: str = COMPOSE_FILE) -> dict:
@@ -58,17 +61,33 @@ def dockerfile_env(root: Path = ROOT) -> dict[str, str]:
     return env
 
 
-def nginx_upstreams(text: str) -> list[str]:
-    """``host:port`` of every ``server`` in the ``upstream`` blocks of an nginx.conf."""
-    out = []
-    for block in re.findall(r"upstream\s+\S+\s*\{([^}]*)\}", re.sub(r"#[^\n]*", "", text)):
-        out += re.findall(r"^\s*server\s+([^\s;]+)", block, flags=re.M)
-    return out
+def _nginx(text: str) -> str:
+    return re.sub(r"#[^\n]*", "", text)
+
+
+def nginx_target(text: str) -> tuple[str | None, str | None]:
+    """``(host, port)`` of the nginx.conf's ``proxy_pass http://...`` (a ``$variable`` host read
+    from its ``set``), (None, None) without one."""
+    conf = _nginx(text)
+    m = re.search(r"^\s*proxy_pass\s+http://([^\s;/]+)", conf, flags=re.M)
+    if not m:
+        return None, None
+    host, _, port = m.group(1).partition(":")
+    if host.startswith("$"):
+        s = re.search(r"^\s*set\s+" + re.escape(host) + r"\s+([^\s;]+)\s*;", conf, flags=re.M)
+        host = s.group(1) if s else None
+    return host, port or "80"
+
+
+def nginx_resolvers(text: str) -> list[str]:
+    """The addresses of the nginx.conf's ``resolver`` directives."""
+    return [a for line in re.findall(r"^\s*resolver\s+([^;]+);", _nginx(text), flags=re.M)
+            for a in line.split() if "=" not in a]
 
 
 def nginx_listen(text: str) -> list[str]:
     """The ports the nginx.conf's servers listen on."""
-    return [m.split(":")[-1] for m in re.findall(r"^\s*listen\s+([^\s;]+)", re.sub(r"#[^\n]*", "", text), flags=re.M)]
+    return [m.split(":")[-1] for m in re.findall(r"^\s*listen\s+([^\s;]+)", _nginx(text), flags=re.M)]
 
 
 def _option(command: list[str], flag: str) -> str | None:
@@ -101,6 +120,13 @@ def _env(service: dict) -> dict[str, str]:
     if isinstance(env, list):
         env = dict(e.split("=", 1) if "=" in e else (e, "${" + e + "}") for e in env)
     return {k: str(v) for k, v in env.items()}
+
+
+def _aliases(service: dict) -> set[str]:
+    nets = service.get("networks") or {}
+    if isinstance(nets, list):
+        return set()
+    return {a for net in nets.values() for a in ((net or {}).get("aliases") or [])}
 
 
 def _workers(services: dict) -> dict[str, dict]:
@@ -250,10 +276,15 @@ def postgres_problems(doc: dict, nginx_conf: str) -> list[str]:
     proxy = services["proxy"]
     if "/proxy/health" not in _probe(proxy):
         found.append("proxy: the health check must probe the proxy's own /proxy/health")
-    upstreams = sorted(nginx_upstreams(nginx_conf))
-    if upstreams != sorted(f"{name}:{API_PORT}" for name in apis):
-        found.append(f"proxy: nginx.conf's upstream is {upstreams}, the API replicas are "
-                     f"{sorted(f'{n}:{API_PORT}' for n in apis)}")
+    host, port = nginx_target(nginx_conf)
+    holders = {name for name, s in services.items() if host in _aliases(s)}
+    if port != API_PORT or not apis or holders != set(apis):
+        found.append(f"proxy: nginx.conf proxies to {host}:{port}, which must be the port {API_PORT} of a network "
+                     f"alias every API replica and nothing else carries (carried by {sorted(holders)}, replicas "
+                     f"{sorted(apis)})")
+    if DOCKER_DNS not in nginx_resolvers(nginx_conf) or not re.search(r"proxy_pass\s+http://\$", _nginx(nginx_conf)):
+        found.append(f"proxy: nginx.conf must resolve the replicas at run time (a variable in proxy_pass and "
+                     f"resolver {DOCKER_DNS}), else a restarted replica on a new address is lost")
     published = [str(p).rsplit(":", 1)[-1] for p in proxy.get("ports") or []]
     if not published or not set(published) <= set(nginx_listen(nginx_conf)):
         found.append(f"proxy: publishes {published}, nginx listens on {nginx_listen(nginx_conf)}")

@@ -85,6 +85,8 @@ def _break(doc, how):
                                            "u.urlopen('http://127.0.0.1:8000/api/health')"]
     elif how == "worker mounts the data volume":
         s["worker-1"]["volumes"] = [*s["worker-1"]["volumes"], "semidae-data:/data"]
+    elif how == "worker binds a host folder at /data":
+        s["worker-2"]["volumes"] = [*s["worker-2"]["volumes"], "./semidae-data:/data"]
     elif how == "workers share a kernel cache":
         s["worker-2"]["volumes"] = list(s["worker-1"]["volumes"])
     elif how == "worker without a kernel cache":
@@ -111,6 +113,7 @@ BREAKAGES = {
     "scheduler without a probe": "scheduler: no health check",
     "api probe ignores the status": "api: the health check",
     "worker mounts the data volume": "worker-1: mounts the data volume",
+    "worker binds a host folder at /data": "worker-2: mounts the data volume",
     "workers share a kernel cache": "worker-2: shares ['semidae-cache-worker-1']",
     "worker without a kernel cache": "worker-2: must mount a kernel cache of its own",
     "api data elsewhere": "api: must mount 'semidae-data'",

@@ -152,8 +152,9 @@ def _api_problems(name: str, api: dict) -> list[str]:
     return found
 
 
-def _dask_problems(doc: dict, apis: dict[str, dict]) -> list[str]:
-    """Health, wiring and statelessness of the scheduler and the workers."""
+def _dask_problems(doc: dict, apis: dict[str, dict], data_dir: str | None) -> list[str]:
+    """Health, wiring and statelessness of the scheduler and the workers (``data_dir``: the
+    image's SEMIDAE_DATA_DIR, where no worker may mount anything)."""
     services = doc.get("services") or {}
     scheduler = services["scheduler"]
     workers = _workers(services)
@@ -187,9 +188,9 @@ def _dask_problems(doc: dict, apis: dict[str, dict]) -> list[str]:
     declared = doc.get("volumes") or {}
     for name, w in workers.items():
         mounts = _mounts(w)
-        if DATA_VOLUME in mounts:
-            found.append(f"{name}: mounts the data volume {DATA_VOLUME!r}; workers are stateless (a job's inputs "
-                         "and outputs travel through Dask), only the API holds the data")
+        if DATA_VOLUME in mounts or data_dir in mounts.values():
+            found.append(f"{name}: mounts the data volume ({DATA_VOLUME!r} or anything at {data_dir}); workers are "
+                         "stateless (a job's inputs and outputs travel through Dask), only the API holds the data")
         shared = {src for src in mounts for other, s in services.items() if other != name and src in _mounts(s)}
         if shared:
             found.append(f"{name}: shares {sorted(shared)} with another service; a worker needs no shared disk, "
@@ -228,7 +229,7 @@ def problems(doc: dict, env: dict[str, str] | None = None) -> list[str]:
         found.append(f"api: must mount {DATA_VOLUME!r} at the image's SEMIDAE_DATA_DIR ({data_dir}), mounts {mounts}")
     if mounts.get(CACHE_VOLUME) != CACHE_PATH:
         found.append(f"api: must mount {CACHE_VOLUME!r} at {CACHE_PATH} (compiled kernels), mounts {mounts}")
-    return found + _dask_problems(doc, {"api": api})
+    return found + _dask_problems(doc, {"api": api}, data_dir)
 
 
 def postgres_problems(doc: dict, nginx_conf: str) -> list[str]:
@@ -294,4 +295,4 @@ def postgres_problems(doc: dict, nginx_conf: str) -> list[str]:
     depends = set(proxy.get("depends_on") or {})
     if not set(apis) <= depends:
         found.append(f"proxy: must wait for every API replica (depends_on {sorted(depends)})")
-    return found + _dask_problems(doc, apis)
+    return found + _dask_problems(doc, apis, dockerfile_env().get("SEMIDAE_DATA_DIR"))

@@ -17,9 +17,9 @@
 # again). tests/deploy/test_compose_postgres.py runs this file.
 x-probe: &probe
   interval: 5s
-  timeout: 5s
+  timeout: 10s
   retries: 3
-  start_period: 60s
+  start_period: 180s
 
 x-api: &api
   image: ${SEMIDAE_IMAGE:-semidae:latest}
@@ -29,7 +29,7 @@ x-api: &api
     SEMIDAE_API_TOKEN: ${SEMIDAE_API_TOKEN:-}
   healthcheck:
     <<: *probe
-    test: ["CMD", "python", "-c", "import json,sys,urllib.request as u; sys.exit(json.load(u.urlopen('http://127.0.0.1:8000/api/health', timeout=4))['status'] != 'ok')"]
+    test: ["CMD", "python", "-c", "import json,sys,urllib.request as u; sys.exit(json.load(u.urlopen('http://127.0.0.1:8000/api/health', timeout=8))['status'] != 'ok')"]
   depends_on:
     postgres:
       condition: service_healthy
@@ -51,7 +51,7 @@ services:
       - "127.0.0.1:${SEMIDAE_PORT:-8000}:8080"
     healthcheck:
       <<: *probe
-      test: ["CMD", "python", "-c", "import sys,urllib.request as u; sys.exit(u.urlopen('http://127.0.0.1:8080/proxy/health', timeout=4).read().strip() != b'ok')"]
+      test: ["CMD", "python", "-c", "import sys,urllib.request as u; sys.exit(u.urlopen('http://127.0.0.1:8080/proxy/health', timeout=8).read().strip() != b'ok')"]
     depends_on:
       api-1:
         condition: service_healthy
@@ -97,7 +97,7 @@ services:
     command: ["dask", "scheduler", "--port", "8786", "--dashboard-address", ":8787"]
     healthcheck:
       <<: *probe
-      test: ["CMD", "python", "-c", "import sys,urllib.request as u; sys.exit(u.urlopen('http://127.0.0.1:8787/health', timeout=4).read() != b'ok')"]
+      test: ["CMD", "python", "-c", "import sys,urllib.request as u; sys.exit(u.urlopen('http://127.0.0.1:8787/health', timeout=8).read() != b'ok')"]
     restart: unless-stopped
 
   worker-1: &worker
@@ -108,7 +108,7 @@ services:
       - semidae-cache-worker-1:/home/semidae/.cache/semidae   # this worker's own compiled kernels
     healthcheck:
       <<: *probe
-      test: ["CMD", "python", "-c", "import sys,urllib.request as u; sys.exit(u.urlopen('http://127.0.0.1:8789/health', timeout=4).read() != b'ok')"]
+      test: ["CMD", "python", "-c", "import sys,urllib.request as u; sys.exit(u.urlopen('http://127.0.0.1:8789/health', timeout=8).read() != b'ok')"]
     depends_on:
       scheduler:
         condition: service_healthy

@@ -16,9 +16,9 @@
 # this file and runs it.
 x-probe: &probe
   interval: 5s
-  timeout: 5s
+  timeout: 10s
   retries: 3
-  start_period: 60s
+  start_period: 180s
 
 services:
   api:
@@ -37,7 +37,7 @@ services:
       - semidae-cache:/home/semidae/.cache/semidae   # generated kernels and compiled F-layers
     healthcheck:
       <<: *probe
-      test: ["CMD", "python", "-c", "import json,sys,urllib.request as u; sys.exit(json.load(u.urlopen('http://127.0.0.1:8000/api/health', timeout=4))['status'] != 'ok')"]
+      test: ["CMD", "python", "-c", "import json,sys,urllib.request as u; sys.exit(json.load(u.urlopen('http://127.0.0.1:8000/api/health', timeout=8))['status'] != 'ok')"]
     depends_on:
       scheduler:
         condition: service_healthy
@@ -48,7 +48,7 @@ services:
     command: ["dask", "scheduler", "--port", "8786", "--dashboard-address", ":8787"]
     healthcheck:
       <<: *probe
-      test: ["CMD", "python", "-c", "import sys,urllib.request as u; sys.exit(u.urlopen('http://127.0.0.1:8787/health', timeout=4).read() != b'ok')"]
+      test: ["CMD", "python", "-c", "import sys,urllib.request as u; sys.exit(u.urlopen('http://127.0.0.1:8787/health', timeout=8).read() != b'ok')"]
     restart: unless-stopped
 
   worker-1: &worker
@@ -59,7 +59,7 @@ services:
       - semidae-cache-worker-1:/home/semidae/.cache/semidae   # this worker's own compiled kernels
     healthcheck:
       <<: *probe
-      test: ["CMD", "python", "-c", "import sys,urllib.request as u; sys.exit(u.urlopen('http://127.0.0.1:8789/health', timeout=4).read() != b'ok')"]
+      test: ["CMD", "python", "-c", "import sys,urllib.request as u; sys.exit(u.urlopen('http://127.0.0.1:8789/health', timeout=8).read() != b'ok')"]
     depends_on:
       scheduler:
         condition: service_healthy

@@ -111,6 +111,10 @@ def test_one_job_of_each_kind_succeeds_and_its_files_download(deployment, reques
             if name.endswith(".json"):
                 json.loads(content)
     DONE.update(jobs)
+    # the workers ran them without writing a data folder of their own either (the image's /data,
+    # in each worker's own file system, is still empty): the jobs' files came back through Dask
+    for worker in ("worker-1", "worker-2"):
+        assert deployment.exec(worker, "ls", "-A", "/data") == "", worker
 
     # the image computes what the checkout computes
     import numpy as np
@@ -121,7 +125,8 @@ def test_one_job_of_each_kind_succeeds_and_its_files_download(deployment, reques
     there = deployment.request("GET", f"/api/jobs/{jobs['simulate']}/result").json()["result"]
     for channel in ("t", "A_deg", "alpha_deg"):
         np.testing.assert_allclose(there["columns"][channel], here["columns"][channel], rtol=1e-9, atol=1e-12)
-    timed(request.config, "synth, simulate, train, reproduce quick, diagnose succeeded; every file downloaded", t0)
+    timed(request.config, "synth, simulate, train, reproduce quick, diagnose succeeded; every file downloaded; "
+                          "the workers' /data still empty", t0)
 
 
 def _finished_at(job: dict) -> float:

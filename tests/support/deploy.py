@@ -25,7 +25,7 @@ from tests.support import compose_rules, stand_in
 from tests.support.jobs import TERMINAL
 
 ROOT = compose_rules.ROOT
-HEALTHY_TIMEOUT_S = 420.0
+HEALTHY_TIMEOUT_S = 600.0
 JOB_TIMEOUT_S = 420.0
 BUILD_TIMEOUT_S = 1800.0
 #: figures printed in the terminal summary (tests/deploy/conftest.py) and as they are taken

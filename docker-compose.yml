@@ -1,5 +1,9 @@
-# The API, a Dask scheduler and two Dask workers sharing one data volume.
-# The workers open the store at the same path (/data) as the API: that is the contract.
+# The API, a Dask scheduler and two Dask workers; the API alone holds the data volume.
+# The workers are stateless compute (issue 16): a job travels to them through the scheduler with
+# its parameters, model and recordings' bytes, and its result and files come back the same way,
+# so no worker mounts the data volume or any disk another service mounts (each keeps a kernel
+# cache of its own: compiled F-layers, a pure cache). The PostgreSQL deployment, two API replicas
+# behind one port, is docker-compose.postgres.yml.
 #   docker compose up --build        then open http://localhost:8000
 # Settings from the environment of `docker compose`:
 #   SEMIDAE_API_TOKEN   require `Authorization: Bearer <token>` on every mutating request
@@ -12,9 +16,9 @@
 # this file and runs it.
 x-probe: &probe
   interval: 5s
-  timeout: 5s
+  timeout: 10s
   retries: 3
-  start_period: 60s
+  start_period: 180s
 
 services:
   api:
@@ -33,7 +37,7 @@ services:
       - semidae-cache:/home/semidae/.cache/semidae   # generated kernels and compiled F-layers
     healthcheck:
       <<: *probe
-      test: ["CMD", "python", "-c", "import json,sys,urllib.request as u; sys.exit(json.load(u.urlopen('http://127.0.0.1:8000/api/health', timeout=4))['status'] != 'ok')"]
+      test: ["CMD", "python", "-c", "import json,sys,urllib.request as u; sys.exit(json.load(u.urlopen('http://127.0.0.1:8000/api/health', timeout=8))['status'] != 'ok')"]
     depends_on:
       scheduler:
         condition: service_healthy
@@ -44,7 +48,7 @@ services:
     command: ["dask", "scheduler", "--port", "8786", "--dashboard-address", ":8787"]
     healthcheck:
       <<: *probe
-      test: ["CMD", "python", "-c", "import sys,urllib.request as u; sys.exit(u.urlopen('http://127.0.0.1:8787/health', timeout=4).read() != b'ok')"]
+      test: ["CMD", "python", "-c", "import sys,urllib.request as u; sys.exit(u.urlopen('http://127.0.0.1:8787/health', timeout=8).read() != b'ok')"]
     restart: unless-stopped
 
   worker-1: &worker
@@ -52,11 +56,10 @@ services:
     command: ["dask", "worker", "tcp://scheduler:8786", "--nthreads", "1", "--nworkers", "1",
               "--name", "worker-1", "--no-dashboard", "--dashboard-address", ":8789"]
     volumes:
-      - semidae-data:/data
-      - semidae-cache:/home/semidae/.cache/semidae
+      - semidae-cache-worker-1:/home/semidae/.cache/semidae   # this worker's own compiled kernels
     healthcheck:
       <<: *probe
-      test: ["CMD", "python", "-c", "import sys,urllib.request as u; sys.exit(u.urlopen('http://127.0.0.1:8789/health', timeout=4).read() != b'ok')"]
+      test: ["CMD", "python", "-c", "import sys,urllib.request as u; sys.exit(u.urlopen('http://127.0.0.1:8789/health', timeout=8).read() != b'ok')"]
     depends_on:
       scheduler:
         condition: service_healthy
@@ -66,7 +69,11 @@ services:
     <<: *worker
     command: ["dask", "worker", "tcp://scheduler:8786", "--nthreads", "1", "--nworkers", "1",
               "--name", "worker-2", "--no-dashboard", "--dashboard-address", ":8789"]
+    volumes:
+      - semidae-cache-worker-2:/home/semidae/.cache/semidae
 
 volumes:
   semidae-data:
   semidae-cache:
+  semidae-cache-worker-1:
+  semidae-cache-worker-2:

@@ -197,14 +197,18 @@ def diagnose(recordings: Sequence, holdouts: Sequence = (), description: ModelDe
              progress: Progress | None = None, *, sigma: dict | None = None,
              truths: Sequence[dict] | None = None, holdout_truths: Sequence[dict] | None = None,
              budget_s: float = 40.0, initial_state_sigma: dict | None = None, noise_model: str = "white",
-             robust: str = "huber") -> dict:
+             robust: str = "huber", test: Sequence = (), calibrate: Sequence[str] = (),
+             exclude: Sequence[str] = ()) -> dict:
     # budget_s: CPU seconds for the effect fits (wall time depends on the machine's load)
     """Diagnose the mismatch between a nominal model and recordings.
 
     Parameters
     ----------
     recordings, holdouts : sequences of :class:`semidae.core.data.recordings.Recording` (or Recorded)
-    description : nominal model (default: the paper's)
+    description : nominal model (default: the paper's); a model file (``FileModel``, or its document
+        as a dict with ``states``) runs :func:`semidae.core.diagnose.model_diagnosis.diagnose_model`
+        with ``test`` (evaluated only), ``calibrate`` (constants fitted in the nominal model),
+        ``exclude`` (hypothesis ids or kinds) and ``sigma`` ("data", "file" or a dict)
     sigma : noise levels per channel (boundary units); estimated from the data when None
     initial_state_sigma : 1 σ of the prior on each re-estimated initial state, by channel in
         boundary units (``{"H_m": 200}``; ``inf`` for none); defaults
@@ -219,6 +223,16 @@ def diagnose(recordings: Sequence, holdouts: Sequence = (), description: ModelDe
     dict with the keys of the report (see :mod:`semidae.core.diagnose.report`) plus ``_internal``
     (fitted objects, for writing files); JSON-able apart from ``_internal``.
     """
+    fm = model_file_of(description)
+    if fm is not None:  # a model file: the general pipeline (semidae.core.diagnose.model_diagnosis)
+        from semidae.core.diagnose.model_diagnosis import diagnose_model
+
+        return diagnose_model(fm, recordings, holdouts, test, calibrate=calibrate, exclude=exclude,
+                              sigma=sigma if sigma is not None else "data", budget_s=max(budget_s, 120.0),
+                              progress=progress)
+    if test or calibrate or exclude:
+        raise ValueError("test, calibrate and exclude apply to a model file (docs/model-file.md), not to the "
+                         "vehicle's description")
     t_start = time.perf_counter()
     c_start = time.process_time()
     say = progress or silent
@@ -540,15 +554,53 @@ def _corrected_model(final: FitResult, expl: list[dict], onset) -> ModelDescript
                           name="corrected", description=text[:2000], base=final.objective.desc)
 
 
+def model_file_of(model):
+    """The :class:`~semidae.core.models.model_builder.FileModel` of a model file given as a FileModel,
+    a document (dict with ``states``) or a path (.toml, or .json with ``states``); None for the
+    vehicle's description."""
+    from semidae.core.models.model_builder import FileModel, build_file_model, load_model
+    from semidae.core.models.model_file import validate_model_file
+
+    if isinstance(model, FileModel):
+        return model
+    if isinstance(model, dict) and "states" in model:
+        return build_file_model(validate_model_file(model))
+    if isinstance(model, (str, Path)):
+        p = Path(model)
+        if p.suffix.lower() == ".toml":
+            return load_model(p)
+        if p.suffix.lower() == ".json" and p.is_file():
+            import json
+
+            try:
+                doc = json.loads(p.read_text())
+            except ValueError:
+                return None
+            if isinstance(doc, dict) and "states" in doc:
+                return load_model(p)
+    return None
+
+
 def diagnose_to_dir(paths: Sequence[str | Path], out_dir: str | Path, holdouts: Sequence[str | Path] = (),
                     model: str | Path | dict | None = None, progress=None,
                     initial_state_sigma: dict | None = None, figures: bool = False, noise_model: str = "white",
-                    robust: str = "huber") -> dict:
+                    robust: str = "huber", test: Sequence[str | Path] = (), calibrate: Sequence[str] = (),
+                    exclude: Sequence[str] = (), sigma: str = "data") -> dict:
     """Read CSVs, diagnose, write report.json, report.html, model.json and holdout CSVs into ``out_dir``
-    (and with ``figures`` the one-page picture diagnosis.png / diagnosis.svg)."""
+    (and with ``figures`` the one-page picture diagnosis.png / diagnosis.svg). A model file
+    (``model``: path or document) reads the CSVs with its own columns and takes ``test``,
+    ``calibrate``, ``exclude`` and ``sigma``."""
     from semidae.core.diagnose.report import write_outputs
-    from semidae.core.data.recordings import read_recording
+    from semidae.core.data.recordings import model_schema, read_recording
 
+    fm = model_file_of(model)
+    if fm is not None:
+        schema = model_schema(fm.model, fm.sigma)
+        read = [[read_recording(Path(p), name=Path(p).stem, schema=schema) for p in group]
+                for group in (paths, holdouts, test)]
+        res = diagnose(read[0], read[1], fm, progress, test=read[2], calibrate=calibrate, exclude=exclude,
+                       sigma=None if sigma == "data" else sigma)
+        return write_outputs(res, out_dir, [r.name for r in read[1]], figures=figures)
     recs = [read_recording(Path(p), name=Path(p).stem) for p in paths]
     hold = [read_recording(Path(p), name=Path(p).stem) for p in holdouts]
     desc = parse_description(model) if model is not None and not isinstance(model, ModelDescription) else model
@@ -559,7 +611,8 @@ def diagnose_to_dir(paths: Sequence[str | Path], out_dir: str | Path, holdouts: 
 
 def diagnose_task(params: dict, out_dir: str, progress: Progress | None = None) -> dict:
     """Job entry for semidae.core.interfaces.tasks: params ``recordings`` (path or list of paths), ``holdout`` (path or list),
-    ``model`` (description dict, optional), ``noise_model``, ``robust`` (see :func:`diagnose`). Writes report.json,
+    ``model`` (description dict, or a model file: document or path), ``noise_model``, ``robust`` (see
+    :func:`diagnose`); for a model file also ``test``, ``calibrate``, ``exclude``, ``sigma``. Writes report.json,
     report.html, model.json, holdout CSVs,
     and the one-page picture (diagnosis.png, .svg) when matplotlib is installed, for the dashboard;
     returns the report (JSON-able, without the large overlay arrays)."""
@@ -574,7 +627,9 @@ def diagnose_task(params: dict, out_dir: str, progress: Progress | None = None) 
     rep = diagnose_to_dir(recs, out_dir, as_list(params.get("holdout") or params.get("holdouts")),
                           params.get("model"), progress, initial_state_sigma=params.get("initial_state_sigma"),
                           figures=figures_available(), noise_model=params.get("noise_model") or "white",
-                          robust=params.get("robust") or "huber")
+                          robust=params.get("robust") or "huber", test=as_list(params.get("test")),
+                          calibrate=params.get("calibrate") or (), exclude=params.get("exclude") or (),
+                          sigma=params.get("sigma") or "data")
     small = {k: v for k, v in rep.items() if k not in ("holdout_overlay", "residuals", "residual_map",
                                                           "corrected_model")}
     return small

@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from semidae.core.models.description import parse_description, save_description
-from semidae.core.common.files import jsonable
+from semidae.core.common.files import jsonable, write_json
 from semidae.core.data.recordings import write_recording
 from semidae.core.diagnose.figures import most_improved_channel, write_figures
 from semidae.core.diagnose.labels import (TIME_AXIS, channel_label, channel_symbol, channel_unit, driver_label,
@@ -39,7 +39,10 @@ def write_outputs(result: dict, out_dir: str | Path, holdout_names: list[str], f
     out.mkdir(parents=True, exist_ok=True)
     internal = result.get("_internal", {})
     files = ["report.json", "report.html", "model.json"]
-    save_description(parse_description(result["corrected_model"]), out / "model.json")
+    if is_model_file_document(result["corrected_model"]):  # a model file's diagnosis: the corrected file
+        write_json(out / "model.json", result["corrected_model"])
+    else:
+        save_description(parse_description(result["corrected_model"]), out / "model.json")
     holds = internal.get("holdouts", [])
     for h in holds:
         stem = "holdout" if len(holds) == 1 else f"holdout_{h['name']}"
@@ -65,6 +68,11 @@ def write_outputs(result: dict, out_dir: str | Path, holdout_names: list[str], f
     (out / "report.json").write_text(json.dumps(report, indent=1))
     (out / "report.html").write_text(render_html(report, "diagnosis.png" if figures else None))
     return report
+
+
+def is_model_file_document(doc) -> bool:
+    """Whether a corrected model is a model file (docs/model-file.md), not a vehicle description."""
+    return isinstance(doc, dict) and "states" in doc and "schema_version" in doc
 
 
 #: residual small multiples: at most this many channels in one row of plots

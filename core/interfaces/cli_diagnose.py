@@ -46,12 +46,63 @@ def _key_value(text: str, option: str) -> tuple[str, str]:
     return key, value
 
 
+def _summary(rep: dict, out) -> str:
+    return json.dumps({"mismatch_detected": rep["mismatch_detected"], "verdict": rep["verdict"],
+                       "explanation": [f"{e['effect']}: {e['description']}" for e in rep["explanation"]],
+                       "ambiguous": rep["ambiguous"], "located": {k: rep["located"][k] for k in
+                                                                  ("channels", "equations", "onset_s", "drivers")},
+                       **({"test": rep["test_rmse"]} if rep.get("test_rmse") else {}),
+                       "seconds": round(rep["seconds"], 1), "files": rep["files"], "out": str(out)}, indent=1)
+
+
+def cmd_diagnose_file(args) -> int:
+    """``semidae diagnose --model FILE``: the general pipeline on a model file (docs/diagnosis-any-model.md)."""
+    from semidae.core.diagnose.figures import FiguresUnavailable
+    from semidae.core.diagnose.model_diagnosis import diagnose_model
+    from semidae.core.diagnose.report import write_outputs
+    from semidae.core.interfaces.cli_model import load_file_model, read_model_recording
+
+    if args.initial_state_sigma:
+        raise CliError("--initial-state-sigma: a model file declares its priors in initial_state (sigma)")
+    fm = load_file_model(args.model)
+    recs = [read_model_recording(fm, p, "REC.csv") for p in args.recordings]
+    hold = [read_model_recording(fm, p, "--holdout") for p in (args.holdout or [])]
+    test = [read_model_recording(fm, p, "--test") for p in (args.test or [])]
+    for r, p in zip(recs + hold + test, list(args.recordings) + list(args.holdout or []) + list(args.test or [])):
+        if r.n_steps < 20:
+            raise CliError(f"{p}: {r.n_steps} steps is too short to diagnose (need at least 20)")
+
+    def progress(f, m, event=None):
+        if not args.quiet:
+            print(f"[{f * 100:5.1f}%] {m}", file=sys.stderr)
+
+    try:
+        res = diagnose_model(fm, recs, hold, test, calibrate=args.calibrate or (), exclude=args.exclude or (),
+                             sigma=args.sigma, progress=progress)
+    except ValueError as exc:
+        msg = str(exc)
+        option = "--calibrate" if msg.startswith("calibrate:") else "--sigma" if msg.startswith("sigma") else None
+        raise CliError(f"{option} {msg.partition(': ')[2]}" if option else msg) from None
+    try:
+        rep = write_outputs(res, args.out, [r.name for r in hold], figures=args.figures)
+    except FiguresUnavailable as exc:
+        raise CliError(f"--figures: {exc}") from None
+    print(_summary(rep, args.out))
+    return 0
+
+
 def cmd_diagnose(args) -> int:
     from semidae.core.diagnose.api import diagnose
     from semidae.core.diagnose.figures import FiguresUnavailable
     from semidae.core.diagnose.report import write_outputs
     from semidae.core.diagnose.residuals import initial_state_prior
+    from semidae.core.interfaces.cli_model import is_model_file
 
+    if is_model_file(args.model):
+        return cmd_diagnose_file(args)
+    for option in ("calibrate", "test", "exclude"):
+        if getattr(args, option):
+            raise CliError(f"--{option}: only with a model file (--model FILE)")
     desc = _load_description(args.model)
     recs = [_read_recording(p, "REC.csv") for p in args.recordings]
     hold = [_read_recording(p, "--holdout") for p in (args.holdout or [])]
@@ -79,11 +130,7 @@ def cmd_diagnose(args) -> int:
         rep = write_outputs(res, args.out, names, figures=args.figures)
     except FiguresUnavailable as exc:
         raise CliError(f"--figures: {exc}") from None
-    print(json.dumps({"mismatch_detected": rep["mismatch_detected"], "verdict": rep["verdict"],
-                      "explanation": [f"{e['effect']}: {e['description']}" for e in rep["explanation"]],
-                      "ambiguous": rep["ambiguous"], "located": {k: rep["located"][k] for k in
-                                                                 ("channels", "equations", "onset_s", "drivers")},
-                      "seconds": round(rep["seconds"], 1), "files": rep["files"], "out": str(args.out)}, indent=1))
+    print(_summary(rep, args.out))
     return 0
 
 
@@ -95,7 +142,17 @@ def register(sub) -> None:
                                    "write DIR/report.json, report.html, model.json and holdout predictions.")
     s.add_argument("recordings", nargs="+", metavar="REC.csv", help="recordings (CSV, docs/recordings.md; any channels)")
     s.add_argument("--holdout", action="append", metavar="H.csv", help="holdout recording (repeatable)")
-    s.add_argument("--model", metavar="M.json", help="nominal model description (default: the paper's)")
+    s.add_argument("--model", metavar="MODEL",
+                   help="nominal model: the vehicle's description (default: the paper's) or a model file "
+                        "(docs/model-file.md; diagnosed by its own hypothesis library, docs/diagnosis-any-model.md)")
+    s.add_argument("--calibrate", nargs="+", metavar="CONSTANT",
+                   help="with a model file: constants fitted as part of the nominal model (its values are guesses)")
+    s.add_argument("--test", action="append", metavar="T.csv",
+                   help="with a model file: a test recording, only evaluated (free run from the first recording's "
+                        "fitted initial state), never used to fit or choose (repeatable)")
+    s.add_argument("--exclude", nargs="+", metavar="ID",
+                   help="with a model file: hypothesis ids (constant:k1) or kinds (sensor_delay) left out")
+    add_option(s, DiagnoseParams, "sigma")
     s.add_argument("--initial-state-sigma", nargs="+", metavar="CHANNEL=SIGMA",
                    help="1 sigma of the prior on a re-estimated initial state, boundary units (default ten sensor "
                         "sigma: H_m=50 xi_deg=5e-4 lambda_deg=5e-4 V_mps=1 A_deg=0.01; inf: no prior)")

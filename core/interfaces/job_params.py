@@ -131,6 +131,15 @@ class DiagnoseParams(_Params):
                              "white), ar (AR(p >= 1), p by BIC); use auto on telemetry with coloured noise")
     robust: Literal["huber", "none"] = Field(
         "huber", description="spikes: huber (found and down-weighted, listed in the report) or none")
+    test: Optional[RecordingRefs] = Field(
+        None, description="model file only: test recordings, evaluated (free run from the first recording's fitted "
+                          "initial state), never used to fit or choose")
+    calibrate: list[str] = Field([], description="model file only: constants fitted as part of the nominal model")
+    exclude: list[str] = Field([], description="model file only: hypothesis ids (constant:k1) or kinds "
+                                               "(sensor_delay) left out of the library")
+    sigma: Literal["data", "file"] = Field(
+        "data", description="model file only: sensor noise from the recordings' second differences (data) or the "
+                            "outputs' declared sigma (file)")
 
 
 class SynthParams(_Params):

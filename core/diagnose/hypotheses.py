@@ -1,0 +1,319 @@
+"""The hypothesis library of a model file, made from the model (not from a fixed list of effects).
+
+Every hypothesis is an edit of the model file (:mod:`semidae.core.models.model_edit`) plus the
+quantities fitted, with an id, a one-line physical meaning in the model's own names and units,
+and neutral values at which the edited model is the nominal one exactly:
+
+=========================  ==============================================================  ==============
+id                         edit (file grammar; ``t`` is time)                              fitted (neutral)
+=========================  ==============================================================  ==============
+``constant:k``             none (from the start) / ``k -> (k + d_k*where(t >= t_on, 1, 0))``  k (nominal) / d_k (0)
+``additive:x``             ``x' = f + d_x`` / ``+ d_x*where(t >= t_on, 1, 0)``                d_x (0), unit of x per s
+``additive_neural:x``      slot ``delta_x`` = 0 + network(drivers); ``x' = f + delta_x``    weights (0)
+``slot:s``                 law slot ``s`` becomes law + neural correction                  weights (0)
+``sensor_bias:y``          ``y = h + b_y``                                                  b_y (0), unit of y
+``sensor_scale:y``         ``y = (1 + s_y) h``                                              s_y (0)
+``sensor_delay:y``         recorded y compared with h(t − d)                                d profiled on a grid
+``control_bias:u``         ``u -> (u + b_u)`` everywhere                                    b_u (0), unit of u
+``control_lag:u``          new state ``u_f' = (u − u_f)/T_u``, ``u -> u_f``                 T_u (> 0; → 0 is nominal)
+``control_delay:u``        the model sees u(t − d)                                         d profiled on a grid
+``alternative:a``          the file's alternative ``a`` written in                          its parameters
+=========================  ==============================================================  ==============
+
+An onset ``t_on`` is never differentiated: it is profiled on a grid (the model's time ``t``,
+seconds). Delays are not expressible in a DAE; they act on the recording (:func:`delayed`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from typing import Callable, Sequence
+
+import numpy as np
+
+from semidae.core.models import model_edit as me
+from semidae.core.models.model_file import ModelFile
+
+
+@dataclass(frozen=True)
+class Param:
+    """A fitted quantity: a constant of the edited file (``new``: added by the edit)."""
+
+    name: str
+    neutral: float
+    unit: str = "1"
+    bounds: tuple[float, float] | None = None
+    new: bool = True
+
+
+@dataclass(frozen=True)
+class Hypothesis:
+    """One hypothesis: ``edit(spec, onset_s)`` returns the edited file; ``params`` are fitted.
+
+    ``kind`` is the id's prefix; ``target`` the model name it acts on. ``onset``: it may start
+    mid-record (``constant``, ``additive``). ``modules``: neural slots fitted. ``delay``: a
+    profiled delay acting on the recording (:func:`delayed`). ``step``: the parameter fitted
+    instead of ``params`` from an onset (a constant's step d_k). ``follows``: (state, control)
+    of a lag state that starts at the control's first sample."""
+
+    id: str
+    kind: str
+    target: str
+    meaning: str
+    params: tuple[Param, ...]
+    edit: Callable[[ModelFile, float | None], ModelFile]
+    onset: bool = False
+    modules: tuple[str, ...] = ()
+    delay: bool = False
+    step: Param | None = None
+    follows: tuple[str, str] | None = None
+
+    @property
+    def key(self) -> str:
+        return self.id
+
+    @property
+    def n_params(self) -> int:
+        return len(self.params) + (1 if self.delay else 0)
+
+
+def _fresh(spec: ModelFile, base: str) -> str:
+    """A name not declared in the file (``base``, ``base_2``, ...)."""
+    used = set(spec.states) | set(spec.algebraic) | set(spec.controls) | set(spec.outputs) | set(spec.constants) \
+        | set(spec.slots) | set(spec.definitions) | {p for a in spec.alternatives.values() for p in a.parameters}
+    name, k = base, 2
+    while name in used:
+        name, k = f"{base}_{k}", k + 1
+    return name
+
+
+def _with_onset(s: ModelFile, name: str, t_on: float, what: str) -> tuple[ModelFile, str]:
+    """The file with the onset as a constant ``name`` (s; not fitted: profiled), and the step
+    ``where(t >= name, 1, 0)``. A constant, not a literal, so that every onset tried has the same
+    equations and shares their compiled kernels."""
+    s = me.add_parameter(s, name, float(t_on), "s", f"onset of {what} (model time)")
+    return s, f"where(t >= {name}, 1, 0)"
+
+
+def _per_s(unit: str) -> str:
+    return "1/s" if unit in ("1", "") else f"{unit}/s"
+
+
+def constant_change(spec: ModelFile, name: str) -> Hypothesis:
+    c = spec.constants[name]
+    d = _fresh(spec, f"d_{name}")
+    on = _fresh(spec, f"onset_{name}")
+
+    def edit(s: ModelFile, onset: float | None) -> ModelFile:
+        if onset is None:
+            return s
+        s = me.add_parameter(s, d, 0.0, c.unit, f"change of {name} from its onset {on}")
+        s, step = _with_onset(s, on, onset, f"the change of {name}")
+        return me.substitute(s, {name: f"({name} + {d}*{step})"})
+
+    what = c.description or "constant"
+    meaning = f"the constant {name} ({what}, {c.unit}) differs from its nominal value {c.value:g}"
+
+    return Hypothesis(f"constant:{name}", "constant", name, meaning,
+                      (Param(name, c.value, c.unit, tuple(c.bounds) if c.bounds else None, new=False),), edit,
+                      onset=True, step=Param(d, 0.0, c.unit))
+
+
+def additive_term(spec: ModelFile, state: str) -> Hypothesis:
+    st = spec.states[state]
+    d = _fresh(spec, f"d_{state}")
+    on = _fresh(spec, f"onset_{state}")
+    unit = _per_s(st.unit)
+
+    def edit(s: ModelFile, onset: float | None) -> ModelFile:
+        s = me.add_parameter(s, d, 0.0, unit, f"unknown additive term in d{state}/dt")
+        if onset is None:
+            return me.add_term(s, state, d)
+        s, step = _with_onset(s, on, onset, f"the term {d}")
+        return me.add_term(s, state, f"{d}*{step}")
+
+    meaning = f"an unknown constant term ({unit}) missing from the equation of {state} ({st.description or 'state'})"
+    return Hypothesis(f"additive:{state}", "additive", state, meaning, (Param(d, 0.0, unit),), edit, onset=True)
+
+
+def neural_additive(spec: ModelFile, state: str, drivers: dict[str, tuple[str, tuple[float, float]]],
+                    hidden: int = 6) -> Hypothesis:
+    """``additive_neural:x``: a zero-start network of the located drivers added to x'.
+
+    ``drivers``: driver name -> (expression over states/algebraic/controls/constants/t, (low, high))."""
+    st = spec.states[state]
+    slot = _fresh(spec, f"delta_{state}")
+    unit = _per_s(st.unit)
+    names = list(drivers)
+    scale = max(abs(st.range[1] - st.range[0]) / 100.0, 1e-12) if st.range else 0.01
+    if len(names) == 1:
+        neural = {"type": "rbf", "centers": 10, "scale": scale}
+    else:
+        neural = {"type": "mlp", "hidden": [hidden], "scale": scale, "seed": 0}
+    inputs = {}
+    for n in names:
+        expr, (lo, hi) = drivers[n]
+        pad = 0.05 * (hi - lo) if hi > lo else max(abs(lo), 1.0) * 0.05
+        key = n if n not in spec.slots else f"{n}_in"
+        inputs[key] = {"range": [lo - pad, hi + pad]}
+        if expr != key:
+            inputs[key]["expression"] = expr
+    table = {"description": f"unknown term in d{state}/dt, a function of {', '.join(names)}", "unit": unit,
+             "inputs": inputs, "law": "0", "neural": neural}
+
+    def edit(s: ModelFile, onset: float | None) -> ModelFile:  # noqa: ARG001 — a function, no onset
+        return me.add_term(me.set_slot(s, slot, table), state, slot)
+
+    meaning = (f"an unknown function of {', '.join(names)} ({unit}) missing from the equation of {state} "
+               f"({st.description or 'state'})")
+    return Hypothesis(f"additive_neural:{state}", "additive_neural", state, meaning, (), edit, modules=(slot,))
+
+
+def slot_correction(spec: ModelFile, name: str) -> Hypothesis | None:
+    s = spec.slots[name]
+    if s.law is None or (s.neural is not None and s.neural.weights is not None):
+        return None  # a neural slot, or a trained correction: not the nominal law
+    n_in = len(s.inputs)
+    neural = s.neural.model_dump(mode="json", exclude_none=True) if s.neural is not None else (
+        {"type": "rbf", "centers": 10, "scale": 0.01} if n_in == 1 else {"type": "mlp", "hidden": [6], "scale": 0.01})
+    neural.pop("weights", None)
+
+    def edit(sp: ModelFile, onset: float | None) -> ModelFile:  # noqa: ARG001
+        return me.correct_slot(sp, name, neural)
+
+    meaning = (f"the law of {name} ({s.description or 'slot'}, {s.unit}) misses a function of "
+               f"{', '.join(s.inputs)}: law + neural correction")
+    return Hypothesis(f"slot:{name}", "slot", name, meaning, (), edit, modules=(name,))
+
+
+def sensor_bias(spec: ModelFile, output: str) -> Hypothesis:
+    o = spec.outputs[output]
+    b = _fresh(spec, f"bias_{output}")
+
+    def edit(s: ModelFile, onset: float | None) -> ModelFile:  # noqa: ARG001
+        return me.add_term(me.add_parameter(s, b, 0.0, o.unit, f"bias of the {output} sensor"), output, b)
+
+    return Hypothesis(f"sensor_bias:{output}", "sensor_bias", output,
+                      f"the sensor of {output} ({o.description or 'output'}) reads a constant bias ({o.unit}) off",
+                      (Param(b, 0.0, o.unit),), edit)
+
+
+def sensor_scale(spec: ModelFile, output: str) -> Hypothesis:
+    o = spec.outputs[output]
+    k = _fresh(spec, f"scale_{output}")
+
+    def edit(s: ModelFile, onset: float | None) -> ModelFile:  # noqa: ARG001
+        return me.scale_output(me.add_parameter(s, k, 0.0, "1", f"relative scale error of the {output} sensor",
+                                                (-0.9, 10.0)), output, f"1 + {k}")
+
+    return Hypothesis(f"sensor_scale:{output}", "sensor_scale", output,
+                      f"the sensor of {output} ({o.description or 'output'}) has a gain error (1 + {k})",
+                      (Param(k, 0.0, "1", (-0.9, 10.0)),), edit)
+
+
+def sensor_delay(spec: ModelFile, output: str) -> Hypothesis:
+    o = spec.outputs[output]
+    return Hypothesis(f"sensor_delay:{output}", "sensor_delay", output,
+                      f"the sensor of {output} ({o.description or 'output'}) reports with a time delay (s)",
+                      (), lambda s, onset: s, delay=True)
+
+
+def control_bias(spec: ModelFile, control: str) -> Hypothesis:
+    u = spec.controls[control]
+    b = _fresh(spec, f"bias_{control}")
+
+    def edit(s: ModelFile, onset: float | None) -> ModelFile:  # noqa: ARG001
+        s = me.add_parameter(s, b, 0.0, u.unit, f"bias of the control {control} as the system sees it")
+        return me.substitute(s, {control: f"({control} + {b})"})
+
+    return Hypothesis(f"control_bias:{control}", "control_bias", control,
+                      f"the system sees {control} ({u.description or 'control'}) offset by a constant ({u.unit})",
+                      (Param(b, 0.0, u.unit),), edit)
+
+
+def control_lag(spec: ModelFile, control: str, dt_s: float) -> Hypothesis:
+    u = spec.controls[control]
+    T = _fresh(spec, f"lag_{control}")
+    uf = _fresh(spec, f"{control}_f")
+    bounds = (dt_s / 50.0, 1000.0 * dt_s)
+    start = dt_s
+
+    def edit(s: ModelFile, onset: float | None) -> ModelFile:  # noqa: ARG001
+        s = me.add_parameter(s, T, start, "s", f"time constant of the first-order lag of {control}", bounds)
+        s = me.substitute(s, {control: uf})
+        mid = 0.5 * (u.range[0] + u.range[1]) if u.range else 0.0
+        width = (u.range[1] - u.range[0]) if u.range else max(abs(mid), 1.0)
+        return me.add_state(s, uf, f"({control} - {uf})/{T}", mid, unit=u.unit,
+                            description=f"{control} after its actuator lag", estimate=True, sigma=width,
+                            range=tuple(u.range) if u.range else None)
+
+    return Hypothesis(f"control_lag:{control}", "control_lag", control,
+                      f"the system follows {control} ({u.description or 'control'}) through a first-order lag "
+                      f"{uf}' = ({control} − {uf})/{T} (s)", (Param(T, start, "s", bounds),), edit,
+                      follows=(uf, control))
+
+
+def control_delay(spec: ModelFile, control: str) -> Hypothesis:
+    u = spec.controls[control]
+    return Hypothesis(f"control_delay:{control}", "control_delay", control,
+                      f"the system sees {control} ({u.description or 'control'}) with a time delay (s)",
+                      (), lambda s, onset: s, delay=True)
+
+
+def alternative(spec: ModelFile, name: str) -> Hypothesis:
+    a = spec.alternatives[name]
+
+    def edit(s: ModelFile, onset: float | None) -> ModelFile:  # noqa: ARG001
+        return me.apply_alternative(s, name)
+
+    params = tuple(Param(p, c.value, c.unit, tuple(c.bounds) if c.bounds else None)
+                   for p, c in a.parameters.items())
+    return Hypothesis(f"alternative:{name}", "alternative", name, a.description, params, edit)
+
+
+def library(spec: ModelFile, dt_s: float, *, calibrate: Sequence[str] = (), exclude: Sequence[str] = ()) \
+        -> list[Hypothesis]:
+    """Every generic hypothesis of ``spec`` and each declared alternative (neural ones are built
+    later, from the located drivers: :func:`neural_additive`).
+
+    ``calibrate``: constants fitted in the nominal model (no ``constant:`` hypothesis for them).
+    ``exclude``: ids (or kinds, e.g. ``"sensor_delay"``) left out."""
+    out: list[Hypothesis] = []
+    out += [constant_change(spec, c) for c in spec.constants if c not in calibrate]
+    out += [additive_term(spec, s) for s in spec.states]
+    out += [h for h in map(lambda s: slot_correction(spec, s), spec.slots) if h is not None]
+    for o in spec.outputs:
+        out += [sensor_bias(spec, o), sensor_scale(spec, o), sensor_delay(spec, o)]
+    for u in spec.controls:
+        out += [control_bias(spec, u), control_lag(spec, u, dt_s), control_delay(spec, u)]
+    out += [alternative(spec, a) for a in spec.alternatives]
+    return [h for h in out if h.id not in exclude and h.kind not in exclude]
+
+
+# ------------------------------------------------------------------------------ delays on recordings
+def delayed(rec, h: Hypothesis, delay_s: float, model) -> object:
+    """The recording as a delayed sensor or control makes the model see it (``Recorded``).
+
+    ``control_delay``: the model's control u(t − d) (linear interpolation, the first value held
+    before the record starts). ``sensor_delay``: the sensor's reading at t + d is compared with
+    the model's output at t (the last value held after the record ends)."""
+    t = rec.t0_s + rec.dt_s * np.arange(rec.n_steps + 1)
+    if h.kind == "control_delay":
+        k = [v.name for v in model.variables[2]].index(h.target)
+        u = rec.u.copy()
+        u[:, k] = np.interp(t - delay_s, t, u[:, k])
+        return replace(rec, controls=u)
+    col = next(v.column for v in model.output_variables if v.name == h.target)
+    if col not in rec.observed:
+        return rec
+    obs = dict(rec.observed)
+    obs[col] = np.interp(t + delay_s, t, obs[col])
+    return replace(rec, observed=obs)
+
+
+def delay_grid(dt_s: float) -> tuple[float, ...]:
+    """Delays tried (s): fractions and multiples of the sample time."""
+    return tuple(f * dt_s for f in (0.25, 0.5, 1.0, 2.0, 3.0, 5.0))
+
+
+__all__ = ["Hypothesis", "Param", "library", "neural_additive", "delayed", "delay_grid"]

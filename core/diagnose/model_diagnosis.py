@@ -1,0 +1,699 @@
+"""Diagnosis of any model file: nominal fit, tests, screening, fits, BIC selection, neural term, holdout.
+
+Pipeline (docs/diagnosis-any-model.md):
+
+1. **Nominal fit**: the initial states the file marks ``estimate`` fitted per recording (with
+   their priors), plus the ``calibrate`` constants (for a file whose constants are guesses).
+   Noise σ per channel from second differences of the recordings
+   (:func:`semidae.core.diagnose.residuals.estimate_noise`, masks at control switches), or the
+   file's sensor σ with ``sigma="file"``.
+2. **Holdout**: ``holdouts`` recordings when given (initial states re-estimated on them, every
+   other parameter frozen), else the last quarter of each estimation recording: everything is
+   fitted and chosen on the first three quarters and the fitted model runs free through the rest.
+3. **Detection** (:mod:`semidae.core.diagnose.detect`): variance-ratio whiteness of the residual,
+   the score test of the library (Bonferroni over hypotheses and onset positions), the input
+   cross-correlation with every control. Any rejection at level 0.001 is a mismatch.
+4. **Screening** (:func:`semidae.core.diagnose.model_fit.screen`): score tests of every linear
+   hypothesis from the start and from an onset on a grid; sensor delays by their signature −ẏ.
+5. **Fits**: the most promising linear hypotheses and every nonlinear one (control lag and delay,
+   sensor delay, declared alternatives) each fitted alone through the dynamics; **forward
+   selection**: the best single, then the next ones by their own ΔBIC while the joint fit lowers
+   the BIC by more than ``min_dbic`` (6), at most ``max_effects`` (select.py's rules).
+6. **Neural term** when the selected hypotheses leave the residual far from white (whiteness
+   statistic > 3× its threshold, the vehicle's rule): a zero-start network of the located
+   drivers added to the located equation (``additive_neural:x``) and, for each law slot, a law +
+   neural correction (``slot:s``); kept when it lowers the BIC by ``min_dbic``.
+7. **Formula** (hook, :func:`_formula_of`): the neural term's samples turned into a closed form by
+   :mod:`semidae.core.diagnose.formula` when that module is installed, refitted through the
+   dynamics, kept when it predicts the holdout no worse.
+8. **Test** recordings: only evaluated, never fitted or chosen on, with ``semidae train --test``
+   semantics (free run from the first estimation recording's fitted initial state).
+
+The report has the vehicle's report keys, with the model file's names and units, and
+``corrected_model``: the corrected model file (the fitted hypotheses written in as ordinary
+model-file content, fitted constants, weights and initial state).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import replace
+from typing import Sequence
+
+import numpy as np
+from scipy import stats
+
+from semidae.core.common.progress import Progress, silent
+from semidae.core.diagnose import detect
+from semidae.core.diagnose import hypotheses as hy
+from semidae.core.diagnose.model_fit import (HypFit, Setting, Term, fit_delay, fit_terms, objective_for, screen,
+                                             truncated)
+from semidae.core.diagnose.residuals import estimate_noise
+from semidae.core.learning.train import Objective, Recorded, levenberg_marquardt, recorded_from
+from semidae.core.learning.training_run import trained_model_file
+from semidae.core.models import model_edit as me
+from semidae.core.models.model_builder import FileModel
+from semidae.core.models.model_file import unit_scale, validate_model_file
+
+#: test level of each detection test
+LEVEL = 1e-3
+#: onsets screened: this many interior points of the record
+N_ONSETS = 12
+
+
+def _channels(fm: FileModel, recording) -> list[str]:
+    """The model's channels the recording holds: outputs, then directly recorded states/algebraic."""
+    m = fm.model
+    cols = [v.column for v in (*m.output_variables, *m.variables[0], *m.variables[1])]
+    return [c for c in cols if c in recording.columns]
+
+
+def noise_levels(recs: Sequence[Recorded], fm: FileModel, mode: str) -> dict[str, float]:
+    """σ per channel (boundary units): pooled second-difference estimate, or the file's σ."""
+    if mode == "file":
+        missing = sorted({c for r in recs for c in r.observed} - set(fm.sigma))
+        if missing:
+            raise ValueError(f"sigma='file': the model file declares no sigma for {missing}")
+        return dict(fm.sigma)
+    acc: dict[str, list[float]] = {}
+    for r in recs:
+        u = r.u
+        switch = np.concatenate([[0], np.cumsum(np.any(u[1:] != u[:-1], axis=1))]).astype(float)
+        for c, s in estimate_noise(replace(r, alpha_rad=switch)).items():
+            acc.setdefault(c, []).append(s**2)
+    return {c: float(np.sqrt(np.mean(v))) for c, v in acc.items()}
+
+
+def _check_calibrate(fm: FileModel, calibrate: Sequence[str]) -> tuple[str, ...]:
+    names = [c.name for c in fm.model.constants]
+    bad = [c for c in calibrate if c not in names]
+    if bad:
+        raise ValueError(f"calibrate: {', '.join(map(repr, bad))} not a constant of {fm.spec.name}; "
+                         f"constants: {', '.join(names) or 'none'}")
+    return tuple(dict.fromkeys(calibrate))
+
+
+# ------------------------------------------------------------------------------ tests
+def _blocks(f: HypFit):
+    """(recording index, channel, residual (N+1,) in noise units) of a fit, residual order."""
+    pos, out = 0, []
+    for i, r in enumerate(f.objective.recordings):
+        for c in sorted(r.observed):
+            n = len(r.observed[c])
+            out.append((i, c, f.r[pos:pos + n]))
+            pos += n
+    return out
+
+
+def _switches(u: np.ndarray) -> np.ndarray:
+    return np.concatenate([[0], np.cumsum(np.any(u[1:] != u[:-1], axis=1))]).astype(float)
+
+
+def whiteness(f: HypFit) -> dict:
+    recs = f.objective.recordings
+    return detect.whiteness_test([(e, _switches(recs[i].u)) for i, c, e in _blocks(f)], level=LEVEL)
+
+
+def mismatch_test(f: HypFit, scores, n_onsets: int) -> dict:
+    recs = f.objective.recordings
+    white = whiteness(f)
+    series = []
+    for i, c, e in _blocks(f):
+        u = recs[i].u
+        for k in range(u.shape[1]):
+            series.append((e, np.ones(len(e), bool), u[:, k] - u[:, k].mean()))
+    inp = detect.input_correlation_test(series, level=LEVEL)
+    score = detect.score_test(scores, n_onsets, level=LEVEL)
+    return {"reject": bool(white["reject"] or score["reject"] or inp["reject"]),
+            "decision": "reject the nominal model if any of the three tests rejects at level 0.001 (family ≤ 0.003)",
+            "whiteness": white, "score": score, "input_correlation": inp,
+            "statistic": white["statistic"], "threshold": white["threshold"]}
+
+
+# ------------------------------------------------------------------------------ selection
+def _dbic(a: HypFit, b: HypFit, K: int) -> float:
+    return a.bic(K) - b.bic(K)
+
+
+def _refine_onset(setting: Setting, term: Term, grid: list[float], start: HypFit, base: list[Term]) -> HypFit | None:
+    """The onset located by bisection around the screened grid point: the fit at o and o ± step,
+    the best kept, the step halved, down to one sample (each trial a fit through the dynamics);
+    1σ from the χ² profile's curvature at the end."""
+    dt = setting.recs[0].dt_s
+    step = 0.5 * ((grid[1] - grid[0]) if len(grid) > 1 else dt)
+    fits: dict[float, HypFit] = {}
+
+    def at(o: float) -> HypFit | None:
+        o = float(round(o / dt) * dt)
+        if o not in fits:
+            f = fit_terms(setting, base + [replace(term, onset_s=o)], start)
+            if f is None:
+                return None
+            fits[o] = f
+        return fits[o]
+
+    o_best = float(round(term.onset_s / dt) * dt)
+    if at(o_best) is None:
+        return None
+    while step >= 0.5 * dt:
+        for o in (o_best - step, o_best + step):
+            at(o)
+        o_best = min(fits, key=lambda o: fits[o].chi2)
+        step /= 2
+    for o in (o_best - dt, o_best + dt):  # the neighbours the curvature needs
+        at(o)
+    best = fits[o_best]
+    from semidae.core.diagnose.model_fit import profile_std
+
+    best.profile = {"onset_s": sorted(fits), "chi2": [fits[o].chi2 for o in sorted(fits)],
+                    "std_s": profile_std(fits, o_best, best)}
+    return best
+
+
+def _fit_single(setting: Setting, hyp, score, grid, nominal: HypFit, base: list[Term] | None = None,
+                start: HypFit | None = None) -> HypFit | None:
+    base = base or []
+    start = start or nominal
+    if hyp.delay:
+        return fit_delay(setting, base, hyp, hy.delay_grid(setting.recs[0].dt_s), start)
+    onset = score.onset_s if score is not None else None
+    if onset is not None:
+        return _refine_onset(setting, Term(hyp, onset), grid, start, base)
+    return fit_terms(setting, base + [Term(hyp)], start)
+
+
+def _last_term(f: HypFit) -> Term:
+    return f.terms[-1]
+
+
+def _compatible(best: HypFit, h) -> bool:
+    """Whether ``h`` may join ``best``: not already in it, not a second change of the same constant."""
+    return all(t.hyp.id != h.id and not (t.hyp.kind == h.kind == "constant" and t.hyp.target == h.target)
+               for t in best.terms)
+
+
+def select(setting: Setting, nominal: HypFit, hyps, scores, grid, *, n_fit: int = 4, n_try: int = 4,
+           max_effects: int = 3,
+           min_dbic: float = 6.0, budget_s: float = 120.0, say: Progress = silent):
+    """Single fits of the promising hypotheses, then forward selection by BIC: (singles best
+    first, the selected fit or None, the path).
+
+    Each forward step fits the current selection jointly with each of the ``n_try`` best
+    remaining singles (by their own BIC) and adds the one lowering the BIC most, when by more
+    than ``min_dbic``; at most ``max_effects`` hypotheses (the rules of :mod:`semidae.core.diagnose.select`)."""
+    K = setting.K
+    t0 = time.process_time()
+    by_id = {s.cand.id: s for s in scores}
+    ranked = sorted(scores, key=lambda s: -(s.gain - s.n_params * np.log(K)))
+    top_gain = max((s.gain for s in ranked), default=0.0)
+    linear = [s.cand for s in ranked if s.gain > 0.05 * top_gain][:n_fit]
+    probes = [h for h in hyps if h.kind in ("control_lag", "control_delay", "alternative") or
+              (h.kind == "sensor_delay" and h.id in by_id and by_id[h.id].gain > 0.05 * top_gain)]
+    todo = linear + [h for h in probes if h not in linear]
+    singles: list[HypFit] = []
+    for k, h in enumerate(todo):
+        if time.process_time() - t0 > budget_s and singles:
+            break
+        say(k / max(len(todo), 1), f"fitting {h.id}")
+        f = _fit_single(setting, h, by_id.get(h.id), grid, nominal)
+        if f is not None:
+            singles.append(f)
+    singles.sort(key=lambda f: f.bic(K))
+    path: list[dict] = [{"step": 1, "candidate": f.key, "delta_bic": _dbic(nominal, f, K)} for f in singles]
+    if not singles or _dbic(nominal, singles[0], K) <= min_dbic:
+        return singles, None, path
+    best, remaining = singles[0], list(singles[1:])
+    while len(best.terms) < max_effects and remaining and time.process_time() - t0 < 1.5 * budget_s:
+        trials = []
+        for f in [f for f in remaining if _compatible(best, _last_term(f).hyp)][:n_try]:
+            h, t_new = _last_term(f).hyp, _last_term(f)
+            say(0.9, f"fitting {best.key} + {h.id}")
+            joint = (fit_delay(setting, best.terms, h, [t_new.delay_s], best) if h.delay else
+                     fit_terms(setting, best.terms + [t_new], best))
+            d = None if joint is None else _dbic(best, joint, K)
+            path.append({"step": len(best.terms) + 1, "candidate": h.id, "delta_bic": d, "accepted": False})
+            if joint is not None:
+                trials.append((d, joint, f, path[-1]))
+        if not trials:
+            break
+        d, joint, f, row = max(trials, key=lambda x: x[0])
+        if d <= min_dbic:
+            break
+        row["accepted"] = True
+        best = joint
+        remaining.remove(f)
+    return singles, best, path
+
+
+# ------------------------------------------------------------------------------ location, drivers, neural
+def _locate(fm: FileModel, f: HypFit, hyps, scores) -> dict:
+    """The located equation(s), drivers and the equation × time map. Uses
+    :mod:`semidae.core.diagnose.model_locate` (Φ-based linearisation) when it is installed;
+    otherwise the equations come from the additive hypotheses' score tests, and the drivers of
+    the located equation are the variables its right-hand side uses."""
+    add = sorted([s for s in scores if s.cand.kind == "additive"], key=lambda s: -s.gain)
+    out = {"equations": [s.cand.target for s in add if s.gain > max(20.0, 0.5 * add[0].gain)][:3] if add else [],
+           "equation_gain": {s.cand.target: float(s.gain) for s in add}, "drivers": [], "driver_gain": [],
+           "residual_map": {"equations": [], "t": [], "values": [], "note": "model_locate not installed"},
+           "channel_table": {}}
+    try:
+        from semidae.core.diagnose import model_locate  # written in parallel (issue 12, part 2)
+    except ImportError:
+        model_locate = None
+    state = out["equations"][0] if out["equations"] else (add[0].cand.target if add else None)
+    if model_locate is not None:
+        try:
+            sc = model_locate.screen_model(f.fm, f.objective, f.theta)
+            eqmap = model_locate.equation_map(sc)
+            out["residual_map"] = {k: eqmap[k] for k in ("equations", "t", "values", "estimate_si", "units")}
+            out["residual_map"]["note"] = "z-scores of a piecewise-constant additive error in each state equation"
+            out["equation_gain"] = dict(zip(eqmap["equations"], map(float, eqmap["gain"])))
+            order = np.argsort(eqmap["gain"])[::-1]
+            top = eqmap["gain"][order[0]]
+            out["equations"] = [eqmap["equations"][k] for k in order if eqmap["gain"][k] > max(20.0, 0.5 * top)][:3]
+            state = eqmap["equations"][order[0]]
+            out["driver_gain"] = model_locate.rank_drivers(sc, state)
+            out["drivers"] = [d["driver"] for d in out["driver_gain"] if d["gain"] > 30.0][:3]
+            out["channel_table"] = model_locate.channel_table(f.objective, f.theta)
+            out["_screening"] = sc
+        except Exception as exc:  # noqa: BLE001 — location is a report, the diagnosis goes on without it
+            out["residual_map"]["note"] = f"model_locate failed: {type(exc).__name__}: {exc}"
+    if not out["drivers"] and state is not None:
+        spec = fm.spec
+        used = me.names_in(spec.states[state].derivative)
+        out["drivers"] = [n for n in (*spec.states, *spec.controls, *spec.algebraic) if n in used][:3] or [state]
+        out["drivers_note"] = "the variables the located equation uses (model_locate not available)"
+    out["state"] = state
+    return out
+
+
+def _driver_table(fm: FileModel, f: HypFit, drivers: Sequence[str], screening=None) -> dict:
+    """Driver name -> (expression for a slot input, (low, high) visited along the fit, SI)."""
+    spec = fm.spec
+    f.use()
+    f.objective.predict(f.theta)
+    trs = [tr for _, tr in f.objective.last_trajectories]
+    m = fm.model
+    out = {}
+    groups = [(m.variables[0], "y"), (m.variables[1], "z"), (m.variables[2], "u")]
+    for d in drivers:
+        for vs, key in groups:
+            names = [v.name for v in vs]
+            if d in names:
+                k = names.index(d)
+                vals = np.concatenate([getattr(tr, key)[..., k].ravel() for tr in trs])
+                out[d] = (d, (float(vals.min()), float(vals.max())))
+        if d not in out and d in spec.definitions:
+            text = spec.definitions[d]
+            for prior in reversed(list(spec.definitions)):  # expand earlier definitions
+                text = me.substitute_expression(text, {prior: f"({spec.definitions[prior]})"}) if prior != d else text
+            if not (me.names_in(text) & set(spec.slots)):
+                rng = _range_from_screening(screening, d)
+                if rng is not None:
+                    out[d] = (text, rng)
+    return out
+
+
+def _range_from_screening(sc, name: str):
+    if sc is None:
+        return None
+    try:
+        from semidae.core.diagnose import model_locate
+
+        vals = np.concatenate(model_locate.driver_values(sc)[name]["values"])
+        return float(np.min(vals)), float(np.max(vals))
+    except (ImportError, KeyError, ValueError):
+        return None
+
+
+def neural_step(setting: Setting, fm: FileModel, nominal: HypFit, best: HypFit | None, located: dict,
+                min_dbic: float, say: Progress) -> tuple[HypFit | None, list[dict]]:
+    """Neural terms: the located equation's unknown function of its drivers and each law slot's
+    correction, each fitted on top of the selection and alone (the selected terms may be patches
+    of the same missing function). The lowest BIC is kept when it beats the selection by
+    ``min_dbic``; then each other term is dropped while that lowers the BIC (backward step)."""
+    K = setting.K
+    base = best or nominal
+    path = []
+    state = located.get("state")
+    cands = []
+    if state is not None:
+        table = _driver_table(fm, base, located.get("drivers") or [], located.get("_screening"))
+        if table:
+            cands.append(hy.neural_additive(setting.spec, state, table))
+    cands += [h for h in (hy.slot_correction(setting.spec, s) for s in setting.spec.slots) if h is not None]
+    trials = []
+    for h in cands:
+        for with_rest in ((True, False) if best is not None else (False,)):
+            terms = (best.terms if with_rest else []) + [Term(h)]
+            say(0.8, f"neural term {h.id}" + (" with " + best.key if with_rest else " alone"))
+            f = fit_terms(setting, terms, base if with_rest else nominal, max_iterations=20)
+            path.append({"step": "neural", "candidate": "+".join(t.hyp.id for t in terms),
+                         "delta_bic": None if f is None else _dbic(base, f, K), "accepted": False})
+            if f is not None:
+                trials.append((f, path[-1]))
+    if not trials:
+        return None, path
+    f, row = min(trials, key=lambda p: p[0].bic(K))
+    if _dbic(base, f, K) <= min_dbic:
+        return None, path
+    row["accepted"] = True
+    improved = True
+    while improved and len(f.terms) > 1:
+        improved = False
+        for k, t in enumerate(f.terms):
+            if t.hyp.modules:
+                continue
+            g = fit_terms(setting, f.terms[:k] + f.terms[k + 1:], f, max_iterations=15)
+            d = None if g is None else _dbic(f, g, K)
+            path.append({"step": "drop", "candidate": t.hyp.id, "delta_bic": d, "accepted": bool(d and d > 0)})
+            if g is not None and d > 0:
+                f, improved = g, True
+                break
+    return f, path
+
+
+def _formula_of(setting: Setting, f: HypFit, holdout) -> dict | None:
+    """Hook: the neural term of ``f`` turned into a formula (:mod:`semidae.core.diagnose.formula`,
+    issue 12) and refitted through the dynamics. None while that module is not installed."""
+    try:
+        from semidae.core.diagnose import formula  # noqa: F401 — written in parallel (issue 12)
+    except ImportError:
+        return {"note": "semidae.core.diagnose.formula is not installed: the neural term stays a network"}
+    return {"note": "formula module present; its use by the model-file diagnosis is not wired yet"}
+
+
+# ------------------------------------------------------------------------------ holdout, test
+def _free_run_errors(f: HypFit, recs_full: Sequence[Recorded], first: Sequence[int]) -> tuple[dict, list[dict]]:
+    """The fitted model run free through the full recordings from its fitted initial states;
+    errors on the samples after ``first[i]`` (the holdout quarter). (errors, predictions)."""
+    f.use()
+    _, fm, obj = objective_for(_setting_of(f), f.terms, recs_full, fitted=False)
+    _copy_constants(f, fm)
+    preds, _ = obj.predict(_carried_initial_states(f, obj))
+    return _errors(obj, preds, first), preds
+
+
+def _carried_initial_states(f: HypFit, obj: Objective, starts: dict[str, str] | None = None) -> np.ndarray:
+    """θ of ``obj`` (initial states only) with the initial states ``f`` fitted for the recording
+    of the same name, or for ``starts[name]``."""
+    th = obj.initial_theta()
+    old = f.named()
+    names = obj.parameter_names()
+    for k, n in enumerate(names):
+        rec, _, state = n.partition(":")
+        src = f"{(starts or {}).get(rec, rec)}:{state}"
+        if src in old:
+            th[k] = old[src]
+    return th
+
+
+def _setting_of(f: HypFit) -> Setting:
+    return f.profile.get("_setting")
+
+
+def _copy_constants(f: HypFit, fm: FileModel) -> None:
+    """The fitted constants and module weights of ``f`` into another build of the same file."""
+    src = f.fm.model
+    for c in src.constants:
+        fm.model.set_constant(c.name, src.constant(c.name))
+    for n, mod in src.modules.items():
+        fm.model.modules[n].set_params(mod.get_params())
+
+
+def _errors(obj: Objective, preds, first: Sequence[int]) -> dict:
+    out = {}
+    for c in obj.channels:
+        e = np.concatenate([(preds[i][c] - r.observed[c])[first[i]:] for i, r in enumerate(obj.recordings)
+                            if c in r.observed])
+        out[c] = {"rmse": float(np.sqrt(np.mean(e**2))), "rms_noise_units": float(np.sqrt(np.mean(e**2))) / obj.sigma[c],
+                  "samples": int(e.size)}
+    return out
+
+
+def _holdout_refit(f: HypFit, hold: Sequence[Recorded]) -> tuple[dict, list[dict]]:
+    """Holdout recordings: initial states fitted on each, every other parameter frozen."""
+    setting = _setting_of(f)
+    f.use()
+    _, fm, obj = objective_for(setting, f.terms, hold, fitted=False)
+    _copy_constants(f, fm)
+    th = obj.initial_theta()
+    if obj.n_params:
+        th = levenberg_marquardt(obj, th, max_iterations=15, ftol=1e-7).theta
+    preds, _ = obj.predict(th)
+    return _errors(obj, preds, [0] * len(hold)), preds
+
+
+def _test_errors(f: HypFit, test: Sequence[Recorded]) -> dict:
+    """``semidae train --test``: free run from the first estimation recording's fitted state."""
+    setting = _setting_of(f)
+    f.use()
+    _, fm, obj = objective_for(setting, f.terms, test, fitted=False)
+    _copy_constants(f, fm)
+    first = f.objective.recordings[0].name
+    preds, _ = obj.predict(_carried_initial_states(f, obj, {r.name: first for r in test}))
+    return _errors(obj, preds, [0] * len(test))
+
+
+# ------------------------------------------------------------------------------ report pieces
+def _param_entry(f: HypFit, term: Term) -> dict:
+    vals, stds = f.named(), f.std()
+    params = {}
+    for p in term.params:
+        if p.name in vals:
+            s = unit_scale(p.unit)
+            params[p.name] = {"value": vals[p.name] * s, "std": stds[p.name] * s, "unit": p.unit}
+    if term.onset_s is not None:
+        params["onset_s"] = {"value": float(term.onset_s), "std": f.profile.get("std_s"), "unit": "s"}
+    if term.delay_s is not None:
+        params["delay_s"] = {"value": float(term.delay_s), "std": f.profile.get("std_s"), "unit": "s"}
+    return params
+
+
+def describe(f: HypFit, nominal: HypFit, K: int) -> list[dict]:
+    lr = nominal.chi2 - f.chi2
+    out = []
+    for t in f.terms:
+        params = _param_entry(f, t)
+        text = ", ".join(f"{n} = {v['value']:.4g}" + (f" ± {v['std']:.2g}" if v.get("std") is not None else "")
+                         + (f" {v['unit']}" if v.get("unit") not in (None, "1") else "") for n, v in params.items())
+        dof = max(1, f.n_hyp)
+        out.append({"effect": t.hyp.id, "kind": t.hyp.kind, "target": t.hyp.target,
+                    "description": t.hyp.meaning + (f": {text}" if text else ""), "parameters": params,
+                    "evidence": {"lr": float(lr), "delta_bic": float(_dbic(nominal, f, K)), "joint": len(f.terms) > 1,
+                                 "p_value": float(stats.chi2.sf(max(lr, 0.0), dof))}})
+    return out
+
+
+def corrected_file(f: HypFit, text: str) -> dict:
+    """The corrected model file (JSON document): the hypotheses' edits, fitted values, initial state."""
+    f.use()
+    y0s, _ = f.objective._unpack(f.theta)
+    fm = f.fm
+    doc = trained_model_file(fm, y0s[0])
+    delays = [t for t in f.terms if t.hyp.delay]
+    if delays:
+        text += " [delays are not expressible in a model file: " + "; ".join(
+            f"{t.hyp.id} = {t.delay_s:g} s" for t in delays) + "]"
+    doc["name"] = f"{fm.spec.name}-corrected"[:200]
+    doc["description"] = text[:5000]
+    for c in doc.get("constants", {}).values():  # a value fitted onto a bound stays valid
+        if "bounds" in c:
+            c["bounds"] = [min(c["bounds"][0], c["value"]), max(c["bounds"][1], c["value"])]
+    validate_model_file(doc)  # the corrected model is a valid model file
+    return doc
+
+
+def _overlay(recs: Sequence[Recorded], nom_preds, cor_preds, first: Sequence[int], control_names) -> dict | None:
+    if not recs:
+        return None
+    r, k = recs[0], first[0]
+    t = r.t0_s + r.dt_s * np.arange(r.n_steps + 1)
+    return {"t": t[k:].tolist(),
+            "channels": {c: {"recorded": r.observed[c][k:].tolist(), "nominal": nom_preds[0][c][k:].tolist(),
+                             "corrected": cor_preds[0][c][k:].tolist()} for c in sorted(r.observed)}}
+
+
+def _residual_overlay(nominal: HypFit, final: HypFit) -> dict:
+    def first(f):
+        return {c: e.tolist() for i, c, e in _blocks(f) if i == 0}
+
+    r = nominal.objective.recordings[0]
+    return {"t": (r.t0_s + r.dt_s * np.arange(r.n_steps + 1)).tolist(),
+            "channels": {c: {"nominal": v, "corrected": first(final)[c]} for c, v in first(nominal).items()}}
+
+
+# ------------------------------------------------------------------------------ the pipeline
+def diagnose_model(fm: FileModel, recordings: Sequence, holdouts: Sequence = (), test: Sequence = (), *,
+                   calibrate: Sequence[str] = (), sigma: str | dict = "data", exclude: Sequence[str] = (),
+                   max_effects: int = 3, min_dbic: float = 6.0, budget_s: float = 120.0,
+                   progress: Progress | None = None) -> dict:
+    """Diagnose the mismatch between a model file and recordings (see the module docstring).
+
+    Parameters
+    ----------
+    fm : FileModel (``load_model``); alternatives switched on there are part of the nominal model
+    recordings, holdouts, test : :class:`semidae.core.data.recordings.Recording` with the model's columns
+    calibrate : constants fitted as part of the nominal model
+    sigma : "data" (default: estimated from the recordings), "file" (the outputs' declared σ) or a
+        dict channel -> σ (boundary units)
+    exclude : hypothesis ids or kinds left out of the library
+
+    Returns
+    -------
+    dict: the report (keys as the vehicle's, :mod:`semidae.core.diagnose.report`) plus ``_internal``.
+    """
+    t_start, say = time.perf_counter(), progress or silent
+    spec = fm.spec
+    for a in fm.alternatives:  # alternatives switched on are the nominal model
+        spec = me.apply_alternative(spec, a)
+    calibrate = _check_calibrate(fm, calibrate)
+    if not recordings:
+        raise ValueError("recordings: at least one recording is needed")
+    obs = _channels(fm, recordings[0])
+    if not obs:
+        raise ValueError(f"recordings: none of the model's output columns "
+                         f"{[v.column for v in fm.model.output_variables]} is recorded")
+    recs = [recorded_from(r, [c for c in obs if c in r.columns], fm.model) for r in recordings]
+    hold = [recorded_from(r, [c for c in obs if c in r.columns], fm.model) for r in holdouts]
+    tests = [recorded_from(r, [c for c in obs if c in r.columns], fm.model) for r in test]
+    sig = dict(sigma) if isinstance(sigma, dict) else noise_levels(recs, fm, sigma)
+    split = not hold
+    n_fit = [int(round(0.75 * (r.n_steps + 1))) if split else r.n_steps + 1 for r in recs]
+    fit_recs = [truncated(r, n) for r, n in zip(recs, n_fit)] if split else recs
+    setting = Setting(spec, fit_recs, sig, calibrate)
+    K = setting.K
+
+    say(0.05, "fitting the nominal model")
+    nominal = fit_terms(setting, [], None, max_iterations=60)
+    if nominal is None:
+        raise ValueError("the nominal model cannot be simulated along the recordings (check initial states, units)")
+    nominal.profile["_setting"] = setting
+    hyps = hy.library(spec, recs[0].dt_s, calibrate=calibrate, exclude=exclude)
+    T0 = min(r.t0_s for r in fit_recs)
+    T1 = min(r.t0_s + r.dt_s * r.n_steps for r in fit_recs)
+    grid = list(np.linspace(T0, T1, N_ONSETS + 2)[1:-1])
+    say(0.15, "screening the hypotheses")
+    scores, _ = screen(setting, nominal, hyps, grid)
+    test_res = mismatch_test(nominal, scores, len(grid))
+    detected = test_res["reject"]
+    located = _locate(FileModel(nominal.fm.model, nominal.fm.setup, spec, nominal.fm.sigma, nominal.fm.estimated,
+                                nominal.fm.prior_sigma, (), nominal.fm.equations), nominal, hyps, scores)
+    singles, best, path, neural_rows, rest = [], None, [], [], None
+    if detected:
+        say(0.3, "fitting hypotheses")
+        singles, best, path = select(setting, nominal, hyps, scores, grid, max_effects=max_effects,
+                                     min_dbic=min_dbic, budget_s=budget_s, say=say)
+        rest = whiteness(best or nominal)
+        if best is None or (rest["reject"] and rest["statistic"] > 3 * rest["threshold"]):
+            neural, neural_rows = neural_step(setting, fm, nominal, best, located, min_dbic, say)
+            if neural is not None:
+                best = neural
+                rest = whiteness(best)
+    final = best or nominal
+    final.profile["_setting"] = setting
+    formula = _formula_of(setting, final, hold) if any(t.hyp.modules for t in final.terms) else None
+
+    say(0.85, "holdout predictions")
+    if split:
+        first = n_fit
+        nom_err, nom_pred = _free_run_errors(nominal, recs, first)
+        cor_err, cor_pred = _free_run_errors(final, recs, first)
+        hold_recs = recs
+    else:
+        first = [0] * len(hold)
+        nom_err, nom_pred = _holdout_refit(nominal, hold)
+        cor_err, cor_pred = _holdout_refit(final, hold)
+        hold_recs = hold
+    # the chosen hypothesis refitted on every estimation sample (only choice was made on 3/4)
+    if split:
+        full = Setting(spec, recs, sig, calibrate)
+        nominal_full = fit_terms(full, [], nominal, max_iterations=30) or nominal
+        final_full = fit_terms(full, final.terms, final, max_iterations=30) if best is not None else nominal_full
+        final_full = final_full or final
+        for f in (nominal_full, final_full):
+            f.profile.setdefault("_setting", full)
+        final_full.profile.update({k: v for k, v in final.profile.items() if k != "_setting"})
+    else:
+        nominal_full, final_full = nominal, final
+    test_out = None
+    if tests:
+        test_out = {"recordings": [r.name for r in tests],
+                    "nominal": _test_errors(nominal_full, tests), "corrected": _test_errors(final_full, tests),
+                    "note": "free run from the first estimation recording's fitted initial state; never fitted "
+                            "or chosen on"}
+
+    expl = describe(final_full, nominal_full, Setting(spec, final_full.objective.recordings, sig).K) \
+        if best is not None else []
+    alts = []
+    for f in singles:
+        if best is not None and f.key == best.key:
+            continue
+        alts += describe(f, nominal, K)[:1]
+    ambiguity = None
+    if best is not None and len(singles) > 1:
+        a, b = singles[0], singles[1]
+        if a.bic(K) - b.bic(K) > -6.0 and _last_term(a).hyp.id != _last_term(b).hyp.id and _dbic(nominal, b, K) > 6:
+            ambiguity = {"between": [a.key, b.key], "delta_bic": float(b.bic(K) - a.bic(K)),
+                         "experiment": {"text": "the two explanations fit these records about equally well; a record "
+                                                "that excites their difference is needed"}}
+    text = "corrected by diagnosis: " + ("; ".join(e["description"] for e in expl) if expl else "no change")
+    hold_summary = _holdout_summary(nom_err, cor_err) if best is not None else None
+    ons = [t.onset_s for t in final.terms if t.onset_s is not None]
+    located_rep = {"channels": [c for c, v in nom_err.items() if v["rms_noise_units"] > 1.5] if detected else [],
+                   "equations": located["equations"] if detected else [], "onset_s": min(ons) if ons else None,
+                   "drivers": located["drivers"] if detected else [], "driver_gain": located["driver_gain"],
+                   "equation_gain": located["equation_gain"], "channel_table": located["channel_table"],
+                   "drivers_note": located.get("drivers_note", "")}
+    report = {
+        "model": spec.name,
+        "mismatch_detected": bool(detected),
+        "verdict": "mismatch detected" if detected else "no significant mismatch",
+        "test": {**test_res, "after_correction": rest, "test_recordings": test_out},
+        "noise": {"sigma": sig, "estimated_from_data": sigma == "data", "model": "white",
+                  "note": "σ per channel from second differences of the recordings (masks at control switches)"
+                  if sigma == "data" else "σ as given"},
+        "located": located_rep,
+        "residual_map": located["residual_map"],
+        "explanation": expl,
+        "alternatives": alts,
+        "selection_path": path + neural_rows,
+        "ambiguity": ambiguity,
+        "ambiguous": ambiguity is not None,
+        "formula": formula,
+        "fit": {"recordings": {"nominal": {c: {"rms_noise_units": float(np.sqrt(np.mean(e**2)))} for _, c, e in
+                                           _blocks(nominal)},
+                               "corrected": {c: {"rms_noise_units": float(np.sqrt(np.mean(e**2)))} for _, c, e in
+                                             _blocks(final)}},
+                "holdouts": [{"name": "last quarter of each recording" if split else ", ".join(r.name for r in hold),
+                              "errors_noise_units": {c: {"nominal": nom_err[c]["rms_noise_units"],
+                                                         "corrected": cor_err[c]["rms_noise_units"]} for c in nom_err},
+                              "rmse": {c: {"nominal": nom_err[c]["rmse"], "corrected": cor_err[c]["rmse"]}
+                                       for c in nom_err}}],
+                "holdout_initial_state": ("free run from the initial states fitted on the first three quarters"
+                                          if split else "re-estimated on each holdout; every other parameter frozen"),
+                "holdout_summary": hold_summary,
+                "calibrated": {c: float(nominal_full.fm.model.constant(c)) for c in calibrate}},
+        "test_rmse": test_out,
+        "holdout_overlay": _overlay(hold_recs, nom_pred, cor_pred, first, None),
+        "residuals": _residual_overlay(nominal, final),
+        "screening": sorted([{"candidate": s.cand.id, "gain": float(s.gain), "gain_without_onset":
+                              float(s.gain_from_start), "onset_s": s.onset_s, "n_params": s.n_params}
+                             for s in scores], key=lambda d: -d["gain"]),
+        "library": [{"id": h.id, "meaning": h.meaning} for h in hyps],
+        "corrected_model": corrected_file(final_full, text),
+        "seconds": float(time.perf_counter() - t_start),
+    }
+    report["_internal"] = {"holdouts": [], "nominal_fit": nominal_full, "final": final_full}
+    say(1.0, "done")
+    return report
+
+
+def _holdout_summary(nom: dict, cor: dict) -> dict:
+    rn = float(np.sqrt(np.mean([v["rms_noise_units"] ** 2 for v in nom.values()])))
+    rc = float(np.sqrt(np.mean([v["rms_noise_units"] ** 2 for v in cor.values()])))
+    better = rc < 0.9 * rn
+    return {"rms_noise_units_nominal": rn, "rms_noise_units_corrected": rc, "improves": bool(better),
+            "verdict": (f"the corrected model predicts the holdout better: {rn:.3g} → {rc:.3g} noise units" if better
+                        else f"the correction does not carry over to the holdout ({rn:.3g} → {rc:.3g} noise units): "
+                             f"treat the explanation as unconfirmed")}

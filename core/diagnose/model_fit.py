@@ -1,0 +1,332 @@
+"""Fitting hypotheses of a model file through the dynamics, and their linearised screening.
+
+A hypothesis set (terms: :class:`~semidae.core.diagnose.hypotheses.Hypothesis` with an optional
+onset or delay) is applied to the nominal file by its edits, built
+(:func:`~semidae.core.models.model_builder.build_file_model`) and fitted with the training
+objective (:class:`~semidae.core.learning.train.Objective`: residuals (model − recorded)/σ, the
+initial states the file marks ``estimate`` fitted per recording with their priors, RTRL
+Jacobian) by Levenberg–Marquardt, starting from a previous fit (carried by parameter name) and
+the hypothesis' neutral values. Evidence: χ² = ‖r‖² (noise units; σ estimated from the data) and
+BIC = χ² + P ln K, K the number of recorded samples, P the fitted parameters.
+
+:func:`screen` is the score (Lagrange-multiplier) test of every hypothesis with parameters at
+their neutral values: one RTRL pass of the *augmented* file (every such hypothesis' edit applied
+at once; their parameters at neutral reproduce the nominal model exactly) gives the Jacobian
+columns X; the χ² gain of regressing the nominal residual on a hypothesis' columns orthogonal to
+the nuisance columns (initial states, calibrated constants) is
+:meth:`semidae.core.diagnose.locate.Screening.gain`. A mid-record onset: one more pass per onset
+on the grid, with each hypothesis' step switched on there.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from types import SimpleNamespace
+from typing import Sequence
+
+import numpy as np
+
+from semidae.core.diagnose.hypotheses import Hypothesis, delayed
+from semidae.core.diagnose.locate import Screening
+from semidae.core.learning.train import Objective, Recorded, feasible_residuals, levenberg_marquardt
+from semidae.core.learning.training_run import _block_penalty
+from semidae.core.models.model_builder import FileModel, build_file_model
+from semidae.core.models.model_file import ModelFile, unit_scale
+from semidae.core.numerics.dae import SemidaeError
+
+
+@dataclass(frozen=True)
+class Term:
+    """A hypothesis in a fit: from ``onset_s`` (model time, s) or the start; a profiled ``delay_s``."""
+
+    hyp: Hypothesis
+    onset_s: float | None = None
+    delay_s: float | None = None
+
+    @property
+    def params(self):
+        return (self.hyp.step,) if (self.onset_s is not None and self.hyp.step is not None) else self.hyp.params
+
+
+@dataclass
+class Setting:
+    """What every fit of one diagnosis shares: the nominal file, the recordings, σ, calibration."""
+
+    spec: ModelFile
+    recs: list[Recorded]
+    sigma: dict[str, float]
+    calibrate: tuple[str, ...] = ()
+    ridge: float = 1.0
+
+    @property
+    def K(self) -> int:
+        return int(sum(len(v) for r in self.recs for v in r.observed.values()))
+
+
+@dataclass
+class HypFit:
+    """A fitted hypothesis set: the edited file and model, the objective, θ, r and J there."""
+
+    terms: list[Term]
+    spec: ModelFile
+    fm: FileModel
+    objective: Objective
+    theta: np.ndarray
+    r: np.ndarray
+    J: np.ndarray
+    n_hyp: int
+    status: str = ""
+    profile: dict = field(default_factory=dict)
+
+    @property
+    def chi2(self) -> float:
+        return float(self.r @ self.r)
+
+    @property
+    def key(self) -> str:
+        return "+".join(t.hyp.id for t in self.terms) or "nominal"
+
+    def bic(self, K: int) -> float:
+        return self.chi2 + self.n_hyp * np.log(K)
+
+    def named(self) -> dict[str, float]:
+        return dict(zip(self.objective.parameter_names(), map(float, self.theta)))
+
+    def std(self) -> dict[str, float]:
+        """1σ of each fitted quantity from the Fisher information JᵀJ, inflated by the residual
+        variance χ²/(K − P) when that exceeds 1 (the model error then is part of the noise)."""
+        K, P = self.J.shape
+        scale = max(1.0, self.chi2 / max(K - P, 1))
+        cov = np.linalg.pinv(self.J.T @ self.J) * scale
+        return dict(zip(self.objective.parameter_names(), np.sqrt(np.maximum(np.diag(cov), 0.0))))
+
+    def use(self) -> None:
+        """Put θ into the model (constants, weights) for simulations after other fits."""
+        self.objective._unpack(self.theta)
+
+
+def edited(spec: ModelFile, terms: Sequence[Term]) -> ModelFile:
+    for t in terms:
+        spec = t.hyp.edit(spec, t.onset_s)
+    return spec
+
+
+def with_bounds(fm: FileModel, spec: ModelFile) -> FileModel:
+    """The file's constant ``bounds`` as the open intervals the fits keep their trials in (SI)."""
+    consts = []
+    for c in fm.model.constants:
+        b = spec.constants[c.name].bounds if c.name in spec.constants else None
+        if b is not None:
+            s = unit_scale(c.unit)
+            c = replace(c, low=b[0] / s, high=b[1] / s)
+        consts.append(c)
+    fm.model.constants = type(fm.model.constants)(consts) if isinstance(fm.model.constants, tuple) else consts
+    return fm
+
+
+def prepared(setting: Setting, terms: Sequence[Term], fm: FileModel, recs: Sequence[Recorded] | None = None):
+    """The recordings as the model sees them under ``terms`` (delays applied)."""
+    out = list(setting.recs if recs is None else recs)
+    for t in terms:
+        if t.hyp.delay and t.delay_s:
+            out = [delayed(r, t.hyp, t.delay_s, fm.model) for r in out]
+    return out
+
+
+def objective_for(setting: Setting, terms: Sequence[Term], recs: Sequence[Recorded] | None = None,
+                  fitted: bool = True):
+    """(edited spec, FileModel, Objective) of ``terms``; ``fitted`` False: only initial states free."""
+    spec = edited(setting.spec, terms)
+    fm = with_bounds(build_file_model(spec), spec)
+    recs = prepared(setting, terms, fm, recs)
+    if fitted:
+        names = list(setting.calibrate)
+        for t in terms:
+            names += [p.name for p in t.params if p.name not in names]
+        modules = [m for t in terms for m in t.hyp.modules]
+    else:
+        names, modules = [], []
+    sel = fm.model.select(modules=modules, constants=names)
+    penalty = _block_penalty(fm.model, sel) if modules else None
+    obj = Objective(fm.model, fm.setup, sel, recs, sigma=setting.sigma, initial_states=fm.estimated,
+                    initial_prior_sigma=fm.prior_sigma, ridge=setting.ridge if modules else 0.0, penalty=penalty)
+    return spec, fm, obj
+
+
+def start_theta(obj: Objective, fm: FileModel, terms: Sequence[Term], start: "HypFit | None") -> np.ndarray:
+    """θ0: values of ``start`` carried by name, new parameters at neutral, a lagged control's
+    state starting at the control's first sample."""
+    th = obj.initial_theta()
+    names = obj.parameter_names()
+    for t in terms:
+        for p in t.params:
+            if p.name in names:
+                th[names.index(p.name)] = p.neutral / unit_scale(p.unit)
+    if start is not None:
+        old = start.named()
+        for k, n in enumerate(names):
+            if n in old:
+                th[k] = old[n]
+    controls = [v.name for v in fm.model.variables[2]]
+    for t in terms:
+        if t.hyp.follows is not None:
+            state, control = t.hyp.follows
+            for i, r in enumerate(obj.recordings):
+                n = f"{r.name}:{state}0"
+                if n in names and (start is None or n not in start.named()):
+                    th[names.index(n)] = r.u[0, controls.index(control)]
+    return th
+
+
+def fit_terms(setting: Setting, terms: Sequence[Term], start: HypFit | None = None,
+              max_iterations: int = 15) -> HypFit | None:
+    """Fit nominal + ``terms`` through the dynamics; None when it cannot be simulated."""
+    try:
+        spec, fm, obj = objective_for(setting, terms)
+        th = start_theta(obj, fm, terms, start)
+        lm = levenberg_marquardt(obj, th, max_iterations=max_iterations, ftol=1e-7)
+        if lm.status == "infeasible_start":
+            return None
+        r, J = feasible_residuals(obj, lm.theta, jacobian=True)
+    except (SemidaeError, ValueError, np.linalg.LinAlgError, FloatingPointError):  # a failed fit is no evidence
+        return None
+    n_hyp = sum(len(t.params) + (1 if t.hyp.delay else 0) + (1 if t.onset_s is not None else 0) for t in terms)
+    n_hyp += sum(sl.stop - sl.start for kind, _, sl in obj.selection.slices() if kind == "module")
+    return HypFit(list(terms), spec, fm, obj, lm.theta, r, J, n_hyp, lm.status)
+
+
+def fit_delay(setting: Setting, base: list[Term], hyp: Hypothesis, grid: Sequence[float], start: HypFit,
+              max_iterations: int = 6) -> HypFit | None:
+    """A delay profiled on ``grid`` (s): each value fitted (short LM), the best kept, with the
+    profile {delay_s: χ²} and a 1σ from the profile's curvature."""
+    fits = {}
+    for d in grid:
+        f = fit_terms(setting, base + [Term(hyp, delay_s=float(d))], start, max_iterations=max_iterations)
+        if f is not None:
+            fits[float(d)] = f
+    if not fits:
+        return None
+    best_d = min(fits, key=lambda d: fits[d].chi2)
+    best = fits[best_d]
+    best.profile = {"delay_s": sorted(fits), "chi2": [fits[d].chi2 for d in sorted(fits)],
+                    "std_s": profile_std(fits, best_d, best)}
+    return best
+
+
+def profile_std(fits: dict, x_best: float, best: HypFit) -> float | None:
+    """1σ of a profiled scalar from a parabola through its χ² profile at the best point and its
+    neighbours (χ² rises by the residual variance per 1σ); None at the grid's edge."""
+    xs = sorted(fits)
+    k = xs.index(x_best)
+    if k == 0 or k == len(xs) - 1:
+        return None
+    x = np.array(xs[k - 1:k + 2])
+    y = np.array([fits[v].chi2 for v in x])
+    a = np.polyfit(x, y, 2)[0]
+    if a <= 0:
+        return None
+    K, P = best.J.shape
+    scale = max(1.0, best.chi2 / max(K - P, 1))
+    return float(np.sqrt(scale / a))
+
+
+# ------------------------------------------------------------------------------ screening
+@dataclass
+class Score:
+    """The score test of one hypothesis at the nominal fit (``cand`` is the hypothesis)."""
+
+    cand: Hypothesis
+    gain: float
+    gain_from_start: float
+    onset_s: float | None
+    n_params: int
+    coef: np.ndarray
+    profile: dict | None = None
+
+
+def linear_kinds() -> tuple[str, ...]:
+    """Kinds whose parameters have a Jacobian column at neutral (screened by the score test)."""
+    return ("constant", "additive", "sensor_bias", "sensor_scale", "control_bias")
+
+
+def _nuisance_basis(J: np.ndarray, cols: list[int]) -> np.ndarray:
+    if not cols:
+        return np.zeros((J.shape[0], 0))
+    Q, R = np.linalg.qr(J[:, cols])
+    d = np.abs(np.diag(R))
+    return Q[:, d > 1e-10 * max(d.max(), 1e-300)]
+
+
+def _gain(r0: np.ndarray, Q: np.ndarray, cols: np.ndarray) -> tuple[float, np.ndarray]:
+    return Screening.gain(SimpleNamespace(transform=None, Q=Q, r0=r0), cols)
+
+
+def _augmented_columns(setting: Setting, nominal: HypFit, hyps: Sequence[Hypothesis], onset: float | None):
+    """(r0, Q, {hypothesis id: (K, p) columns}) of one RTRL pass of the augmented file."""
+    terms = [Term(h, onset) for h in hyps]
+    spec, fm, obj = objective_for(setting, terms)
+    th = start_theta(obj, fm, terms, nominal)
+    r, J = feasible_residuals(obj, th, jacobian=True)
+    names = obj.parameter_names()
+    nuis = [names.index(c) for c in setting.calibrate] + list(range(obj.n_model, obj.n_params))
+    cols = {t.hyp.id: J[:, [names.index(p.name) for p in t.params]] for t in terms}
+    return r, _nuisance_basis(J, nuis), cols, obj, th
+
+
+def delay_column(obj: Objective, th: np.ndarray, K_rows: int, channel: str) -> np.ndarray:
+    """Output signature of a small sensor delay d of ``channel``: ∂r/∂d = −ẏ/σ (noise units)."""
+    preds, _ = obj.predict(th)
+    col = np.zeros(K_rows)
+    pos = 0
+    for i, rec in enumerate(obj.recordings):
+        for c in sorted(rec.observed):
+            n = len(rec.observed[c])
+            if c == channel:
+                col[pos:pos + n] = -np.gradient(preds[i][c], rec.dt_s) / obj.sigma[c]
+            pos += n
+    return col
+
+
+def screen(setting: Setting, nominal: HypFit, hyps: Sequence[Hypothesis], onset_grid: Sequence[float]) \
+        -> tuple[list[Score], dict]:
+    """Score tests of the linear hypotheses (from the start and, on ``onset_grid``, from an onset)
+    and of sensor delays; returns (scores, the screening's residual and basis for reports)."""
+    lin = [h for h in hyps if h.kind in linear_kinds()]
+    r0, Q, cols, obj, th = _augmented_columns(setting, nominal, lin, None)
+    scores = {}
+    for h in lin:
+        g, coef = _gain(r0, Q, cols[h.id])
+        scores[h.id] = Score(h, g, g, None, h.n_params, coef)
+    K_rows = len(r0)
+    for h in hyps:
+        if h.kind == "sensor_delay":
+            col = next(v.column for v in obj.model.output_variables if v.name == h.target)
+            if col in obj.channels:
+                g, coef = _gain(r0, Q, delay_column(obj, th, K_rows, col)[:, None])
+                scores[h.id] = Score(h, g, g, None, 1, coef)
+    onset_hyps = [h for h in lin if h.onset]
+    profiles: dict[str, list] = {h.id: [] for h in onset_hyps}
+    for t_on in onset_grid:
+        try:
+            r_o, Q_o, cols_o, _, _ = _augmented_columns(setting, nominal, onset_hyps, float(t_on))
+        except (SemidaeError, ValueError):
+            continue
+        for h in onset_hyps:
+            profiles[h.id].append((float(t_on), _gain(r_o, Q_o, cols_o[h.id])))
+    K = setting.K
+    for hid, prof in profiles.items():
+        if not prof:
+            continue
+        t_best, (g_best, coef) = max(prof, key=lambda p: p[1][0])
+        s = scores[hid]
+        s.profile = {"onset_s": [p[0] for p in prof], "gain": [float(p[1][0]) for p in prof]}
+        if g_best > s.gain_from_start + np.log(K):  # an onset pays for its one extra number
+            s.gain, s.onset_s, s.coef = g_best, t_best, coef
+    return list(scores.values()), {"r0": r0, "Q": Q, "objective": obj, "theta": th}
+
+
+def truncated(rec: Recorded, n: int) -> Recorded:
+    """The first ``n`` samples of a recording."""
+    return replace(rec, observed={c: v[:n] for c, v in rec.observed.items()},
+                   controls=None if rec.controls is None else rec.controls[:n],
+                   alpha_rad=None if rec.alpha_rad is None else rec.alpha_rad[:n])

@@ -495,7 +495,7 @@ def corrected_file(f: HypFit, text: str) -> dict:
     if delays:
         text += " [delays are not expressible in a model file: " + "; ".join(
             f"{t.hyp.id} = {t.delay_s:g} s" for t in delays) + "]"
-    doc["name"] = f"{fm.spec.name}-corrected"[:200]
+    doc["name"] = f"{fm.spec.name}_corrected"[:200]
     doc["description"] = text[:5000]
     for c in doc.get("constants", {}).values():  # a value fitted onto a bound stays valid
         if "bounds" in c:

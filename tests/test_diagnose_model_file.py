@@ -100,18 +100,27 @@ def test_a_change_from_an_onset_is_timed(heater, controls):
 @pytest.mark.slow
 def test_an_unknown_function_is_learnt_by_a_neural_term_of_the_located_drivers(heater, controls):
     bump = "-3e-3*exp(-((T - 330)/8)**2)"
-    rep = _diagnose(heater, controls, me.add_term(heater.spec, "T", bump))
+    truth_file = me.add_term(heater.spec, "T", bump)
+    rec = recording(truth_file, heater, controls, 7, "est")
+    rep = diagnose_model(heater, [rec])
     kinds = [e["effect"] for e in rep["explanation"]]
-    assert "additive_neural:T" in kinds
+    # the network, or the formula that replaced it when it predicts the holdout as well
+    assert kinds == ["additive_neural:T"] or kinds == ["formula:T"], kinds
     assert "T" in rep["located"]["drivers"]
     assert rep["fit"]["holdout_summary"]["improves"]
-    # the learnt term, evaluated along T at P's mid-range, follows the truth to a fraction of its peak
+    # what the corrected file adds to T', along the temperatures visited (not beyond: a learnt term
+    # is not defined there), at P = 100 W, follows the truth to a fraction of its peak
     fixed = build_file_model(validate_model_file(rep["corrected_model"]))
-    slot = next(s for s in fixed.model.slots if s.name.startswith("delta_T"))
-    mod = fixed.model.modules[slot.name]
-    T = np.linspace(315.0, 345.0, 31)
-    X = np.stack([T if n == "T" else np.full_like(T, 100.0) for n in slot.input_names], axis=1)
-    learnt = mod.value(X).ravel()
+    y = rec.columns["y_K"]
+    T = np.linspace(max(315.0, y.min()), min(345.0, y.max() - 3.0), 31)
+
+    def rhs(fm):
+        m = fm.model
+        y = np.tile(fm.setup.y0, (len(T), 1))
+        y[:, 0] = T
+        return m.evaluate(np.zeros(len(T)), y, np.zeros((len(T), 0)), np.full((len(T), 1), 100.0)).f[:, 0]
+
+    learnt = rhs(fixed) - rhs(heater)
     truth = -3e-3 * np.exp(-((T - 330) / 8) ** 2)
     assert np.max(np.abs(learnt - truth)) < 0.5 * 3e-3
 

@@ -59,6 +59,8 @@ from semidae.core.models.model_file import unit_scale, validate_model_file
 LEVEL = 1e-3
 #: onsets screened: this many interior points of the record
 N_ONSETS = 12
+#: Levenberg–Marquardt iterations of a fit with a neural term
+NEURAL_ITERATIONS = 40
 
 
 def _channels(fm: FileModel, recording) -> list[str]:
@@ -273,7 +275,10 @@ def _locate(fm: FileModel, f: HypFit, hyps, scores) -> dict:
             out["equations"] = [eqmap["equations"][k] for k in order if eqmap["gain"][k] > max(20.0, 0.5 * top)][:3]
             state = eqmap["equations"][order[0]]
             out["driver_gain"] = model_locate.rank_drivers(sc, state)
-            out["drivers"] = [d["driver"] for d in out["driver_gain"] if d["gain"] > 30.0][:3]
+            out["drivers"] = _physical_drivers(out["driver_gain"])
+            out["drivers_of"] = {state: out["drivers"]}
+            for other in out["equations"][1:2]:
+                out["drivers_of"][other] = _physical_drivers(model_locate.rank_drivers(sc, other))
             out["channel_table"] = model_locate.channel_table(f.objective, f.theta)
             out["_screening"] = sc
         except Exception as exc:  # noqa: BLE001 — location is a report, the diagnosis goes on without it
@@ -285,6 +290,17 @@ def _locate(fm: FileModel, f: HypFit, hyps, scores) -> dict:
         out["drivers_note"] = "the variables the located equation uses (model_locate not available)"
     out["state"] = state
     return out
+
+
+def _physical_drivers(ranking: list[dict], n: int = 2) -> list[str]:
+    """The best ``n`` drivers of a ranking that are physical quantities: time (the trend
+    reference), drivers below a χ² gain of 30 and drivers indistinguishable from a better one left out."""
+    out: list[str] = []
+    for d in ranking:
+        if d.get("kind") == "time" or d["gain"] <= 30.0 or set(d.get("same_as") or ()) & set(out):
+            continue
+        out.append(d["driver"])
+    return out[:n]
 
 
 def _driver_table(fm: FileModel, f: HypFit, drivers: Sequence[str], screening=None) -> dict:
@@ -328,30 +344,41 @@ def _range_from_screening(sc, name: str):
 
 def neural_step(setting: Setting, fm: FileModel, nominal: HypFit, best: HypFit | None, located: dict,
                 min_dbic: float, say: Progress) -> tuple[HypFit | None, list[dict]]:
-    """Neural terms: the located equation's unknown function of its drivers and each law slot's
-    correction, each fitted on top of the selection and alone (the selected terms may be patches
+    """Neural terms: each located equation's unknown function of its drivers (the top two
+    equations also together) and each law slot's correction, each fitted on top of the selection and alone (the selected terms may be patches
     of the same missing function). The lowest BIC is kept when it beats the selection by
     ``min_dbic``; then each other term is dropped while that lowers the BIC (backward step)."""
     K = setting.K
     base = best or nominal
     path = []
-    state = located.get("state")
-    cands = []
-    if state is not None:
-        table = _driver_table(fm, base, located.get("drivers") or [], located.get("_screening"))
+    drivers_of = located.get("drivers_of") or ({located["state"]: located.get("drivers") or []}
+                                               if located.get("state") is not None else {})
+    per_state = []
+    for state, drivers in drivers_of.items():
+        table = _driver_table(fm, base, drivers, located.get("_screening"))
         if table:
-            cands.append(hy.neural_additive(setting.spec, state, table))
-    cands += [h for h in (hy.slot_correction(setting.spec, s) for s in setting.spec.slots) if h is not None]
+            per_state.append(hy.neural_additive(setting.spec, state, table))
+    groups = [[h] for h in per_state] + ([per_state] if len(per_state) > 1 else [])
+    groups += [[h] for h in (hy.slot_correction(setting.spec, s) for s in setting.spec.slots) if h is not None]
     trials = []
-    for h in cands:
-        for with_rest in ((True, False) if best is not None else (False,)):
-            terms = (best.terms if with_rest else []) + [Term(h)]
-            say(0.8, f"neural term {h.id}" + (" with " + best.key if with_rest else " alone"))
-            f = fit_terms(setting, terms, base if with_rest else nominal, max_iterations=20)
+    alone: dict[str, HypFit] = {}
+    for group in groups:
+        # alone first (from the single neural terms of the group already fitted), then with the
+        # selection, starting from the alone fit: the selection's terms start at neutral there
+        starts = [alone[h.id] for h in group if h.id in alone]
+        start = min(starts, key=lambda f: f.chi2) if starts else nominal
+        for with_rest in ((False, True) if best is not None else (False,)):
+            terms = (best.terms if with_rest else []) + [Term(h) for h in group]
+            say(0.8, f"neural term {'+'.join(h.id for h in group)}" + (" with " + best.key if with_rest else " alone"))
+            f = fit_terms(setting, terms, start, max_iterations=NEURAL_ITERATIONS)
             path.append({"step": "neural", "candidate": "+".join(t.hyp.id for t in terms),
                          "delta_bic": None if f is None else _dbic(base, f, K), "accepted": False})
             if f is not None:
                 trials.append((f, path[-1]))
+                if not with_rest:
+                    start = f
+                    if len(group) == 1:
+                        alone[group[0].id] = f
     if not trials:
         return None, path
     f, row = min(trials, key=lambda p: p[0].bic(K))
@@ -373,14 +400,92 @@ def neural_step(setting: Setting, fm: FileModel, nominal: HypFit, best: HypFit |
     return f, path
 
 
-def _formula_of(setting: Setting, f: HypFit, holdout) -> dict | None:
-    """Hook: the neural term of ``f`` turned into a formula (:mod:`semidae.core.diagnose.formula`,
-    issue 12) and refitted through the dynamics. None while that module is not installed."""
+def _slot_samples(f: HypFit, slot: str) -> tuple[np.ndarray, np.ndarray]:
+    """(inputs (M, d), values (M,)) of the neural module in ``slot`` along the fit's trajectories (SI)."""
+    f.use()
+    f.objective.predict(f.theta)
+    m = f.fm.model
+    Xs, Ys = [], []
+    for _, tr in f.objective.last_trajectories:
+        B, N1 = tr.y.shape[:2]
+        t = np.broadcast_to(tr.t_s, (B, N1)).reshape(-1)
+        X = m.slot_input_values(t, tr.y.reshape(B * N1, -1), tr.z.reshape(B * N1, -1), tr.u.reshape(B * N1, -1))[slot]
+        Xs.append(X)
+        Ys.append(np.asarray(m.modules[slot].value(X), dtype=float).reshape(-1))
+    return np.concatenate(Xs), np.concatenate(Ys)
+
+
+def formula_hypothesis(spec, f: HypFit, term: Term, formula) -> hy.Hypothesis:
+    """The neural term of ``term`` replaced by a fitted formula (``formula``: a FormulaFit whose
+    expression is over the slot's input names): its parameters become constants (prefixed by the
+    slot's name, so they cannot clash), its inputs are replaced by their expressions."""
+    h = term.hyp
+    slot_name = h.modules[0]
+    slot = f.spec.slots[slot_name]
+    rename = {p: f"{slot_name}_{p}" for p in formula.parameters}
+    inputs = {n: f"({i.expression})" for n, i in slot.inputs.items() if i.expression is not None}
+    expr = me.substitute_expression(formula.expression, {**rename, **inputs})
+    params = tuple(hy.Param(rename[p], float(v["value"]), v.get("unit") or "1") for p, v in formula.parameters.items())
+
+    def edit(s, onset):  # noqa: ARG001 — a function of the state, no onset
+        for p in params:
+            s = me.add_parameter(s, p.name, p.neutral, p.unit, f"parameter of the formula for {slot_name}")
+        if h.kind == "slot":
+            return me.set_slot(s, h.target, _law_plus(s, h.target, expr))
+        return me.add_term(s, h.target, expr)
+
+    return hy.Hypothesis(f"formula:{h.target}", "formula", h.target,
+                         f"{h.meaning}, as the formula {slot_name} = {formula.expression}", params, edit)
+
+
+def _law_plus(s, slot: str, expr: str) -> dict:
+    table = s.slots[slot].model_dump(mode="json", exclude_none=True)
+    table.pop("neural", None)
+    table["law"] = f"{table['law']} + ({expr})"
+    return table
+
+
+def _formula_of(setting: Setting, f: HypFit, holdout_rms) -> tuple[HypFit | None, dict | None]:
+    """Each neural term of ``f`` turned into a closed form (:func:`semidae.core.diagnose.formula.fit_formula`
+    on the network's values along the fitted trajectories), refitted through the dynamics and kept
+    when it predicts the holdout no worse than the network (``holdout_rms(fit)``: RMS in noise
+    units). Returns (the fit with the formulas, or None, the report entry)."""
     try:
-        from semidae.core.diagnose import formula  # noqa: F401 — written in parallel (issue 12)
+        from semidae.core.diagnose.formula import fit_formula  # written in parallel (issue 12)
     except ImportError:
-        return {"note": "semidae.core.diagnose.formula is not installed: the neural term stays a network"}
-    return {"note": "formula module present; its use by the model-file diagnosis is not wired yet"}
+        return None, {"note": "semidae.core.diagnose.formula is not installed: the neural term stays a network"}
+    spec = f.spec
+    units = {**{n: v.unit for n, v in spec.states.items()}, **{n: v.unit for n, v in spec.controls.items()},
+             **{n: v.unit for n, v in spec.algebraic.items()}}
+    terms, entries = list(f.terms), []
+    for k, t in enumerate(f.terms):
+        if not t.hyp.modules:
+            continue
+        slot = t.hyp.modules[0]
+        X, y = _slot_samples(f, slot)
+        sl = next(s for s in f.fm.model.slots if s.name == slot)
+        try:
+            form = fit_formula(X, y, list(sl.input_names), np.array(sl.input_ranges, dtype=float),
+                               units={**{n: units.get(n, "1") for n in sl.input_names}, "output": sl.unit},
+                               output=slot)
+        except (ValueError, np.linalg.LinAlgError) as exc:
+            entries.append({"slot": slot, "note": f"no formula: {exc}"})
+            continue
+        entry = {"slot": slot, "sampled": form.to_dict()}
+        entries.append(entry)
+        if form.is_empty:
+            continue
+        terms[k] = Term(formula_hypothesis(spec, f, t, form))
+    if not any(t.hyp.kind == "formula" for t in terms):
+        return None, {"formulas": entries}
+    g = fit_terms(setting, terms, f, max_iterations=NEURAL_ITERATIONS)
+    if g is None:
+        return None, {"formulas": entries, "note": "the formula could not be refitted through the dynamics"}
+    g.profile["_setting"] = setting
+    rn, rf = holdout_rms(f), holdout_rms(g)
+    kept = bool(rf <= rn)
+    return (g if kept else None), {"formulas": entries, "refitted": describe(g, f, setting.K),
+                                   "holdout_rms_noise_units": {"network": rn, "formula": rf}, "kept": kept}
 
 
 # ------------------------------------------------------------------------------ holdout, test
@@ -592,7 +697,17 @@ def diagnose_model(fm: FileModel, recordings: Sequence, holdouts: Sequence = (),
                 rest = whiteness(best)
     final = best or nominal
     final.profile["_setting"] = setting
-    formula = _formula_of(setting, final, hold) if any(t.hyp.modules for t in final.terms) else None
+    formula = None
+    if any(t.hyp.modules for t in final.terms):
+        say(0.82, "from the neural term to a formula")
+
+        def holdout_rms(g: HypFit) -> float:
+            errs = (_free_run_errors(g, recs, n_fit) if split else _holdout_refit(g, hold))[0]
+            return float(np.sqrt(np.mean([v["rms_noise_units"] ** 2 for v in errs.values()])))
+
+        with_formula, formula = _formula_of(setting, final, holdout_rms)
+        if with_formula is not None:
+            final = best = with_formula
 
     say(0.85, "holdout predictions")
     if split:

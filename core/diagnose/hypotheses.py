@@ -14,6 +14,7 @@ id                         edit (file grammar; ``t`` is time)                   
 ``sensor_bias:y``          ``y = h + b_y``                                                  b_y (0), unit of y
 ``sensor_scale:y``         ``y = (1 + s_y) h``                                              s_y (0)
 ``sensor_delay:y``         recorded y compared with h(t − d)                                d profiled on a grid
+``sensor_saturation_high:y``  ``y = min(h, y_high_limit)`` (``_low``: max)                   the limit (recorded extreme)
 ``control_bias:u``         ``u -> (u + b_u)`` everywhere                                    b_u (0), unit of u
 ``control_lag:u``          new state ``u_f' = (u − u_f)/T_u``, ``u -> u_f``                 T_u (> 0; → 0 is nominal)
 ``control_delay:u``        the model sees u(t − d)                                         d profiled on a grid
@@ -32,7 +33,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from semidae.core.models import model_edit as me
-from semidae.core.models.model_file import ModelFile
+from semidae.core.models.model_file import ModelFile, validate_model_file
 
 
 @dataclass(frozen=True)
@@ -211,6 +212,27 @@ def sensor_scale(spec: ModelFile, output: str) -> Hypothesis:
                       (Param(k, 0.0, "1", (-0.9, 10.0)),), edit)
 
 
+def sensor_saturation(spec: ModelFile, output: str, side: str, level: float, span: float) -> Hypothesis:
+    """The sensor of ``output`` saturates (``side`` "high": y = min(h, level), "low": max(h, level)),
+    the level starting at the recorded extreme (no neutral value: probed by a fit)."""
+    o = spec.outputs[output]
+    p = _fresh(spec, f"{output}_{side}_limit")
+    fn = "min" if side == "high" else "max"
+    bounds = (level - span, level + span)
+
+    def edit(s: ModelFile, onset: float | None) -> ModelFile:  # noqa: ARG001
+        s = me.add_parameter(s, p, level, o.unit, f"{'upper' if side == 'high' else 'lower'} limit of the {output} "
+                                                   f"sensor", bounds)
+        doc = s.model_dump(mode="json", exclude_none=True)
+        doc["outputs"][output]["equation"] = f"{fn}({doc['outputs'][output]['equation']}, {p})"
+        return validate_model_file(doc)
+
+    return Hypothesis(f"sensor_saturation_{side}:{output}", "sensor_saturation", output,
+                      f"the sensor of {output} ({o.description or 'output'}) saturates at a "
+                      f"{'highest' if side == 'high' else 'lowest'} reading ({o.unit})",
+                      (Param(p, level, o.unit, bounds),), edit)
+
+
 def sensor_delay(spec: ModelFile, output: str) -> Hypothesis:
     o = spec.outputs[output]
     return Hypothesis(f"sensor_delay:{output}", "sensor_delay", output,
@@ -271,19 +293,24 @@ def alternative(spec: ModelFile, name: str) -> Hypothesis:
     return Hypothesis(f"alternative:{name}", "alternative", name, a.description, params, edit)
 
 
-def library(spec: ModelFile, dt_s: float, *, calibrate: Sequence[str] = (), exclude: Sequence[str] = ()) \
-        -> list[Hypothesis]:
+def library(spec: ModelFile, dt_s: float, *, calibrate: Sequence[str] = (), exclude: Sequence[str] = (),
+            extremes: dict[str, tuple[float, float]] | None = None) -> list[Hypothesis]:
     """Every generic hypothesis of ``spec`` and each declared alternative (neural ones are built
     later, from the located drivers: :func:`neural_additive`).
 
     ``calibrate``: constants fitted in the nominal model (no ``constant:`` hypothesis for them).
-    ``exclude``: ids (or kinds, e.g. ``"sensor_delay"``) left out."""
+    ``exclude``: ids (or kinds, e.g. ``"sensor_delay"``) left out. ``extremes``: output name ->
+    (lowest, highest) recorded reading (file units), where the saturation hypotheses start."""
     out: list[Hypothesis] = []
     out += [constant_change(spec, c) for c in spec.constants if c not in calibrate]
     out += [additive_term(spec, s) for s in spec.states]
     out += [h for h in map(lambda s: slot_correction(spec, s), spec.slots) if h is not None]
     for o in spec.outputs:
         out += [sensor_bias(spec, o), sensor_scale(spec, o), sensor_delay(spec, o)]
+        if extremes and o in extremes:
+            lo, hi = extremes[o]
+            span = max(hi - lo, 1e-9)
+            out += [sensor_saturation(spec, o, "high", hi, span), sensor_saturation(spec, o, "low", lo, span)]
     for u in spec.controls:
         out += [control_bias(spec, u), control_lag(spec, u, dt_s), control_delay(spec, u)]
     out += [alternative(spec, a) for a in spec.alternatives]

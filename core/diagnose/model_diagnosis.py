@@ -209,7 +209,7 @@ def select(setting: Setting, nominal: HypFit, hyps, scores, grid, *, n_fit: int 
     ranked = sorted(scores, key=lambda s: -(s.gain - s.n_params * np.log(K)))
     top_gain = max((s.gain for s in ranked), default=0.0)
     linear = [s.cand for s in ranked if s.gain > 0.05 * top_gain][:n_fit]
-    probes = [h for h in hyps if h.kind in ("control_lag", "control_delay", "alternative") or
+    probes = [h for h in hyps if h.kind in ("control_lag", "control_delay", "alternative", "sensor_saturation") or
               (h.kind == "sensor_delay" and h.id in by_id and by_id[h.id].gain > 0.05 * top_gain)]
     todo = linear + [h for h in probes if h not in linear]
     singles: list[HypFit] = []
@@ -674,7 +674,10 @@ def diagnose_model(fm: FileModel, recordings: Sequence, holdouts: Sequence = (),
     if nominal is None:
         raise ValueError("the nominal model cannot be simulated along the recordings (check initial states, units)")
     nominal.profile["_setting"] = setting
-    hyps = hy.library(spec, recs[0].dt_s, calibrate=calibrate, exclude=exclude)
+    extremes = {v.name: (min(float(np.min(r.observed[v.column])) for r in fit_recs if v.column in r.observed),
+                         max(float(np.max(r.observed[v.column])) for r in fit_recs if v.column in r.observed))
+                for v in fm.model.output_variables if any(v.column in r.observed for r in fit_recs)}
+    hyps = hy.library(spec, recs[0].dt_s, calibrate=calibrate, exclude=exclude, extremes=extremes)
     T0 = min(r.t0_s for r in fit_recs)
     T1 = min(r.t0_s + r.dt_s * r.n_steps for r in fit_recs)
     grid = list(np.linspace(T0, T1, N_ONSETS + 2)[1:-1])

@@ -233,11 +233,15 @@ def sensor_saturation(spec: ModelFile, output: str, side: str, level: float, spa
                       (Param(p, level, o.unit, bounds),), edit)
 
 
-def sensor_delay(spec: ModelFile, output: str) -> Hypothesis:
-    o = spec.outputs[output]
-    return Hypothesis(f"sensor_delay:{output}", "sensor_delay", output,
-                      f"the sensor of {output} ({o.description or 'output'}) reports with a time delay (s)",
-                      (), lambda s, onset: s, delay=True)
+def delay(spec: ModelFile, kind: str, target: str) -> Hypothesis:
+    """``sensor_delay:y`` (the sensor reports late) or ``control_delay:u`` (the system sees u late):
+    no edit of the file, the delay acts on the recording (:func:`delayed`)."""
+    if kind == "sensor_delay":
+        what = f"the sensor of {target} ({spec.outputs[target].description or 'output'}) reports"
+    else:
+        what = f"the system sees {target} ({spec.controls[target].description or 'control'})"
+    return Hypothesis(f"{kind}:{target}", kind, target, f"{what} with a time delay (s)", (), lambda s, onset: s,
+                      delay=True)
 
 
 def control_bias(spec: ModelFile, control: str) -> Hypothesis:
@@ -275,13 +279,6 @@ def control_lag(spec: ModelFile, control: str, dt_s: float) -> Hypothesis:
                       follows=(uf, control))
 
 
-def control_delay(spec: ModelFile, control: str) -> Hypothesis:
-    u = spec.controls[control]
-    return Hypothesis(f"control_delay:{control}", "control_delay", control,
-                      f"the system sees {control} ({u.description or 'control'}) with a time delay (s)",
-                      (), lambda s, onset: s, delay=True)
-
-
 def alternative(spec: ModelFile, name: str) -> Hypothesis:
     a = spec.alternatives[name]
 
@@ -306,13 +303,13 @@ def library(spec: ModelFile, dt_s: float, *, calibrate: Sequence[str] = (), excl
     out += [additive_term(spec, s) for s in spec.states]
     out += [h for h in map(lambda s: slot_correction(spec, s), spec.slots) if h is not None]
     for o in spec.outputs:
-        out += [sensor_bias(spec, o), sensor_scale(spec, o), sensor_delay(spec, o)]
+        out += [sensor_bias(spec, o), sensor_scale(spec, o), delay(spec, "sensor_delay", o)]
         if extremes and o in extremes:
             lo, hi = extremes[o]
             span = max(hi - lo, 1e-9)
             out += [sensor_saturation(spec, o, "high", hi, span), sensor_saturation(spec, o, "low", lo, span)]
     for u in spec.controls:
-        out += [control_bias(spec, u), control_lag(spec, u, dt_s), control_delay(spec, u)]
+        out += [control_bias(spec, u), control_lag(spec, u, dt_s), delay(spec, "control_delay", u)]
     out += [alternative(spec, a) for a in spec.alternatives]
     return [h for h in out if h.id not in exclude and h.kind not in exclude]
 

@@ -28,7 +28,7 @@ import numpy as np
 
 from semidae.core.diagnose.hypotheses import Hypothesis, delayed
 from semidae.core.diagnose.locate import Screening
-from semidae.core.learning.train import Objective, Recorded, feasible_residuals, levenberg_marquardt
+from semidae.core.learning.train import Infeasible, Objective, Recorded, feasible_residuals, levenberg_marquardt
 from semidae.core.learning.training_run import _block_penalty
 from semidae.core.models.model_builder import FileModel, build_file_model
 from semidae.core.models.model_file import ModelFile, unit_scale
@@ -184,11 +184,14 @@ def fit_terms(setting: Setting, terms: Sequence[Term], start: HypFit | None = No
     try:
         spec, fm, obj = objective_for(setting, terms)
         th = start_theta(obj, fm, terms, start)
+        if obj.n_params == 0:  # nothing to fit (no estimated initial state, nothing calibrated)
+            r, _ = feasible_residuals(obj, th)
+            return HypFit(list(terms), spec, fm, obj, th, r, np.zeros((len(r), 0)), 0, "nothing to fit")
         lm = levenberg_marquardt(obj, th, max_iterations=max_iterations, ftol=1e-7)
         if lm.status == "infeasible_start":
             return None
         r, J = feasible_residuals(obj, lm.theta, jacobian=True)
-    except (SemidaeError, ValueError, np.linalg.LinAlgError, FloatingPointError):  # a failed fit is no evidence
+    except (SemidaeError, ValueError, np.linalg.LinAlgError, FloatingPointError, Infeasible):  # no evidence
         return None
     n_hyp = sum(len(t.params) + (1 if t.hyp.delay else 0) + (1 if t.onset_s is not None else 0) for t in terms)
     n_hyp += sum(sl.stop - sl.start for kind, _, sl in obj.selection.slices() if kind == "module")

@@ -284,9 +284,19 @@ def _locate(fm: FileModel, f: HypFit, hyps, scores) -> dict:
         except Exception as exc:  # noqa: BLE001 — location is a report, the diagnosis goes on without it
             out["residual_map"]["note"] = f"model_locate failed: {type(exc).__name__}: {exc}"
     if not out["drivers"] and state is not None:
-        spec = fm.spec
-        used = me.names_in(spec.states[state].derivative)
-        out["drivers"] = [n for n in (*spec.states, *spec.controls, *spec.algebraic) if n in used][:3] or [state]
+        def used_by(x: str) -> list[str]:
+            used = me.names_in(fm.spec.states[x].derivative)
+            for name, slot in fm.spec.slots.items():  # through a slot: the variables of its inputs
+                if name in used:
+                    for i, inp in slot.inputs.items():
+                        used |= me.names_in(inp.expression or i)
+            for name, text in fm.spec.definitions.items():
+                if name in used:
+                    used |= me.names_in(text)
+            return [n for n in (*fm.spec.states, *fm.spec.controls, *fm.spec.algebraic) if n in used][:3] or [x]
+
+        out["drivers"] = used_by(state)
+        out["drivers_of"] = {x: used_by(x) for x in ([state] + [e for e in out["equations"] if e != state])[:2]}
         out["drivers_note"] = "the variables the located equation uses (model_locate not available)"
     out["state"] = state
     return out
@@ -361,24 +371,22 @@ def neural_step(setting: Setting, fm: FileModel, nominal: HypFit, best: HypFit |
     groups = [[h] for h in per_state] + ([per_state] if len(per_state) > 1 else [])
     groups += [[h] for h in (hy.slot_correction(setting.spec, s) for s in setting.spec.slots) if h is not None]
     trials = []
-    alone: dict[str, HypFit] = {}
+    fitted: list[HypFit] = [nominal] + ([best] if best is not None else [])
     for group in groups:
-        # alone first (from the single neural terms of the group already fitted), then with the
-        # selection, starting from the alone fit: the selection's terms start at neutral there
-        starts = [alone[h.id] for h in group if h.id in alone]
-        start = min(starts, key=lambda f: f.chi2) if starts else nominal
+        # alone first, then with the selection; each trial starts from the best fit so far whose
+        # terms it contains (carried by name, its new terms at neutral), so that more terms never
+        # start from a worse point than fewer
         for with_rest in ((False, True) if best is not None else (False,)):
             terms = (best.terms if with_rest else []) + [Term(h) for h in group]
+            ids = {t.hyp.id for t in terms}
+            start = min((g for g in fitted if {t.hyp.id for t in g.terms} <= ids), key=lambda g: g.chi2)
             say(0.8, f"neural term {'+'.join(h.id for h in group)}" + (" with " + best.key if with_rest else " alone"))
             f = fit_terms(setting, terms, start, max_iterations=NEURAL_ITERATIONS)
             path.append({"step": "neural", "candidate": "+".join(t.hyp.id for t in terms),
                          "delta_bic": None if f is None else _dbic(base, f, K), "accepted": False})
             if f is not None:
                 trials.append((f, path[-1]))
-                if not with_rest:
-                    start = f
-                    if len(group) == 1:
-                        alone[group[0].id] = f
+                fitted.append(f)
     if not trials:
         return None, path
     f, row = min(trials, key=lambda p: p[0].bic(K))

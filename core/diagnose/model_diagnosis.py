@@ -807,6 +807,7 @@ def diagnose_model(fm: FileModel, recordings: Sequence, holdouts: Sequence = (),
                               float(s.gain_from_start), "onset_s": s.onset_s, "n_params": s.n_params}
                              for s in scores], key=lambda d: -d["gain"]),
         "library": [{"id": h.id, "meaning": h.meaning} for h in hyps],
+        "failed_fits": setting.failures[:50],
         "corrected_model": corrected_file(final_full, text),
         "seconds": float(time.perf_counter() - t_start),
     }

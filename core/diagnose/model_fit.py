@@ -57,6 +57,7 @@ class Setting:
     sigma: dict[str, float]
     calibrate: tuple[str, ...] = ()
     ridge: float = 1.0
+    failures: list[dict] = field(default_factory=list)
 
     @property
     def K(self) -> int:
@@ -191,7 +192,10 @@ def fit_terms(setting: Setting, terms: Sequence[Term], start: HypFit | None = No
         if lm.status == "infeasible_start":
             return None
         r, J = feasible_residuals(obj, lm.theta, jacobian=True)
-    except (SemidaeError, ValueError, np.linalg.LinAlgError, FloatingPointError, Infeasible):  # no evidence
+    except (SemidaeError, ValueError, TypeError, np.linalg.LinAlgError, FloatingPointError, Infeasible) as exc:
+        # a hypothesis that cannot be built or simulated is no evidence; the report lists it
+        setting.failures.append({"hypotheses": "+".join(t.hyp.id for t in terms) or "nominal",
+                                 "error": f"{type(exc).__name__}: {exc}"[:500]})
         return None
     n_hyp = sum(len(t.params) + (1 if t.hyp.delay else 0) + (1 if t.onset_s is not None else 0) for t in terms)
     n_hyp += sum(sl.stop - sl.start for kind, _, sl in obj.selection.slices() if kind == "module")

@@ -23,7 +23,7 @@ Pipeline (docs/diagnosis-any-model.md):
    statistic > 3× its threshold, the vehicle's rule): a zero-start network of the located
    drivers added to the located equation (``additive_neural:x``) and, for each law slot, a law +
    neural correction (``slot:s``); kept when it lowers the BIC by ``min_dbic``.
-7. **Formula** (hook, :func:`_formula_of`): the neural term's samples turned into a closed form by
+7. **Formula** (:func:`semidae.core.diagnose.model_neural.formula_of`): the neural term's samples turned into a closed form by
    :mod:`semidae.core.diagnose.formula` when that module is installed, refitted through the
    dynamics, kept when it predicts the holdout no worse.
 8. **Test** recordings: only evaluated, never fitted or chosen on, with ``semidae train --test``
@@ -41,26 +41,24 @@ from dataclasses import replace
 from typing import Sequence
 
 import numpy as np
-from scipy import stats
 
 from semidae.core.common.progress import Progress, silent
 from semidae.core.diagnose import detect
 from semidae.core.diagnose import hypotheses as hy
-from semidae.core.diagnose.model_fit import (HypFit, Setting, Term, fit_delay, fit_terms, objective_for, screen,
-                                             truncated)
+from semidae.core.diagnose.model_fit import (HypFit, Setting, Term, delta_bic, fit_delay, fit_terms, objective_for,
+                                             residual_blocks, screen, truncated)
+from semidae.core.diagnose.model_neural import formula_of, neural_step, physical_drivers
+from semidae.core.diagnose.model_report import (corrected_file, describe, holdout_overlay, holdout_summary,
+                                                residual_overlay)
 from semidae.core.diagnose.residuals import estimate_noise
 from semidae.core.learning.train import Objective, Recorded, levenberg_marquardt, recorded_from
-from semidae.core.learning.training_run import trained_model_file
 from semidae.core.models import model_edit as me
 from semidae.core.models.model_builder import FileModel
-from semidae.core.models.model_file import unit_scale, validate_model_file
 
 #: test level of each detection test
 LEVEL = 1e-3
 #: onsets screened: this many interior points of the record
 N_ONSETS = 12
-#: Levenberg–Marquardt iterations of a fit with a neural term
-NEURAL_ITERATIONS = 40
 
 
 def _channels(fm: FileModel, recording) -> list[str]:
@@ -96,31 +94,20 @@ def _check_calibrate(fm: FileModel, calibrate: Sequence[str]) -> tuple[str, ...]
 
 
 # ------------------------------------------------------------------------------ tests
-def _blocks(f: HypFit):
-    """(recording index, channel, residual (N+1,) in noise units) of a fit, residual order."""
-    pos, out = 0, []
-    for i, r in enumerate(f.objective.recordings):
-        for c in sorted(r.observed):
-            n = len(r.observed[c])
-            out.append((i, c, f.r[pos:pos + n]))
-            pos += n
-    return out
-
-
 def _switches(u: np.ndarray) -> np.ndarray:
     return np.concatenate([[0], np.cumsum(np.any(u[1:] != u[:-1], axis=1))]).astype(float)
 
 
 def whiteness(f: HypFit) -> dict:
     recs = f.objective.recordings
-    return detect.whiteness_test([(e, _switches(recs[i].u)) for i, c, e in _blocks(f)], level=LEVEL)
+    return detect.whiteness_test([(e, _switches(recs[i].u)) for i, c, e in residual_blocks(f)], level=LEVEL)
 
 
 def mismatch_test(f: HypFit, scores, n_onsets: int) -> dict:
     recs = f.objective.recordings
     white = whiteness(f)
     series = []
-    for i, c, e in _blocks(f):
+    for i, c, e in residual_blocks(f):
         u = recs[i].u
         for k in range(u.shape[1]):
             series.append((e, np.ones(len(e), bool), u[:, k] - u[:, k].mean()))
@@ -133,10 +120,6 @@ def mismatch_test(f: HypFit, scores, n_onsets: int) -> dict:
 
 
 # ------------------------------------------------------------------------------ selection
-def _dbic(a: HypFit, b: HypFit, K: int) -> float:
-    return a.bic(K) - b.bic(K)
-
-
 def _refine_onset(setting: Setting, term: Term, grid: list[float], start: HypFit, base: list[Term]) -> HypFit | None:
     """The onset located by bisection around the screened grid point: the fit at o and o ± step,
     the best kept, the step halved, down to one sample (each trial a fit through the dynamics);
@@ -221,8 +204,8 @@ def select(setting: Setting, nominal: HypFit, hyps, scores, grid, *, n_fit: int 
         if f is not None:
             singles.append(f)
     singles.sort(key=lambda f: f.bic(K))
-    path: list[dict] = [{"step": 1, "candidate": f.key, "delta_bic": _dbic(nominal, f, K)} for f in singles]
-    if not singles or _dbic(nominal, singles[0], K) <= min_dbic:
+    path: list[dict] = [{"step": 1, "candidate": f.key, "delta_bic": delta_bic(nominal, f, K)} for f in singles]
+    if not singles or delta_bic(nominal, singles[0], K) <= min_dbic:
         return singles, None, path
     best, remaining = singles[0], list(singles[1:])
     while len(best.terms) < max_effects and remaining and time.process_time() - t0 < 1.5 * budget_s:
@@ -232,7 +215,7 @@ def select(setting: Setting, nominal: HypFit, hyps, scores, grid, *, n_fit: int 
             say(0.9, f"fitting {best.key} + {h.id}")
             joint = (fit_delay(setting, best.terms, h, [t_new.delay_s], best) if h.delay else
                      fit_terms(setting, best.terms + [t_new], best))
-            d = None if joint is None else _dbic(best, joint, K)
+            d = None if joint is None else delta_bic(best, joint, K)
             path.append({"step": len(best.terms) + 1, "candidate": h.id, "delta_bic": d, "accepted": False})
             if joint is not None:
                 trials.append((d, joint, f, path[-1]))
@@ -275,10 +258,10 @@ def _locate(fm: FileModel, f: HypFit, hyps, scores) -> dict:
             out["equations"] = [eqmap["equations"][k] for k in order if eqmap["gain"][k] > max(20.0, 0.5 * top)][:3]
             state = eqmap["equations"][order[0]]
             out["driver_gain"] = model_locate.rank_drivers(sc, state)
-            out["drivers"] = _physical_drivers(out["driver_gain"])
+            out["drivers"] = physical_drivers(out["driver_gain"])
             out["drivers_of"] = {state: out["drivers"]}
             for other in out["equations"][1:2]:
-                out["drivers_of"][other] = _physical_drivers(model_locate.rank_drivers(sc, other))
+                out["drivers_of"][other] = physical_drivers(model_locate.rank_drivers(sc, other))
             out["channel_table"] = model_locate.channel_table(f.objective, f.theta)
             out["_screening"] = sc
         except Exception as exc:  # noqa: BLE001 — location is a report, the diagnosis goes on without it
@@ -300,200 +283,6 @@ def _locate(fm: FileModel, f: HypFit, hyps, scores) -> dict:
         out["drivers_note"] = "the variables the located equation uses (model_locate not available)"
     out["state"] = state
     return out
-
-
-def _physical_drivers(ranking: list[dict], n: int = 2) -> list[str]:
-    """The best ``n`` drivers of a ranking that are physical quantities: time (the trend
-    reference), drivers below a χ² gain of 30 and drivers indistinguishable from a better one left out."""
-    out: list[str] = []
-    for d in ranking:
-        if d.get("kind") == "time" or d["gain"] <= 30.0 or set(d.get("same_as") or ()) & set(out):
-            continue
-        out.append(d["driver"])
-    return out[:n]
-
-
-def _driver_table(fm: FileModel, f: HypFit, drivers: Sequence[str], screening=None) -> dict:
-    """Driver name -> (expression for a slot input, (low, high) visited along the fit, SI)."""
-    spec = fm.spec
-    f.use()
-    f.objective.predict(f.theta)
-    trs = [tr for _, tr in f.objective.last_trajectories]
-    m = fm.model
-    out = {}
-    groups = [(m.variables[0], "y"), (m.variables[1], "z"), (m.variables[2], "u")]
-    for d in drivers:
-        for vs, key in groups:
-            names = [v.name for v in vs]
-            if d in names:
-                k = names.index(d)
-                vals = np.concatenate([getattr(tr, key)[..., k].ravel() for tr in trs])
-                out[d] = (d, (float(vals.min()), float(vals.max())))
-        if d not in out and d in spec.definitions:
-            text = spec.definitions[d]
-            for prior in reversed(list(spec.definitions)):  # expand earlier definitions
-                text = me.substitute_expression(text, {prior: f"({spec.definitions[prior]})"}) if prior != d else text
-            if not (me.names_in(text) & set(spec.slots)):
-                rng = _range_from_screening(screening, d)
-                if rng is not None:
-                    out[d] = (text, rng)
-    return out
-
-
-def _range_from_screening(sc, name: str):
-    if sc is None:
-        return None
-    try:
-        from semidae.core.diagnose import model_locate
-
-        vals = np.concatenate(model_locate.driver_values(sc)[name]["values"])
-        return float(np.min(vals)), float(np.max(vals))
-    except (ImportError, KeyError, ValueError):
-        return None
-
-
-def neural_step(setting: Setting, fm: FileModel, nominal: HypFit, best: HypFit | None, located: dict,
-                min_dbic: float, say: Progress) -> tuple[HypFit | None, list[dict]]:
-    """Neural terms: each located equation's unknown function of its drivers (the top two
-    equations also together) and each law slot's correction, each fitted on top of the selection and alone (the selected terms may be patches
-    of the same missing function). The lowest BIC is kept when it beats the selection by
-    ``min_dbic``; then each other term is dropped while that lowers the BIC (backward step)."""
-    K = setting.K
-    base = best or nominal
-    path = []
-    drivers_of = located.get("drivers_of") or ({located["state"]: located.get("drivers") or []}
-                                               if located.get("state") is not None else {})
-    per_state = []
-    for state, drivers in drivers_of.items():
-        table = _driver_table(fm, base, drivers, located.get("_screening"))
-        if table:
-            per_state.append(hy.neural_additive(setting.spec, state, table))
-    groups = [[h] for h in per_state] + ([per_state] if len(per_state) > 1 else [])
-    groups += [[h] for h in (hy.slot_correction(setting.spec, s) for s in setting.spec.slots) if h is not None]
-    trials = []
-    fitted: list[HypFit] = [nominal] + ([best] if best is not None else [])
-    for group in groups:
-        # alone first, then with the selection; each trial starts from the best fit so far whose
-        # terms it contains (carried by name, its new terms at neutral), so that more terms never
-        # start from a worse point than fewer
-        for with_rest in ((False, True) if best is not None else (False,)):
-            terms = (best.terms if with_rest else []) + [Term(h) for h in group]
-            ids = {t.hyp.id for t in terms}
-            start = min((g for g in fitted if {t.hyp.id for t in g.terms} <= ids), key=lambda g: g.chi2)
-            say(0.8, f"neural term {'+'.join(h.id for h in group)}" + (" with " + best.key if with_rest else " alone"))
-            f = fit_terms(setting, terms, start, max_iterations=NEURAL_ITERATIONS)
-            path.append({"step": "neural", "candidate": "+".join(t.hyp.id for t in terms),
-                         "delta_bic": None if f is None else _dbic(base, f, K), "accepted": False})
-            if f is not None:
-                trials.append((f, path[-1]))
-                fitted.append(f)
-    if not trials:
-        return None, path
-    f, row = min(trials, key=lambda p: p[0].bic(K))
-    if _dbic(base, f, K) <= min_dbic:
-        return None, path
-    row["accepted"] = True
-    improved = True
-    while improved and len(f.terms) > 1:
-        improved = False
-        for k, t in enumerate(f.terms):
-            if t.hyp.modules:
-                continue
-            g = fit_terms(setting, f.terms[:k] + f.terms[k + 1:], f, max_iterations=15)
-            d = None if g is None else _dbic(f, g, K)
-            path.append({"step": "drop", "candidate": t.hyp.id, "delta_bic": d, "accepted": bool(d and d > 0)})
-            if g is not None and d > 0:
-                f, improved = g, True
-                break
-    return f, path
-
-
-def _slot_samples(f: HypFit, slot: str) -> tuple[np.ndarray, np.ndarray]:
-    """(inputs (M, d), values (M,)) of the neural module in ``slot`` along the fit's trajectories (SI)."""
-    f.use()
-    f.objective.predict(f.theta)
-    m = f.fm.model
-    Xs, Ys = [], []
-    for _, tr in f.objective.last_trajectories:
-        B, N1 = tr.y.shape[:2]
-        t = np.broadcast_to(tr.t_s, (B, N1)).reshape(-1)
-        X = m.slot_input_values(t, tr.y.reshape(B * N1, -1), tr.z.reshape(B * N1, -1), tr.u.reshape(B * N1, -1))[slot]
-        Xs.append(X)
-        Ys.append(np.asarray(m.modules[slot].value(X), dtype=float).reshape(-1))
-    return np.concatenate(Xs), np.concatenate(Ys)
-
-
-def formula_hypothesis(spec, f: HypFit, term: Term, formula) -> hy.Hypothesis:
-    """The neural term of ``term`` replaced by a fitted formula (``formula``: a FormulaFit whose
-    expression is over the slot's input names): its parameters become constants (prefixed by the
-    slot's name, so they cannot clash), its inputs are replaced by their expressions."""
-    h = term.hyp
-    slot_name = h.modules[0]
-    slot = f.spec.slots[slot_name]
-    rename = {p: f"{slot_name}_{p}" for p in formula.parameters}
-    inputs = {n: f"({i.expression})" for n, i in slot.inputs.items() if i.expression is not None}
-    expr = me.substitute_expression(formula.expression, {**rename, **inputs})
-    params = tuple(hy.Param(rename[p], float(v["value"]), v.get("unit") or "1") for p, v in formula.parameters.items())
-
-    def edit(s, onset):  # noqa: ARG001 — a function of the state, no onset
-        for p in params:
-            s = me.add_parameter(s, p.name, p.neutral, p.unit, f"parameter of the formula for {slot_name}")
-        if h.kind == "slot":
-            return me.set_slot(s, h.target, _law_plus(s, h.target, expr))
-        return me.add_term(s, h.target, expr)
-
-    return hy.Hypothesis(f"formula:{h.target}", "formula", h.target,
-                         f"{h.meaning}, as the formula {slot_name} = {formula.expression}", params, edit)
-
-
-def _law_plus(s, slot: str, expr: str) -> dict:
-    table = s.slots[slot].model_dump(mode="json", exclude_none=True)
-    table.pop("neural", None)
-    table["law"] = f"{table['law']} + ({expr})"
-    return table
-
-
-def _formula_of(setting: Setting, f: HypFit, holdout_rms) -> tuple[HypFit | None, dict | None]:
-    """Each neural term of ``f`` turned into a closed form (:func:`semidae.core.diagnose.formula.fit_formula`
-    on the network's values along the fitted trajectories), refitted through the dynamics and kept
-    when it predicts the holdout no worse than the network (``holdout_rms(fit)``: RMS in noise
-    units). Returns (the fit with the formulas, or None, the report entry)."""
-    try:
-        from semidae.core.diagnose.formula import fit_formula  # written in parallel (issue 12)
-    except ImportError:
-        return None, {"note": "semidae.core.diagnose.formula is not installed: the neural term stays a network"}
-    spec = f.spec
-    units = {**{n: v.unit for n, v in spec.states.items()}, **{n: v.unit for n, v in spec.controls.items()},
-             **{n: v.unit for n, v in spec.algebraic.items()}}
-    terms, entries = list(f.terms), []
-    for k, t in enumerate(f.terms):
-        if not t.hyp.modules:
-            continue
-        slot = t.hyp.modules[0]
-        X, y = _slot_samples(f, slot)
-        sl = next(s for s in f.fm.model.slots if s.name == slot)
-        try:
-            form = fit_formula(X, y, list(sl.input_names), np.array(sl.input_ranges, dtype=float),
-                               units={**{n: units.get(n, "1") for n in sl.input_names}, "output": sl.unit},
-                               output=slot)
-        except (ValueError, np.linalg.LinAlgError) as exc:
-            entries.append({"slot": slot, "note": f"no formula: {exc}"})
-            continue
-        entry = {"slot": slot, "sampled": form.to_dict()}
-        entries.append(entry)
-        if form.is_empty:
-            continue
-        terms[k] = Term(formula_hypothesis(spec, f, t, form))
-    if not any(t.hyp.kind == "formula" for t in terms):
-        return None, {"formulas": entries}
-    g = fit_terms(setting, terms, f, max_iterations=NEURAL_ITERATIONS)
-    if g is None:
-        return None, {"formulas": entries, "note": "the formula could not be refitted through the dynamics"}
-    g.profile["_setting"] = setting
-    rn, rf = holdout_rms(f), holdout_rms(g)
-    kept = bool(rf <= rn)
-    return (g if kept else None), {"formulas": entries, "refitted": describe(g, f, setting.K),
-                                   "holdout_rms_noise_units": {"network": rn, "formula": rf}, "kept": kept}
 
 
 # ------------------------------------------------------------------------------ holdout, test
@@ -566,74 +355,6 @@ def _test_errors(f: HypFit, test: Sequence[Recorded]) -> dict:
     first = f.objective.recordings[0].name
     preds, _ = obj.predict(_carried_initial_states(f, obj, {r.name: first for r in test}))
     return _errors(obj, preds, [0] * len(test))
-
-
-# ------------------------------------------------------------------------------ report pieces
-def _param_entry(f: HypFit, term: Term) -> dict:
-    vals, stds = f.named(), f.std()
-    params = {}
-    for p in term.params:
-        if p.name in vals:
-            s = unit_scale(p.unit)
-            params[p.name] = {"value": vals[p.name] * s, "std": stds[p.name] * s, "unit": p.unit}
-    if term.onset_s is not None:
-        params["onset_s"] = {"value": float(term.onset_s), "std": f.profile.get("std_s"), "unit": "s"}
-    if term.delay_s is not None:
-        params["delay_s"] = {"value": float(term.delay_s), "std": f.profile.get("std_s"), "unit": "s"}
-    return params
-
-
-def describe(f: HypFit, nominal: HypFit, K: int) -> list[dict]:
-    lr = nominal.chi2 - f.chi2
-    out = []
-    for t in f.terms:
-        params = _param_entry(f, t)
-        text = ", ".join(f"{n} = {v['value']:.4g}" + (f" ± {v['std']:.2g}" if v.get("std") is not None else "")
-                         + (f" {v['unit']}" if v.get("unit") not in (None, "1") else "") for n, v in params.items())
-        dof = max(1, f.n_hyp)
-        out.append({"effect": t.hyp.id, "kind": t.hyp.kind, "target": t.hyp.target,
-                    "description": t.hyp.meaning + (f": {text}" if text else ""), "parameters": params,
-                    "evidence": {"lr": float(lr), "delta_bic": float(_dbic(nominal, f, K)), "joint": len(f.terms) > 1,
-                                 "p_value": float(stats.chi2.sf(max(lr, 0.0), dof))}})
-    return out
-
-
-def corrected_file(f: HypFit, text: str) -> dict:
-    """The corrected model file (JSON document): the hypotheses' edits, fitted values, initial state."""
-    f.use()
-    y0s, _ = f.objective._unpack(f.theta)
-    fm = f.fm
-    doc = trained_model_file(fm, y0s[0])
-    delays = [t for t in f.terms if t.hyp.delay]
-    if delays:
-        text += " [delays are not expressible in a model file: " + "; ".join(
-            f"{t.hyp.id} = {t.delay_s:g} s" for t in delays) + "]"
-    doc["name"] = f"{fm.spec.name}_corrected"[:200]
-    doc["description"] = text[:5000]
-    for c in doc.get("constants", {}).values():  # a value fitted onto a bound stays valid
-        if "bounds" in c:
-            c["bounds"] = [min(c["bounds"][0], c["value"]), max(c["bounds"][1], c["value"])]
-    validate_model_file(doc)  # the corrected model is a valid model file
-    return doc
-
-
-def _overlay(recs: Sequence[Recorded], nom_preds, cor_preds, first: Sequence[int], control_names) -> dict | None:
-    if not recs:
-        return None
-    r, k = recs[0], first[0]
-    t = r.t0_s + r.dt_s * np.arange(r.n_steps + 1)
-    return {"t": t[k:].tolist(),
-            "channels": {c: {"recorded": r.observed[c][k:].tolist(), "nominal": nom_preds[0][c][k:].tolist(),
-                             "corrected": cor_preds[0][c][k:].tolist()} for c in sorted(r.observed)}}
-
-
-def _residual_overlay(nominal: HypFit, final: HypFit) -> dict:
-    def first(f):
-        return {c: e.tolist() for i, c, e in _blocks(f) if i == 0}
-
-    r = nominal.objective.recordings[0]
-    return {"t": (r.t0_s + r.dt_s * np.arange(r.n_steps + 1)).tolist(),
-            "channels": {c: {"nominal": v, "corrected": first(final)[c]} for c, v in first(nominal).items()}}
 
 
 # ------------------------------------------------------------------------------ the pipeline
@@ -716,7 +437,7 @@ def diagnose_model(fm: FileModel, recordings: Sequence, holdouts: Sequence = (),
             errs = (_free_run_errors(g, recs, n_fit) if split else _holdout_refit(g, hold))[0]
             return float(np.sqrt(np.mean([v["rms_noise_units"] ** 2 for v in errs.values()])))
 
-        with_formula, formula = _formula_of(setting, final, holdout_rms)
+        with_formula, formula = formula_of(setting, final, holdout_rms)
         if with_formula is not None:
             final = best = with_formula
 
@@ -759,12 +480,12 @@ def diagnose_model(fm: FileModel, recordings: Sequence, holdouts: Sequence = (),
     ambiguity = None
     if best is not None and len(singles) > 1:
         a, b = singles[0], singles[1]
-        if a.bic(K) - b.bic(K) > -6.0 and _last_term(a).hyp.id != _last_term(b).hyp.id and _dbic(nominal, b, K) > 6:
+        if a.bic(K) - b.bic(K) > -6.0 and _last_term(a).hyp.id != _last_term(b).hyp.id and delta_bic(nominal, b, K) > 6:
             ambiguity = {"between": [a.key, b.key], "delta_bic": float(b.bic(K) - a.bic(K)),
                          "experiment": {"text": "the two explanations fit these records about equally well; a record "
                                                 "that excites their difference is needed"}}
     text = "corrected by diagnosis: " + ("; ".join(e["description"] for e in expl) if expl else "no change")
-    hold_summary = _holdout_summary(nom_err, cor_err) if best is not None else None
+    hold_summary = holdout_summary(nom_err, cor_err) if best is not None else None
     ons = [t.onset_s for t in final.terms if t.onset_s is not None]
     located_rep = {"channels": [c for c, v in nom_err.items() if v["rms_noise_units"] > 1.5] if detected else [],
                    "equations": located["equations"] if detected else [], "onset_s": min(ons) if ons else None,
@@ -788,9 +509,9 @@ def diagnose_model(fm: FileModel, recordings: Sequence, holdouts: Sequence = (),
         "ambiguous": ambiguity is not None,
         "formula": formula,
         "fit": {"recordings": {"nominal": {c: {"rms_noise_units": float(np.sqrt(np.mean(e**2)))} for _, c, e in
-                                           _blocks(nominal)},
+                                           residual_blocks(nominal)},
                                "corrected": {c: {"rms_noise_units": float(np.sqrt(np.mean(e**2)))} for _, c, e in
-                                             _blocks(final)}},
+                                             residual_blocks(final)}},
                 "holdouts": [{"name": "last quarter of each recording" if split else ", ".join(r.name for r in hold),
                               "errors_noise_units": {c: {"nominal": nom_err[c]["rms_noise_units"],
                                                          "corrected": cor_err[c]["rms_noise_units"]} for c in nom_err},
@@ -801,8 +522,8 @@ def diagnose_model(fm: FileModel, recordings: Sequence, holdouts: Sequence = (),
                 "holdout_summary": hold_summary,
                 "calibrated": {c: float(nominal_full.fm.model.constant(c)) for c in calibrate}},
         "test_rmse": test_out,
-        "holdout_overlay": _overlay(hold_recs, nom_pred, cor_pred, first, None),
-        "residuals": _residual_overlay(nominal, final),
+        "holdout_overlay": holdout_overlay(hold_recs, nom_pred, cor_pred, first, None),
+        "residuals": residual_overlay(nominal, final),
         "screening": sorted([{"candidate": s.cand.id, "gain": float(s.gain), "gain_without_onset":
                               float(s.gain_from_start), "onset_s": s.onset_s, "n_params": s.n_params}
                              for s in scores], key=lambda d: -d["gain"]),
@@ -815,12 +536,3 @@ def diagnose_model(fm: FileModel, recordings: Sequence, holdouts: Sequence = (),
     say(1.0, "done")
     return report
 
-
-def _holdout_summary(nom: dict, cor: dict) -> dict:
-    rn = float(np.sqrt(np.mean([v["rms_noise_units"] ** 2 for v in nom.values()])))
-    rc = float(np.sqrt(np.mean([v["rms_noise_units"] ** 2 for v in cor.values()])))
-    better = rc < 0.9 * rn
-    return {"rms_noise_units_nominal": rn, "rms_noise_units_corrected": rc, "improves": bool(better),
-            "verdict": (f"the corrected model predicts the holdout better: {rn:.3g} → {rc:.3g} noise units" if better
-                        else f"the correction does not carry over to the holdout ({rn:.3g} → {rc:.3g} noise units): "
-                             f"treat the explanation as unconfirmed")}

@@ -106,6 +106,22 @@ class HypFit:
         self.objective._unpack(self.theta)
 
 
+def residual_blocks(f: HypFit) -> list[tuple[int, str, np.ndarray]]:
+    """(recording index, channel, residual (N+1,) in noise units) of a fit, residual order."""
+    pos, out = 0, []
+    for i, r in enumerate(f.objective.recordings):
+        for c in sorted(r.observed):
+            n = len(r.observed[c])
+            out.append((i, c, f.r[pos:pos + n]))
+            pos += n
+    return out
+
+
+def delta_bic(a: HypFit, b: HypFit, K: int) -> float:
+    """BIC of ``a`` minus BIC of ``b``: positive when ``b`` is the better explanation."""
+    return a.bic(K) - b.bic(K)
+
+
 def edited(spec: ModelFile, terms: Sequence[Term]) -> ModelFile:
     for t in terms:
         spec = t.hyp.edit(spec, t.onset_s)

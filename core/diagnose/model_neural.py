@@ -1,0 +1,220 @@
+"""Neural terms of a model-file diagnosis and the formulas they are turned into.
+
+When the selected hypotheses leave the residual far from white, :func:`neural_step` tries a
+zero-start network of the located drivers in each located equation
+(:func:`semidae.core.diagnose.hypotheses.neural_additive`) and a neural correction of each law
+slot, fitted through the dynamics. :func:`formula_of` then turns each network into a closed form
+(:func:`semidae.core.diagnose.formula.fit_formula`, when that module is installed) over the
+network's values along the fitted trajectories, refits it through the dynamics and keeps it
+when it predicts the holdout no worse.
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import numpy as np
+
+from semidae.core.common.progress import Progress
+from semidae.core.diagnose import hypotheses as hy
+from semidae.core.diagnose.model_fit import HypFit, Setting, Term, delta_bic, fit_terms
+from semidae.core.diagnose.model_report import describe
+from semidae.core.models import model_edit as me
+from semidae.core.models.model_builder import FileModel
+
+#: Levenberg–Marquardt iterations of a fit with a neural term
+NEURAL_ITERATIONS = 40
+
+
+def physical_drivers(ranking: list[dict], n: int = 2) -> list[str]:
+    """The best ``n`` drivers of a ranking that are physical quantities: time (the trend
+    reference), drivers below a χ² gain of 30 and drivers indistinguishable from a better one left out."""
+    out: list[str] = []
+    for d in ranking:
+        if d.get("kind") == "time" or d["gain"] <= 30.0 or set(d.get("same_as") or ()) & set(out):
+            continue
+        out.append(d["driver"])
+    return out[:n]
+
+
+def _driver_table(fm: FileModel, f: HypFit, drivers: Sequence[str], screening=None) -> dict:
+    """Driver name -> (expression for a slot input, (low, high) visited along the fit, SI)."""
+    spec = fm.spec
+    f.use()
+    f.objective.predict(f.theta)
+    trs = [tr for _, tr in f.objective.last_trajectories]
+    m = fm.model
+    out = {}
+    groups = [(m.variables[0], "y"), (m.variables[1], "z"), (m.variables[2], "u")]
+    for d in drivers:
+        for vs, key in groups:
+            names = [v.name for v in vs]
+            if d in names:
+                k = names.index(d)
+                vals = np.concatenate([getattr(tr, key)[..., k].ravel() for tr in trs])
+                out[d] = (d, (float(vals.min()), float(vals.max())))
+        if d not in out and d in spec.definitions:
+            text = spec.definitions[d]
+            for prior in reversed(list(spec.definitions)):  # expand earlier definitions
+                text = me.substitute_expression(text, {prior: f"({spec.definitions[prior]})"}) if prior != d else text
+            if not (me.names_in(text) & set(spec.slots)):
+                rng = _range_from_screening(screening, d)
+                if rng is not None:
+                    out[d] = (text, rng)
+    return out
+
+
+def _range_from_screening(sc, name: str):
+    if sc is None:
+        return None
+    try:
+        from semidae.core.diagnose import model_locate
+
+        vals = np.concatenate(model_locate.driver_values(sc)[name]["values"])
+        return float(np.min(vals)), float(np.max(vals))
+    except (ImportError, KeyError, ValueError):
+        return None
+
+
+def neural_step(setting: Setting, fm: FileModel, nominal: HypFit, best: HypFit | None, located: dict,
+                min_dbic: float, say: Progress) -> tuple[HypFit | None, list[dict]]:
+    """Neural terms: each located equation's unknown function of its drivers (the top two
+    equations also together) and each law slot's correction, each fitted on top of the selection and alone (the selected terms may be patches
+    of the same missing function). The lowest BIC is kept when it beats the selection by
+    ``min_dbic``; then each other term is dropped while that lowers the BIC (backward step)."""
+    K = setting.K
+    base = best or nominal
+    path = []
+    drivers_of = located.get("drivers_of") or ({located["state"]: located.get("drivers") or []}
+                                               if located.get("state") is not None else {})
+    per_state = []
+    for state, drivers in drivers_of.items():
+        table = _driver_table(fm, base, drivers, located.get("_screening"))
+        if table:
+            per_state.append(hy.neural_additive(setting.spec, state, table))
+    groups = [[h] for h in per_state] + ([per_state] if len(per_state) > 1 else [])
+    groups += [[h] for h in (hy.slot_correction(setting.spec, s) for s in setting.spec.slots) if h is not None]
+    trials = []
+    fitted: list[HypFit] = [nominal] + ([best] if best is not None else [])
+    for group in groups:
+        # alone first, then with the selection; each trial starts from the best fit so far whose
+        # terms it contains (carried by name, its new terms at neutral), so that more terms never
+        # start from a worse point than fewer
+        for with_rest in ((False, True) if best is not None else (False,)):
+            terms = (best.terms if with_rest else []) + [Term(h) for h in group]
+            ids = {t.hyp.id for t in terms}
+            start = min((g for g in fitted if {t.hyp.id for t in g.terms} <= ids), key=lambda g: g.chi2)
+            say(0.8, f"neural term {'+'.join(h.id for h in group)}" + (" with " + best.key if with_rest else " alone"))
+            f = fit_terms(setting, terms, start, max_iterations=NEURAL_ITERATIONS)
+            path.append({"step": "neural", "candidate": "+".join(t.hyp.id for t in terms),
+                         "delta_bic": None if f is None else delta_bic(base, f, K), "accepted": False})
+            if f is not None:
+                trials.append((f, path[-1]))
+                fitted.append(f)
+    if not trials:
+        return None, path
+    f, row = min(trials, key=lambda p: p[0].bic(K))
+    if delta_bic(base, f, K) <= min_dbic:
+        return None, path
+    row["accepted"] = True
+    improved = True
+    while improved and len(f.terms) > 1:
+        improved = False
+        for k, t in enumerate(f.terms):
+            if t.hyp.modules:
+                continue
+            g = fit_terms(setting, f.terms[:k] + f.terms[k + 1:], f, max_iterations=15)
+            d = None if g is None else delta_bic(f, g, K)
+            path.append({"step": "drop", "candidate": t.hyp.id, "delta_bic": d, "accepted": bool(d and d > 0)})
+            if g is not None and d > 0:
+                f, improved = g, True
+                break
+    return f, path
+
+
+def _slot_samples(f: HypFit, slot: str) -> tuple[np.ndarray, np.ndarray]:
+    """(inputs (M, d), values (M,)) of the neural module in ``slot`` along the fit's trajectories (SI)."""
+    f.use()
+    f.objective.predict(f.theta)
+    m = f.fm.model
+    Xs, Ys = [], []
+    for _, tr in f.objective.last_trajectories:
+        B, N1 = tr.y.shape[:2]
+        t = np.broadcast_to(tr.t_s, (B, N1)).reshape(-1)
+        X = m.slot_input_values(t, tr.y.reshape(B * N1, -1), tr.z.reshape(B * N1, -1), tr.u.reshape(B * N1, -1))[slot]
+        Xs.append(X)
+        Ys.append(np.asarray(m.modules[slot].value(X), dtype=float).reshape(-1))
+    return np.concatenate(Xs), np.concatenate(Ys)
+
+
+def formula_hypothesis(spec, f: HypFit, term: Term, formula) -> hy.Hypothesis:
+    """The neural term of ``term`` replaced by a fitted formula (``formula``: a FormulaFit whose
+    expression is over the slot's input names): its parameters become constants (prefixed by the
+    slot's name, so they cannot clash), its inputs are replaced by their expressions."""
+    h = term.hyp
+    slot_name = h.modules[0]
+    slot = f.spec.slots[slot_name]
+    rename = {p: f"{slot_name}_{p}" for p in formula.parameters}
+    inputs = {n: f"({i.expression})" for n, i in slot.inputs.items() if i.expression is not None}
+    expr = me.substitute_expression(formula.expression, {**rename, **inputs})
+    params = tuple(hy.Param(rename[p], float(v["value"]), v.get("unit") or "1") for p, v in formula.parameters.items())
+
+    def edit(s, onset):  # noqa: ARG001 — a function of the state, no onset
+        for p in params:
+            s = me.add_parameter(s, p.name, p.neutral, p.unit, f"parameter of the formula for {slot_name}")
+        if h.kind == "slot":
+            return me.set_slot(s, h.target, _law_plus(s, h.target, expr))
+        return me.add_term(s, h.target, expr)
+
+    return hy.Hypothesis(f"formula:{h.target}", "formula", h.target,
+                         f"{h.meaning}, as the formula {slot_name} = {formula.expression}", params, edit)
+
+
+def _law_plus(s, slot: str, expr: str) -> dict:
+    table = s.slots[slot].model_dump(mode="json", exclude_none=True)
+    table.pop("neural", None)
+    table["law"] = f"{table['law']} + ({expr})"
+    return table
+
+
+def formula_of(setting: Setting, f: HypFit, holdout_rms) -> tuple[HypFit | None, dict | None]:
+    """Each neural term of ``f`` turned into a closed form (:func:`semidae.core.diagnose.formula.fit_formula`
+    on the network's values along the fitted trajectories), refitted through the dynamics and kept
+    when it predicts the holdout no worse than the network (``holdout_rms(fit)``: RMS in noise
+    units). Returns (the fit with the formulas, or None, the report entry)."""
+    try:
+        from semidae.core.diagnose.formula import fit_formula  # written in parallel (issue 12)
+    except ImportError:
+        return None, {"note": "semidae.core.diagnose.formula is not installed: the neural term stays a network"}
+    spec = f.spec
+    units = {**{n: v.unit for n, v in spec.states.items()}, **{n: v.unit for n, v in spec.controls.items()},
+             **{n: v.unit for n, v in spec.algebraic.items()}}
+    terms, entries = list(f.terms), []
+    for k, t in enumerate(f.terms):
+        if not t.hyp.modules:
+            continue
+        slot = t.hyp.modules[0]
+        X, y = _slot_samples(f, slot)
+        sl = next(s for s in f.fm.model.slots if s.name == slot)
+        try:
+            form = fit_formula(X, y, list(sl.input_names), np.array(sl.input_ranges, dtype=float),
+                               units={**{n: units.get(n, "1") for n in sl.input_names}, "output": sl.unit},
+                               output=slot)
+        except (ValueError, np.linalg.LinAlgError) as exc:
+            entries.append({"slot": slot, "note": f"no formula: {exc}"})
+            continue
+        entry = {"slot": slot, "sampled": form.to_dict()}
+        entries.append(entry)
+        if form.is_empty:
+            continue
+        terms[k] = Term(formula_hypothesis(spec, f, t, form))
+    if not any(t.hyp.kind == "formula" for t in terms):
+        return None, {"formulas": entries}
+    g = fit_terms(setting, terms, f, max_iterations=NEURAL_ITERATIONS)
+    if g is None:
+        return None, {"formulas": entries, "note": "the formula could not be refitted through the dynamics"}
+    g.profile["_setting"] = setting
+    rn, rf = holdout_rms(f), holdout_rms(g)
+    kept = bool(rf <= rn)
+    return (g if kept else None), {"formulas": entries, "refitted": describe(g, f, setting.K),
+                                   "holdout_rms_noise_units": {"network": rn, "formula": rf}, "kept": kept}

@@ -1,0 +1,94 @@
+"""Report pieces of a model-file diagnosis: explanation entries, the corrected model file, overlays.
+
+Names, equations and units come from the model file; the keys are the vehicle's report's
+(:mod:`semidae.core.diagnose.report` renders both).
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import numpy as np
+from scipy import stats
+
+from semidae.core.diagnose.model_fit import HypFit, Term, delta_bic, residual_blocks
+from semidae.core.learning.train import Recorded
+from semidae.core.learning.training_run import trained_model_file
+from semidae.core.models.model_file import unit_scale, validate_model_file
+
+
+def _param_entry(f: HypFit, term: Term) -> dict:
+    vals, stds = f.named(), f.std()
+    params = {}
+    for p in term.params:
+        if p.name in vals:
+            s = unit_scale(p.unit)
+            params[p.name] = {"value": vals[p.name] * s, "std": stds[p.name] * s, "unit": p.unit}
+    if term.onset_s is not None:
+        params["onset_s"] = {"value": float(term.onset_s), "std": f.profile.get("std_s"), "unit": "s"}
+    if term.delay_s is not None:
+        params["delay_s"] = {"value": float(term.delay_s), "std": f.profile.get("std_s"), "unit": "s"}
+    return params
+
+
+def describe(f: HypFit, nominal: HypFit, K: int) -> list[dict]:
+    lr = nominal.chi2 - f.chi2
+    out = []
+    for t in f.terms:
+        params = _param_entry(f, t)
+        text = ", ".join(f"{n} = {v['value']:.4g}" + (f" ± {v['std']:.2g}" if v.get("std") is not None else "")
+                         + (f" {v['unit']}" if v.get("unit") not in (None, "1") else "") for n, v in params.items())
+        dof = max(1, f.n_hyp)
+        out.append({"effect": t.hyp.id, "kind": t.hyp.kind, "target": t.hyp.target,
+                    "description": t.hyp.meaning + (f": {text}" if text else ""), "parameters": params,
+                    "evidence": {"lr": float(lr), "delta_bic": float(delta_bic(nominal, f, K)), "joint": len(f.terms) > 1,
+                                 "p_value": float(stats.chi2.sf(max(lr, 0.0), dof))}})
+    return out
+
+
+def corrected_file(f: HypFit, text: str) -> dict:
+    """The corrected model file (JSON document): the hypotheses' edits, fitted values, initial state."""
+    f.use()
+    y0s, _ = f.objective._unpack(f.theta)
+    fm = f.fm
+    doc = trained_model_file(fm, y0s[0])
+    delays = [t for t in f.terms if t.hyp.delay]
+    if delays:
+        text += " [delays are not expressible in a model file: " + "; ".join(
+            f"{t.hyp.id} = {t.delay_s:g} s" for t in delays) + "]"
+    doc["name"] = f"{fm.spec.name}_corrected"[:200]
+    doc["description"] = text[:5000]
+    for c in doc.get("constants", {}).values():  # a value fitted onto a bound stays valid
+        if "bounds" in c:
+            c["bounds"] = [min(c["bounds"][0], c["value"]), max(c["bounds"][1], c["value"])]
+    validate_model_file(doc)  # the corrected model is a valid model file
+    return doc
+
+
+def holdout_overlay(recs: Sequence[Recorded], nom_preds, cor_preds, first: Sequence[int], control_names) -> dict | None:
+    if not recs:
+        return None
+    r, k = recs[0], first[0]
+    t = r.t0_s + r.dt_s * np.arange(r.n_steps + 1)
+    return {"t": t[k:].tolist(),
+            "channels": {c: {"recorded": r.observed[c][k:].tolist(), "nominal": nom_preds[0][c][k:].tolist(),
+                             "corrected": cor_preds[0][c][k:].tolist()} for c in sorted(r.observed)}}
+
+
+def residual_overlay(nominal: HypFit, final: HypFit) -> dict:
+    def first(f):
+        return {c: e.tolist() for i, c, e in residual_blocks(f) if i == 0}
+
+    r = nominal.objective.recordings[0]
+    return {"t": (r.t0_s + r.dt_s * np.arange(r.n_steps + 1)).tolist(),
+            "channels": {c: {"nominal": v, "corrected": first(final)[c]} for c, v in first(nominal).items()}}
+
+
+def holdout_summary(nom: dict, cor: dict) -> dict:
+    rn = float(np.sqrt(np.mean([v["rms_noise_units"] ** 2 for v in nom.values()])))
+    rc = float(np.sqrt(np.mean([v["rms_noise_units"] ** 2 for v in cor.values()])))
+    better = rc < 0.9 * rn
+    return {"rms_noise_units_nominal": rn, "rms_noise_units_corrected": rc, "improves": bool(better),
+            "verdict": (f"the corrected model predicts the holdout better: {rn:.3g} → {rc:.3g} noise units" if better
+                        else f"the correction does not carry over to the holdout ({rn:.3g} → {rc:.3g} noise units): "
+                             f"treat the explanation as unconfirmed")}

@@ -23,9 +23,9 @@ Pipeline (docs/diagnosis-any-model.md):
    statistic > 3× its threshold, the vehicle's rule): a zero-start network of the located
    drivers added to the located equation (``additive_neural:x``) and, for each law slot, a law +
    neural correction (``slot:s``); kept when it lowers the BIC by ``min_dbic``.
-7. **Formula** (:func:`semidae.core.diagnose.model_neural.formula_of`): the neural term's samples turned into a closed form by
-   :mod:`semidae.core.diagnose.formula` when that module is installed, refitted through the
-   dynamics, kept when it predicts the holdout no worse.
+7. **Formula** (:func:`semidae.core.diagnose.model_neural.formula_of`): the neural term's
+   samples turned into a closed form by :mod:`semidae.core.diagnose.formula` when that module is
+   installed, refitted through the dynamics, kept when it predicts the holdout no worse.
 8. **Test** recordings: only evaluated, never fitted or chosen on, with ``semidae train --test``
    semantics (free run from the first estimation recording's fitted initial state).
 

@@ -328,7 +328,8 @@ def _errors(obj: Objective, preds, first: Sequence[int]) -> dict:
     for c in obj.channels:
         e = np.concatenate([(preds[i][c] - r.observed[c])[first[i]:] for i, r in enumerate(obj.recordings)
                             if c in r.observed])
-        out[c] = {"rmse": float(np.sqrt(np.mean(e**2))), "rms_noise_units": float(np.sqrt(np.mean(e**2))) / obj.sigma[c],
+        rmse = float(np.sqrt(np.mean(e**2)))
+        out[c] = {"rmse": rmse, "rms_noise_units": rmse / obj.sigma[c],
                   "samples": int(e.size)}
     return out
 

@@ -79,9 +79,10 @@ def _range_from_screening(sc, name: str):
 def neural_step(setting: Setting, fm: FileModel, nominal: HypFit, best: HypFit | None, located: dict,
                 min_dbic: float, say: Progress) -> tuple[HypFit | None, list[dict]]:
     """Neural terms: each located equation's unknown function of its drivers (the top two
-    equations also together) and each law slot's correction, each fitted on top of the selection and alone (the selected terms may be patches
-    of the same missing function). The lowest BIC is kept when it beats the selection by
-    ``min_dbic``; then each other term is dropped while that lowers the BIC (backward step)."""
+    equations also together) and each law slot's correction, each fitted on top of the selection
+    and alone (the selected terms may be patches of the same missing function). The lowest BIC
+    is kept when it beats the selection by ``min_dbic``; then each other term is dropped while
+    that lowers the BIC (backward step)."""
     K = setting.K
     base = best or nominal
     path = []

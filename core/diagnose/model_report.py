@@ -41,7 +41,8 @@ def describe(f: HypFit, nominal: HypFit, K: int) -> list[dict]:
         dof = max(1, f.n_hyp)
         out.append({"effect": t.hyp.id, "kind": t.hyp.kind, "target": t.hyp.target,
                     "description": t.hyp.meaning + (f": {text}" if text else ""), "parameters": params,
-                    "evidence": {"lr": float(lr), "delta_bic": float(delta_bic(nominal, f, K)), "joint": len(f.terms) > 1,
+                    "evidence": {"lr": float(lr), "delta_bic": float(delta_bic(nominal, f, K)),
+                                 "joint": len(f.terms) > 1,
                                  "p_value": float(stats.chi2.sf(max(lr, 0.0), dof))}})
     return out
 

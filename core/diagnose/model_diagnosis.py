@@ -1,0 +1,539 @@
+"""Diagnosis of any model file: nominal fit, tests, screening, fits, BIC selection, neural term, holdout.
+
+Pipeline (docs/diagnosis-any-model.md):
+
+1. **Nominal fit**: the initial states the file marks ``estimate`` fitted per recording (with
+   their priors), plus the ``calibrate`` constants (for a file whose constants are guesses).
+   Noise σ per channel from second differences of the recordings
+   (:func:`semidae.core.diagnose.residuals.estimate_noise`, masks at control switches), or the
+   file's sensor σ with ``sigma="file"``.
+2. **Holdout**: ``holdouts`` recordings when given (initial states re-estimated on them, every
+   other parameter frozen), else the last quarter of each estimation recording: everything is
+   fitted and chosen on the first three quarters and the fitted model runs free through the rest.
+3. **Detection** (:mod:`semidae.core.diagnose.detect`): variance-ratio whiteness of the residual,
+   the score test of the library (Bonferroni over hypotheses and onset positions), the input
+   cross-correlation with every control. Any rejection at level 0.001 is a mismatch.
+4. **Screening** (:func:`semidae.core.diagnose.model_fit.screen`): score tests of every linear
+   hypothesis from the start and from an onset on a grid; sensor delays by their signature −ẏ.
+5. **Fits**: the most promising linear hypotheses and every nonlinear one (control lag and delay,
+   sensor delay, declared alternatives) each fitted alone through the dynamics; **forward
+   selection**: the best single, then the next ones by their own ΔBIC while the joint fit lowers
+   the BIC by more than ``min_dbic`` (6), at most ``max_effects`` (select.py's rules).
+6. **Neural term** when the selected hypotheses leave the residual far from white (whiteness
+   statistic > 3× its threshold, the vehicle's rule): a zero-start network of the located
+   drivers added to the located equation (``additive_neural:x``) and, for each law slot, a law +
+   neural correction (``slot:s``); kept when it lowers the BIC by ``min_dbic``.
+7. **Formula** (:func:`semidae.core.diagnose.model_neural.formula_of`): the neural term's
+   samples turned into a closed form by :mod:`semidae.core.diagnose.formula` when that module is
+   installed, refitted through the dynamics, kept when it predicts the holdout no worse.
+8. **Test** recordings: only evaluated, never fitted or chosen on, with ``semidae train --test``
+   semantics (free run from the first estimation recording's fitted initial state).
+
+The report has the vehicle's report keys, with the model file's names and units, and
+``corrected_model``: the corrected model file (the fitted hypotheses written in as ordinary
+model-file content, fitted constants, weights and initial state).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import replace
+from typing import Sequence
+
+import numpy as np
+
+from semidae.core.common.progress import Progress, silent
+from semidae.core.diagnose import detect
+from semidae.core.diagnose import hypotheses as hy
+from semidae.core.diagnose.model_fit import (HypFit, Setting, Term, delta_bic, fit_delay, fit_terms, objective_for,
+                                             residual_blocks, screen, truncated)
+from semidae.core.diagnose.model_neural import formula_of, neural_step, physical_drivers
+from semidae.core.diagnose.model_report import (corrected_file, describe, holdout_overlay, holdout_summary,
+                                                residual_overlay)
+from semidae.core.diagnose.residuals import estimate_noise
+from semidae.core.learning.train import Objective, Recorded, levenberg_marquardt, recorded_from
+from semidae.core.models import model_edit as me
+from semidae.core.models.model_builder import FileModel
+
+#: test level of each detection test
+LEVEL = 1e-3
+#: onsets screened: this many interior points of the record
+N_ONSETS = 12
+
+
+def _channels(fm: FileModel, recording) -> list[str]:
+    """The model's channels the recording holds: outputs, then directly recorded states/algebraic."""
+    m = fm.model
+    cols = [v.column for v in (*m.output_variables, *m.variables[0], *m.variables[1])]
+    return [c for c in cols if c in recording.columns]
+
+
+def noise_levels(recs: Sequence[Recorded], fm: FileModel, mode: str) -> dict[str, float]:
+    """σ per channel (boundary units): pooled second-difference estimate, or the file's σ."""
+    if mode == "file":
+        missing = sorted({c for r in recs for c in r.observed} - set(fm.sigma))
+        if missing:
+            raise ValueError(f"sigma='file': the model file declares no sigma for {missing}")
+        return dict(fm.sigma)
+    acc: dict[str, list[float]] = {}
+    for r in recs:
+        u = r.u
+        switch = np.concatenate([[0], np.cumsum(np.any(u[1:] != u[:-1], axis=1))]).astype(float)
+        for c, s in estimate_noise(replace(r, alpha_rad=switch)).items():
+            acc.setdefault(c, []).append(s**2)
+    return {c: float(np.sqrt(np.mean(v))) for c, v in acc.items()}
+
+
+def _check_calibrate(fm: FileModel, calibrate: Sequence[str]) -> tuple[str, ...]:
+    names = [c.name for c in fm.model.constants]
+    bad = [c for c in calibrate if c not in names]
+    if bad:
+        raise ValueError(f"calibrate: {', '.join(map(repr, bad))} not a constant of {fm.spec.name}; "
+                         f"constants: {', '.join(names) or 'none'}")
+    return tuple(dict.fromkeys(calibrate))
+
+
+# ------------------------------------------------------------------------------ tests
+def _switches(u: np.ndarray) -> np.ndarray:
+    return np.concatenate([[0], np.cumsum(np.any(u[1:] != u[:-1], axis=1))]).astype(float)
+
+
+def whiteness(f: HypFit) -> dict:
+    recs = f.objective.recordings
+    return detect.whiteness_test([(e, _switches(recs[i].u)) for i, c, e in residual_blocks(f)], level=LEVEL)
+
+
+def mismatch_test(f: HypFit, scores, n_onsets: int) -> dict:
+    recs = f.objective.recordings
+    white = whiteness(f)
+    series = []
+    for i, c, e in residual_blocks(f):
+        u = recs[i].u
+        for k in range(u.shape[1]):
+            series.append((e, np.ones(len(e), bool), u[:, k] - u[:, k].mean()))
+    inp = detect.input_correlation_test(series, level=LEVEL)
+    score = detect.score_test(scores, n_onsets, level=LEVEL)
+    return {"reject": bool(white["reject"] or score["reject"] or inp["reject"]),
+            "decision": "reject the nominal model if any of the three tests rejects at level 0.001 (family ≤ 0.003)",
+            "whiteness": white, "score": score, "input_correlation": inp,
+            "statistic": white["statistic"], "threshold": white["threshold"]}
+
+
+# ------------------------------------------------------------------------------ selection
+def _refine_onset(setting: Setting, term: Term, grid: list[float], start: HypFit, base: list[Term]) -> HypFit | None:
+    """The onset located by bisection around the screened grid point: the fit at o and o ± step,
+    the best kept, the step halved, down to one sample (each trial a fit through the dynamics);
+    1σ from the χ² profile's curvature at the end."""
+    dt = setting.recs[0].dt_s
+    step = 0.5 * ((grid[1] - grid[0]) if len(grid) > 1 else dt)
+    fits: dict[float, HypFit] = {}
+
+    def at(o: float) -> HypFit | None:
+        o = float(round(o / dt) * dt)
+        if o not in fits:
+            f = fit_terms(setting, base + [replace(term, onset_s=o)], start)
+            if f is None:
+                return None
+            fits[o] = f
+        return fits[o]
+
+    o_best = float(round(term.onset_s / dt) * dt)
+    if at(o_best) is None:
+        return None
+    while step >= 0.5 * dt:
+        for o in (o_best - step, o_best + step):
+            at(o)
+        o_best = min(fits, key=lambda o: fits[o].chi2)
+        step /= 2
+    for o in (o_best - dt, o_best + dt):  # the neighbours the curvature needs
+        at(o)
+    best = fits[o_best]
+    from semidae.core.diagnose.model_fit import profile_std
+
+    best.profile = {"onset_s": sorted(fits), "chi2": [fits[o].chi2 for o in sorted(fits)],
+                    "std_s": profile_std(fits, o_best, best)}
+    return best
+
+
+def _fit_single(setting: Setting, hyp, score, grid, nominal: HypFit, base: list[Term] | None = None,
+                start: HypFit | None = None) -> HypFit | None:
+    base = base or []
+    start = start or nominal
+    if hyp.delay:
+        return fit_delay(setting, base, hyp, hy.delay_grid(setting.recs[0].dt_s), start)
+    onset = score.onset_s if score is not None else None
+    if onset is not None:
+        return _refine_onset(setting, Term(hyp, onset), grid, start, base)
+    return fit_terms(setting, base + [Term(hyp)], start)
+
+
+def _last_term(f: HypFit) -> Term:
+    return f.terms[-1]
+
+
+def _compatible(best: HypFit, h) -> bool:
+    """Whether ``h`` may join ``best``: not already in it, not a second change of the same constant."""
+    return all(t.hyp.id != h.id and not (t.hyp.kind == h.kind == "constant" and t.hyp.target == h.target)
+               for t in best.terms)
+
+
+def select(setting: Setting, nominal: HypFit, hyps, scores, grid, *, n_fit: int = 4, n_try: int = 4,
+           max_effects: int = 3,
+           min_dbic: float = 6.0, budget_s: float = 120.0, say: Progress = silent):
+    """Single fits of the promising hypotheses, then forward selection by BIC: (singles best
+    first, the selected fit or None, the path).
+
+    Each forward step fits the current selection jointly with each of the ``n_try`` best
+    remaining singles (by their own BIC) and adds the one lowering the BIC most, when by more
+    than ``min_dbic``; at most ``max_effects`` hypotheses (the rules of :mod:`semidae.core.diagnose.select`)."""
+    K = setting.K
+    t0 = time.process_time()
+    by_id = {s.cand.id: s for s in scores}
+    ranked = sorted(scores, key=lambda s: -(s.gain - s.n_params * np.log(K)))
+    top_gain = max((s.gain for s in ranked), default=0.0)
+    linear = [s.cand for s in ranked if s.gain > 0.05 * top_gain][:n_fit]
+    probes = [h for h in hyps if h.kind in ("control_lag", "control_delay", "alternative", "sensor_saturation") or
+              (h.kind == "sensor_delay" and h.id in by_id and by_id[h.id].gain > 0.05 * top_gain)]
+    todo = linear + [h for h in probes if h not in linear]
+    singles: list[HypFit] = []
+    for k, h in enumerate(todo):
+        if time.process_time() - t0 > budget_s and singles:
+            break
+        say(k / max(len(todo), 1), f"fitting {h.id}")
+        f = _fit_single(setting, h, by_id.get(h.id), grid, nominal)
+        if f is not None:
+            singles.append(f)
+    singles.sort(key=lambda f: f.bic(K))
+    path: list[dict] = [{"step": 1, "candidate": f.key, "delta_bic": delta_bic(nominal, f, K)} for f in singles]
+    if not singles or delta_bic(nominal, singles[0], K) <= min_dbic:
+        return singles, None, path
+    best, remaining = singles[0], list(singles[1:])
+    while len(best.terms) < max_effects and remaining and time.process_time() - t0 < 1.5 * budget_s:
+        trials = []
+        for f in [f for f in remaining if _compatible(best, _last_term(f).hyp)][:n_try]:
+            h, t_new = _last_term(f).hyp, _last_term(f)
+            say(0.9, f"fitting {best.key} + {h.id}")
+            joint = (fit_delay(setting, best.terms, h, [t_new.delay_s], best) if h.delay else
+                     fit_terms(setting, best.terms + [t_new], best))
+            d = None if joint is None else delta_bic(best, joint, K)
+            path.append({"step": len(best.terms) + 1, "candidate": h.id, "delta_bic": d, "accepted": False})
+            if joint is not None:
+                trials.append((d, joint, f, path[-1]))
+        if not trials:
+            break
+        d, joint, f, row = max(trials, key=lambda x: x[0])
+        if d <= min_dbic:
+            break
+        row["accepted"] = True
+        best = joint
+        remaining.remove(f)
+    return singles, best, path
+
+
+# ------------------------------------------------------------------------------ location, drivers, neural
+def _locate(fm: FileModel, f: HypFit, hyps, scores) -> dict:
+    """The located equation(s), drivers and the equation × time map. Uses
+    :mod:`semidae.core.diagnose.model_locate` (Φ-based linearisation) when it is installed;
+    otherwise the equations come from the additive hypotheses' score tests, and the drivers of
+    the located equation are the variables its right-hand side uses."""
+    add = sorted([s for s in scores if s.cand.kind == "additive"], key=lambda s: -s.gain)
+    out = {"equations": [s.cand.target for s in add if s.gain > max(20.0, 0.5 * add[0].gain)][:3] if add else [],
+           "equation_gain": {s.cand.target: float(s.gain) for s in add}, "drivers": [], "driver_gain": [],
+           "residual_map": {"equations": [], "t": [], "values": [], "note": "model_locate not installed"},
+           "channel_table": {}}
+    try:
+        from semidae.core.diagnose import model_locate  # written in parallel (issue 12, part 2)
+    except ImportError:
+        model_locate = None
+    state = out["equations"][0] if out["equations"] else (add[0].cand.target if add else None)
+    if model_locate is not None:
+        try:
+            sc = model_locate.screen_model(f.fm, f.objective, f.theta)
+            eqmap = model_locate.equation_map(sc)
+            out["residual_map"] = {k: eqmap[k] for k in ("equations", "t", "values", "estimate_si", "units")}
+            out["residual_map"]["note"] = "z-scores of a piecewise-constant additive error in each state equation"
+            out["equation_gain"] = dict(zip(eqmap["equations"], map(float, eqmap["gain"])))
+            order = np.argsort(eqmap["gain"])[::-1]
+            top = eqmap["gain"][order[0]]
+            out["equations"] = [eqmap["equations"][k] for k in order if eqmap["gain"][k] > max(20.0, 0.5 * top)][:3]
+            state = eqmap["equations"][order[0]]
+            out["driver_gain"] = model_locate.rank_drivers(sc, state)
+            out["drivers"] = physical_drivers(out["driver_gain"])
+            out["drivers_of"] = {state: out["drivers"]}
+            for other in out["equations"][1:2]:
+                out["drivers_of"][other] = physical_drivers(model_locate.rank_drivers(sc, other))
+            out["channel_table"] = model_locate.channel_table(f.objective, f.theta)
+            out["_screening"] = sc
+        except Exception as exc:  # noqa: BLE001 — location is a report, the diagnosis goes on without it
+            out["residual_map"]["note"] = f"model_locate failed: {type(exc).__name__}: {exc}"
+    if not out["drivers"] and state is not None:
+        def used_by(x: str) -> list[str]:
+            used = me.names_in(fm.spec.states[x].derivative)
+            for name, slot in fm.spec.slots.items():  # through a slot: the variables of its inputs
+                if name in used:
+                    for i, inp in slot.inputs.items():
+                        used |= me.names_in(inp.expression or i)
+            for name, text in fm.spec.definitions.items():
+                if name in used:
+                    used |= me.names_in(text)
+            return [n for n in (*fm.spec.states, *fm.spec.controls, *fm.spec.algebraic) if n in used][:3] or [x]
+
+        out["drivers"] = used_by(state)
+        out["drivers_of"] = {x: used_by(x) for x in ([state] + [e for e in out["equations"] if e != state])[:2]}
+        out["drivers_note"] = "the variables the located equation uses (model_locate not available)"
+    out["state"] = state
+    return out
+
+
+# ------------------------------------------------------------------------------ holdout, test
+def _free_run_errors(f: HypFit, recs_full: Sequence[Recorded], first: Sequence[int]) -> tuple[dict, list[dict]]:
+    """The fitted model run free through the full recordings from its fitted initial states;
+    errors on the samples after ``first[i]`` (the holdout quarter). (errors, predictions)."""
+    f.use()
+    _, fm, obj = objective_for(_setting_of(f), f.terms, recs_full, fitted=False)
+    _copy_constants(f, fm)
+    preds, _ = obj.predict(_carried_initial_states(f, obj))
+    return _errors(obj, preds, first), preds
+
+
+def _carried_initial_states(f: HypFit, obj: Objective, starts: dict[str, str] | None = None) -> np.ndarray:
+    """θ of ``obj`` (initial states only) with the initial states ``f`` fitted for the recording
+    of the same name, or for ``starts[name]``."""
+    th = obj.initial_theta()
+    old = f.named()
+    names = obj.parameter_names()
+    for k, n in enumerate(names):
+        rec, _, state = n.partition(":")
+        src = f"{(starts or {}).get(rec, rec)}:{state}"
+        if src in old:
+            th[k] = old[src]
+    return th
+
+
+def _setting_of(f: HypFit) -> Setting:
+    return f.profile.get("_setting")
+
+
+def _copy_constants(f: HypFit, fm: FileModel) -> None:
+    """The fitted constants and module weights of ``f`` into another build of the same file."""
+    src = f.fm.model
+    for c in src.constants:
+        fm.model.set_constant(c.name, src.constant(c.name))
+    for n, mod in src.modules.items():
+        fm.model.modules[n].set_params(mod.get_params())
+
+
+def _errors(obj: Objective, preds, first: Sequence[int]) -> dict:
+    out = {}
+    for c in obj.channels:
+        e = np.concatenate([(preds[i][c] - r.observed[c])[first[i]:] for i, r in enumerate(obj.recordings)
+                            if c in r.observed])
+        rmse = float(np.sqrt(np.mean(e**2)))
+        out[c] = {"rmse": rmse, "rms_noise_units": rmse / obj.sigma[c],
+                  "samples": int(e.size)}
+    return out
+
+
+def _holdout_refit(f: HypFit, hold: Sequence[Recorded]) -> tuple[dict, list[dict]]:
+    """Holdout recordings: initial states fitted on each, every other parameter frozen."""
+    setting = _setting_of(f)
+    f.use()
+    _, fm, obj = objective_for(setting, f.terms, hold, fitted=False)
+    _copy_constants(f, fm)
+    th = obj.initial_theta()
+    if obj.n_params:
+        th = levenberg_marquardt(obj, th, max_iterations=15, ftol=1e-7).theta
+    preds, _ = obj.predict(th)
+    return _errors(obj, preds, [0] * len(hold)), preds
+
+
+def _test_errors(f: HypFit, test: Sequence[Recorded]) -> dict:
+    """``semidae train --test``: free run from the first estimation recording's fitted state."""
+    setting = _setting_of(f)
+    f.use()
+    _, fm, obj = objective_for(setting, f.terms, test, fitted=False)
+    _copy_constants(f, fm)
+    first = f.objective.recordings[0].name
+    preds, _ = obj.predict(_carried_initial_states(f, obj, {r.name: first for r in test}))
+    return _errors(obj, preds, [0] * len(test))
+
+
+# ------------------------------------------------------------------------------ the pipeline
+def diagnose_model(fm: FileModel, recordings: Sequence, holdouts: Sequence = (), test: Sequence = (), *,
+                   calibrate: Sequence[str] = (), sigma: str | dict = "data", exclude: Sequence[str] = (),
+                   max_effects: int = 3, min_dbic: float = 6.0, budget_s: float = 120.0,
+                   progress: Progress | None = None) -> dict:
+    """Diagnose the mismatch between a model file and recordings (see the module docstring).
+
+    Parameters
+    ----------
+    fm : FileModel (``load_model``); alternatives switched on there are part of the nominal model
+    recordings, holdouts, test : :class:`semidae.core.data.recordings.Recording` with the model's columns
+    calibrate : constants fitted as part of the nominal model
+    sigma : "data" (default: estimated from the recordings), "file" (the outputs' declared σ) or a
+        dict channel -> σ (boundary units)
+    exclude : hypothesis ids or kinds left out of the library
+
+    Returns
+    -------
+    dict: the report (keys as the vehicle's, :mod:`semidae.core.diagnose.report`) plus ``_internal``.
+    """
+    t_start, say = time.perf_counter(), progress or silent
+    spec = fm.spec
+    for a in fm.alternatives:  # alternatives switched on are the nominal model
+        spec = me.apply_alternative(spec, a)
+    calibrate = _check_calibrate(fm, calibrate)
+    if not recordings:
+        raise ValueError("recordings: at least one recording is needed")
+    obs = _channels(fm, recordings[0])
+    if not obs:
+        raise ValueError(f"recordings: none of the model's output columns "
+                         f"{[v.column for v in fm.model.output_variables]} is recorded")
+    recs = [recorded_from(r, [c for c in obs if c in r.columns], fm.model) for r in recordings]
+    hold = [recorded_from(r, [c for c in obs if c in r.columns], fm.model) for r in holdouts]
+    tests = [recorded_from(r, [c for c in obs if c in r.columns], fm.model) for r in test]
+    sig = dict(sigma) if isinstance(sigma, dict) else noise_levels(recs, fm, sigma)
+    split = not hold
+    n_fit = [int(round(0.75 * (r.n_steps + 1))) if split else r.n_steps + 1 for r in recs]
+    fit_recs = [truncated(r, n) for r, n in zip(recs, n_fit)] if split else recs
+    setting = Setting(spec, fit_recs, sig, calibrate)
+    K = setting.K
+
+    say(0.05, "fitting the nominal model")
+    nominal = fit_terms(setting, [], None, max_iterations=60)
+    if nominal is None:
+        raise ValueError("the nominal model cannot be simulated along the recordings (check initial states, units)")
+    nominal.profile["_setting"] = setting
+    extremes = {v.name: (min(float(np.min(r.observed[v.column])) for r in fit_recs if v.column in r.observed),
+                         max(float(np.max(r.observed[v.column])) for r in fit_recs if v.column in r.observed))
+                for v in fm.model.output_variables if any(v.column in r.observed for r in fit_recs)}
+    hyps = hy.library(spec, recs[0].dt_s, calibrate=calibrate, exclude=exclude, extremes=extremes)
+    T0 = min(r.t0_s for r in fit_recs)
+    T1 = min(r.t0_s + r.dt_s * r.n_steps for r in fit_recs)
+    grid = list(np.linspace(T0, T1, N_ONSETS + 2)[1:-1])
+    say(0.15, "screening the hypotheses")
+    scores, _ = screen(setting, nominal, hyps, grid)
+    test_res = mismatch_test(nominal, scores, len(grid))
+    detected = test_res["reject"]
+    located = _locate(FileModel(nominal.fm.model, nominal.fm.setup, spec, nominal.fm.sigma, nominal.fm.estimated,
+                                nominal.fm.prior_sigma, (), nominal.fm.equations), nominal, hyps, scores)
+    singles, best, path, neural_rows, rest = [], None, [], [], None
+    if detected:
+        say(0.3, "fitting hypotheses")
+        singles, best, path = select(setting, nominal, hyps, scores, grid, max_effects=max_effects,
+                                     min_dbic=min_dbic, budget_s=budget_s, say=say)
+        rest = whiteness(best or nominal)
+        if best is None or (rest["reject"] and rest["statistic"] > 3 * rest["threshold"]):
+            neural, neural_rows = neural_step(setting, fm, nominal, best, located, min_dbic, say)
+            if neural is not None:
+                best = neural
+                rest = whiteness(best)
+    final = best or nominal
+    final.profile["_setting"] = setting
+    formula = None
+    if any(t.hyp.modules for t in final.terms):
+        say(0.82, "from the neural term to a formula")
+
+        def holdout_rms(g: HypFit) -> float:
+            errs = (_free_run_errors(g, recs, n_fit) if split else _holdout_refit(g, hold))[0]
+            return float(np.sqrt(np.mean([v["rms_noise_units"] ** 2 for v in errs.values()])))
+
+        with_formula, formula = formula_of(setting, final, holdout_rms)
+        if with_formula is not None:
+            final = best = with_formula
+
+    say(0.85, "holdout predictions")
+    if split:
+        first = n_fit
+        nom_err, nom_pred = _free_run_errors(nominal, recs, first)
+        cor_err, cor_pred = _free_run_errors(final, recs, first)
+        hold_recs = recs
+    else:
+        first = [0] * len(hold)
+        nom_err, nom_pred = _holdout_refit(nominal, hold)
+        cor_err, cor_pred = _holdout_refit(final, hold)
+        hold_recs = hold
+    # the chosen hypothesis refitted on every estimation sample (only choice was made on 3/4)
+    if split:
+        full = Setting(spec, recs, sig, calibrate)
+        nominal_full = fit_terms(full, [], nominal, max_iterations=30) or nominal
+        final_full = fit_terms(full, final.terms, final, max_iterations=30) if best is not None else nominal_full
+        final_full = final_full or final
+        for f in (nominal_full, final_full):
+            f.profile.setdefault("_setting", full)
+        final_full.profile.update({k: v for k, v in final.profile.items() if k != "_setting"})
+    else:
+        nominal_full, final_full = nominal, final
+    test_out = None
+    if tests:
+        test_out = {"recordings": [r.name for r in tests],
+                    "nominal": _test_errors(nominal_full, tests), "corrected": _test_errors(final_full, tests),
+                    "note": "free run from the first estimation recording's fitted initial state; never fitted "
+                            "or chosen on"}
+
+    expl = describe(final_full, nominal_full, Setting(spec, final_full.objective.recordings, sig).K) \
+        if best is not None else []
+    alts = []
+    for f in singles:
+        if best is not None and f.key == best.key:
+            continue
+        alts += describe(f, nominal, K)[:1]
+    ambiguity = None
+    if best is not None and len(singles) > 1:
+        a, b = singles[0], singles[1]
+        if a.bic(K) - b.bic(K) > -6.0 and _last_term(a).hyp.id != _last_term(b).hyp.id and delta_bic(nominal, b, K) > 6:
+            ambiguity = {"between": [a.key, b.key], "delta_bic": float(b.bic(K) - a.bic(K)),
+                         "experiment": {"text": "the two explanations fit these records about equally well; a record "
+                                                "that excites their difference is needed"}}
+    text = "corrected by diagnosis: " + ("; ".join(e["description"] for e in expl) if expl else "no change")
+    hold_summary = holdout_summary(nom_err, cor_err) if best is not None else None
+    ons = [t.onset_s for t in final.terms if t.onset_s is not None]
+    located_rep = {"channels": [c for c, v in nom_err.items() if v["rms_noise_units"] > 1.5] if detected else [],
+                   "equations": located["equations"] if detected else [], "onset_s": min(ons) if ons else None,
+                   "drivers": located["drivers"] if detected else [], "driver_gain": located["driver_gain"],
+                   "equation_gain": located["equation_gain"], "channel_table": located["channel_table"],
+                   "drivers_note": located.get("drivers_note", "")}
+    report = {
+        "model": spec.name,
+        "mismatch_detected": bool(detected),
+        "verdict": "mismatch detected" if detected else "no significant mismatch",
+        "test": {**test_res, "after_correction": rest, "test_recordings": test_out},
+        "noise": {"sigma": sig, "estimated_from_data": sigma == "data", "model": "white",
+                  "note": "σ per channel from second differences of the recordings (masks at control switches)"
+                  if sigma == "data" else "σ as given"},
+        "located": located_rep,
+        "residual_map": located["residual_map"],
+        "explanation": expl,
+        "alternatives": alts,
+        "selection_path": path + neural_rows,
+        "ambiguity": ambiguity,
+        "ambiguous": ambiguity is not None,
+        "formula": formula,
+        "fit": {"recordings": {"nominal": {c: {"rms_noise_units": float(np.sqrt(np.mean(e**2)))} for _, c, e in
+                                           residual_blocks(nominal)},
+                               "corrected": {c: {"rms_noise_units": float(np.sqrt(np.mean(e**2)))} for _, c, e in
+                                             residual_blocks(final)}},
+                "holdouts": [{"name": "last quarter of each recording" if split else ", ".join(r.name for r in hold),
+                              "errors_noise_units": {c: {"nominal": nom_err[c]["rms_noise_units"],
+                                                         "corrected": cor_err[c]["rms_noise_units"]} for c in nom_err},
+                              "rmse": {c: {"nominal": nom_err[c]["rmse"], "corrected": cor_err[c]["rmse"]}
+                                       for c in nom_err}}],
+                "holdout_initial_state": ("free run from the initial states fitted on the first three quarters"
+                                          if split else "re-estimated on each holdout; every other parameter frozen"),
+                "holdout_summary": hold_summary,
+                "calibrated": {c: float(nominal_full.fm.model.constant(c)) for c in calibrate}},
+        "test_rmse": test_out,
+        "holdout_overlay": holdout_overlay(hold_recs, nom_pred, cor_pred, first, None),
+        "residuals": residual_overlay(nominal, final),
+        "screening": sorted([{"candidate": s.cand.id, "gain": float(s.gain), "gain_without_onset":
+                              float(s.gain_from_start), "onset_s": s.onset_s, "n_params": s.n_params}
+                             for s in scores], key=lambda d: -d["gain"]),
+        "library": [{"id": h.id, "meaning": h.meaning} for h in hyps],
+        "failed_fits": setting.failures[:50],
+        "corrected_model": corrected_file(final_full, text),
+        "seconds": float(time.perf_counter() - t_start),
+    }
+    report["_internal"] = {"holdouts": [], "nominal_fit": nominal_full, "final": final_full}
+    say(1.0, "done")
+    return report
+

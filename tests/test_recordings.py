@@ -193,7 +193,7 @@ REJECTIONS = [
     ("not_number", small_csv("0.6,43,abc\n"), 5, "A_deg", "'abc' is not a number"),
     ("empty_cell", small_csv("0.6,,67\n"), 5, "alpha_deg", "empty cell"),
     ("underscore", small_csv("0.6,4_3,67\n"), 5, "alpha_deg", "not a number"),
-    ("nan", small_csv("0.6,43,nan\n"), 5, "A_deg", "not a number"),
+    ("nan_control", small_csv("0.6,nan,67\n"), 5, "alpha_deg", "allowed only in an output channel"),
     ("inf", small_csv("0.6,inf,67\n"), 5, "alpha_deg", "not a number"),
     ("overflow", small_csv("0.6,43,1e999\n"), 5, "A_deg", "not a finite number"),
     ("t_repeats", small_csv("0.4,43,67\n"), 5, "t", "does not increase"),

@@ -18,7 +18,16 @@ Choices written down here because the spec is silent:
 * Blank (or whitespace-only) lines are skipped wherever they are; line numbers stay physical.
   Skipping cannot hide lost samples because the time grid must be uniform.
 * Numbers must look like decimal literals (``-1.5``, ``2e-3``, ``40``). ``float()`` would also
-  take ``1_000``, ``nan``, ``infinity``; those are rejected.
+  take ``1_000``, ``nan``, ``infinity``; those are rejected, except below.
+* Missing samples: in an *output channel* an empty cell or ``nan`` (any case) is a missing sample
+  (a dropped telemetry frame; a slow sensor is a channel present on a subset of the rows, e.g.
+  every fifth). It is stored as NaN; :meth:`Recording.present` is its mask and
+  :meth:`Recording.n_samples` the count. A channel needs at least 2 present samples. The time
+  column and the *control* columns must be complete: a gap there is refused naming its line and
+  column. A control is what the vehicle was commanded to fly; holding or interpolating it would
+  put a guess into every simulated step after the gap (an α switch inside a gap would be moved),
+  and that guess would be taken as fact by the training and the diagnosis. The user knows the
+  command log; semidae does not.
 * Radians heuristic. ``alpha_deg``: if every ``|value| <= 1.6`` (just over pi/2) and the column is
   not identically zero, it is taken to be radians: no entry vehicle flies at under 1.6 degrees
   angle of attack for a whole recording, while pi/2 rad bounds every physical alpha.
@@ -140,6 +149,8 @@ ORIENTATION_COLUMNS = ("xi_deg", "lambda_deg", "A_deg", "beta_deg")
 ORIENTATION_RADIAN_LIMIT = 2.0 * math.pi + 1e-3
 
 _NUMBER = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?\Z")
+#: a missing sample in an output channel: an empty cell or ``nan`` (any case)
+_MISSING = re.compile(r"(?:[nN][aA][nN])?\Z")
 _ALLOWED = ", ".join(OUTPUT_ORDER)
 
 
@@ -213,6 +224,14 @@ class Recording:
         if missing:
             raise KeyError(f"recording {self.name or ''} has no control column(s) {missing}")
         return np.stack([self.columns[c] for c in self.schema.controls], axis=1)
+
+    def present(self, channel: str) -> np.ndarray:
+        """(N,) bool: the rows where ``channel`` was sampled (False at a missing sample)."""
+        return np.isfinite(self.columns[channel])
+
+    def n_samples(self) -> dict[str, int]:
+        """Present samples per output channel (N for a complete channel)."""
+        return {c: int(self.present(c).sum()) for c in self.channels}
 
     def noise_sigma(self, channel: str) -> float | None:
         """Default 1-sigma measurement noise of ``channel`` in its CSV unit (None for t and alpha)."""
@@ -319,15 +338,20 @@ def _parse_header(cells: list[str], line: int, require_alpha: bool, schema: Reco
     return names
 
 
-def _parse_cells(cells: list[str], lines: list[int], column: str) -> np.ndarray:
-    bad = [i for i, s in enumerate(cells) if not _NUMBER.match(s)]
+def _parse_cells(cells: list[str], lines: list[int], column: str, may_miss: bool = False) -> np.ndarray:
+    """Floats of one column; with ``may_miss`` (an output channel) empty/``nan`` cells become NaN."""
+    missing = [bool(_MISSING.match(s)) for s in cells] if may_miss else [False] * len(cells)
+    bad = [i for i, s in enumerate(cells) if not missing[i] and not _NUMBER.match(s)]
     if bad:
         i = bad[0]
         shown = cells[i] if len(cells[i]) <= 40 else cells[i][:37] + "..."
         what = "empty cell" if cells[i] == "" else f"{shown!r} is not a number"
+        if not may_miss and _MISSING.match(cells[i]):
+            what += (" (a missing sample is allowed only in an output channel; the time and control columns "
+                     "must be complete)")
         raise RecordingError(what, row=lines[i], column=column)
-    values = np.array([float(s) for s in cells], dtype=np.float64)
-    _check_finite(values, lines, column)
+    values = np.array([np.nan if m else float(s) for s, m in zip(cells, missing)], dtype=np.float64)
+    _check_finite(values, lines, column, allow_missing=may_miss)
     return values
 
 
@@ -402,8 +426,10 @@ def read_recording(
             f"found {len(rows)} data row(s); a recording needs at least 2",
             row=lines[-1] if rows else header_line,
         )
+    schema_ = schema or VEHICLE
     values = {
-        col: _parse_cells([r[j] for r in rows], lines, col) for j, col in enumerate(header)
+        col: _parse_cells([r[j] for r in rows], lines, col, may_miss=_may_miss(col, schema_))
+        for j, col in enumerate(header)
     }
     return _validated(values, lines, name if name is not None else default_name, require_alpha, schema)
 
@@ -411,8 +437,21 @@ def read_recording(
 # --------------------------------------------------------------------------- validation
 
 
-def _check_finite(values: np.ndarray, lines: Sequence[int], column: str) -> None:
-    bad = np.flatnonzero(~np.isfinite(values))
+def _may_miss(column: str, schema: RecordingSchema) -> bool:
+    """Whether ``column`` may have missing samples: output channels may, ``t`` and controls may not."""
+    return column != "t" and column not in schema.controls
+
+
+def _check_finite(values: np.ndarray, lines: Sequence[int], column: str, allow_missing: bool = False) -> None:
+    """Every value finite; with ``allow_missing`` NaN (a missing sample) passes, ±inf does not, and
+    at least 2 samples must be present."""
+    bad = np.flatnonzero(np.isinf(values) if allow_missing else ~np.isfinite(values))
+    if bad.size and np.isnan(values[bad[0]]):
+        raise RecordingError("nan is not a finite number (a missing sample is allowed only in an output channel; "
+                             "the time and control columns must be complete)", row=lines[bad[0]], column=column)
+    if allow_missing and np.isfinite(values).sum() < 2:
+        raise RecordingError(f"only {int(np.isfinite(values).sum())} sample(s) present; a channel needs at least 2",
+                             column=column)
     if bad.size:
         raise RecordingError(
             f"{_num(values[bad[0]])} is not a finite number", row=lines[bad[0]], column=column
@@ -477,6 +516,7 @@ def _check_radians(values: dict[str, np.ndarray]) -> None:
     present = [c for c in ORIENTATION_COLUMNS if c in values]
     if len(present) >= 2:
         stacked = np.concatenate([values[c] for c in present])
+        stacked = stacked[np.isfinite(stacked)]
         if np.all(np.abs(stacked) <= ORIENTATION_RADIAN_LIMIT) and np.any(stacked != 0.0):
             raise RecordingError(
                 f"every value of {', '.join(present)} lies within +-2 pi, which looks like "
@@ -543,7 +583,7 @@ def from_arrays(
         raise RecordingError(f"found {n} sample(s); a recording needs at least 2", column="t")
     lines = range(2, n + 2)
     for col, arr in arrays.items():
-        _check_finite(arr, lines, col)
+        _check_finite(arr, lines, col, allow_missing=_may_miss(col, schema or VEHICLE))
     return _validated(arrays, lines, name, require_alpha, schema)
 
 
@@ -584,7 +624,8 @@ def _format_rows(rec: Recording, precision: int | None) -> Iterable[list[str]]:
     for k in range(rec.t_s.shape[0]):
         row = [repr(cols[0][k])]
         for col in cols[1:]:
-            row.append(repr(col[k]) if fmt is None else fmt % col[k])
+            v = col[k]
+            row.append("" if v != v else (repr(v) if fmt is None else fmt % v))  # NaN: a missing sample, empty cell
         yield row
 
 

@@ -22,6 +22,11 @@ aero_force_scale     ``scale:k`` or a bare number (reference area × k: lift and
 
 Noise: Gaussian with SPEC.md's 1 σ times ``noise`` on every kept channel (α is the command,
 kept exact). ``alpha`` is a seeded random-steps signal (SPEC.md's training signal).
+
+Lost and slow samples (telemetry as it comes): ``drop_fraction`` f empties round(f·N) cells of each
+kept channel at rows drawn at random (seed + 20011), and ``slow`` {channel: k} keeps a channel only
+on every k-th row (rows 0, k, 2k, …: a sensor at 1/k of the rate). Missing cells are NaN in the
+:class:`Recording` and empty in the CSV (docs/recordings.md); α is never dropped.
 """
 
 from __future__ import annotations
@@ -234,6 +239,8 @@ def synthesize(
     description: ModelDescription | dict | None = None,
     dt_s: float | None = None,
     alpha_deg: np.ndarray | None = None,
+    drop_fraction: float = 0.0,
+    slow: dict[str, int] | None = None,
 ) -> tuple[Recording, dict[str, np.ndarray], dict]:
     """A noisy recording of the truth model (nominal + effects).
 
@@ -249,6 +256,8 @@ def synthesize(
         Number of steps (rows − 1).
     description : nominal model (default the paper's)
     alpha_deg : optional control sequence (steps + 1,) instead of the random steps
+    drop_fraction : fraction (0 ≤ f < 1) of each kept channel's cells made missing at random rows
+    slow : channel -> k: that channel is kept only on every k-th row (k ≥ 1)
 
     Returns
     -------
@@ -289,6 +298,7 @@ def synthesize(
     for c in CHANNELS:
         if c in chans:
             cols[c] = truth[c] + (rng.standard_normal(len(t)) * sigma[c] if noise > 0 else 0.0)
+    cols = lose_samples(cols, chans, drop_fraction, slow, int(seed) + 20011)
     truth_cols = {"t": t, **truth, "alpha_deg": alpha}
     rec = Recording(t, cols, name=f"synth_seed{seed}")
     final_d, offsets = apply_effects(desc, effs)
@@ -297,8 +307,50 @@ def synthesize(
     final_d["description"] = "truth model: nominal + " + (", ".join(e.text() for e in effs) or "no effect")
     info = {"effects": [e.text() for e in effs], "ids": sorted({e.id for e in effs}),
             "onsets_s": {e.id: e.onset_s for e in effs if e.onset_s is not None},
-            "model": final_d, "noise": float(noise), "seed": int(seed), "channels": chans, "sigma": sigma}
+            "model": final_d, "noise": float(noise), "seed": int(seed), "channels": chans, "sigma": sigma,
+            "drop_fraction": float(drop_fraction), "slow": dict(slow or {})}
     return rec, truth_cols, info
+
+
+def lose_samples(cols: dict, channels, drop_fraction: float = 0.0, slow: dict[str, int] | None = None,
+                 seed: int = 0) -> dict:
+    """Copy of ``cols`` with missing samples (NaN): round(f·N) random rows of each of ``channels``,
+    and every row not a multiple of k of each ``slow`` channel (see the module docstring)."""
+    if not (np.isfinite(drop_fraction) and 0.0 <= drop_fraction < 1.0):
+        raise EffectError(f"drop_fraction must be in [0, 1), got {drop_fraction!r}")
+    for c, k in (slow or {}).items():
+        if c not in channels:
+            raise EffectError(f"slow: {c!r} is not a kept channel; kept: {', '.join(channels)}")
+        if not (isinstance(k, (int, np.integer)) and k >= 1):
+            raise EffectError(f"slow: {c} rate divisor must be an integer >= 1, got {k!r}")
+    out = dict(cols)
+    rng = np.random.default_rng(seed)
+    for c in channels:
+        x = np.array(out[c], dtype=float)
+        n = len(x)
+        if drop_fraction > 0:
+            x[rng.choice(n, size=int(round(drop_fraction * n)), replace=False)] = np.nan
+        k = (slow or {}).get(c, 1)
+        if k > 1:
+            x[np.arange(n) % k != 0] = np.nan
+        out[c] = x
+    return out
+
+
+def parse_slow(items) -> dict[str, int]:
+    """``["H_m:5", "V_mps:5"]`` (or one comma-separated string) -> {channel: k}; EffectError naming a bad item."""
+    if isinstance(items, str):
+        items = [i for i in items.split(",") if i.strip()]
+    out = {}
+    for it in items or []:
+        name, sep, k = str(it).partition(":")
+        try:
+            out[name.strip()] = int(k)
+        except ValueError:
+            raise EffectError(f"slow: {it!r} must be CHANNEL:K with an integer K >= 1") from None
+        if not sep or out[name.strip()] < 1:
+            raise EffectError(f"slow: {it!r} must be CHANNEL:K with an integer K >= 1")
+    return out
 
 
 def synth_task(params: dict, out_dir: str, progress: Callable | None = None) -> dict:
@@ -312,7 +364,8 @@ def synth_task(params: dict, out_dir: str, progress: Callable | None = None) -> 
         progress(0.05, "simulating the truth model", None)
     rec, truth, info = synthesize(params.get("effects") or [], int(params.get("seed", 1)),
                                   float(params.get("noise", 1.0)), params.get("channels"),
-                                  int(params.get("steps", 400)))
+                                  int(params.get("steps", 400)), drop_fraction=float(params.get("drop_fraction", 0.0)),
+                                  slow=parse_slow(params.get("slow") or []))
     write_recording(os.path.join(out_dir, "recording.csv"), rec.t_s, rec.columns)
     write_recording(os.path.join(out_dir, "truth.csv"), truth["t"], {k: v for k, v in truth.items() if k != "t"})
     if progress:

@@ -23,8 +23,8 @@ from semidae.core.models.description import ModelDescription, default_descriptio
 from semidae.core.diagnose import detect, locate, outliers
 from semidae.core.diagnose.noise import MODES as NOISE_MODES, Prewhitener, noise_models
 from semidae.core.diagnose.effects import library
-from semidae.core.diagnose.residuals import (EST_STATES, FitResult, HypothesisObjective, Term, fit, initial_state_prior,
-                                    pooled_noise)
+from semidae.core.diagnose.residuals import (EST_STATES, FitResult, HypothesisObjective, Term, channel_strides, fit,
+                                             initial_state_prior, pooled_noise)
 from semidae.core.diagnose.select import Explained, describe_terms, separating_experiment, stepwise
 from semidae.core.learning.train import Recorded, levenberg_marquardt, recorded_from
 
@@ -72,7 +72,7 @@ def _channel_errors(f: FitResult, truth: list[dict] | None = None) -> dict:
                 if truth is not None and c in truth[i]:
                     et.append((preds[i][c] - truth[i][c]) / obj.sigma[c])
         e = np.concatenate(e)
-        out[c] = {"rms_noise_units": float(np.sqrt(np.mean(e**2)))}
+        out[c] = {"rms_noise_units": float(np.sqrt(np.mean(e[np.isfinite(e)] ** 2)))}  # present samples
         if et:
             out[c]["rms_vs_truth_noise_units"] = float(np.sqrt(np.mean(np.concatenate(et) ** 2)))
     return out
@@ -135,8 +135,10 @@ _NEURAL_SLOT_OF = {"lift_coefficient": "lift_coefficient", "drag_coefficient": "
 
 
 def _whiteness(f: FitResult, pw: Prewhitener, recs) -> dict:
-    """The variance-ratio test on the fit's whitened residual (outliers left out)."""
-    return detect.whiteness_test([(e, recs[i].alpha_rad, v) for i, c, e, v in pw.blocks(f.data_residual())])
+    """The variance-ratio test on the fit's whitened residual (outliers and missing samples left out;
+    a slow sensor on its own grid)."""
+    return detect.whiteness_test([(e, recs[i].alpha_rad, v, pw.stride(c))
+                                  for i, c, e, v in pw.blocks(f.data_residual())])
 
 
 def _try_neural_slots(nom: FitResult, best: Explained, rest: dict, nominal, pw, recs, say):
@@ -264,8 +266,11 @@ def diagnose(recordings: Sequence, holdouts: Sequence = (), description: ModelDe
                            "units); outliers: samples treated as spikes, size in σ of the noise"),
                   "robust": robust, "huber_k": outliers.HUBER_K if robust == "huber" else None,
                   "outlier_threshold_z": outliers.OUTLIER_Z if robust == "huber" else None,
-                  "n_outliers": len(outlier_list), "outliers": outlier_list[:500]},
+                  "n_outliers": len(outlier_list), "outliers": outlier_list[:500],
+                  "samples": _sample_table(recs, hold)},
     }
+    for c, entry in result["noise"]["channels"].items():
+        entry["n_samples"] = sum(r.n_present(c) for r in recs if c in r.observed)
     found = (_explain(nom, sc, scores, int(eq_order[0]), nominal, eqmap, recs, budget_s, say, pw, test["screening"])
              if detected else None)
     singles = found["singles"] if found else []
@@ -311,6 +316,20 @@ def _screen(nom: FitResult, nominal: ModelDescription, channels: list[str]):
     return sc, [locate.score_candidate(sc, c) for c in lib]
 
 
+def _sample_table(recs, hold) -> dict:
+    """Per channel: rows and present samples of every recording and holdout, and its sampling stride."""
+    from semidae.core.diagnose.residuals import channel_stride
+
+    out: dict = {}
+    for kind, group in (("recording", recs), ("holdout", hold)):
+        for r in group:
+            for c in sorted(r.observed):
+                out.setdefault(c, []).append({kind: r.name, "rows": int(len(r.observed[c])),
+                                              "n_samples": r.n_present(c),
+                                              "sample_stride": channel_stride(r.observed[c])})
+    return out
+
+
 def _robust_weights(nom: FitResult, robust: str) -> tuple[FitResult, np.ndarray | None, list[dict]]:
     """Huber weights from the nominal fit's spike scores, the nominal model refitted with them
     (one IRLS step; the weights are then frozen): (fit, outlier mask, outlier list)."""
@@ -335,8 +354,10 @@ def _noise(nom: FitResult, sc, mode: str, outlier_mask) -> Prewhitener:
     if w is not None:
         J0 = J0 / w[:, None]
     explain = np.concatenate([J0] + [v[:, None] for v in sc.X.values()], axis=1)
-    models = noise_models(nom.data_residual(), sc.rows, sc.n_rows, sc.dt, sc.sigma, mode, explain, outlier_mask)
-    return Prewhitener(sc.rows, sc.n_rows, models, outlier_mask)
+    obj = nom.objective
+    models = noise_models(nom.data_residual(), sc.rows, sc.n_rows, sc.dt, sc.sigma, mode, explain, outlier_mask,
+                          obj.row_mask, channel_strides(obj.recs))
+    return Prewhitener(sc.rows, sc.n_rows, models, outlier_mask, obj.row_mask)
 
 
 def _whitened_screening(nom: FitResult, sc, pw: Prewhitener):
@@ -370,7 +391,8 @@ def _mismatch_test(nom: FitResult, sc, scores, recs, sig: dict, pw: Prewhitener)
     from semidae.core.learning.train import DEFAULT_SIGMA
 
     r_data = nom.data_residual()
-    misfit = max(float(np.sqrt(np.mean(r_data[s:s + m] ** 2))) * sig[c] / DEFAULT_SIGMA.get(c, 1.0)
+    misfit = max(float(np.sqrt(np.sum(r_data[s:s + m] ** 2) / recs[i].n_present(c))) * sig[c]
+                 / DEFAULT_SIGMA.get(c, 1.0)
                  for (i, c), m, s in zip(sc.rows, sc.n_rows, np.cumsum([0] + sc.n_rows[:-1])))
     if misfit < 1e-3:
         note = f"residuals are {misfit:.1e} of typical sensor noise: below resolution, not a mismatch"
@@ -480,8 +502,9 @@ def _holdout_predictions(nom: FitResult, final: FitResult, terms, hold, sig: dic
         truth = truths[j] if truths else None
         for c in h.observed:
             row = {}
+            ok = np.isfinite(h.observed[c])  # present samples of the holdout
             for lab, p in (("nominal", p_nom), ("corrected", p_cor)):
-                row[lab] = float(np.sqrt(np.mean(((p[c] - h.observed[c]) / sig.get(c, 1.0)) ** 2)))
+                row[lab] = float(np.sqrt(np.mean(((p[c][ok] - h.observed[c][ok]) / sig.get(c, 1.0)) ** 2)))
                 if truth is not None and c in truth:
                     row[lab + "_vs_truth"] = float(np.sqrt(np.mean(((p[c] - truth[c]) / sig.get(c, 1.0)) ** 2)))
             errs[c] = row

@@ -9,7 +9,8 @@ whitened residual e (white, unit variance for a correct model) three tests, each
 
 1. **Variance-ratio (von Neumann) whiteness test**, scale free: per series
    R = mean(e²) / (mean(Δe²)/2) over the valid rows, differences across α switches left out (β
-   jumps there). White noise gives R ≈ 1; a model error the noise model does not explain adds slow
+   jumps there); for a slow sensor Δ is taken on the channel's own grid (e_t − e_{t−k}, every k-th
+   row), and missing samples are not valid rows. White noise gives R ≈ 1; a model error the noise model does not explain adds slow
    structure and raises R. The pooled statistic T = Σ √n_b (R_b − 1) is referred to its null
    distribution by Monte Carlo on white Gaussian noise with the same masks (4000 draws, seeded)
    (von Neumann 1941; with estimated AR coefficients the test is conservative: the filter is fitted
@@ -43,38 +44,60 @@ from scipy import stats
 INPUT_LAGS = (0, 1, 2, 4, 8, 15)
 
 
-def _masks(alpha: np.ndarray, valid: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
-    """(rows used (m,), differences used (m − 1,)) of one series."""
+def _masks(alpha: np.ndarray, valid: np.ndarray | None, stride: int = 1) -> tuple[np.ndarray, np.ndarray]:
+    """(rows used (m,), differences used (m − stride,)) of one series; difference t is
+    r[t + stride] − r[t] (the channel's own grid: ``stride`` rows)."""
     a = np.asarray(alpha)
     v = np.ones(len(a), bool) if valid is None else np.asarray(valid, bool)
-    keep = (a[1:] == a[:-1]) & v[1:] & v[:-1]
+    k = int(stride)
+    if k == 1:
+        keep = (a[1:] == a[:-1]) & v[1:] & v[:-1]
+        if keep.sum() <= 10:
+            keep = v[1:] & v[:-1]
+        return v, keep
+    csw = np.concatenate([[0], np.cumsum(a[1:] != a[:-1])])
+    both = v[k:] & v[:-k]
+    keep = both & (csw[k:] == csw[:-k])
     if keep.sum() <= 10:
-        keep = v[1:] & v[:-1]
+        keep = both
     return v, keep
 
 
-def variance_ratio(r: np.ndarray, alpha: np.ndarray, valid: np.ndarray | None = None) -> tuple[float, float]:
-    """(R, √n (R − 1)) of one residual series (any scale); ``valid`` rows only when given."""
+def _diff(r: np.ndarray, stride: int = 1, axis: int = -1) -> np.ndarray:
+    """Differences at ``stride`` rows along ``axis``."""
+    if stride == 1:
+        return np.diff(r, axis=axis)
+    r = np.moveaxis(np.asarray(r), axis, -1)
+    return np.moveaxis(r[..., stride:] - r[..., :-stride], -1, axis)
+
+
+def variance_ratio(r: np.ndarray, alpha: np.ndarray, valid: np.ndarray | None = None,
+                   stride: int = 1) -> tuple[float, float]:
+    """(R, √n (R − 1)) of one residual series (any scale); ``valid`` rows only when given;
+    differences at ``stride`` rows (a slow sensor's own grid)."""
     r = np.asarray(r, float)
-    v, keep = _masks(alpha, valid)
-    d = np.diff(r)[keep]
+    v, keep = _masks(alpha, valid, stride)
+    d = _diff(r, stride)[keep]
     R = float(np.mean(r[v]**2) / max(np.mean(d**2) / 2, 1e-300))
     return R, float(np.sqrt(v.sum()) * (R - 1))
 
 
 def whiteness_test(series: list[tuple], level: float = 1e-3, draws: int = 4000,
                    seed: int = 12345) -> dict:
-    """Pooled variance-ratio test over (residual, α[, valid]) series; Monte Carlo null distribution."""
+    """Pooled variance-ratio test over (residual, α[, valid[, stride]]) series; Monte Carlo null distribution."""
     T = 0.0
     rng = np.random.default_rng(seed)
     null = np.zeros(draws)
     for item in series:
         r, a = item[0], item[1]
         valid = item[2] if len(item) > 2 else None
-        T += variance_ratio(r, a, valid)[1]
-        v, keep = _masks(a, valid)
+        stride = item[3] if len(item) > 3 else 1
+        v, keep = _masks(a, valid, stride)
+        if not v.any() or not keep.any():
+            continue
+        T += variance_ratio(r, a, valid, stride)[1]
         w = rng.standard_normal((draws, len(r)))
-        d = np.diff(w, axis=1)[:, keep]
+        d = _diff(w, stride, axis=1)[:, keep]
         R = np.mean(w[:, v]**2, axis=1) / (np.mean(d**2, axis=1) / 2)
         null += np.sqrt(v.sum()) * (R - 1)
     threshold = float(np.quantile(null, 1 - level))

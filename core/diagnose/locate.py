@@ -168,7 +168,7 @@ def screen(nominal_fit: FitResult, library: list[Candidate]) -> Screening:
     Jinit = nominal_fit.jacobian[:nd, obj0.init_slice()]
     Q, R = np.linalg.qr(Jinit)
     keep = np.abs(np.diag(R)) > 1e-10 * np.abs(np.diag(R)).max()
-    w = obj0.row_weight
+    w = obj0.row_scale()  # robust weights and presence (missing rows are left out of every regression)
     return Screening(rows, n_rows, nominal_fit.residual[:nd].copy(), Q[:, keep], X, Xs, C, Phi, traj, v_eq, db_eq,
                      dict(sigma), [r.dt_s for r in recs],
                      None if w is None else (lambda cols: cols * (w[:, None] if cols.ndim == 2 else w)))
@@ -384,6 +384,8 @@ def channel_table(fit: FitResult, sigma: dict) -> dict[str, dict]:
     """Per channel: RMS residual in noise units and a whiteness z (see :mod:`semidae.core.diagnose.detect`)."""
     from semidae.core.diagnose.detect import variance_ratio
 
+    from semidae.core.diagnose.residuals import channel_stride
+
     obj = fit.objective
     preds, _ = obj.predict(fit.theta)
     out = {}
@@ -392,7 +394,13 @@ def channel_table(fit: FitResult, sigma: dict) -> dict[str, dict]:
         for i, r in enumerate(obj.recs):
             if c in r.observed:
                 e = (preds[i][c] - r.observed[c]) / sigma[c]
-                zs.append(variance_ratio(e, r.alpha_rad)[1])
-                rms.append(np.mean(e**2))
+                if np.all(np.isfinite(e)):
+                    zs.append(variance_ratio(e, r.alpha_rad)[1])
+                    rms.append(np.mean(e**2))
+                else:  # missing samples: present rows only, differences on the channel's own grid
+                    ok = np.isfinite(e)
+                    zs.append(variance_ratio(np.where(ok, e, 0.0), r.alpha_rad, ok,
+                                             channel_stride(r.observed[c]))[1])
+                    rms.append(np.mean(e[ok] ** 2))
         out[c] = {"rms_noise_units": float(np.sqrt(np.mean(rms))), "z": float(np.sum(zs) / np.sqrt(len(zs)))}
     return out

@@ -24,6 +24,14 @@ columns turns the output-error least squares into generalised least squares (the
 form of an output-error model with an AR noise model; Ljung, *System Identification*, 2nd ed.,
 §4.2, 7.3; Morelli & Klein, *Aircraft System Identification*, 2nd ed., ch. 6); the first p rows of a
 series and the p rows after an outlier are left out (``valid``).
+
+Missing samples (lost frames, slow sensors): a channel's AR model lives on its own sampling grid,
+every ``stride`` rows (:func:`semidae.core.diagnose.residuals.channel_stride`: 1 for a channel
+sampled at every row, k for a sensor at 1/k of the rate), so φ_j multiplies the sample j·stride
+rows back and the model's dt is stride·dt. A missing sample is treated like an outlier: no
+stencil of the fit contains it, it enters the whitening filter as zero, and it and the p
+grid samples after it are not valid whitened rows, i.e. each contiguous run of the sub-grid is
+used on its own. Present samples off the channel's grid (an irregular sensor) are never valid.
 """
 
 from __future__ import annotations
@@ -48,6 +56,7 @@ class NoiseModel:
     dt_s: float
     n: int                   # samples in the estimate
     bic: list = field(default_factory=list)  # per order 0..P_MAX (None for orders not tried)
+    stride: int = 1          # rows between the channel's samples (its own grid); dt_s is stride·row step
 
     @property
     def p(self) -> int:
@@ -76,13 +85,22 @@ class NoiseModel:
         psi = lfilter([1.0], np.concatenate([[1.0], -self.phi]), imp)
         return float(self.sigma_e * np.sqrt(psi @ psi))
 
+    def filter_taps(self) -> np.ndarray:
+        """FIR taps of A(q^stride) on the row grid: 1, then −φ_j at row lag j·stride."""
+        b = np.zeros(self.p * self.stride + 1)
+        b[0] = 1.0
+        b[self.stride::self.stride] = -self.phi
+        return b
+
     def whiten(self, x: np.ndarray) -> np.ndarray:
-        """A(q) x / σ_e along axis 0 (rows t < p come out as zero: they are not valid)."""
+        """A(q^stride) x / σ_e along axis 0, on the row grid (rows t < p·stride come out as zero:
+        they are not valid)."""
         x = np.asarray(x, float)
         if self.p == 0:
             return x / self.sigma_e
-        y = lfilter(np.concatenate([[1.0], -self.phi]), [1.0], x, axis=0) / self.sigma_e
-        y[: self.p] = 0.0
+        taps = np.concatenate([[1.0], -self.phi]) if self.stride == 1 else self.filter_taps()
+        y = lfilter(taps, [1.0], x, axis=0) / self.sigma_e
+        y[: self.p * self.stride] = 0.0
         return y
 
     def correlation_time_s(self) -> float:
@@ -106,7 +124,7 @@ class NoiseModel:
     def summary(self) -> dict:
         """The report's entry for this channel (boundary units where it says so)."""
         rho = self.autocorrelation(1)
-        return {"order": self.p, "white": self.p == 0, "ar_coefficients": [float(v) for v in self.phi],
+        return {"order": self.p, "white": self.p == 0, "sample_stride": int(self.stride), "ar_coefficients": [float(v) for v in self.phi],
                 "sigma": float(self.marginal_sigma_units() * self.sigma_units),
                 "innovation_sigma": float(self.sigma_e * self.sigma_units),
                 "lag1_correlation": float(rho[1]), "correlation_time_s": self.correlation_time_s(),
@@ -128,24 +146,36 @@ def _stationary(phi: np.ndarray, radius: float = 0.98) -> np.ndarray:
     return phi * c ** np.arange(1, len(phi) + 1)
 
 
+def _window(bad: np.ndarray, p: int, stride: int) -> np.ndarray:
+    """(m,) bool: a bad row at t, t−stride, …, t−p·stride."""
+    m = len(bad)
+    kernel = np.zeros(p * stride + 1)
+    kernel[::stride] = 1.0
+    return np.convolve(bad.astype(float), kernel)[:m] > 0
+
+
 def fit_ar(channel: str, blocks: list[tuple[np.ndarray, np.ndarray]], dt_s: float, sigma_units: float,
-           mode: str = "auto", dof_factor: float = 1.0) -> NoiseModel:
-    """AR model of one channel from (residual (m,), usable (m,) bool) blocks; see the module docstring."""
+           mode: str = "auto", dof_factor: float = 1.0, stride: int = 1) -> NoiseModel:
+    """AR model of one channel from (residual (m,), usable (m,) bool) blocks; see the module docstring.
+
+    ``dt_s``: the row step; the model's lags are ``stride`` rows (the channel's own grid)."""
     if mode not in MODES:
         raise ValueError(f"noise_model: must be one of {', '.join(MODES)}, got {mode!r}")
     ys, Xs = [], []
+    k0 = int(stride)
     for x, ok in blocks:
         m = len(x)
-        if m <= P_MAX + 5:
+        if m <= P_MAX * k0 + 5:
             continue
         bad = ~np.asarray(ok, bool)
-        badwin = np.convolve(bad.astype(float), np.ones(P_MAX + 1))[:m] > 0  # any bad in t−P..t
-        t = np.arange(P_MAX, m)
+        badwin = _window(bad, P_MAX, k0)  # any bad in t−P·k..t (on the grid)
+        t = np.arange(P_MAX * k0, m)
         t = t[~badwin[t]]
         ys.append(x[t])
-        Xs.append(np.stack([x[t - k] for k in range(1, P_MAX + 1)], axis=1))
+        Xs.append(np.stack([x[t - k * k0] for k in range(1, P_MAX + 1)], axis=1))
+    dt_s = dt_s * k0
     if not ys or sum(len(y) for y in ys) < 4 * P_MAX:
-        return NoiseModel(channel, np.zeros(0), 1.0, sigma_units, dt_s, 0, [None] * (P_MAX + 1))
+        return NoiseModel(channel, np.zeros(0), 1.0, sigma_units, dt_s, 0, [None] * (P_MAX + 1), k0)
     y, X = np.concatenate(ys), np.concatenate(Xs)
     n = len(y)
     bic: list = [None] * (P_MAX + 1)
@@ -163,35 +193,46 @@ def fit_ar(channel: str, blocks: list[tuple[np.ndarray, np.ndarray]], dt_s: floa
     p = min(fits, key=lambda k: bic[k])
     phi, s2 = fits[p]
     if p == 0:
-        return NoiseModel(channel, np.zeros(0), 1.0, sigma_units, dt_s, n, bic)
+        return NoiseModel(channel, np.zeros(0), 1.0, sigma_units, dt_s, n, bic, k0)
     phi = _stationary(phi)
     e = y - X[:, :p] @ phi
     s2 = float(e @ e / (n - p)) * dof_factor
-    return NoiseModel(channel, phi, float(np.sqrt(s2)), sigma_units, dt_s, n, bic)
+    return NoiseModel(channel, phi, float(np.sqrt(s2)), sigma_units, dt_s, n, bic, k0)
 
 
 class Prewhitener:
     """Whitening of stacked residual vectors and columns, block by (recording, channel).
 
     ``rows``/``n_rows``: the block layout of the data rows (screening order); ``models``: channel →
-    :class:`NoiseModel`; ``outlier`` (K,) bool: samples treated as outliers. ``valid`` (K,): rows
-    usable after whitening (not among the first p of a block, not within p rows after an outlier)."""
+    :class:`NoiseModel`; ``outlier`` (K,) bool: samples treated as outliers; ``present`` (K,) bool:
+    samples recorded (None: all). ``valid`` (K,): rows usable after whitening (present, on the
+    channel's grid, not among its first p samples of a block, not within p grid samples after an
+    outlier or a missing sample)."""
 
-    def __init__(self, rows, n_rows, models: dict[str, NoiseModel], outlier: np.ndarray | None = None):
+    def __init__(self, rows, n_rows, models: dict[str, NoiseModel], outlier: np.ndarray | None = None,
+                 present: np.ndarray | None = None):
         self.rows, self.n_rows, self.models = list(rows), list(n_rows), models
         K = int(sum(n_rows))
         self.outlier = np.zeros(K, bool) if outlier is None else np.asarray(outlier, bool)
+        self.present = None if present is None else np.asarray(present, bool)
+        excluded = self.outlier if self.present is None else (self.outlier | ~self.present)
+        self.excluded = excluded
         self.starts = np.cumsum([0] + self.n_rows[:-1]).astype(int)
         valid = np.ones(K, bool)
         for (i, c), m, s in zip(self.rows, self.n_rows, self.starts):
-            p = models[c].p
-            bad = self.outlier[s:s + m].astype(float)
-            hit = np.convolve(bad, np.ones(p + 1))[:m] > 0  # outlier in t−p..t
-            v = ~hit
-            v[:p] = False
+            p, k = models[c].p, models[c].stride
+            if k == 1:
+                bad = excluded[s:s + m].astype(float)
+                hit = np.convolve(bad, np.ones(p + 1))[:m] > 0  # outlier in t−p..t
+                v = ~hit
+                v[:p] = False
+            else:  # the channel's own grid: the present samples' lattice, k rows apart
+                bad = excluded[s:s + m]
+                v = ~_window(bad, p, k) & ~bad
+                v[:p * k] = False
             valid[s:s + m] = v
         self.valid = valid
-        self.identity = all(m.p == 0 and m.sigma_e == 1.0 for m in models.values()) and not self.outlier.any()
+        self.identity = (all(m.p == 0 and m.sigma_e == 1.0 for m in models.values()) and not excluded.any())
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
         """Whitened copy of x (K,) or (K, q); invalid rows set to zero."""
@@ -201,7 +242,7 @@ class Prewhitener:
         out = np.zeros_like(x)
         for (i, c), m, s in zip(self.rows, self.n_rows, self.starts):
             blk = x[s:s + m].copy()
-            ob = self.outlier[s:s + m]
+            ob = self.excluded[s:s + m]
             if ob.any():  # an outlier enters the filter as zero (its rows are invalid anyway)
                 blk[ob] = 0.0
             out[s:s + m] = self.models[c].whiten(blk)
@@ -213,14 +254,22 @@ class Prewhitener:
         e = self(r)
         return [(i, c, e[s:s + m], self.valid[s:s + m]) for (i, c), m, s in zip(self.rows, self.n_rows, self.starts)]
 
+    def stride(self, channel: str) -> int:
+        """Rows between ``channel``'s samples (its noise model's grid)."""
+        return self.models[channel].stride
+
 
 def noise_models(residual: np.ndarray, rows, n_rows, dt: list[float], sigma: dict[str, float], mode: str,
-                 explain: np.ndarray | None = None, outlier: np.ndarray | None = None) -> dict[str, NoiseModel]:
+                 explain: np.ndarray | None = None, outlier: np.ndarray | None = None,
+                 present: np.ndarray | None = None, strides: dict[str, int] | None = None) -> dict[str, NoiseModel]:
     """Per channel :class:`NoiseModel` of the data residual (K,) after removing its least-squares
-    projection on ``explain`` (K, q) columns (and a constant per block)."""
+    projection on ``explain`` (K, q) columns (and a constant per block). ``present`` (K,): recorded
+    samples (None: all); ``strides``: channel -> rows between its samples (default 1)."""
     K = len(residual)
     starts = np.cumsum([0] + list(n_rows[:-1])).astype(int)
     ok = np.ones(K, bool) if outlier is None else ~np.asarray(outlier, bool)
+    if present is not None:
+        ok = ok & np.asarray(present, bool)
     consts = np.zeros((K, len(rows)))
     for b, (m, s) in enumerate(zip(n_rows, starts)):
         consts[s:s + m, b] = 1.0
@@ -230,10 +279,11 @@ def noise_models(residual: np.ndarray, rows, n_rows, dt: list[float], sigma: dic
     coef, _, rank, _ = np.linalg.lstsq(A, residual[ok], rcond=1e-10)
     r = residual.copy()
     r[ok] = residual[ok] - A @ coef
-    dof = K / max(K - rank, 1)
+    K_eff = K if present is None else int(np.asarray(present, bool).sum())
+    dof = K_eff / max(K_eff - rank, 1)
     out = {}
     for c in sorted({c for _, c in rows}):
         blocks = [(r[s:s + m], ok[s:s + m]) for (i, cc), m, s in zip(rows, n_rows, starts) if cc == c]
         i0 = next(i for i, cc in rows if cc == c)
-        out[c] = fit_ar(c, blocks, dt[i0], sigma[c], mode, dof)
+        out[c] = fit_ar(c, blocks, dt[i0], sigma[c], mode, dof, (strides or {}).get(c, 1))
     return out

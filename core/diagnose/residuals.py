@@ -12,6 +12,15 @@ simulated in segments and the sensitivities are chained through the state at the
 :func:`estimate_noise` gives σ per channel from the data alone: the median of squared second
 differences (stencils that straddle an α switch are left out, since β jumps and V' kinks
 there), scaled by the χ²₁ median so it is unbiased for white Gaussian noise.
+
+Missing samples (NaN in ``Recorded.observed``: lost frames, a slow sensor) keep their rows on the
+time grid with residual and Jacobian rows 0 (:func:`semidae.core.learning.train.weighted_rows`
+``missing="zero"``): they add nothing to χ² or JᵀJ, the sample count K of BIC and of the variance
+is the number of *present* samples (:attr:`HypothesisObjective.n_present`), and
+:attr:`HypothesisObjective.row_mask` tells the tests, noise models and screening which rows
+hold data. Second differences for the noise level are taken over present samples on the
+channel's own sub-grid (:func:`channel_stride`: a sensor at one fifth of the rate has its
+stencil five rows wide).
 """
 
 from __future__ import annotations
@@ -68,15 +77,53 @@ def switch_mask(alpha: np.ndarray) -> np.ndarray:
     return ok
 
 
+def channel_stride(x: np.ndarray) -> int:
+    """Row spacing of a channel's own sampling grid: 1 for a channel sampled at every row (gaps or
+    not), k for a slow sensor present on every k-th row (the most common spacing between present
+    samples)."""
+    idx = np.flatnonzero(np.isfinite(x))
+    if len(idx) < 3:
+        return 1
+    d = np.diff(idx)
+    vals, counts = np.unique(d, return_counts=True)
+    return int(vals[np.argmax(counts)])
+
+
+def channel_strides(recs) -> dict[str, int]:
+    """Channel -> :func:`channel_stride` of its first recording that records it."""
+    out: dict[str, int] = {}
+    for r in recs:
+        for c, x in r.observed.items():
+            out.setdefault(c, channel_stride(x))
+    return out
+
+
 def estimate_noise(rec: Recorded) -> dict[str, float]:
-    """σ per recorded channel from masked second differences (robust, unbiased for white noise)."""
+    """σ per recorded channel from masked second differences (robust, unbiased for white noise).
+
+    With missing samples the stencil x_{t−k}, x_t, x_{t+k} uses present samples only, k the
+    channel's :func:`channel_stride` (its own sub-grid); stencils spanning an α switch are left out."""
     ok = switch_mask(rec.alpha_rad)
     out = {}
     for c, x in rec.observed.items():
-        d2 = x[2:] - 2 * x[1:-1] + x[:-2]
-        d2 = d2[ok[1:-1]]
-        if len(d2) < 10:
+        if np.all(np.isfinite(x)):
             d2 = x[2:] - 2 * x[1:-1] + x[:-2]
+            d2 = d2[ok[1:-1]]
+            if len(d2) < 10:
+                d2 = x[2:] - 2 * x[1:-1] + x[:-2]
+        else:
+            k = channel_stride(x)
+            a = np.asarray(rec.alpha_rad)
+            # no switch within t−k..t+k: the change count of α is constant over the stencil
+            csw = np.concatenate([[0], np.cumsum(a[1:] != a[:-1])])
+            t = np.arange(k, len(x) - k)
+            d2 = x[t + k] - 2 * x[t] + x[t - k]
+            fin = np.isfinite(d2)
+            same = csw[t + k] == csw[t - k]
+            d2 = d2[fin & same] if (fin & same).sum() >= 10 else d2[fin]
+            if len(d2) == 0:
+                out[c] = float(DEFAULT_SIGMA.get(c, 1.0))
+                continue
         s = np.sqrt(np.median(d2**2) / (6 * _CHI2_1_MEDIAN))
         out[c] = float(max(s, 1e-3 * DEFAULT_SIGMA.get(c, 1.0)))
     return out
@@ -117,6 +164,14 @@ class HypothesisObjective:
     #: for coloured residuals (:func:`fit`); None: white residuals
     noise: dict | None = None
 
+    def row_scale(self) -> np.ndarray | None:
+        """(n_data,) what multiplies the data rows before regressing: √ robust weight × presence (0 at a
+        missing sample); None when neither applies."""
+        if self.row_mask is None:
+            return self.row_weight
+        m = self.row_mask.astype(float)
+        return m if self.row_weight is None else self.row_weight * m
+
     def weighting(self) -> dict:
         """The keyword arguments that give another hypothesis on the same rows the same weighting."""
         return {"row_weight": self.row_weight, "noise": self.noise}
@@ -156,6 +211,11 @@ class HypothesisObjective:
         self.n_y = self.model.n_y
         # the data rows come first in every residual vector, then one prior row per initial state
         self.n_data = sum(len(v) for r in self.recs for v in r.observed.values())
+        #: (n_data,) bool, True where a sample is present; None when every sample is (the common case)
+        masks = [np.isfinite(r.observed[c]) for r in self.recs for c in sorted(r.observed)]
+        self.row_mask = None if all(m.all() for m in masks) else np.concatenate(masks)
+        #: present samples: the K of BIC and of the residual variance
+        self.n_present = self.n_data if self.row_mask is None else int(self.row_mask.sum())
         self._prior_mean = np.concatenate([first_row_state(r, self.nominal)[list(EST_STATES)] for r in self.recs])
         sd = [self.init_prior_sigma.get(STATES[k].column, np.inf) / STATES[k].scale for k in EST_STATES]
         self._prior_sd = np.tile(np.asarray(sd, float), len(self.recs))
@@ -284,7 +344,7 @@ class HypothesisObjective:
         if cached is not None and np.array_equal(cached[0], theta) and (cached[2] is not None or not jacobian):
             return cached[1], (cached[2] if jacobian else None)
         preds, jacs = self.predict(theta, jacobian)
-        rs, Js = weighted_rows(self.recs, preds, jacs if jacobian else None, self.sigma)
+        rs, Js = weighted_rows(self.recs, preds, jacs if jacobian else None, self.sigma, missing="zero")
         if self.row_weight is not None:
             w = self.row_weight
             rs = [np.concatenate(rs) * w]
@@ -314,9 +374,21 @@ def first_row_state(rec: Recorded, nominal: ModelDescription) -> np.ndarray:
     y = np.array([getattr(st, v.column) / v.scale for v in STATES])
     for k, v in enumerate(STATES):
         if v.column in rec.observed and k in EST_STATES:
-            y[k] = rec.observed[v.column][0] / v.scale
+            y[k] = first_value(rec.observed[v.column]) / v.scale
     y[4] = gamma_ref(rec.t0_s - st.t0_s)
     return y
+
+
+def first_value(x: np.ndarray) -> float:
+    """The channel's value at the first row: the sample there, or, when it is missing, the line
+    through the first two present samples extrapolated back to it."""
+    if np.isfinite(x[0]):
+        return float(x[0])
+    idx = np.flatnonzero(np.isfinite(x))[:2]
+    if len(idx) < 2:
+        return float(x[idx[0]])
+    slope = (x[idx[1]] - x[idx[0]]) / (idx[1] - idx[0])
+    return float(x[idx[0]] - slope * idx[0])
 
 
 @dataclass
@@ -345,10 +417,14 @@ class FitResult:
         return np.sqrt(np.maximum(np.diag(self.cov), 0.0))
 
     def data_residual(self) -> np.ndarray:
-        """(n_data,) (prediction − recorded)/σ, without the robust weights."""
+        """(n_data,) (prediction − recorded)/σ, without the robust weights (0 at a missing sample)."""
         r = self.residual[: self.objective.n_data]
         w = self.objective.row_weight
         return r / w if w is not None else r.copy()
+
+    @property
+    def n_present(self) -> int:
+        return self.objective.n_present
 
 
 def coloured_covariance(obj: HypothesisObjective, r: np.ndarray, J: np.ndarray, G_inv: np.ndarray) -> np.ndarray:
@@ -368,13 +444,15 @@ def coloured_covariance(obj: HypothesisObjective, r: np.ndarray, J: np.ndarray, 
             m = len(rec.observed[c])
             Jb, rb = J[s:s + m], r[s:s + m]
             nm = obj.noise.get(c) if obj.noise else None
-            rho = nm.autocorrelation(min(200, m - 1)) if nm is not None else np.ones(1)
+            stride = getattr(nm, "stride", 1) if nm is not None else 1
+            rho = nm.autocorrelation(min(200, (m - 1) // stride)) if nm is not None else np.ones(1)
             cut = np.where(np.abs(rho) < 1e-3)[0]
             L = int(cut[0]) if len(cut) else len(rho)
-            g0 = max(float(rb @ rb / m), 1.0 if nm is None or nm.p == 0 else 0.0)
+            n_b = rec.n_present(c)  # missing rows are 0 in r and J
+            g0 = max(float(rb @ rb / max(n_b, 1)), 1.0 if nm is None or nm.p == 0 else 0.0)
             Mb = Jb.T @ Jb
-            for k in range(1, L):
-                C = Jb[:-k].T @ Jb[k:]
+            for k in range(1, L):  # lag k of the channel's own grid: k·stride rows
+                C = Jb[:-k * stride].T @ Jb[k * stride:]
                 Mb = Mb + rho[k] * (C + C.T)
             M += g0 * Mb
             s += m
@@ -389,7 +467,7 @@ def fit(obj: HypothesisObjective, theta0: np.ndarray | None = None, max_iteratio
     lm = levenberg_marquardt(obj, th0, max_iterations=max_iterations, ftol=ftol)
     r, J = obj.residuals(lm.theta, jacobian=True)
     chi2 = float(r @ r)  # data and initial-state prior
-    K, P = obj.n_data, len(lm.theta)
+    K, P = obj.n_present, len(lm.theta)
     s2 = max(chi2 / max(K - P, 1), 1.0) if K > P else 1.0
     # scale columns before inverting (parameters span many orders of magnitude)
     d = np.sqrt(np.maximum(np.einsum("ij,ij->j", J, J), 1e-300))

@@ -12,10 +12,12 @@ from semidae.core.interfaces.job_params import DiagnoseParams, SynthParams, add_
 
 def cmd_synth(args) -> int:
     from semidae.core.data.recordings import write_recording
-    from semidae.core.data.synth import CHANNELS, EffectError, synthesize
+    from semidae.core.data.synth import CHANNELS, EffectError, parse_slow, synthesize
     from semidae.core.interfaces.cli_model import is_model_file, synth_file
 
     if is_model_file(args.model):
+        if args.drop_fraction or args.slow:
+            raise CliError("--drop-fraction/--slow: only for the vehicle (not yet with a model file)")
         return synth_file(args)
     for option in ("controls", "alternative", "set"):
         if getattr(args, option):
@@ -26,16 +28,24 @@ def cmd_synth(args) -> int:
         raise CliError(f"--channels: unknown {', '.join(bad)}; allowed: {', '.join(CHANNELS)}")
     desc = _load_description(args.model)
     try:
-        rec, truth, info = synthesize(args.effect or [], args.seed, args.noise, chans, args.steps, description=desc)
+        slow = parse_slow(args.slow or [])
     except EffectError as exc:
-        raise CliError(f"--effect: {exc}") from None
+        raise CliError(f"--{exc}") from None
+    try:
+        rec, truth, info = synthesize(args.effect or [], args.seed, args.noise, chans, args.steps, description=desc,
+                                      drop_fraction=args.drop_fraction, slow=slow)
+    except EffectError as exc:
+        opt = "--slow" if str(exc).startswith("slow") else "--drop-fraction" if "drop_fraction" in str(exc) else "--effect"
+        raise CliError(f"{opt}: {exc}") from None
     write_recording(args.out, rec.t_s, rec.columns)
     if args.truth_out:
         write_recording(args.truth_out, truth["t"], {k: v for k, v in truth.items() if k != "t"})
     if args.truth_model_out:
         Path(args.truth_model_out).write_text(json.dumps(info["model"], indent=1))
+    lost = {c: int(len(rec.t_s) - n) for c, n in rec.n_samples().items() if n < len(rec.t_s)}
     print(f"wrote {len(rec.t_s)} rows ({', '.join(chans)}) with effects [{', '.join(info['effects']) or 'none'}], "
-          f"noise {args.noise:g} x default, seed {args.seed} to {args.out}")
+          f"noise {args.noise:g} x default, seed {args.seed} to {args.out}"
+          + (f"; missing samples: {', '.join(f'{c} {n}' for c, n in lost.items())}" if lost else ""))
     return 0
 
 
@@ -119,6 +129,8 @@ def register(sub) -> None:
     add_option(s, SynthParams, "noise")
     s.add_argument("--channels", default=None, help="comma-separated channels to keep (default all)")
     add_option(s, SynthParams, "steps")
+    add_option(s, SynthParams, "drop_fraction")
+    add_option(s, SynthParams, "slow", nargs="+", metavar="CHANNEL:K")
     s.add_argument("--model", metavar="MODEL",
                    help="nominal model description (default: the paper's) or a model file (docs/model-file.md)")
     s.add_argument("--controls", metavar="IN.csv", help="with a model file: CSV with t and the model's controls")

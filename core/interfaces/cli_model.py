@@ -219,7 +219,7 @@ def train_file(args) -> int:
             raise CliError(f"{r.name}.csv does not record {missing} (--observe); it has {r.channels}")
     res = train_model_file(fm, recs, vals, out_dir=args.out, test=tests, modules=args.module or (), constants=args.constants or (),
                            observe=observe, max_iterations=args.max_iterations, ridge=args.ridge,
-                           restarts=args.restarts, seed=args.seed, optimizer=args.optimizer,
+                           restarts=args.restarts, seed=args.seed, optimizer=args.optimizer, robust=args.robust,
                            progress=ProgressBar("train", args.verbose))
     for name in ("train", "validation", "test"):
         errs = res["metrics"].get(name)

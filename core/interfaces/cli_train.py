@@ -71,11 +71,14 @@ def cmd_train(args) -> int:
     res = train_from_recordings(desc, recs, vals, out_dir=args.out, module=args.module, module_kind=args.module_kind,
                                 hidden=args.hidden, observe=args.observe, max_iterations=args.max_iterations,
                                 seed=args.seed, ridge=args.ridge, restarts=args.restarts, optimizer=args.optimizer,
-                                progress=ProgressBar("train", args.verbose))
+                                robust=args.robust, progress=ProgressBar("train", args.verbose))
     m = res["metrics"]
     for name in ("train", "validation"):
         if m.get(name):
             print(f"{name}: " + ", ".join(f"{c} RMSE {e['rmse']:.4g}" for c, e in m[name].items()))
+    if res.get("robust") == "huber":
+        print(f"robust (Huber, {res['robust_rounds']} IRLS rounds): {len(res['outliers'])} training sample(s) "
+              "treated as outliers (listed in outliers.json)")
     print(f"wrote {Path(args.out) / 'model.json'} and {Path(args.out) / 'history.json'} ({res['status']})")
     return 0
 
@@ -119,6 +122,7 @@ def register(sub) -> None:
     add_option(s, TrainParams, "seed")
     add_option(s, TrainParams, "restarts")
     add_option(s, TrainParams, "optimizer")
+    add_option(s, TrainParams, "robust")
     s.add_argument("--model", metavar="MODEL", help="model description (default the paper's) or a model file")
     s.add_argument("--out", required=True, metavar="DIR", help="output directory")
     s.add_argument("--verbose", action="store_true", help="one progress line per iteration even without a terminal")

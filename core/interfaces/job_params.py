@@ -102,6 +102,9 @@ class TrainParams(_Params):
     optimizer: Literal["lm", "minpack"] = Field(
         "lm", description="Levenberg-Marquardt variant: 'lm' (Nielsen damping) or 'minpack' (MINPACK's trust region); "
                           "both use the RTRL Jacobian")
+    robust: Literal["none", "huber"] = Field(
+        "none", description="spikes in the training recordings: none (plain least squares) or huber (IRLS with "
+                            "Huber weights, the diagnosis' spike score; the rows treated as outliers are listed)")
 
     @field_validator("observe", mode="before")
     @classmethod
@@ -142,6 +145,9 @@ class SynthParams(_Params):
     noise: float = Field(1.0, ge=0.0, le=100.0, description="multiple of the default sensor noise")
     steps: int = Field(400, ge=1, le=MAX_STEPS, description="number of steps")
     channels: Optional[list[str]] = Field(None, min_length=1, description="channels to keep (default all)")
+    drop_fraction: float = Field(0.0, ge=0.0, le=0.9, description="fraction of each channel's cells made missing "
+                                                                  "(lost samples) at random rows")
+    slow: list[str] = Field([], description="slow sensors, CHANNEL:K each: the channel kept only on every K-th row")
 
 
 #: the parameter model of each job kind the core offers

@@ -157,7 +157,8 @@ def _train(p: dict, out_dir: str, progress: Progress) -> dict:
     return train_from_recordings(_description(p), recs, vals, out_dir=out_dir, module=p["module"],
                                  module_kind=p["module_kind"], hidden=p["hidden"], observe=p["observe"],
                                  max_iterations=p["max_iterations"], seed=p["seed"], restarts=p["restarts"],
-                                 ridge=p["ridge"], optimizer=p["optimizer"], progress=progress)
+                                 ridge=p["ridge"], optimizer=p["optimizer"], robust=p.get("robust", "none"),
+                                 progress=progress)
 
 
 def _reproduce(p: dict, out_dir: str, progress: Progress) -> dict:

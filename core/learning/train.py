@@ -31,6 +31,7 @@ from semidae.core.common.progress import Progress
 from semidae.core.kernels.symbolic import SymbolicDAE
 from semidae.core.models.reentry import SENSOR_SIGMA
 from semidae.core.modules.laws import VisitedRange
+from semidae.core.learning import robust as robust_loss
 
 #: default residual weights: the vehicle's sensor noise levels (1 σ, boundary units)
 DEFAULT_SIGMA = SENSOR_SIGMA
@@ -60,6 +61,24 @@ class Recorded:
     def n_steps(self) -> int:
         return len(self.u) - 1
 
+    def present(self, channel: str) -> np.ndarray | None:
+        """(N+1,) bool: where ``channel`` was sampled; None when every sample is present."""
+        return present_mask(self.observed[channel])
+
+    def n_present(self, channel: str) -> int:
+        """Present samples of ``channel``."""
+        m = self.present(channel)
+        return len(self.observed[channel]) if m is None else int(m.sum())
+
+
+def present_mask(x: np.ndarray) -> np.ndarray | None:
+    """(n,) bool mask of the finite (present) samples of a channel, or None when all are present.
+
+    A missing sample is NaN (:mod:`semidae.core.data.recordings`: an empty cell or ``nan`` in the
+    CSV). None keeps the common case, a complete recording, on the unmasked code path."""
+    ok = np.isfinite(x)
+    return None if ok.all() else ok
+
 
 def recorded_from(recording, observe: Sequence[str] | None = None, model: SymbolicDAE | None = None) -> Recorded:
     """From a :class:`semidae.core.data.recordings.Recording`; ``observe`` picks channels (default: all
@@ -85,6 +104,10 @@ def recorded_from(recording, observe: Sequence[str] | None = None, model: Symbol
 @dataclass
 class Objective:
     """Weighted residuals over several recordings and their exact Jacobian.
+
+    Missing samples (NaN in ``Recorded.observed``: a dropped frame, a slow sensor) have no
+    residual row: the rows are those of the present samples only (:func:`weighted_rows`), so the
+    fit, its Jacobian and :meth:`errors` use what was recorded and nothing else.
 
     Parameters
     ----------
@@ -131,6 +154,9 @@ class Objective:
     initial_prior_sigma: dict[int, float] = field(default_factory=dict)
     initial_state_of: "Objective | None" = None
     stats: dict = field(default_factory=lambda: {"simulations": 0, "jacobians": 0, "seconds": 0.0})
+    #: (n_data,) √ of the robust (Huber) weight of each data row, or None; frozen during one LM run
+    #: (:func:`train` with ``robust="huber"`` sets it between runs: IRLS, :mod:`semidae.core.learning.robust`)
+    row_weight: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         if not self.recordings:
@@ -236,6 +262,10 @@ class Objective:
         """r (K,) = (prediction − recorded)/σ stacked, plus the ridge rows; J (K, P) with ``jacobian``."""
         preds, jacs = self.predict(theta, jacobian)
         rs, Js = weighted_rows(self.recordings, preds, jacs, self.sigma)
+        if self.row_weight is not None:
+            rs = [np.concatenate(rs) * self.row_weight]
+            if jacobian:
+                Js = [np.concatenate(Js, axis=0) * self.row_weight[:, None]]
         if self.initial_prior_sigma:
             self._prior_rows(np.asarray(theta, dtype=float), rs, Js if jacobian else None)
         if self.ridge > 0:
@@ -263,20 +293,40 @@ class Objective:
                     row[0, col] = 1.0 / sigma
                     Js.append(row)
 
-    def errors(self, theta: np.ndarray, residuals: np.ndarray | None = None) -> dict[str, dict[str, float]]:
-        """Per channel: MSE and RMSE (boundary units) over all samples of all recordings.
+    def data_rows(self) -> int:
+        """Number of data rows of the residual vector (present samples over recordings and channels)."""
+        return sum(r.n_present(c) for r in self.recordings for c in r.observed)
 
-        ``residuals`` from :meth:`residuals` at the same θ saves the simulation.
+    def errors(self, theta: np.ndarray, residuals: np.ndarray | None = None,
+               weighted: bool = False) -> dict[str, dict[str, float]]:
+        """Per channel: MSE and RMSE (boundary units) over the present samples of all recordings.
+
+        ``residuals`` from :meth:`residuals` at the same θ saves the simulation. The errors are
+        plain; ``weighted`` (with :attr:`row_weight` set): of the Huber-weighted rows, what a
+        robust fit minimises.
         """
+        n_data = self.data_rows()
+        diffs, pos = {}, 0
+        w = self.row_weight
         if residuals is None:
             preds, _ = self.predict(theta)
-            diffs = {(i, c): preds[i][c] - r.observed[c] for i, r in enumerate(self.recordings) for c in r.observed}
-        else:
-            diffs, pos = {}, 0
             for i, r in enumerate(self.recordings):
                 for c in sorted(r.observed):
-                    n = len(r.observed[c])
-                    diffs[(i, c)] = residuals[pos:pos + n] * self.sigma[c]
+                    d = preds[i][c] - r.observed[c]
+                    m = r.present(c)
+                    d = d if m is None else d[m]
+                    if weighted and w is not None:
+                        d = d * w[pos:pos + len(d)]
+                    diffs[(i, c)] = d
+                    pos += len(d)
+        else:
+            flat = residuals[:n_data]
+            if not weighted and w is not None:
+                flat = flat / w
+            for i, r in enumerate(self.recordings):
+                for c in sorted(r.observed):
+                    n = r.n_present(c)
+                    diffs[(i, c)] = flat[pos:pos + n] * self.sigma[c]
                     pos += n
         out = {}
         for c in self.channels:
@@ -289,15 +339,33 @@ class Objective:
 
 
 def weighted_rows(recordings: Sequence, preds: list[dict], jacs: list[dict] | None,
-                  sigma: dict[str, float]) -> tuple[list[np.ndarray], list[np.ndarray]]:
+                  sigma: dict[str, float], missing: str = "drop") -> tuple[list[np.ndarray], list[np.ndarray]]:
     """The data rows of a residual vector: (prediction − recorded)/σ per recording and sorted
-    channel, and, when ``jacs`` is given, their Jacobian rows (shapes (N+1,) and (N+1, P))."""
+    channel, and, when ``jacs`` is given, their Jacobian rows (shapes (n,) and (n, P)).
+
+    Missing samples (NaN recorded): ``missing="drop"`` leaves their rows out (n = present
+    samples); ``"zero"`` keeps every row (n = N+1) with residual and Jacobian rows 0 at a missing
+    sample, so the rows stay on the time grid (the diagnosis' tests need that) while adding
+    nothing to ‖r‖² or JᵀJ. A complete channel takes the unmasked path: the same numbers, bit for bit.
+    """
+    if missing not in ("drop", "zero"):
+        raise ValueError(f"missing must be 'drop' or 'zero', not {missing!r}")
     rs, Js = [], []
     for i, r in enumerate(recordings):
         for c in sorted(r.observed):
-            rs.append((preds[i][c] - r.observed[c]) / sigma[c])
-            if jacs is not None:
-                Js.append(jacs[i][c] / sigma[c])
+            x = r.observed[c]
+            m = present_mask(x)
+            row = (preds[i][c] - x) / sigma[c]
+            Jc = jacs[i][c] / sigma[c] if jacs is not None else None
+            if m is not None and missing == "drop":
+                row = row[m]
+                Jc = Jc[m] if Jc is not None else None
+            elif m is not None:
+                row = np.where(m, row, 0.0)
+                Jc = np.where(m[:, None], Jc, 0.0) if Jc is not None else None
+            rs.append(row)
+            if Jc is not None:
+                Js.append(Jc)
     return rs, Js
 
 
@@ -689,6 +757,29 @@ def _named_flags(objective: Objective) -> list[dict]:
     return out
 
 
+def robust_weights(objective: Objective, theta: np.ndarray) -> tuple[np.ndarray, list[dict]]:
+    """Huber √weights of ``objective``'s data rows at θ and the outliers (:mod:`semidae.core.learning.robust`).
+
+    The spike score of each (recording, channel) series is computed on its residual (prediction −
+    recorded)/σ over the time grid, neighbours being the adjacent present samples; one simulation."""
+    preds, _ = objective.predict(theta)
+    ws, listed = [], []
+    for i, r in enumerate(objective.recordings):
+        for c in sorted(r.observed):
+            m = r.present(c)
+            res = np.where(m if m is not None else True, preds[i][c] - r.observed[c], 0.0) / objective.sigma[c]
+            z, dev = robust_loss.spike_scores(res, r.u, m)
+            w = robust_loss.huber_weight(z)
+            ws.append(np.sqrt(w if m is None else w[m]))
+            for k in np.flatnonzero(np.abs(z) > robust_loss.OUTLIER_Z):
+                listed.append(robust_loss.outlier_entry(r.name, r.t0_s, r.dt_s, k, c, z[k], dev[k]))
+    return np.concatenate(ws), listed
+
+
+#: IRLS rounds of a robust training run at most (weights recomputed between LM runs)
+ROBUST_ROUNDS = 4
+
+
 @dataclass
 class TrainingResult:
     """The kept parameters and how training went (``history``: one row per LM iteration)."""
@@ -708,9 +799,58 @@ class TrainingResult:
     parameters: dict = field(default_factory=dict)  # selected parameter name -> fitted value (SI)
     visited_ranges: dict = field(default_factory=dict)  # neural slot -> {input: [min, max]} over the training samples (SI)
     extrapolation: list = field(default_factory=list)  # validation samples outside them (Trajectory.extrapolation + recording)
+    robust: str = "none"  # "huber": IRLS with Huber weights (see train)
+    outliers: list = field(default_factory=list)  # training samples treated as outliers (robust="huber")
+    robust_rounds: int = 0  # IRLS rounds run
 
 
-def train(
+def train(objective: Objective, *, robust: str = "none", progress: Progress | None = None, **kwargs) -> TrainingResult:
+    """Fit with LM, watching a validation set; keep the best parameters seen (:func:`train_once`).
+
+    ``robust="huber"``: spikes in the training recordings are down-weighted by iteratively
+    reweighted least squares of a Huber loss, the same weighting as the diagnosis
+    (:mod:`semidae.core.learning.robust`): train, compute the spike scores of the residual at the
+    kept θ and the weights √min(1, k/|z|), freeze them on the objective's data rows, train again
+    from the kept θ (no restarts after the first round), until the set of outliers and the
+    weights settle (max |Δ√w| < 0.01) or :data:`ROBUST_ROUNDS` rounds. The validation objective
+    stays unweighted. The result lists the training samples treated as outliers
+    (|z| > OUTLIER_Z) with row, channel and size in σ; its ``train_errors`` are plain errors over
+    every present sample, outliers included. ``"none"`` (default): plain least squares.
+    Other keyword arguments: :func:`train_once`.
+    """
+    if robust not in robust_loss.ROBUST:
+        raise ValueError(f"robust must be one of {', '.join(robust_loss.ROBUST)}, not {robust!r}")
+    if robust == "none":
+        return train_once(objective, progress=progress, **kwargs)
+    rounds = ROBUST_ROUNDS
+    saved = objective.row_weight
+    history: list[dict] = []
+    t_start = time.perf_counter()
+    try:
+        objective.row_weight = None
+        res = None
+        for k in range(rounds):
+            def say(f, m, e=None, k=k):
+                if progress is not None:
+                    progress((k + f) / rounds, f"robust round {k + 1}: {m}", None if e is None else {**e, "round": k})
+            res = train_once(objective, progress=say, **(kwargs if k == 0 else {**kwargs, "restarts": 0,
+                                                                                  "theta0": res.theta}))
+            history += [{**row, "round": k} for row in res.history]
+            w, listed = robust_weights(objective, res.theta)
+            old = objective.row_weight
+            objective.row_weight = w
+            if old is not None and np.max(np.abs(old - w)) < 1e-2:
+                break
+        objective.row_weight = w
+        res.train_errors = objective.errors(res.theta)
+    finally:
+        objective.row_weight = saved
+    res.history, res.robust, res.outliers, res.robust_rounds = history, "huber", listed, k + 1
+    res.seconds = time.perf_counter() - t_start
+    return res
+
+
+def train_once(
     objective: Objective,
     *,
     validation: Objective | None = None,
@@ -763,7 +903,9 @@ def train(
         objective.model.modules[name].visited = None
 
     def score(obj: Objective, theta: np.ndarray, residuals: np.ndarray | None = None) -> float:
-        return obj.errors(transfer(objective, obj, theta, validation_starts), residuals)[channel]["rmse"]
+        # the training objective is judged by what it minimises (Huber-weighted rows in a robust round)
+        return obj.errors(transfer(objective, obj, theta, validation_starts), residuals,
+                          weighted=obj is objective)[channel]["rmse"]
 
     runs = []
     best = None

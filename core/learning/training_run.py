@@ -68,9 +68,11 @@ def train_from_recordings(
     ridge: float = 0.0,
     restarts: int = 0,
     optimizer: str = "lm",
+    robust: str = "none",
     progress: Progress | None = None,
 ) -> dict:
-    """Train; returns the job result (history, metrics, plots, files)."""
+    """Train; returns the job result (history, metrics, plots, files). ``robust``: see
+    :func:`semidae.core.learning.train.train` (``huber``: IRLS, the outliers listed in the result)."""
     say = progress or (lambda f, m, e=None: None)
     model, setup = build_model(desc)
     slot = model.slot(module)
@@ -96,7 +98,7 @@ def train_from_recordings(
                                obj.initial_theta()[obj.n_model:]])
 
     res = train(obj, validation=val, max_iterations=max_iterations, progress=on_row, restarts=restarts,
-                initializer=fresh_start, optimizer=optimizer)
+                initializer=fresh_start, optimizer=optimizer, robust=robust)
     model.set_parameter_vector(sel, res.theta)
     trained = describe_model(model, setup, name=f"{desc.name}-trained",
                              description=f"{desc.name} with {module} trained on {len(recordings)} recording(s)", base=desc)
@@ -106,6 +108,11 @@ def train_from_recordings(
     history = [{"iteration": r["iteration"], "train_rmse_deg": r["train_rmse"],
                 "validation_rmse_deg": r.get("validation_rmse"), "seconds": r["seconds"]} for r in res.history]
     write_json(out / "history.json", history)
+    files = ["model.json", "history.json"]
+    robust_info = _robust_summary(res, obj)
+    if robust == "huber":
+        write_json(out / "outliers.json", robust_info)
+        files.append("outliers.json")
 
     def metrics(errors: dict | None) -> dict | None:
         if errors is None:
@@ -117,14 +124,28 @@ def train_from_recordings(
     sim = simulate_model(model, setup, np.degrees(first.alpha_rad), t0_s=first.t0_s, dt_s=first.dt_s).columns[0]
     channel = observe[0]
     plots = {"t": sim["t"].tolist(), "alpha_deg": sim["alpha_deg"].tolist(), "beta_deg": sim["beta_deg"].tolist(),
+             # missing samples are NaN here and null in JSON: plotted as gaps
              f"{channel}_recorded": first.observed[channel].tolist(), f"{channel}_model": sim[channel].tolist(),
              "error_deg": np.abs(sim[channel] - first.observed[channel]).tolist()}
     if channel == "A_deg":
         plots["A_recorded_deg"], plots["A_model_deg"] = plots["A_deg_recorded"], plots["A_deg_model"]
     return {"history": history, "metrics": {"train": metrics(res.train_errors), "validation": metrics(res.validation_errors)},
-            "files": ["model.json", "history.json"], "plots": plots, "seconds": res.seconds,
+            "files": files, "plots": plots, "seconds": res.seconds,
             "module": {"slot": module, "kind": module_kind, "hidden": hidden, "parameters": int(sel.size)},
-            "status": res.status, "restarts": res.restarts, "best_restart": res.best_restart, "optimizer": optimizer}
+            "status": res.status, "restarts": res.restarts, "best_restart": res.best_restart, "optimizer": optimizer,
+            **robust_info}
+
+
+def _robust_summary(res, obj: Objective) -> dict:
+    """The training report's robust-loss entries: the loss, IRLS rounds, samples per channel, outliers."""
+    samples = {c: sum(r.n_present(c) for r in obj.recordings if c in r.observed) for c in obj.channels}
+    out = {"robust": res.robust, "samples": samples}
+    if res.robust == "huber":
+        from semidae.core.learning.robust import HUBER_K, OUTLIER_Z
+
+        out.update(robust_rounds=res.robust_rounds, huber_k=HUBER_K, outlier_threshold_z=OUTLIER_Z,
+                   n_outliers=len(res.outliers), outliers=res.outliers[:500])
+    return out
 
 
 def _block_penalty(model, selection) -> np.ndarray | None:
@@ -158,6 +179,7 @@ def train_model_file(
     restarts: int = 0,
     seed: int = 0,
     optimizer: str = "lm",
+    robust: str = "none",
     progress: Progress | None = None,
 ) -> dict:
     """Train neural modules in slots (and/or constants) of a model file's model on recordings.
@@ -223,7 +245,7 @@ def train_model_file(
 
     say(0.02, f"training {', '.join(sel.names()[:1] + list(constants))} of {model.name}", None)
     res = train(obj, validation=val, max_iterations=max_iterations, progress=on_row, restarts=restarts,
-                initializer=fresh_start if modules else None, optimizer=optimizer)
+                initializer=fresh_start if modules else None, optimizer=optimizer, robust=robust)
     test_errors = None
     if test:
         test_obj = Objective(model, setup, sel, [recorded_from(r, observe, model) for r in test], sigma=sigma,
@@ -245,7 +267,7 @@ def train_model_file(
         "initial_states": {r.name: {states[i].column: float(y0s[b, i] * states[i].scale) for i in fm.estimated}
                            for b, r in enumerate(train_recs)},
         "parameters": int(sel.size), "restarts": res.restarts, "best_restart": res.best_restart,
-        "files": ["model.json", "history.json", "results.json"]}
+        "files": ["model.json", "history.json", "results.json"], **_robust_summary(res, obj)}
     write_json(out / "results.json", result)
     return result
 

@@ -24,7 +24,7 @@ from semidae.core.diagnose import detect, locate, outliers
 from semidae.core.diagnose.noise import MODES as NOISE_MODES, Prewhitener, noise_models
 from semidae.core.diagnose.effects import library
 from semidae.core.diagnose.residuals import (EST_STATES, FitResult, HypothesisObjective, Term, channel_strides, fit,
-                                             initial_state_prior, pooled_noise)
+                                             initial_state_prior, pooled_noise, residual_noise)
 from semidae.core.diagnose.select import Explained, describe_terms, separating_experiment, stepwise
 from semidae.core.learning.train import Recorded, levenberg_marquardt, recorded_from
 
@@ -240,6 +240,7 @@ def diagnose(recordings: Sequence, holdouts: Sequence = (), description: ModelDe
     say(0.05, "fitting the nominal model (initial states)")
     nom_obj = HypothesisObjective(nominal, [], recs, sig, init_prior_sigma=initial_state_prior(initial_state_sigma))
     nom = fit(nom_obj, max_iterations=8)
+    nom, nom_obj, sig, est_sigma = _slow_sensor_noise(nom, sig, est_sigma, sigma or {})
     nom, outlier_mask, outlier_list = _robust_weights(nom, robust)
     say(0.15, "screening the effect library")
     sc, scores = _screen(nom, nominal, channels)
@@ -314,6 +315,22 @@ def _screen(nom: FitResult, nominal: ModelDescription, channels: list[str]):
     if lag:
         sc.X["__lag__"] = locate.lag_column(nom, lag[0])
     return sc, [locate.score_candidate(sc, c) for c in lib]
+
+
+def _slow_sensor_noise(nom: FitResult, sig: dict, est_sigma: dict, given: dict):
+    """σ of slow sensors (channels sampled every k > 1 rows) from the nominal fit's residual
+    (:func:`semidae.core.diagnose.residuals.residual_noise`) instead of the data's second differences,
+    and the nominal model refitted with them; ``given``: the user's σ, kept. Nothing changes
+    without slow sensors. Returns (fit, objective, σ, estimated σ)."""
+    slow = sorted(c for c, k in channel_strides(nom.objective.recs).items() if k > 1 and c not in given)
+    if not slow:
+        return nom, nom.objective, sig, est_sigma
+    better = residual_noise(nom, slow)
+    est_sigma = {**est_sigma, **better}
+    sig = {**sig, **better}
+    o = nom.objective
+    obj = HypothesisObjective(o.nominal, [], o.recs, sig, init_prior_sigma=o.init_prior_sigma)
+    return fit(obj, nom.theta, max_iterations=8), obj, sig, est_sigma
 
 
 def _sample_table(recs, hold) -> dict:

@@ -31,7 +31,8 @@ def find_outliers(residual: np.ndarray, rows, n_rows, recs, names=None) -> tuple
     s = 0
     for (i, c), m in zip(rows, n_rows):
         rec = recs[i]
-        z, dev = spike_scores(residual[s:s + m], rec.alpha_rad, rec.present(c))
+        present = rec.present(c) if hasattr(rec, "present") else None
+        z, dev = spike_scores(residual[s:s + m], rec.alpha_rad, present)
         w = huber_weight(z)
         sw[s:s + m] = np.sqrt(w)
         big = np.abs(z) > OUTLIER_Z

@@ -120,8 +120,13 @@ def _small_multiples(channels: dict, t: list, series: list[tuple[str, str, dict]
                                 "title": {"text": y_title(c), "font": {"size": 11}}}
         for key, name, style in series:
             if key in channels[c]:
-                data.append({"type": "scatter", "mode": "lines", "name": name, "legendgroup": key, "showlegend": i == 0,
-                             "x": t, "y": channels[c][key], "xaxis": f"x{ax}", "yaxis": f"y{ax}", "line": style})
+                y = channels[c][key]
+                # missing samples are null: gaps, not lines across them; a sparse channel (a slow
+                # sensor) gets markers so its isolated samples show
+                sparse = sum(v is None for v in y) > len(y) // 4
+                data.append({"type": "scatter", "mode": "lines+markers" if sparse else "lines",
+                             **({"marker": {"size": 3}} if sparse else {}), "name": name, "legendgroup": key, "showlegend": i == 0,
+                             "x": t, "y": y, "xaxis": f"x{ax}", "yaxis": f"y{ax}", "line": style})
     return data, layout
 
 
@@ -194,7 +199,8 @@ def render_html(rep: dict, figure_file: str | None = None) -> str:
         figs.append((f"How much: holdout {channel_symbol(first)}, the channel the correction improves most",
                      _fig(data, {"height": 340, "xaxis": {"title": {"text": TIME_AXIS}},
                                  "yaxis": {"title": {"text": channel_label(first)}}})))
-        diffs = {c: {k: [m - r for m, r in zip(ov["channels"][c][k], ov["channels"][c]["recorded"])]
+        diffs = {c: {k: [None if m is None or r is None else m - r  # a missing sample: a gap
+                         for m, r in zip(ov["channels"][c][k], ov["channels"][c]["recorded"])]
                      for k in ("nominal", "corrected") if k in ov["channels"][c]} for c in order}
         data, layout = _small_multiples(diffs, t, [("nominal", "nominal model", {"color": "#868e96", "dash": "dash"}),
                                                    ("corrected", "corrected model", {"color": "#2b8a3e"})],

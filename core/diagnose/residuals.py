@@ -102,7 +102,9 @@ def estimate_noise(rec: Recorded) -> dict[str, float]:
     """σ per recorded channel from masked second differences (robust, unbiased for white noise).
 
     With missing samples the stencil x_{t−k}, x_t, x_{t+k} uses present samples only, k the
-    channel's :func:`channel_stride` (its own sub-grid); stencils spanning an α switch are left out."""
+    channel's :func:`channel_stride` (its own sub-grid); stencils spanning an α switch are left out.
+    For a slow sensor (k > 1) this is only a start: the diagnosis re-estimates it from the nominal
+    fit's residual (:func:`residual_noise`)."""
     ok = switch_mask(rec.alpha_rad)
     out = {}
     for c, x in rec.observed.items():
@@ -112,20 +114,72 @@ def estimate_noise(rec: Recorded) -> dict[str, float]:
             if len(d2) < 10:
                 d2 = x[2:] - 2 * x[1:-1] + x[:-2]
         else:
-            k = channel_stride(x)
-            a = np.asarray(rec.alpha_rad)
-            # no switch within t−k..t+k: the change count of α is constant over the stencil
-            csw = np.concatenate([[0], np.cumsum(a[1:] != a[:-1])])
-            t = np.arange(k, len(x) - k)
-            d2 = x[t + k] - 2 * x[t] + x[t - k]
-            fin = np.isfinite(d2)
-            same = csw[t + k] == csw[t - k]
-            d2 = d2[fin & same] if (fin & same).sum() >= 10 else d2[fin]
-            if len(d2) == 0:
-                out[c] = float(DEFAULT_SIGMA.get(c, 1.0))
-                continue
+            d2 = second_differences(x, rec.alpha_rad, channel_stride(x))
+            out[c] = float(max(trimmed_sigma(d2), 1e-3 * DEFAULT_SIGMA.get(c, 1.0))) if len(d2) else \
+                float(DEFAULT_SIGMA.get(c, 1.0))
+            continue
         s = np.sqrt(np.median(d2**2) / (6 * _CHI2_1_MEDIAN))
         out[c] = float(max(s, 1e-3 * DEFAULT_SIGMA.get(c, 1.0)))
+    return out
+
+
+#: share of the largest squared second differences left out by :func:`trimmed_sigma`
+TRIM = 0.1
+
+
+def trimmed_sigma(d2: np.ndarray) -> float:
+    """σ of white noise from its second differences d2 (variance 6σ²): the mean of the smallest
+    90 % of d2², divided by its expectation E[χ²₁ | χ²₁ < q₀.₉] = P(χ²₃ < q₀.₉)/0.9 (for χ²₁,
+    x f₁(x) = f₃(x)). Used where samples are missing: with a slow sensor's few dozen stencils the
+    median of the complete-channel estimator varies by ±25 % (it uses 37 % of the information), the
+    trimmed mean by about half that, and still ignores the largest 10 % (a spike, a kink)."""
+    from scipy import stats
+
+    q = np.sort(d2**2)
+    keep = q[: max(1, int(np.ceil((1 - TRIM) * len(q))))]
+    expect = stats.chi2.cdf(stats.chi2.ppf(1 - TRIM, 1), 3) / (1 - TRIM)
+    return float(np.sqrt(np.mean(keep) / (6 * expect)))
+
+
+def second_differences(x: np.ndarray, alpha: np.ndarray, stride: int, switch_free: bool = True) -> np.ndarray:
+    """x_{t+k} − 2x_t + x_{t−k} (k = ``stride``) over stencils of present samples; ``switch_free``:
+    only those with no α switch inside (all present stencils when fewer than 10 are switch free)."""
+    a = np.asarray(alpha)
+    k = int(stride)
+    csw = np.concatenate([[0], np.cumsum(a[1:] != a[:-1])])
+    t = np.arange(k, len(x) - k)
+    d2 = x[t + k] - 2 * x[t] + x[t - k]
+    fin = np.isfinite(d2)
+    same = csw[t + k] == csw[t - k]
+    return d2[fin & same] if switch_free and (fin & same).sum() >= 10 else d2[fin]
+
+
+def residual_noise(fit: "FitResult", channels) -> dict[str, float]:
+    """σ (boundary units) of ``channels`` from second differences of the fit's residual
+    (prediction − recorded) on each channel's own grid, pooled over the recordings.
+
+    For a slow sensor the recorded signal's own second differences over k rows hold k² times its
+    curvature and the kinks at every α switch (V' jumps with the drag); the nominal prediction has
+    the same kinks, so its residual's second differences are noise plus the far smaller curvature
+    of the model error. The level is the trimmed mean of :func:`trimmed_sigma`."""
+    obj = fit.objective
+    r = fit.data_residual()
+    acc: dict[str, list] = {c: [] for c in channels}
+    pos = 0
+    for rec in obj.recs:
+        for c in sorted(rec.observed):
+            x = rec.observed[c]
+            m = len(x)
+            if c in acc:
+                e = np.where(np.isfinite(x), r[pos:pos + m] * obj.sigma[c], np.nan)
+                # the prediction has the switches' kinks too: every stencil of the residual counts
+                acc[c].append(second_differences(e, rec.alpha_rad, channel_stride(x), switch_free=False))
+            pos += m
+    out = {}
+    for c, parts in acc.items():
+        d2 = np.concatenate(parts) if parts else np.zeros(0)
+        if len(d2):
+            out[c] = float(max(trimmed_sigma(d2), 1e-3 * DEFAULT_SIGMA.get(c, 1.0)))
     return out
 
 
@@ -448,7 +502,7 @@ def coloured_covariance(obj: HypothesisObjective, r: np.ndarray, J: np.ndarray, 
             rho = nm.autocorrelation(min(200, (m - 1) // stride)) if nm is not None else np.ones(1)
             cut = np.where(np.abs(rho) < 1e-3)[0]
             L = int(cut[0]) if len(cut) else len(rho)
-            n_b = rec.n_present(c)  # missing rows are 0 in r and J
+            n_b = int(np.isfinite(rec.observed[c]).sum())  # missing rows are 0 in r and J
             g0 = max(float(rb @ rb / max(n_b, 1)), 1.0 if nm is None or nm.p == 0 else 0.0)
             Mb = Jb.T @ Jb
             for k in range(1, L):  # lag k of the channel's own grid: k·stride rows

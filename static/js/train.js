@@ -370,7 +370,7 @@ export function initTrain() {
     const params = {
       recordings, module: v.module || undefined, module_kind: v.module_kind || undefined, hidden: intOr(v.hidden, undefined),
       observe, max_iterations: intOr(v.max_iterations, undefined), seed: intOr(v.seed, undefined),
-      restarts: intOr(v.restarts, undefined), optimizer: v.optimizer || undefined,
+      restarts: intOr(v.restarts, undefined), optimizer: v.optimizer || undefined, robust: v.robust || undefined,
     };
     const ridge = Number.parseFloat(v.ridge);
     if (Number.isFinite(ridge)) params.ridge = ridge;

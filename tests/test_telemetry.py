@@ -251,3 +251,21 @@ def test_cli_train_robust_writes_the_outliers(tmp_path):
     assert info["robust"] == "huber" and info["samples"] == {"A_deg": 58} and "outliers" in info
     with pytest.raises(SystemExit):
         main(["train", str(tmp_path / "r.csv"), "--robust", "tukey", "--out", str(tmp_path / "o2")])
+
+
+def test_synth_with_a_model_file_loses_samples_too(tmp_path):
+    from semidae.core.data.recordings import model_schema, write_recording
+    from semidae.core.interfaces.cli import main
+    from semidae.core.models.model_builder import load_model
+    from pathlib import Path
+
+    model = Path(__file__).resolve().parents[1] / "examples" / "cascaded_tanks" / "tanks.toml"
+    fm = load_model(model)
+    u = np.repeat(np.random.default_rng(2).uniform(3.0, 9.0, 20), 10)
+    write_recording(tmp_path / "u.csv", 4.0 * np.arange(len(u)), {"u_V": u}, schema=model_schema(fm.model))
+    assert main(["synth", "--model", str(model), "--controls", str(tmp_path / "u.csv"), "--slow", "y_V:4",
+                 "--drop-fraction", "0.1", "--out", str(tmp_path / "r.csv")]) == 0
+    rec = read_recording(tmp_path / "r.csv", schema=model_schema(fm.model, fm.sigma, bounds=False))
+    y = rec.columns["y_V"]
+    assert rec.n_samples()["y_V"] <= 50 and not np.isfinite(y[np.arange(len(y)) % 4 != 0]).any()
+    assert np.isfinite(rec.columns["u_V"]).all()

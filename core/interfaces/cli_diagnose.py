@@ -16,8 +16,6 @@ def cmd_synth(args) -> int:
     from semidae.core.interfaces.cli_model import is_model_file, synth_file
 
     if is_model_file(args.model):
-        if args.drop_fraction or args.slow:
-            raise CliError("--drop-fraction/--slow: only for the vehicle (not yet with a model file)")
         return synth_file(args)
     for option in ("controls", "alternative", "set"):
         if getattr(args, option):

@@ -264,6 +264,13 @@ def synth_file(args) -> int:
     out = {v.column: rec.columns[v.column] for v in controls}
     for c, sigma in truth.sigma.items():
         out[c] = cols[c] + rng.normal(0.0, sigma * args.noise, len(rec.t_s))
+    if getattr(args, "drop_fraction", 0.0) or getattr(args, "slow", None):
+        from semidae.core.data.synth import EffectError, lose_samples, parse_slow
+
+        try:  # lost frames and slow sensors, as for the vehicle (controls stay complete)
+            out = lose_samples(out, list(truth.sigma), args.drop_fraction, parse_slow(args.slow), args.seed + 20011)
+        except EffectError as exc:
+            raise CliError(f"--{'slow' if str(exc).startswith('slow') else 'drop-fraction'}: {exc}") from None
     schema = model_schema(truth.model, truth.sigma, bounds=False)
     write_recording(args.out, rec.t_s, out, precision=None, schema=schema)
     if args.truth_out:

@@ -18,8 +18,9 @@ def _cli_defaults(command: str, *required: str) -> argparse.Namespace:
 
 @pytest.mark.parametrize("command,model,required,fields", [
     ("train", jp.TrainParams, ["r.csv", "--out", "d"],
-     ["module", "module_kind", "hidden", "observe", "max_iterations", "ridge", "seed", "restarts", "optimizer"]),
-    ("synth", jp.SynthParams, ["--out", "r.csv"], ["seed", "noise", "steps"]),
+     ["module", "module_kind", "hidden", "observe", "max_iterations", "ridge", "seed", "restarts", "optimizer",
+      "robust"]),
+    ("synth", jp.SynthParams, ["--out", "r.csv"], ["seed", "noise", "steps", "drop_fraction", "slow"]),
     ("reproduce", jp.ReproduceParams, ["--out", "d"], ["quick", "seed"]),
 ])
 def test_cli_defaults_are_the_models(command, model, required, fields):
@@ -33,6 +34,7 @@ def test_cli_defaults_are_the_models(command, model, required, fields):
     ("train", ["--ridge", "-1"], "--ridge must be in 0.0..inf"),
     ("synth", ["--noise", "nan"], "--noise must be finite"),
     ("synth", ["--steps", "1000001"], "--steps must be in 1..1000000"),
+    ("synth", ["--drop-fraction", "0.95"], "--drop-fraction must be in 0.0..0.9"),
 ])
 def test_cli_bounds_are_the_models(command, argv, text, capsys):
     _load_extra_commands()

@@ -811,9 +811,13 @@ def train(objective: Objective, *, robust: str = "none", progress: Progress | No
     reweighted least squares of a Huber loss, the same weighting as the diagnosis
     (:mod:`semidae.core.learning.robust`): train, compute the spike scores of the residual at the
     kept θ and the weights √min(1, k/|z|), freeze them on the objective's data rows, train again
-    from the kept θ (no restarts after the first round), until the set of outliers and the
-    weights settle (max |Δ√w| < 0.01) or :data:`ROBUST_ROUNDS` rounds. The validation objective
-    stays unweighted. The result lists the training samples treated as outliers
+    from the kept θ (no restarts after the first round). The LM iteration budget
+    ``max_iterations`` is shared, not multiplied: each round gets a 1/:data:`ROBUST_ROUNDS` share,
+    and once the weights settle (max |Δ√w| < 0.01 between rounds), or in round ROBUST_ROUNDS, the
+    last round gets the rest (more iterations would be a different fit: without validation a
+    neural module keeps fitting noise). The spike score is local (a sample against its
+    neighbours), so weights from a fit that has not converged already single out the spikes.
+    The validation objective stays unweighted. The result lists the training samples treated as outliers
     (|z| > OUTLIER_Z) with row, channel and size in σ; its ``train_errors`` are plain errors over
     every present sample, outliers included. ``"none"`` (default): plain least squares.
     Other keyword arguments: :func:`train_once`.
@@ -822,30 +826,37 @@ def train(objective: Objective, *, robust: str = "none", progress: Progress | No
         raise ValueError(f"robust must be one of {', '.join(robust_loss.ROBUST)}, not {robust!r}")
     if robust == "none":
         return train_once(objective, progress=progress, **kwargs)
-    rounds = ROBUST_ROUNDS
+    total = int(kwargs.pop("max_iterations", 40))
+    per_round = max(1, -(-total // ROBUST_ROUNDS))
     saved = objective.row_weight
     history: list[dict] = []
     t_start = time.perf_counter()
     try:
         objective.row_weight = None
-        res = None
-        for k in range(rounds):
-            def say(f, m, e=None, k=k):
+        res, used, k, settled = None, 0, 0, False
+        while used < total:
+            last = settled or k == ROBUST_ROUNDS - 1
+            budget = total - used if last else min(per_round, total - used)
+
+            def say(f, m, e=None, k=k, used=used, budget=budget):
                 if progress is not None:
-                    progress((k + f) / rounds, f"robust round {k + 1}: {m}", None if e is None else {**e, "round": k})
-            res = train_once(objective, progress=say, **(kwargs if k == 0 else {**kwargs, "restarts": 0,
-                                                                                  "theta0": res.theta}))
+                    progress((used + f * budget) / total, f"robust round {k + 1}: {m}",
+                             None if e is None else {**e, "round": k})
+            more = {} if k == 0 else {"restarts": 0, "theta0": res.theta}
+            res = train_once(objective, progress=say, max_iterations=budget, **{**kwargs, **more})
             history += [{**row, "round": k} for row in res.history]
+            used += budget
+            k += 1
             w, listed = robust_weights(objective, res.theta)
             old = objective.row_weight
             objective.row_weight = w
-            if old is not None and np.max(np.abs(old - w)) < 1e-2:
+            settled = old is not None and float(np.max(np.abs(old - w))) < 1e-2
+            if last or (settled and res.converged):
                 break
-        objective.row_weight = w
         res.train_errors = objective.errors(res.theta)
     finally:
         objective.row_weight = saved
-    res.history, res.robust, res.outliers, res.robust_rounds = history, "huber", listed, k + 1
+    res.history, res.robust, res.outliers, res.robust_rounds = history, "huber", listed, k
     res.seconds = time.perf_counter() - t_start
     return res
 

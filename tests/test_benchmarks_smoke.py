@@ -91,7 +91,8 @@ def test_diagnose_calibration_quick(bench_dir):
     assert r["error"] is None, r["stderr_tail"]
     (res,) = r["results"]
     assert res["benchmark"] == "diagnose_calibration" and res["quick"] is True
-    assert [row["condition"] for row in res["null"]] == ["white", "ar1_0.3", "ar1_0.6", "ar1_0.9", "spikes_1pct"]
+    assert [row["condition"] for row in res["null"]] == ["white", "ar1_0.3", "ar1_0.6", "ar1_0.9", "spikes_1pct",
+                                                         "lost_5pct_slow_H", "lost_10pct", "slow_H_V_xi_lambda"]
     for row in res["null"]:
         assert 0 <= row["alarms"] <= row["recordings"] == 2 and row["bound_99"] >= 0
     assert len(res["effects"]) == 1 and "error" not in res["effects"][0]
@@ -146,3 +147,13 @@ def test_end_to_end_quick(bench_dir):
     for key in ("train_warm_over_peer", "train_cold_over_peer"):
         assert _positive(res[key])
     assert _positive(res["median_wall_s"]["diagnose_warm"])
+
+
+def test_training_robust_quick(bench_dir):
+    r = run_script(bench_dir / "bench_training_robust.py", quick=True)
+    assert r["error"] is None, r["stderr_tail"]
+    (res,) = r["results"]
+    assert res["benchmark"] == "training_robust" and len(res["seeds"]) == 1
+    row = res["seeds"][0]
+    # the two injected spikes (1 % of 2 × 61 samples) are what the Huber run lists
+    assert row["spiked_huber"]["outliers_injected"] == row["spikes"] == 2 and row["clean_huber"]["outliers"] == 0

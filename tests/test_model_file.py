@@ -219,6 +219,22 @@ def test_alternative_adds_its_term_and_parameters():
         load_model(TANKS, alternatives=["leak"])
 
 
+def test_declared_bounds_are_the_interval_every_fit_keeps_to():
+    """A constant's bounds reach the model (SI), so training's projected LM keeps a fitted value
+    inside them: data that want k = -0.3 get k at the bound's edge, not beyond it."""
+    from semidae.core.learning.train import Objective, Recorded, levenberg_marquardt
+
+    text = MINIMAL.replace('k = { value = 0.5, unit = "1/s" }', 'k = { value = 0.5, unit = "1/s", bounds = [0.0, 2.0] }')
+    fm = build_file_model(*read_model_file(text, "toml"))
+    (k,) = fm.model.constants
+    assert (k.low, k.high) == (0.0, 2.0)
+    t = np.arange(51) * 0.1
+    rec = Recorded("grow", 0.0, 0.1, None, {"x_m": np.exp(0.3 * t)}, np.zeros((51, 1)))  # x' = +0.3 x
+    obj = Objective(fm.model, fm.setup, fm.model.select(constants=["k"]), [rec], sigma={"x_m": 0.01})
+    res = levenberg_marquardt(obj, obj.initial_theta(), max_iterations=30)
+    assert 0.0 < res.theta[0] < 0.05  # pressed against the lower bound, never below it
+
+
 # ----------------------------------------------------------------------------- the vehicle as a model file
 @pytest.mark.slow
 @pytest.mark.parametrize("alternatives, gravity, forms", [((), "spherical", ("baumgarte",)),

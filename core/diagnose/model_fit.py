@@ -128,19 +128,6 @@ def edited(spec: ModelFile, terms: Sequence[Term]) -> ModelFile:
     return spec
 
 
-def with_bounds(fm: FileModel, spec: ModelFile) -> FileModel:
-    """The file's constant ``bounds`` as the open intervals the fits keep their trials in (SI)."""
-    consts = []
-    for c in fm.model.constants:
-        b = spec.constants[c.name].bounds if c.name in spec.constants else None
-        if b is not None:
-            s = unit_scale(c.unit)
-            c = replace(c, low=b[0] / s, high=b[1] / s)
-        consts.append(c)
-    fm.model.constants = type(fm.model.constants)(consts) if isinstance(fm.model.constants, tuple) else consts
-    return fm
-
-
 def prepared(setting: Setting, terms: Sequence[Term], fm: FileModel, recs: Sequence[Recorded] | None = None):
     """The recordings as the model sees them under ``terms`` (delays applied)."""
     out = list(setting.recs if recs is None else recs)
@@ -154,7 +141,7 @@ def objective_for(setting: Setting, terms: Sequence[Term], recs: Sequence[Record
                   fitted: bool = True):
     """(edited spec, FileModel, Objective) of ``terms``; ``fitted`` False: only initial states free."""
     spec = edited(setting.spec, terms)
-    fm = with_bounds(build_file_model(spec), spec)
+    fm = build_file_model(spec)
     recs = prepared(setting, terms, fm, recs)
     if fitted:
         names = list(setting.calibrate)

@@ -235,6 +235,23 @@ def test_declared_bounds_are_the_interval_every_fit_keeps_to():
     assert 0.0 < res.theta[0] < 0.05  # pressed against the lower bound, never below it
 
 
+@pytest.mark.parametrize("backend", ["numpy", "native"])
+def test_a_saturation_of_a_saturation_prints_and_differentiates(backend):
+    """min(min(x + offset, 10), y_max): SymPy makes the outer comparison an ITE of the inner
+    Piecewise and joins per-point with constant-only conditions; both kernels must print it and
+    give the exact sensitivity to y_max (1 where the outer clip holds, 0 elsewhere)."""
+    text = MINIMAL.replace('k = { value = 0.5, unit = "1/s" }',
+                           'k = { value = 0.5, unit = "1/s" }\ny_max = { value = 3.0, unit = "m" }')
+    text += '[outputs.y]\nunit = "m"\nequation = "min(min(x, 10), y_max)"\n'
+    fm = build_file_model(*read_model_file(text, "toml"))
+    u = np.full((1, 40, 1), 4.0)  # x rises from 1 towards 8 through y_max = 3
+    tr = simulate(fm.model, u, fm.setup.y0[None], h=0.1, parameters=fm.model.select(constants=["y_max"]),
+                  backend=backend)
+    y, x = tr.channel("y_m")[0], tr.y[0, :, 0]
+    np.testing.assert_allclose(y, np.minimum(x, 3.0), rtol=0, atol=1e-15)
+    np.testing.assert_array_equal(tr.channel_sensitivity("y_m")[0, :, 0], (x > 3.0).astype(float))
+
+
 # ----------------------------------------------------------------------------- the vehicle as a model file
 @pytest.mark.slow
 @pytest.mark.parametrize("alternatives, gravity, forms", [((), "spherical", ("baumgarte",)),

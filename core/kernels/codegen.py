@@ -66,6 +66,20 @@ def _printer_class() -> type:
                 return f"numpy.sqrt({self._print(base)})"
             return super()._print_Pow(expr, rational=rational)
 
+        def _print_And(self, expr) -> str:
+            return self._nested("numpy.logical_and", expr.args)
+
+        def _print_Or(self, expr) -> str:
+            return self._nested("numpy.logical_or", expr.args)
+
+        def _nested(self, fn: str, args) -> str:
+            # binary calls broadcast a scalar condition (one on constants only) against a per-point
+            # one; SymPy's ``logical_and.reduce((a, b))`` needs them of one shape
+            out = self._print(args[0])
+            for a in args[1:]:
+                out = f"{fn}({out}, {self._print(a)})"
+            return out
+
     return _Printer
 
 

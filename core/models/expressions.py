@@ -135,7 +135,21 @@ def parse_expression(text: str, names: Mapping[str, sp.Expr]) -> sp.Expr:
                               max(1, (exc.offset or 1) - (line == 1))) from None
     except (ValueError, RecursionError, MemoryError) as exc:
         raise ExpressionError(f"not an expression: {exc}") from None
-    return _Walker(names).visit(tree.body, 0, False)
+    return _without_ite(_Walker(names).visit(tree.body, 0, False))
+
+
+def _without_ite(expr: sp.Expr) -> sp.Expr:
+    """``expr`` with every boolean ITE(c, a, b) written as (c ∧ a) ∨ (¬c ∧ b).
+
+    SymPy turns a comparison of a Piecewise (``min(min(x, 10), y_max)``, ``where(max(x, 0) > 1, …)``)
+    into an ITE condition, which no array printer can write; the And/Or form is the same
+    boolean and prints everywhere."""
+    from sympy.logic.boolalg import ITE
+
+    if not expr.has(ITE):
+        return expr
+    return expr.replace(lambda e: isinstance(e, ITE),
+                        lambda e: sp.Or(sp.And(e.args[0], e.args[1]), sp.And(sp.Not(e.args[0]), e.args[2])))
 
 
 class _Walker:

@@ -39,6 +39,7 @@ class Settings(BaseSettings):
         None, description="Host header values accepted; None = loopback names when bound to loopback, else any"
     )
     max_upload_bytes: int = Field(20 * 1024 * 1024, gt=0, description="largest accepted upload or JSON body")
+    max_model_bytes: int = Field(1_000_000, gt=0, le=2_000_000, description="largest accepted model file")
     max_steps_per_job: int = Field(20_000, gt=0, description="largest integration step count of one job")
     max_trajectories_per_job: int = Field(64, gt=0, description="most recordings/trajectories one job may use")
     max_queued_jobs: int = Field(100, gt=0, description="submissions beyond this many queued jobs get 429")

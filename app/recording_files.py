@@ -6,7 +6,9 @@ is the uploaded bytes exactly, so a download returns what was uploaded.
 """
 from __future__ import annotations
 
+import csv
 import math
+import re
 from typing import Any
 
 from semidae.app.store import SqlStore
@@ -26,14 +28,54 @@ class UploadError(ValueError):
         return f"{where}: {self.message}" if where else self.message
 
 
-def parse_recording(data: bytes, name: str | None, max_bytes: int | None = None):
-    """Validate CSV bytes; returns a ``semidae.core.data.recordings.Recording`` or raises :class:`UploadError`."""
+def parse_recording(data: bytes, name: str | None, max_bytes: int | None = None, schema=None,
+                    any_model: bool = False):
+    """Validate CSV bytes; returns a ``semidae.core.data.recordings.Recording`` or raises :class:`UploadError`.
+
+    With ``schema`` (a model's, :func:`semidae.core.data.recordings.model_schema`) the columns,
+    units and ranges are that model's; without, the vehicle's (SPEC.md). ``any_model`` (reading
+    back a stored recording, validated when it was stored): a recording that is not the
+    vehicle's is read as ``t`` and numeric columns with plain names.
+    """
     from semidae.core.data.recordings import RecordingError, read_recording
 
     try:
-        return read_recording(data, name=name, max_bytes=max_bytes)
+        return read_recording(data, name=name, max_bytes=max_bytes, schema=schema)
     except RecordingError as exc:
-        raise UploadError(exc.message, getattr(exc, "row", None), getattr(exc, "column", None)) from None
+        if schema is not None or not any_model or not exc.message.startswith(
+                ("unknown column", "the header has no control column")):
+            hint = (" (a recording of a model file: upload it with that model's id in the form field 'model')"
+                    if schema is None and exc.message.startswith("unknown column") else "")
+            raise UploadError(exc.message + hint, getattr(exc, "row", None), getattr(exc, "column", None)) from None
+        try:
+            return read_recording(data, name=name, max_bytes=max_bytes, require_alpha=False,
+                                  schema=_any_model_schema(data))
+        except RecordingError as again:
+            raise UploadError(again.message, getattr(again, "row", None), getattr(again, "column", None)) from None
+
+
+#: a column of a recording that names no model: a plain name
+_COLUMN = re.compile(r"[A-Za-z][A-Za-z0-9_]{0,79}\Z")
+
+
+def _any_model_schema(data: bytes):
+    """The schema of a recording of some model: its own header's columns (plain names), no ranges."""
+    from semidae.core.data.recordings import ChannelInfo, RecordingError, RecordingSchema
+
+    text = data.decode("utf-8-sig", errors="replace")
+    line_no, header = 0, []
+    for line_no, line in enumerate(text.splitlines()[:1000], start=1):
+        if line.strip():
+            header = next(csv.reader([line]))
+            break
+    channels = {"t": ChannelInfo("s", "time", None, None, None)}
+    for cell in (c.strip() for c in header):
+        if cell and cell not in channels:
+            if not _COLUMN.match(cell):
+                raise RecordingError(f"column name {cell[:80]!r} is not a plain name (a letter, then letters, "
+                                     "digits or _)", row=line_no, column=cell[:80])
+            channels[cell] = ChannelInfo("", cell, None, None, None)
+    return RecordingSchema(channels, ())
 
 
 def _finite(x: float) -> float | None:
@@ -62,7 +104,9 @@ def recording_columns(rec: Any) -> dict[str, list[float | None]]:
 
 
 def import_recording(store: SqlStore, data: bytes, name: str, *, max_bytes: int | None = None,
-                     source_job: str | None = None) -> dict:
-    """Validate and store; returns the stored row. Raises :class:`UploadError`; stores nothing then."""
-    rec = parse_recording(data, name, max_bytes)
+                     source_job: str | None = None, schema=None, any_model: bool = False) -> dict:
+    """Validate (see :func:`parse_recording`; ``any_model`` for a job's own outputs, written against
+    its model's schema) and store; returns the stored row. Raises :class:`UploadError`; stores
+    nothing then."""
+    rec = parse_recording(data, name, max_bytes, schema, any_model)
     return store.add_recording(name, data, recording_meta(rec, len(data)), source_job=source_job)

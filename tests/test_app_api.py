@@ -115,7 +115,7 @@ def test_model_create_read_list_delete(client):
     assert r.status_code == 201, r.text
     mid = r.json()["id"]
     assert client.get(f"/api/models/{mid}").json()["description"] == body
-    assert [m["id"] for m in client.get("/api/models").json()] == ["paper", mid]
+    assert [m["id"] for m in client.get("/api/models").json()] == ["paper", "reentry", mid]
     assert client.delete(f"/api/models/{mid}").status_code == 204
     assert client.get(f"/api/models/{mid}").status_code == 404
     assert client.delete(f"/api/models/{mid}").status_code == 404
@@ -132,7 +132,7 @@ def test_model_create_rejects_bad_bodies(client, payload, field):
     r = client.post("/api/models", json=payload)
     assert r.status_code == 422
     assert loc_of(r)[0] == field
-    assert [m["id"] for m in client.get("/api/models").json()] == ["paper"]
+    assert [m["id"] for m in client.get("/api/models").json()] == ["paper", "reentry"]
 
 
 def test_model_create_reports_core_validation_with_the_field(client, monkeypatch):

@@ -2,8 +2,9 @@
 
 REST clients name stored objects by id; core takes file paths and inline dicts only. The keys
 ``recording``, ``recordings``, ``validation`` and ``holdout`` hold recording ids (a string or
-a list) and become absolute CSV paths; ``model`` may be a stored model id (or ``"paper"``),
-replaced by its description dict, or an inline description, validated here. Everything else
+a list) and become absolute CSV paths; ``model`` may be a stored model id (or ``"paper"``,
+``"reentry"``), replaced by its description dict or model file object, or an inline description
+or ``{"model_file": {format, text}}``, validated here. Everything else
 passes through to ``validate_params`` of the kind.
 
 Every problem is a :class:`ParamError` whose ``loc`` names the field (``["params", "steps"]``).
@@ -16,6 +17,8 @@ from typing import Any, Callable
 
 from semidae.app.config import Settings
 from semidae.app.descriptions import DescriptionError, validate_description
+from semidae.app.model_files import ModelFileUploadError, check_inline
+from semidae.core.interfaces.model_ref import FILE_KEY
 from semidae.app.store import SqlStore, is_id
 
 RECORDING_KEYS = ("recording", "recordings", "validation", "holdout")
@@ -83,9 +86,14 @@ def translate(store: SqlStore, params: dict, lookup_model) -> dict:
     if isinstance(model, str):
         body = lookup_model(model)
         if body is None:
-            raise ParamError(["params", "model"], f"no model with id {model!r}; 'paper' is built in, "
+            raise ParamError(["params", "model"], f"no model with id {model!r}; 'paper' and 'reentry' are built in, "
                              "others come from POST /api/models")
         out["model"] = body
+    elif isinstance(model, dict) and FILE_KEY in model:
+        try:
+            out["model"] = check_inline(model)
+        except ModelFileUploadError as exc:
+            raise ParamError(["params", "model", FILE_KEY, "text"], str(exc), type_="model_file") from None
     elif isinstance(model, dict):
         try:
             out["model"] = validate_description(model)

@@ -41,7 +41,7 @@ def _row(store: SqlStore, rec_id: str) -> dict:
 
 @lru_cache(maxsize=16)
 def _columns(path: str, mtime_ns: int) -> dict[str, list]:
-    return recording_columns(parse_recording(Path(path).read_bytes(), None))
+    return recording_columns(parse_recording(Path(path).read_bytes(), None, any_model=True))
 
 
 @router.get("", response_model=list[RecordingOut])
@@ -54,8 +54,21 @@ def list_recordings(store: SqlStore = Depends(get_store)):
              responses={413: {"model": ErrorOut}})
 def upload_recording(file: UploadFile = File(..., description="a recording CSV (schema: docs/recordings.md)"),
                      name: str | None = Form(None, max_length=MAX_NAME),
+                     model: str | None = Form(None, max_length=MAX_NAME,
+                                              description="the model whose columns, units and ranges the recording "
+                                                          "has (a model id; default the vehicle's, SPEC.md)"),
                      store: SqlStore = Depends(get_store), settings: Settings = Depends(get_app_settings)):
-    """Validate an uploaded CSV against the recording schema and store it unchanged."""
+    """Validate an uploaded CSV against the recording schema (the vehicle's, or ``model``'s) and
+    store it unchanged."""
+    from semidae.app.model_files import recording_schema
+    from semidae.app.routers.models import lookup_model
+
+    schema = None
+    if model:
+        body = lookup_model(store, model)
+        if body is None:
+            raise field_error(422, ["body", "model"], f"no model with id {model!r}", "not_found")
+        schema = recording_schema(body)
     limit = settings.max_upload_bytes
     data = file.file.read(limit + 1)
     if len(data) > limit:
@@ -63,7 +76,7 @@ def upload_recording(file: UploadFile = File(..., description="a recording CSV (
                           "(setting SEMIDAE_MAX_UPLOAD_BYTES)", "too_large")
     label = (name or (file.filename or "recording").rsplit("/", 1)[-1].removesuffix(".csv"))[:MAX_NAME] or "recording"
     try:
-        row = import_recording(store, data, label, max_bytes=limit)
+        row = import_recording(store, data, label, max_bytes=limit, schema=schema)
     except UploadError as exc:
         raise field_error(422, ["body", "file"], str(exc), "recording", row=exc.row, column=exc.column) from None
     return _out(row)

@@ -1,7 +1,7 @@
 """Pydantic request/response schemas of every resource; they are the OpenAPI contract."""
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -25,9 +25,16 @@ class Health(BaseModel):
 
 
 class ModelCreate(BaseModel):
+    """A vehicle description (``description``) or a model file's text (``file``, TOML or JSON)."""
+
     model_config = ConfigDict(extra="forbid")
-    name: str = Field(..., min_length=1, max_length=200, description="a label for the model")
-    description: dict[str, Any] = Field(..., description="the model description (see semidae.core.models.description)")
+    name: str | None = Field(None, min_length=1, max_length=200,
+                             description="a label for the model (default: a model file's own name)")
+    description: dict[str, Any] | None = Field(
+        None, description="a vehicle model description (see semidae.core.models.description)")
+    file: str | None = Field(None, description="a model file's text (docs/model-file.md): parsed, never executed; "
+                                               "size-limited by SEMIDAE_MAX_MODEL_BYTES")
+    format: Literal["toml", "json"] = Field("toml", description="the model file's format")
 
 
 class ModelOut(BaseModel):
@@ -35,7 +42,15 @@ class ModelOut(BaseModel):
     name: str
     builtin: bool
     created_at: str | None
-    description: dict[str, Any]
+    kind: Literal["description", "file"] = Field(
+        ..., description="description: the vehicle's parameters (the paper's layout); file: a model file")
+    description: dict[str, Any] | None = Field(None, description="the vehicle description (kind 'description')")
+    summary: dict[str, Any] | None = Field(
+        None, description="the model's states, algebraic variables, controls, outputs (name, unit, CSV column, "
+                          "range, sigma), constants (value, unit, bounds), slots (inputs and ranges), alternatives "
+                          "and integrator, in the file's units")
+    format: Literal["toml", "json"] | None = Field(None, description="a model file's format")
+    file: str | None = Field(None, description="the model file's text (GET /api/models/{id} only)")
 
 
 class RecordingOut(BaseModel):

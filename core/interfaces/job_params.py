@@ -34,7 +34,16 @@ def _at_least_one(v):
 
 #: one recording id (a path once the service has translated it) or several
 RecordingRefs = Annotated[Union[str, list[str]], AfterValidator(_at_least_one)]
+#: the model a job runs on: a stored model id, "paper" (the vehicle's description, the default),
+#: "reentry" (the vehicle's model file), an inline vehicle description, or a model file's text
+#: as {"model_file": {"format": "toml" | "json", "text": "..."}}; the service replaces a stored
+#: id by its description or file object before the job runs, and
+#: :func:`semidae.core.interfaces.model_ref.resolve_model` turns any of them into a model
 ModelRef = Union[str, dict[str, Any]]
+MODEL_HELP = ("stored model id, 'paper' (the vehicle, default), 'reentry' (its model file), an inline "
+              "description, or {model_file: {format, text}}")
+#: names of a model file's alternatives to switch on
+Alternatives = Annotated[list[str], Field(max_length=50)]
 
 
 def _angle(x: float) -> float:
@@ -63,9 +72,11 @@ class SignalSpec(BaseModel):
 class SimulateParams(_Params):
     """Simulate a model on one control sequence: ``alpha_deg`` values, a recording, or a signal."""
 
-    model: Optional[ModelRef] = Field(None, description="stored model id, 'paper', or an inline description")
+    model: Optional[ModelRef] = Field(None, description=MODEL_HELP)
+    alternatives: Alternatives = Field([], description="a model file's named alternatives to switch on")
     alpha_deg: Optional[list[AngleDeg]] = Field(None, min_length=2, description="alpha per row, deg (row k held over [t_k, t_k+1))")
-    recording: Optional[str] = Field(None, description="recording whose t and alpha_deg drive the simulation")
+    recording: Optional[str] = Field(None, description="recording whose t and controls (alpha_deg for the vehicle, "
+                                                      "a model file's control columns) drive the simulation")
     signal: Optional[SignalSpec] = Field(None, description="generated control sequence (default: random steps, seed 1)")
     steps: int = Field(400, ge=1, le=MAX_STEPS, description="number of steps of a generated signal")
     dt: float = Field(0.2, ge=1e-6, le=60.0, description="step of a generated signal, s")
@@ -86,10 +97,16 @@ class SimulateParams(_Params):
 class TrainParams(_Params):
     """Train a neural module of the model through the dynamics on recordings."""
 
-    model: Optional[ModelRef] = Field(None, description="stored model id, 'paper', or an inline description")
+    model: Optional[ModelRef] = Field(None, description=MODEL_HELP)
+    alternatives: Alternatives = Field([], description="a model file's named alternatives to switch on")
     recordings: RecordingRefs = Field(..., description="training recordings")
     validation: Optional[RecordingRefs] = Field(None, description="validation recordings (early stopping)")
-    module: str = Field("lift_coefficient", description="the slot to train (the paper's C_L(alpha) by default)")
+    module: Union[str, list[str]] = Field(
+        "lift_coefficient", description="the slot to train: the vehicle's lift_coefficient (the paper's C_L(alpha), "
+                                        "default) or drag_coefficient; for a model file one or more of its neural "
+                                        "slots (none unless given)")
+    constants: list[str] = Field([], max_length=1000, description="a model file's constants to fit as well "
+                                                                  "(kept inside their declared bounds)")
     module_kind: Literal["mlp", "correction", "rbf"] = Field(
         "mlp", description="mlp: an MLP pretrained on the law, replacing it (the paper's way); correction: the law "
                            "plus an MLP correction; rbf: the law plus an RBF-network correction")
@@ -136,8 +153,12 @@ class DiagnoseParams(_Params):
 class SynthParams(_Params):
     """Make a recording from a truth model with concealed effects."""
 
-    model: Optional[ModelRef] = Field(None, description="nominal model: stored id, 'paper', or an inline description")
-    effects: list[str] = Field([], description="concealed effects, 'ID[=PARAMS][@onset_s=T]' each")
+    model: Optional[ModelRef] = Field(None, description="nominal model: " + MODEL_HELP)
+    alternatives: Alternatives = Field([], description="a model file's named alternatives to switch on")
+    effects: list[str] = Field([], description="concealed effects, 'ID[=PARAMS][@onset_s=T]' each; for a model file "
+                                               "an alternative's NAME or CONSTANT=VALUE (file units)")
+    recording: Optional[str] = Field(None, description="a model file: the recording whose controls drive the truth "
+                                                      "(default a random-steps signal over each control's range)")
     seed: int = Field(1, ge=0, description="seed of the control signal and the noise")
     noise: float = Field(1.0, ge=0.0, le=100.0, description="multiple of the default sensor noise")
     steps: int = Field(400, ge=1, le=MAX_STEPS, description="number of steps")

@@ -19,6 +19,7 @@ import numpy as np
 from semidae.core.common.files import write_json
 from semidae.core.common.progress import Progress, scaled
 from semidae.core.interfaces.job_params import PARAMS, ParamsError, parse_params
+from semidae.core.interfaces.model_ref import is_file_ref, resolve_model
 KINDS = tuple(PARAMS)
 
 
@@ -84,9 +85,26 @@ def validate_params(kind: str, params: dict) -> dict:
     checked here.
     """
     p = parse_params(kind, params).model_dump(exclude_none=True)
-    if kind in ("simulate", "train", "diagnose", "synth"):
+    if kind in ("simulate", "train", "synth") and is_file_ref(params.get("model")):
+        for key in ("dt", "stages", "reduction", "observe"):  # the vehicle's defaults: the model file's own instead
+            if params.get(key) is None:
+                p.pop(key, None)
+        _check_file_job(kind, p, resolve_model(params["model"], p["alternatives"]))
+        p["model"] = params["model"]
+        return p
+    if kind in ("simulate", "train", "synth"):
+        resolve_model(params.get("model"), p["alternatives"])
+        if kind == "synth" and p.get("recording") is not None:
+            raise TaskInputError("params.recording", "the vehicle's synth makes its own alpha signal; a recording "
+                                 "drives a model file's truth")
+    if kind == "diagnose":
         _description(params)
     if kind == "train":
+        if isinstance(p["module"], list):
+            p["module"] = p["module"][0] if len(p["module"]) == 1 else p["module"]
+        if p["constants"]:
+            raise TaskInputError("params.constants", "fitting constants needs a model file (model 'reentry' or "
+                                 "an uploaded one); the vehicle description trains one module")
         if p["module"] not in ("lift_coefficient", "drag_coefficient"):
             raise TaskInputError("params.module", "must be 'lift_coefficient' or 'drag_coefficient'")
         from semidae.core.learning.train import DEFAULT_SIGMA
@@ -107,11 +125,44 @@ def validate_params(kind: str, params: dict) -> dict:
     return p
 
 
+def _check_file_job(kind: str, p: dict, fm) -> None:
+    """What depends on a model file: trained slots and constants exist, observed channels have a σ."""
+    if kind != "train":
+        return
+    raw_module = p["module"]
+    modules = [raw_module] if isinstance(raw_module, str) else raw_module
+    if modules == ["lift_coefficient"] and "lift_coefficient" not in fm.model.modules:
+        modules = []  # the vehicle's default: nothing named for this model
+    bad = [m for m in modules if m not in fm.model.modules]
+    if bad:
+        raise TaskInputError("params.module", f"{bad}: not neural slots of {fm.model.name}; neural slots: "
+                             f"{sorted(fm.model.modules) or 'none'}")
+    constants = [c.name for c in fm.model.constants]
+    bad = [c for c in p["constants"] if c not in constants]
+    if bad:
+        raise TaskInputError("params.constants", f"{bad}: not constants of {fm.model.name}; constants: {constants}")
+    if not modules and not p["constants"]:
+        raise TaskInputError("params.module", f"nothing to train: name neural slots ({sorted(fm.model.modules) or 'none'}) "
+                             "in module and/or constants in constants")
+    if "observe" in p:
+        bad = [c for c in p["observe"] if c not in fm.sigma]
+        if bad:
+            raise TaskInputError("params.observe", f"{bad}: not a channel of {fm.model.name} with a sensor sigma; "
+                                 f"channels: {sorted(fm.sigma)}")
+    p["module"] = modules
+
+
 # ----------------------------------------------------------------------------- runners
 def run_task(kind: str, params: dict, out_dir: str, progress: Progress) -> dict:
     """Run one job; returns the JSON-able result (files written into ``out_dir``)."""
     p = validate_params(kind, params)
     Path(out_dir).mkdir(parents=True, exist_ok=True)
+    if kind in ("simulate", "train", "synth") and is_file_ref(p.get("model")):
+        from semidae.core.interfaces import file_jobs
+
+        fm = resolve_model(p["model"], p["alternatives"])
+        return {"simulate": file_jobs.simulate_job, "train": file_jobs.train_job,
+                "synth": file_jobs.synth_job}[kind](fm, p, out_dir, progress)
     return {"simulate": _simulate, "train": _train, "reproduce": _reproduce, "diagnose": _diagnose,
             "synth": _synth}[kind](p, out_dir, progress)
 

@@ -109,7 +109,7 @@ def _register_recordings(store: SqlStore, job_id: str, staging: Path, result: di
             raise ValueError(f"the job lists {name!r} as a recording but did not declare it in files")
         try:
             ids.append(import_recording(store, (staging / name).read_bytes(), Path(name).stem,
-                                        source_job=job_id, any_model=True)["id"])
+                                        source_job=job_id, any_model=explicit is not None)["id"])
         except UploadError as exc:
             if explicit is not None:
                 raise ValueError(f"output {name} is not a valid recording: {exc}") from None

@@ -227,6 +227,14 @@ def train_file(args) -> int:
             print(f"{name}: " + ", ".join(f"{c} RMSE {e['rmse']:.4g}" for c, e in errs.items()))
     for c, v in res["constants"].items():
         print(f"  {c} = {v:.8g}")
+    for c, b in res.get("clamped_constants", {}).items():
+        print(f"  {c} stopped at its {b['side']} bound {b['bound']:.8g}: the data want it further")
+    for slot, inputs in res.get("visited_ranges", {}).items():
+        print(f"  {slot}: training visited " + ", ".join(f"{i} in [{lo:.6g}, {hi:.6g}]" for i, (lo, hi) in inputs.items()))
+    for f in res.get("extrapolation", []):
+        print(f"warning: extrapolation on {f['recording']}: {f['slot']}({f['input']}) leaves the visited range "
+              f"[{f['visited_low']:.6g}, {f['visited_high']:.6g}] from t = {f['first_time_s']:g} s "
+              f"(up to {f['worst_value']:.6g})")
     print(f"wrote {Path(args.out) / 'model.json'}, history.json and results.json ({res['status']})")
     return 0
 

@@ -245,9 +245,25 @@ def train_model_file(
         "initial_states": {r.name: {states[i].column: float(y0s[b, i] * states[i].scale) for i in fm.estimated}
                            for b, r in enumerate(train_recs)},
         "parameters": int(sel.size), "restarts": res.restarts, "best_restart": res.best_restart,
+        "visited_ranges": res.visited_ranges, "extrapolation": res.extrapolation,
+        "clamped_constants": at_bounds(model, constants),
         "files": ["model.json", "history.json", "results.json"]}
     write_json(out / "results.json", result)
     return result
+
+
+def at_bounds(model, names: Sequence[str]) -> dict:
+    """Fitted constants that ended at a declared bound (within the optimizer's margin of 1e-5
+    relative): name -> {side, bound (SI)}; the fit wanted to go further."""
+    out = {}
+    for c in model.constants:
+        if c.name not in names:
+            continue
+        v = model.constant(c.name)
+        for side, b in (("lower", c.low), ("upper", c.high)):
+            if np.isfinite(b) and abs(v - b) <= 1e-5 * max(abs(b), abs(v), 1e-9):
+                out[c.name] = {"side": side, "bound": float(b)}
+    return out
 
 
 def trained_model_file(fm, y0: np.ndarray) -> dict:
@@ -266,7 +282,11 @@ def trained_model_file(fm, y0: np.ndarray) -> dict:
         doc["slots"][name]["neural"]["weights"] = [float(w) for w in mod.get_params()]
     for c in model.constants:
         scale = 180.0 / np.pi if c.unit == "deg" else 1.0
-        doc["constants"][c.name]["value"] = float(model.constant(c.name) * scale)
+        spec = doc["constants"][c.name]
+        value = float(model.constant(c.name) * scale)
+        if spec.get("bounds") is not None:  # the written file must validate: never outside its bounds
+            value = min(max(value, spec["bounds"][0]), spec["bounds"][1])
+        spec["value"] = value
     for v, value in zip(model.variables[0], y0):
         init = doc["initial_state"][v.name]
         if isinstance(init, dict):

@@ -178,7 +178,10 @@ def build_file_model(spec: ModelFile, src: SourceText | None = None, *, alternat
     constant_specs = dict(spec.constants)
     for a in alternatives:
         constant_specs.update(spec.alternatives[a].parameters)
-    constants = [Constant(n, sym(n), c.value / unit_scale(c.unit), c.unit, c.description)
+    # declared bounds are the open box fits keep their trials in (Constant.low/high, SI)
+    constants = [Constant(n, sym(n), c.value / unit_scale(c.unit), c.unit, c.description,
+                          *((c.bounds[0] / unit_scale(c.unit), c.bounds[1] / unit_scale(c.unit))
+                            if c.bounds is not None else ()))
                  for n, c in constant_specs.items()]
     names: dict[str, sp.Expr] = {"t": t}
     names.update({v.name: s for v, s in states + algebraic + controls})

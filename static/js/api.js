@@ -156,9 +156,11 @@ export function jobFileUrl(id, name) {
   return `/api/jobs/${encodeURIComponent(id)}/files/${encodeURIComponent(name)}`;
 }
 
-export async function uploadRecording(file) {
+/** Upload a CSV; with `model` (a model file's id) it is checked against that model's columns. */
+export async function uploadRecording(file, model) {
   const form = new FormData();
   form.append("file", file, file.name);
+  if (model) form.append("model", model);
   return api("/api/recordings", { form });
 }
 

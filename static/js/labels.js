@@ -8,6 +8,13 @@ export const CHANNELS = {
   V_mps: ["V", "m/s"], gamma_deg: ["γ", "deg"], A_deg: ["A", "deg"], beta_deg: ["β", "deg"],
 };
 
+/** A model file's columns (column -> {name, unit}); the vehicle's symbols stay as they are. */
+export function registerChannels(map) {
+  for (const [column, v] of Object.entries(map || {})) {
+    if (!CHANNELS[column] && v && v.name) CHANNELS[column] = [v.name, v.unit && v.unit !== "1" ? v.unit : ""];
+  }
+}
+
 /** Model variable names (equations, module inputs, drivers) -> symbol. */
 const VARIABLES = { H: "H", xi: "ξ", lambda: "λ", V: "V", gamma: "γ", A: "A", alpha: "α", beta: "β", q: "q",
   alpha_flown: "α flown" };

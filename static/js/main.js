@@ -8,6 +8,8 @@
 //   simulate.js  Simulate tab        train.js  Train / Reproduce tab
 //   diagnose.js  Diagnose tab        jobs.js   Jobs tab
 //   params.js    form defaults and limits from the server's parameter models (GET /api/kinds)
+//   models.js    the model pickers; forms built from a model file's summary (GET /api/models/{id})
+//   modelplots.js  plots of any model's inputs, states, algebraic variables, outputs and errors
 // The service's CSP allows scripts from the origin only: no inline code anywhere.
 
 import { api, isActive, isSuccess } from "./api.js";
@@ -18,6 +20,7 @@ import { initTrain, showTrainJob, followTraining } from "./train.js";
 import { initDiagnose, showDiagnoseJob, followDiagnosis } from "./diagnose.js";
 import { initJobs, refreshJobs, setOpener } from "./jobs.js";
 import { applyParameterDefaults } from "./params.js";
+import { initModels } from "./models.js";
 
 const TABS = ["simulate", "train", "diagnose", "jobs"];
 
@@ -128,7 +131,7 @@ function init() {
   refreshRecordings();
   refreshModels();
   health();
-  applyParameterDefaults();
+  applyParameterDefaults().then(() => initModels());
   setInterval(health, 30000);
   restoreJobs();
   if (typeof window.Plotly === "undefined") toast("Plotly did not load from /vendor/plotly.min.js: plots are unavailable", "error");

@@ -5,6 +5,8 @@ import { api, jobResult, submitJob, followJob, isSuccess, jobFileUrl } from "./a
 import { $, el, showMsg, errorText, renderJobLine, formValues, intOr, floatOr, fmt, jobFailureText, rememberJob } from "./ui.js";
 import { draw, baseLayout, axis, line, COLORS, isNumArray, first } from "./plots.js";
 import { noteJob } from "./jobs.js";
+import { isFileModel, currentModel } from "./models.js";
+import { drawModelRun } from "./modelplots.js";
 
 let current = null;
 
@@ -17,6 +19,12 @@ function paramsFromForm(form) {
     reduction: v.reduction || undefined,
   };
   if (v.model) params.model = v.model;
+  if (isFileModel()) {
+    // a model file integrates in its own form; the reduction is a choice only with constraints
+    if (currentModel().summary.index !== "index2") delete params.reduction;
+    const alternatives = Array.from(form.querySelectorAll('input[name="alternative"]:checked')).map((i) => i.value);
+    if (alternatives.length) params.alternatives = alternatives;
+  }
   if (v.source === "recording") {
     if (!v.recording) throw new Error("recording: choose a stored recording or upload a CSV first");
     params.recording = v.recording;
@@ -50,6 +58,11 @@ export function renderSimulation(jobId, result, recorded = null) {
     return;
   }
   $("sim-empty").hidden = true;
+  if (result.channels) {  // a model file's run: its own names and units
+    drawModelRun("sim-model-plots", result, recorded);
+    renderSummary(jobId, result, t);
+    return;
+  }
   const xa = axis("t (s)");
   const plot = (id, title, traces, yTitle, extra = {}) =>
     draw(id, traces, baseLayout(title, { xaxis: xa, yaxis: axis(yTitle), showlegend: traces.length > 1,
@@ -87,6 +100,10 @@ export function renderSimulation(jobId, result, recorded = null) {
     });
   }
 
+  renderSummary(jobId, result, t);
+}
+
+function renderSummary(jobId, result, t) {
   const summary = $("sim-summary");
   summary.replaceChildren();
   const facts = [];
@@ -97,9 +114,14 @@ export function renderSimulation(jobId, result, recorded = null) {
     facts.push(["difference", `${fmt(Number(result.beta0_deg) - Number(result.beta0_paper_deg), 4)}°`]);
   }
   if (result.model) facts.push(["model", String(result.model)]);
-  if (result.source) facts.push(["α from", String(result.source)]);
+  if (result.source) facts.push([result.channels ? "controls from" : "α from", String(result.source)]);
+  if (Array.isArray(result.alternatives) && result.alternatives.length) facts.push(["alternatives", result.alternatives.join(", ")]);
   if (result.stages !== undefined || result.reduction) {
-    facts.push(["integrator", `Radau IIA, ${result.stages ?? "?"} stage(s), ${result.reduction === "index2" ? "index 2" : result.reduction ? "0 = 2g′ + g" : "?"}`]);
+    const form = { index2: "index 2", baumgarte: "0 = 2g′ + g", index1: "index 1", ode: "ODE" }[result.reduction] || "?";
+    facts.push(["integrator", `Radau IIA, ${result.stages ?? "?"} stage(s), ${form}`]);
+  }
+  if (Array.isArray(result.extrapolation) && result.extrapolation.length) {
+    facts.push(["extrapolation", result.extrapolation.map((f) => `${f.slot}(${f.input}) leaves [${fmt(f.visited_low, 4)}, ${fmt(f.visited_high, 4)}] at t = ${fmt(f.first_time_s, 5)} s`).join("; ")]);
   }
   facts.push(["samples", String(t.length)]);
   facts.push(["span", `${fmt(t[0], 6)} – ${fmt(t[t.length - 1], 6)} s`]);

@@ -8,7 +8,10 @@ import { $, el, showMsg, errorText, renderJobLine, formValues, intOr, fmt, selec
   filesList, jobFailureText, rememberJob } from "./ui.js";
 import { draw, purge, baseLayout, axis, line, COLORS, isNumArray, pickSeries } from "./plots.js";
 import { noteJob } from "./jobs.js";
-import { armLabel, armShort, candidateLabel, ratioLabel, channelSymbol, channelUnit } from "./labels.js";
+import { isFileModel } from "./models.js";
+import { drawModelFit } from "./modelplots.js";
+import { registerChannels } from "./labels.js";
+import { armLabel, armShort, candidateLabel, ratioLabel, channelSymbol, channelUnit, channelLabel } from "./labels.js";
 
 let current = null;
 let runs = [];          // [{train: {x, y}, validation: {x, y}}], a new run when iterations restart
@@ -99,7 +102,7 @@ function logTicks(values) {
 }
 
 /** The curve from a result's history: a list of rows, or lists by arm ({semi_empirical_5: [...]}). */
-function curveFromHistory(history) {
+function curveFromHistory(history, yTitle = "RMSE of A (deg)") {
   const groups = Array.isArray(history) ? [[null, history]]
     : history && typeof history === "object" ? Object.entries(history).filter(([, v]) => Array.isArray(v)) : [];
   if (!groups.some(([, rows]) => rows.length)) return false;
@@ -110,7 +113,7 @@ function curveFromHistory(history) {
         validation: h.validation_rmse_deg ?? h.validation_rmse ?? h.validation }, false);
     }
   }
-  drawCurve("RMSE of A (deg)");
+  drawCurve(yTitle);
   return true;
 }
 
@@ -285,9 +288,35 @@ function renderTrain(jobId, result) {
   const notes = [];
   if (result.status) notes.push(`Optimiser: ${typeof result.status === "object" ? JSON.stringify(result.status) : result.status}.`);
   if (result.seconds !== undefined) notes.push(`Training took ${fmt(result.seconds, 3)} s.`);
+  if (result.channels) notes.push(...fileModelNotes(result));
   metricsTable(rows, { heading: "Errors of the observed channels", sets, unit, note: notes });
-  drawFig2(result.plots, "Fig. 2 on the first training recording");
-  curveFromHistory(result.history);
+  if (result.channels) drawModelFit("train-plot-fig2", result);
+  else drawFig2(result.plots, "Fig. 2 on the first training recording");
+  const first = Array.isArray(result.observe) && result.observe.length ? result.observe[0] : null;
+  curveFromHistory(result.history, result.channels && first ? `RMSE of ${channelLabel(first)}` : undefined);
+}
+
+/** A model file's training in words: fitted constants (and any held at a bound), initial states,
+ * and where a trained slot's inputs leave the range the training visited. */
+function fileModelNotes(result) {
+  const notes = [];
+  const unit = (c) => { const u = channelUnit(c); return u ? ` ${u}` : ""; };
+  const consts = Object.entries(result.constants || {});
+  if (consts.length) notes.push(`Fitted constants (SI): ${consts.map(([k, v]) => `${k} = ${fmt(v, 6)}`).join(", ")}.`);
+  const clamped = Object.entries(result.clamped_constants || {});
+  if (clamped.length) notes.push(`Held at a declared bound: ${clamped.map(([k, v]) => `${k} (${v.side} bound ${fmt(v.bound, 6)})`).join(", ")}.`);
+  for (const [rec, states] of Object.entries(result.initial_states || {})) {
+    const parts = Object.entries(states).map(([c, v]) => `${channelSymbol(c)} = ${fmt(v, 5)}${unit(c)}`);
+    if (parts.length) notes.push(`Fitted initial state of ${rec}: ${parts.join(", ")}.`);
+  }
+  for (const [slot, inputs] of Object.entries(result.visited_ranges || {})) {
+    notes.push(`Training visited ${slot}: ${Object.entries(inputs).map(([i, r]) => `${i} ∈ [${fmt(r[0], 4)}, ${fmt(r[1], 4)}]`).join(", ")}.`);
+  }
+  const flags = Array.isArray(result.extrapolation) ? result.extrapolation : [];
+  notes.push(flags.length
+    ? `Extrapolation: ${flags.map((f) => `${f.recording}: ${f.slot}(${f.input}) leaves [${fmt(f.visited_low, 4)}, ${fmt(f.visited_high, 4)}] from t = ${fmt(f.first_time_s, 5)} s (up to ${fmt(f.worst_value, 4)})`).join("; ")}.`
+    : "Extrapolation: none (the validation inputs stay inside the ranges the training visited).");
+  return notes;
 }
 
 export async function showTrainJob(job) {
@@ -303,6 +332,7 @@ export async function showTrainJob(job) {
     clearResults();
   }
   $("train-empty").hidden = true;
+  if (result && result.channels) registerChannels(result.channels);
   if (job.kind === "reproduce") renderReproduce(job.id, result);
   else renderTrain(job.id, result);
   filesList("train-files", job.id, result.files, jobFileUrl);
@@ -364,11 +394,28 @@ export function initTrain() {
       showMsg("train-msg", "recordings: choose at least one training recording (upload a CSV first)");
       return;
     }
-    const observe = Array.from(form.querySelectorAll('input[name="observe"]:checked')).map((i) => i.value);
+    const ticked = (name) => Array.from(form.querySelectorAll(`input[name="${name}"]:checked`)).map((i) => i.value);
+    if (isFileModel()) {
+      const params = { model: v.model, recordings, module: ticked("slot"), constants: ticked("constant"),
+        observe: ticked("observe_file"), alternatives: ticked("alternative"),
+        max_iterations: intOr(v.max_iterations, undefined), seed: intOr(v.seed, undefined),
+        restarts: intOr(v.restarts, undefined), optimizer: v.optimizer || undefined };
+      if (!params.module.length && !params.constants.length) {
+        showMsg("train-msg", "module: tick a neural slot or a constant to train");
+        return;
+      }
+      if (!params.observe.length) { showMsg("train-msg", "observe: tick at least one observed channel"); return; }
+      const ridge = Number.parseFloat(v.ridge);
+      if (Number.isFinite(ridge)) params.ridge = ridge;
+      if (v.validation) params.validation = v.validation;
+      launch("train", params, $("train-run"));
+      return;
+    }
+    const observe = ticked("observe");
     if (!observe.length) { showMsg("train-msg", "observe: tick at least one observed channel"); return; }
     // values the user left empty are left out: the server's parameter model fills them (GET /api/kinds)
     const params = {
-      recordings, module: v.module || undefined, module_kind: v.module_kind || undefined, hidden: intOr(v.hidden, undefined),
+      model: v.model || undefined, recordings, module: v.module || undefined, module_kind: v.module_kind || undefined, hidden: intOr(v.hidden, undefined),
       observe, max_iterations: intOr(v.max_iterations, undefined), seed: intOr(v.seed, undefined),
       restarts: intOr(v.restarts, undefined), optimizer: v.optimizer || undefined,
     };

@@ -200,12 +200,13 @@ export async function refreshModels() {
   } catch (err) {
     toast(`could not list models: ${errorText(err)}`, "error");
   }
+  document.dispatchEvent(new Event("models-changed"));  // the pickers of models.js
   for (const select of document.querySelectorAll("select.model-select")) {
     const keep = select.value;
     select.replaceChildren(el("option", { value: "" }, "the paper's model (default)"));
     for (const m of models) {
       const id = m.id ?? m.name;
-      if (id === undefined) continue;
+      if (id === undefined || id === "paper" || (m.kind && m.kind !== "description")) continue;  // the vehicle's descriptions
       const label = m.name && m.name !== id ? `${m.name} (${id})` : String(id);
       select.append(el("option", { value: id }, label));
     }
@@ -222,9 +223,12 @@ export function wireUploads() {
       if (!files.length) return;
       const msgId = form.querySelector(".msg")?.id || `${form.id.split("-")[0]}-msg`;
       const ids = [];
+      const picker = form.querySelector("select.model-picker");
+      const chosen = picker && picker.selectedOptions[0];
+      const model = chosen && chosen.dataset.kind === "file" ? chosen.value : undefined;
       for (const f of files) {
         try {
-          const rec = await uploadRecording(f);
+          const rec = await uploadRecording(f, model);
           ids.push(String(rec.id));
           toast(`uploaded ${f.name}`);
         } catch (err) {
@@ -253,7 +257,10 @@ async function keepModel(jobId, url, label, button) {
     if (!resp.ok) throw new Error(`model.json: HTTP ${resp.status}`);
     const description = await resp.json();
     const name = `${label} ${String(jobId).slice(0, 8)}${description && description.name ? ` (${description.name})` : ""}`;
-    const stored = await api("/api/models", { json: { name: name.slice(0, 200), description } });
+    // a model file (it has states) is stored as one; the vehicle's description as a description
+    const body = description && description.states ? { name: name.slice(0, 200), file: JSON.stringify(description), format: "json" }
+      : { name: name.slice(0, 200), description };
+    const stored = await api("/api/models", { json: body });
     await refreshModels();
     toast(`stored as model ${stored.id}: pick it in Simulate or Diagnose`);
     button.textContent = "Stored as a model ✓";

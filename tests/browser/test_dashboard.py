@@ -557,7 +557,7 @@ def test_simulation_driven_by_an_uploaded_recording(fake_page, tmp_path):
     page = fake_page.open("simulate")
     page.select_option("#sim-source", "recording")
     assert page.is_disabled("#sim-form input[name=steps]") and not page.is_visible("#sim-form input[name=seed]")
-    page.set_input_files("#sim-form input[type=file]", str(csv))
+    page.set_input_files("#sim-form input.upload-input", str(csv))
     page.wait_for_function("() => document.querySelector('#sim-form select[name=recording]').selectedOptions[0]?.textContent.startsWith('alpha ')")
     rec_id = page.eval_on_selector("#sim-form select[name=recording]", "(s) => s.value")
     page.click("#sim-run")

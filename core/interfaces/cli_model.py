@@ -192,6 +192,10 @@ def simulate_file(args) -> int:
     cols = tr.columns(0)
     write_recording(args.out, cols.pop("t"), cols, precision=15, schema=model_schema(fm.model, fm.sigma, bounds=False))
     print(f"wrote {len(rec.t_s)} samples of {', '.join(cols)} to {args.out}")
+    for f in tr.extrapolation:
+        print(f"warning: extrapolation: {f['slot']}({f['input']}) leaves the range its training visited "
+              f"[{f['visited_low']:.6g}, {f['visited_high']:.6g}] at t = {f['first_time_s']:g} s "
+              f"(up to {f['worst_value']:.6g})")
     ranges = model_schema(fm.model).channels
     for c, values in cols.items():
         info = ranges[c]

@@ -280,6 +280,8 @@ def trained_model_file(fm, y0: np.ndarray) -> dict:
             doc[group][target][key] = f"({doc[group][target][key]}) + ({term})"
     for name, mod in model.modules.items():
         doc["slots"][name]["neural"]["weights"] = [float(w) for w in mod.get_params()]
+        if getattr(mod, "visited", None) is not None:  # what the training saw: flags and the fade use it
+            doc["slots"][name]["neural"]["visited"] = mod.visited.to_dict()
     for c in model.constants:
         scale = 180.0 / np.pi if c.unit == "deg" else 1.0
         spec = doc["constants"][c.name]

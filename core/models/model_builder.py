@@ -32,7 +32,7 @@ from semidae.core.models.description import Setup
 from semidae.core.models.expressions import ExpressionError, parse_expression
 from semidae.core.models.model_file import (InitialValue, ModelFile, ModelFileError, NeuralSpec, SourceText,
                                             VariableSpec, column_name, read_model_file, unit_scale)
-from semidae.core.modules.laws import NeuralModule
+from semidae.core.modules.laws import CorrectedLaw, ExpressionLaw, NeuralModule, VisitedRange
 from semidae.core.numerics.dae import Variable
 
 
@@ -120,6 +120,18 @@ def network_for(spec: NeuralSpec, ranges: list[tuple[float, float]], correction:
     return net
 
 
+def neural_module_for(spec: NeuralSpec, ranges: list[tuple[float, float]], correction: bool) -> SlotModule:
+    """The module of a neural slot: its network, the visited input range the file records, and,
+    for a correction with ``fade``, the window that fades it out beyond that range
+    (:class:`~semidae.core.modules.laws.CorrectedLaw` around a zero law: the slot's law itself
+    stays in the equations)."""
+    visited = VisitedRange(spec.visited.low, spec.visited.high) if spec.visited is not None else None
+    module = NeuralModule(network_for(spec, ranges, correction), visited)
+    if correction and spec.fade is not None:
+        return CorrectedLaw(ExpressionLaw("zero", None, len(ranges)), module, fade=spec.fade)
+    return module
+
+
 class _Parser:
     """Parses the file's expressions, turning an ExpressionError into a located ModelFileError."""
 
@@ -205,7 +217,7 @@ def build_file_model(spec: ModelFile, src: SourceText | None = None, *, alternat
         slots.append(Slot(n, symbol, tuple(inputs), tuple(s.inputs), tuple(ranges), s.unit,
                           s.description or (f"neural correction of {n}" if law is not None else n)))
         try:
-            mods[n] = (modules or {}).get(n) or NeuralModule(network_for(s.neural, ranges, law is not None))
+            mods[n] = (modules or {}).get(n) or neural_module_for(s.neural, ranges, law is not None)
         except ValueError as exc:
             raise parse.error(str(exc), ("slots", n, "neural")) from None
         names[n] = law + symbol if law is not None else symbol

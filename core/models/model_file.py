@@ -126,6 +126,20 @@ class SlotInputSpec(_Strict):
     _range_ok = field_validator("range")(classmethod(lambda cls, v: _check_range(v)))
 
 
+class VisitedSpec(_Strict):
+    """Per slot input, the lowest and highest value the training data visited (SI)."""
+
+    low: list[float] = Field(min_length=1, max_length=16)
+    high: list[float] = Field(min_length=1, max_length=16)
+
+    @model_validator(mode="after")
+    def _ordered(self) -> "VisitedSpec":
+        if len(self.low) != len(self.high) or not all(
+                np.isfinite(a) and np.isfinite(b) and a <= b for a, b in zip(self.low, self.high)):
+            raise ValueError("visited needs finite low <= high, one pair per input")
+        return self
+
+
 class NeuralSpec(_Strict):
     type: Literal["mlp", "rbf"] = Field(description="an MLP or a Gaussian RBF network (one input)")
     hidden: list[int] = Field([5], min_length=0, max_length=8, description="MLP hidden widths")
@@ -135,6 +149,11 @@ class NeuralSpec(_Strict):
     seed: int = Field(0, ge=0, description="seed of the MLP initialisation")
     weights: list[float] | None = Field(None, max_length=200_000,
                                         description="trained parameters (as semidae train writes them)")
+    fade: float | None = Field(None, gt=0, le=10,
+                               description="with a law: fade the correction out beyond the input range the training "
+                                           "visited, Gaussian width fade × declared input range (off by default)")
+    visited: VisitedSpec | None = Field(None, description="the input range the training data visited (SI), as "
+                                                          "semidae train writes it; simulations leaving it are flagged")
 
     @field_validator("hidden")
     @classmethod
@@ -159,6 +178,10 @@ class SlotSpec(_Strict):
             raise ValueError("a slot needs a law, a neural module, or both")
         if self.neural is not None and self.neural.type == "rbf" and len(self.inputs) != 1:
             raise ValueError("an RBF network takes one input; use type = 'mlp' for several")
+        if self.neural is not None and self.neural.fade is not None and self.law is None:
+            raise ValueError("neural.fade fades a correction out to its law: give the slot a law")
+        if self.neural is not None and self.neural.visited is not None and len(self.neural.visited.low) != len(self.inputs):
+            raise ValueError(f"neural.visited needs one low and high per input ({len(self.inputs)})")
         return self
 
 

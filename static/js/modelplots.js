@@ -12,7 +12,8 @@ const KINDS = [["control", "Inputs"], ["state", "States"], ["algebraic", "Algebr
 const PALETTE = ["#1971c2", "#d6336c", "#2b8a3e", "#e67700", "#6f42c1", "#0c8599", "#c92a2a", "#5c940d"];
 
 const unitText = (u) => (u && u !== "1" ? u : "");
-const withUnit = (name, u) => (unitText(u) ? `${name} (${u})` : name);
+// a dimensionless variable reads "(–)": every axis names its unit
+const withUnit = (name, u) => `${name} (${unitText(u) || "–"})`;
 
 /** [{kind, title, unit, columns}] of a result's channels, one group per kind and unit. */
 function groups(channels, cols) {

@@ -50,7 +50,7 @@ function summaryLines(s) {
   row("controls", names(s.controls));
   row("outputs", names(s.outputs));
   row("slots", s.slots.map((x) => `${x.name}(${x.inputs.map((i) => i.name).join(", ")})${x.trainable ? " neural" : ""}`).join(", "));
-  row("integrator", `Radau IIA ${s.integrator.stages} stages, step ${s.integrator.dt_s} s, ${s.index === "ode" ? "ODE" : s.index}`);
+  row("integrator", `Radau IIA ${s.integrator.stages} stages, step ${s.integrator.dt_s} s, ${{ ode: "ODE", index1: "index-1 DAE", index2: "index-2 DAE (constraints)" }[s.index] || s.index}`);
   return out;
 }
 

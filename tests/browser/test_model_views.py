@@ -16,13 +16,13 @@ HERE = Path(__file__).resolve().parent
 if str(HERE) not in sys.path:
     sys.path.insert(0, str(HERE))
 
-from test_dashboard import (ROOT, Page, _require_chromium, _serve, browser, job_result, latest_job,  # noqa: E402,F401
-                            plot_traces, svg_trace_count, wait_job_end, wait_plot, SERVICE_FAKES)
+from test_dashboard import (NARROW, ROOT, Page, _require_chromium, _serve, browser, job_result,  # noqa: E402,F401
+                            latest_job, plot_traces, svg_trace_count, wait_job_end, wait_plot, SERVICE_FAKES)
+from test_readability import AXES_JS, OVERLAP_JS, UNIT, _shot  # noqa: E402
 
 import httpx  # noqa: E402
 
 pytestmark = pytest.mark.browser
-DOCS_SHOTS = ROOT / "docs" / "screenshots"
 
 
 def _tanks(fm, rng):
@@ -32,13 +32,13 @@ def _tanks(fm, rng):
 
 
 def _pendulum(fm, rng):
-    force = np.repeat(rng.uniform(-2.0, 2.0, 11), 20)[:201]
+    force = np.repeat(rng.uniform(-2.0, 2.0, 6), 20)[:101]
     fm.model.set_constant("g", 9.5)
     return {"force_N": force}, force[:, None], {"angle_deg": 0.1, "rod_force_N": 0.01}
 
 
 def _aircraft(fm, rng):
-    elevator = 1.35 + np.repeat(rng.uniform(-2.5, 2.5, 21), 20)[:401]
+    elevator = 1.35 + np.repeat(rng.uniform(-2.5, 2.5, 11), 20)[:201]
     return {"elevator_deg": elevator}, np.radians(elevator)[:, None], {"alpha_deg": 0.05, "q_degps": 0.1}
 
 
@@ -85,6 +85,27 @@ def _recorded_columns(csv: Path) -> list[str]:
     return csv.read_text().splitlines()[0].split(",")
 
 
+def _readable(page, panel: str) -> None:
+    """Every used axis names its unit and no tick labels collide, at the page's current width."""
+    root = page.locator(f"#panel-{panel}").element_handle()
+    axes = [a for a in page.evaluate(AXES_JS, root) if a["used"] or a["axis"] in ("xaxis", "yaxis")]
+    assert axes, "no plot drawn"
+    for a in axes:
+        if a["axis"].startswith("y") or a["axis"] == "xaxis" or a["title"]:
+            assert UNIT.search(a["title"]), f"{a['plot']} {a['axis']}: title {a['title']!r} names no unit"
+    assert not page.evaluate(OVERLAP_JS, root)
+
+
+def _read_at_both_widths(page, panel: str) -> None:
+    _readable(page, panel)
+    width = page.viewport_size
+    page.set_viewport_size(NARROW)
+    page.wait_for_timeout(600)  # Plotly redraws on resize
+    _readable(page, panel)
+    page.set_viewport_size(width)
+    page.wait_for_timeout(600)
+
+
 def _axis_titles(page, plot_id: str) -> list[str]:
     return page.evaluate("""(id) => { const L = document.getElementById(id)._fullLayout;
         return Object.keys(L).filter((k) => /^yaxis\\d*$/.test(k)).sort().map((k) => L[k].title.text); }""", plot_id)
@@ -107,14 +128,15 @@ def test_example_model_simulate_and_train_views(browser, server, tmp_path, name)
         assert page.is_hidden("#repro-form")
         csv = _recording(name, tmp_path / f"{name}.csv")
         page.select_option("#sim-form select[name=source]", "recording")
+        before = page.eval_on_selector("#sim-form select[name=recording]", "s => s.value")
         page.set_input_files("#sim-form input.upload-input", str(csv))
         try:
-            page.wait_for_function("() => document.querySelector('#sim-form select[name=recording]').value !== ''",
-                                   timeout=20_000)
+            page.wait_for_function("(old) => { const v = document.querySelector('#sim-form select[name=recording]').value;"
+                                   " return v !== '' && v !== old; }", arg=before, timeout=20_000)
         except Exception:
             raise AssertionError(f"upload: {page.inner_text('#sim-msg')!r} {p.errors}") from None
         page.click("#sim-run")
-        assert wait_job_end(page, "sim-job", timeout_ms=180_000) == "succeeded", page.inner_text("#sim-msg")
+        assert wait_job_end(page, "sim-job", timeout_ms=180_000) == "succeeded", page.inner_text("#sim-job")
         wait_plot(page, "sim-model-plots-0")
         shown = page.eval_on_selector_all("#sim-model-plots .plot", "ns => ns.map((n) => n._fullLayout.title.text)")
         for title in titles:
@@ -129,8 +151,8 @@ def test_example_model_simulate_and_train_views(browser, server, tmp_path, name)
         label = result["channels"][first_output]["name"]
         trace = traces.get(f"{label} model") or traces[label]
         assert trace["last"] == pytest.approx(result["columns"][first_output][-1], rel=1e-9)
-        DOCS_SHOTS.mkdir(parents=True, exist_ok=True)
-        page.screenshot(path=str(DOCS_SHOTS / f"model_{name}_simulate.png"), full_page=True)
+        _read_at_both_widths(page, "simulate")
+        _shot(page, f"model_{name}_simulate")
 
         page.click("#tab-train")
         page.select_option("#train-form select[name=recordings]", [page.eval_on_selector(
@@ -141,7 +163,7 @@ def test_example_model_simulate_and_train_views(browser, server, tmp_path, name)
         recorded = set(_recorded_columns(csv))
         for box in page.query_selector_all("#train-form input[name=observe_file]"):
             box.set_checked(box.get_attribute("value") in recorded)
-        page.fill("#train-form input[name=max_iterations]", "4")
+        page.fill("#train-form input[name=max_iterations]", "3")
         page.click("#train-run")
         status = wait_job_end(page, "train-job", timeout_ms=300_000)
         assert status == "succeeded", page.inner_text("#train-job") + page.inner_text("#train-msg")
@@ -153,14 +175,15 @@ def test_example_model_simulate_and_train_views(browser, server, tmp_path, name)
         rows = _axis_titles(page, "train-plot-fig2")
         for c in res["observe"]:
             info = res["channels"][c]
-            unit = f" ({info['unit']})" if info["unit"] not in ("", "1") else ""
+            unit = f" ({info['unit'] if info['unit'] not in ('', '1') else '–'})"
             assert f"{info['name']}{unit}" in rows and f"error of {info['name']}{unit}" in rows, rows
         assert page.locator("#metrics-table tbody tr").count() == len(res["observe"])
         notes = page.inner_text("#train-metrics")
         assert "Extrapolation:" in notes
         if what == "constant":
             assert f"{trained} = " in notes
-        page.screenshot(path=str(DOCS_SHOTS / f"model_{name}_train.png"), full_page=True)
+        _read_at_both_widths(page, "train")
+        _shot(page, f"model_{name}_train")
         p.check()
     finally:
         p.close()

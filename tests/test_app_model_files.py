@@ -175,3 +175,15 @@ def test_synth_then_train_recovers_a_constant(client):
     assert trained["constants"]["g"] == pytest.approx(9.5, rel=1e-5)
     assert trained["history"][0]["train_rmse"] > 100 * trained["history"][-1]["train_rmse"]
     assert set(trained["plots"]["errors"]) == {"angle_deg"} and trained["channels"]["angle_deg"]["unit"] == "deg"
+
+
+def test_openapi_documents_model_files(client):
+    spec = client.get("/openapi.json").json()
+    schemas = spec["components"]["schemas"]
+    assert {"file", "format", "description", "name"} <= set(schemas["ModelCreate"]["properties"])
+    assert {"kind", "summary", "file", "format"} <= set(schemas["ModelOut"]["properties"])
+    upload = spec["paths"]["/api/recordings"]["post"]["requestBody"]["content"]["multipart/form-data"]["schema"]
+    ref = upload["$ref"].rsplit("/", 1)[-1]
+    assert "model" in schemas[ref]["properties"]
+    train = schemas["TrainParams"]["properties"]
+    assert "constants" in train and "alternatives" in train

@@ -16,8 +16,8 @@ HERE = Path(__file__).resolve().parent
 if str(HERE) not in sys.path:
     sys.path.insert(0, str(HERE))
 
-from test_dashboard import (NARROW, ROOT, Page, _require_chromium, _serve, browser, job_result,  # noqa: E402,F401
-                            latest_job, plot_traces, svg_trace_count, wait_job_end, wait_plot, SERVICE_FAKES)
+from test_dashboard import (NARROW, ROOT, Page, browser, core_server, job_result, latest_job,  # noqa: E402,F401
+                            plot_traces, svg_trace_count, wait_job_end, wait_plot)
 from test_readability import AXES_JS, OVERLAP_JS, UNIT, _shot  # noqa: E402
 
 import httpx  # noqa: E402
@@ -72,15 +72,6 @@ def _recording(name: str, path: Path) -> Path:
     return path
 
 
-@pytest.fixture(scope="module")
-def server(tmp_path_factory):
-    _require_chromium()
-    with _serve(tmp_path_factory.mktemp("models") / "data", SERVICE_FAKES) as base:
-        if not httpx.get(f"{base}/api/health").json().get("core"):
-            pytest.skip("the server reports core=false")
-        yield base
-
-
 def _recorded_columns(csv: Path) -> list[str]:
     return csv.read_text().splitlines()[0].split(",")
 
@@ -112,7 +103,8 @@ def _axis_titles(page, plot_id: str) -> list[str]:
 
 
 @pytest.mark.parametrize("name", list(EXAMPLES))
-def test_example_model_simulate_and_train_views(browser, server, tmp_path, name):
+def test_example_model_simulate_and_train_views(browser, core_server, tmp_path, name):  # noqa: F811
+    server = core_server
     file, _, (what, trained), titles = EXAMPLES[name]
     p = Page(browser, server)
     try:

@@ -18,8 +18,10 @@ export function isFileModel() { return current.kind === "file"; }
 export function onModelChange(fn) { listeners.push(fn); }
 
 function label(m) {
-  if (m.id === "paper") return "Reentry vehicle, the paper's scenario (default)";
-  return m.name && m.name !== m.id ? `${m.name} (${m.builtin ? "built in" : String(m.id).slice(0, 8)})` : String(m.id);
+  if (m.id === "paper") return "Reentry vehicle (default)";
+  if (m.id === "reentry") return "reentry.toml (built in)";
+  const name = String(m.name || m.id);
+  return `${name.length > 28 ? `${name.slice(0, 27)}…` : name} (${String(m.id).slice(0, 6)})`;
 }
 
 export async function refreshModelPickers() {

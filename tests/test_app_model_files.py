@@ -177,6 +177,23 @@ def test_synth_then_train_recovers_a_constant(client):
     assert set(trained["plots"]["errors"]) == {"angle_deg"} and trained["channels"]["angle_deg"]["unit"] == "deg"
 
 
+def test_diagnose_job_on_an_uploaded_model_names_the_changed_constant(client):
+    """The service's diagnose job on a model file: a heater truth with h = 2.4 W/K (the file says
+    2.0), synthesised by a job with the declared sensor noise; the report must name constant:h with
+    2.4 inside 3 of its reported σ, in the file's own names and units. A calibrate name that is no
+    constant of the file is refused by name before any numerics."""
+    m = upload(client, (ROOT / "tests" / "support" / "heater.toml").read_text())
+    synth = result(client, run(client, "synth", {"model": m["id"], "effects": ["h=2.4"], "steps": 300, "seed": 3}))
+    rec_id = synth["recording_ids"][0]
+    rep = result(client, run(client, "diagnose", {"model": m["id"], "recordings": rec_id}))
+    assert rep["mismatch_detected"] and [e["effect"] for e in rep["explanation"]] == ["constant:h"]
+    h = rep["explanation"][0]["parameters"]["h"]
+    assert abs(h["value"] - 2.4) < 3 * h["std"] and "W/K" in rep["explanation"][0]["description"]
+    r = client.post("/api/jobs", json={"kind": "diagnose", "params": {"model": m["id"], "recordings": rec_id,
+                                                                      "calibrate": ["k9"]}})
+    assert r.status_code == 422 and "k9" in r.text and "calibrate" in r.text
+
+
 def test_openapi_documents_model_files(client):
     spec = client.get("/openapi.json").json()
     schemas = spec["components"]["schemas"]

@@ -21,7 +21,7 @@ from semidae.app.model_files import ModelFileUploadError, check_inline
 from semidae.core.interfaces.model_ref import FILE_KEY
 from semidae.app.store import SqlStore, is_id
 
-RECORDING_KEYS = ("recording", "recordings", "validation", "holdout")
+RECORDING_KEYS = ("recording", "recordings", "validation", "holdout", "test")
 
 
 class ParamError(ValueError):

@@ -85,6 +85,19 @@ def validate_params(kind: str, params: dict) -> dict:
     checked here.
     """
     p = parse_params(kind, params).model_dump(exclude_none=True)
+    if kind == "diagnose" and is_file_ref(params.get("model")):
+        fm = resolve_model(params["model"])
+        from semidae.core.interfaces import file_jobs
+
+        for key in ("recordings", "holdout", "test"):  # a clear error naming the row before any numerics
+            for path in _paths(p, key, required=key == "recordings"):
+                file_jobs.read_for_model(fm, path, f"params.{key}")
+        bad = [c for c in p.get("calibrate", []) if c not in {c.name for c in fm.model.constants}]
+        if bad:
+            raise TaskInputError("params.calibrate", f"{bad}: not constants of {fm.model.name}; constants: "
+                                 f"{[c.name for c in fm.model.constants]}")
+        p["model"] = params["model"]
+        return p
     if kind in ("simulate", "train", "synth") and is_file_ref(params.get("model")):
         for key in ("dt", "stages", "reduction", "observe"):  # the vehicle's defaults: the model file's own instead
             if params.get(key) is None:
@@ -221,6 +234,8 @@ def _reproduce(p: dict, out_dir: str, progress: Progress) -> dict:
 def _diagnose(p: dict, out_dir: str, progress: Progress) -> dict:
     from semidae.core.diagnose.api import diagnose_task
 
+    if is_file_ref(p.get("model")):  # recordings were checked against the file's columns in validate_params
+        return diagnose_task({**p, "model": resolve_model(p["model"])}, out_dir, progress)
     for path in _paths(p, "recordings", required=True) + _paths(p, "holdout"):
         _read(path, "params.recordings")  # a clear error naming the row before any numerics
     params = {**p, "model": _description(p).model_dump(mode="json")}

@@ -12,7 +12,7 @@ import pytest
 import sympy as sp
 
 from semidae.core.diagnose.formula import FAMILIES, fit_formula
-from semidae.core.models.expressions import parse_expression
+from semidae.core.kernels.expressions import parse_expression
 
 ALPHA = np.linspace(38.0, 65.0, 200) * np.pi / 180
 

@@ -10,7 +10,7 @@ import pytest
 import sympy as sp
 
 from semidae.core.flayer.simulate import simulate
-from semidae.core.models.expressions import FUNCTIONS, ExpressionError, parse_expression
+from semidae.core.kernels.expressions import FUNCTIONS, ExpressionError, parse_expression
 from semidae.core.models.model_builder import build_file_model, load_model
 from semidae.core.models.model_file import (SCHEMA_FILE, ModelFileError, json_schema, read_model_file,
                                             validate_model_file)

@@ -15,7 +15,7 @@ import pytest
 
 from semidae.core.flayer import native
 from semidae.core.numerics.dae import DEG, ConstraintError
-from semidae.core.modules.laws import CorrectedLaw, ExpressionLaw, NeuralModule
+from semidae.core.modules.laws import CorrectedLaw, ExpressionLaw, FormulaLaw, NeuralModule
 from semidae.core.models.reentry import ReentryPhysics, build_reentry, initial_state_si
 from semidae.core.modules.mlp import MLP
 from semidae.core.numerics.radau import NewtonSettings
@@ -53,6 +53,11 @@ def _models():
             modules={"lift_coefficient": CorrectedLaw(ExpressionLaw("lift_nominal"),
                                                       NeuralModule(_mlp(1, (3,), "linear", 6, 0.01))),
                      "correction_A": NeuralModule(corr_mlp)}),
+        "formulas": build_reentry(modules={
+            "lift_coefficient": FormulaLaw("a1*sin(omega*alpha) + a2*max(0, alpha - knee)", ["alpha"],
+                                           {"a1": 0.0128, "omega": 80.0, "a2": 0.05, "knee": 50 * DEG},
+                                           base=ExpressionLaw("lift_nominal")),
+            "drag_coefficient": FormulaLaw("C_D0 + k*abs(sin(a))**3", ["a"], {"C_D0": 0.29, "k": 2.0})}),
     }
 
 

@@ -22,6 +22,7 @@ from semidae.core.numerics.dae import DEG
 from semidae.core.models.description import ModelDescription, default_description, describe_model, parse_description
 from semidae.core.diagnose import detect, locate, outliers
 from semidae.core.diagnose.noise import MODES as NOISE_MODES, Prewhitener, noise_models
+from semidae.core.diagnose.neural_formula import is_neural, neural_to_formula
 from semidae.core.diagnose.effects import library
 from semidae.core.diagnose.residuals import (EST_STATES, FitResult, HypothesisObjective, Term, fit, initial_state_prior,
                                     pooled_noise)
@@ -99,6 +100,17 @@ def _initial_state_shifts(f: FitResult) -> list[dict]:
     return out
 
 
+def _holdout_rms(ex: Explained, hold: list, sig: dict) -> float | None:
+    """RMS over every holdout channel (noise units) of a fitted hypothesis; None without holdouts."""
+    if not hold:
+        return None
+    ms = []
+    for h in hold:
+        p, _, _ = predict_holdout(ex.fit, ex.terms, h, sig)
+        ms += [float(np.mean(((p[c] - h.observed[c]) / sig.get(c, 1.0)) ** 2)) for c in h.observed]
+    return float(np.sqrt(np.mean(ms)))
+
+
 def _holdout_summary(hold_out: list[dict]) -> dict:
     """Does the correction generalise? RMS over every holdout channel (noise units), nominal and
     corrected, and a plain verdict: the test the mission sets for an explanation."""
@@ -142,10 +154,11 @@ def _whiteness(f: FitResult, pw: Prewhitener, recs) -> dict:
 def _try_neural_slots(nom: FitResult, best: Explained, rest: dict, nominal, pw, recs, say):
     """The formula leaves structure: the paper's way, a neural module in a coefficient slot.
 
-    Each slot behind a term of the best hypothesis gets a neural module in place of that term,
-    with the other terms kept and, separately, alone (the other terms may be patches of the
-    same missing shape). The lowest BIC wins when it beats the hypothesis by 6; then each
-    remaining term is dropped if that lowers the BIC further.
+    Each slot behind a term of the best hypothesis gets a neural module in place of that term
+    (a small MLP, and for a coefficient slot also an RBF network, which can follow a shape with
+    several periods over the range), with the other terms kept and, separately, alone (the other
+    terms may be patches of the same missing shape). The lowest BIC wins when it beats the
+    hypothesis by 6; then each remaining term is dropped if that lowers the BIC further.
     """
     from semidae.core.diagnose.effects import neural_slot_candidate
     from semidae.core.diagnose.select import fit_terms
@@ -157,16 +170,17 @@ def _try_neural_slots(nom: FitResult, best: Explained, rest: dict, nominal, pw, 
         if slot is None or slot in seen:
             continue
         seen.add(slot)
-        nc = neural_slot_candidate(nominal, slot)
-        if nc is None:
-            continue
-        say(0.7, f"neural module for {slot}")
-        with_rest = list(best.terms)
-        with_rest[k] = Term(nc, t.onset_s)
-        for terms in (with_rest, [Term(nc, None)]) if len(best.terms) > 1 else (with_rest,):
-            ex = fit_terms(nom, terms, prev=None, max_iterations=10)
-            if ex is not None:
-                trials.append(ex)
+        for network in ("mlp", "rbf"):
+            nc = neural_slot_candidate(nominal, slot, network=network)
+            if nc is None:
+                continue
+            say(0.7, f"neural module for {slot} ({network})")
+            with_rest = list(best.terms)
+            with_rest[k] = Term(nc, t.onset_s)
+            for terms in (with_rest, [Term(nc, None)]) if len(best.terms) > 1 else (with_rest,):
+                ex = fit_terms(nom, terms, prev=None, max_iterations=10)
+                if ex is not None:
+                    trials.append(ex)
     if not trials:
         return best, rest
     cand = min(trials, key=lambda e: e.fit.bic)
@@ -208,7 +222,8 @@ def diagnose(recordings: Sequence, holdouts: Sequence = (), description: ModelDe
     description : nominal model (default: the paper's); a model file (``FileModel``, or its document
         as a dict with ``states``) runs :func:`semidae.core.diagnose.model_diagnosis.diagnose_model`
         with ``test`` (evaluated only), ``calibrate`` (constants fitted in the nominal model),
-        ``exclude`` (hypothesis ids or kinds) and ``sigma`` ("data", "file" or a dict)
+        ``exclude`` (hypothesis ids or kinds) and ``sigma`` ("data", "file" or a dict); for the vehicle,
+        ``exclude`` names library candidates by id or ``id:variant`` (see below)
     sigma : noise levels per channel (boundary units); estimated from the data when None
     initial_state_sigma : 1 σ of the prior on each re-estimated initial state, by channel in
         boundary units (``{"H_m": 200}``; ``inf`` for none); defaults
@@ -217,6 +232,8 @@ def diagnose(recordings: Sequence, holdouts: Sequence = (), description: ModelDe
     noise_model : ``auto`` (AR(p) per channel where BIC supports it, else white), ``ar`` (AR(p ≥ 1)
         on every channel) or ``white``; see :mod:`semidae.core.diagnose.noise`
     robust : ``huber`` (spikes found and down-weighted, :mod:`semidae.core.diagnose.outliers`) or ``none``
+    exclude : library candidates left out, by id (``lift_coefficient``) or key (``lift_coefficient:ripple``):
+        the diagnosis must then find the effect by the general route (a neural module and its formula)
 
     Returns
     -------
@@ -230,8 +247,8 @@ def diagnose(recordings: Sequence, holdouts: Sequence = (), description: ModelDe
         return diagnose_model(fm, recordings, holdouts, test, calibrate=calibrate, exclude=exclude,
                               sigma=sigma if sigma is not None else "data", budget_s=max(budget_s, 120.0),
                               progress=progress)
-    if test or calibrate or exclude:
-        raise ValueError("test, calibrate and exclude apply to a model file (docs/model-file.md), not to the "
+    if test or calibrate:
+        raise ValueError("test and calibrate apply to a model file (docs/model-file.md), not to the "
                          "vehicle's description")
     t_start = time.perf_counter()
     c_start = time.process_time()
@@ -254,7 +271,7 @@ def diagnose(recordings: Sequence, holdouts: Sequence = (), description: ModelDe
     nom = fit(nom_obj, max_iterations=8)
     nom, outlier_mask, outlier_list = _robust_weights(nom, robust)
     say(0.15, "screening the effect library")
-    sc, scores = _screen(nom, nominal, channels)
+    sc, scores = _screen(nom, nominal, channels, exclude)
     pw = _noise(nom, sc, noise_model, outlier_mask)
     nom_obj.noise = pw.models  # the hypotheses' covariances are corrected for coloured residuals
     for o in outlier_list:  # sizes in σ of the noise itself (the weights' σ is low for coloured noise)
@@ -282,6 +299,10 @@ def diagnose(recordings: Sequence, holdouts: Sequence = (), description: ModelDe
     }
     found = (_explain(nom, sc, scores, int(eq_order[0]), nominal, eqmap, recs, budget_s, say, pw, test["screening"])
              if detected else None)
+    formulas: list[dict] = []
+    if found and found["best"] is not None and any(is_neural(t.cand) for t in found["best"].terms):
+        found["best"], formulas = neural_to_formula(nom, found["best"], lambda ex: _holdout_rms(ex, hold, sig), say)
+        found["rest"] = _whiteness(found["best"].fit, pw, recs)
     singles = found["singles"] if found else []
     best = found["best"] if found else None
     drivers = found["drivers"] if found else []
@@ -298,6 +319,9 @@ def diagnose(recordings: Sequence, holdouts: Sequence = (), description: ModelDe
     result["test"]["after_correction"] = found["rest"] if found else None
     neural_info = found["neural"] if found else None
     result["neural"] = None if neural_info is None else neural_info.get("report")
+    if formulas:  # the neural term written as a formula (kept or not), :mod:`semidae.core.diagnose.neural_formula`
+        result["neural"] = {**(result["neural"] or {}), "formula": formulas[0],
+                            **({"formulas": formulas} if len(formulas) > 1 else {})}
     final = best.fit if best is not None else nom
     say(0.9, "holdout predictions")
     hold_out = _holdout_predictions(nom, final, best.terms if best is not None else [], hold, sig, holdout_truths)
@@ -315,10 +339,27 @@ def diagnose(recordings: Sequence, holdouts: Sequence = (), description: ModelDe
     return result
 
 
-def _screen(nom: FitResult, nominal: ModelDescription, channels: list[str]):
-    """The effect library linearised at the nominal fit: the screening and each candidate's score."""
-    lib = library(nominal, channels)
-    sc = locate.screen(nom, lib)
+def _excluded(lib: list, exclude: Sequence[str]) -> list:
+    """``lib`` without the candidates named in ``exclude`` (ids or ``id:variant`` keys; unknown names refused)."""
+    known = {c.id for c in lib} | {c.key for c in lib}
+    unknown = [e for e in exclude if e not in known]
+    if unknown:
+        raise ValueError(f"exclude: unknown candidate(s) {', '.join(map(repr, unknown))}; "
+                         f"allowed: {', '.join(sorted(known))}")
+    return [c for c in lib if c.id not in exclude and c.key not in exclude]
+
+
+def _screen(nom: FitResult, nominal: ModelDescription, channels: list[str], exclude: Sequence[str] = ()):
+    """The effect library (less ``exclude``) linearised at the nominal fit: the screening and each candidate's score.
+
+    The linearisation runs on the whole library (the kept candidates' columns come from it); the
+    columns only excluded candidates use are then dropped, so nothing downstream sees them."""
+    full = library(nominal, channels)
+    lib = _excluded(full, exclude)
+    sc = locate.screen(nom, full)
+    used = {nm for c in lib for nm in locate.candidate_columns(c)}
+    for nm in {nm for c in full for nm in locate.candidate_columns(c)} - used:
+        sc.X.pop(nm, None)
     lag = [c for c in lib if c.id == "actuator_lag"]
     if lag:
         sc.X["__lag__"] = locate.lag_column(nom, lag[0])
@@ -605,7 +646,7 @@ def diagnose_to_dir(paths: Sequence[str | Path], out_dir: str | Path, holdouts: 
     hold = [read_recording(Path(p), name=Path(p).stem) for p in holdouts]
     desc = parse_description(model) if model is not None and not isinstance(model, ModelDescription) else model
     res = diagnose(recs, hold, desc, progress, initial_state_sigma=initial_state_sigma, noise_model=noise_model,
-                   robust=robust)
+                   robust=robust, exclude=exclude)
     return write_outputs(res, out_dir, [r.name for r in hold], figures=figures)
 
 

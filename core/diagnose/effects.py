@@ -140,13 +140,32 @@ def library(nominal: ModelDescription, channels: list[str]) -> list[Candidate]:
     return out
 
 
-def neural_slot_candidate(nominal: ModelDescription, slot: str, hidden: int = 8, seed: int = 0) -> Candidate | None:
-    """C_L(α) or C_D(α) = nominal law + MLP(α) correction (the paper's module), starting at zero correction."""
+#: centres of the RBF-network correction of a coefficient slot: one per 0.9° of α over 38..65°,
+#: five per period of the paper's τ sin(80 α) (whose period is 4.5°)
+RBF_CENTERS = 30
+
+
+def neural_slot_candidate(nominal: ModelDescription, slot: str, hidden: int = 8, seed: int = 0,
+                          network: str = "mlp") -> Candidate | None:
+    """C_L(α) or C_D(α) = nominal law + neural correction (the paper's module), starting at zero correction.
+
+    ``network`` "mlp": a 1–``hidden``–1 tanh MLP; "rbf": an RBF network of :data:`RBF_CENTERS`
+    Gaussian units over α = 38..65° (linear in its weights: it can follow a shape with several
+    periods over the range, which a small MLP cannot; only for the coefficient slots)."""
     laws = {"lift_coefficient": ("lift_nominal", "lift_failure"), "drag_coefficient": ("drag_nominal",),
             "atmosphere_density": ("density_exponential",)}
     law = _law(nominal, slot, laws.get(slot, ()))
-    if not law:
+    if not law or (network == "rbf" and slot == "atmosphere_density"):
         return None
+    if network == "rbf":
+        from semidae.core.modules.rbf import RBFNetwork
+
+        net = RBFNetwork(RBF_CENTERS, 38 * np.pi / 180, 65 * np.pi / 180, output_scale=0.02).to_dict()
+        what = ("C_L" if slot == "lift_coefficient" else "C_D") + "(α)"
+        return Candidate(slot, "neural", f"{what} differs by a shape learned by a neural module "
+                         f"({RBF_CENTERS}-unit RBF network) added to the nominal law",
+                         modules={slot: {"kind": "law+mlp", "law": dict(law), "mlp": net}},
+                         fit_modules=(slot,), onset_ok=True, extra={"n_module_params": {slot: RBF_CENTERS}})
     if slot == "atmosphere_density":
         p = law["params"]
         rho70 = p["rho0"] * np.exp(-70e3 / p["scale_height"])
@@ -160,6 +179,27 @@ def neural_slot_candidate(nominal: ModelDescription, slot: str, hidden: int = 8,
                      modules={slot: {"kind": "law+mlp", "law": dict(law), "mlp": mlp}},
                      fit_modules=(slot,), onset_ok=True,
                      extra={"n_module_params": {slot: 3 * hidden + 1}})
+
+
+def formula_candidate(neural: Candidate, formula) -> Candidate:
+    """The neural candidate with its network replaced by a formula (a ``FormulaFit`` of
+    :mod:`semidae.core.diagnose.formula` over the slot's input names): same slot, corrections and
+    onset rule; the formula's parameters start at their values fitted to the network's samples
+    and are then fitted like a law's (the base law, if any, stays frozen)."""
+    from dataclasses import replace
+
+    slot = neural.fit_modules[0]
+    old = neural.modules[slot]
+    mod = {"kind": "formula", "expression": formula.expression, "inputs": list(formula.inputs),
+           "params": formula.values(), "units": {k: p["unit"] for k, p in formula.parameters.items()}}
+    if old.get("kind") == "law+mlp":
+        mod["base"] = dict(old["law"])
+    return replace(neural, variant="formula",
+                   meaning=f"a term of {', '.join(formula.inputs)} found by sparse regression of the neural "
+                           f"module's shape, refitted through the dynamics",
+                   modules={**neural.modules, slot: mod},
+                   extra={**neural.extra, "n_module_params": {slot: len(formula.parameters)},
+                          "formula": {"expression": formula.expression, "output": formula.output}})
 
 
 def coefficient_shape(model, slot: str, nominal_model) -> dict:
@@ -204,7 +244,7 @@ def fitted_names(model, cand: Candidate) -> list[tuple[str, str]]:
     out = []
     for slot in cand.fit_modules:
         mod = model.modules[slot]
-        if getattr(mod, "kind", "") == "law":
+        if getattr(mod, "kind", "") in ("law", "formula"):
             out += list(zip(mod.param_names, mod.param_units))
         else:
             out += [(f"{slot}.w{i}", "1") for i in range(mod.n_params)]
@@ -231,6 +271,14 @@ def physical_parameters(cand: Candidate, values: dict[str, float], stds: dict[st
 
     P: dict[str, dict] = {}
     nc = nominal.constants
+    if cand.variant == "formula":
+        from semidae.core.diagnose.formula import describe_formula
+
+        slot = cand.fit_modules[0]
+        units = cand.modules[slot].get("units") or {}
+        names = list(cand.modules[slot]["params"])
+        P = {n: item(values[n], stds[n], units.get(n, "")) for n in names}
+        return P, describe_formula(cand.extra["formula"]["output"], cand.extra["formula"]["expression"], P)
     if cand.id == "lift_coefficient" and cand.variant in ("scale", "ripple"):
         cl0_nom = (nominal.modules["lift_coefficient"].get("params") or {}).get("C_L0", 2.7705917645)
         k, sk = values["C_L0"] / cl0_nom, stds["C_L0"] / cl0_nom

@@ -22,14 +22,14 @@ family                  term                               nonlinear parameters 
 ``saturation``          min(x, c), max(x, c)                knee c
 ``clip``                clip(x, c₁, c₂)                     knees c₁ < c₂
 ``exp``                 exp(k x)                            rate k, \\|k\\| (hi − lo) ≤ 12
-``sin``, ``cos``        sin(ω x), cos(ω x)                  frequency ω, up to n/8 periods
+``sin``, ``cos``        sin(ω x), cos(ω x)                  frequency ω, ≤ n/2 periods
 ======================  =================================  ================================
 
 Selection (forward stepwise, then backward elimination): at each step every family's best
 term is found — a linear term by its correlation with the residual orthogonal to the terms
 chosen so far, a nonlinear one by scanning its parameter over a grid (sized by the input's
-range: knees at quantiles, rates up to 12 e-folds over the range, frequencies up to n/8
-periods with a phase step of π/8 at the largest |x|) and refining it — and the term that
+range: knees at quantiles, rates up to 12 e-folds over the range, frequencies up to n/2
+(at most :data:`MAX_PERIODS`) periods with a phase step of π/8 at the largest |x|) and refining it — and the term that
 lowers the criterion most is added; after each addition all nonlinear parameters are refined
 together with the linear ones by variable projection (Golub and Pereyra 1973; the linear
 coefficients eliminated in closed form, the nonlinear ones by ``scipy.optimize.least_squares``).
@@ -62,6 +62,8 @@ from scipy.optimize import least_squares
 
 #: most terms a formula may have
 MAX_TERMS = 6
+#: most periods of sin(ω x) over an input's range the frequency scan tries (and n/2 for n samples)
+MAX_PERIODS = 40
 
 
 # ------------------------------------------------------------------ the library
@@ -114,7 +116,7 @@ def _rates(cols: np.ndarray, rng: np.ndarray, n: int) -> np.ndarray:
 
 def _omega_max(cols: np.ndarray, rng: np.ndarray, n: int) -> float:
     span = max(rng[0, 1] - rng[0, 0], 1e-300)
-    return 2 * np.pi * max(2.0, n / 8) / span
+    return 2 * np.pi * min(max(2.0, n / 2), MAX_PERIODS) / span
 
 
 def _omega_step(cols: np.ndarray, rng: np.ndarray) -> float:
@@ -207,7 +209,7 @@ class FormulaFit:
     ----------
     expression : str
         The formula in the model-file grammar over ``inputs`` and the names of ``parameters``
-        (``"a1*sin(omega*alpha)"``); parse it with :func:`semidae.core.models.expressions.parse_expression`.
+        (``"a1*sin(omega*alpha)"``); parse it with :func:`semidae.core.kernels.expressions.parse_expression`.
     parameters : dict name -> {"value", "std", "unit"}
         Linear coefficients (``c0`` the constant, ``a1``, ``a2``, … the terms') and nonlinear
         ones (``omega``, ``knee``, ``rate``; numbered when a family repeats), std from the
@@ -248,18 +250,10 @@ class FormulaFit:
         return {k: v["value"] for k, v in self.parameters.items()}
 
     def describe(self) -> str:
-        """One line: ``ΔC_L = a1 sin(ω α), a1 = 0.0128 ± 0.0002, ω = 80.1 ± 0.3 /rad``."""
+        """One line: ``ΔC_L = a1 sin(ω α), a1 = 0.0128 ± 0.0002, ω = 80.1 ± 0.3 1/rad``."""
         if self.is_empty:
             return f"{self.output} = 0 (no formula of the library explains the samples beyond noise)"
-        pretty = self.expression.replace("**", "^").replace("*", " ")
-        for name, greek in (("omega", "ω"), ("alpha", "α"), ("gamma", "γ"), ("lambda", "λ"), ("xi", "ξ")):
-            pretty = _replace_name(pretty, name, greek)
-        items = []
-        for k, p in self.parameters.items():
-            s = "" if p["std"] is None else f" ± {_fmt(p['std'])}"
-            u = "" if p["unit"] in ("", "1") else f" {p['unit']}"
-            items.append(f"{_replace_name(k, 'omega', 'ω')} = {_fmt(p['value'])}{s}{u}")
-        return f"{self.output} = {pretty}, " + ", ".join(items)
+        return describe_formula(self.output, self.expression, self.parameters)
 
     def to_dict(self) -> dict:
         return {"expression": self.expression, "inputs": list(self.inputs), "output": self.output,
@@ -267,12 +261,36 @@ class FormulaFit:
                 "criterion": self.criterion, "description": self.describe(), "path": self.path}
 
 
-def _replace_name(text: str, name: str, new: str) -> str:
-    return re.sub(rf"(?<![A-Za-z0-9_]){re.escape(name)}(?![A-Za-z0-9_])", new, text)
+_GREEK = (("omega", "ω"), ("alpha", "α"), ("gamma", "γ"), ("lambda", "λ"), ("xi", "ξ"), ("beta", "β"))
 
 
-def _fmt(v: float) -> str:
-    return f"{v:.4g}"
+def describe_formula(output: str, expression: str, parameters: Mapping[str, dict]) -> str:
+    """``output = expression, name = value ± std unit, ...`` with Greek letters for Greek names."""
+    pretty = _greek(expression.replace("**", "^").replace("*", " "))
+    items = []
+    for k, p in parameters.items():
+        std = p.get("std")
+        s = "" if std is None else f" ± {std:.2g}"
+        u = "" if p.get("unit") in (None, "", "1") else f" {p['unit']}"
+        items.append(f"{_greek(k)} = {_fmt(p['value'], std)}{s}{u}")
+    return f"{output} = {pretty}" + (", " + ", ".join(items) if items else "")
+
+
+def _greek(text: str) -> str:
+    """Greek letters for the names of Greek letters (``omega2`` -> ``ω2``), not inside longer names."""
+    for name, greek in _GREEK:
+        text = re.sub(rf"(?<![A-Za-z0-9_]){name}(\d*)(?![A-Za-z_])", greek + r"\1", text)
+    return text
+
+
+def _fmt(v: float, std: float | None = None) -> str:
+    """A value to 4 significant digits, or with a standard error to the std's second significant digit."""
+    if std is None or not np.isfinite(std) or std <= 0 or not np.isfinite(v):
+        return f"{v:.4g}"
+    decimals = int(np.floor(-np.log10(std))) + 2
+    if decimals < 0 or decimals > 12 or abs(v) >= 1e7:
+        return f"{v:.4g}"
+    return f"{v:.{decimals}f}"
 
 
 def _design(terms: list[FormulaTerm], X: np.ndarray, const: bool) -> np.ndarray:
@@ -535,7 +553,7 @@ def _assemble(p: _Problem, terms, const, coef, rss, crit, inputs, units, output,
         a = f"a{k}"
         pnames.append(a)
         tu = fam.unit(in_units)
-        tu = tu if re.fullmatch(r"[A-Za-z_]+", tu) else f"({tu})"
+        tu = tu if tu in ("", "1") or re.fullmatch(r"[A-Za-z_]+", tu) else f"({tu})"
         punits.append(out_unit if tu in ("", "1") else (f"1/{tu}" if out_unit in ("", "1") else f"{out_unit}/{tu}"))
         texts.append(f"{a}*{fam.text(names, own)}")
     expression = " + ".join(texts) if texts else "0"

@@ -6,7 +6,9 @@ correlation_time_s, bandwidth_hz}; robust, huber_k, outliers [{recording, row, t
 size_sigma}]), located {channels, equations,
 onset_s, drivers, ...}, residual_map {equations, t, values}, explanation (best first:
 {effect, description, parameters {name: {value, std, unit}}, evidence}), alternatives,
-ambiguous, ambiguity, neural, fit (errors before/after in noise units on the recordings and
+ambiguous, ambiguity, neural (the equation correction's report, and ``formula`` when a neural term
+was written as a formula: {slot, inputs, samples, from_network, expression, description, parameters,
+kept, rule, holdout_rms_noise_units, bic}), fit (errors before/after in noise units on the recordings and
 holdouts), holdout_overlay {t, channels: {name: {recorded, nominal, corrected}}}, residuals,
 screening, corrected_model, seconds, files.
 """
@@ -154,6 +156,26 @@ def _evidence(ev: dict) -> str:
     return "<br>".join(parts) or "—"
 
 
+def _formula_html(f: dict | None) -> str:
+    """The neural term written as a formula: from the network's samples, refitted, kept or why not."""
+    if not f:
+        return ""
+    net = (f.get("from_network") or {}).get("description")
+    parts = [f"<h2>From the neural term to a formula ({html.escape(str(f.get('slot', '')))})</h2>"]
+    if net:
+        parts.append(f"<p>Sparse regression of the network's values at {f.get('samples')} input points: "
+                     f"<code>{html.escape(net)}</code></p>")
+    if f.get("description"):
+        verdict = "kept" if f.get("kept") else "not kept"
+        parts.append(f"<p>Refitted through the dynamics ({verdict}: {html.escape(str(f.get('rule', '')))}): "
+                     f"<b>{html.escape(f['description'])}</b></p>")
+        parts.append("<table class=params><tr><th>parameter</th><th>value</th><th>± 1σ</th><th>unit</th></tr>"
+                     f"{_param_rows(f.get('parameters') or {})}</table>")
+    elif f.get("reason"):
+        parts.append(f"<p>No formula: {html.escape(f['reason'])}</p>")
+    return "".join(parts)
+
+
 def render_html(rep: dict, figure_file: str | None = None) -> str:
     """Self-contained HTML report with Plotly embedded (works offline).
 
@@ -234,6 +256,7 @@ def render_html(rep: dict, figure_file: str | None = None) -> str:
                             f"<td class=num>{v['nominal']:.3g}</td><td class=num>{v['corrected']:.3g}</td></tr>")
     summary = fit.get("holdout_summary")
     holdout_html = f"<p><b>Holdout:</b> {html.escape(summary['verdict'])}</p>" if summary else ""
+    holdout_html += _formula_html((rep.get("neural") or {}).get("formula"))
     amb = rep.get("ambiguity")
     amb_html = ""
     if amb:

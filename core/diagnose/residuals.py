@@ -182,7 +182,7 @@ class HypothesisObjective:
                 names.append(field_of.get(name, name))
             else:
                 mod = self.model.modules[name]
-                names += list(mod.param_names) if getattr(mod, "kind", "") == "law" else [
+                names += list(mod.param_names) if getattr(mod, "kind", "") in ("law", "formula") else [
                     f"{name}.w{i}" for i in range(size)]
         names += [f"offset_{ch}" for ch, _ in self.offsets]
         for r in self.recs:

@@ -40,8 +40,8 @@ import numpy as np
 from semidae.core.kernels.codegen import c_kernel_source
 from semidae.core.numerics.dae import ParameterSelection
 from semidae.core.kernels import kernel_cache
-from semidae.core.modules.laws import (LAWS, CorrectedLaw, ExpressionLaw, NeuralModule, declared_range, law_expression,
-                                       law_kernel_spec)
+from semidae.core.modules.laws import (LAWS, CorrectedLaw, ExpressionLaw, FormulaLaw, NeuralModule, declared_range,
+                                       expression_kernel_spec, formula_expression, law_expression, law_kernel_spec)
 
 TEMPLATE = Path(__file__).with_name("native_radau.c")
 #: activations of semidae.core.modules.mlp.MLP by their number in native_radau.c
@@ -96,11 +96,13 @@ def source(model, form: str) -> str:
     """The complete C source of ``model``'s compiled F-layer integrating ``form``."""
     # models without a structural cache key keep their sources on themselves (an id() could be reused)
     store = _SOURCES if model.cache_key is not None else model.__dict__.setdefault("_native_sources", {})
-    key = (model.cache_key, form, tuple(sorted(LAWS)))
+    formulas = _formulas(model)
+    key = (model.cache_key, form, tuple(sorted(LAWS)), tuple(formulas))
     if key in store:
         return store[key]
     disk_key = kernel_cache.fingerprint(model.structure_key(), "native", form,
-                                        *(k for name in sorted(LAWS) for k in (name, law_expression(name, 1)[2])))
+                                        *(k for name in sorted(LAWS) for k in (name, law_expression(name, 1)[2])),
+                                        *(formula_expression(*f)[2] for f in formulas))
     entry = kernel_cache.load(disk_key)
     if entry is not None and "source" in entry:
         store[key] = entry["source"]
@@ -138,6 +140,12 @@ def source(model, form: str) -> str:
         parts.append(c_kernel_source(args, outs, f"law_{k}"))
         call = f"law_{k}(x, p, v, dx{', dp' if npar else ''})"
         cases.append(f"    case {k}: {call}; nin = {nin}; np_ = {npar}; break;")
+    for j, sig in enumerate(formulas):  # the model's formulas: law cases after the built-in laws
+        k = len(_LAW_IDS) + j
+        xs, ps, expr = formula_expression(*sig)
+        parts.append(c_kernel_source(*expression_kernel_spec(xs, ps, expr), f"law_{k}"))
+        call = f"law_{k}(x, p, v, dx{', dp' if ps else ''})"
+        cases.append(f"    case {k}: {call}; nin = {len(xs)}; np_ = {len(ps)}; break;")
     parts.append("static void law_eval(int id, const double *x, const double *p, double *v, double *dv_dx, double *dv_dp)\n{\n"
                  "    double dx[16], dp[64];\n    int nin = 0, np_ = 0;\n    switch (id) {\n" + "\n".join(cases) +
                  "\n    default: *v = 0.0; break;\n    }\n"
@@ -233,6 +241,24 @@ def _law_term(law: ExpressionLaw, ints: list, doubles: list, trainable: bool) ->
     return (0, ioff, doff, int(trainable))
 
 
+def _formulas(model) -> list[tuple]:
+    """Signatures (expression, inputs, parameter names) of the distinct formulas in the model's
+    slots, in slot order: compiled as the law cases after the built-in laws."""
+    out: list[tuple] = []
+    for s in model.slots:
+        mod = model.modules[s.name]
+        if isinstance(mod, FormulaLaw) and mod.signature not in out:
+            out.append(mod.signature)
+    return out
+
+
+def _formula_term(mod: FormulaLaw, formulas: list[tuple], ints: list, doubles: list) -> tuple:
+    ioff, doff = len(ints), len(doubles)
+    ints += [len(_LAW_IDS) + formulas.index(mod.signature)]
+    doubles += [*mod.get_params()]
+    return (0, ioff, doff, 1)
+
+
 def _window_term(mod: CorrectedLaw, ints: list, doubles: list) -> tuple:
     """The fade window of a law + correction (``core.modules.laws.fade_window``) as term type 3."""
     lo, hi = declared_range(mod.correction.mlp)
@@ -247,9 +273,13 @@ def _encode_modules(model) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     ints: list = []
     doubles: list = []
     tables = []
+    formulas = _formulas(model)
     for s in model.slots:
         mod = model.modules[s.name]
-        if isinstance(mod, ExpressionLaw):
+        if isinstance(mod, FormulaLaw):  # a frozen base law (when given) plus the formula
+            terms = ([_law_term(mod.base, ints, doubles, False)] if mod.base is not None else [])
+            terms.append(_formula_term(mod, formulas, ints, doubles))
+        elif isinstance(mod, ExpressionLaw):
             terms = [_law_term(mod, ints, doubles, True)]
         elif isinstance(mod, NeuralModule):
             terms = [_network_term(mod.mlp, ints, doubles, True)]

@@ -100,7 +100,7 @@ def cmd_diagnose(args) -> int:
 
     if is_model_file(args.model):
         return cmd_diagnose_file(args)
-    for option in ("calibrate", "test", "exclude"):
+    for option in ("calibrate", "test"):
         if getattr(args, option):
             raise CliError(f"--{option}: only with a model file (--model FILE)")
     desc = _load_description(args.model)
@@ -124,8 +124,13 @@ def cmd_diagnose(args) -> int:
         prior = initial_state_prior(dict(_key_value(v, "--initial-state-sigma") for v in args.initial_state_sigma or []))
     except ValueError as exc:
         raise CliError(f"--initial-state-sigma: {exc}") from None
-    res = diagnose(recs, hold, desc, progress, initial_state_sigma=prior, noise_model=args.noise_model,
-                   robust=args.robust)
+    try:
+        res = diagnose(recs, hold, desc, progress, initial_state_sigma=prior, noise_model=args.noise_model,
+                       robust=args.robust, exclude=tuple(args.exclude or ()))
+    except ValueError as exc:
+        if str(exc).startswith("exclude:"):
+            raise CliError(f"--{exc}") from None
+        raise
     try:
         rep = write_outputs(res, args.out, names, figures=args.figures)
     except FiguresUnavailable as exc:
@@ -151,7 +156,9 @@ def register(sub) -> None:
                    help="with a model file: a test recording, only evaluated (free run from the first recording's "
                         "fitted initial state), never used to fit or choose (repeatable)")
     s.add_argument("--exclude", nargs="+", metavar="ID",
-                   help="with a model file: hypothesis ids (constant:k1) or kinds (sensor_delay) left out")
+                   help="hypotheses left out: with a model file ids (constant:k1) or kinds (sensor_delay); for the "
+                        "vehicle library candidates by id or id:variant (lift_coefficient:ripple), so the diagnosis "
+                        "finds the effect by the general route, a neural module written as a formula")
     add_option(s, DiagnoseParams, "sigma")
     s.add_argument("--initial-state-sigma", nargs="+", metavar="CHANNEL=SIGMA",
                    help="1 sigma of the prior on a re-estimated initial state, boundary units (default ten sensor "

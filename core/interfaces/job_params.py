@@ -135,8 +135,11 @@ class DiagnoseParams(_Params):
         None, description="model file only: test recordings, evaluated (free run from the first recording's fitted "
                           "initial state), never used to fit or choose")
     calibrate: list[str] = Field([], description="model file only: constants fitted as part of the nominal model")
-    exclude: list[str] = Field([], description="model file only: hypothesis ids (constant:k1) or kinds "
-                                               "(sensor_delay) left out of the library")
+    exclude: list[str] = Field([], description="hypotheses left out of the library: for a model file ids "
+                                               "(constant:k1) or kinds (sensor_delay); for the vehicle library "
+                                               "candidates by id or id:variant (lift_coefficient:ripple), so the "
+                                               "diagnosis finds the effect by the general route, a neural module "
+                                               "written as a formula")
     sigma: Literal["data", "file"] = Field(
         "data", description="model file only: sensor noise from the recordings' second differences (data) or the "
                             "outputs' declared sigma (file)")

@@ -1,7 +1,7 @@
 """From a model file to a :class:`~semidae.core.kernels.symbolic.SymbolicDAE` and its run setup.
 
 The validated :class:`~semidae.core.models.model_file.ModelFile` names every symbol; this module
-parses each expression with :mod:`semidae.core.models.expressions` (never evaluating text) and
+parses each expression with :mod:`semidae.core.kernels.expressions` (never evaluating text) and
 assembles the same model object a power user writes by hand with the Python API:
 
 - a slot with only a ``law`` is that expression, inlined where the slot's name is used (its
@@ -29,7 +29,7 @@ import sympy as sp
 
 from semidae.core.kernels.symbolic import Constant, Slot, SlotModule, SymbolicDAE
 from semidae.core.models.description import Setup
-from semidae.core.models.expressions import ExpressionError, parse_expression
+from semidae.core.kernels.expressions import ExpressionError, parse_expression
 from semidae.core.models.model_file import (InitialValue, ModelFile, ModelFileError, NeuralSpec, SourceText,
                                             VariableSpec, column_name, read_model_file, unit_scale)
 from semidae.core.modules.laws import NeuralModule

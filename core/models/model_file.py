@@ -10,7 +10,7 @@ docs/model-file.md documents the format with a complete example; the JSON Schema
 
 Reading is parsing only: TOML through the standard library's :mod:`tomllib`, JSON through
 :mod:`json`, then :class:`ModelFile` (pydantic, unknown keys rejected). Expressions are parsed
-later by :mod:`semidae.core.models.expressions`, never evaluated. Every error is a
+later by :mod:`semidae.core.kernels.expressions`, never evaluated. Every error is a
 :class:`ModelFileError` naming the key path (``states.x1.range``) and the line (and column
 where known) in the file.
 """
@@ -28,7 +28,7 @@ from typing import Literal, Union
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
-from semidae.core.models.expressions import RESERVED
+from semidae.core.kernels.expressions import RESERVED
 
 SCHEMA_VERSION = 1
 SCHEMA_FILE = Path(__file__).with_name("model_file.schema.json")

@@ -10,7 +10,10 @@ Modules here:
   C_L and C_D laws of SPEC.md, the exponential atmosphere, the paper's failure law);
 - :class:`NeuralModule` — an MLP (``semidae.core.modules.mlp.MLP``) in the slot, replacing the law;
 - :class:`CorrectedLaw` — a law plus an additive MLP correction (only the MLP is trained),
-  faded out beyond the input range its training data visited (:func:`fade_window`).
+  faded out beyond the input range its training data visited (:func:`fade_window`);
+- :class:`FormulaLaw` — a formula written in the model-file grammar (:mod:`semidae.core.kernels.expressions`)
+  with named parameters, optionally added to a frozen law (what a neural correction becomes once
+  :mod:`semidae.core.diagnose.formula` has turned it into a closed form).
 
 All share ``value_and_grads(x) -> (v (M,), dv_dx (M, k), dv_dw (M, P))``, a flat parameter
 vector (``get_params``/``set_params``) and a JSON form (``to_dict``/:func:`module_from_dict`).
@@ -26,6 +29,7 @@ import numpy as np
 import sympy as sp
 
 from semidae.core.kernels import kernel_cache
+from semidae.core.kernels.expressions import RESERVED, ExpressionError, parse_expression
 from semidae.core.kernels.symbolic import SlotModule  # noqa: F401  (the slot contract; re-exported)
 from semidae.core.kernels.codegen import KernelArg, kernel_from_source, kernel_source, output
 
@@ -81,7 +85,11 @@ def law_expression(law_name: str, n_inputs: int):
 
 def law_kernel_spec(law_name: str, n_inputs: int):
     """Arguments and outputs (v, dv_dx, dv_dp) of a law's kernel; shared with :mod:`semidae.core.flayer.native`."""
-    xs, ps, expr = law_expression(law_name, n_inputs)
+    return expression_kernel_spec(*law_expression(law_name, n_inputs))
+
+
+def expression_kernel_spec(xs, ps, expr):
+    """Kernel arguments (x per point, p shared) and outputs v, dv_dx, dv_dp of an expression in xs and ps."""
     outs = [output("v", [expr]), output("dv_dx", [sp.diff(expr, x) for x in xs])]
     if ps:
         outs.append(output("dv_dp", [sp.diff(expr, p) for p in ps]))
@@ -91,11 +99,14 @@ def law_kernel_spec(law_name: str, n_inputs: int):
 @lru_cache(maxsize=None)
 def _law_kernel(law_name: str, n_inputs: int):
     """The law's NumPy kernel, its source kept on disk between processes (:mod:`semidae.core.kernels.kernel_cache`)."""
-    name = f"law_{law_name}"
-    key = kernel_cache.fingerprint("law", name, str(n_inputs), law_expression(law_name, n_inputs)[2])
+    return _cached_kernel(f"law_{law_name}", n_inputs, law_expression(law_name, n_inputs))
+
+
+def _cached_kernel(name: str, n_inputs: int, xs_ps_expr):
+    key = kernel_cache.fingerprint("law", name, str(n_inputs), xs_ps_expr[2])
     entry = kernel_cache.load(key)
     if entry is None or "source" not in entry:
-        entry = {"source": kernel_source(*law_kernel_spec(law_name, n_inputs), name)}
+        entry = {"source": kernel_source(*expression_kernel_spec(*xs_ps_expr), name)}
         kernel_cache.save(key, entry)
     return kernel_from_source(entry["source"], name)
 
@@ -318,6 +329,155 @@ class CorrectedLaw:
         return out
 
 
+#: most inputs and parameters of a formula (the compiled path's limits)
+MAX_FORMULA_INPUTS, MAX_FORMULA_PARAMS = 16, 64
+
+
+def _check_names(names, what: str) -> tuple[str, ...]:
+    if not isinstance(names, (list, tuple)) or not all(isinstance(n, str) for n in names):
+        raise ValueError(f"formula {what} must be a list of names")
+    for n in names:
+        if not n.isidentifier() or n in RESERVED:
+            raise ValueError(f"formula {what}: {n!r} is not a usable name (an identifier, not one of the "
+                             f"grammar's functions, 'pi' or 't')")
+    if len(set(names)) != len(names):
+        raise ValueError(f"formula {what}: repeated names in {list(names)}")
+    return tuple(names)
+
+
+@lru_cache(maxsize=256)
+def formula_expression(expression: str, inputs: tuple[str, ...], params: tuple[str, ...]):
+    """(input symbols x0.., parameter symbols p0.., SymPy expression) of a formula's text.
+
+    The text is read by the model-file grammar's whitelisting parser (never evaluated as Python);
+    it may use the ``inputs`` and ``params`` names. Raises ExpressionError (a ValueError) naming
+    the column of the offending part.
+    """
+    xs = sp.symbols(f"x0:{len(inputs)}", real=True)
+    ps = sp.symbols(f"p0:{len(params)}", real=True) if params else ()
+    expr = parse_expression(expression, {**dict(zip(inputs, xs)), **dict(zip(params, ps))})
+    if isinstance(expr, sp.logic.boolalg.Boolean) and not isinstance(expr, sp.Expr):
+        raise ExpressionError("a formula must be a number-valued expression, not a condition")
+    return xs, ps, sp.sympify(expr)
+
+
+class FormulaLaw:
+    """A formula in a slot: text in the model-file grammar over the slot's inputs and named
+    parameters, which are its flat vector (fitted like a law's), optionally added to a ``base`` law
+    whose own parameters stay frozen:
+
+        v(x) = base(x) + f(x; p)    (f alone without a base)
+
+    Value and derivatives in x and p come from the SymPy expression printed as a NumPy kernel
+    (and as C for the compiled F-layer, :mod:`semidae.core.flayer.native`), as for the built-in laws.
+
+    Parameters
+    ----------
+    expression : str
+        e.g. ``"a1*sin(omega*alpha)"``.
+    inputs : list of str
+        The names the expression gives the slot's inputs, in the slot's input order.
+    params : mapping name -> value
+        The parameters, in the order of the flat vector.
+    units : mapping name -> unit, optional
+        The parameters' units (for reports).
+    base : ExpressionLaw, optional
+    """
+
+    kind = "formula"
+
+    def __init__(self, expression: str, inputs, params: dict[str, float] | None = None,
+                 units: dict[str, str] | None = None, base: ExpressionLaw | None = None,
+                 n_inputs: int | None = None):
+        if not isinstance(expression, str):
+            raise ValueError("formula expression must be a string")
+        self.inputs = _check_names(list(inputs or []), "inputs")
+        params = dict(params or {})
+        names = _check_names(list(params), "params")
+        clash = set(names) & set(self.inputs)
+        if clash:
+            raise ValueError(f"formula params and inputs share the name(s) {sorted(clash)}")
+        if n_inputs is not None and n_inputs != len(self.inputs):
+            raise ValueError(f"formula inputs: the slot has {n_inputs} input(s), the formula names {len(self.inputs)}")
+        if len(self.inputs) > MAX_FORMULA_INPUTS or len(names) > MAX_FORMULA_PARAMS:
+            raise ValueError(f"formula: at most {MAX_FORMULA_INPUTS} inputs and {MAX_FORMULA_PARAMS} parameters")
+        if base is not None and not isinstance(base, ExpressionLaw):
+            raise ValueError("formula base must be a law (kind 'law')")
+        if base is not None and base.n_inputs != len(self.inputs):
+            raise ValueError(f"formula base law {base.law.name!r} takes {base.n_inputs} input(s), "
+                             f"the formula {len(self.inputs)}")
+        self.expression = expression
+        self.names = names
+        units = dict(units or {})
+        self.units = {n: str(units.get(n, "")) for n in names}
+        self.base = base
+        self._p = np.array([float(params[n]) for n in names])
+        if not np.all(np.isfinite(self._p)):
+            raise ValueError("formula params must be finite numbers")
+        xs, ps, expr = formula_expression(expression, self.inputs, self.names)
+        free = expr.free_symbols - set(xs) - set(ps)
+        if free:
+            raise ValueError(f"formula expression uses undeclared symbol(s) {sorted(map(str, free))}")
+        self._kernel = _cached_kernel("formula", len(self.inputs), (xs, ps, expr))
+
+    @property
+    def signature(self) -> tuple:
+        """What the compiled kernel depends on: (expression, inputs, parameter names)."""
+        return (self.expression, self.inputs, self.names)
+
+    @property
+    def param_names(self) -> list[str]:
+        return list(self.names)
+
+    @property
+    def param_units(self) -> list[str]:
+        return [self.units[n] for n in self.names]
+
+    @property
+    def n_params(self) -> int:
+        return len(self._p)
+
+    def get_params(self) -> np.ndarray:
+        return self._p.copy()
+
+    def set_params(self, theta: np.ndarray) -> None:
+        theta = np.asarray(theta, dtype=float).reshape(-1)
+        if theta.shape != self._p.shape or not np.all(np.isfinite(theta)):
+            raise ValueError(f"formula: expected {self.n_params} finite parameters, got {theta.shape}")
+        self._p = theta.copy()
+
+    def formula_value_and_grads(self, x: np.ndarray):
+        """The formula alone (no base): v (M,), dv_dx (M, k), dv_dp (M, P)."""
+        out = self._kernel(np.asarray(x, dtype=float).reshape(len(x), -1), self._p)
+        v, dv_dx = out[0][:, 0], out[1]
+        dv_dp = out[2] if len(out) > 2 else np.zeros((len(v), 0))
+        return v, dv_dx, dv_dp
+
+    def value_and_grads(self, x: np.ndarray):
+        v, dx, dp = self.formula_value_and_grads(x)
+        if self.base is not None:
+            v0, d0, _ = self.base.value_and_grads(x)
+            v, dx = v + v0, dx + d0
+        return v, dx, dp
+
+    def value(self, x: np.ndarray) -> np.ndarray:
+        return self.value_and_grads(x)[0]
+
+    def describe(self) -> str:
+        vals = ", ".join(f"{n} = {v:.6g}" for n, v in zip(self.names, self._p))
+        text = self.expression + (f" with {vals}" if vals else "")
+        return f"{self.base.describe()} + {text}" if self.base is not None else text
+
+    def to_dict(self) -> dict:
+        out = {"kind": "formula", "expression": self.expression, "inputs": list(self.inputs),
+               "params": {n: float(v) for n, v in zip(self.names, self._p)}}
+        if any(self.units.values()):
+            out["units"] = dict(self.units)
+        if self.base is not None:
+            out["base"] = self.base.to_dict()
+        return out
+
+
 def module_from_dict(d: dict, n_inputs: int | None = None) -> SlotModule:
     """Rebuild a slot module from :meth:`to_dict` output (raises ValueError naming the field)."""
     from semidae.core.modules.mlp import MLP
@@ -337,4 +497,13 @@ def module_from_dict(d: dict, n_inputs: int | None = None) -> SlotModule:
         return CorrectedLaw(module_from_dict(d["law"], n_inputs),
                             NeuralModule(network(d.get("mlp")), VisitedRange.from_dict(d.get("visited"))),
                             None if d.get("fade") is None else float(d["fade"]))
-    raise ValueError(f"module kind {kind!r} is not one of 'law', 'mlp', 'law+mlp'")
+    if kind == "formula":
+        base = d.get("base")
+        if base is not None and (not isinstance(base, dict) or base.get("kind") != "law"):
+            raise ValueError("formula base must be a law description ({'kind': 'law', ...})")
+        params = d.get("params") or {}
+        if not isinstance(params, dict):
+            raise ValueError("formula params must be an object {name: value}")
+        return FormulaLaw(d.get("expression"), d.get("inputs") or [], params, d.get("units"),
+                          None if base is None else module_from_dict(base, n_inputs), n_inputs)
+    raise ValueError(f"module kind {kind!r} is not one of 'law', 'mlp', 'law+mlp', 'formula'")

@@ -111,7 +111,35 @@ def _cached_kernel(name: str, n_inputs: int, xs_ps_expr):
     return kernel_from_source(entry["source"], name)
 
 
-class ExpressionLaw:
+class _KernelParameters:
+    """What the closed-form modules share: a flat parameter vector ``_p`` and a kernel
+    ``_kernel(x (M, k), p) -> [v (M, 1), dv_dx (M, k), dv_dp (M, P) if P]``; ``_label`` names
+    the module in errors."""
+
+    _p: np.ndarray
+    _label: str
+
+    @property
+    def n_params(self) -> int:
+        return len(self._p)
+
+    def get_params(self) -> np.ndarray:
+        return self._p.copy()
+
+    def set_params(self, theta: np.ndarray) -> None:
+        theta = np.asarray(theta, dtype=float).reshape(-1)
+        if theta.shape != self._p.shape or not np.all(np.isfinite(theta)):
+            raise ValueError(f"{self._label}: expected {self.n_params} finite parameters, got {theta.shape}")
+        self._p = theta.copy()
+
+    def _kernel_values(self, x: np.ndarray):
+        out = self._kernel(np.asarray(x, dtype=float).reshape(len(x), -1), self._p)
+        v, dv_dx = out[0][:, 0], out[1]
+        dv_dp = out[2] if len(out) > 2 else np.zeros((len(v), 0))
+        return v, dv_dx, dv_dp
+
+
+class ExpressionLaw(_KernelParameters):
     """A built-in closed-form law in a slot; its physical parameters are its flat vector."""
 
     kind = "law"
@@ -127,6 +155,7 @@ class ExpressionLaw:
             raise ValueError(f"law {law!r} has no parameter(s) {sorted(unknown)}; allowed: {names}")
         self._p = np.array([float((params or {}).get(n, d)) for n, d, _ in self.law.params])
         self._kernel = _law_kernel(law, self.n_inputs)
+        self._label = f"law {law}"
 
     @property
     def param_names(self) -> list[str]:
@@ -136,24 +165,8 @@ class ExpressionLaw:
     def param_units(self) -> list[str]:
         return [p[2] for p in self.law.params]
 
-    @property
-    def n_params(self) -> int:
-        return len(self._p)
-
-    def get_params(self) -> np.ndarray:
-        return self._p.copy()
-
-    def set_params(self, theta: np.ndarray) -> None:
-        theta = np.asarray(theta, dtype=float).reshape(-1)
-        if theta.shape != self._p.shape or not np.all(np.isfinite(theta)):
-            raise ValueError(f"law {self.law.name}: expected {self.n_params} finite parameters, got {theta.shape}")
-        self._p = theta.copy()
-
     def value_and_grads(self, x: np.ndarray):
-        out = self._kernel(np.asarray(x, dtype=float).reshape(len(x), -1), self._p)
-        v, dv_dx = out[0][:, 0], out[1]
-        dv_dp = out[2] if len(out) > 2 else np.zeros((len(v), 0))
-        return v, dv_dx, dv_dp
+        return self._kernel_values(x)
 
     def value(self, x: np.ndarray) -> np.ndarray:
         return self.value_and_grads(x)[0]
@@ -361,7 +374,7 @@ def formula_expression(expression: str, inputs: tuple[str, ...], params: tuple[s
     return xs, ps, sp.sympify(expr)
 
 
-class FormulaLaw:
+class FormulaLaw(_KernelParameters):
     """A formula in a slot: text in the model-file grammar over the slot's inputs and named
     parameters, which are its flat vector (fitted like a law's), optionally added to a ``base`` law
     whose own parameters stay frozen:
@@ -419,6 +432,7 @@ class FormulaLaw:
         if free:
             raise ValueError(f"formula expression uses undeclared symbol(s) {sorted(map(str, free))}")
         self._kernel = _cached_kernel("formula", len(self.inputs), (xs, ps, expr))
+        self._label = f"formula {expression!r}"
 
     @property
     def signature(self) -> tuple:
@@ -433,28 +447,8 @@ class FormulaLaw:
     def param_units(self) -> list[str]:
         return [self.units[n] for n in self.names]
 
-    @property
-    def n_params(self) -> int:
-        return len(self._p)
-
-    def get_params(self) -> np.ndarray:
-        return self._p.copy()
-
-    def set_params(self, theta: np.ndarray) -> None:
-        theta = np.asarray(theta, dtype=float).reshape(-1)
-        if theta.shape != self._p.shape or not np.all(np.isfinite(theta)):
-            raise ValueError(f"formula: expected {self.n_params} finite parameters, got {theta.shape}")
-        self._p = theta.copy()
-
-    def formula_value_and_grads(self, x: np.ndarray):
-        """The formula alone (no base): v (M,), dv_dx (M, k), dv_dp (M, P)."""
-        out = self._kernel(np.asarray(x, dtype=float).reshape(len(x), -1), self._p)
-        v, dv_dx = out[0][:, 0], out[1]
-        dv_dp = out[2] if len(out) > 2 else np.zeros((len(v), 0))
-        return v, dv_dx, dv_dp
-
     def value_and_grads(self, x: np.ndarray):
-        v, dx, dp = self.formula_value_and_grads(x)
+        v, dx, dp = self._kernel_values(x)  # the formula alone, then the frozen base
         if self.base is not None:
             v0, d0, _ = self.base.value_and_grads(x)
             v, dx = v + v0, dx + d0

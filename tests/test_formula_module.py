@@ -84,12 +84,19 @@ def test_bad_formulas_are_refused_naming_the_problem(change, words):
         parse_description(d)
 
 
-def test_an_unknown_exclusion_is_refused_by_name():
-    from semidae.core.diagnose.api import diagnose
+def test_an_unknown_exclusion_is_refused_by_name(tmp_path, capsys):
+    from semidae.core.interfaces.cli import main
+    from semidae.core.interfaces.job_params import DiagnoseParams
 
     rec, _, _ = synthesize([], 1, steps=60)
-    with pytest.raises(ValueError, match="exclude: unknown candidate.*'lift_ripple'"):
-        diagnose([rec], exclude=("lift_ripple",))
+    write_recording(tmp_path / "rec.csv", rec.t_s, rec.columns)
+    code = main(["diagnose", str(tmp_path / "rec.csv"), "--exclude", "lift_ripple", "--quiet",
+                 "--out", str(tmp_path / "out")])
+    err = capsys.readouterr().err
+    assert code != 0 and "--exclude: unknown candidate(s) 'lift_ripple'" in err and "lift_coefficient:ripple" in err
+    assert not (tmp_path / "out" / "report.json").exists()
+    assert DiagnoseParams(recordings=["r.csv"], exclude=["lift_coefficient:ripple"]).exclude == [
+        "lift_coefficient:ripple"]
 
 
 @pytest.mark.slow

@@ -4,7 +4,9 @@ Pipeline: noise levels from the data → nominal fit (initial states re-estimate
 linearised screening pass (score tests, onset profiles, equation × time map, drivers) →
 detection (two stated tests, :mod:`semidae.core.diagnose.detect`) → nonlinear fits of the promising
 effects and forward selection (:mod:`semidae.core.diagnose.select`) → neural correction when the library
-leaves a significant mismatch (:mod:`semidae.core.diagnose.neural`) → holdout predictions by the
+leaves a significant mismatch (:mod:`semidae.core.diagnose.neural`) → a neural term written as a
+formula and refitted, kept when it predicts the holdout no worse (:mod:`semidae.core.diagnose.neural_formula`)
+→ holdout predictions by the
 nominal and the corrected model (initial states re-estimated on the whole holdout, effect
 parameters frozen) → report.
 """

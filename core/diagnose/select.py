@@ -319,6 +319,8 @@ def describe_terms(ex: Explained, nominal) -> list[dict]:
             text += f", from {t.onset_s:.1f} s after the first sample"
         out.append({"effect": t.cand.id, "variant": t.cand.variant, "description": f"{t.cand.meaning}: {text}",
                     "parameters": params})
+        if t.cand.variant == "formula":  # the closed form a neural term became (neural_formula)
+            out[-1]["formula"] = text
         if entry_shape is not None:
             out[-1]["shape"] = entry_shape
             if t.cand.variant == "neural":

@@ -189,7 +189,8 @@ function renderExplanations(report) {
       el("ol", { class: "explanations", id: "diag-alternatives" }, alts.map((a) => explanationItem(a, "alt")))));
   }
   if (report.neural && typeof report.neural === "object") {
-    box.append(el("h3", {}, "Neural correction (nothing in the library explained it)"), nested(report.neural));
+    box.append(el("h3", {}, report.neural.formula ? "Neural term and the formula it became"
+      : "Neural correction (nothing in the library explained it)"), nested(report.neural));
   }
   box.hidden = false;
 }

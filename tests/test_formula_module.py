@@ -127,3 +127,8 @@ def test_paper_failure_recovered_as_a_formula_with_the_failure_law_excluded(tmp_
     saved = json.loads((tmp_path / "out" / "report.json").read_text())
     assert saved["neural"]["formula"]["expression"] == "a1*sin(omega*alpha)"
     assert out["explanation"][0]["variant"] == "formula"
+    # the corrected model carries the formula with its refitted values, and loads again
+    model = json.loads((tmp_path / "out" / "model.json").read_text())
+    mod = model["modules"]["lift_coefficient"]
+    assert mod["kind"] == "formula" and mod["params"]["omega"] == pytest.approx(p["omega"]["value"], rel=1e-12)
+    build_model(parse_description(model))

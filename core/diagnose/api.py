@@ -153,7 +153,7 @@ def _whiteness(f: FitResult, pw: Prewhitener, recs) -> dict:
     return detect.whiteness_test([(e, recs[i].alpha_rad, v) for i, c, e, v in pw.blocks(f.data_residual())])
 
 
-def _try_neural_slots(nom: FitResult, best: Explained, rest: dict, nominal, pw, recs, say):
+def _try_neural_slots(nom: FitResult, best: Explained, rest: dict, nominal, pw, recs, say, holdout_rms=None):
     """The formula leaves structure: the paper's way, a neural module in a coefficient slot.
 
     Each slot behind a term of the best hypothesis gets a neural module in place of that term
@@ -161,6 +161,11 @@ def _try_neural_slots(nom: FitResult, best: Explained, rest: dict, nominal, pw, 
     several periods over the range), with the other terms kept and, separately, alone (the other
     terms may be patches of the same missing shape). The lowest BIC wins when it beats the
     hypothesis by 6; then each remaining term is dropped if that lowers the BIC further.
+
+    An RBF network is fitted only where the data visited (α held at a few dozen values) and
+    swings between those points, so it is never the explanation itself: when it wins, it is
+    written as a formula (:mod:`semidae.core.diagnose.neural_formula`), and if the formula is not
+    kept the choice is made again among the MLP trials. Returns (best, rest, formula reports).
     """
     from semidae.core.diagnose.effects import neural_slot_candidate
     from semidae.core.diagnose.select import fit_terms
@@ -183,11 +188,32 @@ def _try_neural_slots(nom: FitResult, best: Explained, rest: dict, nominal, pw, 
                 ex = fit_terms(nom, terms, prev=None, max_iterations=10)
                 if ex is not None:
                     trials.append(ex)
+    chosen = _settle_neural(nom, best, trials)
+    reports: list[dict] = []
+    if _has_rbf(chosen):
+        chosen, reports = neural_to_formula(nom, chosen, holdout_rms or (lambda ex: None), say)
+        if _has_rbf(chosen):  # its formula was not kept: choose among the MLP trials
+            for r in reports:
+                r["note"] = "the RBF network is not used as an explanation without its formula"
+            chosen = _settle_neural(nom, best, [ex for ex in trials if not _has_rbf(ex)])
+    if chosen is best:
+        return best, rest, reports
+    return chosen, _whiteness(chosen.fit, pw, recs), reports
+
+
+def _has_rbf(ex: Explained) -> bool:
+    return any(t.cand.extra.get("network") == "rbf" for t in ex.terms)
+
+
+def _settle_neural(nom: FitResult, best: Explained, trials: list[Explained]) -> Explained:
+    """The lowest-BIC trial if it beats ``best`` by 6, with the terms it made redundant dropped."""
+    from semidae.core.diagnose.select import fit_terms
+
     if not trials:
-        return best, rest
+        return best
     cand = min(trials, key=lambda e: e.fit.bic)
     if best.fit.bic - cand.fit.bic <= 6.0:
-        return best, rest
+        return best
     best = cand
     improved = True
     while improved and len(best.terms) > 1:  # backward: drop terms the neural module made redundant
@@ -206,7 +232,7 @@ def _try_neural_slots(nom: FitResult, best: Explained, rest: dict, nominal, pw, 
             ex = fit_terms(nom, terms, prev=None, max_iterations=10)
             if ex is not None and ex.fit.bic < best.fit.bic:
                 best = ex
-    return best, _whiteness(best.fit, pw, recs)
+    return best
 
 
 def diagnose(recordings: Sequence, holdouts: Sequence = (), description: ModelDescription | dict | None = None,
@@ -299,11 +325,13 @@ def diagnose(recordings: Sequence, holdouts: Sequence = (), description: ModelDe
                   "outlier_threshold_z": outliers.OUTLIER_Z if robust == "huber" else None,
                   "n_outliers": len(outlier_list), "outliers": outlier_list[:500]},
     }
-    found = (_explain(nom, sc, scores, int(eq_order[0]), nominal, eqmap, recs, budget_s, say, pw, test["screening"])
-             if detected else None)
-    formulas: list[dict] = []
+    holdout_rms = lambda ex: _holdout_rms(ex, hold, sig)  # noqa: E731
+    found = (_explain(nom, sc, scores, int(eq_order[0]), nominal, eqmap, recs, budget_s, say, pw, test["screening"],
+                      holdout_rms) if detected else None)
+    formulas: list[dict] = list(found["formulas"]) if found else []
     if found and found["best"] is not None and any(is_neural(t.cand) for t in found["best"].terms):
-        found["best"], formulas = neural_to_formula(nom, found["best"], lambda ex: _holdout_rms(ex, hold, sig), say)
+        found["best"], more = neural_to_formula(nom, found["best"], holdout_rms, say)
+        formulas += more
         found["rest"] = _whiteness(found["best"].fit, pw, recs)
     singles = found["singles"] if found else []
     best = found["best"] if found else None
@@ -322,7 +350,8 @@ def diagnose(recordings: Sequence, holdouts: Sequence = (), description: ModelDe
     neural_info = found["neural"] if found else None
     result["neural"] = None if neural_info is None else neural_info.get("report")
     if formulas:  # the neural term written as a formula (kept or not), :mod:`semidae.core.diagnose.neural_formula`
-        result["neural"] = {**(result["neural"] or {}), "formula": formulas[0],
+        shown = next((f for f in formulas if f.get("kept")), formulas[-1])
+        result["neural"] = {**(result["neural"] or {}), "formula": shown,
                             **({"formulas": formulas} if len(formulas) > 1 else {})}
     final = best.fit if best is not None else nom
     say(0.9, "holdout predictions")
@@ -444,7 +473,7 @@ def _mismatch_test(nom: FitResult, sc, scores, recs, sig: dict, pw: Prewhitener)
 
 
 def _explain(nom: FitResult, sc, scores, top_eq: int, nominal, eqmap, recs, budget_s: float, say,
-             pw: Prewhitener, whitened: tuple) -> dict:
+             pw: Prewhitener, whitened: tuple, holdout_rms=None) -> dict:
     """The library's best hypothesis (stepwise, its score tests on the whitened screening
     ``whitened`` = (screening, scores)), its drivers, and a neural module where it leaves structure."""
     from semidae.core.diagnose import neural
@@ -455,8 +484,9 @@ def _explain(nom: FitResult, sc, scores, top_eq: int, nominal, eqmap, recs, budg
     ons = [t.onset_s for t in best.terms if t.onset_s is not None] if best is not None else []
     drivers = locate.rank_drivers(sc, top_eq, min(ons) if ons else None)
     rest = _whiteness(best.fit if best is not None else nom, pw, recs)
+    formulas: list[dict] = []
     if rest["reject"] and best is not None:
-        best, rest = _try_neural_slots(nom, best, rest, nominal, pw, recs, say)
+        best, rest, formulas = _try_neural_slots(nom, best, rest, nominal, pw, recs, say, holdout_rms)
     neural_info = None
     if best is None or (rest["reject"] and rest["statistic"] > 3 * rest["threshold"]):
         say(0.75, "library leaves a mismatch: neural correction")
@@ -464,7 +494,7 @@ def _explain(nom: FitResult, sc, scores, top_eq: int, nominal, eqmap, recs, budg
         if neural_info is not None and neural_info["explained"] is not None:
             best = neural_info["explained"]
     return {"singles": selection.singles, "best": best, "path": selection.path, "drivers": drivers, "rest": rest,
-            "neural": neural_info}
+            "neural": neural_info, "formulas": formulas}
 
 
 def _located(detected: bool, chan_table: dict, eqmap: dict, eq_order, onset, drivers, scores, best) -> dict:

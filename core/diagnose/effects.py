@@ -165,7 +165,8 @@ def neural_slot_candidate(nominal: ModelDescription, slot: str, hidden: int = 8,
         return Candidate(slot, "neural", f"{what} differs by a shape learned by a neural module "
                          f"({RBF_CENTERS}-unit RBF network) added to the nominal law",
                          modules={slot: {"kind": "law+mlp", "law": dict(law), "mlp": net}},
-                         fit_modules=(slot,), onset_ok=True, extra={"n_module_params": {slot: RBF_CENTERS}})
+                         fit_modules=(slot,), onset_ok=True,
+                         extra={"n_module_params": {slot: RBF_CENTERS}, "network": "rbf"})
     if slot == "atmosphere_density":
         p = law["params"]
         rho70 = p["rho0"] * np.exp(-70e3 / p["scale_height"])
@@ -198,7 +199,8 @@ def formula_candidate(neural: Candidate, formula) -> Candidate:
                    meaning=f"a term of {', '.join(formula.inputs)} found by sparse regression of the neural "
                            f"module's shape, refitted through the dynamics",
                    modules={**neural.modules, slot: mod},
-                   extra={**neural.extra, "n_module_params": {slot: len(formula.parameters)},
+                   extra={**{k: v for k, v in neural.extra.items() if k != "network"},
+                          "n_module_params": {slot: len(formula.parameters)},
                           "formula": {"expression": formula.expression, "output": formula.output}})
 
 

@@ -91,6 +91,7 @@ def test_a_density_profile_outside_the_library_gets_a_neural_density(foreign, tm
     right-form model of ~30 fitted parameters on 251 samples errs by ≈ √(30/251) ≈ 0.35 σ."""
     row = foreign.run_case(_case(foreign, "atmosphere_us76"), tmp_path, STEPS)
     assert row["detected"] is True, row["test"]
-    assert row["explanation"] == ["atmosphere_density:neural"], row["explanation"]
+    # the neural ρ(H), or the formula it became when that predicts the holdout no worse
+    assert row["explanation"] in (["atmosphere_density:neural"], ["atmosphere_density:formula"]), row["explanation"]
     assert row["holdout_rms_nominal"] > 3.0
     assert row["holdout_rms_corrected"] <= 0.5

@@ -4,7 +4,7 @@
 (the values a trained neural module takes over the range the data visited, or any noisy
 measurements of a function) and returns the sparsest formula of the candidate library that
 explains them, with its parameters and their standard errors, as text in the model-file
-grammar (:mod:`semidae.core.models.expressions`).
+grammar (:mod:`semidae.core.kernels.expressions`).
 
 The candidate library (:data:`FAMILIES`; docs/diagnosis-formulas.md), each term a function of
 one input x (or two, x and z) with at most two nonlinear parameters, times a linear coefficient:

@@ -24,8 +24,7 @@ Pipeline (docs/diagnosis-any-model.md):
    drivers added to the located equation (``additive_neural:x``) and, for each law slot, a law +
    neural correction (``slot:s``); kept when it lowers the BIC by ``min_dbic``.
 7. **Formula** (:func:`semidae.core.diagnose.model_neural.formula_of`): the neural term's
-   samples turned into a closed form by :mod:`semidae.core.diagnose.formula` when that module is
-   installed, refitted through the dynamics, kept when it predicts the holdout no worse.
+   samples turned into a closed form by :mod:`semidae.core.diagnose.formula`, refitted through the dynamics, kept when it predicts the holdout no worse.
 8. **Test** recordings: only evaluated, never fitted or chosen on, with ``semidae train --test``
    semantics (free run from the first estimation recording's fitted initial state).
 
@@ -47,6 +46,7 @@ from semidae.core.diagnose import detect
 from semidae.core.diagnose import hypotheses as hy
 from semidae.core.diagnose.model_fit import (HypFit, Setting, Term, delta_bic, fit_delay, fit_terms, objective_for,
                                              residual_blocks, screen, truncated)
+from semidae.core.diagnose import model_locate
 from semidae.core.diagnose.model_neural import formula_of, neural_step, physical_drivers
 from semidae.core.diagnose.model_report import (corrected_file, describe, holdout_overlay, holdout_summary,
                                                 residual_overlay)
@@ -232,40 +232,37 @@ def select(setting: Setting, nominal: HypFit, hyps, scores, grid, *, n_fit: int 
 
 # ------------------------------------------------------------------------------ location, drivers, neural
 def _locate(fm: FileModel, f: HypFit, hyps, scores) -> dict:
-    """The located equation(s), drivers and the equation × time map. Uses
-    :mod:`semidae.core.diagnose.model_locate` (Φ-based linearisation) when it is installed;
-    otherwise the equations come from the additive hypotheses' score tests, and the drivers of
-    the located equation are the variables its right-hand side uses."""
+    """The located equation(s), drivers and the equation × time map
+    (:mod:`semidae.core.diagnose.model_locate`: the equation whose error is best explained as a
+    function of the model's variables, :func:`~semidae.core.diagnose.model_locate.rank_equations`;
+    the time map says when). Should the linearisation fail (a model it cannot step), the equations
+    come from the additive hypotheses' score tests and the drivers are the variables the located
+    equation's right-hand side uses."""
     add = sorted([s for s in scores if s.cand.kind == "additive"], key=lambda s: -s.gain)
     out = {"equations": [s.cand.target for s in add if s.gain > max(20.0, 0.5 * add[0].gain)][:3] if add else [],
            "equation_gain": {s.cand.target: float(s.gain) for s in add}, "drivers": [], "driver_gain": [],
-           "residual_map": {"equations": [], "t": [], "values": [], "note": "model_locate not installed"},
+           "residual_map": {"equations": [], "t": [], "values": [], "note": ""},
            "channel_table": {}}
-    try:
-        from semidae.core.diagnose import model_locate  # written in parallel (issue 12, part 2)
-    except ImportError:
-        model_locate = None
     state = out["equations"][0] if out["equations"] else (add[0].cand.target if add else None)
-    if model_locate is not None:
-        try:
-            sc = model_locate.screen_model(f.fm, f.objective, f.theta)
-            eqmap = model_locate.equation_map(sc)
-            out["residual_map"] = {k: eqmap[k] for k in ("equations", "t", "values", "estimate_si", "units")}
-            out["residual_map"]["note"] = "z-scores of a piecewise-constant additive error in each state equation"
-            out["equation_gain"] = dict(zip(eqmap["equations"], map(float, eqmap["gain"])))
-            order = np.argsort(eqmap["gain"])[::-1]
-            top = eqmap["gain"][order[0]]
-            out["equations"] = [eqmap["equations"][k] for k in order if eqmap["gain"][k] > max(20.0, 0.5 * top)][:3]
-            state = eqmap["equations"][order[0]]
-            out["driver_gain"] = model_locate.rank_drivers(sc, state)
-            out["drivers"] = physical_drivers(out["driver_gain"])
-            out["drivers_of"] = {state: out["drivers"]}
-            for other in out["equations"][1:2]:
-                out["drivers_of"][other] = physical_drivers(model_locate.rank_drivers(sc, other))
-            out["channel_table"] = model_locate.channel_table(f.objective, f.theta)
-            out["_screening"] = sc
-        except Exception as exc:  # noqa: BLE001 — location is a report, the diagnosis goes on without it
-            out["residual_map"]["note"] = f"model_locate failed: {type(exc).__name__}: {exc}"
+    try:
+        sc = model_locate.screen_model(f.fm, f.objective, f.theta)
+        eqmap = model_locate.equation_map(sc)
+        out["residual_map"] = {k: eqmap[k] for k in ("equations", "t", "values", "estimate_si", "units")}
+        out["residual_map"]["note"] = "z-scores of a piecewise-constant additive error in each state equation"
+        ranked = model_locate.rank_equations(sc)
+        top = ranked[0]["gain"]
+        out["equation_gain"] = {r["equation"]: float(r["gain"]) for r in ranked}
+        out["equations"] = [r["equation"] for r in ranked if r["gain"] > max(20.0, 0.5 * top)][:3]
+        if ranked[0].get("note"):
+            out["equations_note"] = ranked[0]["note"]
+        state = ranked[0]["equation"]
+        out["driver_gain"] = ranked[0]["drivers"]
+        out["drivers"] = physical_drivers(out["driver_gain"])
+        out["drivers_of"] = {r["equation"]: physical_drivers(r["drivers"]) for r in ranked[:2]}
+        out["channel_table"] = model_locate.channel_table(f.objective, f.theta)
+        out["_screening"] = sc
+    except Exception as exc:  # noqa: BLE001 — location is a report, the diagnosis goes on without it
+        out["residual_map"]["note"] = f"the linearised location failed: {type(exc).__name__}: {exc}"
     if not out["drivers"] and state is not None:
         def used_by(x: str) -> list[str]:
             used = me.names_in(fm.spec.states[x].derivative)
@@ -280,7 +277,7 @@ def _locate(fm: FileModel, f: HypFit, hyps, scores) -> dict:
 
         out["drivers"] = used_by(state)
         out["drivers_of"] = {x: used_by(x) for x in ([state] + [e for e in out["equations"] if e != state])[:2]}
-        out["drivers_note"] = "the variables the located equation uses (model_locate not available)"
+        out["drivers_note"] = "the variables the located equation uses (the linearised location failed)"
     out["state"] = state
     return out
 

@@ -4,7 +4,7 @@ When the selected hypotheses leave the residual far from white, :func:`neural_st
 zero-start network of the located drivers in each located equation
 (:func:`semidae.core.diagnose.hypotheses.neural_additive`) and a neural correction of each law
 slot, fitted through the dynamics. :func:`formula_of` then turns each network into a closed form
-(:func:`semidae.core.diagnose.formula.fit_formula`, when that module is installed) over the
+(:func:`semidae.core.diagnose.formula.fit_formula`) over the
 network's values along the fitted trajectories, refits it through the dynamics and keeps it
 when it predicts the holdout no worse.
 """
@@ -16,7 +16,8 @@ from typing import Sequence
 import numpy as np
 
 from semidae.core.common.progress import Progress
-from semidae.core.diagnose import hypotheses as hy
+from semidae.core.diagnose import hypotheses as hy, model_locate
+from semidae.core.diagnose.formula import fit_formula
 from semidae.core.diagnose.model_fit import HypFit, Setting, Term, delta_bic, fit_terms
 from semidae.core.diagnose.model_report import describe
 from semidae.core.models import model_edit as me
@@ -68,12 +69,10 @@ def _range_from_screening(sc, name: str):
     if sc is None:
         return None
     try:
-        from semidae.core.diagnose import model_locate
-
         vals = np.concatenate(model_locate.driver_values(sc)[name]["values"])
-        return float(np.min(vals)), float(np.max(vals))
-    except (ImportError, KeyError, ValueError):
+    except (KeyError, ValueError):  # not a driver the screening evaluated
         return None
+    return float(np.min(vals)), float(np.max(vals))
 
 
 def neural_step(setting: Setting, fm: FileModel, nominal: HypFit, best: HypFit | None, located: dict,
@@ -183,10 +182,6 @@ def formula_of(setting: Setting, f: HypFit, holdout_rms) -> tuple[HypFit | None,
     on the network's values along the fitted trajectories), refitted through the dynamics and kept
     when it predicts the holdout no worse than the network (``holdout_rms(fit)``: RMS in noise
     units). Returns (the fit with the formulas, or None, the report entry)."""
-    try:
-        from semidae.core.diagnose.formula import fit_formula  # written in parallel (issue 12)
-    except ImportError:
-        return None, {"note": "semidae.core.diagnose.formula is not installed: the neural term stays a network"}
     spec = f.spec
     units = {**{n: v.unit for n, v in spec.states.items()}, **{n: v.unit for n, v in spec.controls.items()},
              **{n: v.unit for n, v in spec.algebraic.items()}}

@@ -5,7 +5,7 @@ so a fitted hypothesis is ordinary model-file content (docs/model-file.md) and t
 model is a model file a user can read, train and simulate.
 
 Expressions are rewritten on their syntax tree: the text is parsed with :func:`ast.parse` exactly
-as :mod:`semidae.core.models.expressions` parses it (``"(" + text + "\\n)"`` in eval mode), the
+as :mod:`semidae.core.kernels.expressions` parses it (``"(" + text + "\\n)"`` in eval mode), the
 ``Name`` nodes of the substituted symbols are replaced by the parsed replacement, and the tree is
 written back with :func:`ast.unparse`. Nothing is evaluated; the edited document is validated
 again (:func:`semidae.core.models.model_file.validate_model_file`), so an edit that breaks the file

@@ -1,6 +1,6 @@
 """Recording CSV in and out: the boundary between files and the numerical core.
 
-This module owns the recording schema of SPEC.md: a header row, a time column ``t`` (mission
+This module owns the recording schema of docs/vehicle.md: a header row, a time column ``t`` (mission
 time, s), the control ``alpha_deg`` and any of the output channels ``H_m``, ``xi_deg``,
 ``lambda_deg``, ``V_mps``, ``gamma_deg``, ``A_deg``, ``beta_deg``; one row per sample on a
 uniform time grid. Values stay in the CSV units (degrees, metres, m/s); converting to SI and
@@ -91,7 +91,7 @@ class ChannelInfo(NamedTuple):
     lower_inclusive: bool = True
 
 
-#: Every column of the schema, in output order. Noise sigmas: SPEC.md "Recording CSV".
+#: Every column of the schema, in output order. Noise sigmas: docs/vehicle.md "Recording CSV".
 CHANNELS: "OrderedDict[str, ChannelInfo]" = OrderedDict(
     [
         ("t", ChannelInfo("s", "mission time", None, None, None)),
@@ -111,7 +111,7 @@ OUTPUT_ORDER: tuple[str, ...] = tuple(CHANNELS)
 @dataclass(frozen=True)
 class RecordingSchema:
     """The columns a recording may have: ``channels`` (``t`` first, in output order) and the
-    control columns every control recording needs. :data:`VEHICLE` is SPEC.md's; any other
+    control columns every control recording needs. :data:`VEHICLE` is docs/vehicle.md's; any other
     model's comes from :func:`model_schema`. ``radians_check`` turns on the vehicle's
     degrees-not-radians heuristics."""
 
@@ -137,7 +137,7 @@ def model_schema(model, sigma: Mapping[str, float] | None = None, bounds: bool =
                                                lo if np.isfinite(lo) else None, hi if np.isfinite(hi) else None))
     return RecordingSchema(chans, tuple(v.column for v in controls))
 
-#: the reentry vehicle's schema (SPEC.md "Recording CSV")
+#: the reentry vehicle's schema (docs/vehicle.md "Recording CSV")
 VEHICLE = RecordingSchema(CHANNELS, ("alpha_deg",), radians_check=True)
 
 #: Relative tolerance on the spacing of ``t`` (fraction of the mean step).

@@ -1,6 +1,6 @@
 """Run a described model on a control sequence: the one entry the CLI and the jobs share.
 
-Boundary in, boundary out: α in degrees, times in seconds, every channel of SPEC.md's
+Boundary in, boundary out: α in degrees, times in seconds, every channel of docs/vehicle.md's
 recording schema out (observation offsets of the description applied, so the output is what
 the sensors of the described model would record).
 """

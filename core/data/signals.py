@@ -1,6 +1,6 @@
 """Control sequences for the angle of attack: random steps, doublets, polyharmonic multisines.
 
-This module owns the excitation signals used to simulate and train (SPEC.md "Control and
+This module owns the excitation signals used to simulate and train (docs/vehicle.md "Control and
 sampling", "The paper's experiment"). Every generator returns alpha in degrees, one value per CSV
 row: ``n_steps + 1`` values, value ``k`` applies over ``[t_k, t_{k+1})`` (zero-order hold) and the
 last value repeats the one before it, so a sequence drops straight into a recording's
@@ -43,7 +43,7 @@ __all__ = [
     "signal_options",
 ]
 
-#: Paper scenario (SPEC.md): t0 = 419 s, h = 0.2 s, alpha in [38, 65] deg.
+#: Paper scenario (docs/vehicle.md): t0 = 419 s, h = 0.2 s, alpha in [38, 65] deg.
 T0_S = 419.0
 DT_S = 0.2
 LOW_DEG = 38.0

@@ -20,8 +20,8 @@ sensor_bias          ``CHANNEL:value`` in the channel's unit (e.g. ``A_deg:0.01`
 aero_force_scale     ``scale:k`` or a bare number (reference area × k: lift and drag together)
 ===================  =======================================================================
 
-Noise: Gaussian with SPEC.md's 1 σ times ``noise`` on every kept channel (α is the command,
-kept exact). ``alpha`` is a seeded random-steps signal (SPEC.md's training signal).
+Noise: Gaussian with docs/vehicle.md's 1 σ times ``noise`` on every kept channel (α is the command,
+kept exact). ``alpha`` is a seeded random-steps signal (docs/vehicle.md's training signal).
 
 Lost and slow samples (telemetry as it comes): ``drop_fraction`` f empties round(f·N) cells of each
 kept channel at rows drawn at random (seed + 20011), and ``slow`` {channel: k} keeps a channel only
@@ -250,7 +250,7 @@ def synthesize(
     seed : int
         Seeds the α signal (random steps) and, offset by 10007, the noise.
     noise : float
-        Multiple of SPEC.md's default 1 σ noise (0: noise-free).
+        Multiple of docs/vehicle.md's default 1 σ noise (0: noise-free).
     channels : output channels to keep (default all)
     steps : int
         Number of steps (rows − 1).

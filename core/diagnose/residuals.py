@@ -40,7 +40,7 @@ from semidae.core.diagnose.effects import Candidate, apply_candidates
 EST_STATES = (0, 1, 2, 3, 5)
 #: 1 σ of the prior on each estimated initial state (boundary units), centred on the first
 #: recorded sample, or on the description's initial state for a channel not recorded: what
-#: navigation knows at the start of a recording, taken as ten sensor noise levels (SPEC.md).
+#: navigation knows at the start of a recording, taken as ten sensor noise levels (docs/vehicle.md).
 #: Without it an unrecorded initial state absorbs effects: with A alone, a 3 % lift loss is
 #: matched by starting 220 m higher (ρ ∝ exp(−H/Hs)).
 INIT_PRIOR_SIGMA = {"H_m": 50.0, "xi_deg": 5e-4, "lambda_deg": 5e-4, "V_mps": 1.0, "A_deg": 1e-2}

@@ -1,7 +1,7 @@
 """Fixed-step simulation with zero-order-hold controls: the F-layer network's forward pass.
 
 One call advances B trajectories of N steps of size h, each with its own control sequence.
-Control row k applies over [t_k, t_{k+1}) (SPEC.md); after every control switch the algebraic
+Control row k applies over [t_k, t_{k+1}) (docs/vehicle.md); after every control switch the algebraic
 variable is re-solved so that the sample at t_k carries the consistent value for u_k (in the
 "index2" form it is re-solved at every sample from the hidden constraint G = 2g' + g with g = 0).
 Optionally the RTRL sensitivities dy/dθ, dz/dθ ride along (:mod:`semidae.core.numerics.sensitivity`).

@@ -10,7 +10,7 @@ placeholder symbols (the lift coefficient C_L(α)) whose values come from exchan
 - their partial derivatives with respect to the physical constants,
 
 and joins slot derivatives by the chain rule. The index-1 equation of an index-2 model is the
-paper's reduction 0 = k g' + g (SPEC.md, k = 2), derived symbolically: G = k (g_t + g_y f) + g.
+paper's reduction 0 = k g' + g (docs/vehicle.md, k = 2), derived symbolically: G = k (g_t + g_y f) + g.
 """
 
 from __future__ import annotations

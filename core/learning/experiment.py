@@ -1,4 +1,4 @@
-"""The paper's experiment (its section 3, SPEC.md "The paper's experiment"), end to end.
+"""The paper's experiment (its section 3, docs/vehicle.md "The paper's experiment"), end to end.
 
 A failure changes the lift law (C_L + τ sin 80α); recordings of the azimuth A are made with the
 failure law from random α steps; the semi-empirical model — the reentry DAE with a neural C_L
@@ -7,7 +7,7 @@ training recordings, stopped on the validation recordings and scored on unseen t
 
 Arms reported side by side on the same test recordings:
 
-- ``paper``: the paper's published errors (read as RMSE of A in degrees, SPEC.md);
+- ``paper``: the paper's published errors (read as RMSE of A in degrees, docs/vehicle.md);
 - ``semi_empirical_5``: the paper's protocol — 1–5–1 tanh C_L module, 3 training sequences;
 - ``semi_empirical_best``: the module the tool chooses by validation among candidates
   (nominal + RBF-network corrections of several sizes and smoothness weights; an MLP

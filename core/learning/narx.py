@@ -15,7 +15,7 @@ and ``n_u`` input lags, the regressor at step k is ::
 and one step is ``a_{k+1} = a_k + f(x_k)`` (``predict_increments=True``) or ``a_{k+1} = f(x_k)``,
 f an :class:`semidae.core.modules.mlp.MLP` with scaled inputs (declared ranges = the training regressors'
 range plus a 5 % margin) and output map ``mean + std`` of the training targets. ``alpha_k``
-applies over [t_k, t_{k+1}) (SPEC.md), so it drives ``A_{k+1}``. Before the first sample the
+applies over [t_k, t_{k+1}) (docs/vehicle.md), so it drives ``A_{k+1}``. Before the first sample the
 history is constant (``A_0``, ``alpha_0``), in training and in simulation alike.
 
 ``T`` is the identity (``difference_lags=False``: the plain lags) or, by default, the invertible

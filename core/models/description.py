@@ -3,7 +3,7 @@
 It holds everything needed to rebuild a model bit for bit: physics options, constants (names
 carry units), the initial state, the modules in every slot (laws with their parameters, neural
 modules with their weights), correction slots, integrator settings and observation offsets.
-The default is the paper's scenario (SPEC.md). Unknown fields are rejected with their name.
+The default is the paper's scenario (docs/vehicle.md). Unknown fields are rejected with their name.
 
     desc = default_description()
     model, setup = build_model(desc)          # SymbolicDAE, Setup(t0_s, y0, dt_s, stages, form)
@@ -91,7 +91,7 @@ class ModelDescription(_Strict):
     schema_version: Literal[1] = SCHEMA_VERSION
     name: str = Field("paper", min_length=1, max_length=200)
     model: Literal["reentry"] = "reentry"
-    description: str = "The reentry vehicle of the paper (SPEC.md), nominal aerodynamics"
+    description: str = "The reentry vehicle of the paper (docs/vehicle.md), nominal aerodynamics"
     physics: Physics = Physics()
     constants: Constants = Constants()
     initial_state: InitialState = InitialState()

@@ -1,4 +1,4 @@
-"""The reentry vehicle of SPEC.md (paper eq. 4-5) as a :class:`~semidae.core.kernels.symbolic.SymbolicDAE`.
+"""The reentry vehicle of docs/vehicle.md (paper eq. 4-5) as a :class:`~semidae.core.kernels.symbolic.SymbolicDAE`.
 
 States y = (H, ξ, λ, V, γ, A), algebraic z = (β), control u = (α). The flight-path angle is
 prescribed, g(t, y) = γ − γ_ref(t − t0) = 0, which makes the DAE index 2; the paper's reduction
@@ -6,7 +6,7 @@ prescribed, g(t, y) = γ − γ_ref(t − t0) = 0, which makes the DAE index 2; 
 
 Physics as named, switchable terms (``ReentryPhysics``):
 
-- ``earth_rotation``: Coriolis and centrifugal terms with Ω (SPEC.md keeps them);
+- ``earth_rotation``: Coriolis and centrifugal terms with Ω (docs/vehicle.md keeps them);
 - ``gravity``: "spherical" μ/r², or "j2" with the oblateness term J2 (radial and northward
   components, derived from the potential Φ = −μ/r [1 − J2/2 (a_e/r)² (3 sin²λ − 1)]);
 - slots for the aerodynamic laws and the atmosphere: ``lift_coefficient`` C_L(α),
@@ -33,7 +33,7 @@ from semidae.core.kernels.symbolic import Constant, Slot, SymbolicDAE
 
 RAD2DEG = 180.0 / np.pi
 
-#: Paper/SPEC.md initial state (boundary units) and the paper's (inconsistent) bank angle.
+#: Paper/docs/vehicle.md initial state (boundary units) and the paper's (inconsistent) bank angle.
 #: the vehicle's sensor noise levels (1 σ, boundary units), used as residual weights
 SENSOR_SIGMA = {"H_m": 5.0, "xi_deg": 5e-5, "lambda_deg": 5e-5, "V_mps": 0.1, "gamma_deg": 1e-3,
                 "A_deg": 1e-3, "beta_deg": 0.05}
@@ -43,7 +43,7 @@ INITIAL_STATE = {"H_m": 75883.0, "xi_deg": 183.83878, "lambda_deg": 34.413, "V_m
 PAPER_BETA0_DEG = 62.0399
 T0_S = 419.0
 
-#: Constants of SPEC.md: (name, value SI, unit, meaning)
+#: Constants of docs/vehicle.md: (name, value SI, unit, meaning)
 CONSTANTS = (
     ("reference_area", 249.9092, "m^2", "wing reference area S"),
     ("mass", 87045.283, "kg", "vehicle mass m"),
@@ -97,7 +97,7 @@ def gamma_ref(tau_s: np.ndarray | sp.Expr, lib=np):
 
 
 def default_modules() -> dict[str, SlotModule]:
-    """The nominal laws of SPEC.md in their slots."""
+    """The nominal laws of docs/vehicle.md in their slots."""
     return {
         "lift_coefficient": ExpressionLaw("lift_nominal"),
         "drag_coefficient": ExpressionLaw("drag_nominal"),
@@ -152,7 +152,7 @@ def build_reentry(
 
     r = H + ae
     q = rho * V**2 / 2
-    # q as a module input is a feature, computed with the reference atmosphere of SPEC.md: slot
+    # q as a module input is a feature, computed with the reference atmosphere of docs/vehicle.md: slot
     # inputs cannot depend on another slot's value (the density slot may hold any module)
     named["q"] = sp.Float(1.2255708) * sp.exp(-H / sp.Float(7254.24)) * V**2 / 2
     L = q * S * CL
@@ -239,7 +239,7 @@ def _alpha_flown_starts_at_command(y0: np.ndarray, u0: np.ndarray) -> np.ndarray
 
 
 def initial_state_si(state: dict[str, float] | None = None) -> np.ndarray:
-    """Initial y (SI, radians), shape (6,), from boundary-unit values (default SPEC.md's)."""
+    """Initial y (SI, radians), shape (6,), from boundary-unit values (default docs/vehicle.md's)."""
     s = dict(INITIAL_STATE)
     s.update(state or {})
     return np.array([s[v.column] / v.scale for v in STATES])

@@ -1,4 +1,4 @@
-"""DAE test problems with published answers, for the integrator (SPEC.md, "Test problems").
+"""DAE test problems with published answers, for the integrator (docs/vehicle.md, "Test problems").
 
 - :func:`closed_form_index2` — y1' = y1 y2² z², y2' = y1² y2² − 3 y2² z, 0 = y1² y2 − 1;
   exact solution y1 = e^t, y2 = e^(−2t), z = e^(2t) (Hairer, Lubich & Roche).
@@ -62,7 +62,7 @@ def robertson() -> SymbolicDAE:
     )
 
 
-#: published values at t = 40 and t = 4e5 (SPEC.md, 10 significant digits)
+#: published values at t = 40 and t = 4e5 (docs/vehicle.md, 10 significant digits)
 ROBERTSON_REFERENCE = {
     40.0: (0.7158270687, 9.185534765e-6, 0.2841637457),
     4e5: (4.938274521e-3, 1.984994088e-8, 0.9950617056),

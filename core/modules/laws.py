@@ -7,7 +7,7 @@ inputs and to the module's own parameters; the chain rule joins them to the phys
 Modules here:
 
 - :class:`ExpressionLaw` — a closed-form law with named physical parameters (the nominal
-  C_L and C_D laws of SPEC.md, the exponential atmosphere, the paper's failure law);
+  C_L and C_D laws of docs/vehicle.md, the exponential atmosphere, the paper's failure law);
 - :class:`NeuralModule` — an MLP (``semidae.core.modules.mlp.MLP``) in the slot, replacing the law;
 - :class:`CorrectedLaw` — a law plus an additive MLP correction (only the MLP is trained),
   faded out beyond the input range its training data visited (:func:`fade_window`);
@@ -50,11 +50,11 @@ def _lift_nominal(a, CL0):
     return CL0 * sp.Abs(sp.sin(a)) * sp.sin(a) * sp.cos(a)
 
 
-#: Built-in laws (SPEC.md). Angles in radians, density in kg/m^3, altitude in m.
+#: Built-in laws (docs/vehicle.md). Angles in radians, density in kg/m^3, altitude in m.
 LAWS: dict[str, LawDefinition] = {
     "lift_nominal": LawDefinition(
         "lift_nominal", ("alpha",), (("C_L0", 2.7705917645, "1"),), _lift_nominal,
-        "C_L = C_L0 |sin α| sin α cos α", "nominal lift coefficient of SPEC.md"),
+        "C_L = C_L0 |sin α| sin α cos α", "nominal lift coefficient of docs/vehicle.md"),
     "lift_failure": LawDefinition(
         "lift_failure", ("alpha",),
         (("C_L0", 2.7705917645, "1"), ("tau", 0.0128, "1"), ("frequency", 80.0, "1/rad")),
@@ -63,7 +63,7 @@ LAWS: dict[str, LawDefinition] = {
     "drag_nominal": LawDefinition(
         "drag_nominal", ("alpha",), (("C_D0", 0.29344667, "1"), ("k_D", 2.0, "1")),
         lambda a, CD0, k: CD0 + k * sp.Abs(sp.sin(a)) ** 3,
-        "C_D = C_D0 + 2 |sin α|³", "nominal drag coefficient of SPEC.md"),
+        "C_D = C_D0 + 2 |sin α|³", "nominal drag coefficient of docs/vehicle.md"),
     "density_exponential": LawDefinition(
         "density_exponential", ("H",), (("rho0", 1.2255708, "kg/m^3"), ("scale_height", 7254.24, "m")),
         lambda H, rho0, Hs: rho0 * sp.exp(-H / Hs),

@@ -1,7 +1,7 @@
 """Neural modules that sit inside the physics.
 
 This module owns the small fully connected networks that stand in for an unknown piece of a
-model, e.g. the lift coefficient C_L(alpha) of the reentry vehicle (SPEC.md, section "The
+model, e.g. the lift coefficient C_L(alpha) of the reentry vehicle (docs/vehicle.md, section "The
 paper's experiment": a 1-5-1 perceptron, tanh hidden layer, linear output). It provides
 
 - :class:`MLP`: a scalar-output multilayer perceptron with a *flat parameter vector*, a fixed
@@ -54,9 +54,9 @@ __all__ = [
     "lift_coefficient_failure",
 ]
 
-#: C_L0 of the reentry vehicle (SPEC.md, constants); C_L(40 deg) = 0.8769230769 checks it.
+#: C_L0 of the reentry vehicle (docs/vehicle.md, constants); C_L(40 deg) = 0.8769230769 checks it.
 C_L0_DEFAULT = 2.7705917645
-#: Amplitude of the failure ripple tau * sin(80 alpha) (SPEC.md, "The paper's experiment").
+#: Amplitude of the failure ripple tau * sin(80 alpha) (docs/vehicle.md, "The paper's experiment").
 TAU_FAIL_DEFAULT = 0.0128
 #: Supported hidden-layer activations. "relu" is non-smooth at 0 (derivative taken as 0 there).
 ACTIVATIONS = ("tanh", "sigmoid", "softplus", "relu", "linear")
@@ -105,7 +105,7 @@ def lift_coefficient_nominal(alpha_rad: Any, C_L0: float = C_L0_DEFAULT) -> np.n
     alpha_rad : array_like, any shape
         Angle of attack in radians.
     C_L0 : float
-        Lift scale (SPEC.md constant).
+        Lift scale (docs/vehicle.md constant).
 
     Returns
     -------

@@ -7,7 +7,7 @@ for x of k ≥ 1 inputs, with centres c_k on a tensor grid over the declared inp
 ``width_factor`` times the grid spacing of that input: each input is scaled by its own declared
 range, so a level in volts and a flow in m³/s weigh alike. Trained through the dynamics, the
 output error is then nearly linear in w, so Levenberg–Marquardt converges in a few iterations
-where an MLP's ill-conditioned parametrisation crawls (see SPEC.md's identifiability notes); a
+where an MLP's ill-conditioned parametrisation crawls (see docs/vehicle.md's identifiability notes); a
 second-difference penalty along each grid axis (:meth:`RBFNetwork.smoothness_matrix`)
 regularises the shape between visited inputs. Weights are ordered as the grid in C order
 (the last input varies fastest). Interface as :class:`semidae.core.modules.mlp.MLP`: value,

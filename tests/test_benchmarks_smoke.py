@@ -169,3 +169,20 @@ def test_training_robust_quick(bench_dir):
     row = res["seeds"][0]
     # the two injected spikes (1 % of 2 × 61 samples) are what the Huber run lists
     assert row["spiked_huber"]["outliers_injected"] == row["spikes"] == 2 and row["clean_huber"]["outliers"] == 0
+
+
+def test_diagnose_models_quick(bench_dir):
+    r = run_script(bench_dir / "bench_diagnose_models.py", quick=True)
+    assert r["error"] is None, r["stderr_tail"]
+    (res,) = r["results"]
+    assert res["benchmark"] == "diagnose_models" and res["quick"] is True and res["systems"] == ["pendulum"]
+    rows = res["rows"]
+    assert [row["case"] for row in rows] == ["null", "sensor_bias"]
+    tot = res["totals"]["pendulum"]
+    assert tot["cases"] == 2 and 0 <= tot["detected"] <= 2 and 0 <= tot["named"] <= 2
+    for row in rows:
+        assert math.isfinite(row["holdout_rms_nominal"]) and math.isfinite(row["holdout_rms_corrected"])
+        assert _positive(row["cpu_s"])
+    # the bias row carries the fitted value next to the truth (0.5 deg) whenever the bias is named
+    bias = rows[1]
+    assert bias["truth"] == 0.5 if bias["effects"][:1] == ["sensor_bias:angle"] else bias["truth"] is None

@@ -19,7 +19,7 @@ from semidae.core.diagnose.model_diagnosis import diagnose_model
 from semidae.core.models import model_edit as me
 from semidae.core.models.model_builder import build_file_model, load_model
 from semidae.core.models.model_file import validate_model_file
-from tests.support.model_truth import random_steps, recording
+from semidae.core.data.model_truth import random_steps, recording
 
 SUPPORT = Path(__file__).parent / "support"
 

@@ -1,4 +1,4 @@
-"""Synthetic recordings of a model file's truth (test support): the truth is the nominal file
+"""Synthetic recordings of a model file's truth (for tests and benchmarks): the truth is the nominal file
 edited by :mod:`semidae.core.models.model_edit`, simulated on seeded random steps of the controls,
 with Gaussian noise of the outputs' declared σ."""
 

@@ -28,6 +28,7 @@ from semidae.core.diagnose.neural_formula import is_neural, neural_to_formula
 from semidae.core.diagnose.effects import library
 from semidae.core.diagnose.residuals import (EST_STATES, FitResult, HypothesisObjective, Term, channel_strides, fit,
                                              initial_state_prior, pooled_noise, residual_noise)
+from semidae.core.diagnose.regression import nuisance_basis
 from semidae.core.diagnose.select import Explained, describe_terms, separating_experiment, stepwise
 from semidae.core.learning.train import Recorded, levenberg_marquardt, recorded_from
 
@@ -469,9 +470,7 @@ def _whitened_screening(nom: FitResult, sc, pw: Prewhitener):
     J0 = nom.jacobian[:nd, nom.objective.init_slice()]
     if w is not None:
         J0 = J0 / w[:, None]
-    Q, R = np.linalg.qr(pw(J0))
-    keep = np.abs(np.diag(R)) > 1e-10 * np.abs(np.diag(R)).max()
-    return dc_replace(sc, r0=pw(nom.data_residual()), Q=Q[:, keep], transform=pw, whitened=True)
+    return dc_replace(sc, r0=pw(nom.data_residual()), Q=nuisance_basis(pw(J0)), transform=pw, whitened=True)
 
 
 def _mismatch_test(nom: FitResult, sc, scores, recs, sig: dict, pw: Prewhitener) -> dict:

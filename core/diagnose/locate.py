@@ -28,7 +28,7 @@ import numpy as np
 
 from semidae.core.numerics.dae import DEG
 from semidae.core.diagnose.effects import Candidate
-from semidae.core.diagnose.regression import projected_gain, ridge_fit
+from semidae.core.diagnose.regression import nuisance_basis, projected_gain, ridge_fit
 from semidae.core.diagnose.residuals import EST_STATES, FitResult, HypothesisObjective, Term
 from semidae.core.models.reentry import STATES
 from semidae.core.flayer.simulate import simulate
@@ -154,10 +154,8 @@ def screen(nominal_fit: FitResult, library: list[Candidate]) -> Screening:
         X[s] = np.concatenate([X_rec[i][c][:, j] / sigma[c] for i, c in rows])
     nd = obj0.n_data  # data rows only: the screening columns have no prior rows
     Jinit = nominal_fit.jacobian[:nd, obj0.init_slice()]
-    Q, R = np.linalg.qr(Jinit)
-    keep = np.abs(np.diag(R)) > 1e-10 * np.abs(np.diag(R)).max()
     w = obj0.row_scale()  # robust weights and presence (missing rows are left out of every regression)
-    return Screening(rows, n_rows, nominal_fit.residual[:nd].copy(), Q[:, keep], X, Xs, C, Phi, traj, v_eq, db_eq,
+    return Screening(rows, n_rows, nominal_fit.residual[:nd].copy(), nuisance_basis(Jinit), X, Xs, C, Phi, traj, v_eq, db_eq,
                      dict(sigma), [r.dt_s for r in recs],
                      None if w is None else (lambda cols: cols * (w[:, None] if cols.ndim == 2 else w)))
 

@@ -14,20 +14,19 @@ their neutral values: one RTRL pass of the *augmented* file (every such hypothes
 at once; their parameters at neutral reproduce the nominal model exactly) gives the Jacobian
 columns X; the χ² gain of regressing the nominal residual on a hypothesis' columns orthogonal to
 the nuisance columns (initial states, calibrated constants) is
-:meth:`semidae.core.diagnose.locate.Screening.gain`. A mid-record onset: one more pass per onset
+:func:`semidae.core.diagnose.regression.projected_gain`. A mid-record onset: one more pass per onset
 on the grid, with each hypothesis' step switched on there.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
-from types import SimpleNamespace
 from typing import Sequence
 
 import numpy as np
 
 from semidae.core.diagnose.hypotheses import Hypothesis, delayed
-from semidae.core.diagnose.locate import Screening
+from semidae.core.diagnose.regression import nuisance_basis, projected_gain
 from semidae.core.learning.train import Infeasible, Objective, Recorded, feasible_residuals, levenberg_marquardt
 from semidae.core.learning.training_run import _block_penalty
 from semidae.core.models.model_builder import FileModel, build_file_model
@@ -259,18 +258,6 @@ def linear_kinds() -> tuple[str, ...]:
     return ("constant", "additive", "sensor_bias", "sensor_scale", "control_bias")
 
 
-def _nuisance_basis(J: np.ndarray, cols: list[int]) -> np.ndarray:
-    if not cols:
-        return np.zeros((J.shape[0], 0))
-    Q, R = np.linalg.qr(J[:, cols])
-    d = np.abs(np.diag(R))
-    return Q[:, d > 1e-10 * max(d.max(), 1e-300)]
-
-
-def _gain(r0: np.ndarray, Q: np.ndarray, cols: np.ndarray) -> tuple[float, np.ndarray]:
-    return Screening.gain(SimpleNamespace(transform=None, Q=Q, r0=r0), cols)
-
-
 def _augmented_columns(setting: Setting, nominal: HypFit, hyps: Sequence[Hypothesis], onset: float | None):
     """(r0, Q, {hypothesis id: (K, p) columns}) of one RTRL pass of the augmented file."""
     terms = [Term(h, onset) for h in hyps]
@@ -280,7 +267,7 @@ def _augmented_columns(setting: Setting, nominal: HypFit, hyps: Sequence[Hypothe
     names = obj.parameter_names()
     nuis = [names.index(c) for c in setting.calibrate] + list(range(obj.n_model, obj.n_params))
     cols = {t.hyp.id: J[:, [names.index(p.name) for p in t.params]] for t in terms}
-    return r, _nuisance_basis(J, nuis), cols, obj, th
+    return r, nuisance_basis(J[:, nuis]), cols, obj, th
 
 
 def delay_column(obj: Objective, th: np.ndarray, K_rows: int, channel: str) -> np.ndarray:
@@ -305,14 +292,14 @@ def screen(setting: Setting, nominal: HypFit, hyps: Sequence[Hypothesis], onset_
     r0, Q, cols, obj, th = _augmented_columns(setting, nominal, lin, None)
     scores = {}
     for h in lin:
-        g, coef = _gain(r0, Q, cols[h.id])
+        g, coef = projected_gain(r0, Q, cols[h.id])
         scores[h.id] = Score(h, g, g, None, h.n_params, coef)
     K_rows = len(r0)
     for h in hyps:
         if h.kind == "sensor_delay":
             col = next(v.column for v in obj.model.output_variables if v.name == h.target)
             if col in obj.channels:
-                g, coef = _gain(r0, Q, delay_column(obj, th, K_rows, col)[:, None])
+                g, coef = projected_gain(r0, Q, delay_column(obj, th, K_rows, col)[:, None])
                 scores[h.id] = Score(h, g, g, None, 1, coef)
     onset_hyps = [h for h in lin if h.onset]
     profiles: dict[str, list] = {h.id: [] for h in onset_hyps}
@@ -322,7 +309,7 @@ def screen(setting: Setting, nominal: HypFit, hyps: Sequence[Hypothesis], onset_
         except (SemidaeError, ValueError):
             continue
         for h in onset_hyps:
-            profiles[h.id].append((float(t_on), _gain(r_o, Q_o, cols_o[h.id])))
+            profiles[h.id].append((float(t_on), projected_gain(r_o, Q_o, cols_o[h.id])))
     K = setting.K
     for hid, prof in profiles.items():
         if not prof:

@@ -61,7 +61,7 @@ from typing import Callable, Sequence
 import numpy as np
 import sympy as sp
 
-from semidae.core.diagnose.regression import projected_gain, ridge_fit
+from semidae.core.diagnose.regression import nuisance_basis, projected_gain, ridge_fit
 from semidae.core.flayer.simulate import simulate
 from semidae.core.kernels.symbolic import Constant, SymbolicDAE
 from semidae.core.numerics.radau import NewtonSettings
@@ -205,11 +205,7 @@ def screen_model(fm, objective, theta: np.ndarray, *, transform: Callable | None
     nuis = J[:nd] if project_fitted else J[:nd, obj.n_model:]
     if transform is not None:
         r0, nuis = transform(r0), transform(nuis)
-    Q = np.zeros((nd, 0))
-    if nuis.shape[1]:
-        Qf, R = np.linalg.qr(nuis)
-        d = np.abs(np.diag(R))
-        Q = Qf[:, d > 1e-10 * max(d.max(), 1e-300)]
+    Q = nuisance_basis(nuis)
 
     traj: list[dict] = [None] * len(obj.recordings)
     for idx, tr in obj.last_trajectories:

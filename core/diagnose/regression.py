@@ -18,6 +18,16 @@ from typing import Callable
 import numpy as np
 
 
+def nuisance_basis(J: np.ndarray) -> np.ndarray:
+    """Q (K, q): an orthonormal basis of the columns of J (K, n), rank-trimmed (columns of the QR
+    whose |R_jj| is below 1e-10 of the largest are dropped); (K, 0) for no columns."""
+    if J.shape[1] == 0:
+        return np.zeros((J.shape[0], 0))
+    Q, R = np.linalg.qr(J)
+    d = np.abs(np.diag(R))
+    return Q[:, d > 1e-10 * max(d.max(), 1e-300)]
+
+
 def _project(Q: np.ndarray, cols: np.ndarray, transform: Callable | None) -> np.ndarray:
     cols = np.atleast_2d(cols.T).T
     if transform is not None:

@@ -60,6 +60,8 @@ from typing import Callable, Mapping, Sequence
 import numpy as np
 from scipy.optimize import least_squares
 
+from semidae.core.diagnose.regression import fisher_std
+
 #: most terms a formula may have
 MAX_TERMS = 6
 #: most periods of sin(ω x) over an input's range the frequency scan tries (and n/2 for n samples)
@@ -587,10 +589,8 @@ def _standard_errors(p: _Problem, terms, const, coef, rss) -> list[float | None]
     dof = p.n - k
     if dof <= 0:
         return [None] * k
-    s2 = rss / dof
     try:
-        cov = s2 * np.linalg.pinv(J.T @ J)
+        sd = fisher_std(J, rss / dof)
     except np.linalg.LinAlgError:
         return [None] * k
-    d = np.diag(cov)
-    return [float(np.sqrt(v)) if np.isfinite(v) and v >= 0 else None for v in d]
+    return [float(v) if np.isfinite(v) else None for v in sd]

@@ -26,7 +26,7 @@ from typing import Sequence
 import numpy as np
 
 from semidae.core.diagnose.hypotheses import Hypothesis, delayed
-from semidae.core.diagnose.regression import nuisance_basis, projected_gain
+from semidae.core.diagnose.regression import fisher_std, nuisance_basis, projected_gain
 from semidae.core.learning.train import Infeasible, Objective, Recorded, feasible_residuals, levenberg_marquardt
 from semidae.core.learning.training_run import _block_penalty
 from semidae.core.models.model_builder import FileModel, build_file_model
@@ -94,11 +94,12 @@ class HypFit:
 
     def std(self) -> dict[str, float]:
         """1σ of each fitted quantity from the Fisher information JᵀJ, inflated by the residual
-        variance χ²/(K − P) when that exceeds 1 (the model error then is part of the noise)."""
+        variance χ²/(K − P) when that exceeds 1 (the model error then is part of the noise);
+        ``None`` for a quantity the data do not identify (:func:`regression.fisher_std`)."""
         K, P = self.J.shape
         scale = max(1.0, self.chi2 / max(K - P, 1))
-        cov = np.linalg.pinv(self.J.T @ self.J) * scale
-        return dict(zip(self.objective.parameter_names(), np.sqrt(np.maximum(np.diag(cov), 0.0))))
+        sd = fisher_std(self.J, scale)
+        return {n: (float(v) if np.isfinite(v) else None) for n, v in zip(self.objective.parameter_names(), sd)}
 
     def use(self) -> None:
         """Put θ into the model (constants, weights) for simulations after other fits."""

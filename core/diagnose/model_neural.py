@@ -11,6 +11,7 @@ when it predicts the holdout no worse.
 
 from __future__ import annotations
 
+from types import SimpleNamespace
 from typing import Sequence
 
 import numpy as np
@@ -22,6 +23,7 @@ from semidae.core.diagnose.model_fit import HypFit, Setting, Term, delta_bic, fi
 from semidae.core.diagnose.model_report import describe
 from semidae.core.models import model_edit as me
 from semidae.core.models.model_builder import FileModel
+from semidae.core.numerics.dae import SemidaeError
 
 #: Levenberg–Marquardt iterations of a fit with a neural term
 NEURAL_ITERATIONS = 40
@@ -185,7 +187,7 @@ def formula_of(setting: Setting, f: HypFit, holdout_rms) -> tuple[HypFit | None,
     spec = f.spec
     units = {**{n: v.unit for n, v in spec.states.items()}, **{n: v.unit for n, v in spec.controls.items()},
              **{n: v.unit for n, v in spec.algebraic.items()}}
-    terms, entries = list(f.terms), []
+    terms, entries, formulas = list(f.terms), [], {}
     for k, t in enumerate(f.terms):
         if not t.hyp.modules:
             continue
@@ -204,13 +206,67 @@ def formula_of(setting: Setting, f: HypFit, holdout_rms) -> tuple[HypFit | None,
         if form.is_empty:
             continue
         terms[k] = Term(formula_hypothesis(spec, f, t, form))
+        formulas[k] = (t, entry["sampled"])
     if not any(t.hyp.kind == "formula" for t in terms):
         return None, {"formulas": entries}
     g = fit_terms(setting, terms, f, max_iterations=NEURAL_ITERATIONS)
     if g is None:
         return None, {"formulas": entries, "note": "the formula could not be refitted through the dynamics"}
+    g, pruned = _pruned(setting, f, g, formulas)
     g.profile["_setting"] = setting
-    rn, rf = holdout_rms(f), holdout_rms(g)
+    rn, rf = _safe_rms(holdout_rms, f), _safe_rms(holdout_rms, g)
     kept = bool(rf <= rn)
-    return (g if kept else None), {"formulas": entries, "refitted": describe(g, f, setting.K),
+    return (g if kept else None), {"formulas": entries, "pruned": pruned, "refitted": describe(g, f, setting.K),
                                    "holdout_rms_noise_units": {"network": rn, "formula": rf}, "kept": kept}
+
+
+def _safe_rms(holdout_rms, g: HypFit) -> float:
+    """The holdout RMS of a fit, infinite when the fit cannot simulate the holdout (a formula
+    that runs away outside the fitted range is worse than any that does not)."""
+    try:
+        return float(holdout_rms(g))
+    except (SemidaeError, FloatingPointError, np.linalg.LinAlgError, ValueError):
+        return float("inf")
+
+
+def _sub_formula(form: dict, parts: Sequence[str], values: dict) -> SimpleNamespace:
+    """The formula ``form`` (``FormulaFit.to_dict()``) keeping only the terms ``parts``, its
+    parameters started at ``values`` (name -> value: the slot-prefixed constants of the last fit)."""
+    slot = form["output"]
+    keep = set().union(*(me.names_in(p) for p in parts)) if parts else set()
+    params = {n: {**v, "value": values.get(f"{slot}_{n}", v["value"])} for n, v in form["parameters"].items()
+              if n in keep}
+    return SimpleNamespace(expression=" + ".join(parts) if parts else "0", parameters=params)
+
+
+def _pruned(setting: Setting, f: HypFit, g: HypFit, formulas: dict[int, tuple[Term, dict]]
+            ) -> tuple[HypFit, list[dict]]:
+    """Backward elimination of formula terms through the dynamics.
+
+    The formula was chosen on samples of the network, which carry no measurement noise, so every
+    term that bends it closer to the network looks worth its parameters there. On the recordings a
+    term stays only if dropping it raises the BIC (χ² + P log K over the data): each round refits
+    the formula without each of its terms in turn (from the current fit) and drops the one whose
+    removal lowers the BIC most, until none does. ``formulas``: position in ``g.terms`` -> (the
+    network's term in ``f``, the sampled formula as a dict). Returns the fit and every trial."""
+    K, path = setting.K, []
+    parts = {k: list(form["terms"]) for k, (_, form) in formulas.items()}
+    while True:
+        best = None
+        for k, (neural_term, form) in formulas.items():
+            if len(parts[k]) <= 1:
+                continue
+            for j, dropped in enumerate(parts[k]):
+                rest = parts[k][:j] + parts[k][j + 1:]
+                hyp = formula_hypothesis(setting.spec, f, neural_term, _sub_formula(form, rest, g.named()))
+                h = fit_terms(setting, g.terms[:k] + [Term(hyp)] + g.terms[k + 1:], g, max_iterations=15)
+                d = None if h is None else float(delta_bic(g, h, K))
+                path.append({"formula": form["output"], "dropped": dropped, "delta_bic": d, "accepted": False})
+                if d is not None and d > 0 and (best is None or d > best[0]):
+                    best = (d, h, k, rest, path[-1])
+        if best is None:
+            return g, path
+        _, g, k, parts[k], row = best
+        row["accepted"] = True
+
+

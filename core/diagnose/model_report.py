@@ -23,7 +23,10 @@ def _param_entry(f: HypFit, term: Term) -> dict:
     for p in term.params:
         if p.name in vals:
             s = unit_scale(p.unit)
-            params[p.name] = {"value": vals[p.name] * s, "std": stds[p.name] * s, "unit": p.unit}
+            sd = stds.get(p.name)
+            params[p.name] = {"value": vals[p.name] * s, "std": None if sd is None else sd * s, "unit": p.unit}
+            if sd is None:
+                params[p.name]["note"] = "not identified by these recordings"
     if term.onset_s is not None:
         params["onset_s"] = {"value": float(term.onset_s), "std": f.profile.get("std_s"), "unit": "s"}
     if term.delay_s is not None:
@@ -37,7 +40,8 @@ def describe(f: HypFit, nominal: HypFit, K: int) -> list[dict]:
     for t in f.terms:
         params = _param_entry(f, t)
         text = ", ".join(f"{n} = {v['value']:.4g}" + (f" ± {v['std']:.2g}" if v.get("std") is not None else "")
-                         + (f" {v['unit']}" if v.get("unit") not in (None, "1") else "") for n, v in params.items())
+                         + (f" {v['unit']}" if v.get("unit") not in (None, "1") else "")
+                         + (" (not identified)" if "note" in v else "") for n, v in params.items())
         dof = max(1, f.n_hyp)
         out.append({"effect": t.hyp.id, "kind": t.hyp.kind, "target": t.hyp.target,
                     "description": t.hyp.meaning + (f": {text}" if text else ""), "parameters": params,

@@ -73,3 +73,33 @@ def ridge_fit(r0: np.ndarray, Q: np.ndarray, cols: np.ndarray,
     gain = float(2 * r0 @ fitted - fitted @ fitted)
     z = coef / np.sqrt(np.maximum(np.diag(cov), 1e-300))
     return gain, coef, z
+
+
+def fisher_std(J: np.ndarray, scale: float = 1.0, rcond: float = 1e-10) -> np.ndarray:
+    """1σ (P,) of least-squares parameters from the Fisher information JᵀJ (J (K, P), rows in noise
+    units), times √``scale`` (the residual variance factor); ``nan`` for a parameter the data do
+    not identify.
+
+    The columns are scaled to unit norm before the inverse (parameters span many orders of
+    magnitude) and the inverse is taken through the singular values of the scaled J: a direction
+    whose singular value is below ``rcond`` times the largest is not identified, and every parameter
+    with a share in it gets ``nan`` — a pseudo-inverse would give such a parameter a variance near
+    zero, the opposite of the truth (Seber and Wild 1989, §3.4 on ill-conditioned fits).
+    """
+    J = np.asarray(J, dtype=float)
+    P = J.shape[1]
+    if P == 0:
+        return np.zeros(0)
+    d = np.sqrt(np.einsum("ij,ij->j", J, J))
+    out = np.full(P, np.nan)
+    live = d > 0
+    if not live.any():
+        return out
+    _, S, Vt = np.linalg.svd(J[:, live] / d[live], full_matrices=False)
+    ok = S > rcond * S[0]
+    var = (Vt[ok] ** 2 / S[ok, None] ** 2).sum(0)
+    lost = (np.abs(Vt[~ok]) > 1e-6).any(0) if (~ok).any() else np.zeros(live.sum(), bool)
+    sd = np.sqrt(var * scale) / d[live]
+    sd[lost] = np.nan
+    out[live] = sd
+    return out

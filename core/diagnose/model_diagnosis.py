@@ -44,8 +44,8 @@ import numpy as np
 from semidae.core.common.progress import Progress, silent
 from semidae.core.diagnose import detect
 from semidae.core.diagnose import hypotheses as hy
-from semidae.core.diagnose.model_fit import (HypFit, Setting, Term, delta_bic, fit_delay, fit_terms, objective_for,
-                                             residual_blocks, screen, truncated)
+from semidae.core.diagnose.model_fit import (HypFit, Setting, Term, constant_quick_gain, delta_bic, fit_constant_profiled,
+                                             fit_delay, fit_terms, objective_for, residual_blocks, screen, truncated)
 from semidae.core.diagnose import model_locate
 from semidae.core.diagnose.model_neural import formula_of, neural_step, physical_drivers
 from semidae.core.diagnose.model_report import (corrected_file, describe, holdout_overlay, holdout_summary,
@@ -54,6 +54,7 @@ from semidae.core.diagnose.residuals import estimate_noise
 from semidae.core.learning.train import Objective, Recorded, levenberg_marquardt, recorded_from
 from semidae.core.models import model_edit as me
 from semidae.core.models.model_builder import FileModel
+from semidae.core.numerics.dae import SemidaeError
 
 #: test level of each detection test
 LEVEL = 1e-3
@@ -162,9 +163,16 @@ def _fit_single(setting: Setting, hyp, score, grid, nominal: HypFit, base: list[
     if hyp.delay:
         return fit_delay(setting, base, hyp, hy.delay_grid(setting.recs[0].dt_s), start)
     onset = score.onset_s if score is not None else None
-    if onset is not None:
-        return _refine_onset(setting, Term(hyp, onset), grid, start, base)
-    return fit_terms(setting, base + [Term(hyp)], start)
+    f = (_refine_onset(setting, Term(hyp, onset), grid, start, base) if onset is not None
+         else fit_terms(setting, base + [Term(hyp)], start))
+    if hyp.kind == "constant" and not base and start is nominal:  # the linearisation may mislead
+        tries = [fit_constant_profiled(setting, hyp, nominal)]
+        if onset is not None and setting.profiles.get(f"quick:{hyp.id}", (0.0,))[0] > score.gain:
+            tries.append(fit_terms(setting, [Term(hyp)], nominal))  # from the start beats the onset's linearisation
+        for g in tries:
+            if g is not None and (f is None or g.bic(setting.K) < f.bic(setting.K)):
+                f = g
+    return f
 
 
 def _last_term(f: HypFit) -> Term:
@@ -189,9 +197,16 @@ def select(setting: Setting, nominal: HypFit, hyps, scores, grid, *, n_fit: int 
     K = setting.K
     t0 = time.process_time()
     by_id = {s.cand.id: s for s in scores}
-    ranked = sorted(scores, key=lambda s: -(s.gain - s.n_params * np.log(K)))
-    top_gain = max((s.gain for s in ranked), default=0.0)
-    linear = [s.cand for s in ranked if s.gain > 0.05 * top_gain][:n_fit]
+    # a constant is ranked by the larger of its score-test gain and that of a four-iteration fit
+    # (the linearisation misjudges a change across a bifurcation); the mismatch test keeps the scores
+    profiled = {s.cand.id: constant_quick_gain(setting, s.cand, nominal) for s in scores if s.cand.kind == "constant"}
+
+    def gain(s):
+        return max(s.gain, profiled.get(s.cand.id, 0.0))
+
+    ranked = sorted(scores, key=lambda s: -(gain(s) - s.n_params * np.log(K)))
+    top_gain = max((gain(s) for s in ranked), default=0.0)
+    linear = [s.cand for s in ranked if gain(s) > 0.05 * top_gain][:n_fit]
     probes = [h for h in hyps if h.kind in ("control_lag", "control_delay", "alternative", "sensor_saturation") or
               (h.kind == "sensor_delay" and h.id in by_id and by_id[h.id].gain > 0.05 * top_gain)]
     todo = linear + [h for h in probes if h not in linear]
@@ -331,6 +346,21 @@ def _errors(obj: Objective, preds, first: Sequence[int]) -> dict:
     return out
 
 
+def _or_failed(run, f: HypFit, recs: Sequence[Recorded], *args) -> tuple[dict, list[dict]]:
+    """``run(f, recs, *args)`` (errors, predictions), or, when the model cannot simulate the
+    recordings (it runs away outside the range it was fitted on), infinite errors and NaN
+    predictions with the reason under each channel's ``failed``: a correction that cannot predict
+    a holdout is worse there than any that can, never a crash of the diagnosis."""
+    try:
+        return run(f, recs, *args)
+    except (SemidaeError, FloatingPointError, np.linalg.LinAlgError) as exc:
+        why = f"{type(exc).__name__}: {exc}"[:300]
+        errs = {c: {"rmse": float("inf"), "rms_noise_units": float("inf"), "samples": 0, "failed": why}
+                for c in sorted({c for r in recs for c in r.observed})}
+        preds = [{c: np.full(len(v), np.nan) for c, v in r.observed.items()} for r in recs]
+        return errs, preds
+
+
 def _holdout_refit(f: HypFit, hold: Sequence[Recorded]) -> tuple[dict, list[dict]]:
     """Holdout recordings: initial states fitted on each, every other parameter frozen."""
     setting = _setting_of(f)
@@ -432,7 +462,7 @@ def diagnose_model(fm: FileModel, recordings: Sequence, holdouts: Sequence = (),
         say(0.82, "from the neural term to a formula")
 
         def holdout_rms(g: HypFit) -> float:
-            errs = (_free_run_errors(g, recs, n_fit) if split else _holdout_refit(g, hold))[0]
+            errs = (_or_failed(_free_run_errors, g, recs, n_fit) if split else _or_failed(_holdout_refit, g, hold))[0]
             return float(np.sqrt(np.mean([v["rms_noise_units"] ** 2 for v in errs.values()])))
 
         with_formula, formula = formula_of(setting, final, holdout_rms)
@@ -442,13 +472,13 @@ def diagnose_model(fm: FileModel, recordings: Sequence, holdouts: Sequence = (),
     say(0.85, "holdout predictions")
     if split:
         first = n_fit
-        nom_err, nom_pred = _free_run_errors(nominal, recs, first)
-        cor_err, cor_pred = _free_run_errors(final, recs, first)
+        nom_err, nom_pred = _or_failed(_free_run_errors, nominal, recs, first)
+        cor_err, cor_pred = _or_failed(_free_run_errors, final, recs, first)
         hold_recs = recs
     else:
         first = [0] * len(hold)
-        nom_err, nom_pred = _holdout_refit(nominal, hold)
-        cor_err, cor_pred = _holdout_refit(final, hold)
+        nom_err, nom_pred = _or_failed(_holdout_refit, nominal, hold)
+        cor_err, cor_pred = _or_failed(_holdout_refit, final, hold)
         hold_recs = hold
     # the chosen hypothesis refitted on every estimation sample (only choice was made on 3/4)
     if split:

@@ -57,6 +57,7 @@ class Setting:
     calibrate: tuple[str, ...] = ()
     ridge: float = 1.0
     failures: list[dict] = field(default_factory=list)
+    profiles: dict[str, tuple[float, float]] = field(default_factory=dict)  # constant_profile's, quick gains' cache
 
     @property
     def K(self) -> int:
@@ -203,6 +204,82 @@ def fit_terms(setting: Setting, terms: Sequence[Term], start: HypFit | None = No
     n_hyp = sum(len(t.params) + (1 if t.hyp.delay else 0) + (1 if t.onset_s is not None else 0) for t in terms)
     n_hyp += sum(sl.stop - sl.start for kind, _, sl in obj.selection.slices() if kind == "module")
     return HypFit(list(terms), spec, fm, obj, lm.theta, r, J, n_hyp, lm.status)
+
+
+#: factors of a constant's nominal value its χ² profile is evaluated at (:func:`constant_profile`)
+PROFILE_FACTORS = (0.5, 0.7, 0.8, 0.9, 0.95, 1.05, 1.1, 1.25, 1.5, 2.0)
+
+
+def constant_profile(setting: Setting, hyp: Hypothesis, nominal: HypFit) -> tuple[float, float]:
+    """(χ² reduction, factor) of the best point of a coarse χ² profile of a changed constant.
+
+    Where a constant moves the system across a bifurcation (a reactor that ignites at one
+    cooling and not at another, a tank that overflows), the linearisation at the nominal value
+    (the score test) misjudges the change and points Levenberg–Marquardt into a poor local
+    minimum. At each value (:data:`PROFILE_FACTORS` × nominal, inside the constant's bounds)
+    the nominal fit's free quantities (initial states, calibrated constants) are refitted by three
+    LM iterations — without them the initial states fitted to compensate the wrong constant make
+    every other value look worse; factor 1 and reduction 0 when no value beats the nominal one.
+    Cached per hypothesis on ``setting``."""
+    if hyp.id in setting.profiles:
+        return setting.profiles[hyp.id]
+    p = hyp.params[0]
+    model, obj = nominal.fm.model, nominal.objective
+    out = (0.0, 1.0)
+    if hyp.kind == "constant" and p.neutral != 0 and p.name in {c.name for c in model.constants} \
+            and p.name not in obj.parameter_names():
+        lo, hi = p.bounds or (-np.inf, np.inf)
+        c0 = model.constant(p.name)
+        try:
+            for f in PROFILE_FACTORS:
+                if not lo <= p.neutral * f <= hi:
+                    continue
+                model.set_constant(p.name, c0 * f)
+                try:
+                    th = (levenberg_marquardt(obj, nominal.theta, max_iterations=3, ftol=1e-7).theta
+                          if obj.n_params else nominal.theta)
+                    r, _ = feasible_residuals(obj, th)
+                except (SemidaeError, ValueError, np.linalg.LinAlgError, FloatingPointError, Infeasible):
+                    continue
+                gain = nominal.chi2 - float(r @ r)
+                if gain > out[0]:
+                    out = (gain, f)
+        finally:
+            model.set_constant(p.name, c0)
+    setting.profiles[hyp.id] = out
+    return out
+
+
+def constant_quick_gain(setting: Setting, hyp: Hypothesis, nominal: HypFit, iterations: int = 4) -> float:
+    """χ² reduction of a changed constant after a few LM iterations from the nominal fit (0 when
+    the fit fails): a ranking of constant changes that, unlike the score test's linearisation,
+    sees a change whose effect is far from linear. Cached on ``setting``."""
+    key = f"quick:{hyp.id}"
+    if key not in setting.profiles:
+        f = fit_terms(setting, [Term(hyp)], nominal, max_iterations=iterations)
+        setting.profiles[key] = (0.0 if f is None else max(nominal.chi2 - f.chi2, 0.0), 1.0)
+    return setting.profiles[key][0]
+
+
+def fit_constant_profiled(setting: Setting, hyp: Hypothesis, nominal: HypFit) -> HypFit | None:
+    """A changed constant fitted from the best point of its χ² profile (:func:`constant_profile`),
+    or None when that point is the nominal value (the ordinary fit starts there)."""
+    gain, factor = constant_profile(setting, hyp, nominal)
+    if factor == 1.0:
+        return None
+    p = hyp.params[0]
+    start = {**nominal.named(), p.name: p.neutral * factor / unit_scale(p.unit)}
+    return fit_terms(setting, [Term(hyp)], _Start(start))
+
+
+@dataclass
+class _Start:
+    """A starting point given by parameter values (what :func:`start_theta` reads of a fit)."""
+
+    values: dict
+
+    def named(self) -> dict:
+        return self.values
 
 
 def fit_delay(setting: Setting, base: list[Term], hyp: Hypothesis, grid: Sequence[float], start: HypFit,

@@ -23,7 +23,6 @@ from semidae.core.diagnose.model_fit import HypFit, Setting, Term, delta_bic, fi
 from semidae.core.diagnose.model_report import describe
 from semidae.core.models import model_edit as me
 from semidae.core.models.model_builder import FileModel
-from semidae.core.numerics.dae import SemidaeError
 
 #: Levenberg–Marquardt iterations of a fit with a neural term
 NEURAL_ITERATIONS = 40
@@ -183,7 +182,7 @@ def formula_of(setting: Setting, f: HypFit, holdout_rms) -> tuple[HypFit | None,
     """Each neural term of ``f`` turned into a closed form (:func:`semidae.core.diagnose.formula.fit_formula`
     on the network's values along the fitted trajectories), refitted through the dynamics and kept
     when it predicts the holdout no worse than the network (``holdout_rms(fit)``: RMS in noise
-    units). Returns (the fit with the formulas, or None, the report entry)."""
+    units, infinite when the fit cannot simulate the holdout). Returns (the fit with the formulas, or None, the report entry)."""
     spec = f.spec
     units = {**{n: v.unit for n, v in spec.states.items()}, **{n: v.unit for n, v in spec.controls.items()},
              **{n: v.unit for n, v in spec.algebraic.items()}}
@@ -214,19 +213,10 @@ def formula_of(setting: Setting, f: HypFit, holdout_rms) -> tuple[HypFit | None,
         return None, {"formulas": entries, "note": "the formula could not be refitted through the dynamics"}
     g, pruned = _pruned(setting, f, g, formulas)
     g.profile["_setting"] = setting
-    rn, rf = _safe_rms(holdout_rms, f), _safe_rms(holdout_rms, g)
+    rn, rf = holdout_rms(f), holdout_rms(g)
     kept = bool(rf <= rn)
     return (g if kept else None), {"formulas": entries, "pruned": pruned, "refitted": describe(g, f, setting.K),
                                    "holdout_rms_noise_units": {"network": rn, "formula": rf}, "kept": kept}
-
-
-def _safe_rms(holdout_rms, g: HypFit) -> float:
-    """The holdout RMS of a fit, infinite when the fit cannot simulate the holdout (a formula
-    that runs away outside the fitted range is worse than any that does not)."""
-    try:
-        return float(holdout_rms(g))
-    except (SemidaeError, FloatingPointError, np.linalg.LinAlgError, ValueError):
-        return float("inf")
 
 
 def _sub_formula(form: dict, parts: Sequence[str], values: dict) -> SimpleNamespace:

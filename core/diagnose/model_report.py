@@ -93,6 +93,11 @@ def holdout_summary(nom: dict, cor: dict) -> dict:
     rn = float(np.sqrt(np.mean([v["rms_noise_units"] ** 2 for v in nom.values()])))
     rc = float(np.sqrt(np.mean([v["rms_noise_units"] ** 2 for v in cor.values()])))
     better = rc < 0.9 * rn
+    failed = next((v["failed"] for v in cor.values() if v.get("failed")), None)
+    if failed:
+        return {"rms_noise_units_nominal": rn, "rms_noise_units_corrected": rc, "improves": False,
+                "verdict": f"the corrected model cannot simulate the holdout ({failed}): treat the explanation "
+                           "as unconfirmed"}
     return {"rms_noise_units_nominal": rn, "rms_noise_units_corrected": rc, "improves": bool(better),
             "verdict": (f"the corrected model predicts the holdout better: {rn:.3g} → {rc:.3g} noise units" if better
                         else f"the correction does not carry over to the holdout ({rn:.3g} → {rc:.3g} noise units): "

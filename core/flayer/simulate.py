@@ -156,6 +156,7 @@ def simulate(
     newton: NewtonSettings | None = None,
     progress: Progress | None = None,
     backend: str = "auto",
+    substeps: int | None = None,
 ) -> Trajectory:
     """Simulate B trajectories with zero-order-hold controls.
 
@@ -181,6 +182,13 @@ def simulate(
         "auto" runs the compiled loop (:mod:`semidae.core.flayer.native`) when it can and NumPy otherwise;
         "native" requires the compiled loop (RuntimeError when unavailable); "numpy" never
         uses it. Both give the same trajectories to the Newton tolerance.
+    substeps : int, optional
+        Steps of size h / substeps per sample interval, each control row held over all of them;
+        the trajectory (and its sensitivities) is returned at the samples only. Default: the
+        model's ``substeps`` (1 unless its model file says otherwise). For transients faster than
+        the sampling (a reactor igniting between two samples): the error falls as
+        substeps^-(2s-1) (Radau IIA's order) and the stage Newton iteration converges where one
+        step of size h does not.
     """
     if backend not in BACKENDS:
         raise ValueError(f"backend must be one of {BACKENDS}, not {backend!r}")
@@ -188,6 +196,15 @@ def simulate(
         raise ValueError(f"sensitivity_mode must be one of {MODES}, not {sensitivity_mode!r}")
     if not np.isfinite(h) or h <= 0:
         raise ValueError(f"step h must be positive and finite, got {h!r}")
+    m_sub = model.substeps if substeps is None else substeps
+    if isinstance(m_sub, bool) or not isinstance(m_sub, (int, np.integer)) or m_sub < 1:
+        raise ValueError(f"substeps must be a positive integer, got {m_sub!r}")
+    if m_sub > 1:
+        fine = simulate(model, _held(controls, m_sub), y0, t0=t0, h=h / m_sub, stages=stages, form=form,
+                        z0_guess=z0_guess, parameters=parameters, initial_state_parameters=initial_state_parameters,
+                        sensitivity_mode=sensitivity_mode, newton=newton, progress=progress, backend=backend,
+                        substeps=1)
+        return _at_samples(fine, m_sub)
     form = form or model.index1_form
     if form not in model.forms():
         raise ValueError(f"form {form!r} not offered by model {model.name!r}; offers {model.forms()}")
@@ -238,6 +255,25 @@ def simulate(
     _numpy_loop(model, form, tab, h, times, u, y, z, dy, dz, selection if use_sens else None,
                 sensitivity_mode == "exact", settings, counters, extrap, progress)
     return finish(counters.as_dict())
+
+
+def _held(controls, m: int) -> np.ndarray:
+    """Controls (…, N+1, n_u) (or (N+1,)) on the grid refined m times: row k repeated m times, the
+    last row once, so that row k·m + j (j < m) is row k — the zero-order hold made explicit."""
+    u = np.asarray(controls, dtype=float)
+    axis = 0 if u.ndim == 1 else u.ndim - 2
+    n1 = u.shape[axis]
+    return np.take(np.repeat(u, m, axis=axis), np.arange((n1 - 1) * m + 1), axis=axis)
+
+
+def _at_samples(tr: Trajectory, m: int) -> Trajectory:
+    """The samples 0, m, 2m, … of a trajectory simulated on a grid refined m times."""
+    def pick(a):
+        return None if a is None else a[:, ::m]
+    t = tr.t_s[::m] if tr.t_s.ndim == 1 else tr.t_s[:, ::m]
+    return replace(tr, t_s=t, y=tr.y[:, ::m], z=tr.z[:, ::m], u=tr.u[:, ::m], dy_dp=pick(tr.dy_dp),
+                   dz_dp=pick(tr.dz_dp), h=pick(tr.h), dh_dp=pick(tr.dh_dp),
+                   counters={**(tr.counters or {}), "substeps": m})
 
 
 def _controls_and_start(model: SymbolicDAE, controls, y0) -> tuple[np.ndarray, np.ndarray]:

@@ -127,6 +127,9 @@ class SymbolicDAE:
     outputs : sequence of (Variable, sympy.Expr)
         Output equations y = h(t, y, z, u, c) (what sensors measure; no slot values in them),
         evaluated with their Jacobians by :meth:`evaluate_outputs`.
+    substeps : int
+        Integrator steps per sample interval that :func:`semidae.core.flayer.simulate.simulate`
+        takes by default (the controls held over them); a model file's ``integrator.substeps``.
     """
 
     name: str
@@ -146,8 +149,11 @@ class SymbolicDAE:
     initial_state_hook: Callable | None = None
     cache_key: str | None = None
     outputs: Sequence[tuple[Variable, sp.Expr]] = ()
+    substeps: int = 1
 
     def __post_init__(self) -> None:
+        if isinstance(self.substeps, bool) or not isinstance(self.substeps, (int, np.integer)) or self.substeps < 1:
+            raise ValueError(f"substeps must be a positive integer, got {self.substeps!r}")
         self._y = [s for _, s in self.states]
         self._z = [s for _, s in self.algebraic]
         self._u = [s for _, s in self.controls]

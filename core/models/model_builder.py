@@ -253,7 +253,8 @@ def build_file_model(spec: ModelFile, src: SourceText | None = None, *, alternat
             name=spec.name, time=t, states=states, algebraic=algebraic, controls=controls, constants=constants,
             rhs=rhs, constraint=residuals if spec.constraints else None,
             algebraic_equations=residuals if spec.algebraic_equations else None,
-            slots=slots, modules=mods, baumgarte=spec.integrator.baumgarte, outputs=outputs)
+            slots=slots, modules=mods, baumgarte=spec.integrator.baumgarte, outputs=outputs,
+            substeps=spec.integrator.substeps)
     except ValueError as exc:
         raise parse.error(str(exc), ("outputs",) if "output" in str(exc) else ()) from None
 

@@ -197,6 +197,8 @@ class IntegratorSpec(_Strict):
     form: Literal["index1", "baumgarte", "index2"] | None = Field(
         None, description="algebraic form; default index1 (algebraic equations) or baumgarte (constraints)")
     baumgarte: float = Field(2.0, gt=0, le=1e6, description="k of the reduction 0 = k g' + g")
+    substeps: int = Field(1, ge=1, le=1000, description="integrator steps per sample interval, controls held: "
+                                                       "more when the system moves faster than it is sampled")
     t0_s: float = Field(0.0, description="start time (s) when a recording gives none")
 
 

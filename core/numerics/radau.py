@@ -223,7 +223,14 @@ def solve_stages(
         ev = model.evaluate(*stage_points(tab, t_n, h, Y, Z, u), form=form, jacobian=True)
         counters.jacobian_evaluations += 1
         counters.factorizations += 1
-        return np.linalg.inv(stage_matrix(tab, h, ev, B, n, m))
+        try:
+            return np.linalg.inv(stage_matrix(tab, h, ev, B, n, m))
+        except np.linalg.LinAlgError:  # a non-finite or singular Jacobian: the step cannot be taken
+            t_w = float(np.ravel(t_n)[0])
+            where = f" step {step}," if step is not None else ""
+            raise NewtonError(f"stage Newton iteration failed at{where} t = {t_w:.6g} s (h = {h:.3g} s): singular "
+                              "stage matrix; try a smaller step (integrator.substeps), check the controls and the "
+                              "model", t=t_w, step=step) from None
 
     fresh = matrix_inverse is None
     Minv = refresh(Y, Z) if fresh else matrix_inverse
@@ -254,7 +261,7 @@ def solve_stages(
                 raise NewtonError(
                     f"stage Newton iteration failed at{where} t = {t_w:.6g} s (trajectory {worst}, "
                     f"h = {h:.3g} s): {'non-finite values' if not finite else f'contraction rate {theta:.3g}'}"
-                    f" after {k} iterations; try a smaller step, check the controls and the model",
+                    f" after {k} iterations; try a smaller step (integrator.substeps), check the controls and the model",
                     t=t_w, step=step)
             Minv = refresh(Y, Z)
             fresh, refreshes, err_prev, k = True, refreshes + 1, None, 0

@@ -29,7 +29,9 @@ from typing import Callable
 import numpy as np
 
 from semidae.core.numerics.dae import Evaluation, NewtonError
-from semidae.core.numerics.radau import Counters, NewtonSettings, radau_tableau, solve_stages, stage_matrix
+from semidae.core.numerics.radau import (
+    Counters, NewtonSettings, StageSolution, Tableau, radau_tableau, solve_stages, stage_matrix,
+)
 
 SAFETY = 0.9
 FAC_MIN, FAC_MAX = 0.2, 8.0  # bounds of h_new / h
@@ -69,6 +71,164 @@ def _extrapolation(c: np.ndarray, ratio: float) -> np.ndarray:
     gaps = nodes[:, None] - nodes[None, :]
     np.fill_diagonal(gaps, 1.0)
     return np.prod(diff, axis=1, keepdims=True) / diff / np.prod(gaps, axis=1)[None, :]
+
+
+class StepSizeController:
+    """h_new from the error norm: the standard controller with the Newton-iteration safety factor,
+    Gustafsson's predictive correction after accepted steps, and RADAU5's QUOT1/QUOT2 hold
+    (Hairer & Wanner, §IV.8, eqs. 8.21–8.25).
+
+    State: the last accepted h and its error (for Gustafsson), whether no step was accepted yet
+    (``first``) and whether the last attempt was rejected.
+    """
+
+    def __init__(self, stages: int, max_newton_iterations: int):
+        self.exponent = 1.0 / (stages + 1)
+        self.max_newton = max_newton_iterations
+        self.h_acc = self.err_acc = None
+        self.first, self.last_rejected = True, False
+
+    def _quotient(self, err_norm: float, iterations: int) -> float:
+        """h / h_new proposed by the error alone, within [1/FAC_MAX, 1/FAC_MIN]."""
+        k = self.max_newton
+        fac = min(SAFETY, SAFETY * (2 * k + 1) / (2 * k + iterations))
+        return min(1 / FAC_MIN, max(1 / FAC_MAX, max(err_norm, 1e-10) ** self.exponent / fac))
+
+    def accepted(self, h: float, h_full: float, err_norm: float, iterations: int, fast: bool) -> float:
+        """The next h after an accepted step of size h (h_full: the size before clipping to an
+        output time); ``fast``: Newton contracted fast, so the matrices are worth keeping."""
+        quot = self._quotient(err_norm, iterations)
+        if self.h_acc is not None and not self.first:
+            facgus = (self.h_acc / h) * (err_norm**2 / self.err_acc) ** self.exponent / SAFETY
+            quot = max(quot, min(1 / FAC_MIN, max(1 / FAC_MAX, facgus)))
+        self.h_acc, self.err_acc = h, max(1e-2, err_norm)
+        self.first = False
+        h_new = h / quot
+        if self.last_rejected:
+            h_new = min(h_new, h)
+        self.last_rejected = False
+        if fast and h == h_full and QUOT1 <= h_new / h <= QUOT2:
+            h_new = h                   # not worth a new factorisation
+        return h_new
+
+    def rejected(self, h: float, err_norm: float, iterations: int) -> float:
+        """The retried h after a step rejected by its error."""
+        self.last_rejected = True
+        return h / self._quotient(err_norm, iterations)
+
+    def newton_failed(self, h: float) -> float:
+        """The retried h after the stage Newton iteration failed: half."""
+        self.last_rejected = True
+        return 0.5 * h
+
+
+class NewtonMatrices:
+    """The Jacobian of the step start and the matrices built from it, with RADAU5's reuse policy.
+
+    The Jacobian J = ∂(f, G)/∂(y, z) is kept over steps until :meth:`keep_jacobian` says the
+    last Newton iteration contracted slowly (θ > THET) or a step failed; the stage-matrix inverse
+    (s(n+m), s(n+m)) and the error-matrix inverse (n+m, n+m) are rebuilt when J or h changes.
+    """
+
+    def __init__(self, model, tab: Tableau, form: str, counters: Counters):
+        self.model, self.tab, self.form, self.counters = model, tab, form, counters
+        self.n, self.m = model.n_y, model.n_z
+        self.jac = None              # Evaluation with the Jacobian, at the point where it was taken
+        self.need_jacobian = True
+        self.stage_inverse = self.error_inverse = None
+        self.h_lu = None             # the h the inverses were built for (None: stale)
+
+    def at_step_start(self, t: float, y: np.ndarray, z: np.ndarray, uk: np.ndarray, h: float):
+        """(ev0, fresh): f and G at (t, y, z) (with the Jacobian when a new one is taken) and
+        whether it is new; the inverses are brought up to date for h."""
+        model, c = self.model, self.counters
+        fresh = self.need_jacobian or self.jac is None
+        if fresh:
+            ev0 = self.jac = model.evaluate(np.array([t]), y, z, uk, form=self.form, jacobian=True)
+            c.jacobian_evaluations += 1
+            self.h_lu = None
+        else:
+            # the Jacobian is still good: only the values at the new point are needed (error estimate)
+            ev0 = model.evaluate(np.array([t]), y, z, uk, form=self.form)
+            c.function_evaluations += 1
+        if self.h_lu != h:
+            tab, jac, n, m = self.tab, self.jac, self.n, self.m
+            ev_st = replace(jac, f_y=np.repeat(jac.f_y, tab.s, 0), f_z=np.repeat(jac.f_z, tab.s, 0),
+                            G_y=np.repeat(jac.G_y, tab.s, 0), G_z=np.repeat(jac.G_z, tab.s, 0))
+            self.stage_inverse = np.linalg.inv(stage_matrix(tab, h, ev_st, 1, n, m))
+            self.error_inverse = _error_matrix_inverse(jac, h, tab.gamma0, n, m)
+            c.factorizations += 2
+            self.h_lu = h
+        return ev0, fresh
+
+    def after_solve(self, sol: StageSolution) -> None:
+        """Take over the stage matrix the stage solve refreshed at the stages (then J is stale)."""
+        if sol.matrix_inverse is not self.stage_inverse:
+            self.stage_inverse, self.h_lu, self.need_jacobian = sol.matrix_inverse, None, True
+
+    def keep_jacobian(self, keep: bool) -> None:
+        """Keep J for the next step, or take a new one there."""
+        self.need_jacobian = not keep
+
+
+def local_error(model, tab: Tableau, form: str, t: float, h: float, y: np.ndarray, z: np.ndarray,
+                uk: np.ndarray, ev0: Evaluation, sol: StageSolution, error_inverse: np.ndarray,
+                atol_v: np.ndarray, rtol: float, refine: bool, counters: Counters) -> float:
+    """Scaled RMS norm of the embedded error estimate (eq. 8.19–8.20 in the module docstring);
+    ``refine``: improve a large estimate by one more solve with F at w_n + err (first or
+    rejected steps). y (1, n), z (1, m), ev0 at (t, y, z)."""
+    n = model.n_y
+    dY = sol.Y[0] - y[0][None, :]
+    corr = tab.e @ dY / (tab.gamma0 * h)
+    err = error_inverse @ np.concatenate([ev0.f[0] + corr, ev0.G[0]])
+    w_old = np.concatenate([y[0], z[0]])
+    w_new = np.concatenate([sol.Y[0, -1], sol.Z[0, -1]])
+    sc = atol_v + rtol * np.maximum(np.abs(w_old), np.abs(w_new))
+    if form == "index2":
+        sc = sc.copy()
+        sc[n:] /= h
+    err_norm = float(np.sqrt(np.mean((err / sc) ** 2)))
+    if err_norm >= 1.0 and refine:
+        ev1 = model.evaluate(np.array([t]), (y[0] + err[:n])[None], (z[0] + err[n:])[None], uk, form=form)
+        counters.function_evaluations += 1
+        err = error_inverse @ np.concatenate([ev1.f[0] + corr, ev1.G[0]])
+        err_norm = float(np.sqrt(np.mean((err / sc) ** 2)))
+    return err_norm
+
+
+class OutputGrid:
+    """Where the solution is recorded: every accepted step, or the times of ``t_eval`` (steps are
+    clipped to land on them)."""
+
+    def __init__(self, t0: float, y: np.ndarray, z: np.ndarray, t_eval):
+        self.every_step = t_eval is None
+        self.pending = [] if t_eval is None else list(np.sort(np.asarray(t_eval, dtype=float)))
+        self.t, self.y, self.z = [], [], []
+        if self.every_step or (self.pending and np.isclose(self.pending[0], t0)):
+            self._record(t0, y, z)
+            if not self.every_step:
+                self.pending.pop(0)
+
+    def _record(self, t, y, z):
+        self.t.append(t), self.y.append(y[0].copy()), self.z.append(z[0].copy())
+
+    def target(self, t_end: float) -> float:
+        """The time the next step must not pass."""
+        return self.pending[0] if self.pending else t_end
+
+    def step_accepted(self, t: float, y: np.ndarray, z: np.ndarray) -> float:
+        """Record (t, y, z) if it is an output time; returns t, snapped onto that output time."""
+        if self.pending and abs(t - self.pending[0]) <= 1e-12 * max(1.0, abs(t)):
+            t = self.pending.pop(0)
+            self._record(t, y, z)
+        elif self.every_step:
+            self._record(t, y, z)
+        return t
+
+    def result(self, n: int, m: int, counters: Counters, status: str, message: str) -> AdaptiveResult:
+        K = len(self.t)
+        return AdaptiveResult(np.array(self.t), np.array(self.y).reshape(K, n), np.array(self.z).reshape(K, m),
+                              counters.as_dict(), status, message)
 
 
 def integrate_adaptive(
@@ -117,110 +277,48 @@ def integrate_adaptive(
     fnewt = max(10 * np.finfo(float).eps / rtol, min(0.03, rtol**0.5))
     newton = NewtonSettings(rtol=fnewt * rtol, atol=1.0, max_iterations=7, typical=fnewt * atol_v)
     counters = Counters()
-    outs_t = [t0] if t_eval is None else []
-    outs_y, outs_z = ([y[0].copy()], [z[0].copy()]) if t_eval is None else ([], [])
-    pending = list(np.sort(np.asarray(t_eval, dtype=float))) if t_eval is not None else []
-    if pending and np.isclose(pending[0], t0):
-        outs_t.append(t0), outs_y.append(y[0].copy()), outs_z.append(z[0].copy())
-        pending.pop(0)
+    out = OutputGrid(t0, y, z, t_eval)
+    control = StepSizeController(tab.s, newton.max_iterations)
+    matrices = NewtonMatrices(model, tab, form, counters)
     h = h0 or min(1e-6 * max(1.0, abs(t_end - t0)), abs(t_end - t0))
     t = t0
-    first, last_rejected = True, False
-    jac, need_jacobian = None, True        # Jacobian at the last point where it was evaluated
-    Minv = Einv = h_lu = None              # stage-matrix and error-matrix inverses, built for h_lu
     last_step = None                       # (h, W at nodes 0, c_1..c_s (s+1, n+m)) of the last accepted step
-    h_acc = err_acc = None
-    exponent = 1.0 / (tab.s + 1)
     while t < t_end - 1e-14 * max(1.0, abs(t_end)):
         if counters.steps + counters.rejected >= max_steps:
-            return AdaptiveResult(np.array(outs_t), np.array(outs_y), np.array(outs_z), counters.as_dict(),
-                                  "max_steps", f"stopped at t = {t:.6g} after {max_steps} steps; raise max_steps")
-        target = pending[0] if pending else t_end
+            return out.result(n, m, counters, "max_steps",
+                              f"stopped at t = {t:.6g} after {max_steps} steps; raise max_steps")
         h_full = h
-        h = min(h, target - t)
+        h = min(h, out.target(t_end) - t)
         uk = u_of(t)[None]
-        fresh_jacobian = need_jacobian or jac is None
-        if fresh_jacobian:
-            ev0 = jac = model.evaluate(np.array([t]), y, z, uk, form=form, jacobian=True)
-            counters.jacobian_evaluations += 1
-            h_lu = None
-        else:
-            # the Jacobian is still good: only the values at the new point are needed (error estimate)
-            ev0 = model.evaluate(np.array([t]), y, z, uk, form=form)
-            counters.function_evaluations += 1
-        if h_lu != h:
-            ev_st = replace(jac, f_y=np.repeat(jac.f_y, tab.s, 0), f_z=np.repeat(jac.f_z, tab.s, 0),
-                            G_y=np.repeat(jac.G_y, tab.s, 0), G_z=np.repeat(jac.G_z, tab.s, 0))
-            Minv = np.linalg.inv(stage_matrix(tab, h, ev_st, 1, n, m))
-            Einv = _error_matrix_inverse(jac, h, tab.gamma0, n, m)
-            counters.factorizations += 2
-            h_lu = h
+        ev0, fresh_jacobian = matrices.at_step_start(t, y, z, uk, h)
         predictor = None
         if last_step is not None:
             W = _extrapolation(tab.c, h / last_step[0]) @ last_step[1]
             predictor = (W[None, :, :n].copy(), W[None, :, n:].copy())
         try:
             sol = solve_stages(model, tab, form, np.array([t]), h, y, z, uk, newton, counters,
-                               matrix_inverse=Minv, predictor=predictor)
+                               matrix_inverse=matrices.stage_inverse, predictor=predictor)
         except NewtonError:
             counters.rejected += 1
-            h *= 0.5
-            last_rejected = True
-            need_jacobian = True
+            h = control.newton_failed(h)
+            matrices.keep_jacobian(False)
             if h < 1e-14 * max(1.0, abs(t)):
-                return AdaptiveResult(np.array(outs_t), np.array(outs_y), np.array(outs_z), counters.as_dict(),
-                                      "newton_failure", f"Newton failed with h = {h:.3g} at t = {t:.6g}")
+                return out.result(n, m, counters, "newton_failure", f"Newton failed with h = {h:.3g} at t = {t:.6g}")
             continue
-        if sol.matrix_inverse is not Minv:   # the stage solve refreshed its matrix at the stages
-            Minv, h_lu, need_jacobian = sol.matrix_inverse, None, True
-        # local error estimate
-        dY = sol.Y[0] - y[0][None, :]
-        rhs = np.concatenate([ev0.f[0] + tab.e @ dY / (tab.gamma0 * h), ev0.G[0]])
-        err = Einv @ rhs
-        w_old = np.concatenate([y[0], z[0]])
-        w_new = np.concatenate([sol.Y[0, -1], sol.Z[0, -1]])
-        sc = atol_v + rtol * np.maximum(np.abs(w_old), np.abs(w_new))
-        if form == "index2":
-            sc = sc.copy()
-            sc[n:] /= h
-        err_norm = float(np.sqrt(np.mean((err / sc) ** 2)))
-        if err_norm >= 1.0 and (first or last_rejected):
-            ev1 = model.evaluate(np.array([t]), (y[0] + err[:n])[None], (z[0] + err[n:])[None], uk, form=form)
-            counters.function_evaluations += 1
-            err = Einv @ np.concatenate([ev1.f[0] + tab.e @ dY / (tab.gamma0 * h), ev1.G[0]])
-            err_norm = float(np.sqrt(np.mean((err / sc) ** 2)))
-        fac = min(SAFETY, SAFETY * (2 * newton.max_iterations + 1) / (2 * newton.max_iterations + sol.iterations))
-        quot = min(1 / FAC_MIN, max(1 / FAC_MAX, max(err_norm, 1e-10) ** exponent / fac))
+        matrices.after_solve(sol)
+        err_norm = local_error(model, tab, form, t, h, y, z, uk, ev0, sol, matrices.error_inverse, atol_v, rtol,
+                               control.first or control.last_rejected, counters)
         fast = sol.rate is None or sol.rate <= THET
         if err_norm < 1.0:
-            if h_acc is not None and not first:
-                facgus = (h_acc / h) * (err_norm**2 / err_acc) ** exponent / SAFETY
-                quot = max(quot, min(1 / FAC_MIN, max(1 / FAC_MAX, facgus)))
-            h_acc, err_acc = h, max(1e-2, err_norm)
             last_step = (h, np.concatenate([np.concatenate([y, z], axis=1),
                                             np.concatenate([sol.Y[0], sol.Z[0]], axis=1)]))
-            t = t + h
             y, z = sol.Y[:, -1].copy(), sol.Z[:, -1].copy()
+            t = out.step_accepted(t + h, y, z)
             counters.steps += 1
-            first = False
-            h_new = h / quot
-            if last_rejected:
-                h_new = min(h_new, h)
-            last_rejected = False
-            if pending and abs(t - pending[0]) <= 1e-12 * max(1.0, abs(t)):
-                t = pending.pop(0)
-                outs_t.append(t), outs_y.append(y[0].copy()), outs_z.append(z[0].copy())
-            elif t_eval is None:
-                outs_t.append(t), outs_y.append(y[0].copy()), outs_z.append(z[0].copy())
-            need_jacobian = not fast
-            if fast and h == h_full and QUOT1 <= h_new / h <= QUOT2:
-                h_new = h                   # not worth a new factorisation
-            h = h_new
+            matrices.keep_jacobian(fast)
+            h = control.accepted(h, h_full, err_norm, sol.iterations, fast)
         else:
             counters.rejected += 1
-            last_rejected = True
-            need_jacobian = not (fast or fresh_jacobian)
-            h = h / quot
-    K = len(outs_t)
-    return AdaptiveResult(np.array(outs_t), np.array(outs_y).reshape(K, n), np.array(outs_z).reshape(K, m),
-                          counters.as_dict(), "success", "reached the end of the interval")
+            matrices.keep_jacobian(fast or fresh_jacobian)
+            h = control.rejected(h, err_norm, sol.iterations)
+    return out.result(n, m, counters, "success", "reached the end of the interval")

@@ -15,28 +15,37 @@ Newton-iteration safety factor and Gustafsson's predictive correction.
 
 RADAU5's economy (Hairer & Wanner, §IV.8, and the code's THET, QUOT1, QUOT2): the Jacobian is
 kept over steps while the last Newton iteration contracted by θ ≤ THET (it is then still a good
-one); the stage matrix and the error matrix — their inverses are the "LU" here — are kept while
-h does not change; and a proposed step-size change within QUOT1 ≤ h_new/h ≤ QUOT2 is not made,
-so that nothing is refactored for a gain below 20 %. The Newton iteration starts from the
-collocation polynomial of the last accepted step, extrapolated (RADAU5's STARTN = false).
+one); the Newton matrices are kept while h does not change; and after an accepted step with a
+kept Jacobian a proposed step-size change h_new/h ≤ QUOT2 is not made, so that nothing is
+refactored for a gain below 20 % (QUOT1 = 0: a proposed decrease is not made either, as scipy's
+Radau does; the error test of the next step still rejects a step that is too large). The Newton
+iteration starts from the collocation polynomial of the last accepted step, extrapolated
+(RADAU5's STARTN = false).
+
+Linear algebra: the stage matrix with one Jacobian for all stages is solved through the
+eigen-decomposition of A⁻¹ (:mod:`semidae.core.numerics.transformed`): for s = 3 one real and one
+complex (n+m)×(n+m) inverse — these are the "LU" counted — instead of a 3(n+m)×3(n+m) one, and
+the real one is the error matrix (M/(γ0 h) − J)⁻¹.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
+from functools import lru_cache
 from typing import Callable
 
 import numpy as np
 
 from semidae.core.numerics.dae import Evaluation, NewtonError
+from semidae.core.numerics.transformed import TransformedStageMatrix
 from semidae.core.numerics.radau import (
-    Counters, NewtonSettings, StageSolution, Tableau, radau_tableau, solve_stages, stage_matrix,
+    Counters, NewtonSettings, StageSolution, Tableau, radau_tableau, solve_stages,
 )
 
 SAFETY = 0.9
 FAC_MIN, FAC_MAX = 0.2, 8.0  # bounds of h_new / h
 THET = 1e-3                  # keep the Jacobian while Newton contracts by at most this
-QUOT1, QUOT2 = 1.0, 1.2      # keep h (and the matrices) while h_new / h lies in [QUOT1, QUOT2]
+QUOT1, QUOT2 = 0.0, 1.2      # keep h (and the matrices) while h_new / h lies in [QUOT1, QUOT2]
 
 
 @dataclass(frozen=True)
@@ -66,11 +75,18 @@ def _extrapolation(c: np.ndarray, ratio: float) -> np.ndarray:
     """L (s, s+1): the stages' values at τ_j = 1 + ratio·c_j from the collocation polynomial
     through the nodes (0, c_1, ..., c_s) of the last step (time in units of its h); Lagrange
     basis L_jk = Π_{i≠k} (τ_j − x_i)/(x_k − x_i), and τ_j > 1 ≥ every node, so no factor is zero."""
-    nodes = np.concatenate([[0.0], c])
+    nodes, denominators = _lagrange_nodes(tuple(c))
     diff = (1.0 + ratio * c)[:, None] - nodes[None, :]          # (s, s+1), all > 0
+    return diff.prod(axis=1, keepdims=True) / diff / denominators
+
+
+@lru_cache(maxsize=None)
+def _lagrange_nodes(c: tuple) -> tuple[np.ndarray, np.ndarray]:
+    """Nodes (0, c_1..c_s) and the Lagrange denominators Π_{i≠k} (x_k − x_i), shape (1, s+1)."""
+    nodes = np.concatenate([[0.0], c])
     gaps = nodes[:, None] - nodes[None, :]
     np.fill_diagonal(gaps, 1.0)
-    return np.prod(diff, axis=1, keepdims=True) / diff / np.prod(gaps, axis=1)[None, :]
+    return nodes, np.prod(gaps, axis=1)[None, :]
 
 
 class StepSizeController:
@@ -153,11 +169,13 @@ class NewtonMatrices:
             c.function_evaluations += 1
         if self.h_lu != h:
             tab, jac, n, m = self.tab, self.jac, self.n, self.m
-            ev_st = replace(jac, f_y=np.repeat(jac.f_y, tab.s, 0), f_z=np.repeat(jac.f_z, tab.s, 0),
-                            G_y=np.repeat(jac.G_y, tab.s, 0), G_z=np.repeat(jac.G_z, tab.s, 0))
-            self.stage_inverse = np.linalg.inv(stage_matrix(tab, h, ev_st, 1, n, m))
-            self.error_inverse = _error_matrix_inverse(jac, h, tab.gamma0, n, m)
-            c.factorizations += 2
+            self.stage_inverse = TransformedStageMatrix(tab, h, jac, n, m)
+            c.factorizations += self.stage_inverse.factorizations
+            if self.stage_inverse.error_inverse is not None:    # odd s: the real eigenvalue's system
+                self.error_inverse = self.stage_inverse.error_inverse[0]
+            else:
+                self.error_inverse = _error_matrix_inverse(jac, h, tab.gamma0, n, m)
+                c.factorizations += 1
             self.h_lu = h
         return ev0, fresh
 

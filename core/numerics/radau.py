@@ -125,7 +125,9 @@ class Counters:
 def stage_points(tab: Tableau, t_n: np.ndarray, h: float, Y: np.ndarray, Z: np.ndarray, u: np.ndarray):
     """Flatten stages to M = B*s evaluation points: t (M,), Y (M, n), Z (M, m), u (M, n_u)."""
     B, s, n = Y.shape
-    t = np.broadcast_to(np.asarray(t_n, dtype=float).reshape(-1, 1), (B, 1)) + h * tab.c[None, :]
+    t = np.asarray(t_n, dtype=float).reshape(-1, 1) + h * tab.c
+    if t.shape[0] != B:
+        t = np.broadcast_to(t, (B, s))
     return t.reshape(-1), Y.reshape(B * s, n), Z.reshape(B * s, -1), np.repeat(u, s, axis=0)
 
 
@@ -149,15 +151,29 @@ def stage_matrix(tab: Tableau, h: float, ev: Evaluation, B: int, n: int, m: int)
     return J.reshape(B, s * p, s * p)
 
 
-def stage_residual(model, tab: Tableau, form: str, t_n, h: float, y_n, Y, Z, u, counters: Counters):
-    """R (B, s, n+m) of the stage equations at (Y, Z)."""
-    B, s, n = Y.shape
-    ev = model.evaluate(*stage_points(tab, t_n, h, Y, Z, u), form=form)
+def stage_residual(model, tab: Tableau, form: str, points, h: float, y_n, W, counters: Counters):
+    """R (B, s, n+m) of the stage equations at the stages W = (Y, Z) (B, s, n+m).
+
+    ``points``: (t (B*s,), u (B*s, n_u)) of :func:`stage_points` (they stay over the iteration).
+    """
+    B, s, p = W.shape
+    n = y_n.shape[1]
+    t, u = points
+    ev = model.evaluate(t, W[:, :, :n].reshape(B * s, n), W[:, :, n:].reshape(B * s, p - n), u, form=form)
     counters.function_evaluations += 1
-    F = ev.f.reshape(B, s, n)
-    RY = Y - y_n[:, None, :] - h * np.einsum("ij,bjn->bin", tab.A, F)
-    RZ = ev.G.reshape(B, s, -1)
-    return np.concatenate([RY, RZ], axis=2)
+    R = np.empty_like(W)
+    R[:, :, :n] = W[:, :, :n] - y_n[:, None, :] - h * np.einsum("ij,bjn->bin", tab.A, ev.f.reshape(B, s, n))
+    R[:, :, n:] = ev.G.reshape(B, s, p - n)
+    return R
+
+
+def newton_solve(matrix, R: np.ndarray) -> np.ndarray:
+    """x (B, s, p) with S x = R for R (B, s, p): ``matrix`` is S⁻¹ (B, s p, s p) or an object
+    with ``solve(R)`` (:class:`semidae.core.numerics.transformed.TransformedStageMatrix`)."""
+    if isinstance(matrix, np.ndarray):
+        B = R.shape[0]
+        return np.einsum("bij,bj->bi", matrix, R.reshape(B, -1)).reshape(R.shape)
+    return matrix.solve(R)
 
 
 @dataclass
@@ -195,8 +211,9 @@ def solve_stages(
     y_n : ndarray, shape (B, n)   states at t_n
     z_n : ndarray, shape (B, m)   algebraic variables at t_n (Newton start for Z)
     u : ndarray, shape (B, n_u)   control held over the step (zero-order hold)
-    matrix_inverse : ndarray (B, N, N) or None
-        A stage-matrix inverse to reuse (refreshed when θ > THETA_REFRESH or on divergence).
+    matrix_inverse : ndarray (B, N, N), TransformedStageMatrix or None
+        A stage-matrix inverse to reuse (refreshed when θ > THETA_REFRESH or on divergence); see
+        :func:`newton_solve`.
     predictor : (Y0, Z0) or None
         Starting stages; default Y_i = y_n, Z_i = z_n.
     exact : bool
@@ -227,25 +244,28 @@ def solve_stages(
 
     fresh = matrix_inverse is None
     Minv = refresh(Y, Z) if fresh else matrix_inverse
+    t_st, _, _, u_st = stage_points(tab, t_n, h, Y, Z, u)
+    W = np.concatenate([Y, Z], axis=2)
+    atol_typ, count = settings.atol * typ, s * (n + m)
     refreshes = 0
     err_prev = None
     k = 0
     while True:
         k += 1
         counters.newton_iterations += 1
-        R = stage_residual(model, tab, form, t_n, h, y_n, Y, Z, u, counters)
-        dW = -np.einsum("bij,bj->bi", Minv, R.reshape(B, -1)).reshape(B, s, n + m)
-        W = np.concatenate([Y, Z], axis=2)
-        sc = settings.atol * typ + settings.rtol * np.abs(W)
-        err = np.sqrt(np.mean((dW / sc) ** 2, axis=(1, 2)))  # (B,)
-        finite = np.all(np.isfinite(err))
-        theta = None if err_prev is None else np.max(err / np.maximum(err_prev, 1e-300))
+        R = stage_residual(model, tab, form, (t_st, u_st), h, y_n, W, counters)
+        dW = -newton_solve(Minv, R)
+        sc = atol_typ + settings.rtol * np.abs(W)
+        err = np.sqrt(np.add.reduce((dW / sc) ** 2, axis=(1, 2)) / count)  # (B,), the scaled RMS norm
+        err_max = err.max()
+        finite = bool(np.isfinite(err).all())
+        theta = None if err_prev is None else (err / np.maximum(err_prev, 1e-300)).max()
         # increments within ~1e4 eps of the values are round-off: stagnation there is convergence
-        noise = np.max(err) <= 1e4 * EPS / settings.rtol
+        noise = err_max <= 1e4 * EPS / settings.rtol
         if theta is not None and theta >= 1.0 and noise and finite:
             break
         diverging = (not finite) or (theta is not None and theta >= 1.0)
-        slow = theta is not None and theta > THETA_REFRESH and np.max(err) > 1.0
+        slow = theta is not None and theta > THETA_REFRESH and err_max > 1.0
         if diverging or (slow and not fresh) or k > settings.max_iterations:
             if refreshes >= 6 or (not finite and fresh):
                 worst = int(np.nanargmax(np.where(np.isfinite(err), err, np.inf)))
@@ -256,15 +276,15 @@ def solve_stages(
                     f"h = {h:.3g} s): {'non-finite values' if not finite else f'contraction rate {theta:.3g}'}"
                     f" after {k} iterations; try a smaller step, check the controls and the model",
                     t=t_w, step=step)
-            Minv = refresh(Y, Z)
+            Minv = refresh(W[:, :, :n], W[:, :, n:])
             fresh, refreshes, err_prev, k = True, refreshes + 1, None, 0
             continue
-        Y = Y + dW[:, :, :n]
-        Z = Z + dW[:, :, n:]
-        at_roundoff = np.max(err) <= 100 * EPS / settings.rtol
-        if at_roundoff or (theta is not None and theta < 1.0 and np.max(theta / (1.0 - theta) * err) <= 1.0):
+        W = W + dW
+        at_roundoff = err_max <= 100 * EPS / settings.rtol
+        if at_roundoff or (theta is not None and theta < 1.0 and (theta / (1.0 - theta) * err).max() <= 1.0):
             break
         err_prev = err
+    Y, Z = W[:, :, :n].copy(), W[:, :, n:].copy()
     ev = None
     if exact:
         ev = model.evaluate(*stage_points(tab, t_n, h, Y, Z, u), form=form, jacobian=True, parameters=parameters)

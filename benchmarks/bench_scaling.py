@@ -13,9 +13,11 @@ Cores: a batch of 64 trajectories × 400 steps (h = 0.2 s, seeds 1–64) in one 
 RTRL, with ``SEMIDAE_THREADS=1`` and ``=2`` interleaved (the batch split into two blocks run by
 two threads, :mod:`semidae.core.flayer.native`); the speed-up is the ratio of medians, and the
 results of both are compared (trajectories are independent: they must agree bit for bit). The
-1-minute load average is printed beside each round (the machine is shared).
+1-minute load average is printed beside each round (the machine is shared), and the work split
+of a 2-thread run: each thread's trajectories, Newton iterations, CPU and wall seconds, with
+the speed-up that split allows on a quiet machine (one-thread CPU over the busier thread's CPU).
 
-    python benchmarks/bench_scaling.py [--quick]
+    python benchmarks/bench_scaling.py [--quick] [--cores-only] [--rounds K]
 """
 
 from __future__ import annotations
@@ -92,6 +94,12 @@ def length_curve(model, setup, sel, lengths, repeats) -> list[dict]:
 
 
 def cores(model, setup, sel, batch, steps, rounds) -> dict:
+    """1 and 2 threads alternated (the order swapped every round), per kind of pass: medians,
+    the per-round ratios, the load beside each round, and the work split of the 2-thread runs
+    (per thread: trajectories, Newton iterations, that thread's CPU seconds and its wall
+    seconds, from :func:`semidae.core.flayer.native.work_split`). ``cpu_bound_speedup`` is the
+    one-thread CPU time over the busier thread's CPU time in the 2-thread run: the speed-up the
+    split allows when each thread has a core to itself (a quiet machine)."""
     alpha = np.stack([random_steps(steps, seed=s) for s in range(1, batch + 1)])[:, :, None] * DEG
     kw = dict(t0=setup.t0_s, h=setup.dt_s, stages=setup.stages, form=setup.form)
     out = {}
@@ -99,21 +107,32 @@ def cores(model, setup, sel, batch, steps, rounds) -> dict:
     try:
         for name, params in (("plain", None), ("rtrl", sel)):
             times = {1: [], 2: []}
-            results = {}
-            loads = []
-            for _ in range(rounds):
+            cpu_one, splits, results, loads = [], [], {}, []
+            os.environ["SEMIDAE_THREADS"] = "2"
+            simulate(model, alpha, setup.y0, parameters=params, **kw)   # warm: the thread pool starts
+            for r in range(rounds):
                 loads.append(os.getloadavg()[0])
-                for k in (1, 2):
+                for k in ((1, 2) if r % 2 == 0 else (2, 1)):
                     os.environ["SEMIDAE_THREADS"] = str(k)
                     t = time.perf_counter()
                     results[k] = simulate(model, alpha, setup.y0, parameters=params, **kw)
                     times[k].append(time.perf_counter() - t)
+                    split = native.work_split()
+                    if k == 1:
+                        cpu_one.append(sum(b["cpu_seconds"] for b in split))
+                    else:
+                        splits.append(split)
             same = bool(np.array_equal(results[1].y, results[2].y)
                         and (params is None or np.array_equal(results[1].dy_dp, results[2].dy_dp)))
             m1, m2 = statistics.median(times[1]), statistics.median(times[2])
+            busiest = [max(b["cpu_seconds"] for b in sp) for sp in splits]
             out[name] = {"one_thread_seconds": m1, "two_threads_seconds": m2, "speedup": m1 / m2,
                          "speedup_per_round": [a / b for a, b in zip(times[1], times[2])],
-                         "identical_results": same, "loadavg_1min": loads}
+                         "identical_results": same, "loadavg_1min": loads,
+                         "one_thread_cpu_seconds": statistics.median(cpu_one) if cpu_one else None,
+                         "two_thread_split": splits[len(splits) // 2] if splits else None,
+                         "cpu_bound_speedup": (statistics.median(cpu_one) / statistics.median(busiest)
+                                               if cpu_one and busiest else None)}
     finally:
         if saved is None:
             os.environ.pop("SEMIDAE_THREADS", None)
@@ -125,12 +144,15 @@ def cores(model, setup, sel, batch, steps, rounds) -> dict:
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="400 and 4,000 samples, a batch of 8, one round")
+    ap.add_argument("--cores-only", action="store_true", help="only the 1-vs-2-thread batch (no length curve)")
+    ap.add_argument("--rounds", type=int, default=None, help="rounds of the 1/2-thread alternation (default 9)")
     args = ap.parse_args(argv)
     quick = args.quick
     model, setup, sel = _model()
     lengths = (400, 4000) if quick else (400, 4000, 40000, 100000)
-    curve = length_curve(model, setup, sel, lengths, 1 if quick else 3)
-    batch = cores(model, setup, sel, 8 if quick else 64, 60 if quick else 400, 1 if quick else 5)
+    curve = [] if args.cores_only else length_curve(model, setup, sel, lengths, 1 if quick else 3)
+    rounds = args.rounds or (1 if quick else 9)
+    batch = cores(model, setup, sel, 8 if quick else 64, 60 if quick else 400, rounds)
     result = {
         "benchmark": "scaling",
         "issue": 14,
@@ -139,7 +161,7 @@ def main(argv=None) -> dict:
         "length_curve": curve,
         "per_sample_spread": {k: max(r[k] for r in curve) / min(r[k] for r in curve)
                               for k in ("plain_us_per_sample", "rtrl_us_per_sample", "plain_cpu_us_per_sample",
-                                        "rtrl_cpu_us_per_sample")},
+                                        "rtrl_cpu_us_per_sample")} if curve else None,
         "cores": batch,
         "targets": {"per_sample_spread": "<= 1.2", "cores.*.speedup": ">= 1.7 (batch of 64, 2 cores)"},
         "usable_cores": native.threads() if "SEMIDAE_THREADS" not in os.environ else None,

@@ -198,6 +198,11 @@ def test_a_batch_split_over_threads_gives_the_same_bits(models, monkeypatch, thr
     for a, b in ((one.y, split.y), (one.z, split.z), (one.dy_dp, split.dy_dp), (one.dz_dp, split.dz_dp)):
         assert np.array_equal(a, b)
     assert one.counters == split.counters
+    shares = native.work_split()                      # the split run's blocks, as the benchmark prints them
+    k = min(int(threads), 5)
+    assert [b["trajectories"] for b in shares] == [5 * (i + 1) // k - 5 * i // k for i in range(k)]
+    assert sum(b["newton_iterations"] for b in shares) == split.counters["newton_iterations"]
+    assert all(b["cpu_seconds"] >= 0 and b["wall_seconds"] > 0 for b in shares)
     monkeypatch.setenv("SEMIDAE_THREADS", "two")
     with pytest.raises(ValueError, match="SEMIDAE_THREADS"):
         native.threads()

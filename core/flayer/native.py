@@ -32,6 +32,7 @@ import shutil
 import subprocess
 import tempfile
 import threading
+import time
 import warnings
 from pathlib import Path
 
@@ -359,31 +360,48 @@ def run(model, form: str, tab, h: float, t0: np.ndarray, u: np.ndarray, y: np.nd
         if a is not None and not a.flags.c_contiguous:
             raise ValueError("native.run: y, z, dy and dz must be C-contiguous (they are filled in place)")
 
-    def block(b0: int, b1: int) -> tuple[int, np.ndarray, np.ndarray]:
-        """Trajectories b0..b1-1: (status, counters, fail (step, trajectory in the block))."""
+    def block(b0: int, b1: int) -> tuple[int, np.ndarray, np.ndarray, dict]:
+        """Trajectories b0..b1-1: (status, counters, fail (step, trajectory in the block), its
+        share of the work: trajectories, Newton iterations, thread CPU and wall seconds)."""
         counters = np.zeros(7, dtype=np.int64)
         fail = np.zeros(2, dtype=np.int32)
         at = lambda a: None if a is None else a[b0:b1]  # noqa: E731 - contiguous rows of a C array
+        wall, cpu = time.perf_counter(), time.thread_time()
         status = fn(b1 - b0, N1 - 1, tab.s, float(h), _ptr(t0c[b0:b1]), _ptr(uc[b0:b1]), _ptr(y[b0:b1]),
                     _ptr(z[b0:b1]), _ptr(cc), _ptr(mspec), _ptr(mdata), _ptr(slot_spec), P, n_entries,
                     _ptr(entries), _ptr(at(dy)), _ptr(at(dz)), _ptr(Ac), _ptr(cn), _ptr(Ec), _ptr(typ),
                     float(settings.rtol), float(settings.atol), int(settings.max_iterations), _ptr(zlow),
                     _ptr(zhigh), _ptr(counters), _ptr(fail))
-        return status, counters, fail
+        share = {"trajectories": b1 - b0, "newton_iterations": int(counters[2]),
+                 "cpu_seconds": time.thread_time() - cpu, "wall_seconds": time.perf_counter() - wall}
+        return status, counters, fail, share
 
     k = min(threads(), B)
     bounds = [(B * i // k, B * (i + 1) // k) for i in range(k)]
     results = [block(*bounds[0])] if k == 1 else list(_pool(k).map(lambda bb: block(*bb), bounds))
-    for (b0, _), (status, _, fail) in zip(bounds, results):
+    global _LAST_SPLIT
+    _LAST_SPLIT = [share for *_, share in results]
+    for (b0, _), (status, _, fail, _) in zip(bounds, results):
         if status != 0:
             return {"failed": int(status), "step": int(fail[0]), "trajectory": b0 + int(fail[1])}
-    counters = np.sum([c for _, c, _ in results], axis=0)
+    counters = np.sum([c for _, c, _, _ in results], axis=0)
     names = ("steps", "rejected", "newton_iterations", "function_evaluations", "jacobian_evaluations",
              "factorizations", "algebraic_solves")
     out = {k: int(v) for k, v in zip(names, counters)}
     out["steps"] = N1 - 1  # steps of the batch, as the NumPy path counts them
     out["backend"] = "native"
     return out
+
+
+_LAST_SPLIT: list[dict] = []
+
+
+def work_split() -> list[dict]:
+    """How the last batch this process ran was shared among threads, one dict per thread's
+    block: trajectories, newton_iterations, cpu_seconds (that thread's CPU time) and
+    wall_seconds (for benchmarks: equal shares with CPU ≈ wall mean the split is even and
+    each thread had a core to itself)."""
+    return [dict(d) for d in _LAST_SPLIT]
 
 
 def threads() -> int:

@@ -97,9 +97,10 @@ def cores(model, setup, sel, batch, steps, rounds) -> dict:
     """1 and 2 threads alternated (the order swapped every round), per kind of pass: medians,
     the per-round ratios, the load beside each round, and the work split of the 2-thread runs
     (per thread: trajectories, Newton iterations, that thread's CPU seconds and its wall
-    seconds, from :func:`semidae.core.flayer.native.work_split`). ``cpu_bound_speedup`` is the
-    one-thread CPU time over the busier thread's CPU time in the 2-thread run: the speed-up the
-    split allows when each thread has a core to itself (a quiet machine)."""
+    seconds, from :func:`semidae.core.flayer.native.work_split`). ``cpu_bound_speedup`` is, per
+    round, the one-thread CPU time over the busier thread's CPU time in the 2-thread run (median
+    over rounds): the speed-up the split allows when each thread has a core to itself (a quiet
+    machine); on a loaded machine thread CPU times are inflated too (shared caches)."""
     alpha = np.stack([random_steps(steps, seed=s) for s in range(1, batch + 1)])[:, :, None] * DEG
     kw = dict(t0=setup.t0_s, h=setup.dt_s, stages=setup.stages, form=setup.form)
     out = {}
@@ -125,14 +126,14 @@ def cores(model, setup, sel, batch, steps, rounds) -> dict:
             same = bool(np.array_equal(results[1].y, results[2].y)
                         and (params is None or np.array_equal(results[1].dy_dp, results[2].dy_dp)))
             m1, m2 = statistics.median(times[1]), statistics.median(times[2])
-            busiest = [max(b["cpu_seconds"] for b in sp) for sp in splits]
+            bound = [c1 / max(b["cpu_seconds"] for b in sp) for c1, sp in zip(cpu_one, splits)]
             out[name] = {"one_thread_seconds": m1, "two_threads_seconds": m2, "speedup": m1 / m2,
                          "speedup_per_round": [a / b for a, b in zip(times[1], times[2])],
                          "identical_results": same, "loadavg_1min": loads,
                          "one_thread_cpu_seconds": statistics.median(cpu_one) if cpu_one else None,
                          "two_thread_split": splits[len(splits) // 2] if splits else None,
-                         "cpu_bound_speedup": (statistics.median(cpu_one) / statistics.median(busiest)
-                                               if cpu_one and busiest else None)}
+                         "cpu_bound_speedup": statistics.median(bound) if bound else None,
+                         "cpu_bound_speedup_per_round": bound}
     finally:
         if saved is None:
             os.environ.pop("SEMIDAE_THREADS", None)

@@ -311,8 +311,7 @@ def integrate_adaptive(
         ev0, fresh_jacobian = matrices.at_step_start(t, y, z, uk, h)
         predictor = None
         if last_step is not None:
-            W = _extrapolation(tab.c, h / last_step[0]) @ last_step[1]
-            predictor = (W[None, :, :n].copy(), W[None, :, n:].copy())
+            predictor = (_extrapolation(tab.c, h / last_step[0]) @ last_step[1])[None]
         try:
             sol = solve_stages(model, tab, form, np.array([t]), h, y, z, uk, newton, counters,
                                matrix_inverse=matrices.stage_inverse, predictor=predictor)

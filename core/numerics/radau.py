@@ -198,7 +198,7 @@ def solve_stages(
     settings: NewtonSettings,
     counters: Counters,
     matrix_inverse: np.ndarray | None = None,
-    predictor: tuple[np.ndarray, np.ndarray] | None = None,
+    predictor: tuple[np.ndarray, np.ndarray] | np.ndarray | None = None,
     exact: bool = False,
     parameters=None,
     step: int | None = None,
@@ -214,7 +214,7 @@ def solve_stages(
     matrix_inverse : ndarray (B, N, N), TransformedStageMatrix or None
         A stage-matrix inverse to reuse (refreshed when θ > THETA_REFRESH or on divergence); see
         :func:`newton_solve`.
-    predictor : (Y0, Z0) or None
+    predictor : (Y0, Z0), W0 (B, s, n+m) or None
         Starting stages; default Y_i = y_n, Z_i = z_n.
     exact : bool
         Re-evaluate the stage matrix at the converged stages (for sensitivities).
@@ -230,22 +230,23 @@ def solve_stages(
     m = z_n.shape[1]
     s = tab.s
     if predictor is None:
-        Y = np.repeat(y_n[:, None, :], s, axis=1)
-        Z = np.repeat(z_n[:, None, :], s, axis=1)
+        W = np.repeat(np.concatenate([y_n, z_n], axis=1)[:, None, :], s, axis=1)
+    elif isinstance(predictor, np.ndarray):
+        W = predictor                       # never written to: each update makes a new array
     else:
-        Y, Z = predictor[0].copy(), predictor[1].copy()
+        W = np.concatenate([predictor[0], predictor[1]], axis=2)
     typ = settings.typical if settings.typical is not None else np.ones(n + m)
+    t_st, _, _, u_st = stage_points(tab, t_n, h, W[:, :, :n], W[:, :, n:], u)
 
-    def refresh(Y, Z):
-        ev = model.evaluate(*stage_points(tab, t_n, h, Y, Z, u), form=form, jacobian=True)
+    def refresh(W):
+        ev = model.evaluate(t_st, W[:, :, :n].reshape(B * s, n), W[:, :, n:].reshape(B * s, m), u_st,
+                            form=form, jacobian=True)
         counters.jacobian_evaluations += 1
         counters.factorizations += 1
         return np.linalg.inv(stage_matrix(tab, h, ev, B, n, m))
 
     fresh = matrix_inverse is None
-    Minv = refresh(Y, Z) if fresh else matrix_inverse
-    t_st, _, _, u_st = stage_points(tab, t_n, h, Y, Z, u)
-    W = np.concatenate([Y, Z], axis=2)
+    Minv = refresh(W) if fresh else matrix_inverse
     atol_typ, count = settings.atol * typ, s * (n + m)
     refreshes = 0
     err_prev = None
@@ -276,7 +277,7 @@ def solve_stages(
                     f"h = {h:.3g} s): {'non-finite values' if not finite else f'contraction rate {theta:.3g}'}"
                     f" after {k} iterations; try a smaller step, check the controls and the model",
                     t=t_w, step=step)
-            Minv = refresh(W[:, :, :n], W[:, :, n:])
+            Minv = refresh(W)
             fresh, refreshes, err_prev, k = True, refreshes + 1, None, 0
             continue
         W = W + dW

@@ -6,8 +6,10 @@ law, compiled loop) of N = 400, 4,000, 40,000 and 100,000 samples over the paper
 on past it), random α steps held 1–5 s. Per N: seconds per sample of a plain simulation and of
 an RTRL pass (16 sensitivities), wall and CPU of this process (CPU is what the loop costs;
 wall adds whatever else the shared machine runs), Newton iterations per step (a smaller h needs fewer: the
-predictor is closer), and the peak of Python-tracked memory (tracemalloc, NumPy arrays
-included) per sample — flat when nothing grows like N².
+predictor is closer) and the CPU cost per Newton iteration (the loop's cost with the step size
+taken out), the share of the run that a call's fixed cost is (a 10-step call: consistent start,
+checks, set-up), and the peak of Python-tracked memory (tracemalloc, NumPy arrays included) per
+sample — flat when nothing grows like N².
 
 Cores: a batch of 64 trajectories × 400 steps (h = 0.2 s, seeds 1–64) in one call, plain and
 RTRL, with ``SEMIDAE_THREADS=1`` and ``=2`` interleaved (the batch split into two blocks run by
@@ -60,7 +62,23 @@ def _median_run(fn, repeats):
     return statistics.median(times), statistics.median(cpu), times, out
 
 
+def fixed_call_cpu(model, setup, repeats: int = 20) -> float:
+    """CPU seconds of a 10-step simulation at the paper's h: what a call costs besides its steps
+    (the consistent start, argument checks, the loop's set-up)."""
+    alpha = random_steps(10, seed=1)[None, :, None] * DEG
+    kw = dict(t0=setup.t0_s, h=setup.dt_s, stages=setup.stages, form=setup.form)
+    simulate(model, alpha, setup.y0, **kw)
+    c = time.process_time()
+    for _ in range(repeats):
+        simulate(model, alpha, setup.y0, **kw)
+    return (time.process_time() - c) / repeats
+
+
 def length_curve(model, setup, sel, lengths, repeats) -> list[dict]:
+    """Per N: the costs above; per Newton iteration too (a larger h needs more iterations per
+    step, so that column is the loop's cost with the step size taken out), and the share of a
+    run that the fixed cost of a call is (``fixed_call_share``)."""
+    fixed_cpu = fixed_call_cpu(model, setup)
     rows = []
     for N in lengths:
         h = SPAN_S / N
@@ -78,16 +96,20 @@ def length_curve(model, setup, sel, lengths, repeats) -> list[dict]:
             peaks[name] = tracemalloc.get_traced_memory()[1]
             tracemalloc.stop()
         c = tr.counters
+        its = c["newton_iterations"] / N
         rows.append({"samples": N + 1, "h_s": h, "backend": c.get("backend"),
                      "plain_seconds": t_plain, "rtrl_seconds": t_rtrl,
                      "plain_us_per_sample": 1e6 * t_plain / (N + 1), "rtrl_us_per_sample": 1e6 * t_rtrl / (N + 1),
                      "plain_cpu_us_per_sample": 1e6 * cpu_plain / (N + 1),
                      "rtrl_cpu_us_per_sample": 1e6 * cpu_rtrl / (N + 1),
-                     "newton_iterations_per_step": c["newton_iterations"] / N,
+                     "newton_iterations_per_step": its,
+                     "plain_cpu_us_per_newton_iteration": 1e6 * cpu_plain / (N * its),
+                     "rtrl_cpu_us_per_newton_iteration": 1e6 * cpu_rtrl / (N * its),
                      "peak_bytes_per_sample": {k: v / (N + 1) for k, v in peaks.items()},
                      "plain_runs": runs_plain, "rtrl_runs": runs_rtrl})
     base = rows[0]
     for r in rows:
+        r["fixed_call_share"] = fixed_cpu / (r["plain_cpu_us_per_sample"] * 1e-6 * r["samples"])
         for k in ("plain_us_per_sample", "rtrl_us_per_sample", "plain_cpu_us_per_sample", "rtrl_cpu_us_per_sample"):
             r[k.replace("us_per_sample", "per_sample_vs_400")] = r[k] / base[k]
     return rows
@@ -162,7 +184,8 @@ def main(argv=None) -> dict:
         "length_curve": curve,
         "per_sample_spread": {k: max(r[k] for r in curve) / min(r[k] for r in curve)
                               for k in ("plain_us_per_sample", "rtrl_us_per_sample", "plain_cpu_us_per_sample",
-                                        "rtrl_cpu_us_per_sample")} if curve else None,
+                                        "rtrl_cpu_us_per_sample", "plain_cpu_us_per_newton_iteration",
+                                        "rtrl_cpu_us_per_newton_iteration")} if curve else None,
         "cores": batch,
         "targets": {"per_sample_spread": "<= 1.2", "cores.*.speedup": ">= 1.7 (batch of 64, 2 cores)"},
         "usable_cores": native.threads() if "SEMIDAE_THREADS" not in os.environ else None,

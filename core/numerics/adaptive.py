@@ -75,9 +75,19 @@ def _extrapolation(c: np.ndarray, ratio: float) -> np.ndarray:
     """L (s, s+1): the stages' values at τ_j = 1 + ratio·c_j from the collocation polynomial
     through the nodes (0, c_1, ..., c_s) of the last step (time in units of its h); Lagrange
     basis L_jk = Π_{i≠k} (τ_j − x_i)/(x_k − x_i), and τ_j > 1 ≥ every node, so no factor is zero."""
-    nodes, denominators = _lagrange_nodes(tuple(c))
-    diff = (1.0 + ratio * c)[:, None] - nodes[None, :]          # (s, s+1), all > 0
-    return diff.prod(axis=1, keepdims=True) / diff / denominators
+    key = (tuple(c), ratio)
+    L = _LAST_EXTRAPOLATION.get(key)
+    if L is None:                        # h was held (ratio 1) or repeats: most steps hit
+        nodes, denominators = _lagrange_nodes(key[0])
+        diff = (1.0 + ratio * c)[:, None] - nodes[None, :]      # (s, s+1), all > 0
+        L = diff.prod(axis=1, keepdims=True) / diff / denominators
+        if len(_LAST_EXTRAPOLATION) > 16:
+            _LAST_EXTRAPOLATION.clear()
+        _LAST_EXTRAPOLATION[key] = L
+    return L
+
+
+_LAST_EXTRAPOLATION: dict[tuple, np.ndarray] = {}
 
 
 @lru_cache(maxsize=None)
@@ -205,13 +215,18 @@ def local_error(model, tab: Tableau, form: str, t: float, h: float, y: np.ndarra
     if form == "index2":
         sc = sc.copy()
         sc[n:] /= h
-    err_norm = float(np.sqrt(np.mean((err / sc) ** 2)))
+    err_norm = _rms(err / sc)
     if err_norm >= 1.0 and refine:
         ev1 = model.evaluate(np.array([t]), (y[0] + err[:n])[None], (z[0] + err[n:])[None], uk, form=form)
         counters.function_evaluations += 1
         err = error_inverse @ np.concatenate([ev1.f[0] + corr, ev1.G[0]])
-        err_norm = float(np.sqrt(np.mean((err / sc) ** 2)))
+        err_norm = _rms(err / sc)
     return err_norm
+
+
+def _rms(q: np.ndarray) -> float:
+    """Root mean square of a vector (the same sum and division as np.mean, fewer calls)."""
+    return float(np.sqrt(np.add.reduce(q ** 2) / q.size))
 
 
 class OutputGrid:
@@ -285,7 +300,8 @@ def integrate_adaptive(
     t0, t_end = map(float, t_span)
     if not t_end > t0:
         raise ValueError(f"t_span must be increasing, got {t_span}")
-    u_of = (lambda t: np.zeros(nu)) if u is None else (u if callable(u) else (lambda t, _u=np.asarray(u, float): _u))
+    u_none = np.zeros(nu)
+    u_of = (lambda t: u_none) if u is None else (u if callable(u) else (lambda t, _u=np.asarray(u, float): _u))
     y = np.asarray(y0, dtype=float).reshape(1, n)
     if z0 is None:
         z = model.solve_algebraic(np.array([t0]), y, u_of(t0)[None])

@@ -133,6 +133,9 @@ def test_startup_scaling_and_first_run_quick(bench_dir):
     assert [r["samples"] for r in scal["length_curve"]] == [401, 4001]
     for side in scal["cores"].values():
         assert side["identical_results"] is True and _positive(side["speedup"])
+        # the 2-thread run's work split, as printed for a rerun on a quiet machine: 8 = 4 + 4
+        assert [b["trajectories"] for b in side["two_thread_split"]] == [4, 4]
+        assert all(b["newton_iterations"] > 0 for b in side["two_thread_split"])
     # memory grows like N: tracked bytes per sample of the two lengths within a factor of 2
     a, b = (r["peak_bytes_per_sample"]["rtrl"] for r in scal["length_curve"])
     assert 0.5 < a / b < 2

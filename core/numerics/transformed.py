@@ -84,7 +84,6 @@ def _eigen_cached(A_bytes: bytes, s: int, gamma0: float) -> Eigen:
                  hits[0] if hits else None)
 
 
-
 def eigen(tab) -> Eigen:
     """The decomposition of A⁻¹ for a Radau tableau (A (s, s) and γ0), cached per tableau."""
     key = id(tab)
@@ -128,13 +127,17 @@ class TransformedStageMatrix:
         self.eig = eig = eigen(tab)
         self.hA_inv = eig.A_inv / h
         mass = np.diag((np.arange(p) < n).astype(float))
-        # λ_k/h M − J for all kept k in one batch (K, B, p, p), inverted at once (complex; a real
-        # λ_k's inverse has zero imaginary part exactly, the arithmetic being real)
-        inv = np.linalg.inv((eig.lam_complex / h)[:, None, None, None] * mass - J)
-        self.inverses = [inv[k].real.copy() if eig.real[k] else inv[k] for k in range(len(eig.lam))]
+        use_dense = dense if dense is not None else self.s * p <= DENSE_LIMIT
+        if use_dense:
+            # small: λ_k/h M − J for all kept k in one batch (K, B, p, p), inverted in one call
+            # (complex; a real λ_k's inverse keeps a zero imaginary part, its arithmetic being real)
+            inv = np.linalg.inv((eig.lam_complex / h)[:, None, None, None] * mass - J)
+            self.inverses = [inv[k].real.copy() if eig.real[k] else inv[k] for k in range(len(eig.lam))]
+        else:
+            # large: each system on its own, a real λ_k's in real arithmetic
+            self.inverses = [np.linalg.inv((lam / h) * mass - J) for lam in eig.lam]
         self.error_inverse = None if eig.error_index is None else self.inverses[eig.error_index]
         self.factorizations = len(self.inverses)
-        use_dense = dense if dense is not None else self.s * p <= DENSE_LIMIT
         self.dense = self._dense(inv) if use_dense else None
 
     def _transform_rhs(self, R: np.ndarray) -> np.ndarray:

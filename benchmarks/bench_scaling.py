@@ -9,7 +9,8 @@ wall adds whatever else the shared machine runs), Newton iterations per step (a 
 predictor is closer) and the CPU cost per Newton iteration (the loop's cost with the step size
 taken out), the share of the run that a call's fixed cost is (a 10-step call: consistent start,
 checks, set-up), and the peak of Python-tracked memory (tracemalloc, NumPy arrays included) per
-sample — flat when nothing grows like N².
+sample — flat when nothing grows like N². The same at one h for every N (h = 80 s / the longest
+N; recordings 0.32 s … 80 s long), where the length is the only thing that changes.
 
 Cores: a batch of 64 trajectories × 400 steps (h = 0.2 s, seeds 1–64) in one call, plain and
 RTRL, with ``SEMIDAE_THREADS=1`` and ``=2`` interleaved (the batch split into two blocks run by
@@ -74,14 +75,16 @@ def fixed_call_cpu(model, setup, repeats: int = 20) -> float:
     return (time.process_time() - c) / repeats
 
 
-def length_curve(model, setup, sel, lengths, repeats) -> list[dict]:
+def length_curve(model, setup, sel, lengths, repeats, h_fixed: float | None = None) -> list[dict]:
     """Per N: the costs above; per Newton iteration too (a larger h needs more iterations per
     step, so that column is the loop's cost with the step size taken out), and the share of a
-    run that the fixed cost of a call is (``fixed_call_share``)."""
+    run that the fixed cost of a call is (``fixed_call_share``). With ``h_fixed`` every N uses
+    that h (the recording is N·h long: the first N samples of the longest one), so the length
+    is the only thing that changes."""
     fixed_cpu = fixed_call_cpu(model, setup)
     rows = []
     for N in lengths:
-        h = SPAN_S / N
+        h = SPAN_S / N if h_fixed is None else h_fixed
         alpha = random_steps(N, seed=1, dt_s=h)[None, :, None] * DEG
         kw = dict(t0=setup.t0_s, h=h, stages=setup.stages, form=setup.form)
         plain = lambda: simulate(model, alpha, setup.y0, **kw)  # noqa: E731
@@ -174,6 +177,8 @@ def main(argv=None) -> dict:
     model, setup, sel = _model()
     lengths = (400, 4000) if quick else (400, 4000, 40000, 100000)
     curve = [] if args.cores_only else length_curve(model, setup, sel, lengths, 1 if quick else 3)
+    fixed_h = SPAN_S / lengths[-1]
+    curve_h = [] if args.cores_only else length_curve(model, setup, sel, lengths, 1 if quick else 3, fixed_h)
     rounds = args.rounds or (1 if quick else 9)
     batch = cores(model, setup, sel, 8 if quick else 64, 60 if quick else 400, rounds)
     result = {
@@ -182,6 +187,11 @@ def main(argv=None) -> dict:
         "quick": quick,
         "compiled": native.available(),
         "length_curve": curve,
+        "fixed_h_curve": {"h_s": fixed_h, "rows": curve_h,
+                          "per_sample_spread": {k: max(r[k] for r in curve_h) / min(r[k] for r in curve_h)
+                                                for k in ("plain_cpu_us_per_sample", "rtrl_cpu_us_per_sample",
+                                                          "plain_us_per_sample", "rtrl_us_per_sample")}
+                          if curve_h else None},
         "per_sample_spread": {k: max(r[k] for r in curve) / min(r[k] for r in curve)
                               for k in ("plain_us_per_sample", "rtrl_us_per_sample", "plain_cpu_us_per_sample",
                                         "rtrl_cpu_us_per_sample", "plain_cpu_us_per_newton_iteration",

@@ -131,6 +131,7 @@ def test_startup_scaling_and_first_run_quick(bench_dir):
     assert start["import_s"]["semidae simulate (400 samples)"]["numpy"] is not None
     (scal,) = run_script(bench_dir / "bench_scaling.py", quick=True)["results"]
     assert [r["samples"] for r in scal["length_curve"]] == [401, 4001]
+    assert [r["h_s"] for r in scal["fixed_h_curve"]["rows"]] == [0.02, 0.02]   # one h, two lengths
     for side in scal["cores"].values():
         assert side["identical_results"] is True and _positive(side["speedup"])
         # the 2-thread run's work split, as printed for a rerun on a quiet machine: 8 = 4 + 4

@@ -6,16 +6,21 @@ law, compiled loop) of N = 400, 4,000, 40,000 and 100,000 samples over the paper
 on past it), random α steps held 1–5 s. Per N: seconds per sample of a plain simulation and of
 an RTRL pass (16 sensitivities), wall and CPU of this process (CPU is what the loop costs;
 wall adds whatever else the shared machine runs), Newton iterations per step (a smaller h needs fewer: the
-predictor is closer), and the peak of Python-tracked memory (tracemalloc, NumPy arrays
-included) per sample — flat when nothing grows like N².
+predictor is closer) and the CPU cost per Newton iteration (the loop's cost with the step size
+taken out), the share of the run that a call's fixed cost is (a 10-step call: consistent start,
+checks, set-up), and the peak of Python-tracked memory (tracemalloc, NumPy arrays included) per
+sample — flat when nothing grows like N². The same at one h for every N (h = 80 s / the longest
+N; recordings 0.32 s … 80 s long), where the length is the only thing that changes.
 
 Cores: a batch of 64 trajectories × 400 steps (h = 0.2 s, seeds 1–64) in one call, plain and
 RTRL, with ``SEMIDAE_THREADS=1`` and ``=2`` interleaved (the batch split into two blocks run by
 two threads, :mod:`semidae.core.flayer.native`); the speed-up is the ratio of medians, and the
 results of both are compared (trajectories are independent: they must agree bit for bit). The
-1-minute load average is printed beside each round (the machine is shared).
+1-minute load average is printed beside each round (the machine is shared), and the work split
+of a 2-thread run: each thread's trajectories, Newton iterations, CPU and wall seconds, with
+the speed-up that split allows on a quiet machine (one-thread CPU over the busier thread's CPU).
 
-    python benchmarks/bench_scaling.py [--quick]
+    python benchmarks/bench_scaling.py [--quick] [--cores-only] [--rounds K]
 """
 
 from __future__ import annotations
@@ -58,10 +63,28 @@ def _median_run(fn, repeats):
     return statistics.median(times), statistics.median(cpu), times, out
 
 
-def length_curve(model, setup, sel, lengths, repeats) -> list[dict]:
+def fixed_call_cpu(model, setup, repeats: int = 20) -> float:
+    """CPU seconds of a 10-step simulation at the paper's h: what a call costs besides its steps
+    (the consistent start, argument checks, the loop's set-up)."""
+    alpha = random_steps(10, seed=1)[None, :, None] * DEG
+    kw = dict(t0=setup.t0_s, h=setup.dt_s, stages=setup.stages, form=setup.form)
+    simulate(model, alpha, setup.y0, **kw)
+    c = time.process_time()
+    for _ in range(repeats):
+        simulate(model, alpha, setup.y0, **kw)
+    return (time.process_time() - c) / repeats
+
+
+def length_curve(model, setup, sel, lengths, repeats, h_fixed: float | None = None) -> list[dict]:
+    """Per N: the costs above; per Newton iteration too (a larger h needs more iterations per
+    step, so that column is the loop's cost with the step size taken out), and the share of a
+    run that the fixed cost of a call is (``fixed_call_share``). With ``h_fixed`` every N uses
+    that h (the recording is N·h long: the first N samples of the longest one), so the length
+    is the only thing that changes."""
+    fixed_cpu = fixed_call_cpu(model, setup)
     rows = []
     for N in lengths:
-        h = SPAN_S / N
+        h = SPAN_S / N if h_fixed is None else h_fixed
         alpha = random_steps(N, seed=1, dt_s=h)[None, :, None] * DEG
         kw = dict(t0=setup.t0_s, h=h, stages=setup.stages, form=setup.form)
         plain = lambda: simulate(model, alpha, setup.y0, **kw)  # noqa: E731
@@ -76,22 +99,33 @@ def length_curve(model, setup, sel, lengths, repeats) -> list[dict]:
             peaks[name] = tracemalloc.get_traced_memory()[1]
             tracemalloc.stop()
         c = tr.counters
+        its = c["newton_iterations"] / N
         rows.append({"samples": N + 1, "h_s": h, "backend": c.get("backend"),
                      "plain_seconds": t_plain, "rtrl_seconds": t_rtrl,
                      "plain_us_per_sample": 1e6 * t_plain / (N + 1), "rtrl_us_per_sample": 1e6 * t_rtrl / (N + 1),
                      "plain_cpu_us_per_sample": 1e6 * cpu_plain / (N + 1),
                      "rtrl_cpu_us_per_sample": 1e6 * cpu_rtrl / (N + 1),
-                     "newton_iterations_per_step": c["newton_iterations"] / N,
+                     "newton_iterations_per_step": its,
+                     "plain_cpu_us_per_newton_iteration": 1e6 * cpu_plain / (N * its),
+                     "rtrl_cpu_us_per_newton_iteration": 1e6 * cpu_rtrl / (N * its),
                      "peak_bytes_per_sample": {k: v / (N + 1) for k, v in peaks.items()},
                      "plain_runs": runs_plain, "rtrl_runs": runs_rtrl})
     base = rows[0]
     for r in rows:
+        r["fixed_call_share"] = fixed_cpu / (r["plain_cpu_us_per_sample"] * 1e-6 * r["samples"])
         for k in ("plain_us_per_sample", "rtrl_us_per_sample", "plain_cpu_us_per_sample", "rtrl_cpu_us_per_sample"):
             r[k.replace("us_per_sample", "per_sample_vs_400")] = r[k] / base[k]
     return rows
 
 
 def cores(model, setup, sel, batch, steps, rounds) -> dict:
+    """1 and 2 threads alternated (the order swapped every round), per kind of pass: medians,
+    the per-round ratios, the load beside each round, and the work split of the 2-thread runs
+    (per thread: trajectories, Newton iterations, that thread's CPU seconds and its wall
+    seconds, from :func:`semidae.core.flayer.native.work_split`). ``cpu_bound_speedup`` is, per
+    round, the one-thread CPU time over the busier thread's CPU time in the 2-thread run (median
+    over rounds): the speed-up the split allows when each thread has a core to itself (a quiet
+    machine); on a loaded machine thread CPU times are inflated too (shared caches)."""
     alpha = np.stack([random_steps(steps, seed=s) for s in range(1, batch + 1)])[:, :, None] * DEG
     kw = dict(t0=setup.t0_s, h=setup.dt_s, stages=setup.stages, form=setup.form)
     out = {}
@@ -99,21 +133,32 @@ def cores(model, setup, sel, batch, steps, rounds) -> dict:
     try:
         for name, params in (("plain", None), ("rtrl", sel)):
             times = {1: [], 2: []}
-            results = {}
-            loads = []
-            for _ in range(rounds):
+            cpu_one, splits, results, loads = [], [], {}, []
+            os.environ["SEMIDAE_THREADS"] = "2"
+            simulate(model, alpha, setup.y0, parameters=params, **kw)   # warm: the thread pool starts
+            for r in range(rounds):
                 loads.append(os.getloadavg()[0])
-                for k in (1, 2):
+                for k in ((1, 2) if r % 2 == 0 else (2, 1)):
                     os.environ["SEMIDAE_THREADS"] = str(k)
                     t = time.perf_counter()
                     results[k] = simulate(model, alpha, setup.y0, parameters=params, **kw)
                     times[k].append(time.perf_counter() - t)
+                    split = native.work_split()
+                    if k == 1:
+                        cpu_one.append(sum(b["cpu_seconds"] for b in split))
+                    else:
+                        splits.append(split)
             same = bool(np.array_equal(results[1].y, results[2].y)
                         and (params is None or np.array_equal(results[1].dy_dp, results[2].dy_dp)))
             m1, m2 = statistics.median(times[1]), statistics.median(times[2])
+            bound = [c1 / max(b["cpu_seconds"] for b in sp) for c1, sp in zip(cpu_one, splits)]
             out[name] = {"one_thread_seconds": m1, "two_threads_seconds": m2, "speedup": m1 / m2,
                          "speedup_per_round": [a / b for a, b in zip(times[1], times[2])],
-                         "identical_results": same, "loadavg_1min": loads}
+                         "identical_results": same, "loadavg_1min": loads,
+                         "one_thread_cpu_seconds": statistics.median(cpu_one) if cpu_one else None,
+                         "two_thread_split": splits[len(splits) // 2] if splits else None,
+                         "cpu_bound_speedup": statistics.median(bound) if bound else None,
+                         "cpu_bound_speedup_per_round": bound}
     finally:
         if saved is None:
             os.environ.pop("SEMIDAE_THREADS", None)
@@ -125,21 +170,32 @@ def cores(model, setup, sel, batch, steps, rounds) -> dict:
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="400 and 4,000 samples, a batch of 8, one round")
+    ap.add_argument("--cores-only", action="store_true", help="only the 1-vs-2-thread batch (no length curve)")
+    ap.add_argument("--rounds", type=int, default=None, help="rounds of the 1/2-thread alternation (default 9)")
     args = ap.parse_args(argv)
     quick = args.quick
     model, setup, sel = _model()
     lengths = (400, 4000) if quick else (400, 4000, 40000, 100000)
-    curve = length_curve(model, setup, sel, lengths, 1 if quick else 3)
-    batch = cores(model, setup, sel, 8 if quick else 64, 60 if quick else 400, 1 if quick else 5)
+    curve = [] if args.cores_only else length_curve(model, setup, sel, lengths, 1 if quick else 3)
+    fixed_h = SPAN_S / lengths[-1]
+    curve_h = [] if args.cores_only else length_curve(model, setup, sel, lengths, 1 if quick else 3, fixed_h)
+    rounds = args.rounds or (1 if quick else 9)
+    batch = cores(model, setup, sel, 8 if quick else 64, 60 if quick else 400, rounds)
     result = {
         "benchmark": "scaling",
         "issue": 14,
         "quick": quick,
         "compiled": native.available(),
         "length_curve": curve,
+        "fixed_h_curve": {"h_s": fixed_h, "rows": curve_h,
+                          "per_sample_spread": {k: max(r[k] for r in curve_h) / min(r[k] for r in curve_h)
+                                                for k in ("plain_cpu_us_per_sample", "rtrl_cpu_us_per_sample",
+                                                          "plain_us_per_sample", "rtrl_us_per_sample")}
+                          if curve_h else None},
         "per_sample_spread": {k: max(r[k] for r in curve) / min(r[k] for r in curve)
                               for k in ("plain_us_per_sample", "rtrl_us_per_sample", "plain_cpu_us_per_sample",
-                                        "rtrl_cpu_us_per_sample")},
+                                        "rtrl_cpu_us_per_sample", "plain_cpu_us_per_newton_iteration",
+                                        "rtrl_cpu_us_per_newton_iteration")} if curve else None,
         "cores": batch,
         "targets": {"per_sample_spread": "<= 1.2", "cores.*.speedup": ">= 1.7 (batch of 64, 2 cores)"},
         "usable_cores": native.threads() if "SEMIDAE_THREADS" not in os.environ else None,

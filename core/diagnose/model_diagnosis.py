@@ -429,7 +429,9 @@ def diagnose_model(fm: FileModel, recordings: Sequence, holdouts: Sequence = (),
     say(0.05, "fitting the nominal model")
     nominal = fit_terms(setting, [], None, max_iterations=60)
     if nominal is None:
-        raise ValueError("the nominal model cannot be simulated along the recordings (check initial states, units)")
+        why = setting.failures[-1]["error"] if setting.failures else "unknown"
+        raise ValueError(f"the nominal model cannot be simulated along the recordings (check initial states, "
+                         f"units): {why}")
     nominal.profile["_setting"] = setting
     extremes = {v.name: (min(float(np.min(r.observed[v.column])) for r in fit_recs if v.column in r.observed),
                          max(float(np.max(r.observed[v.column])) for r in fit_recs if v.column in r.observed))

@@ -521,7 +521,13 @@ class SymbolicDAE:
         scale = np.array([v.typical for v, _ in self.algebraic])
         for _ in range(max_iterations):
             ev = self.evaluate(t, y, z, u, jacobian=True)
-            dz = np.linalg.solve(ev.G_z, -ev.G[:, :, None])[:, :, 0]
+            try:
+                dz = np.linalg.solve(ev.G_z, -ev.G[:, :, None])[:, :, 0]
+            except np.linalg.LinAlgError:
+                raise NewtonError(
+                    f"{self.name}: consistent algebraic variables not found at t = {float(np.ravel(t)[0]):.6g} s: "
+                    f"dG/dz is singular at z = {np.round(z[0], 6).tolist()} (start the solve elsewhere: the "
+                    f"algebraic variables' guess)", t=float(np.ravel(t)[0]), step=step) from None
             z = z + dz
             if np.all(np.abs(dz) <= tol * np.maximum(np.abs(z), scale)):
                 return z

@@ -232,8 +232,11 @@ class Objective:
         for idx in self._groups:
             recs = [self.recordings[i] for i in idx]
             u = np.stack([r.u for r in recs])
+            z0 = getattr(self.setup, "z0_guess", None)
             tr = simulate(self.model, u, y0s[idx], t0=np.array([r.t0_s for r in recs]), h=recs[0].dt_s,
                           stages=self.setup.stages, form=self.setup.form,
+                          z0_guess=(np.broadcast_to(z0, (len(idx), self.model.n_z)) if self.model.n_z and z0 is not None
+                                    and np.size(z0) == self.model.n_z else None),
                           parameters=self.selection if jacobian else None,
                           initial_state_parameters=self.initial_states if jacobian else (),
                           sensitivity_mode=self.sensitivity_mode,

@@ -4,8 +4,9 @@
   reads or writes the user's ``~/.cache/semidae`` (and a stale entry there cannot hide a bug).
 - ``PYTHONPATH`` gets the repository root, so servers and workers started as subprocesses can
   import the test-only job kinds in ``tests.support.fakes``.
-- Markers: ``slow`` (longer numerical checks), ``browser`` (headless Chromium). A developer's
-  quick loop is ``python -m pytest -m "not slow and not browser"``; CI runs everything.
+- Markers: ``slow`` (longer numerical checks, end-to-end runs), ``browser`` (headless Chromium),
+  ``docker`` (image builds, compose); browser and docker tests are ``slow`` too, so a developer's
+  quick loop is ``python -m pytest -q -m "not slow"``; CI runs everything.
 """
 
 from __future__ import annotations
@@ -24,6 +25,13 @@ os.environ["SEMIDAE_CACHE_DIR"] = _CACHE
 os.environ["PYTHONPATH"] = os.pathsep.join([str(ROOT), *filter(None, [os.environ.get("PYTHONPATH")])])
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
+
+
+def pytest_collection_modifyitems(config, items):
+    """Browser and docker tests are long by nature: they are ``slow`` as well (``-m "not slow"``)."""
+    for item in items:
+        if item.get_closest_marker("browser") or item.get_closest_marker("docker"):
+            item.add_marker(pytest.mark.slow)
 
 
 def pytest_sessionfinish(session, exitstatus):

@@ -161,6 +161,7 @@ def test_job_parameters_are_checked_against_the_model(client):
         assert err["loc"] == loc and words in err["msg"], err
 
 
+@pytest.mark.slow
 def test_synth_then_train_recovers_a_constant(client):
     """A noise-free pendulum truth with g = 9.5 (the file says 9.81), synthesised by a job; a train
     job fitting g alone from the recorded angle must find it (the data are exact: to 1e-5 relative)."""
@@ -177,6 +178,7 @@ def test_synth_then_train_recovers_a_constant(client):
     assert set(trained["plots"]["errors"]) == {"angle_deg"} and trained["channels"]["angle_deg"]["unit"] == "deg"
 
 
+@pytest.mark.slow
 def test_diagnose_job_on_an_uploaded_model_names_the_changed_constant(client):
     """The service's diagnose job on a model file: a heater truth with h = 2.4 W/K (the file says
     2.0), synthesised by a job with the declared sensor noise; the report must name constant:h with

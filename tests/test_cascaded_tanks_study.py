@@ -20,6 +20,7 @@ def _free_run(fm, u):
     return simulate(fm.model, u[:, None][None], fm.setup.y0, h=4.0, stages=fm.setup.stages).columns(0)["y_V"]
 
 
+@pytest.mark.slow
 def test_every_correction_builds_and_only_the_active_ones_change_the_start():
     """Each single correction loads as a model file and fits what it declares; at the start values
     an inactive correction (a neural term at zero, a bias of 0, a level not reached) leaves the

@@ -113,6 +113,7 @@ def test_simulate_task_defaults_to_the_paper(tmp_path):
     assert events[-1] == pytest.approx(0.95)
 
 
+@pytest.mark.slow
 def test_reproduce_quick_writes_results(tmp_path):
     res = tasks.run_task("reproduce", {"quick": True}, str(tmp_path), lambda f, m, e=None: None)
     results = json.loads((tmp_path / "results.json").read_text())

@@ -61,6 +61,7 @@ def test_partial_channels_drag_ranked_first():
     assert "V" in rep["located"]["equations"]
 
 
+@pytest.mark.slow
 def test_cli_diagnose_writes_report_model_and_holdout_csvs(tmp_path):
     from semidae.core.interfaces.cli import main
     from semidae.core.data.recordings import read_recording

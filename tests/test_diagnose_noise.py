@@ -106,6 +106,7 @@ def test_coloured_covariance_is_the_variance_of_a_mean_of_ar1_noise():
     assert cov[0, 0] > 4 * (r @ r / m) / m  # (1 + ρ)/(1 − ρ) ≈ 5.7 times the white-noise value
 
 
+@pytest.mark.slow
 def test_null_recording_with_coloured_noise_and_spikes_does_not_alarm():
     from semidae.core.data.synth import synthesize
     from semidae.core.diagnose.api import diagnose

@@ -32,6 +32,7 @@ def _coverage(make, truth: dict, seeds=range(20)):
         assert k >= 16, (name, k)
 
 
+@pytest.mark.slow
 def test_paper_ripple_recovered_with_its_frequency():
     def make(rng):
         y = 0.0128 * np.sin(80.0 * ALPHA) + 0.002 * rng.standard_normal(len(ALPHA))
@@ -46,6 +47,7 @@ def test_paper_ripple_recovered_with_its_frequency():
     assert f.describe().startswith("ΔC_L = a1 sin(ω α), a1 = 0.01")
 
 
+@pytest.mark.slow
 def test_ramp_knee_and_slope():
     def make(rng):
         x = rng.uniform(0.0, 10.0, 300)
@@ -69,6 +71,7 @@ def test_square_root_law():
     _coverage(make, {"a1": 0.7})
 
 
+@pytest.mark.slow
 def test_product_of_two_inputs():
     def make(rng):
         X = rng.uniform(-2.0, 3.0, (300, 2))

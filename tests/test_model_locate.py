@@ -159,7 +159,7 @@ def test_pendulum_constrained_columns_match_finite_differences_and_the_tools_run
 
 
 # ----------------------------------------------------------------------------- localisation
-@pytest.mark.parametrize("eq,old,sign", [("x1", X1, -1.0), ("x2", X2, 1.0)])
+@pytest.mark.parametrize("eq,old,sign", [("x1", X1, -1.0), pytest.param("x2", X2, 1.0, marks=pytest.mark.slow)])
 def test_injected_function_of_a_state_is_located_in_its_equation_with_its_driver(eq, old, sign):
     """Truth: the tanks with ±0.002 max(x1 − 4, 0) V/s added to one equation (an overflow-like term,
     a function of x1; ~45 % of the record above the knee), 1000 samples, y observed with σ = 0.05 V.
@@ -202,6 +202,7 @@ def test_onset_of_an_injected_term_is_found_within_a_few_samples():
     assert max(null["gain"]) < 25  # max over ~50 onsets of a χ²₁: far below the injected case
 
 
+@pytest.mark.slow
 def test_definitions_are_evaluated_as_drivers_and_channels_are_tabled():
     """The aircraft's definitions (dynamic pressure, lift coefficient, ...) become candidate
     drivers evaluated from their parsed expressions along the fitted trajectory."""

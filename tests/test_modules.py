@@ -228,6 +228,7 @@ def cl_module(hidden, seed=0) -> MLP:
     return MLP(1, hidden, "tanh", input_low=[ALPHA_LO], input_high=[ALPHA_HI], seed=seed)
 
 
+@pytest.mark.slow
 def test_pretrain_1_5_1_on_nominal_lift():
     m = cl_module((5,))
     info = m.pretrain(lambda x: lift_coefficient_nominal(x[:, 0]))
@@ -241,6 +242,7 @@ def test_pretrain_1_5_1_on_nominal_lift():
     assert np.max(np.abs(m.value(a) - lift_coefficient_nominal(a))) < 1e-5
 
 
+@pytest.mark.slow
 def test_pretrain_capacity_on_failure_lift():
     law = lambda x: lift_coefficient_failure(x[:, 0])  # noqa: E731
     small = cl_module((5,))

@@ -99,6 +99,7 @@ def test_one_step_and_free_run_agree_on_the_models_own_output(recordings):
         assert np.max(np.abs(pred - target)) < 1e-11
 
 
+@pytest.mark.slow
 def test_free_run_reproduces_training_sequences_far_better_than_constant(recordings, trained):
     train = recordings["train"]
     m = evaluate(trained, train)
@@ -110,6 +111,7 @@ def test_free_run_reproduces_training_sequences_far_better_than_constant(recordi
     assert m["rmse_deg"] < 0.01 * const_rmse
 
 
+@pytest.mark.slow
 def test_evaluate_on_unseen_sequences(recordings, trained):
     test = recordings["test"]
     m = evaluate(trained, test)
@@ -142,6 +144,7 @@ def test_select_picks_the_best_validation_candidate(recordings):
         best["validation_mse_deg2"], rel=1e-12)
 
 
+@pytest.mark.slow
 def test_to_dict_round_trip_is_exact(recordings, trained):
     d = json.loads(json.dumps(trained.to_dict()))
     back = NARX.from_dict(d)

@@ -259,6 +259,7 @@ def test_library_is_cached_on_disk_and_survives_an_unwritable_cache(tmp_path, mo
     assert tr.counters["backend"] == "native"
 
 
+@pytest.mark.slow
 def test_distinct_structures_get_distinct_libraries_after_sources_are_freed(monkeypatch):
     """The library is found by its source text, never by an object id: once a source is freed its
     id can be reused by another model's source (this loaded a wrong library and crashed once)."""

@@ -94,7 +94,7 @@ def test_compiled_loop_equals_numpy_for_two_input_slots(name):
 
 
 @pytest.mark.parametrize("name", ["rbf_2_inputs", "mlp_2_inputs"])
-@pytest.mark.parametrize("backend", ["native", "numpy"])
+@pytest.mark.parametrize("backend", ["native", pytest.param("numpy", marks=pytest.mark.slow)])
 def test_rtrl_through_two_input_slots_matches_finite_differences(name, backend):
     if backend == "native" and native._compiler() is None:
         pytest.skip("no C compiler (cc) on this machine")

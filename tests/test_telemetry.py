@@ -123,6 +123,7 @@ def _gappy(effects, seed, steps=150):
     return synthesize(effects, seed=seed, steps=steps, drop_fraction=0.05, slow={"H_m": 5})
 
 
+@pytest.mark.slow
 def test_a_recording_with_lost_samples_and_a_slow_sensor_is_diagnosed(tmp_path):
     """5 % of every channel's cells lost and H at 1/5 of the rate: the sensor bias is still named,
     estimated within 4 σ, and the corrected holdout is within 1 noise σ of the noise-free truth."""
@@ -147,6 +148,7 @@ def test_a_recording_with_lost_samples_and_a_slow_sensor_is_diagnosed(tmp_path):
     assert "NaN" not in text and None in json.loads(text)["holdout_overlay"]["channels"]["H_m"]["recorded"]
 
 
+@pytest.mark.slow
 def test_the_corrected_holdout_with_gaps_is_within_one_sigma_of_the_truth():
     from semidae.core.diagnose.api import diagnose
 
@@ -158,6 +160,7 @@ def test_the_corrected_holdout_with_gaps_is_within_one_sigma_of_the_truth():
     assert max(v["corrected_vs_truth"] for v in errs.values()) < 1.0, errs
 
 
+@pytest.mark.slow
 def test_diagnosis_with_a_full_mask_equals_the_complete_path(monkeypatch):
     """Every mask-aware step with an all-present mask forced on gives the report's numbers exactly."""
     from semidae.core.data.synth import synthesize
@@ -180,6 +183,7 @@ def test_diagnosis_with_a_full_mask_equals_the_complete_path(monkeypatch):
     assert keys(api.diagnose([rec], noise_model="auto")) == plain
 
 
+@pytest.mark.slow
 def test_noise_level_of_a_slow_sensor_is_estimated_on_its_own_grid():
     """Slow H, V and γ (every 5th row): the σ the diagnosis weights with is within 4 standard errors
     of the truth (the median of n squared second differences: relative error ≈ 1.1/√n)."""
@@ -200,6 +204,7 @@ def test_noise_level_of_a_slow_sensor_is_estimated_on_its_own_grid():
 # --------------------------------------------------------------------------- robust training
 
 
+@pytest.mark.slow
 def test_huber_training_recovers_the_clean_fit_under_spikes():
     """1 % of the A samples replaced by ±20 σ spikes: plain least squares loses accuracy on a clean
     test recording, the Huber IRLS run recovers the clean fit's test RMSE within a factor 1.25 and

@@ -54,9 +54,8 @@ def serve(tmp_path):
     base URL once ``/api/health`` answers; the data directory is ``tmp_path / "data-N"``.
     """
     import json
-    import signal
 
-    from tests.support.loadtest import free_port, start_server
+    from tests.support.loadtest import free_port, start_server, stop_server
 
     procs = []
 
@@ -70,9 +69,4 @@ def serve(tmp_path):
 
     yield start
     for proc in procs:
-        proc.send_signal(signal.SIGTERM)
-        try:
-            proc.wait(20)
-        except Exception:  # noqa: BLE001 - a server that does not stop is killed
-            proc.kill()
-            proc.wait()
+        stop_server(proc)

@@ -23,8 +23,6 @@ import json
 import math
 import os
 import shutil
-import socket
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -61,50 +59,15 @@ def _require_chromium() -> None:
     pytest.skip(why)
 
 
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 @contextlib.contextmanager
 def _serve(data_dir: Path, extra_kinds: dict[str, str], token: str | None = None):
-    """The real app under uvicorn in a subprocess; yields its base URL."""
-    port = _free_port()
-    env = {**os.environ, "SEMIDAE_DATA_DIR": str(data_dir), "SEMIDAE_EXTRA_KINDS": json.dumps(extra_kinds),
-           "PYTHONPATH": os.pathsep.join([str(ROOT), str(HERE), os.environ.get("PYTHONPATH", "")])}
-    env.pop("SEMIDAE_API_TOKEN", None)
-    if token:
-        env["SEMIDAE_API_TOKEN"] = token
-    log = open(data_dir.parent / f"{data_dir.name}.log", "wb")
-    proc = subprocess.Popen([sys.executable, "-m", "uvicorn", "semidae.app.main:create_app", "--factory",
-                             "--host", "127.0.0.1", "--port", str(port), "--log-level", "warning"],
-                            cwd=ROOT, env=env, stdout=log, stderr=subprocess.STDOUT)
-    base = f"http://127.0.0.1:{port}"
-    try:
-        deadline = time.monotonic() + 60
-        while True:
-            if proc.poll() is not None:
-                log.flush()
-                raise RuntimeError(f"the server exited ({proc.returncode}): "
-                                   + (data_dir.parent / f"{data_dir.name}.log").read_text()[-2000:])
-            try:
-                if httpx.get(f"{base}/api/health", timeout=1).status_code == 200:
-                    break
-            except httpx.HTTPError:
-                pass
-            if time.monotonic() > deadline:
-                raise RuntimeError("the server did not answer /api/health within 60 s")
-            time.sleep(0.2)
+    """The real app under uvicorn in a subprocess (:func:`tests.support.loadtest.serving`), its
+    output in ``<data_dir>.log``, the stand-ins of this folder importable; yields its base URL."""
+    from tests.support.loadtest import serving
+
+    env = {"SEMIDAE_EXTRA_KINDS": json.dumps(extra_kinds), "PYTHONPATH": str(HERE), "SEMIDAE_API_TOKEN": token}
+    with serving(data_dir, env, timeout_s=60, log_path=data_dir.parent / f"{data_dir.name}.log") as base:
         yield base
-    finally:
-        proc.terminate()
-        try:
-            proc.wait(timeout=15)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
-        log.close()
 
 
 @pytest.fixture(scope="module")

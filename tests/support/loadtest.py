@@ -11,12 +11,14 @@ rather than through httpx: on a small machine httpx's async client spends more C
 request than the server does, so the load generator, not the server, would be measured.
 
 :func:`start_server` (with :func:`free_port`) runs the real app under uvicorn in a subprocess
-for the tests and benchmarks that need a live server.
+for the tests and benchmarks that need a live server; :func:`serving` is the same as a ``with``
+block (start on a free port, stop at the end).
 """
 from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
 import http.client
 import json
 import os
@@ -110,27 +112,41 @@ def _healthy(port: int) -> bool:
         conn.close()
 
 
-def start_server(data_dir: str | Path, port: int, env: dict[str, str] | None = None,
-                 timeout_s: float = 30.0, capture_output: bool = False) -> subprocess.Popen:
+def start_server(data_dir: str | Path, port: int, env: dict[str, str | None] | None = None,
+                 timeout_s: float = 30.0, capture_output: bool = False,
+                 log_path: str | Path | None = None) -> subprocess.Popen:
     """Start ``uvicorn semidae.app.main:create_app --factory`` on 127.0.0.1:``port`` in a subprocess.
 
-    Returns once ``GET /api/health`` answers 200; the caller stops the process. ``env`` adds
-    variables (e.g. ``SEMIDAE_EXTRA_KINDS``) to this process's environment, with
-    ``SEMIDAE_DATA_DIR=data_dir`` and the repository first on ``PYTHONPATH``.
-    ``capture_output`` pipes the server's stdout and stderr so that an early exit can show them.
-    Raises RuntimeError when the server exits first or is not healthy within ``timeout_s``
-    seconds (it is killed then).
+    Returns once ``GET /api/health`` answers 200; the caller stops the process (:func:`stop_server`).
+    ``env`` adds variables (e.g. ``SEMIDAE_EXTRA_KINDS``) to this process's environment, with
+    ``SEMIDAE_DATA_DIR=data_dir``; a value None removes the variable (e.g. an inherited
+    ``SEMIDAE_API_TOKEN``); a ``PYTHONPATH`` in ``env`` is kept, after the repository.
+    ``capture_output`` pipes the server's stdout and stderr so that an early exit can show them;
+    ``log_path`` writes them to that file instead (for servers that live long: a pipe nobody
+    reads would fill up). Raises RuntimeError when the server exits first or is not healthy
+    within ``timeout_s`` seconds (it is killed then).
     """
-    full_env = {**os.environ, "SEMIDAE_DATA_DIR": str(data_dir), **(env or {}),
-                "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
-    output = {"stdout": subprocess.PIPE, "stderr": subprocess.STDOUT} if capture_output else {}
+    extra = dict(env or {})
+    paths = [str(ROOT), extra.pop("PYTHONPATH", None), os.environ.get("PYTHONPATH")]
+    full_env = {**os.environ, "SEMIDAE_DATA_DIR": str(data_dir), **extra,
+                "PYTHONPATH": os.pathsep.join(filter(None, paths))}
+    full_env = {k: v for k, v in full_env.items() if v is not None}
+    log = open(log_path, "wb") if log_path is not None else None
+    if log is not None:
+        output = {"stdout": log, "stderr": subprocess.STDOUT}
+    else:
+        output = {"stdout": subprocess.PIPE, "stderr": subprocess.STDOUT} if capture_output else {}
     proc = subprocess.Popen([sys.executable, "-m", "uvicorn", "semidae.app.main:create_app", "--factory",
                              "--host", "127.0.0.1", "--port", str(port), "--log-level", "warning"],
                             cwd=ROOT, env=full_env, **output)
+    if log is not None:
+        log.close()  # the child holds its own descriptor
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         if proc.poll() is not None:
             said = ": " + proc.stdout.read().decode(errors="replace") if proc.stdout else ""
+            if log_path is not None:
+                said = ": " + Path(log_path).read_text(errors="replace")[-2000:]
             raise RuntimeError(f"the server exited ({proc.returncode}){said}")
         if _healthy(port):
             return proc
@@ -138,6 +154,29 @@ def start_server(data_dir: str | Path, port: int, env: dict[str, str] | None = N
     proc.kill()
     proc.wait()
     raise RuntimeError(f"the server did not answer /api/health within {timeout_s} s")
+
+
+def stop_server(proc: subprocess.Popen, timeout_s: float = 20.0) -> None:
+    """SIGTERM, wait up to ``timeout_s`` seconds, then kill: a server that does not stop is killed."""
+    proc.terminate()
+    try:
+        proc.wait(timeout_s)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
+
+
+@contextlib.contextmanager
+def serving(data_dir: str | Path, env: dict[str, str | None] | None = None, **kwargs):
+    """A running server on a free port for the ``with`` block; yields its base URL.
+
+    ``env`` and ``kwargs`` as for :func:`start_server`; stopped with :func:`stop_server`."""
+    port = free_port()
+    proc = start_server(data_dir, port, env, **kwargs)
+    try:
+        yield f"http://127.0.0.1:{port}"
+    finally:
+        stop_server(proc)
 
 
 def _multipart(name: str, data: bytes) -> tuple[bytes, str]:

@@ -104,7 +104,7 @@ class HypFit:
 
     def use(self) -> None:
         """Put θ into the model (constants, weights) for simulations after other fits."""
-        self.objective._unpack(self.theta)
+        self.objective.use(self.theta)
 
 
 def residual_blocks(f: HypFit) -> list[tuple[int, str, np.ndarray]]:
@@ -196,6 +196,7 @@ def fit_terms(setting: Setting, terms: Sequence[Term], start: HypFit | None = No
         if lm.status == "infeasible_start":
             return None
         r, J = feasible_residuals(obj, lm.theta, jacobian=True)
+        obj.use(lm.theta)  # the fit's own build of the file holds its result
     except (SemidaeError, ValueError, TypeError, np.linalg.LinAlgError, FloatingPointError, Infeasible) as exc:
         # a hypothesis that cannot be built or simulated is no evidence; the report lists it
         setting.failures.append({"hypotheses": "+".join(t.hyp.id for t in terms) or "nominal",

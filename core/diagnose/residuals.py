@@ -33,6 +33,7 @@ from semidae.core.numerics.dae import DEG, SemidaeError
 from semidae.core.models.description import ModelDescription, build_model, parse_description
 from semidae.core.models.reentry import STATES, gamma_ref
 from semidae.core.flayer.simulate import simulate
+from semidae.core.learning.objective import RecordingsObjective
 from semidae.core.learning.train import DEFAULT_SIGMA, Recorded, levenberg_marquardt, weighted_rows
 from semidae.core.diagnose.effects import Candidate, apply_candidates
 
@@ -201,8 +202,11 @@ class Term:
 
 
 @dataclass
-class HypothesisObjective:
-    """Weighted residuals of nominal + ``terms`` over ``recs``, θ = (model params, offsets, initial states)."""
+class HypothesisObjective(RecordingsObjective):
+    """Weighted residuals of nominal + ``terms`` over ``recs``, θ = (model params, offsets, initial states).
+
+    Evaluating it leaves its model as it was (:class:`semidae.core.learning.objective.RecordingsObjective`);
+    :meth:`set_theta` puts a θ into the model (after a fit)."""
 
     nominal: ModelDescription
     terms: list[Term]
@@ -257,11 +261,7 @@ class HypothesisObjective:
         self.n_off = len(offs)
         self.n_init_each = len(EST_STATES)
         self.n_params = self.n_model + self.n_off + self.n_init_each * len(self.recs)
-        self.channels = sorted({c for r in self.recs for c in r.observed})
-        groups: dict[tuple, list[int]] = {}
-        for i, r in enumerate(self.recs):
-            groups.setdefault((r.n_steps, round(r.dt_s, 12)), []).append(i)
-        self._groups = list(groups.values())
+        self._group_recordings(self.recs)
         self.n_y = self.model.n_y
         # the data rows come first in every residual vector, then one prior row per initial state
         self.n_data = sum(len(v) for r in self.recs for v in r.observed.values())
@@ -320,11 +320,18 @@ class HypothesisObjective:
         chans = list(ALL_CHANNELS) if all_channels else self.channels
         jacobian = jacobian and not all_channels
         theta = np.asarray(theta, float)
+        preds: list = [None] * len(self.recs)
+        jacs: list = [None] * len(self.recs)
+        with self.evaluating(self.sel):  # each segment sets its parameters; the model's come back after
+            self._simulate_groups(theta, chans, preds, jacs, jacobian, all_channels)
+        return preds, jacs
+
+    def _simulate_groups(self, theta: np.ndarray, chans: list, preds: list, jacs: list, jacobian: bool,
+                         all_channels: bool) -> None:
+        """Fill ``preds``/``jacs`` per recording: one batched simulation per group and onset segment."""
         th_model = theta[: self.n_model]
         th_off = theta[self.n_model:self.n_model + self.n_off]
         th_init = theta[self.n_model + self.n_off:].reshape(len(self.recs), self.n_init_each)
-        preds: list = [None] * len(self.recs)
-        jacs: list = [None] * len(self.recs)
         P = self.n_params
         n = self.n_y
         for idx in self._groups:
@@ -387,7 +394,6 @@ class HypothesisObjective:
                         preds[i][ch][k_on:] += th_off[q]
                         if jacobian and ch in r.observed:
                             jacs[i][ch][k_on:, self.n_model + q] += 1.0
-        return preds, jacs
 
     def residuals(self, theta: np.ndarray, jacobian: bool = False):
         """r (K,) = (prediction − recorded)/σ, then the initial-state prior rows; J (K, P) with ``jacobian``.
@@ -398,12 +404,8 @@ class HypothesisObjective:
         if cached is not None and np.array_equal(cached[0], theta) and (cached[2] is not None or not jacobian):
             return cached[1], (cached[2] if jacobian else None)
         preds, jacs = self.predict(theta, jacobian)
-        rs, Js = weighted_rows(self.recs, preds, jacs if jacobian else None, self.sigma, missing="zero")
-        if self.row_weight is not None:
-            w = self.row_weight
-            rs = [np.concatenate(rs) * w]
-            if jacobian:
-                Js = [np.concatenate(Js, axis=0) * w[:, None]]
+        rs, Js = self.weighted_data_rows(*weighted_rows(self.recs, preds, jacs if jacobian else None, self.sigma,
+                                                        missing="zero"), self.row_weight)
         rs.append((theta[self.init_slice()] - self._prior_mean) / self._prior_sd)
         if jacobian:
             Jp = np.zeros((len(self._prior_sd), self.n_params))

@@ -32,6 +32,7 @@ from semidae.core.kernels.symbolic import SymbolicDAE
 from semidae.core.models.reentry import SENSOR_SIGMA
 from semidae.core.modules.laws import VisitedRange
 from semidae.core.learning import robust as robust_loss
+from semidae.core.learning.objective import RecordingsObjective
 
 #: default residual weights: the vehicle's sensor noise levels (1 σ, boundary units)
 DEFAULT_SIGMA = SENSOR_SIGMA
@@ -102,8 +103,11 @@ def recorded_from(recording, observe: Sequence[str] | None = None, model: Symbol
 
 
 @dataclass
-class Objective:
+class Objective(RecordingsObjective):
     """Weighted residuals over several recordings and their exact Jacobian.
+
+    Evaluating it never changes ``model`` (:class:`semidae.core.learning.objective.RecordingsObjective`);
+    :meth:`use` puts a θ into the model when asked (after a fit).
 
     Missing samples (NaN in ``Recorded.observed``: a dropped frame, a slow sensor) have no
     residual row: the rows are those of the present samples only (:func:`weighted_rows`), so the
@@ -162,7 +166,7 @@ class Objective:
         if not self.recordings:
             raise ValueError("at least one recording is needed")
         self.sigma = {**DEFAULT_SIGMA, **(self.sigma or {})}
-        self.channels = sorted({c for r in self.recordings for c in r.observed})
+        self._group_recordings(self.recordings)
         for c in self.channels:
             if c not in self.sigma or not self.sigma[c] > 0:
                 raise ValueError(f"no positive noise level for channel {c!r}")
@@ -171,10 +175,6 @@ class Objective:
         self.n_params = self.n_model + self.n_init + len(self.offsets)
         if self.prior is None:
             self.prior = self.model.parameter_vector(self.selection)
-        groups: dict[tuple, list[int]] = {}
-        for i, r in enumerate(self.recordings):
-            groups.setdefault((r.n_steps, round(r.dt_s, 12)), []).append(i)
-        self._groups = list(groups.values())
         self._y0_default = np.asarray(self.setup.y0, dtype=float)
 
     # -------------------------------------------------------------- parameter vector
@@ -207,10 +207,10 @@ class Objective:
         return low, high
 
     def _unpack(self, theta: np.ndarray):
+        """(initial states (R, n) per recording, SI; observation offsets by channel) of θ."""
         theta = np.asarray(theta, dtype=float)
         if theta.shape != (self.n_params,):
             raise ValueError(f"expected {self.n_params} parameters, got {theta.shape}")
-        self.model.set_parameter_vector(self.selection, theta[: self.n_model])
         y0s = np.tile(self._y0_default, (len(self.recordings), 1))
         if self.initial_states:
             y0s[:, list(self.initial_states)] = theta[self.n_model:self.n_model + self.n_init].reshape(
@@ -219,6 +219,13 @@ class Objective:
         offsets.update(zip(self.offsets, theta[self.n_model + self.n_init:]))
         return y0s, offsets
 
+    def use(self, theta: np.ndarray):
+        """Put θ's model parameters into the model (after a fit: for what is simulated or saved
+        next); returns :meth:`_unpack`'s (initial states, offsets) of θ."""
+        out = self._unpack(theta)
+        self.model.set_parameter_vector(self.selection, np.asarray(theta, dtype=float)[: self.n_model])
+        return out
+
     # -------------------------------------------------------------- simulation
     def predict(self, theta: np.ndarray, jacobian: bool = False):
         """Per recording: dict channel -> prediction (N+1,), and with ``jacobian`` dict channel -> (N+1, P)."""
@@ -226,9 +233,17 @@ class Objective:
         y0s, offsets = self._unpack(theta)
         preds: list = [None] * len(self.recordings)
         jacs: list = [None] * len(self.recordings)
-        n_init_each = len(self.initial_states)
         self.last_trajectories = []  # (recording indices, Trajectory) of this call, for visited ranges and flags
         self.last_theta = np.array(theta, dtype=float)
+        with self.evaluating(self.selection, self.last_theta[: self.n_model]):
+            self._simulate_groups(y0s, offsets, preds, jacs, jacobian)
+        self.stats["jacobians" if jacobian else "simulations"] += 1
+        self.stats["seconds"] += time.perf_counter() - t_start
+        return preds, (jacs if jacobian else None)
+
+    def _simulate_groups(self, y0s: np.ndarray, offsets: dict, preds: list, jacs: list, jacobian: bool) -> None:
+        """Fill ``preds``/``jacs`` per recording, one batched simulation per group (model already at θ)."""
+        n_init_each = len(self.initial_states)
         for idx in self._groups:
             recs = [self.recordings[i] for i in idx]
             u = np.stack([r.u for r in recs])
@@ -257,18 +272,11 @@ class Objective:
                         if c in self.offsets:
                             J[:, self.n_model + self.n_init + self.offsets.index(c)] = 1.0
                         jacs[i][c] = J
-        self.stats["jacobians" if jacobian else "simulations"] += 1
-        self.stats["seconds"] += time.perf_counter() - t_start
-        return preds, (jacs if jacobian else None)
 
     def residuals(self, theta: np.ndarray, jacobian: bool = False):
         """r (K,) = (prediction − recorded)/σ stacked, plus the ridge rows; J (K, P) with ``jacobian``."""
         preds, jacs = self.predict(theta, jacobian)
-        rs, Js = weighted_rows(self.recordings, preds, jacs, self.sigma)
-        if self.row_weight is not None:
-            rs = [np.concatenate(rs) * self.row_weight]
-            if jacobian:
-                Js = [np.concatenate(Js, axis=0) * self.row_weight[:, None]]
+        rs, Js = self.weighted_data_rows(*weighted_rows(self.recordings, preds, jacs, self.sigma), self.row_weight)
         if self.initial_prior_sigma:
             self._prior_rows(np.asarray(theta, dtype=float), rs, Js if jacobian else None)
         if self.ridge > 0:
@@ -737,13 +745,13 @@ def visited_ranges(objective: Objective, theta: np.ndarray, slots: Sequence[str]
         return {}
     if not np.array_equal(getattr(objective, "last_theta", None), theta):
         objective.predict(theta)
-    model = objective.model
     lows: dict[str, list] = {s: [] for s in slots}
     highs: dict[str, list] = {s: [] for s in slots}
     for _, tr in objective.last_trajectories:
         B, N1 = tr.y.shape[:2]
         t = np.broadcast_to(tr.t_s, (B, N1)).reshape(-1)
-        X = model.slot_input_values(t, tr.y.reshape(B * N1, -1), tr.z.reshape(B * N1, -1), tr.u.reshape(B * N1, -1))
+        with objective.evaluating(objective.selection, np.asarray(theta, dtype=float)[: objective.n_model]) as model:
+            X = model.slot_input_values(t, tr.y.reshape(B * N1, -1), tr.z.reshape(B * N1, -1), tr.u.reshape(B * N1, -1))
         for s in slots:
             lows[s].append(X[s].min(axis=0))
             highs[s].append(X[s].max(axis=0))
@@ -970,7 +978,7 @@ def train_once(
             best = runs[-1]
     if best is None:
         raise SemidaeError(f"no start of {restarts + 1} could be simulated; the first: {runs[0]['message']}")
-    objective._unpack(best["theta"])
+    objective.use(best["theta"])  # train leaves the model at the kept θ (the objective itself never changes it)
     theta = best["theta"]
     ranges = visited_ranges(objective, theta, neural)
     for name, rng in ranges.items():

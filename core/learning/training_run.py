@@ -251,7 +251,7 @@ def train_model_file(
         test_obj = Objective(model, setup, sel, [recorded_from(r, observe, model) for r in test], sigma=sigma,
                              initial_state_of=obj)
         test_errors = test_obj.errors(transfer(obj, test_obj, res.theta))
-    y0s, _ = obj._unpack(res.theta)
+    y0s, _ = obj.use(res.theta)
     doc = trained_model_file(fm, y0s[0])
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

@@ -44,6 +44,21 @@ def clean_fit():
     return nom, R, sigma, f
 
 
+def test_a_hypothesis_objective_leaves_its_model_as_it_was(clean_fit):
+    """Evaluating a hypothesis with an onset (segments with different parameters) leaves the
+    model's parameters where they were; ``set_theta`` puts the fitted ones in."""
+    nom, R, sigma, f = clean_fit
+    cand = next(c for c in library(nom, list(R.observed)) if c.key == "lift_coefficient:scale")
+    obj = HypothesisObjective(nom, [Term(cand, 12.0)], [R], sigma)
+    before = obj.model.parameter_vector(obj.sel).copy()
+    th = obj.initial_theta(f.theta[f.objective.init_slice()])
+    th[0] *= 1.05
+    obj.residuals(th, jacobian=True)
+    assert np.array_equal(obj.model.parameter_vector(obj.sel), before)
+    obj.set_theta(th)
+    assert np.array_equal(obj.model.parameter_vector(obj.sel), th[: obj.n_model])
+
+
 def test_onset_column_matches_a_simulated_change(clean_fit):
     """The linearised signature of a C_L0 change switching on at 12 s equals the simulated one."""
     nom, R, sigma, f = clean_fit

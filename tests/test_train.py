@@ -22,6 +22,29 @@ def data():
     return recs[:4], recs[4:5], recs[5:]
 
 
+def test_evaluating_the_objective_leaves_the_model_as_it_was(data):
+    """Residuals, Jacobians and errors at another θ, and a θ that cannot be simulated, change no
+    parameter of the caller's model (bit for bit); ``use`` is the one way θ gets into it."""
+    train_recs, _, _ = data
+    model, setup = build_model(default_description())
+    model.modules["lift_coefficient"] = lift_module("mlp", 3)
+    sel = model.select(modules=["lift_coefficient"], constants=["mass"])
+    recs = [Recorded(r.name, r.t0_s, r.dt_s, r.alpha_rad[:21], {"A_deg": r.observed["A_deg"][:21]}) for r in train_recs[:2]]
+    before = model.parameter_vector(sel).copy()
+    obj = Objective(model, setup, sel, recs)
+    th = obj.initial_theta() * 1.01
+    obj.residuals(th, jacobian=True)
+    obj.errors(th)
+    assert np.array_equal(model.parameter_vector(sel), before)
+    bad = th.copy()
+    bad[-1] = -1.0  # a negative mass: the constraint cannot be met, the simulation raises
+    with pytest.raises(Exception):
+        obj.residuals(bad)
+    assert np.array_equal(model.parameter_vector(sel), before)
+    obj.use(th)
+    assert np.array_equal(model.parameter_vector(sel), th)
+
+
 def test_objective_jacobian_matches_finite_differences(data):
     train_recs, _, _ = data
     model, setup = build_model(default_description())

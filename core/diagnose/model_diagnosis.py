@@ -51,6 +51,7 @@ from semidae.core.diagnose.model_neural import formula_of, neural_step, physical
 from semidae.core.diagnose.model_report import (corrected_file, describe, holdout_overlay, holdout_summary,
                                                 residual_overlay)
 from semidae.core.diagnose.residuals import estimate_noise
+from semidae.core.diagnose.select import MIN_DBIC, improves, linearised_dbic
 from semidae.core.learning.train import Objective, Recorded, levenberg_marquardt, recorded_from
 from semidae.core.models import model_edit as me
 from semidae.core.models.model_builder import FileModel
@@ -187,7 +188,7 @@ def _compatible(best: HypFit, h) -> bool:
 
 def select(setting: Setting, nominal: HypFit, hyps, scores, grid, *, n_fit: int = 4, n_try: int = 4,
            max_effects: int = 3,
-           min_dbic: float = 6.0, budget_s: float = 120.0, say: Progress = silent):
+           min_dbic: float = MIN_DBIC, budget_s: float = 120.0, say: Progress = silent):
     """Single fits of the promising hypotheses, then forward selection by BIC: (singles best
     first, the selected fit or None, the path).
 
@@ -204,7 +205,7 @@ def select(setting: Setting, nominal: HypFit, hyps, scores, grid, *, n_fit: int 
     def gain(s):
         return max(s.gain, profiled.get(s.cand.id, 0.0))
 
-    ranked = sorted(scores, key=lambda s: -(gain(s) - s.n_params * np.log(K)))
+    ranked = sorted(scores, key=lambda s: -linearised_dbic(gain(s), s.n_params, K))
     top_gain = max((gain(s) for s in ranked), default=0.0)
     linear = [s.cand for s in ranked if gain(s) > 0.05 * top_gain][:n_fit]
     probes = [h for h in hyps if h.kind in ("control_lag", "control_delay", "alternative", "sensor_saturation") or
@@ -220,7 +221,7 @@ def select(setting: Setting, nominal: HypFit, hyps, scores, grid, *, n_fit: int 
             singles.append(f)
     singles.sort(key=lambda f: f.bic(K))
     path: list[dict] = [{"step": 1, "candidate": f.key, "delta_bic": delta_bic(nominal, f, K)} for f in singles]
-    if not singles or delta_bic(nominal, singles[0], K) <= min_dbic:
+    if not singles or not improves(delta_bic(nominal, singles[0], K), min_dbic):
         return singles, None, path
     best, remaining = singles[0], list(singles[1:])
     while len(best.terms) < max_effects and remaining and time.process_time() - t0 < 1.5 * budget_s:
@@ -237,7 +238,7 @@ def select(setting: Setting, nominal: HypFit, hyps, scores, grid, *, n_fit: int 
         if not trials:
             break
         d, joint, f, row = max(trials, key=lambda x: x[0])
-        if d <= min_dbic:
+        if not improves(d, min_dbic):
             break
         row["accepted"] = True
         best = joint
@@ -388,7 +389,7 @@ def _test_errors(f: HypFit, test: Sequence[Recorded]) -> dict:
 # ------------------------------------------------------------------------------ the pipeline
 def diagnose_model(fm: FileModel, recordings: Sequence, holdouts: Sequence = (), test: Sequence = (), *,
                    calibrate: Sequence[str] = (), sigma: str | dict = "data", exclude: Sequence[str] = (),
-                   max_effects: int = 3, min_dbic: float = 6.0, budget_s: float = 120.0,
+                   max_effects: int = 3, min_dbic: float = MIN_DBIC, budget_s: float = 120.0,
                    progress: Progress | None = None) -> dict:
     """Diagnose the mismatch between a model file and recordings (see the module docstring).
 

@@ -10,6 +10,10 @@
 4. Two explanations whose ΔBIC differ by less than ``ambiguity_dbic`` are *ambiguous*; a
    separating experiment is proposed by simulating both fitted models on other α programs and
    reporting where their predictions differ most (in noise units).
+
+The rules the model-file diagnosis (:mod:`semidae.core.diagnose.model_diagnosis`) shares with this
+module: candidates are ranked by :func:`linearised_dbic`, and a fit joins an explanation when
+:func:`improves` (ΔBIC > :data:`MIN_DBIC`).
 """
 
 from __future__ import annotations
@@ -26,6 +30,22 @@ from semidae.core.numerics.dae import DEG, SemidaeError
 from semidae.core.diagnose.effects import Candidate, fitted_names, physical_parameters
 from semidae.core.diagnose.locate import Score, Screening, score_candidate
 from semidae.core.diagnose.residuals import FitResult, HypothesisObjective, Term, fit
+
+
+#: ΔBIC by which an effect must lower the BIC to join an explanation (Kass & Raftery 1995: above 6
+#: is strong evidence)
+MIN_DBIC = 6.0
+
+
+def linearised_dbic(gain: float, n_params: int, K: int) -> float:
+    """The ΔBIC a candidate promises from its score test: χ² gain − P log K (K data rows); the
+    order in which candidates are worth a nonlinear fit."""
+    return gain - n_params * np.log(K)
+
+
+def improves(dbic: float | None, min_dbic: float = MIN_DBIC) -> bool:
+    """The selection's rule: a fit that exists (``dbic`` not None) and lowers the BIC by more than ``min_dbic``."""
+    return dbic is not None and dbic > min_dbic
 
 
 @dataclass
@@ -96,7 +116,7 @@ def _first_candidates(scores: list[Score], K: int, n_fit: int) -> list[Score]:
     """The candidates worth a nonlinear fit: the best variant of each effect id (a richer variant
     only when it beats the simpler one clearly), the best two sensor biases, within half the top gain."""
     def worth(s: Score) -> float:
-        return s.gain - s.n_params * np.log(K)
+        return linearised_dbic(s.gain, s.n_params, K)
 
     per_id: dict[str, Score] = {}
     for s in sorted(scores, key=lambda s: -worth(s)):
@@ -159,7 +179,7 @@ def _forward_select(best: Explained, nominal_fit: FitResult, sc: Screening, scor
         if not rescored:
             path.append({"step": len(best.terms) + 1, "candidate": None, "note": "no candidate passes the score test"})
             break
-        rescored.sort(key=lambda s: -(s.gain - s.n_params * np.log(sc.K)))
+        rescored.sort(key=lambda s: -linearised_dbic(s.gain, s.n_params, sc.K))
         added = False
         for s2 in rescored[:2]:
             say(len(best.terms) / max_effects, f"fitting {best.key} + {s2.cand.key}")
@@ -169,10 +189,10 @@ def _forward_select(best: Explained, nominal_fit: FitResult, sc: Screening, scor
                     start["actuator_time_constant"] = float(best.fit.objective.model.constant("actuator_time_constant"))
             ex = fit_terms(nominal_fit, best.terms + [Term(s2.cand, s2.onset_s)], start, prev=best,
                            max_iterations=max_iterations)
+            d = None if ex is None else float(best.fit.bic - ex.fit.bic)
             path.append({"step": len(best.terms) + 1, "candidate": s2.cand.key, "score_gain": float(s2.gain),
-                         "delta_bic": None if ex is None else float(best.fit.bic - ex.fit.bic),
-                         "accepted": bool(ex is not None and best.fit.bic - ex.fit.bic > min_dbic)})
-            if ex is not None and best.fit.bic - ex.fit.bic > min_dbic:
+                         "delta_bic": d, "accepted": improves(d, min_dbic)})
+            if improves(d, min_dbic):
                 best = ex
                 added = True
                 break
@@ -201,7 +221,7 @@ def _simplify(best: Explained, nominal_fit: FitResult, scores: list[Score], *, b
 
 
 def stepwise(nominal_fit: FitResult, sc: Screening, scores: list[Score], *, n_fit: int = 3, max_effects: int = 3,
-             min_dbic: float = 6.0, level: float = 1e-3, budget_s: float = 45.0, max_iterations: int = 8,
+             min_dbic: float = MIN_DBIC, level: float = 1e-3, budget_s: float = 45.0, max_iterations: int = 8,
              progress: Progress | None = None) -> Selection:
     """Single-effect fits of the top candidates and the forward-selected final hypothesis.
 
@@ -216,7 +236,7 @@ def stepwise(nominal_fit: FitResult, sc: Screening, scores: list[Score], *, n_fi
     to_fit = _first_candidates(scores, sc.K, n_fit)
     singles = _fit_singles(nominal_fit, to_fit, lambda: time.process_time() - t_start > budget_s,
                            max_iterations, scaled(say, 0.0, 0.5))
-    if not singles or singles[0].dbic < min_dbic:
+    if not singles or not improves(singles[0].dbic, min_dbic):
         return Selection(singles, None, path)
     best = _forward_select(singles[0], nominal_fit, sc, scores, max_effects=max_effects, min_dbic=min_dbic,
                            level=level, budget=lambda: time.process_time() - t_start >= budget_s,

@@ -40,6 +40,7 @@ def test_lift_loss_with_onset_is_named_timed_and_fixed():
     best = rep["explanation"][0]
     assert best["effect"] == "lift_coefficient"
     k = best["parameters"]["C_L_scale"]
+    assert k["label"] == "lift coefficient C_L, times nominal" and best["parameters"]["onset_s"]["label"] == "onset"
     assert abs(k["value"] - 0.9) < max(4 * k["std"], 2e-3)
     assert abs(rep["located"]["onset_s"] - 30.0) <= 3.0
     nom, cor = _holdout_rms(rep, "nominal_vs_truth"), _holdout_rms(rep, "corrected_vs_truth")

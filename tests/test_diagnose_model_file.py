@@ -58,6 +58,8 @@ def test_a_constant_change_is_named_with_its_value(heater, controls):
     rep = _diagnose(heater, controls, me.set_constants(heater.spec, {"h": 2.4}))
     assert rep["mismatch_detected"] and [e["effect"] for e in rep["explanation"]] == ["constant:h"]
     _within(rep["explanation"][0], "h", 2.4)
+    # tables show the file's own description of the constant, not only its symbol
+    assert rep["explanation"][0]["parameters"]["h"]["label"] == "h: heat transfer coefficient to the ambient"
     assert rep["fit"]["holdout_summary"]["improves"]
     assert "W/K" in rep["explanation"][0]["description"]  # the model's own units
 
@@ -66,6 +68,7 @@ def test_a_sensor_bias_is_named_and_written_into_the_corrected_file(heater, cont
     rep = _diagnose(heater, controls, me.add_term(heater.spec, "y", "0.5"))
     assert [e["effect"] for e in rep["explanation"]] == ["sensor_bias:y"]
     value, _ = _within(rep["explanation"][0], "bias_y", 0.5)
+    assert rep["explanation"][0]["parameters"]["bias_y"]["label"] == "bias of the y sensor"
     # the corrected model file carries the bias as ordinary content, and loads
     path = tmp_path / "model.json"
     path.write_text(json.dumps(rep["corrected_model"]))

@@ -36,7 +36,8 @@ def _report(onset=20.0):
         "located": {"channels": ["A_deg"], "equations": ["A"], "onset_s": onset, "drivers": ["tau", "alpha"]},
         "residual_map": {"equations": eqs, "t": [2.5, 7.5, 12.5, 17.5], "values": values.tolist()},
         "explanation": [{"effect": "lift_coefficient", "variant": "scale", "description": "C_L = 0.9 × nominal",
-                         "parameters": {"C_L_scale": {"value": 0.89999, "std": 4.4e-5, "unit": "1"}},
+                         "parameters": {"C_L_scale": {"value": 0.89999, "std": 4.4e-5, "unit": "1",
+                                                      "label": "lift coefficient C_L, times nominal"}},
                          "shape": {"alpha_deg": [38.0, 50.0, 65.0], "delta": [-0.08, -0.1, -0.09]},
                          "evidence": {"delta_bic": 500.0, "lr": 510.0}}],
         "alternatives": [],
@@ -68,8 +69,9 @@ def test_png_and_svg_are_written_and_valid(tmp_path):
     assert root.tag == "{http://www.w3.org/2000/svg}svg"
     svg = (tmp_path / "diagnosis.svg").read_text(encoding="utf-8")
     # matplotlib writes text as glyph paths with the string in a comment / title; the titles are there
-    for words in ("Where", "How much", "What", "C_L_scale"):
+    for words in ("Where", "How much", "What", "lift coefficient C_L, times nominal"):
         assert words in svg, words
+    assert "C_L_scale" not in svg  # the fitted parameter by its label, not the report's key
 
 
 def _figures(page: str) -> list[dict]:
@@ -99,5 +101,7 @@ def test_report_html_reads_at_a_glance(onset):
     assert ("20 s after the first sample" in page) == (onset is not None)
     assert "elapsed time t − t₀, α" in page and ">tau<" not in page and "tau," not in page
     assert "<td class=num>0.89999</td><td class=num>4.4e-05</td><td>dimensionless</td>" in page
+    # the fitted parameter by its readable label, never by the report's key
+    assert "<td>lift coefficient C_L, times nominal</td><td class=num>0.89999</td>" in page and ">C_L_scale<" not in page
     assert "src='diagnosis.png'" in page
     assert "xi_deg" not in re.sub(r"<script>.*?</script>", "", page, flags=re.S)  # channels by symbol and unit

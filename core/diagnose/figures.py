@@ -124,7 +124,7 @@ def _effect(ax, report: dict) -> None:
         std = p.get("std")
         unit = p.get("unit")
         unit = "" if unit in (None, "", "1") else f" {unit}"
-        lines.append(f"{pname} = {p['value']:.6g}" + (f" ± {std:.2g}" if std is not None else "") + unit)
+        lines.append(f"{p.get('label') or pname} = {p['value']:.6g}" + (f" ± {std:.2g}" if std is not None else "") + unit)
     shape = best.get("shape") or {}
     effect = best.get("effect", "")
     if shape.get("alpha_deg") and shape.get("delta"):

@@ -50,3 +50,56 @@ def unit_text(unit: str | None) -> str:
     if unit in (None, "", "1"):
         return "dimensionless"
     return str(unit)
+
+
+#: a fitted parameter of the vehicle's diagnosis (:func:`semidae.core.diagnose.effects.physical_parameters`)
+#: -> its readable name; the unit stays in the entry's ``unit``
+PARAMETERS = {
+    "C_L_scale": "lift coefficient C_L, times nominal",
+    "tau": "ripple amplitude τ of C_L",
+    "frequency": "ripple frequency ω",
+    "C_D0": "zero-lift drag coefficient C_D0",
+    "k_D": "drag coefficient k_D of |sin α|³",
+    "rho0": "sea-level density ρ0",
+    "scale_height": "density scale height",
+    "J2": "gravity's J2 coefficient",
+    "earth_rotation_rate": "Earth's rotation rate Ω",
+    "rotation_scale": "rotation rate, times Earth's",
+    "time_constant": "actuator time constant T",
+    "aero_scale": "lift and drag, times nominal",
+    "reference_area": "reference area S",
+    "onset_s": "onset",
+    "delay_s": "delay",
+}
+
+#: hypothesis kind of a model-file diagnosis (:mod:`semidae.core.diagnose.hypotheses`) -> the
+#: readable name of what it fits, ``{}`` the model name it acts on
+FILE_PARAMETERS = {
+    "additive": "constant term in {}′",
+    "sensor_bias": "bias of the {} sensor",
+    "sensor_scale": "scale error of the {} sensor",
+    "sensor_saturation_high": "upper limit of the {} sensor",
+    "sensor_saturation_low": "lower limit of the {} sensor",
+    "control_bias": "bias of the control {}",
+    "control_lag": "lag time constant of the control {}",
+}
+
+
+def parameter_label(name: str) -> str:
+    """The readable name of a vehicle diagnosis' fitted parameter: ``"bias of A (deg)"`` for
+    ``bias_A_deg``, :data:`PARAMETERS` for the others, a formula's own symbols unchanged."""
+    if name.startswith("bias_") and name[5:] in CHANNELS:
+        return f"bias of {channel_symbol(name[5:])}"
+    return PARAMETERS.get(name, name)
+
+
+def file_parameter_label(name: str, kind: str, target: str, constant_description: str = "") -> str:
+    """The readable name of a model-file diagnosis' fitted parameter ``name`` of a hypothesis of
+    ``kind`` acting on ``target``: a file constant by its description (``"h: heat transfer
+    coefficient"``), the added quantities by what they are (:data:`FILE_PARAMETERS`), onset and
+    delay as :data:`PARAMETERS` says; otherwise the name."""
+    if name in ("onset_s", "delay_s"):
+        return PARAMETERS[name]
+    if kind in FILE_PARAMETERS:
+        return FILE_PARAMETERS[kind].format(target)
+    return f"{name}: {constant_description}" if constant_description else name

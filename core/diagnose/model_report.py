@@ -11,6 +11,7 @@ from typing import Sequence
 import numpy as np
 from scipy import stats
 
+from semidae.core.diagnose.labels import file_parameter_label
 from semidae.core.diagnose.model_fit import HypFit, Term, delta_bic, residual_blocks
 from semidae.core.learning.train import Recorded
 from semidae.core.learning.training_run import trained_model_file
@@ -18,6 +19,7 @@ from semidae.core.models.model_file import unit_scale, validate_model_file
 
 
 def _param_entry(f: HypFit, term: Term) -> dict:
+    """{name: {value, std, unit, label}} of the quantities ``term`` fitted (``label``: readable, for tables)."""
     vals, stds = f.named(), f.std()
     params = {}
     for p in term.params:
@@ -31,6 +33,10 @@ def _param_entry(f: HypFit, term: Term) -> dict:
         params["onset_s"] = {"value": float(term.onset_s), "std": f.profile.get("std_s"), "unit": "s"}
     if term.delay_s is not None:
         params["delay_s"] = {"value": float(term.delay_s), "std": f.profile.get("std_s"), "unit": "s"}
+    for name, entry in params.items():
+        const = f.spec.constants.get(name)
+        entry["label"] = file_parameter_label(name, term.hyp.kind, term.hyp.target,
+                                              const.description if const is not None else "")
     return params
 
 

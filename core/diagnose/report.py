@@ -141,11 +141,12 @@ def _small_multiples(channels: dict, t: list, series: list[tuple[str, str, dict]
 
 
 def _param_rows(parameters: dict) -> str:
-    """One table row per fitted parameter: name, value, ± 1σ and unit in separate cells."""
+    """One table row per fitted parameter: its readable label (the name when it has none), value,
+    ± 1σ and unit in separate cells."""
     rows = []
     for name, p in parameters.items():
         std = "—" if p.get("std") is None else f"{p['std']:.2g}"
-        rows.append(f"<tr><td>{html.escape(name)}</td><td class=num>{p['value']:.6g}</td><td class=num>{std}</td>"
+        rows.append(f"<tr><td>{html.escape(str(p.get('label') or name))}</td><td class=num>{p['value']:.6g}</td><td class=num>{std}</td>"
                     f"<td>{html.escape(unit_text(p.get('unit')))}</td></tr>")
     return "".join(rows)
 

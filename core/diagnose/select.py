@@ -28,6 +28,7 @@ from scipy import stats
 from semidae.core.common.progress import Progress, scaled, silent
 from semidae.core.numerics.dae import DEG, SemidaeError
 from semidae.core.diagnose.effects import Candidate, fitted_names, physical_parameters
+from semidae.core.diagnose.labels import parameter_label
 from semidae.core.diagnose.locate import Score, Screening, score_candidate
 from semidae.core.diagnose.residuals import FitResult, HypothesisObjective, Term, fit
 
@@ -337,6 +338,8 @@ def describe_terms(ex: Explained, nominal) -> list[dict]:
         if t.onset_s is not None:
             params["onset_s"] = {"value": float(t.onset_s), "std": None, "unit": "s from the first sample"}
             text += f", from {t.onset_s:.1f} s after the first sample"
+        for name, entry in params.items():
+            entry["label"] = parameter_label(name)
         out.append({"effect": t.cand.id, "variant": t.cand.variant, "description": f"{t.cand.meaning}: {text}",
                     "parameters": params})
         if t.cand.variant == "formula":  # the closed form a neural term became (neural_formula)

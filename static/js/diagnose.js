@@ -159,7 +159,8 @@ function paramsTable(parameters) {
     el("thead", {}, el("tr", {}, el("th", {}, "parameter"), el("th", {}, "value"), el("th", {}, "± 1σ"), el("th", {}, "unit"))),
     el("tbody", {}, params.map(([name, p]) => {
       const pv = p && typeof p === "object" ? p : { value: p };
-      return el("tr", {}, el("td", { class: "mono" }, name), el("td", { class: "num" }, fmt(pv.value, 5)),
+      // the report's readable label ("bias of A", "h: heat transfer coefficient"); the name when it has none
+      return el("tr", {}, pv.label ? el("td", {}, pv.label) : el("td", { class: "mono" }, name), el("td", { class: "num" }, fmt(pv.value, 5)),
         el("td", { class: "num" }, pv.std === undefined || pv.std === null ? "—" : fmt(pv.std, 3)), el("td", {}, pv.unit === "1" ? "dimensionless" : pv.unit || ""));
     })));
 }

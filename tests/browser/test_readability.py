@@ -68,7 +68,8 @@ WORDS_JS = """(root) => {
   const texts = [];
   const shown = (e) => e.offsetParent !== null || e.closest('svg');
   for (const e of root.querySelectorAll('table th, table td, .legendtext, .gtitle, .g-xtitle, .g-ytitle, select option, dl dt, dl dd, h2, h3')) {
-    if (e.closest('table.params') || e.closest('code') || e.closest('.mono') || !shown(e)) continue;
+    // fitted-parameter tables are read too: their rows carry the report's readable labels
+    if (((e.closest('code') || e.closest('.mono')) && !e.closest('table.params')) || !shown(e)) continue;
     texts.push(e.textContent.trim());
   }
   return texts;

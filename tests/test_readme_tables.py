@@ -75,3 +75,45 @@ def test_readme_matches_the_kept_full_run():
     readme = (ROOT / "README.md").read_text(encoding="utf-8")
     assert readme_tables.rewrite(readme, readme_tables.blocks_from_reproduce(kept)) == readme, \
         "README's tables differ from docs/measured/reproduce.json: run scripts/readme_tables.py"
+
+
+def _locate_bench(quick=False):
+    def hits(eq1, d1, t1, eq2, d2, t2):
+        return {"term_in_x1": {"equation_first": eq1, "x1_first_in_true_equation": d1, "time_map_largest_on_true_equation": t1},
+                "term_in_x2": {"equation_first": eq2, "x1_first_in_true_equation": d2, "time_map_largest_on_true_equation": t2}}
+    onset = [{"errors_s": [8.0, -12.0, 0.0, 0.0], "within_2_std": 3, "null_max_gain": [0.53, 2.0]},
+             {"errors_s": [4.0, 0.0, 0.0, 0.0], "within_2_std": 4, "null_max_gain": [6.64]}]
+    return {"benchmark": "model_locate", "quick": quick, "seconds": 1.0,
+            "hit_rates": [{"N": 1000, "hold_samples": 4, "seeds": 8, **hits(7, 8, 4, 8, 8, 5), "onset": onset[0]},
+                          {"N": 500, "hold_samples": 6, "seeds": 8, **hits(7, 8, 7, 4, 8, 2), "onset": onset[1]}]}
+
+
+def test_model_locate_hit_rates_render_and_a_quick_run_is_refused():
+    table = readme_tables.blocks_from_model_locate(_locate_bench())["model-locate"]
+    assert table.splitlines()[2:] == [
+        "| 1000 samples, pump held 4 samples | x1 | 7/8 | 8/8 | 4/8 |",
+        "|  | x2 | 8/8 | 8/8 | 5/8 |",
+        "| 500 samples, pump held 6 samples | x1 | 7/8 | 8/8 | 7/8 |",
+        "|  | x2 | 4/8 | 8/8 | 2/8 |"]
+    # errors -12 … 8 s (12 s = 3 samples of 4 s), median of the 8 errors 0; 7 of 8 within 2σ; null gains 0.53 … 6.64
+    onset = readme_tables.blocks_from_model_locate(_locate_bench())["model-locate-onset"]
+    assert ("onset found at most 12 s (3 samples) from the truth, median 0 s, within 2 onset σ in 7 of 8; "
+            "on the null records the largest onset gain is 0.5–6.6") in onset
+    with pytest.raises(ValueError, match="--quick"):
+        readme_tables.blocks_from_model_locate(_locate_bench(quick=True))
+
+
+def test_readme_matches_the_kept_benchmark_line():
+    kept = json.loads(readme_tables.KEPT_LOCATE.read_text(encoding="utf-8"))
+    readme = (ROOT / "README.md").read_text(encoding="utf-8")
+    assert readme_tables.rewrite(readme, readme_tables.blocks_from_model_locate(kept)) == readme, \
+        "README's locating table differs from docs/measured/model_locate.json: run scripts/readme_tables.py"
+
+
+def test_check_exits_nonzero_when_readme_drifts(tmp_path):
+    readme = (ROOT / "README.md").read_text(encoding="utf-8")
+    assert readme_tables.main(["--check"]) == 0
+    drifted = tmp_path / "README.md"
+    drifted.write_text(readme.replace("| 1000 samples, pump held 4 samples | x1 |", "| 1000 samples, pump held 4 samples | x9 |"),
+                       encoding="utf-8")
+    assert readme_tables.main(["--check", "--readme", str(drifted)]) == 1

@@ -2,6 +2,10 @@
 
 - ``SEMIDAE_CACHE_DIR`` points at a temporary folder for the whole session, so the suite never
   reads or writes the user's ``~/.cache/semidae`` (and a stale entry there cannot hide a bug).
+  A developer may name a folder of the suite's own in ``SEMIDAE_TEST_CACHE_DIR`` instead: it is
+  kept, so the next run loads the generated kernels and compiled loops (the code generation and
+  gcc are most of a quick run's CPU time). Entries are keyed by the generating code's version and
+  the C source, so an edit to the code generation is compiled anew; CI leaves it unset.
 - ``PYTHONPATH`` gets the repository root, so servers and workers started as subprocesses can
   import the test-only job kinds in ``tests.support.fakes``.
 - Markers: ``slow`` (longer numerical checks, end-to-end runs), ``browser`` (headless Chromium),
@@ -20,7 +24,9 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 
-_CACHE = tempfile.mkdtemp(prefix="semidae-test-cache-")
+_KEEP = os.environ.get("SEMIDAE_TEST_CACHE_DIR")
+_CACHE = str(Path(_KEEP).expanduser().resolve()) if _KEEP else tempfile.mkdtemp(prefix="semidae-test-cache-")
+Path(_CACHE).mkdir(parents=True, exist_ok=True)
 os.environ["SEMIDAE_CACHE_DIR"] = _CACHE
 os.environ["PYTHONPATH"] = os.pathsep.join([str(ROOT), *filter(None, [os.environ.get("PYTHONPATH")])])
 if str(ROOT) not in sys.path:
@@ -37,7 +43,8 @@ def pytest_collection_modifyitems(config, items):
 def pytest_sessionfinish(session, exitstatus):
     import shutil
 
-    shutil.rmtree(_CACHE, ignore_errors=True)
+    if not _KEEP:
+        shutil.rmtree(_CACHE, ignore_errors=True)
 
 
 @pytest.fixture(scope="session")

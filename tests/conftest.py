@@ -2,10 +2,15 @@
 
 - ``SEMIDAE_CACHE_DIR`` points at a temporary folder for the whole session, so the suite never
   reads or writes the user's ``~/.cache/semidae`` (and a stale entry there cannot hide a bug).
+  A developer may name a folder of the suite's own in ``SEMIDAE_TEST_CACHE_DIR`` instead: it is
+  kept, so the next run loads the generated kernels and compiled loops (the code generation and
+  gcc are most of a quick run's CPU time). Entries are keyed by the generating code's version and
+  the C source, so an edit to the code generation is compiled anew; CI leaves it unset.
 - ``PYTHONPATH`` gets the repository root, so servers and workers started as subprocesses can
   import the test-only job kinds in ``tests.support.fakes``.
-- Markers: ``slow`` (longer numerical checks), ``browser`` (headless Chromium). A developer's
-  quick loop is ``python -m pytest -m "not slow and not browser"``; CI runs everything.
+- Markers: ``slow`` (longer numerical checks, end-to-end runs), ``browser`` (headless Chromium),
+  ``docker`` (image builds, compose); browser and docker tests are ``slow`` too, so a developer's
+  quick loop is ``python -m pytest -q -m "not slow"``; CI runs everything.
 """
 
 from __future__ import annotations
@@ -19,17 +24,27 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 
-_CACHE = tempfile.mkdtemp(prefix="semidae-test-cache-")
+_KEEP = os.environ.get("SEMIDAE_TEST_CACHE_DIR")
+_CACHE = str(Path(_KEEP).expanduser().resolve()) if _KEEP else tempfile.mkdtemp(prefix="semidae-test-cache-")
+Path(_CACHE).mkdir(parents=True, exist_ok=True)
 os.environ["SEMIDAE_CACHE_DIR"] = _CACHE
 os.environ["PYTHONPATH"] = os.pathsep.join([str(ROOT), *filter(None, [os.environ.get("PYTHONPATH")])])
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 
+def pytest_collection_modifyitems(config, items):
+    """Browser and docker tests are long by nature: they are ``slow`` as well (``-m "not slow"``)."""
+    for item in items:
+        if item.get_closest_marker("browser") or item.get_closest_marker("docker"):
+            item.add_marker(pytest.mark.slow)
+
+
 def pytest_sessionfinish(session, exitstatus):
     import shutil
 
-    shutil.rmtree(_CACHE, ignore_errors=True)
+    if not _KEEP:
+        shutil.rmtree(_CACHE, ignore_errors=True)
 
 
 @pytest.fixture(scope="session")
@@ -46,9 +61,8 @@ def serve(tmp_path):
     base URL once ``/api/health`` answers; the data directory is ``tmp_path / "data-N"``.
     """
     import json
-    import signal
 
-    from tests.support.loadtest import free_port, start_server
+    from tests.support.loadtest import free_port, start_server, stop_server
 
     procs = []
 
@@ -62,9 +76,4 @@ def serve(tmp_path):
 
     yield start
     for proc in procs:
-        proc.send_signal(signal.SIGTERM)
-        try:
-            proc.wait(20)
-        except Exception:  # noqa: BLE001 - a server that does not stop is killed
-            proc.kill()
-            proc.wait()
+        stop_server(proc)

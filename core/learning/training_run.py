@@ -14,6 +14,7 @@ import numpy as np
 from semidae.core.common.progress import Progress
 from semidae.core.common.files import write_json
 from semidae.core.models.description import ModelDescription, build_model, describe_model, save_description
+from semidae.core.models.model_edit import apply_alternative
 from semidae.core.modules.laws import CorrectedLaw, NeuralModule, SlotModule
 from semidae.core.modules.mlp import MLP
 from semidae.core.data.runs import simulate_model
@@ -292,14 +293,10 @@ def trained_model_file(fm, y0: np.ndarray) -> dict:
     """The model file (as a JSON document) of ``fm`` as it is now: network weights in the
     neural slots, the constants' current values and ``y0`` (SI) as the initial state."""
     model = fm.model
-    doc = fm.spec.model_dump(mode="json", exclude_none=True)
+    spec = fm.spec
     for a in fm.alternatives:  # switched-on alternatives become part of the trained model
-        alt = doc["alternatives"].pop(a)
-        doc["constants"].update(alt["parameters"])
-        for target, term in alt["add"].items():
-            group = "states" if target in doc["states"] else "outputs"
-            key = "derivative" if group == "states" else "equation"
-            doc[group][target][key] = f"({doc[group][target][key]}) + ({term})"
+        spec = apply_alternative(spec, a)
+    doc = spec.model_dump(mode="json", exclude_none=True)
     for name, mod in model.modules.items():
         doc["slots"][name]["neural"]["weights"] = [float(w) for w in mod.get_params()]
         if getattr(mod, "visited", None) is not None:  # what the training saw: flags and the fade use it

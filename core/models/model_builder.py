@@ -11,8 +11,10 @@ assembles the same model object a power user writes by hand with the Python API:
 - a slot with both is the law plus a slot for an additive neural correction that starts at
   zero, so the model starts exactly at the law;
 - outputs become the model's output equations (their Jacobians drive training);
-- alternatives, when switched on by name, add their parameters as constants and their terms to
-  the derivatives or outputs they name.
+- alternatives, when switched on by name, are written into the file first
+  (:func:`semidae.core.models.model_edit.apply_alternative`: parameters, substitutions, slot
+  laws, scales, added terms and states); every declared alternative's expressions are parsed
+  at build time, so an error in one names its own key and line even when it is off.
 
 Units: a variable declared in "deg" is in degrees in the file and the CSV and in radians in the
 equations; every other unit is used as declared.
@@ -182,14 +184,28 @@ def build_file_model(spec: ModelFile, src: SourceText | None = None, *, alternat
     if unknown:
         raise ModelFileError(f"unknown alternative(s) {unknown}; the file declares {list(spec.alternatives)}",
                              "alternatives")
+    for a in spec.alternatives:
+        _parse_alternative(spec, a, _Parser(src))
+    if alternatives:
+        from dataclasses import replace
+
+        from semidae.core.models.model_edit import apply_alternative
+
+        edited = spec
+        for a in alternatives:
+            edited = apply_alternative(edited, a)
+        try:
+            fm = build_file_model(edited, modules=modules)
+        except ModelFileError as exc:
+            raise ModelFileError(f"with the alternative(s) {list(alternatives)} written in: {exc.message}", exc.path,
+                                 file=src.file if src else None) from None
+        return replace(fm, spec=spec, alternatives=tuple(alternatives))
     t = sp.Symbol("t", real=True)
     sym = lambda n: sp.Symbol(n, real=True)  # noqa: E731
     states = [(_variable(n, s), sym(n)) for n, s in spec.states.items()]
     algebraic = [(_variable(n, s), sym(n)) for n, s in spec.algebraic.items()]
     controls = [(_variable(n, s), sym(n)) for n, s in spec.controls.items()]
     constant_specs = dict(spec.constants)
-    for a in alternatives:
-        constant_specs.update(spec.alternatives[a].parameters)
     # declared bounds are the open box fits keep their trials in (Constant.low/high, SI)
     constants = [Constant(n, sym(n), c.value / unit_scale(c.unit), c.unit, c.description,
                           *((c.bounds[0] / unit_scale(c.unit), c.bounds[1] / unit_scale(c.unit))
@@ -225,13 +241,7 @@ def build_file_model(spec: ModelFile, src: SourceText | None = None, *, alternat
     for n, text in spec.definitions.items():
         names[n] = parse(text, names, "definitions", n)
 
-    extra: dict[str, list[sp.Expr]] = {}
-    for a in alternatives:
-        for target, term in spec.alternatives[a].add.items():
-            extra.setdefault(target, []).append(parse(term, names if target in spec.states else plain,
-                                                      "alternatives", a, "add", target))
-    rhs = [parse(s.derivative, names, "states", n, "derivative") + sum(extra.get(n, []), sp.Integer(0))
-           for n, s in spec.states.items()]
+    rhs = [parse(s.derivative, names, "states", n, "derivative") for n, s in spec.states.items()]
     kind = "constraints" if spec.constraints else "algebraic_equations"
     residuals = [parse(e, names, kind, n) for n, e in (spec.constraints or spec.algebraic_equations).items()]
     if spec.constraints:
@@ -244,7 +254,7 @@ def build_file_model(spec: ModelFile, src: SourceText | None = None, *, alternat
     outputs = []
     for n, o in spec.outputs.items():
         e = parse(o.equation, {k: v for k, v in names.items() if k not in mods}, "outputs", n, "equation")
-        outputs.append((_variable(n, o), e + sum(extra.get(n, []), sp.Integer(0))))
+        outputs.append((_variable(n, o), e))
     if not np.all([np.isfinite(float(c.value)) for c in constants]):
         raise ModelFileError("constants must be finite", "constants")
 
@@ -273,4 +283,23 @@ def build_file_model(spec: ModelFile, src: SourceText | None = None, *, alternat
     declared = [*zip(states, spec.states.values()), *zip(algebraic, spec.algebraic.values()),
                 *zip(outputs, spec.outputs.values())]
     sigma = {v.column: s.sigma for (v, _), s in declared if s.sigma is not None}
-    return FileModel(model, setup, spec, sigma, tuple(estimated), prior, tuple(alternatives), parse.parsed)
+    return FileModel(model, setup, spec, sigma, tuple(estimated), prior, (), parse.parsed)
+
+
+def _parse_alternative(spec: ModelFile, a: str, parse: "_Parser") -> None:
+    """Parse every expression of alternative ``a`` (grammar and names), errors at its own key and line.
+
+    Names it may use: time, the file's states, algebraic variables, controls, constants, slots
+    and definitions, its own parameters and new states (in a ``law``, also the slot's inputs)."""
+    alt = spec.alternatives[a]
+    known = [*spec.states, *spec.algebraic, *spec.controls, *spec.constants, *spec.slots, *spec.definitions,
+             *alt.parameters, *alt.states]
+    names = {"t": sp.Symbol("t", real=True), **{n: sp.Symbol(n, real=True) for n in known}}
+    for group in ("add", "substitute", "scale"):
+        for key, text in getattr(alt, group).items():
+            parse(text, names, "alternatives", a, group, key)
+    for slot, text in alt.law.items():
+        local = {i: sp.Symbol(i, real=True) for i in spec.slots[slot].inputs}
+        parse(text, {**names, **local}, "alternatives", a, "law", slot)
+    for n, st in alt.states.items():
+        parse(st.derivative, names, "alternatives", a, "states", n, "derivative")

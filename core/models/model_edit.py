@@ -90,8 +90,13 @@ def _expression_sites(doc: dict):
         if slot.get("law") is not None:
             yield slot, "law", set(slot["inputs"])
     for alt in doc.get("alternatives", {}).values():
-        for target in list(alt["add"]):
-            yield alt["add"], target, set()
+        for group in ("add", "substitute", "scale"):
+            for target in list(alt.get(group, {})):
+                yield alt[group], target, set()
+        for slot in list(alt.get("law", {})):
+            yield alt["law"], slot, set(doc.get("slots", {}).get(slot, {}).get("inputs", {}))
+        for st in alt.get("states", {}).values():
+            yield st, "derivative", set()
 
 
 def substitute(spec: ModelFile, mapping: Mapping[str, str]) -> ModelFile:
@@ -127,12 +132,9 @@ def add_parameter(spec: ModelFile, name: str, value: float, unit: str = "1", des
 def add_term(spec: ModelFile, target: str, term: str) -> ModelFile:
     """``term`` added to the derivative of state ``target`` or to the equation of output ``target``."""
     doc = _doc(spec)
-    if target in doc["states"]:
-        box, key = doc["states"][target], "derivative"
-    elif target in doc.get("outputs", {}):
-        box, key = doc["outputs"][target], "equation"
-    else:
+    if target not in doc["states"] and target not in doc.get("outputs", {}):
         raise ValueError(f"add_term: {target!r} is not a state or an output of {spec.name}")
+    box, key = _equation_site(doc, target)
     box[key] = f"{box[key]} + ({term})"
     return _done(doc)
 
@@ -184,17 +186,45 @@ def correct_slot(spec: ModelFile, name: str, neural: dict) -> ModelFile:
 
 
 def apply_alternative(spec: ModelFile, name: str) -> ModelFile:
-    """The declared alternative ``name`` written into the model: its parameters become constants
-    and its terms are added to their states or outputs; it leaves the list of alternatives."""
+    """The declared alternative ``name`` written into the model; it leaves the list of alternatives.
+
+    In the order of :class:`~semidae.core.models.model_file.AlternativeSpec`: its parameters
+    become constants; ``substitute`` replaces symbols in every expression the file already has
+    (:func:`substitute`; slot inputs included); ``law`` replaces slot laws; ``scale`` multiplies
+    a state's derivative, an output's equation or a definition by its factor; ``add`` adds terms
+    to derivatives or outputs; ``states`` become states with their initial values. The
+    alternative's own expressions are written in as given."""
     doc = _doc(spec)
     alt = doc.get("alternatives", {}).pop(name, None)
     if alt is None:
-        raise ValueError(f"apply_alternative: {name!r} is not an alternative of {spec.name}")
-    doc.setdefault("constants", {}).update(alt["parameters"])
-    for target, term in alt["add"].items():
-        group, key = ("states", "derivative") if target in doc["states"] else ("outputs", "equation")
-        doc[group][target][key] = f"{doc[group][target][key]} + ({term})"
+        raise ValueError(f"apply_alternative: {name!r} is not an alternative of {spec.name} "
+                         f"(alternatives: {list(spec.alternatives) or 'none'})")
+    doc.setdefault("constants", {}).update(alt.get("parameters", {}))
+    if alt.get("substitute"):
+        doc = _doc(substitute(_done(doc), alt["substitute"]))
+    for slot, law in alt.get("law", {}).items():
+        doc["slots"][slot]["law"] = law
+    for target, factor in alt.get("scale", {}).items():
+        box, key = _equation_site(doc, target)
+        box[key] = f"({factor})*({box[key]})"
+    for target, term in alt.get("add", {}).items():
+        box, key = _equation_site(doc, target)
+        box[key] = f"{box[key]} + ({term})"
+    for n, st in alt.get("states", {}).items():
+        init = st.pop("initial")
+        st.pop("follows", None)
+        doc["states"][n] = st
+        doc["initial_state"][n] = init
     return _done(doc)
+
+
+def _equation_site(doc: dict, target: str) -> tuple[dict, str]:
+    """(container, key) of the equation of a state, an output or a definition."""
+    if target in doc["states"]:
+        return doc["states"][target], "derivative"
+    if target in doc.get("outputs", {}):
+        return doc["outputs"][target], "equation"
+    return doc["definitions"], target
 
 
 def set_constants(spec: ModelFile, values: Mapping[str, float]) -> ModelFile:

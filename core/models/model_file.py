@@ -202,12 +202,41 @@ class IntegratorSpec(_Strict):
     t0_s: float = Field(0.0, description="start time (s) when a recording gives none")
 
 
+class AlternativeStateSpec(VariableSpec):
+    """A state an alternative adds (a first-order actuator lag, a filter): its derivative and initial value."""
+
+    derivative: str = Field(description="right-hand side: d(state)/dt as an expression")
+    initial: Union[float, InitialValue] = Field(description="initial value (unit), or {value, estimate, sigma}")
+    follows: str | None = Field(None, description="a control this state tracks (a lag): the diagnosis starts its "
+                                                  "estimated initial value at the control's first sample")
+
+
 class AlternativeSpec(_Strict):
-    """A named optional term: extra parameters and additive terms on derivatives or outputs."""
+    """A named alternative physics, written into the model by
+    :func:`semidae.core.models.model_edit.apply_alternative` in this order: ``parameters`` become
+    constants; ``substitute`` replaces symbols by expressions in every expression the file already
+    has; ``law`` replaces slot laws; ``scale`` multiplies state equations, outputs or definitions;
+    ``add`` adds terms to state equations or outputs; ``states`` adds new states. The alternative's
+    own expressions are written in as given (a substitution does not act on them)."""
 
     description: str = Field(min_length=1, max_length=1000, description="the physics it stands for")
     parameters: dict[str, ConstantSpec] = Field(default_factory=dict)
-    add: dict[str, str] = Field(min_length=1, description="state or output name -> term added to it")
+    add: dict[str, str] = Field(default_factory=dict, description="state or output name -> term added to it")
+    substitute: dict[str, str] = Field(default_factory=dict, max_length=100,
+                                       description="state, algebraic variable, control or constant -> the "
+                                                   "expression that replaces it everywhere (alpha = 'alpha_f')")
+    law: dict[str, str] = Field(default_factory=dict, max_length=50,
+                                description="slot with a law -> its new law (over the slot's inputs and constants)")
+    scale: dict[str, str] = Field(default_factory=dict, max_length=100,
+                                  description="state, output or definition -> factor its equation is multiplied by")
+    states: dict[str, AlternativeStateSpec] = Field(default_factory=dict, max_length=50,
+                                                    description="new states (name -> derivative, unit, initial)")
+
+    @model_validator(mode="after")
+    def _something(self) -> "AlternativeSpec":
+        if not (self.add or self.substitute or self.law or self.scale or self.states):
+            raise ValueError("an alternative needs at least one of add, substitute, law, scale or states")
+        return self
 
 
 class ModelFile(_Strict):
@@ -237,6 +266,7 @@ class ModelFile(_Strict):
                   ("outputs", self.outputs), ("constants", self.constants), ("slots", self.slots),
                   ("definitions", self.definitions)]
         groups += [(f"alternatives.{a}.parameters", alt.parameters) for a, alt in self.alternatives.items()]
+        groups += [(f"alternatives.{a}.states", alt.states) for a, alt in self.alternatives.items()]
         for group, names in groups:
             for n in names:
                 _check_name(n, f"{group}.{n}")
@@ -273,10 +303,32 @@ class ModelFile(_Strict):
                     raise ValueError(f"{group}.{n}: CSV column {c!r} is already used by {columns[c]}")
                 columns[c] = f"{group}.{n}"
         for a, alt in self.alternatives.items():
-            for target in alt.add:
-                if target not in self.states and target not in self.outputs:
-                    raise ValueError(f"alternatives.{a}.add.{target}: not a state or an output")
+            _check_alternative(self, a, alt)
         return self
+
+
+def _check_alternative(spec: "ModelFile", a: str, alt: AlternativeSpec) -> None:
+    """Every name an alternative acts on exists and has the right kind (its expressions are
+    parsed when the model is built, :mod:`semidae.core.models.model_builder`)."""
+    where = f"alternatives.{a}"
+    for target in alt.add:
+        if target not in spec.states and target not in spec.outputs:
+            raise ValueError(f"{where}.add.{target}: not a state or an output")
+    symbols = {**dict.fromkeys(spec.states, "state"), **dict.fromkeys(spec.algebraic, "algebraic variable"),
+               **dict.fromkeys(spec.controls, "control"), **dict.fromkeys(spec.constants, "constant")}
+    for name in alt.substitute:
+        if name not in symbols:
+            raise ValueError(f"{where}.substitute.{name}: not a state, algebraic variable, control or constant")
+    for slot in alt.law:
+        if slot not in spec.slots or spec.slots[slot].law is None:
+            raise ValueError(f"{where}.law.{slot}: not a slot with a law"
+                             f" (slots with a law: {[n for n, s in spec.slots.items() if s.law is not None]})")
+    for target in alt.scale:
+        if target not in spec.states and target not in spec.outputs and target not in spec.definitions:
+            raise ValueError(f"{where}.scale.{target}: not a state, an output or a definition")
+    for n, st in alt.states.items():
+        if st.follows is not None and st.follows not in spec.controls:
+            raise ValueError(f"{where}.states.{n}.follows: {st.follows!r} is not a control")
 
 
 def _check_name(name: str, path: str) -> None:

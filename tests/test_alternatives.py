@@ -215,3 +215,88 @@ def test_an_alternative_expression_is_parsed_never_executed_and_errors_name_its_
     with pytest.raises(ModelFileError) as err:  # even while the alternative is off
         build_file_model(spec, src)
     assert err.value.path == key and err.value.line == text.split("\n").index(snippet) + 1, str(err.value)
+
+
+# ----------------------------------------------------------------------------- the vehicle's alternatives
+@pytest.fixture(scope="module")
+def reentry():
+    from semidae.core.models.model_builder import BUILTIN
+
+    return read_model_file(BUILTIN["reentry"])[0]
+
+
+def _vehicle_points(n: int = 8, lag: bool = False):
+    rng = np.random.default_rng(11)
+    y = np.column_stack([rng.uniform(60e3, 80e3, n), np.radians(rng.uniform(150, 200, n)),
+                         np.radians(rng.uniform(20, 45, n)), rng.uniform(5500, 7500, n),
+                         np.radians(rng.uniform(-3, 0, n)), np.radians(rng.uniform(40, 90, n))])
+    if lag:
+        y = np.column_stack([y, np.radians(rng.uniform(38, 65, n))])
+    z = np.radians(rng.uniform(20, 80, (n, 1)))
+    u = np.radians(rng.uniform(38, 65, (n, 1)))
+    return 419.0 + rng.uniform(0, 80, n), y, z, u
+
+
+def _f(model, t, y, z, u):
+    return model.evaluate(t, y, z, u).f
+
+
+def test_vehicle_actuator_lag_alternative_is_the_python_models_lag(reentry):
+    from semidae.core.models.reentry import ReentryPhysics, build_reentry
+
+    fm = build_file_model(reentry, alternatives=("actuator_lag",))
+    assert [v.name for v in fm.model.variables[0]][-1] == "alpha_f" and fm.estimated == (6,)
+    ref = build_reentry(ReentryPhysics(actuator_lag=True), constants={"actuator_time_constant": 0.3})
+    t, y, z, u = _vehicle_points(lag=True)
+    np.testing.assert_allclose(_f(fm.model, t, y, z, u), _f(ref, t, y, z, u), rtol=1e-13, atol=1e-300)
+
+
+def test_vehicle_aero_scale_and_rotation_alternatives_are_the_python_models_constants(reentry):
+    from semidae.core.models.reentry import build_reentry
+
+    t, y, z, u = _vehicle_points()
+    scaled = me.set_constants(me.apply_alternative(reentry, "aero_force_scale"), {"aero_scale": 1.02})
+    ref = build_reentry(constants={"reference_area": 249.9092 * 1.02})
+    np.testing.assert_allclose(_f(build_file_model(scaled).model, t, y, z, u), _f(ref, t, y, z, u), rtol=1e-13)
+    # a nominal model without rotation, the alternative switches it back on at Earth's rate
+    norot = me.set_constants(reentry, {"earth_rotation_rate": 0.0})
+    on = build_file_model(norot, alternatives=("earth_rotation",)).model
+    np.testing.assert_allclose(_f(on, t, y, z, u), _f(build_reentry(), t, y, z, u), rtol=1e-13)
+    assert not np.allclose(_f(build_file_model(norot).model, t, y, z, u), _f(build_reentry(), t, y, z, u),
+                           rtol=1e-6)
+
+
+def _slot_law(spec, slot: str, x: np.ndarray) -> np.ndarray:
+    """The slot's law (the file's text) at inputs ``x``, through the model-file expression parser."""
+    import sympy as sp
+
+    from semidae.core.kernels.expressions import parse_expression
+
+    s = spec.slots[slot]
+    (inp,) = s.inputs
+    sym = sp.Symbol(inp, real=True)
+    names = {inp: sym, **{n: sp.Float(c.value) for n, c in spec.constants.items()}}
+    return sp.lambdify(sym, parse_expression(s.law, names), "numpy")(x)
+
+
+def test_vehicle_us76_alternative_gives_the_standard_atmosphere_table(reentry):
+    """US Standard Atmosphere 1976 (NOAA/NASA/USAF 1976, table I): ρ at 60, 65, 70, 75, 80 km
+    geometric, five digits; the law in the file reproduces them to the table's rounding."""
+    us76 = me.apply_alternative(reentry, "us76_atmosphere")
+    H = np.array([60e3, 65e3, 70e3, 75e3, 80e3])
+    table = np.array([3.0968e-4, 1.6321e-4, 8.2829e-5, 3.9921e-5, 1.8458e-5])
+    np.testing.assert_allclose(_slot_law(us76, "density", H), table, rtol=6e-5)
+    # the exponential law differs from it by several per cent at the ends of the flight's range
+    assert np.max(np.abs(_slot_law(reentry, "density", H) / table - 1)) > 0.05
+
+
+def test_vehicle_lift_ripple_alternative_is_the_papers_failure_law(reentry):
+    from semidae.core.modules.laws import ExpressionLaw
+
+    rip = me.set_constants(me.apply_alternative(reentry, "lift_ripple"), {"lift_ripple_amplitude": 0.0128})
+    alpha = np.radians(np.linspace(38, 65, 28))
+    want = ExpressionLaw("lift_failure", {"tau": 0.0128, "frequency": 80.0}).value(alpha[:, None]).ravel()
+    np.testing.assert_allclose(_slot_law(rip, "lift_coefficient", alpha), want, rtol=1e-13)
+    # the ripple starts at zero: the alternative's declared values are the nominal law
+    np.testing.assert_allclose(_slot_law(me.apply_alternative(reentry, "lift_ripple"), "lift_coefficient", alpha),
+                               _slot_law(reentry, "lift_coefficient", alpha), rtol=1e-15)

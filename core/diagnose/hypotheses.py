@@ -14,6 +14,7 @@ id                         edit (file grammar; ``t`` is time)                   
 ``sensor_bias:y``          ``y = h + b_y``                                                  b_y (0), unit of y
 ``sensor_scale:y``         ``y = (1 + s_y) h``                                              s_y (0)
 ``sensor_delay:y``         recorded y compared with h(t − d)                                d profiled on a grid
+(recorded state x)         the three above on output ``x_sensor = x`` (its column)          as above
 ``sensor_saturation_high:y``  ``y = min(h, y_high_limit)`` (``_low``: max)                   the limit (recorded extreme)
 ``control_bias:u``         ``u -> (u + b_u)`` everywhere                                    b_u (0), unit of u
 ``control_lag:u``          new state ``u_f' = (u − u_f)/T_u``, ``u -> u_f``                 T_u (> 0; → 0 is nominal)
@@ -33,7 +34,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from semidae.core.models import model_edit as me
-from semidae.core.models.model_file import ModelFile, validate_model_file
+from semidae.core.models.model_file import ModelFile, VariableSpec, validate_model_file
 
 
 @dataclass(frozen=True)
@@ -187,12 +188,36 @@ def slot_correction(spec: ModelFile, name: str) -> Hypothesis | None:
     return Hypothesis(f"slot:{name}", "slot", name, meaning, (), edit, modules=(name,))
 
 
+def _sensed(spec: ModelFile, name: str) -> tuple[VariableSpec, Callable[[ModelFile], tuple[ModelFile, str]]]:
+    """The declared variable read by the sensor of ``name`` (an output, or a state or algebraic
+    variable recorded directly), and the edit that gives that reading an output equation to act on:
+    an output is itself; a recorded state becomes output ``<name>_sensor`` = ``name`` on its column
+    (:func:`~semidae.core.models.model_edit.measure_state`; made once when several sensor
+    hypotheses of one variable combine)."""
+    if name in spec.outputs:
+        return spec.outputs[name], lambda s: (s, name)
+    var = spec.states[name] if name in spec.states else spec.algebraic[name]
+    out = _fresh(spec, f"{name}_sensor")
+
+    def as_output(s: ModelFile) -> tuple[ModelFile, str]:
+        return (s if out in s.outputs else me.measure_state(s, name, out)), out
+
+    return var, as_output
+
+
+def channel_column(model, name: str) -> str:
+    """The CSV column of output, state or algebraic variable ``name`` of a built model."""
+    return next(v.column for v in (*model.output_variables, *model.variables[0], *model.variables[1])
+                if v.name == name)
+
+
 def sensor_bias(spec: ModelFile, output: str) -> Hypothesis:
-    o = spec.outputs[output]
+    o, as_output = _sensed(spec, output)
     b = _fresh(spec, f"bias_{output}")
 
     def edit(s: ModelFile, onset: float | None) -> ModelFile:  # noqa: ARG001
-        return me.add_term(me.add_parameter(s, b, 0.0, o.unit, f"bias of the {output} sensor"), output, b)
+        s, y = as_output(s)
+        return me.add_term(me.add_parameter(s, b, 0.0, o.unit, f"bias of the {output} sensor"), y, b)
 
     return Hypothesis(f"sensor_bias:{output}", "sensor_bias", output,
                       f"the sensor of {output} ({o.description or 'output'}) reads a constant bias ({o.unit}) off",
@@ -200,12 +225,13 @@ def sensor_bias(spec: ModelFile, output: str) -> Hypothesis:
 
 
 def sensor_scale(spec: ModelFile, output: str) -> Hypothesis:
-    o = spec.outputs[output]
+    o, as_output = _sensed(spec, output)
     k = _fresh(spec, f"scale_{output}")
 
     def edit(s: ModelFile, onset: float | None) -> ModelFile:  # noqa: ARG001
+        s, y = as_output(s)
         return me.scale_output(me.add_parameter(s, k, 0.0, "1", f"relative scale error of the {output} sensor",
-                                                (-0.9, 10.0)), output, f"1 + {k}")
+                                                (-0.9, 10.0)), y, f"1 + {k}")
 
     return Hypothesis(f"sensor_scale:{output}", "sensor_scale", output,
                       f"the sensor of {output} ({o.description or 'output'}) has a gain error (1 + {k})",
@@ -237,7 +263,7 @@ def delay(spec: ModelFile, kind: str, target: str) -> Hypothesis:
     """``sensor_delay:y`` (the sensor reports late) or ``control_delay:u`` (the system sees u late):
     no edit of the file, the delay acts on the recording (:func:`delayed`)."""
     if kind == "sensor_delay":
-        what = f"the sensor of {target} ({spec.outputs[target].description or 'output'}) reports"
+        what = f"the sensor of {target} ({_sensed(spec, target)[0].description or 'output'}) reports"
     else:
         what = f"the system sees {target} ({spec.controls[target].description or 'control'})"
     return Hypothesis(f"{kind}:{target}", kind, target, f"{what} with a time delay (s)", (), lambda s, onset: s,
@@ -287,17 +313,21 @@ def alternative(spec: ModelFile, name: str) -> Hypothesis:
 
     params = tuple(Param(p, c.value, c.unit, tuple(c.bounds) if c.bounds else None)
                    for p, c in a.parameters.items())
-    return Hypothesis(f"alternative:{name}", "alternative", name, a.description, params, edit)
+    follows = next(((n, st.follows) for n, st in a.states.items() if st.follows is not None), None)
+    return Hypothesis(f"alternative:{name}", "alternative", name, a.description, params, edit, follows=follows)
 
 
 def library(spec: ModelFile, dt_s: float, *, calibrate: Sequence[str] = (), exclude: Sequence[str] = (),
-            extremes: dict[str, tuple[float, float]] | None = None) -> list[Hypothesis]:
+            extremes: dict[str, tuple[float, float]] | None = None,
+            recorded: Sequence[str] = ()) -> list[Hypothesis]:
     """Every generic hypothesis of ``spec`` and each declared alternative (neural ones are built
     later, from the located drivers: :func:`neural_additive`).
 
     ``calibrate``: constants fitted in the nominal model (no ``constant:`` hypothesis for them).
     ``exclude``: ids (or kinds, e.g. ``"sensor_delay"``) left out. ``extremes``: output name ->
-    (lowest, highest) recorded reading (file units), where the saturation hypotheses start."""
+    (lowest, highest) recorded reading (file units), where the saturation hypotheses start.
+    ``recorded``: states and algebraic variables a recording holds directly; their sensors get
+    bias, scale and delay hypotheses like an output's."""
     out: list[Hypothesis] = []
     out += [constant_change(spec, c) for c in spec.constants if c not in calibrate]
     out += [additive_term(spec, s) for s in spec.states]
@@ -308,6 +338,9 @@ def library(spec: ModelFile, dt_s: float, *, calibrate: Sequence[str] = (), excl
             lo, hi = extremes[o]
             span = max(hi - lo, 1e-9)
             out += [sensor_saturation(spec, o, "high", hi, span), sensor_saturation(spec, o, "low", lo, span)]
+    for x in recorded:
+        if x not in spec.outputs:
+            out += [sensor_bias(spec, x), sensor_scale(spec, x), delay(spec, "sensor_delay", x)]
     for u in spec.controls:
         out += [control_bias(spec, u), control_lag(spec, u, dt_s), delay(spec, "control_delay", u)]
     out += [alternative(spec, a) for a in spec.alternatives]
@@ -327,7 +360,7 @@ def delayed(rec, h: Hypothesis, delay_s: float, model) -> object:
         u = rec.u.copy()
         u[:, k] = np.interp(t - delay_s, t, u[:, k])
         return replace(rec, controls=u)
-    col = next(v.column for v in model.output_variables if v.name == h.target)
+    col = channel_column(model, h.target)
     if col not in rec.observed:
         return rec
     obs = dict(rec.observed)

@@ -437,7 +437,10 @@ def diagnose_model(fm: FileModel, recordings: Sequence, holdouts: Sequence = (),
     extremes = {v.name: (min(float(np.min(r.observed[v.column])) for r in fit_recs if v.column in r.observed),
                          max(float(np.max(r.observed[v.column])) for r in fit_recs if v.column in r.observed))
                 for v in fm.model.output_variables if any(v.column in r.observed for r in fit_recs)}
-    hyps = hy.library(spec, recs[0].dt_s, calibrate=calibrate, exclude=exclude, extremes=extremes)
+    recorded = [v.name for v in (*fm.model.variables[0], *fm.model.variables[1])
+                if any(v.column in r.observed for r in fit_recs)]
+    hyps = hy.library(spec, recs[0].dt_s, calibrate=calibrate, exclude=exclude, extremes=extremes,
+                      recorded=recorded)
     T0 = min(r.t0_s for r in fit_recs)
     T1 = min(r.t0_s + r.dt_s * r.n_steps for r in fit_recs)
     grid = list(np.linspace(T0, T1, N_ONSETS + 2)[1:-1])

@@ -25,7 +25,7 @@ from typing import Sequence
 
 import numpy as np
 
-from semidae.core.diagnose.hypotheses import Hypothesis, delayed
+from semidae.core.diagnose.hypotheses import Hypothesis, channel_column, delayed
 from semidae.core.diagnose.regression import fisher_std, nuisance_basis, projected_gain
 from semidae.core.learning.train import Infeasible, Objective, Recorded, feasible_residuals, levenberg_marquardt
 from semidae.core.learning.training_run import _block_penalty
@@ -376,7 +376,7 @@ def screen(setting: Setting, nominal: HypFit, hyps: Sequence[Hypothesis], onset_
     K_rows = len(r0)
     for h in hyps:
         if h.kind == "sensor_delay":
-            col = next(v.column for v in obj.model.output_variables if v.name == h.target)
+            col = channel_column(obj.model, h.target)
             if col in obj.channels:
                 g, coef = projected_gain(r0, Q, delay_column(obj, th, K_rows, col)[:, None])
                 scores[h.id] = Score(h, g, g, None, 1, coef)

@@ -21,7 +21,7 @@ from __future__ import annotations
 import ast
 from typing import Mapping
 
-from semidae.core.models.model_file import ModelFile, validate_model_file
+from semidae.core.models.model_file import ModelFile, column_name, validate_model_file
 
 
 # ------------------------------------------------------------------------------ expressions
@@ -164,6 +164,28 @@ def add_state(spec: ModelFile, name: str, derivative: str, initial: float, *, un
     if sigma is not None:
         init["sigma"] = float(sigma)
     doc["initial_state"][name] = init
+    return _done(doc)
+
+
+def measure_state(spec: ModelFile, name: str, output: str) -> ModelFile:
+    """A directly recorded state or algebraic variable ``name`` read through a sensor: a new
+    output ``output`` = ``name`` takes over its CSV column (and its σ); the variable's own column
+    becomes ``<column>_model``, which no recording holds. The model is unchanged; sensor edits
+    (:func:`add_term`, :func:`scale_output`) then act on the output."""
+    doc = _doc(spec)
+    group = "states" if name in doc["states"] else "algebraic" if name in doc.get("algebraic", {}) else None
+    if group is None:
+        raise ValueError(f"measure_state: {name!r} is not a state or an algebraic variable of {spec.name}")
+    var = doc[group][name]
+    column = column_name(name, getattr(spec, group)[name])
+    out = {"unit": var.get("unit", "1"), "column": column, "equation": name,
+           "description": f"recorded {var.get('description') or name}"}
+    for key in ("typical", "range", "sigma"):
+        if key in var:
+            out[key] = var[key]
+    var.pop("sigma", None)
+    var["column"] = f"{column}_model"
+    doc.setdefault("outputs", {})[output] = out
     return _done(doc)
 
 

@@ -162,20 +162,43 @@ def test_job_parameters_are_checked_against_the_model(client):
 
 
 @pytest.mark.slow
-def test_synth_then_train_recovers_a_constant(client):
+def test_synth_then_train_recovers_a_constant_and_the_kept_model_simulates_it(client):
     """A noise-free pendulum truth with g = 9.5 (the file says 9.81), synthesised by a job; a train
-    job fitting g alone from the recorded angle must find it (the data are exact: to 1e-5 relative)."""
+    job fitting g alone from the recorded angle must find it (the data are exact: to 1e-5 relative).
+    Then the dashboard's "Keep model.json as a model" (static/js/ui.js keepModel): the job's
+    model.json posted back as a JSON model file is stored, listed with the trained constant, and a
+    simulate job on it follows the recording the training fitted."""
+    import json
+
     m = upload(client, PENDULUM.replace("g = { value = 9.81", "g = { value = 9.81, bounds = [5.0, 15.0]"))
     synth = result(client, run(client, "synth", {"model": m["id"], "effects": ["g=9.5"], "noise": 0.0, "steps": 40,
                                                  "seed": 2}))
     rec_id = synth["recording_ids"][0]
-    rec = client.get(f"/api/recordings/{rec_id}").json()
-    assert {"t", "force_N", "angle_deg", "rod_force_N"} <= set(rec["columns"])
-    trained = result(client, run(client, "train", {"model": m["id"], "recordings": rec_id, "constants": ["g"],
-                                                   "observe": ["angle_deg"], "max_iterations": 20}))
+    job = run(client, "train", {"model": m["id"], "recordings": rec_id, "constants": ["g"], "observe": ["angle_deg"],
+                                "max_iterations": 20})
+    trained = result(client, job)
     assert trained["constants"]["g"] == pytest.approx(9.5, rel=1e-5)
     assert trained["history"][0]["train_rmse"] > 100 * trained["history"][-1]["train_rmse"]
     assert set(trained["plots"]["errors"]) == {"angle_deg"} and trained["channels"]["angle_deg"]["unit"] == "deg"
+    assert "model.json" in trained["files"]
+    r = client.get(f"/api/jobs/{job['id']}/files/model.json")
+    assert r.status_code == 200
+    doc = r.json()
+    # what keepModel sends: the file as JSON text, a name made from the job id
+    kept = upload(client, json.dumps(doc), format="json", name=f"trained {job['id'][:8]} ({doc['name']})")
+    assert kept["id"] in ids(client)
+    summary = client.get(f"/api/models/{kept['id']}").json()["summary"]
+    g = next(c for c in summary["constants"] if c["name"] == "g")
+    assert g["value"] == pytest.approx(trained["constants"]["g"], rel=1e-12)
+    rec = client.get(f"/api/recordings/{rec_id}").json()
+    assert {"t", "force_N", "angle_deg", "rod_force_N"} <= set(rec["columns"])
+    sim = result(client, run(client, "simulate", {"model": kept["id"], "recording": rec_id}))
+    # the truth (g = 9.5, noise-free) is followed to the training's accuracy (g to 1e-5 relative)
+    angle = np.asarray(rec["data"]["angle_deg"])
+    np.testing.assert_allclose(sim["columns"]["angle_deg"], angle, atol=1e-3 * np.max(np.abs(angle)))
+    nominal = result(client, run(client, "simulate", {"model": m["id"], "recording": rec_id}))
+    assert np.max(np.abs(np.asarray(nominal["columns"]["angle_deg"]) - angle)) > 30 * np.max(
+        np.abs(np.asarray(sim["columns"]["angle_deg"]) - angle))
 
 
 @pytest.mark.slow

@@ -190,3 +190,20 @@ def test_diagnose_models_quick(bench_dir):
     # the bias row carries the fitted value next to the truth (0.5 deg) whenever the bias is named
     bias = rows[1]
     assert bias["truth"] == 0.5 if bias["effects"][:1] == ["sensor_bias:angle"] else bias["truth"] is None
+
+
+def test_diagnose_vehicle_generic_quick(bench_dir):
+    """The generic engine on reentry.toml, one case (a 0.5 m/s bias of the recorded V, 5 σ) on a
+    short record: it runs, names the bias through the recorded state's sensor hypothesis and
+    reports the fitted value with its σ next to the truth."""
+    r = run_script(bench_dir / "bench_diagnose_vehicle_generic.py", quick=True)
+    assert r["error"] is None, r["stderr_tail"]
+    (res,) = r["results"]
+    assert res["benchmark"] == "diagnose_vehicle_generic" and res["quick"] is True
+    (row,) = res["cases"]
+    gen = row["generic"]
+    assert row["case"] == "bias_V_0.5" and gen["detected"] is True
+    assert math.isfinite(gen["holdout_rms_nominal"]) and math.isfinite(gen["holdout_rms_corrected"])
+    assert gen["first_effect"] == "sensor_bias" and gen["explanation"][0] == "sensor_bias:V"
+    p = gen["parameter"]  # fixed seeds: the fit is deterministic; 3σ is the statistical statement
+    assert p["name"] == "bias_V" and p["truth"] == 0.5 and _positive(p["std"]) and gen["within_3sigma"] is True

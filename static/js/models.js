@@ -5,7 +5,7 @@
 // never executed) and picks it.
 
 import { api, asList } from "./api.js";
-import { $, el, toast, errorText, showMsg } from "./ui.js";
+import { $, el, toast, errorText, showMsg, selectedValues, recordingById } from "./ui.js";
 import { registerChannels } from "./labels.js";
 
 let models = [];
@@ -104,6 +104,35 @@ function applyModel() {
   const outputs = observable.filter((v) => v.kind === "output");
   fill(train, "observe_file", observable.map((v) => check("observe_file", v.column,
     `${v.name}${unitText(v.unit)}, σ ${v.sigma}`, outputs.length ? v.kind === "output" : true, v.description)));
+  for (const box of train.querySelectorAll('input[name="observe_file"]')) {
+    box.dataset.kind = (observable.find((v) => v.column === box.value) || {}).kind || "";
+    box.dataset.default = box.checked ? "1" : "";
+  }
+  matchObserved();
+}
+
+/** The train form's observed-channel boxes matched to the chosen recordings: a channel one of
+ * them lacks is unticked and disabled (the job would refuse it, naming the column); a channel
+ * they all hold is enabled again with the model's default tick (outputs first). */
+export function matchObserved() {
+  const train = $("train-form");
+  if (!train || current.kind !== "file") return;
+  const chosen = selectedValues(train.elements.recordings).map(recordingById).filter(Boolean);
+  for (const box of train.querySelectorAll('input[name="observe_file"]')) {
+    const label = box.closest("label");
+    const held = chosen.every((r) => Array.isArray(r.columns) && r.columns.includes(box.value));
+    if (!held) {
+      box.checked = false;
+      box.disabled = true;
+      label.classList.add("absent");
+      label.dataset.note = "not in the chosen recording";
+    } else if (box.disabled) {
+      box.disabled = false;
+      box.checked = box.dataset.default === "1";
+      label.classList.remove("absent");
+      delete label.dataset.note;
+    }
+  }
 }
 
 export async function selectModel(id) {
@@ -147,6 +176,8 @@ export async function initModels() {
   }
   $("model-upload").addEventListener("change", (ev) => uploadModelFile(ev.currentTarget));
   document.addEventListener("models-changed", () => refreshModelPickers());
+  document.addEventListener("recordings-changed", () => matchObserved());
+  $("train-form").elements.recordings.addEventListener("change", () => matchObserved());
   await refreshModelPickers();
   await selectModel("");
 }

@@ -169,6 +169,9 @@ function recordingLabel(r) {
   return label;
 }
 
+/** The listed recording ``id`` ({id, name, columns, ...}), or undefined. */
+export function recordingById(id) { return recordingsCache.find((r) => String(r.id) === String(id)); }
+
 export async function refreshRecordings() {
   try {
     recordingsCache = asList(await api("/api/recordings"), "recordings");
@@ -191,6 +194,7 @@ export async function refreshRecordings() {
       select.append(opt);
     }
   }
+  document.dispatchEvent(new Event("recordings-changed"));  // forms matched to the recordings' columns
 }
 
 export async function refreshModels() {

@@ -152,9 +152,16 @@ def test_example_model_simulate_and_train_views(browser, core_server, tmp_path, 
         for box in page.query_selector_all("#train-form input[name=slot]:checked"):
             box.uncheck()
         page.check(f"#train-form input[name={what}][value={trained}]")
+        # the observed-channel boxes are matched to the chosen recording: a channel it lacks is
+        # unticked and disabled, the ones it holds keep the model's default ticks
         recorded = set(_recorded_columns(csv))
-        for box in page.query_selector_all("#train-form input[name=observe_file]"):
-            box.set_checked(box.get_attribute("value") in recorded)
+        boxes = page.query_selector_all("#train-form input[name=observe_file]")
+        for box in boxes:
+            held = box.get_attribute("value") in recorded
+            assert box.is_enabled() == held, (box.get_attribute("value"), recorded)
+            assert held or not box.is_checked()
+        ticked = {b.get_attribute("value") for b in boxes if b.is_checked()}
+        assert ticked and ticked <= recorded, (ticked, recorded)
         page.fill("#train-form input[name=max_iterations]", "3")
         page.click("#train-run")
         status = wait_job_end(page, "train-job", timeout_ms=300_000)

@@ -113,3 +113,24 @@ def test_an_edited_file_round_trips_through_json_and_toml_free_validation(tanks,
     assert again == e
     y, u = np.array([4.0, 3.0]), np.array([5.0])
     np.testing.assert_allclose(_out(again, y, u), _out(tanks, y, u) + 0.2, rtol=1e-13)
+
+
+def test_a_recorded_state_gets_sensor_hypotheses_on_an_output_that_takes_over_its_column(tanks):
+    """measure_state + the library's sensor hypotheses for a state recorded directly: at neutral
+    the reading is the state itself; with a bias b and a scale s it is (1 + s)(x1 + b), on the
+    state's CSV column; the model's equations do not change."""
+    from semidae.core.diagnose import hypotheses as hy
+
+    lib = {h.id: h for h in hy.library(tanks, 4.0, recorded=["x1"])}
+    assert {"sensor_bias:x1", "sensor_scale:x1", "sensor_delay:x1"} <= set(lib)
+    assert "sensor_bias:x2" not in lib  # not recorded
+    both = lib["sensor_scale:x1"].edit(lib["sensor_bias:x1"].edit(tanks, None), None)
+    assert set(both.outputs) == {"y", "x1_sensor"} and both.outputs["x1_sensor"].column == "x1_V"
+    assert both.states["x1"].column == "x1_V_model"
+    y, u = np.array([4.0, 3.0]), np.array([5.0])
+    np.testing.assert_allclose(_rhs(both, y, u), _rhs(tanks, y, u), rtol=1e-15)
+    np.testing.assert_allclose(_out(both, y, u), [_out(tanks, y, u)[0], 4.0], rtol=1e-15)
+    set_ = me.set_constants(both, {"bias_x1": 0.3, "scale_x1": 0.02})
+    np.testing.assert_allclose(_out(set_, y, u)[1], 1.02 * (4.0 + 0.3), rtol=1e-14)
+    fm = build_file_model(set_)
+    assert hy.channel_column(fm.model, "x1") == "x1_V_model" and hy.channel_column(fm.model, "x1_sensor") == "x1_V"

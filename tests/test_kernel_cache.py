@@ -8,7 +8,7 @@ import pytest
 from semidae.core.kernels import codegen
 from semidae.core.kernels import kernel_cache
 from semidae.core.flayer import native
-from semidae.core.kernels import symbolic
+from semidae.core.kernels import dae_model, symbolic
 from semidae.core.numerics.dae import DEG
 from semidae.core.models.reentry import ReentryPhysics, build_reentry, initial_state_si
 from semidae.core.data.signals import random_steps
@@ -22,8 +22,8 @@ PHYSICS = ReentryPhysics(gravity="j2", corrections=(("V", ("alpha", "H")),))
 
 def _forget_in_memory(monkeypatch):
     """What a fresh process would not have: every in-memory kernel cache."""
-    monkeypatch.setattr(symbolic, "_KERNEL_CACHE", {})
-    monkeypatch.setattr(symbolic, "_SLOT_CACHE", {})
+    monkeypatch.setattr(dae_model, "_KERNEL_CACHE", {})
+    monkeypatch.setattr(dae_model, "_SLOT_CACHE", {})
     monkeypatch.setattr(codegen, "_CACHE", {})
     monkeypatch.setattr(codegen, "_REDUCED", {})
     monkeypatch.setattr(native, "_SOURCES", {})

@@ -8,18 +8,21 @@ the sensors of the described model would record).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from semidae.core.common.progress import Progress
 from semidae.core.numerics.dae import DEG
-from semidae.core.models.description import ModelDescription, Setup, build_model
-from semidae.core.models.reentry import PAPER_BETA0_DEG
+from semidae.core.models.reentry import PAPER_BETA0_DEG, paper_model
+from semidae.core.models.setup import Setup
+
+if TYPE_CHECKING:
+    from semidae.core.models.description import ModelDescription
 from semidae.core.flayer.simulate import Trajectory, simulate
 from semidae.core.kernels.symbolic import SymbolicDAE
 
-#: refuse absurd requests before allocating for them (the service has its own, lower limit)
-MAX_STEPS = 1_000_000
+from semidae.core.common.limits import MAX_STEPS  # refuse absurd requests before allocating for them
 
 
 @dataclass(frozen=True)
@@ -80,7 +83,13 @@ def simulate_model(
     return SimulationResult(cols, tr, [float(tr.z[b, 0, 0] / DEG) for b in range(a.shape[0])])
 
 
-def simulate_description(desc: ModelDescription, alpha_deg: np.ndarray, **overrides) -> SimulationResult:
-    """Build the described model and simulate (see :func:`simulate_model`)."""
-    model, setup = build_model(desc)
+def simulate_description(desc: ModelDescription | None, alpha_deg: np.ndarray, **overrides) -> SimulationResult:
+    """Build the described model (None: the paper's, :func:`~semidae.core.models.reentry.paper_model`)
+    and simulate (see :func:`simulate_model`)."""
+    if desc is None:
+        model, setup = paper_model()
+    else:
+        from semidae.core.models.description import build_model
+
+        model, setup = build_model(desc)
     return simulate_model(model, setup, alpha_deg, **overrides)

@@ -42,7 +42,7 @@ from semidae.core.kernels.codegen import c_kernel_source
 from semidae.core.numerics.dae import ParameterSelection
 from semidae.core.kernels import kernel_cache
 from semidae.core.modules.laws import (LAWS, CorrectedLaw, ExpressionLaw, FormulaLaw, NeuralModule, declared_range,
-                                       expression_kernel_spec, formula_expression, law_expression, law_kernel_spec)
+                                       expression_kernel_spec, formula_expression, law_kernel_spec)
 
 TEMPLATE = Path(__file__).with_name("native_radau.c")
 #: activations of semidae.core.modules.mlp.MLP by their number in native_radau.c
@@ -101,9 +101,10 @@ def source(model, form: str) -> str:
     key = (model.cache_key, form, tuple(sorted(LAWS)), tuple(formulas))
     if key in store:
         return store[key]
-    disk_key = kernel_cache.fingerprint(model.structure_key(), "native", form,
-                                        *(k for name in sorted(LAWS) for k in (name, law_expression(name, 1)[2])),
-                                        *(formula_expression(*f)[2] for f in formulas))
+    # the laws by name (their definitions are in laws.py, part of every key) and the formulas by
+    # their text: strings only, so a warm process finds the source without SymPy
+    disk_key = kernel_cache.fingerprint(model.structure_key(), "native", form, *sorted(LAWS),
+                                        *(repr(f) for f in formulas))
     entry = kernel_cache.load(disk_key)
     if entry is not None and "source" in entry:
         store[key] = entry["source"]

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import math
 
-from semidae.core.interfaces.job_params import MAX_STEPS
+from semidae.core.common.limits import MAX_STEPS
 
 EXIT_INPUT, EXIT_NUMERICAL = 2, 3
 
@@ -109,11 +109,10 @@ def cmd_simulate(args) -> int:
         return simulate_file(args)
     if args.alpha is None:
         raise CliError("--alpha: give a CSV with columns t and alpha_deg (or --model FILE --controls CSV)")
-    desc = _load_description(args.model)
+    desc = _load_description(args.model) if args.model is not None else None  # None: the paper's, no pydantic
     rec = _read_recording(args.alpha, "--alpha")
-    res = simulate_description(desc, rec.alpha_deg, t0_s=float(rec.t_s[0]), dt_s=float(rec.dt_s),
-                               stages=args.stages or desc.integrator.stages,
-                               form=args.reduction or desc.integrator.reduction)
+    overrides = {k: v for k, v in (("stages", args.stages), ("form", args.reduction)) if v is not None}
+    res = simulate_description(desc, rec.alpha_deg, t0_s=float(rec.t_s[0]), dt_s=float(rec.dt_s), **overrides)
     write_recording(args.out, res.columns[0]["t"], {k: v for k, v in res.columns[0].items() if k != "t"},
                     precision=15)
     print(f"wrote {len(rec.t_s)} samples to {args.out}; beta0 = {res.beta0_deg[0]:.6f} deg solved from the "
@@ -223,10 +222,20 @@ def _single_threaded_blas() -> None:
         os.environ.setdefault(var, "1")
 
 
+#: the subcommands this module defines: running one of them needs no other command's parser
+_OWN_COMMANDS = ("signal", "simulate", "serve")
+
+
+def _command(argv: list[str]) -> str | None:
+    """The subcommand named on the command line (the first word that is not an option)."""
+    return next((a for a in argv if not a.startswith("-")), None)
+
+
 def main(argv: list[str] | None = None) -> int:
     if "numpy" not in sys.modules:
         _single_threaded_blas()
-    _load_extra_commands()
+    if _command(sys.argv[1:] if argv is None else argv) not in _OWN_COMMANDS:
+        _load_extra_commands()  # their parsers import the job parameter models (pydantic)
     parser = build_parser()
     args = parser.parse_args(argv)
     try:

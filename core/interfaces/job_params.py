@@ -21,8 +21,7 @@ from typing import Annotated, Any, Literal, Optional, Union
 
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
-#: the most steps one simulation or synthesis may take (the service has a lower, configurable limit)
-MAX_STEPS = 1_000_000
+from semidae.core.common.limits import MAX_STEPS  # noqa: F401  (re-exported)
 
 
 

@@ -18,7 +18,10 @@ from functools import lru_cache
 from typing import Callable, Sequence
 
 import numpy as np
-import sympy as sp
+
+from semidae.core.common.lazy import lazy_module
+
+sp = lazy_module("sympy")
 
 
 @dataclass(frozen=True)

@@ -34,24 +34,43 @@ def enabled() -> bool:
 
 
 @lru_cache(maxsize=1)
-def _code_version() -> str:
-    import sympy as sp  # here, not at import: a process that only loads from the cache needs no SymPy
+def _sympy_version() -> str:
+    """SymPy's release file (its version), read without importing SymPy or its metadata."""
+    from importlib.util import find_spec
 
+    spec = find_spec("sympy")
+    release = Path(spec.origin).with_name("release.py") if spec and spec.origin else None
+    if release is not None and release.is_file():
+        return release.read_text()
+    import sympy
+
+    return sympy.__version__
+
+
+@lru_cache(maxsize=None)
+def code_version(*extra: str) -> str:
+    """A digest of SymPy's version and of the code that prints kernels (:data:`_PRINTERS`), plus
+    the ``extra`` files (relative to ``core/``) a cached result also depends on."""
     here = Path(__file__).resolve().parents[1]
-    h = hashlib.sha256(sp.__version__.encode())
-    for name in _PRINTERS:
+    h = hashlib.sha256(_sympy_version().encode())
+    for name in _PRINTERS + extra:
+        h.update(name.encode() + b"\0")
         h.update((here / name).read_bytes())
     return h.hexdigest()
 
 
 def fingerprint(*parts) -> str:
-    """A hex digest of SymPy objects / strings (``srepr``) and of the code that prints kernels."""
-    import sympy as sp
+    """A hex digest of strings and SymPy objects (``srepr``) and of the code that prints kernels.
 
-    h = hashlib.sha256(_code_version().encode())
+    Strings alone need no SymPy: a process that finds everything in the cache never imports it."""
+    h = hashlib.sha256(code_version().encode())
     for p in parts:
         h.update(b"\0")
-        h.update((p if isinstance(p, str) else sp.srepr(p)).encode())
+        if not isinstance(p, str):
+            import sympy as sp
+
+            p = sp.srepr(p)
+        h.update(p.encode())
     return h.hexdigest()[:32]
 
 

@@ -24,7 +24,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from semidae.core.numerics.dae import DEG, ParameterSelection, SemidaeError
-from semidae.core.models.description import Setup
+from semidae.core.models.setup import Setup
 from semidae.core.numerics.radau import NewtonSettings
 from semidae.core.flayer.simulate import simulate
 from semidae.core.common.progress import Progress

@@ -6,14 +6,13 @@ modules with their weights), correction slots, integrator settings and observati
 The default is the paper's scenario (docs/vehicle.md). Unknown fields are rejected with their name.
 
     desc = default_description()
-    model, setup = build_model(desc)          # SymbolicDAE, Setup(t0_s, y0, dt_s, stages, form)
+    model, setup = build_model(desc)          # DAEModel, Setup(t0_s, y0, dt_s, stages, form)
     desc2 = describe_model(model, setup, name="trained")   # after training: weights included
 """
 
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
 
@@ -22,9 +21,10 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from semidae.core.numerics.dae import DEG
 from semidae.core.modules.laws import LAWS, module_from_dict
-from semidae.core.models.reentry import (CONSTANTS, INITIAL_STATE, PAPER_BETA0_DEG, STATES, T0_S, ReentryPhysics,
-                                 build_reentry, default_modules)
-from semidae.core.kernels.symbolic import SymbolicDAE
+from semidae.core.models.reentry import (CONSTANTS, DT_S, INITIAL_STATE, PAPER_BETA0_DEG, REDUCTION, STAGES, STATES,
+                                         T0_S, ReentryPhysics, default_modules, reentry_model)
+from semidae.core.kernels.dae_model import DAEModel
+from semidae.core.models.setup import Setup  # noqa: F401  (re-exported)
 
 SCHEMA_VERSION = 1
 
@@ -80,9 +80,9 @@ class Correction(_Strict):
 
 
 class Integrator(_Strict):
-    stages: int = Field(3, ge=1, le=7)
-    reduction: Literal["baumgarte", "index2"] = "baumgarte"
-    dt_s: float = Field(0.2, gt=0, le=60)
+    stages: int = Field(STAGES, ge=1, le=7)
+    reduction: Literal["baumgarte", "index2"] = REDUCTION
+    dt_s: float = Field(DT_S, gt=0, le=60)
 
 
 class ModelDescription(_Strict):
@@ -165,20 +165,7 @@ def default_description() -> ModelDescription:
     return ModelDescription()
 
 
-@dataclass(frozen=True)
-class Setup:
-    """How to run a model: t0 (s), y0 (SI, (n,)), step (s), stages, algebraic form, guess for z0."""
-
-    t0_s: float
-    y0: np.ndarray
-    dt_s: float
-    stages: int
-    form: str
-    z0_guess: np.ndarray
-    observation_offsets: dict
-
-
-def build_model(desc: ModelDescription) -> tuple[SymbolicDAE, Setup]:
+def build_model(desc: ModelDescription) -> tuple[DAEModel, Setup]:
     """The model and its run setup from a validated description."""
     physics = ReentryPhysics(
         earth_rotation=desc.physics.earth_rotation, gravity=desc.physics.gravity, baumgarte=desc.physics.baumgarte,
@@ -189,7 +176,7 @@ def build_model(desc: ModelDescription) -> tuple[SymbolicDAE, Setup]:
     slot_inputs = {"lift_coefficient": 1, "drag_coefficient": 1, "atmosphere_density": 1}
     slot_inputs.update({f"correction_{c.state}": len(c.inputs) for c in desc.corrections})
     modules = {k: module_from_dict(v, slot_inputs.get(k)) for k, v in desc.modules.items()}
-    model = build_reentry(physics, modules=modules, constants=consts)
+    model = reentry_model(physics, modules=modules, constants=consts)
     st = desc.initial_state
     y0 = np.array([getattr(st, v.column) / v.scale for v in STATES] + [np.nan] * (model.n_y - len(STATES)))
     setup = Setup(st.t0_s, y0, desc.integrator.dt_s, desc.integrator.stages, desc.integrator.reduction,
@@ -197,7 +184,7 @@ def build_model(desc: ModelDescription) -> tuple[SymbolicDAE, Setup]:
     return model, setup
 
 
-def describe_model(model: SymbolicDAE, setup: Setup, *, name: str, description: str = "",
+def describe_model(model: DAEModel, setup: Setup, *, name: str, description: str = "",
                    base: ModelDescription | None = None) -> ModelDescription:
     """A description of ``model`` as it is now (module weights, constants, initial state)."""
     base = base or default_description()

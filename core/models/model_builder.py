@@ -30,7 +30,7 @@ import numpy as np
 import sympy as sp
 
 from semidae.core.kernels.symbolic import Constant, Slot, SlotModule, SymbolicDAE
-from semidae.core.models.description import Setup
+from semidae.core.models.setup import Setup
 from semidae.core.kernels.expressions import ExpressionError, parse_expression
 from semidae.core.models.model_file import (InitialValue, ModelFile, ModelFileError, NeuralSpec, SourceText,
                                             VariableSpec, column_name, read_model_file, unit_scale)

@@ -25,11 +25,14 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-import sympy as sp
 
 from semidae.core.numerics.dae import DEG, ConstraintError, Variable
 from semidae.core.modules.laws import ExpressionLaw, SlotModule
+from semidae.core.kernels.dae_model import DAEModel
 from semidae.core.kernels.symbolic import Constant, Slot, SymbolicDAE
+from semidae.core.common.lazy import lazy_module
+
+sp = lazy_module("sympy")
 
 RAD2DEG = 180.0 / np.pi
 
@@ -42,6 +45,8 @@ INITIAL_STATE = {"H_m": 75883.0, "xi_deg": 183.83878, "lambda_deg": 34.413, "V_m
                  "gamma_deg": -1.0, "A_deg": 67.681}
 PAPER_BETA0_DEG = 62.0399
 T0_S = 419.0
+#: the paper's integrator: step (s), Radau IIA stages, algebraic form (the description's defaults)
+DT_S, STAGES, REDUCTION = 0.2, 3, "baumgarte"
 
 #: Constants of docs/vehicle.md: (name, value SI, unit, meaning)
 CONSTANTS = (
@@ -185,7 +190,6 @@ def build_reentry(
         Slot("drag_coefficient", CD, (alpha_aero,), ("alpha",), (INPUT_RANGES["alpha"],), "1", "drag coefficient C_D(α)"),
         Slot("atmosphere_density", rho, (H,), ("H",), (INPUT_RANGES["H"],), "kg/m^3", "air density ρ(H)"),
     ]
-    mods = default_modules()
     state_names = [v.name for v in STATES]
     for state, inputs in physics.corrections:
         if state not in state_names:
@@ -198,17 +202,10 @@ def build_reentry(
         rhs[k] = rhs[k] + sym
         slots.append(Slot(f"correction_{state}", sym, tuple(named[i] for i in inputs), tuple(inputs),
                           tuple(INPUT_RANGES[i] for i in inputs), "SI/s", f"additive correction to d{state}/dt"))
-        mods[f"correction_{state}"] = ExpressionLaw("zero", n_inputs=len(inputs))
-    mods.update(modules or {})
-
-    consts = []
-    overrides = dict(constants or {})
-    names = {c[0] for c in CONSTANTS}
-    unknown = set(overrides) - names
-    if unknown:
-        raise ValueError(f"unknown constant(s) {sorted(unknown)}; known: {sorted(names)}")
-    for (name, value, unit, desc), sym in zip(CONSTANTS, (S, m, ae, Om, mu, t0, J2, T_lag)):
-        consts.append(Constant(name, sym, float(overrides.get(name, value)), unit, desc))
+    mods = _slot_modules(physics, modules)
+    values = _constant_values(constants)
+    consts = [Constant(name, sym, values[name], unit, desc)
+              for (name, _, unit, desc), sym in zip(CONSTANTS, (S, m, ae, Om, mu, t0, J2, T_lag))]
 
     tau = t - t0
     constraint = [gam - gamma_ref(tau, lib=sp)]
@@ -226,6 +223,56 @@ def build_reentry(
         baumgarte=physics.baumgarte, algebraic_initializer=_consistent_bank_angle,
         initial_state_hook=hook, cache_key=physics.key(),
     )
+
+
+def _slot_modules(physics: ReentryPhysics, modules: dict[str, SlotModule] | None) -> dict[str, SlotModule]:
+    """The nominal laws, a zero law in each correction slot, then the caller's ``modules``."""
+    mods = default_modules()
+    for state, inputs in physics.corrections:
+        mods[f"correction_{state}"] = ExpressionLaw("zero", n_inputs=len(inputs))
+    mods.update(modules or {})
+    return mods
+
+
+def _constant_values(constants: dict[str, float] | None) -> dict[str, float]:
+    """Every constant of :data:`CONSTANTS` by name (SI), the caller's overrides applied."""
+    overrides = dict(constants or {})
+    names = {c[0] for c in CONSTANTS}
+    unknown = set(overrides) - names
+    if unknown:
+        raise ValueError(f"unknown constant(s) {sorted(unknown)}; known: {sorted(names)}")
+    return {name: float(overrides.get(name, value)) for name, value, _, _ in CONSTANTS}
+
+
+def reentry_model(
+    physics: ReentryPhysics = ReentryPhysics(),
+    modules: dict[str, SlotModule] | None = None,
+    constants: dict[str, float] | None = None,
+) -> DAEModel:
+    """:func:`build_reentry`'s model, taken from the model cache when this physics was built
+    before (:mod:`semidae.core.kernels.stored`: no SymPy in a warm process); same arguments.
+
+    The key is the physics (:meth:`ReentryPhysics.key`) and this file's code; module weights and
+    constant values are not structure and are applied to the stored model as given.
+    """
+    from semidae.core.kernels.stored import cached_model
+
+    # corrections are checked by build_reentry: a stored entry exists only for physics it built
+    return cached_model(("reentry", physics.key()), lambda: build_reentry(physics, modules, constants),
+                        _slot_modules(physics, modules), depends_on=("models/reentry.py",),
+                        constants=_constant_values(constants), algebraic_initializer=_consistent_bank_angle,
+                        initial_state_hook=_alpha_flown_starts_at_command if physics.actuator_lag else None)
+
+
+def paper_model() -> tuple[DAEModel, "Setup"]:
+    """The model and setup of the default description (docs/vehicle.md's scenario), as
+    ``build_model(default_description())`` gives them, without validating a description
+    document (a command run on the paper's model needs no pydantic)."""
+    from semidae.core.models.setup import Setup
+
+    model = reentry_model(constants={"t0": T0_S})
+    setup = Setup(T0_S, initial_state_si(), DT_S, STAGES, REDUCTION, np.array([PAPER_BETA0_DEG * DEG]), {})
+    return model, setup
 
 
 def _alpha_flown_starts_at_command(y0: np.ndarray, u0: np.ndarray) -> np.ndarray:

@@ -26,12 +26,13 @@ from functools import lru_cache
 from typing import Callable
 
 import numpy as np
-import sympy as sp
 
 from semidae.core.kernels import kernel_cache
-from semidae.core.kernels.expressions import RESERVED, ExpressionError, parse_expression
 from semidae.core.kernels.symbolic import SlotModule  # noqa: F401  (the slot contract; re-exported)
 from semidae.core.kernels.codegen import KernelArg, kernel_from_source, kernel_source, output
+from semidae.core.common.lazy import lazy_module
+
+sp = lazy_module("sympy")
 
 
 @dataclass(frozen=True)
@@ -98,15 +99,21 @@ def expression_kernel_spec(xs, ps, expr):
 
 @lru_cache(maxsize=None)
 def _law_kernel(law_name: str, n_inputs: int):
-    """The law's NumPy kernel, its source kept on disk between processes (:mod:`semidae.core.kernels.kernel_cache`)."""
-    return _cached_kernel(f"law_{law_name}", n_inputs, law_expression(law_name, n_inputs))
+    """The law's NumPy kernel, its source kept on disk between processes (:mod:`semidae.core.kernels.kernel_cache`).
+
+    Keyed by the law's name: the definitions are in this file, whose text is part of every key
+    (``kernel_cache._PRINTERS``), so a warm process needs no SymPy to find it."""
+    return _cached_kernel(f"law_{law_name}", ("law", law_name, str(n_inputs)),
+                          lambda: law_expression(law_name, n_inputs))
 
 
-def _cached_kernel(name: str, n_inputs: int, xs_ps_expr):
-    key = kernel_cache.fingerprint("law", name, str(n_inputs), xs_ps_expr[2])
+def _cached_kernel(name: str, key_parts: tuple, xs_ps_expr):
+    """A kernel (v, dv_dx, dv_dp) from the cache under ``key_parts`` (strings or SymPy objects),
+    or generated from ``xs_ps_expr()`` -> (xs, ps, expression) and stored."""
+    key = kernel_cache.fingerprint(*key_parts)
     entry = kernel_cache.load(key)
     if entry is None or "source" not in entry:
-        entry = {"source": kernel_source(*expression_kernel_spec(*xs_ps_expr), name)}
+        entry = {"source": kernel_source(*expression_kernel_spec(*xs_ps_expr()), name)}
         kernel_cache.save(key, entry)
     return kernel_from_source(entry["source"], name)
 
@@ -347,6 +354,8 @@ MAX_FORMULA_INPUTS, MAX_FORMULA_PARAMS = 16, 64
 
 
 def _check_names(names, what: str) -> tuple[str, ...]:
+    from semidae.core.kernels.expressions import RESERVED
+
     if not isinstance(names, (list, tuple)) or not all(isinstance(n, str) for n in names):
         raise ValueError(f"formula {what} must be a list of names")
     for n in names:
@@ -366,6 +375,8 @@ def formula_expression(expression: str, inputs: tuple[str, ...], params: tuple[s
     it may use the ``inputs`` and ``params`` names. Raises ExpressionError (a ValueError) naming
     the column of the offending part.
     """
+    from semidae.core.kernels.expressions import ExpressionError, parse_expression
+
     xs = sp.symbols(f"x0:{len(inputs)}", real=True)
     ps = sp.symbols(f"p0:{len(params)}", real=True) if params else ()
     expr = parse_expression(expression, {**dict(zip(inputs, xs)), **dict(zip(params, ps))})
@@ -431,7 +442,8 @@ class FormulaLaw(_KernelParameters):
         free = expr.free_symbols - set(xs) - set(ps)
         if free:
             raise ValueError(f"formula expression uses undeclared symbol(s) {sorted(map(str, free))}")
-        self._kernel = _cached_kernel("formula", len(self.inputs), (xs, ps, expr))
+        self._kernel = _cached_kernel("formula", ("law", "formula", str(len(self.inputs)), expr),
+                                      lambda: (xs, ps, expr))
         self._label = f"formula {expression!r}"
 
     @property

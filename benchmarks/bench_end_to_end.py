@@ -31,6 +31,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import shutil
 import statistics
 import subprocess
@@ -80,10 +81,18 @@ def peer(folder: str) -> None:
     print(json.dumps({"validation_rmse_deg": val_rmse(out["theta"]), "status": out["status"]}))
 
 
+#: CPU seconds (user + system) of the last :func:`_timed` command: on a loaded machine the wall
+#: time is mostly waiting for a core, the CPU time is what the command itself costs
+LAST_CPU_S = [0.0]
+
+
 def _timed(argv, env, cwd) -> tuple[float, str]:
+    r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     t = time.perf_counter()
     r = subprocess.run(argv, env=env, cwd=cwd, capture_output=True, text=True)
     wall = time.perf_counter() - t
+    r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    LAST_CPU_S[0] = r1.ru_utime - r0.ru_utime + r1.ru_stime - r0.ru_stime
     if r.returncode != 0:
         raise RuntimeError(f"{' '.join(map(str, argv))} failed ({r.returncode}): {r.stderr[-2000:]}")
     return wall, r.stdout
@@ -106,6 +115,7 @@ def main(argv=None) -> None:
     warm_cache = tmp / "cache"
     env = dict(os.environ, SEMIDAE_CACHE_DIR=str(warm_cache),
                PYTHONPATH=os.pathsep.join([str(ROOT), str(HERE), os.environ.get("PYTHONPATH", "")]))
+    env.pop("PYTHONDONTWRITEBYTECODE", None)  # as installed: modules load from their bytecode
     names = {"train": ["r1.csv", "r2.csv", "r3.csv"], "validation": ["v.csv"]}
     for name, seed in zip(names["train"] + names["validation"], (101, 102, 103, 201)):
         _timed(cli + ["synth", "--effect", "lift_coefficient=failure", "--seed", str(seed), "--steps", steps,
@@ -131,18 +141,26 @@ def main(argv=None) -> None:
                                                                   "MKL_NUM_THREADS")})
 
     rows: dict[str, list[float]] = {"ours_warm": [], "ours_cold": [], "peer": [], "diagnose_warm": []}
+    cpu: dict[str, list[float]] = {k: [] for k in rows}
     loads, outs = [], {}
+
+    def timed(row: str, argv, env_) -> str:
+        wall, out = _timed(argv, env_, tmp)
+        rows[row].append(wall)
+        cpu[row].append(LAST_CPU_S[0])
+        return out
+
     for k in range(repeats):
         loads.append(os.getloadavg()[0])
-        rows["ours_warm"].append(_timed(train_cmd + ["--out", f"warm{k}"], env, tmp)[0])
-        wall, outs["peer"] = _timed(peer_cmd, peer_env, tmp)
-        rows["peer"].append(wall)
+        timed("ours_warm", train_cmd + ["--out", f"warm{k}"], env)
+        outs["peer"] = timed("peer", peer_cmd, peer_env)
         cold = tmp / f"cold{k}"
-        rows["ours_cold"].append(_timed(train_cmd + ["--out", f"coldrun{k}"], dict(env, SEMIDAE_CACHE_DIR=str(cold)), tmp)[0])
+        timed("ours_cold", train_cmd + ["--out", f"coldrun{k}"], dict(env, SEMIDAE_CACHE_DIR=str(cold)))
         shutil.rmtree(cold, ignore_errors=True)
-        rows["diagnose_warm"].append(_timed(cli + ["diagnose", "rec.csv", "--holdout", "hold.csv", "--quiet",
-                                                   "--out", f"diag{k}"], env, tmp)[0])
+        timed("diagnose_warm", cli + ["diagnose", "rec.csv", "--holdout", "hold.csv", "--quiet", "--out", f"diag{k}"],
+              env)
     med = {k: statistics.median(v) for k, v in rows.items()}
+    med_cpu = {k: statistics.median(v) for k, v in cpu.items()}
     hist = json.loads((tmp / "warm0" / "history.json").read_text())
     emit({
         "benchmark": "end_to_end",
@@ -153,6 +171,9 @@ def main(argv=None) -> None:
         "all_wall_s": rows,
         "train_warm_over_peer": med["ours_warm"] / med["peer"],
         "train_cold_over_peer": med["ours_cold"] / med["peer"],
+        "median_cpu_s": med_cpu,
+        "train_warm_over_peer_cpu": med_cpu["ours_warm"] / med_cpu["peer"],
+        "train_cold_over_peer_cpu": med_cpu["ours_cold"] / med_cpu["peer"],
         "targets": {"train_warm_over_peer": "<= 1", "train_cold_over_peer": "<= 1.5", "diagnose_warm_s": "<= 3"},
         "ours_validation_rmse_deg": min(r["validation_rmse_deg"] for r in hist if r["validation_rmse_deg"] is not None),
         "peer_result": json.loads(outs["peer"].strip().splitlines()[-1]),

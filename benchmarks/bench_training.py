@@ -122,6 +122,8 @@ def main(argv=None) -> dict:
     ap.add_argument("--quick", action="store_true", help="short sequences and few iterations (CI smoke run)")
     ap.add_argument("--repeats", type=int, default=1, help="runs of the long trainings (ours, scipy_fd)")
     ap.add_argument("--skip-fd", action="store_true", help="leave out the finite-difference peer")
+    ap.add_argument("--ours-only", action="store_true",
+                    help="only our two optimizers (minpack, lm): no peers, NumPy loop or fresh process")
     args = ap.parse_args(argv)
     quick = args.quick
     steps = 60 if quick else 400
@@ -231,14 +233,14 @@ def main(argv=None) -> dict:
     ours = run_ours("minpack", repeats=max(args.repeats, short_repeats))
     t_ours = ours["seconds"]
     theta_ours = ours.pop("_theta")
-    fresh = _fresh_process(np.concatenate([data["train"][0], data["validation"][0]]),
+    fresh = {"ok": False, "reason": "--ours-only"} if args.ours_only else _fresh_process(np.concatenate([data["train"][0], data["validation"][0]]),
                            np.concatenate([data["train"][1], data["validation"][1]]), theta0, max_it)
     if fresh.get("ok"):
         fresh["same_weights_as_ours"] = bool(np.allclose(fresh.pop("theta"), theta_ours, rtol=1e-6, atol=1e-9))
         fresh["note"] = ("a new Python process, kernel and library caches warm (any earlier run on this machine): "
                          "model build + kernel and library load + training; imports timed apart")
     ours_lm = run_ours("lm")
-    ours_numpy = run_ours("minpack", use_native=False, repeats=1) if compiled and not quick else None
+    ours_numpy = run_ours("minpack", use_native=False, repeats=1) if compiled and not (quick or args.ours_only) else None
     for r in (ours_lm, ours_numpy):
         if r:
             r.pop("_theta")
@@ -254,7 +256,7 @@ def main(argv=None) -> dict:
         return ((peer_sim(name, theta) - data[name][1]) / SIGMA_A).ravel()
 
     fd = None
-    if not args.skip_fd:
+    if not (args.skip_fd or args.ours_only):
         def run_fd():
             count = {"residuals": 0}
             cache = {}
@@ -297,7 +299,8 @@ def main(argv=None) -> dict:
               "peer_model_train_rmse_at_start_A_deg": float(np.sqrt(np.mean((peer_resid("train", theta0) * SIGMA_A) ** 2)))}
 
     # ---------------------------------------------------------------- peer (b): CasADi
-    cas = _casadi_peer(mlp, data, theta0, max_it, opts, short_repeats, scores, quick)
+    cas = {"ok": False, "reason": "--ours-only"} if args.ours_only else _casadi_peer(mlp, data, theta0, max_it, opts,
+                                                                                    short_repeats, scores, quick)
 
     test_ours = ours["test_rmse_A_deg"]
     condition = {name: (peer["test_rmse_A_deg"] >= test_ours) for name, peer in (("scipy_fd", fd), ("casadi", cas))
@@ -340,6 +343,7 @@ def main(argv=None) -> dict:
         "timing": f"ours: median of {max(args.repeats, short_repeats)}; scipy_fd and the other variants of ours: "
                   f"{args.repeats} run(s); CasADi: median of {short_repeats}; RTRL ratio: "
                   "median over alternating plain/RTRL pairs",
+        "loadavg_1min_at_end": os.getloadavg()[0],
         "machine": machine(),
     }
     emit(result)

@@ -13,6 +13,7 @@ parameters frozen) → report.
 
 from __future__ import annotations
 
+import sys
 import time
 from pathlib import Path
 from typing import Sequence
@@ -556,7 +557,7 @@ def _located(detected: bool, chan_table: dict, eqmap: dict, eq_order, onset, dri
 
 def _explanations(best, singles: list[Explained], nominal) -> tuple[list[dict], list[dict]]:
     """The final hypothesis' terms and the other single-effect fits, with their evidence."""
-    from scipy import stats
+    from semidae.core.diagnose import chi2
 
     expl = []
     if best is not None:
@@ -573,7 +574,7 @@ def _explanations(best, singles: list[Explained], nominal) -> tuple[list[dict], 
         others.append(d)
     for e in expl + others:
         k = sum(1 for p in e["parameters"].values() if p.get("std") is not None) or 1
-        e["evidence"]["p_value"] = float(stats.chi2.sf(max(e["evidence"]["lr"], 0.0), k))
+        e["evidence"]["p_value"] = float(chi2.sf(max(e["evidence"]["lr"], 0.0), k))
     return expl, others
 
 
@@ -666,11 +667,14 @@ def model_file_of(model):
     """The :class:`~semidae.core.models.model_builder.FileModel` of a model file given as a FileModel,
     a document (dict with ``states``) or a path (.toml, or .json with ``states``); None for the
     vehicle's description."""
-    from semidae.core.models.model_builder import FileModel, build_file_model, load_model
+    builder = sys.modules.get("semidae.core.models.model_builder")  # not imported: no FileModel exists
+    if builder is not None and isinstance(model, builder.FileModel):
+        return model
+    if not isinstance(model, (dict, str, Path)):
+        return None  # the vehicle's description: the model-file stack (SymPy) is not needed
+    from semidae.core.models.model_builder import build_file_model, load_model
     from semidae.core.models.model_file import validate_model_file
 
-    if isinstance(model, FileModel):
-        return model
     if isinstance(model, dict) and "states" in model:
         return build_file_model(validate_model_file(model))
     if isinstance(model, (str, Path)):

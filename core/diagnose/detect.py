@@ -37,7 +37,7 @@ calibration benchmark (benchmarks/bench_diagnose_calibration.py) measures it on 
 from __future__ import annotations
 
 import numpy as np
-from scipy import stats
+from semidae.core.diagnose import chi2
 
 
 #: lags (samples) of the prefiltered control in the input cross-correlation test: 0 to 3 s at 0.2 s
@@ -115,11 +115,11 @@ def score_test(scores, n_onsets: int, level: float = 1e-3) -> dict:
         p_all = s.n_params
         g = s.gain if s.onset_s is not None else s.gain_from_start
         k = m * (n_onsets if s.onset_s is not None else 1)
-        thr = float(stats.chi2.ppf(1 - level / k, p_all))
+        thr = float(chi2.ppf(1 - level / k, p_all))
         excess = g - thr
         if best is None or excess > best["excess"]:
             best = {"candidate": s.cand.key, "statistic": float(g), "threshold": thr, "dof": p_all, "excess": excess,
-                    "p_value": float(min(1.0, stats.chi2.sf(g, p_all) * k))}
+                    "p_value": float(min(1.0, chi2.sf(g, p_all) * k))}
     best = best or {"candidate": None, "statistic": 0.0, "threshold": np.inf, "dof": 0, "excess": -np.inf,
                     "p_value": 1.0}
     best.pop("excess")
@@ -156,8 +156,8 @@ def input_correlation_test(series: list[tuple], level: float = 1e-3) -> dict:
         return {"name": "input cross-correlation (prefiltered control, lags " + str(list(INPUT_LAGS)) + ")",
                 "statistic": 0.0, "threshold": float("inf"), "dof": 0, "p_value": 1.0, "level": level,
                 "reject": False}
-    thr = float(stats.chi2.ppf(1 - level, dof))
+    thr = float(chi2.ppf(1 - level, dof))
     return {"name": f"input cross-correlation: whitened residual on the prefiltered control at lags "
                     f"{list(INPUT_LAGS)} samples, pooled χ²",
-            "statistic": float(S), "threshold": thr, "dof": int(dof), "p_value": float(stats.chi2.sf(S, dof)),
+            "statistic": float(S), "threshold": thr, "dof": int(dof), "p_value": float(chi2.sf(S, dof)),
             "level": level, "reject": bool(S > thr)}

@@ -9,7 +9,7 @@ from __future__ import annotations
 from typing import Sequence
 
 import numpy as np
-from scipy import stats
+from semidae.core.diagnose import chi2
 
 from semidae.core.diagnose.labels import file_parameter_label
 from semidae.core.diagnose.model_fit import HypFit, Term, delta_bic, residual_blocks
@@ -53,7 +53,7 @@ def describe(f: HypFit, nominal: HypFit, K: int) -> list[dict]:
                     "description": t.hyp.meaning + (f": {text}" if text else ""), "parameters": params,
                     "evidence": {"lr": float(lr), "delta_bic": float(delta_bic(nominal, f, K)),
                                  "joint": len(f.terms) > 1,
-                                 "p_value": float(stats.chi2.sf(max(lr, 0.0), dof))}})
+                                 "p_value": float(chi2.sf(max(lr, 0.0), dof))}})
     return out
 
 

@@ -39,10 +39,17 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.signal import lfilter
 
 P_MAX = 5
 MODES = ("white", "ar", "auto")
+
+
+def lfilter(b, a, x, axis: int = -1):
+    """``scipy.signal.lfilter`` (imported on first use: scipy.signal costs ~0.5 s at start-up and
+    white-noise models never filter)."""
+    from scipy.signal import lfilter as _lfilter
+
+    return _lfilter(b, a, x, axis=axis)
 
 
 @dataclass

@@ -134,11 +134,11 @@ def trimmed_sigma(d2: np.ndarray) -> float:
     x f₁(x) = f₃(x)). Used where samples are missing: with a slow sensor's few dozen stencils the
     median of the complete-channel estimator varies by ±25 % (it uses 37 % of the information), the
     trimmed mean by about half that, and still ignores the largest 10 % (a spike, a kink)."""
-    from scipy import stats
+    from semidae.core.diagnose import chi2
 
     q = np.sort(d2**2)
     keep = q[: max(1, int(np.ceil((1 - TRIM) * len(q))))]
-    expect = stats.chi2.cdf(stats.chi2.ppf(1 - TRIM, 1), 3) / (1 - TRIM)
+    expect = chi2.cdf(chi2.ppf(1 - TRIM, 1), 3) / (1 - TRIM)
     return float(np.sqrt(np.mean(keep) / (6 * expect)))
 
 

@@ -23,7 +23,7 @@ from dataclasses import dataclass, field, replace
 from typing import Callable
 
 import numpy as np
-from scipy import stats
+from semidae.core.diagnose import chi2
 
 from semidae.core.common.progress import Progress, scaled, silent
 from semidae.core.numerics.dae import DEG, SemidaeError
@@ -174,7 +174,7 @@ def _forward_select(best: Explained, nominal_fit: FitResult, sc: Screening, scor
             s2 = score_candidate(sc2, c)
             # Bonferroni over candidates and, for a mid-flight onset, over the onset times searched
             # (as the detection's score test does)
-            thr = stats.chi2.ppf(1 - level / (m * (n_onsets if s2.onset_s is not None else 1)), s2.n_params)
+            thr = chi2.ppf(1 - level / (m * (n_onsets if s2.onset_s is not None else 1)), s2.n_params)
             if s2.gain > thr:
                 rescored.append(s2)
         if not rescored:

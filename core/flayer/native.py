@@ -50,6 +50,7 @@ ACTIVATION_CODES = {"tanh": 0, "sigmoid": 1, "softplus": 2, "relu": 3, "linear":
 MAX_LAYERS, MAX_UNITS = 16, 4096
 _LAW_IDS = {name: k for k, name in enumerate(sorted(LAWS))}
 _LOCK = threading.Lock()
+_SOURCE_LOCK = threading.Lock()
 _LIBRARIES: dict[str, object] = {}
 _SOURCES: dict[tuple, str] = {}
 _WARNED: set[str] = set()
@@ -95,6 +96,11 @@ def cache_dir() -> Path:
 
 def source(model, form: str) -> str:
     """The complete C source of ``model``'s compiled F-layer integrating ``form``."""
+    with _SOURCE_LOCK:  # one generation at a time: a caller waits for :func:`prepare`'s instead of repeating it
+        return _source(model, form)
+
+
+def _source(model, form: str) -> str:
     # models without a structural cache key keep their sources on themselves (an id() could be reused)
     store = _SOURCES if model.cache_key is not None else model.__dict__.setdefault("_native_sources", {})
     formulas = _formulas(model)
@@ -207,6 +213,29 @@ def library(model, form: str):
         fn.evaluate = ev
         _LIBRARIES[digest] = fn
         return fn
+
+
+def prepare(model, form: str) -> threading.Thread | None:
+    """Start getting ``model``'s library for ``form`` (generating its C source and compiling it when
+    it is not cached) in a background thread, and return the thread; None when the compiled path is
+    off. A later :func:`library` call waits for it (the same lock) and gets the loaded library.
+
+    The first run on a machine spends seconds in gcc, a separate process: a caller with other work
+    before its first simulation (pretraining a module) does that work meanwhile. The thread changes
+    nothing a result depends on; its failures are left to the later call, which reports them.
+    """
+    if not available():
+        return None
+
+    def work() -> None:
+        try:
+            library(model, form)
+        except Exception:  # noqa: BLE001 - reported by the caller's own library() call
+            pass
+
+    thread = threading.Thread(target=work, name="semidae-native-prepare", daemon=True)
+    thread.start()
+    return thread
 
 
 def _warn_once(message: str) -> None:

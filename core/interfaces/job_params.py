@@ -56,7 +56,8 @@ AngleDeg = Annotated[float, AfterValidator(_angle)]
 
 class _Params(BaseModel):
     # strict: JSON types as they are ("yes" is no boolean, 1.0 no step count); finite numbers only
-    model_config = ConfigDict(extra="forbid", validate_default=True, strict=True, allow_inf_nan=False)
+    model_config = ConfigDict(extra="forbid", validate_default=True, strict=True, allow_inf_nan=False,
+                              defer_build=True)  # validators built on first use: a command uses one model
 
 
 class SignalSpec(BaseModel):

@@ -25,7 +25,6 @@ reweighted least squares): the residual vector's data rows are multiplied by √
 from __future__ import annotations
 
 import numpy as np
-from scipy import stats
 
 HUBER_K = 2.0
 OUTLIER_Z = 4.5
@@ -85,9 +84,16 @@ def _scores(r: np.ndarray, sw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     z = dev / s
     big = np.abs(z) > OUTLIER_Z
     n_after = int((big & after).sum())
-    if n_after >= 3 and stats.binom.sf(n_after - 1, int(big.sum()), after.mean()) < 1e-3:
+    if n_after >= 3 and _binomial_tail(n_after, int(big.sum()), after.mean()) < 1e-3:
         z[after] = 0.0  # sharp residuals gather at the switches: the dynamics, not the sensor
     return z, dev
+
+
+def _binomial_tail(k: int, n: int, p: float) -> float:
+    """P(X >= k) for X ~ Binomial(n, p) (scipy.stats imported here: ~1 s at start-up, rarely needed)."""
+    from scipy import stats
+
+    return float(stats.binom.sf(k - 1, n, p))
 
 
 def huber_weight(z: np.ndarray) -> np.ndarray:

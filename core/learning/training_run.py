@@ -13,6 +13,7 @@ import numpy as np
 
 from semidae.core.common.progress import Progress
 from semidae.core.common.files import write_json
+from semidae.core.flayer import native
 from semidae.core.models.description import ModelDescription, build_model, describe_model, save_description
 from semidae.core.models.model_edit import apply_alternative
 from semidae.core.modules.laws import CorrectedLaw, NeuralModule, SlotModule
@@ -76,6 +77,7 @@ def train_from_recordings(
     :func:`semidae.core.learning.train.train` (``huber``: IRLS, the outliers listed in the result)."""
     say = progress or (lambda f, m, e=None: None)
     model, setup = build_model(desc)
+    native.prepare(model, setup.form)  # a first run compiles the loop while the module is pretrained
     slot = model.slot(module)
     (low, high), = slot.input_ranges
     say(0.02, f"pretraining the {module} module on the current law", None)
@@ -134,7 +136,7 @@ def train_from_recordings(
             "files": files, "plots": plots, "seconds": res.seconds,
             "module": {"slot": module, "kind": module_kind, "hidden": hidden, "parameters": int(sel.size)},
             "status": res.status, "restarts": res.restarts, "best_restart": res.best_restart, "optimizer": optimizer,
-            **robust_info}
+            "jacobians": int(obj.stats["jacobians"]), **robust_info}
 
 
 def _robust_summary(res, obj: Objective) -> dict:
@@ -264,6 +266,7 @@ def train_model_file(
     result = {
         "model": model.name, "modules": modules, "constants": {c: model.constant(c) for c in constants},
         "observe": observe, "status": res.status, "seconds": res.seconds, "optimizer": optimizer,
+        "jacobians": int(obj.stats["jacobians"]),
         "metrics": {"train": res.train_errors, "validation": res.validation_errors, "test": test_errors},
         "initial_states": {r.name: {states[i].column: float(y0s[b, i] * states[i].scale) for i in fm.estimated}
                            for b, r in enumerate(train_recs)},

@@ -42,7 +42,7 @@ _DEFAULTS = {c[0]: c[1] for c in CONSTANTS}
 
 
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", defer_build=True)  # validators built on first use
 
 
 class Physics(_Strict):

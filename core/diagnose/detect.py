@@ -82,6 +82,10 @@ def variance_ratio(r: np.ndarray, alpha: np.ndarray, valid: np.ndarray | None = 
     return R, float(np.sqrt(v.sum()) * (R - 1))
 
 
+#: rows of Monte Carlo draws handled at once by :func:`whiteness_test` (256 × 400 doubles: 0.8 MB)
+_NULL_BLOCK = 256
+
+
 def whiteness_test(series: list[tuple], level: float = 1e-3, draws: int = 4000,
                    seed: int = 12345) -> dict:
     """Pooled variance-ratio test over (residual, α[, valid[, stride]]) series; Monte Carlo null distribution."""
@@ -96,10 +100,13 @@ def whiteness_test(series: list[tuple], level: float = 1e-3, draws: int = 4000,
         if not v.any() or not keep.any():
             continue
         T += variance_ratio(r, a, valid, stride)[1]
-        w = rng.standard_normal((draws, len(r)))
-        d = _diff(w, stride, axis=1)[:, keep]
-        R = np.mean(w[:, v]**2, axis=1) / (np.mean(d**2, axis=1) / 2)
-        null += np.sqrt(v.sum()) * (R - 1)
+        # the null draws in blocks of rows that stay in the cache: the same stream of normals
+        # (the generator fills rows in order) and the same row means as one (draws, m) array
+        for b0 in range(0, draws, _NULL_BLOCK):
+            w = rng.standard_normal((min(_NULL_BLOCK, draws - b0), len(r)))
+            d = _diff(w, stride, axis=1)[:, keep]
+            R = np.mean(w[:, v]**2, axis=1) / (np.mean(d**2, axis=1) / 2)
+            null[b0:b0 + len(w)] += np.sqrt(v.sum()) * (R - 1)
     threshold = float(np.quantile(null, 1 - level))
     p = float((1 + np.sum(null >= T)) / (draws + 1))
     return {"name": "variance-ratio (von Neumann) whiteness test, pooled over channels",

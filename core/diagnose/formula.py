@@ -58,7 +58,6 @@ from math import comb, log
 from typing import Callable, Mapping, Sequence
 
 import numpy as np
-from scipy.optimize import least_squares
 
 from semidae.core.diagnose.regression import fisher_std
 
@@ -359,6 +358,7 @@ def _n_params(terms: list[FormulaTerm], const: bool) -> int:
 
 def _refine(p: _Problem, terms: list[FormulaTerm], const: bool) -> tuple[list[FormulaTerm], np.ndarray, float]:
     """Variable projection: nonlinear parameters by least_squares, linear ones in closed form."""
+    from scipy.optimize import least_squares  # here: scipy.optimize costs ~0.3 s at a command's start
     nl = [k for k, t in enumerate(terms) if len(t.theta)]
 
     def design(theta_all):

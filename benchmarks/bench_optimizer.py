@@ -5,10 +5,11 @@ on the exact RTRL Jacobian, measured as a user runs them (the CLI, a new process
 Problems:
 
 - ``paper``: the paper's setup, as ``bench_end_to_end.py`` runs it (3 × 400 steps of A_deg with
-  the failure law, seeds 101-103, validation seed 201; 1–5–1 C_L module, patience 6); the test
-  error of the same trainers on noise-free test sequences is ``bench_training.py``'s
-  (``--ours-only``);
-- ``tanks_constants``: the Cascaded Tanks rig (real data, ``../shared/data/cascaded_tanks.csv``),
+  the failure law, seeds 101-103, validation seed 201; 1–5–1 C_L module, patience 6), the test
+  error of the trained model file on three noise-free sequences (seeds 301-303, as in
+  ``bench_training.py``, whose ``--ours-only`` run gives the same comparison in one process);
+- ``tanks_constants``: the Cascaded Tanks rig (real data, ``shared/data/cascaded_tanks.csv`` beside the
+  checkout or its parent),
   ``examples/cascaded_tanks/tanks.toml`` with the overflow alternative, 7 constants and both
   initial levels fitted, 80 iterations, free-run RMSE on the validation record (``--test``);
 - ``tanks_neural``: the two RBF outflow corrections (ridge 10, 30 iterations) on top of the
@@ -33,11 +34,15 @@ import tempfile
 import time
 from pathlib import Path
 
-from _common import ROOT, emit, machine
+import numpy as np
 
-TANKS_DATA = ROOT.parent / "shared" / "data" / "cascaded_tanks.csv"
+from _common import ROOT, emit, machine
+from bench_domains import data_file
+
+TANKS_DATA = data_file() or ROOT.parent / "shared" / "data" / "cascaded_tanks.csv"
 TANKS_MODEL = ROOT / "examples" / "cascaded_tanks" / "tanks.toml"
 OPTIMIZERS = ("lm", "minpack")
+TEST_SEEDS = (301, 302, 303)  # bench_training.py's test sequences
 
 
 def _run(argv, env, cwd) -> tuple[float, float]:
@@ -50,6 +55,11 @@ def _run(argv, env, cwd) -> tuple[float, float]:
     if r.returncode != 0:
         raise RuntimeError(f"{' '.join(map(str, argv))} failed ({r.returncode}): {r.stderr[-2000:]}")
     return wall, r1.ru_utime - r0.ru_utime + r1.ru_stime - r0.ru_stime
+
+
+def _column(path: Path, name: str = "A_deg") -> np.ndarray:
+    """One column of a recording CSV."""
+    return np.genfromtxt(path, delimiter=",", names=True)[name]
 
 
 def main(argv=None) -> None:
@@ -67,6 +77,9 @@ def main(argv=None) -> None:
         for name, seed in (("r1.csv", 101), ("r2.csv", 102), ("r3.csv", 103), ("v.csv", 201)):
             _run(cli + ["synth", "--effect", "lift_coefficient=failure", "--seed", str(seed), "--steps", "400",
                         "--channels", "A_deg", "--out", name], env, tmp)
+        for k, seed in enumerate(TEST_SEEDS):  # noise-free test sequences, scored by the trained model files
+            _run(cli + ["synth", "--effect", "lift_coefficient=failure", "--seed", str(seed), "--steps", "400",
+                        "--noise", "0", "--channels", "A_deg", "--out", f"test{k}.csv"], env, tmp)
         problems["paper"] = lambda opt, out: cli + ["train", "r1.csv", "r2.csv", "r3.csv", "--val", "v.csv",
                                                     "--observe", "A_deg", "--optimizer", opt, "--out", out]
     if args.only in (None, "tanks") and TANKS_DATA.is_file():
@@ -77,8 +90,10 @@ def main(argv=None) -> None:
             "train", "--model", str(TANKS_MODEL), "--alternative", "overflow", "est.csv", "--test", "val.csv",
             "--constants", "k1", "k2", "k3", "k4", "offset", "x1_max", "overflow_share", "--max-iterations", "80",
             "--optimizer", opt, "--out", out]
+        # on the constants this optimizer fitted in the same round (the warm-up: the lm warm-up's)
         problems["tanks_neural"] = lambda opt, out: cli + [
-            "train", "--model", str(tmp / f"tanks_constants_{opt}_0" / "model.json"), "est.csv", "--test", "val.csv",
+            "train", "--model", str(tmp / out.replace("tanks_neural", "tanks_constants")
+                                    / "model.json"), "est.csv", "--test", "val.csv",
             "--module", "upper_outflow", "lower_outflow", "--ridge", "10", "--max-iterations", "30",
             "--optimizer", opt, "--out", out]
     # fill the kernel and library caches (untimed), so every timed run is a warm one
@@ -107,6 +122,12 @@ def main(argv=None) -> None:
                 row["iterations"] = max(r["iteration"] for r in hist)
                 row["train_rmse_A_deg_at_kept"] = next(r["train_rmse_deg"] for r in hist
                                                        if r["validation_rmse_deg"] == row["validation_rmse_A_deg"])
+                sq = []
+                for k in range(len(TEST_SEEDS)):
+                    _run(cli + ["simulate", "--model", str(out / "model.json"), "--alpha", f"test{k}.csv",
+                                "--out", f"sim_{opt}_{k}.csv"], env, tmp)
+                    sq.append((_column(tmp / f"sim_{opt}_{k}.csv") - _column(tmp / f"test{k}.csv")) ** 2)
+                row["test_rmse_A_deg"] = float(np.sqrt(np.mean(np.concatenate(sq))))
             else:
                 res = json.loads((out / "results.json").read_text())
                 row.update(status=res["status"], jacobians=res["jacobians"],

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import os
 import re
+import resource
 import subprocess
 import sys
 import tempfile
@@ -29,13 +30,23 @@ HEAVY = ("sympy", "pydantic", "scipy", "scipy.optimize", "scipy.special", "plotl
 def _env(cache: str) -> dict:
     env = dict(os.environ, SEMIDAE_CACHE_DIR=cache, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     env.pop("PYTHONPROFILEIMPORTTIME", None)
+    env.pop("PYTHONDONTWRITEBYTECODE", None)  # as installed: modules load from their bytecode
     return env
 
 
-def _run(argv: list[str], env: dict, cwd: str) -> float:
+#: CPU seconds (user + system) of each command, appended by :func:`_run`
+CPU: dict[str, list[float]] = {}
+
+
+def _run(argv: list[str], env: dict, cwd: str, name: str | None = None) -> float:
+    r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     t = time.perf_counter()
     subprocess.run(argv, env=env, cwd=cwd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    return time.perf_counter() - t
+    wall = time.perf_counter() - t
+    r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    if name is not None:
+        CPU.setdefault(name, []).append(r1.ru_utime - r0.ru_utime + r1.ru_stime - r0.ru_stime)
+    return wall
 
 
 def _imports(argv: list[str], env: dict, cwd: str) -> dict:
@@ -72,7 +83,7 @@ def main() -> None:
         for _ in range(repeats):  # interleaved, so a burst of load hits every command alike
             loads.append(os.getloadavg()[0])
             for name, argv in commands.items():
-                times[name].append(_run(argv, env, tmp))
+                times[name].append(_run(argv, env, tmp, name))
         imports = {name: _imports(argv, env, tmp) for name, argv in commands.items() if name.startswith("semidae")}
     med = {k: sorted(v)[len(v) // 2] for k, v in times.items()}
     base = med["python -c pass (peer: the interpreter)"]
@@ -83,8 +94,10 @@ def main() -> None:
         "median_s": med,
         "all_s": times,
         "over_interpreter_s": {k: v - base for k, v in med.items()},
+        "median_cpu_s": {k: sorted(v)[len(v) // 2] for k, v in CPU.items()},
         "import_s": imports,
         "sympy_needed_by_simulate_with_warm_cache": imports["semidae simulate (400 samples)"]["sympy"] is not None,
+        "pydantic_needed_by_simulate_with_warm_cache": imports["semidae simulate (400 samples)"]["pydantic"] is not None,
         "loadavg_1min": loads,
         "machine": machine(),
     })

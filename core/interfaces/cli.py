@@ -212,7 +212,10 @@ def _is_instance(exc: BaseException, module: str, name: str) -> bool:
 
 
 def _is_input_error(exc: BaseException) -> bool:
-    return isinstance(exc, CliError) or _is_instance(exc, "semidae.core.data.recordings", "RecordingError") \
+    # run as ``python -m``, this module is __main__ and the subcommand modules raise the CliError
+    # of its imported twin
+    return isinstance(exc, CliError) or _is_instance(exc, "semidae.core.interfaces.cli", "CliError") \
+        or _is_instance(exc, "semidae.core.data.recordings", "RecordingError") \
         or _is_instance(exc, "semidae.core.models.description", "DescriptionError")
 
 

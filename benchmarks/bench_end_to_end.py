@@ -6,7 +6,8 @@ Training, the paper's setup: 3 recordings × 400 steps of A_deg with the failure
 recording (seed 201); ``semidae train r1.csv r2.csv r3.csv --val v.csv --observe A_deg``
 (1–5–1 tanh C_L module pretrained on the nominal law, defaults otherwise).
 
-- ours, warm: the kernel, library and pretraining caches filled by an earlier run;
+- ours, warm: the kernel, library and pretraining caches filled by an earlier run; also with
+  ``--optimizer minpack`` (MINPACK's trust region instead of the default Nielsen LM, ``bench_optimizer.py``);
 - ours, cold: a fresh, empty ``$SEMIDAE_CACHE_DIR`` (SymPy Jacobians and CSE, C generation, gcc,
   pretraining — what the first run on a machine pays);
 - peer: ``python bench_end_to_end.py --peer DIR`` in a new process: imports (CasADi, NumPy,
@@ -140,7 +141,8 @@ def main(argv=None) -> None:
     peer_env = dict(env, **{v: os.environ.get(v, "1") for v in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS",
                                                                   "MKL_NUM_THREADS")})
 
-    rows: dict[str, list[float]] = {"ours_warm": [], "ours_cold": [], "peer": [], "diagnose_warm": []}
+    rows: dict[str, list[float]] = {"ours_warm": [], "ours_warm_minpack": [], "ours_cold": [], "peer": [],
+                                    "diagnose_warm": []}
     cpu: dict[str, list[float]] = {k: [] for k in rows}
     loads, outs = [], {}
 
@@ -154,6 +156,7 @@ def main(argv=None) -> None:
         loads.append(os.getloadavg()[0])
         timed("ours_warm", train_cmd + ["--out", f"warm{k}"], env)
         outs["peer"] = timed("peer", peer_cmd, peer_env)
+        timed("ours_warm_minpack", train_cmd + ["--optimizer", "minpack", "--out", f"warm_minpack{k}"], env)
         cold = tmp / f"cold{k}"
         timed("ours_cold", train_cmd + ["--out", f"coldrun{k}"], dict(env, SEMIDAE_CACHE_DIR=str(cold)))
         shutil.rmtree(cold, ignore_errors=True)
@@ -171,11 +174,15 @@ def main(argv=None) -> None:
         "all_wall_s": rows,
         "train_warm_over_peer": med["ours_warm"] / med["peer"],
         "train_cold_over_peer": med["ours_cold"] / med["peer"],
+        "train_warm_minpack_over_peer": med["ours_warm_minpack"] / med["peer"],
         "median_cpu_s": med_cpu,
         "train_warm_over_peer_cpu": med_cpu["ours_warm"] / med_cpu["peer"],
         "train_cold_over_peer_cpu": med_cpu["ours_cold"] / med_cpu["peer"],
+        "train_warm_minpack_over_peer_cpu": med_cpu["ours_warm_minpack"] / med_cpu["peer"],
         "targets": {"train_warm_over_peer": "<= 1", "train_cold_over_peer": "<= 1.5", "diagnose_warm_s": "<= 3"},
         "ours_validation_rmse_deg": min(r["validation_rmse_deg"] for r in hist if r["validation_rmse_deg"] is not None),
+        "ours_minpack_validation_rmse_deg": min(r["validation_rmse_deg"] for r in json.loads(
+            (tmp / "warm_minpack0" / "history.json").read_text()) if r["validation_rmse_deg"] is not None),
         "peer_result": json.loads(outs["peer"].strip().splitlines()[-1]),
         "loadavg_1min": loads,
         "machine": machine(),

@@ -225,6 +225,23 @@ def median_time(fn: Callable[[], object], repeats: int, cpu: list | None = None)
     return statistics.median(times), times, out
 
 
+def run_command(argv, env: dict, cwd, check: bool = True) -> tuple[float, float, str]:
+    """(wall seconds, CPU seconds (user + system), stdout) of a command in a new process; on a loaded
+    machine the wall time is mostly waiting for a core, the CPU time is what the command costs.
+    A failure raises RuntimeError with the end of its stderr (``check``)."""
+    import resource
+    import subprocess
+
+    r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    t = time.perf_counter()
+    r = subprocess.run(argv, env=env, cwd=cwd, capture_output=True, text=True)
+    wall = time.perf_counter() - t
+    r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    if check and r.returncode != 0:
+        raise RuntimeError(f"{' '.join(map(str, argv))} failed ({r.returncode}): {r.stderr[-2000:]}")
+    return wall, r1.ru_utime - r0.ru_utime + r1.ru_stime - r0.ru_stime, r.stdout
+
+
 def emit(obj: dict) -> None:
     """Print one benchmark result as one JSON line on stdout."""
     print(json.dumps(jsonable(obj)), flush=True)

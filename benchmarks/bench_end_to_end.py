@@ -32,13 +32,10 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import resource
 import shutil
 import statistics
-import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
@@ -82,21 +79,15 @@ def peer(folder: str) -> None:
     print(json.dumps({"validation_rmse_deg": val_rmse(out["theta"]), "status": out["status"]}))
 
 
-#: CPU seconds (user + system) of the last :func:`_timed` command: on a loaded machine the wall
-#: time is mostly waiting for a core, the CPU time is what the command itself costs
-LAST_CPU_S = [0.0]
-
-
 def _timed(argv, env, cwd) -> tuple[float, str]:
-    r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
-    t = time.perf_counter()
-    r = subprocess.run(argv, env=env, cwd=cwd, capture_output=True, text=True)
-    wall = time.perf_counter() - t
-    r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
-    LAST_CPU_S[0] = r1.ru_utime - r0.ru_utime + r1.ru_stime - r0.ru_stime
-    if r.returncode != 0:
-        raise RuntimeError(f"{' '.join(map(str, argv))} failed ({r.returncode}): {r.stderr[-2000:]}")
-    return wall, r.stdout
+    from _common import run_command
+
+    wall, LAST_CPU_S[0], out = run_command(argv, env, cwd)
+    return wall, out
+
+
+#: CPU seconds (user + system) of the last :func:`_timed` command
+LAST_CPU_S = [0.0]
 
 
 def main(argv=None) -> None:

@@ -26,17 +26,14 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import resource
 import statistics
-import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
 
-from _common import ROOT, emit, machine
+from _common import ROOT, emit, machine, run_command
 from bench_domains import data_file
 
 TANKS_DATA = data_file() or ROOT.parent / "shared" / "data" / "cascaded_tanks.csv"
@@ -47,14 +44,7 @@ TEST_SEEDS = (301, 302, 303)  # bench_training.py's test sequences
 
 def _run(argv, env, cwd) -> tuple[float, float]:
     """(wall, CPU) seconds of one command; raises with its stderr when it fails."""
-    r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
-    t = time.perf_counter()
-    r = subprocess.run(argv, env=env, cwd=cwd, capture_output=True, text=True)
-    wall = time.perf_counter() - t
-    r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
-    if r.returncode != 0:
-        raise RuntimeError(f"{' '.join(map(str, argv))} failed ({r.returncode}): {r.stderr[-2000:]}")
-    return wall, r1.ru_utime - r0.ru_utime + r1.ru_stime - r0.ru_stime
+    return run_command(argv, env, cwd)[:2]
 
 
 def _column(path: Path, name: str = "A_deg") -> np.ndarray:

@@ -20,7 +20,7 @@ import numpy as np
 
 from semidae.core.kernels import kernel_cache
 from semidae.core.kernels.codegen import kernel_from_source
-from semidae.core.numerics.dae import ConstraintError, Evaluation, NewtonError, ParameterSelection, Variable  # noqa: F401
+from semidae.core.numerics.dae import Evaluation, NewtonError, ParameterSelection, Variable
 
 #: compiled kernels shared by models with the same structure (``cache_key``): generating them
 #: (symbolic Jacobians + CSE) costs seconds, evaluating them microseconds.

@@ -278,3 +278,20 @@ def test_distinct_structures_get_distinct_libraries_after_sources_are_freed(monk
     a = simulate(other, u, initial_state_si(), t0=T0, h=0.2, backend="native")
     b = simulate(other, u, initial_state_si(), t0=T0, h=0.2, backend="numpy")
     assert np.max(np.abs(a.y - b.y) / np.maximum(1.0, np.abs(b.y))) <= 1e-11
+
+
+def test_prepare_compiles_in_the_background_and_the_run_uses_that_library(tmp_path, monkeypatch):
+    model = build_reentry(ReentryPhysics(gravity="j2"))
+    monkeypatch.setenv("SEMIDAE_CACHE_DIR", str(tmp_path / "cache"))
+    monkeypatch.setattr(native, "_LIBRARIES", {})
+    compiles = []
+    real_compile = native._compile
+    monkeypatch.setattr(native, "_compile", lambda *a: (compiles.append(a[1]), real_compile(*a)))
+    thread = native.prepare(model, "baumgarte")
+    u = random_steps(10, seed=3)[:, None] * DEG
+    tr = simulate(model, u, initial_state_si(), t0=T0, h=0.2, backend="native")  # waits for it, or finds it
+    thread.join()
+    assert tr.counters["backend"] == "native" and len(compiles) == 1  # compiled once, by whichever came first
+    assert list(native._LIBRARIES.values()) == [native.library(model, "baumgarte")]
+    monkeypatch.setenv("SEMIDAE_NATIVE", "0")
+    assert native.prepare(model, "baumgarte") is None

@@ -184,8 +184,9 @@ def cmd_bench(args) -> int:
     return 1 if summary["failures"] else 0
 
 
-def register(sub) -> None:
-    """Add ``bench`` to the ``semidae`` subcommands (``sub`` from ``add_subparsers``)."""
+def register(sub, summary: bool = False) -> None:
+    """Add ``bench`` to the ``semidae`` subcommands (``sub`` from ``add_subparsers``; its options
+    cost nothing to build, so ``summary`` changes nothing)."""
     s = sub.add_parser("bench", help="run the side-by-side benchmarks and write bench.json / bench.md",
                        description="Run every benchmarks/bench_*.py of the source tree as a subprocess, collect the "
                                    "JSON each prints and write OUT/bench.json and a readable OUT/bench.md. Timings are "

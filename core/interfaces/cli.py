@@ -126,7 +126,9 @@ def cmd_serve(args) -> int:
     return run(host=args.host, port=args.port, data_dir=args.data_dir)
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(summary: bool = False) -> argparse.ArgumentParser:
+    """The ``semidae`` parser; ``summary``: the other modules' commands by name and help only
+    (enough for ``semidae --help``, without the pydantic job parameter models)."""
     p = argparse.ArgumentParser(
         prog="semidae",
         description="Semi-empirical neural network models of controlled DAE systems (Radau IIA F-layer, "
@@ -179,7 +181,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=cmd_serve)
 
     for register in _EXTRA_COMMANDS:
-        register(sub)
+        register(sub, summary=summary)
     return p
 
 
@@ -237,9 +239,10 @@ def _command(argv: list[str]) -> str | None:
 def main(argv: list[str] | None = None) -> int:
     if "numpy" not in sys.modules:
         _single_threaded_blas()
-    if _command(sys.argv[1:] if argv is None else argv) not in _OWN_COMMANDS:
-        _load_extra_commands()  # their parsers import the job parameter models (pydantic)
-    parser = build_parser()
+    command = _command(sys.argv[1:] if argv is None else argv)
+    if command not in _OWN_COMMANDS:
+        _load_extra_commands()  # their full parsers import the job parameter models (pydantic)
+    parser = build_parser(summary=command is None)
     args = parser.parse_args(argv)
     try:
         return int(args.func(args) or 0)

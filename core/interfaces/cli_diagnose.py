@@ -7,7 +7,6 @@ import sys
 from pathlib import Path
 
 from semidae.core.interfaces.cli import CliError, _load_description, _read_recording
-from semidae.core.interfaces.job_params import DiagnoseParams, SynthParams, add_option
 
 
 def cmd_synth(args) -> int:
@@ -147,8 +146,20 @@ def cmd_diagnose(args) -> int:
     return 0
 
 
-def register(sub) -> None:
-    s = sub.add_parser("diagnose", help="locate and explain a model-data mismatch, fit the missing physics",
+#: the subcommands here and their one-line help (``semidae --help`` lists them without building
+#: their options, which come from the pydantic job parameter models)
+COMMANDS = {"diagnose": "locate and explain a model-data mismatch, fit the missing physics",
+            "synth": "make recordings from a truth model with concealed effects"}
+
+
+def register(sub, summary: bool = False) -> None:
+    if summary:
+        for name, text in COMMANDS.items():
+            sub.add_parser(name, help=text)
+        return
+    from semidae.core.interfaces.job_params import DiagnoseParams, SynthParams, add_option
+
+    s = sub.add_parser("diagnose", help=COMMANDS["diagnose"],
                        description="Fit the nominal model to recordings (initial states re-estimated, noise estimated "
                                    "from the data), test for a mismatch, locate it (channels, equations, onset, "
                                    "drivers), explain it with the effect library (fitted through the dynamics), and "
@@ -180,7 +191,7 @@ def register(sub) -> None:
     s.add_argument("--quiet", action="store_true", help="no progress on stderr")
     s.set_defaults(func=cmd_diagnose)
 
-    s = sub.add_parser("synth", help="make recordings from a truth model with concealed effects",
+    s = sub.add_parser("synth", help=COMMANDS["synth"],
                        description="Simulate the nominal model plus effects (ID[=PARAMS][@onset_s=T], e.g. "
                                    "lift_coefficient=scale:0.9, lift_coefficient=failure@onset_s=30, "
                                    "atmosphere_density=scale_height:7800, gravity_j2, actuator_lag=time_constant_s:0.8, "

@@ -323,7 +323,8 @@ def cmd_convert(args) -> int:
     return 0
 
 
-def register(sub) -> None:
+def register(sub, summary: bool = False) -> None:
+    """Add ``model`` and ``convert`` (their options cost nothing to build: ``summary`` changes nothing)."""
     s = sub.add_parser("model", help="check or show a model file (docs/model-file.md)",
                        description="check: parse the model file, list its variables with units and columns, print "
                                    "the equations, check the initial state's consistency, name the index and build "

@@ -7,7 +7,6 @@ import time
 from pathlib import Path
 
 from semidae.core.interfaces.cli import CliError, _load_description, _read_recording
-from semidae.core.interfaces.job_params import ReproduceParams, TrainParams, add_option
 
 
 class ProgressBar:
@@ -41,6 +40,7 @@ VEHICLE_MODULES = ("lift_coefficient", "drag_coefficient")
 
 def cmd_train(args) -> int:
     from semidae.core.interfaces.cli_model import is_model_file, train_file
+    from semidae.core.interfaces.job_params import TrainParams
     from semidae.core.learning.training_run import train_from_recordings
 
     if is_model_file(args.model):
@@ -96,8 +96,20 @@ def cmd_reproduce(args) -> int:
     return 0
 
 
-def register(sub) -> None:
-    s = sub.add_parser("train", help="train a neural module of the model through the dynamics on recordings",
+#: the subcommands here and their one-line help (``semidae --help`` lists them without building
+#: their options, which come from the pydantic job parameter models)
+COMMANDS = {"train": "train a neural module of the model through the dynamics on recordings",
+            "reproduce": "the paper's experiment end to end, beside the paper's numbers"}
+
+
+def register(sub, summary: bool = False) -> None:
+    if summary:
+        for name, text in COMMANDS.items():
+            sub.add_parser(name, help=text)
+        return
+    from semidae.core.interfaces.job_params import ReproduceParams, TrainParams, add_option
+
+    s = sub.add_parser("train", help=COMMANDS["train"],
                        description="Train a neural module (RTRL + Levenberg-Marquardt through the Radau IIA F-layer) "
                                    "on one or more recordings; the validation recordings stop training early. Writes "
                                    "DIR/model.json (loadable by semidae simulate --model) and DIR/history.json.")
@@ -128,7 +140,7 @@ def register(sub) -> None:
     s.add_argument("--verbose", action="store_true", help="one progress line per iteration even without a terminal")
     s.set_defaults(func=cmd_train)
 
-    s = sub.add_parser("reproduce", help="the paper's experiment end to end, beside the paper's numbers",
+    s = sub.add_parser("reproduce", help=COMMANDS["reproduce"],
                        description="Make training/validation/test recordings with the failure law, train the 1-5-1 "
                                    "module (the paper's protocol) and the module the tool chooses by validation, "
                                    "compare with the nominal model and a NARX model. Writes DIR/results.json, "

@@ -124,11 +124,12 @@ def test_startup_scaling_and_first_run_quick(bench_dir):
     (start,) = run_script(bench_dir / "bench_startup.py", quick=True)["results"]
     assert start["benchmark"] == "startup"
     assert all(_positive(v) for v in start["median_s"].values())
-    # --help imports no numerical package (pydantic: the CLI's parameter models); simulate loads
-    # numpy and (still) SymPy
+    # --help imports no numerical package and not the CLI's parameter models (pydantic); a warm
+    # simulate loads numpy, but neither SymPy (the model is stored) nor pydantic
     helped = start["import_s"]["semidae --help"]
-    assert all(helped[k] is None for k in ("sympy", "numpy", "scipy", "plotly", "semidae.app"))
-    assert start["import_s"]["semidae simulate (400 samples)"]["numpy"] is not None
+    assert all(helped[k] is None for k in ("sympy", "numpy", "scipy", "plotly", "semidae.app", "pydantic"))
+    simulated = start["import_s"]["semidae simulate (400 samples)"]
+    assert simulated["numpy"] is not None and simulated["sympy"] is None and simulated["pydantic"] is None
     (scal,) = run_script(bench_dir / "bench_scaling.py", quick=True)["results"]
     assert [r["samples"] for r in scal["length_curve"]] == [401, 4001]
     assert [r["h_s"] for r in scal["fixed_h_curve"]["rows"]] == [0.02, 0.02]   # one h, two lengths

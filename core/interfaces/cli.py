@@ -185,6 +185,12 @@ def build_parser(summary: bool = False) -> argparse.ArgumentParser:
     return p
 
 
+def add_summaries(sub, commands: dict[str, str]) -> None:
+    """Subcommands by name and one-line help only (``semidae --help``: no options, nothing imported)."""
+    for name, text in commands.items():
+        sub.add_parser(name, help=text)
+
+
 #: subcommands contributed by other modules (training, reproduction, diagnosis, benchmarks)
 _EXTRA_COMMANDS: list = []
 

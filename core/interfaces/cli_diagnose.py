@@ -6,7 +6,7 @@ import json
 import sys
 from pathlib import Path
 
-from semidae.core.interfaces.cli import CliError, _load_description, _read_recording
+from semidae.core.interfaces.cli import CliError, _load_description, _read_recording, add_summaries
 
 
 def cmd_synth(args) -> int:
@@ -154,9 +154,7 @@ COMMANDS = {"diagnose": "locate and explain a model-data mismatch, fit the missi
 
 def register(sub, summary: bool = False) -> None:
     if summary:
-        for name, text in COMMANDS.items():
-            sub.add_parser(name, help=text)
-        return
+        return add_summaries(sub, COMMANDS)
     from semidae.core.interfaces.job_params import DiagnoseParams, SynthParams, add_option
 
     s = sub.add_parser("diagnose", help=COMMANDS["diagnose"],

@@ -6,7 +6,7 @@ import sys
 import time
 from pathlib import Path
 
-from semidae.core.interfaces.cli import CliError, _load_description, _read_recording
+from semidae.core.interfaces.cli import CliError, _load_description, _read_recording, add_summaries
 
 
 class ProgressBar:
@@ -104,9 +104,7 @@ COMMANDS = {"train": "train a neural module of the model through the dynamics on
 
 def register(sub, summary: bool = False) -> None:
     if summary:
-        for name, text in COMMANDS.items():
-            sub.add_parser(name, help=text)
-        return
+        return add_summaries(sub, COMMANDS)
     from semidae.core.interfaces.job_params import ReproduceParams, TrainParams, add_option
 
     s = sub.add_parser("train", help=COMMANDS["train"],

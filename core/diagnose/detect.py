@@ -37,7 +37,7 @@ calibration benchmark (benchmarks/bench_diagnose_calibration.py) measures it on 
 from __future__ import annotations
 
 import numpy as np
-from scipy import stats
+from semidae.core.diagnose import chi2
 
 
 #: lags (samples) of the prefiltered control in the input cross-correlation test: 0 to 3 s at 0.2 s
@@ -82,6 +82,10 @@ def variance_ratio(r: np.ndarray, alpha: np.ndarray, valid: np.ndarray | None = 
     return R, float(np.sqrt(v.sum()) * (R - 1))
 
 
+#: rows of Monte Carlo draws handled at once by :func:`whiteness_test` (256 × 400 doubles: 0.8 MB)
+_NULL_BLOCK = 256
+
+
 def whiteness_test(series: list[tuple], level: float = 1e-3, draws: int = 4000,
                    seed: int = 12345) -> dict:
     """Pooled variance-ratio test over (residual, α[, valid[, stride]]) series; Monte Carlo null distribution."""
@@ -96,10 +100,13 @@ def whiteness_test(series: list[tuple], level: float = 1e-3, draws: int = 4000,
         if not v.any() or not keep.any():
             continue
         T += variance_ratio(r, a, valid, stride)[1]
-        w = rng.standard_normal((draws, len(r)))
-        d = _diff(w, stride, axis=1)[:, keep]
-        R = np.mean(w[:, v]**2, axis=1) / (np.mean(d**2, axis=1) / 2)
-        null += np.sqrt(v.sum()) * (R - 1)
+        # the null draws in blocks of rows that stay in the cache: the same stream of normals
+        # (the generator fills rows in order) and the same row means as one (draws, m) array
+        for b0 in range(0, draws, _NULL_BLOCK):
+            w = rng.standard_normal((min(_NULL_BLOCK, draws - b0), len(r)))
+            d = _diff(w, stride, axis=1)[:, keep]
+            R = np.mean(w[:, v]**2, axis=1) / (np.mean(d**2, axis=1) / 2)
+            null[b0:b0 + len(w)] += np.sqrt(v.sum()) * (R - 1)
     threshold = float(np.quantile(null, 1 - level))
     p = float((1 + np.sum(null >= T)) / (draws + 1))
     return {"name": "variance-ratio (von Neumann) whiteness test, pooled over channels",
@@ -115,11 +122,11 @@ def score_test(scores, n_onsets: int, level: float = 1e-3) -> dict:
         p_all = s.n_params
         g = s.gain if s.onset_s is not None else s.gain_from_start
         k = m * (n_onsets if s.onset_s is not None else 1)
-        thr = float(stats.chi2.ppf(1 - level / k, p_all))
+        thr = float(chi2.ppf(1 - level / k, p_all))
         excess = g - thr
         if best is None or excess > best["excess"]:
             best = {"candidate": s.cand.key, "statistic": float(g), "threshold": thr, "dof": p_all, "excess": excess,
-                    "p_value": float(min(1.0, stats.chi2.sf(g, p_all) * k))}
+                    "p_value": float(min(1.0, chi2.sf(g, p_all) * k))}
     best = best or {"candidate": None, "statistic": 0.0, "threshold": np.inf, "dof": 0, "excess": -np.inf,
                     "p_value": 1.0}
     best.pop("excess")
@@ -156,8 +163,8 @@ def input_correlation_test(series: list[tuple], level: float = 1e-3) -> dict:
         return {"name": "input cross-correlation (prefiltered control, lags " + str(list(INPUT_LAGS)) + ")",
                 "statistic": 0.0, "threshold": float("inf"), "dof": 0, "p_value": 1.0, "level": level,
                 "reject": False}
-    thr = float(stats.chi2.ppf(1 - level, dof))
+    thr = float(chi2.ppf(1 - level, dof))
     return {"name": f"input cross-correlation: whitened residual on the prefiltered control at lags "
                     f"{list(INPUT_LAGS)} samples, pooled χ²",
-            "statistic": float(S), "threshold": thr, "dof": int(dof), "p_value": float(stats.chi2.sf(S, dof)),
+            "statistic": float(S), "threshold": thr, "dof": int(dof), "p_value": float(chi2.sf(S, dof)),
             "level": level, "reject": bool(S > thr)}

@@ -21,8 +21,7 @@ from typing import Annotated, Any, Literal, Optional, Union
 
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
-#: the most steps one simulation or synthesis may take (the service has a lower, configurable limit)
-MAX_STEPS = 1_000_000
+from semidae.core.common.limits import MAX_STEPS  # noqa: F401  (re-exported)
 
 
 
@@ -57,7 +56,8 @@ AngleDeg = Annotated[float, AfterValidator(_angle)]
 
 class _Params(BaseModel):
     # strict: JSON types as they are ("yes" is no boolean, 1.0 no step count); finite numbers only
-    model_config = ConfigDict(extra="forbid", validate_default=True, strict=True, allow_inf_nan=False)
+    model_config = ConfigDict(extra="forbid", validate_default=True, strict=True, allow_inf_nan=False,
+                              defer_build=True)  # validators built on first use: a command uses one model
 
 
 class SignalSpec(BaseModel):

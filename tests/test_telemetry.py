@@ -274,3 +274,27 @@ def test_synth_with_a_model_file_loses_samples_too(tmp_path):
     y = rec.columns["y_V"]
     assert rec.n_samples()["y_V"] <= 50 and not np.isfinite(y[np.arange(len(y)) % 4 != 0]).any()
     assert np.isfinite(rec.columns["u_V"]).all()
+
+
+def test_every_bic_counts_only_the_present_samples():
+    """The ln K of the BIC (hypothesis fits, the screening's candidate ranking, a model file's
+    selection) is the number of present samples, per channel and summed, not the rows of the time
+    grid: a lost sample is no datum. 5 % of the cells lost and H at 1/5 of the rate."""
+    from semidae.core.diagnose import locate
+    from semidae.core.diagnose.effects import library
+    from semidae.core.diagnose.model_fit import Setting
+    from semidae.core.diagnose.residuals import HypothesisObjective, fit, pooled_noise
+    from semidae.core.models.description import default_description
+
+    rec, _, _ = _gappy([], seed=4, steps=60)
+    r = recorded_from(rec)
+    present = sum(int(np.isfinite(v).sum()) for v in r.observed.values())
+    rows = sum(len(v) for v in r.observed.values())
+    assert present < rows - 40  # H alone loses 4 of every 5 rows
+    assert r.n_present("H_m") == int(np.isfinite(r.observed["H_m"]).sum()) <= 13
+    nom = fit(HypothesisObjective(default_description(), [], [r], pooled_noise([r])), max_iterations=3)
+    assert nom.n_samples == present
+    assert nom.bic == pytest.approx(nom.chi2 + nom.n_params * np.log(present), rel=1e-12)
+    sc = locate.screen(nom, library(default_description(), sorted(r.observed)))
+    assert len(sc.r0) == rows and sc.K == present
+    assert Setting(None, [r], {}).K == present

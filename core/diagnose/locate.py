@@ -60,6 +60,8 @@ class Screening:
     transform: Callable[[np.ndarray], np.ndarray] | None = None
     #: True: ``transform`` is a prewhitening of unweighted rows (r0 = transform(raw residual))
     whitened: bool = False
+    #: present samples (a missing one is a row of r0 held at zero); 0: every row is one
+    n_present: int = 0
 
     def refit_basis(self, fit: FitResult) -> tuple[np.ndarray, np.ndarray]:
         """(r0, Q) of this screening at another fit of the same rows (for forward selection)."""
@@ -72,7 +74,8 @@ class Screening:
 
     @property
     def K(self) -> int:
-        return len(self.r0)
+        """Samples in the regressions (the ln K of a BIC): the present ones."""
+        return self.n_present or len(self.r0)
 
     def stack(self, per_rec_channel) -> np.ndarray:
         """Stack a function (i, channel) -> (N+1,) into a column in residual order."""
@@ -157,7 +160,8 @@ def screen(nominal_fit: FitResult, library: list[Candidate]) -> Screening:
     w = obj0.row_scale()  # robust weights and presence (missing rows are left out of every regression)
     return Screening(rows, n_rows, nominal_fit.residual[:nd].copy(), nuisance_basis(Jinit), X, Xs, C, Phi, traj, v_eq, db_eq,
                      dict(sigma), [r.dt_s for r in recs],
-                     None if w is None else (lambda cols: cols * (w[:, None] if cols.ndim == 2 else w)))
+                     None if w is None else (lambda cols: cols * (w[:, None] if cols.ndim == 2 else w)),
+                     n_present=obj0.n_present)
 
 
 def _onset_cols(sc: Screening, names: list[str], offsets: list[str], onset_s: float | None) -> np.ndarray:

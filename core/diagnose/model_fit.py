@@ -27,7 +27,8 @@ import numpy as np
 
 from semidae.core.diagnose.hypotheses import Hypothesis, channel_column, delayed
 from semidae.core.diagnose.regression import fisher_std, nuisance_basis, projected_gain
-from semidae.core.learning.train import Infeasible, Objective, Recorded, feasible_residuals, levenberg_marquardt
+from semidae.core.learning.train import (Infeasible, Objective, Recorded, feasible_residuals, levenberg_marquardt,
+                                          present_samples)
 from semidae.core.learning.training_run import _block_penalty
 from semidae.core.models.model_builder import FileModel, build_file_model
 from semidae.core.models.model_file import ModelFile, unit_scale
@@ -61,7 +62,8 @@ class Setting:
 
     @property
     def K(self) -> int:
-        return int(sum(len(v) for r in self.recs for v in r.observed.values()))
+        """Present samples over the recordings and channels (the ln K of a BIC)."""
+        return present_samples(self.recs)
 
 
 @dataclass

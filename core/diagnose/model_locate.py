@@ -64,6 +64,7 @@ import sympy as sp
 from semidae.core.diagnose.regression import nuisance_basis, projected_gain, ridge_fit
 from semidae.core.flayer.simulate import simulate
 from semidae.core.kernels.symbolic import Constant, SymbolicDAE
+from semidae.core.learning.train import present_samples
 from semidae.core.numerics.radau import NewtonSettings
 
 #: a column set as a function of an activity window: per recording (N+1,) weights -> (K, p)
@@ -131,7 +132,8 @@ class ModelScreening:
 
     @property
     def K(self) -> int:
-        return len(self.r0)
+        """Samples in the regressions (the ln K of a BIC): the present ones."""
+        return present_samples(self.objective.recordings)
 
     @property
     def n_recordings(self) -> int:

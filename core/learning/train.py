@@ -72,6 +72,12 @@ class Recorded:
         return len(self.observed[channel]) if m is None else int(m.sum())
 
 
+def present_samples(recs) -> int:
+    """Present samples over every recording and recorded channel: the K of a BIC's ln K (a missing
+    sample is no datum, so it neither lowers χ² nor raises the penalty)."""
+    return int(sum(r.n_present(c) for r in recs for c in r.observed))
+
+
 def present_mask(x: np.ndarray) -> np.ndarray | None:
     """(n,) bool mask of the finite (present) samples of a channel, or None when all are present.
 

@@ -42,6 +42,38 @@ def test_ar1_recovered_and_order_by_bic():
         noise.fit_ar("H_m", [(x, np.ones(n, bool))], 0.2, 5.0, "pink")
 
 
+def test_ar_coefficient_corrected_for_the_projection_and_the_short_series():
+    """AR(1) ρ = 0.9 noise on 2 channels of 151 samples with 6 smooth columns each projected out
+    (what the library and initial states remove before the noise model is fitted): least squares
+    then underestimates φ (the projection takes the slow part, and −(1 + 3φ)/n ≈ −0.025 on top),
+    which leaves the whitened residual correlated and the score test alarming (9 of 50 null
+    recordings before). The parametric-bootstrap correction must remove at least half of the
+    shortfall, over 40 series, where the shortfall is more than 5 standard errors. It does not
+    remove all of it: it solves E_φ[φ̂] = φ̂_observed per series, and E_φ[φ̂] flattens as φ → 1.
+    White channels stay white (σ_e = 1) and the order choice is untouched."""
+    m, rho, reps = 151, 0.9, 20
+    t = np.linspace(0, 1, m)
+    smooth = np.stack([np.cos(np.pi * k * t) for k in range(1, 7)], axis=1)
+    explain = np.zeros((2 * m, 12))
+    explain[:m, :6], explain[m:, 6:] = smooth, smooth
+    rows, n_rows = [(0, "A_deg"), (0, "H_m")], [m, m]
+    raw, fixed = [], []
+    for seed in range(reps):
+        x = np.concatenate([_ar1(m, rho, 100 + 2 * seed), _ar1(m, rho, 101 + 2 * seed)])
+        kw = dict(sigma={"A_deg": 1.0, "H_m": 1.0}, mode="ar", explain=explain)
+        a = noise.noise_models(x, rows, n_rows, [0.2], debias=False, **kw)
+        b = noise.noise_models(x, rows, n_rows, [0.2], **kw)
+        assert [b[c].bic for c in b] == [a[c].bic for c in a] and [b[c].p for c in b] == [a[c].p for c in a]
+        raw += [a[c].phi[0] for c in a]
+        fixed += [b[c].phi[0] for c in b]
+    se = np.std(raw) / np.sqrt(len(raw))
+    assert rho - np.mean(raw) > 5 * se, (np.mean(raw), se)
+    assert abs(rho - np.mean(fixed)) < 0.5 * (rho - np.mean(raw)), (np.mean(fixed), np.mean(raw))
+    w = np.random.default_rng(5).standard_normal(2 * m)
+    white = noise.noise_models(w, rows, n_rows, [0.2], {"A_deg": 1.0, "H_m": 1.0}, "auto", explain)
+    assert all(v.p == 0 and v.sigma_e == 1.0 for v in white.values())
+
+
 def test_whitened_series_is_white_and_outlier_rows_are_left_out():
     n = 3000
     x = _ar1(n, 0.8, 3)

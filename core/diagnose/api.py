@@ -14,6 +14,7 @@ parameters frozen) → report.
 from __future__ import annotations
 
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import Sequence
 
@@ -156,6 +157,22 @@ def _whiteness(f: FitResult, pw: Prewhitener, recs) -> dict:
                                   for i, c, e, v in pw.blocks(f.data_residual())])
 
 
+def _structure_called_noise(f: FitResult, pw: Prewhitener, recs) -> bool:
+    """Does the fit leave slow structure that only the coloured noise model calls noise?
+
+    The noise model is fitted to the nominal residual with the library's linearised directions
+    removed, so a shape outside the library's span (a density profile no law has) is partly
+    absorbed as coloured noise, and the whitened residual of the library's best looks white. The
+    variance-ratio test with white-noise statistics (σ from second differences, no filter) still
+    sees it. It only decides whether the neural slots are *tried*; they are kept by
+    :func:`joint_noise_bic`, which does not reward following coloured noise."""
+    if all(m.p == 0 for m in pw.models.values()):
+        return False
+    plain = Prewhitener(pw.rows, pw.n_rows, {c: replace(m, phi=np.zeros(0), sigma_e=1.0) for c, m in pw.models.items()},
+                        pw.outlier, pw.present, "white")
+    return bool(_whiteness(f, plain, recs)["reject"])
+
+
 def _try_neural_slots(nom: FitResult, best: Explained, rest: dict, nominal, pw, recs, say, holdout_rms=None):
     """The formula leaves structure: the paper's way, a neural module in a coefficient slot.
 
@@ -191,14 +208,14 @@ def _try_neural_slots(nom: FitResult, best: Explained, rest: dict, nominal, pw, 
                 ex = fit_terms(nom, terms, prev=None, max_iterations=10)
                 if ex is not None:
                     trials.append(ex)
-    chosen = _settle_neural(nom, best, trials)
+    chosen = _settle_neural(nom, best, trials, pw)
     reports: list[dict] = []
     if _has_rbf(chosen):
         chosen, reports = neural_to_formula(nom, chosen, holdout_rms or (lambda ex: None), say)
         if _has_rbf(chosen):  # its formula was not kept: choose among the MLP trials
             for r in reports:
                 r["note"] = "the RBF network is not used as an explanation without its formula"
-            chosen = _settle_neural(nom, best, [ex for ex in trials if not _has_rbf(ex)])
+            chosen = _settle_neural(nom, best, [ex for ex in trials if not _has_rbf(ex)], pw)
     if chosen is best:
         return best, rest, reports
     return chosen, _whiteness(chosen.fit, pw, recs), reports
@@ -208,14 +225,41 @@ def _has_rbf(ex: Explained) -> bool:
     return any(t.cand.extra.get("network") == "rbf" for t in ex.terms)
 
 
-def _settle_neural(nom: FitResult, best: Explained, trials: list[Explained]) -> Explained:
-    """The lowest-BIC trial if it beats ``best`` by 6, with the terms it made redundant dropped."""
+def joint_noise_bic(f: FitResult, pw: Prewhitener) -> float:
+    """BIC of a fitted hypothesis with its own noise model (the prediction-error criterion).
+
+    Each channel's AR(p) model is re-estimated on this hypothesis' residual, p by BIC
+    (:func:`semidae.core.diagnose.noise.noise_models`, same samples for every hypothesis), and the
+    concentrated likelihood Σ_c (n_c ln σ̂²_{e,c} + p_c ln n_c) replaces the χ²; the prior rows and
+    (P + onsets) ln K are added as in :attr:`FitResult.bic`. A shape the library misses no longer
+    hides in a noise model fitted to the nominal residual: a hypothesis that explains it leaves a
+    smaller innovation variance, and one that only follows the noise's slow wander does not.
+    Equal to :attr:`FitResult.bic` when every channel is white (``pw.identity``)."""
+    if pw.identity:
+        return f.bic
+    obj = f.objective
+    sc_dt = [r.dt_s for r in obj.recs]
+    models = noise_models(f.data_residual(), pw.rows, pw.n_rows, sc_dt, obj.sigma, pw.mode, None, pw.outlier,
+                          pw.present, {c: m.stride for c, m in pw.models.items()}, debias=False)
+    like = sum(min(b for b in m.bic if b is not None) for m in models.values() if any(b is not None for b in m.bic))
+    prior = f.residual[obj.n_data:]
+    return float(like + prior @ prior) + (f.n_params + f.n_onsets) * np.log(f.n_samples)
+
+
+def _settle_neural(nom: FitResult, best: Explained, trials: list[Explained], pw: Prewhitener) -> Explained:
+    """The lowest-BIC trial if it beats ``best`` by 6, with the terms it made redundant dropped.
+
+    The BIC is :func:`joint_noise_bic` (the plain one when every channel is white): with coloured
+    noise a flexible module fitted by least squares lowers the plain χ² by following the noise's
+    slow wander, which the prediction-error criterion does not reward."""
     from semidae.core.diagnose.select import fit_terms
 
     if not trials:
         return best
-    cand = min(trials, key=lambda e: e.fit.bic)
-    if best.fit.bic - cand.fit.bic <= 6.0:
+    cache: dict = {}
+    bic = lambda ex: cache.setdefault(id(ex), joint_noise_bic(ex.fit, pw))  # noqa: E731
+    cand = min(trials, key=bic)
+    if bic(best) - bic(cand) <= 6.0:
         return best
     best = cand
     improved = True
@@ -225,7 +269,7 @@ def _settle_neural(nom: FitResult, best: Explained, trials: list[Explained]) -> 
             if best.terms[k].cand.key.endswith(":neural"):
                 continue
             ex = fit_terms(nom, best.terms[:k] + best.terms[k + 1:], prev=None, max_iterations=10)
-            if ex is not None and ex.fit.bic < best.fit.bic:
+            if ex is not None and bic(ex) < bic(best):
                 best, improved = ex, True
                 break
     for k, t in enumerate(best.terms):  # an onset inherited from a replaced term must earn its place
@@ -233,7 +277,7 @@ def _settle_neural(nom: FitResult, best: Explained, trials: list[Explained]) -> 
             terms = list(best.terms)
             terms[k] = Term(t.cand, None)
             ex = fit_terms(nom, terms, prev=None, max_iterations=10)
-            if ex is not None and ex.fit.bic < best.fit.bic:
+            if ex is not None and bic(ex) < bic(best):
                 best = ex
     return best
 
@@ -241,7 +285,7 @@ def _settle_neural(nom: FitResult, best: Explained, trials: list[Explained]) -> 
 def diagnose(recordings: Sequence, holdouts: Sequence = (), description: ModelDescription | dict | None = None,
              progress: Progress | None = None, *, sigma: dict | None = None,
              truths: Sequence[dict] | None = None, holdout_truths: Sequence[dict] | None = None,
-             budget_s: float = 40.0, initial_state_sigma: dict | None = None, noise_model: str = "white",
+             budget_s: float = 40.0, initial_state_sigma: dict | None = None, noise_model: str = "auto",
              robust: str = "huber", test: Sequence = (), calibrate: Sequence[str] = (),
              exclude: Sequence[str] = ()) -> dict:
     # budget_s: CPU seconds for the effect fits (wall time depends on the machine's load)
@@ -457,7 +501,7 @@ def _noise(nom: FitResult, sc, mode: str, outlier_mask) -> Prewhitener:
     obj = nom.objective
     models = noise_models(nom.data_residual(), sc.rows, sc.n_rows, sc.dt, sc.sigma, mode, explain, outlier_mask,
                           obj.row_mask, channel_strides(obj.recs))
-    return Prewhitener(sc.rows, sc.n_rows, models, outlier_mask, obj.row_mask)
+    return Prewhitener(sc.rows, sc.n_rows, models, outlier_mask, obj.row_mask, mode)
 
 
 def _whitened_screening(nom: FitResult, sc, pw: Prewhitener):
@@ -519,7 +563,7 @@ def _explain(nom: FitResult, sc, scores, top_eq: int, nominal, eqmap, recs, budg
     drivers = locate.rank_drivers(sc, top_eq, min(ons) if ons else None)
     rest = _whiteness(best.fit if best is not None else nom, pw, recs)
     formulas: list[dict] = []
-    if rest["reject"] and best is not None:
+    if best is not None and (rest["reject"] or _structure_called_noise(best.fit, pw, recs)):
         best, rest, formulas = _try_neural_slots(nom, best, rest, nominal, pw, recs, say, holdout_rms)
     neural_info = None
     if best is None or (rest["reject"] and rest["statistic"] > 3 * rest["threshold"]):
@@ -691,7 +735,7 @@ def model_file_of(model):
 
 def diagnose_to_dir(paths: Sequence[str | Path], out_dir: str | Path, holdouts: Sequence[str | Path] = (),
                     model: str | Path | dict | None = None, progress=None,
-                    initial_state_sigma: dict | None = None, figures: bool = False, noise_model: str = "white",
+                    initial_state_sigma: dict | None = None, figures: bool = False, noise_model: str = "auto",
                     robust: str = "huber", test: Sequence[str | Path] = (), calibrate: Sequence[str] = (),
                     exclude: Sequence[str] = (), sigma: str = "data") -> dict:
     """Read CSVs, diagnose, write report.json, report.html, model.json and holdout CSVs into ``out_dir``
@@ -734,7 +778,7 @@ def diagnose_task(params: dict, out_dir: str, progress: Progress | None = None) 
         raise ValueError("params.recordings: at least one recording is needed")
     rep = diagnose_to_dir(recs, out_dir, as_list(params.get("holdout") or params.get("holdouts")),
                           params.get("model"), progress, initial_state_sigma=params.get("initial_state_sigma"),
-                          figures=figures_available(), noise_model=params.get("noise_model") or "white",
+                          figures=figures_available(), noise_model=params.get("noise_model") or "auto",
                           robust=params.get("robust") or "huber", test=as_list(params.get("test")),
                           calibrate=params.get("calibrate") or (), exclude=params.get("exclude") or (),
                           sigma=params.get("sigma") or "data")

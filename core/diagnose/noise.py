@@ -43,6 +43,10 @@ from scipy.signal import lfilter
 
 P_MAX = 5
 MODES = ("white", "ar", "auto")
+#: simulated series of the AR coefficients' bias correction (:func:`noise_models`)
+BIAS_DRAWS = 16
+#: iterations of the bias correction towards its fixed point
+BIAS_ITERATIONS = 3
 
 
 @dataclass
@@ -155,10 +159,13 @@ def _window(bad: np.ndarray, p: int, stride: int) -> np.ndarray:
 
 
 def fit_ar(channel: str, blocks: list[tuple[np.ndarray, np.ndarray]], dt_s: float, sigma_units: float,
-           mode: str = "auto", dof_factor: float = 1.0, stride: int = 1) -> NoiseModel:
+           mode: str = "auto", dof_factor: float = 1.0, stride: int = 1, order: int | None = None,
+           phi: np.ndarray | None = None) -> NoiseModel:
     """AR model of one channel from (residual (m,), usable (m,) bool) blocks; see the module docstring.
 
-    ``dt_s``: the row step; the model's lags are ``stride`` rows (the channel's own grid)."""
+    ``dt_s``: the row step; the model's lags are ``stride`` rows (the channel's own grid).
+    ``order``: fit this order only (the bias correction's refits); ``phi``: take these coefficients
+    (the corrected ones) and estimate only σ_e with them, the BIC table kept from the order choice."""
     if mode not in MODES:
         raise ValueError(f"noise_model: must be one of {', '.join(MODES)}, got {mode!r}")
     ys, Xs = [], []
@@ -180,7 +187,12 @@ def fit_ar(channel: str, blocks: list[tuple[np.ndarray, np.ndarray]], dt_s: floa
     n = len(y)
     bic: list = [None] * (P_MAX + 1)
     fits = {}
+    given = None if phi is None else np.asarray(phi, float)
     orders = [0] if mode == "white" else (range(1, P_MAX + 1) if mode == "ar" else range(P_MAX + 1))
+    if given is not None:
+        orders = []
+    elif order is not None:
+        orders = [order]
     for p in orders:
         if p == 0:
             phi, s2 = np.zeros(0), float(y @ y / n)
@@ -190,11 +202,10 @@ def fit_ar(channel: str, blocks: list[tuple[np.ndarray, np.ndarray]], dt_s: floa
             s2 = float(e @ e / (n - p))
         bic[p] = n * np.log(max(s2, 1e-300)) + p * np.log(n)
         fits[p] = (phi, s2)
-    p = min(fits, key=lambda k: bic[k])
-    phi, s2 = fits[p]
+    p = min(fits, key=lambda k: bic[k]) if given is None else len(given)
+    phi = _stationary(fits[p][0] if given is None else given)
     if p == 0:
         return NoiseModel(channel, np.zeros(0), 1.0, sigma_units, dt_s, n, bic, k0)
-    phi = _stationary(phi)
     e = y - X[:, :p] @ phi
     s2 = float(e @ e / (n - p)) * dof_factor
     return NoiseModel(channel, phi, float(np.sqrt(s2)), sigma_units, dt_s, n, bic, k0)
@@ -205,13 +216,14 @@ class Prewhitener:
 
     ``rows``/``n_rows``: the block layout of the data rows (screening order); ``models``: channel →
     :class:`NoiseModel`; ``outlier`` (K,) bool: samples treated as outliers; ``present`` (K,) bool:
-    samples recorded (None: all). ``valid`` (K,): rows usable after whitening (present, on the
+    samples recorded (None: all); ``mode``: the noise-model choice the models were fitted with
+    (:data:`MODES`), for refitting them on another residual. ``valid`` (K,): rows usable after whitening (present, on the
     channel's grid, not among its first p samples of a block, not within p grid samples after an
     outlier or a missing sample)."""
 
     def __init__(self, rows, n_rows, models: dict[str, NoiseModel], outlier: np.ndarray | None = None,
-                 present: np.ndarray | None = None):
-        self.rows, self.n_rows, self.models = list(rows), list(n_rows), models
+                 present: np.ndarray | None = None, mode: str = "auto"):
+        self.rows, self.n_rows, self.models, self.mode = list(rows), list(n_rows), models, mode
         K = int(sum(n_rows))
         self.outlier = np.zeros(K, bool) if outlier is None else np.asarray(outlier, bool)
         self.present = None if present is None else np.asarray(present, bool)
@@ -261,10 +273,13 @@ class Prewhitener:
 
 def noise_models(residual: np.ndarray, rows, n_rows, dt: list[float], sigma: dict[str, float], mode: str,
                  explain: np.ndarray | None = None, outlier: np.ndarray | None = None,
-                 present: np.ndarray | None = None, strides: dict[str, int] | None = None) -> dict[str, NoiseModel]:
+                 present: np.ndarray | None = None, strides: dict[str, int] | None = None,
+                 debias: bool = True) -> dict[str, NoiseModel]:
     """Per channel :class:`NoiseModel` of the data residual (K,) after removing its least-squares
     projection on ``explain`` (K, q) columns (and a constant per block). ``present`` (K,): recorded
-    samples (None: all); ``strides``: channel -> rows between its samples (default 1)."""
+    samples (None: all); ``strides``: channel -> rows between its samples (default 1); ``debias``:
+    correct the AR coefficients for the projection and the short series (below; white channels
+    are untouched)."""
     K = len(residual)
     starts = np.cumsum([0] + list(n_rows[:-1])).astype(int)
     ok = np.ones(K, bool) if outlier is None else ~np.asarray(outlier, bool)
@@ -281,9 +296,48 @@ def noise_models(residual: np.ndarray, rows, n_rows, dt: list[float], sigma: dic
     r[ok] = residual[ok] - A @ coef
     K_eff = K if present is None else int(np.asarray(present, bool).sum())
     dof = K_eff / max(K_eff - rank, 1)
-    out = {}
-    for c in sorted({c for _, c in rows}):
-        blocks = [(r[s:s + m], ok[s:s + m]) for (i, cc), m, s in zip(rows, n_rows, starts) if cc == c]
-        i0 = next(i for i, cc in rows if cc == c)
-        out[c] = fit_ar(c, blocks, dt[i0], sigma[c], mode, dof, (strides or {}).get(c, 1))
+    chans = sorted({c for _, c in rows})
+    dt_of = {c: dt[next(i for i, cc in rows if cc == c)] for c in chans}
+
+    def fit_all(x, fixed=None):
+        res = {}
+        for c in chans:
+            blocks = [(x[s:s + m], ok[s:s + m]) for (i, cc), m, s in zip(rows, n_rows, starts) if cc == c]
+            res[c] = fit_ar(c, blocks, dt_of[c], sigma[c], mode, dof, (strides or {}).get(c, 1),
+                            order=None if fixed is None else fixed[c].p)
+        return res
+
+    out = fit_all(r)
+    if not debias or all(m.p == 0 for m in out.values()):
+        return out
+    # Parametric bootstrap bias correction (Efron & Tibshirani 1993, §10.6): the projection on the
+    # explain columns takes the noise's slow part with it and least squares of a short AR series is
+    # biased low anyway (≈ −(1 + 3φ)/n for AR(1)); simulate the fitted models, pass them through
+    # the same projection and masks, refit at the same orders, and move φ by the mean shortfall,
+    # iterated since the shortfall grows with φ.
+    U, sv, _ = np.linalg.svd(A, full_matrices=False)
+    Q = U[:, sv > 1e-10 * sv[0]] if len(sv) else U
+    rng = np.random.default_rng(20231)
+    burn = 50 * P_MAX * max((strides or {}).values(), default=1)
+    draws = [[rng.standard_normal(m + burn) for m in n_rows]  # per block; the same for every iteration
+             for _ in range(BIAS_DRAWS)]
+    raw = {c: m.phi.copy() for c, m in out.items()}
+    for _ in range(BIAS_ITERATIONS):  # fixed point φ = φ̂ + (φ − E_φ[φ̂*]): the bias depends on φ
+        shift = {c: np.zeros(m.p) for c, m in out.items()}
+        for per_block in draws:
+            x = np.zeros(K)
+            for (i, c), m, s, e in zip(rows, n_rows, starts, per_block):
+                nm = out[c]
+                x[s:s + m] = (lfilter([1.0], nm.filter_taps(), e) if nm.p else e)[-m:] * nm.sigma_e
+            xo = x[ok]
+            x[ok] = xo - Q @ (Q.T @ xo)
+            for c, m in fit_all(x, out).items():
+                if out[c].p:
+                    shift[c] += (out[c].phi - m.phi) / BIAS_DRAWS
+        for c, m in list(out.items()):
+            if m.p:
+                blocks = [(r[s:s + mm], ok[s:s + mm]) for (i, cc), mm, s in zip(rows, n_rows, starts) if cc == c]
+                bic = m.bic
+                out[c] = fit_ar(c, blocks, dt_of[c], sigma[c], mode, dof, m.stride, phi=raw[c] + shift[c])
+                out[c].bic = bic
     return out

@@ -24,7 +24,7 @@ from semidae.core.common.progress import Progress, scaled, silent
 from semidae.core.numerics.dae import DEG
 from semidae.core.models.description import ModelDescription, default_description, describe_model, parse_description
 from semidae.core.diagnose import detect, locate, outliers
-from semidae.core.diagnose.noise import MODES as NOISE_MODES, Prewhitener, noise_models
+from semidae.core.diagnose.noise import MODES as NOISE_MODES, Prewhitener, innovation_likelihood, noise_models
 from semidae.core.diagnose.neural_formula import is_neural, neural_to_formula
 from semidae.core.diagnose.effects import library
 from semidae.core.diagnose.residuals import (EST_STATES, FitResult, HypothesisObjective, Term, channel_strides, fit,
@@ -229,7 +229,7 @@ def joint_noise_bic(f: FitResult, pw: Prewhitener) -> float:
     """BIC of a fitted hypothesis with its own noise model (the prediction-error criterion).
 
     Each channel's AR(p) model is re-estimated on this hypothesis' residual, p by BIC
-    (:func:`semidae.core.diagnose.noise.noise_models`, same samples for every hypothesis), and the
+    (:func:`semidae.core.diagnose.noise.innovation_likelihood`, same samples for every hypothesis), and the
     concentrated likelihood Σ_c (n_c ln σ̂²_{e,c} + p_c ln n_c) replaces the χ²; the prior rows and
     (P + onsets) ln K are added as in :attr:`FitResult.bic`. A shape the library misses no longer
     hides in a noise model fitted to the nominal residual: a hypothesis that explains it leaves a
@@ -238,10 +238,7 @@ def joint_noise_bic(f: FitResult, pw: Prewhitener) -> float:
     if pw.identity:
         return f.bic
     obj = f.objective
-    sc_dt = [r.dt_s for r in obj.recs]
-    models = noise_models(f.data_residual(), pw.rows, pw.n_rows, sc_dt, obj.sigma, pw.mode, None, pw.outlier,
-                          pw.present, {c: m.stride for c, m in pw.models.items()}, debias=False)
-    like = sum(min(b for b in m.bic if b is not None) for m in models.values() if any(b is not None for b in m.bic))
+    like = innovation_likelihood(f.data_residual(), pw, [r.dt_s for r in obj.recs], obj.sigma)
     prior = f.residual[obj.n_data:]
     return float(like + prior @ prior) + (f.n_params + f.n_onsets) * np.log(f.n_samples)
 
@@ -321,7 +318,7 @@ def diagnose(recordings: Sequence, holdouts: Sequence = (), description: ModelDe
 
         return diagnose_model(fm, recordings, holdouts, test, calibrate=calibrate, exclude=exclude,
                               sigma=sigma if sigma is not None else "data", budget_s=max(budget_s, 120.0),
-                              progress=progress)
+                              progress=progress, noise_model=noise_model, robust=robust)
     if test or calibrate:
         raise ValueError("test and calibrate apply to a model file (docs/model-file.md), not to the "
                          "vehicle's description")
@@ -751,7 +748,7 @@ def diagnose_to_dir(paths: Sequence[str | Path], out_dir: str | Path, holdouts: 
         read = [[read_recording(Path(p), name=Path(p).stem, schema=schema) for p in group]
                 for group in (paths, holdouts, test)]
         res = diagnose(read[0], read[1], fm, progress, test=read[2], calibrate=calibrate, exclude=exclude,
-                       sigma=None if sigma == "data" else sigma)
+                       sigma=None if sigma == "data" else sigma, noise_model=noise_model, robust=robust)
         return write_outputs(res, out_dir, [r.name for r in read[1]], figures=figures)
     recs = [read_recording(Path(p), name=Path(p).stem) for p in paths]
     hold = [read_recording(Path(p), name=Path(p).stem) for p in holdouts]

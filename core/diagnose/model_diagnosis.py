@@ -12,7 +12,11 @@ Pipeline (docs/diagnosis-any-model.md):
    fitted and chosen on the first three quarters and the fitted model runs free through the rest.
 3. **Detection** (:mod:`semidae.core.diagnose.detect`): variance-ratio whiteness of the residual,
    the score test of the library (Bonferroni over hypotheses and onset positions), the input
-   cross-correlation with every control. Any rejection at level 0.001 is a mismatch.
+   cross-correlation with every control. Any rejection at level 0.001 is a mismatch. Before it,
+   spikes are down-weighted (``robust="huber"``: the training's Huber weights, frozen for every
+   later fit) and the per-channel AR noise models of :mod:`semidae.core.diagnose.noise` are fitted
+   to the nominal residual with the screening's columns removed (``noise_model``); the tests and
+   the score tests then run on the whitened residual and columns, outliers left out.
 4. **Screening** (:func:`semidae.core.diagnose.model_fit.screen`): score tests of every linear
    hypothesis from the start and from an onset on a grid; sensor delays by their signature −ẏ.
 5. **Fits**: the most promising linear hypotheses and every nonlinear one (control lag and delay,
@@ -44,15 +48,19 @@ import numpy as np
 from semidae.core.common.progress import Progress, silent
 from semidae.core.diagnose import detect
 from semidae.core.diagnose import hypotheses as hy
-from semidae.core.diagnose.model_fit import (HypFit, Setting, Term, constant_quick_gain, delta_bic, fit_constant_profiled,
-                                             fit_delay, fit_terms, objective_for, residual_blocks, screen, truncated)
+from semidae.core.diagnose.model_fit import (HypFit, Setting, Term, constant_quick_gain, data_residual, delta_bic,
+                                             fit_constant_profiled, fit_delay, fit_terms, objective_for,
+                                             residual_blocks, rows_transform, screen, truncated)
+from semidae.core.diagnose.noise import MODES as NOISE_MODES, Prewhitener, innovation_likelihood, noise_models
+from semidae.core.diagnose.outliers import HUBER_K, OUTLIER_Z, ROBUST
 from semidae.core.diagnose import model_locate
 from semidae.core.diagnose.model_neural import formula_of, neural_step, physical_drivers
 from semidae.core.diagnose.model_report import (corrected_file, describe, holdout_overlay, holdout_summary,
                                                 residual_overlay)
 from semidae.core.diagnose.residuals import estimate_noise
 from semidae.core.diagnose.select import MIN_DBIC, improves, linearised_dbic
-from semidae.core.learning.train import Objective, Recorded, levenberg_marquardt, recorded_from
+from semidae.core.learning.train import (Objective, Recorded, levenberg_marquardt, present_samples, recorded_from,
+                                          robust_weights)
 from semidae.core.models import model_edit as me
 from semidae.core.models.model_builder import FileModel
 from semidae.core.numerics.dae import SemidaeError
@@ -100,25 +108,93 @@ def _switches(u: np.ndarray) -> np.ndarray:
     return np.concatenate([[0], np.cumsum(np.any(u[1:] != u[:-1], axis=1))]).astype(float)
 
 
-def whiteness(f: HypFit) -> dict:
-    recs = f.objective.recordings
-    return detect.whiteness_test([(e, _switches(recs[i].u)) for i, c, e in residual_blocks(f)], level=LEVEL)
+def _whitened_blocks(f: HypFit, pw: Prewhitener | None) -> list[tuple[int, str, np.ndarray, np.ndarray | None]]:
+    """(recording, channel, whitened residual, valid rows) per block; the plain residual without ``pw``."""
+    if pw is None:
+        return [(i, c, e, None) for i, c, e in residual_blocks(f)]
+    return pw.blocks(data_residual(f))
 
 
-def mismatch_test(f: HypFit, scores, n_onsets: int) -> dict:
+def whiteness(f: HypFit, pw: Prewhitener | None = None) -> dict:
+    """The variance-ratio test on the fit's residual, whitened by the noise model ``pw`` (outliers left out)."""
     recs = f.objective.recordings
-    white = whiteness(f)
+    return detect.whiteness_test([(e, _switches(recs[i].u), v) for i, c, e, v in _whitened_blocks(f, pw)],
+                                 level=LEVEL)
+
+
+def mismatch_test(f: HypFit, scores, n_onsets: int, pw: Prewhitener | None = None) -> dict:
+    """The three tests of :mod:`semidae.core.diagnose.detect` on the residual whitened by ``pw``
+    (each control prefiltered by the same channel filter); ``scores`` from the whitened screening."""
+    recs = f.objective.recordings
+    white = whiteness(f, pw)
     series = []
-    for i, c, e in residual_blocks(f):
+    for i, c, e, v in _whitened_blocks(f, pw):
         u = recs[i].u
         for k in range(u.shape[1]):
-            series.append((e, np.ones(len(e), bool), u[:, k] - u[:, k].mean()))
+            uk = u[:, k] - u[:, k].mean()
+            series.append((e, np.ones(len(e), bool) if v is None else v, uk if pw is None else pw.models[c].whiten(uk)))
     inp = detect.input_correlation_test(series, level=LEVEL)
     score = detect.score_test(scores, n_onsets, level=LEVEL)
     return {"reject": bool(white["reject"] or score["reject"] or inp["reject"]),
-            "decision": "reject the nominal model if any of the three tests rejects at level 0.001 (family ≤ 0.003)",
+            "decision": "reject the nominal model if any of the three tests rejects at level 0.001 (family ≤ 0.003)"
+                        + ("" if pw is None or pw.identity else
+                           ", on residuals whitened by the noise model, outliers left out"),
             "whiteness": white, "score": score, "input_correlation": inp,
             "statistic": white["statistic"], "threshold": white["threshold"]}
+
+
+def _far_from_white(w: dict) -> bool:
+    """The vehicle's rule for a neural term: whiteness rejected at over 3× its threshold."""
+    return bool(w["reject"] and w["statistic"] > 3 * w["threshold"])
+
+
+def _joint_noise_bic(pw: Prewhitener):
+    """HypFit -> BIC with the fit's own noise model: :func:`semidae.core.diagnose.noise.innovation_likelihood`
+    of its data residual, plus its prior and ridge rows, plus (hypothesis parameters) ln K."""
+    def bic(f: HypFit) -> float:
+        recs = f.objective.recordings
+        r = data_residual(f)
+        rest = f.r[len(r):]
+        K = present_samples(recs)
+        return (innovation_likelihood(r, pw, [x.dt_s for x in recs], f.objective.sigma) + float(rest @ rest)
+                + f.n_hyp * np.log(K))
+    return bic
+
+
+def robust_nominal(setting: Setting, nominal: HypFit, robust: str) -> tuple[HypFit, list[dict]]:
+    """Huber weights from the nominal fit's spike scores (:func:`semidae.core.learning.train.robust_weights`,
+    the training's), put on ``setting`` for every later fit, and the nominal model refitted with
+    them (one IRLS step; the weights then frozen): (fit, outlier list)."""
+    if robust == "none":
+        return nominal, []
+    w, listed = robust_weights(nominal.objective, nominal.theta)
+    if np.all(w == 1.0):
+        return nominal, listed
+    setting.row_weight = w
+    return fit_terms(setting, [], nominal, max_iterations=20) or nominal, listed
+
+
+def noise_of(setting: Setting, nominal: HypFit, info: dict, mode: str, listed: list[dict]) -> Prewhitener:
+    """Per-channel AR(p) noise models of the nominal residual with the screening's hypothesis
+    columns and nuisance basis removed (:func:`semidae.core.diagnose.noise.noise_models`, as for the
+    vehicle), and their prewhitening; outliers (``listed``) are left out."""
+    recs = nominal.objective.recordings
+    rows = [(i, c) for i, r in enumerate(recs) for c in sorted(r.observed)]
+    n_rows = [len(recs[i].observed[c]) for i, c in rows]
+    nd = int(sum(n_rows))
+    starts = dict(zip(rows, np.cumsum([0] + n_rows[:-1]).astype(int)))
+    index = {r.name: i for i, r in enumerate(recs)}
+    mask = np.zeros(nd, bool)
+    for o in listed:
+        mask[starts[(index[o["recording"]], o["channel"])] + o["row"]] = True
+    w = setting.row_weight
+    cols = [info["Q"][:nd]] + [v[:nd] for v in info["columns"].values()]
+    explain = np.concatenate(cols, axis=1)
+    if w is not None:
+        explain = explain / w[:, None]
+    models = noise_models(data_residual(nominal), rows, n_rows, [r.dt_s for r in recs], nominal.objective.sigma,
+                          mode, explain, mask)
+    return Prewhitener(rows, n_rows, models, mask, None, mode)
 
 
 # ------------------------------------------------------------------------------ selection
@@ -390,7 +466,7 @@ def _test_errors(f: HypFit, test: Sequence[Recorded]) -> dict:
 def diagnose_model(fm: FileModel, recordings: Sequence, holdouts: Sequence = (), test: Sequence = (), *,
                    calibrate: Sequence[str] = (), sigma: str | dict = "data", exclude: Sequence[str] = (),
                    max_effects: int = 3, min_dbic: float = MIN_DBIC, budget_s: float = 120.0,
-                   progress: Progress | None = None) -> dict:
+                   progress: Progress | None = None, noise_model: str = "auto", robust: str = "huber") -> dict:
     """Diagnose the mismatch between a model file and recordings (see the module docstring).
 
     Parameters
@@ -401,6 +477,10 @@ def diagnose_model(fm: FileModel, recordings: Sequence, holdouts: Sequence = (),
     sigma : "data" (default: estimated from the recordings), "file" (the outputs' declared σ) or a
         dict channel -> σ (boundary units)
     exclude : hypothesis ids or kinds left out of the library
+    noise_model : ``auto``, ``ar`` or ``white``: the per-channel AR noise models of
+        :mod:`semidae.core.diagnose.noise`, as for the vehicle (the tests on whitened residuals)
+    robust : ``huber`` (spikes found by the training's score, down-weighted in every fit, listed,
+        left out of the tests) or ``none``
 
     Returns
     -------
@@ -411,6 +491,10 @@ def diagnose_model(fm: FileModel, recordings: Sequence, holdouts: Sequence = (),
     for a in fm.alternatives:  # alternatives switched on are the nominal model
         spec = me.apply_alternative(spec, a)
     calibrate = _check_calibrate(fm, calibrate)
+    if noise_model not in NOISE_MODES:
+        raise ValueError(f"noise_model: must be one of {', '.join(NOISE_MODES)}, got {noise_model!r}")
+    if robust not in ROBUST:
+        raise ValueError(f"robust: must be one of {', '.join(ROBUST)}, got {robust!r}")
     if not recordings:
         raise ValueError("recordings: at least one recording is needed")
     obs = _channels(fm, recordings[0])
@@ -445,8 +529,15 @@ def diagnose_model(fm: FileModel, recordings: Sequence, holdouts: Sequence = (),
     T1 = min(r.t0_s + r.dt_s * r.n_steps for r in fit_recs)
     grid = list(np.linspace(T0, T1, N_ONSETS + 2)[1:-1])
     say(0.15, "screening the hypotheses")
-    scores, _ = screen(setting, nominal, hyps, grid)
-    test_res = mismatch_test(nominal, scores, len(grid))
+    nominal, outlier_list = robust_nominal(setting, nominal, robust)
+    nominal.profile["_setting"] = setting
+    scores, info = screen(setting, nominal, hyps, grid)
+    pw = noise_of(setting, nominal, info, noise_model, outlier_list)
+    if not pw.identity:  # the score tests in generalised least squares
+        scores, _ = screen(setting, nominal, hyps, grid, rows_transform(pw, pw.valid.size, setting.row_weight))
+    for o in outlier_list:  # sizes in σ of the noise itself
+        o["size_sigma"] /= pw.models[o["channel"]].marginal_sigma_units()
+    test_res = mismatch_test(nominal, scores, len(grid), pw)
     detected = test_res["reject"]
     located = _locate(FileModel(nominal.fm.model, nominal.fm.setup, spec, nominal.fm.sigma, nominal.fm.estimated,
                                 nominal.fm.prior_sigma, (), nominal.fm.equations), nominal, hyps, scores)
@@ -455,12 +546,16 @@ def diagnose_model(fm: FileModel, recordings: Sequence, holdouts: Sequence = (),
         say(0.3, "fitting hypotheses")
         singles, best, path = select(setting, nominal, hyps, scores, grid, max_effects=max_effects,
                                      min_dbic=min_dbic, budget_s=budget_s, say=say)
-        rest = whiteness(best or nominal)
-        if best is None or (rest["reject"] and rest["statistic"] > 3 * rest["threshold"]):
-            neural, neural_rows = neural_step(setting, fm, nominal, best, located, min_dbic, say)
+        rest = whiteness(best or nominal, pw)
+        if best is None or _far_from_white(rest) or (not pw.identity and _far_from_white(whiteness(best or nominal))):
+            # the second: structure only the noise model calls noise (it was fitted to the nominal
+            # residual, so a function the library misses is partly absorbed as colour); the
+            # neural terms are then judged with their own noise models (prediction-error BIC)
+            neural, neural_rows = neural_step(setting, fm, nominal, best, located, min_dbic, say,
+                                              None if pw.identity else _joint_noise_bic(pw))
             if neural is not None:
                 best = neural
-                rest = whiteness(best)
+                rest = whiteness(best, pw)
     final = best or nominal
     final.profile["_setting"] = setting
     formula = None
@@ -531,9 +626,17 @@ def diagnose_model(fm: FileModel, recordings: Sequence, holdouts: Sequence = (),
         "mismatch_detected": bool(detected),
         "verdict": "mismatch detected" if detected else "no significant mismatch",
         "test": {**test_res, "after_correction": rest, "test_recordings": test_out},
-        "noise": {"sigma": sig, "estimated_from_data": sigma == "data", "model": "white",
-                  "note": "σ per channel from second differences of the recordings (masks at control switches)"
-                  if sigma == "data" else "σ as given"},
+        "noise": {"sigma": sig, "estimated_from_data": sigma == "data", "model": noise_model,
+                  "channels": {c: m.summary() for c, m in pw.models.items()},
+                  "robust": robust, "huber_k": HUBER_K if robust == "huber" else None,
+                  "outlier_threshold_z": OUTLIER_Z if robust == "huber" else None,
+                  "n_outliers": len(outlier_list), "outliers": outlier_list[:500],
+                  "note": ("sigma: per channel from second differences of the recordings (masks at control switches)"
+                           if sigma == "data" else "sigma: as given") +
+                          "; channels: the noise model, AR(p) per channel fitted to the nominal residual with what "
+                          "the hypotheses and the initial states can explain removed, p ≤ 5 by BIC (sigma the σ "
+                          "of the noise, innovation_sigma that of its white driver, boundary units); outliers: "
+                          "samples treated as spikes, size in σ of the noise"},
         "located": located_rep,
         "residual_map": located["residual_map"],
         "explanation": expl,

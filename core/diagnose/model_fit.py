@@ -21,7 +21,7 @@ on the grid, with each hypothesis' step switched on there.
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
-from typing import Sequence
+from typing import Callable, Sequence
 
 import numpy as np
 
@@ -59,6 +59,8 @@ class Setting:
     ridge: float = 1.0
     failures: list[dict] = field(default_factory=list)
     profiles: dict[str, tuple[float, float]] = field(default_factory=dict)  # constant_profile's, quick gains' cache
+    #: (n_data,) Huber √weights of the data rows of ``recs`` (spikes down-weighted), or None
+    row_weight: np.ndarray | None = None
 
     @property
     def K(self) -> int:
@@ -109,13 +111,22 @@ class HypFit:
         self.objective.use(self.theta)
 
 
+def data_residual(f: HypFit) -> np.ndarray:
+    """(n_data,) (prediction − recorded)/σ of a fit's data rows, without the robust weights."""
+    nd = sum(len(r.observed[c]) for r in f.objective.recordings for c in r.observed)
+    w = f.objective.row_weight
+    return f.r[:nd] / w if w is not None else f.r[:nd].copy()
+
+
 def residual_blocks(f: HypFit) -> list[tuple[int, str, np.ndarray]]:
-    """(recording index, channel, residual (N+1,) in noise units) of a fit, residual order."""
+    """(recording index, channel, residual (N+1,) in noise units, without robust weights) of a fit,
+    residual order."""
     pos, out = 0, []
-    for i, r in enumerate(f.objective.recordings):
-        for c in sorted(r.observed):
-            n = len(r.observed[c])
-            out.append((i, c, f.r[pos:pos + n]))
+    r = data_residual(f)
+    for i, rec in enumerate(f.objective.recordings):
+        for c in sorted(rec.observed):
+            n = len(rec.observed[c])
+            out.append((i, c, r[pos:pos + n]))
             pos += n
     return out
 
@@ -145,6 +156,7 @@ def objective_for(setting: Setting, terms: Sequence[Term], recs: Sequence[Record
     """(edited spec, FileModel, Objective) of ``terms``; ``fitted`` False: only initial states free."""
     spec = edited(setting.spec, terms)
     fm = build_file_model(spec)
+    recs_given = recs
     recs = prepared(setting, terms, fm, recs)
     if fitted:
         names = list(setting.calibrate)
@@ -157,6 +169,8 @@ def objective_for(setting: Setting, terms: Sequence[Term], recs: Sequence[Record
     penalty = _block_penalty(fm.model, sel) if modules else None
     obj = Objective(fm.model, fm.setup, sel, recs, sigma=setting.sigma, initial_states=fm.estimated,
                     initial_prior_sigma=fm.prior_sigma, ridge=setting.ridge if modules else 0.0, penalty=penalty)
+    if setting.row_weight is not None and recs_given is None:  # the rows the weights were found on
+        obj.row_weight = setting.row_weight
     return spec, fm, obj
 
 
@@ -339,12 +353,16 @@ def linear_kinds() -> tuple[str, ...]:
     return ("constant", "additive", "sensor_bias", "sensor_scale", "control_bias")
 
 
-def _augmented_columns(setting: Setting, nominal: HypFit, hyps: Sequence[Hypothesis], onset: float | None):
-    """(r0, Q, {hypothesis id: (K, p) columns}) of one RTRL pass of the augmented file."""
+def _augmented_columns(setting: Setting, nominal: HypFit, hyps: Sequence[Hypothesis], onset: float | None,
+                       transform: Callable | None = None):
+    """(r0, Q, {hypothesis id: (K, p) columns}) of one RTRL pass of the augmented file
+    (``transform`` applied to r and J first: the prewhitening, :func:`rows_transform`)."""
     terms = [Term(h, onset) for h in hyps]
     spec, fm, obj = objective_for(setting, terms)
     th = start_theta(obj, fm, terms, nominal)
     r, J = feasible_residuals(obj, th, jacobian=True)
+    if transform is not None:
+        r, J = transform(r), transform(J)
     names = obj.parameter_names()
     nuis = [names.index(c) for c in setting.calibrate] + list(range(obj.n_model, obj.n_params))
     cols = {t.hyp.id: J[:, [names.index(p.name) for p in t.params]] for t in terms}
@@ -365,12 +383,28 @@ def delay_column(obj: Objective, th: np.ndarray, K_rows: int, channel: str) -> n
     return col
 
 
-def screen(setting: Setting, nominal: HypFit, hyps: Sequence[Hypothesis], onset_grid: Sequence[float]) \
-        -> tuple[list[Score], dict]:
+def rows_transform(pw, n_data: int, row_weight: np.ndarray | None = None) -> Callable:
+    """A transform of residual vectors (K,) or Jacobians (K, P) whose first ``n_data`` rows are data:
+    the robust weights divided out and the prewhitening ``pw``
+    (:class:`semidae.core.diagnose.noise.Prewhitener`) applied there; prior and ridge rows kept."""
+    def apply(x: np.ndarray) -> np.ndarray:
+        x = np.asarray(x, float)
+        out = x.copy()
+        d = x[:n_data]
+        if row_weight is not None:
+            d = d / (row_weight[:, None] if d.ndim == 2 else row_weight)
+        out[:n_data] = pw(d)
+        return out
+    return apply
+
+
+def screen(setting: Setting, nominal: HypFit, hyps: Sequence[Hypothesis], onset_grid: Sequence[float],
+           transform: Callable | None = None) -> tuple[list[Score], dict]:
     """Score tests of the linear hypotheses (from the start and, on ``onset_grid``, from an onset)
-    and of sensor delays; returns (scores, the screening's residual and basis for reports)."""
+    and of sensor delays; returns (scores, the screening's residual, basis and columns).
+    ``transform`` (:func:`rows_transform`): the score tests in generalised least squares."""
     lin = [h for h in hyps if h.kind in linear_kinds()]
-    r0, Q, cols, obj, th = _augmented_columns(setting, nominal, lin, None)
+    r0, Q, cols, obj, th = _augmented_columns(setting, nominal, lin, None, transform)
     scores = {}
     for h in lin:
         g, coef = projected_gain(r0, Q, cols[h.id])
@@ -380,13 +414,14 @@ def screen(setting: Setting, nominal: HypFit, hyps: Sequence[Hypothesis], onset_
         if h.kind == "sensor_delay":
             col = channel_column(obj.model, h.target)
             if col in obj.channels:
-                g, coef = projected_gain(r0, Q, delay_column(obj, th, K_rows, col)[:, None])
+                dc = delay_column(obj, th, K_rows, col)[:, None]
+                g, coef = projected_gain(r0, Q, dc if transform is None else transform(dc))
                 scores[h.id] = Score(h, g, g, None, 1, coef)
     onset_hyps = [h for h in lin if h.onset]
     profiles: dict[str, list] = {h.id: [] for h in onset_hyps}
     for t_on in onset_grid:
         try:
-            r_o, Q_o, cols_o, _, _ = _augmented_columns(setting, nominal, onset_hyps, float(t_on))
+            r_o, Q_o, cols_o, _, _ = _augmented_columns(setting, nominal, onset_hyps, float(t_on), transform)
         except (SemidaeError, ValueError):
             continue
         for h in onset_hyps:
@@ -400,7 +435,7 @@ def screen(setting: Setting, nominal: HypFit, hyps: Sequence[Hypothesis], onset_
         s.profile = {"onset_s": [p[0] for p in prof], "gain": [float(p[1][0]) for p in prof]}
         if g_best > s.gain_from_start + np.log(K):  # an onset pays for its one extra number
             s.gain, s.onset_s, s.coef = g_best, t_best, coef
-    return list(scores.values()), {"r0": r0, "Q": Q, "objective": obj, "theta": th}
+    return list(scores.values()), {"r0": r0, "Q": Q, "objective": obj, "theta": th, "columns": cols}
 
 
 def truncated(rec: Recorded, n: int) -> Recorded:

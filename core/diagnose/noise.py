@@ -341,3 +341,14 @@ def noise_models(residual: np.ndarray, rows, n_rows, dt: list[float], sigma: dic
                 out[c] = fit_ar(c, blocks, dt_of[c], sigma[c], mode, dof, m.stride, phi=raw[c] + shift[c])
                 out[c].bic = bic
     return out
+
+
+def innovation_likelihood(residual: np.ndarray, pw: Prewhitener, dt: list[float], sigma: dict[str, float]) -> float:
+    """Σ_c min_p (n_c ln σ̂²_{e,c}(p) + p ln n_c): the concentrated −2 log-likelihood of a residual
+    (K,) (noise units, ``pw``'s block layout) under AR noise models refitted on it, each channel's
+    order by BIC (``pw.mode``; the same samples and masks as ``pw``, no bias correction). The
+    prediction-error criterion of a hypothesis with its own noise model (Ljung, §7.3)."""
+    models = noise_models(residual, pw.rows, pw.n_rows, dt, sigma, pw.mode, None, pw.outlier, pw.present,
+                          {c: m.stride for c, m in pw.models.items()}, debias=False)
+    return float(sum(min(b for b in m.bic if b is not None) for m in models.values()
+                     if any(b is not None for b in m.bic)))

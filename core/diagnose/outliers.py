@@ -23,7 +23,8 @@ __all__ = ["HUBER_K", "OUTLIER_Z", "ROBUST", "SWITCH_ROWS", "spike_scores", "fin
 
 def find_outliers(residual: np.ndarray, rows, n_rows, recs, names=None) -> tuple[np.ndarray, np.ndarray, list[dict]]:
     """Huber √weights (K,), outlier mask (K,) and the list for the report, over stacked blocks
-    (one per (recording, channel), on the time grid; missing samples are neither scored nor listed)."""
+    (one per (recording, channel), on the time grid; missing samples are neither scored nor listed).
+    ``recs``: the vehicle's recordings (control α) or a model file's (controls ``u``)."""
     K = len(residual)
     sw = np.ones(K)
     mask = np.zeros(K, bool)
@@ -32,7 +33,7 @@ def find_outliers(residual: np.ndarray, rows, n_rows, recs, names=None) -> tuple
     for (i, c), m in zip(rows, n_rows):
         rec = recs[i]
         present = rec.present(c) if hasattr(rec, "present") else None
-        z, dev = spike_scores(residual[s:s + m], rec.alpha_rad, present)
+        z, dev = spike_scores(residual[s:s + m], rec.alpha_rad if rec.alpha_rad is not None else rec.u, present)
         w = huber_weight(z)
         sw[s:s + m] = np.sqrt(w)
         big = np.abs(z) > OUTLIER_Z

@@ -86,7 +86,7 @@ def cmd_diagnose_file(args) -> int:
 
     try:
         res = diagnose_model(fm, recs, hold, test, calibrate=args.calibrate or (), exclude=args.exclude or (),
-                             sigma=args.sigma, progress=progress)
+                             sigma=args.sigma, progress=progress, noise_model=args.noise_model, robust=args.robust)
     except ValueError as exc:
         msg = str(exc)
         option = "--calibrate" if msg.startswith("calibrate:") else "--sigma" if msg.startswith("sigma") else None

@@ -1,0 +1,122 @@
+"""False alarms of the model-file diagnosis under coloured noise and spikes (issue 13, item 4).
+
+Null recordings of tests/support/heater.toml (the nominal file is the truth; 400 samples of
+10 s, heater power in random steps held 30 samples, :mod:`semidae.core.data.model_truth` noise
+free), corrupted by :mod:`benchmarks._corrupt`'s AR(1) noise of the file's declared σ with lag-1
+correlation ρ, or white noise with 1 % of the samples replaced by ±20 σ spikes; ``--recordings``
+per condition (default 50), each diagnosed by
+:func:`semidae.core.diagnose.model_diagnosis.diagnose_model` with ``noise_model="auto"``,
+``robust="huber"`` (the defaults). The mismatch test's nominal family level is 3 × 0.001; a
+condition passes when its alarm count is within the binomial 99 % upper bound of n recordings at
+that level. The white-noise-only pipeline (``noise_model="white", robust="none"``, what the
+model-file diagnosis was before) runs on the first ``--peer-recordings`` (default 10).
+
+Usage: python benchmarks/bench_diagnose_model_calibration.py [--quick] [--recordings N]
+       [--peer-recordings N] [--conditions NAME ...]
+Prints a table on stderr and one JSON line on stdout.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+
+import numpy as np
+
+from _common import ROOT, emit
+from _corrupt import ar1_noise
+from bench_diagnose_calibration import LEVEL, binomial_bound
+
+from semidae.core.data.model_truth import random_steps, recording
+from semidae.core.diagnose.model_diagnosis import diagnose_model
+from semidae.core.models.model_builder import load_model
+
+MODEL = ROOT / "tests" / "support" / "heater.toml"
+#: name -> (AR(1) ρ, spike fraction)
+CONDITIONS = {"white": (0.0, 0.0), "ar1_0.3": (0.3, 0.0), "ar1_0.7": (0.7, 0.0), "ar1_0.9": (0.9, 0.0),
+              "spikes_1pct": (0.0, 0.01)}
+STEPS, HOLD = 400, 30
+
+
+def null_recording(fm, rho: float, spikes: float, seed: int):
+    """A null recording of the heater with AR(1) noise (marginal σ the file's) and spikes."""
+    u = random_steps(fm, STEPS, seed, hold=HOLD)
+    rec = recording(fm.spec, fm, u, seed, f"null{seed}", noise=0.0)
+    rng = np.random.default_rng(seed + 90001)
+    injected = 0
+    for c, sigma in fm.sigma.items():
+        x = rec.columns[c] + sigma * ar1_noise(len(rec.columns[c]), rho, rng)
+        if spikes:
+            k = rng.choice(len(x), size=int(round(spikes * len(x))), replace=False)
+            x[k] += rng.choice([-1.0, 1.0], size=len(k)) * 20.0 * sigma
+            injected += len(k)
+        rec.columns[c] = x
+    return rec, injected
+
+
+def runs(fm, name: str, rho: float, spikes: float, n: int, peer: int) -> dict:
+    alarms, peer_alarms, named, cpu, peer_cpu, outl, orders, lag1, injected = 0, 0, [], [], [], [], [], [], 0
+    for k in range(n):
+        rec, inj = null_recording(fm, rho, spikes, 3000 + k)
+        injected += inj
+        c0 = time.process_time()
+        rep = diagnose_model(fm, [rec])
+        cpu.append(time.process_time() - c0)
+        alarms += bool(rep["mismatch_detected"])
+        named += [e.get("id", "") for e in rep["explanation"]]
+        outl.append(rep["noise"]["n_outliers"])
+        ch = list(rep["noise"]["channels"].values())
+        orders += [v["order"] for v in ch]
+        lag1 += [v["lag1_correlation"] for v in ch]
+        if k < peer:
+            c0 = time.process_time()
+            rp = diagnose_model(fm, [rec], noise_model="white", robust="none")
+            peer_cpu.append(time.process_time() - c0)
+            peer_alarms += bool(rp["mismatch_detected"])
+    bound = binomial_bound(n, LEVEL)
+    row = {"condition": name, "rho": rho, "spike_fraction": spikes, "recordings": n, "alarms": alarms,
+           "rate": alarms / n, "bound_99": bound, "within_level": alarms <= bound, "named_as_physics": sorted(set(named)),
+           "mean_outliers": float(np.mean(outl)), "injected_spikes_per_recording": injected / n,
+           "mean_ar_order": float(np.mean(orders)), "mean_lag1_correlation": float(np.mean(lag1)),
+           "cpu_s_median": float(np.median(cpu))}
+    if peer:
+        row.update(white_only_recordings=min(peer, n), white_only_alarms=peer_alarms,
+                   white_only_cpu_s_median=float(np.median(peer_cpu)))
+    return row
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--quick", action="store_true", help="3 recordings per condition")
+    ap.add_argument("--recordings", type=int, default=None)
+    ap.add_argument("--peer-recordings", type=int, default=None)
+    ap.add_argument("--conditions", nargs="*", choices=list(CONDITIONS))
+    a = ap.parse_args(argv)
+    n = a.recordings or (3 if a.quick else 50)
+    peer = a.peer_recordings if a.peer_recordings is not None else min(n, 3 if a.quick else 10)
+    fm = load_model(MODEL)
+    t0 = time.perf_counter()
+    rows = []
+    for name, (rho, spk) in CONDITIONS.items():
+        if a.conditions and name not in a.conditions:
+            continue
+        row = runs(fm, name, rho, spk, n, peer)
+        rows.append(row)
+        print(f"{name:12s} alarms {row['alarms']:3d}/{n} (99% bound {row['bound_99']}) white-only pipeline "
+              f"{row.get('white_only_alarms', '-')}/{row.get('white_only_recordings', 0)}  outliers/rec "
+              f"{row['mean_outliers']:.1f} (spikes {row['injected_spikes_per_recording']:.1f})  AR order "
+              f"{row['mean_ar_order']:.2f}, lag-1 {row['mean_lag1_correlation']:.2f}  named {row['named_as_physics']}",
+              file=sys.stderr, flush=True)
+    emit({"benchmark": "diagnose_model_calibration", "issue": 13, "model": "tests/support/heater.toml",
+          "quick": a.quick, "level": LEVEL,
+          "summary": {"conditions_within_level": f"{sum(r['within_level'] for r in rows)}/{len(rows)}",
+                      "alarms": {r["condition"]: f"{r['alarms']}/{r['recordings']}" for r in rows},
+                      "white_only_alarms": {r["condition"]: f"{r['white_only_alarms']}/{r['white_only_recordings']}"
+                                            for r in rows if "white_only_alarms" in r}},
+          "null": rows, "wall_s": time.perf_counter() - t0})
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

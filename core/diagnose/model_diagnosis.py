@@ -51,7 +51,7 @@ from semidae.core.diagnose import hypotheses as hy
 from semidae.core.diagnose.model_fit import (HypFit, Setting, Term, constant_quick_gain, data_residual, delta_bic,
                                              fit_constant_profiled, fit_delay, fit_terms, objective_for,
                                              residual_blocks, rows_transform, screen, truncated)
-from semidae.core.diagnose.noise import MODES as NOISE_MODES, Prewhitener, innovation_likelihood, noise_models
+from semidae.core.diagnose.noise import MODES as NOISE_MODES, Prewhitener, noise_models
 from semidae.core.diagnose.outliers import HUBER_K, OUTLIER_Z, ROBUST
 from semidae.core.diagnose import model_locate
 from semidae.core.diagnose.model_neural import formula_of, neural_step, physical_drivers
@@ -59,8 +59,7 @@ from semidae.core.diagnose.model_report import (corrected_file, describe, holdou
                                                 residual_overlay)
 from semidae.core.diagnose.residuals import estimate_noise
 from semidae.core.diagnose.select import MIN_DBIC, improves, linearised_dbic
-from semidae.core.learning.train import (Objective, Recorded, levenberg_marquardt, present_samples, recorded_from,
-                                          robust_weights)
+from semidae.core.learning.train import Objective, Recorded, levenberg_marquardt, recorded_from, robust_weights
 from semidae.core.models import model_edit as me
 from semidae.core.models.model_builder import FileModel
 from semidae.core.numerics.dae import SemidaeError
@@ -146,19 +145,6 @@ def mismatch_test(f: HypFit, scores, n_onsets: int, pw: Prewhitener | None = Non
 def _far_from_white(w: dict) -> bool:
     """The vehicle's rule for a neural term: whiteness rejected at over 3× its threshold."""
     return bool(w["reject"] and w["statistic"] > 3 * w["threshold"])
-
-
-def _joint_noise_bic(pw: Prewhitener):
-    """HypFit -> BIC with the fit's own noise model: :func:`semidae.core.diagnose.noise.innovation_likelihood`
-    of its data residual, plus its prior and ridge rows, plus (hypothesis parameters) ln K."""
-    def bic(f: HypFit) -> float:
-        recs = f.objective.recordings
-        r = data_residual(f)
-        rest = f.r[len(r):]
-        K = present_samples(recs)
-        return (innovation_likelihood(r, pw, [x.dt_s for x in recs], f.objective.sigma) + float(rest @ rest)
-                + f.n_hyp * np.log(K))
-    return bic
 
 
 def robust_nominal(setting: Setting, nominal: HypFit, robust: str) -> tuple[HypFit, list[dict]]:
@@ -549,10 +535,10 @@ def diagnose_model(fm: FileModel, recordings: Sequence, holdouts: Sequence = (),
         rest = whiteness(best or nominal, pw)
         if best is None or _far_from_white(rest) or (not pw.identity and _far_from_white(whiteness(best or nominal))):
             # the second: structure only the noise model calls noise (it was fitted to the nominal
-            # residual, so a function the library misses is partly absorbed as colour); the
-            # neural terms are then judged with their own noise models (prediction-error BIC)
-            neural, neural_rows = neural_step(setting, fm, nominal, best, located, min_dbic, say,
-                                              None if pw.identity else _joint_noise_bic(pw))
+            # residual, so a function no hypothesis has is partly absorbed as colour). The choice
+            # stays the plain BIC's, as in the forward selection: refitting an AR model to each
+            # hypothesis' residual lets a slow AR(3) pass for the missing function here
+            neural, neural_rows = neural_step(setting, fm, nominal, best, located, min_dbic, say)
             if neural is not None:
                 best = neural
                 rest = whiteness(best, pw)

@@ -19,7 +19,7 @@ import numpy as np
 from semidae.core.common.progress import Progress
 from semidae.core.diagnose import hypotheses as hy, model_locate
 from semidae.core.diagnose.formula import fit_formula
-from semidae.core.diagnose.model_fit import HypFit, Setting, Term, fit_terms
+from semidae.core.diagnose.model_fit import HypFit, Setting, Term, delta_bic, fit_terms
 from semidae.core.diagnose.model_report import describe
 from semidae.core.models import model_edit as me
 from semidae.core.models.model_builder import FileModel
@@ -77,18 +77,13 @@ def _range_from_screening(sc, name: str):
 
 
 def neural_step(setting: Setting, fm: FileModel, nominal: HypFit, best: HypFit | None, located: dict,
-                min_dbic: float, say: Progress, criterion=None) -> tuple[HypFit | None, list[dict]]:
+                min_dbic: float, say: Progress) -> tuple[HypFit | None, list[dict]]:
     """Neural terms: each located equation's unknown function of its drivers (the top two
     equations also together) and each law slot's correction, each fitted on top of the selection
     and alone (the selected terms may be patches of the same missing function). The lowest BIC
     is kept when it beats the selection by ``min_dbic``; then each other term is dropped while
-    that lowers the BIC (backward step). ``criterion``: HypFit -> BIC (default ``f.bic(K)``; with
-    coloured noise the prediction-error BIC, each fit with its own noise model)."""
+    that lowers the BIC (backward step)."""
     K = setting.K
-    crit = criterion or (lambda g: g.bic(K))
-
-    def dbic(a: HypFit, b: HypFit) -> float:
-        return crit(a) - crit(b)
     base = best or nominal
     path = []
     drivers_of = located.get("drivers_of") or ({located["state"]: located.get("drivers") or []}
@@ -113,14 +108,14 @@ def neural_step(setting: Setting, fm: FileModel, nominal: HypFit, best: HypFit |
             say(0.8, f"neural term {'+'.join(h.id for h in group)}" + (" with " + best.key if with_rest else " alone"))
             f = fit_terms(setting, terms, start, max_iterations=NEURAL_ITERATIONS)
             path.append({"step": "neural", "candidate": "+".join(t.hyp.id for t in terms),
-                         "delta_bic": None if f is None else dbic(base, f), "accepted": False})
+                         "delta_bic": None if f is None else delta_bic(base, f, K), "accepted": False})
             if f is not None:
                 trials.append((f, path[-1]))
                 fitted.append(f)
     if not trials:
         return None, path
-    f, row = min(trials, key=lambda p: crit(p[0]))
-    if dbic(base, f) <= min_dbic:
+    f, row = min(trials, key=lambda p: p[0].bic(K))
+    if delta_bic(base, f, K) <= min_dbic:
         return None, path
     row["accepted"] = True
     improved = True
@@ -130,7 +125,7 @@ def neural_step(setting: Setting, fm: FileModel, nominal: HypFit, best: HypFit |
             if t.hyp.modules:
                 continue
             g = fit_terms(setting, f.terms[:k] + f.terms[k + 1:], f, max_iterations=15)
-            d = None if g is None else dbic(f, g)
+            d = None if g is None else delta_bic(f, g, K)
             path.append({"step": "drop", "candidate": t.hyp.id, "delta_bic": d, "accepted": bool(d and d > 0)})
             if g is not None and d > 0:
                 f, improved = g, True

@@ -288,12 +288,21 @@ function renderTrain(jobId, result) {
   const notes = [];
   if (result.status) notes.push(`Optimiser: ${typeof result.status === "object" ? JSON.stringify(result.status) : result.status}.`);
   if (result.seconds !== undefined) notes.push(`Training took ${fmt(result.seconds, 3)} s.`);
+  if (result.robust === "huber") notes.push(robustNote(result));
   if (result.channels) notes.push(...fileModelNotes(result));
   metricsTable(rows, { heading: "Errors of the observed channels", sets, unit, note: notes });
   if (result.channels) drawModelFit("train-plot-fig2", result);
   else drawFig2(result.plots, "Fig. 2 on the first training recording");
   const first = Array.isArray(result.observe) && result.observe.length ? result.observe[0] : null;
   curveFromHistory(result.history, result.channels && first ? `RMSE of ${channelLabel(first)}` : undefined);
+}
+
+/** The robust training in words: how many samples the Huber loss treated as outliers (issue 13). */
+function robustNote(result) {
+  const n = Number(result.n_outliers) || 0;
+  const rounds = result.robust_rounds !== undefined ? `, ${result.robust_rounds} IRLS rounds` : "";
+  return `Robust loss (Huber, k = ${fmt(result.huber_k, 2)}${rounds}): ${n} sample${n === 1 ? "" : "s"} treated as `
+    + `outlier${n === 1 ? "" : "s"} (spike score above ${fmt(result.outlier_threshold_z, 2)}), down-weighted; listed in outliers.json.`;
 }
 
 /** A model file's training in words: fitted constants (and any held at a bound), initial states,

@@ -87,9 +87,12 @@ def train(params: dict, out_dir: str, progress) -> dict:
     out = Path(out_dir)
     (out / "model.json").write_text(json.dumps({"model": "fake"}))
     (out / "history.json").write_text(json.dumps(history))
+    robust = {"robust": "huber", "robust_rounds": 2, "huber_k": 2.0, "outlier_threshold_z": 4.5, "n_outliers": 3,
+              "outliers": [{"recording": "flight", "row": k, "channel": "A_deg", "size_sigma": 20.0}
+                           for k in (5, 17, 40)]} if params.get("robust") == "huber" else {"robust": "none"}
     return {"history": history, "metrics": {"train": _metric(history[-1]["train_rmse_deg"]),
                                             "validation": _metric(history[-1]["validation_rmse_deg"])},
-            "files": ["model.json", "history.json"], "plots": _fig2(trajectory())}
+            "files": ["model.json", "history.json"], "plots": _fig2(trajectory()), **robust}
 
 
 def reproduce(params: dict, out_dir: str, progress) -> dict:

@@ -359,6 +359,7 @@ def test_training_on_an_uploaded_recording(fake_page, tmp_path):
     page.fill("#train-form input[name=max_iterations]", "4")
     page.select_option("#train-form select[name=module_kind]", "correction")
     page.fill("#train-form input[name=restarts]", "2")
+    page.select_option("#train-form select[name=robust]", "huber")
     page.click("#train-run")
     assert wait_job_end(page, "train-job") == "succeeded"
     wait_plot(page, "train-plot-fig2")
@@ -370,6 +371,8 @@ def test_training_on_an_uploaded_recording(fake_page, tmp_path):
     wait_plot(page, "train-plot-fig2")
     assert plot_traces(page, "train-plot-loss")[0]["n"] == 4
     assert page.locator("#metrics-table tbody tr").count() == 1
+    assert job["params"]["robust"] == "huber"  # the robust training's outliers are counted in the view
+    assert "Robust loss (Huber, k = 2, 2 IRLS rounds): 3 samples treated as outliers" in page.inner_text("#train-metrics")
     fake_page.check()
 
 

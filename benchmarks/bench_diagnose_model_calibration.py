@@ -6,7 +6,7 @@ free), corrupted by :mod:`benchmarks._corrupt`'s AR(1) noise of the file's decla
 correlation ρ, or white noise with 1 % of the samples replaced by ±20 σ spikes; ``--recordings``
 per condition (default 50), each diagnosed by
 :func:`semidae.core.diagnose.model_diagnosis.diagnose_model` with ``noise_model="auto"``,
-``robust="huber"`` (the defaults). The mismatch test's nominal family level is 3 × 0.001; a
+``robust="huber"``. The mismatch test's nominal family level is 3 × 0.001; a
 condition passes when its alarm count is within the binomial 99 % upper bound of n recordings at
 that level. The white-noise-only pipeline (``noise_model="white", robust="none"``, what the
 model-file diagnosis was before) runs on the first ``--peer-recordings`` (default 10).
@@ -61,7 +61,7 @@ def runs(fm, name: str, rho: float, spikes: float, n: int, peer: int) -> dict:
         rec, inj = null_recording(fm, rho, spikes, 3000 + k)
         injected += inj
         c0 = time.process_time()
-        rep = diagnose_model(fm, [rec])
+        rep = diagnose_model(fm, [rec], noise_model="auto")
         cpu.append(time.process_time() - c0)
         alarms += bool(rep["mismatch_detected"])
         named += [e.get("id", "") for e in rep["explanation"]]
@@ -88,13 +88,13 @@ def runs(fm, name: str, rho: float, spikes: float, n: int, peer: int) -> dict:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--quick", action="store_true", help="3 recordings per condition")
+    ap.add_argument("--quick", action="store_true", help="2 recordings per condition, the white-only pipeline on 1")
     ap.add_argument("--recordings", type=int, default=None)
     ap.add_argument("--peer-recordings", type=int, default=None)
     ap.add_argument("--conditions", nargs="*", choices=list(CONDITIONS))
     a = ap.parse_args(argv)
-    n = a.recordings or (3 if a.quick else 50)
-    peer = a.peer_recordings if a.peer_recordings is not None else min(n, 3 if a.quick else 10)
+    n = a.recordings or (2 if a.quick else 50)
+    peer = a.peer_recordings if a.peer_recordings is not None else min(n, 1 if a.quick else 10)
     fm = load_model(MODEL)
     t0 = time.perf_counter()
     rows = []

@@ -207,3 +207,14 @@ def test_diagnose_vehicle_generic_quick(bench_dir):
     assert gen["first_effect"] == "sensor_bias" and gen["explanation"][0] == "sensor_bias:V"
     p = gen["parameter"]  # fixed seeds: the fit is deterministic; 3σ is the statistical statement
     assert p["name"] == "bias_V" and p["truth"] == 0.5 and _positive(p["std"]) and gen["within_3sigma"] is True
+
+
+def test_diagnose_model_calibration_quick(bench_dir):
+    r = run_script(bench_dir / "bench_diagnose_model_calibration.py", quick=True)
+    assert r["error"] is None, r["stderr_tail"]
+    (res,) = r["results"]
+    assert res["benchmark"] == "diagnose_model_calibration" and res["quick"] is True
+    assert [row["condition"] for row in res["null"]] == ["white", "ar1_0.3", "ar1_0.7", "ar1_0.9", "spikes_1pct"]
+    for row in res["null"]:
+        assert 0 <= row["alarms"] <= row["recordings"] == 2 and row["white_only_recordings"] == 1
+        assert _positive(row["cpu_s_median"])

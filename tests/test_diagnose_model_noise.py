@@ -2,8 +2,8 @@
 
 A null recording of tests/support/heater.toml (the file is the truth) with AR(1) sensor noise of
 lag-1 correlation 0.7: the white-noise-only pipeline alarms (its whiteness test sees the colour
-as structure), the default (``noise_model="auto"``) fits an AR(1) noise model, tests the whitened
-residual and says "no significant mismatch". Spikes are found, listed with their size, and
+as structure), ``noise_model="auto"`` fits an AR(1) noise model, tests the whitened
+residual and says "no significant mismatch" (``white`` stays the default, as for the vehicle). Spikes are found, listed with their size, and
 raise no alarm. The false-alarm rate over 50 nulls per condition is
 benchmarks/bench_diagnose_model_calibration.py's.
 """
@@ -41,7 +41,7 @@ def test_coloured_noise_null_does_not_alarm_where_white_only_does(heater):
     rec = _null(heater, 502, rho=0.7)
     white = diagnose_model(heater, [rec], noise_model="white", robust="none")
     assert white["mismatch_detected"] is True  # the colour taken for structure
-    rep = diagnose_model(heater, [rec])
+    rep = diagnose_model(heater, [rec], noise_model="auto")
     assert rep["mismatch_detected"] is False, rep["test"]
     assert rep["explanation"] == []
     ch = rep["noise"]["channels"]["y_K"]
@@ -61,7 +61,7 @@ def test_spikes_are_listed_with_their_size_and_raise_no_alarm(heater):
     signs = [1.0, -1.0, 1.0, -1.0]
     for k, s in zip(rows, signs):
         rec.columns["y_K"][k] += s * 20 * heater.sigma["y_K"]
-    rep = diagnose_model(heater, [rec])
+    rep = diagnose_model(heater, [rec], noise_model="auto")
     assert rep["mismatch_detected"] is False, rep["test"]
     listed = {o["row"]: o for o in rep["noise"]["outliers"]}
     assert sorted(listed) == rows

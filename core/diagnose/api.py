@@ -234,8 +234,8 @@ def joint_noise_bic(f: FitResult, pw: Prewhitener) -> float:
     (P + onsets) ln K are added as in :attr:`FitResult.bic`. A shape the library misses no longer
     hides in a noise model fitted to the nominal residual: a hypothesis that explains it leaves a
     smaller innovation variance, and one that only follows the noise's slow wander does not.
-    Equal to :attr:`FitResult.bic` when every channel is white (``pw.identity``)."""
-    if pw.identity:
+    Equal to :attr:`FitResult.bic` when every channel's model is white."""
+    if all(m.p == 0 for m in pw.models.values()):
         return f.bic
     obj = f.objective
     like = innovation_likelihood(f.data_residual(), pw, [r.dt_s for r in obj.recs], obj.sigma)
@@ -282,7 +282,7 @@ def _settle_neural(nom: FitResult, best: Explained, trials: list[Explained], pw:
 def diagnose(recordings: Sequence, holdouts: Sequence = (), description: ModelDescription | dict | None = None,
              progress: Progress | None = None, *, sigma: dict | None = None,
              truths: Sequence[dict] | None = None, holdout_truths: Sequence[dict] | None = None,
-             budget_s: float = 40.0, initial_state_sigma: dict | None = None, noise_model: str = "auto",
+             budget_s: float = 40.0, initial_state_sigma: dict | None = None, noise_model: str = "white",
              robust: str = "huber", test: Sequence = (), calibrate: Sequence[str] = (),
              exclude: Sequence[str] = ()) -> dict:
     # budget_s: CPU seconds for the effect fits (wall time depends on the machine's load)
@@ -732,7 +732,7 @@ def model_file_of(model):
 
 def diagnose_to_dir(paths: Sequence[str | Path], out_dir: str | Path, holdouts: Sequence[str | Path] = (),
                     model: str | Path | dict | None = None, progress=None,
-                    initial_state_sigma: dict | None = None, figures: bool = False, noise_model: str = "auto",
+                    initial_state_sigma: dict | None = None, figures: bool = False, noise_model: str = "white",
                     robust: str = "huber", test: Sequence[str | Path] = (), calibrate: Sequence[str] = (),
                     exclude: Sequence[str] = (), sigma: str = "data") -> dict:
     """Read CSVs, diagnose, write report.json, report.html, model.json and holdout CSVs into ``out_dir``
@@ -775,7 +775,7 @@ def diagnose_task(params: dict, out_dir: str, progress: Progress | None = None) 
         raise ValueError("params.recordings: at least one recording is needed")
     rep = diagnose_to_dir(recs, out_dir, as_list(params.get("holdout") or params.get("holdouts")),
                           params.get("model"), progress, initial_state_sigma=params.get("initial_state_sigma"),
-                          figures=figures_available(), noise_model=params.get("noise_model") or "auto",
+                          figures=figures_available(), noise_model=params.get("noise_model") or "white",
                           robust=params.get("robust") or "huber", test=as_list(params.get("test")),
                           calibrate=params.get("calibrate") or (), exclude=params.get("exclude") or (),
                           sigma=params.get("sigma") or "data")

@@ -230,7 +230,7 @@ def _fit_single(setting: Setting, hyp, score, grid, nominal: HypFit, base: list[
          else fit_terms(setting, base + [Term(hyp)], start))
     if hyp.kind == "constant" and not base and start is nominal:  # the linearisation may mislead
         tries = [fit_constant_profiled(setting, hyp, nominal)]
-        if onset is not None and setting.profiles.get(f"quick:{hyp.id}", (0.0,))[0] > score.gain:
+        if onset is not None and setting.quick_gains.get(hyp.id, 0.0) > score.gain:
             tries.append(fit_terms(setting, [Term(hyp)], nominal))  # from the start beats the onset's linearisation
         for g in tries:
             if g is not None and (f is None or g.bic(setting.K) < f.bic(setting.K)):
@@ -262,10 +262,10 @@ def select(setting: Setting, nominal: HypFit, hyps, scores, grid, *, n_fit: int 
     by_id = {s.cand.id: s for s in scores}
     # a constant is ranked by the larger of its score-test gain and that of a four-iteration fit
     # (the linearisation misjudges a change across a bifurcation); the mismatch test keeps the scores
-    profiled = {s.cand.id: constant_quick_gain(setting, s.cand, nominal) for s in scores if s.cand.kind == "constant"}
+    quick = {s.cand.id: constant_quick_gain(setting, s.cand, nominal) for s in scores if s.cand.kind == "constant"}
 
     def gain(s):
-        return max(s.gain, profiled.get(s.cand.id, 0.0))
+        return max(s.gain, quick.get(s.cand.id, 0.0))
 
     ranked = sorted(scores, key=lambda s: -linearised_dbic(gain(s), s.n_params, K))
     top_gain = max((gain(s) for s in ranked), default=0.0)

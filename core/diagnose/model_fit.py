@@ -58,7 +58,8 @@ class Setting:
     calibrate: tuple[str, ...] = ()
     ridge: float = 1.0
     failures: list[dict] = field(default_factory=list)
-    profiles: dict[str, tuple[float, float]] = field(default_factory=dict)  # constant_profile's, quick gains' cache
+    profiles: dict[str, tuple[float, float]] = field(default_factory=dict)  # constant_profile's cache
+    quick_gains: dict[str, float] = field(default_factory=dict)  # constant_quick_gain's cache
     #: (n_data,) Huber √weights of the data rows of ``recs`` (spikes down-weighted), or None
     row_weight: np.ndarray | None = None
 
@@ -271,17 +272,16 @@ def constant_quick_gain(setting: Setting, hyp: Hypothesis, nominal: HypFit, iter
     """χ² reduction of a changed constant after a few LM iterations from the nominal fit (0 when
     the fit fails): a ranking of constant changes that, unlike the score test's linearisation,
     sees a change whose effect is far from linear. Cached on ``setting``."""
-    key = f"quick:{hyp.id}"
-    if key not in setting.profiles:
+    if hyp.id not in setting.quick_gains:
         f = fit_terms(setting, [Term(hyp)], nominal, max_iterations=iterations)
-        setting.profiles[key] = (0.0 if f is None else max(nominal.chi2 - f.chi2, 0.0), 1.0)
-    return setting.profiles[key][0]
+        setting.quick_gains[hyp.id] = 0.0 if f is None else max(nominal.chi2 - f.chi2, 0.0)
+    return setting.quick_gains[hyp.id]
 
 
 def fit_constant_profiled(setting: Setting, hyp: Hypothesis, nominal: HypFit) -> HypFit | None:
     """A changed constant fitted from the best point of its χ² profile (:func:`constant_profile`),
     or None when that point is the nominal value (the ordinary fit starts there)."""
-    gain, factor = constant_profile(setting, hyp, nominal)
+    _, factor = constant_profile(setting, hyp, nominal)
     if factor == 1.0:
         return None
     p = hyp.params[0]

@@ -48,10 +48,9 @@ import numpy as np
 from semidae.core.common.progress import Progress, silent
 from semidae.core.diagnose import detect
 from semidae.core.diagnose import hypotheses as hy
-from semidae.core.diagnose.model_fit import (HypFit, Setting, Term, constant_profile, constant_quick_gain,
-                                             data_residual, delta_bic, drop_terms, fit_constant_profiled, fit_delay,
-                                             fit_terms, objective_for, residual_blocks, rows_transform, screen,
-                                             truncated)
+from semidae.core.diagnose.model_fit import (HypFit, Setting, Term, constant_quick_gain, data_residual, delta_bic,
+                                             fit_constant_profiled, fit_delay, fit_terms, objective_for,
+                                             residual_blocks, rows_transform, screen, truncated)
 from semidae.core.diagnose.noise import MODES as NOISE_MODES, Prewhitener, noise_models
 from semidae.core.diagnose.outliers import HUBER_K, OUTLIER_Z, ROBUST
 from semidae.core.diagnose import model_locate
@@ -261,11 +260,9 @@ def select(setting: Setting, nominal: HypFit, hyps, scores, grid, *, n_fit: int 
     K = setting.K
     t0 = time.process_time()
     by_id = {s.cand.id: s for s in scores}
-    # a constant is ranked by the largest of its score-test gain, that of a four-iteration fit and
-    # that of its χ² profile (the linearisation misjudges a change across a bifurcation, and a
-    # short fit from the nominal value may not get past it); the mismatch test keeps the scores
-    quick = {s.cand.id: max(constant_quick_gain(setting, s.cand, nominal), constant_profile(setting, s.cand, nominal)[0])
-             for s in scores if s.cand.kind == "constant"}
+    # a constant is ranked by the larger of its score-test gain and that of a four-iteration fit
+    # (the linearisation misjudges a change across a bifurcation); the mismatch test keeps the scores
+    quick = {s.cand.id: constant_quick_gain(setting, s.cand, nominal) for s in scores if s.cand.kind == "constant"}
 
     def gain(s):
         return max(s.gain, quick.get(s.cand.id, 0.0))
@@ -308,8 +305,6 @@ def select(setting: Setting, nominal: HypFit, hyps, scores, grid, *, n_fit: int 
         row["accepted"] = True
         best = joint
         remaining.remove(f)
-    if best is not None and len(best.terms) > 1:
-        best = drop_terms(setting, best, path)
     return singles, best, path
 
 

@@ -19,7 +19,7 @@ import numpy as np
 from semidae.core.common.progress import Progress
 from semidae.core.diagnose import hypotheses as hy, model_locate
 from semidae.core.diagnose.formula import fit_formula
-from semidae.core.diagnose.model_fit import HypFit, Setting, Term, delta_bic, drop_terms, fit_terms
+from semidae.core.diagnose.model_fit import HypFit, Setting, Term, delta_bic, fit_terms
 from semidae.core.diagnose.model_report import describe
 from semidae.core.models import model_edit as me
 from semidae.core.models.model_builder import FileModel
@@ -118,7 +118,19 @@ def neural_step(setting: Setting, fm: FileModel, nominal: HypFit, best: HypFit |
     if delta_bic(base, f, K) <= min_dbic:
         return None, path
     row["accepted"] = True
-    return drop_terms(setting, f, path), path
+    improved = True
+    while improved and len(f.terms) > 1:
+        improved = False
+        for k, t in enumerate(f.terms):
+            if t.hyp.modules:
+                continue
+            g = fit_terms(setting, f.terms[:k] + f.terms[k + 1:], f, max_iterations=15)
+            d = None if g is None else delta_bic(f, g, K)
+            path.append({"step": "drop", "candidate": t.hyp.id, "delta_bic": d, "accepted": bool(d and d > 0)})
+            if g is not None and d > 0:
+                f, improved = g, True
+                break
+    return f, path
 
 
 def _slot_samples(f: HypFit, slot: str) -> tuple[np.ndarray, np.ndarray]:

@@ -437,15 +437,15 @@ def _holdout_refit(f: HypFit, hold: Sequence[Recorded]) -> tuple[dict, list[dict
     return _errors(obj, preds, [0] * len(hold)), preds
 
 
-def _test_errors(f: HypFit, test: Sequence[Recorded]) -> dict:
-    """``semidae train --test``: free run from the first estimation recording's fitted state."""
+def _test_errors(f: HypFit, test: Sequence[Recorded]) -> tuple[dict, list[dict]]:
+    """``--test``: free run from the first estimation recording's fitted state (errors, predictions)."""
     setting = _setting_of(f)
     f.use()
     _, fm, obj = objective_for(setting, f.terms, test, fitted=False)
     _copy_constants(f, fm)
     first = f.objective.recordings[0].name
     preds, _ = obj.predict(_carried_initial_states(f, obj, {r.name: first for r in test}))
-    return _errors(obj, preds, [0] * len(test))
+    return _errors(obj, preds, [0] * len(test)), preds
 
 
 # ------------------------------------------------------------------------------ the pipeline
@@ -581,7 +581,8 @@ def diagnose_model(fm: FileModel, recordings: Sequence, holdouts: Sequence = (),
     test_out = None
     if tests:
         test_out = {"recordings": [r.name for r in tests],
-                    "nominal": _test_errors(nominal_full, tests), "corrected": _test_errors(final_full, tests),
+                    "nominal": _or_failed(_test_errors, nominal_full, tests)[0],
+                    "corrected": _or_failed(_test_errors, final_full, tests)[0],
                     "note": "free run from the first estimation recording's fitted initial state; never fitted "
                             "or chosen on"}
 

@@ -125,3 +125,23 @@ def test_weights_and_bad_input():
     with pytest.raises(ValueError, match="weights"):
         fit_formula(x[:, None], y, ["x"], weights=-w)
     assert all(f.arity in (1, 2, 3) for f in FAMILIES.values())
+
+
+def test_nonlinear_parameters_carry_the_bounds_of_the_sampled_range():
+    """A knee stays near its input's range, a rate or frequency within the scan's largest
+    magnitude (12 e-folds, or the most periods, over the range) when the formula is refitted
+    elsewhere; the fitted values lie inside those bounds."""
+    rng = np.random.default_rng(3)
+    x = rng.uniform(2.0, 8.0, 400)
+    y = 0.5 * np.exp(0.4 * x) + 3.0 * np.maximum(0.0, x - 5.0) + 0.01 * rng.standard_normal(400)
+    f = fit_formula(x[:, None], y, ["h"], [[2.0, 8.0]], units={"h": "m", "output": "m/s"})
+    assert "exp(" in f.expression and "max(0, h - knee" in f.expression, f.describe()
+    nonlinear = {k: v for k, v in f.parameters.items() if "bounds" in v}
+    assert set(nonlinear) == {k for k in f.parameters if k.startswith(("rate", "knee", "omega"))}
+    for name, v in nonlinear.items():
+        lo, hi = v["bounds"]
+        assert lo <= v["value"] <= hi, (name, v)
+        if name.startswith("knee"):
+            assert (lo, hi) == (-1.0, 11.0)  # the 6 m range widened by half of it on each side
+        else:
+            assert hi == -lo and abs(hi * 6.0 - 12.0) < 1e-9  # 12 e-folds over the 6 m range

@@ -63,6 +63,8 @@ from semidae.core.diagnose.regression import fisher_std
 
 #: most terms a formula may have
 MAX_TERMS = 6
+#: share of an input's range a knee may lie beyond it when a formula is refitted (:func:`theta_bounds`)
+KNEE_MARGIN = 0.5
 #: most periods of sin(ω x) over an input's range the frequency scan tries (and n/2 for n samples)
 MAX_PERIODS = 40
 
@@ -211,7 +213,8 @@ class FormulaFit:
     expression : str
         The formula in the model-file grammar over ``inputs`` and the names of ``parameters``
         (``"a1*sin(omega*alpha)"``); parse it with :func:`semidae.core.kernels.expressions.parse_expression`.
-    parameters : dict name -> {"value", "std", "unit"}
+    parameters : dict name -> {"value", "std", "unit"} (nonlinear ones also ``"bounds"``: (low, high),
+        :func:`theta_bounds`)
         Linear coefficients (``c0`` the constant, ``a1``, ``a2``, … the terms') and nonlinear
         ones (``omega``, ``knee``, ``rate``; numbered when a family repeats), std from the
         least-squares covariance of the samples.
@@ -563,11 +566,33 @@ def _assemble(p: _Problem, terms, const, coef, rss, crit, inputs, units, output,
     params = {}
     for i, (nm, u) in enumerate(zip(pnames, punits)):
         params[nm] = {"value": float(coef[i]), "std": std[i], "unit": u}
+    nl_bounds = [b for t in terms for b in theta_bounds(p, t)]
     for j, (nm, v, u) in enumerate(zip(nl_names, nl_vals, nl_units)):
-        params[nm] = {"value": v, "std": std[len(pnames) + j], "unit": u}
+        params[nm] = {"value": v, "std": std[len(pnames) + j], "unit": u, "bounds": nl_bounds[j]}
     rmse = float(np.sqrt(rss / p.n))
     return FormulaFit(expression, params, texts, rmse, float(crit), inputs, output, path, terms,
                       np.asarray(coef, float), const)
+
+
+def theta_bounds(p: _Problem, t: FormulaTerm) -> list[tuple[float, float]]:
+    """Where a term's nonlinear parameters may go when the formula is refitted elsewhere (through
+    the dynamics): a knee inside its input's range widened by :data:`KNEE_MARGIN` of it on each
+    side (far outside it the term is linear or constant over the data), a rate or frequency no
+    larger in magnitude than the scan's largest (12 e-folds, or the most periods, over the range). A formula fitted inside the range it was sampled on cannot
+    then blow up just beyond it by an unbounded exponential rate."""
+    fam = FAMILIES[t.family]
+    ins = list(t.inputs)
+    rng = p.ranges[ins]
+    grid = fam.grid(p.X[:, ins], rng, p.n) if fam.grid is not None else None
+    out = []
+    for j, (_role, how) in enumerate(fam.param_roles):
+        if how == "x":
+            lo, hi = float(rng[0, 0]), float(rng[0, 1])
+            out.append((lo - KNEE_MARGIN * (hi - lo), hi + KNEE_MARGIN * (hi - lo)))
+        else:
+            m = float(np.abs(grid[:, j]).max())
+            out.append((-m, m))
+    return out
 
 
 def _standard_errors(p: _Problem, terms, const, coef, rss) -> list[float | None]:

@@ -48,7 +48,7 @@ import numpy as np
 from semidae.core.common.progress import Progress, silent
 from semidae.core.diagnose import detect
 from semidae.core.diagnose import hypotheses as hy
-from semidae.core.diagnose.model_fit import (HypFit, Setting, Term, constant_quick_gain, data_residual, delta_bic,
+from semidae.core.diagnose.model_fit import (HypFit, Setting, Term, constant_quick_gain, data_residual, delta_bic, drop_terms,
                                              fit_constant_profiled, fit_delay, fit_terms, objective_for,
                                              residual_blocks, rows_transform, screen, truncated)
 from semidae.core.diagnose.noise import MODES as NOISE_MODES, Prewhitener, noise_models
@@ -62,7 +62,7 @@ from semidae.core.diagnose.select import MIN_DBIC, improves, linearised_dbic
 from semidae.core.learning.train import Objective, Recorded, levenberg_marquardt, recorded_from, robust_weights
 from semidae.core.models import model_edit as me
 from semidae.core.models.model_builder import FileModel
-from semidae.core.numerics.dae import SemidaeError
+from semidae.core.numerics.dae import NewtonError, SemidaeError
 
 #: test level of each detection test
 LEVEL = 1e-3
@@ -238,6 +238,10 @@ def _fit_single(setting: Setting, hyp, score, grid, nominal: HypFit, base: list[
     return f
 
 
+UNTRUSTED_RANKING = 3.0  # fitted / linearised gain beyond which the ranking is widened
+NEAR_TIE = 0.8  # share of the top ranking gain within which candidates count as tied
+
+
 def _last_term(f: HypFit) -> Term:
     return f.terms[-1]
 
@@ -269,18 +273,31 @@ def select(setting: Setting, nominal: HypFit, hyps, scores, grid, *, n_fit: int 
 
     ranked = sorted(scores, key=lambda s: -linearised_dbic(gain(s), s.n_params, K))
     top_gain = max((gain(s) for s in ranked), default=0.0)
-    linear = [s.cand for s in ranked if gain(s) > 0.05 * top_gain][:n_fit]
+    eligible = [s.cand for s in ranked if gain(s) > 0.05 * top_gain]
+    # a ranking cannot order near-ties: every candidate within NEAR_TIE of the top gain is fitted
+    n_tied = sum(gain(s) >= NEAR_TIE * top_gain for s in ranked)
+    linear = eligible[:max(n_fit, min(n_tied, 2 * n_fit))]
     probes = [h for h in hyps if h.kind in ("control_lag", "control_delay", "alternative", "sensor_saturation") or
               (h.kind == "sensor_delay" and h.id in by_id and by_id[h.id].gain > 0.05 * top_gain)]
     todo = linear + [h for h in probes if h not in linear]
     singles: list[HypFit] = []
-    for k, h in enumerate(todo):
-        if time.process_time() - t0 > budget_s and singles:
-            break
-        say(k / max(len(todo), 1), f"fitting {h.id}")
-        f = _fit_single(setting, h, by_id.get(h.id), grid, nominal)
-        if f is not None:
-            singles.append(f)
+
+    def fit_all(todo):
+        for k, h in enumerate(todo):
+            if time.process_time() - t0 > budget_s and singles:
+                break
+            say(k / max(len(todo), 1), f"fitting {h.id}")
+            f = _fit_single(setting, h, by_id.get(h.id), grid, nominal)
+            if f is not None:
+                singles.append(f)
+
+    fit_all(todo)
+    # when a fitted gain exceeds the largest linearised one many times over, the linearisation
+    # that ranked the candidates is not to be trusted (the change is far from linear, a system
+    # crossing a bifurcation): the next n_fit candidates of the ranking are fitted too
+    fitted_gain = max((nominal.chi2 - f.chi2 for f in singles), default=0.0)
+    if fitted_gain > UNTRUSTED_RANKING * top_gain:
+        fit_all([h for h in eligible[len(linear):len(linear) + n_fit] if h not in todo])
     singles.sort(key=lambda f: f.bic(K))
     path: list[dict] = [{"step": 1, "candidate": f.key, "delta_bic": delta_bic(nominal, f, K)} for f in singles]
     if not singles or not improves(delta_bic(nominal, singles[0], K), min_dbic):
@@ -361,12 +378,14 @@ def _locate(fm: FileModel, f: HypFit, hyps, scores) -> dict:
 
 
 # ------------------------------------------------------------------------------ holdout, test
-def _free_run_errors(f: HypFit, recs_full: Sequence[Recorded], first: Sequence[int]) -> tuple[dict, list[dict]]:
+def _free_run_errors(f: HypFit, recs_full: Sequence[Recorded], first: Sequence[int], *,
+                     refine: int = 1) -> tuple[dict, list[dict]]:
     """The fitted model run free through the full recordings from its fitted initial states;
-    errors on the samples after ``first[i]`` (the holdout quarter). (errors, predictions)."""
+    errors on the samples after ``first[i]`` (the holdout quarter). (errors, predictions).
+    ``refine``: the file's integrator substeps multiplied by it (see :func:`_or_failed`)."""
     f.use()
     _, fm, obj = objective_for(_setting_of(f), f.terms, recs_full, fitted=False)
-    _copy_constants(f, fm)
+    _copy_constants(f, fm, refine)
     preds, _ = obj.predict(_carried_initial_states(f, obj))
     return _errors(obj, preds, first), preds
 
@@ -389,8 +408,10 @@ def _setting_of(f: HypFit) -> Setting:
     return f.profile.get("_setting")
 
 
-def _copy_constants(f: HypFit, fm: FileModel) -> None:
-    """The fitted constants and module weights of ``f`` into another build of the same file."""
+def _copy_constants(f: HypFit, fm: FileModel, refine: int = 1) -> None:
+    """The fitted constants and module weights of ``f`` into another build of the same file
+    (its integrator substeps multiplied by ``refine``)."""
+    fm.model.substeps = f.fm.model.substeps * refine
     src = f.fm.model
     for c in src.constants:
         fm.model.set_constant(c.name, src.constant(c.name))
@@ -409,27 +430,47 @@ def _errors(obj: Objective, preds, first: Sequence[int]) -> dict:
     return out
 
 
+MAX_REFINE = 8  # most times the file's substeps an evaluation run is retried with
+
+
 def _or_failed(run, f: HypFit, recs: Sequence[Recorded], *args) -> tuple[dict, list[dict]]:
     """``run(f, recs, *args)`` (errors, predictions), or, when the model cannot simulate the
     recordings (it runs away outside the range it was fitted on), infinite errors and NaN
     predictions with the reason under each channel's ``failed``: a correction that cannot predict
-    a holdout is worse there than any that can, never a crash of the diagnosis."""
-    try:
-        return run(f, recs, *args)
-    except (SemidaeError, FloatingPointError, np.linalg.LinAlgError) as exc:
-        why = f"{type(exc).__name__}: {exc}"[:300]
-        errs = {c: {"rmse": float("inf"), "rms_noise_units": float("inf"), "samples": 0, "failed": why}
-                for c in sorted({c for r in recs for c in r.observed})}
-        preds = [{c: np.full(len(v), np.nan) for c, v in r.observed.items()} for r in recs]
-        return errs, preds
+    a holdout is worse there than any that can, never a crash of the diagnosis.
+
+    A stage Newton failure is first retried with 2, 4, … :data:`MAX_REFINE` times the file's
+    integrator substeps (the same model integrated more finely: a correction with a steep kink,
+    such as a ramp above a rim, can defeat the Newton iteration at the recording's step); the
+    substeps used are recorded under each channel's ``substeps``."""
+    refine = 1
+    while True:
+        try:
+            errs, preds = run(f, recs, *args, refine=refine)
+            if refine > 1:
+                for e in errs.values():
+                    e["substeps"] = f.fm.model.substeps * refine
+            return errs, preds
+        except NewtonError as exc:
+            if refine < MAX_REFINE:  # a stiff kink the file's step cannot take: smaller steps, same model
+                refine *= 2
+                continue
+            why = f"{type(exc).__name__}: {exc} (also at {refine} times the file's substeps)"[:300]
+        except (SemidaeError, FloatingPointError, np.linalg.LinAlgError) as exc:
+            why = f"{type(exc).__name__}: {exc}"[:300]
+        break
+    errs = {c: {"rmse": float("inf"), "rms_noise_units": float("inf"), "samples": 0, "failed": why}
+            for c in sorted({c for r in recs for c in r.observed})}
+    preds = [{c: np.full(len(v), np.nan) for c, v in r.observed.items()} for r in recs]
+    return errs, preds
 
 
-def _holdout_refit(f: HypFit, hold: Sequence[Recorded]) -> tuple[dict, list[dict]]:
+def _holdout_refit(f: HypFit, hold: Sequence[Recorded], *, refine: int = 1) -> tuple[dict, list[dict]]:
     """Holdout recordings: initial states fitted on each, every other parameter frozen."""
     setting = _setting_of(f)
     f.use()
     _, fm, obj = objective_for(setting, f.terms, hold, fitted=False)
-    _copy_constants(f, fm)
+    _copy_constants(f, fm, refine)
     th = obj.initial_theta()
     if obj.n_params:
         th = levenberg_marquardt(obj, th, max_iterations=15, ftol=1e-7).theta
@@ -437,12 +478,12 @@ def _holdout_refit(f: HypFit, hold: Sequence[Recorded]) -> tuple[dict, list[dict
     return _errors(obj, preds, [0] * len(hold)), preds
 
 
-def _test_errors(f: HypFit, test: Sequence[Recorded]) -> tuple[dict, list[dict]]:
+def _test_errors(f: HypFit, test: Sequence[Recorded], *, refine: int = 1) -> tuple[dict, list[dict]]:
     """``--test``: free run from the first estimation recording's fitted state (errors, predictions)."""
     setting = _setting_of(f)
     f.use()
     _, fm, obj = objective_for(setting, f.terms, test, fitted=False)
-    _copy_constants(f, fm)
+    _copy_constants(f, fm, refine)
     first = f.objective.recordings[0].name
     preds, _ = obj.predict(_carried_initial_states(f, obj, {r.name: first for r in test}))
     return _errors(obj, preds, [0] * len(test)), preds
@@ -527,7 +568,7 @@ def diagnose_model(fm: FileModel, recordings: Sequence, holdouts: Sequence = (),
     detected = test_res["reject"]
     located = _locate(FileModel(nominal.fm.model, nominal.fm.setup, spec, nominal.fm.sigma, nominal.fm.estimated,
                                 nominal.fm.prior_sigma, (), nominal.fm.equations), nominal, hyps, scores)
-    singles, best, path, neural_rows, rest = [], None, [], [], None
+    singles, best, path, neural_rows, rest, neural = [], None, [], [], None, None
     if detected:
         say(0.3, "fitting hypotheses")
         singles, best, path = select(setting, nominal, hyps, scores, grid, max_effects=max_effects,
@@ -542,6 +583,11 @@ def diagnose_model(fm: FileModel, recordings: Sequence, holdouts: Sequence = (),
             if neural is not None:
                 best = neural
                 rest = whiteness(best, pw)
+        if best is not None and best is not neural and len(best.terms) > 1:
+            # the backward step the neural step takes when it is accepted (drop_terms): a term
+            # chosen early can be made superfluous by a later one
+            best = drop_terms(setting, best, path)
+            rest = whiteness(best, pw)
     final = best or nominal
     final.profile["_setting"] = setting
     formula = None

@@ -137,6 +137,28 @@ def delta_bic(a: HypFit, b: HypFit, K: int) -> float:
     return a.bic(K) - b.bic(K)
 
 
+def drop_terms(setting: Setting, f: HypFit, path: list[dict]) -> HypFit:
+    """Backward elimination: each term but a neural module's is refitted away in turn (from ``f``)
+    and dropped when that lowers the BIC, until none does; every trial is appended to ``path``.
+    A term chosen early in a forward selection can be made superfluous by a later one (a feed flow
+    that stood in for the cooling change fitted after it; a cooling change whose single fit ended
+    in a local minimum, joined by a heat of reaction the joint fit returns to its nominal value)."""
+    K = setting.K
+    improved = True
+    while improved and len(f.terms) > 1:
+        improved = False
+        for k, t in enumerate(f.terms):
+            if t.hyp.modules:
+                continue
+            g = fit_terms(setting, f.terms[:k] + f.terms[k + 1:], f, max_iterations=15)
+            d = None if g is None else delta_bic(f, g, K)
+            path.append({"step": "drop", "candidate": t.hyp.id, "delta_bic": d, "accepted": bool(d and d > 0)})
+            if g is not None and d > 0:
+                f, improved = g, True
+                break
+    return f
+
+
 def edited(spec: ModelFile, terms: Sequence[Term]) -> ModelFile:
     for t in terms:
         spec = t.hyp.edit(spec, t.onset_s)

@@ -19,7 +19,7 @@ import numpy as np
 from semidae.core.common.progress import Progress
 from semidae.core.diagnose import hypotheses as hy, model_locate
 from semidae.core.diagnose.formula import fit_formula
-from semidae.core.diagnose.model_fit import HypFit, Setting, Term, delta_bic, fit_terms
+from semidae.core.diagnose.model_fit import HypFit, Setting, Term, delta_bic, drop_terms, fit_terms
 from semidae.core.diagnose.model_report import describe
 from semidae.core.models import model_edit as me
 from semidae.core.models.model_builder import FileModel
@@ -118,19 +118,7 @@ def neural_step(setting: Setting, fm: FileModel, nominal: HypFit, best: HypFit |
     if delta_bic(base, f, K) <= min_dbic:
         return None, path
     row["accepted"] = True
-    improved = True
-    while improved and len(f.terms) > 1:
-        improved = False
-        for k, t in enumerate(f.terms):
-            if t.hyp.modules:
-                continue
-            g = fit_terms(setting, f.terms[:k] + f.terms[k + 1:], f, max_iterations=15)
-            d = None if g is None else delta_bic(f, g, K)
-            path.append({"step": "drop", "candidate": t.hyp.id, "delta_bic": d, "accepted": bool(d and d > 0)})
-            if g is not None and d > 0:
-                f, improved = g, True
-                break
-    return f, path
+    return drop_terms(setting, f, path), path
 
 
 def _slot_samples(f: HypFit, slot: str) -> tuple[np.ndarray, np.ndarray]:
@@ -158,17 +146,26 @@ def formula_hypothesis(spec, f: HypFit, term: Term, formula) -> hy.Hypothesis:
     rename = {p: f"{slot_name}_{p}" for p in formula.parameters}
     inputs = {n: f"({i.expression})" for n, i in slot.inputs.items() if i.expression is not None}
     expr = me.substitute_expression(formula.expression, {**rename, **inputs})
-    params = tuple(hy.Param(rename[p], float(v["value"]), v.get("unit") or "1") for p, v in formula.parameters.items())
+    params = tuple(_formula_param(rename[p], v) for p, v in formula.parameters.items())
 
     def edit(s, onset):  # noqa: ARG001 — a function of the state, no onset
         for p in params:
-            s = me.add_parameter(s, p.name, p.neutral, p.unit, f"parameter of the formula for {slot_name}")
+            s = me.add_parameter(s, p.name, p.neutral, p.unit, f"parameter of the formula for {slot_name}", p.bounds)
         if h.kind == "slot":
             return me.set_slot(s, h.target, _law_plus(s, h.target, expr))
         return me.add_term(s, h.target, expr)
 
     return hy.Hypothesis(f"formula:{h.target}", "formula", h.target,
                          f"{h.meaning}, as the formula {slot_name} = {formula.expression}", params, edit)
+
+
+def _formula_param(name: str, v: dict) -> hy.Param:
+    """A formula parameter as a fitted constant; a knee, rate or frequency keeps the bounds of
+    the range the formula was chosen on (:func:`semidae.core.diagnose.formula.theta_bounds`),
+    its start clipped into them."""
+    b = v.get("bounds")
+    value = float(v["value"]) if b is None else float(np.clip(v["value"], b[0], b[1]))
+    return hy.Param(name, value, v.get("unit") or "1", None if b is None else (float(b[0]), float(b[1])))
 
 
 def _law_plus(s, slot: str, expr: str) -> dict:

@@ -77,3 +77,12 @@ def serve(tmp_path):
     yield start
     for proc in procs:
         stop_server(proc)
+
+
+@pytest.fixture(scope="session")
+def built():
+    """The standard built models (paper, nominal vehicle, model files), built once per session;
+    each call returns a private copy (``tests/support/models.py``)."""
+    from tests.support.models import BuiltModels
+
+    return BuiltModels()

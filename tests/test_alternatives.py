@@ -251,7 +251,7 @@ def test_vehicle_actuator_lag_alternative_is_the_python_models_lag(reentry):
     np.testing.assert_allclose(_f(fm.model, t, y, z, u), _f(ref, t, y, z, u), rtol=1e-13, atol=1e-300)
 
 
-def test_vehicle_aero_scale_and_rotation_alternatives_are_the_python_models_constants(reentry):
+def test_vehicle_aero_scale_and_rotation_alternatives_are_the_python_models_constants(reentry, built):
     from semidae.core.models.reentry import build_reentry
 
     t, y, z, u = _vehicle_points()
@@ -261,8 +261,9 @@ def test_vehicle_aero_scale_and_rotation_alternatives_are_the_python_models_cons
     # a nominal model without rotation, the alternative switches it back on at Earth's rate
     norot = me.set_constants(reentry, {"earth_rotation_rate": 0.0})
     on = build_file_model(norot, alternatives=("earth_rotation",)).model
-    np.testing.assert_allclose(_f(on, t, y, z, u), _f(build_reentry(), t, y, z, u), rtol=1e-13)
-    assert not np.allclose(_f(build_file_model(norot).model, t, y, z, u), _f(build_reentry(), t, y, z, u),
+    nominal = built.reentry()
+    np.testing.assert_allclose(_f(on, t, y, z, u), _f(nominal, t, y, z, u), rtol=1e-13)
+    assert not np.allclose(_f(build_file_model(norot).model, t, y, z, u), _f(nominal, t, y, z, u),
                            rtol=1e-6)
 
 

@@ -25,8 +25,8 @@ SUPPORT = Path(__file__).parent / "support"
 
 
 @pytest.fixture(scope="module")
-def heater():
-    return load_model(SUPPORT / "heater.toml")
+def heater(built):
+    return built.model_file(SUPPORT / "heater.toml")
 
 
 @pytest.fixture(scope="module")

@@ -51,7 +51,7 @@ def test_formula_values_and_derivatives_against_differences():
     assert f.param_names == ["c0", "a1", "knee", "rate", "a2"]
 
 
-def test_formula_module_is_carried_by_descriptions_and_equals_the_failure_law():
+def test_formula_module_is_carried_by_descriptions_and_equals_the_failure_law(built):
     m = module_from_dict(RIPPLE, 1)
     assert module_from_dict(json.loads(json.dumps(m.to_dict())), 1).to_dict() == m.to_dict()
     a = np.linspace(38, 65, 30)[:, None] * DEG
@@ -59,7 +59,7 @@ def test_formula_module_is_carried_by_descriptions_and_equals_the_failure_law():
     d = default_description().model_dump(mode="json")
     d["modules"]["lift_coefficient"] = RIPPLE
     model, setup = build_model(parse_description(d))
-    truth, _ = build_model(default_description())
+    truth, _ = built.paper()
     truth.modules["lift_coefficient"] = ExpressionLaw("lift_failure")
     u = np.linspace(40, 60, 81)[None, :, None] * DEG
     a_f = simulate(model, u, initial_state_si(), t0=setup.t0_s, h=0.2).channel("A_deg")

@@ -256,18 +256,18 @@ def test_a_saturation_of_a_saturation_prints_and_differentiates(backend):
 @pytest.mark.slow
 @pytest.mark.parametrize("alternatives, gravity, forms", [((), "spherical", ("baumgarte",)),
                                                           (("j2",), "j2", ("baumgarte",))])
-def test_shipped_reentry_file_reproduces_the_python_model(alternatives, gravity, forms):
+def test_shipped_reentry_file_reproduces_the_python_model(alternatives, gravity, forms, built):
     """core/models/reentry.toml against build_reentry(): same trajectories to rounding (the
     expressions are the same, only their evaluation order differs), J2 as a named alternative."""
     from semidae.core.data.signals import make_signal
     from semidae.core.models.model_builder import BUILTIN
-    from semidae.core.models.reentry import PAPER_BETA0_DEG, ReentryPhysics, build_reentry, initial_state_si
+    from semidae.core.models.reentry import PAPER_BETA0_DEG, ReentryPhysics, initial_state_si
 
     alpha = np.radians(make_signal("steps", 200, seed=3, low_deg=38, high_deg=65, hold_min_s=1, hold_max_s=5,
                                    dt_s=0.2))
     fm = load_model(BUILTIN["reentry"], alternatives=alternatives)
     assert [v.column for v in fm.model.variables[0]] == ["H_m", "xi_deg", "lambda_deg", "V_mps", "gamma_deg", "A_deg"]
-    ref = build_reentry(ReentryPhysics(gravity=gravity))
+    ref = built.reentry(ReentryPhysics(gravity=gravity))
     np.testing.assert_allclose(fm.setup.y0, initial_state_si(), rtol=1e-15)
     for form in forms:
         a = simulate(fm.model, alpha, fm.setup.y0, t0=fm.setup.t0_s, h=fm.setup.dt_s, form=form,

@@ -19,13 +19,12 @@ SEEDS = (101, 102, 103, 104, 105, 106)      # train 3 | validation 1 | test 2
 
 
 @pytest.fixture(scope="module")
-def recordings():
-    from semidae.core.models.description import build_model, default_description
+def recordings(built):
     from semidae.core.modules.laws import ExpressionLaw
     from semidae.core.data.runs import simulate_model
     from semidae.core.data.signals import random_steps
 
-    model, setup = build_model(default_description())
+    model, setup = built.paper()
     model.modules["lift_coefficient"] = ExpressionLaw("lift_failure")
     alpha = np.stack([random_steps(N_STEPS, seed=s) for s in SEEDS])
     res = simulate_model(model, setup, alpha)

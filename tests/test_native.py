@@ -208,9 +208,9 @@ def test_a_batch_split_over_threads_gives_the_same_bits(models, monkeypatch, thr
         native.threads()
 
 
-def test_a_failure_in_a_later_block_names_its_trajectory(monkeypatch):
+def test_a_failure_in_a_later_block_names_its_trajectory(monkeypatch, built):
     """The failing trajectory's index is counted over the whole batch, not within its block."""
-    model = build_reentry()
+    model = built.reentry()
     good = np.full(21, 40 * DEG)
     bad = good.copy()
     bad[10:] = 5 * DEG  # too little lift to follow γ_ref from step 10
@@ -230,17 +230,17 @@ def test_a_failure_in_a_later_block_names_its_trajectory(monkeypatch):
     assert seen and seen[0]["trajectory"] == 3 and seen[0]["step"] >= 10
 
 
-def test_infeasible_constraint_reports_the_numpy_error():
+def test_infeasible_constraint_reports_the_numpy_error(built):
     """A failing step in C hands over to NumPy, whose error names the time."""
-    model = build_reentry()
+    model = built.reentry()
     u = np.full(20, 40 * DEG)
     u[10:] = 5 * DEG  # too little lift to follow γ_ref: |cos β| > 1 from step 10
     with pytest.raises(ConstraintError, match=r"t = "):
         simulate(model, u[:, None], initial_state_si(), t0=T0, h=0.2)
 
 
-def test_library_is_cached_on_disk_and_survives_an_unwritable_cache(tmp_path, monkeypatch):
-    model = build_reentry(ReentryPhysics(gravity="j2"))
+def test_library_is_cached_on_disk_and_survives_an_unwritable_cache(tmp_path, monkeypatch, built):
+    model = built.reentry(ReentryPhysics(gravity="j2"))
     u = random_steps(10, seed=3)[:, None] * DEG
     monkeypatch.setenv("SEMIDAE_CACHE_DIR", str(tmp_path / "cache"))
     monkeypatch.setattr(native, "_LIBRARIES", {})
@@ -280,8 +280,8 @@ def test_distinct_structures_get_distinct_libraries_after_sources_are_freed(monk
     assert np.max(np.abs(a.y - b.y) / np.maximum(1.0, np.abs(b.y))) <= 1e-11
 
 
-def test_prepare_compiles_in_the_background_and_the_run_uses_that_library(tmp_path, monkeypatch):
-    model = build_reentry(ReentryPhysics(gravity="j2"))
+def test_prepare_compiles_in_the_background_and_the_run_uses_that_library(tmp_path, monkeypatch, built):
+    model = built.reentry(ReentryPhysics(gravity="j2"))
     monkeypatch.setenv("SEMIDAE_CACHE_DIR", str(tmp_path / "cache"))
     monkeypatch.setattr(native, "_LIBRARIES", {})
     compiles = []

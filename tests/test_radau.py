@@ -100,15 +100,14 @@ def test_adaptive_index2_form_follows_exact_solution():
     assert np.max(np.abs(res.z - ze) / ze) < 1e-4
 
 
-def test_models_satisfy_the_dae_contract():
+def test_models_satisfy_the_dae_contract(built):
     """Every model the integrators are given offers what the DAE protocol promises."""
     import inspect
 
     from semidae.core.models import test_problems
-    from semidae.core.models.description import build_model, default_description
     from semidae.core.numerics.dae import DAE
 
-    models = [build_model(default_description())[0], test_problems.robertson(), test_problems.closed_form_index2()]
+    models = [built.paper()[0], test_problems.robertson(), test_problems.closed_form_index2()]
     for model in models:
         assert isinstance(model, DAE), model.name
         assert model.index1_form in model.forms()

@@ -34,9 +34,9 @@ def _rel(a, b):
 
 
 MODELS = {
-    "nominal": lambda: build_reentry(),
-    "j2_no_rotation": lambda: build_reentry(ReentryPhysics(earth_rotation=False, gravity="j2")),
-    "neural_lift_and_correction": lambda: build_reentry(
+    "nominal": lambda built: built.reentry(),
+    "j2_no_rotation": lambda built: built.reentry(ReentryPhysics(earth_rotation=False, gravity="j2")),
+    "neural_lift_and_correction": lambda built: build_reentry(
         ReentryPhysics(corrections=(("A", ("alpha", "H", "beta")),)),
         modules={"lift_coefficient": CorrectedLaw(ExpressionLaw("lift_nominal"), NeuralModule(
             MLP(1, (3,), input_low=[38 * DEG], input_high=[65 * DEG], seed=1, output_scale=0.01))),
@@ -47,8 +47,8 @@ MODELS = {
 
 @pytest.mark.parametrize("name", list(MODELS))
 @pytest.mark.parametrize("form", ["baumgarte", "index2"])
-def test_partial_derivatives_match_finite_differences(name, form):
-    model = MODELS[name]()
+def test_partial_derivatives_match_finite_differences(name, form, built):
+    model = MODELS[name](built)
     t, y, z, u = _point(model)
     sel = model.select(modules=[s.name for s in model.slots if model.modules[s.name].n_params > 0],
                        constants=["mass", "reference_area", "earth_rotation_rate", "gravitational_parameter"])
@@ -78,8 +78,8 @@ def test_partial_derivatives_match_finite_differences(name, form):
         assert np.max(np.abs(exact_p[:, j] - fd)) <= 1e-6 * max(np.max(np.abs(fd)), 1e-12), sel.names()[j]
 
 
-def test_consistent_initial_bank_angle_and_paper_value():
-    model = build_reentry()
+def test_consistent_initial_bank_angle_and_paper_value(built):
+    model = built.reentry()
     y0 = initial_state_si()[None]
     beta0 = model.solve_algebraic(np.array([T0]), y0, np.array([[40 * DEG]]))[0, 0] / DEG
     assert abs(beta0 - 75.54) < 0.005
@@ -88,8 +88,8 @@ def test_consistent_initial_bank_angle_and_paper_value():
     assert abs(ev.G[0, 0]) > 1e-4
 
 
-def test_alpha_40_held_matches_spec_table():
-    model = build_reentry()
+def test_alpha_40_held_matches_spec_table(built):
+    model = built.reentry()
     tr = simulate(model, np.full(301, 40 * DEG), initial_state_si(), t0=T0, h=0.2)
     c = tr.columns()
     table = {0: (75883.0, 7260.51, 67.6810, 75.54), 100: (73281.1, 7211.61, 69.0428, 97.58),
@@ -115,9 +115,9 @@ def test_alpha_40_failure_law_matches_spec_table():
 
 
 @pytest.mark.parametrize("form", ["baumgarte", "index2"])
-def test_trajectory_matches_independent_dop853_reference(form):
+def test_trajectory_matches_independent_dop853_reference(form, built):
     alpha_deg = random_steps(400, seed=7)
-    tr = simulate(build_reentry(), alpha_deg * DEG, initial_state_si(), t0=T0, h=0.2, form=form)
+    tr = simulate(built.reentry(), alpha_deg * DEG, initial_state_si(), t0=T0, h=0.2, form=form)
     got = tr.columns()
     ref = reference_trajectory(alpha_deg)
     tol = {"xi_deg": 1e-7, "lambda_deg": 1e-7, "gamma_deg": 1e-7, "A_deg": 1e-7, "beta_deg": 1e-5,
@@ -127,8 +127,8 @@ def test_trajectory_matches_independent_dop853_reference(form):
         assert err <= limit, (col, err)
 
 
-def test_batched_trajectories_equal_one_by_one():
-    model = build_reentry()
+def test_batched_trajectories_equal_one_by_one(built):
+    model = built.reentry()
     alphas = np.stack([random_steps(60, seed=s) for s in range(3)]) * DEG
     batch = simulate(model, alphas[:, :, None], initial_state_si(), t0=T0, h=0.2)
     for b in range(3):

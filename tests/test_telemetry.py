@@ -63,13 +63,12 @@ def test_a_channel_with_fewer_than_two_samples_and_inf_are_refused():
 
 
 @pytest.fixture(scope="module")
-def vehicle():
-    from semidae.core.models.description import build_model, default_description
+def vehicle(built):
     from semidae.core.data.signals import random_steps
     from semidae.core.learning.experiment import lift_module, make_recordings
 
     recs = make_recordings([random_steps(60, seed=1), random_steps(60, seed=2)], ["a", "b"], noise_A_deg=1e-3)
-    model, setup = build_model(default_description())
+    model, setup = built.paper()
     model.modules["lift_coefficient"] = lift_module("mlp", 3)
     return model, setup, model.select(modules=["lift_coefficient"]), recs
 
@@ -205,13 +204,12 @@ def test_noise_level_of_a_slow_sensor_is_estimated_on_its_own_grid():
 
 
 @pytest.mark.slow
-def test_huber_training_recovers_the_clean_fit_under_spikes():
+def test_huber_training_recovers_the_clean_fit_under_spikes(built):
     """1 % of the A samples replaced by ±20 σ spikes: plain least squares loses accuracy on a clean
     test recording, the Huber IRLS run recovers the clean fit's test RMSE within a factor 1.25 and
     lists exactly the spikes as outliers."""
     from semidae.core.data.signals import random_steps
     from semidae.core.learning.experiment import lift_module, make_recordings
-    from semidae.core.models.description import build_model, default_description
 
     sig = 1e-3
     alphas = [random_steps(200, seed=s) for s in (1, 2, 3)]
@@ -228,7 +226,7 @@ def test_huber_training_recovers_the_clean_fit_under_spikes():
         spiked.append(replace(r, observed={"A_deg": x}))
 
     def fit(trs, robust):
-        model, setup = build_model(default_description())
+        model, setup = built.paper()
         model.modules["lift_coefficient"] = lift_module("mlp", 5)
         sel = model.select(modules=["lift_coefficient"])
         res = train_mod.train(Objective(model, setup, sel, trs), max_iterations=40, robust=robust)

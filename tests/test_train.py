@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from semidae.core.numerics.dae import DEG
-from semidae.core.models.description import build_model, default_description, describe_model, parse_description, save_description
+from semidae.core.models.description import build_model, describe_model, parse_description, save_description
 from semidae.core.learning.experiment import ALPHA_RANGE, lift_module, make_recordings
 from semidae.core.modules.laws import ExpressionLaw
 from semidae.core.data.runs import simulate_model
@@ -22,11 +22,11 @@ def data():
     return recs[:4], recs[4:5], recs[5:]
 
 
-def test_evaluating_the_objective_leaves_the_model_as_it_was(data):
+def test_evaluating_the_objective_leaves_the_model_as_it_was(data, built):
     """Residuals, Jacobians and errors at another θ, and a θ that cannot be simulated, change no
     parameter of the caller's model (bit for bit); ``use`` is the one way θ gets into it."""
     train_recs, _, _ = data
-    model, setup = build_model(default_description())
+    model, setup = built.paper()
     model.modules["lift_coefficient"] = lift_module("mlp", 3)
     sel = model.select(modules=["lift_coefficient"], constants=["mass"])
     recs = [Recorded(r.name, r.t0_s, r.dt_s, r.alpha_rad[:21], {"A_deg": r.observed["A_deg"][:21]}) for r in train_recs[:2]]
@@ -45,9 +45,9 @@ def test_evaluating_the_objective_leaves_the_model_as_it_was(data):
     assert np.array_equal(model.parameter_vector(sel), th)
 
 
-def test_objective_jacobian_matches_finite_differences(data):
+def test_objective_jacobian_matches_finite_differences(data, built):
     train_recs, _, _ = data
-    model, setup = build_model(default_description())
+    model, setup = built.paper()
     model.modules["lift_coefficient"] = lift_module("mlp", 3)
     sel = model.select(modules=["lift_coefficient"])
     recs = [Recorded(r.name, r.t0_s, r.dt_s, r.alpha_rad[:41], {"A_deg": r.observed["A_deg"][:41]}) for r in train_recs[:2]]
@@ -63,9 +63,9 @@ def test_objective_jacobian_matches_finite_differences(data):
         assert np.max(np.abs(J[:, j] - fd)) <= 1e-5 * max(np.max(np.abs(fd)), 1e-3), obj.parameter_names()[j]
 
 
-def test_training_recovers_lift_law_and_beats_nominal(data):
+def test_training_recovers_lift_law_and_beats_nominal(data, built):
     train_recs, val_recs, test_recs = data
-    model, setup = build_model(default_description())
+    model, setup = built.paper()
     sel0 = model.select(modules=[])
     nominal_test = Objective(model, setup, sel0, test_recs).errors(np.zeros(0))["A_deg"]["rmse"]
     model.modules["lift_coefficient"] = lift_module("rbf", 40)
@@ -84,9 +84,9 @@ def test_training_recovers_lift_law_and_beats_nominal(data):
     assert err < err0 / 3, (err, err0)  # the failure term (tau = 0.0128) is mostly recovered
 
 
-def test_paper_module_trains_and_keeps_best_validation(data):
+def test_paper_module_trains_and_keeps_best_validation(data, built):
     train_recs, val_recs, _ = data
-    model, setup = build_model(default_description())
+    model, setup = built.paper()
     model.modules["lift_coefficient"] = lift_module("mlp", 5)
     sel = model.select(modules=["lift_coefficient"])
     obj = Objective(model, setup, sel, train_recs[:2])
@@ -97,14 +97,14 @@ def test_paper_module_trains_and_keeps_best_validation(data):
     assert res.history[0]["iteration"] == 0 and len(res.history) >= 2
 
 
-def test_minpack_optimizer_trains_keeps_best_validation_and_matches_lm_minimum(data):
+def test_minpack_optimizer_trains_keeps_best_validation_and_matches_lm_minimum(data, built):
     """MINPACK's LM with the RTRL Jacobian: on a problem linear in its weights (an RBF module),
     both optimizers must reach the same least-squares minimum; early stopping and the history
     work as with the core's LM."""
     train_recs, val_recs, _ = data
     results = {}
     for optimizer in ("lm", "minpack"):
-        model, setup = build_model(default_description())
+        model, setup = built.paper()
         model.modules["lift_coefficient"] = lift_module("rbf", 20)
         sel = model.select(modules=["lift_coefficient"])
         obj = Objective(model, setup, sel, train_recs[:2], ridge=1.0,
@@ -123,8 +123,8 @@ def test_minpack_optimizer_trains_keeps_best_validation_and_matches_lm_minimum(d
         train(obj, optimizer="adam")
 
 
-def test_save_and_load_give_bit_identical_simulations(tmp_path):
-    model, setup = build_model(default_description())
+def test_save_and_load_give_bit_identical_simulations(tmp_path, built):
+    model, setup = built.paper()
     model.modules["lift_coefficient"] = lift_module("mlp", 5, seed=3)
     th = model.parameter_vector(model.select(modules=["lift_coefficient"]))
     model.set_parameter_vector(model.select(modules=["lift_coefficient"]), th + 1e-3 * np.sin(np.arange(th.size)))
@@ -137,8 +137,8 @@ def test_save_and_load_give_bit_identical_simulations(tmp_path):
     assert np.array_equal(one.y, two.y) and np.array_equal(one.z, two.z)
 
 
-def test_rbf_module_round_trips(tmp_path):
-    model, setup = build_model(default_description())
+def test_rbf_module_round_trips(tmp_path, built):
+    model, setup = built.paper()
     mod = lift_module("rbf", 20)
     net = mod.correction.mlp
     net.set_params(np.linspace(-1, 1, 20))

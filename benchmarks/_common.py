@@ -253,5 +253,9 @@ def machine() -> dict:
 
     import scipy
 
+    import time
+
     return {"python": platform.python_version(), "numpy": np.__version__, "scipy": scipy.__version__,
-            "cpus": os.cpu_count(), "note": "shared machine; each timed section run several times, median reported"}
+            "cpus": os.cpu_count(), "load_average_1min": os.getloadavg()[0],
+            "date_utc": time.strftime("%Y-%m-%d", time.gmtime()),
+            "note": "shared machine; each timed section run several times, median reported"}

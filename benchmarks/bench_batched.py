@@ -48,6 +48,8 @@ def _errors(pred: dict, ref: dict, rows: range) -> dict:
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="tiny sizes for CI smoke runs")
+    ap.add_argument("--backend", choices=("auto", "native", "numpy"), default="auto",
+                    help="our step loop: compiled when a C compiler is present (auto), or the NumPy loop")
     args = ap.parse_args(argv)
     quick = args.quick
     steps = 40 if quick else 400
@@ -63,7 +65,7 @@ def main(argv=None) -> dict:
 
     def ours(N):
         return simulate(model, u_all[:N], setup.y0, t0=setup.t0_s, h=setup.dt_s, stages=setup.stages,
-                        form=setup.form)
+                        form=setup.form, backend=args.backend)
 
     t = time.perf_counter()
     ours(1)  # kernels are generated and cached on first use

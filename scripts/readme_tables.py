@@ -183,9 +183,235 @@ def blocks_from_reproduce(results: dict) -> dict[str, str]:
     return {name: render(results) for name, render in RENDER.items()}
 
 
-#: block source -> (kept numbers file, README blocks from the source, what to keep of it)
-SOURCES = {"reproduce": (KEPT, blocks_from_reproduce, kept_numbers),
-           "model_locate": (KEPT_LOCATE, blocks_from_model_locate, kept_locate)}
+def _loaded(bench: dict) -> str:
+    """How loaded the shared machine was when a benchmark finished (its ``machine`` record)."""
+    m = bench.get("machine", {})
+    load = m.get("load_average_1min")
+    when = f" on {m['date_utc']}" if m.get("date_utc") else ""
+    return f"load average {load:.1f}{when}" if load is not None else f"load not recorded{when}"
+
+
+def _orders(rows: list[dict], form: str, key: str) -> str:
+    return ", ".join(f"{r[key]:.2f}" for r in sorted(rows, key=lambda r: r["stages"]) if r["form"] == form)
+
+
+def integrator_table(bench: dict) -> str:
+    """README's integrator table from ``bench_integrator.py``: measured orders, adaptive errors,
+    the vehicle against an independent DOP853 reference, β0 from the constraint. Two rows are
+    assertions of the test suite, not numbers of the benchmark, and say so."""
+    o, ad, re_, bank = bench["orders"], bench["adaptive"], bench["reentry"], bench["bank_angle"]
+    err = re_["max_abs_error"]
+    worst = {c: max(err[f][c] for f in err) for c in next(iter(err.values()))}
+    angles = max(worst[c] for c in ("xi_deg", "lambda_deg", "gamma_deg", "A_deg"))
+    tol = " / ".join(f"{sig(r['max_relative_error'], 2)}" for r in ad["closed_form_tolerance"])
+    tols = " / ".join(f"{r['tolerance']:.0e}".replace("e-0", "e-") for r in ad["closed_form_tolerance"])
+    lines = [
+        "| check | measured | required |",
+        "|---|---|---|",
+        f"| global order, closed-form index-2 problem, index-2 form, s = 1, 2, 3 (y; z) | "
+        f"{_orders(o, 'index2', 'order_y')}; {_orders(o, 'index2', 'order_z')} | 1, 3, 5; 1, 2, 3 (± 0.3) |",
+        f"| the same after 0 = 2g' + g (y; z) | {_orders(o, 'baumgarte', 'order_y')}; "
+        f"{_orders(o, 'baumgarte', 'order_z')} | 1, 3, 5 both |",
+        f"| Robertson, adaptive (rtol 1e-10), max relative error at t = 40, 4e5 | "
+        f"{sig(max(ad['robertson']['max_relative_error']), 2)} | ≤ 1e-6 |",
+        f"| Chemical Akzo Nobel, adaptive (rtol 1e-9), max relative error at t = 180 | "
+        f"{sig(ad['akzo_nobel']['max_relative_error'], 2)} | ≤ 1e-6 |",
+        f"| adaptive, closed-form problem (index-1 form), rtol = atol {tols}: max relative error | {tol} | "
+        "≤ the tolerance, falling with it |",
+        "| adaptive, transformed stage matrix (one real + one complex (n+m)×(n+m) inverse) against the direct "
+        "3(n+m)×3(n+m) inverse: Newton iterates on Akzo Nobel; solves for s = 1…5 | asserted by "
+        "`tests/test_radau.py`: equal to round-off (≤ 100 ε·cond(S)·the distance moved); same converged stages "
+        "and iteration count | equal to round-off |",
+        f"| reentry vs DOP853 (rtol 1e-11, γ prescribed, β closed form), {re_['steps']} random steps, both forms: "
+        f"ξ, λ, γ, A | ≤ {sig(angles, 2)}° | ≤ 1e-7° |",
+        f"| same: β; H; V | {sig(worst['beta_deg'], 2)}°; {sig(worst['H_m'], 2)} m; {sig(worst['V_mps'], 2)} m/s | "
+        "≤ 1e-5°; 1e-3 m; 1e-4 m/s |",
+        "| α = 40° held: the reference table of [docs/vehicle.md](docs/vehicle.md#a-reference-trajectory) (H, V, A, β "
+        "at 0/20/40/60 s, nominal and failure) | asserted by `tests/test_reentry.py`: to every printed digit | |",
+        f"| β0 solved from the constraint, α = {bank['alpha_deg']:g}° held | {bank['beta0_deg']:.3f}° (the paper's "
+        f"{bank['paper_beta0_deg']:g}° violates γ' = γ'_ref by {sig(bank['constraint_residual_at_paper_beta0'], 2)} "
+        "rad/s) | ≈ 75.54° |",
+    ]
+    return "\n".join(lines)
+
+
+def _ms(seconds: float) -> str:
+    return f"{seconds * 1e3:.2g} ms" if seconds < 0.1 else f"{seconds:.2g} s"
+
+
+def batched_table(batched: dict, batched_numpy: dict, adaptive: dict) -> str:
+    """README's batched / adaptive speed table from ``bench_batched.py`` (compiled and
+    ``--backend numpy``) and ``bench_adaptive.py``: ratios within one run, medians over rounds."""
+    if batched["ours"]["backend"] != "native" or batched_numpy["ours"]["backend"] != "numpy":
+        raise ValueError("bench_batched: need one run with the compiled loop and one with --backend numpy")
+    n = batched["throughput_ratio_N"]
+    big = next(r for r in batched["ours"]["runs"] if r["N"] == n)
+    one = next(r for r in batched["ours"]["runs"] if r["N"] == 1)
+    rounds = " / ".join(f"{x:.0f}" for x in batched["ratios_per_round"]["throughput_ratio"])
+    acc = batched["accuracy"]
+    lines = [
+        "| benchmark | measured |",
+        "|---|---|",
+        f"| {n} reentry trajectories × {batched['steps']} steps in one call, throughput per trajectory vs scipy "
+        f"`solve_ivp(Radau, rtol=1e-8)` one by one | {batched['throughput_ratio']:.0f}× (rounds {rounds}; "
+        f"{_ms(big['seconds_per_trajectory'])} per trajectory, compiled loop; CPU "
+        f"{batched['cpu_time_ratios']['throughput_ratio']:.0f}×) — target ≥ 20× |",
+        f"| one trajectory, time ours / scipy | {batched['single_trajectory_time_ratio']:.2g} "
+        f"({_ms(one['seconds'])} against {_ms(batched['peer']['seconds_per_trajectory'])}) — target ≤ 2 |",
+        f"| the same two with the NumPy loop (`--backend numpy`) | {batched_numpy['throughput_ratio']:.1f}×; "
+        f"{batched_numpy['single_trajectory_time_ratio']:.2f} |",
+        f"| accuracy vs DOP853 rtol 1e-12: ours / scipy, max error in A | {sig(acc['ours_max_abs_error']['A_deg'], 2)}° / "
+        f"{sig(acc['peer_max_abs_error']['A_deg'], 2)}° |",
+    ]
+    for k, run in enumerate(adaptive["runs"]):
+        o, p = run["ours"], run["peer"]
+        what = (f"Van der Pol μ = {adaptive['problem']['mu']:g} on [{adaptive['problem']['t_span'][0]:g}, "
+                f"{adaptive['problem']['t_span'][1]:g}], rtol = atol = {run['rtol']:.0e}".replace("e-0", "e-")
+                + ": steps, f at single points, Jacobians, LU, time ratio") if k == 0 else \
+            f"the same at {run['rtol']:.0e}".replace("e-0", "e-")
+        lines.append(f"| {what} | {o['steps']} (+{o['rejected']} rejected) vs {p['steps']}; "
+                     f"{o['f_point_evaluations']} vs {p['function_evaluations']}; {o['jacobians']} vs {p['jacobians']}; "
+                     f"{o['lu']} vs {p['lu']}; ours **{run['time_ratio']:.2f}×** scipy's time "
+                     f"(CPU {run['cpu_time_ratio']:.2f}×) |")
+    return "\n".join(lines)
+
+
+def batched_note(batched: dict, batched_numpy: dict, adaptive: dict) -> str:
+    """The line naming the commands and the machine the batched / adaptive table was taken on."""
+    return (f"Generated by `scripts/readme_tables.py` from `python benchmarks/bench_batched.py` "
+            f"({_loaded(batched)}), `python benchmarks/bench_batched.py --backend numpy` ({_loaded(batched_numpy)}) "
+            f"and `python benchmarks/bench_adaptive.py` ({_loaded(adaptive)}), on this 2-core machine shared with "
+            "other jobs: times are medians, compare the ratios.")
+
+
+def _s(seconds: float) -> str:
+    """Seconds with three significant digits (0.464, 2.15, 84.1)."""
+    return f"{seconds:.3g}"
+
+
+def training_table(bench: dict) -> str:
+    """README's trainer comparison from ``bench_training.py``: wall seconds (CPU where the
+    benchmark measured it), Jacobians, test RMSE(A) by the same evaluator."""
+    o, lm, npy, fresh, fd, cas = (bench[k] for k in ("ours", "ours_nielsen_lm", "ours_numpy_loop",
+                                                      "ours_fresh_process", "scipy_fd", "casadi"))
+    one = bench["one_time_costs"]
+    first_run = o["seconds"] + one["kernel_generation_seconds"] + one["c_source_and_compile_seconds"]
+    others = "; ".join(f"at {v['compiler_flags']} {_s(v['fit_seconds'])} s, {_s(v['seconds_compile_included'])} s in all"
+                       for v in cas["variants"] if v["compiler_flags"] != cas["compiler_flags"])
+    runs = " / ".join(f"{r:.2f}" for r in o["runs"])
+    test = lambda r: f"{sig(r['test_rmse_A_deg'])}°"  # noqa: E731
+    lines = [
+        "| trainer | seconds | Jacobians | test RMSE(A) |",
+        "|---|---|---|---|",
+        f"| **ours**: MINPACK LM, RTRL through Radau IIA s = 3 (DAE, Baumgarte form), compiled loop, library loaded | "
+        f"**{_s(o['seconds'])}** (runs {runs}; CPU {_s(o['cpu_seconds'])}) | {o['jacobians']} passes "
+        f"({o['iterations']} iterations) | {test(o)} |",
+        f"| the same in a new Python process, caches warm (model build + kernel and library load + training; imports "
+        f"apart) | {_s(fresh['seconds'])} | | {'same weights' if fresh.get('same_weights_as_ours') else 'other weights'} |",
+        f"| the same, first run on a machine: + SymPy kernels and CSE {_s(one['kernel_generation_seconds'])} s and "
+        f"C generation + gcc {one['compiler_flags']} {_s(one['c_source_and_compile_seconds'])} s (cold cache) | "
+        f"{_s(first_run)} | | |",
+        f"| the same with the NumPy loop | {_s(npy['seconds'])} (CPU {_s(npy['cpu_seconds'])}) | {npy['jacobians']} | "
+        f"{test(npy)} |",
+        f"| ours with the core's Nielsen-damped LM (compiled) | {_s(lm['seconds'])} | {lm['jacobians']} | {test(lm)} |",
+        f"| scipy `least_squares(lm)`, forward differences over `solve_ivp` RK45 | {_s(fd['seconds'])} "
+        f"(CPU {_s(fd['cpu_seconds'])}) | {fd['jacobians']} | {test(fd)} |",
+        f"| CasADi: RK4 + exact sensitivity recursion compiled to C, `least_squares(lm)`, best variant "
+        f"({cas['compiler_flags']}) incl. build and compile | {_s(cas['seconds_compile_included'])} (fit alone "
+        f"{_s(cas['seconds_compile_excluded'])}; {others}) | {cas['jacobians']} | {test(cas)} |",
+        f"| nominal start | | | {sig(bench['nominal_start']['test_rmse_A_deg'])}° |",
+    ]
+    return "\n".join(lines)
+
+
+def training_summary(bench: dict) -> str:
+    """The goals under the trainer table: ratios to the peers (wall and CPU), what is not met,
+    the cost of an RTRL pass, and the machine's load."""
+    o, r, cas, rt, rtn = bench["ours"], bench["ratios"], bench["casadi"], bench["rtrl_vs_plain"], \
+        bench["rtrl_vs_plain_numpy_loop"]
+    lm = bench["ours_nielsen_lm"]
+    load = bench.get("loadavg_1min_at_end", bench.get("machine", {}).get("load_average_1min"))
+    first_vs_peer = r["casadi_time_compile_included_over_ours_compile_included"]
+    return (
+        f"Goals: scipy-FD / ours = **{r['scipy_fd_time_over_ours']:.0f}×** (CPU {r['scipy_fd_cpu_over_ours']:.0f}×; "
+        f"≥ 10 {'✓' if r['scipy_fd_time_over_ours'] >= 10 else '✗'}) with "
+        f"{'the same or a better' if bench['peer_test_error_same_or_worse']['scipy_fd'] else 'a worse'} test error; "
+        f"CasADi (compile included) / ours = **{r['casadi_time_compile_included_over_ours']:.2g}×**, and "
+        f"**{r['casadi_time_compile_included_over_ours_fresh_process']:.2g}×** against ours in a fresh process "
+        f"(≥ 1 {'✓' if r['casadi_time_compile_included_over_ours'] >= 1 else '✗'}), with "
+        f"{'a worse' if bench['peer_test_error_same_or_worse']['casadi'] else 'a better'} test error for the peer.\n"
+        f"Not met, said plainly: the first run on a machine, which pays our one-time code generation and compile, "
+        f"is {first_vs_peer:.2g}× the peer; and CasADi's compiled fit alone is faster than our loop "
+        f"({_s(cas['seconds_compile_excluded'])} s, CPU {_s(cas['fit_cpu_seconds'])} s, against {_s(o['seconds'])} s, "
+        f"CPU {_s(o['cpu_seconds'])} s).\n"
+        f"An RTRL pass (3 × {bench['steps']} steps, {rt['parameters']} sensitivities) costs **{rt['ratio']:.2f}×** a "
+        f"plain simulation ({rt['plain_seconds'] * 1e3:.1f} ms → {rt['rtrl_seconds'] * 1e3:.1f} ms; NumPy loop "
+        f"{rtn['ratio']:.2f}×; goal ≤ 3 {'✓' if rt['ratio'] <= 3 else '✗'}). The core's Nielsen LM fits the training "
+        f"sequences better ({sig(lm['train_rmse_A_deg'], 2)}° against {sig(o['train_rmse_A_deg'], 2)}°) and the test "
+        f"ones worse.\n"
+        f"Generated by `scripts/readme_tables.py` from `python benchmarks/bench_training.py`, run on this 2-core "
+        f"machine shared with other jobs (load average {load:.1f} at the end): wall seconds are several times a quiet "
+        "machine's, CPU seconds and ratios less so.")
+
+
+def blocks_from_training(bench: dict) -> dict[str, str]:
+    _benchmark("training_paper_experiment")(bench)
+    if not (bench["casadi"].get("ok") and bench["scipy_fd"] and bench["ours_fresh_process"].get("ok")):
+        raise ValueError("bench_training.py: README quotes a run with both peers and the fresh process "
+                         "(not --ours-only / --skip-fd)")
+    return {"training": training_table(bench), "training-summary": training_summary(bench)}
+
+
+def _benchmark(name: str, quick_ok: bool = False):
+    def check(bench: dict) -> dict:
+        if bench.get("benchmark") != name:
+            raise ValueError(f"not the output of a benchmark {name!r} (got {bench.get('benchmark')!r})")
+        if bench.get("quick") and not quick_ok:
+            raise ValueError(f"this is a --quick run of the {name} benchmark; README quotes the full run")
+        return bench
+    return check
+
+
+MEASURED = KEPT.parent
+
+
+def _as_printed(bench: dict) -> dict:
+    return bench
+
+
+def blocks_from_integrator(bench: dict) -> dict[str, str]:
+    return {"integrator": integrator_table(_benchmark("integrator")(bench))}
+
+
+def blocks_from_batched(batched: dict, batched_numpy: dict, adaptive: dict) -> dict[str, str]:
+    for bench, name in ((batched, "batched_simulation"), (batched_numpy, "batched_simulation"),
+                        (adaptive, "adaptive_van_der_pol")):
+        _benchmark(name)(bench)
+    return {"batched": batched_table(batched, batched_numpy, adaptive),
+            "batched-note": batched_note(batched, batched_numpy, adaptive)}
+
+
+#: results source -> (command-line option, kept numbers file, what to keep of it, what the option takes)
+SOURCES = {
+    "reproduce": ("--reproduce", KEPT, kept_numbers, "results.json of `semidae reproduce --out DIR`"),
+    "model_locate": ("--model-locate", KEPT_LOCATE, kept_locate, "what benchmarks/bench_model_locate.py printed"),
+    "integrator": ("--integrator", MEASURED / "integrator.json", _as_printed,
+                   "what benchmarks/bench_integrator.py printed"),
+    "batched": ("--batched", MEASURED / "batched.json", _as_printed, "what benchmarks/bench_batched.py printed"),
+    "batched_numpy": ("--batched-numpy", MEASURED / "batched_numpy.json", _as_printed,
+                      "what benchmarks/bench_batched.py --backend numpy printed"),
+    "adaptive": ("--adaptive", MEASURED / "adaptive.json", _as_printed, "what benchmarks/bench_adaptive.py printed"),
+    "training": ("--training", MEASURED / "training.json", _as_printed, "what benchmarks/bench_training.py printed"),
+}
+
+#: README blocks by the sources they are rendered from
+RENDERERS = [
+    (("reproduce",), blocks_from_reproduce),
+    (("model_locate",), blocks_from_model_locate),
+    (("integrator",), blocks_from_integrator),
+    (("batched", "batched_numpy", "adaptive"), blocks_from_batched),
+    (("training",), blocks_from_training),
+]
 
 
 def _last_json(text: str) -> dict:
@@ -199,20 +425,19 @@ def _last_json(text: str) -> dict:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--reproduce", type=Path, default=KEPT,
-                    help="results.json of `semidae reproduce --out DIR` (default: the kept docs/measured/reproduce.json)")
-    ap.add_argument("--model-locate", type=Path, default=KEPT_LOCATE,
-                    help="what benchmarks/bench_model_locate.py printed (default: the kept docs/measured/model_locate.json)")
+    for name, (option, kept, _, what) in SOURCES.items():
+        ap.add_argument(option, dest=name, type=Path, default=kept,
+                        help=f"{what} (default: the kept {kept.relative_to(kept.parents[2])})")
     ap.add_argument("--readme", type=Path, default=Path(__file__).resolve().parent.parent / "README.md")
     ap.add_argument("--check", action="store_true", help="only compare; exit 1 if README differs")
     args = ap.parse_args(argv)
-    given = {"reproduce": args.reproduce, "model_locate": args.model_locate}
+    given = {name: getattr(args, name) for name in SOURCES}
     try:
         text = args.readme.read_text(encoding="utf-8")
-        results, blocks = {}, {}
-        for name, (_, render, _) in SOURCES.items():
-            results[name] = _last_json(given[name].read_text(encoding="utf-8"))
-            blocks.update(render(results[name]))
+        results = {name: _last_json(path.read_text(encoding="utf-8")) for name, path in given.items()}
+        blocks = {}
+        for names, render in RENDERERS:
+            blocks.update(render(*(results[n] for n in names)))
         new = rewrite(text, blocks)
     except (OSError, ValueError, KeyError) as exc:
         print(f"readme_tables: {exc}", file=sys.stderr)
@@ -226,7 +451,7 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     if new != text:
         args.readme.write_text(new, encoding="utf-8")
-    for name, (kept, _, keep) in SOURCES.items():
+    for name, (_, kept, keep, _) in SOURCES.items():
         if given[name].resolve() != kept:
             kept.parent.mkdir(parents=True, exist_ok=True)
             kept.write_text(json.dumps(keep(results[name]), indent=1) + "\n", encoding="utf-8")

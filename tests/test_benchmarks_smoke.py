@@ -44,6 +44,21 @@ def test_batched_quick(bench_dir):
         assert errs["H_m"] < 0.5 and errs["A_deg"] < 1e-4 and errs["beta_deg"] < 5e-3
 
 
+def test_integrator_quick(bench_dir):
+    r = run_script(bench_dir / "bench_integrator.py", quick=True)
+    assert r["error"] is None, r["stderr_tail"]
+    (res,) = r["results"]
+    assert res["benchmark"] == "integrator" and res["quick"] is True
+    (order,) = res["orders"]  # Radau IIA s = 3 after 0 = 2g' + g: order 5 in y and z (± 0.3, as the test)
+    assert abs(order["order_y"] - 5) <= 0.3 and abs(order["order_z"] - 5) <= 0.3
+    assert max(res["adaptive"]["robertson"]["max_relative_error"]) <= 1e-6
+    for row in res["adaptive"]["closed_form_tolerance"]:
+        assert row["max_relative_error"] <= row["tolerance"]
+    for errs in res["reentry"]["max_abs_error"].values():  # the limits of tests/test_reentry.py
+        assert errs["A_deg"] <= 1e-7 and errs["beta_deg"] <= 1e-5 and errs["H_m"] <= 1e-3
+    assert abs(res["bank_angle"]["beta0_deg"] - 75.54) < 0.005
+
+
 def test_adaptive_quick_and_report(bench_dir, tmp_path):
     summary = run_all(tmp_path, quick=True, scripts=[bench_dir / "bench_adaptive.py"])
     assert summary["failures"] == []

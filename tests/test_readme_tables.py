@@ -117,3 +117,26 @@ def test_check_exits_nonzero_when_readme_drifts(tmp_path):
     drifted.write_text(readme.replace("| 1000 samples, pump held 4 samples | x1 |", "| 1000 samples, pump held 4 samples | x9 |"),
                        encoding="utf-8")
     assert readme_tables.main(["--check", "--readme", str(drifted)]) == 1
+
+
+def test_benchmark_tables_render_from_the_kept_lines_and_refuse_quick_runs():
+    """The integrator, batched and training blocks come from the kept benchmark lines; a --quick
+    line, another benchmark's line or a training run without its peers is refused."""
+    kept = {name: json.loads(path.read_text(encoding="utf-8"))
+            for name, (_, path, _, _) in readme_tables.SOURCES.items()}
+    integrator = readme_tables.blocks_from_integrator(kept["integrator"])["integrator"]
+    orders = kept["integrator"]["orders"]
+    assert f"{orders[0]['order_y']:.2f}" in integrator.splitlines()[2]  # index-2 form, s = 1, y
+    batched = readme_tables.blocks_from_batched(kept["batched"], kept["batched_numpy"], kept["adaptive"])
+    assert f"{kept['batched']['throughput_ratio']:.0f}×" in batched["batched"]
+    assert "bench_batched.py --backend numpy" in batched["batched-note"]
+    training = readme_tables.blocks_from_training(kept["training"])
+    assert f"**{kept['training']['ours']['seconds']:.3g}**" in training["training"]
+    with pytest.raises(ValueError, match="--quick"):
+        readme_tables.blocks_from_integrator({**kept["integrator"], "quick": True})
+    with pytest.raises(ValueError, match="not the output"):
+        readme_tables.blocks_from_integrator(kept["adaptive"])
+    with pytest.raises(ValueError, match="--backend numpy"):
+        readme_tables.blocks_from_batched(kept["batched"], kept["batched"], kept["adaptive"])
+    with pytest.raises(ValueError, match="both peers"):
+        readme_tables.blocks_from_training({**kept["training"], "casadi": {"ok": False, "reason": "--ours-only"}})

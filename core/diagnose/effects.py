@@ -205,8 +205,9 @@ def formula_candidate(neural: Candidate, formula) -> Candidate:
 
 
 def coefficient_shape(model, slot: str, nominal_model) -> dict:
-    """Δ of a coefficient slot against the nominal module over α = 38..65° (the fitted shape)."""
-    a_deg = np.linspace(38.0, 65.0, 28)
+    """Δ of a coefficient slot against the nominal module over α = 38..65° (the fitted shape), every
+    0.1°: the paper's ripple τ sin 80α has a period of 4.5°, which a coarser grid draws as a saw."""
+    a_deg = np.linspace(38.0, 65.0, 271)
     x = (a_deg * np.pi / 180)[:, None]
     d = model.modules[slot].value(x) - nominal_model.modules[slot].value(x)
     base = nominal_model.modules[slot].value(x)

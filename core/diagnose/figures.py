@@ -130,8 +130,12 @@ def _effect(ax, report: dict) -> None:
     if shape.get("alpha_deg") and shape.get("delta"):
         ax.plot(shape["alpha_deg"], shape["delta"], color="#d6336c", lw=1.8)
         ax.axhline(0.0, color="#ced4da", lw=0.8)
+        lo, hi = min(min(shape["delta"]), 0.0), max(max(shape["delta"]), 0.0)
+        span = (hi - lo) or 1.0
+        ax.set_ylim(lo - 0.05 * span, hi + 0.7 * span)  # the curve under the parameters' box
         ax.set_xlabel("α (deg)")
-        ax.set_ylabel(f"fitted change of {effect.replace('_', ' ')}", fontsize=9)
+        unit = " (dimensionless)" if effect.endswith("_coefficient") else ""  # C_L, C_D: the slots with a shape
+        ax.set_ylabel(f"fitted change of {effect.replace('_', ' ')}{unit}", fontsize=9)
     else:
         ax.set_axis_off()
     ax.set_title(f"What: {effect.replace('_', ' ')}" + (f" ({best['variant']})" if best.get("variant") else ""),

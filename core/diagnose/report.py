@@ -87,11 +87,11 @@ def _noise_html(noise: dict) -> str:
     if not chans:
         return ""
     rows = "".join(
-        f"<tr><td>{html.escape(c)}</td><td>{'white' if v['white'] else 'AR(' + str(v['order']) + ')'}"
+        f"<tr><td>{html.escape(channel_label(c))}</td><td>{'white' if v['white'] else 'AR(' + str(v['order']) + ')'}"
         f"</td><td>{v['sigma']:.3g}</td><td>{v['lag1_correlation']:.2f}</td><td>{v['correlation_time_s']:.2g}</td>"
         f"<td>{v['bandwidth_hz']:.2g}</td></tr>" for c, v in chans.items())
     outl = noise.get("outliers") or []
-    o_rows = "".join(f"<tr><td>{html.escape(str(o['recording']))}</td><td>{o['row']}</td><td>{html.escape(o['channel'])}"
+    o_rows = "".join(f"<tr><td>{html.escape(str(o['recording']))}</td><td>{o['row']}</td><td>{html.escape(channel_label(o['channel']))}"
                      f"</td><td>{o['size_sigma']:+.1f}</td></tr>" for o in outl[:50])
     more = f"<p>… and {len(outl) - 50} more (report.json)</p>" if len(outl) > 50 else ""
     o_html = (f"<h3>Outliers ({noise.get('n_outliers', len(outl))}, Huber k = {noise.get('huber_k')}, listed beyond "

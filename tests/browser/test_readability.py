@@ -2,9 +2,12 @@
 run into each other at a desktop (1280 px) and a phone (420 px) width, and tables, legends and
 dropdowns that use words and symbols, not the identifiers of the result JSON.
 
-Runs on the fake job kinds of ``fake_kinds.py`` (the documented result shapes, fast). Saves a
-screenshot of every tab and of a diagnosis report.html into ``docs/screenshots/`` (README shows
-them), 1280 px wide, the whole page.
+Checked on the fake job kinds of ``fake_kinds.py`` (the documented result shapes, fast), and
+again on real results: ``test_screenshots_of_real_results`` starts the real server with the core's
+own kinds, runs the paper's quick scenario (a simulation, a ``quick`` reproduce training, a
+synthetic recording with its holdout and its diagnosis, seconds each), checks every tab the same
+way and saves the screenshots README shows (``docs/screenshots/``: every tab and the diagnosis's
+report.html, 1280 px wide, the whole page).
 """
 from __future__ import annotations
 
@@ -12,8 +15,10 @@ import re
 
 import pytest
 
-from test_dashboard import (DESKTOP, NARROW, ROOT, STEP_TIMEOUT_MS, Page, browser, fake_server,  # noqa: F401
-                            wait_job_end, wait_plot)
+import httpx
+
+from test_dashboard import (DESKTOP, NARROW, ROOT, STEP_TIMEOUT_MS, Page, browser, core_server,  # noqa: F401
+                            fake_server, latest_job, wait_job_end, wait_plot)
 
 pytestmark = pytest.mark.browser
 
@@ -70,6 +75,7 @@ WORDS_JS = """(root) => {
   for (const e of root.querySelectorAll('table th, table td, .legendtext, .gtitle, .g-xtitle, .g-ytitle, select option, dl dt, dl dd, h2, h3')) {
     // fitted-parameter tables are read too: their rows carry the report's readable labels
     if (((e.closest('code') || e.closest('.mono')) && !e.closest('table.params')) || !shown(e)) continue;
+    if (e.querySelector('table')) continue;  // a cell holding a table: its own cells are read one by one
     texts.push(e.textContent.trim());
   }
   return texts;
@@ -80,6 +86,8 @@ def _shot(page, name: str) -> None:
     """The whole page, 1280 px wide, as a palette PNG (a few hundred kB at most for README)."""
     DOCS_SHOTS.mkdir(parents=True, exist_ok=True)
     path = DOCS_SHOTS / f"{name}.png"
+    page.evaluate("() => window.scrollTo(0, 0)")  # else the sticky header is drawn where the page was scrolled
+    page.wait_for_timeout(200)
     page.screenshot(path=str(path), full_page=True)
     try:
         from PIL import Image
@@ -90,26 +98,31 @@ def _shot(page, name: str) -> None:
     small.save(path, optimize=True)
 
 
-def _run_simulate(page):
+#: how long a real job of the paper's quick scenario may take on a busy 2-core machine
+REAL_JOB_MS = 240_000
+
+
+def _run_simulate(page, job_ms: int = 90_000):
     page.click("#sim-run")
-    assert wait_job_end(page, "sim-job") == "succeeded"
+    assert wait_job_end(page, "sim-job", job_ms) == "succeeded", page.inner_text("#sim-job")
     for pid in ("sim-plot-alpha", "sim-plot-A", "sim-plot-beta", "sim-plot-HV"):
         wait_plot(page, pid)
 
 
-def _run_train(page):
+def _run_train(page, job_ms: int = 90_000):
+    assert page.locator("#repro-form input[name=quick]").is_checked()  # the quick run, seconds
     page.click("#repro-run")
-    assert wait_job_end(page, "train-job") == "succeeded"
+    assert wait_job_end(page, "train-job", job_ms) == "succeeded", page.inner_text("#train-job")
     wait_plot(page, "train-plot-fig2")
     wait_plot(page, "train-plot-loss")
 
 
-def _run_diagnose(page):
+def _run_diagnose(page, job_ms: int = 90_000):
     page.click("#synth-run")
     page.wait_for_function("() => document.querySelector('#diag-form select[name=holdout]').value !== ''",
-                           timeout=STEP_TIMEOUT_MS)
+                           timeout=max(job_ms, STEP_TIMEOUT_MS))
     page.click("#diag-run")
-    assert wait_job_end(page, "diag-job") == "succeeded"
+    assert wait_job_end(page, "diag-job", job_ms) == "succeeded", page.inner_text("#diag-job")
     for pid in ("diag-plot-map", "diag-plot-overlay", "diag-plot-residual"):
         wait_plot(page, pid)
     # the one-page picture of the diagnosis, as semidae diagnose --figures writes it
@@ -119,11 +132,11 @@ def _run_diagnose(page):
                                "return i && i.complete && i.naturalWidth > 1000; }", timeout=STEP_TIMEOUT_MS)
 
 
-def _run_jobs(page):
+def _run_jobs(page, job_ms: int = 90_000):
     page.wait_for_timeout(500)
     if not page.locator("#jobs-table tbody tr").count():  # run alone: make a job to list
         page.click("#tab-simulate")
-        _run_simulate(page)
+        _run_simulate(page, job_ms)
         page.click("#tab-jobs")
     page.wait_for_selector("#jobs-table tbody tr")
 
@@ -157,7 +170,6 @@ def test_tab_reads_at_a_glance(browser, fake_server, tab):  # noqa: F811
         axes = page.evaluate(AXES_JS, page.locator(f"#panel-{tab}").element_handle())
         assert tab == "jobs" or len(axes) >= 2, "no plot drawn"
         _check_readable(page, tab, DESKTOP["width"])
-        _shot(page, tab)
         page.set_viewport_size(NARROW)
         page.wait_for_timeout(600)  # Plotly redraws on resize
         _check_readable(page, tab, NARROW["width"])
@@ -191,6 +203,64 @@ def test_diagnosis_report_html_reads_at_a_glance(browser, tmp_path):  # noqa: F8
         assert not page.evaluate(OVERLAP_JS, body)
         assert not errors
         assert page.evaluate("() => document.querySelector('img.page').naturalWidth") > 1000
+    finally:
+        ctx.close()
+
+
+def _report_page(browser, base: str, folder) -> None:
+    """The latest diagnosis's own report.html (and its one-page picture), as the service wrote
+    them, opened from disk: checked like the stand-in's and saved as README's screenshot."""
+    job = latest_job(base, "diagnose")
+    names = set(job["files"])
+    assert "report.html" in names, names
+    for name in names & {"report.html", "diagnosis.png"}:
+        r = httpx.get(f"{base}/api/jobs/{job['id']}/files/{name}")
+        assert r.status_code == 200, (name, r.text[:200])
+        (folder / name).write_bytes(r.content)
+    ctx = browser.new_context(viewport=DESKTOP)
+    try:
+        page = ctx.new_page()
+        errors = []
+        page.on("pageerror", lambda e: errors.append(str(e)))
+        page.goto((folder / "report.html").as_uri())
+        page.wait_for_selector(".js-plotly-plot")
+        page.wait_for_timeout(500)
+        body = page.locator("body").element_handle()
+        axes = page.evaluate(AXES_JS, body)
+        assert len(axes) >= 4
+        for a in axes:
+            if a["axis"].startswith("y") and a["used"]:
+                assert UNIT.search(a["title"]), a
+        assert not page.evaluate(OVERLAP_JS, body)
+        words = [w for w in page.evaluate(WORDS_JS, body) if IDENTIFIER.search(w)]
+        assert not words, f"internal identifiers in report.html: {words}"
+        assert not errors, errors
         _shot(page, "report")
     finally:
         ctx.close()
+
+
+@pytest.mark.slow
+def test_screenshots_of_real_results(browser, core_server, tmp_path):  # noqa: F811
+    """README's screenshots from real results: the real server and core kinds, the paper's quick
+    scenario run for real in the order a newcomer would (simulate, a quick training, a synthetic
+    recording with its holdout diagnosed, the jobs list), each tab checked for readability at
+    1280 and 420 px, then saved (1280 px); then the diagnosis's report.html."""
+    p = Page(browser, core_server)
+    try:
+        for tab in ("simulate", "train", "diagnose", "jobs"):
+            page = p.open(tab)
+            page.set_viewport_size(DESKTOP)
+            TABS[tab](page, REAL_JOB_MS)
+            page.wait_for_timeout(500)
+            axes = page.evaluate(AXES_JS, page.locator(f"#panel-{tab}").element_handle())
+            assert tab == "jobs" or len(axes) >= 2, "no plot drawn"
+            _check_readable(page, tab, DESKTOP["width"])
+            _shot(page, tab)
+            page.set_viewport_size(NARROW)
+            page.wait_for_timeout(600)
+            _check_readable(page, tab, NARROW["width"])
+        p.check()
+    finally:
+        p.close()
+    _report_page(browser, core_server, tmp_path)

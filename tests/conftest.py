@@ -10,7 +10,8 @@
   import the test-only job kinds in ``tests.support.fakes``.
 - Markers: ``slow`` (longer numerical checks, end-to-end runs), ``browser`` (headless Chromium),
   ``docker`` (image builds, compose); browser and docker tests are ``slow`` too, so a developer's
-  quick loop is ``python -m pytest -q -m "not slow"``; CI runs everything.
+  quick loop is ``python -m pytest -q -m "not slow"``; CI runs everything. The quick loop compiles
+  the model libraries with ``-O0`` (:data:`QUICK_LOOP_CFLAGS`), the full suite with the shipped flags.
 """
 
 from __future__ import annotations
@@ -31,6 +32,19 @@ os.environ["SEMIDAE_CACHE_DIR"] = _CACHE
 os.environ["PYTHONPATH"] = os.pathsep.join([str(ROOT), *filter(None, [os.environ.get("PYTHONPATH")])])
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
+
+
+#: gcc flags of the quick loop (``-m "not slow"``): -O0 compiles the ~50 model libraries a quick run
+#: needs in a third of -O1's CPU time; the arithmetic is the same (IEEE double, no -ffast-math, no
+#: FMA contraction without -mfma), and the full suite (CI) compiles with the shipped -O1
+QUICK_LOOP_CFLAGS = "-O0"
+
+
+def pytest_configure(config):
+    """The quick loop compiles with :data:`QUICK_LOOP_CFLAGS` unless ``SEMIDAE_CFLAGS`` is set
+    (servers and CLI runs started by the tests inherit it)."""
+    if "not slow" in (config.option.markexpr or "") and "SEMIDAE_CFLAGS" not in os.environ:
+        os.environ["SEMIDAE_CFLAGS"] = QUICK_LOOP_CFLAGS
 
 
 def pytest_collection_modifyitems(config, items):

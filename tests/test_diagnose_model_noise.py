@@ -16,7 +16,6 @@ import pytest
 
 from semidae.core.data.model_truth import random_steps, recording
 from semidae.core.diagnose.model_diagnosis import diagnose_model
-from semidae.core.models.model_builder import load_model
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 from _corrupt import ar1_noise  # noqa: E402
@@ -26,8 +25,8 @@ N = 400
 
 
 @pytest.fixture(scope="module")
-def heater():
-    return load_model(SUPPORT / "heater.toml")
+def heater(built):
+    return built.model_file(SUPPORT / "heater.toml")
 
 
 def _null(fm, seed: int, rho: float = 0.0):
@@ -37,6 +36,7 @@ def _null(fm, seed: int, rho: float = 0.0):
     return rec
 
 
+@pytest.mark.slow  # two full diagnoses with the AR order search: ~7 s
 def test_coloured_noise_null_does_not_alarm_where_white_only_does(heater):
     rec = _null(heater, 502, rho=0.7)
     white = diagnose_model(heater, [rec], noise_model="white", robust="none")

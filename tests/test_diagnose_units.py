@@ -20,6 +20,7 @@ def test_noise_estimate_from_second_differences():
         assert abs(s / (2.0 * DEFAULT_SIGMA[c]) - 1) < 0.25, (c, s)
 
 
+@pytest.mark.slow  # a false-alarm rate from 60 Monte Carlo nulls of 1000 draws each
 def test_whiteness_test_false_alarm_rate_and_power():
     rng = np.random.default_rng(0)
     alpha = make_signal("steps", 400, seed=1)

@@ -241,22 +241,20 @@ def _f(model, t, y, z, u):
     return model.evaluate(t, y, z, u).f
 
 
-def test_vehicle_actuator_lag_alternative_is_the_python_models_lag(reentry):
-    from semidae.core.models.reentry import ReentryPhysics, build_reentry
+def test_vehicle_actuator_lag_alternative_is_the_python_models_lag(reentry, built):
+    from semidae.core.models.reentry import ReentryPhysics
 
     fm = build_file_model(reentry, alternatives=("actuator_lag",))
     assert [v.name for v in fm.model.variables[0]][-1] == "alpha_f" and fm.estimated == (6,)
-    ref = build_reentry(ReentryPhysics(actuator_lag=True), constants={"actuator_time_constant": 0.3})
+    ref = built.reentry(ReentryPhysics(actuator_lag=True), constants={"actuator_time_constant": 0.3})
     t, y, z, u = _vehicle_points(lag=True)
     np.testing.assert_allclose(_f(fm.model, t, y, z, u), _f(ref, t, y, z, u), rtol=1e-13, atol=1e-300)
 
 
 def test_vehicle_aero_scale_and_rotation_alternatives_are_the_python_models_constants(reentry, built):
-    from semidae.core.models.reentry import build_reentry
-
     t, y, z, u = _vehicle_points()
     scaled = me.set_constants(me.apply_alternative(reentry, "aero_force_scale"), {"aero_scale": 1.02})
-    ref = build_reentry(constants={"reference_area": 249.9092 * 1.02})
+    ref = built.reentry(constants={"reference_area": 249.9092 * 1.02})
     np.testing.assert_allclose(_f(build_file_model(scaled).model, t, y, z, u), _f(ref, t, y, z, u), rtol=1e-13)
     # a nominal model without rotation, the alternative switches it back on at Earth's rate
     norot = me.set_constants(reentry, {"earth_rotation_rate": 0.0})

@@ -35,25 +35,25 @@ def _mlp(n_in, hidden, act, seed, offset=0.9):
     return MLP(n_in, hidden, act, input_low=lo, input_high=hi, output_scale=0.05, output_offset=offset, seed=seed)
 
 
-def _models():
+def _models(built):
     """Models covering every module kind the compiled path encodes."""
     rbf = RBFNetwork(12, 30 * DEG, 70 * DEG, output_scale=0.05, output_offset=0.9)
     rbf.set_params(np.random.default_rng(1).normal(size=12))
     corr_mlp = MLP(2, (4,), "sigmoid", input_low=[30 * DEG, 0.0], input_high=[70 * DEG, 1e5], output_scale=1e-4,
                    seed=4)
     return {
-        "laws": build_reentry(),
-        "mlp_2_layers": build_reentry(modules={"lift_coefficient": NeuralModule(_mlp(1, (4, 3), "tanh", 2))}),
-        "softplus_relu": build_reentry(
+        "laws": built.reentry(),
+        "mlp_2_layers": built.reentry(modules={"lift_coefficient": NeuralModule(_mlp(1, (4, 3), "tanh", 2))}),
+        "softplus_relu": built.reentry(
             modules={"lift_coefficient": NeuralModule(_mlp(1, (5,), "softplus", 3)),
                      "drag_coefficient": NeuralModule(_mlp(1, (3,), "relu", 5))}),
-        "rbf": build_reentry(modules={"lift_coefficient": NeuralModule(rbf)}),
-        "law_plus_mlp_correction": build_reentry(
+        "rbf": built.reentry(modules={"lift_coefficient": NeuralModule(rbf)}),
+        "law_plus_mlp_correction": built.reentry(
             ReentryPhysics(corrections=(("A", ("alpha", "H")),)),
             modules={"lift_coefficient": CorrectedLaw(ExpressionLaw("lift_nominal"),
                                                       NeuralModule(_mlp(1, (3,), "linear", 6, 0.01))),
                      "correction_A": NeuralModule(corr_mlp)}),
-        "formulas": build_reentry(modules={
+        "formulas": built.reentry(modules={
             "lift_coefficient": FormulaLaw("a1*sin(omega*alpha) + a2*max(0, alpha - knee)", ["alpha"],
                                            {"a1": 0.0128, "omega": 80.0, "a2": 0.05, "knee": 50 * DEG},
                                            base=ExpressionLaw("lift_nominal")),
@@ -61,9 +61,15 @@ def _models():
     }
 
 
+#: the models of :func:`_models`, by name
+MODEL_NAMES = ("laws", "mlp_2_layers", "softplus_relu", "rbf", "law_plus_mlp_correction", "formulas")
+
+
 @pytest.fixture(scope="module")
-def models():
-    return _models()
+def models(built):
+    out = _models(built)
+    assert tuple(out) == MODEL_NAMES
+    return out
 
 
 def _selection(model):
@@ -71,7 +77,7 @@ def _selection(model):
     return model.select(modules=mods, constants=["mass", "reference_area"])
 
 
-@pytest.mark.parametrize("name", list(_models()))
+@pytest.mark.parametrize("name", MODEL_NAMES)
 @pytest.mark.parametrize("form", ["baumgarte", "index2"])
 def test_point_kernels_equal_numpy_to_roundoff(models, name, form):
     model = models[name]
@@ -88,7 +94,7 @@ def test_point_kernels_equal_numpy_to_roundoff(models, name, form):
         assert np.max(np.abs(got[key] - ref)) <= 1e-13 * scale, (key, got[key], ref)
 
 
-@pytest.mark.parametrize("name", list(_models()))
+@pytest.mark.parametrize("name", MODEL_NAMES)
 def test_simulation_and_sensitivities_equal_numpy(models, name):
     model = models[name]
     sel = _selection(model)
@@ -170,14 +176,14 @@ class Foreign:
         return getattr(self.inner, name)
 
 
-def test_unsupported_module_falls_back_with_a_warning():
-    model = build_reentry(modules={"lift_coefficient": Foreign()})
+def test_unsupported_module_falls_back_with_a_warning(built):
+    model = built.reentry(modules={"lift_coefficient": Foreign()})
     u = random_steps(10, seed=3)[:, None] * DEG
     with pytest.warns(RuntimeWarning, match="compiled F-layer not used"):
         tr = simulate(model, u, initial_state_si(), t0=T0, h=0.2)
     assert "backend" not in tr.counters
     # the fallback computes what the NumPy path computes with the module it delegates to
-    ref = simulate(build_reentry(modules={"lift_coefficient": ExpressionLaw("lift_nominal")}), u,
+    ref = simulate(built.reentry(modules={"lift_coefficient": ExpressionLaw("lift_nominal")}), u,
                    initial_state_si(), t0=T0, h=0.2, backend="numpy")
     np.testing.assert_array_equal(tr.y, ref.y)
     np.testing.assert_array_equal(tr.z, ref.z)

@@ -6,7 +6,7 @@ import pytest
 
 from semidae.core.numerics.dae import DEG, ConstraintError
 from semidae.core.modules.laws import CorrectedLaw, ExpressionLaw, NeuralModule
-from semidae.core.models.reentry import PAPER_BETA0_DEG, ReentryPhysics, build_reentry, initial_state_si
+from semidae.core.models.reentry import PAPER_BETA0_DEG, ReentryPhysics, initial_state_si
 from semidae.core.modules.mlp import MLP
 from semidae.core.data.signals import random_steps
 from semidae.core.flayer.simulate import simulate
@@ -36,7 +36,7 @@ def _rel(a, b):
 MODELS = {
     "nominal": lambda built: built.reentry(),
     "j2_no_rotation": lambda built: built.reentry(ReentryPhysics(earth_rotation=False, gravity="j2")),
-    "neural_lift_and_correction": lambda built: build_reentry(
+    "neural_lift_and_correction": lambda built: built.reentry(
         ReentryPhysics(corrections=(("A", ("alpha", "H", "beta")),)),
         modules={"lift_coefficient": CorrectedLaw(ExpressionLaw("lift_nominal"), NeuralModule(
             MLP(1, (3,), input_low=[38 * DEG], input_high=[65 * DEG], seed=1, output_scale=0.01))),
@@ -104,8 +104,8 @@ def test_alpha_40_held_matches_spec_table(built):
     assert 106.0 < c["beta_deg"].max() < 108.0
 
 
-def test_alpha_40_failure_law_matches_spec_table():
-    model = build_reentry(modules={"lift_coefficient": ExpressionLaw("lift_failure")})
+def test_alpha_40_failure_law_matches_spec_table(built):
+    model = built.reentry(modules={"lift_coefficient": ExpressionLaw("lift_failure")})
     tr = simulate(model, np.full(301, 40 * DEG), initial_state_si(), t0=T0, h=0.2)
     c = tr.columns()
     for k, (A, beta) in {0: (67.6810, 75.40), 100: (69.0386, 97.65), 200: (70.5978, 106.47),
@@ -136,8 +136,8 @@ def test_batched_trajectories_equal_one_by_one(built):
         np.testing.assert_allclose(batch.y[b], one.y[0], rtol=1e-12, atol=1e-9)
 
 
-def test_infeasible_constraint_names_time_and_cos_beta():
-    model = build_reentry(constants={"mass": 87045.283 * 6})
+def test_infeasible_constraint_names_time_and_cos_beta(built):
+    model = built.reentry(constants={"mass": 87045.283 * 6})
     with pytest.raises(ConstraintError) as info:
         simulate(model, np.full(11, 40 * DEG), initial_state_si(), t0=T0, h=0.2)
     msg = str(info.value)

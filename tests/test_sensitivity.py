@@ -7,7 +7,7 @@ import pytest
 
 from semidae.core.numerics.dae import DEG
 from semidae.core.modules.laws import NeuralModule
-from semidae.core.models.reentry import build_reentry, initial_state_si
+from semidae.core.models.reentry import initial_state_si
 from semidae.core.modules.mlp import MLP, lift_coefficient_nominal
 from semidae.core.numerics.radau import NewtonSettings
 from semidae.core.data.signals import random_steps
@@ -17,15 +17,11 @@ T0 = 419.0
 TIGHT = NewtonSettings(rtol=1e-14, atol=1e-14)
 
 
-def _model():
+@pytest.fixture(scope="module")
+def model(built):
     mlp = MLP(1, (3,), input_low=[38 * DEG], input_high=[65 * DEG], seed=3)
     mlp.pretrain(lambda x: lift_coefficient_nominal(x[:, 0]), restarts=1, max_nfev=300)
-    return build_reentry(modules={"lift_coefficient": NeuralModule(mlp)})
-
-
-@pytest.fixture(scope="module")
-def model():
-    return _model()
+    return built.reentry(modules={"lift_coefficient": NeuralModule(mlp)})
 
 
 def _run(model, sel, theta, u, form, s, backend="auto", **kw):

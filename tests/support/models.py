@@ -70,11 +70,19 @@ class BuiltModels:
         model, setup = _paper()
         return private_copy(model), _private_setup(setup)
 
-    def reentry(self, physics=None):
-        """``build_reentry(physics)`` with the nominal laws and constants (default physics if None)."""
+    def reentry(self, physics=None, modules=None, constants=None):
+        """``build_reentry(physics, modules, constants)``: the nominal laws in every slot ``modules``
+        does not fill, the nominal value of every constant ``constants`` (SI) does not set (default
+        physics if None); the modules given are used as they are."""
         from semidae.core.models.reentry import ReentryPhysics
 
-        return private_copy(_reentry(physics if physics is not None else ReentryPhysics()))
+        model = private_copy(_reentry(physics if physics is not None else ReentryPhysics()))
+        for slot, module in (modules or {}).items():
+            model.slot(slot)  # a KeyError naming the slots, as build_reentry gives
+            model.modules[slot] = module
+        for name, value in (constants or {}).items():
+            model.set_constant(name, value)
+        return model
 
     def model_file(self, path, alternatives=()):
         """``load_model(path, alternatives=...)``: the ``FileModel`` of a model file on disk, its

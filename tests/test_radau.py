@@ -1,6 +1,9 @@
 """Radau IIA: tableau, measured orders on the closed-form index-2 problem, adaptive mode on
 Robertson and Chemical Akzo Nobel against their published solutions."""
 
+import sys
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -10,7 +13,9 @@ from semidae.core.models.test_problems import (
     closed_form_index2, closed_form_index2_solution, robertson,
 )
 from semidae.core.numerics.radau import NewtonSettings, radau_tableau
-from semidae.core.flayer.simulate import simulate
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+from bench_integrator import ORDER_CASES, measured_order  # noqa: E402  (the figures README's integrator table prints)
 
 
 @pytest.mark.parametrize("s", [1, 2, 3, 4])
@@ -42,32 +47,16 @@ def test_bad_stage_count_is_rejected():
         radau_tableau(0)
 
 
-def _global_errors(form, s, Ns):
-    m = closed_form_index2()
-    errs = []
-    for N in Ns:
-        tr = simulate(m, np.zeros((N + 1, 0)), np.array([1.0, 1.0]), t0=0.0, h=1.0 / N, stages=s, form=form,
-                      z0_guess=np.array([[1.0]]), newton=NewtonSettings(rtol=1e-13, atol=1e-13))
-        ye, ze = closed_form_index2_solution(tr.t_s)
-        errs.append((np.abs(tr.y[0] - ye).max(), np.abs(tr.z[0] - ze).max()))
-    errs = np.array(errs)
-    return np.log2(errs[-2] / errs[-1])
+#: Theory (Hairer, Lubich & Roche 1989): index 2 -> y 2s-1, z s; index 1 (after 0 = 2g' + g) -> 2s-1 both
+EXPECTED_ORDERS = {("index2", 1): (1, 1), ("index2", 2): (3, 2), ("index2", 3): (5, 3),
+                   ("baumgarte", 1): (1, 1), ("baumgarte", 2): (3, 3), ("baumgarte", 3): (5, 5)}
 
 
-# Theory (Hairer, Lubich & Roche 1989): index 2 -> y 2s-1, z s; index 1 (after 0 = 2g' + g) -> 2s-1 both.
-ORDER_CASES = [
-    ("index2", 1, (1, 1), [160, 320, 640]),
-    ("index2", 2, (3, 2), [40, 80, 160]),
-    ("index2", 3, (5, 3), [20, 40, 80]),
-    ("baumgarte", 1, (1, 1), [160, 320, 640]),
-    ("baumgarte", 2, (3, 3), [20, 40, 80]),
-    ("baumgarte", 3, (5, 5), [10, 20, 40]),
-]
-
-
-@pytest.mark.parametrize("form,s,expected,Ns", ORDER_CASES)
-def test_measured_global_orders_match_theory(form, s, expected, Ns):
-    order_y, order_z = _global_errors(form, s, Ns)
+@pytest.mark.parametrize("form,s,Ns", ORDER_CASES)
+def test_measured_global_orders_match_theory(form, s, Ns):
+    expected = EXPECTED_ORDERS[form, s]
+    measured = measured_order(form, s, Ns)
+    order_y, order_z = measured["order_y"], measured["order_z"]
     assert abs(order_y - expected[0]) <= 0.3, (order_y, expected)
     assert abs(order_z - expected[1]) <= 0.3, (order_z, expected)
 

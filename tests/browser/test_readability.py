@@ -178,6 +178,35 @@ def test_tab_reads_at_a_glance(browser, fake_server, tab):  # noqa: F811
         p.close()
 
 
+def _check_report(browser, path, min_axes: int, shot: str | None = None) -> None:
+    """A diagnosis's report.html opened from disk: every used y axis titled with a unit, no
+    overlapping ticks, no internal identifiers, no script error, the one-page picture shown;
+    saved as ``docs/screenshots/<shot>.png`` when ``shot`` is given."""
+    ctx = browser.new_context(viewport=DESKTOP)
+    try:
+        page = ctx.new_page()
+        errors = []
+        page.on("pageerror", lambda e: errors.append(str(e)))
+        page.goto(path.as_uri())
+        page.wait_for_selector(".js-plotly-plot")
+        page.wait_for_timeout(500)
+        body = page.locator("body").element_handle()
+        axes = page.evaluate(AXES_JS, body)
+        assert len(axes) >= min_axes
+        for a in axes:
+            if a["axis"].startswith("y") and a["used"]:
+                assert UNIT.search(a["title"]), a
+        assert not page.evaluate(OVERLAP_JS, body)
+        words = [w for w in page.evaluate(WORDS_JS, body) if IDENTIFIER.search(w)]
+        assert not words, f"internal identifiers in report.html: {words}"
+        assert not errors, errors
+        assert page.evaluate("() => document.querySelector('img.page').naturalWidth") > 1000
+        if shot:
+            _shot(page, shot)
+    finally:
+        ctx.close()
+
+
 def test_diagnosis_report_html_reads_at_a_glance(browser, tmp_path):  # noqa: F811
     """report.html of a diagnosis (the fake kind's report rendered by the real renderer)."""
     pytest.importorskip("matplotlib")
@@ -186,58 +215,20 @@ def test_diagnosis_report_html_reads_at_a_glance(browser, tmp_path):  # noqa: F8
 
     report = fake_kinds.diagnose({}, str(tmp_path), lambda *a: None)  # writes diagnosis.png too
     (tmp_path / "report.html").write_text(render_html(report, "diagnosis.png"), encoding="utf-8")
-    ctx = browser.new_context(viewport=DESKTOP)
-    try:
-        page = ctx.new_page()
-        errors = []
-        page.on("pageerror", lambda e: errors.append(str(e)))
-        page.goto((tmp_path / "report.html").as_uri())
-        page.wait_for_selector(".js-plotly-plot")
-        page.wait_for_timeout(500)
-        body = page.locator("body").element_handle()
-        axes = page.evaluate(AXES_JS, body)
-        assert len(axes) >= 8
-        for a in axes:
-            if a["axis"].startswith("y") and a["used"]:
-                assert UNIT.search(a["title"]), a
-        assert not page.evaluate(OVERLAP_JS, body)
-        assert not errors
-        assert page.evaluate("() => document.querySelector('img.page').naturalWidth") > 1000
-    finally:
-        ctx.close()
+    _check_report(browser, tmp_path / "report.html", 8)
 
 
 def _report_page(browser, base: str, folder) -> None:
-    """The latest diagnosis's own report.html (and its one-page picture), as the service wrote
-    them, opened from disk: checked like the stand-in's and saved as README's screenshot."""
+    """The latest diagnosis's own report.html and one-page picture, as the service wrote them,
+    checked like the stand-in's and saved as README's screenshot."""
     job = latest_job(base, "diagnose")
     names = set(job["files"])
-    assert "report.html" in names, names
-    for name in names & {"report.html", "diagnosis.png"}:
+    assert {"report.html", "diagnosis.png"} <= names, names
+    for name in ("report.html", "diagnosis.png"):
         r = httpx.get(f"{base}/api/jobs/{job['id']}/files/{name}")
         assert r.status_code == 200, (name, r.text[:200])
         (folder / name).write_bytes(r.content)
-    ctx = browser.new_context(viewport=DESKTOP)
-    try:
-        page = ctx.new_page()
-        errors = []
-        page.on("pageerror", lambda e: errors.append(str(e)))
-        page.goto((folder / "report.html").as_uri())
-        page.wait_for_selector(".js-plotly-plot")
-        page.wait_for_timeout(500)
-        body = page.locator("body").element_handle()
-        axes = page.evaluate(AXES_JS, body)
-        assert len(axes) >= 4
-        for a in axes:
-            if a["axis"].startswith("y") and a["used"]:
-                assert UNIT.search(a["title"]), a
-        assert not page.evaluate(OVERLAP_JS, body)
-        words = [w for w in page.evaluate(WORDS_JS, body) if IDENTIFIER.search(w)]
-        assert not words, f"internal identifiers in report.html: {words}"
-        assert not errors, errors
-        _shot(page, "report")
-    finally:
-        ctx.close()
+    _check_report(browser, folder / "report.html", 4, shot="report")
 
 
 @pytest.mark.slow

@@ -98,7 +98,9 @@ export function drawModelFit(id, result) {
   const gap = 0.05;
   const h = (1 - gap * (n - 1)) / n;
   const layout = baseLayout(`Fit on the training recording ${plots.recording || ""}`.trim(), {
-    height: Math.max(380, 150 * n), margin: { l: 80, r: 16, t: 58, b: 44 },
+    // rows tall enough for their titles ("error of rod_force (N)") and a top margin that holds the
+    // title and the legend above the first row, not over it
+    height: Math.max(380, 200 * n), margin: { l: 80, r: 16, t: 84, b: 44 },
     xaxis: axis("t (s)", { anchor: `y${n === 1 ? "" : n}` }),
   });
   rows.forEach((title, i) => {

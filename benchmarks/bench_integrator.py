@@ -15,8 +15,8 @@ printed as numbers (one JSON object) for ``scripts/readme_tables.py --integrator
   prescribed, β in closed form) integrated by scipy's DOP853 at rtol 1e-11 per hold interval,
   400 random steps (seed 7), both DAE forms: max abs error of ξ, λ, γ, A (deg), β (deg), H (m),
   V (m/s) at every sample;
-- β0 solved from the constraint at t0 with α = 40° held, and the residual of γ' = γ'_ref at the
-  paper's β0 = 62.0399°.
+- β0 solved from the constraint at t0 with α = 40° held, and |G| of the model's default form
+  (0 = 2g' + g, g = γ − γ_ref) at the paper's β0 = 62.0399°.
 
 No timings: every figure is deterministic (a few seconds of CPU).
 """

@@ -246,8 +246,8 @@ def integrator_table(bench: dict) -> str:
         "| α = 40° held: the reference table of [docs/vehicle.md](docs/vehicle.md#a-reference-trajectory) (H, V, A, β "
         "at 0/20/40/60 s, nominal and failure) | asserted by `tests/test_reentry.py`: to every printed digit | |",
         f"| β0 solved from the constraint, α = {bank['alpha_deg']:g}° held | {bank['beta0_deg']:.3f}° (the paper's "
-        f"{bank['paper_beta0_deg']:g}° violates γ' = γ'_ref by {sig(bank['constraint_residual_at_paper_beta0'], 2)} "
-        "rad/s) | ≈ 75.54° |",
+        f"{bank['paper_beta0_deg']:g}° violates γ' = γ'_ref: constraint residual "
+        f"{sig(bank['constraint_residual_at_paper_beta0'], 2)}) | ≈ 75.54° |",
     ]
     return "\n".join(lines)
 

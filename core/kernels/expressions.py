@@ -29,6 +29,9 @@ from typing import Callable, Mapping
 
 import sympy as sp
 
+from semidae.core.kernels.expression_names import (BUILTIN_CONSTANT_NAMES, FUNCTION_NAMES,  # noqa: F401
+                                                 RESERVED)
+
 #: longest expression accepted (characters)
 MAX_LENGTH = 4000
 #: deepest nesting of syntax nodes accepted
@@ -88,8 +91,8 @@ FUNCTIONS: dict[str, tuple[int, Callable[..., sp.Expr]]] = {
 }
 #: names every expression may use besides the file's own
 BUILTIN_NAMES = {"pi": sp.pi}
-#: names a model file may not declare (functions, builtins, the time symbol)
-RESERVED = set(FUNCTIONS) | set(BUILTIN_NAMES) | {"t"}
+if tuple(FUNCTIONS) != FUNCTION_NAMES or tuple(BUILTIN_NAMES) != BUILTIN_CONSTANT_NAMES:
+    raise ImportError("expressions.FUNCTIONS / BUILTIN_NAMES and expression_names disagree")  # one table of names
 
 _BINARY = {
     ast.Add: lambda a, b: a + b, ast.Sub: lambda a, b: a - b, ast.Mult: lambda a, b: a * b,

@@ -15,7 +15,6 @@ from semidae.core.common.progress import Progress
 from semidae.core.common.files import write_json
 from semidae.core.flayer import native
 from semidae.core.models.description import ModelDescription, build_model, describe_model, save_description
-from semidae.core.models.model_edit import apply_alternative
 from semidae.core.modules.laws import CorrectedLaw, NeuralModule, SlotModule
 from semidae.core.modules.mlp import MLP
 from semidae.core.data.runs import simulate_model
@@ -295,6 +294,8 @@ def at_bounds(model, names: Sequence[str]) -> dict:
 def trained_model_file(fm, y0: np.ndarray) -> dict:
     """The model file (as a JSON document) of ``fm`` as it is now: network weights in the
     neural slots, the constants' current values and ``y0`` (SI) as the initial state."""
+    from semidae.core.models.model_edit import apply_alternative  # SymPy: model files only
+
     model = fm.model
     spec = fm.spec
     for a in fm.alternatives:  # switched-on alternatives become part of the trained model

@@ -28,7 +28,7 @@ from typing import Literal, Union
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
-from semidae.core.kernels.expressions import RESERVED
+from semidae.core.kernels.expression_names import RESERVED
 
 SCHEMA_VERSION = 1
 SCHEMA_FILE = Path(__file__).with_name("model_file.schema.json")

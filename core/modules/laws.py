@@ -354,7 +354,7 @@ MAX_FORMULA_INPUTS, MAX_FORMULA_PARAMS = 16, 64
 
 
 def _check_names(names, what: str) -> tuple[str, ...]:
-    from semidae.core.kernels.expressions import RESERVED
+    from semidae.core.kernels.expression_names import RESERVED
 
     if not isinstance(names, (list, tuple)) or not all(isinstance(n, str) for n in names):
         raise ValueError(f"formula {what} must be a list of names")

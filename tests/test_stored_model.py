@@ -154,3 +154,53 @@ def test_a_warm_simulate_imports_neither_sympy_nor_pydantic(tmp_path):
     imported = set(re.findall(r"\|\s+(\S+)$", r.stderr, re.M))
     assert "numpy" in imported and not {"sympy", "pydantic"} & imported
     assert outs[0] == outs[1]  # the cold and the warm run wrote the same file
+
+
+def test_a_model_file_loaded_twice_is_stored_and_an_edit_is_a_miss(cache, monkeypatch):
+    """load_model(stored=True): the second load is the stored model with the cold numbers; any
+    edit of the text is a miss; the equations of a stored one are still there when asked for."""
+    u = np.full((1, 21, 1), 0.2)
+    cold = load_model(TANK, "toml", stored=True)
+    assert isinstance(cold.model, SymbolicDAE)
+    _forget_in_memory(monkeypatch)
+    warm = load_model(TANK, "toml", stored=True)
+    assert isinstance(warm.model, stored.StoredDAE)
+    assert warm.setup.dt_s == cold.setup.dt_s and np.array_equal(warm.setup.y0, cold.setup.y0)
+    assert warm.sigma == cold.sigma and warm.estimated == cold.estimated
+    assert warm.output_columns == cold.output_columns == ["level_m_m"]
+    for backend in ("numpy", "native"):
+        a, b = (simulate(fm.model, u, fm.setup.y0, t0=0.0, h=0.5, backend=backend) for fm in (cold, warm))
+        assert a.h is not None and np.array_equal(a.y, b.y) and np.array_equal(a.h, b.h)  # the same kernel sources
+    assert str(warm.equations["states.h.derivative"]) == str(cold.equations["states.h.derivative"])
+    _forget_in_memory(monkeypatch)
+    edited = load_model(TANK.replace("value = 0.3", "value = 0.4"), "toml", stored=True)
+    assert isinstance(edited.model, SymbolicDAE)  # a constant's value is part of the text: a miss
+    assert edited.model.constant("k") == 0.4
+
+
+def _model_command(tmp_path, *args, importtime=False):
+    env = dict(os.environ, SEMIDAE_CACHE_DIR=str(tmp_path / "cache"))
+    extra = ["-X", "importtime"] if importtime else []
+    r = subprocess.run([sys.executable, *extra, "-m", "semidae.core.interfaces.cli", *args], cwd=tmp_path, env=env,
+                       check=True, capture_output=True, text=True)
+    return set(re.findall(r"\|\s+(\S+)$", r.stderr, re.M))
+
+
+def test_a_warm_simulate_and_train_of_a_model_file_import_no_sympy(tmp_path):
+    """``semidae simulate|train --model FILE`` in a fresh process with warm caches: no SymPy, and
+    the files written are those of the cold run."""
+    (tmp_path / "tank.toml").write_text(TANK.replace('[outputs.level_m]\nunit = "m"\n',
+                                                     '[outputs.level_m]\nunit = "m"\nsigma = 0.01\n'))
+    t = 0.5 * np.arange(41)
+    (tmp_path / "u.csv").write_text("t,u_mps\n" + "".join(f"{a:g},{0.1 + 0.1 * (a > 5):g}\n" for a in t))
+    _model_command(tmp_path, "synth", "--model", "tank.toml", "--controls", "u.csv", "--out", "rec.csv")
+    for k in range(2):
+        imported = _model_command(tmp_path, "simulate", "--model", "tank.toml", "--controls", "u.csv",
+                                  "--out", f"sim{k}.csv", importtime=True)
+    assert "numpy" in imported and "sympy" not in imported
+    assert (tmp_path / "sim0.csv").read_text() == (tmp_path / "sim1.csv").read_text()
+    for k in range(2):
+        imported = _model_command(tmp_path, "train", "--model", "tank.toml", "rec.csv", "--constants", "k",
+                                  "--max-iterations", "3", "--out", f"fit{k}", importtime=True)
+    assert "sympy" not in imported
+    assert (tmp_path / "fit0" / "model.json").read_text() == (tmp_path / "fit1" / "model.json").read_text()

@@ -29,15 +29,16 @@ def is_model_file(path: str | None) -> bool:
     return isinstance(doc, dict) and "states" in doc
 
 
-def load_file_model(path: str, option: str = "--model", alternatives=()):
-    """The :class:`~semidae.core.models.model_builder.FileModel` of a file; CliError naming the line."""
+def load_file_model(path: str, option: str = "--model", alternatives=(), stored: bool = False):
+    """The :class:`~semidae.core.models.model_builder.FileModel` of a file; CliError naming the line.
+    ``stored``: from the model cache when the file's text was built before (no SymPy)."""
     from semidae.core.models.model_builder import load_model
     from semidae.core.models.model_file import ModelFileError
 
     if not Path(path).is_file():
         raise CliError(f"{option}: no such file {path}")
     try:
-        return load_model(path, alternatives=alternatives)
+        return load_model(path, alternatives=alternatives, stored=stored)
     except ModelFileError as exc:
         raise CliError(f"{option} {exc}") from None
 
@@ -177,7 +178,7 @@ def simulate_file(args) -> int:
     from semidae.core.data.recordings import model_schema, write_recording
     from semidae.core.flayer.simulate import simulate
 
-    fm = load_file_model(args.model, alternatives=getattr(args, "alternative", None) or ())
+    fm = load_file_model(args.model, alternatives=getattr(args, "alternative", None) or (), stored=True)
     source = args.controls or args.alpha
     if source is None:
         raise CliError("--controls: give a CSV with t and the model's control columns "
@@ -212,7 +213,7 @@ def train_file(args) -> int:
     from semidae.core.interfaces.cli_train import ProgressBar
     from semidae.core.learning.training_run import train_model_file
 
-    fm = load_file_model(args.model, alternatives=args.alternative or ())
+    fm = load_file_model(args.model, alternatives=args.alternative or (), stored=True)
     recs = [read_model_recording(fm, p, "REC.csv") for p in args.recordings]
     vals = [read_model_recording(fm, p, "--val") for p in (args.val or [])]
     tests = [read_model_recording(fm, p, "--test") for p in (args.test or [])]

@@ -22,20 +22,22 @@ equations; every other unit is used as declared.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Sequence
+from collections.abc import Mapping
+from typing import Callable, Sequence
 
 import numpy as np
-import sympy as sp
 
+from semidae.core.common.lazy import lazy_module
 from semidae.core.kernels.symbolic import Constant, Slot, SlotModule, SymbolicDAE
 from semidae.core.models.setup import Setup
-from semidae.core.kernels.expressions import ExpressionError, parse_expression
 from semidae.core.models.model_file import (InitialValue, ModelFile, ModelFileError, NeuralSpec, SourceText,
                                             VariableSpec, column_name, read_model_file, unit_scale)
 from semidae.core.modules.laws import CorrectedLaw, ExpressionLaw, NeuralModule, VisitedRange
 from semidae.core.numerics.dae import Variable
+
+sp = lazy_module("sympy")  # a model found in the model cache (load_model(stored=True)) needs no SymPy
 
 
 #: model files shipped with the package, by name
@@ -82,10 +84,102 @@ class FileModel:
         return [v.column for v in self.model.output_variables]
 
 
-def load_model(source, format: str | None = None, *, alternatives: Sequence[str] = ()) -> FileModel:
-    """Read, validate and build a model file in one call (path, or text with ``format``)."""
+def load_model(source, format: str | None = None, *, alternatives: Sequence[str] = (),
+               stored: bool = False) -> FileModel:
+    """Read, validate and build a model file in one call (path, or text with ``format``).
+
+    ``stored``: take the built model from the model cache (:func:`stored_file_model`) when this
+    file's text was built before: no SymPy in the process while its kernels are cached.
+    """
     spec, src = read_model_file(source, format)
+    if stored:
+        return stored_file_model(spec, src, alternatives=alternatives)
     return build_file_model(spec, src, alternatives=alternatives)
+
+
+#: code a stored model file's entry depends on besides the kernel printers (relative to ``core/``)
+_FILE_CODE = ("models/model_builder.py", "models/model_file.py", "models/model_edit.py", "kernels/expressions.py",
+              "kernels/expression_names.py", "modules/mlp.py", "modules/rbf.py")
+
+
+def _package_version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("semidae")
+    except PackageNotFoundError:
+        return "unknown"
+
+
+class _LazyEquations(Mapping):
+    """:attr:`FileModel.equations` of a model from the model cache: parsed on first use (SymPy)."""
+
+    def __init__(self, parse: Callable[[], dict]):
+        self._parse = parse
+        self._parsed: dict | None = None
+
+    def _all(self) -> dict:
+        if self._parsed is None:
+            self._parsed = self._parse()
+        return self._parsed
+
+    def __getitem__(self, key):
+        return self._all()[key]
+
+    def __iter__(self):
+        return iter(self._all())
+
+    def __len__(self) -> int:
+        return len(self._all())
+
+
+def stored_file_model(spec: ModelFile, src: SourceText, *, alternatives: Sequence[str] = (),
+                      modules: dict[str, SlotModule] | None = None) -> FileModel:
+    """:func:`build_file_model` through the model cache (:func:`semidae.core.kernels.stored.cached_model`).
+
+    The entry is keyed by a digest of the file's text, the alternatives switched on, the package
+    version and the code that builds the model, so any edit of the file is a miss (built cold and
+    stored). On a hit the model is a :class:`~semidae.core.kernels.stored.StoredDAE` with the
+    file's modules and constants; its setup, noise levels and estimated states are read from the
+    validated ``spec``, and :attr:`FileModel.equations` is parsed only when asked for. The numbers
+    are those of the cold build (the same kernels, from the kernel cache).
+    """
+    import hashlib
+
+    from semidae.core.kernels.stored import StoredDAE, cached_model
+
+    cold: list[FileModel] = []
+
+    def build() -> SymbolicDAE:
+        cold.append(build_file_model(spec, src, alternatives=alternatives, modules=mods))
+        return cold[-1].model
+
+    edited = spec
+    if alternatives:
+        from semidae.core.models.model_edit import apply_alternative
+
+        unknown = [a for a in alternatives if a not in spec.alternatives]
+        if unknown:  # the cold build's error
+            return build_file_model(spec, src, alternatives=alternatives, modules=modules)
+        for a in alternatives:
+            edited = apply_alternative(edited, a)
+    mods = {n: _slot_module(edited, n, modules) for n, s in edited.slots.items() if s.neural is not None}
+    constants = {n: c.value / unit_scale(c.unit) for n, c in edited.constants.items()}
+    digest = hashlib.sha256(src.text.encode()).hexdigest()
+    model = cached_model(("model-file", src.format, digest, *alternatives, _package_version()), build, mods,
+                         depends_on=_FILE_CODE, constants=constants)
+    if not isinstance(model, StoredDAE):
+        return cold[-1]
+    fm = _file_model(edited, model, _LazyEquations(lambda: build_file_model(spec, src, alternatives=alternatives,
+                                                                               modules=mods).equations))
+    return replace(fm, spec=spec, alternatives=tuple(alternatives))
+
+
+def _slot_module(spec: ModelFile, name: str, modules: dict[str, SlotModule] | None) -> SlotModule:
+    """The module of neural slot ``name``: the given one, else a fresh network (:func:`neural_module_for`)."""
+    s = spec.slots[name]
+    given = (modules or {}).get(name)
+    return given or neural_module_for(s.neural, [tuple(inp.range) for inp in s.inputs.values()], s.law is not None)
 
 
 def _variable(name: str, spec: VariableSpec, default_typical: float = 1.0) -> Variable:
@@ -142,6 +236,8 @@ class _Parser:
         self.parsed: dict[str, sp.Expr] = {}
 
     def __call__(self, text: str, names: dict, *path) -> sp.Expr:
+        from semidae.core.kernels.expressions import ExpressionError, parse_expression
+
         try:
             expr = parse_expression(text, names)
         except ExpressionError as exc:
@@ -233,7 +329,7 @@ def build_file_model(spec: ModelFile, src: SourceText | None = None, *, alternat
         slots.append(Slot(n, symbol, tuple(inputs), tuple(s.inputs), tuple(ranges), s.unit,
                           s.description or (f"neural correction of {n}" if law is not None else n)))
         try:
-            mods[n] = (modules or {}).get(n) or neural_module_for(s.neural, ranges, law is not None)
+            mods[n] = _slot_module(spec, n, modules)
         except ValueError as exc:
             raise parse.error(str(exc), ("slots", n, "neural")) from None
         names[n] = law + symbol if law is not None else symbol
@@ -268,6 +364,13 @@ def build_file_model(spec: ModelFile, src: SourceText | None = None, *, alternat
     except ValueError as exc:
         raise parse.error(str(exc), ("outputs",) if "output" in str(exc) else ()) from None
 
+    return _file_model(spec, model, parse.parsed)
+
+
+def _file_model(spec: ModelFile, model, equations) -> FileModel:
+    """The :class:`FileModel` of ``model`` (symbolic or stored): its setup, the declared noise
+    levels and the estimated initial states, read from ``spec`` (no expressions needed)."""
+    states, algebraic, outputs = model.states, model.algebraic, model.outputs
     y0, estimated, prior = [], [], {}
     for k, (v, _) in enumerate(states):
         init = spec.initial_state[v.name]
@@ -283,7 +386,7 @@ def build_file_model(spec: ModelFile, src: SourceText | None = None, *, alternat
     declared = [*zip(states, spec.states.values()), *zip(algebraic, spec.algebraic.values()),
                 *zip(outputs, spec.outputs.values())]
     sigma = {v.column: s.sigma for (v, _), s in declared if s.sigma is not None}
-    return FileModel(model, setup, spec, sigma, tuple(estimated), prior, (), parse.parsed)
+    return FileModel(model, setup, spec, sigma, tuple(estimated), prior, (), equations)
 
 
 def _parse_alternative(spec: ModelFile, a: str, parse: "_Parser") -> None:

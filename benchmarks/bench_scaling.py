@@ -129,6 +129,7 @@ def cores(model, setup, sel, batch, steps, rounds) -> dict:
     alpha = np.stack([random_steps(steps, seed=s) for s in range(1, batch + 1)])[:, :, None] * DEG
     kw = dict(t0=setup.t0_s, h=setup.dt_s, stages=setup.stages, form=setup.form)
     out = {}
+    native.measure_thread_cpu()  # each thread's CPU seconds in work_split()
     saved = os.environ.get("SEMIDAE_THREADS")
     try:
         for name, params in (("plain", None), ("rtrl", sel)):

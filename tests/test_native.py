@@ -193,6 +193,8 @@ def test_a_batch_split_over_threads_gives_the_same_bits(models, monkeypatch, thr
     monkeypatch.setenv("SEMIDAE_THREADS", "1")
     one = simulate(model, u, initial_state_si(), t0=T0, h=0.2, parameters=sel, backend="native")
     monkeypatch.setenv("SEMIDAE_THREADS", threads)
+    monkeypatch.setattr(native, "_THREAD_CPU", [False])
+    native.measure_thread_cpu()
     split = simulate(model, u, initial_state_si(), t0=T0, h=0.2, parameters=sel, backend="native")
     assert native.threads() == int(threads)
     for a, b in ((one.y, split.y), (one.z, split.z), (one.dy_dp, split.dy_dp), (one.dz_dp, split.dz_dp)):

@@ -396,14 +396,15 @@ def run(model, form: str, tab, h: float, t0: np.ndarray, u: np.ndarray, y: np.nd
         counters = np.zeros(7, dtype=np.int64)
         fail = np.zeros(2, dtype=np.int32)
         at = lambda a: None if a is None else a[b0:b1]  # noqa: E731 - contiguous rows of a C array
-        wall, cpu = time.perf_counter(), time.thread_time()
+        wall, cpu = time.perf_counter(), (time.thread_time() if _THREAD_CPU[0] else None)
         status = fn(b1 - b0, N1 - 1, tab.s, float(h), _ptr(t0c[b0:b1]), _ptr(uc[b0:b1]), _ptr(y[b0:b1]),
                     _ptr(z[b0:b1]), _ptr(cc), _ptr(mspec), _ptr(mdata), _ptr(slot_spec), P, n_entries,
                     _ptr(entries), _ptr(at(dy)), _ptr(at(dz)), _ptr(Ac), _ptr(cn), _ptr(Ec), _ptr(typ),
                     float(settings.rtol), float(settings.atol), int(settings.max_iterations), _ptr(zlow),
                     _ptr(zhigh), _ptr(counters), _ptr(fail))
         share = {"trajectories": b1 - b0, "newton_iterations": int(counters[2]),
-                 "cpu_seconds": time.thread_time() - cpu, "wall_seconds": time.perf_counter() - wall}
+                 "cpu_seconds": None if cpu is None else time.thread_time() - cpu,
+                 "wall_seconds": time.perf_counter() - wall}
         return status, counters, fail, share
 
     k = min(threads(), B)
@@ -424,13 +425,22 @@ def run(model, form: str, tab, h: float, t0: np.ndarray, u: np.ndarray, y: np.nd
 
 
 _LAST_SPLIT: list[dict] = []
+#: whether each block reads its thread's CPU clock (:func:`measure_thread_cpu`)
+_THREAD_CPU = [False]
+
+
+def measure_thread_cpu(on: bool = True) -> None:
+    """Let :func:`work_split` report each thread's CPU seconds (for benchmarks). Off by default:
+    a thread's CPU clock is a system call, 0.03-0.4 ms on a virtual machine under load, read
+    twice per block of every run — the largest part of a short simulation's fixed cost."""
+    _THREAD_CPU[0] = bool(on)
 
 
 def work_split() -> list[dict]:
     """How the last batch this process ran was shared among threads, one dict per thread's
-    block: trajectories, newton_iterations, cpu_seconds (that thread's CPU time) and
-    wall_seconds (for benchmarks: equal shares with CPU ≈ wall mean the split is even and
-    each thread had a core to itself)."""
+    block: trajectories, newton_iterations, cpu_seconds (that thread's CPU time; None unless
+    :func:`measure_thread_cpu` is on) and wall_seconds (for benchmarks: equal shares with CPU ≈
+    wall mean the split is even and each thread had a core to itself)."""
     return [dict(d) for d in _LAST_SPLIT]
 
 

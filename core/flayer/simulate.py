@@ -128,8 +128,21 @@ def extrapolation_flags(model: SymbolicDAE, times: np.ndarray, y: np.ndarray, z:
     return tuple(flags)
 
 
+_EXTRAPOLATION: dict[tuple, np.ndarray] = {}
+
+
 def _extrapolation_matrix(c: np.ndarray) -> np.ndarray:
-    """P (s, s+1): values at 1 + c_i of the polynomial through (0, c_1..c_s), for the predictor."""
+    """P (s, s+1): values at 1 + c_i of the polynomial through (0, c_1..c_s), for the predictor
+    (made once per tableau, read-only: a call's fixed cost is kept small)."""
+    key = tuple(np.asarray(c, dtype=float).tolist())
+    if key not in _EXTRAPOLATION:
+        P = _extrapolation_from_nodes(np.asarray(key))
+        P.flags.writeable = False
+        _EXTRAPOLATION[key] = P
+    return _EXTRAPOLATION[key]
+
+
+def _extrapolation_from_nodes(c: np.ndarray) -> np.ndarray:
     nodes = np.concatenate([[0.0], c])
     targets = 1.0 + c
     P = np.ones((len(c), len(nodes)))

@@ -208,12 +208,13 @@ def test_a_warm_simulate_and_train_of_a_model_file_import_no_sympy(tmp_path):
 
 def test_a_warm_train_of_the_vehicle_imports_no_model_stack(tmp_path):
     """``semidae train`` of the paper's setup with warm caches: the stored model, the cached
-    kernels, library and pretraining; nothing of SymPy, MINPACK, plotting, statistics or the app."""
+    kernels, library, pretraining, default description and CLI options; nothing of SymPy, pydantic,
+    MINPACK, plotting, statistics or the app."""
     _model_command(tmp_path, "synth", "--effect", "lift_coefficient=failure", "--seed", "101", "--steps", "40",
                    "--channels", "A_deg", "--out", "r.csv")
     for k in range(2):
         imported = _model_command(tmp_path, "train", "r.csv", "--observe", "A_deg", "--max-iterations", "2",
                                   "--out", f"fit{k}", importtime=True)
     assert "numpy" in imported
-    assert not {"sympy", "scipy.optimize", "plotly", "statsmodels", "semidae.app"} & imported
+    assert not {"sympy", "pydantic", "scipy.optimize", "plotly", "statsmodels", "semidae.app"} & imported
     assert (tmp_path / "fit0" / "model.json").read_text() == (tmp_path / "fit1" / "model.json").read_text()

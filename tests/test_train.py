@@ -147,3 +147,25 @@ def test_rbf_module_round_trips(tmp_path):
     loaded, _ = build_model(parse_description(desc.model_dump(mode="json")))
     x = np.linspace(*ALPHA_RANGE, 33)[:, None]
     assert np.array_equal(loaded.modules["lift_coefficient"].value(x), mod.value(x))
+
+
+def test_the_paper_run_writes_the_validated_document_without_pydantic(tmp_path, monkeypatch):
+    """``train_from_recordings(None, ...)`` (the paper's model, no pydantic): the default document
+    comes from the cache and the trained one is written unvalidated; both are byte for byte what
+    the validated pydantic path writes, from a cold and from a warm cache."""
+    from semidae.core.models import description_data
+    from semidae.core.models.reentry import paper_model
+
+    monkeypatch.setenv("SEMIDAE_CACHE_DIR", str(tmp_path / "cache"))
+    model, setup = paper_model()
+    model.modules["lift_coefficient"] = lift_module("mlp", 5, seed=3)
+    model.set_parameter_vector(model.select(modules=["lift_coefficient"], constants=["mass"]),
+                               np.concatenate([np.linspace(-1, 1, 16), [1.01e5]]))
+    setup.observation_offsets["A_deg"] = 0.25
+    validated = save_description(describe_model(model, setup, name="paper-trained", description="d"), tmp_path / "a.json")
+    for k in range(2):  # a miss, then a hit
+        doc = description_data.trained_document(model, setup, name="paper-trained", description="d",
+                                                base=description_data.default_document())
+        plain = description_data.write_document(doc, tmp_path / f"b{k}.json")
+        assert plain.read_bytes() == validated.read_bytes()
+    assert list((tmp_path / "cache" / "descriptions").glob("*.json"))

@@ -126,9 +126,10 @@ def cmd_serve(args) -> int:
     return run(host=args.host, port=args.port, data_dir=args.data_dir)
 
 
-def build_parser(summary: bool = False) -> argparse.ArgumentParser:
+def build_parser(summary: bool = False, command: str | None = None) -> argparse.ArgumentParser:
     """The ``semidae`` parser; ``summary``: the other modules' commands by name and help only
-    (enough for ``semidae --help``, without the pydantic job parameter models)."""
+    (enough for ``semidae --help``, without the pydantic job parameter models); ``command``: only
+    that command's options in full, the other modules' commands as summaries."""
     p = argparse.ArgumentParser(
         prog="semidae",
         description="Semi-empirical neural network models of controlled DAE systems (Radau IIA F-layer, "
@@ -181,7 +182,8 @@ def build_parser(summary: bool = False) -> argparse.ArgumentParser:
     s.set_defaults(func=cmd_serve)
 
     for register in _EXTRA_COMMANDS:
-        register(sub, summary=summary)
+        own = getattr(sys.modules.get(register.__module__), "COMMANDS", None)  # None: its options cost nothing
+        register(sub, summary=summary or (command is not None and own is not None and command not in own))
     return p
 
 
@@ -248,7 +250,7 @@ def main(argv: list[str] | None = None) -> int:
     command = _command(sys.argv[1:] if argv is None else argv)
     if command not in _OWN_COMMANDS:
         _load_extra_commands()  # their full parsers import the job parameter models (pydantic)
-    parser = build_parser(summary=command is None)
+    parser = build_parser(summary=command is None, command=command)
     args = parser.parse_args(argv)
     try:
         return int(args.func(args) or 0)

@@ -40,16 +40,17 @@ VEHICLE_MODULES = ("lift_coefficient", "drag_coefficient")
 
 def cmd_train(args) -> int:
     from semidae.core.interfaces.cli_model import is_model_file, train_file
-    from semidae.core.interfaces.job_params import TrainParams
+    from semidae.core.interfaces.cli_options import field_specs
     from semidae.core.learning.training_run import train_from_recordings
 
     if is_model_file(args.model):
-        # the vehicle's defaults (a str, the parameter model's list object) mean "not given" here
+        # the vehicle's defaults (a str, the parser's default list object) mean "not given" here
+        defaults = {k: v["default"] for k, v in field_specs("TrainParams").items()}
         args.module = [] if isinstance(args.module, str) else args.module
-        if args.observe is TrainParams.model_fields["observe"].default:
+        if args.observe is defaults["observe"]:
             args.observe = None
         for option in ("module_kind", "hidden"):
-            if getattr(args, option) != TrainParams.model_fields[option].default:
+            if getattr(args, option) != defaults[option]:
                 raise CliError(f"--{option.replace('_', '-')}: a model file declares its slots' neural modules "
                                "itself (slots.NAME.neural = {type = ..., hidden = ...})")
         return train_file(args)
@@ -61,7 +62,7 @@ def cmd_train(args) -> int:
     for option in ("constants", "test", "alternative"):
         if getattr(args, option):
             raise CliError(f"--{option}: only with a model file (--model FILE)")
-    desc = _load_description(args.model)
+    desc = _load_description(args.model) if args.model is not None else None  # None: the paper's, no pydantic
     recs = [_read_recording(p, "REC.csv") for p in args.recordings]
     vals = [_read_recording(p, "--val") for p in (args.val or [])]
     for r in recs + vals:
@@ -105,7 +106,7 @@ COMMANDS = {"train": "train a neural module of the model through the dynamics on
 def register(sub, summary: bool = False) -> None:
     if summary:
         return add_summaries(sub, COMMANDS)
-    from semidae.core.interfaces.job_params import ReproduceParams, TrainParams, add_option
+    from semidae.core.interfaces.cli_options import add_option
 
     s = sub.add_parser("train", help=COMMANDS["train"],
                        description="Train a neural module (RTRL + Levenberg-Marquardt through the Radau IIA F-layer) "
@@ -113,7 +114,7 @@ def register(sub, summary: bool = False) -> None:
                                    "DIR/model.json (loadable by semidae simulate --model) and DIR/history.json.")
     s.add_argument("recordings", nargs="+", metavar="REC.csv", help="training recordings (CSV, docs/recordings.md)")
     s.add_argument("--val", nargs="*", metavar="VAL.csv", help="validation recordings (early stopping)")
-    add_option(s, TrainParams, "module", nargs="+", metavar="SLOT",
+    add_option(s, "TrainParams", "module", nargs="+", metavar="SLOT",
                help="the slot to train: for the vehicle lift_coefficient (the paper's C_L(alpha)) or "
                     "drag_coefficient; for a model file one or more of its neural slots (none by default)")
     s.add_argument("--constants", nargs="+", metavar="NAME", help="with a model file: constants to fit as well")
@@ -122,17 +123,17 @@ def register(sub, summary: bool = False) -> None:
                         "initial state of the first training recording)")
     s.add_argument("--alternative", action="append", metavar="NAME",
                    help="with a model file: switch on a named alternative (it becomes part of the trained model)")
-    add_option(s, TrainParams, "module_kind")
-    add_option(s, TrainParams, "hidden")
-    add_option(s, TrainParams, "observe", nargs="+", metavar="CHANNEL",
+    add_option(s, "TrainParams", "module_kind")
+    add_option(s, "TrainParams", "hidden")
+    add_option(s, "TrainParams", "observe", nargs="+", metavar="CHANNEL",
                help="observed channels, weighted by their noise level (for a model file by default its outputs, "
                     "weighted by their sigma)")
-    add_option(s, TrainParams, "max_iterations")
-    add_option(s, TrainParams, "ridge")
-    add_option(s, TrainParams, "seed")
-    add_option(s, TrainParams, "restarts")
-    add_option(s, TrainParams, "optimizer")
-    add_option(s, TrainParams, "robust")
+    add_option(s, "TrainParams", "max_iterations")
+    add_option(s, "TrainParams", "ridge")
+    add_option(s, "TrainParams", "seed")
+    add_option(s, "TrainParams", "restarts")
+    add_option(s, "TrainParams", "optimizer")
+    add_option(s, "TrainParams", "robust")
     s.add_argument("--model", metavar="MODEL", help="model description (default the paper's) or a model file")
     s.add_argument("--out", required=True, metavar="DIR", help="output directory")
     s.add_argument("--verbose", action="store_true", help="one progress line per iteration even without a terminal")
@@ -144,7 +145,7 @@ def register(sub, summary: bool = False) -> None:
                                    "compare with the nominal model and a NARX model. Writes DIR/results.json, "
                                    "DIR/model.json and DIR/report.html (Plotly, works offline).")
     s.add_argument("--out", required=True, metavar="DIR", help="output directory")
-    add_option(s, ReproduceParams, "quick")
-    add_option(s, ReproduceParams, "seed")
+    add_option(s, "ReproduceParams", "quick")
+    add_option(s, "ReproduceParams", "seed")
     s.add_argument("--verbose", action="store_true", help="one progress line per event even without a terminal")
     s.set_defaults(func=cmd_reproduce)

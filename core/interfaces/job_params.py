@@ -235,45 +235,28 @@ def schemas() -> dict[str, dict]:
 
 
 # ------------------------------------------------------------------------------- the CLI side
-def _bounded(model: type[_Params], name: str, flag: str):
-    """An argparse ``type`` that applies the field's type and bounds, naming the option."""
-    info = model.model_fields[name]
-    base = int if info.annotation is int else float
-    low = next((m.ge for m in info.metadata if getattr(m, "ge", None) is not None), None)
-    high = next((m.le for m in info.metadata if getattr(m, "le", None) is not None), None)
-
-    def parse(text: str):
-        try:
-            v = base(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(
-                f"{flag} must be {'an integer' if base is int else 'a number'}, got {text!r}") from None
-        if base is float and not math.isfinite(v):
-            raise argparse.ArgumentTypeError(f"{flag} must be finite, got {text}")
-        if (low is not None and v < low) or (high is not None and v > high):
-            span = f"{low if low is not None else '-inf'}..{high if high is not None else 'inf'}"
-            raise argparse.ArgumentTypeError(f"{flag} must be in {span}, got {text}")
-        return v
-    return parse
+def field_specs(model: type[_Params]) -> dict[str, dict]:
+    """Plain facts of every optional field of ``model`` for the CLI
+    (:func:`semidae.core.interfaces.cli_options.field_specs` keeps them in the cache)."""
+    out = {}
+    for name, info in model.model_fields.items():
+        if info.is_required() or info.default_factory is not None:
+            continue
+        ann = info.annotation
+        choices = getattr(ann, "__args__", None) if getattr(ann, "__origin__", None) is Literal else None
+        kind = ("bool" if ann is bool else "choices" if choices is not None else "int" if ann is int
+                else "float" if ann is float else "value")
+        low = next((m.ge for m in info.metadata if getattr(m, "ge", None) is not None), None)
+        high = next((m.le for m in info.metadata if getattr(m, "le", None) is not None), None)
+        out[name] = {"default": info.default, "description": info.description or "", "kind": kind,
+                     "choices": list(choices) if choices is not None else None, "low": low, "high": high}
+    return out
 
 
 def add_option(parser: argparse.ArgumentParser, model: type[_Params], name: str, *flags: str,
                help: str | None = None, **kwargs) -> argparse.Action:
-    """Add ``--name`` (or ``flags``) with the default, bounds, choices and meaning of ``model.name``.
+    """Add ``--name`` (or ``flags``) with the default, bounds, choices and meaning of ``model.name``
+    (:func:`semidae.core.interfaces.cli_options.add_field_option`)."""
+    from semidae.core.interfaces.cli_options import add_field_option
 
-    ``help`` replaces the field's description; other keyword arguments go to ``add_argument``.
-    """
-    info = model.model_fields[name]
-    flags = flags or (f"--{name.replace('_', '-')}",)
-    default = info.default
-    ann = info.annotation
-    choices = getattr(ann, "__args__", None) if getattr(ann, "__origin__", None) is Literal else None
-    text = help or info.description or ""
-    if ann is bool:
-        return parser.add_argument(*flags, action="store_true", help=text, **kwargs)
-    if choices is not None:
-        kwargs.setdefault("choices", list(choices))
-    elif ann in (int, float):
-        kwargs.setdefault("type", _bounded(model, name, flags[0]))
-    shown = " ".join(default) if isinstance(default, list) else default
-    return parser.add_argument(*flags, default=default, help=f"{text} (default {shown})", **kwargs)
+    return add_field_option(parser, field_specs(model)[name], name, *flags, help=help, **kwargs)

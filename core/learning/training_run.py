@@ -7,18 +7,21 @@ from __future__ import annotations
 import json
 import os
 from pathlib import Path
-from typing import Sequence
+from typing import TYPE_CHECKING, Sequence
 
 import numpy as np
 
 from semidae.core.common.progress import Progress
 from semidae.core.common.files import write_json
 from semidae.core.flayer import native
-from semidae.core.models.description import ModelDescription, build_model, describe_model, save_description
+from semidae.core.models.description_data import default_document, trained_document, write_document
 from semidae.core.modules.laws import CorrectedLaw, NeuralModule, SlotModule
 from semidae.core.modules.mlp import MLP
 from semidae.core.data.runs import simulate_model
 from semidae.core.learning.train import Objective, recorded_from, train, transfer
+
+if TYPE_CHECKING:
+    from semidae.core.models.description import ModelDescription
 
 
 def neural_module(kind: str, hidden: int, base: SlotModule, low: float, high: float, seed: int = 0) -> SlotModule:
@@ -55,7 +58,7 @@ def module_penalty(module: SlotModule) -> np.ndarray | None:
 
 
 def train_from_recordings(
-    desc: ModelDescription,
+    desc: ModelDescription | None,
     recordings: list,
     validation: list,
     *,
@@ -72,10 +75,18 @@ def train_from_recordings(
     robust: str = "none",
     progress: Progress | None = None,
 ) -> dict:
-    """Train; returns the job result (history, metrics, plots, files). ``robust``: see
+    """Train; returns the job result (history, metrics, plots, files). ``desc`` None: the paper's model
+    (:func:`~semidae.core.models.reentry.paper_model`, no pydantic). ``robust``: see
     :func:`semidae.core.learning.train.train` (``huber``: IRLS, the outliers listed in the result)."""
     say = progress or (lambda f, m, e=None: None)
-    model, setup = build_model(desc)
+    if desc is None:  # the paper's model, from the model cache: no description to validate (no pydantic)
+        from semidae.core.models.reentry import paper_model
+
+        model, setup = paper_model()
+    else:
+        from semidae.core.models.description import build_model
+
+        model, setup = build_model(desc)
     native.prepare(model, setup.form)  # a first run compiles the loop while the module is pretrained
     slot = model.slot(module)
     (low, high), = slot.input_ranges
@@ -102,11 +113,16 @@ def train_from_recordings(
     res = train(obj, validation=val, max_iterations=max_iterations, progress=on_row, restarts=restarts,
                 initializer=fresh_start, optimizer=optimizer, robust=robust)
     model.set_parameter_vector(sel, res.theta)
-    trained = describe_model(model, setup, name=f"{desc.name}-trained",
-                             description=f"{desc.name} with {module} trained on {len(recordings)} recording(s)", base=desc)
+    base = default_document() if desc is None else desc.model_dump(mode="json")
+    trained = trained_document(model, setup, name=f"{base['name']}-trained", base=base,
+                               description=f"{base['name']} with {module} trained on {len(recordings)} recording(s)")
+    if desc is not None:  # a user's description: the written document is validated as before
+        from semidae.core.models.description import parse_description
+
+        trained = parse_description(trained).model_dump(mode="json")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    save_description(trained, out / "model.json")
+    write_document(trained, out / "model.json")
     history = [{"iteration": r["iteration"], "train_rmse_deg": r["train_rmse"],
                 "validation_rmse_deg": r.get("validation_rmse"), "seconds": r["seconds"]} for r in res.history]
     write_json(out / "history.json", history)

@@ -25,19 +25,10 @@ from semidae.core.models.reentry import (CONSTANTS, DT_S, INITIAL_STATE, PAPER_B
                                          T0_S, ReentryPhysics, default_modules, reentry_model)
 from semidae.core.kernels.dae_model import DAEModel
 from semidae.core.models.setup import Setup  # noqa: F401  (re-exported)
+from semidae.core.models.description_data import CONSTANT_FIELDS, trained_document, write_document  # noqa: F401
 
 SCHEMA_VERSION = 1
 
-#: boundary names (with units) of the reentry constants -> internal names
-CONSTANT_FIELDS = {
-    "reference_area_m2": "reference_area",
-    "mass_kg": "mass",
-    "earth_radius_m": "earth_radius",
-    "earth_rotation_rate_radps": "earth_rotation_rate",
-    "gravitational_parameter_m3ps2": "gravitational_parameter",
-    "J2": "J2",
-    "actuator_time_constant_s": "actuator_time_constant",
-}
 _DEFAULTS = {c[0]: c[1] for c in CONSTANTS}
 
 
@@ -188,24 +179,10 @@ def describe_model(model: DAEModel, setup: Setup, *, name: str, description: str
                    base: ModelDescription | None = None) -> ModelDescription:
     """A description of ``model`` as it is now (module weights, constants, initial state)."""
     base = base or default_description()
-    d = base.model_dump(mode="json")
-    d["name"] = name
-    if description:
-        d["description"] = description
-    d["modules"] = {k: v.to_dict() for k, v in model.modules.items()}
-    for field_name, internal in CONSTANT_FIELDS.items():
-        d["constants"][field_name] = model.constant(internal)
-    for v, val in zip(STATES, setup.y0):
-        d["initial_state"][v.column] = float(val * v.scale)
-    d["initial_state"]["t0_s"] = float(setup.t0_s)
-    d["observation_offsets"] = dict(setup.observation_offsets)
-    return parse_description(d)
+    return parse_description(trained_document(model, setup, name=name, description=description,
+                                              base=base.model_dump(mode="json")))
 
 
 def save_description(desc: ModelDescription, path: str | Path) -> Path:
     """Write JSON atomically (floats with repr precision, so weights round-trip exactly)."""
-    path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(desc.model_dump(mode="json"), indent=1))
-    tmp.replace(path)
-    return path
+    return write_document(desc.model_dump(mode="json"), path)

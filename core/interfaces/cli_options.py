@@ -12,7 +12,6 @@ of the models is a miss, read afresh from them.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 from functools import lru_cache
 
@@ -27,18 +26,13 @@ def field_specs(model: str) -> dict[str, dict]:
     (inclusive bounds or None). From the cache when the models' code is unchanged."""
     from semidae.core.kernels import kernel_cache
 
-    key = kernel_cache.fingerprint("cli-options", kernel_cache.code_version(*_CODE), model)
-    entry = kernel_cache.load(key, "cli")
-    if entry is not None and "fields" in entry:
-        try:
-            return json.loads(entry["fields"])
-        except ValueError:
-            pass
-    from semidae.core.interfaces import job_params
+    def read() -> dict:
+        from semidae.core.interfaces import job_params
 
-    specs = job_params.field_specs(getattr(job_params, model))
-    kernel_cache.save(key, {"fields": json.dumps(specs)}, "cli")
-    return specs
+        return job_params.field_specs(getattr(job_params, model))
+
+    key = kernel_cache.fingerprint("cli-options", kernel_cache.code_version(*_CODE), model)
+    return kernel_cache.cached_json(key, "cli", read)
 
 
 def add_option(parser: argparse.ArgumentParser, model: str, name: str, *flags: str, help: str | None = None,

@@ -16,6 +16,7 @@ import json
 import os
 from functools import lru_cache
 from pathlib import Path
+from typing import Callable
 
 
 #: code whose change must invalidate every stored kernel
@@ -97,3 +98,18 @@ def save(key: str, entry: dict, kind: str = "kernels") -> None:
         atomic_write(folder / f"{key}.json", json.dumps(entry).encode())
     except OSError:
         pass
+
+
+def cached_json(key: str, kind: str, make: Callable[[], object]):
+    """The JSON value stored under ``key`` in folder ``kind``; on a miss (or an unreadable entry)
+    ``make()``, stored there and returned. For plain facts a warm process should not recompute
+    with a heavy import (the CLI's option facts, the default description document)."""
+    entry = load(key, kind)
+    if entry is not None and "json" in entry:
+        try:
+            return json.loads(entry["json"])
+        except ValueError:
+            pass
+    value = make()
+    save(key, {"json": json.dumps(value)}, kind)
+    return value

@@ -47,18 +47,13 @@ def default_document() -> dict:
     """``default_description().model_dump(mode="json")``: the paper's scenario as a new dict."""
     from semidae.core.kernels import kernel_cache
 
-    key = kernel_cache.fingerprint("description", kernel_cache.code_version(*_CODE), _pydantic_version())
-    entry = kernel_cache.load(key, "descriptions")
-    if entry is not None and "document" in entry:
-        try:
-            return json.loads(entry["document"])
-        except ValueError:
-            pass
-    from semidae.core.models.description import default_description
+    def dump() -> dict:
+        from semidae.core.models.description import default_description
 
-    doc = default_description().model_dump(mode="json")
-    kernel_cache.save(key, {"document": json.dumps(doc)}, "descriptions")
-    return doc
+        return default_description().model_dump(mode="json")
+
+    key = kernel_cache.fingerprint("description", kernel_cache.code_version(*_CODE), _pydantic_version())
+    return kernel_cache.cached_json(key, "descriptions", dump)
 
 
 def trained_document(model, setup, *, name: str, description: str = "", base: dict) -> dict:

@@ -5,7 +5,8 @@ with warm caches (one untimed run first fills ``$SEMIDAE_CACHE_DIR``, a temporar
 peer is the bare interpreter (``python -c pass``) and ``python -c "import numpy"`` run in the same
 loop, so the figures read as "interpreter + what we add". One more run under ``-X importtime`` gives
 the import time of the heavy packages a command loads (SymPy, pydantic, scipy, plotly, the app),
-and whether it loads them at all.
+and whether it loads them at all. A model file (the pendulum example) takes the stored path
+too: its built model is kept under its text's digest (``load_model(stored=True)``).
 
     python benchmarks/bench_startup.py [--quick]
 """
@@ -76,8 +77,14 @@ def main() -> None:
             "semidae --help": cli + ["--help"],
             "semidae signal": cli + ["signal", "--steps", "400", "--out", "b.csv"],
             "semidae simulate (400 samples)": cli + ["simulate", "--alpha", "a.csv", "--out", "o.csv"],
+            "semidae simulate --model pendulum.toml (101 samples)": cli + [
+                "simulate", "--model", str(ROOT / "examples" / "pendulum" / "pendulum.toml"), "--controls", "f.csv",
+                "--out", "p.csv"],
         }
-        _run(commands["semidae simulate (400 samples)"], env, tmp)  # fills the kernel and library cache
+        (Path(tmp) / "f.csv").write_text("t,force_N\n" + "".join(f"{0.05 * k:.2f},{2.0 * (20 < k < 40)}\n"
+                                                                 for k in range(101)))
+        for warm in ("semidae simulate (400 samples)", "semidae simulate --model pendulum.toml (101 samples)"):
+            _run(commands[warm], env, tmp)  # fills the kernel, library and model caches
         times: dict[str, list[float]] = {k: [] for k in commands}
         loads = []
         for _ in range(repeats):  # interleaved, so a burst of load hits every command alike

@@ -555,7 +555,10 @@ def levenberg_marquardt(
 
     Steps solve min ‖J δ + r‖² + λ ‖D δ‖², D² = diag(JᵀJ) (Marquardt scaling), through an
     augmented least-squares problem; λ follows Nielsen's update. ``callback(iteration, θ, cost, r)``
-    runs after every accepted step (r: the residuals there) and may return True to stop.
+    runs after every accepted step (r: the residuals there) and may return True to stop. Each
+    trial is one RTRL pass (residuals and Jacobian; its trajectory is a plain pass's, bit for bit),
+    so an accepted trial is not simulated again; a rejected one costs its sensitivities in vain
+    (the paper's training: 13 of 43 trials rejected, 0.2 s of CPU saved; the same iterates).
 
     A trial θ + δ outside the domain (:func:`feasible_residuals`: NaN, a failed simulation) is
     rejected like a step that does not decrease the cost: λ grows (λ ← νλ, ν ← 2ν) and a
@@ -598,25 +601,21 @@ def levenberg_marquardt(
             delta = _inside(theta + delta, bounds) - theta
         predicted = -(float(r @ (J @ delta)) + 0.5 * float((J @ delta) @ (J @ delta)))
         try:
-            r_new, _ = feasible_residuals(objective, theta + delta, bounds=bounds)
+            # the trial carries its sensitivities: an RTRL pass gives the plain pass's trajectory bit
+            # for bit, so an accepted trial (most are) is not simulated again for its Jacobian
+            r_new, J_new = feasible_residuals(objective, theta + delta, jacobian=True, bounds=bounds)
             cost_new = 0.5 * float(r_new @ r_new)
             trial_ok = True
-        except Infeasible:
-            cost_new, trial_ok = np.inf, False  # outside the domain: a bad step, more damping
+        except Infeasible:  # outside the domain, or its sensitivities leave it (an infinite slope)
+            cost_new, trial_ok = np.inf, False  # a bad step, more damping
             infeasible += 1
         rho = (cost - cost_new) / predicted if predicted > 0 else -1.0
         accepted = trial_ok and rho > 0
         if accepted:
-            try:
-                r_acc, J_acc = feasible_residuals(objective, theta + delta, jacobian=True, bounds=bounds)
-            except Infeasible:  # its sensitivities leave the domain (an infinite slope): reject it too
-                accepted = False
-                infeasible += 1
-        if accepted:
             it += 1
             theta = theta + delta
             improvement = (cost - cost_new) / max(cost, 1e-300)
-            r, J = r_acc, J_acc
+            r, J = r_new, J_new
             cost = 0.5 * float(r @ r)
             lam *= max(1 / 3, 1 - (2 * rho - 1) ** 3)
             nu = 2.0

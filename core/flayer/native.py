@@ -206,7 +206,7 @@ def library(model, form: str):
         fn = lib.semidae_run
         fn.restype = ctypes.c_int
         fn.argtypes = ([ctypes.c_int] * 3 + [ctypes.c_double] + [ctypes.c_void_p] * 8 + [ctypes.c_int] * 2
-                       + [ctypes.c_void_p] * 7 + [ctypes.c_double] * 2 + [ctypes.c_int] + [ctypes.c_void_p] * 4)
+                       + [ctypes.c_void_p] * 7 + [ctypes.c_double] * 2 + [ctypes.c_int] + [ctypes.c_void_p] * 4 + [ctypes.c_int])
         ev = lib.semidae_eval
         ev.restype = ctypes.c_int
         ev.argtypes = [ctypes.c_int, ctypes.c_double] + [ctypes.c_void_p] * 7 + [ctypes.c_int] * 2 + [ctypes.c_void_p] * 2
@@ -351,8 +351,10 @@ def _ptr(a: np.ndarray | None):
 
 def run(model, form: str, tab, h: float, t0: np.ndarray, u: np.ndarray, y: np.ndarray, z: np.ndarray,
         dy: np.ndarray | None, dz: np.ndarray | None, selection: ParameterSelection, settings,
-        typical: np.ndarray, extrapolation: np.ndarray, required: bool = False) -> dict | None:
-    """Fill y, z (and dy, dz) in place for all steps; row 0 must be set. Returns the counters;
+        typical: np.ndarray, extrapolation: np.ndarray, required: bool = False,
+        solve_start: bool = False) -> dict | None:
+    """Fill y, z (and dy, dz) in place for all steps; row 0 must be set (with ``solve_start`` row 0
+    of z is a guess, and the consistent start is solved in C, as after a switch). Returns the counters;
     None when the compiled path cannot run; or, when a step fails, ``{"failed": code, "step": k,
     "trajectory": b}`` with code 2 for the algebraic re-solve after a switch (rows up to k of
     trajectory b are valid), another code for the stage Newton iteration. ``required``: raise
@@ -401,7 +403,7 @@ def run(model, form: str, tab, h: float, t0: np.ndarray, u: np.ndarray, y: np.nd
                     _ptr(z[b0:b1]), _ptr(cc), _ptr(mspec), _ptr(mdata), _ptr(slot_spec), P, n_entries,
                     _ptr(entries), _ptr(at(dy)), _ptr(at(dz)), _ptr(Ac), _ptr(cn), _ptr(Ec), _ptr(typ),
                     float(settings.rtol), float(settings.atol), int(settings.max_iterations), _ptr(zlow),
-                    _ptr(zhigh), _ptr(counters), _ptr(fail))
+                    _ptr(zhigh), _ptr(counters), _ptr(fail), int(solve_start))
         share = {"trajectories": b1 - b0, "newton_iterations": int(counters[2]),
                  "cpu_seconds": None if cpu is None else time.thread_time() - cpu,
                  "wall_seconds": time.perf_counter() - wall}

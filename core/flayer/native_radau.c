@@ -498,7 +498,7 @@ static int resolve_algebraic(Ctx *cx, const Method *me, double t, const double *
 
 static int run_one(Ctx *cx, const Method *me, int N, double t0, const double *u, double *y, double *z,
                    double *dy, double *dz, const double *zlow, const double *zhigh, int *fail_step,
-                   double *work)
+                   double *work, int solve_start)
 {
     const int s = me->s, D = me->D, P = cx->P, sens = dy != NULL;
     double *W = work, *Wprev = W + D, *R = Wprev + D, *LU = R + D, *rhs = LU + D * D, *yprev = rhs + D * (P > 0 ? P : 1);
@@ -507,6 +507,11 @@ static int run_one(Ctx *cx, const Method *me, int N, double t0, const double *u,
     Eval ev[8];
     for (int i = 0; i <= s; i++) { ev[i].f_p = fp + i * NY * P; ev[i].G_p = Gp + i * NZ * P; }
     int have_lu = 0, status;
+    /* the consistent start: Newton on G = 0 from row 0's z (the caller's guess), as at a switch */
+    if (solve_start && NZ > 0 && (status = resolve_algebraic(cx, me, t0, y, z, u, zlow, zhigh, &ev[s])) != OK) {
+        *fail_step = 0;
+        return status;
+    }
     if (sens) {
         eval_point(cx, 1, t0, y, z, u, 2, &ev[s]);
         me->counters[4]++;
@@ -587,13 +592,14 @@ static void ctx_init(Ctx *cx, const double *c, const int *mspec, const double *m
 /* Entry point (ctypes). Arrays are C-contiguous doubles: t0 (B), u (B, N+1, NU), y (B, N+1, NY)
  * and z (B, N+1, NZ) with row 0 filled, dy (B, N+1, NY, P) with row 0 filled and dz (B, N+1, NZ, P)
  * (both NULL without sensitivities), A (s, s), cn (s), E (s, s+1), typ (NY+NZ), zlow/zhigh (NZ).
+ * solve_start: row 0 of z is only a guess; G = 0 is solved there first (failure code 2 at step 0).
  * Returns OK or a failure code; fail = (step, trajectory). */
 int semidae_run(int B, int N, int s, double h, const double *t0, const double *u, double *y, double *z,
                 const double *c, const int *mspec, const double *mdata, const int *slot_spec,
                 int P, int n_entries, const int *entries, double *dy, double *dz,
                 const double *A, const double *cn, const double *E, const double *typ,
                 double rtol, double atol, int maxit, const double *zlow, const double *zhigh,
-                long long *counters, int *fail)
+                long long *counters, int *fail, int solve_start)
 {
     Ctx cx;
     Method me = {s, s * NW, h, A, cn, E, typ, rtol, atol, maxit, counters};
@@ -611,7 +617,7 @@ int semidae_run(int B, int N, int s, double h, const double *t0, const double *u
         const size_t rows = (size_t)b * (N + 1);
         status = run_one(&cx, &me, N, t0[b], u + rows * NU, y + rows * NY, z + rows * NZ,
                          dy ? dy + rows * NY * P : NULL, dz ? dz + rows * NZ * P : NULL, zlow, zhigh,
-                         &fail[0], work);
+                         &fail[0], work, solve_start);
         if (status != OK) fail[1] = b;
     }
     free(work); free(dvdw); free(mlp_work);

@@ -231,13 +231,21 @@ def simulate(
     t0_arr = np.broadcast_to(np.asarray(t0, dtype=float), (B,)).copy()
     times = t0_arr[:, None] + h * np.arange(N + 1)[None, :]
 
+    use_sens = parameters is not None or bool(initial_state_parameters)
+    compiled = backend != "numpy" and not (use_sens and sensitivity_mode != "exact") and native.enabled()
+
+    def consistent_start() -> None:
+        z[:, 0] = model.solve_algebraic(times[:, 0], y0, u[:, 0], z0_guess, step=0)
+        counters.algebraic_solves += 1
+
     y = np.empty((B, N + 1, n))
     z = np.empty((B, N + 1, m))
     y[:, 0] = y0
-    z[:, 0] = model.solve_algebraic(times[:, 0], y0, u[:, 0], z0_guess, step=0)
-    counters.algebraic_solves += 1
+    if compiled:  # the C loop solves the consistent start from the model's guess (a call's fixed cost)
+        z[:, 0] = model.algebraic_guess(times[:, 0], y0, u[:, 0], z0_guess, step=0)
+    else:
+        consistent_start()
 
-    use_sens = parameters is not None or bool(initial_state_parameters)
     selection = parameters or ParameterSelection(())
     dy = dz = None
     if use_sens:
@@ -256,13 +264,16 @@ def simulate(
     extrap = _extrapolation_matrix(tab.c)
     if backend != "numpy" and not (use_sens and sensitivity_mode != "exact"):
         native_counters = native.run(model, form, tab, h, t0_arr, u, y, z, dy, dz, selection, settings, typical,
-                                     extrap, required=backend == "native")
+                                     extrap, required=backend == "native", solve_start=compiled)
         if native_counters is not None and "failed" in native_counters:
-            _raise_native_failure(model, native_counters, times, y, z, u)
+            if native_counters["step"] > 0:
+                _raise_native_failure(model, native_counters, times, y, z, u)
         elif native_counters is not None:
             if progress is not None:
                 progress(1.0, "simulated")
             return finish(native_counters)
+        if compiled:  # the NumPy path from here on: the start solved here (its errors name the time)
+            consistent_start()
     elif backend == "native":
         raise RuntimeError("the compiled F-layer computes exact sensitivities only, not 'h_identity'")
     _numpy_loop(model, form, tab, h, times, u, y, z, dy, dz, selection if use_sens else None,

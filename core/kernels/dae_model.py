@@ -361,6 +361,22 @@ class DAEModel:
         return self._output_kernels[1](tcol, y, z, u, self.constant_values)
 
     # ------------------------------------------------------------------ consistency
+    def algebraic_guess(self, t: np.ndarray, y: np.ndarray, u: np.ndarray, z_guess: np.ndarray | None = None,
+                        *, step: int | None = None) -> np.ndarray:
+        """Where :meth:`solve_algebraic` starts Newton, shape (M, m): the model's infeasibility check
+        first (ConstraintError naming the time), then its initializer (a closed form), else
+        ``z_guess``, else zeros. The compiled loop solves the consistent start from it."""
+        M = len(y)
+        if self.n_z == 0:
+            return np.zeros((M, 0))
+        if self.infeasibility_check is not None:
+            self.infeasibility_check(self, t, y, u, step)
+        if self.algebraic_initializer is not None:
+            return self.algebraic_initializer(self, t, y, u, step)
+        if z_guess is not None:
+            return np.array(z_guess, dtype=float)
+        return np.zeros((M, self.n_z))
+
     def solve_algebraic(
         self, t: np.ndarray, y: np.ndarray, u: np.ndarray, z_guess: np.ndarray | None = None,
         *, tol: float = 1e-14, max_iterations: int = 30, step: int | None = None,
@@ -386,17 +402,9 @@ class DAEModel:
         NewtonError
             When Newton does not converge.
         """
-        M = len(y)
         if self.n_z == 0:
-            return np.zeros((M, 0))
-        if self.infeasibility_check is not None:
-            self.infeasibility_check(self, t, y, u, step)
-        if self.algebraic_initializer is not None:
-            z = self.algebraic_initializer(self, t, y, u, step)
-        elif z_guess is not None:
-            z = np.array(z_guess, dtype=float)
-        else:
-            z = np.zeros((M, self.n_z))
+            return np.zeros((len(y), 0))
+        z = self.algebraic_guess(t, y, u, z_guess, step=step)
         scale = np.array([v.typical for v, _ in self.algebraic])
         for _ in range(max_iterations):
             ev = self.evaluate(t, y, z, u, jacobian=True)

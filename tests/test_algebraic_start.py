@@ -47,3 +47,22 @@ def test_objectives_start_the_algebraic_solve_at_the_files_guess(vessel):
     # the right model with its true initial state: residuals are the noise, χ² ≈ K ± 5√(2K)
     K = r.size - obj.n_params  # minus the initial-state prior rows
     assert abs(float(r @ r) - K) < 5 * np.sqrt(2 * K)
+
+
+def test_the_compiled_start_is_the_numpy_start_and_its_failure_the_numpy_error(vessel):
+    """simulate() solves the consistent start in the C loop (a call's fixed cost): from the file's
+    guess it is the NumPy path's start to Newton's tolerance (1e-14 relative, the stopping rule of
+    both); from the singular zero guess the C loop fails at step 0 and the NumPy path raises its
+    NewtonError, naming the guess."""
+    from semidae.core.flayer import native
+    from semidae.core.flayer.simulate import simulate
+
+    if not native.available():
+        pytest.skip("no C compiler")
+    m, setup = vessel.model, vessel.setup
+    u = np.full((1, 11, 1), 0.3)
+    starts = {b: simulate(m, u, setup.y0, h=setup.dt_s, z0_guess=setup.z0_guess[None], backend=b).z[0, 0]
+              for b in ("native", "numpy")}
+    assert np.allclose(starts["native"], starts["numpy"], rtol=1e-14, atol=0)
+    with pytest.raises(NewtonError, match="singular.*guess"):
+        simulate(m, u, setup.y0, h=setup.dt_s, z0_guess=np.zeros((1, 1)), backend="auto")

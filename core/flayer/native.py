@@ -206,7 +206,7 @@ def library(model, form: str):
         fn = lib.semidae_run
         fn.restype = ctypes.c_int
         fn.argtypes = ([ctypes.c_int] * 3 + [ctypes.c_double] + [ctypes.c_void_p] * 8 + [ctypes.c_int] * 2
-                       + [ctypes.c_void_p] * 7 + [ctypes.c_double] * 2 + [ctypes.c_int] + [ctypes.c_void_p] * 4)
+                       + [ctypes.c_void_p] * 7 + [ctypes.c_double] * 2 + [ctypes.c_int] + [ctypes.c_void_p] * 4 + [ctypes.c_int])
         ev = lib.semidae_eval
         ev.restype = ctypes.c_int
         ev.argtypes = [ctypes.c_int, ctypes.c_double] + [ctypes.c_void_p] * 7 + [ctypes.c_int] * 2 + [ctypes.c_void_p] * 2
@@ -351,8 +351,10 @@ def _ptr(a: np.ndarray | None):
 
 def run(model, form: str, tab, h: float, t0: np.ndarray, u: np.ndarray, y: np.ndarray, z: np.ndarray,
         dy: np.ndarray | None, dz: np.ndarray | None, selection: ParameterSelection, settings,
-        typical: np.ndarray, extrapolation: np.ndarray, required: bool = False) -> dict | None:
-    """Fill y, z (and dy, dz) in place for all steps; row 0 must be set. Returns the counters;
+        typical: np.ndarray, extrapolation: np.ndarray, required: bool = False,
+        solve_start: bool = False) -> dict | None:
+    """Fill y, z (and dy, dz) in place for all steps; row 0 must be set (with ``solve_start`` row 0
+    of z is a guess, and the consistent start is solved in C, as after a switch). Returns the counters;
     None when the compiled path cannot run; or, when a step fails, ``{"failed": code, "step": k,
     "trajectory": b}`` with code 2 for the algebraic re-solve after a switch (rows up to k of
     trajectory b are valid), another code for the stage Newton iteration. ``required``: raise
@@ -396,14 +398,15 @@ def run(model, form: str, tab, h: float, t0: np.ndarray, u: np.ndarray, y: np.nd
         counters = np.zeros(7, dtype=np.int64)
         fail = np.zeros(2, dtype=np.int32)
         at = lambda a: None if a is None else a[b0:b1]  # noqa: E731 - contiguous rows of a C array
-        wall, cpu = time.perf_counter(), time.thread_time()
+        wall, cpu = time.perf_counter(), (time.thread_time() if _THREAD_CPU[0] else None)
         status = fn(b1 - b0, N1 - 1, tab.s, float(h), _ptr(t0c[b0:b1]), _ptr(uc[b0:b1]), _ptr(y[b0:b1]),
                     _ptr(z[b0:b1]), _ptr(cc), _ptr(mspec), _ptr(mdata), _ptr(slot_spec), P, n_entries,
                     _ptr(entries), _ptr(at(dy)), _ptr(at(dz)), _ptr(Ac), _ptr(cn), _ptr(Ec), _ptr(typ),
                     float(settings.rtol), float(settings.atol), int(settings.max_iterations), _ptr(zlow),
-                    _ptr(zhigh), _ptr(counters), _ptr(fail))
+                    _ptr(zhigh), _ptr(counters), _ptr(fail), int(solve_start))
         share = {"trajectories": b1 - b0, "newton_iterations": int(counters[2]),
-                 "cpu_seconds": time.thread_time() - cpu, "wall_seconds": time.perf_counter() - wall}
+                 "cpu_seconds": None if cpu is None else time.thread_time() - cpu,
+                 "wall_seconds": time.perf_counter() - wall}
         return status, counters, fail, share
 
     k = min(threads(), B)
@@ -424,13 +427,22 @@ def run(model, form: str, tab, h: float, t0: np.ndarray, u: np.ndarray, y: np.nd
 
 
 _LAST_SPLIT: list[dict] = []
+#: whether each block reads its thread's CPU clock (:func:`measure_thread_cpu`)
+_THREAD_CPU = [False]
+
+
+def measure_thread_cpu(on: bool = True) -> None:
+    """Let :func:`work_split` report each thread's CPU seconds (for benchmarks). Off by default:
+    a thread's CPU clock is a system call, 0.03-0.4 ms on a virtual machine under load, read
+    twice per block of every run — the largest part of a short simulation's fixed cost."""
+    _THREAD_CPU[0] = bool(on)
 
 
 def work_split() -> list[dict]:
     """How the last batch this process ran was shared among threads, one dict per thread's
-    block: trajectories, newton_iterations, cpu_seconds (that thread's CPU time) and
-    wall_seconds (for benchmarks: equal shares with CPU ≈ wall mean the split is even and
-    each thread had a core to itself)."""
+    block: trajectories, newton_iterations, cpu_seconds (that thread's CPU time; None unless
+    :func:`measure_thread_cpu` is on) and wall_seconds (for benchmarks: equal shares with CPU ≈
+    wall mean the split is even and each thread had a core to itself)."""
     return [dict(d) for d in _LAST_SPLIT]
 
 

@@ -127,7 +127,9 @@ def _small_multiples(channels: dict, t: list, series: list[tuple[str, str, dict]
         layout[f"xaxis{ax}"] = {"domain": [x0, x0 + w], "anchor": f"y{ax}",
                                 "title": {"text": TIME_AXIS if r == rows - 1 or i + GRID_COLUMNS >= len(names) else ""}}
         layout[f"yaxis{ax}"] = {"domain": [max(0.0, top - h), top], "anchor": f"x{ax}",
-                                "title": {"text": y_title(c), "font": {"size": 11}}}
+                                "title": {"text": y_title(c), "font": {"size": 11}},
+                                # 1e-4 reads as 1×10⁻⁴, not Plotly's default SI "100µ" beside a unit
+                                "exponentformat": "power"}
         for key, name, style in series:
             if key in channels[c]:
                 y = channels[c][key]

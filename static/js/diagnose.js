@@ -85,7 +85,8 @@ function testText(t) {
   if (t.reject !== undefined) extra.push(t.reject ? "rejects the nominal model" : "consistent with noise");
   let text = parts.join("");
   if (extra.length) text += ` (${extra.join(", ")})`;
-  if (t.candidate) text = `${readable(t.candidate)}: ${text}`;
+  // "lift_coefficient:ripple" -> "lift coefficient (ripple)", as the explanations are titled
+  if (t.candidate) text = `${readable(t.candidate).replace(/:(.+)$/, " ($1)")}: ${text}`;
   return text || JSON.stringify(t);
 }
 
@@ -295,7 +296,8 @@ function fitRows(fit) {
   }
   const holds = Array.isArray(fit.holdouts) ? fit.holdouts : fit.holdouts && typeof fit.holdouts === "object" ? [fit.holdouts] : [];
   holds.forEach((h, i) => {
-    const name = h.name ? `holdout ${h.name}` : `holdout ${i + 1}`;
+    // a stored recording's id (hex) is no name for a reader: number the holdouts instead
+    const name = h.name && !/^[0-9a-f]{8,}$/.test(String(h.name)) ? `holdout ${h.name}` : `holdout ${i + 1}`;
     if (h.errors_noise_units) {
       for (const [ch, v] of Object.entries(h.errors_noise_units)) {
         rows.push([name, ch, v.nominal, v.corrected, v.nominal_vs_truth, v.corrected_vs_truth]);

@@ -158,6 +158,8 @@ export function floatOr(value, fallback) {
 
 let recordingsCache = [];
 
+/** A recording in a picker: "name (id) · rows" shown, the channels too in the tooltip
+ * (the sidebar is narrow: a full label was cut off mid-word). Returns [shown, tooltip]. */
 function recordingLabel(r) {
   const name = r.name || r.filename || r.id;
   const rows = r.rows ?? r.n_rows ?? r.samples;
@@ -165,8 +167,8 @@ function recordingLabel(r) {
   const chans = Array.isArray(cols) ? cols.filter((c) => c !== "t" && c !== "alpha_deg") : null;
   let label = name === r.id ? String(name) : `${name} (${String(r.id).slice(0, 6)})`;
   if (rows !== undefined) label += ` · ${rows} rows`;
-  if (chans && chans.length) label += ` · ${chans.map(channelSymbol).join(", ")}`;
-  return label;
+  const full = chans && chans.length ? `${label} · ${chans.map(channelSymbol).join(", ")}` : label;
+  return [label, full];
 }
 
 /** The listed recording ``id`` ({id, name, columns, ...}), or undefined. */
@@ -189,7 +191,8 @@ export async function refreshRecordings() {
       if (select.dataset.optional || recordingsCache.length === 0) select.append(el("option", { value: "" }, empty));
     }
     for (const r of recordingsCache) {
-      const opt = el("option", { value: r.id }, recordingLabel(r));
+      const [shown, full] = recordingLabel(r);
+      const opt = el("option", { value: r.id, title: full }, shown);
       if (keep.has(String(r.id))) opt.selected = true;
       select.append(opt);
     }

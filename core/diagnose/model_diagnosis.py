@@ -54,6 +54,7 @@ from semidae.core.diagnose.model_fit import (HypFit, Setting, Term, constant_qui
 from semidae.core.diagnose.noise import MODES as NOISE_MODES, Prewhitener, noise_models
 from semidae.core.diagnose.outliers import HUBER_K, OUTLIER_Z, ROBUST
 from semidae.core.diagnose import model_locate
+from semidae.core.diagnose.model_experiment import separating_experiment
 from semidae.core.diagnose.model_neural import formula_of, neural_step, physical_drivers
 from semidae.core.diagnose.model_report import (corrected_file, describe, holdout_overlay, holdout_summary,
                                                 residual_overlay)
@@ -489,6 +490,11 @@ def _test_errors(f: HypFit, test: Sequence[Recorded], *, refine: int = 1) -> tup
     return _errors(obj, preds, [0] * len(test)), preds
 
 
+def _predicted(f: HypFit, rec: Recorded) -> dict:
+    """``f`` run free on ``rec``'s controls from its first record's fitted state (NaN on failure)."""
+    return _or_failed(_test_errors, f, [rec])[1][0]
+
+
 # ------------------------------------------------------------------------------ the pipeline
 def diagnose_model(fm: FileModel, recordings: Sequence, holdouts: Sequence = (), test: Sequence = (), *,
                    calibrate: Sequence[str] = (), sigma: str | dict = "data", exclude: Sequence[str] = (),
@@ -643,9 +649,10 @@ def diagnose_model(fm: FileModel, recordings: Sequence, holdouts: Sequence = (),
     if best is not None and len(singles) > 1:
         a, b = singles[0], singles[1]
         if a.bic(K) - b.bic(K) > -6.0 and _last_term(a).hyp.id != _last_term(b).hyp.id and delta_bic(nominal, b, K) > 6:
+            a.profile["_setting"] = b.profile["_setting"] = setting
             ambiguity = {"between": [a.key, b.key], "delta_bic": float(b.bic(K) - a.bic(K)),
-                         "experiment": {"text": "the two explanations fit these records about equally well; a record "
-                                                "that excites their difference is needed"}}
+                         "experiment": separating_experiment(a, b, recs[0], fm.model.variables[2], sig,
+                                                             _predicted)}
     text = "corrected by diagnosis: " + ("; ".join(e["description"] for e in expl) if expl else "no change")
     hold_summary = holdout_summary(nom_err, cor_err) if best is not None else None
     ons = [t.onset_s for t in final.terms if t.onset_s is not None]

@@ -7,6 +7,8 @@ as τ, which in this project is the amplitude of the paper's lift failure.
 """
 from __future__ import annotations
 
+import re
+
 #: CSV column -> (symbol, unit)
 CHANNELS = {"t": ("t", "s"), "alpha_deg": ("α", "deg"), "H_m": ("H", "m"), "xi_deg": ("ξ", "deg"),
             "lambda_deg": ("λ", "deg"), "V_mps": ("V", "m/s"), "gamma_deg": ("γ", "deg"), "A_deg": ("A", "deg"),
@@ -103,3 +105,19 @@ def file_parameter_label(name: str, kind: str, target: str, constant_description
     if kind in FILE_PARAMETERS:
         return FILE_PARAMETERS[kind].format(target)
     return f"{name}: {constant_description}" if constant_description else name
+
+
+def candidate_title(candidate_id: str) -> str:
+    """A hypothesis id as the explanations are titled: ``lift_coefficient:ripple`` -> "lift
+    coefficient (ripple)", ``sensor_bias:T_meas`` -> "sensor bias (T_meas)"."""
+    kind, sep, target = str(candidate_id).partition(":")
+    return f"{kind.replace('_', ' ')} ({target})" if sep else kind.replace("_", " ")
+
+
+def holdout_label(name, index: int) -> str:
+    """A holdout's row label: its name, or "holdout k" (1-based) when the name is a stored
+    recording's hex id, which means nothing to a reader."""
+    text = str(name or "")
+    if not text or re.fullmatch(r"[0-9a-f]{8,}", text):
+        return f"holdout {index + 1}"
+    return f"holdout {text}"

@@ -25,8 +25,8 @@ from semidae.core.models.description import parse_description, save_description
 from semidae.core.common.files import jsonable, write_json
 from semidae.core.data.recordings import write_recording
 from semidae.core.diagnose.figures import most_improved_channel, write_figures
-from semidae.core.diagnose.labels import (TIME_AXIS, channel_label, channel_symbol, channel_unit, driver_label,
-                                          equation_label, unit_text)
+from semidae.core.diagnose.labels import (TIME_AXIS, candidate_title, channel_label, channel_symbol, channel_unit,
+                                          driver_label, equation_label, holdout_label, unit_text)
 
 ALL = ("H_m", "xi_deg", "lambda_deg", "V_mps", "gamma_deg", "A_deg", "beta_deg")
 
@@ -259,9 +259,9 @@ def render_html(rep: dict, figure_file: str | None = None) -> str:
             fit_rows.append(f"<tr><td>{lab}</td><td>{html.escape(channel_label(c))}</td>"
                             f"<td class=num>{tab['nominal'][c]['rms_noise_units']:.3g}</td>"
                             f"<td class=num>{tab['corrected'][c]['rms_noise_units']:.3g}</td></tr>")
-    for h in fit.get("holdouts", []):
+    for i, h in enumerate(fit.get("holdouts", [])):
         for c, v in h["errors_noise_units"].items():
-            fit_rows.append(f"<tr><td>holdout {html.escape(str(h['name']))}</td><td>{html.escape(channel_label(c))}</td>"
+            fit_rows.append(f"<tr><td>{html.escape(holdout_label(h.get('name'), i))}</td><td>{html.escape(channel_label(c))}</td>"
                             f"<td class=num>{v['nominal']:.3g}</td><td class=num>{v['corrected']:.3g}</td></tr>")
     summary = fit.get("holdout_summary")
     holdout_html = f"<p><b>Holdout:</b> {html.escape(summary['verdict'])}</p>" if summary else ""
@@ -295,7 +295,7 @@ img.page{{max-width:100%;border:1px solid #ddd}}</style>
 <script>{plotly.offline.get_plotlyjs()}</script></head><body>
 <h1>Diagnosis: {html.escape(rep.get('verdict', ''))}</h1>
 <p>Whiteness test: T = {w.get('statistic', 0):.3g} (threshold {w.get('threshold', 0):.3g}, p = {w.get('p_value', 1):.2g});
-score test ({html.escape(str(sc.get('candidate')).replace('_', ' '))}): χ² = {sc.get('statistic', 0):.3g} (threshold {sc.get('threshold') or 0:.3g}).</p>
+score test ({html.escape(candidate_title(sc.get('candidate')))}): χ² = {sc.get('statistic', 0):.3g} (threshold {sc.get('threshold') or 0:.3g}).</p>
 <h2>Located</h2><dl>{located}</dl>
 {picture}
 <h2>Explanation</h2><table><tr><th>effect</th><th>description</th><th>fitted parameters (± 1σ from the Fisher information)</th><th>evidence</th></tr>

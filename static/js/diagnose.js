@@ -86,7 +86,11 @@ function testText(t) {
   let text = parts.join("");
   if (extra.length) text += ` (${extra.join(", ")})`;
   // "lift_coefficient:ripple" -> "lift coefficient (ripple)", as the explanations are titled
-  if (t.candidate) text = `${readable(t.candidate).replace(/:(.+)$/, " ($1)")}: ${text}`;
+  // (core/diagnose/labels.py candidate_title does the same for report.html)
+  if (t.candidate) {
+    const [kind, ...target] = String(t.candidate).split(":");
+    text = `${readable(kind)}${target.length ? ` (${target.join(":")})` : ""}: ${text}`;
+  }
   return text || JSON.stringify(t);
 }
 

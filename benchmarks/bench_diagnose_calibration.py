@@ -3,7 +3,7 @@
 1. **False alarms.** Null recordings (the nominal model is the truth; :func:`semidae.core.data.synth.synthesize`
    noise-free, then corrupted by :mod:`benchmarks._corrupt`), ``--recordings`` per condition (default 50),
    ``--steps`` steps (default 150, every channel), each diagnosed with ``noise_model="auto"`` (the default is ``white``, see README;
-   ``robust="huber"``). Conditions: white noise, AR(1) noise with lag-1 correlation 0.3, 0.6 and 0.9 (SPEC.md's
+   ``robust="huber"``). Conditions: white noise, AR(1) noise with lag-1 correlation 0.3, 0.6, 0.7 and 0.9 (SPEC.md's
    marginal σ), white noise with 1 % of the samples of every channel replaced by ±20 σ spikes; lost and slow
    samples (:func:`semidae.core.data.synth.lose_samples`): 5 % of every channel's cells missing with H at one
    fifth of the rate, 10 % missing, and H, V, ξ, λ at one fifth of the rate. The mismatch
@@ -48,7 +48,7 @@ SLOW_H = {"H_m": 5}
 SLOW_4 = {"H_m": 5, "V_mps": 5, "xi_deg": 5, "lambda_deg": 5}
 #: name -> (AR(1) ρ, spike fraction, lost fraction, slow channels {column: rate divisor})
 CONDITIONS = {"white": (0.0, 0.0, 0.0, {}), "ar1_0.3": (0.3, 0.0, 0.0, {}), "ar1_0.6": (0.6, 0.0, 0.0, {}),
-              "ar1_0.9": (0.9, 0.0, 0.0, {}), "spikes_1pct": (0.0, 0.01, 0.0, {}),
+              "ar1_0.7": (0.7, 0.0, 0.0, {}), "ar1_0.9": (0.9, 0.0, 0.0, {}), "spikes_1pct": (0.0, 0.01, 0.0, {}),
               "lost_5pct_slow_H": (0.0, 0.0, 0.05, SLOW_H), "lost_10pct": (0.0, 0.0, 0.10, {}),
               "slow_H_V_xi_lambda": (0.0, 0.0, 0.0, SLOW_4)}
 EFFECT_CONDITIONS = {"coloured": (0.5, 0.01, 0.0, {}), "gaps": (0.0, 0.0, 0.05, SLOW_H),

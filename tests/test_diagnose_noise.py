@@ -34,7 +34,13 @@ def test_ar1_recovered_and_order_by_bic():
     f3 = np.arccos(1 - (1 - p) ** 2 / (2 * p)) / (2 * np.pi * 0.2)  # |1 − p e^{−iω}|² = 2 (1 − p)²
     assert m.bandwidth_hz() == pytest.approx(f3, abs=2.5 / 2000 / 0.2 / 2)
     white = noise.fit_ar("H_m", [(np.random.default_rng(2).standard_normal(n), np.ones(n, bool))], 0.2, 5.0, "auto")
-    assert white.p == 0 and white.sigma_e == 1.0
+    # auto: σ_e of a white channel from its residual (χ²_n: relative sd 1/√(2n)); white: the weights' σ
+    assert white.p == 0 and abs(white.sigma_e - 1.0) < 4 / np.sqrt(2 * n) and white.sigma_estimated
+    assert noise.fit_ar("H_m", [(1.3 * np.random.default_rng(2).standard_normal(n), np.ones(n, bool))], 0.2, 5.0,
+                        "auto").sigma_e == pytest.approx(1.3 * white.sigma_e, rel=1e-12)
+    forced = noise.fit_ar("H_m", [(1.3 * np.random.default_rng(2).standard_normal(n), np.ones(n, bool))], 0.2, 5.0,
+                          "white")
+    assert forced.sigma_e == 1.0 and not forced.sigma_estimated
     assert noise.fit_ar("H_m", [(x, np.ones(n, bool))], 0.2, 5.0, "white").p == 0
     assert noise.fit_ar("H_m", [(np.random.default_rng(2).standard_normal(n), np.ones(n, bool))], 0.2, 5.0,
                         "ar").p >= 1
@@ -71,7 +77,8 @@ def test_ar_coefficient_corrected_for_the_projection_and_the_short_series():
     assert abs(rho - np.mean(fixed)) < 0.5 * (rho - np.mean(raw)), (np.mean(fixed), np.mean(raw))
     w = np.random.default_rng(5).standard_normal(2 * m)
     white = noise.noise_models(w, rows, n_rows, [0.2], {"A_deg": 1.0, "H_m": 1.0}, "auto", explain)
-    assert all(v.p == 0 and v.sigma_e == 1.0 for v in white.values())
+    # σ_e of the projected residual, × K/(K − rank) for the 12 + 2 removed columns: ≈ 1 within χ² scatter
+    assert all(v.p == 0 and abs(v.sigma_e - 1.0) < 4 / np.sqrt(2 * m) for v in white.values())
 
 
 def test_whitened_series_is_white_and_outlier_rows_are_left_out():
@@ -164,3 +171,52 @@ def test_null_recording_with_coloured_noise_and_spikes_does_not_alarm():
         diagnose([rec], [], noise_model="pink")
     with pytest.raises(ValueError, match="robust"):
         diagnose([rec], [], robust="tukey")
+
+
+def test_scaled_chi2_tail_is_the_mixture_of_chi2_over_a_lognormal_scale():
+    """chi2.scaled_sf / scaled_ppf: P(S X > x), X ~ χ²_p, ln S ~ N(μ, v), against 10⁶ Monte Carlo draws
+    (binomial sd of a 10⁻³ tail: 3·10⁻⁵); v = 0 is the χ² (shifted by e^μ)."""
+    from semidae.core.diagnose import chi2
+
+    rng = np.random.default_rng(8)
+    for p, mu, v in [(1, 0.0, 0.5), (3, 0.2, 0.1)]:
+        x = rng.chisquare(p, 1_000_000) * np.exp(rng.normal(mu, np.sqrt(v), 1_000_000))
+        thr = chi2.scaled_ppf(1 - 1e-3, p, v, mu)
+        assert abs(np.mean(x > thr) - 1e-3) < 5 * np.sqrt(1e-3 / 1e6)
+        assert chi2.scaled_sf(thr, p, v, mu) == pytest.approx(1e-3, rel=1e-6)
+        assert thr > chi2.ppf(1 - 1e-3, p) * np.exp(mu)  # a random scale fattens the tail
+    assert chi2.scaled_ppf(0.999, 2, 0.0, 0.3) == pytest.approx(stats.chi2.ppf(0.999, 2) * np.exp(0.3), rel=1e-12)
+
+
+def test_score_on_a_slow_column_holds_its_level_with_an_estimated_ar_model():
+    """The mechanism of the ρ = 0.9 false alarms: a sensor bias (a constant column) scored on
+    residuals whitened by an *estimated* AR(1) model. Its gain is χ²₁ × ((1 − φ̂)/(1 − φ))², and on
+    151 samples φ̂ scatters by ≈ 0.05 around 0.9, so the gain's tail is far heavier than χ²₁: the
+    plain χ²₁ quantile at 1 % is passed about 4× too often here (measured 0.04–0.05). With the scale's
+    log-moments from :meth:`Prewhitener.gain_scale_log_moments` the quantile of the scaled χ² must hold
+    the 1 % level: ≤ 12 of 400 series (binomial 99.5 % bound of 400 at 1 %: 10; the estimate of the
+    scale's spread from 32 draws adds its own scatter). A high-frequency column (±1 alternating,
+    where |A(e^{iω})| barely moves with φ) has a much smaller scale variance than the constant."""
+    from semidae.core.diagnose import chi2
+
+    m, rho, reps = 151, 0.9, 400
+    rows, n_rows, sig = [(0, "H_m")], [m], {"H_m": 1.0}
+    const, alt = np.ones(m), (-1.0) ** np.arange(m)
+    plain = scaled = 0
+    v_const, v_alt = [], []
+    for seed in range(reps):
+        x = _ar1(m, rho, 5000 + seed)
+        models = noise.noise_models(x, rows, n_rows, [0.2], sig, "auto")
+        pw = noise.Prewhitener(rows, n_rows, models, mode="auto")
+        w, e = pw(const[:, None])[:, 0], pw(x - x.mean() * 0)
+        g = float((w @ e) ** 2 / (w @ w))
+        mu, v = pw.gain_scale_log_moments(const)
+        plain += g > chi2.ppf(0.99, 1)
+        scaled += g > chi2.scaled_ppf(0.99, 1, v, mu)
+        v_const.append(v)
+        v_alt.append(pw.gain_scale_log_moments(alt)[1])
+    assert plain > 2.5 * 0.01 * reps, plain  # the mechanism: the χ² reference is too light
+    assert scaled <= 12, scaled
+    assert np.median(v_alt) < 0.2 * np.median(v_const)
+    pw_white = noise.Prewhitener(rows, n_rows, noise.noise_models(x, rows, n_rows, [0.2], sig, "white"), mode="white")
+    assert pw_white.gain_scale_log_moments(const) == (0.0, 0.0)

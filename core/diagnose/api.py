@@ -283,7 +283,7 @@ def _settle_neural(nom: FitResult, best: Explained, trials: list[Explained], pw:
 def diagnose(recordings: Sequence, holdouts: Sequence = (), description: ModelDescription | dict | None = None,
              progress: Progress | None = None, *, sigma: dict | None = None,
              truths: Sequence[dict] | None = None, holdout_truths: Sequence[dict] | None = None,
-             budget_s: float = 40.0, initial_state_sigma: dict | None = None, noise_model: str = "white",
+             budget_s: float = 40.0, initial_state_sigma: dict | None = None, noise_model: str = "auto",
              robust: str = "huber", test: Sequence = (), calibrate: Sequence[str] = (),
              exclude: Sequence[str] = ()) -> dict:
     # budget_s: CPU seconds for the effect fits (wall time depends on the machine's load)
@@ -522,7 +522,7 @@ def _mismatch_test(nom: FitResult, sc, scores, recs, sig: dict, pw: Prewhitener)
     scw = sc
     if not pw.identity:
         scw = _whitened_screening(nom, sc, pw)
-        scores = [locate.score_candidate(scw, s.cand) for s in scores]
+        scores = [locate.score_candidate(scw, s.cand, noise_scale=True) for s in scores]
     blocks = pw.blocks(nom.data_residual())
     inp = detect.input_correlation_test(
         [(e, v, pw.models[c].whiten(recs[i].alpha_rad - recs[i].alpha_rad.mean())) for i, c, e, v in blocks])
@@ -736,7 +736,7 @@ def model_file_of(model):
 
 def diagnose_to_dir(paths: Sequence[str | Path], out_dir: str | Path, holdouts: Sequence[str | Path] = (),
                     model: str | Path | dict | None = None, progress=None,
-                    initial_state_sigma: dict | None = None, figures: bool = False, noise_model: str = "white",
+                    initial_state_sigma: dict | None = None, figures: bool = False, noise_model: str = "auto",
                     robust: str = "huber", test: Sequence[str | Path] = (), calibrate: Sequence[str] = (),
                     exclude: Sequence[str] = (), sigma: str = "data") -> dict:
     """Read CSVs, diagnose, write report.json, report.html, model.json and holdout CSVs into ``out_dir``
@@ -779,7 +779,7 @@ def diagnose_task(params: dict, out_dir: str, progress: Progress | None = None) 
         raise ValueError("params.recordings: at least one recording is needed")
     rep = diagnose_to_dir(recs, out_dir, as_list(params.get("holdout") or params.get("holdouts")),
                           params.get("model"), progress, initial_state_sigma=params.get("initial_state_sigma"),
-                          figures=figures_available(), noise_model=params.get("noise_model") or "white",
+                          figures=figures_available(), noise_model=params.get("noise_model") or "auto",
                           robust=params.get("robust") or "huber", test=as_list(params.get("test")),
                           calibrate=params.get("calibrate") or (), exclude=params.get("exclude") or (),
                           sigma=params.get("sigma") or "data")

@@ -19,7 +19,12 @@ whitened residual e (white, unit variance for a correct model) three tests, each
    the χ² gain of the best candidate in the generalised least squares of the whitened residual on
    the whitened candidate columns (⟂ the whitened initial-state columns), against the χ²_p quantile
    at α / (number of candidates) (Bonferroni); candidates scanned over onset times are referred to
-   α / (candidates × onset positions).
+   α / (candidates × onset positions). With an estimated noise model the gain's scale is itself
+   uncertain (most for slow columns under strongly coloured noise, where 1 − Σφ is small and
+   poorly known): the quantile is that of χ²_p times a lognormal scale with the log-moments of the
+   candidate's scale under noise models drawn around the estimate
+   (:func:`semidae.core.diagnose.chi2.scaled_ppf`,
+   :meth:`semidae.core.diagnose.noise.Prewhitener.gain_scale_log_moments`); plain χ² for ``white``.
 3. **Input cross-correlation (portmanteau) test**, what model error does and sensor noise does not:
    model error follows the control; noise is independent of it. Per series the whitened residual
    is regressed on the control prefiltered by the same filter, A(q)(α − ᾱ), at lags
@@ -122,11 +127,13 @@ def score_test(scores, n_onsets: int, level: float = 1e-3) -> dict:
         p_all = s.n_params
         g = s.gain if s.onset_s is not None else s.gain_from_start
         k = m * (n_onsets if s.onset_s is not None else 1)
-        thr = float(chi2.ppf(1 - level / k, p_all))
+        mu, v = getattr(s, "scale_log", (0.0, 0.0))
+        thr = float(chi2.scaled_ppf(1 - level / k, p_all, v, mu))
         excess = g - thr
         if best is None or excess > best["excess"]:
             best = {"candidate": s.cand.key, "statistic": float(g), "threshold": thr, "dof": p_all, "excess": excess,
-                    "p_value": float(min(1.0, chi2.sf(g, p_all) * k))}
+                    "p_value": float(min(1.0, chi2.scaled_sf(g, p_all, v, mu) * k)),
+                    "noise_scale_log_mean": float(mu), "noise_scale_log_var": float(v)}
     best = best or {"candidate": None, "statistic": 0.0, "threshold": np.inf, "dof": 0, "excess": -np.inf,
                     "p_value": 1.0}
     best.pop("excess")

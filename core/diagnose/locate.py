@@ -204,11 +204,17 @@ class Score:
     coef: np.ndarray
     profile: tuple[np.ndarray, np.ndarray] | None
     n_params: int
+    #: (mean, variance) of the log of the gain's noise scale from the estimated noise models
+    #: ((0, 0): known noise; :meth:`semidae.core.diagnose.noise.Prewhitener.gain_scale_log_moments`,
+    #: along the best direction; only with ``noise_scale``)
+    scale_log: tuple[float, float] = (0.0, 0.0)
 
 
 def score_candidate(sc: Screening, cand: Candidate, extra_cols: np.ndarray | None = None,
-                    onset_threshold: float = 10.0) -> Score:
-    """Score test of a candidate (with an onset profile when it may start mid-flight)."""
+                    onset_threshold: float = 10.0, noise_scale: bool = False) -> Score:
+    """Score test of a candidate (with an onset profile when it may start mid-flight);
+    ``noise_scale``: also the uncertainty of the gain's scale from the estimated noise models
+    (a whitened screening only; for the mismatch test)."""
     names = candidate_columns(cand)
     offs = list(cand.offsets)
     if cand.id == "actuator_lag":
@@ -250,7 +256,12 @@ def score_candidate(sc: Screening, cand: Candidate, extra_cols: np.ndarray | Non
         onset_std = float(max((inside.max() - inside.min()) / 2, sc.dt[0] / 2))
         if inside.min() <= profile[0][fine].min() + 1e-9 or inside.max() >= profile[0][fine].max() - 1e-9:
             onset_std = float(max(onset_std, 4 * sc.dt[0]))  # flat profile: at least the refined window
-    return Score(cand, best[0], g0, best[1], onset_std, best[2], profile, p + (1 if best[1] is not None else 0))
+    scale = (0.0, 0.0)
+    if noise_scale and sc.whitened and hasattr(sc.transform, "gain_scale_log_moments"):
+        cols = cols0 if best[1] is None or cand.id == "actuator_lag" else _onset_cols(sc, names, offs, best[1])
+        scale = sc.transform.gain_scale_log_moments(cols @ best[2])
+    return Score(cand, best[0], g0, best[1], onset_std, best[2], profile, p + (1 if best[1] is not None else 0),
+                 scale)
 
 
 def lag_column(nominal_fit: FitResult, cand: Candidate, T: float = 0.3) -> np.ndarray:

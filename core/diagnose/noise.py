@@ -12,6 +12,23 @@ n ln σ̂²_p + p ln n (Schwarz 1978; Box, Jenkins & Reinsel, *Time Series Analy
 ``mode``: ``white`` (p = 0), ``ar`` (p ≥ 1, by BIC), ``auto`` (p ≥ 0 by BIC: AR only where the
 data support it). An estimate that is not stationary has its roots pulled inside radius 0.98.
 
+σ_e is estimated from the residual for every order the data chose, white included (``auto`` and
+``ar``): the σ from second differences that sets the weights is unbiased only for white noise
+(it is (1 − 4ρ/3 + ρ²/3)^½ of the true σ for AR(1) noise of lag-1 correlation ρ: 0.79 at
+ρ = 0.3), so a coloured channel that BIC on a short series calls white would otherwise carry a
+variance 1.6 times its stated one into the score test. With ``white`` σ_e = 1 (the second
+differences' σ, not inflated by model error).
+
+How well the noise model is known (:meth:`Prewhitener.gain_scale_log_moments`): a test statistic
+that is a whitened quadratic form in the residual scales with the noise spectrum the whitening
+assumes; with estimated coefficients its scale R is itself random. Slow columns (a sensor bias,
+a scale) sit where |A(1)| = 1 − Σφ is small and poorly known: for AR(1) the scale of a constant
+column is R = ((1 − φ̂)/(1 − φ))², and at φ = 0.9 on 150 samples (sd φ̂ ≈ 0.05) a φ̂ of 0.75 makes
+it 6, so a χ² reference is far too light in its tail. R is convex in φ, so it is evaluated on
+noise models drawn around the estimate rather than linearised at it. The covariance of φ̂ is the
+larger (by trace) of the regression formula σ_e²(XᵀX)⁻¹ and the spread of the bias correction's
+refits (which pass through the same projection and masks).
+
 What the model is fitted to: the nominal residual with its projection on everything the effect
 library and the initial states can explain removed (the screening's linearised columns and a
 constant per channel), so that a library effect in the data does not pass for coloured noise;
@@ -46,6 +63,11 @@ MODES = ("white", "ar", "auto")
 BIAS_DRAWS = 16
 #: iterations of the bias correction towards its fixed point
 BIAS_ITERATIONS = 3
+#: noise models drawn around the estimate by :meth:`Prewhitener.gain_scale_log_moments`, their seed,
+#: and the rows of zeros before a series standing in for its stationary past (0.98^200 ≈ 0.02)
+SCALE_DRAWS = 32
+SCALE_SEED = 4243
+SCALE_PAD = 200
 
 
 def lfilter(b, a, x, axis: int = -1):
@@ -68,6 +90,10 @@ class NoiseModel:
     n: int                   # samples in the estimate
     bic: list = field(default_factory=list)  # per order 0..P_MAX (None for orders not tried)
     stride: int = 1          # rows between the channel's samples (its own grid); dt_s is stride·row step
+    phi_cov: np.ndarray | None = None  # (p, p) covariance of the estimated φ (None: not estimated)
+    alt_phi: np.ndarray | None = None  # a white channel's AR(1) alternative (the order is uncertain)
+    alt_cov: np.ndarray | None = None
+    sigma_estimated: bool = False      # σ_e estimated from the residual (not the weights' σ taken as is)
 
     @property
     def p(self) -> int:
@@ -212,10 +238,19 @@ def fit_ar(channel: str, blocks: list[tuple[np.ndarray, np.ndarray]], dt_s: floa
     p = min(fits, key=lambda k: bic[k]) if given is None else len(given)
     phi = _stationary(fits[p][0] if given is None else given)
     if p == 0:
-        return NoiseModel(channel, np.zeros(0), 1.0, sigma_units, dt_s, n, bic, k0)
+        if mode == "white":
+            return NoiseModel(channel, np.zeros(0), 1.0, sigma_units, dt_s, n, bic, k0)
+        s2 = float(y @ y / n) * dof_factor
+        nm = NoiseModel(channel, np.zeros(0), float(np.sqrt(s2)), sigma_units, dt_s, n, bic, k0,
+                        phi_cov=np.zeros((0, 0)), sigma_estimated=True)
+        if 1 in fits:
+            nm.alt_phi = fits[1][0]
+            nm.alt_cov = np.atleast_2d(fits[1][1] * dof_factor / float(X[:, 0] @ X[:, 0]))
+        return nm
     e = y - X[:, :p] @ phi
     s2 = float(e @ e / (n - p)) * dof_factor
-    return NoiseModel(channel, phi, float(np.sqrt(s2)), sigma_units, dt_s, n, bic, k0)
+    cov = s2 * np.linalg.pinv(X[:, :p].T @ X[:, :p])
+    return NoiseModel(channel, phi, float(np.sqrt(s2)), sigma_units, dt_s, n, bic, k0, phi_cov=cov, sigma_estimated=True)
 
 
 class Prewhitener:
@@ -277,6 +312,71 @@ class Prewhitener:
         """Rows between ``channel``'s samples (its noise model's grid)."""
         return self.models[channel].stride
 
+    def gain_scale_log_moments(self, x: np.ndarray) -> tuple[float, float]:
+        """(mean, variance) of ln R, R the factor by which a whitened quadratic form along the column
+        x (K,) (noise units) is off because the noise models are estimated (module docstring).
+
+        Per channel with an estimated model, :data:`SCALE_DRAWS` noise models are drawn around the
+        estimate, φ ~ N(φ̂, Cov φ̂) (for a channel BIC called white in ``auto``/``ar``: φ ~ the
+        AR(1) fit's N(φ̂₁, var φ̂₁), the order itself being uncertain), each scaled so that it gives
+        the whitened residual the variance seen (σ_e fixed by the data). Under a drawn model the
+        variance of wᵀ r_w (w = W x on the valid rows) is ‖A_φ^{-T} Âᵀ w‖² / Σ ψ², ψ the impulse
+        response of Â/A_φ, against ‖w‖² assumed; ln R is the log of their ratio summed over the
+        channels. σ_e's own sampling error adds Σ_c (E_c/E)² 2/(n_c − p_c). (0, 0) with ``white``."""
+        x = np.asarray(x, float)
+        E_c: dict[str, float] = {}
+        N_c: dict[str, np.ndarray] = {}
+        for (i, c), m, s in zip(self.rows, self.n_rows, self.starts):
+            nm = self.models[c]
+            if not nm.sigma_estimated:
+                continue
+            blk = np.where(self.excluded[s:s + m], 0.0, x[s:s + m])
+            w = nm.whiten(blk) * self.valid[s:s + m]
+            E_c[c] = E_c.get(c, 0.0) + float(w @ w)
+            truths = self._truth_draws(c)
+            if truths is None:
+                continue
+            taps = nm.filter_taps()
+            pad = np.zeros(SCALE_PAD * nm.stride)
+            u = lfilter(taps, [1.0], np.concatenate([pad, w])[::-1])  # Âᵀ w, zero-padded before t = 0
+            N_c[c] = N_c.get(c, 0.0) + np.array([float(np.sum(lfilter([1.0], tt, u) ** 2)) / g2
+                                                   for tt, g2 in truths])
+        E = sum(E_c.values())
+        if E <= 0:
+            return 0.0, 0.0
+        known = sum(e for c, e in E_c.items() if c not in N_c)
+        R = (known + sum(N_c.values())) / E if N_c else np.ones(1)
+        lnR = np.log(np.maximum(R, 1e-300))
+        var_sigma = sum((e / E) ** 2 * 2.0 / max(self.models[c].n - self.models[c].p, 1) for c, e in E_c.items())
+        return float(np.mean(lnR)), float(np.var(lnR) + var_sigma)
+
+    def _truth_draws(self, c: str):
+        """[(row-grid taps of a drawn A_φ, Σψ² of Â/A_φ)] for channel c, or None (cached)."""
+        cache = self.__dict__.setdefault("_draws", {})
+        if c in cache:
+            return cache[c]
+        nm = self.models[c]
+        centre, cov = (nm.phi, nm.phi_cov) if nm.p else (nm.alt_phi, nm.alt_cov)
+        if centre is None or cov is None or len(centre) == 0:
+            cache[c] = None
+            return None
+        rng = np.random.default_rng(SCALE_SEED + sorted(self.models).index(c))
+        z = rng.standard_normal((SCALE_DRAWS, len(centre)))
+        Lc = np.linalg.cholesky(cov + 1e-15 * np.eye(len(centre)))
+        k = nm.stride
+        imp = np.zeros(SCALE_PAD * k * 4)
+        imp[0] = 1.0
+        out = []
+        for zz in z:
+            phi = _stationary(centre + Lc @ zz)
+            tt = np.zeros(len(phi) * k + 1)
+            tt[0] = 1.0
+            tt[k::k] = -phi
+            psi = lfilter(nm.filter_taps(), tt, imp)
+            out.append((tt, float(psi @ psi)))
+        cache[c] = out
+        return out
+
 
 def noise_models(residual: np.ndarray, rows, n_rows, dt: list[float], sigma: dict[str, float], mode: str,
                  explain: np.ndarray | None = None, outlier: np.ndarray | None = None,
@@ -331,6 +431,7 @@ def noise_models(residual: np.ndarray, rows, n_rows, dt: list[float], sigma: dic
     raw = {c: m.phi.copy() for c, m in out.items()}
     for _ in range(BIAS_ITERATIONS):  # fixed point φ = φ̂ + (φ − E_φ[φ̂*]): the bias depends on φ
         shift = {c: np.zeros(m.p) for c, m in out.items()}
+        refits = {c: [] for c, m in out.items() if m.p}
         for per_block in draws:
             x = np.zeros(K)
             for (i, c), m, s, e in zip(rows, n_rows, starts, per_block):
@@ -341,13 +442,49 @@ def noise_models(residual: np.ndarray, rows, n_rows, dt: list[float], sigma: dic
             for c, m in fit_all(x, out).items():
                 if out[c].p:
                     shift[c] += (out[c].phi - m.phi) / BIAS_DRAWS
+                    refits[c].append(m.phi)
         for c, m in list(out.items()):
             if m.p:
                 blocks = [(r[s:s + mm], ok[s:s + mm]) for (i, cc), mm, s in zip(rows, n_rows, starts) if cc == c]
                 bic = m.bic
                 out[c] = fit_ar(c, blocks, dt_of[c], sigma[c], mode, dof, m.stride, phi=raw[c] + shift[c])
                 out[c].bic = bic
+                spread = np.atleast_2d(np.cov(np.array(refits[c]).T))
+                if np.trace(spread) > np.trace(out[c].phi_cov):
+                    out[c].phi_cov = spread
     return out
+
+
+def coloured_covariance(J: np.ndarray, r: np.ndarray, blocks, models: dict, G_inv: np.ndarray,
+                        n_data: int) -> np.ndarray:
+    """Parameter covariance (P, P) of a least-squares fit whose residuals are coloured.
+
+    (JᵀJ)⁻¹ (Σ_{|k|≤L} Σ_t γ_b(k) J_t J_{t+k}ᵀ) (JᵀJ)⁻¹ over the data blocks b, ``blocks`` =
+    [(channel, rows, present samples)] in row order, J (K, P) and r (K,) the fit's rows (data rows
+    first, ``n_data`` of them; the rest, prior and ridge rows, independent with γ(0) = 1),
+    ``G_inv`` = (JᵀJ)⁻¹; γ_b(k) = ρ_c(k) · mean(r_b²): the autocovariance of the residual from the
+    channel's noise model (``models``: channel → :class:`NoiseModel`) scaled by the block's
+    residual variance; L where ρ falls below 0.001 (at most 200 lags of the channel's grid). The
+    output-error correction of Morelli & Klein, *Aircraft System Identification* (2nd ed., §6.6,
+    after Maine & Iliff 1985), with the model's autocorrelation in place of the sample one."""
+    nd = n_data
+    M = J[nd:].T @ J[nd:]
+    s = 0
+    for c, m, n_b in blocks:
+        Jb, rb = J[s:s + m], r[s:s + m]
+        nm = models.get(c)
+        stride = getattr(nm, "stride", 1) if nm is not None else 1
+        rho = nm.autocorrelation(min(200, (m - 1) // stride)) if nm is not None else np.ones(1)
+        cut = np.where(np.abs(rho) < 1e-3)[0]
+        L = int(cut[0]) if len(cut) else len(rho)
+        g0 = max(float(rb @ rb / max(n_b, 1)), 1.0 if nm is None or nm.p == 0 else 0.0)
+        Mb = Jb.T @ Jb
+        for k in range(1, L):  # lag k of the channel's own grid: k·stride rows
+            C = Jb[:-k * stride].T @ Jb[k * stride:]
+            Mb = Mb + rho[k] * (C + C.T)
+        M += g0 * Mb
+        s += m
+    return G_inv @ M @ G_inv
 
 
 def innovation_likelihood(residual: np.ndarray, pw: Prewhitener, dt: list[float], sigma: dict[str, float]) -> float:

@@ -11,8 +11,16 @@ condition passes when its alarm count is within the binomial 99 % upper bound of
 that level. The white-noise-only pipeline (``noise_model="white", robust="none"``, what the
 model-file diagnosis was before) runs on the first ``--peer-recordings`` (default 10).
 
+**Parameter σ under coloured noise** (``--coverage``): null recordings with AR(1) noise of ρ
+:data:`COVERAGE_RHO` (``--coverage-recordings``, default 20), the heat transfer coefficient h
+calibrated as part of the nominal fit (``calibrate=("h",)``); z = (ĥ − h)/σ̂ with σ̂ the report's
+``fit.calibrated_std``: the RMS of z (1 when σ̂ is right),
+the share of |z| ≤ 2 (95 % when right; its binomial 99 % interval printed), with ``auto``
+(the output-error correction for coloured residuals, :meth:`semidae.core.diagnose.model_fit.HypFit.std`)
+and with ``white`` (the Fisher σ that assumes white residuals) on the same recordings.
+
 Usage: python benchmarks/bench_diagnose_model_calibration.py [--quick] [--recordings N]
-       [--peer-recordings N] [--conditions NAME ...]
+       [--peer-recordings N] [--conditions NAME ...] [--coverage] [--coverage-recordings N] [--no-null]
 Prints a table on stderr and one JSON line on stdout.
 """
 
@@ -37,6 +45,8 @@ MODEL = ROOT / "tests" / "support" / "heater.toml"
 CONDITIONS = {"white": (0.0, 0.0), "ar1_0.3": (0.3, 0.0), "ar1_0.7": (0.7, 0.0), "ar1_0.9": (0.9, 0.0),
               "spikes_1pct": (0.0, 0.01)}
 STEPS, HOLD = 400, 30
+#: lag-1 correlation of the AR(1) noise of the σ-coverage recordings
+COVERAGE_RHO = 0.7
 
 
 def null_recording(fm, rho: float, spikes: float, seed: int):
@@ -86,12 +96,43 @@ def runs(fm, name: str, rho: float, spikes: float, n: int, peer: int) -> dict:
     return row
 
 
+def coverage(fm, n: int) -> dict:
+    """z of the calibrated h against its reported σ over ``n`` null recordings with AR(1) noise."""
+    h_true = float(fm.spec.constants["h"].value)
+    recs = [null_recording(fm, COVERAGE_RHO, 0.0, 4000 + k)[0] for k in range(n)]
+    out = {}
+    for mode in ("auto", "white"):
+        z = []
+        for rec in recs:
+            rep = diagnose_model(fm, [rec], noise_model=mode, calibrate=("h",))
+            sd = rep["fit"]["calibrated_std"]["h"]
+            if sd:
+                z.append((rep["fit"]["calibrated"]["h"] - h_true) / sd)
+        z = np.asarray(z)
+        inside = int(np.sum(np.abs(z) <= 2))
+        lo, hi = stats_binom_interval(len(z)) if len(z) else (None, None)
+        out[mode] = {"recordings": n, "with_sigma": len(z), "rms_z": float(np.sqrt(np.mean(z**2))) if len(z) else None,
+                     "within_2_sigma": f"{inside}/{len(z)}", "coverage_2_sigma": inside / len(z) if len(z) else None,
+                     "coverage_99pct_interval_if_calibrated": [lo, hi], "z": [round(float(v), 3) for v in z]}
+    return {"truth": f"the nominal heater, h = {h_true:g} W/K calibrated (--calibrate h)", "rho": COVERAGE_RHO, **out}
+
+
+def stats_binom_interval(n: int, p: float = 0.9545, q: float = 0.99) -> tuple[int, int]:
+    """The central ``q`` interval of Binomial(n, p): the count of |z| ≤ 2 a calibrated σ gives."""
+    from scipy import stats
+
+    return int(stats.binom.ppf((1 - q) / 2, n, p)), int(stats.binom.ppf(1 - (1 - q) / 2, n, p))
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true", help="2 recordings per condition, the white-only pipeline on 1")
     ap.add_argument("--recordings", type=int, default=None)
     ap.add_argument("--peer-recordings", type=int, default=None)
     ap.add_argument("--conditions", nargs="*", choices=list(CONDITIONS))
+    ap.add_argument("--coverage", action="store_true", help="the parameter σ under AR(1) noise (see above)")
+    ap.add_argument("--coverage-recordings", type=int, default=20)
+    ap.add_argument("--no-null", action="store_true")
     a = ap.parse_args(argv)
     n = a.recordings or (2 if a.quick else 50)
     peer = a.peer_recordings if a.peer_recordings is not None else min(n, 1 if a.quick else 10)
@@ -99,7 +140,7 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     rows = []
     for name, (rho, spk) in CONDITIONS.items():
-        if a.conditions and name not in a.conditions:
+        if a.no_null or (a.conditions and name not in a.conditions):
             continue
         row = runs(fm, name, rho, spk, n, peer)
         rows.append(row)
@@ -108,13 +149,21 @@ def main(argv=None) -> int:
               f"{row['mean_outliers']:.1f} (spikes {row['injected_spikes_per_recording']:.1f})  AR order "
               f"{row['mean_ar_order']:.2f}, lag-1 {row['mean_lag1_correlation']:.2f}  named {row['named_as_physics']}",
               file=sys.stderr, flush=True)
+    cov = None
+    if a.coverage:
+        cov = coverage(fm, a.coverage_recordings)
+        for mode in ("auto", "white"):
+            c = cov[mode]
+            print(f"coverage {mode:5s}: h with a σ {c['with_sigma']}/{c['recordings']}, RMS z "
+                  f"{c['rms_z'] if c['rms_z'] is None else round(c['rms_z'], 2)}, |z| <= 2: {c['within_2_sigma']} "
+                  f"(calibrated: {c['coverage_99pct_interval_if_calibrated']} of that many, 99 %)", file=sys.stderr)
     emit({"benchmark": "diagnose_model_calibration", "issue": 13, "model": "tests/support/heater.toml",
           "quick": a.quick, "level": LEVEL,
           "summary": {"conditions_within_level": f"{sum(r['within_level'] for r in rows)}/{len(rows)}",
                       "alarms": {r["condition"]: f"{r['alarms']}/{r['recordings']}" for r in rows},
                       "white_only_alarms": {r["condition"]: f"{r['white_only_alarms']}/{r['white_only_recordings']}"
                                             for r in rows if "white_only_alarms" in r}},
-          "null": rows, "wall_s": time.perf_counter() - t0})
+          "null": rows, "coverage": cov, "wall_s": time.perf_counter() - t0})
     return 0
 
 

@@ -3,7 +3,8 @@
 A null recording of tests/support/heater.toml (the file is the truth) with AR(1) sensor noise of
 lag-1 correlation 0.7: the white-noise-only pipeline alarms (its whiteness test sees the colour
 as structure), ``noise_model="auto"`` fits an AR(1) noise model, tests the whitened
-residual and says "no significant mismatch" (``white`` stays the default, as for the vehicle). Spikes are found, listed with their size, and
+residual and says "no significant mismatch" (``white`` stays the model-file default; the vehicle's is
+``auto``). Spikes are found, listed with their size, and
 raise no alarm. The false-alarm rate over 50 nulls per condition is
 benchmarks/bench_diagnose_model_calibration.py's.
 """
@@ -53,6 +54,22 @@ def test_coloured_noise_null_does_not_alarm_where_white_only_does(heater):
     assert abs(ch["sigma"] / 0.05 - 1) < 4 * np.sqrt((1 + 0.49) / (1 - 0.49) / (2 * N))
     assert ch["bandwidth_hz"] < 0.5 / 10.0  # below Nyquist: the spectrum is not flat
     assert rep["test"]["whiteness"]["statistic"] < rep["test"]["whiteness"]["threshold"]
+
+
+def test_calibrated_constant_sigma_corrected_for_coloured_residuals(heater):
+    """h calibrated on a ρ = 0.7 null: with ``auto`` its σ is the output-error correction for the
+    AR(1) residual (HypFit.std). A slow column's least-squares variance under AR(1) noise is
+    (1 + ρ)/(1 − ρ) times the white one in the limit of a constant column: 2.38× in σ at ρ = 0.7,
+    2.77× at ρ̂ four standard errors above; h's column (the response to the heater's steps, held
+    30 samples) is slower than the noise but not constant, so the ratio is below that (2.04–2.70
+    over the 20 recordings of ``bench_diagnose_model_calibration.py --coverage``, RMS z 0.91 with
+    the correction against 2.02 without). Bounds: (1.6, 2.8)."""
+    rec = _null(heater, 502, rho=0.7)
+    auto = diagnose_model(heater, [rec], noise_model="auto", calibrate=("h",))
+    white = diagnose_model(heater, [rec], noise_model="white", calibrate=("h",))
+    sa, sw = auto["fit"]["calibrated_std"]["h"], white["fit"]["calibrated_std"]["h"]
+    assert 1.6 < sa / sw < 2.8, (sa, sw)
+    assert auto["fit"]["calibrated"]["h"] == pytest.approx(white["fit"]["calibrated"]["h"], abs=2 * sw)
 
 
 def test_spikes_are_listed_with_their_size_and_raise_no_alarm(heater):

@@ -184,6 +184,13 @@ def noise_of(setting: Setting, nominal: HypFit, info: dict, mode: str, listed: l
     return Prewhitener(rows, n_rows, models, mask, None, mode)
 
 
+def _calibrated_std(f: HypFit, calibrate: Sequence[str]) -> dict:
+    """1σ of each calibrated constant, in the units of the report's ``calibrated`` values (None where
+    the data do not identify it; corrected for coloured residuals, :meth:`HypFit.std`)."""
+    sd = f.std()
+    return {c: sd.get(c) for c in calibrate}
+
+
 # ------------------------------------------------------------------------------ selection
 def _refine_onset(setting: Setting, term: Term, grid: list[float], start: HypFit, base: list[Term]) -> HypFit | None:
     """The onset located by bisection around the screened grid point: the fit at o and o ± step,
@@ -499,7 +506,7 @@ def _predicted(f: HypFit, rec: Recorded) -> dict:
 def diagnose_model(fm: FileModel, recordings: Sequence, holdouts: Sequence = (), test: Sequence = (), *,
                    calibrate: Sequence[str] = (), sigma: str | dict = "data", exclude: Sequence[str] = (),
                    max_effects: int = 3, min_dbic: float = MIN_DBIC, budget_s: float = 120.0,
-                   progress: Progress | None = None, noise_model: str = "white", robust: str = "huber") -> dict:
+                   progress: Progress | None = None, noise_model: str | None = "white", robust: str = "huber") -> dict:
     """Diagnose the mismatch between a model file and recordings (see the module docstring).
 
     Parameters
@@ -520,6 +527,7 @@ def diagnose_model(fm: FileModel, recordings: Sequence, holdouts: Sequence = (),
     dict: the report (keys as the vehicle's, :mod:`semidae.core.diagnose.report`) plus ``_internal``.
     """
     t_start, say = time.perf_counter(), progress or silent
+    noise_model = noise_model or "white"
     spec = fm.spec
     for a in fm.alternatives:  # alternatives switched on are the nominal model
         spec = me.apply_alternative(spec, a)
@@ -566,6 +574,7 @@ def diagnose_model(fm: FileModel, recordings: Sequence, holdouts: Sequence = (),
     nominal.profile["_setting"] = setting
     scores, info = screen(setting, nominal, hyps, grid)
     pw = noise_of(setting, nominal, info, noise_model, outlier_list)
+    setting.noise = nominal.noise = pw.models  # parameter σ corrected for coloured residuals (HypFit.std)
     if not pw.identity:  # the score tests in generalised least squares
         scores, _ = screen(setting, nominal, hyps, grid, rows_transform(pw, pw.valid.size, setting.row_weight))
     for o in outlier_list:  # sizes in σ of the noise itself
@@ -621,7 +630,7 @@ def diagnose_model(fm: FileModel, recordings: Sequence, holdouts: Sequence = (),
         hold_recs = hold
     # the chosen hypothesis refitted on every estimation sample (only choice was made on 3/4)
     if split:
-        full = Setting(spec, recs, sig, calibrate)
+        full = Setting(spec, recs, sig, calibrate, noise=setting.noise)
         nominal_full = fit_terms(full, [], nominal, max_iterations=30) or nominal
         final_full = fit_terms(full, final.terms, final, max_iterations=30) if best is not None else nominal_full
         final_full = final_full or final
@@ -697,7 +706,8 @@ def diagnose_model(fm: FileModel, recordings: Sequence, holdouts: Sequence = (),
                 "holdout_initial_state": ("free run from the initial states fitted on the first three quarters"
                                           if split else "re-estimated on each holdout; every other parameter frozen"),
                 "holdout_summary": hold_summary,
-                "calibrated": {c: float(nominal_full.fm.model.constant(c)) for c in calibrate}},
+                "calibrated": {c: float(nominal_full.fm.model.constant(c)) for c in calibrate},
+                "calibrated_std": _calibrated_std(nominal_full, calibrate)},
         "test_rmse": test_out,
         "holdout_overlay": holdout_overlay(hold_recs, nom_pred, cor_pred, first, None),
         "residuals": residual_overlay(nominal, final),

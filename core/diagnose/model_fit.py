@@ -26,6 +26,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from semidae.core.diagnose.hypotheses import Hypothesis, channel_column, delayed
+from semidae.core.diagnose.noise import coloured_covariance
 from semidae.core.diagnose.regression import fisher_std, nuisance_basis, projected_gain
 from semidae.core.learning.train import (Infeasible, Objective, Recorded, feasible_residuals, levenberg_marquardt,
                                           present_samples)
@@ -62,6 +63,9 @@ class Setting:
     quick_gains: dict[str, float] = field(default_factory=dict)  # constant_quick_gain's cache
     #: (n_data,) Huber √weights of the data rows of ``recs`` (spikes down-weighted), or None
     row_weight: np.ndarray | None = None
+    #: channel -> :class:`semidae.core.diagnose.noise.NoiseModel` of the nominal residual, once
+    #: estimated: the fits' parameter σ are corrected for coloured residuals (:meth:`HypFit.std`)
+    noise: dict | None = None
 
     @property
     def K(self) -> int:
@@ -83,6 +87,7 @@ class HypFit:
     n_hyp: int
     status: str = ""
     profile: dict = field(default_factory=dict)
+    noise: dict | None = None  # the setting's noise models when the fit was made (:meth:`std`)
 
     @property
     def chi2(self) -> float:
@@ -101,10 +106,23 @@ class HypFit:
     def std(self) -> dict[str, float]:
         """1σ of each fitted quantity from the Fisher information JᵀJ, inflated by the residual
         variance χ²/(K − P) when that exceeds 1 (the model error then is part of the noise);
-        ``None`` for a quantity the data do not identify (:func:`regression.fisher_std`)."""
+        ``None`` for a quantity the data do not identify (:func:`regression.fisher_std`). With a
+        coloured noise model (:attr:`noise`, some channel AR(p ≥ 1)) the output-error correction
+        for coloured residuals instead, as the vehicle's fits have it
+        (:func:`semidae.core.diagnose.noise.coloured_covariance`): white-noise σ of a slow
+        quantity are too small by about √((1 + ρ)/(1 − ρ)) under AR(1) noise (2.4× at ρ = 0.7)."""
         K, P = self.J.shape
         scale = max(1.0, self.chi2 / max(K - P, 1))
         sd = fisher_std(self.J, scale)
+        if P and self.noise and any(m.p > 0 for m in self.noise.values()):
+            recs = self.objective.recordings
+            blocks = [(c, len(rec.observed[c]), int(np.isfinite(rec.observed[c]).sum()))
+                      for rec in recs for c in sorted(rec.observed)]
+            d = np.sqrt(np.maximum(np.einsum("ij,ij->j", self.J, self.J), 1e-300))
+            Js = self.J / d
+            G_inv = np.linalg.pinv(Js.T @ Js, rcond=1e-12) / np.outer(d, d)
+            cov = coloured_covariance(self.J, self.r, blocks, self.noise, G_inv, sum(b[1] for b in blocks))
+            sd = np.where(np.isfinite(sd), np.sqrt(np.maximum(np.diag(cov), 0.0)), np.nan)
         return {n: (float(v) if np.isfinite(v) else None) for n, v in zip(self.objective.parameter_names(), sd)}
 
     def use(self) -> None:
@@ -243,7 +261,7 @@ def fit_terms(setting: Setting, terms: Sequence[Term], start: HypFit | None = No
         return None
     n_hyp = sum(len(t.params) + (1 if t.hyp.delay else 0) + (1 if t.onset_s is not None else 0) for t in terms)
     n_hyp += sum(sl.stop - sl.start for kind, _, sl in obj.selection.slices() if kind == "module")
-    return HypFit(list(terms), spec, fm, obj, lm.theta, r, J, n_hyp, lm.status)
+    return HypFit(list(terms), spec, fm, obj, lm.theta, r, J, n_hyp, lm.status, noise=setting.noise)
 
 
 #: factors of a constant's nominal value its χ² profile is evaluated at (:func:`constant_profile`)

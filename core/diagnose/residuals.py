@@ -35,6 +35,7 @@ from semidae.core.models.reentry import STATES, gamma_ref
 from semidae.core.flayer.simulate import simulate
 from semidae.core.learning.objective import RecordingsObjective
 from semidae.core.learning.train import DEFAULT_SIGMA, Recorded, levenberg_marquardt, weighted_rows
+from semidae.core.diagnose.noise import coloured_covariance as noise_coloured_covariance
 from semidae.core.diagnose.effects import Candidate, apply_candidates
 
 #: states whose initial value is estimated per recording (γ0 is fixed by the constraint)
@@ -484,35 +485,11 @@ class FitResult:
 
 
 def coloured_covariance(obj: HypothesisObjective, r: np.ndarray, J: np.ndarray, G_inv: np.ndarray) -> np.ndarray:
-    """Parameter covariance of a least-squares fit whose residuals are coloured.
-
-    (JᵀJ)⁻¹ (Σ_{|k|≤L} Σ_t γ_b(k) J_t J_{t+k}ᵀ) (JᵀJ)⁻¹ over the blocks b (recording × channel),
-    γ_b(k) = ρ_c(k) · mean(r_b²): the autocovariance of the residual from the channel's noise model
-    (:mod:`semidae.core.diagnose.noise`) scaled by the block's residual variance; L where ρ falls
-    below 0.001 (at most 200). The output-error correction of Morelli & Klein, *Aircraft System
-    Identification* (2nd ed., §6.6, after Maine & Iliff 1985), with the model's autocorrelation in
-    place of the sample one. The prior rows are independent (their own block, γ(0) = 1)."""
-    nd = obj.n_data
-    M = J[nd:].T @ J[nd:]
-    s = 0
-    for rec in obj.recs:
-        for c in sorted(rec.observed):
-            m = len(rec.observed[c])
-            Jb, rb = J[s:s + m], r[s:s + m]
-            nm = obj.noise.get(c) if obj.noise else None
-            stride = getattr(nm, "stride", 1) if nm is not None else 1
-            rho = nm.autocorrelation(min(200, (m - 1) // stride)) if nm is not None else np.ones(1)
-            cut = np.where(np.abs(rho) < 1e-3)[0]
-            L = int(cut[0]) if len(cut) else len(rho)
-            n_b = int(np.isfinite(rec.observed[c]).sum())  # missing rows are 0 in r and J
-            g0 = max(float(rb @ rb / max(n_b, 1)), 1.0 if nm is None or nm.p == 0 else 0.0)
-            Mb = Jb.T @ Jb
-            for k in range(1, L):  # lag k of the channel's own grid: k·stride rows
-                C = Jb[:-k * stride].T @ Jb[k * stride:]
-                Mb = Mb + rho[k] * (C + C.T)
-            M += g0 * Mb
-            s += m
-    return G_inv @ M @ G_inv
+    """Parameter covariance of a least-squares fit whose residuals are coloured: the blocks
+    (recording × channel) of ``obj`` with its noise models, :func:`semidae.core.diagnose.noise.coloured_covariance`."""
+    blocks = [(c, len(rec.observed[c]), int(np.isfinite(rec.observed[c]).sum()))
+              for rec in obj.recs for c in sorted(rec.observed)]
+    return noise_coloured_covariance(J, r, blocks, obj.noise or {}, G_inv, obj.n_data)
 
 
 def fit(obj: HypothesisObjective, theta0: np.ndarray | None = None, max_iterations: int = 12,

@@ -39,7 +39,7 @@ The JSON has ``cases`` (one row per case over its seeds), ``runs`` (every run) a
 and ``nominal_agreement``: the noise-free nominal flight against semidae.core.data.runs.simulate_model.
 
 Usage: python benchmarks/bench_diagnose_foreign.py [--quick] [--only NAME ...] [--seeds N]
-       [--steps N] [--channels CH ...] [--out DIR] [--no-check-nominal]
+       [--steps N] [--channels CH ...] [--noise-model auto|ar|white] [--out DIR] [--no-check-nominal]
 """
 
 from __future__ import annotations
@@ -387,7 +387,8 @@ def score(case: Case, rep: dict) -> dict:
                                  for c, v in h.items()}}
 
 
-def run_case(case: Case, out: Path, steps: int, seed: int | None = None, channels: list[str] | None = None) -> dict:
+def run_case(case: Case, out: Path, steps: int, seed: int | None = None, channels: list[str] | None = None,
+             noise_model: str | None = None) -> dict:
     """Fly a training and a holdout recording of ``case``, diagnose, score (one row)."""
     from semidae.core.diagnose.api import diagnose
     from semidae.core.data.recordings import read_recording
@@ -399,7 +400,8 @@ def run_case(case: Case, out: Path, steps: int, seed: int | None = None, channel
     t_sim = time.perf_counter() - t_sim
     rec, hold = read_recording(p_rec), read_recording(p_hold)
     t, c = time.perf_counter(), time.process_time()
-    rep = diagnose([rec], [hold], holdout_truths=[{k: v for k, v in htruth.items() if k in SIGMA}])
+    rep = diagnose([rec], [hold], holdout_truths=[{k: v for k, v in htruth.items() if k in SIGMA}],
+                   noise_model=noise_model)
     row = {"seed": seed, **score(case, rep)}
     row.update(simulate_s=round(t_sim, 1), diagnose_wall_s=round(time.perf_counter() - t, 1),
                diagnose_cpu_s=round(time.process_time() - c, 1))
@@ -450,6 +452,8 @@ def main(argv=None) -> int:
     ap.add_argument("--seeds", type=int, default=None, help="training seeds per case (default 3; quick 1)")
     ap.add_argument("--steps", type=int, default=None)
     ap.add_argument("--channels", nargs="*", default=None, help=f"record only these of {list(SIGMA)}")
+    ap.add_argument("--noise-model", choices=["auto", "ar", "white"], default=None,
+                    help="the diagnosis' noise model (default: the diagnosis' own, auto)")
     ap.add_argument("--out", default=None, help="directory for the recordings (default: a temporary one)")
     ap.add_argument("--no-check-nominal", action="store_true", help="skip the comparison with semidae.core.data.runs")
     a = ap.parse_args(argv)
@@ -471,7 +475,7 @@ def main(argv=None) -> int:
         out = Path(tmp.name)
     t_all = time.perf_counter()
     result: dict = {"benchmark": "diagnose_foreign", "quick": bool(a.quick), "steps": steps, "seeds": n_seeds,
-                    "channels": a.channels or list(SIGMA)}
+                    "channels": a.channels or list(SIGMA), "noise_model": a.noise_model or "default (auto)"}
     if not a.no_check_nominal:
         result["nominal_agreement"] = check_nominal(steps)
         print(f"nominal agreement (max |Δ| / σ): {result['nominal_agreement']['max_abs_diff_noise_units']}",
@@ -486,7 +490,7 @@ def main(argv=None) -> int:
         mine = []
         for j in range(n_seeds):
             try:
-                row = run_case(case, out, steps, case.seed + 100 * j, a.channels)
+                row = run_case(case, out, steps, case.seed + 100 * j, a.channels, a.noise_model)
             except Exception as exc:  # a row of the table, not a crash of the benchmark
                 row = {"case": case.name, "seed": case.seed + 100 * j, "error": f"{type(exc).__name__}: {exc}"}
             mine.append(row)

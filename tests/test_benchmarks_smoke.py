@@ -106,7 +106,7 @@ def test_diagnose_calibration_quick(bench_dir):
     assert r["error"] is None, r["stderr_tail"]
     (res,) = r["results"]
     assert res["benchmark"] == "diagnose_calibration" and res["quick"] is True
-    assert [row["condition"] for row in res["null"]] == ["white", "ar1_0.3", "ar1_0.6", "ar1_0.9", "spikes_1pct",
+    assert [row["condition"] for row in res["null"]] == ["white", "ar1_0.3", "ar1_0.6", "ar1_0.7", "ar1_0.9", "spikes_1pct",
                                                          "lost_5pct_slow_H", "lost_10pct", "slow_H_V_xi_lambda"]
     for row in res["null"]:
         assert 0 <= row["alarms"] <= row["recordings"] == 2 and row["bound_99"] >= 0

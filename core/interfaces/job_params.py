@@ -244,9 +244,10 @@ def field_specs(model: type[_Params]) -> dict[str, dict]:
         if info.is_required() or info.default_factory is not None:
             continue
         ann = info.annotation
-        if getattr(ann, "__origin__", None) is Union and type(None) in ann.__args__:  # Optional[X]: X's kind
+        if getattr(ann, "__origin__", None) is Union and type(None) in ann.__args__:  # Optional[Literal]: its choices
             inner = [a for a in ann.__args__ if a is not type(None)]
-            ann = inner[0] if len(inner) == 1 else ann
+            if len(inner) == 1 and getattr(inner[0], "__origin__", None) is Literal:
+                ann = inner[0]
         choices = getattr(ann, "__args__", None) if getattr(ann, "__origin__", None) is Literal else None
         kind = ("bool" if ann is bool else "choices" if choices is not None else "int" if ann is int
                 else "float" if ann is float else "value")

@@ -453,7 +453,7 @@ def main(argv=None) -> int:
     ap.add_argument("--steps", type=int, default=None)
     ap.add_argument("--channels", nargs="*", default=None, help=f"record only these of {list(SIGMA)}")
     ap.add_argument("--noise-model", choices=["auto", "ar", "white"], default=None,
-                    help="the diagnosis' noise model (default: the diagnosis' own, auto)")
+                    help="the diagnosis' noise model (default: the diagnosis' own, white)")
     ap.add_argument("--out", default=None, help="directory for the recordings (default: a temporary one)")
     ap.add_argument("--no-check-nominal", action="store_true", help="skip the comparison with semidae.core.data.runs")
     a = ap.parse_args(argv)
@@ -475,7 +475,7 @@ def main(argv=None) -> int:
         out = Path(tmp.name)
     t_all = time.perf_counter()
     result: dict = {"benchmark": "diagnose_foreign", "quick": bool(a.quick), "steps": steps, "seeds": n_seeds,
-                    "channels": a.channels or list(SIGMA), "noise_model": a.noise_model or "default (auto)"}
+                    "channels": a.channels or list(SIGMA), "noise_model": a.noise_model or "default (white)"}
     if not a.no_check_nominal:
         result["nominal_agreement"] = check_nominal(steps)
         print(f"nominal agreement (max |Δ| / σ): {result['nominal_agreement']['max_abs_diff_noise_units']}",

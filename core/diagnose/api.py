@@ -283,7 +283,7 @@ def _settle_neural(nom: FitResult, best: Explained, trials: list[Explained], pw:
 def diagnose(recordings: Sequence, holdouts: Sequence = (), description: ModelDescription | dict | None = None,
              progress: Progress | None = None, *, sigma: dict | None = None,
              truths: Sequence[dict] | None = None, holdout_truths: Sequence[dict] | None = None,
-             budget_s: float = 40.0, initial_state_sigma: dict | None = None, noise_model: str | None = None,
+             budget_s: float = 40.0, initial_state_sigma: dict | None = None, noise_model: str = "white",
              robust: str = "huber", test: Sequence = (), calibrate: Sequence[str] = (),
              exclude: Sequence[str] = ()) -> dict:
     # budget_s: CPU seconds for the effect fits (wall time depends on the machine's load)
@@ -303,8 +303,7 @@ def diagnose(recordings: Sequence, holdouts: Sequence = (), description: ModelDe
         :data:`semidae.core.diagnose.residuals.INIT_PRIOR_SIGMA` (ten sensor σ)
     truths, holdout_truths : optional noise-free columns per recording (benchmarks: error vs truth)
     noise_model : ``auto`` (AR(p) per channel where BIC supports it, else white), ``ar`` (AR(p ≥ 1)
-        on every channel) or ``white``; see :mod:`semidae.core.diagnose.noise`. None: ``auto`` for
-        the vehicle, the model-file diagnosis' own default (``white``) for a model file
+        on every channel) or ``white``; see :mod:`semidae.core.diagnose.noise`
     robust : ``huber`` (spikes found and down-weighted, :mod:`semidae.core.diagnose.outliers`) or ``none``
     exclude : library candidates left out, by id (``lift_coefficient``) or key (``lift_coefficient:ripple``):
         the diagnosis must then find the effect by the general route (a neural module and its formula)
@@ -321,7 +320,6 @@ def diagnose(recordings: Sequence, holdouts: Sequence = (), description: ModelDe
         return diagnose_model(fm, recordings, holdouts, test, calibrate=calibrate, exclude=exclude,
                               sigma=sigma if sigma is not None else "data", budget_s=max(budget_s, 120.0),
                               progress=progress, noise_model=noise_model, robust=robust)
-    noise_model = noise_model or "auto"
     if test or calibrate:
         raise ValueError("test and calibrate apply to a model file (docs/model-file.md), not to the "
                          "vehicle's description")
@@ -738,7 +736,7 @@ def model_file_of(model):
 
 def diagnose_to_dir(paths: Sequence[str | Path], out_dir: str | Path, holdouts: Sequence[str | Path] = (),
                     model: str | Path | dict | None = None, progress=None,
-                    initial_state_sigma: dict | None = None, figures: bool = False, noise_model: str | None = None,
+                    initial_state_sigma: dict | None = None, figures: bool = False, noise_model: str = "white",
                     robust: str = "huber", test: Sequence[str | Path] = (), calibrate: Sequence[str] = (),
                     exclude: Sequence[str] = (), sigma: str = "data") -> dict:
     """Read CSVs, diagnose, write report.json, report.html, model.json and holdout CSVs into ``out_dir``
@@ -781,7 +779,7 @@ def diagnose_task(params: dict, out_dir: str, progress: Progress | None = None) 
         raise ValueError("params.recordings: at least one recording is needed")
     rep = diagnose_to_dir(recs, out_dir, as_list(params.get("holdout") or params.get("holdouts")),
                           params.get("model"), progress, initial_state_sigma=params.get("initial_state_sigma"),
-                          figures=figures_available(), noise_model=params.get("noise_model"),
+                          figures=figures_available(), noise_model=params.get("noise_model") or "white",
                           robust=params.get("robust") or "huber", test=as_list(params.get("test")),
                           calibrate=params.get("calibrate") or (), exclude=params.get("exclude") or (),
                           sigma=params.get("sigma") or "data")

@@ -506,7 +506,7 @@ def _predicted(f: HypFit, rec: Recorded) -> dict:
 def diagnose_model(fm: FileModel, recordings: Sequence, holdouts: Sequence = (), test: Sequence = (), *,
                    calibrate: Sequence[str] = (), sigma: str | dict = "data", exclude: Sequence[str] = (),
                    max_effects: int = 3, min_dbic: float = MIN_DBIC, budget_s: float = 120.0,
-                   progress: Progress | None = None, noise_model: str | None = "white", robust: str = "huber") -> dict:
+                   progress: Progress | None = None, noise_model: str = "white", robust: str = "huber") -> dict:
     """Diagnose the mismatch between a model file and recordings (see the module docstring).
 
     Parameters
@@ -527,7 +527,6 @@ def diagnose_model(fm: FileModel, recordings: Sequence, holdouts: Sequence = (),
     dict: the report (keys as the vehicle's, :mod:`semidae.core.diagnose.report`) plus ``_internal``.
     """
     t_start, say = time.perf_counter(), progress or silent
-    noise_model = noise_model or "white"
     spec = fm.spec
     for a in fm.alternatives:  # alternatives switched on are the nominal model
         spec = me.apply_alternative(spec, a)

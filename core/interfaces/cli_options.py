@@ -59,8 +59,7 @@ def add_field_option(parser: argparse.ArgumentParser, spec: dict, name: str, *fl
         kwargs.setdefault("type", _bounded(spec, flags[0]))
     default = spec["default"]
     shown = " ".join(default) if isinstance(default, list) else default
-    return parser.add_argument(*flags, default=default, help=text if default is None else f"{text} (default {shown})",
-                               **kwargs)
+    return parser.add_argument(*flags, default=default, help=f"{text} (default {shown})", **kwargs)
 
 
 def _bounded(spec: dict, flag: str):

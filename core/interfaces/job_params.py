@@ -145,11 +145,10 @@ class DiagnoseParams(_Params):
     initial_state_sigma: Optional[dict[str, Any]] = Field(
         None, description="1 sigma of the prior on each re-estimated initial state by channel, boundary units "
                           "(\"inf\": no prior); checked against the model's states")
-    noise_model: Optional[Literal["auto", "ar", "white"]] = Field(
-        None, description="sensor noise model per channel: auto (AR(p) where the data support it, else white; "
-                          "the default for the reentry vehicle), ar (AR(p >= 1), p by BIC), white (every channel "
-                          "white, its sigma from second differences; the default for a model file, whose "
-                          "figures are measured with it)")
+    noise_model: Literal["auto", "ar", "white"] = Field(
+        "white", description="sensor noise model per channel: white (the default while auto misses a density "
+                             "shape on the independent simulator), auto (AR(p) where the data support it, else "
+                             "white), ar (AR(p >= 1), p by BIC); use auto on telemetry with coloured noise")
     robust: Literal["huber", "none"] = Field(
         "huber", description="spikes: huber (found and down-weighted, listed in the report) or none")
     test: Optional[RecordingRefs] = Field(
@@ -244,10 +243,6 @@ def field_specs(model: type[_Params]) -> dict[str, dict]:
         if info.is_required() or info.default_factory is not None:
             continue
         ann = info.annotation
-        if getattr(ann, "__origin__", None) is Union and type(None) in ann.__args__:  # Optional[Literal]: its choices
-            inner = [a for a in ann.__args__ if a is not type(None)]
-            if len(inner) == 1 and getattr(inner[0], "__origin__", None) is Literal:
-                ann = inner[0]
         choices = getattr(ann, "__args__", None) if getattr(ann, "__origin__", None) is Literal else None
         kind = ("bool" if ann is bool else "choices" if choices is not None else "int" if ann is int
                 else "float" if ann is float else "value")

@@ -440,7 +440,7 @@ async function run(ev) {
   const params = { recordings };
   if (form.elements.holdout.value) params.holdout = form.elements.holdout.value;
   if (form.elements.model.value) params.model = form.elements.model.value;
-  if (form.elements.noise_model && form.elements.noise_model.value) params.noise_model = form.elements.noise_model.value;
+  if (form.elements.noise_model) params.noise_model = form.elements.noise_model.value;
   if (form.elements.robust) params.robust = form.elements.robust.value;
   const button = $("diag-run");
   button.disabled = true;

@@ -401,7 +401,7 @@ def run_case(case: Case, out: Path, steps: int, seed: int | None = None, channel
     rec, hold = read_recording(p_rec), read_recording(p_hold)
     t, c = time.perf_counter(), time.process_time()
     rep = diagnose([rec], [hold], holdout_truths=[{k: v for k, v in htruth.items() if k in SIGMA}],
-                   noise_model=noise_model)
+                   **({"noise_model": noise_model} if noise_model else {}))
     row = {"seed": seed, **score(case, rep)}
     row.update(simulate_s=round(t_sim, 1), diagnose_wall_s=round(time.perf_counter() - t, 1),
                diagnose_cpu_s=round(time.process_time() - c, 1))

@@ -55,6 +55,22 @@ def test_coloured_noise_null_does_not_alarm_where_white_only_does(heater):
     assert rep["test"]["whiteness"]["statistic"] < rep["test"]["whiteness"]["threshold"]
 
 
+def test_calibrated_constant_sigma_corrected_for_coloured_residuals(heater):
+    """h calibrated on a ρ = 0.7 null: with ``auto`` its σ is the output-error correction for the
+    AR(1) residual (HypFit.std). A slow column's least-squares variance under AR(1) noise is
+    (1 + ρ)/(1 − ρ) times the white one in the limit of a constant column: 2.38× in σ at ρ = 0.7,
+    2.77× at ρ̂ four standard errors above; h's column (the response to the heater's steps, held
+    30 samples) is slower than the noise but not constant, so the ratio is below that (2.04–2.70
+    over the 20 recordings of ``bench_diagnose_model_calibration.py --coverage``, RMS z 0.91 with
+    the correction against 2.02 without). Bounds: (1.6, 2.8)."""
+    rec = _null(heater, 502, rho=0.7)
+    auto = diagnose_model(heater, [rec], noise_model="auto", calibrate=("h",))
+    white = diagnose_model(heater, [rec], noise_model="white", calibrate=("h",))
+    sa, sw = auto["fit"]["calibrated_std"]["h"], white["fit"]["calibrated_std"]["h"]
+    assert 1.6 < sa / sw < 2.8, (sa, sw)
+    assert auto["fit"]["calibrated"]["h"] == pytest.approx(white["fit"]["calibrated"]["h"], abs=2 * sw)
+
+
 def test_spikes_are_listed_with_their_size_and_raise_no_alarm(heater):
     rec = _null(heater, 503)
     rows = [40, 155, 222, 283]  # in the first three quarters (the last is the holdout), off the switches

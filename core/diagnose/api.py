@@ -522,7 +522,7 @@ def _mismatch_test(nom: FitResult, sc, scores, recs, sig: dict, pw: Prewhitener)
     scw = sc
     if not pw.identity:
         scw = _whitened_screening(nom, sc, pw)
-        scores = [locate.score_candidate(scw, s.cand) for s in scores]
+        scores = [locate.score_candidate(scw, s.cand, noise_scale=True) for s in scores]
     blocks = pw.blocks(nom.data_residual())
     inp = detect.input_correlation_test(
         [(e, v, pw.models[c].whiten(recs[i].alpha_rad - recs[i].alpha_rad.mean())) for i, c, e, v in blocks])

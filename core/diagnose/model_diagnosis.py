@@ -184,6 +184,13 @@ def noise_of(setting: Setting, nominal: HypFit, info: dict, mode: str, listed: l
     return Prewhitener(rows, n_rows, models, mask, None, mode)
 
 
+def _calibrated_std(f: HypFit, calibrate: Sequence[str]) -> dict:
+    """1σ of each calibrated constant, in the units of the report's ``calibrated`` values (None where
+    the data do not identify it; corrected for coloured residuals, :meth:`HypFit.std`)."""
+    sd = f.std()
+    return {c: sd.get(c) for c in calibrate}
+
+
 # ------------------------------------------------------------------------------ selection
 def _refine_onset(setting: Setting, term: Term, grid: list[float], start: HypFit, base: list[Term]) -> HypFit | None:
     """The onset located by bisection around the screened grid point: the fit at o and o ± step,
@@ -566,6 +573,7 @@ def diagnose_model(fm: FileModel, recordings: Sequence, holdouts: Sequence = (),
     nominal.profile["_setting"] = setting
     scores, info = screen(setting, nominal, hyps, grid)
     pw = noise_of(setting, nominal, info, noise_model, outlier_list)
+    setting.noise = nominal.noise = pw.models  # parameter σ corrected for coloured residuals (HypFit.std)
     if not pw.identity:  # the score tests in generalised least squares
         scores, _ = screen(setting, nominal, hyps, grid, rows_transform(pw, pw.valid.size, setting.row_weight))
     for o in outlier_list:  # sizes in σ of the noise itself
@@ -621,7 +629,7 @@ def diagnose_model(fm: FileModel, recordings: Sequence, holdouts: Sequence = (),
         hold_recs = hold
     # the chosen hypothesis refitted on every estimation sample (only choice was made on 3/4)
     if split:
-        full = Setting(spec, recs, sig, calibrate)
+        full = Setting(spec, recs, sig, calibrate, noise=setting.noise)
         nominal_full = fit_terms(full, [], nominal, max_iterations=30) or nominal
         final_full = fit_terms(full, final.terms, final, max_iterations=30) if best is not None else nominal_full
         final_full = final_full or final
@@ -697,7 +705,8 @@ def diagnose_model(fm: FileModel, recordings: Sequence, holdouts: Sequence = (),
                 "holdout_initial_state": ("free run from the initial states fitted on the first three quarters"
                                           if split else "re-estimated on each holdout; every other parameter frozen"),
                 "holdout_summary": hold_summary,
-                "calibrated": {c: float(nominal_full.fm.model.constant(c)) for c in calibrate}},
+                "calibrated": {c: float(nominal_full.fm.model.constant(c)) for c in calibrate},
+                "calibrated_std": _calibrated_std(nominal_full, calibrate)},
         "test_rmse": test_out,
         "holdout_overlay": holdout_overlay(hold_recs, nom_pred, cor_pred, first, None),
         "residuals": residual_overlay(nominal, final),

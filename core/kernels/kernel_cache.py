@@ -7,6 +7,14 @@ does every CLI command. The generated sources depend only on the model's definin
 and on the code that prints them, so they are stored under a fingerprint of both:
 ``$SEMIDAE_CACHE_DIR`` (default ``~/.cache/semidae``), ``kernels/<fingerprint>.json``. A missing,
 unreadable or corrupt entry is regenerated; an unwritable directory only costs the time.
+
+The package ships a *seed* of this cache (:data:`SEED_DIR`, made by ``scripts/make_seed_cache.py``):
+the entries the paper's setup (``semidae synth`` and ``semidae train`` of the built-in vehicle)
+writes on a first run, under the very keys computed here. A miss in the user's cache whose key is
+a seed entry copies that entry there instead of regenerating it, so a first run on a machine only
+compiles the C source. A seed made by other code (or other SymPy, NumPy, SciPy, pydantic versions)
+has other keys: it simply misses and everything is generated as before. ``SEMIDAE_SEED_CACHE=0``
+ignores the seed.
 """
 
 from __future__ import annotations
@@ -22,6 +30,10 @@ from typing import Callable
 #: code whose change must invalidate every stored kernel
 _PRINTERS = ("kernels/codegen.py", "kernels/symbolic.py", "modules/laws.py", "flayer/native.py",
              "flayer/native_radau.c", "kernels/kernel_cache.py")  # relative to core/
+
+
+#: the seed cache shipped with the package: ``<kind>/<key>.json`` (see the module's docstring)
+SEED_DIR = Path(__file__).resolve().with_name("seed")
 
 
 def cache_dir() -> Path:
@@ -75,27 +87,48 @@ def fingerprint(*parts) -> str:
     return h.hexdigest()[:32]
 
 
-def load(key: str, kind: str = "kernels") -> dict | None:
-    """The stored entry (a dict of strings) of ``kind`` (a folder of the cache) or None."""
-    if not enabled():
-        return None
+def seed_enabled() -> bool:
+    """``SEMIDAE_SEED_CACHE=0`` ignores the shipped seed (:data:`SEED_DIR`)."""
+    return os.environ.get("SEMIDAE_SEED_CACHE", "1") not in ("0", "false", "no", "off")
+
+
+def _read(path: Path) -> tuple[dict, bytes] | None:
+    """An entry file's dict of strings and its bytes, or None (missing, unreadable, another layout)."""
     try:
-        data = json.loads((cache_dir() / kind / f"{key}.json").read_text())
+        raw = path.read_bytes()
+        data = json.loads(raw)
     except (OSError, ValueError):
         return None
-    return data if isinstance(data, dict) and all(isinstance(v, str) for v in data.values()) else None
+    ok = isinstance(data, dict) and all(isinstance(v, str) for v in data.values())
+    return (data, raw) if ok else None
+
+
+def load(key: str, kind: str = "kernels") -> dict | None:
+    """The stored entry (a dict of strings) of ``kind`` (a folder of the cache) or None; on a miss,
+    the seed's entry of that key (:data:`SEED_DIR`), copied into the cache."""
+    if not enabled():
+        return None
+    found = _read(cache_dir() / kind / f"{key}.json")
+    if found is None and seed_enabled():
+        found = _read(SEED_DIR / kind / f"{key}.json")
+        if found is not None:
+            _write(key, found[1], kind)
+    return None if found is None else found[0]
 
 
 def save(key: str, entry: dict, kind: str = "kernels") -> None:
     """Store an entry atomically; failures (read-only or full disk) are ignored."""
-    if not enabled():
-        return
+    if enabled():
+        _write(key, json.dumps(entry).encode(), kind)
+
+
+def _write(key: str, raw: bytes, kind: str) -> None:
     from semidae.core.common.files import atomic_write
 
     try:
         folder = cache_dir() / kind
         folder.mkdir(parents=True, exist_ok=True)
-        atomic_write(folder / f"{key}.json", json.dumps(entry).encode())
+        atomic_write(folder / f"{key}.json", raw)
     except OSError:
         pass
 

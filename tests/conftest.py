@@ -6,6 +6,9 @@
   kept, so the next run loads the generated kernels and compiled loops (the code generation and
   gcc are most of a quick run's CPU time). Entries are keyed by the generating code's version and
   the C source, so an edit to the code generation is compiled anew; CI leaves it unset.
+- ``SEMIDAE_SEED_CACHE=0``: the seed shipped with the package (``core/kernels/seed/``) is ignored,
+  so an empty cache is a real miss and the code generation is what is tested; only
+  ``tests/test_seed_cache.py`` switches it on.
 - ``PYTHONPATH`` gets the repository root, so servers and workers started as subprocesses can
   import the test-only job kinds in ``tests.support.fakes``.
 - Markers: ``slow`` (longer numerical checks, end-to-end runs), ``browser`` (headless Chromium),
@@ -29,6 +32,7 @@ _KEEP = os.environ.get("SEMIDAE_TEST_CACHE_DIR")
 _CACHE = str(Path(_KEEP).expanduser().resolve()) if _KEEP else tempfile.mkdtemp(prefix="semidae-test-cache-")
 Path(_CACHE).mkdir(parents=True, exist_ok=True)
 os.environ["SEMIDAE_CACHE_DIR"] = _CACHE
+os.environ["SEMIDAE_SEED_CACHE"] = "0"
 os.environ["PYTHONPATH"] = os.pathsep.join([str(ROOT), *filter(None, [os.environ.get("PYTHONPATH")])])
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))

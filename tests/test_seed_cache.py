@@ -90,7 +90,11 @@ def test_the_shipped_seed_has_the_keys_the_code_computes(generated):
     if not match:  # the keys digest the libraries' versions too: here the seed misses (still correct)
         pytest.skip(f"the seed's keys depend on library versions: {why}")
     _, found = generated
-    assert sorted(found) == manifest["entries"], (
+    expected = set(manifest["entries"])
+    if make_seed.law_values_digest() != manifest["law_values"]:  # this CPU rounds the law otherwise:
+        found = {r: raw for r, raw in found.items() if not r.startswith("pretrain/")}  # that entry misses
+        expected = {r for r in expected if not r.startswith("pretrain/")}
+    assert set(found) == expected, (
         "the shipped seed is stale (the code that makes its entries changed): run python scripts/make_seed_cache.py")
     for rel, raw in found.items():
         assert (make_seed.SEED / rel).read_bytes() == raw, rel
@@ -119,3 +123,23 @@ def _has_compiler() -> bool:
     import shutil
 
     return shutil.which("cc") is not None or shutil.which("gcc") is not None
+
+
+@pytest.mark.slow
+def test_the_wheel_ships_the_seed_as_text_only(tmp_path):
+    """``pip wheel .`` holds every seed file, byte for byte, and no compiled library."""
+    import subprocess
+    import sys
+    import zipfile
+
+    out = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w", str(tmp_path), str(ROOT)],
+                         capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr[-2000:]
+    (wheel,) = tmp_path.glob("semidae-*.whl")
+    with zipfile.ZipFile(wheel) as z:
+        names = set(z.namelist())
+        inside = {n: z.read(n) for n in names if n.startswith("semidae/core/kernels/seed/")}
+    shipped = {f"semidae/core/kernels/seed/{p.relative_to(make_seed.SEED).as_posix()}": p.read_bytes()
+               for p in make_seed.SEED.rglob("*.json")}
+    assert len(shipped) == len(make_seed.manifest()["entries"]) + 1 and inside == shipped
+    assert not [n for n in names if n.endswith((".so", ".o", ".dll", ".dylib"))]

@@ -48,8 +48,8 @@ import numpy as np
 from semidae.core.common.progress import Progress, silent
 from semidae.core.diagnose import detect
 from semidae.core.diagnose import hypotheses as hy
-from semidae.core.diagnose.model_fit import (HypFit, Setting, Term, constant_quick_gain, data_residual, delta_bic, drop_terms,
-                                             fit_constant_profiled, fit_delay, fit_terms, objective_for,
+from semidae.core.diagnose.model_fit import (HypFit, Setting, Term, constant_quick_gain, data_residual, delta_bic,
+                                             drop_terms, fit_constant_profiled, fit_delay, fit_terms, objective_for,
                                              residual_blocks, rows_transform, screen, truncated)
 from semidae.core.diagnose.noise import MODES as NOISE_MODES, Prewhitener, noise_models
 from semidae.core.diagnose.outliers import HUBER_K, OUTLIER_Z, ROBUST

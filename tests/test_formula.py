@@ -145,3 +145,15 @@ def test_nonlinear_parameters_carry_the_bounds_of_the_sampled_range():
             assert (lo, hi) == (-1.0, 11.0)  # the 6 m range widened by half of it on each side
         else:
             assert hi == -lo and abs(hi * 6.0 - 12.0) < 1e-9  # 12 e-folds over the 6 m range
+
+
+def test_a_library_linear_in_its_parameters_finds_the_best_pair_forward_selection_misses():
+    # y = a v + b v² on [0.92, 4.81]: forward selection takes |v|^1.5 first and never reaches the
+    # pair (it ended at c0 + |v|^1.5 + v³ + v⁻²); every subset of up to three terms is tried first
+    rng = np.random.default_rng(2)
+    v = np.linspace(0.924, 4.806, 300)
+    y = -1.343 * v - 0.431 * v**2
+    y = y + rng.normal(0.0, 1e-3 * np.std(y), v.size)
+    f = fit_formula(v[:, None], y, ["v"], exclude=("ramp", "saturation", "exp", "sin", "cos"))
+    assert sorted(f.terms) == ["a1*v", "a2*v**2"], f.expression
+    assert f.values()["a1"] == pytest.approx(-1.343, rel=1e-3) and f.values()["a2"] == pytest.approx(-0.431, rel=1e-3)

@@ -94,7 +94,7 @@ def test_output_scale_term_state_slot_and_alternative(tanks):
 
 
 def test_an_edit_that_breaks_the_file_names_the_key(tanks):
-    with pytest.raises(ValueError, match="not a state or an output"):
+    with pytest.raises(ValueError, match="is not a state, an output"):
         me.add_term(tanks, "nope", "1")
     with pytest.raises(ValueError, match="already declared"):
         me.add_parameter(tanks, "x1", 1.0)

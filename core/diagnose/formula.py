@@ -25,7 +25,8 @@ family                  term                               nonlinear parameters 
 ``sin``, ``cos``        sin(ω x), cos(ω x)                  frequency ω, ≤ n/2 periods
 ======================  =================================  ================================
 
-Selection (forward stepwise, then backward elimination): at each step every family's best
+Selection (forward stepwise, then backward elimination; a library without nonlinear families
+starts from the best subset of up to :data:`SUBSET_TERMS` terms, every subset tried): at each step every family's best
 term is found — a linear term by its correlation with the residual orthogonal to the terms
 chosen so far, a nonlinear one by scanning its parameter over a grid (sized by the input's
 range: knees at quantiles, rates up to 12 e-folds over the range, frequencies up to n/2
@@ -63,6 +64,8 @@ from semidae.core.diagnose.regression import fisher_std
 
 #: most terms a formula may have
 MAX_TERMS = 6
+#: a library linear in its parameters: every subset of up to this many terms is tried first
+SUBSET_TERMS = 3
 #: share of an input's range a knee may lie beyond it when a formula is refitted (:func:`theta_bounds`)
 KNEE_MARGIN = 0.5
 #: most periods of sin(ω x) over an input's range the frequency scan tries (and n/2 for n samples)
@@ -426,6 +429,27 @@ def _best_term(p: _Problem, terms: list[FormulaTerm], const: bool, taken: set) -
     return out
 
 
+def _best_subset(p: _Problem, allow_const: bool, size: int):
+    """The best formula of at most ``size`` terms by the criterion, every subset tried (a library
+    linear in its parameters: one least-squares solve each). Forward selection misses a pair
+    whose members are poor alone — x + x² for a quadratic with a linear part, when a root or a
+    cube is the best single term. (criterion, terms, const, coef, rss) or None."""
+    from itertools import combinations
+
+    cands = [FormulaTerm(name, ins) for name, ins, _ in p.candidates]
+    cols = [p.weighted(t.column(p.X)) for t in cands]
+    best = None
+    for m in range(1, size + 1):
+        for idx in combinations(range(len(cands)), m):
+            for const in ((False, True) if allow_const else (False,)):
+                A = np.column_stack(([p.sw] if const else []) + [cols[i] for i in idx])
+                coef, rss = _lstsq(A, p.y)
+                val = p.criterion(rss, m + int(const), m + int(const))
+                if best is None or val < best[0] - 1e-6 * (1.0 + abs(best[0])):
+                    best = (val, [cands[i] for i in idx], const, coef, rss)
+    return best
+
+
 def fit_formula(X, y, inputs: list[str], ranges=None, *, units: Mapping[str, str] | None = None,
                 exclude: Sequence[str] = (), weights=None, output: str = "y",
                 max_terms: int = MAX_TERMS) -> FormulaFit:
@@ -493,6 +517,11 @@ def fit_formula(X, y, inputs: list[str], ranges=None, *, units: Mapping[str, str
             const, crit, rss0 = True, c_c, rss_c
     path = [{"terms": ["1"] if const else [], "criterion": crit}]
     coef, rss = _lstsq(p.sw[:, None], p.y) if const else (np.zeros(0), rss0)
+    if p.candidates and all(FAMILIES[name].grid is None for name, _, _ in p.candidates):
+        subset = _best_subset(p, allow_const, min(SUBSET_TERMS, max_terms))
+        if subset is not None and subset[0] < crit:
+            crit, terms, const, coef, rss = subset
+            path.append({"terms": [FAMILIES[t.family].name for t in terms], "criterion": crit, "subset": True})
     while len(terms) < max_terms:
         taken = {(t.family, t.inputs) for t in terms}
         best = None

@@ -10,6 +10,8 @@ id                         edit (file grammar; ``t`` is time)                   
 ``constant:k``             none (from the start) / ``k -> (k + d_k*where(t >= t_on, 1, 0))``  k (nominal) / d_k (0)
 ``additive:x``             ``x' = f + d_x`` / ``+ d_x*where(t >= t_on, 1, 0)``                d_x (0), unit of x per s
 ``additive_neural:x``      slot ``delta_x`` = 0 + network(drivers); ``x' = f + delta_x``    weights (0)
+``definition_neural:d``    definition ``d = e + delta_d``, delta_d a network of e's variables  weights (0)
+``equation_neural:g``      algebraic equation ``0 = G + delta_g`` (network of G's variables)   weights (0)
 ``slot:s``                 law slot ``s`` becomes law + neural correction                  weights (0)
 ``sensor_bias:y``          ``y = h + b_y``                                                  b_y (0), unit of y
 ``sensor_scale:y``         ``y = (1 + s_y) h``                                              s_y (0)
@@ -144,10 +146,42 @@ def neural_additive(spec: ModelFile, state: str, drivers: dict[str, tuple[str, t
 
     ``drivers``: driver name -> (expression over states/algebraic/controls/constants/t, (low, high))."""
     st = spec.states[state]
-    slot = _fresh(spec, f"delta_{state}")
-    unit = _per_s(st.unit)
-    names = list(drivers)
     scale = max(abs(st.range[1] - st.range[0]) / 100.0, 1e-12) if st.range else 0.01
+    return _network_term(spec, "additive_neural", state, f"d{state}/dt", _per_s(st.unit), scale, drivers,
+                         f"the equation of {state} ({st.description or 'state'})", hidden)
+
+
+def definition_neural(spec: ModelFile, name: str, drivers: dict[str, tuple[str, tuple[float, float]]],
+                      magnitude: float, hidden: int = 6) -> Hypothesis:
+    """``definition_neural:d``: a zero-start network of the definition's own variables added to
+    the file's definition ``d`` (a constitutive law written as a definition: a growth rate, a
+    drag, a flow), so a wrong law is located where it is written rather than in every equation
+    that uses it. ``magnitude``: the definition's largest value along the fit (it sets the
+    network's output scale, a hundredth of it)."""
+    scale = max(abs(magnitude) / 100.0, 1e-12)
+    return _network_term(spec, "definition_neural", name, name, "1", scale, drivers,
+                         f"the definition of {name} ({spec.definitions[name]})", hidden)
+
+
+def algebraic_neural(spec: ModelFile, name: str, drivers: dict[str, tuple[str, tuple[float, float]]],
+                     magnitude: float, hidden: int = 6) -> Hypothesis:
+    """``equation_neural:g``: a zero-start network of the equation's own variables added to the
+    algebraic equation ``g`` (0 = G + network): a constitutive relation (a pipe's friction, a
+    valve's characteristic) that misses a term. ``magnitude``: the typical size of G's terms along
+    the fit (the network's output scale is a hundredth of it)."""
+    scale = max(abs(magnitude) / 100.0, 1e-12)
+    return _network_term(spec, "equation_neural", name, f"0 = {name}", "1", scale, drivers,
+                         f"the algebraic equation {name} (0 = {spec.algebraic_equations[name]})", hidden)
+
+
+def _network_term(spec: ModelFile, kind: str, target: str, site: str, unit: str, scale: float,
+                  drivers: dict[str, tuple[str, tuple[float, float]]], where: str, hidden: int) -> Hypothesis:
+    """A zero-law slot ``delta_<target>`` = network(drivers) added to ``target``'s equation
+    (a state's derivative, a definition or an algebraic equation: :func:`~semidae.core.models.model_edit.add_term`).
+    One driver: 10 Gaussian units; more: an MLP with ``hidden`` tanh units. Driver ranges are
+    padded by 5 % for the input scaling."""
+    slot = _fresh(spec, f"delta_{target}")
+    names = list(drivers)
     if len(names) == 1:
         neural = {"type": "rbf", "centers": 10, "scale": scale}
     else:
@@ -160,15 +194,15 @@ def neural_additive(spec: ModelFile, state: str, drivers: dict[str, tuple[str, t
         inputs[key] = {"range": [lo - pad, hi + pad]}
         if expr != key:
             inputs[key]["expression"] = expr
-    table = {"description": f"unknown term in d{state}/dt, a function of {', '.join(names)}", "unit": unit,
+    table = {"description": f"unknown term in {site}, a function of {', '.join(names)}", "unit": unit,
              "inputs": inputs, "law": "0", "neural": neural}
 
     def edit(s: ModelFile, onset: float | None) -> ModelFile:  # noqa: ARG001 — a function, no onset
-        return me.add_term(me.set_slot(s, slot, table), state, slot)
+        return me.add_term(me.set_slot(s, slot, table), target, slot)
 
-    meaning = (f"an unknown function of {', '.join(names)} ({unit}) missing from the equation of {state} "
-               f"({st.description or 'state'})")
-    return Hypothesis(f"additive_neural:{state}", "additive_neural", state, meaning, (), edit, modules=(slot,))
+    shown = f" ({unit})" if unit != "1" else ""
+    meaning = f"an unknown function of {', '.join(names)}{shown} missing from {where}"
+    return Hypothesis(f"{kind}:{target}", kind, target, meaning, (), edit, modules=(slot,))
 
 
 def slot_correction(spec: ModelFile, name: str) -> Hypothesis | None:

@@ -525,22 +525,25 @@ def driver_values(sc: ModelScreening) -> dict[str, dict]:
         add(v.name, v.unit, "control", [t["u"][:, k] * v.scale for t in sc.traj])
     for k, v in enumerate(model.output_variables):
         add(v.name, v.unit, "output", [t["outputs"][:, k] * v.scale for t in sc.traj])
-    defs = {k.split(".", 1)[1]: e for k, e in sc.fm.equations.items() if k.startswith("definitions.")}
-    if defs:
-        syms = [model.time, *_symbols(model)]
-        csubs = {c.symbol: model.constant(c.name) for c in model.constants}
-        slot_syms = [s.symbol for s in model.slots]
-        for name, expr in defs.items():
-            e = sp.sympify(expr).subs(csubs)
-            f = sp.lambdify(syms + slot_syms, e, modules="numpy")
-            vals = []
-            for t in sc.traj:
-                S = _slot_values(model, t)
-                args = [t["t"], *t["y"].T, *t["z"].T, *t["u"].T, *S.T]
-                vals.append(np.broadcast_to(np.asarray(f(*args), dtype=float), t["t"].shape).copy())
-            add(name, None, "definition", vals)
+    for key, expr in sc.fm.equations.items():
+        if key.startswith("definitions."):
+            add(key.split(".", 1)[1], None, "definition", expression_values(sc, expr))
     add("t", "s", "time", [t["tau"].copy() for t in sc.traj])
     return out
+
+
+def expression_values(sc: ModelScreening, expr) -> list[np.ndarray]:
+    """A parsed expression of the file (SymPy, over time, states, algebraic variables, controls,
+    constants and slots, in the units the equations see) along each recording: [(N+1,) per recording]."""
+    model = sc.fm.model
+    e = sp.sympify(expr).subs({c.symbol: model.constant(c.name) for c in model.constants})
+    f = sp.lambdify([model.time, *_symbols(model), *(s.symbol for s in model.slots)], e, modules="numpy")
+    vals = []
+    for t in sc.traj:
+        S = _slot_values(model, t)
+        args = [t["t"], *t["y"].T, *t["z"].T, *t["u"].T, *S.T]
+        vals.append(np.broadcast_to(np.asarray(f(*args), dtype=float), t["t"].shape).copy())
+    return vals
 
 
 def _slot_values(model: SymbolicDAE, t: dict) -> np.ndarray:

@@ -2,8 +2,9 @@
 
 When the selected hypotheses leave the residual far from white, :func:`neural_step` tries a
 zero-start network of the located drivers in each located equation
-(:func:`semidae.core.diagnose.hypotheses.neural_additive`) and a neural correction of each law
-slot, fitted through the dynamics. :func:`formula_of` then turns each network into a closed form
+(:func:`semidae.core.diagnose.hypotheses.neural_additive`), a neural correction of each law
+slot and a network in each law the file writes down (the definitions the located equations use,
+the algebraic equations: :func:`written_law_terms`), fitted through the dynamics. :func:`formula_of` then turns each network into a closed form
 (:func:`semidae.core.diagnose.formula.fit_formula`) over the
 network's values along the fitted trajectories, refits it through the dynamics and keeps it
 when it predicts the holdout no worse.
@@ -11,6 +12,7 @@ when it predicts the holdout no worse.
 
 from __future__ import annotations
 
+import re
 from types import SimpleNamespace
 from typing import Sequence
 
@@ -26,6 +28,8 @@ from semidae.core.models.model_builder import FileModel
 
 #: Levenberg–Marquardt iterations of a fit with a neural term
 NEURAL_ITERATIONS = 40
+#: inputs of the network in a definition or an algebraic equation (its own variables)
+MAX_OWN_INPUTS = 3
 
 
 def physical_drivers(ranking: list[dict], n: int = 2) -> list[str]:
@@ -76,6 +80,61 @@ def _range_from_screening(sc, name: str):
     return float(np.min(vals)), float(np.max(vals))
 
 
+def _closure(spec, text: str) -> set[str]:
+    """The names ``text`` uses, through the definitions it names (definitions may use earlier ones)."""
+    used = me.names_in(text)
+    for name in reversed(list(spec.definitions)):
+        if name in used:
+            used |= me.names_in(spec.definitions[name])
+    return used
+
+
+def _own_drivers(spec, used: set[str], preferred: Sequence[str]) -> list[str]:
+    """The states, algebraic variables and controls in ``used``: the located drivers first, at most
+    :data:`MAX_OWN_INPUTS`."""
+    own = [n for n in (*spec.states, *spec.algebraic, *spec.controls) if n in used]
+    return sorted(own, key=lambda n: (n not in preferred, own.index(n)))[:MAX_OWN_INPUTS]
+
+
+def written_law_terms(fm: FileModel, f: HypFit, equations: Sequence[str], located: dict) -> list[hy.Hypothesis]:
+    """Networks where the file writes a law down: each ``definitions`` entry that the located
+    state ``equations`` use (``definition_neural:d``, a function of the definition's own
+    variables) and each algebraic equation (``equation_neural:g``, of the algebraic variables it
+    holds: on its solution manifold they determine the rest), so that a
+    wrong constitutive law (a growth rate, a pipe's friction) is named where it is written rather
+    than as patches in every equation that uses it. A definition that uses a slot or that an
+    output reads is left out (its network would sit inside a sensor). Needs the screening of the
+    location (the magnitudes along the fit); without it, none."""
+    sc, spec = located.get("_screening"), fm.spec
+    if sc is None:
+        return []
+    preferred = [d for ds in (located.get("drivers_of") or {}).values() for d in ds] + list(located.get("drivers") or [])
+    used = set().union(*(_closure(spec, spec.states[x].derivative) for x in equations if x in spec.states))
+    read_by_outputs = set().union(set(), *(_closure(spec, o.equation) for o in spec.outputs.values()))
+    out = []
+    for name, text in spec.definitions.items():
+        names = _closure(spec, text)
+        if name not in used or name in read_by_outputs or names & set(spec.slots):
+            continue
+        drivers = _own_drivers(spec, names, preferred)
+        table = _driver_table(fm, f, drivers) if drivers else {}
+        if table:
+            vals = np.concatenate(model_locate.expression_values(sc, fm.equations[f"definitions.{name}"]))
+            out.append(hy.definition_neural(spec, name, table, float(np.max(np.abs(vals)))))
+    for name, text in spec.algebraic_equations.items():
+        # on the solution manifold G = 0 a function of every variable of G is not identifiable
+        # (h1 - h2 is a function of the pipe flow there): the algebraic variables G is solved for
+        names = _closure(spec, text)
+        drivers = [z for z in spec.algebraic if z in names][:MAX_OWN_INPUTS] or _own_drivers(spec, names, preferred)
+        table = _driver_table(fm, f, drivers) if drivers else {}
+        if table:
+            g = fm.equations[f"algebraic_equations.{name}"]
+            sizes = [np.sqrt(np.mean(np.concatenate(model_locate.expression_values(sc, a)) ** 2))
+                     for a in (g.args if g.is_Add else (g,))]
+            out.append(hy.algebraic_neural(spec, name, table, float(max(sizes))))
+    return out
+
+
 def neural_step(setting: Setting, fm: FileModel, nominal: HypFit, best: HypFit | None, located: dict,
                 min_dbic: float, say: Progress) -> tuple[HypFit | None, list[dict]]:
     """Neural terms: each located equation's unknown function of its drivers (the top two
@@ -95,6 +154,7 @@ def neural_step(setting: Setting, fm: FileModel, nominal: HypFit, best: HypFit |
             per_state.append(hy.neural_additive(setting.spec, state, table))
     groups = [[h] for h in per_state] + ([per_state] if len(per_state) > 1 else [])
     groups += [[h] for h in (hy.slot_correction(setting.spec, s) for s in setting.spec.slots) if h is not None]
+    groups += [[h] for h in written_law_terms(fm, base, list(drivers_of), located)]
     trials = []
     fitted: list[HypFit] = [nominal] + ([best] if best is not None else [])
     for group in groups:
@@ -175,11 +235,53 @@ def _law_plus(s, slot: str, expr: str) -> dict:
     return table
 
 
+#: families whose terms carry nonlinear parameters (knees, rates, frequencies): left out of the
+#: second formula :func:`formula_of` tries (:data:`semidae.core.diagnose.formula.GROUPS`)
+NONLINEAR_FAMILIES = ("ramp", "saturation", "exp", "sin", "cos")
+
+
 def formula_of(setting: Setting, f: HypFit, holdout_rms) -> tuple[HypFit | None, dict | None]:
     """Each neural term of ``f`` turned into a closed form (:func:`semidae.core.diagnose.formula.fit_formula`
     on the network's values along the fitted trajectories), refitted through the dynamics and kept
     when it predicts the holdout no worse than the network (``holdout_rms(fit)``: RMS in noise
-    units, infinite when the fit cannot simulate the holdout). Returns (the fit with the formulas, or None, the report entry)."""
+    units, infinite when the fit cannot simulate the holdout). Returns (the fit with the formulas, or None, the report entry).
+
+    Two libraries: the whole one, and, when its formula uses knees, rates or frequencies, the
+    terms linear in their parameters only (powers, products, abs, roots: :data:`NONLINEAR_FAMILIES`
+    left out). The network's samples carry no noise, so on them a sum of sines that follows the
+    network's wiggles beats the quadratic the data support; through the dynamics, after pruning,
+    the lower BIC on the estimation data decides (``variants`` in the entry)."""
+    K = setting.K
+    g, entry = _formula_variant(setting, f, ())
+    variants = [("whole library", g, entry)]
+    if g is not None and any(t.hyp.kind == "formula" and _uses_knees(t) for t in g.terms):
+        g2, entry2 = _formula_variant(setting, f, NONLINEAR_FAMILIES)
+        variants.append(("terms linear in their parameters", g2, entry2))
+    fitted = [(name, h, e) for name, h, e in variants if h is not None]
+    if not fitted:
+        return None, entry
+    name, g, entry = min(fitted, key=lambda v: v[1].bic(K))
+    entry["library"] = name
+    entry["variants"] = [{"library": n, "bic": None if h is None else float(h.bic(K)),
+                          "expression": [t.hyp.meaning.rpartition(", as the formula ")[2] for t in h.terms
+                                         if t.hyp.kind == "formula"] if h is not None else None}
+                         for n, h, _ in variants]
+    g.profile["_setting"] = setting
+    rn, rf = holdout_rms(f), holdout_rms(g)
+    kept = bool(rf <= rn)
+    entry.update({"refitted": describe(g, f, K), "holdout_rms_noise_units": {"network": rn, "formula": rf},
+                  "kept": kept})
+    return (g if kept else None), entry
+
+
+def _uses_knees(t: Term) -> bool:
+    """Whether a formula term's hypothesis has a knee, rate or frequency among its parameters."""
+    return any(re.search(r"_(knee|knee_low|knee_high|rate|omega)\d*$", p.name) for p in t.hyp.params)
+
+
+def _formula_variant(setting: Setting, f: HypFit, exclude: Sequence[str]) -> tuple[HypFit | None, dict]:
+    """The formulas of ``f``'s neural terms from the library without ``exclude``, refitted through
+    the dynamics and pruned (:func:`_pruned`). (the fit, or None, the report entry)."""
     spec = f.spec
     units = {**{n: v.unit for n, v in spec.states.items()}, **{n: v.unit for n, v in spec.controls.items()},
              **{n: v.unit for n, v in spec.algebraic.items()}}
@@ -193,7 +295,7 @@ def formula_of(setting: Setting, f: HypFit, holdout_rms) -> tuple[HypFit | None,
         try:
             form = fit_formula(X, y, list(sl.input_names), np.array(sl.input_ranges, dtype=float),
                                units={**{n: units.get(n, "1") for n in sl.input_names}, "output": sl.unit},
-                               output=slot)
+                               output=slot, exclude=exclude)
         except (ValueError, np.linalg.LinAlgError) as exc:
             entries.append({"slot": slot, "note": f"no formula: {exc}"})
             continue
@@ -209,11 +311,7 @@ def formula_of(setting: Setting, f: HypFit, holdout_rms) -> tuple[HypFit | None,
     if g is None:
         return None, {"formulas": entries, "note": "the formula could not be refitted through the dynamics"}
     g, pruned = _pruned(setting, f, g, formulas)
-    g.profile["_setting"] = setting
-    rn, rf = holdout_rms(f), holdout_rms(g)
-    kept = bool(rf <= rn)
-    return (g if kept else None), {"formulas": entries, "pruned": pruned, "refitted": describe(g, f, setting.K),
-                                   "holdout_rms_noise_units": {"network": rn, "formula": rf}, "kept": kept}
+    return g, {"formulas": entries, "pruned": pruned}
 
 
 def _sub_formula(form: dict, parts: Sequence[str], values: dict) -> SimpleNamespace:
@@ -226,9 +324,40 @@ def _sub_formula(form: dict, parts: Sequence[str], values: dict) -> SimpleNamesp
     return SimpleNamespace(expression=" + ".join(parts) if parts else "0", parameters=params)
 
 
+#: a knee term of a formula (coefficient, function, input, knees), as the formula library writes it
+_KNEE_TERM = re.compile(r"^(a\d+)\*(?:max\(0, (?P<up>\w+) - (?P<c_up>knee\d*)\)|max\(0, (?P<c_dn>knee\d*) - (?P<dn>\w+)\)"
+                        r"|(?:min|max)\((?P<sat>\w+), knee\d*\)|clip\((?P<clip>\w+), knee_low\d*, knee_high\d*\))$")
+
+
+def _straightened(parts: Sequence[str], form: dict, values: dict) -> list[tuple[str, list[str], dict]]:
+    """Trials that replace a knee term (a ramp, a saturation, a clip) by the straight line it is
+    when its knees have left the range the data visit (the refit through the dynamics may take
+    them there: the term is then linear on the data and its knee not identified): ``a*x``, the
+    ramp's offset moved into the constant (so only in a formula that has one). Each trial:
+    (the term replaced, the new terms, start values); the BIC decides, as for a dropped term."""
+    slot, out = form["output"], []
+    if "c0" not in parts:
+        return out
+    for j, text in enumerate(parts):
+        m = _KNEE_TERM.match(text)
+        if m is None:
+            continue
+        a, x = m.group(1), next(m.group(g) for g in ("up", "dn", "sat", "clip") if m.group(g))
+        start = dict(values)
+        coef, c0 = values.get(f"{slot}_{a}"), values.get(f"{slot}_c0")
+        if m.group("up") and coef is not None and c0 is not None:  # a (x - c) = a x - a c
+            start[f"{slot}_c0"] = c0 - coef * values.get(f"{slot}_{m.group('c_up')}", 0.0)
+        elif m.group("dn") and coef is not None and c0 is not None:  # a (c - x) = -a x + a c
+            start[f"{slot}_{a}"] = -coef
+            start[f"{slot}_c0"] = c0 + coef * values.get(f"{slot}_{m.group('c_dn')}", 0.0)
+        out.append((f"{text} -> {a}*{x}", [*parts[:j], f"{a}*{x}", *parts[j + 1:]], start))
+    return out
+
+
 def _pruned(setting: Setting, f: HypFit, g: HypFit, formulas: dict[int, tuple[Term, dict]]
             ) -> tuple[HypFit, list[dict]]:
-    """Backward elimination of formula terms through the dynamics.
+    """Backward elimination of formula terms through the dynamics (and knees straightened:
+    :func:`_straightened`).
 
     The formula was chosen on samples of the network, which carry no measurement noise, so every
     term that bends it closer to the network looks worth its parameters there. On the recordings a
@@ -243,9 +372,10 @@ def _pruned(setting: Setting, f: HypFit, g: HypFit, formulas: dict[int, tuple[Te
         for k, (neural_term, form) in formulas.items():
             if len(parts[k]) <= 1:
                 continue
-            for j, dropped in enumerate(parts[k]):
-                rest = parts[k][:j] + parts[k][j + 1:]
-                hyp = formula_hypothesis(setting.spec, f, neural_term, _sub_formula(form, rest, g.named()))
+            trials = [(dropped, parts[k][:j] + parts[k][j + 1:], g.named()) for j, dropped in enumerate(parts[k])]
+            trials += _straightened(parts[k], form, g.named())
+            for dropped, rest, values in trials:
+                hyp = formula_hypothesis(setting.spec, f, neural_term, _sub_formula(form, rest, values))
                 h = fit_terms(setting, g.terms[:k] + [Term(hyp)] + g.terms[k + 1:], g, max_iterations=15)
                 d = None if h is None else float(delta_bic(g, h, K))
                 path.append({"formula": form["output"], "dropped": dropped, "delta_bic": d, "accepted": False})

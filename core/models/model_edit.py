@@ -130,10 +130,12 @@ def add_parameter(spec: ModelFile, name: str, value: float, unit: str = "1", des
 
 
 def add_term(spec: ModelFile, target: str, term: str) -> ModelFile:
-    """``term`` added to the derivative of state ``target`` or to the equation of output ``target``."""
+    """``term`` added to the derivative of state ``target``, to the equation of output ``target``,
+    to definition ``target`` or to algebraic equation ``target`` (0 = G + term)."""
     doc = _doc(spec)
-    if target not in doc["states"] and target not in doc.get("outputs", {}):
-        raise ValueError(f"add_term: {target!r} is not a state or an output of {spec.name}")
+    if not any(target in doc.get(k, {}) for k in ("states", "outputs", "definitions", "algebraic_equations")):
+        raise ValueError(f"add_term: {target!r} is not a state, an output, a definition or an algebraic "
+                         f"equation of {spec.name}")
     box, key = _equation_site(doc, target)
     box[key] = f"{box[key]} + ({term})"
     return _done(doc)
@@ -241,11 +243,13 @@ def apply_alternative(spec: ModelFile, name: str) -> ModelFile:
 
 
 def _equation_site(doc: dict, target: str) -> tuple[dict, str]:
-    """(container, key) of the equation of a state, an output or a definition."""
+    """(container, key) of the equation of a state, an output, an algebraic equation or a definition."""
     if target in doc["states"]:
         return doc["states"][target], "derivative"
     if target in doc.get("outputs", {}):
         return doc["outputs"][target], "equation"
+    if target in doc.get("algebraic_equations", {}):
+        return doc["algebraic_equations"], target
     return doc["definitions"], target
 
 

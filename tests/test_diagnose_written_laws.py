@@ -1,0 +1,86 @@
+"""Networks where the model file writes a law down: a definition and an algebraic equation.
+
+A constitutive law written as a definition (a growth rate, a drag) or as an algebraic equation (a
+pipe's friction) that misses a term should be named there, not as patches in every state
+equation that uses it (core/diagnose/model_neural.py: ``written_law_terms``). The end-to-end case:
+two tanks joined by a pipe whose flow q solves 0 = g (h1 − h2) − K_t q|q| (tests/support/pipe.toml);
+the truth adds laminar friction −K_l q (K_l = 100 s/m²). To first order in K_l that is a constant
+cut of the pipe flow (K_l / 2K_t), which constant terms in h1' and h2' also fit; only the network
+in the pipe's equation, turned into a formula, says what is missing: a term linear in q with
+the coefficient −K_l.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from semidae.core.data.model_truth import random_steps, recording
+from semidae.core.diagnose import hypotheses as hy
+from semidae.core.diagnose.model_diagnosis import diagnose_model
+from semidae.core.diagnose.model_neural import _straightened
+from semidae.core.models import model_edit as me
+from semidae.core.models.model_builder import build_file_model, load_model
+
+PIPE = Path(__file__).parent / "support" / "pipe.toml"
+
+
+def _residual(fm, y, z, u):
+    return fm.model.evaluate(np.zeros(1), y[None], z[None], u[None]).G[0]
+
+
+def test_a_network_in_an_algebraic_equation_or_a_definition_starts_at_the_nominal_law():
+    fm = load_model(PIPE)
+    y, z, u = np.array([2.0, 1.0]), np.array([0.012]), np.array([0.01])
+    drivers = {"q": ("q", (0.005, 0.018))}
+    h = hy.algebraic_neural(fm.spec, "pipe", drivers, magnitude=5.0)
+    assert h.id == "equation_neural:pipe" and h.modules
+    edited = build_file_model(h.edit(fm.spec, None))
+    np.testing.assert_allclose(_residual(edited, y, z, u), _residual(fm, y, z, u), rtol=1e-14)
+    # a definition: the same pipe with its friction pressure written as one
+    doc = fm.spec.model_dump(mode="json", exclude_none=True)
+    doc["definitions"] = {"friction": "K_t*q*abs(q)"}
+    doc["algebraic_equations"]["pipe"] = "g*(h1 - h2) - friction"
+    spec = type(fm.spec).model_validate(doc)
+    d = hy.definition_neural(spec, "friction", drivers, magnitude=5.0)
+    assert d.id == "definition_neural:friction"
+    np.testing.assert_allclose(_residual(build_file_model(d.edit(spec, None)), y, z, u),
+                               _residual(fm, y, z, u), rtol=1e-14)
+    with pytest.raises(ValueError, match="is not a state, an output, a definition or an algebraic equation"):
+        me.add_term(spec, "nowhere", "1")
+
+
+def test_a_knee_beyond_the_data_is_offered_as_the_straight_line_it_is():
+    form = {"output": "delta_g"}
+    values = {"delta_g_c0": -1.85, "delta_g_a1": 106.0, "delta_g_knee1": 0.0182, "delta_g_a2": 3.0,
+              "delta_g_knee2": 0.5}
+    parts = ["c0", "a1*max(0, knee1 - q)", "a2*max(0, h1 - knee2)", "a3*clip(q, knee_low, knee_high)", "a4*q**2"]
+    trials = {t[0]: t for t in _straightened(parts, form, values)}
+    assert set(trials) == {"a1*max(0, knee1 - q) -> a1*q", "a2*max(0, h1 - knee2) -> a2*h1",
+                           "a3*clip(q, knee_low, knee_high) -> a3*q"}
+    _, rest, start = trials["a1*max(0, knee1 - q) -> a1*q"]
+    assert rest == ["c0", "a1*q", "a2*max(0, h1 - knee2)", "a3*clip(q, knee_low, knee_high)", "a4*q**2"]
+    q = np.linspace(0.005, 0.018, 7)  # below the knee: the same function on the data
+    np.testing.assert_allclose(start["delta_g_c0"] + start["delta_g_a1"] * q,
+                               values["delta_g_c0"] + values["delta_g_a1"] * (values["delta_g_knee1"] - q), rtol=1e-12)
+    _, _, start = trials["a2*max(0, h1 - knee2) -> a2*h1"]
+    assert start["delta_g_c0"] == pytest.approx(-1.85 - 3.0 * 0.5) and start["delta_g_a2"] == 3.0
+    assert _straightened(parts[1:], form, values) == []  # no constant to take the offset
+
+
+@pytest.mark.slow
+def test_laminar_friction_is_named_in_the_pipe_equation_as_a_term_linear_in_the_flow():
+    fm = load_model(PIPE)
+    truth = me.add_term(me.add_parameter(fm.spec, "K_l", 100.0, "s/m^2"), "pipe", "-K_l*q")
+    est = recording(truth, fm, random_steps(fm, 600, 21, hold=30), 1, "est")
+    hold = recording(truth, fm, random_steps(fm, 600, 22, hold=30), 2, "hold")
+    rep = diagnose_model(fm, [est], [hold])
+    assert rep["mismatch_detected"]
+    assert [e["effect"] for e in rep["explanation"]] == ["formula:pipe"], rep["explanation"]
+    params = rep["explanation"][0]["parameters"]
+    assert list(params) == ["delta_pipe_a1"], params
+    a1 = params["delta_pipe_a1"]
+    assert a1["std"] is not None and abs(a1["value"] + 100.0) < 3 * a1["std"], a1
+    assert rep["fit"]["holdout_summary"]["improves"]

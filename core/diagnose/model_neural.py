@@ -102,7 +102,9 @@ def written_law_terms(fm: FileModel, f: HypFit, equations: Sequence[str], locate
     variables) and each algebraic equation (``equation_neural:g``, of the algebraic variables it
     holds: on its solution manifold they determine the rest), so that a
     wrong constitutive law (a growth rate, a pipe's friction) is named where it is written rather
-    than as patches in every equation that uses it. A definition that uses a slot or that an
+    than as patches in every equation that uses it. Only a definition that two or more equations
+    use (a growth rate in the biomass and the substrate balance): in one equation alone its
+    network is that equation's own (``additive_neural``). A definition that uses a slot or that an
     output reads is left out (its network would sit inside a sensor). Needs the screening of the
     location (the magnitudes along the fit); without it, none."""
     sc, spec = located.get("_screening"), fm.spec
@@ -111,11 +113,15 @@ def written_law_terms(fm: FileModel, f: HypFit, equations: Sequence[str], locate
     preferred = [d for ds in (located.get("drivers_of") or {}).values() for d in ds] + list(located.get("drivers") or [])
     used = set().union(*(_closure(spec, spec.states[x].derivative) for x in equations if x in spec.states))
     read_by_outputs = set().union(set(), *(_closure(spec, o.equation) for o in spec.outputs.values()))
+    sites = [_closure(spec, st.derivative) for st in spec.states.values()]
+    sites += [_closure(spec, g) for g in spec.algebraic_equations.values()]
     out = []
     for name, text in spec.definitions.items():
         names = _closure(spec, text)
         if name not in used or name in read_by_outputs or names & set(spec.slots):
             continue
+        if sum(name in site for site in sites) < 2:
+            continue  # one equation uses it: the network of that equation is the same hypothesis
         drivers = _own_drivers(spec, names, preferred)
         table = _driver_table(fm, f, drivers) if drivers else {}
         if table:

@@ -26,10 +26,7 @@ messages, which name time and step.
 from __future__ import annotations
 
 import ctypes
-import hashlib
 import os
-import shutil
-import subprocess
 import tempfile
 import threading
 import time
@@ -38,6 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
+from semidae.core.flayer import native_build
 from semidae.core.kernels.codegen import c_kernel_source
 from semidae.core.numerics.dae import ParameterSelection
 from semidae.core.kernels import kernel_cache
@@ -61,37 +59,14 @@ class _Unsupported(Exception):
 
 
 # ------------------------------------------------------------------ source and library
-_WHICH: dict[str, str | None] = {}
-_DIGESTS: dict[tuple, str] = {}
-
-
-def _compiler() -> str | None:
-    cc = os.environ.get("CC", "cc")
-    if cc not in _WHICH:
-        _WHICH[cc] = shutil.which(cc)
-    return _WHICH[cc]
-
-
-DEFAULT_CFLAGS = "-O1"
-
-
-def cflags() -> str:
-    """The compiler flags: ``$SEMIDAE_CFLAGS`` or :data:`DEFAULT_CFLAGS`."""
-    return os.environ.get("SEMIDAE_CFLAGS", DEFAULT_CFLAGS)
-
-
-def enabled() -> bool:
-    """Whether the compiled path may be used: ``SEMIDAE_NATIVE=0`` turns it off."""
-    return os.environ.get("SEMIDAE_NATIVE", "1") not in ("0", "false", "no", "off")
+_compiler, cflags, enabled, cache_dir = (native_build.compiler, native_build.cflags, native_build.native_enabled,
+                                         native_build.cache_dir)
+DEFAULT_CFLAGS = native_build.DEFAULT_CFLAGS
 
 
 def available() -> bool:
     """Whether a model may be compiled here: the path is enabled and a C compiler is found."""
     return enabled() and _compiler() is not None
-
-
-def cache_dir() -> Path:
-    return kernel_cache.cache_dir() / "native"
 
 
 def source(model, form: str) -> str:
@@ -167,17 +142,10 @@ def _source(model, form: str) -> str:
 
 
 def _compile(src: str, target: Path, cc: str) -> None:
-    target.parent.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory(dir=target.parent) as tmp:
-        c_file = Path(tmp) / "model.c"
-        c_file.write_text(src)
-        out = Path(tmp) / target.name
-        flags = cflags().split()
-        cmd = [cc, *flags, "-shared", "-fPIC", "-std=c99", "-o", str(out), str(c_file), "-lm"]
-        proc = subprocess.run(cmd, capture_output=True, text=True)
-        if proc.returncode != 0:
-            raise _Unsupported(f"C compiler failed ({' '.join(cmd)}): {proc.stderr[-2000:]}")
-        os.replace(out, target)  # atomic: concurrent processes see a whole library or none
+    try:
+        native_build.compile_library(src, target, cc, cflags())
+    except native_build.CompileError as exc:
+        raise _Unsupported(str(exc)) from None
 
 
 def library(model, form: str):
@@ -187,17 +155,14 @@ def library(model, form: str):
         _warn_once("no C compiler (set CC or install gcc): simulations use the slower NumPy path")
         return None
     src = source(model, form)
-    flags = cflags()
-    # keyed by the text itself (its hash is cached on the string): an id() is reused once freed
-    if (src, cc, flags) not in _DIGESTS:
-        _DIGESTS[(src, cc, flags)] = hashlib.sha256((src + cc + flags).encode()).hexdigest()[:24]
-    digest = _DIGESTS[(src, cc, flags)]
+    target = native_build.library_path(src, cc, cflags())
+    digest = target.stem
     with _LOCK:
         if digest in _LIBRARIES:
             return _LIBRARIES[digest]
-        target = cache_dir() / f"semidae_{digest}.so"
         try:
-            if not target.exists():
+            # an early compile of this source (the CLI starts the seed's before its imports) is waited for
+            if not target.exists() and not native_build.finish_early(target):
                 _compile(src, target, cc)
         except OSError:  # unwritable cache directory: compile into a private temporary one
             target = Path(tempfile.mkdtemp(prefix="semidae-native-")) / target.name

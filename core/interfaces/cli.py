@@ -247,7 +247,13 @@ def _command(argv: list[str]) -> str | None:
 def main(argv: list[str] | None = None) -> int:
     if "numpy" not in sys.modules:
         _single_threaded_blas()
-    command = _command(sys.argv[1:] if argv is None else argv)
+    words = sys.argv[1:] if argv is None else argv
+    command = _command(words)
+    if command == "train" and "--model" not in words:
+        # the paper's model: a first run compiles the seed's C source meanwhile on the other core
+        from semidae.core.flayer.native_build import start_from_seed
+
+        start_from_seed()
     if command not in _OWN_COMMANDS:
         _load_extra_commands()  # their full parsers import the job parameter models (pydantic)
     parser = build_parser(summary=command is None, command=command)

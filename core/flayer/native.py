@@ -50,6 +50,9 @@ _LAW_IDS = {name: k for k, name in enumerate(sorted(LAWS))}
 _LOCK = threading.Lock()
 _SOURCE_LOCK = threading.Lock()
 _LIBRARIES: dict[str, object] = {}
+#: (digest, loaded library) by (source, compiler, flags): what :func:`library` finds on every call
+#: after the first (valid while the digest's entry in :data:`_LIBRARIES` is that library)
+_LOADED: dict[tuple, tuple[str, object]] = {}
 _SOURCES: dict[tuple, str] = {}
 _WARNED: set[str] = set()
 
@@ -155,10 +158,15 @@ def library(model, form: str):
         _warn_once("no C compiler (set CC or install gcc): simulations use the slower NumPy path")
         return None
     src = source(model, form)
-    target = native_build.library_path(src, cc, cflags())
+    flags = cflags()
+    loaded = _LOADED.get((src, cc, flags))  # a call's fast path: no paths, no lock (the text's hash is cached)
+    if loaded is not None and _LIBRARIES.get(loaded[0]) is loaded[1]:
+        return loaded[1]
+    target = native_build.library_path(src, cc, flags)
     digest = target.stem
     with _LOCK:
         if digest in _LIBRARIES:
+            _LOADED[(src, cc, flags)] = (digest, _LIBRARIES[digest])
             return _LIBRARIES[digest]
         try:
             # an early compile of this source (the CLI starts the seed's before its imports) is waited for
@@ -177,6 +185,7 @@ def library(model, form: str):
         ev.argtypes = [ctypes.c_int, ctypes.c_double] + [ctypes.c_void_p] * 7 + [ctypes.c_int] * 2 + [ctypes.c_void_p] * 2
         fn.evaluate = ev
         _LIBRARIES[digest] = fn
+        _LOADED[(src, cc, flags)] = (digest, fn)
         return fn
 
 
@@ -314,6 +323,34 @@ def _ptr(a: np.ndarray | None):
     return None if a is None else a.ctypes.data
 
 
+#: arrays that stay the same over a process's calls (tableau, extrapolation, typical magnitudes,
+#: bounds), kept alive here with their addresses: a short call's argument packing is a fixed cost
+_FIXED: dict[bytes, tuple[np.ndarray, int]] = {}
+
+
+def _fixed_pointers(*arrays: np.ndarray) -> tuple[list[int], list[np.ndarray]]:
+    """Addresses of C-contiguous float64 copies of ``arrays``, each made once per distinct value and
+    kept for the process (past 256 values, made per call), and the copies the caller must hold."""
+    out, held = [], []
+    for a in arrays:
+        a = np.ascontiguousarray(a, dtype=float)
+        key = a.tobytes() + repr(a.shape).encode()
+        kept = _FIXED.get(key)
+        if kept is None:
+            kept = (a, a.ctypes.data)
+            if len(_FIXED) < 256:
+                _FIXED[key] = kept
+        out.append(kept[1])
+        held.append(kept[0])
+    return out, held
+
+
+def _algebraic_bounds(model) -> tuple[np.ndarray, np.ndarray]:
+    """The algebraic variables' (low, high) bounds as arrays (at least one entry each)."""
+    alg = model.variables[1]
+    return (np.array([v.low for v in alg] or [0.0], dtype=float), np.array([v.high for v in alg] or [0.0], dtype=float))
+
+
 def run(model, form: str, tab, h: float, t0: np.ndarray, u: np.ndarray, y: np.ndarray, z: np.ndarray,
         dy: np.ndarray | None, dz: np.ndarray | None, selection: ParameterSelection, settings,
         typical: np.ndarray, extrapolation: np.ndarray, required: bool = False,
@@ -348,33 +385,36 @@ def run(model, form: str, tab, h: float, t0: np.ndarray, u: np.ndarray, y: np.nd
     P = dy.shape[3] if dy is not None else 0
     entries = _encode_parameters(model, selection)
     n_entries = len(selection.entries) if dy is not None else 0
-    alg = model.variables[1]
-    zlow = np.array([v.low for v in alg] or [0.0], dtype=float)
-    zhigh = np.array([v.high for v in alg] or [0.0], dtype=float)
-    t0c, uc, cc, Ac, cn, Ec, typ = (np.ascontiguousarray(a, dtype=float) for a in
-                                    (t0, u, model.constant_values, tab.A, tab.c, extrapolation, typical))
+    zlow, zhigh = _algebraic_bounds(model)
+    t0c, uc, cc = (np.ascontiguousarray(a, dtype=float) for a in (t0, u, model.constant_values))
+    (Ac, cn, Ec, typ), held = _fixed_pointers(tab.A, tab.c, extrapolation, typical)  # noqa: F841 - alive for fn
     for a in (y, z, dy, dz):
         if a is not None and not a.flags.c_contiguous:
             raise ValueError("native.run: y, z, dy and dz must be C-contiguous (they are filled in place)")
+    whole = (_ptr(t0c), _ptr(uc), _ptr(y), _ptr(z), _ptr(dy), _ptr(dz))
+    shared = (_ptr(cc), _ptr(mspec), _ptr(mdata), _ptr(slot_spec), _ptr(entries), _ptr(zlow), _ptr(zhigh))
 
     def block(b0: int, b1: int) -> tuple[int, np.ndarray, np.ndarray, dict]:
         """Trajectories b0..b1-1: (status, counters, fail (step, trajectory in the block), its
         share of the work: trajectories, Newton iterations, thread CPU and wall seconds)."""
         counters = np.zeros(7, dtype=np.int64)
         fail = np.zeros(2, dtype=np.int32)
-        at = lambda a: None if a is None else a[b0:b1]  # noqa: E731 - contiguous rows of a C array
+        if b0 == 0 and b1 == B:
+            pt, pu, py, pz, pdy, pdz = whole
+        else:
+            at = lambda a: None if a is None else a[b0:b1]  # noqa: E731 - contiguous rows of a C array
+            pt, pu, py, pz, pdy, pdz = (_ptr(at(a)) for a in (t0c, uc, y, z, dy, dz))
+        p_c, p_mspec, p_mdata, p_slots, p_entries, p_zlow, p_zhigh = shared
         wall, cpu = time.perf_counter(), (time.thread_time() if _THREAD_CPU[0] else None)
-        status = fn(b1 - b0, N1 - 1, tab.s, float(h), _ptr(t0c[b0:b1]), _ptr(uc[b0:b1]), _ptr(y[b0:b1]),
-                    _ptr(z[b0:b1]), _ptr(cc), _ptr(mspec), _ptr(mdata), _ptr(slot_spec), P, n_entries,
-                    _ptr(entries), _ptr(at(dy)), _ptr(at(dz)), _ptr(Ac), _ptr(cn), _ptr(Ec), _ptr(typ),
-                    float(settings.rtol), float(settings.atol), int(settings.max_iterations), _ptr(zlow),
-                    _ptr(zhigh), _ptr(counters), _ptr(fail), int(solve_start))
+        status = fn(b1 - b0, N1 - 1, tab.s, float(h), pt, pu, py, pz, p_c, p_mspec, p_mdata, p_slots, P, n_entries,
+                    p_entries, pdy, pdz, Ac, cn, Ec, typ, float(settings.rtol), float(settings.atol),
+                    int(settings.max_iterations), p_zlow, p_zhigh, _ptr(counters), _ptr(fail), int(solve_start))
         share = {"trajectories": b1 - b0, "newton_iterations": int(counters[2]),
                  "cpu_seconds": None if cpu is None else time.thread_time() - cpu,
                  "wall_seconds": time.perf_counter() - wall}
         return status, counters, fail, share
 
-    k = min(threads(), B)
+    k = 1 if B == 1 else min(threads(), B)
     bounds = [(B * i // k, B * (i + 1) // k) for i in range(k)]
     results = [block(*bounds[0])] if k == 1 else list(_pool(k).map(lambda bb: block(*bb), bounds))
     global _LAST_SPLIT

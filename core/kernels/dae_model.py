@@ -13,6 +13,7 @@ fingerprint of the model's structure; a subclass says how to generate a missing 
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass
 from typing import Callable, Protocol
 
@@ -270,6 +271,19 @@ class DAEModel:
             pos += n
         return S, grads
 
+    def slot_values_free_of_z(self, t: np.ndarray, y: np.ndarray, u: np.ndarray) -> np.ndarray | None:
+        """The slots' values S, shape (M, n_s), at (t, y, u) when no slot input involves an algebraic
+        variable (S is then the same for every z: :meth:`evaluate`'s ``slot_values`` for several
+        evaluations at the same t, y, u); else None."""
+        if getattr(self, "_slots_see_z", None) is None:  # a structural fact, found once
+            names = [re.escape(str(sym)) for _, sym in self.algebraic]
+            pattern = re.compile(r"\b(" + "|".join(names) + r")\b") if names else None
+            self._slots_see_z = pattern is not None and any(pattern.search(str(x)) for s in self.slots for x in s.inputs)
+        if self._slots_see_z:
+            return None
+        tcol = np.asarray(t, dtype=float).reshape(-1, 1)
+        return self._slot_values(tcol, y, np.zeros((len(y), self.n_z)), u, False)[0]
+
     def evaluate(
         self,
         t: np.ndarray,
@@ -280,6 +294,7 @@ class DAEModel:
         form: str | None = None,
         jacobian: bool = False,
         parameters: ParameterSelection | None = None,
+        slot_values: np.ndarray | None = None,
     ) -> Evaluation:
         """Evaluate f and the algebraic residual of ``form`` at M points.
 
@@ -295,13 +310,19 @@ class DAEModel:
             Also the partial derivatives with respect to y, z and u (chain rule through slots).
         parameters : ParameterSelection or None
             Also f_p, G_p with respect to these parameters.
+        slot_values : ndarray, shape (M, n_s), or None
+            The slots' values at these points from :meth:`slot_values_free_of_z` (without
+            ``jacobian`` and ``parameters``): not computed again.
         """
         form = form or self._index1_form
         k = self._kernels_for(form)
         tcol = np.asarray(t, dtype=float).reshape(-1, 1)
         c = self.constant_values
         need_grads = jacobian or parameters is not None
-        S, grads = self._slot_values(tcol, y, z, u, need_grads)
+        if slot_values is not None and not need_grads:
+            S, grads = slot_values, None
+        else:
+            S, grads = self._slot_values(tcol, y, z, u, need_grads)
         if not need_grads:
             f, G = k.values(tcol, y, z, u, c, S)
             return Evaluation(f=f, G=G)

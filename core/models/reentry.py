@@ -113,8 +113,9 @@ def default_modules() -> dict[str, SlotModule]:
 def _consistent_bank_angle(model: SymbolicDAE, t, y, u, step=None) -> np.ndarray:
     """β from G(β) = a cos β + b = 0 on the branch 0 < β < π (G is affine in cos β)."""
     M = len(y)
-    b = model.evaluate(t, y, np.full((M, 1), np.pi / 2), u).G[:, 0]
-    a = model.evaluate(t, y, np.zeros((M, 1)), u).G[:, 0] - b
+    S = model.slot_values_free_of_z(t, y, u)  # the slots' values once for both (None: they change with β)
+    b = model.evaluate(t, y, np.full((M, 1), np.pi / 2), u, slot_values=S).G[:, 0]
+    a = model.evaluate(t, y, np.zeros((M, 1)), u, slot_values=S).G[:, 0] - b
     with np.errstate(divide="ignore", invalid="ignore"):
         cos_beta = -b / a
     bad = ~np.isfinite(cos_beta) | (np.abs(cos_beta) > 1.0)

@@ -239,6 +239,10 @@ def _single_threaded_blas() -> None:
 _OWN_COMMANDS = ("signal", "simulate", "serve")
 
 
+#: commands that simulate the built-in vehicle unless given ``--model`` (the seed holds its C source)
+_VEHICLE_COMMANDS = ("train", "synth", "simulate", "reproduce")
+
+
 def _command(argv: list[str]) -> str | None:
     """The subcommand named on the command line (the first word that is not an option)."""
     return next((a for a in argv if not a.startswith("-")), None)
@@ -249,8 +253,8 @@ def main(argv: list[str] | None = None) -> int:
         _single_threaded_blas()
     words = sys.argv[1:] if argv is None else argv
     command = _command(words)
-    if command == "train" and "--model" not in words:
-        # the paper's model: a first run compiles the seed's C source meanwhile on the other core
+    if command in _VEHICLE_COMMANDS and "--model" not in words:
+        # the paper's vehicle: a first run compiles the seed's C source meanwhile on the other core
         from semidae.core.flayer.native_build import start_from_seed
 
         start_from_seed()

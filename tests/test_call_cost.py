@@ -50,3 +50,24 @@ def test_a_slot_whose_input_involves_an_algebraic_variable_is_evaluated_at_each_
     seeing.__dict__.pop("_slots_see_z", None)
     assert seeing.slot_values_free_of_z(t, y, u) is None
     assert model.slot_values_free_of_z(t, y, u) is not None  # the original is untouched
+
+
+def test_a_kernel_reduced_to_one_output_computes_it_with_the_same_bits():
+    from semidae.core.kernels.codegen import kernel_output
+    from semidae.core.modules.laws import LAWS, ExpressionLaw
+
+    model, t, y, u = _states()
+    full = model._kernels_for(model.index1_form).values
+    only_G = kernel_output(full, "G")
+    assert "f[" not in only_G.source and len(only_G.source) < len(full.source)
+    S = model.slot_values_free_of_z(t, y, u)
+    for z in (np.zeros((len(y), 1)), np.full((len(y), 1), 0.4)):
+        tcol = t.reshape(-1, 1)
+        assert np.array_equal(only_G(tcol, y, z, u, model.constant_values, S),
+                              full(tcol, y, z, u, model.constant_values, S)[1])
+        assert np.array_equal(model.algebraic_residual(t, y, z, u), model.evaluate(t, y, z, u).G)
+    x = np.random.default_rng(3).uniform(0.05, 1.5, (257, 1))  # inside every law's domain
+    for name in sorted(LAWS):
+        law = ExpressionLaw(name)
+        xs = np.repeat(x, len(law.law.inputs), axis=1)
+        assert np.array_equal(law.value(xs), law.value_and_grads(xs)[0], equal_nan=True), name

@@ -257,7 +257,7 @@ def simulate(
 
     def finish(counts: dict) -> Trajectory:
         h_out, dh = _outputs(model, times, y, z, u, dy, dz, selection) if model.outputs else (None, None)
-        return Trajectory(times[0] if np.all(times == times[:1]) else times, y, z, u, model.variables,
+        return Trajectory(times[0] if (times == times[:1]).all() else times, y, z, u, model.variables,
                           dy, dz, selection if use_sens else None, counts, h_out, dh, model.output_variables,
                           extrapolation_flags(model, times, y, z, u))
 
@@ -309,11 +309,11 @@ def _controls_and_start(model: SymbolicDAE, controls, y0) -> tuple[np.ndarray, n
         u = u[None]
     y0 = np.atleast_2d(np.asarray(y0, dtype=float))
     B = max(u.shape[0], y0.shape[0])
-    u = np.broadcast_to(u, (B,) + u.shape[1:]).copy()
-    y0 = np.broadcast_to(y0, (B, y0.shape[1])).copy()
+    u = u.copy() if u.shape[0] == B else np.broadcast_to(u, (B,) + u.shape[1:]).copy()
+    y0 = y0.copy() if y0.shape[0] == B else np.broadcast_to(y0, (B, y0.shape[1])).copy()
     if model.initial_state_hook is not None:
         y0 = model.initial_state_hook(y0, u[:, 0])
-    if y0.shape[1] != model.n_y or not np.all(np.isfinite(y0)):
+    if y0.shape[1] != model.n_y or not np.isfinite(y0).all():
         raise ValueError(f"initial state must have {model.n_y} finite values, got {y0.shape[1]}: {y0[0]}")
     if u.shape[1] < 2:
         raise ValueError("controls need at least 2 rows (one step)")

@@ -190,6 +190,30 @@ def kernel_from_source(source: str, name: str) -> Callable:
     return fn
 
 
+def kernel_output(kernel: Callable, output: str) -> Callable:
+    """``kernel`` (compiled by :func:`kernel_from_source`) reduced to its one output ``output``:
+    the same statements in the same order, less those that output does not need, so it computes
+    the same operations on the same values and returns the same bits, at a fraction of the cost
+    when the other outputs are large (the residual G alone of a kernel that also gives f)."""
+    import ast
+
+    tree = ast.parse(kernel.source)
+    fn = tree.body[0]
+    *body, ret = fn.body
+    needed, kept = {output}, []
+    for stmt in reversed(body):
+        target = stmt.targets[0]
+        base = target.value if isinstance(target, ast.Subscript) else target
+        if base.id in needed:
+            kept.append(stmt)
+            needed |= {n.id for n in ast.walk(stmt.value) if isinstance(n, ast.Name)}
+            if isinstance(target, ast.Subscript):
+                needed |= {n.id for n in ast.walk(target.slice) if isinstance(n, ast.Name)}
+    name = f"{fn.name}_{output}"
+    fn.name, fn.body = name, kept[::-1] + [ast.Return(ast.Name(output, ast.Load()))]
+    return kernel_from_source(ast.unparse(ast.fix_missing_locations(tree)) + "\n", name)
+
+
 @lru_cache(maxsize=1)
 def _c_printer_class() -> type:
     """The C99 printer class, defined on first use (see :func:`_printer_class`)."""

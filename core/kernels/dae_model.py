@@ -20,7 +20,7 @@ from typing import Callable, Protocol
 import numpy as np
 
 from semidae.core.kernels import kernel_cache
-from semidae.core.kernels.codegen import kernel_from_source
+from semidae.core.kernels.codegen import kernel_from_source, kernel_output
 from semidae.core.numerics.dae import Evaluation, NewtonError, ParameterSelection, Variable
 
 #: compiled kernels shared by models with the same structure (``cache_key``): generating them
@@ -89,6 +89,7 @@ class _Kernels:
     values: Callable
     jacobian: Callable
     constants: Callable
+    residual: Callable | None = None  # G alone (codegen.kernel_output of values), made on first use
 
 
 class DAEModel:
@@ -283,6 +284,17 @@ class DAEModel:
             return None
         tcol = np.asarray(t, dtype=float).reshape(-1, 1)
         return self._slot_values(tcol, y, np.zeros((len(y), self.n_z)), u, False)[0]
+
+    def algebraic_residual(self, t: np.ndarray, y: np.ndarray, z: np.ndarray, u: np.ndarray, *,
+                           slot_values: np.ndarray | None = None) -> np.ndarray:
+        """G of the index-1 form at M points, shape (M, m): :meth:`evaluate`'s G, the same bits,
+        without computing f (``slot_values`` as there)."""
+        k = self._kernels_for(self._index1_form)
+        if k.residual is None:
+            k.residual = kernel_output(k.values, "G")
+        tcol = np.asarray(t, dtype=float).reshape(-1, 1)
+        S = slot_values if slot_values is not None else self._slot_values(tcol, y, z, u, False)[0]
+        return k.residual(tcol, y, z, u, self.constant_values, S)
 
     def evaluate(
         self,

@@ -114,12 +114,12 @@ def _consistent_bank_angle(model: SymbolicDAE, t, y, u, step=None) -> np.ndarray
     """β from G(β) = a cos β + b = 0 on the branch 0 < β < π (G is affine in cos β)."""
     M = len(y)
     S = model.slot_values_free_of_z(t, y, u)  # the slots' values once for both (None: they change with β)
-    b = model.evaluate(t, y, np.full((M, 1), np.pi / 2), u, slot_values=S).G[:, 0]
-    a = model.evaluate(t, y, np.zeros((M, 1)), u, slot_values=S).G[:, 0] - b
+    b = model.algebraic_residual(t, y, np.full((M, 1), np.pi / 2), u, slot_values=S)[:, 0]
+    a = model.algebraic_residual(t, y, np.zeros((M, 1)), u, slot_values=S)[:, 0] - b
     with np.errstate(divide="ignore", invalid="ignore"):
         cos_beta = -b / a
     bad = ~np.isfinite(cos_beta) | (np.abs(cos_beta) > 1.0)
-    if np.any(bad):
+    if bad.any():
         k = int(np.argmax(bad))
         tk = float(np.ravel(t)[k])
         where = f" (step {step})" if step is not None else ""

@@ -29,7 +29,7 @@ import numpy as np
 
 from semidae.core.kernels import kernel_cache
 from semidae.core.kernels.symbolic import SlotModule  # noqa: F401  (the slot contract; re-exported)
-from semidae.core.kernels.codegen import KernelArg, kernel_from_source, kernel_source, output
+from semidae.core.kernels.codegen import KernelArg, kernel_from_source, kernel_output, kernel_source, output
 from semidae.core.common.lazy import lazy_module
 
 sp = lazy_module("sympy")
@@ -97,6 +97,10 @@ def expression_kernel_spec(xs, ps, expr):
     return [KernelArg("x", xs), KernelArg("p", tuple(ps), per_point=False)], outs
 
 
+#: a law's value-only kernel (:func:`semidae.core.kernels.codegen.kernel_output`) by its kernel's source
+_VALUE_ONLY: dict[str, Callable] = {}
+
+
 @lru_cache(maxsize=None)
 def _law_kernel(law_name: str, n_inputs: int):
     """The law's NumPy kernel, its source kept on disk between processes (:mod:`semidae.core.kernels.kernel_cache`).
@@ -139,6 +143,13 @@ class _KernelParameters:
             raise ValueError(f"{self._label}: expected {self.n_params} finite parameters, got {theta.shape}")
         self._p = theta.copy()
 
+    def _kernel_value(self, x: np.ndarray) -> np.ndarray:
+        """The kernel's value alone, shape (M,): :meth:`_kernel_values`'s v, the same bits."""
+        only = _VALUE_ONLY.get(self._kernel.source)
+        if only is None:
+            only = _VALUE_ONLY[self._kernel.source] = kernel_output(self._kernel, "v")
+        return only(np.asarray(x, dtype=float).reshape(len(x), -1), self._p)[:, 0]
+
     def _kernel_values(self, x: np.ndarray):
         out = self._kernel(np.asarray(x, dtype=float).reshape(len(x), -1), self._p)
         v, dv_dx = out[0][:, 0], out[1]
@@ -176,7 +187,7 @@ class ExpressionLaw(_KernelParameters):
         return self._kernel_values(x)
 
     def value(self, x: np.ndarray) -> np.ndarray:
-        return self.value_and_grads(x)[0]
+        return self._kernel_value(x)
 
     def describe(self) -> str:
         vals = ", ".join(f"{n} = {v:.10g}" for n, v in zip(self.param_names, self._p))

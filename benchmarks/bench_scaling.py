@@ -63,16 +63,19 @@ def _median_run(fn, repeats):
     return statistics.median(times), statistics.median(cpu), times, out
 
 
-def fixed_call_cpu(model, setup, repeats: int = 20) -> float:
+def fixed_call_cpu(model, setup, repeats: int = 200) -> float:
     """CPU seconds of a 10-step simulation at the paper's h: what a call costs besides its steps
-    (the consistent start, argument checks, the loop's set-up)."""
+    (the consistent start, argument checks, the loop's set-up); the median over ``repeats`` calls
+    (a shared machine's other jobs inflate some of them)."""
     alpha = random_steps(10, seed=1)[None, :, None] * DEG
     kw = dict(t0=setup.t0_s, h=setup.dt_s, stages=setup.stages, form=setup.form)
     simulate(model, alpha, setup.y0, **kw)
-    c = time.process_time()
+    runs = []
     for _ in range(repeats):
+        c = time.process_time()
         simulate(model, alpha, setup.y0, **kw)
-    return (time.process_time() - c) / repeats
+        runs.append(time.process_time() - c)
+    return statistics.median(runs)
 
 
 def length_curve(model, setup, sel, lengths, repeats, h_fixed: float | None = None) -> list[dict]:
@@ -90,8 +93,11 @@ def length_curve(model, setup, sel, lengths, repeats, h_fixed: float | None = No
         plain = lambda: simulate(model, alpha, setup.y0, **kw)  # noqa: E731
         rtrl = lambda: simulate(model, alpha, setup.y0, parameters=sel, **kw)  # noqa: E731
         plain()  # warm (library load, pools)
-        t_plain, cpu_plain, runs_plain, tr = _median_run(plain, repeats)
-        t_rtrl, cpu_rtrl, runs_rtrl, _ = _median_run(rtrl, repeats)
+        # short records are run more often (~40,000 samples per point): a 2 ms run's median of
+        # three is at the mercy of the machine's other jobs
+        runs = max(repeats, min(100, 40000 // N)) if repeats > 1 else repeats
+        t_plain, cpu_plain, runs_plain, tr = _median_run(plain, runs)
+        t_rtrl, cpu_rtrl, runs_rtrl, _ = _median_run(rtrl, runs)
         peaks = {}
         for name, fn in (("plain", plain), ("rtrl", rtrl)):
             tracemalloc.start()

@@ -26,10 +26,7 @@ messages, which name time and step.
 from __future__ import annotations
 
 import ctypes
-import hashlib
 import os
-import shutil
-import subprocess
 import tempfile
 import threading
 import time
@@ -38,6 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
+from semidae.core.flayer import native_build
 from semidae.core.kernels.codegen import c_kernel_source
 from semidae.core.numerics.dae import ParameterSelection
 from semidae.core.kernels import kernel_cache
@@ -52,6 +50,9 @@ _LAW_IDS = {name: k for k, name in enumerate(sorted(LAWS))}
 _LOCK = threading.Lock()
 _SOURCE_LOCK = threading.Lock()
 _LIBRARIES: dict[str, object] = {}
+#: (digest, loaded library) by (source, compiler, flags): what :func:`library` finds on every call
+#: after the first (valid while the digest's entry in :data:`_LIBRARIES` is that library)
+_LOADED: dict[tuple, tuple[str, object]] = {}
 _SOURCES: dict[tuple, str] = {}
 _WARNED: set[str] = set()
 
@@ -61,37 +62,14 @@ class _Unsupported(Exception):
 
 
 # ------------------------------------------------------------------ source and library
-_WHICH: dict[str, str | None] = {}
-_DIGESTS: dict[tuple, str] = {}
-
-
-def _compiler() -> str | None:
-    cc = os.environ.get("CC", "cc")
-    if cc not in _WHICH:
-        _WHICH[cc] = shutil.which(cc)
-    return _WHICH[cc]
-
-
-DEFAULT_CFLAGS = "-O1"
-
-
-def cflags() -> str:
-    """The compiler flags: ``$SEMIDAE_CFLAGS`` or :data:`DEFAULT_CFLAGS`."""
-    return os.environ.get("SEMIDAE_CFLAGS", DEFAULT_CFLAGS)
-
-
-def enabled() -> bool:
-    """Whether the compiled path may be used: ``SEMIDAE_NATIVE=0`` turns it off."""
-    return os.environ.get("SEMIDAE_NATIVE", "1") not in ("0", "false", "no", "off")
+_compiler, cflags, enabled, cache_dir = (native_build.compiler, native_build.cflags, native_build.native_enabled,
+                                         native_build.cache_dir)
+DEFAULT_CFLAGS = native_build.DEFAULT_CFLAGS
 
 
 def available() -> bool:
     """Whether a model may be compiled here: the path is enabled and a C compiler is found."""
     return enabled() and _compiler() is not None
-
-
-def cache_dir() -> Path:
-    return kernel_cache.cache_dir() / "native"
 
 
 def source(model, form: str) -> str:
@@ -167,17 +145,10 @@ def _source(model, form: str) -> str:
 
 
 def _compile(src: str, target: Path, cc: str) -> None:
-    target.parent.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory(dir=target.parent) as tmp:
-        c_file = Path(tmp) / "model.c"
-        c_file.write_text(src)
-        out = Path(tmp) / target.name
-        flags = cflags().split()
-        cmd = [cc, *flags, "-shared", "-fPIC", "-std=c99", "-o", str(out), str(c_file), "-lm"]
-        proc = subprocess.run(cmd, capture_output=True, text=True)
-        if proc.returncode != 0:
-            raise _Unsupported(f"C compiler failed ({' '.join(cmd)}): {proc.stderr[-2000:]}")
-        os.replace(out, target)  # atomic: concurrent processes see a whole library or none
+    try:
+        native_build.compile_library(src, target, cc, cflags())
+    except native_build.CompileError as exc:
+        raise _Unsupported(str(exc)) from None
 
 
 def library(model, form: str):
@@ -188,16 +159,18 @@ def library(model, form: str):
         return None
     src = source(model, form)
     flags = cflags()
-    # keyed by the text itself (its hash is cached on the string): an id() is reused once freed
-    if (src, cc, flags) not in _DIGESTS:
-        _DIGESTS[(src, cc, flags)] = hashlib.sha256((src + cc + flags).encode()).hexdigest()[:24]
-    digest = _DIGESTS[(src, cc, flags)]
+    loaded = _LOADED.get((src, cc, flags))  # a call's fast path: no paths, no lock (the text's hash is cached)
+    if loaded is not None and _LIBRARIES.get(loaded[0]) is loaded[1]:
+        return loaded[1]
+    target = native_build.library_path(src, cc, flags)
+    digest = target.stem
     with _LOCK:
         if digest in _LIBRARIES:
+            _LOADED[(src, cc, flags)] = (digest, _LIBRARIES[digest])
             return _LIBRARIES[digest]
-        target = cache_dir() / f"semidae_{digest}.so"
         try:
-            if not target.exists():
+            # an early compile of this source (the CLI starts the seed's before its imports) is waited for
+            if not target.exists() and not native_build.finish_early(target):
                 _compile(src, target, cc)
         except OSError:  # unwritable cache directory: compile into a private temporary one
             target = Path(tempfile.mkdtemp(prefix="semidae-native-")) / target.name
@@ -212,6 +185,7 @@ def library(model, form: str):
         ev.argtypes = [ctypes.c_int, ctypes.c_double] + [ctypes.c_void_p] * 7 + [ctypes.c_int] * 2 + [ctypes.c_void_p] * 2
         fn.evaluate = ev
         _LIBRARIES[digest] = fn
+        _LOADED[(src, cc, flags)] = (digest, fn)
         return fn
 
 
@@ -349,6 +323,34 @@ def _ptr(a: np.ndarray | None):
     return None if a is None else a.ctypes.data
 
 
+#: arrays that stay the same over a process's calls (tableau, extrapolation, typical magnitudes,
+#: bounds), kept alive here with their addresses: a short call's argument packing is a fixed cost
+_FIXED: dict[bytes, tuple[np.ndarray, int]] = {}
+
+
+def _fixed_pointers(*arrays: np.ndarray) -> tuple[list[int], list[np.ndarray]]:
+    """Addresses of C-contiguous float64 copies of ``arrays``, each made once per distinct value and
+    kept for the process (past 256 values, made per call), and the copies the caller must hold."""
+    out, held = [], []
+    for a in arrays:
+        a = np.ascontiguousarray(a, dtype=float)
+        key = a.tobytes() + repr(a.shape).encode()
+        kept = _FIXED.get(key)
+        if kept is None:
+            kept = (a, a.ctypes.data)
+            if len(_FIXED) < 256:
+                _FIXED[key] = kept
+        out.append(kept[1])
+        held.append(kept[0])
+    return out, held
+
+
+def _algebraic_bounds(model) -> tuple[np.ndarray, np.ndarray]:
+    """The algebraic variables' (low, high) bounds as arrays (at least one entry each)."""
+    alg = model.variables[1]
+    return (np.array([v.low for v in alg] or [0.0], dtype=float), np.array([v.high for v in alg] or [0.0], dtype=float))
+
+
 def run(model, form: str, tab, h: float, t0: np.ndarray, u: np.ndarray, y: np.ndarray, z: np.ndarray,
         dy: np.ndarray | None, dz: np.ndarray | None, selection: ParameterSelection, settings,
         typical: np.ndarray, extrapolation: np.ndarray, required: bool = False,
@@ -383,33 +385,36 @@ def run(model, form: str, tab, h: float, t0: np.ndarray, u: np.ndarray, y: np.nd
     P = dy.shape[3] if dy is not None else 0
     entries = _encode_parameters(model, selection)
     n_entries = len(selection.entries) if dy is not None else 0
-    alg = model.variables[1]
-    zlow = np.array([v.low for v in alg] or [0.0], dtype=float)
-    zhigh = np.array([v.high for v in alg] or [0.0], dtype=float)
-    t0c, uc, cc, Ac, cn, Ec, typ = (np.ascontiguousarray(a, dtype=float) for a in
-                                    (t0, u, model.constant_values, tab.A, tab.c, extrapolation, typical))
+    zlow, zhigh = _algebraic_bounds(model)
+    t0c, uc, cc = (np.ascontiguousarray(a, dtype=float) for a in (t0, u, model.constant_values))
+    (Ac, cn, Ec, typ), held = _fixed_pointers(tab.A, tab.c, extrapolation, typical)  # noqa: F841 - alive for fn
     for a in (y, z, dy, dz):
         if a is not None and not a.flags.c_contiguous:
             raise ValueError("native.run: y, z, dy and dz must be C-contiguous (they are filled in place)")
+    whole = (_ptr(t0c), _ptr(uc), _ptr(y), _ptr(z), _ptr(dy), _ptr(dz))
+    shared = (_ptr(cc), _ptr(mspec), _ptr(mdata), _ptr(slot_spec), _ptr(entries), _ptr(zlow), _ptr(zhigh))
 
     def block(b0: int, b1: int) -> tuple[int, np.ndarray, np.ndarray, dict]:
         """Trajectories b0..b1-1: (status, counters, fail (step, trajectory in the block), its
         share of the work: trajectories, Newton iterations, thread CPU and wall seconds)."""
         counters = np.zeros(7, dtype=np.int64)
         fail = np.zeros(2, dtype=np.int32)
-        at = lambda a: None if a is None else a[b0:b1]  # noqa: E731 - contiguous rows of a C array
+        if b0 == 0 and b1 == B:
+            pt, pu, py, pz, pdy, pdz = whole
+        else:
+            at = lambda a: None if a is None else a[b0:b1]  # noqa: E731 - contiguous rows of a C array
+            pt, pu, py, pz, pdy, pdz = (_ptr(at(a)) for a in (t0c, uc, y, z, dy, dz))
+        p_c, p_mspec, p_mdata, p_slots, p_entries, p_zlow, p_zhigh = shared
         wall, cpu = time.perf_counter(), (time.thread_time() if _THREAD_CPU[0] else None)
-        status = fn(b1 - b0, N1 - 1, tab.s, float(h), _ptr(t0c[b0:b1]), _ptr(uc[b0:b1]), _ptr(y[b0:b1]),
-                    _ptr(z[b0:b1]), _ptr(cc), _ptr(mspec), _ptr(mdata), _ptr(slot_spec), P, n_entries,
-                    _ptr(entries), _ptr(at(dy)), _ptr(at(dz)), _ptr(Ac), _ptr(cn), _ptr(Ec), _ptr(typ),
-                    float(settings.rtol), float(settings.atol), int(settings.max_iterations), _ptr(zlow),
-                    _ptr(zhigh), _ptr(counters), _ptr(fail), int(solve_start))
+        status = fn(b1 - b0, N1 - 1, tab.s, float(h), pt, pu, py, pz, p_c, p_mspec, p_mdata, p_slots, P, n_entries,
+                    p_entries, pdy, pdz, Ac, cn, Ec, typ, float(settings.rtol), float(settings.atol),
+                    int(settings.max_iterations), p_zlow, p_zhigh, _ptr(counters), _ptr(fail), int(solve_start))
         share = {"trajectories": b1 - b0, "newton_iterations": int(counters[2]),
                  "cpu_seconds": None if cpu is None else time.thread_time() - cpu,
                  "wall_seconds": time.perf_counter() - wall}
         return status, counters, fail, share
 
-    k = min(threads(), B)
+    k = 1 if B == 1 else min(threads(), B)
     bounds = [(B * i // k, B * (i + 1) // k) for i in range(k)]
     results = [block(*bounds[0])] if k == 1 else list(_pool(k).map(lambda bb: block(*bb), bounds))
     global _LAST_SPLIT

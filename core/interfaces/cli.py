@@ -239,6 +239,10 @@ def _single_threaded_blas() -> None:
 _OWN_COMMANDS = ("signal", "simulate", "serve")
 
 
+#: commands that simulate the built-in vehicle unless given ``--model`` (the seed holds its C source)
+_VEHICLE_COMMANDS = ("train", "synth", "simulate", "reproduce")
+
+
 def _command(argv: list[str]) -> str | None:
     """The subcommand named on the command line (the first word that is not an option)."""
     return next((a for a in argv if not a.startswith("-")), None)
@@ -247,7 +251,13 @@ def _command(argv: list[str]) -> str | None:
 def main(argv: list[str] | None = None) -> int:
     if "numpy" not in sys.modules:
         _single_threaded_blas()
-    command = _command(sys.argv[1:] if argv is None else argv)
+    words = sys.argv[1:] if argv is None else argv
+    command = _command(words)
+    if command in _VEHICLE_COMMANDS and "--model" not in words:
+        # the paper's vehicle: a first run compiles the seed's C source meanwhile on the other core
+        from semidae.core.flayer.native_build import start_from_seed
+
+        start_from_seed()
     if command not in _OWN_COMMANDS:
         _load_extra_commands()  # their full parsers import the job parameter models (pydantic)
     parser = build_parser(summary=command is None, command=command)

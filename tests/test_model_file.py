@@ -138,6 +138,7 @@ def test_unknown_keys_are_rejected_with_path_and_line_in_toml_and_json():
     (('[states.x]', '[states.lambda]'), "states.lambda", "not a valid name"),
     (('[controls.u]', '[controls.sqrt]'), "controls.sqrt", "reserved"),
     (('derivative = "-k*x + u"', 'derivative = "-k*x + v"'), "states.x.derivative", "unknown name 'v'"),
+    (('derivative = "-k*x + u"', 'derivative = "-k*x + u"\nexact = "yes"'), "states.x.exact", "boolean"),
 ])
 def test_invalid_files_name_the_key(change, path, words):
     err = _error(MINIMAL.replace(*change))

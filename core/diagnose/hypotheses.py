@@ -351,6 +351,32 @@ def alternative(spec: ModelFile, name: str) -> Hypothesis:
     return Hypothesis(f"alternative:{name}", "alternative", name, a.description, params, edit, follows=follows)
 
 
+def is_identity(spec: ModelFile, state: str) -> bool:
+    """Whether ``state``'s equation is a kinematic identity: its right-hand side is one state or
+    algebraic variable (or its negative: ``x' = v``, ``px' = -vx``), or a definition that is one in
+    turn — no constant, control, slot or arithmetic in it, so nothing in it can be wrong."""
+    text, seen = spec.states[state].derivative, set()
+    while True:
+        name = me.lone_name(text)
+        if name is None or name in seen:
+            return False
+        if name in spec.states or name in spec.algebraic:
+            return True
+        if name not in spec.definitions:
+            return False
+        seen.add(name)
+        text = spec.definitions[name]
+
+
+def exact_equations(spec: ModelFile) -> list[str]:
+    """The states whose equations receive no unknown-term hypothesis (``additive:x``,
+    ``additive_neural:x``): those the file marks ``exact = true``, and the kinematic identities
+    (:func:`is_identity`) unless marked ``exact = false``. An identity holds by definition of its
+    state; an unknown term there only stands in for one in the equation it integrates (with x
+    alone measured, a term in x' = v is a term in v' seen through one more integration)."""
+    return [x for x, st in spec.states.items() if st.exact or (st.exact is None and is_identity(spec, x))]
+
+
 def library(spec: ModelFile, dt_s: float, *, calibrate: Sequence[str] = (), exclude: Sequence[str] = (),
             extremes: dict[str, tuple[float, float]] | None = None,
             recorded: Sequence[str] = ()) -> list[Hypothesis]:
@@ -361,10 +387,12 @@ def library(spec: ModelFile, dt_s: float, *, calibrate: Sequence[str] = (), excl
     ``exclude``: ids (or kinds, e.g. ``"sensor_delay"``) left out. ``extremes``: output name ->
     (lowest, highest) recorded reading (file units), where the saturation hypotheses start.
     ``recorded``: states and algebraic variables a recording holds directly; their sensors get
-    bias, scale and delay hypotheses like an output's."""
+    bias, scale and delay hypotheses like an output's. The equations of :func:`exact_equations`
+    get no additive term."""
     out: list[Hypothesis] = []
     out += [constant_change(spec, c) for c in spec.constants if c not in calibrate]
-    out += [additive_term(spec, s) for s in spec.states]
+    exact = exact_equations(spec)
+    out += [additive_term(spec, s) for s in spec.states if s not in exact]
     out += [h for h in map(lambda s: slot_correction(spec, s), spec.slots) if h is not None]
     for o in spec.outputs:
         out += [sensor_bias(spec, o), sensor_scale(spec, o), delay(spec, "sensor_delay", o)]
@@ -407,4 +435,4 @@ def delay_grid(dt_s: float) -> tuple[float, ...]:
     return tuple(f * dt_s for f in (0.25, 0.5, 1.0, 2.0, 3.0, 5.0))
 
 
-__all__ = ["Hypothesis", "Param", "library", "neural_additive", "delayed", "delay_grid"]
+__all__ = ["Hypothesis", "Param", "library", "neural_additive", "delayed", "delay_grid", "exact_equations"]

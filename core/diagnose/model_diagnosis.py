@@ -338,9 +338,16 @@ def _locate(fm: FileModel, f: HypFit, hyps, scores) -> dict:
     """The located equation(s), drivers and the equation × time map
     (:mod:`semidae.core.diagnose.model_locate`: the equation whose error is best explained as a
     function of the model's variables, :func:`~semidae.core.diagnose.model_locate.rank_equations`;
-    the time map says when). Should the linearisation fail (a model it cannot step), the equations
-    come from the additive hypotheses' score tests and the drivers are the variables the located
-    equation's right-hand side uses."""
+    the time map says when), linearised at the fit ``f``. Only the equations of ``fm``'s file that
+    may take an unknown term are ranked (not :func:`~semidae.core.diagnose.hypotheses.exact_equations`),
+    and only ``fm``'s own quantities are drivers (not a state a hypothesis of ``f`` added).
+    Should the linearisation fail (a model it cannot step), the equations come from the additive
+    hypotheses' score tests and the drivers are the variables the located equation's right-hand
+    side uses."""
+    exact = set(hy.exact_equations(fm.spec))
+    open_eqs = [x for x in fm.spec.states if x not in exact]
+    sp = fm.spec
+    known = {*sp.states, *sp.algebraic, *sp.controls, *sp.outputs, *sp.definitions, "t"}
     add = sorted([s for s in scores if s.cand.kind == "additive"], key=lambda s: -s.gain)
     out = {"equations": [s.cand.target for s in add if s.gain > max(20.0, 0.5 * add[0].gain)][:3] if add else [],
            "equation_gain": {s.cand.target: float(s.gain) for s in add}, "drivers": [], "driver_gain": [],
@@ -352,7 +359,10 @@ def _locate(fm: FileModel, f: HypFit, hyps, scores) -> dict:
         eqmap = model_locate.equation_map(sc)
         out["residual_map"] = {k: eqmap[k] for k in ("equations", "t", "values", "estimate_si", "units")}
         out["residual_map"]["note"] = "z-scores of a piecewise-constant additive error in each state equation"
-        ranked = model_locate.rank_equations(sc)
+        if not open_eqs:
+            raise ValueError("every state equation is exact")
+        ranked = model_locate.rank_equations(sc, candidates=[d for d in model_locate.driver_values(sc) if d in known],
+                                             equations=open_eqs)
         top = ranked[0]["gain"]
         out["equation_gain"] = {r["equation"]: float(r["gain"]) for r in ranked}
         out["equations"] = [r["equation"] for r in ranked if r["gain"] > max(20.0, 0.5 * top)][:3]
@@ -366,7 +376,7 @@ def _locate(fm: FileModel, f: HypFit, hyps, scores) -> dict:
         out["_screening"] = sc
     except Exception as exc:  # noqa: BLE001 — location is a report, the diagnosis goes on without it
         out["residual_map"]["note"] = f"the linearised location failed: {type(exc).__name__}: {exc}"
-    if not out["drivers"] and state is not None:
+    if not out["drivers"] and state is not None and state in open_eqs:
         def used_by(x: str) -> list[str]:
             used = me.names_in(fm.spec.states[x].derivative)
             for name, slot in fm.spec.slots.items():  # through a slot: the variables of its inputs
@@ -580,8 +590,10 @@ def diagnose_model(fm: FileModel, recordings: Sequence, holdouts: Sequence = (),
         o["size_sigma"] /= pw.models[o["channel"]].marginal_sigma_units()
     test_res = mismatch_test(nominal, scores, len(grid), pw)
     detected = test_res["reject"]
-    located = _locate(FileModel(nominal.fm.model, nominal.fm.setup, spec, nominal.fm.sigma, nominal.fm.estimated,
-                                nominal.fm.prior_sigma, (), nominal.fm.equations), nominal, hyps, scores)
+    nominal_fm = FileModel(nominal.fm.model, nominal.fm.setup, spec, nominal.fm.sigma, nominal.fm.estimated,
+                           nominal.fm.prior_sigma, (), nominal.fm.equations)
+    located = _locate(nominal_fm, nominal, hyps, scores)
+    relocated = None
     singles, best, path, neural_rows, rest, neural = [], None, [], [], None, None
     if detected:
         say(0.3, "fitting hypotheses")
@@ -593,7 +605,10 @@ def diagnose_model(fm: FileModel, recordings: Sequence, holdouts: Sequence = (),
             # residual, so a function no hypothesis has is partly absorbed as colour). The choice
             # stays the plain BIC's, as in the forward selection: refitting an AR model to each
             # hypothesis' residual lets a slow AR(3) pass for the missing function here
-            neural, neural_rows = neural_step(setting, fm, nominal, best, located, min_dbic, say)
+            if best is not None:  # drivers ranked again at the selection: a candidate set beside the nominal's
+                say(0.78, "locating again at the selected fit")
+                relocated = {**_locate(nominal_fm, best, hyps, scores), "at": best.key}
+            neural, neural_rows = neural_step(setting, fm, nominal, best, located, min_dbic, say, relocated)
             if neural is not None:
                 best = neural
                 rest = whiteness(best, pw)
@@ -669,6 +684,17 @@ def diagnose_model(fm: FileModel, recordings: Sequence, holdouts: Sequence = (),
                    "drivers": located["drivers"] if detected else [], "driver_gain": located["driver_gain"],
                    "equation_gain": located["equation_gain"], "channel_table": located["channel_table"],
                    "drivers_note": located.get("drivers_note", "")}
+    if detected and relocated is not None:
+        located_rep["drivers_at_selection"] = {"fit": relocated["at"], "drivers_of": relocated.get("drivers_of", {})}
+        kept = next((r for r in neural_rows if r.get("accepted") and r.get("drivers")), None)
+        if kept is not None:
+            located_rep["neural_drivers"] = kept["drivers"]
+            if kept["located_at"] == ["selection"]:
+                top = next(iter(kept["drivers"].values()))
+                located_rep["drivers_note"] = (
+                    f"drivers located again at the selected fit ({relocated['at']}): {', '.join(top)}, chosen by BIC "
+                    f"on the estimation record over those of the nominal fit ({', '.join(located_rep['drivers'])})")
+                located_rep["drivers"] = top
     report = {
         "model": spec.name,
         "mismatch_detected": bool(detected),

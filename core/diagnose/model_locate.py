@@ -664,7 +664,7 @@ def rank_drivers(sc: ModelScreening, state: str | int, onset_s: float | None = N
 
 
 def rank_equations(sc: ModelScreening, onset_s: float | None = None, candidates: Sequence[str] | None = None,
-                   n_bins: int = 10, basis: str = "linear") -> list[dict]:
+                   n_bins: int = 10, basis: str = "linear", equations: Sequence[str] | None = None) -> list[dict]:
     """Which state equation lacks a term, from the structure of the error: per equation, the best
     driver of :func:`rank_drivers` and its gain, best equation first.
 
@@ -675,11 +675,14 @@ def rank_equations(sc: ModelScreening, onset_s: float | None = None, candidates:
     between equations that way, which is what this ranking uses. Rows: ``equation``, ``unit``,
     ``driver``, ``gain``, ``gain_beyond_trend``, ``drivers`` (the full ranking); the first row
     also ``margin`` (its gain minus the second equation's) and, when that is below
-    :data:`DISTINCT_CHI2`, a ``note`` that the data do not tell the two apart.
+    :data:`DISTINCT_CHI2`, a ``note`` that the data do not tell the two apart. ``equations``:
+    the states whose equations are ranked (default every one).
     """
     states = sc.fm.model.variables[0]
     rows = []
     for e, v in enumerate(states):
+        if equations is not None and v.name not in equations:
+            continue
         ranking = rank_drivers(sc, e, onset_s, candidates, n_bins, basis)
         best = ranking[0]
         rows.append({"equation": v.name, "unit": _rate_unit(v.unit), "driver": best["driver"], "gain": best["gain"],

@@ -142,39 +142,62 @@ def written_law_terms(fm: FileModel, f: HypFit, equations: Sequence[str], locate
 
 
 def neural_step(setting: Setting, fm: FileModel, nominal: HypFit, best: HypFit | None, located: dict,
-                min_dbic: float, say: Progress) -> tuple[HypFit | None, list[dict]]:
+                min_dbic: float, say: Progress, relocated: dict | None = None) -> tuple[HypFit | None, list[dict]]:
     """Neural terms: each located equation's unknown function of its drivers (the top two
     equations also together) and each law slot's correction, each fitted on top of the selection
     and alone (the selected terms may be patches of the same missing function). The lowest BIC
     is kept when it beats the selection by ``min_dbic``; then each other term is dropped while
-    that lowers the BIC (backward step)."""
+    that lowers the BIC (backward step).
+
+    ``relocated``: the location linearised again at the selection ``best``. The nominal fit can
+    be far from the truth (a wrong stiffness puts its trajectory out of phase with the record), so
+    the drivers ranked there describe that phase error, not the missing function; at the
+    selection they can differ. Each driver set that differs from the nominal fit's gives a second
+    network of the same equation, a candidate beside the first: which driver set is kept is the
+    BIC's choice on the estimation record, like every other choice here. Path rows say which
+    location a network's drivers come from (``drivers``, ``located_at``)."""
     K = setting.K
     base = best or nominal
     path = []
-    drivers_of = located.get("drivers_of") or ({located["state"]: located.get("drivers") or []}
-                                               if located.get("state") is not None else {})
-    per_state = []
-    for state, drivers in drivers_of.items():
-        table = _driver_table(fm, base, drivers, located.get("_screening"))
-        if table:
-            per_state.append(hy.neural_additive(setting.spec, state, table))
-    groups = [[h] for h in per_state] + ([per_state] if len(per_state) > 1 else [])
+    per_state, seen = [], set()
+    for where, loc in (("nominal fit", located), ("selection", relocated)):
+        if not loc:
+            continue
+        drivers_of = loc.get("drivers_of") or ({loc["state"]: loc.get("drivers") or []}
+                                               if loc.get("state") is not None else {})
+        group = []
+        for state, drivers in drivers_of.items():
+            if (state, frozenset(drivers)) in seen:  # the same inputs in another order: the same hypothesis
+                continue
+            seen.add((state, frozenset(drivers)))
+            table = _driver_table(fm, base, drivers, loc.get("_screening"))
+            if table:
+                group.append((hy.neural_additive(setting.spec, state, table), where, list(table)))
+        per_state.append(group)
+    origin = {h: (where, names) for group in per_state for h, where, names in group}
+    groups = [[h] for group in per_state for h, _, _ in group]
+    groups += [[h for h, _, _ in group] for group in per_state if len(group) > 1]
     groups += [[h] for h in (hy.slot_correction(setting.spec, s) for s in setting.spec.slots) if h is not None]
     groups += [[h] for h in written_law_terms(fm, base, list(drivers_of), located)]
     trials = []
     fitted: list[HypFit] = [nominal] + ([best] if best is not None else [])
     for group in groups:
         # alone first, then with the selection; each trial starts from the best fit so far whose
-        # terms it contains (carried by name, its new terms at neutral), so that more terms never
-        # start from a worse point than fewer
+        # terms it contains (carried by name, its new terms at neutral; the same hypotheses, not
+        # only the same ids: two networks of one equation on other drivers share a slot name),
+        # so that more terms never start from a worse point than fewer
         for with_rest in ((False, True) if best is not None else (False,)):
             terms = (best.terms if with_rest else []) + [Term(h) for h in group]
-            ids = {t.hyp.id for t in terms}
-            start = min((g for g in fitted if {t.hyp.id for t in g.terms} <= ids), key=lambda g: g.chi2)
+            hyps = {t.hyp for t in terms}
+            start = min((g for g in fitted if {t.hyp for t in g.terms} <= hyps), key=lambda g: g.chi2)
             say(0.8, f"neural term {'+'.join(h.id for h in group)}" + (" with " + best.key if with_rest else " alone"))
             f = fit_terms(setting, terms, start, max_iterations=NEURAL_ITERATIONS)
-            path.append({"step": "neural", "candidate": "+".join(t.hyp.id for t in terms),
-                         "delta_bic": None if f is None else delta_bic(base, f, K), "accepted": False})
+            row = {"step": "neural", "candidate": "+".join(t.hyp.id for t in terms),
+                   "delta_bic": None if f is None else delta_bic(base, f, K), "accepted": False}
+            if any(h in origin for h in group):
+                row["drivers"] = {h.target: origin[h][1] for h in group if h in origin}
+                row["located_at"] = sorted({origin[h][0] for h in group if h in origin})
+            path.append(row)
             if f is not None:
                 trials.append((f, path[-1]))
                 fitted.append(f)

@@ -68,6 +68,18 @@ def names_in(text: str) -> set[str]:
     return {n.id for n in ast.walk(tree) if isinstance(n, ast.Name) and id(n) not in funcs}
 
 
+def lone_name(text: str) -> str | None:
+    """The name an expression is, alone or negated (``v``, ``-v``, ``(v)``), else None.
+
+    >>> lone_name("-vx"), lone_name("k*x")
+    ('vx', None)
+    """
+    tree = _parse(text)
+    if isinstance(tree, ast.UnaryOp) and isinstance(tree.op, (ast.USub, ast.UAdd)):
+        tree = tree.operand
+    return tree.id if isinstance(tree, ast.Name) else None
+
+
 # ------------------------------------------------------------------------------ document helpers
 def _doc(spec: ModelFile) -> dict:
     return spec.model_dump(mode="json", exclude_none=True)

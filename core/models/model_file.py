@@ -86,6 +86,9 @@ class VariableSpec(_Strict):
 class StateSpec(VariableSpec):
     derivative: str = Field(description="right-hand side: d(state)/dt as an expression")
     sigma: float | None = Field(None, gt=0, description="noise 1σ (unit) when the state is recorded directly")
+    exact: bool | None = Field(None, strict=True, description="true: the equation is exact, the diagnosis adds no unknown term "
+                                                 "to it; false: it may, even when it is a kinematic identity "
+                                                 "(x' = v); default: identities are exact")
 
 
 class AlgebraicSpec(VariableSpec):

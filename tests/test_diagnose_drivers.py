@@ -7,7 +7,9 @@ k3 = 4000 N/m³, so v' lacks −(k3/m) x³ = −400 x³ m/s². The nominal traje
 phase with the record (the truth is stiffer), so at the nominal fit the error in v' looks like a
 function of F and v; at the selected fit (a stiffness change) it is a function of x. Both driver
 sets are candidates, the BIC on the estimation record chooses, and the formula of the chosen
-network holds the cubic. x' = v is a kinematic identity: it gets no unknown term.
+network holds the cubic (the sines of nearly one frequency with huge opposite amplitudes that the
+formula stage also fitted leave together, model_neural._pruned). x' = v is a kinematic identity: it
+gets no unknown term.
 """
 
 from __future__ import annotations
@@ -45,8 +47,12 @@ def test_the_cubic_spring_is_found_in_v_with_x_among_the_drivers(report):
     entry = next(e for e in report["explanation"] if e["effect"] == "formula:v")
     cubic = re.search(r"\b(a\d+)\*x\*\*3\b", entry["description"])
     assert cubic is not None, entry["description"]
+    # no term the recordings do not identify is left in the formula
+    assert all(q["std"] is not None for q in entry["parameters"].values()), entry["parameters"]
     p = entry["parameters"][f"delta_v_{cubic.group(1)}"]
     assert p["std"] is not None and abs(p["value"] + K3_OVER_M) < 3 * p["std"], p
+    k = next(e for e in report["explanation"] if e["effect"] == "constant:k")["parameters"]["k"]
+    assert k["std"] is not None and abs(k["value"] - 1000.0) < 3 * k["std"], k  # the file's linear spring is right
     assert report["fit"]["holdout_summary"]["improves"]
     assert report["fit"]["holdout_summary"]["rms_noise_units_corrected"] < 1.5  # noise level, not 57 σ
 

@@ -392,16 +392,26 @@ def _pruned(setting: Setting, f: HypFit, g: HypFit, formulas: dict[int, tuple[Te
     term that bends it closer to the network looks worth its parameters there. On the recordings a
     term stays only if dropping it raises the BIC (χ² + P log K over the data): each round refits
     the formula without each of its terms in turn (from the current fit) and drops the one whose
-    removal lowers the BIC most, until none does. ``formulas``: position in ``g.terms`` -> (the
+    removal lowers the BIC most, until none does; the terms whose parameters the recordings do
+    not identify (:meth:`HypFit.std` None) are also tried away together, as one trial (a group
+    that cancels cannot leave one by one). ``formulas``: position in ``g.terms`` -> (the
     network's term in ``f``, the sampled formula as a dict). Returns the fit and every trial."""
     K, path = setting.K, []
     parts = {k: list(form["terms"]) for k, (_, form) in formulas.items()}
     while True:
         best = None
+        sd = g.std()
         for k, (neural_term, form) in formulas.items():
             if len(parts[k]) <= 1:
                 continue
+            # each term alone, then every term the recordings do not identify at once: terms that
+            # cancel each other (two sines of nearly one frequency with huge opposite amplitudes
+            # standing in for a line) can only leave together; then knees straightened
+            lost = [q for q in parts[k] if any(sd.get(f"{form['output']}_{n}", 0.0) is None
+                                               for n in me.names_in(q) & set(form["parameters"]))]
             trials = [(dropped, parts[k][:j] + parts[k][j + 1:], g.named()) for j, dropped in enumerate(parts[k])]
+            if 1 < len(lost) < len(parts[k]):
+                trials.append((" + ".join(lost), [q for q in parts[k] if q not in lost], g.named()))
             trials += _straightened(parts[k], form, g.named())
             for dropped, rest, values in trials:
                 hyp = formula_hypothesis(setting.spec, f, neural_term, _sub_formula(form, rest, values))

@@ -178,7 +178,8 @@ def neural_step(setting: Setting, fm: FileModel, nominal: HypFit, best: HypFit |
     groups = [[h] for group in per_state for h, _, _ in group]
     groups += [[h for h, _, _ in group] for group in per_state if len(group) > 1]
     groups += [[h] for h in (hy.slot_correction(setting.spec, s) for s in setting.spec.slots) if h is not None]
-    groups += [[h] for h in written_law_terms(fm, base, list(drivers_of), located)]
+    located_eqs = list(located.get("drivers_of") or ([located["state"]] if located.get("state") is not None else []))
+    groups += [[h] for h in written_law_terms(fm, base, located_eqs, located)]
     trials = []
     fitted: list[HypFit] = [nominal] + ([best] if best is not None else [])
     for group in groups:

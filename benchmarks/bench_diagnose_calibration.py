@@ -2,7 +2,7 @@
 
 1. **False alarms.** Null recordings (the nominal model is the truth; :func:`semidae.core.data.synth.synthesize`
    noise-free, then corrupted by :mod:`benchmarks._corrupt`), ``--recordings`` per condition (default 50),
-   ``--steps`` steps (default 150, every channel), each diagnosed with ``noise_model="auto"`` (the default is ``white``, see README;
+   ``--steps`` steps (default 150, every channel), each diagnosed with ``noise_model="auto"`` (the default;
    ``robust="huber"``). Conditions: white noise, AR(1) noise with lag-1 correlation 0.3, 0.6, 0.7 and 0.9 (SPEC.md's
    marginal σ), white noise with 1 % of the samples of every channel replaced by ±20 σ spikes; lost and slow
    samples (:func:`semidae.core.data.synth.lose_samples`): 5 % of every channel's cells missing with H at one

@@ -475,7 +475,7 @@ def main(argv=None) -> int:
         out = Path(tmp.name)
     t_all = time.perf_counter()
     result: dict = {"benchmark": "diagnose_foreign", "quick": bool(a.quick), "steps": steps, "seeds": n_seeds,
-                    "channels": a.channels or list(SIGMA), "noise_model": a.noise_model or "default (white)"}
+                    "channels": a.channels or list(SIGMA), "noise_model": a.noise_model or "default (auto)"}
     if not a.no_check_nominal:
         result["nominal_agreement"] = check_nominal(steps)
         print(f"nominal agreement (max |Δ| / σ): {result['nominal_agreement']['max_abs_diff_noise_units']}",

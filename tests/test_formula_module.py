@@ -17,6 +17,7 @@ import pytest
 
 from semidae.core.data.recordings import write_recording
 from semidae.core.data.synth import synthesize
+from semidae.core.learning.train import SENSOR_SIGMA
 from semidae.core.flayer.simulate import simulate
 from semidae.core.models.description import build_model, default_description, parse_description
 from semidae.core.models.reentry import initial_state_si
@@ -121,6 +122,12 @@ def test_paper_failure_recovered_as_a_formula_with_the_failure_law_excluded(tmp_
     h = f["holdout_rms_noise_units"]
     assert h["formula"] <= h["network"]
     assert rep["fit"]["holdout_summary"]["improves"]
+    # the noise models (auto, the default) come again from the correction's residual: the sensors' σ
+    # (σ̂/σ has sd 1/√(2n) ≈ 0.036 on 400 samples; 0.15 ≈ 4 sd), not the failure passing for coloured
+    # noise in the nominal residual (β there: AR(3), σ 3× the sensor's)
+    assert rep["noise"]["model"] == "auto" and "channels_nominal" in rep["noise"]
+    for c, m in rep["noise"]["channels"].items():
+        assert abs(m["sigma"] / SENSOR_SIGMA[c] - 1.0) < 0.15, (c, m["sigma"], SENSOR_SIGMA[c])
     out = write_outputs(rep, tmp_path / "out", [hold.name])
     page = (tmp_path / "out" / "report.html").read_text()
     assert "ΔC_L = a1 sin(ω α)" in page and "From the neural term to a formula" in page

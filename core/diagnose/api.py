@@ -29,7 +29,7 @@ from semidae.core.diagnose.noise import MODES as NOISE_MODES, Prewhitener, innov
 from semidae.core.diagnose.neural_formula import is_neural, neural_to_formula
 from semidae.core.diagnose.effects import library
 from semidae.core.diagnose.residuals import (EST_STATES, FitResult, HypothesisObjective, Term, channel_strides, fit,
-                                             initial_state_prior, pooled_noise, residual_noise)
+                                             initial_state_prior, parameter_covariance, pooled_noise, residual_noise)
 from semidae.core.diagnose.regression import nuisance_basis
 from semidae.core.diagnose.select import Explained, describe_terms, separating_experiment, stepwise
 from semidae.core.learning.train import Recorded, levenberg_marquardt, recorded_from
@@ -205,7 +205,12 @@ def _try_neural_slots(nom: FitResult, best: Explained, rest: dict, nominal, pw, 
             say(0.7, f"neural module for {slot} ({network})")
             with_rest = list(best.terms)
             with_rest[k] = Term(nc, t.onset_s)
-            for terms in (with_rest, [Term(nc, None)]) if len(best.terms) > 1 else (with_rest,):
+            variants = [with_rest]
+            if t.onset_s is not None:  # the onset belongs to the replaced term, not to the shape
+                variants.append(best.terms[:k] + [Term(nc, None)] + best.terms[k + 1:])
+            if len(best.terms) > 1:
+                variants.append([Term(nc, None)])
+            for terms in variants:
                 ex = fit_terms(nom, terms, prev=None, max_iterations=10)
                 if ex is not None:
                     trials.append(ex)
@@ -283,7 +288,7 @@ def _settle_neural(nom: FitResult, best: Explained, trials: list[Explained], pw:
 def diagnose(recordings: Sequence, holdouts: Sequence = (), description: ModelDescription | dict | None = None,
              progress: Progress | None = None, *, sigma: dict | None = None,
              truths: Sequence[dict] | None = None, holdout_truths: Sequence[dict] | None = None,
-             budget_s: float = 40.0, initial_state_sigma: dict | None = None, noise_model: str = "white",
+             budget_s: float = 40.0, initial_state_sigma: dict | None = None, noise_model: str = "auto",
              robust: str = "huber", test: Sequence = (), calibrate: Sequence[str] = (),
              exclude: Sequence[str] = ()) -> dict:
     # budget_s: CPU seconds for the effect fits (wall time depends on the machine's load)
@@ -380,6 +385,16 @@ def diagnose(recordings: Sequence, holdouts: Sequence = (), description: ModelDe
     formulas: list[dict] = list(found["formulas"]) if found else []
     singles = found["singles"] if found else []
     best = found["best"] if found else None
+    if best is not None and noise_model != "white":  # the noise again, from the correction's residual
+        result["noise"]["channels_nominal"] = result["noise"]["channels"]
+        models = _noise_of_correction(best.fit, sc, pw)
+        f = best.fit
+        f.objective.noise = models
+        f.cov = parameter_covariance(f.objective, f.residual, f.jacobian,
+                                     max(f.chi2 / max(f.n_samples - f.n_params, 1), 1.0))
+        result["noise"]["channels"] = {c: {**m.summary(), "n_samples": result["noise"]["channels"][c]["n_samples"]}
+                                       for c, m in models.items()}
+        result["noise"]["fitted_to"] = "the residual of the selected correction (channels_nominal: the nominal's)"
     drivers = found["drivers"] if found else []
     ons = [t.onset_s for t in best.terms if t.onset_s is not None] if best is not None else []
     onset = float(min(ons)) if ons else None
@@ -500,6 +515,31 @@ def _noise(nom: FitResult, sc, mode: str, outlier_mask) -> Prewhitener:
     models = noise_models(nom.data_residual(), sc.rows, sc.n_rows, sc.dt, sc.sigma, mode, explain, outlier_mask,
                           obj.row_mask, channel_strides(obj.recs))
     return Prewhitener(sc.rows, sc.n_rows, models, outlier_mask, obj.row_mask, mode)
+
+
+def _noise_of_correction(final: FitResult, sc, pw: Prewhitener) -> dict:
+    """Noise models re-estimated on the residual of the selected correction: one step of the
+    output-error iteration (estimate the deterministic model, then the noise from its residual;
+    Morelli & Klein, *Aircraft System Identification*, 2nd ed., §6.3; Ljung, §7.3).
+
+    The first noise models come from the nominal residual with everything the library and the
+    initial states can explain projected out; a mismatch outside the library's span (a shape no
+    law has, found later by a neural module) is still in it and passes for coloured noise, so
+    the reported σ, correlation and bandwidth describe sensor noise plus that model error, and the
+    correction's parameter σ (:func:`semidae.core.diagnose.noise.coloured_covariance`, whose lag
+    weights are the noise model's autocorrelation) are inflated by it. Here the residual is the
+    correction's, with its own parameter directions (the fit's Jacobian, every θ) and the same
+    library columns projected out, σ_e² corrected for them. With a correct correction this is an
+    estimate of the sensor noise that the model error no longer inflates; with an incomplete one it
+    is no worse than the first. ``pw.mode`` chooses the orders as before; ``white`` is left alone."""
+    obj = final.objective
+    nd, w = obj.n_data, obj.row_weight
+    J = final.jacobian[:nd]
+    if w is not None:
+        J = J / w[:, None]
+    explain = np.concatenate([J] + [v[:, None] for v in sc.X.values()], axis=1)
+    return noise_models(final.data_residual(), sc.rows, sc.n_rows, sc.dt, sc.sigma, pw.mode, explain, pw.outlier,
+                        obj.row_mask, {c: m.stride for c, m in pw.models.items()})
 
 
 def _whitened_screening(nom: FitResult, sc, pw: Prewhitener):
@@ -736,7 +776,7 @@ def model_file_of(model):
 
 def diagnose_to_dir(paths: Sequence[str | Path], out_dir: str | Path, holdouts: Sequence[str | Path] = (),
                     model: str | Path | dict | None = None, progress=None,
-                    initial_state_sigma: dict | None = None, figures: bool = False, noise_model: str = "white",
+                    initial_state_sigma: dict | None = None, figures: bool = False, noise_model: str = "auto",
                     robust: str = "huber", test: Sequence[str | Path] = (), calibrate: Sequence[str] = (),
                     exclude: Sequence[str] = (), sigma: str = "data") -> dict:
     """Read CSVs, diagnose, write report.json, report.html, model.json and holdout CSVs into ``out_dir``
@@ -779,7 +819,7 @@ def diagnose_task(params: dict, out_dir: str, progress: Progress | None = None) 
         raise ValueError("params.recordings: at least one recording is needed")
     rep = diagnose_to_dir(recs, out_dir, as_list(params.get("holdout") or params.get("holdouts")),
                           params.get("model"), progress, initial_state_sigma=params.get("initial_state_sigma"),
-                          figures=figures_available(), noise_model=params.get("noise_model") or "white",
+                          figures=figures_available(), noise_model=params.get("noise_model") or "auto",
                           robust=params.get("robust") or "huber", test=as_list(params.get("test")),
                           calibrate=params.get("calibrate") or (), exclude=params.get("exclude") or (),
                           sigma=params.get("sigma") or "data")

@@ -516,7 +516,7 @@ def _predicted(f: HypFit, rec: Recorded) -> dict:
 def diagnose_model(fm: FileModel, recordings: Sequence, holdouts: Sequence = (), test: Sequence = (), *,
                    calibrate: Sequence[str] = (), sigma: str | dict = "data", exclude: Sequence[str] = (),
                    max_effects: int = 3, min_dbic: float = MIN_DBIC, budget_s: float = 120.0,
-                   progress: Progress | None = None, noise_model: str = "white", robust: str = "huber") -> dict:
+                   progress: Progress | None = None, noise_model: str = "auto", robust: str = "huber") -> dict:
     """Diagnose the mismatch between a model file and recordings (see the module docstring).
 
     Parameters

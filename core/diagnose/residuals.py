@@ -492,6 +492,19 @@ def coloured_covariance(obj: HypothesisObjective, r: np.ndarray, J: np.ndarray, 
     return noise_coloured_covariance(J, r, blocks, obj.noise or {}, G_inv, obj.n_data)
 
 
+def parameter_covariance(obj: HypothesisObjective, r: np.ndarray, J: np.ndarray, s2: float) -> np.ndarray:
+    """(P, P) covariance of a fit with residual r (K,) and Jacobian J (K, P): the Fisher information
+    (JᵀJ)⁻¹ × ``s2`` (the residual variance), or, with a coloured noise model on ``obj``,
+    :func:`coloured_covariance`. Columns are scaled before inverting (parameters span many orders
+    of magnitude)."""
+    d = np.sqrt(np.maximum(np.einsum("ij,ij->j", J, J), 1e-300))
+    Js = J / d
+    G_inv = np.linalg.pinv(Js.T @ Js, rcond=1e-12) / np.outer(d, d)
+    if obj.noise and any(m.p > 0 for m in obj.noise.values()):
+        return coloured_covariance(obj, r, J, G_inv)
+    return G_inv * s2
+
+
 def fit(obj: HypothesisObjective, theta0: np.ndarray | None = None, max_iterations: int = 12,
         ftol: float = 1e-5) -> FitResult:
     """LM on the hypothesis; covariance from the Fisher information (JᵀJ)⁻¹ scaled by the residual
@@ -502,14 +515,7 @@ def fit(obj: HypothesisObjective, theta0: np.ndarray | None = None, max_iteratio
     chi2 = float(r @ r)  # data and initial-state prior
     K, P = obj.n_present, len(lm.theta)
     s2 = max(chi2 / max(K - P, 1), 1.0) if K > P else 1.0
-    # scale columns before inverting (parameters span many orders of magnitude)
-    d = np.sqrt(np.maximum(np.einsum("ij,ij->j", J, J), 1e-300))
-    Js = J / d
-    G_inv = np.linalg.pinv(Js.T @ Js, rcond=1e-12) / np.outer(d, d)
-    if obj.noise and any(m.p > 0 for m in obj.noise.values()):
-        cov = coloured_covariance(obj, r, J, G_inv)
-    else:
-        cov = G_inv * s2
+    cov = parameter_covariance(obj, r, J, s2)
     obj.set_theta(lm.theta)
     n_on = sum(t.onset_s is not None for t in obj.terms)
     return FitResult(obj, lm.theta, chi2, K, P, cov, r, J, lm.iterations, lm.status, n_on)

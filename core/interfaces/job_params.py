@@ -146,9 +146,9 @@ class DiagnoseParams(_Params):
         None, description="1 sigma of the prior on each re-estimated initial state by channel, boundary units "
                           "(\"inf\": no prior); checked against the model's states")
     noise_model: Literal["auto", "ar", "white"] = Field(
-        "white", description="sensor noise model per channel: white (the default while auto misses a density "
-                             "shape on the independent simulator), auto (AR(p) where the data support it, else "
-                             "white), ar (AR(p >= 1), p by BIC); use auto on telemetry with coloured noise")
+        "auto", description="sensor noise model per channel: auto (the default: AR(p) where the data support "
+                            "it, p by BIC, else white), ar (AR(p >= 1) on every channel), white (independent "
+                            "samples: the pipeline of recordings with white noise only)")
     robust: Literal["huber", "none"] = Field(
         "huber", description="spikes: huber (found and down-weighted, listed in the report) or none")
     test: Optional[RecordingRefs] = Field(

@@ -453,7 +453,7 @@ def main(argv=None) -> int:
     ap.add_argument("--steps", type=int, default=None)
     ap.add_argument("--channels", nargs="*", default=None, help=f"record only these of {list(SIGMA)}")
     ap.add_argument("--noise-model", choices=["auto", "ar", "white"], default=None,
-                    help="the diagnosis' noise model (default: the diagnosis' own, white)")
+                    help="the diagnosis' noise model (default: the diagnosis' own, auto)")
     ap.add_argument("--out", default=None, help="directory for the recordings (default: a temporary one)")
     ap.add_argument("--no-check-nominal", action="store_true", help="skip the comparison with semidae.core.data.runs")
     a = ap.parse_args(argv)

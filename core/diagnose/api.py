@@ -414,6 +414,7 @@ def diagnose(recordings: Sequence, holdouts: Sequence = (), description: ModelDe
         result["neural"] = {**(result["neural"] or {}), "formula": shown,
                             **({"formulas": formulas} if len(formulas) > 1 else {})}
     final = best.fit if best is not None else nom
+    result["process_noise"] = _process_noise(final, sc, pw)
     say(0.9, "holdout predictions")
     hold_out = _holdout_predictions(nom, final, best.terms if best is not None else [], hold, sig, holdout_truths)
     result["fit"] = _fit_table(nom, final, truths, hold_out, best is not None)
@@ -540,6 +541,19 @@ def _noise_of_correction(final: FitResult, sc, pw: Prewhitener) -> dict:
     explain = np.concatenate([J] + [v[:, None] for v in sc.X.values()], axis=1)
     return noise_models(final.data_residual(), sc.rows, sc.n_rows, sc.dt, sc.sigma, pw.mode, explain, pw.outlier,
                         obj.row_mask, {c: m.stride for c, m in pw.models.items()})
+
+
+def _process_noise(final: FitResult, sc, pw: Prewhitener) -> dict:
+    """Is what the diagnosis leaves process noise? :func:`semidae.core.diagnose.process_noise.process_noise_test`
+    on the final fit's residual, its own directions projected out, each channel whitened by its
+    noise model (the correction's when re-estimated)."""
+    from semidae.core.diagnose.process_noise import process_noise_test
+
+    obj = final.objective
+    J = final.jacobian[: obj.n_data]
+    if obj.row_weight is not None:
+        J = J / obj.row_weight[:, None]
+    return process_noise_test(sc, final.data_residual(), ~pw.excluded, J, obj.noise or pw.models)
 
 
 def _whitened_screening(nom: FitResult, sc, pw: Prewhitener):

@@ -9,7 +9,9 @@ onset_s, drivers, ...}, residual_map {equations, t, values}, explanation (best f
 ambiguous, ambiguity, neural (the equation correction's report, and ``formula`` when a neural term
 was written as a formula: {slot, inputs, samples, from_network, expression, description, parameters,
 kept, rule, holdout_rms_noise_units, bic}), fit (errors before/after in noise units on the recordings and
-holdouts), holdout_overlay {t, channels: {name: {recorded, nominal, corrected}}}, residuals,
+holdouts), process_noise (the cross-sensor test of :mod:`semidae.core.diagnose.process_noise`:
+detected, equation, verdict, per equation {Z, p_value, p_bonferroni, channels, disturbance_sigma_si_per_sqrt_s}),
+holdout_overlay {t, channels: {name: {recorded, nominal, corrected}}}, residuals,
 screening, corrected_model, seconds, files.
 """
 
@@ -100,6 +102,17 @@ def _noise_html(noise: dict) -> str:
     return (f"<h2>Sensor noise (model: {html.escape(str(noise.get('model')))})</h2><table><tr><th>channel</th>"
             f"<th>model</th><th>σ</th><th>lag-1 correlation</th><th>correlation time (s)</th><th>bandwidth (Hz)</th>"
             f"</tr>{rows}</table>{o_html}")
+
+
+def _process_noise_html(pn: dict | None) -> str:
+    """Does the residual left look like process noise (:mod:`semidae.core.diagnose.process_noise`)?"""
+    if not pn:
+        return ""
+    rows = "".join(f"<tr><td>{html.escape(equation_label(e))}</td><td class=num>{v['Z']:.2f}</td>"
+                   f"<td class=num>{v['p_bonferroni']:.2g}</td><td class=num>{v['disturbance_sigma_si_per_sqrt_s']:.3g}</td></tr>"
+                   for e, v in pn.get("equations", {}).items())
+    return (f"<h2>Process noise?</h2><p>{html.escape(pn.get('verdict', ''))}</p><table><tr><th>equation</th>"
+            f"<th>Z (cross-sensor)</th><th>p (Bonferroni)</th><th>disturbance σ (SI/s per √s)</th></tr>{rows}</table>")
 
 
 def _fig(data, layout) -> str:
@@ -282,7 +295,7 @@ def render_html(rep: dict, figure_file: str | None = None) -> str:
         ("drivers", ", ".join(driver_label(d) for d in loc.get("drivers", [])) or "none")))
     picture = (f"<h2>At a glance</h2><img class=page src='{html.escape(figure_file)}' alt='what the diagnosis found: "
                "located equation over time, the most improved holdout channel, the fitted effect'>" if figure_file else "")
-    noise_html = _noise_html(rep.get("noise") or {})
+    noise_html = _noise_html(rep.get("noise") or {}) + _process_noise_html(rep.get("process_noise"))
     divs = "\n".join(f"<h3>{html.escape(t)}</h3><div id=f{i} class=fig></div>" for i, (t, _) in enumerate(figs))
     scripts = "\n".join(f"Plotly.newPlot('f{i}', ...(function(f){{return [f.data, f.layout, {{responsive: true}}]}})({j}));"
                         for i, (_, j) in enumerate(figs))

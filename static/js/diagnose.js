@@ -128,6 +128,10 @@ function renderVerdict(report) {
     facts.push(["onset", onset]);
     facts.push(["drivers", Array.isArray(loc.drivers) ? list(loc.drivers.map((d) => driverLabel(typeof d === "object" ? d.driver ?? d.name : d))) : list(loc.drivers)]);
   }
+  const pn = report.process_noise;
+  if (pn && typeof pn === "object" && typeof pn.verdict === "string") {
+    facts.push(["process noise", pn.verdict]);  // core/diagnose/process_noise.py
+  }
   box.append(el("dl", { class: "facts" }, facts.map(([k, v]) => [el("dt", {}, k), el("dd", {}, v)])));
   const amb = report.ambiguity || (report.ambiguous && report.ambiguous !== true ? report.ambiguous : null);
   if (report.ambiguous || amb) {

@@ -180,7 +180,9 @@ def _try_neural_slots(nom: FitResult, best: Explained, rest: dict, nominal, pw, 
     Each slot behind a term of the best hypothesis gets a neural module in place of that term
     (a small MLP, and for a coefficient slot also an RBF network, which can follow a shape with
     several periods over the range), with the other terms kept and, separately, alone (the other
-    terms may be patches of the same missing shape). The lowest BIC wins when it beats the
+    terms may be patches of the same missing shape); a replaced term's onset is tried on the
+    neural module and, separately, not (the onset belongs to the term it replaces: a C_L scale
+    from 56 s fitted to a failure present from the start must not hold the network to 56 s). The lowest BIC wins when it beats the
     hypothesis by 6; then each remaining term is dropped if that lowers the BIC further.
 
     An RBF network is fitted only where the data visited (α held at a few dozen values) and
@@ -532,7 +534,14 @@ def _noise_of_correction(final: FitResult, sc, pw: Prewhitener) -> dict:
     correction's, with its own parameter directions (the fit's Jacobian, every θ) and the same
     library columns projected out, σ_e² corrected for them. With a correct correction this is an
     estimate of the sensor noise that the model error no longer inflates; with an incomplete one it
-    is no worse than the first. ``pw.mode`` chooses the orders as before; ``white`` is left alone."""
+    is no worse than the first. ``pw.mode`` chooses the orders as before; ``white`` is left alone.
+
+    The choice is not made again with these models: the trials of a neural term are already
+    judged with a noise model of their own (:func:`joint_noise_bic` refits each hypothesis' AR
+    models on its residual), so the first models' inflated σ_e does not decide them. (On the
+    paper's failure with the ripple law excluded, what had `auto` name a C_L scale from 56 s was
+    the neural trial inheriting that onset, see :func:`_try_neural_slots`, not σ_e.) Detection and
+    the screening's ranking stay on the nominal's models: they test the nominal model."""
     obj = final.objective
     nd, w = obj.n_data, obj.row_weight
     J = final.jacobian[:nd]

@@ -3,7 +3,7 @@
 A null recording of tests/support/heater.toml (the file is the truth) with AR(1) sensor noise of
 lag-1 correlation 0.7: the white-noise-only pipeline alarms (its whiteness test sees the colour
 as structure), ``noise_model="auto"`` fits an AR(1) noise model, tests the whitened
-residual and says "no significant mismatch" (``white`` stays the default, as for the vehicle). Spikes are found, listed with their size, and
+residual and says "no significant mismatch" (``auto`` is the default, as for the vehicle). Spikes are found, listed with their size, and
 raise no alarm. The false-alarm rate over 50 nulls per condition is
 benchmarks/bench_diagnose_model_calibration.py's.
 """

@@ -29,7 +29,7 @@ from semidae.core.diagnose.noise import MODES as NOISE_MODES, Prewhitener, innov
 from semidae.core.diagnose.neural_formula import is_neural, neural_to_formula
 from semidae.core.diagnose.effects import library
 from semidae.core.diagnose.residuals import (EST_STATES, FitResult, HypothesisObjective, Term, channel_strides, fit,
-                                             initial_state_prior, pooled_noise, residual_noise)
+                                             initial_state_prior, parameter_covariance, pooled_noise, residual_noise)
 from semidae.core.diagnose.regression import nuisance_basis
 from semidae.core.diagnose.select import Explained, describe_terms, separating_experiment, stepwise
 from semidae.core.learning.train import Recorded, levenberg_marquardt, recorded_from
@@ -180,7 +180,9 @@ def _try_neural_slots(nom: FitResult, best: Explained, rest: dict, nominal, pw, 
     Each slot behind a term of the best hypothesis gets a neural module in place of that term
     (a small MLP, and for a coefficient slot also an RBF network, which can follow a shape with
     several periods over the range), with the other terms kept and, separately, alone (the other
-    terms may be patches of the same missing shape). The lowest BIC wins when it beats the
+    terms may be patches of the same missing shape); a replaced term's onset is tried on the
+    neural module and, separately, not (the onset belongs to the term it replaces: a C_L scale
+    from 56 s fitted to a failure present from the start must not hold the network to 56 s). The lowest BIC wins when it beats the
     hypothesis by 6; then each remaining term is dropped if that lowers the BIC further.
 
     An RBF network is fitted only where the data visited (α held at a few dozen values) and
@@ -205,7 +207,12 @@ def _try_neural_slots(nom: FitResult, best: Explained, rest: dict, nominal, pw, 
             say(0.7, f"neural module for {slot} ({network})")
             with_rest = list(best.terms)
             with_rest[k] = Term(nc, t.onset_s)
-            for terms in (with_rest, [Term(nc, None)]) if len(best.terms) > 1 else (with_rest,):
+            variants = [with_rest]
+            if t.onset_s is not None:  # the onset belongs to the replaced term, not to the shape
+                variants.append(best.terms[:k] + [Term(nc, None)] + best.terms[k + 1:])
+            if len(best.terms) > 1:
+                variants.append([Term(nc, None)])
+            for terms in variants:
                 ex = fit_terms(nom, terms, prev=None, max_iterations=10)
                 if ex is not None:
                     trials.append(ex)
@@ -283,7 +290,7 @@ def _settle_neural(nom: FitResult, best: Explained, trials: list[Explained], pw:
 def diagnose(recordings: Sequence, holdouts: Sequence = (), description: ModelDescription | dict | None = None,
              progress: Progress | None = None, *, sigma: dict | None = None,
              truths: Sequence[dict] | None = None, holdout_truths: Sequence[dict] | None = None,
-             budget_s: float = 40.0, initial_state_sigma: dict | None = None, noise_model: str = "white",
+             budget_s: float = 40.0, initial_state_sigma: dict | None = None, noise_model: str = "auto",
              robust: str = "huber", test: Sequence = (), calibrate: Sequence[str] = (),
              exclude: Sequence[str] = ()) -> dict:
     # budget_s: CPU seconds for the effect fits (wall time depends on the machine's load)
@@ -380,6 +387,16 @@ def diagnose(recordings: Sequence, holdouts: Sequence = (), description: ModelDe
     formulas: list[dict] = list(found["formulas"]) if found else []
     singles = found["singles"] if found else []
     best = found["best"] if found else None
+    if best is not None and noise_model != "white":  # the noise again, from the correction's residual
+        result["noise"]["channels_nominal"] = result["noise"]["channels"]
+        models = _noise_of_correction(best.fit, sc, pw)
+        f = best.fit
+        f.objective.noise = models
+        f.cov = parameter_covariance(f.objective, f.residual, f.jacobian,
+                                     max(f.chi2 / max(f.n_samples - f.n_params, 1), 1.0))
+        result["noise"]["channels"] = {c: {**m.summary(), "n_samples": result["noise"]["channels"][c]["n_samples"]}
+                                       for c, m in models.items()}
+        result["noise"]["fitted_to"] = "the residual of the selected correction (channels_nominal: the nominal's)"
     drivers = found["drivers"] if found else []
     ons = [t.onset_s for t in best.terms if t.onset_s is not None] if best is not None else []
     onset = float(min(ons)) if ons else None
@@ -399,6 +416,7 @@ def diagnose(recordings: Sequence, holdouts: Sequence = (), description: ModelDe
         result["neural"] = {**(result["neural"] or {}), "formula": shown,
                             **({"formulas": formulas} if len(formulas) > 1 else {})}
     final = best.fit if best is not None else nom
+    result["process_noise"] = _process_noise(final, sc, pw)
     say(0.9, "holdout predictions")
     hold_out = _holdout_predictions(nom, final, best.terms if best is not None else [], hold, sig, holdout_truths)
     result["fit"] = _fit_table(nom, final, truths, hold_out, best is not None)
@@ -500,6 +518,51 @@ def _noise(nom: FitResult, sc, mode: str, outlier_mask) -> Prewhitener:
     models = noise_models(nom.data_residual(), sc.rows, sc.n_rows, sc.dt, sc.sigma, mode, explain, outlier_mask,
                           obj.row_mask, channel_strides(obj.recs))
     return Prewhitener(sc.rows, sc.n_rows, models, outlier_mask, obj.row_mask, mode)
+
+
+def _noise_of_correction(final: FitResult, sc, pw: Prewhitener) -> dict:
+    """Noise models re-estimated on the residual of the selected correction: one step of the
+    output-error iteration (estimate the deterministic model, then the noise from its residual;
+    Morelli & Klein, *Aircraft System Identification*, 2nd ed., §6.3; Ljung, §7.3).
+
+    The first noise models come from the nominal residual with everything the library and the
+    initial states can explain projected out; a mismatch outside the library's span (a shape no
+    law has, found later by a neural module) is still in it and passes for coloured noise, so
+    the reported σ, correlation and bandwidth describe sensor noise plus that model error, and the
+    correction's parameter σ (:func:`semidae.core.diagnose.noise.coloured_covariance`, whose lag
+    weights are the noise model's autocorrelation) are inflated by it. Here the residual is the
+    correction's, with its own parameter directions (the fit's Jacobian, every θ) and the same
+    library columns projected out, σ_e² corrected for them. With a correct correction this is an
+    estimate of the sensor noise that the model error no longer inflates; with an incomplete one it
+    is no worse than the first. ``pw.mode`` chooses the orders as before; ``white`` is left alone.
+
+    The choice is not made again with these models: the trials of a neural term are already
+    judged with a noise model of their own (:func:`joint_noise_bic` refits each hypothesis' AR
+    models on its residual), so the first models' inflated σ_e does not decide them. (On the
+    paper's failure with the ripple law excluded, what had `auto` name a C_L scale from 56 s was
+    the neural trial inheriting that onset, see :func:`_try_neural_slots`, not σ_e.) Detection and
+    the screening's ranking stay on the nominal's models: they test the nominal model."""
+    obj = final.objective
+    nd, w = obj.n_data, obj.row_weight
+    J = final.jacobian[:nd]
+    if w is not None:
+        J = J / w[:, None]
+    explain = np.concatenate([J] + [v[:, None] for v in sc.X.values()], axis=1)
+    return noise_models(final.data_residual(), sc.rows, sc.n_rows, sc.dt, sc.sigma, pw.mode, explain, pw.outlier,
+                        obj.row_mask, {c: m.stride for c, m in pw.models.items()})
+
+
+def _process_noise(final: FitResult, sc, pw: Prewhitener) -> dict:
+    """Is what the diagnosis leaves process noise? :func:`semidae.core.diagnose.process_noise.process_noise_test`
+    on the final fit's residual, its own directions projected out, each channel whitened by its
+    noise model (the correction's when re-estimated)."""
+    from semidae.core.diagnose.process_noise import process_noise_test
+
+    obj = final.objective
+    J = final.jacobian[: obj.n_data]
+    if obj.row_weight is not None:
+        J = J / obj.row_weight[:, None]
+    return process_noise_test(sc, final.data_residual(), ~pw.excluded, J, obj.noise or pw.models)
 
 
 def _whitened_screening(nom: FitResult, sc, pw: Prewhitener):
@@ -736,7 +799,7 @@ def model_file_of(model):
 
 def diagnose_to_dir(paths: Sequence[str | Path], out_dir: str | Path, holdouts: Sequence[str | Path] = (),
                     model: str | Path | dict | None = None, progress=None,
-                    initial_state_sigma: dict | None = None, figures: bool = False, noise_model: str = "white",
+                    initial_state_sigma: dict | None = None, figures: bool = False, noise_model: str = "auto",
                     robust: str = "huber", test: Sequence[str | Path] = (), calibrate: Sequence[str] = (),
                     exclude: Sequence[str] = (), sigma: str = "data") -> dict:
     """Read CSVs, diagnose, write report.json, report.html, model.json and holdout CSVs into ``out_dir``
@@ -779,7 +842,7 @@ def diagnose_task(params: dict, out_dir: str, progress: Progress | None = None) 
         raise ValueError("params.recordings: at least one recording is needed")
     rep = diagnose_to_dir(recs, out_dir, as_list(params.get("holdout") or params.get("holdouts")),
                           params.get("model"), progress, initial_state_sigma=params.get("initial_state_sigma"),
-                          figures=figures_available(), noise_model=params.get("noise_model") or "white",
+                          figures=figures_available(), noise_model=params.get("noise_model") or "auto",
                           robust=params.get("robust") or "huber", test=as_list(params.get("test")),
                           calibrate=params.get("calibrate") or (), exclude=params.get("exclude") or (),
                           sigma=params.get("sigma") or "data")

@@ -37,7 +37,7 @@ the vehicle's equations (:data:`semidae.core.diagnose.locate.EQUATIONS`).
 from __future__ import annotations
 
 import numpy as np
-from scipy import optimize, stats
+from scipy.special import ndtr
 
 from semidae.core.diagnose.locate import EQUATIONS, equation_columns
 
@@ -70,7 +70,9 @@ def _ml_q(G: np.ndarray, r: np.ndarray) -> tuple[float, float]:
     vals = [m2ll(g) for g in grid]
     k = int(np.argmin(vals))
     lo, hi = grid[max(k - 1, 0)], grid[min(k + 1, len(grid) - 1)]
-    best = optimize.minimize_scalar(m2ll, bounds=(lo, hi), method="bounded", options={"xatol": 1e-3})
+    from scipy.optimize import minimize_scalar  # here: scipy.optimize costs ~0.3 s at a command's start
+
+    best = minimize_scalar(m2ll, bounds=(lo, hi), method="bounded", options={"xatol": 1e-3})
     m0 = n * np.log(rr / n)
     return float(np.exp(best.x)), float(m0 - best.fun)
 
@@ -151,7 +153,7 @@ def process_noise_test(sc, residual: np.ndarray, usable: np.ndarray, nuisance: n
         if not zs:
             continue
         Z = float(sum(z for _, z, _ in zs) / np.sqrt(len(zs)))
-        p_one = float(stats.norm.sf(Z))
+        p_one = float(ndtr(-Z))  # the normal upper tail (scipy.special: no scipy.stats import)
         dt = sc.dt[0] * sizes[0] / bins[0]  # the pieces' length
         entry = {"Z": Z, "p_value": p_one, "p_bonferroni": min(1.0, p_one * len(EQUATIONS)),
                  "channels": {c: {"z": z, "slope": bta} for c, z, bta in zs},

@@ -69,6 +69,10 @@ from semidae.core.numerics.dae import NewtonError, SemidaeError
 LEVEL = 1e-3
 #: onsets screened: this many interior points of the record
 N_ONSETS = 12
+#: nominal residual RMS (in units of the channel's noise σ from second differences) above which
+#: the channel keeps a white noise model under ``auto``/``ar``: AR(1) sensor noise reaches it only
+#: for a lag-1 correlation above ~0.985 (at ρ = 0.9 the ratio is 3.8)
+MODEL_ERROR_RMS = 10.0
 
 
 def _channels(fm: FileModel, recording) -> list[str]:
@@ -179,8 +183,19 @@ def noise_of(setting: Setting, nominal: HypFit, info: dict, mode: str, listed: l
     explain = np.concatenate(cols, axis=1)
     if w is not None:
         explain = explain / w[:, None]
-    models = noise_models(data_residual(nominal), rows, n_rows, [r.dt_s for r in recs], nominal.objective.sigma,
-                          mode, explain, mask)
+    r = data_residual(nominal)
+    dts = [r_.dt_s for r_ in recs]
+    models = noise_models(r, rows, n_rows, dts, nominal.objective.sigma, mode, explain, mask)
+    # a channel whose nominal residual is many times its sensor noise holds model error: an AR
+    # model fitted to it would take the mismatch for coloured noise and whiten it away
+    starts_of = np.cumsum([0] + n_rows[:-1]).astype(int)
+    rms = {c: float(np.sqrt(np.mean(np.concatenate([r[s:s + m][~mask[s:s + m]] for (_, cc), m, s
+                                                    in zip(rows, n_rows, starts_of) if cc == c]) ** 2)))
+           for c in models}
+    loud = {c for c, v in rms.items() if v > MODEL_ERROR_RMS and models[c].p > 0}
+    if loud and mode != "white":
+        white = noise_models(r, rows, n_rows, dts, nominal.objective.sigma, "white", explain, mask)
+        models = {c: white[c] if c in loud else m for c, m in models.items()}
     return Prewhitener(rows, n_rows, models, mask, None, mode)
 
 

@@ -401,9 +401,13 @@ def test_queue_limit_is_429(tmp_path):
 def test_concurrency_limit_holds(tmp_path):
     with make_client(tmp_path, max_concurrent_jobs=1) as c:
         jobs = [submit(c, "sleep", seconds=0.2, ticks=2) for _ in range(3)]
+        ids = {j["id"] for j in jobs}
         peak = 0
         while True:
-            states = [c.get(f"/api/jobs/{j['id']}").json()["status"] for j in jobs]
+            # one request, one snapshot of the store: three GETs in a row can see a job still
+            # running and the next one already started (observed on a loaded CI machine)
+            states = [j["status"] for j in c.get("/api/jobs").json() if j["id"] in ids]
+            assert len(states) == 3
             peak = max(peak, states.count("running"))
             if all(s == "succeeded" for s in states):
                 break

@@ -543,11 +543,7 @@ def _noise_of_correction(final: FitResult, sc, pw: Prewhitener) -> dict:
     the neural trial inheriting that onset, see :func:`_try_neural_slots`, not σ_e.) Detection and
     the screening's ranking stay on the nominal's models: they test the nominal model."""
     obj = final.objective
-    nd, w = obj.n_data, obj.row_weight
-    J = final.jacobian[:nd]
-    if w is not None:
-        J = J / w[:, None]
-    explain = np.concatenate([J] + [v[:, None] for v in sc.X.values()], axis=1)
+    explain = np.concatenate([_data_jacobian(final)] + [v[:, None] for v in sc.X.values()], axis=1)
     return noise_models(final.data_residual(), sc.rows, sc.n_rows, sc.dt, sc.sigma, pw.mode, explain, pw.outlier,
                         obj.row_mask, {c: m.stride for c, m in pw.models.items()})
 
@@ -558,11 +554,15 @@ def _process_noise(final: FitResult, sc, pw: Prewhitener) -> dict:
     noise model (the correction's when re-estimated)."""
     from semidae.core.diagnose.process_noise import process_noise_test
 
-    obj = final.objective
-    J = final.jacobian[: obj.n_data]
-    if obj.row_weight is not None:
-        J = J / obj.row_weight[:, None]
-    return process_noise_test(sc, final.data_residual(), ~pw.excluded, J, obj.noise or pw.models)
+    return process_noise_test(sc, final.data_residual(), ~pw.excluded, _data_jacobian(final),
+                              final.objective.noise or pw.models)
+
+
+def _data_jacobian(fit: FitResult) -> np.ndarray:
+    """(n_data, P) the fit's Jacobian on its data rows, without the robust weights (as its data_residual)."""
+    obj = fit.objective
+    J = fit.jacobian[: obj.n_data]
+    return J / obj.row_weight[:, None] if obj.row_weight is not None else J
 
 
 def _whitened_screening(nom: FitResult, sc, pw: Prewhitener):

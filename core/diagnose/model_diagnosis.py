@@ -188,9 +188,8 @@ def noise_of(setting: Setting, nominal: HypFit, info: dict, mode: str, listed: l
     models = noise_models(r, rows, n_rows, dts, nominal.objective.sigma, mode, explain, mask)
     # a channel whose nominal residual is many times its sensor noise holds model error: an AR
     # model fitted to it would take the mismatch for coloured noise and whiten it away
-    starts_of = np.cumsum([0] + n_rows[:-1]).astype(int)
-    rms = {c: float(np.sqrt(np.mean(np.concatenate([r[s:s + m][~mask[s:s + m]] for (_, cc), m, s
-                                                    in zip(rows, n_rows, starts_of) if cc == c]) ** 2)))
+    rms = {c: float(np.sqrt(np.mean(np.concatenate([r[starts[b]:starts[b] + m][~mask[starts[b]:starts[b] + m]]
+                                                    for b, m in zip(rows, n_rows) if b[1] == c]) ** 2)))
            for c in models}
     loud = {c for c, v in rms.items() if v > MODEL_ERROR_RMS and models[c].p > 0}
     if loud and mode != "white":

@@ -415,7 +415,9 @@ def delayed(rec, h: Hypothesis, delay_s: float, model) -> object:
 
     ``control_delay``: the model's control u(t − d) (linear interpolation, the first value held
     before the record starts). ``sensor_delay``: the sensor's reading at t + d is compared with
-    the model's output at t (the last value held after the record ends)."""
+    the model's output at t (the last value held after the record ends); with lost samples the
+    reading is interpolated between the present ones and kept only at the rows recorded, so a delay
+    never changes which samples count (a χ² over fewer samples would look like a better fit)."""
     t = rec.t0_s + rec.dt_s * np.arange(rec.n_steps + 1)
     if h.kind == "control_delay":
         k = [v.name for v in model.variables[2]].index(h.target)
@@ -426,7 +428,12 @@ def delayed(rec, h: Hypothesis, delay_s: float, model) -> object:
     if col not in rec.observed:
         return rec
     obs = dict(rec.observed)
-    obs[col] = np.interp(t + delay_s, t, obs[col])
+    x = obs[col]
+    m = np.isfinite(x)
+    if m.all():
+        obs[col] = np.interp(t + delay_s, t, x)
+    else:  # between the present samples, and only where one was recorded: the same samples count
+        obs[col] = np.where(m, np.interp(t + delay_s, t[m], x[m]), np.nan)
     return replace(rec, observed=obs)
 
 

@@ -58,7 +58,7 @@ from semidae.core.diagnose.model_experiment import separating_experiment
 from semidae.core.diagnose.model_neural import formula_of, neural_step, physical_drivers
 from semidae.core.diagnose.model_report import (corrected_file, describe, holdout_overlay, holdout_summary,
                                                 residual_overlay)
-from semidae.core.diagnose.residuals import estimate_noise
+from semidae.core.diagnose.residuals import channel_strides, estimate_noise
 from semidae.core.diagnose.select import MIN_DBIC, improves, linearised_dbic
 from semidae.core.learning.train import Objective, Recorded, levenberg_marquardt, recorded_from, robust_weights
 from semidae.core.models import model_edit as me
@@ -114,8 +114,10 @@ def _switches(u: np.ndarray) -> np.ndarray:
 
 def _whitened_blocks(f: HypFit, pw: Prewhitener | None) -> list[tuple[int, str, np.ndarray, np.ndarray | None]]:
     """(recording, channel, whitened residual, valid rows) per block; the plain residual without ``pw``."""
-    if pw is None:
-        return [(i, c, e, None) for i, c, e in residual_blocks(f)]
+    if pw is None:  # valid rows: the recorded samples (None when every one is)
+        recs = f.objective.recordings
+        return [(i, c, e, None if (m := np.isfinite(recs[i].observed[c])).all() else m)
+                for i, c, e in residual_blocks(f)]
     return pw.blocks(data_residual(f))
 
 
@@ -185,17 +187,22 @@ def noise_of(setting: Setting, nominal: HypFit, info: dict, mode: str, listed: l
         explain = explain / w[:, None]
     r = data_residual(nominal)
     dts = [r_.dt_s for r_ in recs]
-    models = noise_models(r, rows, n_rows, dts, nominal.objective.sigma, mode, explain, mask)
+    # the recorded samples (rows of a lost sample or of a slow sensor's skipped rows are zeros)
+    present = np.concatenate([np.isfinite(recs[i].observed[c]) for i, c in rows])
+    present = None if present.all() else present
+    strides = channel_strides(recs)
+    models = noise_models(r, rows, n_rows, dts, nominal.objective.sigma, mode, explain, mask, present, strides)
     # a channel whose nominal residual is many times its sensor noise holds model error: an AR
     # model fitted to it would take the mismatch for coloured noise and whiten it away
-    rms = {c: float(np.sqrt(np.mean(np.concatenate([r[starts[b]:starts[b] + m][~mask[starts[b]:starts[b] + m]]
+    used = ~mask if present is None else ~mask & present
+    rms = {c: float(np.sqrt(np.mean(np.concatenate([r[starts[b]:starts[b] + m][used[starts[b]:starts[b] + m]]
                                                     for b, m in zip(rows, n_rows) if b[1] == c]) ** 2)))
            for c in models}
     loud = {c for c, v in rms.items() if v > MODEL_ERROR_RMS and models[c].p > 0}
     if loud and mode != "white":
-        white = noise_models(r, rows, n_rows, dts, nominal.objective.sigma, "white", explain, mask)
+        white = noise_models(r, rows, n_rows, dts, nominal.objective.sigma, "white", explain, mask, present, strides)
         models = {c: white[c] if c in loud else m for c, m in models.items()}
-    return Prewhitener(rows, n_rows, models, mask, None, mode)
+    return Prewhitener(rows, n_rows, models, mask, present, mode)
 
 
 def _calibrated_std(f: HypFit, calibrate: Sequence[str]) -> dict:
@@ -454,8 +461,10 @@ def _copy_constants(f: HypFit, fm: FileModel, refine: int = 1) -> None:
 def _errors(obj: Objective, preds, first: Sequence[int]) -> dict:
     out = {}
     for c in obj.channels:
-        e = np.concatenate([(preds[i][c] - r.observed[c])[first[i]:] for i, r in enumerate(obj.recordings)
-                            if c in r.observed])
+        rows = [i for i, r in enumerate(obj.recordings) if c in r.observed]
+        x = np.concatenate([obj.recordings[i].observed[c][first[i]:] for i in rows])
+        e = np.concatenate([preds[i][c][first[i]:] for i in rows]) - x
+        e = e[np.isfinite(x)]  # a missing sample (NaN recorded) is no error
         rmse = float(np.sqrt(np.mean(e**2)))
         out[c] = {"rmse": rmse, "rms_noise_units": rmse / obj.sigma[c],
                   "samples": int(e.size)}
@@ -463,6 +472,15 @@ def _errors(obj: Objective, preds, first: Sequence[int]) -> dict:
 
 
 MAX_REFINE = 8  # most times the file's substeps an evaluation run is retried with
+
+
+def _fit_rms(f: HypFit) -> dict:
+    """Per channel: RMS of the fit's residual (noise units) over the present samples of every recording."""
+    recs = f.objective.recordings
+    parts: dict[str, list[np.ndarray]] = {}
+    for i, c, e in residual_blocks(f):
+        parts.setdefault(c, []).append(e[np.isfinite(recs[i].observed[c])])
+    return {c: {"rms_noise_units": float(np.sqrt(np.mean(np.concatenate(v) ** 2)))} for c, v in parts.items()}
 
 
 def _or_failed(run, f: HypFit, recs: Sequence[Recorded], *args) -> tuple[dict, list[dict]]:
@@ -733,10 +751,7 @@ def diagnose_model(fm: FileModel, recordings: Sequence, holdouts: Sequence = (),
         "ambiguity": ambiguity,
         "ambiguous": ambiguity is not None,
         "formula": formula,
-        "fit": {"recordings": {"nominal": {c: {"rms_noise_units": float(np.sqrt(np.mean(e**2)))} for _, c, e in
-                                           residual_blocks(nominal)},
-                               "corrected": {c: {"rms_noise_units": float(np.sqrt(np.mean(e**2)))} for _, c, e in
-                                             residual_blocks(final)}},
+        "fit": {"recordings": {"nominal": _fit_rms(nominal), "corrected": _fit_rms(final)},
                 "holdouts": [{"name": "last quarter of each recording" if split else ", ".join(r.name for r in hold),
                               "errors_noise_units": {c: {"nominal": nom_err[c]["rms_noise_units"],
                                                          "corrected": cor_err[c]["rms_noise_units"]} for c in nom_err},

@@ -209,7 +209,8 @@ def objective_for(setting: Setting, terms: Sequence[Term], recs: Sequence[Record
     sel = fm.model.select(modules=modules, constants=names)
     penalty = _block_penalty(fm.model, sel) if modules else None
     obj = Objective(fm.model, fm.setup, sel, recs, sigma=setting.sigma, initial_states=fm.estimated,
-                    initial_prior_sigma=fm.prior_sigma, ridge=setting.ridge if modules else 0.0, penalty=penalty)
+                    initial_prior_sigma=fm.prior_sigma, ridge=setting.ridge if modules else 0.0, penalty=penalty,
+                    missing="zero")  # rows on the time grid: residual_blocks, delay_column, the noise models
     if setting.row_weight is not None and recs_given is None:  # the rows the weights were found on
         obj.row_weight = setting.row_weight
     return spec, fm, obj

@@ -167,6 +167,10 @@ class Objective(RecordingsObjective):
     #: (n_data,) √ of the robust (Huber) weight of each data row, or None; frozen during one LM run
     #: (:func:`train` with ``robust="huber"`` sets it between runs: IRLS, :mod:`semidae.core.learning.robust`)
     row_weight: np.ndarray | None = None
+    #: rows of a missing sample: ``"drop"`` (none; training) or ``"zero"`` (kept, residual and
+    #: Jacobian 0, so the rows stay on each recording's time grid: the model-file diagnosis,
+    #: whose tests, noise models and delay columns read residuals channel by channel on that grid)
+    missing: str = "drop"
 
     def __post_init__(self) -> None:
         if not self.recordings:
@@ -282,7 +286,8 @@ class Objective(RecordingsObjective):
     def residuals(self, theta: np.ndarray, jacobian: bool = False):
         """r (K,) = (prediction − recorded)/σ stacked, plus the ridge rows; J (K, P) with ``jacobian``."""
         preds, jacs = self.predict(theta, jacobian)
-        rs, Js = self.weighted_data_rows(*weighted_rows(self.recordings, preds, jacs, self.sigma), self.row_weight)
+        rs, Js = self.weighted_data_rows(*weighted_rows(self.recordings, preds, jacs, self.sigma, self.missing),
+                                         self.row_weight)
         if self.initial_prior_sigma:
             self._prior_rows(np.asarray(theta, dtype=float), rs, Js if jacobian else None)
         if self.ridge > 0:
@@ -311,7 +316,10 @@ class Objective(RecordingsObjective):
                     Js.append(row)
 
     def data_rows(self) -> int:
-        """Number of data rows of the residual vector (present samples over recordings and channels)."""
+        """Number of data rows of the residual vector: present samples over recordings and channels
+        (every sample with ``missing="zero"``)."""
+        if self.missing == "zero":
+            return sum(len(r.observed[c]) for r in self.recordings for c in r.observed)
         return sum(r.n_present(c) for r in self.recordings for c in r.observed)
 
     def errors(self, theta: np.ndarray, residuals: np.ndarray | None = None,
@@ -331,19 +339,25 @@ class Objective(RecordingsObjective):
                 for c in sorted(r.observed):
                     d = preds[i][c] - r.observed[c]
                     m = r.present(c)
-                    d = d if m is None else d[m]
-                    if weighted and w is not None:
-                        d = d * w[pos:pos + len(d)]
-                    diffs[(i, c)] = d
-                    pos += len(d)
+                    n = len(d) if self.missing == "zero" or m is None else int(m.sum())  # its rows
+                    ws = w[pos:pos + n] if weighted and w is not None else None
+                    if m is not None:
+                        d = d[m]
+                        ws = ws[m] if ws is not None and n == len(m) else ws
+                    diffs[(i, c)] = d if ws is None else d * ws
+                    pos += n
         else:
             flat = residuals[:n_data]
             if not weighted and w is not None:
                 flat = flat / w
             for i, r in enumerate(self.recordings):
                 for c in sorted(r.observed):
-                    n = r.n_present(c)
-                    diffs[(i, c)] = flat[pos:pos + n] * self.sigma[c]
+                    m = r.present(c)
+                    n = len(r.observed[c]) if self.missing == "zero" else r.n_present(c)
+                    seg = flat[pos:pos + n]
+                    if m is not None and self.missing == "zero":
+                        seg = seg[m]
+                    diffs[(i, c)] = seg * self.sigma[c]
                     pos += n
         out = {}
         for c in self.channels:
@@ -786,7 +800,7 @@ def robust_weights(objective: Objective, theta: np.ndarray) -> tuple[np.ndarray,
             res = np.where(m if m is not None else True, preds[i][c] - r.observed[c], 0.0) / objective.sigma[c]
             z, dev = robust_loss.spike_scores(res, r.u, m)
             w = robust_loss.huber_weight(z)
-            ws.append(np.sqrt(w if m is None else w[m]))
+            ws.append(np.sqrt(w if m is None or objective.missing == "zero" else w[m]))
             for k in np.flatnonzero(np.abs(z) > robust_loss.OUTLIER_Z):
                 listed.append(robust_loss.outlier_entry(r.name, r.t0_s, r.dt_s, k, c, z[k], dev[k]))
     return np.concatenate(ws), listed

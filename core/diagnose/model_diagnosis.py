@@ -56,6 +56,7 @@ from semidae.core.diagnose.outliers import HUBER_K, OUTLIER_Z, ROBUST
 from semidae.core.diagnose import model_locate
 from semidae.core.diagnose.model_experiment import separating_experiment
 from semidae.core.diagnose.model_neural import formula_of, neural_step, physical_drivers
+from semidae.core.diagnose.model_shooting import fit_constant_shooting, shooting_gain
 from semidae.core.diagnose.model_report import (corrected_file, describe, holdout_overlay, holdout_summary,
                                                 residual_overlay)
 from semidae.core.diagnose.residuals import channel_strides, estimate_noise
@@ -259,6 +260,8 @@ def _fit_single(setting: Setting, hyp, score, grid, nominal: HypFit, base: list[
          else fit_terms(setting, base + [Term(hyp)], start))
     if hyp.kind == "constant" and not base and start is nominal:  # the linearisation may mislead
         tries = [fit_constant_profiled(setting, hyp, nominal)]
+        if hyp.id in setting.shooting_led:
+            tries.append(fit_constant_shooting(setting, hyp, nominal))
         if onset is not None and setting.quick_gains.get(hyp.id, 0.0) > score.gain:
             tries.append(fit_terms(setting, [Term(hyp)], nominal))  # from the start beats the onset's linearisation
         for g in tries:
@@ -296,6 +299,14 @@ def select(setting: Setting, nominal: HypFit, hyps, scores, grid, *, n_fit: int 
     # a constant is ranked by the larger of its score-test gain and that of a four-iteration fit
     # (the linearisation misjudges a change across a bifurcation); the mismatch test keeps the scores
     quick = {s.cand.id: constant_quick_gain(setting, s.cand, nominal) for s in scores if s.cand.kind == "constant"}
+    # and by what it explains when each segment of the records starts from a state of its own
+    # (multiple shooting: a phase drift or a bifurcation hides the right value's valley from both)
+    for s in scores:
+        if s.cand.kind == "constant":
+            g = shooting_gain(setting, s.cand, nominal)
+            if g > max(quick[s.cand.id], s.gain):
+                quick[s.cand.id] = g
+                setting.shooting_led.add(s.cand.id)
 
     def gain(s):
         return max(s.gain, quick.get(s.cand.id, 0.0))

@@ -61,6 +61,12 @@ class Setting:
     failures: list[dict] = field(default_factory=list)
     profiles: dict[str, tuple[float, float]] = field(default_factory=dict)  # constant_profile's cache
     quick_gains: dict[str, float] = field(default_factory=dict)  # constant_quick_gain's cache
+    #: hypothesis id ("" the nominal) -> (χ², parameter values) of its multiple-shooting fit, or
+    #: None where it failed (:mod:`semidae.core.diagnose.model_shooting`'s cache)
+    shooting: dict[str, tuple[float, dict] | None] = field(default_factory=dict)
+    #: constants whose segmented gain exceeds their score and short-fit gains: only their single
+    #: fits also start from the segments' value (elsewhere the local analyses see the valley)
+    shooting_led: set = field(default_factory=set)
     #: (n_data,) Huber √weights of the data rows of ``recs`` (spikes down-weighted), or None
     row_weight: np.ndarray | None = None
     #: channel -> :class:`semidae.core.diagnose.noise.NoiseModel` of the nominal residual, once

@@ -151,7 +151,22 @@ def mismatch_test(f: HypFit, scores, n_onsets: int, pw: Prewhitener | None = Non
 
 
 def _far_from_white(w: dict) -> bool:
-    """The vehicle's rule for a neural term: whiteness rejected at over 3× its threshold."""
+    """The rule for a neural term after the selection: the whiteness test still rejects.
+
+    The vehicle's rule (rejected at over 3× its threshold) let a correction that explains most but
+    not all of the mismatch stand: two tanks joined by a pipe, the drain tank's sensor at 1/5 of the
+    rate, a laminar friction missing from the algebraic pipe law — the selection's friction
+    constant and two sensor errors left the statistic at 1.6× its threshold (6.1 against 3.8) and
+    no network was tried; tried, it gives the law (delta_pipe = a1·q, a1 = −100.08 ± 0.17, truth
+    −100; holdout 1.27 → 0.95 σ). The test is calibrated (its false-alarm rate holds on nulls), so
+    a correct selection leaves it rejecting about once in a thousand; the network must still win
+    the BIC."""
+    return bool(w["reject"])
+
+
+def _far_from_white_plain(w: dict) -> bool:
+    """On the residual *not* whitened by a coloured noise model (which is never white): rejected
+    at over 3× the threshold, the vehicle's rule."""
     return bool(w["reject"] and w["statistic"] > 3 * w["threshold"])
 
 
@@ -643,7 +658,7 @@ def diagnose_model(fm: FileModel, recordings: Sequence, holdouts: Sequence = (),
         singles, best, path = select(setting, nominal, hyps, scores, grid, max_effects=max_effects,
                                      min_dbic=min_dbic, budget_s=budget_s, say=say)
         rest = whiteness(best or nominal, pw)
-        if best is None or _far_from_white(rest) or (not pw.identity and _far_from_white(whiteness(best or nominal))):
+        if best is None or _far_from_white(rest) or (not pw.identity and _far_from_white_plain(whiteness(best or nominal))):
             # the second: structure only the noise model calls noise (it was fitted to the nominal
             # residual, so a function no hypothesis has is partly absorbed as colour). The choice
             # stays the plain BIC's, as in the forward selection: refitting an AR model to each

@@ -352,12 +352,12 @@ def diagnose(recordings: Sequence, holdouts: Sequence = (), description: ModelDe
     nom, nom_obj, sig, est_sigma = _slow_sensor_noise(nom, sig, est_sigma, sigma or {})
     nom, outlier_mask, outlier_list = _robust_weights(nom, robust)
     say(0.15, "screening the effect library")
-    sc, scores = _screen(nom, nominal, channels, exclude)
+    sc, lib = _screen(nom, nominal, channels, exclude)
     pw = _noise(nom, sc, noise_model, outlier_mask)
     nom_obj.noise = pw.models  # the hypotheses' covariances are corrected for coloured residuals
     for o in outlier_list:  # sizes in σ of the noise itself (the weights' σ is low for coloured noise)
         o["size_sigma"] /= pw.models[o["channel"]].marginal_sigma_units()
-    test = _mismatch_test(nom, sc, scores, recs, sig, pw)
+    test = _mismatch_test(nom, sc, lib, recs, sig, pw)
     detected = test["reject"]
     chan_table = locate.channel_table(nom, sig)
     eqmap = locate.equation_map(sc)
@@ -382,7 +382,7 @@ def diagnose(recordings: Sequence, holdouts: Sequence = (), description: ModelDe
     for c, entry in result["noise"]["channels"].items():
         entry["n_samples"] = sum(r.n_present(c) for r in recs if c in r.observed)
     holdout_rms = lambda ex: _holdout_rms(ex, hold, sig)  # noqa: E731
-    found = (_explain(nom, sc, scores, int(eq_order[0]), nominal, eqmap, recs, budget_s, say, pw, test["screening"],
+    found = (_explain(nom, sc, int(eq_order[0]), nominal, eqmap, recs, budget_s, say, pw, test["screening"],
                       holdout_rms) if detected else None)
     formulas: list[dict] = list(found["formulas"]) if found else []
     singles = found["singles"] if found else []
@@ -400,7 +400,8 @@ def diagnose(recordings: Sequence, holdouts: Sequence = (), description: ModelDe
     drivers = found["drivers"] if found else []
     ons = [t.onset_s for t in best.terms if t.onset_s is not None] if best is not None else []
     onset = float(min(ons)) if ons else None
-    result["located"] = _located(detected, chan_table, eqmap, eq_order, onset, drivers, scores, best)
+    result["located"] = _located(detected, chan_table, eqmap, eq_order, onset, drivers,
+                                 _plain_scores(sc, lib, test, best), best)
     result["residual_map"] = {"equations": eqmap["equations"], "t": eqmap["t"], "values": eqmap["values"],
                               "estimate_si": eqmap["estimate_si"], "units": eqmap["units"],
                               "note": "z-scores of a piecewise-constant additive error in each state equation"}
@@ -444,10 +445,12 @@ def _excluded(lib: list, exclude: Sequence[str]) -> list:
 
 
 def _screen(nom: FitResult, nominal: ModelDescription, channels: list[str], exclude: Sequence[str] = ()):
-    """The effect library (less ``exclude``) linearised at the nominal fit: the screening and each candidate's score.
+    """The effect library (less ``exclude``) linearised at the nominal fit: (screening, candidates).
 
     The linearisation runs on the whole library (the kept candidates' columns come from it); the
-    columns only excluded candidates use are then dropped, so nothing downstream sees them."""
+    columns only excluded candidates use are then dropped, so nothing downstream sees them. The
+    candidates are scored by :func:`_mismatch_test`, on the screening the test uses (whitened with
+    a noise model), not here: with a noise model the plain scores are not needed for the test."""
     full = library(nominal, channels)
     lib = _excluded(full, exclude)
     sc = locate.screen(nom, full)
@@ -457,7 +460,18 @@ def _screen(nom: FitResult, nominal: ModelDescription, channels: list[str], excl
     lag = [c for c in lib if c.id == "actuator_lag"]
     if lag:
         sc.X["__lag__"] = locate.lag_column(nom, lag[0])
-    return sc, [locate.score_candidate(sc, c) for c in lib]
+    return sc, lib
+
+
+def _plain_scores(sc, lib: list, test: dict, best) -> list:
+    """The score of each candidate of ``best`` on the plain (not whitened) screening, for the onset's
+    σ in the report: the test's own scores when the test ran on the plain screening, else only the
+    candidates of the final hypothesis scored again (the others are not reported)."""
+    scw, scores = test["screening"]
+    if scw is sc:
+        return scores
+    keys = {t.cand.key for t in best.terms} if best is not None else set()
+    return [locate.score_candidate(sc, c) for c in lib if c.key in keys]
 
 
 def _slow_sensor_noise(nom: FitResult, sig: dict, est_sigma: dict, given: dict):
@@ -578,14 +592,19 @@ def _whitened_screening(nom: FitResult, sc, pw: Prewhitener):
     return dc_replace(sc, r0=pw(nom.data_residual()), Q=nuisance_basis(pw(J0)), transform=pw, whitened=True)
 
 
-def _mismatch_test(nom: FitResult, sc, scores, recs, sig: dict, pw: Prewhitener) -> dict:
-    """The three tests of :mod:`semidae.core.diagnose.detect` on the whitened residual: ``{"reject", "report"}``."""
+def _mismatch_test(nom: FitResult, sc, lib: list, recs, sig: dict, pw: Prewhitener) -> dict:
+    """The three tests of :mod:`semidae.core.diagnose.detect` on the whitened residual, each candidate
+    of ``lib`` scored on the screening they use: ``{"reject", "report", "screening": (screening, scores)}``."""
     n_onsets = max(1, min(sc.n_rows) - 15)
     white = _whiteness(nom, pw, recs)
-    scw = sc
-    if not pw.identity:
+    if pw.identity:
+        scw, scores = sc, [locate.score_candidate(sc, c) for c in lib]
+    else:
         scw = _whitened_screening(nom, sc, pw)
-        scores = [locate.score_candidate(scw, s.cand, noise_scale=True) for s in scores]
+        scores = [locate.score_candidate(scw, c) for c in lib]
+        if scores:  # the gain's noise scale along each best direction, every candidate filtered at once
+            dirs = np.stack([locate.score_direction(scw, s) for s in scores], axis=1)
+            scores = [replace(s, scale_log=mv) for s, mv in zip(scores, pw.gain_scale_log_moments(dirs))]
     blocks = pw.blocks(nom.data_residual())
     inp = detect.input_correlation_test(
         [(e, v, pw.models[c].whiten(recs[i].alpha_rad - recs[i].alpha_rad.mean())) for i, c, e, v in blocks])
@@ -611,7 +630,7 @@ def _mismatch_test(nom: FitResult, sc, scores, recs, sig: dict, pw: Prewhitener)
                        "statistic": white["statistic"], "threshold": white["threshold"]}}
 
 
-def _explain(nom: FitResult, sc, scores, top_eq: int, nominal, eqmap, recs, budget_s: float, say,
+def _explain(nom: FitResult, sc, top_eq: int, nominal, eqmap, recs, budget_s: float, say,
              pw: Prewhitener, whitened: tuple, holdout_rms=None) -> dict:
     """The library's best hypothesis (stepwise, its score tests on the whitened screening
     ``whitened`` = (screening, scores)), its drivers, and a neural module where it leaves structure."""

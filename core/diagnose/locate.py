@@ -205,16 +205,25 @@ class Score:
     profile: tuple[np.ndarray, np.ndarray] | None
     n_params: int
     #: (mean, variance) of the log of the gain's noise scale from the estimated noise models
-    #: ((0, 0): known noise; :meth:`semidae.core.diagnose.noise.Prewhitener.gain_scale_log_moments`,
-    #: along the best direction; only with ``noise_scale``)
+    #: ((0, 0): known noise; :meth:`semidae.core.diagnose.noise.Prewhitener.gain_scale_log_moments`
+    #: along :func:`score_direction`, set by the mismatch test on a whitened screening)
     scale_log: tuple[float, float] = (0.0, 0.0)
 
 
+def score_direction(sc: Screening, s: Score) -> np.ndarray:
+    """(K,) the candidate's best direction in the data (its columns, at the onset found, times the
+    score's coefficients; not transformed): the column whose gain's noise scale the test needs."""
+    names, offs = candidate_columns(s.cand), list(s.cand.offsets)
+    if s.cand.id == "actuator_lag":
+        cols = sc.X.get("__lag__")[:, None]
+    else:
+        cols = _onset_cols(sc, names, offs, s.onset_s)
+    return cols @ s.coef
+
+
 def score_candidate(sc: Screening, cand: Candidate, extra_cols: np.ndarray | None = None,
-                    onset_threshold: float = 10.0, noise_scale: bool = False) -> Score:
-    """Score test of a candidate (with an onset profile when it may start mid-flight);
-    ``noise_scale``: also the uncertainty of the gain's scale from the estimated noise models
-    (a whitened screening only; for the mismatch test)."""
+                    onset_threshold: float = 10.0) -> Score:
+    """Score test of a candidate (with an onset profile when it may start mid-flight)."""
     names = candidate_columns(cand)
     offs = list(cand.offsets)
     if cand.id == "actuator_lag":
@@ -256,12 +265,7 @@ def score_candidate(sc: Screening, cand: Candidate, extra_cols: np.ndarray | Non
         onset_std = float(max((inside.max() - inside.min()) / 2, sc.dt[0] / 2))
         if inside.min() <= profile[0][fine].min() + 1e-9 or inside.max() >= profile[0][fine].max() - 1e-9:
             onset_std = float(max(onset_std, 4 * sc.dt[0]))  # flat profile: at least the refined window
-    scale = (0.0, 0.0)
-    if noise_scale and sc.whitened and hasattr(sc.transform, "gain_scale_log_moments"):
-        cols = cols0 if best[1] is None or cand.id == "actuator_lag" else _onset_cols(sc, names, offs, best[1])
-        scale = sc.transform.gain_scale_log_moments(cols @ best[2])
-    return Score(cand, best[0], g0, best[1], onset_std, best[2], profile, p + (1 if best[1] is not None else 0),
-                 scale)
+    return Score(cand, best[0], g0, best[1], onset_std, best[2], profile, p + (1 if best[1] is not None else 0))
 
 
 def lag_column(nominal_fit: FitResult, cand: Candidate, T: float = 0.3) -> np.ndarray:

@@ -57,6 +57,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from semidae.core.diagnose import arfilter
+
 P_MAX = 5
 MODES = ("white", "ar", "auto")
 #: simulated series of the AR coefficients' bias correction (:func:`noise_models`)
@@ -70,12 +72,23 @@ SCALE_SEED = 4243
 SCALE_PAD = 200
 
 
-def lfilter(b, a, x, axis: int = -1):
-    """``scipy.signal.lfilter`` (imported on first use: scipy.signal costs ~0.5 s at start-up and
-    white-noise models never filter)."""
-    from scipy.signal import lfilter as _lfilter
+#: impulse responses of 1/A(q) by AR coefficients (:func:`_impulse`), kept for the command's life
+_IMPULSES: dict[bytes, np.ndarray] = {}
 
-    return _lfilter(b, a, x, axis=axis)
+
+def _impulse(phi: np.ndarray, n: int = 4000) -> np.ndarray:
+    """ψ (n,): the first n samples of the impulse response of 1/A(q) (a model's own grid); cached
+    (a model's autocorrelation is asked for by every covariance and report entry)."""
+    key = np.asarray(phi, float).tobytes() + n.to_bytes(4, "little")
+    psi = _IMPULSES.get(key)
+    if psi is None:
+        if len(_IMPULSES) > 512:
+            _IMPULSES.clear()
+        imp = np.zeros(n)
+        imp[0] = 1.0
+        psi = _IMPULSES[key] = arfilter.ar(phi, imp)
+        psi.flags.writeable = False
+    return psi
 
 
 @dataclass
@@ -106,9 +119,7 @@ class NoiseModel:
             out[0] = 1.0
             return out
         n_imp = 4000
-        imp = np.zeros(n_imp)
-        imp[0] = 1.0
-        psi = lfilter([1.0], np.concatenate([[1.0], -self.phi]), imp)
+        psi = _impulse(self.phi, n_imp)
         g = np.array([psi[: n_imp - k] @ psi[k:] for k in range(lags + 1)])
         return g / g[0]
 
@@ -116,10 +127,7 @@ class NoiseModel:
         """σ of the noise itself (not the innovation), noise units."""
         if self.p == 0:
             return self.sigma_e
-        n_imp = 4000
-        imp = np.zeros(n_imp)
-        imp[0] = 1.0
-        psi = lfilter([1.0], np.concatenate([[1.0], -self.phi]), imp)
+        psi = _impulse(self.phi)
         return float(self.sigma_e * np.sqrt(psi @ psi))
 
     def filter_taps(self) -> np.ndarray:
@@ -130,13 +138,13 @@ class NoiseModel:
         return b
 
     def whiten(self, x: np.ndarray) -> np.ndarray:
-        """A(q^stride) x / σ_e along axis 0, on the row grid (rows t < p·stride come out as zero:
-        they are not valid)."""
+        """A(q^stride) x / σ_e along axis 0 (x (m,) or (m, q)), on the row grid (rows t < p·stride
+        come out as zero: they are not valid)."""
         x = np.asarray(x, float)
         if self.p == 0:
             return x / self.sigma_e
         taps = np.concatenate([[1.0], -self.phi]) if self.stride == 1 else self.filter_taps()
-        y = lfilter(taps, [1.0], x, axis=0) / self.sigma_e
+        y = arfilter.fir(taps, x) / self.sigma_e
         y[: self.p * self.stride] = 0.0
         return y
 
@@ -312,9 +320,10 @@ class Prewhitener:
         """Rows between ``channel``'s samples (its noise model's grid)."""
         return self.models[channel].stride
 
-    def gain_scale_log_moments(self, x: np.ndarray) -> tuple[float, float]:
+    def gain_scale_log_moments(self, x: np.ndarray):
         """(mean, variance) of ln R, R the factor by which a whitened quadratic form along the column
-        x (K,) (noise units) is off because the noise models are estimated (module docstring).
+        x (K,) (noise units) is off because the noise models are estimated (module docstring); for
+        x (K, q) a list of q such pairs, one per column (the columns filtered together).
 
         Per channel with an estimated model, :data:`SCALE_DRAWS` noise models are drawn around the
         estimate, φ ~ N(φ̂, Cov φ̂) (for a channel BIC called white in ``auto``/``ar``: φ ~ the
@@ -324,34 +333,47 @@ class Prewhitener:
         response of Â/A_φ, against ‖w‖² assumed; ln R is the log of their ratio summed over the
         channels. σ_e's own sampling error adds Σ_c (E_c/E)² 2/(n_c − p_c). (0, 0) with ``white``."""
         x = np.asarray(x, float)
-        E_c: dict[str, float] = {}
+        if x.ndim == 1:
+            return self.gain_scale_log_moments(x[:, None])[0]
+        q = x.shape[1]
+        E_c: dict[str, np.ndarray] = {}
         N_c: dict[str, np.ndarray] = {}
         for (i, c), m, s in zip(self.rows, self.n_rows, self.starts):
             nm = self.models[c]
             if not nm.sigma_estimated:
                 continue
-            blk = np.where(self.excluded[s:s + m], 0.0, x[s:s + m])
-            w = nm.whiten(blk) * self.valid[s:s + m]
-            E_c[c] = E_c.get(c, 0.0) + float(w @ w)
+            blk = np.where(self.excluded[s:s + m, None], 0.0, x[s:s + m])
+            w = (nm.whiten(blk) * self.valid[s:s + m, None]).T.copy()  # (q, m)
+            E_c[c] = E_c.get(c, 0.0) + np.array([float(wj @ wj) for wj in w])
             truths = self._truth_draws(c)
             if truths is None:
                 continue
+            phis, g2 = truths
             taps = nm.filter_taps()
             pad = np.zeros(SCALE_PAD * nm.stride)
-            u = lfilter(taps, [1.0], np.concatenate([pad, w])[::-1])  # Âᵀ w, zero-padded before t = 0
-            N_c[c] = N_c.get(c, 0.0) + np.array([float(np.sum(lfilter([1.0], tt, u) ** 2)) / g2
-                                                   for tt, g2 in truths])
-        E = sum(E_c.values())
-        if E <= 0:
-            return 0.0, 0.0
-        known = sum(e for c, e in E_c.items() if c not in N_c)
-        R = (known + sum(N_c.values())) / E if N_c else np.ones(1)
-        lnR = np.log(np.maximum(R, 1e-300))
-        var_sigma = sum((e / E) ** 2 * 2.0 / max(self.models[c].n - self.models[c].p, 1) for c, e in E_c.items())
-        return float(np.mean(lnR)), float(np.var(lnR) + var_sigma)
+            # Âᵀ w, zero-padded before t = 0, then A_φ^{-T} of it under every drawn model (column d·q + j)
+            U = np.stack([arfilter.fir(taps, np.concatenate([pad, wj])[::-1]) for wj in w], axis=1)
+            D = len(g2)
+            Y = arfilter.ar(np.repeat(phis, q, axis=1), np.tile(U, (1, D)), nm.stride)
+            S = (Y.T.copy() ** 2).sum(axis=1).reshape(D, q)
+            N_c[c] = N_c.get(c, 0.0) + S / g2[:, None]
+        out = []
+        for j in range(q):
+            Ej = {c: float(e[j]) for c, e in E_c.items()}
+            E = sum(Ej.values())
+            if E <= 0:
+                out.append((0.0, 0.0))
+                continue
+            known = sum(e for c, e in Ej.items() if c not in N_c)
+            R = (known + sum(n[:, j] for n in N_c.values())) / E if N_c else np.ones(1)
+            lnR = np.log(np.maximum(R, 1e-300))
+            var_sigma = sum((e / E) ** 2 * 2.0 / max(self.models[c].n - self.models[c].p, 1) for c, e in Ej.items())
+            out.append((float(np.mean(lnR)), float(np.var(lnR) + var_sigma)))
+        return out
 
     def _truth_draws(self, c: str):
-        """[(row-grid taps of a drawn A_φ, Σψ² of Â/A_φ)] for channel c, or None (cached)."""
+        """(φ of the drawn models (p, SCALE_DRAWS), Σψ² of Â/A_φ for each (SCALE_DRAWS,)) for channel c,
+        or None (cached)."""
         cache = self.__dict__.setdefault("_draws", {})
         if c in cache:
             return cache[c]
@@ -364,17 +386,12 @@ class Prewhitener:
         z = rng.standard_normal((SCALE_DRAWS, len(centre)))
         Lc = np.linalg.cholesky(cov + 1e-15 * np.eye(len(centre)))
         k = nm.stride
-        imp = np.zeros(SCALE_PAD * k * 4)
+        imp = np.zeros((SCALE_PAD * k * 4, SCALE_DRAWS))
         imp[0] = 1.0
-        out = []
-        for zz in z:
-            phi = _stationary(centre + Lc @ zz)
-            tt = np.zeros(len(phi) * k + 1)
-            tt[0] = 1.0
-            tt[k::k] = -phi
-            psi = lfilter(nm.filter_taps(), tt, imp)
-            out.append((tt, float(psi @ psi)))
-        cache[c] = out
+        phis = np.stack([_stationary(centre + Lc @ zz) for zz in z], axis=1)
+        psi = (arfilter.arma(np.concatenate([[1.0], -nm.phi]), phis, imp, k) if nm.p else
+               arfilter.ar(phis, imp, k)).T.copy()
+        cache[c] = out = (phis, np.array([float(row @ row) for row in psi]))
         return out
 
 
@@ -428,15 +445,16 @@ def noise_models(residual: np.ndarray, rows, n_rows, dt: list[float], sigma: dic
     burn = 50 * P_MAX * max((strides or {}).values(), default=1)
     draws = [[rng.standard_normal(m + burn) for m in n_rows]  # per block; the same for every iteration
              for _ in range(BIAS_DRAWS)]
+    by_block = [np.stack([d[b] for d in draws], axis=1) for b in range(len(n_rows))]  # (m + burn, BIAS_DRAWS)
     raw = {c: m.phi.copy() for c, m in out.items()}
     for _ in range(BIAS_ITERATIONS):  # fixed point φ = φ̂ + (φ − E_φ[φ̂*]): the bias depends on φ
         shift = {c: np.zeros(m.p) for c, m in out.items()}
         refits = {c: [] for c, m in out.items() if m.p}
-        for per_block in draws:
+        sims = [arfilter.ar(out[c].phi, e, out[c].stride) if out[c].p else e for (i, c), e in zip(rows, by_block)]
+        for d in range(BIAS_DRAWS):
             x = np.zeros(K)
-            for (i, c), m, s, e in zip(rows, n_rows, starts, per_block):
-                nm = out[c]
-                x[s:s + m] = (lfilter([1.0], nm.filter_taps(), e) if nm.p else e)[-m:] * nm.sigma_e
+            for (i, c), m, s, e in zip(rows, n_rows, starts, sims):
+                x[s:s + m] = e[-m:, d] * out[c].sigma_e
             xo = x[ok]
             x[ok] = xo - Q @ (Q.T @ xo)
             for c, m in fit_all(x, out).items():

@@ -97,7 +97,7 @@ def run_case(name: str, effects: list[str], kw: dict, make=synthesize, **diagnos
             "onset_ok": onset_ok, "holdout_rms_nominal": nom, "holdout_rms_corrected": cor, "holdout_ok": hold_ok,
             "params": {e["effect"]: {k: round(v["value"], 6) for k, v in e["parameters"].items()}
                        for e in rep["explanation"]},
-            "wall_s": round(wall, 1), "cpu_s": round(cpu, 1)}
+            "wall_s": round(wall, 3), "cpu_s": round(cpu, 3)}
 
 
 def main(argv=None) -> int:

@@ -18,7 +18,13 @@
    1 % spikes, 10 % lost, H, V, ξ, λ at one fifth). Scored as there (detected_ok, ranked_ok, onset_ok,
    holdout_ok vs the noise-free truth in the diagnosis' noise units).
 3. **Cost.** CPU seconds of the diagnosis with the noise model and robust loss against the white-noise-only
-   pipeline, on the white-noise effect cases (``--cost-cases``) and the white null recordings.
+   pipeline, on the white-noise effect cases (:data:`COST_CASES`) and the white null recordings. The
+   two pipelines alternate on each case (auto first on odd cases, white first on even ones, so a drift
+   of the machine's speed falls on both), after one white-only diagnosis that is not counted (the
+   imports and caches both pipelines share go to neither; what only the noise model needs is
+   counted). The benchmark itself imports scipy.stats (the binomial bound) only for the null
+   runs, so with ``--no-null --no-effects`` a pipeline pays for what it imports.
+   ``cost.load_avg`` holds the 1-minute load before and after.
 
 Usage: python benchmarks/bench_diagnose_calibration.py [--quick] [--recordings N] [--steps N]
        [--peer-recordings N] [--conditions NAME ...] [--effect-condition coloured|gaps|telemetry]
@@ -29,11 +35,11 @@ Prints a table on stderr and one JSON line on stdout.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 
 import numpy as np
-from scipy import stats
 
 from _common import emit
 from _corrupt import corrupt
@@ -75,6 +81,8 @@ def corrupted(rho: float, spikes: float, steps: int | None = None, lost: float =
 
 def binomial_bound(n: int, level: float, q: float = 0.99) -> int:
     """The q quantile of Binomial(n, level): more alarms than this happen with probability < 1 − q."""
+    from scipy import stats  # here, not at the top: the cost section runs without scipy.stats imported
+
     return int(stats.binom.ppf(q, n, level))
 
 
@@ -110,6 +118,21 @@ def null_runs(name: str, rho: float, spikes: float, n: int, steps: int, peer: in
                    white_only_cpu_s_median=float(np.median(peer_cpu)),
                    cpu_s_median_same_recordings=float(np.median(cpu[:peer])))
     return row
+
+
+def cost_runs(cases: list[str]) -> dict:
+    """CPU seconds of each cost case with ``auto``/``huber`` and with ``white``/``none``, alternating."""
+    load0 = os.getloadavg()[0]
+    if cases:  # not counted: what both pipelines load on a first diagnosis
+        name, eff, kw = next(c for c in BD.CASES if c[0] == cases[0])
+        BD.run_case(name, eff, kw, noise_model="white", robust="none")
+    ours, peer = [], []
+    for j, (name, eff, kw) in enumerate(c for c in BD.CASES if c[0] in cases):
+        pair = [("auto", {"noise_model": "auto"}), ("white", {"noise_model": "white", "robust": "none"})]
+        for label, kwargs in (pair if j % 2 == 0 else pair[::-1]):
+            (ours if label == "auto" else peer).append(BD.run_case(name, eff, kw, **kwargs)["cpu_s"])
+    return {"effect_cases": cases, "cpu_s": ours, "white_only_cpu_s": peer,
+            "load_avg": [load0, os.getloadavg()[0]]}
 
 
 def main(argv=None) -> int:
@@ -154,17 +177,13 @@ def main(argv=None) -> int:
                       f" onset {row.get('onset_s')}", file=sys.stderr, flush=True)
     cost = None
     if not a.no_cost:
-        ours, peer = [], []
-        for name, eff, kw in BD.CASES:
-            if name in ([] if a.quick else COST_CASES):
-                ours.append(BD.run_case(name, eff, kw, noise_model="auto")["cpu_s"])
-                peer.append(BD.run_case(name, eff, kw, noise_model="white", robust="none")["cpu_s"])
+        cost = cost_runs([] if a.quick else COST_CASES)
         w = next((r for r in null if r["condition"] == "white"), {})
-        cost = {"effect_cases": [] if a.quick else COST_CASES, "cpu_s": ours, "white_only_cpu_s": peer,
-                "effect_cpu_ratio": float(np.sum(ours) / np.sum(peer)) if peer else None,
-                "null_cpu_ratio": (float(w["cpu_s_median_same_recordings"] / w["white_only_cpu_s_median"])
-                                   if w.get("white_only_cpu_s_median") else None)}
-        print(f"cost: effect cases {np.sum(ours):.1f} s vs white-only {np.sum(peer):.1f} s "
+        ours, peer = cost["cpu_s"], cost["white_only_cpu_s"]
+        cost.update({"effect_cpu_ratio": float(np.sum(ours) / np.sum(peer)) if peer else None,
+                     "null_cpu_ratio": (float(w["cpu_s_median_same_recordings"] / w["white_only_cpu_s_median"])
+                                        if w.get("white_only_cpu_s_median") else None)})
+        print(f"cost: effect cases {np.sum(ours):.2f} s vs white-only {np.sum(peer):.2f} s "
               f"(x{cost['effect_cpu_ratio'] or float('nan'):.2f}); null x{cost['null_cpu_ratio'] or float('nan'):.2f}", file=sys.stderr)
     ok = lambda k: [r.get(k) for r in effects if r.get(k) is not None]
     summary = {"level": LEVEL, "conditions_within_level": f"{sum(r['within_level'] for r in null)}/{len(null)}",

@@ -85,6 +85,19 @@ class Screening:
         """χ² gain and coefficients of regressing r0 on ``cols`` (K, p) ⟂ the initial-state columns."""
         return projected_gain(self.r0, self.Q, cols, self.transform)
 
+    def gains(self, cols: list[np.ndarray]) -> list[tuple[float, np.ndarray]]:
+        """:meth:`gain` of each column set, the transform applied to all of them in one call (a
+        whitened screening filters each block once, not once per set); the same numbers, since
+        the transform acts on each column alone."""
+        if self.transform is None or len(cols) < 2:
+            return [self.gain(c) for c in cols]
+        big = self.transform(np.concatenate(cols, axis=1))
+        out, j = [], 0
+        for c in cols:
+            out.append(projected_gain(self.r0, self.Q, big[:, j:j + c.shape[1]].copy()))
+            j += c.shape[1]
+        return out
+
 
 #: augmented parameter names of each candidate (screening columns)
 def candidate_columns(cand: Candidate) -> list[str]:
@@ -242,16 +255,13 @@ def score_candidate(sc: Screening, cand: Candidate, extra_cols: np.ndarray | Non
         stride = 4
         evals: dict[int, tuple[float, np.ndarray]] = {}
 
-        def at(k: int):
-            if k not in evals:
-                evals[k] = sc.gain(_onset_cols(sc, names, offs, k * dt))
-            return evals[k]
+        def at(ks):
+            ks = [k for k in ks if k not in evals]
+            evals.update(zip(ks, sc.gains([_onset_cols(sc, names, offs, k * dt) for k in ks])))
 
-        for k in range(lo, hi, stride):
-            at(k)
+        at(range(lo, hi, stride))
         kc = max(evals, key=lambda k: evals[k][0])
-        for k in range(max(lo, kc - stride), min(hi, kc + stride + 1)):
-            at(k)
+        at(range(max(lo, kc - stride), min(hi, kc + stride + 1)))
         ks = np.array(sorted(evals))
         gains = np.array([evals[k][0] for k in ks])
         profile = (ks * dt, gains)

@@ -63,12 +63,28 @@ def test_filters_are_the_recursions():
 
 
 def test_diagnosis_does_not_import_scipy_signal():
-    """scipy.signal (and the scipy.stats it imports) cost ~0.45 s of CPU at a command's start."""
+    """scipy.signal (and the scipy.stats it imports) cost ~0.45 s of CPU at a command's start; the
+    noise models' filters and the spike scores' binomial tail need neither."""
     code = ("import sys\nimport numpy as np\nfrom semidae.core.diagnose.noise import fit_ar, Prewhitener\n"
             "x = np.random.default_rng(0).normal(size=300)\nx[1:] += 0.8 * x[:-1]\n"
             "m = fit_ar('H_m', [(x, np.ones(300, bool))], 1.0, 1.0, 'auto')\n"
             "assert m.p >= 1, m.p\nm.summary(); m.whiten(x)\n"
             "pw = Prewhitener([(0, 'H_m')], [300], {'H_m': m})\npw.gain_scale_log_moments(np.ones(300))\n"
+            "from semidae.core.learning.robust import _binomial_tail\n_binomial_tail(3, 10, 0.1)\n"
             "print('scipy.signal' in sys.modules, 'scipy.stats' in sys.modules)\n")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.split() == ["False", "False"]
+
+
+def test_binomial_tail_is_scipy_stats_bit_for_bit():
+    """The spike scores' binomial tail without scipy.stats (core/learning/robust.py)."""
+    from scipy import stats
+
+    from semidae.core.learning.robust import _binomial_tail
+
+    rng = np.random.default_rng(11)
+    for _ in range(300):
+        n = int(rng.integers(3, 2000))
+        k = int(rng.integers(1, n + 1))
+        p = float(rng.choice([rng.uniform(1e-4, 0.5), 1.0, 0.05]))
+        assert _binomial_tail(k, n, p) == float(stats.binom.sf(k - 1, n, p))

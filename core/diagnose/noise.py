@@ -386,11 +386,18 @@ class Prewhitener:
         z = rng.standard_normal((SCALE_DRAWS, len(centre)))
         Lc = np.linalg.cholesky(cov + 1e-15 * np.eye(len(centre)))
         k = nm.stride
-        imp = np.zeros((SCALE_PAD * k * 4, SCALE_DRAWS))
-        imp[0] = 1.0
+        n = SCALE_PAD * k * 4
         phis = np.stack([_stationary(centre + Lc @ zz) for zz in z], axis=1)
-        psi = (arfilter.arma(np.concatenate([[1.0], -nm.phi]), phis, imp, k) if nm.p else
-               arfilter.ar(phis, imp, k)).T.copy()
+        if nm.p == 0 and len(phis) == 1:  # AR(1) from a white Â: ψ_{jk} = φ^j, by repeated products as the recursion
+            psi = np.zeros((SCALE_DRAWS, n))
+            f = np.ones((n // k, SCALE_DRAWS))
+            f[1:] = phis[0]
+            psi[:, ::k] = np.cumprod(f, axis=0).T
+        else:
+            imp = np.zeros((n, SCALE_DRAWS))
+            imp[0] = 1.0
+            psi = (arfilter.arma(np.concatenate([[1.0], -nm.phi]), phis, imp, k) if nm.p else
+                   arfilter.ar(phis, imp, k)).T.copy()
         cache[c] = out = (phis, np.array([float(row @ row) for row in psi]))
         return out
 

@@ -90,10 +90,18 @@ def _scores(r: np.ndarray, sw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _binomial_tail(k: int, n: int, p: float) -> float:
-    """P(X >= k) for X ~ Binomial(n, p) (scipy.stats imported here: ~1 s at start-up, rarely needed)."""
-    from scipy import stats
+    """P(X >= k) for X ~ Binomial(n, p), 1 ≤ k ≤ n, 0 ≤ p ≤ 1.
 
-    return float(stats.binom.sf(k - 1, n, p))
+    ``scipy.stats.binom.sf(k − 1, n, p)`` evaluates the ufunc ``scipy.special._ufuncs._binom_sf``
+    (Boost's binomial, scipy 1.17); called directly, the same bits without importing scipy.stats
+    (~0.6 s of CPU at a command's start, paid by a diagnosis whose spikes sit after control switches)."""
+    try:
+        from scipy.special._ufuncs import _binom_sf
+    except ImportError:  # another SciPy's layout: the public route
+        from scipy import stats
+
+        return float(stats.binom.sf(k - 1, n, p))
+    return float(_binom_sf(float(k - 1), n, p))
 
 
 def huber_weight(z: np.ndarray) -> np.ndarray:

@@ -21,6 +21,8 @@ from semidae.core.data.model_truth import random_steps, recording
 from semidae.core.diagnose import hypotheses as hy
 from semidae.core.diagnose.model_diagnosis import diagnose_model
 from semidae.core.diagnose.model_neural import _straightened
+from semidae.core.interfaces.cli import main
+from semidae.core.interfaces.cli_model import read_model_recording
 from semidae.core.models import model_edit as me
 from semidae.core.models.model_builder import build_file_model, load_model
 
@@ -84,3 +86,25 @@ def test_laminar_friction_is_named_in_the_pipe_equation_as_a_term_linear_in_the_
     a1 = params["delta_pipe_a1"]
     assert a1["std"] is not None and abs(a1["value"] + 100.0) < 3 * a1["std"], a1
     assert rep["fit"]["holdout_summary"]["improves"]
+
+
+@pytest.mark.slow
+def test_with_the_drain_sensor_slow_the_law_is_still_sought_where_it_is_written(tmp_path):
+    """The blind check's recording (synth seed 21 on tests/support/pipe_inflow.csv): the drain
+    tank's sensor at 1/5 of the rate, 5 % of the cells lost. The selection (the friction constant,
+    a bias and a scale of the feed tank's sensor) left the whitened residual failing the whiteness
+    test at 1.6× its threshold; the neural step ran only beyond 3× and the diagnosis stopped there
+    (holdout 1.27 σ). It now runs on any remaining rejection and names the pipe law's missing term."""
+    paths = {k: tmp_path / f"{k}.csv" for k in ("est", "hold")}
+    support = PIPE.parent
+    assert main(["synth", "--model", str(support / "pipe_truth.toml"), "--controls", str(support / "pipe_inflow.csv"),
+                 "--slow", "h2_meas_m:5", "--drop-fraction", "0.05", "--seed", "21", "--out", str(paths["est"])]) == 0
+    assert main(["synth", "--model", str(support / "pipe_truth.toml"), "--controls",
+                 str(support / "pipe_inflow_hold.csv"), "--seed", "22", "--out", str(paths["hold"])]) == 0
+    fm = load_model(PIPE)
+    rep = diagnose_model(fm, [read_model_recording(fm, str(paths["est"]), "REC.csv")],
+                         [read_model_recording(fm, str(paths["hold"]), "--holdout")])
+    assert [e["effect"] for e in rep["explanation"]] == ["formula:pipe"], rep["selection_path"]
+    a1 = rep["explanation"][0]["parameters"]["delta_pipe_a1"]
+    assert a1["std"] is not None and abs(a1["value"] + 100.0) < 3 * a1["std"], a1
+    assert rep["fit"]["holdout_summary"]["rms_noise_units_corrected"] < 1.1

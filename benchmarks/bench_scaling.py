@@ -20,14 +20,27 @@ results of both are compared (trajectories are independent: they must agree bit 
 of a 2-thread run: each thread's trajectories, Newton iterations, CPU and wall seconds, with
 the speed-up that split allows on a quiet machine (one-thread CPU over the busier thread's CPU).
 
-    python benchmarks/bench_scaling.py [--quick] [--cores-only] [--rounds K]
+Paging: the long end's extra cost was the kernel's, not the loop's — a 100,000-sample RTRL pass
+writes ~90 MB of fresh memory, which NumPy advises into 2 MiB huge pages, and a fresh huge page
+cost 2-4 ms of system time here (:mod:`semidae.core.common.buffers`). ``paging`` runs fresh
+processes alternately with NumPy's advice ("advised", as before) and with the simulation's
+outputs in ordinary pages ("withdrawn", now); each warms up with a plain pass and then times
+``--paging-passes`` RTRL passes at h = 0.8 ms, each pass's result alive while the next runs (as in
+the curve's medians and a training loop's trial against its current point): CPU (user + system)
+and system µs per sample per pass, and the median of each process's passes.
+
+    python benchmarks/bench_scaling.py [--quick] [--cores-only] [--paging-only] [--rounds K]
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
+import resource
 import statistics
+import subprocess
+import sys
 import time
 import tracemalloc
 
@@ -174,20 +187,76 @@ def cores(model, setup, sel, batch, steps, rounds) -> dict:
     return out
 
 
+def paging_pass(samples: int, passes: int, advised: bool) -> dict:
+    """In this (fresh) process: ``passes`` RTRL passes of ``samples`` steps at the fixed h, after a
+    plain warm-up; per pass CPU and system µs per sample (``advised``: NumPy's huge-page advice
+    kept on the outputs, as before :mod:`semidae.core.common.buffers`)."""
+    from semidae.core.common import buffers
+
+    if advised:
+        buffers._MADVISE[:] = [None]  # output_array is then np.empty: NumPy's advice stays
+    model, setup, sel = _model()
+    h = SPAN_S / 100000
+    alpha = random_steps(samples, seed=1, dt_s=h)[None, :, None] * DEG
+    kw = dict(t0=setup.t0_s, h=h, stages=setup.stages, form=setup.form)
+    simulate(model, alpha, setup.y0, **kw)
+    out, cpu, sys_ = None, [], []
+    for _ in range(passes):
+        r0 = resource.getrusage(resource.RUSAGE_SELF)
+        out = simulate(model, alpha, setup.y0, parameters=sel, **kw)  # noqa: F841 - alive during the next
+        r1 = resource.getrusage(resource.RUSAGE_SELF)
+        cpu.append(1e6 * (r1.ru_utime - r0.ru_utime + r1.ru_stime - r0.ru_stime) / (samples + 1))
+        sys_.append(1e6 * (r1.ru_stime - r0.ru_stime) / (samples + 1))
+    return {"cpu_us_per_sample": cpu, "system_us_per_sample": sys_, "median": statistics.median(cpu)}
+
+
+def paging(samples: int, passes: int, rounds: int) -> dict:
+    """Fresh processes, "advised" and "withdrawn" alternated (the order swapped every round):
+    per side the processes' medians, their median, and the load beside each round."""
+    sides = {"advised": [], "withdrawn": []}
+    loads = []
+    for r in range(rounds):
+        loads.append(os.getloadavg()[0])
+        for side in (("advised", "withdrawn") if r % 2 == 0 else ("withdrawn", "advised")):
+            cmd = [sys.executable, __file__, "--paging-child", side, "--paging-samples", str(samples),
+                   "--paging-passes", str(passes)]
+            done = subprocess.run(cmd, capture_output=True, text=True, check=True)
+            sides[side].append(json.loads(done.stdout.strip().splitlines()[-1]))
+    out = {side: {"median_cpu_us_per_sample": statistics.median(p["median"] for p in runs), "processes": runs}
+           for side, runs in sides.items()}
+    out.update(samples=samples + 1, passes=passes, loadavg_1min=loads,
+               withdrawn_over_advised=out["withdrawn"]["median_cpu_us_per_sample"]
+               / out["advised"]["median_cpu_us_per_sample"])
+    return out
+
+
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="400 and 4,000 samples, a batch of 8, one round")
     ap.add_argument("--cores-only", action="store_true", help="only the 1-vs-2-thread batch (no length curve)")
     ap.add_argument("--rounds", type=int, default=None, help="rounds of the 1/2-thread alternation (default 9)")
+    ap.add_argument("--paging-only", action="store_true", help="only the advised/withdrawn paging comparison")
+    ap.add_argument("--paging-rounds", type=int, default=None, help="process pairs of the paging comparison (default 5)")
+    ap.add_argument("--paging-samples", type=int, default=None, help=argparse.SUPPRESS)
+    ap.add_argument("--paging-passes", type=int, default=3, help=argparse.SUPPRESS)
+    ap.add_argument("--paging-child", choices=("advised", "withdrawn"), help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     quick = args.quick
+    if args.paging_child:
+        res = paging_pass(args.paging_samples, args.paging_passes, args.paging_child == "advised")
+        print(json.dumps(res))
+        return res
+    only = args.cores_only or args.paging_only
     model, setup, sel = _model()
     lengths = (400, 4000) if quick else (400, 4000, 40000, 100000)
-    curve = [] if args.cores_only else length_curve(model, setup, sel, lengths, 1 if quick else 3)
+    curve = [] if only else length_curve(model, setup, sel, lengths, 1 if quick else 5)
     fixed_h = SPAN_S / lengths[-1]
-    curve_h = [] if args.cores_only else length_curve(model, setup, sel, lengths, 1 if quick else 3, fixed_h)
+    curve_h = [] if only else length_curve(model, setup, sel, lengths, 1 if quick else 5, fixed_h)
     rounds = args.rounds or (1 if quick else 9)
-    batch = cores(model, setup, sel, 8 if quick else 64, 60 if quick else 400, rounds)
+    batch = {} if args.paging_only else cores(model, setup, sel, 8 if quick else 64, 60 if quick else 400, rounds)
+    pages = None if args.cores_only else paging(args.paging_samples or (40000 if quick else 100000),
+                                                1 if quick else args.paging_passes,
+                                                args.paging_rounds or (1 if quick else 5))
     result = {
         "benchmark": "scaling",
         "issue": 14,
@@ -204,6 +273,7 @@ def main(argv=None) -> dict:
                                         "rtrl_cpu_us_per_sample", "plain_cpu_us_per_newton_iteration",
                                         "rtrl_cpu_us_per_newton_iteration")} if curve else None,
         "cores": batch,
+        "paging": pages,
         "targets": {"per_sample_spread": "<= 1.2", "cores.*.speedup": ">= 1.7 (batch of 64, 2 cores)"},
         "usable_cores": native.threads() if "SEMIDAE_THREADS" not in os.environ else None,
         "machine": machine(),

@@ -13,6 +13,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from semidae.core.common.buffers import output_array
 from semidae.core.common.progress import Progress
 from semidae.core.flayer import native
 from semidae.core.numerics.dae import ParameterSelection
@@ -238,8 +239,8 @@ def simulate(
         z[:, 0] = model.solve_algebraic(times[:, 0], y0, u[:, 0], z0_guess, step=0)
         counters.algebraic_solves += 1
 
-    y = np.empty((B, N + 1, n))
-    z = np.empty((B, N + 1, m))
+    y = output_array((B, N + 1, n))
+    z = output_array((B, N + 1, m))
     y[:, 0] = y0
     if compiled:  # the C loop solves the consistent start from the model's guess (a call's fixed cost)
         z[:, 0] = model.algebraic_guess(times[:, 0], y0, u[:, 0], z0_guess, step=0)
@@ -250,8 +251,10 @@ def simulate(
     dy = dz = None
     if use_sens:
         P = selection.size + len(initial_state_parameters)
-        dy = np.zeros((B, N + 1, n, P))
-        dz = np.zeros((B, N + 1, m, P))
+        # every row after the first is written by the loop (either path), dz's first row too
+        dy = output_array((B, N + 1, n, P))
+        dz = output_array((B, N + 1, m, P))
+        dy[:, 0] = 0.0
         for k, i in enumerate(initial_state_parameters):
             dy[:, 0, i, selection.size + k] = 1.0
 

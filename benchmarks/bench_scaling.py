@@ -236,7 +236,7 @@ def main(argv=None) -> dict:
     ap.add_argument("--cores-only", action="store_true", help="only the 1-vs-2-thread batch (no length curve)")
     ap.add_argument("--rounds", type=int, default=None, help="rounds of the 1/2-thread alternation (default 9)")
     ap.add_argument("--paging-only", action="store_true", help="only the advised/withdrawn paging comparison")
-    ap.add_argument("--paging-rounds", type=int, default=None, help="process pairs of the paging comparison (default 5)")
+    ap.add_argument("--paging-rounds", type=int, default=None, help="process pairs of the paging comparison (default 5; 0: none)")
     ap.add_argument("--paging-samples", type=int, default=None, help=argparse.SUPPRESS)
     ap.add_argument("--paging-passes", type=int, default=3, help=argparse.SUPPRESS)
     ap.add_argument("--paging-child", choices=("advised", "withdrawn"), help=argparse.SUPPRESS)
@@ -254,9 +254,9 @@ def main(argv=None) -> dict:
     curve_h = [] if only else length_curve(model, setup, sel, lengths, 1 if quick else 5, fixed_h)
     rounds = args.rounds or (1 if quick else 9)
     batch = {} if args.paging_only else cores(model, setup, sel, 8 if quick else 64, 60 if quick else 400, rounds)
-    pages = None if args.cores_only else paging(args.paging_samples or (40000 if quick else 100000),
-                                                1 if quick else args.paging_passes,
-                                                args.paging_rounds or (1 if quick else 5))
+    paging_rounds = args.paging_rounds if args.paging_rounds is not None else (1 if quick else 5)
+    pages = None if args.cores_only or paging_rounds == 0 else paging(
+        args.paging_samples or (40000 if quick else 100000), 1 if quick else args.paging_passes, paging_rounds)
     result = {
         "benchmark": "scaling",
         "issue": 14,

@@ -19,8 +19,20 @@ the share of |z| ≤ 2 (95 % when right; its binomial 99 % interval printed), wi
 (the output-error correction for coloured residuals, :meth:`semidae.core.diagnose.model_fit.HypFit.std`)
 and with ``white`` (the Fisher σ that assumes white residuals) on the same recordings.
 
+**The choice between hypotheses under coloured noise** (``--selection``): the output-error
+iteration of :func:`semidae.core.diagnose.model_diagnosis.output_error_selection` (the plain BIC
+first, then the BIC on residuals prewhitened by the noise models of the selected correction's
+residual, until the selection repeats) against its round 0 alone (the plain BIC, what there was
+before), on the same recordings with AR(1) noise of ρ :data:`COVERAGE_RHO`,
+``--selection-recordings`` seeds (default 20). (a) The heater with h = :data:`SELECTION_H` W/K
+(nominal 2), diagnosed with ``auto`` and a holdout recording: the first hypothesis named, any
+named after it (extra), h within 3σ, the holdout error. (b) Nulls with the selection forced
+(``force_selection=True``: the choice made although no test rejects): a seed counts when any
+hypothesis is accepted.
+
 Usage: python benchmarks/bench_diagnose_model_calibration.py [--quick] [--recordings N]
        [--peer-recordings N] [--conditions NAME ...] [--coverage] [--coverage-recordings N] [--no-null]
+       [--selection] [--selection-recordings N]
 Prints a table on stderr and one JSON line on stdout.
 """
 
@@ -45,14 +57,17 @@ MODEL = ROOT / "tests" / "support" / "heater.toml"
 CONDITIONS = {"white": (0.0, 0.0), "ar1_0.3": (0.3, 0.0), "ar1_0.7": (0.7, 0.0), "ar1_0.9": (0.9, 0.0),
               "spikes_1pct": (0.0, 0.01)}
 STEPS, HOLD = 400, 30
-#: lag-1 correlation of the AR(1) noise of the σ-coverage recordings
+#: lag-1 correlation of the AR(1) noise of the σ-coverage recordings (and of ``--selection``'s)
 COVERAGE_RHO = 0.7
+#: the heat transfer coefficient of ``--selection``'s effect truth (W/K; nominal 2)
+SELECTION_H = 2.4
 
 
-def null_recording(fm, rho: float, spikes: float, seed: int):
-    """A null recording of the heater with AR(1) noise (marginal σ the file's) and spikes."""
+def null_recording(fm, rho: float, spikes: float, seed: int, truth=None):
+    """A null recording of the heater with AR(1) noise (marginal σ the file's) and spikes
+    (``truth``: another model file to record instead of the nominal)."""
     u = random_steps(fm, STEPS, seed, hold=HOLD)
-    rec = recording(fm.spec, fm, u, seed, f"null{seed}", noise=0.0)
+    rec = recording(fm.spec if truth is None else truth, fm, u, seed, f"null{seed}", noise=0.0)
     rng = np.random.default_rng(seed + 90001)
     injected = 0
     for c, sigma in fm.sigma.items():
@@ -117,6 +132,72 @@ def coverage(fm, n: int) -> dict:
     return {"truth": f"the nominal heater, h = {h_true:g} W/K calibrated (--calibrate h)", "rho": COVERAGE_RHO, **out}
 
 
+class _PlainBIC:
+    """Within the block, the output-error iteration stops at its round 0: the plain BIC's choice."""
+
+    def __enter__(self):
+        from semidae.core.diagnose import model_diagnosis
+
+        self.saved, model_diagnosis.OE_ROUNDS = model_diagnosis.OE_ROUNDS, 1
+
+    def __exit__(self, *exc):
+        from semidae.core.diagnose import model_diagnosis
+
+        model_diagnosis.OE_ROUNDS = self.saved
+
+
+def _diagnosed(label: str, fm, rec, hold, **kw) -> dict:
+    if label == "plain":
+        with _PlainBIC():
+            return diagnose_model(fm, [rec], [hold], noise_model="auto", **kw)
+    return diagnose_model(fm, [rec], [hold], noise_model="auto", **kw)
+
+
+def selection(fm, n: int) -> dict:
+    """``--selection`` (module docstring): the effect truth and the forced selection on nulls."""
+    from semidae.core.models import model_edit as me
+
+    truth = me.set_constants(fm.spec, {"h": SELECTION_H})
+    labels = ("iterated", "plain")
+    effect = {lab: [] for lab in labels}
+    for k in range(n):
+        rec = null_recording(fm, COVERAGE_RHO, 0.0, 5000 + k, truth)[0]
+        hold = null_recording(fm, COVERAGE_RHO, 0.0, 5500 + k, truth)[0]
+        for lab in labels:
+            rep = _diagnosed(lab, fm, rec, hold)
+            named = [e["effect"] for e in rep["explanation"]]
+            first = rep["explanation"][0] if rep["explanation"] else None
+            p = first["parameters"].get("h") if first else None
+            oe = rep["noise"]["output_error"]
+            effect[lab].append({"detected": bool(rep["mismatch_detected"]), "named": named,
+                                "h": None if p is None else p["value"], "h_std": None if p is None else p["std"],
+                                "h_within_3_sigma": bool(p and p["std"] and abs(p["value"] - SELECTION_H) < 3 * p["std"]),
+                                "holdout_corrected_sigma": (rep["fit"]["holdout_summary"] or {}).get("rms_noise_units_corrected"),
+                                "rounds": None if oe is None else [r["selected"] for r in oe["rounds"]]})
+    nulls = {lab: [] for lab in labels}
+    for k in range(n):
+        rec = null_recording(fm, COVERAGE_RHO, 0.0, 6000 + k)[0]
+        hold = null_recording(fm, COVERAGE_RHO, 0.0, 6500 + k)[0]
+        for lab in labels:
+            rep = _diagnosed(lab, fm, rec, hold, force_selection=True)
+            oe = rep["noise"]["output_error"]
+            nulls[lab].append({"accepted": [e["effect"] for e in rep["explanation"]],
+                               "rounds": None if oe is None else [r["selected"] for r in oe["rounds"]]})
+
+    def summary(rows):
+        hs = [r["holdout_corrected_sigma"] for r in rows if r["holdout_corrected_sigma"] is not None]
+        return {"detected": f"{sum(r['detected'] for r in rows)}/{len(rows)}",
+                "first_constant_h": f"{sum(bool(r['named']) and r['named'][0] == 'constant:h' for r in rows)}/{len(rows)}",
+                "extra_hypotheses": f"{sum(len(r['named']) > 1 for r in rows)}/{len(rows)}",
+                "h_within_3_sigma": f"{sum(r['h_within_3_sigma'] for r in rows)}/{len(rows)}",
+                "holdout_corrected_median_sigma": float(np.median(hs)) if hs else None}
+
+    return {"rho": COVERAGE_RHO, "effect_truth": f"h = {SELECTION_H} W/K (nominal 2)", "recordings": n,
+            "effect": {lab: {**summary(rows), "runs": rows} for lab, rows in effect.items()},
+            "null_forced_selection": {lab: {"accepted": f"{sum(bool(r['accepted']) for r in rows)}/{n}", "runs": rows}
+                                      for lab, rows in nulls.items()}}
+
+
 def stats_binom_interval(n: int, p: float = 0.9545, q: float = 0.99) -> tuple[int, int]:
     """The central ``q`` interval of Binomial(n, p): the count of |z| ≤ 2 a calibrated σ gives."""
     from scipy import stats
@@ -133,6 +214,8 @@ def main(argv=None) -> int:
     ap.add_argument("--coverage", action="store_true", help="the parameter σ under AR(1) noise (see above)")
     ap.add_argument("--coverage-recordings", type=int, default=20)
     ap.add_argument("--no-null", action="store_true")
+    ap.add_argument("--selection", action="store_true", help="the choice between hypotheses under AR(1) noise (see above)")
+    ap.add_argument("--selection-recordings", type=int, default=20)
     a = ap.parse_args(argv)
     n = a.recordings or (2 if a.quick else 50)
     peer = a.peer_recordings if a.peer_recordings is not None else min(n, 1 if a.quick else 10)
@@ -157,13 +240,22 @@ def main(argv=None) -> int:
             print(f"coverage {mode:5s}: h with a σ {c['with_sigma']}/{c['recordings']}, RMS z "
                   f"{c['rms_z'] if c['rms_z'] is None else round(c['rms_z'], 2)}, |z| <= 2: {c['within_2_sigma']} "
                   f"(calibrated: {c['coverage_99pct_interval_if_calibrated']} of that many, 99 %)", file=sys.stderr)
+    sel = None
+    if a.selection:
+        sel = selection(fm, 2 if a.quick else a.selection_recordings)
+        for lab, d in sel["effect"].items():
+            print(f"selection {lab:8s}, h = {SELECTION_H}: detected {d['detected']}, first constant:h "
+                  f"{d['first_constant_h']}, extra hypotheses {d['extra_hypotheses']}, h within 3σ {d['h_within_3_sigma']}, "
+                  f"median corrected holdout {d['holdout_corrected_median_sigma']}", file=sys.stderr)
+        for lab, d in sel["null_forced_selection"].items():
+            print(f"selection {lab:8s}, forced on nulls: a hypothesis accepted {d['accepted']}", file=sys.stderr)
     emit({"benchmark": "diagnose_model_calibration", "issue": 13, "model": "tests/support/heater.toml",
           "quick": a.quick, "level": LEVEL,
           "summary": {"conditions_within_level": f"{sum(r['within_level'] for r in rows)}/{len(rows)}",
                       "alarms": {r["condition"]: f"{r['alarms']}/{r['recordings']}" for r in rows},
                       "white_only_alarms": {r["condition"]: f"{r['white_only_alarms']}/{r['white_only_recordings']}"
                                             for r in rows if "white_only_alarms" in r}},
-          "null": rows, "coverage": cov, "wall_s": time.perf_counter() - t0})
+          "null": rows, "coverage": cov, "selection": sel, "wall_s": time.perf_counter() - t0})
     return 0
 
 

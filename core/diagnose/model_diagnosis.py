@@ -40,7 +40,7 @@ model-file content, fitted constants, weights and initial state).
 from __future__ import annotations
 
 import time
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from typing import Sequence
 
 import numpy as np
@@ -74,6 +74,8 @@ N_ONSETS = 12
 #: the channel keeps a white noise model under ``auto``/``ar``: AR(1) sensor noise reaches it only
 #: for a lag-1 correlation above ~0.985 (at ρ = 0.9 the ratio is 3.8)
 MODEL_ERROR_RMS = 10.0
+#: most rounds of the output-error iteration of the choice among hypotheses (round 0 the plain BIC's)
+OE_ROUNDS = 3
 
 
 def _channels(fm: FileModel, recording) -> list[str]:
@@ -186,7 +188,10 @@ def robust_nominal(setting: Setting, nominal: HypFit, robust: str) -> tuple[HypF
 def noise_of(setting: Setting, nominal: HypFit, info: dict, mode: str, listed: list[dict]) -> Prewhitener:
     """Per-channel AR(p) noise models of the nominal residual with the screening's hypothesis
     columns and nuisance basis removed (:func:`semidae.core.diagnose.noise.noise_models`, as for the
-    vehicle), and their prewhitening; outliers (``listed``) are left out."""
+    vehicle), and their prewhitening; outliers (``listed``) are left out. ``nominal`` may be any fit
+    (the output-error iteration passes a selected correction). A channel whose residual RMS exceeds
+    :data:`MODEL_ERROR_RMS` noise σ keeps a white model; the returned Prewhitener's ``kept_white``
+    is {channel: that RMS} of those channels."""
     recs = nominal.objective.recordings
     rows = [(i, c) for i, r in enumerate(recs) for c in sorted(r.observed)]
     n_rows = [len(recs[i].observed[c]) for i, c in rows]
@@ -218,7 +223,9 @@ def noise_of(setting: Setting, nominal: HypFit, info: dict, mode: str, listed: l
     if loud and mode != "white":
         white = noise_models(r, rows, n_rows, dts, nominal.objective.sigma, "white", explain, mask, present, strides)
         models = {c: white[c] if c in loud else m for c, m in models.items()}
-    return Prewhitener(rows, n_rows, models, mask, present, mode)
+    pw = Prewhitener(rows, n_rows, models, mask, present, mode)
+    pw.kept_white = {c: rms[c] for c in sorted(loud)} if mode != "white" else {}
+    return pw
 
 
 def _calibrated_std(f: HypFit, calibrate: Sequence[str]) -> dict:
@@ -571,10 +578,138 @@ def _predicted(f: HypFit, rec: Recorded) -> dict:
 
 
 # ------------------------------------------------------------------------------ the pipeline
+@dataclass
+class Choice:
+    """One round's selection (:func:`choose`): the singles (best first), the selected fit or None,
+    the path, the neural step's rows, the whiteness after correction (under ``pw``), the neural
+    fit if kept, the drivers located again at the selection, and the noise model of the tests."""
+
+    singles: list
+    best: HypFit | None
+    path: list
+    neural_rows: list
+    rest: dict
+    neural: HypFit | None
+    relocated: dict | None
+    pw: Prewhitener
+
+    @property
+    def key(self) -> str:
+        return self.best.key if self.best is not None else "nominal"
+
+
+def choose(setting: Setting, fm: FileModel, nominal: HypFit, nominal_fm: FileModel, hyps, scores, grid,
+           located: dict, pw: Prewhitener, *, max_effects: int, min_dbic: float, budget_s: float,
+           say: Progress = silent) -> Choice:
+    """Forward selection, neural step, backward step: the choice under the BIC of ``setting``
+    (plain χ², or prewhitened when :attr:`Setting.whiten` is set); ``pw`` the noise model of the
+    whiteness tests that call for the neural step."""
+    singles, best, path = select(setting, nominal, hyps, scores, grid, max_effects=max_effects,
+                                 min_dbic=min_dbic, budget_s=budget_s, say=say)
+    neural_rows, neural, relocated = [], None, None
+    rest = whiteness(best or nominal, pw)
+    if best is None or _far_from_white(rest) or (not pw.identity and _far_from_white_plain(whiteness(best or nominal))):
+        # the second: structure only the noise model calls noise (it was fitted to a residual that
+        # may hold model error, so a function no hypothesis has is partly absorbed as colour)
+        if best is not None:  # drivers ranked again at the selection: a candidate set beside the nominal's
+            say(0.78, "locating again at the selected fit")
+            relocated = {**_locate(nominal_fm, best, hyps, scores), "at": best.key}
+        neural, neural_rows = neural_step(setting, fm, nominal, best, located, min_dbic, say, relocated)
+        if neural is not None:
+            best = neural
+            rest = whiteness(best, pw)
+    if best is not None and best is not neural and len(best.terms) > 1:
+        # the backward step the neural step takes when it is accepted (drop_terms): a term
+        # chosen early can be made superfluous by a later one
+        best = drop_terms(setting, best, path)
+        rest = whiteness(best, pw)
+    return Choice(singles, best, path, neural_rows, rest, neural, relocated, pw)
+
+
+def _coloured(pw: Prewhitener) -> bool:
+    return any(m.p > 0 for m in pw.models.values())
+
+
+def output_error_selection(setting: Setting, fm: FileModel, nominal: HypFit, nominal_fm: FileModel, hyps, scores,
+                           grid, located: dict, pw: Prewhitener, info: dict, mode: str, listed: list[dict], *,
+                           max_effects: int = 3, min_dbic: float = MIN_DBIC, budget_s: float = 120.0,
+                           say: Progress = silent) -> tuple[Choice, dict | None]:
+    """The choice among hypotheses with a noise model that the model error does not inflate: an
+    output-error iteration (docs/diagnosis-any-model.md).
+
+    Round 0 is the plain BIC's choice (:func:`choose`). Then each channel's noise model is
+    estimated again from the residual of the *selected* correction (:func:`noise_of`, the nominal's
+    estimator with the loud-channel rule), and the choice is made again with the BIC on residuals
+    prewhitened by those models — the same models for every hypothesis, nominal included
+    (:attr:`HypFit.evidence_chi2`); repeated until the selection repeats, at most
+    :data:`OE_ROUNDS` rounds. A re-estimate that is white on every channel makes the whitened BIC
+    the plain one up to scale: the plain choice stands. Under a white noise model (``white``, or
+    ``auto`` choosing white with no channel kept white by the loud-channel rule) round 0 is the
+    answer and nothing else runs.
+
+    The nominal's own noise model cannot serve: its residual holds the model error, and an AR
+    model takes a missing function for colour (the heater's missing bump in T': AR(3) with lag-1
+    0.91, whitening by it removed the very structure the neural term explains). The residual of a
+    selected correction holds less of it; a hypothesis that only explains noise colour (a
+    constant following an AR(1) ρ = 0.7 wander) leaves that residual's colour in place, and the
+    whitened BIC then rejects it.
+
+    Returns (the choice, the rounds for report.json's ``noise.output_error`` or None when the
+    iteration did not run). ``setting.whiten``/``noise`` and ``nominal.whiten``/``noise`` are left
+    at the chosen round's."""
+    ch = choose(setting, fm, nominal, nominal_fm, hyps, scores, grid, located, pw, max_effects=max_effects,
+                min_dbic=min_dbic, budget_s=budget_s, say=say)
+    if mode == "white" or not (_coloured(pw) or pw.kept_white):
+        return ch, None
+    rounds = [{"round": 0, "criterion": "plain BIC (χ² in noise units)", "selected": ch.key, "noise_models": None}]
+
+    def estimate(f: HypFit | None) -> tuple[Prewhitener, dict]:
+        pw_f = noise_of(setting, f or nominal, info, mode, listed)
+        return pw_f, {"estimated_from": f.key if f is not None else "nominal",
+                      "channels": {c: m.summary() for c, m in pw_f.models.items()},
+                      "kept_white": dict(pw_f.kept_white)}
+
+    for k in range(1, OE_ROUNDS):
+        say(0.8, f"output-error round {k}: noise models of the residual of {ch.key}")
+        pw_k, est = estimate(ch.best)
+        rounds[-1]["noise_after"] = est
+        criterion = pw_k if _coloured(pw_k) else None
+        if criterion is None and setting.whiten is None:  # the plain BIC again: the selection repeats
+            break
+        setting.whiten = nominal.whiten = criterion
+        setting.noise = pw_k.models
+        new = choose(setting, fm, nominal, nominal_fm, hyps, scores, grid, located, criterion or pw,
+                     max_effects=max_effects, min_dbic=min_dbic, budget_s=budget_s, say=say)
+        rounds.append({"round": k, "criterion": ("BIC on residuals prewhitened by the noise models estimated from "
+                                                 f"the residual of {ch.key}, the same for every hypothesis"
+                                                 if criterion is not None else "plain BIC (that noise model white)"),
+                       "selected": new.key, "noise_models": est})
+        repeated, ch = new.key == ch.key, new
+        if repeated:
+            break
+    last = rounds[-1]
+    if "noise_after" not in last:  # the noise model of the kept selection's own residual (its σ)
+        pw_k, last["noise_after"] = estimate(ch.best)
+    setting.noise = pw_k.models
+    if ch.best is not None:
+        ch.best.noise = pw_k.models
+    repeated = len(rounds) > 1 and rounds[-1]["selected"] == rounds[-2]["selected"] or (
+        setting.whiten is None and not _coloured(pw_k))
+    return ch, {"rounds": rounds, "chosen_round": next(r["round"] for r in rounds if r["selected"] == ch.key),
+                "kept_round": last["round"], "repeated": bool(repeated), "noise_of_selection": last["noise_after"],
+                "note": "the choice among hypotheses: round 0 by the plain BIC; then each channel's noise model "
+                        "estimated again from the residual of the selected correction and the choice made again by "
+                        "the BIC on residuals prewhitened by those models (the same for every hypothesis), until the "
+                        f"selection repeats (at most {OE_ROUNDS} rounds; repeated false: it had not). chosen_round: "
+                        "the first round that selected what was kept; noise_of_selection: the noise models of the "
+                        "kept selection's residual, those of its parameter σ"}
+
+
 def diagnose_model(fm: FileModel, recordings: Sequence, holdouts: Sequence = (), test: Sequence = (), *,
                    calibrate: Sequence[str] = (), sigma: str | dict = "data", exclude: Sequence[str] = (),
                    max_effects: int = 3, min_dbic: float = MIN_DBIC, budget_s: float = 120.0,
-                   progress: Progress | None = None, noise_model: str = "auto", robust: str = "huber") -> dict:
+                   progress: Progress | None = None, noise_model: str = "auto", robust: str = "huber",
+                   force_selection: bool = False) -> dict:
     """Diagnose the mismatch between a model file and recordings (see the module docstring).
 
     Parameters
@@ -589,6 +724,8 @@ def diagnose_model(fm: FileModel, recordings: Sequence, holdouts: Sequence = (),
         :mod:`semidae.core.diagnose.noise`, as for the vehicle (the tests on whitened residuals)
     robust : ``huber`` (spikes found by the training's score, down-weighted in every fit, listed,
         left out of the tests) or ``none``
+    force_selection : make the choice among hypotheses even when no test rejects (calibration
+        studies: what the choice would accept on a null recording; the verdict stays the tests')
 
     Returns
     -------
@@ -653,28 +790,14 @@ def diagnose_model(fm: FileModel, recordings: Sequence, holdouts: Sequence = (),
     located = _locate(nominal_fm, nominal, hyps, scores)
     relocated = None
     singles, best, path, neural_rows, rest, neural = [], None, [], [], None, None
-    if detected:
+    oe = None
+    if detected or force_selection:
         say(0.3, "fitting hypotheses")
-        singles, best, path = select(setting, nominal, hyps, scores, grid, max_effects=max_effects,
-                                     min_dbic=min_dbic, budget_s=budget_s, say=say)
-        rest = whiteness(best or nominal, pw)
-        if best is None or _far_from_white(rest) or (not pw.identity and _far_from_white_plain(whiteness(best or nominal))):
-            # the second: structure only the noise model calls noise (it was fitted to the nominal
-            # residual, so a function no hypothesis has is partly absorbed as colour). The choice
-            # stays the plain BIC's, as in the forward selection: refitting an AR model to each
-            # hypothesis' residual lets a slow AR(3) pass for the missing function here
-            if best is not None:  # drivers ranked again at the selection: a candidate set beside the nominal's
-                say(0.78, "locating again at the selected fit")
-                relocated = {**_locate(nominal_fm, best, hyps, scores), "at": best.key}
-            neural, neural_rows = neural_step(setting, fm, nominal, best, located, min_dbic, say, relocated)
-            if neural is not None:
-                best = neural
-                rest = whiteness(best, pw)
-        if best is not None and best is not neural and len(best.terms) > 1:
-            # the backward step the neural step takes when it is accepted (drop_terms): a term
-            # chosen early can be made superfluous by a later one
-            best = drop_terms(setting, best, path)
-            rest = whiteness(best, pw)
+        ch, oe = output_error_selection(setting, fm, nominal, nominal_fm, hyps, scores, grid, located, pw, info,
+                                        noise_model, outlier_list, max_effects=max_effects, min_dbic=min_dbic,
+                                        budget_s=budget_s, say=say)
+        singles, best, path, neural_rows, rest, neural, relocated = (ch.singles, ch.best, ch.path, ch.neural_rows,
+                                                                      ch.rest, ch.neural, ch.relocated)
     final = best or nominal
     final.profile["_setting"] = setting
     formula = None
@@ -702,7 +825,7 @@ def diagnose_model(fm: FileModel, recordings: Sequence, holdouts: Sequence = (),
         hold_recs = hold
     # the chosen hypothesis refitted on every estimation sample (only choice was made on 3/4)
     if split:
-        full = Setting(spec, recs, sig, calibrate, noise=setting.noise)
+        full = Setting(spec, recs, sig, calibrate, noise=pw.models)
         nominal_full = fit_terms(full, [], nominal, max_iterations=30) or nominal
         final_full = fit_terms(full, final.terms, final, max_iterations=30) if best is not None else nominal_full
         final_full = final_full or final
@@ -711,6 +834,8 @@ def diagnose_model(fm: FileModel, recordings: Sequence, holdouts: Sequence = (),
         final_full.profile.update({k: v for k, v in final.profile.items() if k != "_setting"})
     else:
         nominal_full, final_full = nominal, final
+    if best is not None:  # the correction's σ with the noise model of its own residual (output-error iteration)
+        final_full.noise = setting.noise
     test_out = None
     if tests:
         test_out = {"recordings": [r.name for r in tests],
@@ -760,6 +885,10 @@ def diagnose_model(fm: FileModel, recordings: Sequence, holdouts: Sequence = (),
         "test": {**test_res, "after_correction": rest, "test_recordings": test_out},
         "noise": {"sigma": sig, "estimated_from_data": sigma == "data", "model": noise_model,
                   "channels": {c: m.summary() for c, m in pw.models.items()},
+                  "kept_white": {c: {"nominal_residual_rms_sigma": v,
+                                     "note": f"nominal residual RMS {v:.3g} σ > {MODEL_ERROR_RMS:g}: model error, "
+                                             "noise model kept white"} for c, v in pw.kept_white.items()},
+                  "output_error": oe,
                   "robust": robust, "huber_k": HUBER_K if robust == "huber" else None,
                   "outlier_threshold_z": OUTLIER_Z if robust == "huber" else None,
                   "n_outliers": len(outlier_list), "outliers": outlier_list[:500],

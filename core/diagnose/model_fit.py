@@ -7,7 +7,9 @@ objective (:class:`~semidae.core.learning.train.Objective`: residuals (model −
 initial states the file marks ``estimate`` fitted per recording with their priors, RTRL
 Jacobian) by Levenberg–Marquardt, starting from a previous fit (carried by parameter name) and
 the hypothesis' neutral values. Evidence: χ² = ‖r‖² (noise units; σ estimated from the data) and
-BIC = χ² + P ln K, K the number of recorded samples, P the fitted parameters.
+BIC = χ² + P ln K, K the number of recorded samples, P the fitted parameters; under a coloured
+noise model of the output-error iteration (:attr:`Setting.whiten`) the χ² of residuals
+prewhitened by it (:attr:`HypFit.evidence_chi2`).
 
 :func:`screen` is the score (Lagrange-multiplier) test of every hypothesis with parameters at
 their neutral values: one RTRL pass of the *augmented* file (every such hypothesis' edit applied
@@ -72,6 +74,10 @@ class Setting:
     #: channel -> :class:`semidae.core.diagnose.noise.NoiseModel` of the nominal residual, once
     #: estimated: the fits' parameter σ are corrected for coloured residuals (:meth:`HypFit.std`)
     noise: dict | None = None
+    #: the prewhitening the BIC's χ² is taken with (a :class:`semidae.core.diagnose.noise.Prewhitener`
+    #: of the data rows, (n_data,) -> (n_data,)), or None for the plain χ²: set by the model-file
+    #: diagnosis' output-error iteration to the noise model of a selected correction's residual
+    whiten: Callable | None = None
 
     @property
     def K(self) -> int:
@@ -94,17 +100,44 @@ class HypFit:
     status: str = ""
     profile: dict = field(default_factory=dict)
     noise: dict | None = None  # the setting's noise models when the fit was made (:meth:`std`)
+    whiten: Callable | None = None  # the setting's prewhitening when the fit was made (:meth:`bic`)
+    recorded: list | None = None  # the setting's recordings as recorded (no delay applied; :func:`recorded_residual`)
+    _evidence: tuple | None = field(default=None, repr=False, compare=False)  # (whiten, its χ²)
 
     @property
     def chi2(self) -> float:
         return float(self.r @ self.r)
 
     @property
+    def evidence_chi2(self) -> float:
+        """The χ² the BIC compares: :attr:`chi2`, or with a prewhitening (:attr:`whiten`) the
+        generalised-least-squares χ² ‖A(q) r / σ_e‖² of the data rows (the robust weights' outliers
+        and missing samples left out, as in the tests) plus the prior and ridge rows as they are.
+
+        With AR noise the plain χ² difference of two fits is not a likelihood ratio: a slow column
+        (a constant, a drift) follows the noise's slow wander and lowers the plain χ² by about
+        (1 + ρ)/(1 − ρ) times what white noise would give it (5.7× at AR(1) ρ = 0.7), so ΔBIC > 6
+        accepts a term that only explains noise. Under one noise model for every hypothesis (so the
+        criteria compare) the whitened χ² is −2 log-likelihood up to a constant (Ljung, *System
+        Identification*, 2nd ed., §7.3: the prediction-error form of an output-error model with a
+        known noise model). The fits themselves stay least squares of the plain residual. The
+        residual is that against the readings as recorded (:func:`recorded_residual`): a fractional
+        sensor delay's interpolation of the readings smooths their noise, which the whitening would
+        take for a better fit."""
+        if self.whiten is None:
+            return self.chi2
+        if self._evidence is None or self._evidence[0] is not self.whiten:
+            nd = sum(len(r.observed[c]) for r in self.objective.recordings for c in r.observed)
+            e = self.whiten(recorded_residual(self))
+            self._evidence = (self.whiten, float(e @ e + self.r[nd:] @ self.r[nd:]))
+        return self._evidence[1]
+
+    @property
     def key(self) -> str:
         return "+".join(t.hyp.id for t in self.terms) or "nominal"
 
     def bic(self, K: int) -> float:
-        return self.chi2 + self.n_hyp * np.log(K)
+        return self.evidence_chi2 + self.n_hyp * np.log(K)
 
     def named(self) -> dict[str, float]:
         return dict(zip(self.objective.parameter_names(), map(float, self.theta)))
@@ -141,6 +174,38 @@ def data_residual(f: HypFit) -> np.ndarray:
     nd = sum(len(r.observed[c]) for r in f.objective.recordings for c in r.observed)
     w = f.objective.row_weight
     return f.r[:nd] / w if w is not None else f.r[:nd].copy()
+
+
+def recorded_residual(f: HypFit) -> np.ndarray:
+    """(n_data,) :func:`data_residual` against the readings as recorded.
+
+    A ``sensor_delay`` fit compares the reading at t + d (interpolated, :func:`delayed`) with the
+    model's output h(t); a fractional d thereby averages neighbouring readings, and their noise
+    with them (a quarter-sample delay takes 37 % of white noise's variance away). Here the model's
+    output at t − d (interpolated from h at the samples, the first value held) is compared with the
+    reading at t instead: the residual of the hypothesis "y(t) = h(t − d) + noise" on the recorded
+    data. Without a sensor delay (or when the fit does not carry its recordings) it is
+    :func:`data_residual` itself."""
+    r = data_residual(f)
+    shifts = [t for t in f.terms if t.hyp.kind == "sensor_delay" and t.delay_s]
+    if not shifts or f.recorded is None:
+        return r
+    model = f.fm.model
+    cols = {channel_column(model, t.hyp.target): float(t.delay_s) for t in shifts}
+    pos = 0
+    for rec, orig in zip(f.objective.recordings, f.recorded):
+        for c in sorted(rec.observed):
+            n = len(rec.observed[c])
+            if c in cols:
+                t = rec.t0_s + rec.dt_s * np.arange(n)
+                seen, y = rec.observed[c], orig.observed[c]
+                sig = f.objective.sigma[c]
+                h = seen + sig * r[pos:pos + n]  # the model's output at the samples
+                ok = np.isfinite(h)
+                h_late = np.interp(t - cols[c], t[ok], h[ok])
+                r[pos:pos + n] = np.where(np.isfinite(y), (h_late - y) / sig, 0.0)
+            pos += n
+    return r
 
 
 def residual_blocks(f: HypFit) -> list[tuple[int, str, np.ndarray]]:
@@ -255,7 +320,8 @@ def fit_terms(setting: Setting, terms: Sequence[Term], start: HypFit | None = No
         th = start_theta(obj, fm, terms, start)
         if obj.n_params == 0:  # nothing to fit (no estimated initial state, nothing calibrated)
             r, _ = feasible_residuals(obj, th)
-            return HypFit(list(terms), spec, fm, obj, th, r, np.zeros((len(r), 0)), 0, "nothing to fit")
+            return HypFit(list(terms), spec, fm, obj, th, r, np.zeros((len(r), 0)), 0, "nothing to fit",
+                          noise=setting.noise, whiten=setting.whiten, recorded=setting.recs)
         lm = levenberg_marquardt(obj, th, max_iterations=max_iterations, ftol=1e-7)
         if lm.status == "infeasible_start":
             return None
@@ -268,7 +334,8 @@ def fit_terms(setting: Setting, terms: Sequence[Term], start: HypFit | None = No
         return None
     n_hyp = sum(len(t.params) + (1 if t.hyp.delay else 0) + (1 if t.onset_s is not None else 0) for t in terms)
     n_hyp += sum(sl.stop - sl.start for kind, _, sl in obj.selection.slices() if kind == "module")
-    return HypFit(list(terms), spec, fm, obj, lm.theta, r, J, n_hyp, lm.status, noise=setting.noise)
+    return HypFit(list(terms), spec, fm, obj, lm.theta, r, J, n_hyp, lm.status, noise=setting.noise,
+                  whiten=setting.whiten, recorded=setting.recs)
 
 
 #: factors of a constant's nominal value its χ² profile is evaluated at (:func:`constant_profile`)

@@ -138,7 +138,7 @@ class _PlainBIC:
     def __enter__(self):
         from semidae.core.diagnose import model_diagnosis
 
-        self.saved, model_diagnosis.OE_ROUNDS = model_diagnosis.OE_ROUNDS, 1
+        self.saved, model_diagnosis.OE_ROUNDS = model_diagnosis.OE_ROUNDS, 0
 
     def __exit__(self, *exc):
         from semidae.core.diagnose import model_diagnosis

@@ -74,8 +74,9 @@ N_ONSETS = 12
 #: the channel keeps a white noise model under ``auto``/``ar``: AR(1) sensor noise reaches it only
 #: for a lag-1 correlation above ~0.985 (at ρ = 0.9 the ratio is 3.8)
 MODEL_ERROR_RMS = 10.0
-#: most rounds of the output-error iteration of the choice among hypotheses (round 0 the plain BIC's)
-OE_ROUNDS = 3
+#: most whitened rounds of the output-error iteration of the choice among hypotheses (after round 0,
+#: the plain BIC's); the selection must repeat within them, else the plain choice stands
+OE_ROUNDS = 2
 
 
 def _channels(fm: FileModel, recording) -> list[str]:
@@ -131,18 +132,24 @@ def whiteness(f: HypFit, pw: Prewhitener | None = None) -> dict:
                                  level=LEVEL)
 
 
-def mismatch_test(f: HypFit, scores, n_onsets: int, pw: Prewhitener | None = None) -> dict:
-    """The three tests of :mod:`semidae.core.diagnose.detect` on the residual whitened by ``pw``
-    (each control prefiltered by the same channel filter); ``scores`` from the whitened screening."""
+def input_test(f: HypFit, pw: Prewhitener | None = None) -> dict:
+    """The input cross-correlation test on the fit's residual whitened by ``pw`` (each control
+    prefiltered by the same channel filter; outliers left out)."""
     recs = f.objective.recordings
-    white = whiteness(f, pw)
     series = []
     for i, c, e, v in _whitened_blocks(f, pw):
         u = recs[i].u
         for k in range(u.shape[1]):
             uk = u[:, k] - u[:, k].mean()
             series.append((e, np.ones(len(e), bool) if v is None else v, uk if pw is None else pw.models[c].whiten(uk)))
-    inp = detect.input_correlation_test(series, level=LEVEL)
+    return detect.input_correlation_test(series, level=LEVEL)
+
+
+def mismatch_test(f: HypFit, scores, n_onsets: int, pw: Prewhitener | None = None) -> dict:
+    """The three tests of :mod:`semidae.core.diagnose.detect` on the residual whitened by ``pw``
+    (each control prefiltered by the same channel filter); ``scores`` from the whitened screening."""
+    white = whiteness(f, pw)
+    inp = input_test(f, pw)
     score = detect.score_test(scores, n_onsets, level=LEVEL)
     return {"reject": bool(white["reject"] or score["reject"] or inp["reject"]),
             "decision": "reject the nominal model if any of the three tests rejects at level 0.001 (family ≤ 0.003)"
@@ -185,13 +192,15 @@ def robust_nominal(setting: Setting, nominal: HypFit, robust: str) -> tuple[HypF
     return fit_terms(setting, [], nominal, max_iterations=20) or nominal, listed
 
 
-def noise_of(setting: Setting, nominal: HypFit, info: dict, mode: str, listed: list[dict]) -> Prewhitener:
+def noise_of(setting: Setting, nominal: HypFit, info: dict, mode: str, listed: list[dict],
+             extra: np.ndarray | None = None) -> Prewhitener:
     """Per-channel AR(p) noise models of the nominal residual with the screening's hypothesis
     columns and nuisance basis removed (:func:`semidae.core.diagnose.noise.noise_models`, as for the
     vehicle), and their prewhitening; outliers (``listed``) are left out. ``nominal`` may be any fit
     (the output-error iteration passes a selected correction). A channel whose residual RMS exceeds
     :data:`MODEL_ERROR_RMS` noise σ keeps a white model; the returned Prewhitener's ``kept_white``
-    is {channel: that RMS} of those channels."""
+    is {channel: that RMS} of those channels. ``extra`` (n_data, q): more columns removed before
+    the AR fit (the output-error iteration's functions of the located drivers)."""
     recs = nominal.objective.recordings
     rows = [(i, c) for i, r in enumerate(recs) for c in sorted(r.observed)]
     n_rows = [len(recs[i].observed[c]) for i, c in rows]
@@ -206,6 +215,8 @@ def noise_of(setting: Setting, nominal: HypFit, info: dict, mode: str, listed: l
     explain = np.concatenate(cols, axis=1)
     if w is not None:
         explain = explain / w[:, None]
+    if extra is not None:
+        explain = np.concatenate([explain, extra], axis=1)
     r = data_residual(nominal)
     dts = [r_.dt_s for r_ in recs]
     # the recorded samples (rows of a lost sample or of a slow sensor's skipped rows are zeros)
@@ -626,6 +637,35 @@ def choose(setting: Setting, fm: FileModel, nominal: HypFit, nominal_fm: FileMod
     return Choice(singles, best, path, neural_rows, rest, neural, relocated, pw)
 
 
+#: quantile knots of each located driver in the functions :func:`driver_functions` removes
+DRIVER_KNOTS = 10
+
+
+def driver_functions(located: dict) -> np.ndarray | None:
+    """(n_data, q) output columns of an additive error that is a function of a located driver
+    (piecewise linear on :data:`DRIVER_KNOTS` quantile bins, :func:`model_locate.rank_drivers`'s
+    basis), in each of the (at most two) located equations with its (at most two) drivers,
+    linearised at the nominal fit; None without the linearised location.
+
+    The output-error iteration removes them before fitting a noise model to a selected
+    correction's residual: a missing function the selection has not (fully) explained is, in
+    the located equation, a function of the located drivers, and must not be taken for colour.
+    Sensor noise is no function of the states: removing q ≈ 20–40 columns from hundreds of samples
+    takes little of it (the noise estimator's bias correction accounts for the projection)."""
+    sc = located.get("_screening")
+    if sc is None:
+        return None
+    values = model_locate.driver_values(sc)
+    ones = [np.ones(len(tj["t"])) for tj in sc.traj]
+    cols = []
+    for eq, drivers in list((located.get("drivers_of") or {}).items())[:2]:
+        for d in drivers[:2]:
+            if d in values and eq in sc.states:
+                basis = model_locate._quantile_bins(values[d]["values"], ones, DRIVER_KNOTS, "linear")
+                cols.append(model_locate.parameter_columns(sc, model_locate.state_index(sc, eq), basis))
+    return np.concatenate(cols, axis=1) if cols else None
+
+
 def _coloured(pw: Prewhitener) -> bool:
     return any(m.p > 0 for m in pw.models.values())
 
@@ -639,13 +679,15 @@ def output_error_selection(setting: Setting, fm: FileModel, nominal: HypFit, nom
 
     Round 0 is the plain BIC's choice (:func:`choose`). Then each channel's noise model is
     estimated again from the residual of the *selected* correction (:func:`noise_of`, the nominal's
-    estimator with the loud-channel rule), and the choice is made again with the BIC on residuals
+    estimator with the loud-channel rule, after removing functions of the located drivers,
+    :func:`driver_functions`), and the choice is made again with the BIC on residuals
     prewhitened by those models — the same models for every hypothesis, nominal included
     (:attr:`HypFit.evidence_chi2`); repeated until the selection repeats, at most
-    :data:`OE_ROUNDS` rounds. A re-estimate that is white on every channel makes the whitened BIC
-    the plain one up to scale: the plain choice stands. Under a white noise model (``white``, or
-    ``auto`` choosing white with no channel kept white by the loud-channel rule) round 0 is the
-    answer and nothing else runs.
+    :data:`OE_ROUNDS` whitened rounds. Without a repeat (no fixed point: the noise models follow
+    the selection, a residual that is mostly model error) the plain choice stands. A re-estimate
+    that is white on every channel makes the whitened BIC the plain one up to scale: the plain
+    choice stands too. Under a white noise model (``white``, or ``auto`` choosing white with no
+    channel kept white by the loud-channel rule) round 0 is the answer and nothing else runs.
 
     The nominal's own noise model cannot serve: its residual holds the model error, and an AR
     model takes a missing function for colour (the heater's missing bump in T': AR(3) with lag-1
@@ -663,18 +705,23 @@ def output_error_selection(setting: Setting, fm: FileModel, nominal: HypFit, nom
         return ch, None
     rounds = [{"round": 0, "criterion": "plain BIC (χ² in noise units)", "selected": ch.key, "noise_models": None}]
 
+    functions = driver_functions(located)
+
     def estimate(f: HypFit | None) -> tuple[Prewhitener, dict]:
-        pw_f = noise_of(setting, f or nominal, info, mode, listed)
+        pw_f = noise_of(setting, f or nominal, info, mode, listed, functions)
         return pw_f, {"estimated_from": f.key if f is not None else "nominal",
                       "channels": {c: m.summary() for c, m in pw_f.models.items()},
                       "kept_white": dict(pw_f.kept_white)}
 
-    for k in range(1, OE_ROUNDS):
+    plain, plain_pw, repeated = ch, None, False
+    for k in range(1, OE_ROUNDS + 1):
         say(0.8, f"output-error round {k}: noise models of the residual of {ch.key}")
         pw_k, est = estimate(ch.best)
         rounds[-1]["noise_after"] = est
+        plain_pw = plain_pw or pw_k
         criterion = pw_k if _coloured(pw_k) else None
         if criterion is None and setting.whiten is None:  # the plain BIC again: the selection repeats
+            repeated = True
             break
         setting.whiten = nominal.whiten = criterion
         setting.noise = pw_k.models
@@ -686,23 +733,30 @@ def output_error_selection(setting: Setting, fm: FileModel, nominal: HypFit, nom
                        "selected": new.key, "noise_models": est})
         repeated, ch = new.key == ch.key, new
         if repeated:
+            pw_k = noise_of(setting, ch.best or nominal, info, mode, listed, functions)  # of the kept fit itself
+            rounds[-1]["noise_after"] = {**est, "channels": {c: m.summary() for c, m in pw_k.models.items()},
+                                         "kept_white": dict(pw_k.kept_white)}
             break
-    last = rounds[-1]
-    if "noise_after" not in last:  # the noise model of the kept selection's own residual (its σ)
-        pw_k, last["noise_after"] = estimate(ch.best)
+    if not repeated:
+        # no fixed point within OE_ROUNDS: the noise models follow the selection (a residual that is
+        # model error more than noise, as on the Cascaded Tanks' real data); the plain choice stands
+        if plain_pw is None:  # no whitened round allowed (OE_ROUNDS = 0)
+            plain_pw, rounds[0]["noise_after"] = estimate(plain.best)
+        ch, pw_k = plain, plain_pw
+        setting.whiten = nominal.whiten = None
     setting.noise = pw_k.models
-    if ch.best is not None:
+    if ch.best is not None:  # the correction's σ with the noise model of its own residual
         ch.best.noise = pw_k.models
-    repeated = len(rounds) > 1 and rounds[-1]["selected"] == rounds[-2]["selected"] or (
-        setting.whiten is None and not _coloured(pw_k))
-    return ch, {"rounds": rounds, "chosen_round": next(r["round"] for r in rounds if r["selected"] == ch.key),
-                "kept_round": last["round"], "repeated": bool(repeated), "noise_of_selection": last["noise_after"],
+    kept = next(r for r in rounds if r["selected"] == ch.key) if repeated else rounds[0]
+    return ch, {"rounds": rounds, "chosen_round": kept["round"], "converged": bool(repeated),
+                "noise_of_selection": kept["noise_after"] if not repeated else rounds[-1]["noise_after"],
                 "note": "the choice among hypotheses: round 0 by the plain BIC; then each channel's noise model "
-                        "estimated again from the residual of the selected correction and the choice made again by "
-                        "the BIC on residuals prewhitened by those models (the same for every hypothesis), until the "
-                        f"selection repeats (at most {OE_ROUNDS} rounds; repeated false: it had not). chosen_round: "
-                        "the first round that selected what was kept; noise_of_selection: the noise models of the "
-                        "kept selection's residual, those of its parameter σ"}
+                        "estimated again from the residual of the selected correction (functions of the located "
+                        "drivers removed first) and the choice made again by the BIC on residuals prewhitened by "
+                        "those models (the same for every hypothesis), until the selection repeats (converged); "
+                        f"at most {OE_ROUNDS} whitened rounds, and without a repeat the plain BIC's choice (round 0) "
+                        "is kept. chosen_round: the first round that selected what was kept; noise_of_selection: "
+                        "the noise models of the kept selection's residual, those of its parameter σ"}
 
 
 def diagnose_model(fm: FileModel, recordings: Sequence, holdouts: Sequence = (), test: Sequence = (), *,

@@ -3,7 +3,8 @@
 report.json keys: mismatch_detected, verdict, test (whiteness, score, input_correlation), noise (σ per
 channel; model, channels {order, ar_coefficients, sigma, innovation_sigma, lag1_correlation,
 correlation_time_s, bandwidth_hz}; robust, huber_k, outliers [{recording, row, t, channel,
-size_sigma}]), located {channels, equations,
+size_sigma}]; model files also kept_white {channel: {nominal_residual_rms_sigma, note}} and
+output_error {rounds, chosen_round, converged, noise_of_selection}), located {channels, equations,
 onset_s, drivers, ...}, residual_map {equations, t, values}, explanation (best first:
 {effect, description, parameters {name: {value, std, unit}}, evidence}), alternatives,
 ambiguous, ambiguity, neural (the equation correction's report, and ``formula`` when a neural term
@@ -99,9 +100,32 @@ def _noise_html(noise: dict) -> str:
     o_html = (f"<h3>Outliers ({noise.get('n_outliers', len(outl))}, Huber k = {noise.get('huber_k')}, listed beyond "
               f"|z| > {noise.get('outlier_threshold_z')})</h3><table><tr><th>recording</th><th>row</th><th>channel</th>"
               f"<th>size (σ)</th></tr>{o_rows}</table>{more}") if outl else "<p>No samples treated as outliers.</p>"
+    kept = "".join(f"<p>{html.escape(channel_label(c))}: {html.escape(v['note'])}.</p>"
+                   for c, v in (noise.get("kept_white") or {}).items())
     return (f"<h2>Sensor noise (model: {html.escape(str(noise.get('model')))})</h2><table><tr><th>channel</th>"
             f"<th>model</th><th>σ</th><th>lag-1 correlation</th><th>correlation time (s)</th><th>bandwidth (Hz)</th>"
-            f"</tr>{rows}</table>{o_html}")
+            f"</tr>{rows}</table>{kept}{_output_error_html(noise.get('output_error'))}{o_html}")
+
+
+def _output_error_html(oe: dict | None) -> str:
+    """The rounds of the model-file diagnosis' output-error iteration (the choice among hypotheses)."""
+    if not oe:
+        return ""
+
+    def models(est: dict | None) -> str:
+        if not est:
+            return "—"
+        return "; ".join(f"{channel_label(c)} {'white' if v['white'] else 'AR(' + str(v['order']) + ')'}, lag-1 "
+                         f"{v['lag1_correlation']:.2f}" for c, v in est["channels"].items())
+
+    rows = "".join(f"<tr><td class=num>{r['round']}</td><td>{html.escape(r['criterion'])}</td>"
+                   f"<td>{html.escape(models(r['noise_models']))}</td><td>{html.escape(r['selected'])}</td></tr>"
+                   for r in oe["rounds"])
+    end = (f"the selection repeated; kept: round {oe['chosen_round']}'s" if oe["converged"] else
+           "the selection did not repeat: the plain BIC's choice (round 0) is kept")
+    return (f"<h3>The choice among hypotheses under the noise model (output-error iteration)</h3><table><tr>"
+            f"<th>round</th><th>criterion</th><th>noise model</th><th>selected</th></tr>{rows}</table>"
+            f"<p>{html.escape(end)}.</p>")
 
 
 def _process_noise_html(pn: dict | None) -> str:

@@ -92,6 +92,7 @@ def test_a_forced_choice_on_a_coloured_null_accepts_nothing(heater, monkeypatch)
     assert plain["explanation"] != []  # the test can fail: the plain BIC accepts something here
 
 
+@pytest.mark.slow  # one diagnosis with the neural step and the formula: ~3 s quiet, as the file test's bump
 def test_the_missing_bump_stays_a_function_of_t(heater):
     """The heater's missing bump −3e-3 exp(−((T − 330)/8)²) in T' (white noise, the file test's
     recording): the nominal residual (19 σ) is kept white; the neural term (or its formula) is

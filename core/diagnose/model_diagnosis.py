@@ -460,6 +460,49 @@ def _locate(fm: FileModel, f: HypFit, hyps, scores) -> dict:
     return out
 
 
+# ------------------------------------------------------------------------------ process noise
+def process_noise_of(f: HypFit, fm: FileModel, models: dict, excluded: np.ndarray) -> dict:
+    """Does what the diagnosis leaves look like process noise? The vehicle's cross-sensor test
+    (:func:`semidae.core.diagnose.process_noise.cross_sensor_test`) on the model file: per state
+    equation that may take an unknown term (not an exact one), the outputs' response to a
+    disturbance held over each of :data:`process_noise.BINS` pieces of each recording (the per-step
+    linearisation of :mod:`semidae.core.diagnose.model_locate` at the fit ``f``), the fit's own
+    directions projected out, each channel whitened by its noise model (``models``), outliers and
+    missing samples (``excluded``) left out. It needs two channels the equation reaches: with one
+    sensor there is no other to estimate the disturbance from, and the entry says so."""
+    from semidae.core.diagnose.process_noise import BINS, cross_sensor_test, held_pieces
+
+    exact = set(hy.exact_equations(fm.spec))
+    try:
+        sc = model_locate.screen_model(f.fm, f.objective, f.theta)
+    except Exception as exc:  # noqa: BLE001 — a report entry, the diagnosis goes on without it
+        return {"detected": False, "equation": None, "equations": {},
+                "verdict": f"not tested: the linearisation failed ({type(exc).__name__}: {exc})"}
+    eqs = [x for x in fm.spec.states if x not in exact and x in sc.states]
+    sizes = [len(tj["t"]) for tj in sc.traj]
+    bins = [min(BINS, m) for m in sizes]
+
+    def columns(e: int) -> np.ndarray:
+        j = model_locate.state_index(sc, eqs[e])
+        cols = []
+        for i in range(len(sizes)):  # one disturbance per recording and piece (independent recordings)
+            def basis(k, s, i=i):
+                return held_pieces(sizes[i], bins[i]) if k == i else np.zeros((sizes[k], bins[i]))
+            cols.append(model_locate.parameter_columns(sc, j, basis))
+        return np.concatenate(cols, axis=1)
+
+    nd = sum(len(r.observed[c]) for r in f.objective.recordings for c in r.observed)
+    J = f.J[:nd]
+    if f.objective.row_weight is not None:
+        J = J / f.objective.row_weight[:, None]
+    out = cross_sensor_test(eqs, columns, sc.rows, sc.n_rows, data_residual(f), ~np.asarray(excluded, bool), J,
+                            models, sc.dt[0] * sizes[0] / bins[0])
+    if len({c for _, c in sc.rows}) < 2:
+        out["verdict"] = ("not tested: one sensor only — the cross-sensor test estimates a disturbance from the other "
+                          "sensors, and there is none")
+    return out
+
+
 # ------------------------------------------------------------------------------ holdout, test
 def _free_run_errors(f: HypFit, recs_full: Sequence[Recorded], first: Sequence[int], *,
                      refine: int = 1) -> tuple[dict, list[dict]]:
@@ -982,6 +1025,7 @@ def diagnose_model(fm: FileModel, recordings: Sequence, holdouts: Sequence = (),
         "corrected_model": corrected_file(final_full, text),
         "seconds": float(time.perf_counter() - t_start),
     }
+    report["process_noise"] = process_noise_of(final, fm, setting.noise, pw.excluded)
     report["_internal"] = {"holdouts": [], "nominal_fit": nominal_full, "final": final_full}
     say(1.0, "done")
     return report

@@ -30,8 +30,11 @@ of flight-test practice, an extended Kalman filter in the loop, would then estim
 Iliff, *Identification of Dynamic Systems*, NASA RP-1138, 1985, ch. 7; Jategaonkar,
 *Flight Vehicle System Identification*, 2nd ed., ch. 5).
 
-Missing samples and outliers are left out (their rows are dropped before the regressions). Only
-the vehicle's equations (:data:`semidae.core.diagnose.locate.EQUATIONS`).
+Missing samples and outliers are left out (their rows are dropped before the regressions).
+:func:`process_noise_test` runs it on the vehicle's equations
+(:data:`semidae.core.diagnose.locate.EQUATIONS`); :func:`cross_sensor_test` is the test for any
+model given each equation's columns (the model-file diagnosis:
+:func:`semidae.core.diagnose.model_diagnosis.process_noise_of`).
 """
 
 from __future__ import annotations
@@ -78,14 +81,46 @@ def _ml_q(G: np.ndarray, r: np.ndarray) -> tuple[float, float]:
 
 
 def process_noise_test(sc, residual: np.ndarray, usable: np.ndarray, nuisance: np.ndarray, models: dict) -> dict:
-    """The cross-sensor test of the module docstring.
+    """The cross-sensor test of the module docstring on the vehicle's six equations.
 
     ``sc``: the screening (:class:`semidae.core.diagnose.locate.Screening`: block layout, the
     sensitivities); ``residual`` (K,) noise units; ``usable`` (K,) bool (present, not an outlier);
     ``nuisance`` (K, P) the fit's own directions (projected out); ``models``: channel ->
     :class:`semidae.core.diagnose.noise.NoiseModel` (the whitening of each channel's regression).
     Returns the report's entry: per equation Z, p, the disturbance's σ (SI/s per √s), the verdict."""
-    rows, n_rows = sc.rows, sc.n_rows
+    sizes = [len(sc.traj[i]["t"]) for i in range(len(sc.traj))]
+    bins = [min(BINS, m) for m in sizes]
+
+    def columns(e: int) -> np.ndarray:
+        cols = []
+        for i in range(len(sizes)):  # one disturbance per recording and sample (independent recordings)
+            def basis(j, i=i):
+                return held_pieces(sizes[i], bins[i]) if j == i else np.zeros((sizes[j], bins[i]))
+            cols.append(equation_columns(sc, e, basis))
+        return np.concatenate(cols, axis=1)
+
+    return cross_sensor_test(list(EQUATIONS), columns, sc.rows, sc.n_rows, residual, usable, nuisance, models,
+                             sc.dt[0] * sizes[0] / bins[0])
+
+
+def held_pieces(m: int, n_pieces: int) -> np.ndarray:
+    """(m, n_pieces): 1 where sample t lies in piece k (equal pieces of the record)."""
+    edges = np.linspace(0, m, n_pieces + 1).astype(int)
+    B = np.zeros((m, n_pieces))
+    for k in range(n_pieces):
+        B[edges[k]:edges[k + 1], k] = 1.0
+    return B
+
+
+def cross_sensor_test(equations, columns, rows, n_rows, residual: np.ndarray, usable: np.ndarray,
+                      nuisance: np.ndarray, models: dict, piece_s: float) -> dict:
+    """The cross-sensor test of the module docstring, for any model.
+
+    ``equations``: names; ``columns(e)`` -> (K, n) the outputs' response (noise units, residual
+    order) to a disturbance in equation ``e`` held over each of n pieces of ``piece_s`` seconds;
+    ``rows``/``n_rows``: the residual's (recording, channel) blocks; ``residual`` (K,) noise units;
+    ``usable`` (K,) bool; ``nuisance`` (K, P) projected out; ``models`` channel -> NoiseModel.
+    Bonferroni over ``len(equations)``."""
     starts = np.cumsum([0] + list(n_rows[:-1])).astype(int)
     ok = np.asarray(usable, bool)
     Qn = np.linalg.qr(nuisance[ok])[0] if nuisance.shape[1] else np.zeros((int(ok.sum()), 0))
@@ -94,29 +129,12 @@ def process_noise_test(sc, residual: np.ndarray, usable: np.ndarray, nuisance: n
         return x - Qn @ (Qn.T @ x)
 
     r = project(residual[ok])
-    n_rec = len(sc.traj)
-    sizes = [len(sc.traj[i]["t"]) for i in range(n_rec)]
-    bins = [min(BINS, m) for m in sizes]
-
-    def held(i):
-        """(N_i+1, bins_i): 1 where sample t lies in piece k"""
-        edges = np.linspace(0, sizes[i], bins[i] + 1).astype(int)
-        B = np.zeros((sizes[i], bins[i]))
-        for k in range(bins[i]):
-            B[edges[k]:edges[k + 1], k] = 1.0
-        return B
-
     block_of = np.concatenate([np.full(m, b) for b, m in enumerate(n_rows)])[ok]
     out = {"test": "cross-sensor prediction through the dynamics (core/diagnose/process_noise.py)", "level": LEVEL,
            "equations": {}}
     best = None
-    for e, name in enumerate(EQUATIONS):
-        cols = []
-        for i in range(n_rec):  # one disturbance per recording and sample (independent recordings)
-            def basis(j, i=i):
-                return held(i) if j == i else np.zeros((sizes[j], bins[i]))
-            cols.append(equation_columns(sc, e, basis))
-        G = project(np.concatenate(cols, axis=1)[ok])
+    for e, name in enumerate(equations):
+        G = project(columns(e)[ok])
         if not np.any(G):
             continue
         q, gain = _ml_q(G, r)
@@ -154,10 +172,9 @@ def process_noise_test(sc, residual: np.ndarray, usable: np.ndarray, nuisance: n
             continue
         Z = float(sum(z for _, z, _ in zs) / np.sqrt(len(zs)))
         p_one = float(ndtr(-Z))  # the normal upper tail (scipy.special: no scipy.stats import)
-        dt = sc.dt[0] * sizes[0] / bins[0]  # the pieces' length
-        entry = {"Z": Z, "p_value": p_one, "p_bonferroni": min(1.0, p_one * len(EQUATIONS)),
+        entry = {"Z": Z, "p_value": p_one, "p_bonferroni": min(1.0, p_one * len(equations)),
                  "channels": {c: {"z": z, "slope": bta} for c, z, bta in zs},
-                 "disturbance_sigma_si_per_sqrt_s": float(np.sqrt(q / dt)),
+                 "disturbance_sigma_si_per_sqrt_s": float(np.sqrt(q / piece_s)),
                  "likelihood_gain": gain}
         out["equations"][name] = entry
         if best is None or Z > out["equations"][best]["Z"]:

@@ -78,6 +78,7 @@ def test_h_is_named_alone_under_ar1_noise(heater):
     assert final.evidence_chi2 == pytest.approx(float(e @ e + final.r[e.size:] @ final.r[e.size:]), rel=1e-12)
 
 
+@pytest.mark.slow  # two diagnoses, each choosing with neural steps on a null: ~10 s quiet
 def test_a_forced_choice_on_a_coloured_null_accepts_nothing(heater, monkeypatch):
     """A null (the file is the truth) under AR(1) ρ = 0.7 noise, the choice forced although no test
     rejects: the plain BIC alone (no whitened round) accepts terms that follow the noise; the

@@ -40,7 +40,7 @@ model-file content, fitted constants, weights and initial state).
 from __future__ import annotations
 
 import time
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from typing import Sequence
 
 import numpy as np
@@ -74,6 +74,9 @@ N_ONSETS = 12
 #: the channel keeps a white noise model under ``auto``/``ar``: AR(1) sensor noise reaches it only
 #: for a lag-1 correlation above ~0.985 (at ρ = 0.9 the ratio is 3.8)
 MODEL_ERROR_RMS = 10.0
+#: most whitened rounds of the output-error iteration of the choice among hypotheses (after round 0,
+#: the plain BIC's); the selection must repeat within them, else the plain choice stands
+OE_ROUNDS = 2
 
 
 def _channels(fm: FileModel, recording) -> list[str]:
@@ -129,18 +132,24 @@ def whiteness(f: HypFit, pw: Prewhitener | None = None) -> dict:
                                  level=LEVEL)
 
 
-def mismatch_test(f: HypFit, scores, n_onsets: int, pw: Prewhitener | None = None) -> dict:
-    """The three tests of :mod:`semidae.core.diagnose.detect` on the residual whitened by ``pw``
-    (each control prefiltered by the same channel filter); ``scores`` from the whitened screening."""
+def input_test(f: HypFit, pw: Prewhitener | None = None) -> dict:
+    """The input cross-correlation test on the fit's residual whitened by ``pw`` (each control
+    prefiltered by the same channel filter; outliers left out)."""
     recs = f.objective.recordings
-    white = whiteness(f, pw)
     series = []
     for i, c, e, v in _whitened_blocks(f, pw):
         u = recs[i].u
         for k in range(u.shape[1]):
             uk = u[:, k] - u[:, k].mean()
             series.append((e, np.ones(len(e), bool) if v is None else v, uk if pw is None else pw.models[c].whiten(uk)))
-    inp = detect.input_correlation_test(series, level=LEVEL)
+    return detect.input_correlation_test(series, level=LEVEL)
+
+
+def mismatch_test(f: HypFit, scores, n_onsets: int, pw: Prewhitener | None = None) -> dict:
+    """The three tests of :mod:`semidae.core.diagnose.detect` on the residual whitened by ``pw``
+    (each control prefiltered by the same channel filter); ``scores`` from the whitened screening."""
+    white = whiteness(f, pw)
+    inp = input_test(f, pw)
     score = detect.score_test(scores, n_onsets, level=LEVEL)
     return {"reject": bool(white["reject"] or score["reject"] or inp["reject"]),
             "decision": "reject the nominal model if any of the three tests rejects at level 0.001 (family ≤ 0.003)"
@@ -183,10 +192,15 @@ def robust_nominal(setting: Setting, nominal: HypFit, robust: str) -> tuple[HypF
     return fit_terms(setting, [], nominal, max_iterations=20) or nominal, listed
 
 
-def noise_of(setting: Setting, nominal: HypFit, info: dict, mode: str, listed: list[dict]) -> Prewhitener:
+def noise_of(setting: Setting, nominal: HypFit, info: dict, mode: str, listed: list[dict],
+             extra: np.ndarray | None = None) -> Prewhitener:
     """Per-channel AR(p) noise models of the nominal residual with the screening's hypothesis
     columns and nuisance basis removed (:func:`semidae.core.diagnose.noise.noise_models`, as for the
-    vehicle), and their prewhitening; outliers (``listed``) are left out."""
+    vehicle), and their prewhitening; outliers (``listed``) are left out. ``nominal`` may be any fit
+    (the output-error iteration passes a selected correction). A channel whose residual RMS exceeds
+    :data:`MODEL_ERROR_RMS` noise σ keeps a white model; the returned Prewhitener's ``kept_white``
+    is {channel: that RMS} of those channels. ``extra`` (n_data, q): more columns removed before
+    the AR fit (the output-error iteration's functions of the located drivers)."""
     recs = nominal.objective.recordings
     rows = [(i, c) for i, r in enumerate(recs) for c in sorted(r.observed)]
     n_rows = [len(recs[i].observed[c]) for i, c in rows]
@@ -201,6 +215,8 @@ def noise_of(setting: Setting, nominal: HypFit, info: dict, mode: str, listed: l
     explain = np.concatenate(cols, axis=1)
     if w is not None:
         explain = explain / w[:, None]
+    if extra is not None:
+        explain = np.concatenate([explain, extra], axis=1)
     r = data_residual(nominal)
     dts = [r_.dt_s for r_ in recs]
     # the recorded samples (rows of a lost sample or of a slow sensor's skipped rows are zeros)
@@ -218,7 +234,9 @@ def noise_of(setting: Setting, nominal: HypFit, info: dict, mode: str, listed: l
     if loud and mode != "white":
         white = noise_models(r, rows, n_rows, dts, nominal.objective.sigma, "white", explain, mask, present, strides)
         models = {c: white[c] if c in loud else m for c, m in models.items()}
-    return Prewhitener(rows, n_rows, models, mask, present, mode)
+    pw = Prewhitener(rows, n_rows, models, mask, present, mode)
+    pw.kept_white = {c: rms[c] for c in sorted(loud)} if mode != "white" else {}
+    return pw
 
 
 def _calibrated_std(f: HypFit, calibrate: Sequence[str]) -> dict:
@@ -442,6 +460,49 @@ def _locate(fm: FileModel, f: HypFit, hyps, scores) -> dict:
     return out
 
 
+# ------------------------------------------------------------------------------ process noise
+def process_noise_of(f: HypFit, fm: FileModel, models: dict, excluded: np.ndarray) -> dict:
+    """Does what the diagnosis leaves look like process noise? The vehicle's cross-sensor test
+    (:func:`semidae.core.diagnose.process_noise.cross_sensor_test`) on the model file: per state
+    equation that may take an unknown term (not an exact one), the outputs' response to a
+    disturbance held over each of :data:`process_noise.BINS` pieces of each recording (the per-step
+    linearisation of :mod:`semidae.core.diagnose.model_locate` at the fit ``f``), the fit's own
+    directions projected out, each channel whitened by its noise model (``models``), outliers and
+    missing samples (``excluded``) left out. It needs two channels the equation reaches: with one
+    sensor there is no other to estimate the disturbance from, and the entry says so."""
+    from semidae.core.diagnose.process_noise import BINS, cross_sensor_test, held_pieces
+
+    exact = set(hy.exact_equations(fm.spec))
+    try:
+        sc = model_locate.screen_model(f.fm, f.objective, f.theta)
+    except Exception as exc:  # noqa: BLE001 — a report entry, the diagnosis goes on without it
+        return {"detected": False, "equation": None, "equations": {},
+                "verdict": f"not tested: the linearisation failed ({type(exc).__name__}: {exc})"}
+    eqs = [x for x in fm.spec.states if x not in exact and x in sc.states]
+    sizes = [len(tj["t"]) for tj in sc.traj]
+    bins = [min(BINS, m) for m in sizes]
+
+    def columns(e: int) -> np.ndarray:
+        j = model_locate.state_index(sc, eqs[e])
+        cols = []
+        for i in range(len(sizes)):  # one disturbance per recording and piece (independent recordings)
+            def basis(k, s, i=i):
+                return held_pieces(sizes[i], bins[i]) if k == i else np.zeros((sizes[k], bins[i]))
+            cols.append(model_locate.parameter_columns(sc, j, basis))
+        return np.concatenate(cols, axis=1)
+
+    nd = sum(len(r.observed[c]) for r in f.objective.recordings for c in r.observed)
+    J = f.J[:nd]
+    if f.objective.row_weight is not None:
+        J = J / f.objective.row_weight[:, None]
+    out = cross_sensor_test(eqs, columns, sc.rows, sc.n_rows, data_residual(f), ~np.asarray(excluded, bool), J,
+                            models, sc.dt[0] * sizes[0] / bins[0])
+    if len({c for _, c in sc.rows}) < 2:
+        out["verdict"] = ("not tested: one sensor only — the cross-sensor test estimates a disturbance from the other "
+                          "sensors, and there is none")
+    return out
+
+
 # ------------------------------------------------------------------------------ holdout, test
 def _free_run_errors(f: HypFit, recs_full: Sequence[Recorded], first: Sequence[int], *,
                      refine: int = 1) -> tuple[dict, list[dict]]:
@@ -571,10 +632,181 @@ def _predicted(f: HypFit, rec: Recorded) -> dict:
 
 
 # ------------------------------------------------------------------------------ the pipeline
+@dataclass
+class Choice:
+    """One round's selection (:func:`choose`): the singles (best first), the selected fit or None,
+    the path, the neural step's rows, the whiteness after correction (under ``pw``), the neural
+    fit if kept, the drivers located again at the selection, and the noise model of the tests."""
+
+    singles: list
+    best: HypFit | None
+    path: list
+    neural_rows: list
+    rest: dict
+    neural: HypFit | None
+    relocated: dict | None
+    pw: Prewhitener
+
+    @property
+    def key(self) -> str:
+        return self.best.key if self.best is not None else "nominal"
+
+
+def choose(setting: Setting, fm: FileModel, nominal: HypFit, nominal_fm: FileModel, hyps, scores, grid,
+           located: dict, pw: Prewhitener, *, max_effects: int, min_dbic: float, budget_s: float,
+           say: Progress = silent) -> Choice:
+    """Forward selection, neural step, backward step: the choice under the BIC of ``setting``
+    (plain χ², or prewhitened when :attr:`Setting.whiten` is set); ``pw`` the noise model of the
+    whiteness tests that call for the neural step."""
+    singles, best, path = select(setting, nominal, hyps, scores, grid, max_effects=max_effects,
+                                 min_dbic=min_dbic, budget_s=budget_s, say=say)
+    neural_rows, neural, relocated = [], None, None
+    rest = whiteness(best or nominal, pw)
+    if best is None or _far_from_white(rest) or (not pw.identity and _far_from_white_plain(whiteness(best or nominal))):
+        # the second: structure only the noise model calls noise (it was fitted to a residual that
+        # may hold model error, so a function no hypothesis has is partly absorbed as colour)
+        if best is not None:  # drivers ranked again at the selection: a candidate set beside the nominal's
+            say(0.78, "locating again at the selected fit")
+            relocated = {**_locate(nominal_fm, best, hyps, scores), "at": best.key}
+        neural, neural_rows = neural_step(setting, fm, nominal, best, located, min_dbic, say, relocated)
+        if neural is not None:
+            best = neural
+            rest = whiteness(best, pw)
+    if best is not None and best is not neural and len(best.terms) > 1:
+        # the backward step the neural step takes when it is accepted (drop_terms): a term
+        # chosen early can be made superfluous by a later one
+        best = drop_terms(setting, best, path)
+        rest = whiteness(best, pw)
+    return Choice(singles, best, path, neural_rows, rest, neural, relocated, pw)
+
+
+#: quantile knots of each located driver in the functions :func:`driver_functions` removes
+DRIVER_KNOTS = 10
+
+
+def driver_functions(located: dict) -> np.ndarray | None:
+    """(n_data, q) output columns of an additive error that is a function of a located driver
+    (piecewise linear on :data:`DRIVER_KNOTS` quantile bins, :func:`model_locate.rank_drivers`'s
+    basis), in each of the (at most two) located equations with its (at most two) drivers,
+    linearised at the nominal fit; None without the linearised location.
+
+    The output-error iteration removes them before fitting a noise model to a selected
+    correction's residual: a missing function the selection has not (fully) explained is, in
+    the located equation, a function of the located drivers, and must not be taken for colour.
+    Sensor noise is no function of the states: removing q ≈ 20–40 columns from hundreds of samples
+    takes little of it (the noise estimator's bias correction accounts for the projection)."""
+    sc = located.get("_screening")
+    if sc is None:
+        return None
+    values = model_locate.driver_values(sc)
+    ones = [np.ones(len(tj["t"])) for tj in sc.traj]
+    cols = []
+    for eq, drivers in list((located.get("drivers_of") or {}).items())[:2]:
+        for d in drivers[:2]:
+            if d in values and eq in sc.states:
+                basis = model_locate._quantile_bins(values[d]["values"], ones, DRIVER_KNOTS, "linear")
+                cols.append(model_locate.parameter_columns(sc, model_locate.state_index(sc, eq), basis))
+    return np.concatenate(cols, axis=1) if cols else None
+
+
+def _coloured(pw: Prewhitener) -> bool:
+    return any(m.p > 0 for m in pw.models.values())
+
+
+def output_error_selection(setting: Setting, fm: FileModel, nominal: HypFit, nominal_fm: FileModel, hyps, scores,
+                           grid, located: dict, pw: Prewhitener, info: dict, mode: str, listed: list[dict], *,
+                           max_effects: int = 3, min_dbic: float = MIN_DBIC, budget_s: float = 120.0,
+                           say: Progress = silent) -> tuple[Choice, dict | None]:
+    """The choice among hypotheses with a noise model that the model error does not inflate: an
+    output-error iteration (docs/diagnosis-any-model.md).
+
+    Round 0 is the plain BIC's choice (:func:`choose`). Then each channel's noise model is
+    estimated again from the residual of the *selected* correction (:func:`noise_of`, the nominal's
+    estimator with the loud-channel rule, after removing functions of the located drivers,
+    :func:`driver_functions`), and the choice is made again with the BIC on residuals
+    prewhitened by those models — the same models for every hypothesis, nominal included
+    (:attr:`HypFit.evidence_chi2`); repeated until the selection repeats, at most
+    :data:`OE_ROUNDS` whitened rounds. Without a repeat (no fixed point: the noise models follow
+    the selection, a residual that is mostly model error) the plain choice stands. A re-estimate
+    that is white on every channel makes the whitened BIC the plain one up to scale: the plain
+    choice stands too. Under a white noise model (``white``, or ``auto`` choosing white with no
+    channel kept white by the loud-channel rule) round 0 is the answer and nothing else runs.
+
+    The nominal's own noise model cannot serve: its residual holds the model error, and an AR
+    model takes a missing function for colour (the heater's missing bump in T': AR(3) with lag-1
+    0.91, whitening by it removed the very structure the neural term explains). The residual of a
+    selected correction holds less of it; a hypothesis that only explains noise colour (a
+    constant following an AR(1) ρ = 0.7 wander) leaves that residual's colour in place, and the
+    whitened BIC then rejects it.
+
+    Returns (the choice, the rounds for report.json's ``noise.output_error`` or None when the
+    iteration did not run). ``setting.whiten``/``noise`` and ``nominal.whiten``/``noise`` are left
+    at the chosen round's."""
+    ch = choose(setting, fm, nominal, nominal_fm, hyps, scores, grid, located, pw, max_effects=max_effects,
+                min_dbic=min_dbic, budget_s=budget_s, say=say)
+    if mode == "white" or not (_coloured(pw) or pw.kept_white):
+        return ch, None
+    rounds = [{"round": 0, "criterion": "plain BIC (χ² in noise units)", "selected": ch.key, "noise_models": None}]
+
+    functions = driver_functions(located)
+
+    def estimate(f: HypFit | None) -> tuple[Prewhitener, dict]:
+        pw_f = noise_of(setting, f or nominal, info, mode, listed, functions)
+        return pw_f, {"estimated_from": f.key if f is not None else "nominal",
+                      "channels": {c: m.summary() for c, m in pw_f.models.items()},
+                      "kept_white": dict(pw_f.kept_white)}
+
+    plain, plain_pw, repeated = ch, None, False
+    for k in range(1, OE_ROUNDS + 1):
+        say(0.8, f"output-error round {k}: noise models of the residual of {ch.key}")
+        pw_k, est = estimate(ch.best)
+        rounds[-1]["noise_after"] = est
+        plain_pw = plain_pw or pw_k
+        criterion = pw_k if _coloured(pw_k) else None
+        if criterion is None and setting.whiten is None:  # the plain BIC again: the selection repeats
+            repeated = True
+            break
+        setting.whiten = nominal.whiten = criterion
+        setting.noise = pw_k.models
+        new = choose(setting, fm, nominal, nominal_fm, hyps, scores, grid, located, criterion or pw,
+                     max_effects=max_effects, min_dbic=min_dbic, budget_s=budget_s, say=say)
+        rounds.append({"round": k, "criterion": ("BIC on residuals prewhitened by the noise models estimated from "
+                                                 f"the residual of {ch.key}, the same for every hypothesis"
+                                                 if criterion is not None else "plain BIC (that noise model white)"),
+                       "selected": new.key, "noise_models": est})
+        repeated, ch = new.key == ch.key, new
+        if repeated:
+            pw_k = noise_of(setting, ch.best or nominal, info, mode, listed, functions)  # of the kept fit itself
+            rounds[-1]["noise_after"] = {**est, "channels": {c: m.summary() for c, m in pw_k.models.items()},
+                                         "kept_white": dict(pw_k.kept_white)}
+            break
+    if not repeated:
+        # no fixed point within OE_ROUNDS: the noise models follow the selection (a residual that is
+        # model error more than noise, as on the Cascaded Tanks' real data); the plain choice stands
+        if plain_pw is None:  # no whitened round allowed (OE_ROUNDS = 0)
+            plain_pw, rounds[0]["noise_after"] = estimate(plain.best)
+        ch, pw_k = plain, plain_pw
+        setting.whiten = nominal.whiten = None
+    setting.noise = pw_k.models
+    if ch.best is not None:  # the correction's σ with the noise model of its own residual
+        ch.best.noise = pw_k.models
+    kept = next(r for r in rounds if r["selected"] == ch.key) if repeated else rounds[0]
+    return ch, {"rounds": rounds, "chosen_round": kept["round"], "converged": bool(repeated),
+                "noise_of_selection": kept["noise_after"] if not repeated else rounds[-1]["noise_after"],
+                "note": "the choice among hypotheses: round 0 by the plain BIC; then each channel's noise model "
+                        "estimated again from the residual of the selected correction (functions of the located "
+                        "drivers removed first) and the choice made again by the BIC on residuals prewhitened by "
+                        "those models (the same for every hypothesis), until the selection repeats (converged); "
+                        f"at most {OE_ROUNDS} whitened rounds, and without a repeat the plain BIC's choice (round 0) "
+                        "is kept. chosen_round: the first round that selected what was kept; noise_of_selection: "
+                        "the noise models of the kept selection's residual, those of its parameter σ"}
+
+
 def diagnose_model(fm: FileModel, recordings: Sequence, holdouts: Sequence = (), test: Sequence = (), *,
                    calibrate: Sequence[str] = (), sigma: str | dict = "data", exclude: Sequence[str] = (),
                    max_effects: int = 3, min_dbic: float = MIN_DBIC, budget_s: float = 120.0,
-                   progress: Progress | None = None, noise_model: str = "auto", robust: str = "huber") -> dict:
+                   progress: Progress | None = None, noise_model: str = "auto", robust: str = "huber",
+                   force_selection: bool = False) -> dict:
     """Diagnose the mismatch between a model file and recordings (see the module docstring).
 
     Parameters
@@ -589,6 +821,8 @@ def diagnose_model(fm: FileModel, recordings: Sequence, holdouts: Sequence = (),
         :mod:`semidae.core.diagnose.noise`, as for the vehicle (the tests on whitened residuals)
     robust : ``huber`` (spikes found by the training's score, down-weighted in every fit, listed,
         left out of the tests) or ``none``
+    force_selection : make the choice among hypotheses even when no test rejects (calibration
+        studies: what the choice would accept on a null recording; the verdict stays the tests')
 
     Returns
     -------
@@ -653,28 +887,14 @@ def diagnose_model(fm: FileModel, recordings: Sequence, holdouts: Sequence = (),
     located = _locate(nominal_fm, nominal, hyps, scores)
     relocated = None
     singles, best, path, neural_rows, rest, neural = [], None, [], [], None, None
-    if detected:
+    oe = None
+    if detected or force_selection:
         say(0.3, "fitting hypotheses")
-        singles, best, path = select(setting, nominal, hyps, scores, grid, max_effects=max_effects,
-                                     min_dbic=min_dbic, budget_s=budget_s, say=say)
-        rest = whiteness(best or nominal, pw)
-        if best is None or _far_from_white(rest) or (not pw.identity and _far_from_white_plain(whiteness(best or nominal))):
-            # the second: structure only the noise model calls noise (it was fitted to the nominal
-            # residual, so a function no hypothesis has is partly absorbed as colour). The choice
-            # stays the plain BIC's, as in the forward selection: refitting an AR model to each
-            # hypothesis' residual lets a slow AR(3) pass for the missing function here
-            if best is not None:  # drivers ranked again at the selection: a candidate set beside the nominal's
-                say(0.78, "locating again at the selected fit")
-                relocated = {**_locate(nominal_fm, best, hyps, scores), "at": best.key}
-            neural, neural_rows = neural_step(setting, fm, nominal, best, located, min_dbic, say, relocated)
-            if neural is not None:
-                best = neural
-                rest = whiteness(best, pw)
-        if best is not None and best is not neural and len(best.terms) > 1:
-            # the backward step the neural step takes when it is accepted (drop_terms): a term
-            # chosen early can be made superfluous by a later one
-            best = drop_terms(setting, best, path)
-            rest = whiteness(best, pw)
+        ch, oe = output_error_selection(setting, fm, nominal, nominal_fm, hyps, scores, grid, located, pw, info,
+                                        noise_model, outlier_list, max_effects=max_effects, min_dbic=min_dbic,
+                                        budget_s=budget_s, say=say)
+        singles, best, path, neural_rows, rest, neural, relocated = (ch.singles, ch.best, ch.path, ch.neural_rows,
+                                                                      ch.rest, ch.neural, ch.relocated)
     final = best or nominal
     final.profile["_setting"] = setting
     formula = None
@@ -702,7 +922,7 @@ def diagnose_model(fm: FileModel, recordings: Sequence, holdouts: Sequence = (),
         hold_recs = hold
     # the chosen hypothesis refitted on every estimation sample (only choice was made on 3/4)
     if split:
-        full = Setting(spec, recs, sig, calibrate, noise=setting.noise)
+        full = Setting(spec, recs, sig, calibrate, noise=pw.models)
         nominal_full = fit_terms(full, [], nominal, max_iterations=30) or nominal
         final_full = fit_terms(full, final.terms, final, max_iterations=30) if best is not None else nominal_full
         final_full = final_full or final
@@ -711,6 +931,8 @@ def diagnose_model(fm: FileModel, recordings: Sequence, holdouts: Sequence = (),
         final_full.profile.update({k: v for k, v in final.profile.items() if k != "_setting"})
     else:
         nominal_full, final_full = nominal, final
+    if best is not None:  # the correction's σ with the noise model of its own residual (output-error iteration)
+        final_full.noise = setting.noise
     test_out = None
     if tests:
         test_out = {"recordings": [r.name for r in tests],
@@ -760,6 +982,10 @@ def diagnose_model(fm: FileModel, recordings: Sequence, holdouts: Sequence = (),
         "test": {**test_res, "after_correction": rest, "test_recordings": test_out},
         "noise": {"sigma": sig, "estimated_from_data": sigma == "data", "model": noise_model,
                   "channels": {c: m.summary() for c, m in pw.models.items()},
+                  "kept_white": {c: {"nominal_residual_rms_sigma": v,
+                                     "note": f"nominal residual RMS {v:.3g} σ > {MODEL_ERROR_RMS:g}: model error, "
+                                             "noise model kept white"} for c, v in pw.kept_white.items()},
+                  "output_error": oe,
                   "robust": robust, "huber_k": HUBER_K if robust == "huber" else None,
                   "outlier_threshold_z": OUTLIER_Z if robust == "huber" else None,
                   "n_outliers": len(outlier_list), "outliers": outlier_list[:500],
@@ -799,6 +1025,7 @@ def diagnose_model(fm: FileModel, recordings: Sequence, holdouts: Sequence = (),
         "corrected_model": corrected_file(final_full, text),
         "seconds": float(time.perf_counter() - t_start),
     }
+    report["process_noise"] = process_noise_of(final, fm, setting.noise, pw.excluded)
     report["_internal"] = {"holdouts": [], "nominal_fit": nominal_full, "final": final_full}
     say(1.0, "done")
     return report

@@ -303,6 +303,7 @@ def _fit_single(setting: Setting, hyp, score, grid, nominal: HypFit, base: list[
     return f
 
 
+SHOOTING_EXTRA = 2  # constants the segmented fits rank first that are fitted beside the ranking's
 UNTRUSTED_RANKING = 3.0  # fitted / linearised gain beyond which the ranking is widened
 NEAR_TIE = 0.8  # share of the top ranking gain within which candidates count as tied
 
@@ -332,13 +333,17 @@ def select(setting: Setting, nominal: HypFit, hyps, scores, grid, *, n_fit: int 
     # a constant is ranked by the larger of its score-test gain and that of a four-iteration fit
     # (the linearisation misjudges a change across a bifurcation); the mismatch test keeps the scores
     quick = {s.cand.id: constant_quick_gain(setting, s.cand, nominal) for s in scores if s.cand.kind == "constant"}
-    # and by what it explains when each segment of the records starts from a state of its own
-    # (multiple shooting: a phase drift or a bifurcation hides the right value's valley from both)
+    # what a constant explains when each segment of the records starts from a state of its own
+    # (multiple shooting: a phase drift or a bifurcation hides the right value's valley from the
+    # score test and the short fit). It adds candidates, it does not reorder the ranking: a
+    # segmented gain is not a free-run one (with states free per segment a feed flow can mimic
+    # what only the heat transfer explains over the whole record, and would push it out)
+    shoot = {}
     for s in scores:
         if s.cand.kind == "constant":
             g = shooting_gain(setting, s.cand, nominal)
             if g > max(quick[s.cand.id], s.gain):
-                quick[s.cand.id] = g
+                shoot[s.cand.id] = (g, s.cand)
                 setting.shooting_led.add(s.cand.id)
 
     def gain(s):
@@ -353,6 +358,7 @@ def select(setting: Setting, nominal: HypFit, hyps, scores, grid, *, n_fit: int 
     probes = [h for h in hyps if h.kind in ("control_lag", "control_delay", "alternative", "sensor_saturation") or
               (h.kind == "sensor_delay" and h.id in by_id and by_id[h.id].gain > 0.05 * top_gain)]
     todo = linear + [h for h in probes if h not in linear]
+    todo += [h for _, h in sorted(shoot.values(), key=lambda x: -x[0])[:SHOOTING_EXTRA] if h not in todo]
     singles: list[HypFit] = []
 
     def fit_all(todo):

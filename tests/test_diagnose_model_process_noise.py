@@ -1,6 +1,6 @@
 """The model-file diagnosis says when what it leaves looks like process noise (issue 13, item 4):
 the vehicle's cross-sensor test (core/diagnose/process_noise.py: cross_sensor_test) through the
-model file's per-step linearisation (model_diagnosis.process_noise_of).
+model file's per-step linearisation (model_noise.process_noise_of).
 
 tests/support/cart_sensors.toml: a cart on a spring and damper, position and velocity measured.
 The truth adds a random force d to v' (N(0, 20²) N, held 5 samples of 0.02 s: process noise, not

@@ -51,15 +51,17 @@ from semidae.core.diagnose import hypotheses as hy
 from semidae.core.diagnose.model_fit import (HypFit, Setting, Term, constant_quick_gain, data_residual, delta_bic,
                                              drop_terms, fit_constant_profiled, fit_delay, fit_terms, objective_for,
                                              residual_blocks, rows_transform, screen, truncated)
-from semidae.core.diagnose.noise import MODES as NOISE_MODES, Prewhitener, noise_models
+from semidae.core.diagnose.noise import MODES as NOISE_MODES, Prewhitener
 from semidae.core.diagnose.outliers import HUBER_K, OUTLIER_Z, ROBUST
 from semidae.core.diagnose import model_locate
 from semidae.core.diagnose.model_experiment import separating_experiment
 from semidae.core.diagnose.model_neural import formula_of, neural_step, physical_drivers
+from semidae.core.diagnose.model_noise import (MODEL_ERROR_RMS, coloured, driver_functions, noise_of,  # noqa: F401
+                                              process_noise_of)
 from semidae.core.diagnose.model_shooting import fit_constant_shooting, shooting_gain
 from semidae.core.diagnose.model_report import (corrected_file, describe, holdout_overlay, holdout_summary,
                                                 residual_overlay)
-from semidae.core.diagnose.residuals import channel_strides, estimate_noise
+from semidae.core.diagnose.residuals import estimate_noise
 from semidae.core.diagnose.select import MIN_DBIC, improves, linearised_dbic
 from semidae.core.learning.train import Objective, Recorded, levenberg_marquardt, recorded_from, robust_weights
 from semidae.core.models import model_edit as me
@@ -70,10 +72,6 @@ from semidae.core.numerics.dae import NewtonError, SemidaeError
 LEVEL = 1e-3
 #: onsets screened: this many interior points of the record
 N_ONSETS = 12
-#: nominal residual RMS (in units of the channel's noise σ from second differences) above which
-#: the channel keeps a white noise model under ``auto``/``ar``: AR(1) sensor noise reaches it only
-#: for a lag-1 correlation above ~0.985 (at ρ = 0.9 the ratio is 3.8)
-MODEL_ERROR_RMS = 10.0
 #: most whitened rounds of the output-error iteration of the choice among hypotheses (after round 0,
 #: the plain BIC's); the selection must repeat within them, else the plain choice stands
 OE_ROUNDS = 2
@@ -190,53 +188,6 @@ def robust_nominal(setting: Setting, nominal: HypFit, robust: str) -> tuple[HypF
         return nominal, listed
     setting.row_weight = w
     return fit_terms(setting, [], nominal, max_iterations=20) or nominal, listed
-
-
-def noise_of(setting: Setting, nominal: HypFit, info: dict, mode: str, listed: list[dict],
-             extra: np.ndarray | None = None) -> Prewhitener:
-    """Per-channel AR(p) noise models of the nominal residual with the screening's hypothesis
-    columns and nuisance basis removed (:func:`semidae.core.diagnose.noise.noise_models`, as for the
-    vehicle), and their prewhitening; outliers (``listed``) are left out. ``nominal`` may be any fit
-    (the output-error iteration passes a selected correction). A channel whose residual RMS exceeds
-    :data:`MODEL_ERROR_RMS` noise σ keeps a white model; the returned Prewhitener's ``kept_white``
-    is {channel: that RMS} of those channels. ``extra`` (n_data, q): more columns removed before
-    the AR fit (the output-error iteration's functions of the located drivers)."""
-    recs = nominal.objective.recordings
-    rows = [(i, c) for i, r in enumerate(recs) for c in sorted(r.observed)]
-    n_rows = [len(recs[i].observed[c]) for i, c in rows]
-    nd = int(sum(n_rows))
-    starts = dict(zip(rows, np.cumsum([0] + n_rows[:-1]).astype(int)))
-    index = {r.name: i for i, r in enumerate(recs)}
-    mask = np.zeros(nd, bool)
-    for o in listed:
-        mask[starts[(index[o["recording"]], o["channel"])] + o["row"]] = True
-    w = setting.row_weight
-    cols = [info["Q"][:nd]] + [v[:nd] for v in info["columns"].values()]
-    explain = np.concatenate(cols, axis=1)
-    if w is not None:
-        explain = explain / w[:, None]
-    if extra is not None:
-        explain = np.concatenate([explain, extra], axis=1)
-    r = data_residual(nominal)
-    dts = [r_.dt_s for r_ in recs]
-    # the recorded samples (rows of a lost sample or of a slow sensor's skipped rows are zeros)
-    present = np.concatenate([np.isfinite(recs[i].observed[c]) for i, c in rows])
-    present = None if present.all() else present
-    strides = channel_strides(recs)
-    models = noise_models(r, rows, n_rows, dts, nominal.objective.sigma, mode, explain, mask, present, strides)
-    # a channel whose nominal residual is many times its sensor noise holds model error: an AR
-    # model fitted to it would take the mismatch for coloured noise and whiten it away
-    used = ~mask if present is None else ~mask & present
-    rms = {c: float(np.sqrt(np.mean(np.concatenate([r[starts[b]:starts[b] + m][used[starts[b]:starts[b] + m]]
-                                                    for b, m in zip(rows, n_rows) if b[1] == c]) ** 2)))
-           for c in models}
-    loud = {c for c, v in rms.items() if v > MODEL_ERROR_RMS and models[c].p > 0}
-    if loud and mode != "white":
-        white = noise_models(r, rows, n_rows, dts, nominal.objective.sigma, "white", explain, mask, present, strides)
-        models = {c: white[c] if c in loud else m for c, m in models.items()}
-    pw = Prewhitener(rows, n_rows, models, mask, present, mode)
-    pw.kept_white = {c: rms[c] for c in sorted(loud)} if mode != "white" else {}
-    return pw
 
 
 def _calibrated_std(f: HypFit, calibrate: Sequence[str]) -> dict:
@@ -467,48 +418,6 @@ def _locate(fm: FileModel, f: HypFit, hyps, scores) -> dict:
 
 
 # ------------------------------------------------------------------------------ process noise
-def process_noise_of(f: HypFit, fm: FileModel, models: dict, excluded: np.ndarray) -> dict:
-    """Does what the diagnosis leaves look like process noise? The vehicle's cross-sensor test
-    (:func:`semidae.core.diagnose.process_noise.cross_sensor_test`) on the model file: per state
-    equation that may take an unknown term (not an exact one), the outputs' response to a
-    disturbance held over each of :data:`process_noise.BINS` pieces of each recording (the per-step
-    linearisation of :mod:`semidae.core.diagnose.model_locate` at the fit ``f``), the fit's own
-    directions projected out, each channel whitened by its noise model (``models``), outliers and
-    missing samples (``excluded``) left out. It needs two channels the equation reaches: with one
-    sensor there is no other to estimate the disturbance from, and the entry says so."""
-    from semidae.core.diagnose.process_noise import BINS, cross_sensor_test, held_pieces
-
-    exact = set(hy.exact_equations(fm.spec))
-    try:
-        sc = model_locate.screen_model(f.fm, f.objective, f.theta)
-    except Exception as exc:  # noqa: BLE001 — a report entry, the diagnosis goes on without it
-        return {"detected": False, "equation": None, "equations": {},
-                "verdict": f"not tested: the linearisation failed ({type(exc).__name__}: {exc})"}
-    eqs = [x for x in fm.spec.states if x not in exact and x in sc.states]
-    sizes = [len(tj["t"]) for tj in sc.traj]
-    bins = [min(BINS, m) for m in sizes]
-
-    def columns(e: int) -> np.ndarray:
-        j = model_locate.state_index(sc, eqs[e])
-        cols = []
-        for i in range(len(sizes)):  # one disturbance per recording and piece (independent recordings)
-            def basis(k, s, i=i):
-                return held_pieces(sizes[i], bins[i]) if k == i else np.zeros((sizes[k], bins[i]))
-            cols.append(model_locate.parameter_columns(sc, j, basis))
-        return np.concatenate(cols, axis=1)
-
-    nd = sum(len(r.observed[c]) for r in f.objective.recordings for c in r.observed)
-    J = f.J[:nd]
-    if f.objective.row_weight is not None:
-        J = J / f.objective.row_weight[:, None]
-    out = cross_sensor_test(eqs, columns, sc.rows, sc.n_rows, data_residual(f), ~np.asarray(excluded, bool), J,
-                            models, sc.dt[0] * sizes[0] / bins[0])
-    if len({c for _, c in sc.rows}) < 2:
-        out["verdict"] = ("not tested: one sensor only — the cross-sensor test estimates a disturbance from the other "
-                          "sensors, and there is none")
-    return out
-
-
 # ------------------------------------------------------------------------------ holdout, test
 def _free_run_errors(f: HypFit, recs_full: Sequence[Recorded], first: Sequence[int], *,
                      refine: int = 1) -> tuple[dict, list[dict]]:
@@ -686,39 +595,6 @@ def choose(setting: Setting, fm: FileModel, nominal: HypFit, nominal_fm: FileMod
     return Choice(singles, best, path, neural_rows, rest, neural, relocated, pw)
 
 
-#: quantile knots of each located driver in the functions :func:`driver_functions` removes
-DRIVER_KNOTS = 10
-
-
-def driver_functions(located: dict) -> np.ndarray | None:
-    """(n_data, q) output columns of an additive error that is a function of a located driver
-    (piecewise linear on :data:`DRIVER_KNOTS` quantile bins, :func:`model_locate.rank_drivers`'s
-    basis), in each of the (at most two) located equations with its (at most two) drivers,
-    linearised at the nominal fit; None without the linearised location.
-
-    The output-error iteration removes them before fitting a noise model to a selected
-    correction's residual: a missing function the selection has not (fully) explained is, in
-    the located equation, a function of the located drivers, and must not be taken for colour.
-    Sensor noise is no function of the states: removing q ≈ 20–40 columns from hundreds of samples
-    takes little of it (the noise estimator's bias correction accounts for the projection)."""
-    sc = located.get("_screening")
-    if sc is None:
-        return None
-    values = model_locate.driver_values(sc)
-    ones = [np.ones(len(tj["t"])) for tj in sc.traj]
-    cols = []
-    for eq, drivers in list((located.get("drivers_of") or {}).items())[:2]:
-        for d in drivers[:2]:
-            if d in values and eq in sc.states:
-                basis = model_locate._quantile_bins(values[d]["values"], ones, DRIVER_KNOTS, "linear")
-                cols.append(model_locate.parameter_columns(sc, model_locate.state_index(sc, eq), basis))
-    return np.concatenate(cols, axis=1) if cols else None
-
-
-def _coloured(pw: Prewhitener) -> bool:
-    return any(m.p > 0 for m in pw.models.values())
-
-
 def output_error_selection(setting: Setting, fm: FileModel, nominal: HypFit, nominal_fm: FileModel, hyps, scores,
                            grid, located: dict, pw: Prewhitener, info: dict, mode: str, listed: list[dict], *,
                            max_effects: int = 3, min_dbic: float = MIN_DBIC, budget_s: float = 120.0,
@@ -750,7 +626,7 @@ def output_error_selection(setting: Setting, fm: FileModel, nominal: HypFit, nom
     at the chosen round's."""
     ch = choose(setting, fm, nominal, nominal_fm, hyps, scores, grid, located, pw, max_effects=max_effects,
                 min_dbic=min_dbic, budget_s=budget_s, say=say)
-    if mode == "white" or not (_coloured(pw) or pw.kept_white):
+    if mode == "white" or not (coloured(pw) or pw.kept_white):
         return ch, None
     rounds = [{"round": 0, "criterion": "plain BIC (χ² in noise units)", "selected": ch.key, "noise_models": None}]
 
@@ -768,7 +644,7 @@ def output_error_selection(setting: Setting, fm: FileModel, nominal: HypFit, nom
         pw_k, est = estimate(ch.best)
         rounds[-1]["noise_after"] = est
         plain_pw = plain_pw or pw_k
-        criterion = pw_k if _coloured(pw_k) else None
+        criterion = pw_k if coloured(pw_k) else None
         if criterion is None and setting.whiten is None:  # the plain BIC again: the selection repeats
             repeated = True
             break

@@ -34,7 +34,7 @@ Missing samples and outliers are left out (their rows are dropped before the reg
 :func:`process_noise_test` runs it on the vehicle's equations
 (:data:`semidae.core.diagnose.locate.EQUATIONS`); :func:`cross_sensor_test` is the test for any
 model given each equation's columns (the model-file diagnosis:
-:func:`semidae.core.diagnose.model_diagnosis.process_noise_of`).
+:func:`semidae.core.diagnose.model_noise.process_noise_of`).
 """
 
 from __future__ import annotations

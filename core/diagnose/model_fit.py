@@ -66,6 +66,9 @@ class Setting:
     #: hypothesis id ("" the nominal) -> (χ², parameter values) of its multiple-shooting fit, or
     #: None where it failed (:mod:`semidae.core.diagnose.model_shooting`'s cache)
     shooting: dict[str, tuple[float, dict] | None] = field(default_factory=dict)
+    #: recording index -> (N+1, n) states of the free run the shooting segments start from
+    #: (the nominal fit's: a hypothesis at its neutral values reproduces it), once computed
+    shooting_starts: dict[int, np.ndarray] | None = None
     #: constants whose segmented gain exceeds their score and short-fit gains: only their single
     #: fits also start from the segments' value (elsewhere the local analyses see the valley)
     shooting_led: set = field(default_factory=set)

@@ -50,11 +50,22 @@ def segments(rec: Recorded, n: int = SEGMENTS, min_len: int = MIN_SEGMENT) -> li
     return out
 
 
+def _start_states(setting: Setting, start: HypFit) -> dict[int, np.ndarray]:
+    """Recording index -> (N+1, n) SI states of ``start``'s free run (one simulation, cached on
+    ``setting``: every hypothesis' segments start from the same run, a hypothesis at its
+    neutral values reproducing the nominal model)."""
+    if setting.shooting_starts is None:
+        _, fm, full = objective_for(setting, [])
+        full.predict(start_theta(full, fm, [], start))
+        setting.shooting_starts = {i: tr.y[b] for idx, tr in full.last_trajectories for b, i in enumerate(idx)}
+    return setting.shooting_starts
+
+
 def shooting_fit(setting: Setting, hyp: Hypothesis | None, start: HypFit,
                  max_iterations: int = 8) -> tuple[float, dict] | None:
     """(χ², parameter values) of a multiple-shooting fit of nominal + ``hyp`` (None: the nominal
     alone) on the estimation records: segments of :func:`segments`, every state of each segment
-    started where ``start``'s free run is at that row and fitted (no prior), the model's parameters
+    started where ``start``'s free run is at that row (:func:`_start_states`) and fitted (no prior), the model's parameters
     (``hyp``'s and the calibrated constants) shared. None when the segments cannot be simulated.
     Cached on ``setting`` by hypothesis id."""
     key = "" if hyp is None else hyp.id
@@ -63,9 +74,7 @@ def shooting_fit(setting: Setting, hyp: Hypothesis | None, start: HypFit,
     terms = [] if hyp is None else [Term(hyp)]
     out = None
     try:
-        _, fm, full = objective_for(setting, terms)
-        full.predict(start_theta(full, fm, terms, start))
-        states = {i: tr.y[b] for idx, tr in full.last_trajectories for b, i in enumerate(idx)}  # (N+1, n) SI
+        states = _start_states(setting, start)
         pieces = [(i, a, seg) for i, rec in enumerate(setting.recs) for a, seg in segments(rec)]
         _, fm_s, obj = objective_for(setting, terms, [seg for _, _, seg in pieces])
         obj = replace(obj, initial_states=tuple(range(len(fm_s.model.variables[0]))), initial_prior_sigma={})
@@ -74,9 +83,8 @@ def shooting_fit(setting: Setting, hyp: Hypothesis | None, start: HypFit,
         for k, (i, a, _) in enumerate(pieces):
             th[obj.n_model + k * n_x: obj.n_model + (k + 1) * n_x] = states[i][a]
         lm = levenberg_marquardt(obj, th, max_iterations=max_iterations, ftol=1e-7)
-        if lm.status != "infeasible_start":
-            r, _ = obj.residuals(lm.theta)
-            out = (float(r @ r), dict(zip(obj.parameter_names()[: obj.n_model], lm.theta[: obj.n_model])))
+        if lm.status != "infeasible_start":  # χ² = 2 × LM's ½‖r‖² at its θ
+            out = (2.0 * lm.cost, dict(zip(obj.parameter_names()[: obj.n_model], lm.theta[: obj.n_model])))
     except (SemidaeError, ValueError, TypeError, FloatingPointError, np.linalg.LinAlgError, Infeasible):
         out = None
     setting.shooting[key] = out

@@ -658,9 +658,7 @@ def output_error_selection(setting: Setting, fm: FileModel, nominal: HypFit, nom
                        "selected": new.key, "noise_models": est})
         repeated, ch = new.key == ch.key, new
         if repeated:
-            pw_k = noise_of(setting, ch.best or nominal, info, mode, listed, functions)  # of the kept fit itself
-            rounds[-1]["noise_after"] = {**est, "channels": {c: m.summary() for c, m in pw_k.models.items()},
-                                         "kept_white": dict(pw_k.kept_white)}
+            pw_k, rounds[-1]["noise_after"] = estimate(ch.best)  # of the kept fit itself (the same key)
             break
     if not repeated:
         # no fixed point within OE_ROUNDS: the noise models follow the selection (a residual that is
@@ -768,15 +766,15 @@ def diagnose_model(fm: FileModel, recordings: Sequence, holdouts: Sequence = (),
                            nominal.fm.prior_sigma, (), nominal.fm.equations)
     located = _locate(nominal_fm, nominal, hyps, scores)
     relocated = None
-    singles, best, path, neural_rows, rest, neural = [], None, [], [], None, None
+    singles, best, path, neural_rows, rest = [], None, [], [], None
     oe = None
     if detected or force_selection:
         say(0.3, "fitting hypotheses")
         ch, oe = output_error_selection(setting, fm, nominal, nominal_fm, hyps, scores, grid, located, pw, info,
                                         noise_model, outlier_list, max_effects=max_effects, min_dbic=min_dbic,
                                         budget_s=budget_s, say=say)
-        singles, best, path, neural_rows, rest, neural, relocated = (ch.singles, ch.best, ch.path, ch.neural_rows,
-                                                                      ch.rest, ch.neural, ch.relocated)
+        singles, best, path, neural_rows, rest, relocated = (ch.singles, ch.best, ch.path, ch.neural_rows,
+                                                              ch.rest, ch.relocated)
     final = best or nominal
     final.profile["_setting"] = setting
     formula = None

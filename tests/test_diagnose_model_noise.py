@@ -136,6 +136,17 @@ def test_h_is_named_alone_under_ar1_noise(heater):
     ch = oe["noise_of_selection"]["channels"]["y_K"]
     n = N - 30  # the valid rows: all but a few
     assert abs(ch["lag1_correlation"] - 0.7) < 4 * np.sqrt((1 - 0.7**2) / n), ch
+    # the holdout in σ of the noise itself: RMSE / the noise model's marginal σ. The corrected model
+    # predicts to the noise level, so it reads 1 within the sampling error of two AR(1) variance
+    # estimates (holdout and fit, sd of s/σ ≈ √((1 + ρ²) / (2 (1 − ρ²) n)) ≈ 0.06 each; 4 sd of both).
+    # The second-difference σ reads σ √(1 − 4ρ/3 + ρ²/3) = 0.48 σ for AR(1): about 2.1 "noise units".
+    hs = rep["fit"]["holdout_summary"]
+    sd = np.sqrt((1 + 0.7**2) / (2 * (1 - 0.7**2) * n))
+    assert abs(hs["rms_noise_sigma_corrected"] - 1.0) < 4 * np.sqrt(2) * sd, hs
+    assert hs["rms_noise_units_corrected"] > 1.5 and "σ of the estimated noise itself" in hs["verdict"], hs
+    h0 = rep["fit"]["holdouts"][0]
+    assert h0["errors_noise_sigma"]["y_K"]["corrected"] == pytest.approx(
+        h0["rmse"]["y_K"]["corrected"] / ch["sigma"], rel=1e-9)
     # the nominal was kept white by the loud-channel rule, and the report says so
     kw = rep["noise"]["kept_white"]["y_K"]
     assert kw["nominal_residual_rms_sigma"] > md.MODEL_ERROR_RMS and "noise model kept white" in kw["note"]

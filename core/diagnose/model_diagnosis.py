@@ -60,7 +60,7 @@ from semidae.core.diagnose.model_noise import (MODEL_ERROR_RMS, coloured, driver
                                               process_noise_of)
 from semidae.core.diagnose.model_shooting import fit_constant_shooting, shooting_gain
 from semidae.core.diagnose.model_report import (corrected_file, describe, holdout_overlay, holdout_summary,
-                                                residual_overlay)
+                                                noise_sigma_errors, residual_overlay)
 from semidae.core.diagnose.residuals import estimate_noise
 from semidae.core.diagnose.select import MIN_DBIC, improves, linearised_dbic
 from semidae.core.learning.train import Objective, Recorded, levenberg_marquardt, recorded_from, robust_weights
@@ -837,7 +837,8 @@ def diagnose_model(fm: FileModel, recordings: Sequence, holdouts: Sequence = (),
                          "experiment": separating_experiment(a, b, recs[0], fm.model.variables[2], sig,
                                                              _predicted)}
     text = "corrected by diagnosis: " + ("; ".join(e["description"] for e in expl) if expl else "no change")
-    hold_summary = holdout_summary(nom_err, cor_err) if best is not None else None
+    hold_summary = holdout_summary(nom_err, cor_err, setting.noise) if best is not None else None
+    cor_sigma = noise_sigma_errors(cor_err, setting.noise)  # holdout RMSE in σ of a coloured noise itself
     ons = [t.onset_s for t in final.terms if t.onset_s is not None]
     located_rep = {"channels": [c for c, v in nom_err.items() if v["rms_noise_units"] > 1.5] if detected else [],
                    "equations": located["equations"] if detected else [], "onset_s": min(ons) if ons else None,
@@ -888,7 +889,9 @@ def diagnose_model(fm: FileModel, recordings: Sequence, holdouts: Sequence = (),
                               "errors_noise_units": {c: {"nominal": nom_err[c]["rms_noise_units"],
                                                          "corrected": cor_err[c]["rms_noise_units"]} for c in nom_err},
                               "rmse": {c: {"nominal": nom_err[c]["rmse"], "corrected": cor_err[c]["rmse"]}
-                                       for c in nom_err}}],
+                                       for c in nom_err},
+                              "errors_noise_sigma": {c: {"nominal": v, "corrected": cor_sigma[c]}
+                                                     for c, v in noise_sigma_errors(nom_err, setting.noise).items()}}],
                 "holdout_initial_state": ("free run from the initial states fitted on the first three quarters"
                                           if split else "re-estimated on each holdout; every other parameter frozen"),
                 "holdout_summary": hold_summary,

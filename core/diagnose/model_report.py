@@ -95,7 +95,30 @@ def residual_overlay(nominal: HypFit, final: HypFit) -> dict:
             "channels": {c: {"nominal": v, "corrected": first(final)[c]} for c, v in first(nominal).items()}}
 
 
-def holdout_summary(nom: dict, cor: dict) -> dict:
+def noise_sigma_errors(errs: dict, noise: dict | None) -> dict:
+    """Holdout RMSE per channel in units of the σ of the estimated noise itself, for the channels
+    whose noise model is coloured: {channel: RMSE / σ}, σ = the AR model's marginal σ (boundary
+    units, :meth:`semidae.core.diagnose.noise.NoiseModel.marginal_sigma_units`).
+
+    The weights' σ (``rms_noise_units``) comes from second differences, unbiased for white noise
+    only: for AR(1) noise of lag-1 correlation ρ it estimates σ √(1 − 4ρ/3 + ρ²/3), 0.57 σ at ρ = 0.6,
+    so a holdout predicted to the noise level would read 1.8 "noise units". ``noise``: the noise
+    models of the chosen fit's residual (channel → NoiseModel); white channels are left out."""
+    out = {}
+    for c, v in errs.items():
+        m = (noise or {}).get(c)
+        if m is None or m.p == 0:
+            continue
+        out[c] = float(v["rmse"] / (m.marginal_sigma_units() * m.sigma_units))
+    return out
+
+
+def holdout_summary(nom: dict, cor: dict, noise: dict | None = None) -> dict:
+    """Does the correction generalise? RMS over every holdout channel (noise units), nominal and
+    corrected, and a plain verdict. With coloured noise models (``noise``, see
+    :func:`noise_sigma_errors`) also the corrected RMS in σ of the estimated noise itself
+    (``rms_noise_sigma_corrected``; white channels counted in their noise units), which reads about
+    1 for a prediction at the noise level."""
     rn = float(np.sqrt(np.mean([v["rms_noise_units"] ** 2 for v in nom.values()])))
     rc = float(np.sqrt(np.mean([v["rms_noise_units"] ** 2 for v in cor.values()])))
     better = rc < 0.9 * rn
@@ -104,7 +127,15 @@ def holdout_summary(nom: dict, cor: dict) -> dict:
         return {"rms_noise_units_nominal": rn, "rms_noise_units_corrected": rc, "improves": False,
                 "verdict": f"the corrected model cannot simulate the holdout ({failed}): treat the explanation "
                            "as unconfirmed"}
-    return {"rms_noise_units_nominal": rn, "rms_noise_units_corrected": rc, "improves": bool(better),
-            "verdict": (f"the corrected model predicts the holdout better: {rn:.3g} → {rc:.3g} noise units" if better
-                        else f"the correction does not carry over to the holdout ({rn:.3g} → {rc:.3g} noise units): "
-                             f"treat the explanation as unconfirmed")}
+    out = {"rms_noise_units_nominal": rn, "rms_noise_units_corrected": rc, "improves": bool(better)}
+    coloured = noise_sigma_errors(cor, noise)
+    extra = ""
+    if coloured:
+        rs = float(np.sqrt(np.mean([coloured.get(c, v["rms_noise_units"]) ** 2 for c, v in cor.items()])))
+        out["rms_noise_sigma_corrected"] = rs
+        extra = f" ({rs:.3g} σ of the estimated noise itself, coloured on {', '.join(sorted(coloured))})"
+    out["verdict"] = (f"the corrected model predicts the holdout better: {rn:.3g} → {rc:.3g} noise units{extra}"
+                      if better else
+                      f"the correction does not carry over to the holdout ({rn:.3g} → {rc:.3g} noise units{extra}): "
+                      f"treat the explanation as unconfirmed")
+    return out

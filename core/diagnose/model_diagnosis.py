@@ -263,6 +263,31 @@ def _last_term(f: HypFit) -> Term:
     return f.terms[-1]
 
 
+#: kinds that name a quantity or a physical effect of the file (a constant, a sensor's or a
+#: control's error, a declared alternative), as against the generic unknown terms (additive,
+#: neural, formula, slot corrections)
+NAMED_KINDS = ("constant", "alternative", "sensor_bias", "sensor_scale", "sensor_delay", "sensor_saturation",
+               "control_bias", "control_lag", "control_delay")
+#: BIC difference (relative to max(1, |BIC|)) within which two fits are an exact tie: hypotheses the
+#: model makes observationally equivalent (a constant that enters one equation as an additive
+#: term, g in v' = … − g) reach the same χ² to LM's tolerance (the pendulum's g: ΔBIC 4e-12)
+EXACT_TIE_BIC = 1e-9
+
+
+def named_first_in_ties(singles: list[HypFit], K: int) -> list[HypFit]:
+    """``singles`` (sorted by BIC) with the fits exactly tied with the best (:data:`EXACT_TIE_BIC`)
+    reordered so that a named effect (:data:`NAMED_KINDS`) comes before a generic unknown term:
+    where the data cannot tell them apart, the specific physical explanation is the one to state
+    (the ambiguity is reported all the same). Outside a tie the BIC order stands."""
+    if len(singles) < 2:
+        return singles
+    b0 = singles[0].bic(K)
+    tol = EXACT_TIE_BIC * max(1.0, abs(b0))
+    tied = [f for f in singles if f.bic(K) - b0 <= tol]
+    tied.sort(key=lambda f: _last_term(f).hyp.kind not in NAMED_KINDS)  # stable: BIC order within each group
+    return tied + singles[len(tied):]
+
+
 def _compatible(best: HypFit, h) -> bool:
     """Whether ``h`` may join ``best``: not already in it, not a second change of the same constant."""
     return all(t.hyp.id != h.id and not (t.hyp.kind == h.kind == "constant" and t.hyp.target == h.target)
@@ -329,6 +354,7 @@ def select(setting: Setting, nominal: HypFit, hyps, scores, grid, *, n_fit: int 
     if fitted_gain > UNTRUSTED_RANKING * top_gain:
         fit_all([h for h in eligible[len(linear):len(linear) + n_fit] if h not in todo])
     singles.sort(key=lambda f: f.bic(K))
+    singles[:] = named_first_in_ties(singles, K)
     path: list[dict] = [{"step": 1, "candidate": f.key, "delta_bic": delta_bic(nominal, f, K)} for f in singles]
     if not singles or not improves(delta_bic(nominal, singles[0], K), min_dbic):
         return singles, None, path

@@ -299,7 +299,7 @@ static void eval_point(Ctx *cx, int form, double t, const double *y, const doubl
 }
 
 /* ------------------------------------------------------------------ dense LU */
-static int lu_factor(double *A, int *piv, int n)
+__attribute__((optimize("tree-vectorize"))) static int lu_factor(double *A, int *piv, int n)
 {
     for (int k = 0; k < n; k++) {
         int p = k;
@@ -318,8 +318,11 @@ static int lu_factor(double *A, int *piv, int n)
     return OK;
 }
 
-/* Solve in place for nrhs right-hand sides stored row-major as X (n x nrhs). */
-static void lu_solve(const double *A, const int *piv, int n, double *restrict X, int nrhs)
+/* Solve in place for nrhs right-hand sides stored row-major as X (n x nrhs). Only the last
+   `last` unknowns are completed (last = n: all): back substitution runs from the bottom row, so
+   rows n - last .. n - 1 get the full solution's values, the same operations in the same order,
+   and the rows above hold the forward substitution's intermediate values. */
+__attribute__((optimize("tree-vectorize"))) static void lu_solve_last(const double *A, const int *piv, int n, double *restrict X, int nrhs, int last)
 {
     /* rows were swapped whole during the factorisation (L too): permute first, then substitute */
     for (int k = 0; k < n; k++)
@@ -330,7 +333,7 @@ static void lu_solve(const double *A, const int *piv, int n, double *restrict X,
             for (int k = 0; k < i; k++) acc -= A[i * n + k] * X[k];
             X[i] = acc;
         }
-        for (int k = n - 1; k >= 0; k--) {
+        for (int k = n - 1; k >= n - last; k--) {
             double acc = X[k];
             for (int j = k + 1; j < n; j++) acc -= A[k * n + j] * X[j];
             X[k] = acc / A[k * n + k];
@@ -346,7 +349,7 @@ static void lu_solve(const double *A, const int *piv, int n, double *restrict X,
             for (int q = 0; q < nrhs; q++) xi[q] -= l * xk[q];
         }
     }
-    for (int k = n - 1; k >= 0; k--) {
+    for (int k = n - 1; k >= n - last; k--) {
         double *restrict xk = X + k * nrhs;
         for (int j = k + 1; j < n; j++) {
             const double a = A[k * n + j];
@@ -357,6 +360,11 @@ static void lu_solve(const double *A, const int *piv, int n, double *restrict X,
         const double inv = 1.0 / A[k * n + k];
         for (int q = 0; q < nrhs; q++) xk[q] *= inv;
     }
+}
+
+static void lu_solve(const double *A, const int *piv, int n, double *restrict X, int nrhs)
+{
+    lu_solve_last(A, piv, n, X, nrhs, n);
 }
 
 /* ------------------------------------------------------------------ one trajectory */
@@ -557,7 +565,8 @@ static int run_one(Ctx *cx, const Method *me, int N, double t0, const double *u,
                 for (int r = 0; r < NZ; r++)
                     for (int p = 0; p < P; p++) rhs[(i * NW + NY + r) * P + p] = -ev[i].G_p[r * P + p];
             }
-            lu_solve(LU, piv, D, rhs, P);
+            /* only the last stage's sensitivities are the step's (c_s = 1: y1, z1 are its values) */
+            lu_solve_last(LU, piv, D, rhs, P, NW);
             memcpy(dy + (size_t)(k + 1) * NY * P, rhs + (s - 1) * NW * P, sizeof(double) * NY * P);
             memcpy(dz + (size_t)(k + 1) * NZ * P, rhs + ((s - 1) * NW + NY) * P, sizeof(double) * NZ * P);
         }

@@ -24,11 +24,17 @@ records. Prints one JSON line.
 from __future__ import annotations
 
 import argparse
+import os
 import time
 from dataclasses import dataclass, field
 from typing import Callable
 
-import numpy as np
+# BLAS single-threaded as ``semidae diagnose`` runs it (core/interfaces/cli.py) unless set: with
+# OpenBLAS's threads spinning on a busy 2-core machine one case took 8.2 CPU s instead of 1.9
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import numpy as np  # noqa: E402
 
 from _common import ROOT, emit  # noqa: F401  (ROOT puts the source checkout on sys.path)
 

@@ -59,6 +59,7 @@ from semidae.core.diagnose.model_neural import formula_of, neural_step, physical
 from semidae.core.diagnose.model_noise import (MODEL_ERROR_RMS, coloured, driver_functions, noise_of,  # noqa: F401
                                               process_noise_of)
 from semidae.core.diagnose.model_shooting import fit_constant_shooting, shooting_gain
+from semidae.core.diagnose.state_limits import KIND as STATE_LIMIT, state_limits
 from semidae.core.diagnose.model_report import (corrected_file, describe, holdout_overlay, holdout_summary,
                                                 noise_sigma_errors, residual_overlay)
 from semidae.core.diagnose.residuals import estimate_noise
@@ -331,7 +332,7 @@ def select(setting: Setting, nominal: HypFit, hyps, scores, grid, *, n_fit: int 
     # a ranking cannot order near-ties: every candidate within NEAR_TIE of the top gain is fitted
     n_tied = sum(gain(s) >= NEAR_TIE * top_gain for s in ranked)
     linear = eligible[:max(n_fit, min(n_tied, 2 * n_fit))]
-    probes = [h for h in hyps if h.kind in ("control_lag", "control_delay", "alternative", "sensor_saturation") or
+    probes = [h for h in hyps if h.kind in ("control_lag", "control_delay", "alternative", "sensor_saturation", STATE_LIMIT) or
               (h.kind == "sensor_delay" and h.id in by_id and by_id[h.id].gain > 0.05 * top_gain)]
     todo = linear + [h for h in probes if h not in linear]
     todo += [h for _, h in sorted(shoot.values(), key=lambda x: -x[0])[:SHOOTING_EXTRA] if h not in todo]
@@ -791,6 +792,7 @@ def diagnose_model(fm: FileModel, recordings: Sequence, holdouts: Sequence = (),
     nominal_fm = FileModel(nominal.fm.model, nominal.fm.setup, spec, nominal.fm.sigma, nominal.fm.estimated,
                            nominal.fm.prior_sigma, (), nominal.fm.equations)
     located = _locate(nominal_fm, nominal, hyps, scores)
+    hyps = hyps + state_limits(spec, nominal, located["equations"], recs[0].dt_s, exclude)  # probed by fits
     relocated = None
     singles, best, path, neural_rows, rest = [], None, [], [], None
     oe = None

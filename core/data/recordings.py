@@ -43,6 +43,7 @@ Choices written down here because the spec is silent:
 from __future__ import annotations
 
 import csv
+import difflib
 import io
 import math
 import os
@@ -311,6 +312,18 @@ def _load_text(source: Source, max_bytes: int | None) -> tuple[str, str | None]:
     return _decode(data), path.stem
 
 
+def _column_hint(name: str, channels: Sequence[str]) -> str:
+    """A hint for an unknown header cell: another delimiter than the comma, a column whose name
+    differs only by its unit suffix (``V_term`` for ``V_term_V``), or a close spelling."""
+    for sep, what in ((";", "semicolons"), ("\t", "tabs")):
+        if sep in name:
+            return f" (the header looks separated by {what}: recordings are comma-separated CSV)"
+    by_unit = [c for c in channels if c.startswith(name + "_") or name.startswith(c + "_")]
+    near = by_unit or difflib.get_close_matches(name, list(channels), n=1, cutoff=0.75)
+    return f" (did you mean {near[0]!r}? a column's name carries its unit)" if by_unit else \
+        f" (did you mean {near[0]!r}?)" if near else ""
+
+
 def _parse_header(cells: list[str], line: int, require_alpha: bool, schema: RecordingSchema = None) -> list[str]:
     schema = schema or VEHICLE
     allowed = schema.allowed
@@ -325,7 +338,8 @@ def _parse_header(cells: list[str], line: int, require_alpha: bool, schema: Reco
             raise RecordingError(f"empty column name in the header; allowed: {allowed}", row=line)
         if name not in schema.channels:
             raise RecordingError(
-                f"unknown column {name!r}; allowed: {allowed}", row=line, column=name
+                f"unknown column {name!r}{_column_hint(name, schema.channels)}; allowed: {allowed}",
+                row=line, column=name
             )
         if name in seen:
             raise RecordingError("column appears more than once in the header", row=line, column=name)

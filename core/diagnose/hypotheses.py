@@ -410,14 +410,19 @@ def library(spec: ModelFile, dt_s: float, *, calibrate: Sequence[str] = (), excl
 
 
 # ------------------------------------------------------------------------------ delays on recordings
-def delayed(rec, h: Hypothesis, delay_s: float, model) -> object:
+def delayed(rec, h: Hypothesis, delay_s: float, model, past_end: str = "hold") -> object:
     """The recording as a delayed sensor or control makes the model see it (``Recorded``).
 
     ``control_delay``: the model's control u(t − d) (linear interpolation, the first value held
     before the record starts). ``sensor_delay``: the sensor's reading at t + d is compared with
     the model's output at t (the last value held after the record ends); with lost samples the
     reading is interpolated between the present ones and kept only at the rows recorded, so a delay
-    never changes which samples count (a χ² over fewer samples would look like a better fit)."""
+    never changes which samples count (a χ² over fewer samples would look like a better fit).
+    ``past_end="missing"`` (evaluation: holdout and test errors, no choice made on them): the last
+    rows, whose reading t + d was never recorded, are left out instead of compared with the held
+    last reading — a delay of d at speed v would otherwise count an error of about v·d there."""
+    if past_end not in ("hold", "missing"):
+        raise ValueError(f"past_end: 'hold' or 'missing', not {past_end!r}")
     t = rec.t0_s + rec.dt_s * np.arange(rec.n_steps + 1)
     if h.kind == "control_delay":
         k = [v.name for v in model.variables[2]].index(h.target)
@@ -434,6 +439,8 @@ def delayed(rec, h: Hypothesis, delay_s: float, model) -> object:
         obs[col] = np.interp(t + delay_s, t, x)
     else:  # between the present samples, and only where one was recorded: the same samples count
         obs[col] = np.where(m, np.interp(t + delay_s, t[m], x[m]), np.nan)
+    if past_end == "missing" and m.any():
+        obs[col] = np.where(t + delay_s > t[m][-1] + 1e-9 * rec.dt_s, np.nan, obs[col])
     return replace(rec, observed=obs)
 
 

@@ -60,7 +60,7 @@ from semidae.core.diagnose.model_noise import (MODEL_ERROR_RMS, coloured, driver
                                               process_noise_of)
 from semidae.core.diagnose.model_shooting import fit_constant_shooting, shooting_gain
 from semidae.core.diagnose.state_limits import KIND as STATE_LIMIT, state_limits
-from semidae.core.diagnose.model_report import (corrected_file, describe, holdout_overlay, holdout_summary,
+from semidae.core.diagnose.model_report import (as_sensed, corrected_file, describe, holdout_overlay, holdout_summary,
                                                 noise_sigma_errors, residual_overlay)
 from semidae.core.diagnose.residuals import estimate_noise
 from semidae.core.diagnose.select import MIN_DBIC, improves, linearised_dbic
@@ -83,6 +83,18 @@ def _channels(fm: FileModel, recording) -> list[str]:
     m = fm.model
     cols = [v.column for v in (*m.output_variables, *m.variables[0], *m.variables[1])]
     return [c for c in cols if c in recording.columns]
+
+
+def check_measured(obs: Sequence[str], groups: dict[str, Sequence]) -> None:
+    """Every recording (``groups``: {role: recordings}) must hold a present sample of at least one
+    channel of ``obs`` (the estimation record's): a holdout with only its time and control columns
+    (or with every output cell empty) has nothing to predict, and its "no improvement" would read
+    as the correction failing. ValueError naming the recording, its role and the columns expected."""
+    for role, recs in groups.items():
+        for r in recs:
+            if not any(c in r.columns and np.isfinite(r.columns[c]).any() for c in obs):
+                raise ValueError(f"{role}: recording {r.name!r} has no sample of any channel the estimation "
+                                 f"recording measures ({', '.join(obs)}): nothing to compare the model with")
 
 
 def noise_levels(recs: Sequence[Recorded], fm: FileModel, mode: str) -> dict[str, float]:
@@ -234,12 +246,22 @@ def _refine_onset(setting: Setting, term: Term, grid: list[float], start: HypFit
     return best
 
 
+MAX_DELAY_SHARE = 0.05  # the longest delay tried: this share of the shortest record
+
+
+def longest_delay_s(recs: Sequence[Recorded]) -> float:
+    """The longest sensor or control delay the grid is widened to (s): :data:`MAX_DELAY_SHARE` of
+    the shortest recording (a delay of d leaves d of each record without a reading to compare)."""
+    return MAX_DELAY_SHARE * min(r.dt_s * r.n_steps for r in recs)
+
+
 def _fit_single(setting: Setting, hyp, score, grid, nominal: HypFit, base: list[Term] | None = None,
                 start: HypFit | None = None) -> HypFit | None:
     base = base or []
     start = start or nominal
     if hyp.delay:
-        return fit_delay(setting, base, hyp, hy.delay_grid(setting.recs[0].dt_s), start)
+        return fit_delay(setting, base, hyp, hy.delay_grid(setting.recs[0].dt_s), start,
+                         widen_to_s=longest_delay_s(setting.recs))
     onset = score.onset_s if score is not None else None
     f = (_refine_onset(setting, Term(hyp, onset), grid, start, base) if onset is not None
          else fit_terms(setting, base + [Term(hyp)], start))
@@ -295,6 +317,20 @@ def _compatible(best: HypFit, h) -> bool:
                for t in best.terms)
 
 
+def _probes(hyps, scores) -> list:
+    """Hypotheses fitted whatever their rank: control lags and delays, the file's alternatives,
+    sensor saturations, state limits, and a sensor delay whose score-test gain exceeds 5 % of the largest one.
+    The share is of score-test gains only: a constant's ranking gain may be its short fit's χ²
+    reduction, in plain χ², while under a coloured noise model the score tests are whitened (a
+    motor's tachometer 3 samples late, the residual's AR(4) lag-1 0.94: the delay's whitened gain
+    25, a constant's plain short-fit gain 1156 — the delay was never fitted, a saturation named)."""
+    top_score = max((s.gain for s in scores), default=0.0)
+    by_id = {s.cand.id: s for s in scores}
+    return [h for h in hyps if h.kind in ("control_lag", "control_delay", "alternative", "sensor_saturation",
+                                          STATE_LIMIT) or
+            (h.kind == "sensor_delay" and h.id in by_id and by_id[h.id].gain > 0.05 * top_score)]
+
+
 def select(setting: Setting, nominal: HypFit, hyps, scores, grid, *, n_fit: int = 4, n_try: int = 4,
            max_effects: int = 3,
            min_dbic: float = MIN_DBIC, budget_s: float = 120.0, say: Progress = silent):
@@ -332,8 +368,7 @@ def select(setting: Setting, nominal: HypFit, hyps, scores, grid, *, n_fit: int 
     # a ranking cannot order near-ties: every candidate within NEAR_TIE of the top gain is fitted
     n_tied = sum(gain(s) >= NEAR_TIE * top_gain for s in ranked)
     linear = eligible[:max(n_fit, min(n_tied, 2 * n_fit))]
-    probes = [h for h in hyps if h.kind in ("control_lag", "control_delay", "alternative", "sensor_saturation", STATE_LIMIT) or
-              (h.kind == "sensor_delay" and h.id in by_id and by_id[h.id].gain > 0.05 * top_gain)]
+    probes = _probes(hyps, scores)
     todo = linear + [h for h in probes if h not in linear]
     todo += [h for _, h in sorted(shoot.values(), key=lambda x: -x[0])[:SHOOTING_EXTRA] if h not in todo]
     singles: list[HypFit] = []
@@ -750,6 +785,7 @@ def diagnose_model(fm: FileModel, recordings: Sequence, holdouts: Sequence = (),
     if not obs:
         raise ValueError(f"recordings: none of the model's output columns "
                          f"{[v.column for v in fm.model.output_variables]} is recorded")
+    check_measured(obs, {"recordings": recordings, "holdouts": holdouts, "test": test})
     recs = [recorded_from(r, [c for c in obs if c in r.columns], fm.model) for r in recordings]
     hold = [recorded_from(r, [c for c in obs if c in r.columns], fm.model) for r in holdouts]
     tests = [recorded_from(r, [c for c in obs if c in r.columns], fm.model) for r in test]
@@ -926,7 +962,7 @@ def diagnose_model(fm: FileModel, recordings: Sequence, holdouts: Sequence = (),
                 "calibrated": {c: float(nominal_full.fm.model.constant(c)) for c in calibrate},
                 "calibrated_std": _calibrated_std(nominal_full, calibrate)},
         "test_rmse": test_out,
-        "holdout_overlay": holdout_overlay(hold_recs, nom_pred, cor_pred, first, None),
+        "holdout_overlay": holdout_overlay(hold_recs, nom_pred, as_sensed(final, cor_pred, hold_recs), first, None),
         "residuals": residual_overlay(nominal, final),
         "screening": sorted([{"candidate": s.cand.id, "gain": float(s.gain), "gain_without_onset":
                               float(s.gain_from_start), "onset_s": s.onset_s, "n_params": s.n_params}

@@ -257,22 +257,26 @@ def edited(spec: ModelFile, terms: Sequence[Term]) -> ModelFile:
     return spec
 
 
-def prepared(setting: Setting, terms: Sequence[Term], fm: FileModel, recs: Sequence[Recorded] | None = None):
-    """The recordings as the model sees them under ``terms`` (delays applied)."""
+def prepared(setting: Setting, terms: Sequence[Term], fm: FileModel, recs: Sequence[Recorded] | None = None,
+             evaluation: bool = False):
+    """The recordings as the model sees them under ``terms`` (delays applied). ``evaluation``: a
+    delayed sensor's rows past the record's end are left out (:func:`delayed`, ``past_end``)."""
     out = list(setting.recs if recs is None else recs)
     for t in terms:
         if t.hyp.delay and t.delay_s:
-            out = [delayed(r, t.hyp, t.delay_s, fm.model) for r in out]
+            out = [delayed(r, t.hyp, t.delay_s, fm.model, past_end="missing" if evaluation else "hold")
+                   for r in out]
     return out
 
 
 def objective_for(setting: Setting, terms: Sequence[Term], recs: Sequence[Recorded] | None = None,
                   fitted: bool = True):
-    """(edited spec, FileModel, Objective) of ``terms``; ``fitted`` False: only initial states free."""
+    """(edited spec, FileModel, Objective) of ``terms``; ``fitted`` False (evaluation): only initial
+    states free, a delayed sensor's rows past the record's end left out."""
     spec = edited(setting.spec, terms)
     fm = build_file_model(spec)
     recs_given = recs
-    recs = prepared(setting, terms, fm, recs)
+    recs = prepared(setting, terms, fm, recs, evaluation=not fitted)
     if fitted:
         names = list(setting.calibrate)
         for t in terms:
@@ -417,14 +421,29 @@ class _Start:
 
 
 def fit_delay(setting: Setting, base: list[Term], hyp: Hypothesis, grid: Sequence[float], start: HypFit,
-              max_iterations: int = 6) -> HypFit | None:
+              max_iterations: int = 6, widen_to_s: float = 0.0) -> HypFit | None:
     """A delay profiled on ``grid`` (s): each value fitted (short LM), the best kept, with the
-    profile {delay_s: χ²} and a 1σ from the profile's curvature."""
+    profile {delay_s: χ²} and a 1σ from the profile's curvature. ``widen_to_s``: while the best
+    is the grid's largest value (the profile still falling: no σ, and the delay may be longer),
+    the grid is extended by ×1.5 and ×2 of it, up to that delay (:func:`widened_delays`)."""
     fits = {}
-    for d in grid:
-        f = fit_terms(setting, base + [Term(hyp, delay_s=float(d))], start, max_iterations=max_iterations)
-        if f is not None:
-            fits[float(d)] = f
+
+    def fit(grid):
+        for d in grid:
+            f = fit_terms(setting, base + [Term(hyp, delay_s=float(d))], start, max_iterations=max_iterations)
+            if f is not None:
+                fits[float(d)] = f
+
+    fit(grid)
+    while fits:
+        best_d = min(fits, key=lambda d: fits[d].chi2)
+        more = widened_delays(sorted(fits), best_d, widen_to_s)
+        if not more:
+            break
+        n = len(fits)
+        fit(more)
+        if len(fits) == n:  # every longer delay failed to fit
+            break
     if not fits:
         return None
     best_d = min(fits, key=lambda d: fits[d].chi2)
@@ -432,6 +451,14 @@ def fit_delay(setting: Setting, base: list[Term], hyp: Hypothesis, grid: Sequenc
     best.profile = {"delay_s": sorted(fits), "chi2": [fits[d].chi2 for d in sorted(fits)],
                     "std_s": profile_std(fits, best_d, best)}
     return best
+
+
+def widened_delays(tried: Sequence[float], best_s: float, limit_s: float) -> list[float]:
+    """Delays to try next (s) when the best of ``tried`` is the longest: 1.5 and 2 times it, those
+    not beyond ``limit_s``; none when the best is inside the tried range."""
+    if not tried or best_s < max(tried) or best_s <= 0.0:
+        return []
+    return [d for d in (1.5 * best_s, 2.0 * best_s) if d <= limit_s + 1e-12]
 
 
 def profile_std(fits: dict, x_best: float, best: HypFit) -> float | None:

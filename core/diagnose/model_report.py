@@ -76,6 +76,24 @@ def corrected_file(f: HypFit, text: str) -> dict:
     return doc
 
 
+def as_sensed(f: HypFit, preds: Sequence[dict], recs: Sequence[Recorded]) -> list[dict]:
+    """Predictions ``preds`` (one {column: (N+1,)} per recording) as the sensors of ``f`` report them:
+    a delayed sensor's column shows the model's output at t − d (the first value held before the
+    record starts), so an overlay compares it with the readings as recorded. Other columns as given."""
+    from semidae.core.diagnose.hypotheses import channel_column
+
+    out = [dict(p) for p in preds]
+    for term in f.terms:
+        if term.hyp.kind != "sensor_delay" or not term.delay_s:
+            continue
+        col = channel_column(f.fm.model, term.hyp.target)
+        for p, r in zip(out, recs):
+            if col in p:
+                t = r.t0_s + r.dt_s * np.arange(len(p[col]))
+                p[col] = np.interp(t - term.delay_s, t, p[col])
+    return out
+
+
 def holdout_overlay(recs: Sequence[Recorded], nom_preds, cor_preds, first: Sequence[int], control_names) -> dict | None:
     if not recs:
         return None

@@ -141,3 +141,29 @@ def test_an_unknown_header_cell_gets_a_hint(motor, header, hint):
     with pytest.raises(RecordingError, match="unknown column") as exc:
         read_recording(text, schema=model_schema(motor.model, motor.sigma))
     assert hint in str(exc.value) and exc.value.row == 1
+
+
+def test_a_slow_sensors_sigma_comes_from_the_nominal_residual(motor):
+    """The current sensor read every 4th row: the current jumps at every voltage step (L/R is one
+    sample), so the recording's own second differences over 4 rows read several times the sensor's
+    σ (a quarter car's travel sensor at 1/4 of the rate: 0.0044 m for 0.0005 m, its damper change
+    then named with a wheel-mass change beside it). The nominal residual's second differences
+    (the vehicle's rule) give the σ; no alarm on this null."""
+    from semidae.core.diagnose.model_diagnosis import noise_levels
+
+    def slow(seed, name):
+        rec = recording(motor.spec, motor, random_steps(motor, N, seed, hold=10), seed, name)
+        x = rec.columns["i_meas_A"].copy()
+        x[np.arange(len(x)) % 4 != 0] = np.nan
+        rec.columns["i_meas_A"] = x
+        return rec
+
+    est = slow(8, "est")
+    raw = noise_levels([recorded_from(est, model=motor.model)], motor, "data")["i_meas_A"]
+    true = motor.sigma["i_meas_A"]
+    assert raw > 2 * true  # what the recording's own second differences say
+    rep = diagnose_model(motor, [est], [slow(9, "hold")])
+    assert not rep["mismatch_detected"], rep["explanation"]
+    assert 0.75 * true < rep["noise"]["sigma"]["i_meas_A"] < 1.25 * true, rep["noise"]["sigma"]
+    w = rep["noise"]["sigma"]["w_meas_radps"]  # a complete channel keeps its own estimate
+    assert w == pytest.approx(noise_levels([recorded_from(est, model=motor.model)], motor, "data")["w_meas_radps"])

@@ -57,7 +57,7 @@ from semidae.core.diagnose import model_locate
 from semidae.core.diagnose.model_experiment import separating_experiment
 from semidae.core.diagnose.model_neural import formula_of, neural_step, physical_drivers
 from semidae.core.diagnose.model_noise import (MODEL_ERROR_RMS, coloured, driver_functions, noise_of,  # noqa: F401
-                                              process_noise_of)
+                                              process_noise_of, slow_sensor_sigma)
 from semidae.core.diagnose.model_shooting import fit_constant_shooting, shooting_gain
 from semidae.core.diagnose.state_limits import KIND as STATE_LIMIT, state_limits
 from semidae.core.diagnose.model_report import (as_sensed, corrected_file, describe, holdout_overlay, holdout_summary,
@@ -803,6 +803,14 @@ def diagnose_model(fm: FileModel, recordings: Sequence, holdouts: Sequence = (),
         raise ValueError(f"the nominal model cannot be simulated along the recordings (check initial states, "
                          f"units): {why}")
     nominal.profile["_setting"] = setting
+    if isinstance(sigma, str) and sigma == "data":  # slow sensors: σ from the nominal residual
+        slow_sig = slow_sensor_sigma(nominal, sig)
+        if slow_sig != sig:
+            sig = slow_sig
+            setting = Setting(spec, fit_recs, sig, calibrate)
+            K = setting.K
+            nominal = fit_terms(setting, [], nominal, max_iterations=20) or nominal
+            nominal.profile["_setting"] = setting
     extremes = {v.name: (min(float(np.min(r.observed[v.column])) for r in fit_recs if v.column in r.observed),
                          max(float(np.max(r.observed[v.column])) for r in fit_recs if v.column in r.observed))
                 for v in fm.model.output_variables if any(v.column in r.observed for r in fit_recs)}

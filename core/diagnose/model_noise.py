@@ -14,9 +14,9 @@ import numpy as np
 
 from semidae.core.diagnose import hypotheses as hy
 from semidae.core.diagnose import model_locate
-from semidae.core.diagnose.model_fit import HypFit, Setting, data_residual
+from semidae.core.diagnose.model_fit import HypFit, Setting, data_residual, residual_blocks
 from semidae.core.diagnose.noise import Prewhitener, noise_models
-from semidae.core.diagnose.residuals import channel_strides
+from semidae.core.diagnose.residuals import channel_stride, channel_strides, second_differences, trimmed_sigma
 from semidae.core.models.model_builder import FileModel
 
 #: nominal residual RMS (in units of the channel's noise σ from second differences) above which
@@ -70,6 +70,33 @@ def noise_of(setting: Setting, nominal: HypFit, info: dict, mode: str, listed: l
     pw = Prewhitener(rows, n_rows, models, mask, present, mode)
     pw.kept_white = {c: rms[c] for c in sorted(loud)} if mode != "white" else {}
     return pw
+
+
+def slow_sensor_sigma(nominal: HypFit, sig: dict[str, float]) -> dict[str, float]:
+    """σ of the slow sensors (channels recorded every k > 1 rows; boundary units) from second
+    differences of the nominal fit's residual on each channel's own grid, where that is smaller
+    than ``sig`` (the recordings' own second differences); the other channels' σ as given.
+
+    The recorded signal's second differences over k rows hold k² times its curvature: a
+    quarter car's travel sensor at 1/4 of the rate read 0.0044 m for noise of 0.0005 m. The
+    nominal prediction carries the same curvature, so its residual's second differences are the
+    noise plus the far smaller curvature of the model error (the vehicle's rule,
+    :func:`semidae.core.diagnose.residuals.residual_noise`). Stencils spanning a control switch
+    count too (the prediction has the switch's kink)."""
+    out = dict(sig)
+    acc: dict[str, list[np.ndarray]] = {}
+    recs = nominal.objective.recordings
+    for i, c, e in residual_blocks(nominal):
+        x = recs[i].observed[c]
+        k = channel_stride(x)
+        if k > 1:
+            r = np.where(np.isfinite(x), e * sig[c], np.nan)
+            acc.setdefault(c, []).append(second_differences(r, np.zeros(len(r)), k, switch_free=False))
+    for c, parts in acc.items():
+        d2 = np.concatenate(parts)
+        if len(d2) >= 10:
+            out[c] = float(min(sig[c], trimmed_sigma(d2)))
+    return out
 
 
 def process_noise_of(f: HypFit, fm: FileModel, models: dict, excluded: np.ndarray) -> dict:

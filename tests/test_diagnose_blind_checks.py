@@ -167,3 +167,12 @@ def test_a_slow_sensors_sigma_comes_from_the_nominal_residual(motor):
     assert 0.75 * true < rep["noise"]["sigma"]["i_meas_A"] < 1.25 * true, rep["noise"]["sigma"]
     w = rep["noise"]["sigma"]["w_meas_radps"]  # a complete channel keeps its own estimate
     assert w == pytest.approx(noise_levels([recorded_from(est, model=motor.model)], motor, "data")["w_meas_radps"])
+
+
+def test_a_misspelt_exclusion_is_refused_by_name(motor):
+    """``--exclude sensor_dealy`` excluded nothing, silently; now it is refused with the kinds."""
+    with pytest.raises(ValueError, match=r"exclude: unknown hypothesis 'sensor_dealy'; .*sensor_delay"):
+        library(motor.spec, motor.setup.dt_s, exclude=("sensor_dealy", "constant:b"))
+    kept = library(motor.spec, motor.setup.dt_s, exclude=("sensor_delay", "constant:b"))
+    assert {h.kind for h in kept} >= {"constant", "sensor_bias"} and "constant:b" not in {h.id for h in kept}
+    assert not any(h.kind == "sensor_delay" for h in kept)

@@ -406,7 +406,20 @@ def library(spec: ModelFile, dt_s: float, *, calibrate: Sequence[str] = (), excl
     for u in spec.controls:
         out += [control_bias(spec, u), control_lag(spec, u, dt_s), delay(spec, "control_delay", u)]
     out += [alternative(spec, a) for a in spec.alternatives]
+    check_excluded(out, exclude)
     return [h for h in out if h.id not in exclude and h.kind not in exclude]
+
+
+def check_excluded(hyps: Sequence[Hypothesis], exclude: Sequence[str]) -> None:
+    """ValueError naming every entry of ``exclude`` that is neither an id nor a kind of ``hyps``
+    (a misspelt ``sensor_dealy`` would otherwise exclude nothing, silently), with the kinds."""
+    known = {h.id for h in hyps} | {h.kind for h in hyps}
+    unknown = [e for e in exclude if e not in known]
+    if unknown:
+        kinds = sorted({h.kind for h in hyps})
+        raise ValueError(f"exclude: unknown hypothesis {', '.join(map(repr, unknown))}; give an id "
+                         f"(e.g. {hyps[0].id!r}) or a kind: {', '.join(kinds)}" if hyps else
+                         f"exclude: unknown hypothesis {', '.join(map(repr, unknown))}")
 
 
 # ------------------------------------------------------------------------------ delays on recordings
@@ -449,4 +462,4 @@ def delay_grid(dt_s: float) -> tuple[float, ...]:
     return tuple(f * dt_s for f in (0.25, 0.5, 1.0, 2.0, 3.0, 5.0))
 
 
-__all__ = ["Hypothesis", "Param", "library", "neural_additive", "delayed", "delay_grid", "exact_equations"]
+__all__ = ["Hypothesis", "Param", "library", "check_excluded", "neural_additive", "delayed", "delay_grid", "exact_equations"]

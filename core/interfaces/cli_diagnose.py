@@ -88,7 +88,8 @@ def cmd_diagnose_file(args) -> int:
                              sigma=args.sigma, progress=progress, noise_model=args.noise_model, robust=args.robust)
     except ValueError as exc:
         msg = str(exc)
-        option = "--calibrate" if msg.startswith("calibrate:") else "--sigma" if msg.startswith("sigma") else None
+        option = ("--calibrate" if msg.startswith("calibrate:") else "--exclude" if msg.startswith("exclude:")
+                  else "--sigma" if msg.startswith("sigma") else None)
         raise CliError(f"{option} {msg.partition(': ')[2]}" if option else msg) from None
     try:
         rep = write_outputs(res, args.out, [r.name for r in hold], figures=args.figures)

@@ -176,3 +176,6 @@ def test_a_misspelt_exclusion_is_refused_by_name(motor):
     kept = library(motor.spec, motor.setup.dt_s, exclude=("sensor_delay", "constant:b"))
     assert {h.kind for h in kept} >= {"constant", "sensor_bias"} and "constant:b" not in {h.id for h in kept}
     assert not any(h.kind == "sensor_delay" for h in kept)
+    # kinds made outside the library (the state limits) may be named
+    library(motor.spec, motor.setup.dt_s, exclude=("state_limit_high", "state_limit_high:w"),
+            also_known=("state_limit_high", "state_limit_high:w"))

@@ -379,7 +379,7 @@ def exact_equations(spec: ModelFile) -> list[str]:
 
 def library(spec: ModelFile, dt_s: float, *, calibrate: Sequence[str] = (), exclude: Sequence[str] = (),
             extremes: dict[str, tuple[float, float]] | None = None,
-            recorded: Sequence[str] = ()) -> list[Hypothesis]:
+            recorded: Sequence[str] = (), also_known: Sequence[str] = ()) -> list[Hypothesis]:
     """Every generic hypothesis of ``spec`` and each declared alternative (neural ones are built
     later, from the located drivers: :func:`neural_additive`).
 
@@ -388,7 +388,8 @@ def library(spec: ModelFile, dt_s: float, *, calibrate: Sequence[str] = (), excl
     (lowest, highest) recorded reading (file units), where the saturation hypotheses start.
     ``recorded``: states and algebraic variables a recording holds directly; their sensors get
     bias, scale and delay hypotheses like an output's. The equations of :func:`exact_equations`
-    get no additive term."""
+    get no additive term. ``also_known``: ids and kinds of hypotheses made elsewhere that
+    ``exclude`` may name (the state limits)."""
     out: list[Hypothesis] = []
     out += [constant_change(spec, c) for c in spec.constants if c not in calibrate]
     exact = exact_equations(spec)
@@ -406,17 +407,18 @@ def library(spec: ModelFile, dt_s: float, *, calibrate: Sequence[str] = (), excl
     for u in spec.controls:
         out += [control_bias(spec, u), control_lag(spec, u, dt_s), delay(spec, "control_delay", u)]
     out += [alternative(spec, a) for a in spec.alternatives]
-    check_excluded(out, exclude)
+    check_excluded(out, exclude, also_known)
     return [h for h in out if h.id not in exclude and h.kind not in exclude]
 
 
-def check_excluded(hyps: Sequence[Hypothesis], exclude: Sequence[str]) -> None:
+def check_excluded(hyps: Sequence[Hypothesis], exclude: Sequence[str], also_known: Sequence[str] = ()) -> None:
     """ValueError naming every entry of ``exclude`` that is neither an id nor a kind of ``hyps``
-    (a misspelt ``sensor_dealy`` would otherwise exclude nothing, silently), with the kinds."""
-    known = {h.id for h in hyps} | {h.kind for h in hyps}
+    nor in ``also_known`` (a misspelt ``sensor_dealy`` would otherwise exclude nothing, silently),
+    with the kinds."""
+    known = {h.id for h in hyps} | {h.kind for h in hyps} | set(also_known)
     unknown = [e for e in exclude if e not in known]
     if unknown:
-        kinds = sorted({h.kind for h in hyps})
+        kinds = sorted({h.kind for h in hyps} | {k for k in also_known if ":" not in k})
         raise ValueError(f"exclude: unknown hypothesis {', '.join(map(repr, unknown))}; give an id "
                          f"(e.g. {hyps[0].id!r}) or a kind: {', '.join(kinds)}" if hyps else
                          f"exclude: unknown hypothesis {', '.join(map(repr, unknown))}")

@@ -817,7 +817,7 @@ def diagnose_model(fm: FileModel, recordings: Sequence, holdouts: Sequence = (),
     recorded = [v.name for v in (*fm.model.variables[0], *fm.model.variables[1])
                 if any(v.column in r.observed for r in fit_recs)]
     hyps = hy.library(spec, recs[0].dt_s, calibrate=calibrate, exclude=exclude, extremes=extremes,
-                      recorded=recorded)
+                      recorded=recorded, also_known=(STATE_LIMIT, *(f"{STATE_LIMIT}:{x}" for x in spec.states)))
     T0 = min(r.t0_s for r in fit_recs)
     T1 = min(r.t0_s + r.dt_s * r.n_steps for r in fit_recs)
     grid = list(np.linspace(T0, T1, N_ONSETS + 2)[1:-1])

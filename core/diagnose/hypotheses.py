@@ -379,7 +379,7 @@ def exact_equations(spec: ModelFile) -> list[str]:
 
 def library(spec: ModelFile, dt_s: float, *, calibrate: Sequence[str] = (), exclude: Sequence[str] = (),
             extremes: dict[str, tuple[float, float]] | None = None,
-            recorded: Sequence[str] = ()) -> list[Hypothesis]:
+            recorded: Sequence[str] = (), also_known: Sequence[str] = ()) -> list[Hypothesis]:
     """Every generic hypothesis of ``spec`` and each declared alternative (neural ones are built
     later, from the located drivers: :func:`neural_additive`).
 
@@ -388,7 +388,8 @@ def library(spec: ModelFile, dt_s: float, *, calibrate: Sequence[str] = (), excl
     (lowest, highest) recorded reading (file units), where the saturation hypotheses start.
     ``recorded``: states and algebraic variables a recording holds directly; their sensors get
     bias, scale and delay hypotheses like an output's. The equations of :func:`exact_equations`
-    get no additive term."""
+    get no additive term. ``also_known``: ids and kinds of hypotheses made elsewhere that
+    ``exclude`` may name (the state limits)."""
     out: list[Hypothesis] = []
     out += [constant_change(spec, c) for c in spec.constants if c not in calibrate]
     exact = exact_equations(spec)
@@ -406,18 +407,37 @@ def library(spec: ModelFile, dt_s: float, *, calibrate: Sequence[str] = (), excl
     for u in spec.controls:
         out += [control_bias(spec, u), control_lag(spec, u, dt_s), delay(spec, "control_delay", u)]
     out += [alternative(spec, a) for a in spec.alternatives]
+    check_excluded(out, exclude, also_known)
     return [h for h in out if h.id not in exclude and h.kind not in exclude]
 
 
+def check_excluded(hyps: Sequence[Hypothesis], exclude: Sequence[str], also_known: Sequence[str] = ()) -> None:
+    """ValueError naming every entry of ``exclude`` that is neither an id nor a kind of ``hyps``
+    nor in ``also_known`` (a misspelt ``sensor_dealy`` would otherwise exclude nothing, silently),
+    with the kinds."""
+    known = {h.id for h in hyps} | {h.kind for h in hyps} | set(also_known)
+    unknown = [e for e in exclude if e not in known]
+    if unknown:
+        kinds = sorted({h.kind for h in hyps} | {k for k in also_known if ":" not in k})
+        raise ValueError(f"exclude: unknown hypothesis {', '.join(map(repr, unknown))}; give an id "
+                         f"(e.g. {hyps[0].id!r}) or a kind: {', '.join(kinds)}" if hyps else
+                         f"exclude: unknown hypothesis {', '.join(map(repr, unknown))}")
+
+
 # ------------------------------------------------------------------------------ delays on recordings
-def delayed(rec, h: Hypothesis, delay_s: float, model) -> object:
+def delayed(rec, h: Hypothesis, delay_s: float, model, past_end: str = "hold") -> object:
     """The recording as a delayed sensor or control makes the model see it (``Recorded``).
 
     ``control_delay``: the model's control u(t − d) (linear interpolation, the first value held
     before the record starts). ``sensor_delay``: the sensor's reading at t + d is compared with
     the model's output at t (the last value held after the record ends); with lost samples the
     reading is interpolated between the present ones and kept only at the rows recorded, so a delay
-    never changes which samples count (a χ² over fewer samples would look like a better fit)."""
+    never changes which samples count (a χ² over fewer samples would look like a better fit).
+    ``past_end="missing"`` (evaluation: holdout and test errors, no choice made on them): the last
+    rows, whose reading t + d was never recorded, are left out instead of compared with the held
+    last reading — a delay of d at speed v would otherwise count an error of about v·d there."""
+    if past_end not in ("hold", "missing"):
+        raise ValueError(f"past_end: 'hold' or 'missing', not {past_end!r}")
     t = rec.t0_s + rec.dt_s * np.arange(rec.n_steps + 1)
     if h.kind == "control_delay":
         k = [v.name for v in model.variables[2]].index(h.target)
@@ -434,6 +454,8 @@ def delayed(rec, h: Hypothesis, delay_s: float, model) -> object:
         obs[col] = np.interp(t + delay_s, t, x)
     else:  # between the present samples, and only where one was recorded: the same samples count
         obs[col] = np.where(m, np.interp(t + delay_s, t[m], x[m]), np.nan)
+    if past_end == "missing" and m.any():
+        obs[col] = np.where(t + delay_s > t[m][-1] + 1e-9 * rec.dt_s, np.nan, obs[col])
     return replace(rec, observed=obs)
 
 
@@ -442,4 +464,4 @@ def delay_grid(dt_s: float) -> tuple[float, ...]:
     return tuple(f * dt_s for f in (0.25, 0.5, 1.0, 2.0, 3.0, 5.0))
 
 
-__all__ = ["Hypothesis", "Param", "library", "neural_additive", "delayed", "delay_grid", "exact_equations"]
+__all__ = ["Hypothesis", "Param", "library", "check_excluded", "neural_additive", "delayed", "delay_grid", "exact_equations"]

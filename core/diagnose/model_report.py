@@ -113,6 +113,11 @@ def residual_overlay(nominal: HypFit, final: HypFit) -> dict:
             "channels": {c: {"nominal": v, "corrected": first(final)[c]} for c, v in first(nominal).items()}}
 
 
+#: holdout RMS in σ of the estimated noise below which that σ is taken to hold model error (a
+#: prediction at the noise level reads 1 within a few sampling errors, ~0.1 for 400 samples)
+NOISE_SIGMA_FLOOR = 0.7
+
+
 def noise_sigma_errors(errs: dict, noise: dict | None) -> dict:
     """Holdout RMSE per channel in units of the σ of the estimated noise itself, for the channels
     whose noise model is coloured: {channel: RMSE / σ}, σ = the AR model's marginal σ (boundary
@@ -151,7 +156,11 @@ def holdout_summary(nom: dict, cor: dict, noise: dict | None = None) -> dict:
     if coloured:
         rs = float(np.sqrt(np.mean([coloured.get(c, v["rms_noise_units"]) ** 2 for c, v in cor.items()])))
         out["rms_noise_sigma_corrected"] = rs
-        extra = f" ({rs:.3g} σ of the estimated noise itself, coloured on {', '.join(sorted(coloured))})"
+        extra = f" ({rs:.3g} σ of the estimated noise itself, coloured on {', '.join(sorted(coloured))}"
+        # a holdout predicted by a fitted model cannot beat its sensor noise: well below 1 σ, the
+        # noise model's σ is too large (its AR model took up model error), so it is no yardstick
+        extra += ("; below 1 σ of the noise, that noise model holds model error: read the noise units)"
+                  if rs < NOISE_SIGMA_FLOOR else ")")
     out["verdict"] = (f"the corrected model predicts the holdout better: {rn:.3g} → {rc:.3g} noise units{extra}"
                       if better else
                       f"the correction does not carry over to the holdout ({rn:.3g} → {rc:.3g} noise units{extra}): "

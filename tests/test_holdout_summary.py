@@ -35,5 +35,5 @@ def test_coloured_channels_in_sigma_of_the_noise_white_ones_in_noise_units():
 def test_below_the_floor_the_noise_model_is_no_yardstick():
     cor = {"y": {"rms_noise_units": 1.0, "rmse": 0.01}}
     out = holdout_summary({"y": NOM["y"]}, cor, {"y": _ar(2.0)})
-    assert out["rms_noise_sigma_corrected"] == pytest.approx(0.5) < NOISE_SIGMA_FLOOR
+    assert out["rms_noise_sigma_corrected"] == pytest.approx(0.5) and 0.5 < NOISE_SIGMA_FLOOR
     assert "holds model error: read the noise units" in out["verdict"]

@@ -122,6 +122,9 @@ def test_hostile_expression_in_a_file_names_line_and_column_in_the_file():
 def test_unknown_keys_are_rejected_with_path_and_line_in_toml_and_json():
     err = _error(MINIMAL.replace('unit = "m"\n', 'unit = "m"\nscal = 2\n'))
     assert (err.path, err.line) == ("states.x.scal", 5) and "unknown key 'scal'" in str(err)
+    # a misspelt required key: named as written, with the key it leaves missing
+    err = _error(MINIMAL.replace('derivative = "-k*x + u"', 'derivativ = "-k*x + u"'))
+    assert err.path == "states.x.derivativ" and "unknown key 'derivativ' (did you mean 'derivative'?)" in str(err)
     doc = json.loads(json.dumps(read_model_file(MINIMAL, "toml")[0].model_dump(mode="json", exclude_none=True)))
     doc["integrator"]["dt"] = 0.1
     text = json.dumps(doc, indent=1)

@@ -17,6 +17,7 @@ where known) in the file.
 
 from __future__ import annotations
 
+import difflib
 import json
 import keyword
 import re
@@ -491,11 +492,18 @@ def validate_model_file(raw: dict, src: SourceText | None = None) -> ModelFile:
     try:
         return ModelFile.model_validate(raw)
     except ValidationError as exc:
-        err = exc.errors()[0]
+        errs = exc.errors()
+        # a misspelt key is reported as itself (with the key it most likely meant), not as the
+        # required key it leaves missing: `derivativ = ...` is "unknown key 'derivativ' (did you
+        # mean 'derivative'?)", not "states.x.derivative: Field required"
+        err = next((e for e in errs if e["type"] == "extra_forbidden"), errs[0])
         loc = tuple(p for p in err["loc"] if p not in ("float", "InitialValue", "tuple[float, float]"))
         msg = err["msg"]
         if err["type"] == "extra_forbidden":
-            msg = f"unknown key {loc[-1]!r}"
+            missing = [str(e["loc"][-1]) for e in errs
+                       if e["type"] == "missing" and tuple(e["loc"][:-1]) == tuple(err["loc"][:-1])]
+            close = difflib.get_close_matches(str(loc[-1]), missing, n=1)
+            msg = f"unknown key {loc[-1]!r}" + (f" (did you mean {close[0]!r}?)" if close else "")
         msg = msg.removeprefix("Value error, ")
         # a validator names its own path in the message ("states.x1: ..."): point at it
         m = re.match(r"([A-Za-z_]\w*(?:\.\w+)*): ", msg)

@@ -36,16 +36,14 @@ START_QUANTILE = 0.9
 KIND = "state_limit_high"
 
 
-def visited(f, state: str) -> np.ndarray:
-    """The values (file units) that state ``state`` takes along the fit ``f``'s trajectories, all
-    recordings concatenated (1-D)."""
+def visited(f) -> dict[str, np.ndarray]:
+    """{state: the values (file units) it takes along the fit ``f``'s trajectories, all
+    recordings concatenated (1-D)}, from one prediction."""
     f.use()
     f.objective.predict(f.theta)
     m = f.fm.model
-    names = [v.name for v in m.variables[0]]
-    k = names.index(state)
-    scale = m.variables[0][k].scale
-    return np.concatenate([tr.y[..., k].ravel() * scale for _, tr in f.objective.last_trajectories])
+    return {v.name: np.concatenate([tr.y[..., k].ravel() * v.scale for _, tr in f.objective.last_trajectories])
+            for k, v in enumerate(m.variables[0])}
 
 
 def state_limit(spec, state: str, values: np.ndarray, dt_s: float) -> hy.Hypothesis:
@@ -75,10 +73,10 @@ def state_limits(spec, nominal, equations: Sequence[str], dt_s: float, exclude: 
     if KIND in exclude:
         return []
     out = []
-    for x in equations:
-        if x not in spec.states or f"{KIND}:{x}" in exclude:
-            continue
-        vals = visited(nominal, x)
+    wanted = [x for x in equations if x in spec.states and f"{KIND}:{x}" not in exclude]
+    along = visited(nominal) if wanted else {}
+    for x in wanted:
+        vals = along[x]
         if np.ptp(vals) <= 0:
             continue
         out.append(state_limit(spec, x, vals, dt_s))

@@ -72,6 +72,26 @@ def test_a_knee_beyond_the_data_is_offered_as_the_straight_line_it_is():
     assert _straightened(parts[1:], form, values) == []  # no constant to take the offset
 
 
+def test_an_exponential_or_sine_of_small_rate_is_offered_as_the_straight_line_it_is():
+    """First order in the rate or frequency: a exp(k x) = a + a k x + O((k x)²), a sin(ω x) = a ω x
+    + O((ω x)³); the start values make the line that tangent."""
+    form = {"output": "delta_vc"}
+    values = {"delta_vc_c0": 70.0, "delta_vc_a1": -70.0, "delta_vc_rate": 0.0028, "delta_vc_a2": 2.0,
+              "delta_vc_omega": 1e-3}
+    parts = ["c0", "a1*exp(rate*vc)", "a2*sin(omega*vn)"]
+    trials = {t[0]: t for t in _straightened(parts, form, values)}
+    assert set(trials) == {"a1*exp(rate*vc) -> a1*vc", "a2*sin(omega*vn) -> a2*vn"}
+    _, rest, start = trials["a1*exp(rate*vc) -> a1*vc"]
+    assert rest == ["c0", "a1*vc", "a2*sin(omega*vn)"]
+    x = np.linspace(0.0, 2.0, 5)  # k x ≤ 0.0056: the tangent within a (k x)²/2 ≈ 1.1e-3 of the curve
+    np.testing.assert_allclose(start["delta_vc_c0"] + start["delta_vc_a1"] * x,
+                               70.0 - 70.0 * np.exp(0.0028 * x), atol=70.0 * (0.0028 * 2.0) ** 2)
+    _, rest, start = trials["a2*sin(omega*vn) -> a2*vn"]
+    assert rest == ["c0", "a1*exp(rate*vc)", "a2*vn"] and start["delta_vc_a2"] == pytest.approx(2e-3)
+    # without a constant the exponential's offset has nowhere to go; the sine needs none
+    assert [t[0] for t in _straightened(parts[1:], form, values)] == ["a2*sin(omega*vn) -> a2*vn"]
+
+
 @pytest.mark.slow
 def test_laminar_friction_is_named_in_the_pipe_equation_as_a_term_linear_in_the_flow():
     fm = load_model(PIPE)

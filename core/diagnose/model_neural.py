@@ -359,13 +359,35 @@ _KNEE_TERM = re.compile(r"^(a\d+)\*(?:max\(0, (?P<up>\w+) - (?P<c_up>knee\d*)\)|
                         r"|(?:min|max)\((?P<sat>\w+), knee\d*\)|clip\((?P<clip>\w+), knee_low\d*, knee_high\d*\))$")
 
 
+#: a curved term that is a straight line when its rate or frequency is small: a exp(k x) ≈ a + a k x,
+#: a sin(ω x) ≈ a ω x
+_CURVED_TERM = re.compile(r"^(a\d+)\*(?:exp\((?P<rate>rate\d*)\*(?P<ex>\w+)\)|sin\((?P<omega>omega\d*)\*(?P<sx>\w+)\))$")
+
+
 def _straightened(parts: Sequence[str], form: dict, values: dict) -> list[tuple[str, list[str], dict]]:
     """Trials that replace a knee term (a ramp, a saturation, a clip) by the straight line it is
     when its knees have left the range the data visit (the refit through the dynamics may take
     them there: the term is then linear on the data and its knee not identified): ``a*x``, the
-    ramp's offset moved into the constant (so only in a formula that has one). Each trial:
-    (the term replaced, the new terms, start values); the BIC decides, as for a dropped term."""
+    ramp's offset moved into the constant (so only in a formula that has one). Likewise an
+    exponential or a sine whose rate or frequency the refit took towards zero (a supercapacitor's
+    leakage −0.2 vc came out as c0 + a1 exp(k vc) with c0 = −a1 = 70 ± 270 and k = 0.003 ± 0.01):
+    ``a*x`` started at a k (and c0 + a) or a ω. Each trial: (the term replaced, the new terms,
+    start values); the BIC decides, as for a dropped term."""
     slot, out = form["output"], []
+    for j, text in enumerate(parts):
+        m = _CURVED_TERM.match(text)
+        if m is None:
+            continue
+        a, x = m.group(1), m.group("ex") or m.group("sx")
+        coef, start = values.get(f"{slot}_{a}"), dict(values)
+        if m.group("rate"):
+            if "c0" not in parts or coef is None or f"{slot}_c0" not in values:
+                continue
+            start[f"{slot}_{a}"] = coef * values.get(f"{slot}_{m.group('rate')}", 0.0)
+            start[f"{slot}_c0"] = values[f"{slot}_c0"] + coef
+        elif coef is not None:
+            start[f"{slot}_{a}"] = coef * values.get(f"{slot}_{m.group('omega')}", 0.0)
+        out.append((f"{text} -> {a}*{x}", [*parts[:j], f"{a}*{x}", *parts[j + 1:]], start))
     if "c0" not in parts:
         return out
     for j, text in enumerate(parts):

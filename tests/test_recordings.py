@@ -157,6 +157,16 @@ def test_quoted_header_and_blank_line_inside_keep_physical_line_numbers():
     assert (err.value.row, err.value.column) == (5, "alpha_deg")
 
 
+def test_the_time_column_may_carry_its_unit():
+    """``t_s`` is read as ``t`` (every other column's name carries its unit); both at once are refused."""
+    rec = read_recording("t_s,alpha_deg\n0,40\n0.2,41\n")
+    np.testing.assert_array_equal(rec.t_s, [0.0, 0.2])
+    assert recording_to_csv_text(rec).splitlines()[0] == "t,alpha_deg"
+    with pytest.raises(RecordingError, match="both 't' and 't_s'") as err:
+        read_recording("t,t_s,alpha_deg\n0,0,40\n0.2,0.2,41\n")
+    assert (err.value.row, err.value.column) == (1, "t_s")
+
+
 def test_missing_file_and_bad_source_type(tmp_path):
     with pytest.raises(RecordingError, match="cannot read"):
         read_recording(tmp_path / "nope.csv")

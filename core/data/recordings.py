@@ -324,6 +324,10 @@ def _column_hint(name: str, channels: Sequence[str]) -> str:
         f" (did you mean {near[0]!r}?)" if near else ""
 
 
+#: the time column may be written ``t_s`` (its unit in its name, as the other columns have it)
+TIME_ALIAS = "t_s"
+
+
 def _parse_header(cells: list[str], line: int, require_alpha: bool, schema: RecordingSchema = None) -> list[str]:
     schema = schema or VEHICLE
     allowed = schema.allowed
@@ -332,6 +336,11 @@ def _parse_header(cells: list[str], line: int, require_alpha: bool, schema: Reco
         raise RecordingError(
             f"no header row: expected column names ({allowed}), got numbers", row=line
         )
+    if TIME_ALIAS in names:  # the time column under its unit-suffixed name, as every other column has one
+        if "t" in names:
+            raise RecordingError(f"the header has both 't' and {TIME_ALIAS!r}: one time column", row=line,
+                                 column=TIME_ALIAS)
+        names = ["t" if n == TIME_ALIAS else n for n in names]
     seen: set[str] = set()
     for name in names:
         if name == "":

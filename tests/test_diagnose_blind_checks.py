@@ -79,7 +79,7 @@ def test_the_overlay_shows_a_delayed_sensor_as_it_reports(motor):
     np.testing.assert_array_equal(pred["w_meas_radps"], np.sin(t))  # the input is not changed
 
 
-@pytest.mark.parametrize("delay_s", [DELAY_S, pytest.param(7.5 * 0.05, marks=pytest.mark.slow)])
+@pytest.mark.parametrize("delay_s", [DELAY_S, 2.6 * 0.05, pytest.param(7.5 * 0.05, marks=pytest.mark.slow)])
 def test_a_named_sensor_delay_predicts_its_holdout_to_the_noise(motor, delay_s):
     """End to end, white noise: the delay named alone, and its holdout error that of white noise
     of the estimated σ (1 noise unit; before, the held last reading added ~ (Δw over d)² on the last
@@ -87,12 +87,15 @@ def test_a_named_sensor_delay_predicts_its_holdout_to_the_noise(motor, delay_s):
     mismatch): before, the delay's whitened score gain was compared with the constants' plain
     short-fit gains, it was never fitted, and a tachometer saturation at 15.7 rad/s was named
     (holdout 5.9 → 18.6 σ). 7.5 samples lies beyond the first grid (≤ 5 samples): the grid is
-    widened (×1.5, ×2) while its longest delay fits best, and the value gets a σ."""
+    widened (×1.5, ×2) while its longest delay fits best, and the value gets a σ. 2.6 samples lies
+    between grid points: the best one's neighbourhood is refined (``model_fit.refined_delay``) on
+    the χ² against the readings as recorded; before, the delay was reported as the grid's 0.15 s
+    with a σ of 0.001 s, 20 σ from the truth."""
     rep = diagnose_model(motor, [_delayed_recording(motor, 3, "est", delay_s)],
                          [_delayed_recording(motor, 4, "hold", delay_s)])
     assert [e["effect"] for e in rep["explanation"]] == ["sensor_delay:w_meas"], rep["selection_path"]
     d = rep["explanation"][0]["parameters"]["delay_s"]
-    assert d["value"] == pytest.approx(delay_s, rel=1e-9) and 0 < d["std"] < 0.1 * delay_s, d
+    assert abs(d["value"] - delay_s) < 3 * d["std"] and 0 < d["std"] < 0.1 * delay_s, d
     err = rep["fit"]["holdouts"][0]["errors_noise_units"]["w_meas_radps"]
     assert err["nominal"] > 5, err
     # the holdout's error is the sensor noise's, seen through the delay's linear interpolation
@@ -167,6 +170,26 @@ def test_a_slow_sensors_sigma_comes_from_the_nominal_residual(motor):
     assert 0.75 * true < rep["noise"]["sigma"]["i_meas_A"] < 1.25 * true, rep["noise"]["sigma"]
     w = rep["noise"]["sigma"]["w_meas_radps"]  # a complete channel keeps its own estimate
     assert w == pytest.approx(noise_levels([recorded_from(est, model=motor.model)], motor, "data")["w_meas_radps"])
+
+
+def test_a_fast_complete_channels_sigma_comes_from_the_nominal_residual(motor):
+    """A channel recorded at every row whose signal moves within a sample: the drive voltage steps
+    at every sample and the current follows within one (L/R = Δt), so the recording's own second
+    differences read the current's jumps, ~150× the sensor's σ (the blind quarter car's body
+    accelerometer read 0.146 m/s² for 0.05). The nominal residual's second differences give the σ
+    (``model_noise.residual_sensor_sigma``): the median estimator's sampling sd at 400 rows is 7 %,
+    so within 4 sd of the truth; no alarm on this null."""
+    from semidae.core.diagnose.model_diagnosis import noise_levels
+
+    def fast(seed, name):
+        return recording(motor.spec, motor, random_steps(motor, N, seed, hold=1), seed, name)
+
+    est = fast(10, "est")
+    true = motor.sigma["i_meas_A"]
+    assert noise_levels([recorded_from(est, model=motor.model)], motor, "data")["i_meas_A"] > 20 * true
+    rep = diagnose_model(motor, [est], [fast(50, "hold")])
+    assert not rep["mismatch_detected"], rep["explanation"]
+    assert 0.72 * true < rep["noise"]["sigma"]["i_meas_A"] < 1.28 * true, rep["noise"]["sigma"]
 
 
 def test_a_misspelt_exclusion_is_refused_by_name(motor):

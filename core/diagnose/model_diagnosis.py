@@ -57,7 +57,7 @@ from semidae.core.diagnose import model_locate
 from semidae.core.diagnose.model_experiment import separating_experiment
 from semidae.core.diagnose.model_neural import formula_of, neural_step, physical_drivers
 from semidae.core.diagnose.model_noise import (MODEL_ERROR_RMS, coloured, driver_functions, noise_of,  # noqa: F401
-                                              process_noise_of, slow_sensor_sigma)
+                                              process_noise_of, residual_sensor_sigma)
 from semidae.core.diagnose.model_shooting import fit_constant_shooting, shooting_gain
 from semidae.core.diagnose.state_limits import KIND as STATE_LIMIT, state_limits
 from semidae.core.diagnose.model_report import (as_sensed, corrected_file, describe, holdout_overlay, holdout_summary,
@@ -242,7 +242,7 @@ def _refine_onset(setting: Setting, term: Term, grid: list[float], start: HypFit
     from semidae.core.diagnose.model_fit import profile_std
 
     best.profile = {"onset_s": sorted(fits), "chi2": [fits[o].chi2 for o in sorted(fits)],
-                    "std_s": profile_std(fits, o_best, best)}
+                    "std_s": profile_std({o: f.chi2 for o, f in fits.items()}, o_best, best)}
     return best
 
 
@@ -803,10 +803,10 @@ def diagnose_model(fm: FileModel, recordings: Sequence, holdouts: Sequence = (),
         raise ValueError(f"the nominal model cannot be simulated along the recordings (check initial states, "
                          f"units): {why}")
     nominal.profile["_setting"] = setting
-    if isinstance(sigma, str) and sigma == "data":  # slow sensors: σ from the nominal residual
-        slow_sig = slow_sensor_sigma(nominal, sig)
-        if slow_sig != sig:
-            sig = slow_sig
+    if isinstance(sigma, str) and sigma == "data":  # σ from the nominal residual where smaller
+        res_sig = residual_sensor_sigma(nominal, sig)
+        if res_sig != sig:
+            sig = res_sig
             setting = Setting(spec, fit_recs, sig, calibrate)
             K = setting.K
             nominal = fit_terms(setting, [], nominal, max_iterations=20) or nominal

@@ -126,14 +126,29 @@ class HypFit:
         known noise model). The fits themselves stay least squares of the plain residual. The
         residual is that against the readings as recorded (:func:`recorded_residual`): a fractional
         sensor delay's interpolation of the readings smooths their noise, which the whitening would
-        take for a better fit."""
+        take for a better fit; without a prewhitening too (:attr:`recorded_chi2`)."""
         if self.whiten is None:
-            return self.chi2
+            return self.recorded_chi2
         if self._evidence is None or self._evidence[0] is not self.whiten:
             nd = sum(len(r.observed[c]) for r in self.objective.recordings for c in r.observed)
             e = self.whiten(recorded_residual(self))
             self._evidence = (self.whiten, float(e @ e + self.r[nd:] @ self.r[nd:]))
         return self._evidence[1]
+
+    @property
+    def recorded_chi2(self) -> float:
+        """:attr:`chi2` against the readings as recorded (:func:`recorded_residual`; the robust
+        weights kept), :attr:`chi2` itself without a sensor delay. A fractional sensor delay's
+        interpolated readings average the noise of two samples (half its variance at half a
+        sample), so their plain χ² favours half-sample delays whatever the truth."""
+        if self.recorded is None or not any(t.hyp.kind == "sensor_delay" and t.delay_s for t in self.terms):
+            return self.chi2
+        nd = sum(len(r.observed[c]) for r in self.objective.recordings for c in r.observed)
+        e = recorded_residual(self)
+        w = self.objective.row_weight
+        if w is not None:
+            e = e * w
+        return float(e @ e + self.r[nd:] @ self.r[nd:])
 
     @property
     def key(self) -> str:
@@ -425,7 +440,10 @@ def fit_delay(setting: Setting, base: list[Term], hyp: Hypothesis, grid: Sequenc
     """A delay profiled on ``grid`` (s): each value fitted (short LM), the best kept, with the
     profile {delay_s: χ²} and a 1σ from the profile's curvature. ``widen_to_s``: while the best
     is the grid's largest value (the profile still falling: no σ, and the delay may be longer),
-    the grid is extended by ×1.5 and ×2 of it, up to that delay (:func:`widened_delays`)."""
+    the grid is extended by ×1.5 and ×2 of it, up to that delay (:func:`widened_delays`). An
+    interior best is then refined between its neighbours (:func:`refined_delay`): a delay need not
+    be a grid value. The profile is the χ² against the readings as recorded
+    (:attr:`HypFit.recorded_chi2`)."""
     fits = {}
 
     def fit(grid):
@@ -434,9 +452,12 @@ def fit_delay(setting: Setting, base: list[Term], hyp: Hypothesis, grid: Sequenc
             if f is not None:
                 fits[float(d)] = f
 
+    def score(d):
+        return fits[d].recorded_chi2
+
     fit(grid)
     while fits:
-        best_d = min(fits, key=lambda d: fits[d].chi2)
+        best_d = min(fits, key=score)
         more = widened_delays(sorted(fits), best_d, widen_to_s)
         if not more:
             break
@@ -446,11 +467,41 @@ def fit_delay(setting: Setting, base: list[Term], hyp: Hypothesis, grid: Sequenc
             break
     if not fits:
         return None
-    best_d = min(fits, key=lambda d: fits[d].chi2)
+    for _ in range(REFINE_DELAY_STEPS):
+        d = refined_delay({x: score(x) for x in fits}, setting.recs[0].dt_s)
+        if d is None:
+            break
+        n = len(fits)
+        fit([d])
+        if len(fits) == n:
+            break
+    best_d = min(fits, key=score)
     best = fits[best_d]
-    best.profile = {"delay_s": sorted(fits), "chi2": [fits[d].chi2 for d in sorted(fits)],
-                    "std_s": profile_std(fits, best_d, best)}
+    best.profile = {"delay_s": sorted(fits), "chi2": [score(d) for d in sorted(fits)],
+                    "std_s": profile_std({d: score(d) for d in fits}, best_d, best)}
     return best
+
+
+#: most parabolic refinement steps of a profiled delay (:func:`fit_delay`)
+REFINE_DELAY_STEPS = 3
+
+
+def refined_delay(profile: dict[float, float], dt_s: float) -> float | None:
+    """The next delay (s) to fit: the vertex of the parabola through the profile's best point
+    {delay_s: χ²} and its two neighbours, kept strictly between the neighbours; None at the
+    profile's edge, without curvature, or within 1 % of a sample of a delay already fitted."""
+    xs = sorted(profile)
+    k = min(range(len(xs)), key=lambda i: profile[xs[i]])
+    if k == 0 or k == len(xs) - 1:
+        return None
+    x = np.array(xs[k - 1:k + 2])
+    a, b, _ = np.polyfit(x, [profile[v] for v in x], 2)
+    if not a > 0:
+        return None
+    v = float(np.clip(-b / (2 * a), x[0] + 0.05 * (x[1] - x[0]), x[2] - 0.05 * (x[2] - x[1])))
+    if min(abs(v - x_) for x_ in xs) < 0.01 * dt_s:
+        return None
+    return v
 
 
 def widened_delays(tried: Sequence[float], best_s: float, limit_s: float) -> list[float]:
@@ -461,15 +512,15 @@ def widened_delays(tried: Sequence[float], best_s: float, limit_s: float) -> lis
     return [d for d in (1.5 * best_s, 2.0 * best_s) if d <= limit_s + 1e-12]
 
 
-def profile_std(fits: dict, x_best: float, best: HypFit) -> float | None:
-    """1σ of a profiled scalar from a parabola through its χ² profile at the best point and its
-    neighbours (χ² rises by the residual variance per 1σ); None at the grid's edge."""
-    xs = sorted(fits)
+def profile_std(profile: dict[float, float], x_best: float, best: HypFit) -> float | None:
+    """1σ of a profiled scalar from a parabola through its χ² profile {value: χ²} at the best
+    point and its neighbours (χ² rises by the residual variance per 1σ); None at the grid's edge."""
+    xs = sorted(profile)
     k = xs.index(x_best)
     if k == 0 or k == len(xs) - 1:
         return None
     x = np.array(xs[k - 1:k + 2])
-    y = np.array([fits[v].chi2 for v in x])
+    y = np.array([profile[v] for v in x])
     a = np.polyfit(x, y, 2)[0]
     if a <= 0:
         return None

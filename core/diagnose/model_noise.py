@@ -16,7 +16,8 @@ from semidae.core.diagnose import hypotheses as hy
 from semidae.core.diagnose import model_locate
 from semidae.core.diagnose.model_fit import HypFit, Setting, data_residual, residual_blocks
 from semidae.core.diagnose.noise import Prewhitener, noise_models
-from semidae.core.diagnose.residuals import channel_stride, channel_strides, second_differences, trimmed_sigma
+from semidae.core.diagnose.residuals import (channel_stride, channel_strides, median_sigma, second_differences,
+                                             trimmed_sigma)
 from semidae.core.models.model_builder import FileModel
 
 #: nominal residual RMS (in units of the channel's noise σ from second differences) above which
@@ -72,30 +73,45 @@ def noise_of(setting: Setting, nominal: HypFit, info: dict, mode: str, listed: l
     return pw
 
 
-def slow_sensor_sigma(nominal: HypFit, sig: dict[str, float]) -> dict[str, float]:
-    """σ of the slow sensors (channels recorded every k > 1 rows; boundary units) from second
-    differences of the nominal fit's residual on each channel's own grid, where that is smaller
-    than ``sig`` (the recordings' own second differences); the other channels' σ as given.
+#: the nominal residual's σ replaces the recording's only below this share of it: both estimates
+#: hold the same noise and differ by sampling by a few per cent where the signal is smooth (0.95–1.15
+#: on the sweep's channels), and a smaller change of a channel's weight changes nothing else
+RESIDUAL_SIGMA_RATIO = 0.9
 
-    The recorded signal's second differences over k rows hold k² times its curvature: a
-    quarter car's travel sensor at 1/4 of the rate read 0.0044 m for noise of 0.0005 m. The
-    nominal prediction carries the same curvature, so its residual's second differences are the
-    noise plus the far smaller curvature of the model error (the vehicle's rule,
-    :func:`semidae.core.diagnose.residuals.residual_noise`). Stencils spanning a control switch
-    count too (the prediction has the switch's kink)."""
+
+def residual_sensor_sigma(nominal: HypFit, sig: dict[str, float]) -> dict[str, float]:
+    """σ of every channel (boundary units) from second differences of the nominal fit's residual
+    on the channel's own grid, where that is below :data:`RESIDUAL_SIGMA_RATIO` times ``sig`` (the
+    recordings' own second differences); pooled over the recordings, with the estimator the
+    recording's σ used (the median square for a complete channel, the trimmed mean with lost
+    samples or a slow sensor).
+
+    The recorded signal's second differences hold its own curvature besides the noise: k² times
+    it for a slow sensor recorded every k rows (a quarter car's travel sensor at 1/4 of the rate
+    read 0.0044 m for noise of 0.0005 m), and on a fast channel whose signal moves within a few
+    samples (the quarter car's body accelerometer read 0.146 m/s² for 0.05). The nominal
+    prediction carries the same curvature, so its residual's second differences are the noise
+    plus the far smaller curvature of the model error (the vehicle's rule,
+    :func:`semidae.core.diagnose.residuals.residual_noise`); where the model error is the
+    larger, the recording's σ stays. Stencils spanning a control switch count (the prediction
+    has the switch's kink)."""
     out = dict(sig)
     acc: dict[str, list[np.ndarray]] = {}
+    complete: dict[str, bool] = {}
     recs = nominal.objective.recordings
     for i, c, e in residual_blocks(nominal):
         x = recs[i].observed[c]
         k = channel_stride(x)
-        if k > 1:
-            r = np.where(np.isfinite(x), e * sig[c], np.nan)
-            acc.setdefault(c, []).append(second_differences(r, np.zeros(len(r)), k, switch_free=False))
+        full = bool(np.all(np.isfinite(x)))
+        complete[c] = complete.get(c, True) and full and k == 1
+        r = np.where(np.isfinite(x), e * sig[c], np.nan)
+        acc.setdefault(c, []).append(second_differences(r, np.zeros(len(r)), k, switch_free=False))
     for c, parts in acc.items():
         d2 = np.concatenate(parts)
         if len(d2) >= 10:
-            out[c] = float(min(sig[c], trimmed_sigma(d2)))
+            v = median_sigma(d2) if complete[c] else trimmed_sigma(d2)
+            if v < RESIDUAL_SIGMA_RATIO * sig[c]:
+                out[c] = float(v)
     return out
 
 

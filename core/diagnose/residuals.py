@@ -120,9 +120,14 @@ def estimate_noise(rec: Recorded) -> dict[str, float]:
             out[c] = float(max(trimmed_sigma(d2), 1e-3 * DEFAULT_SIGMA.get(c, 1.0))) if len(d2) else \
                 float(DEFAULT_SIGMA.get(c, 1.0))
             continue
-        s = np.sqrt(np.median(d2**2) / (6 * _CHI2_1_MEDIAN))
-        out[c] = float(max(s, 1e-3 * DEFAULT_SIGMA.get(c, 1.0)))
+        out[c] = float(max(median_sigma(d2), 1e-3 * DEFAULT_SIGMA.get(c, 1.0)))
     return out
+
+
+def median_sigma(d2: np.ndarray) -> float:
+    """σ of white noise from its second differences d2 (variance 6σ²) by their median square
+    (robust to up to half of the stencils holding a spike or a kink); used for complete channels."""
+    return float(np.sqrt(np.median(d2**2) / (6 * _CHI2_1_MEDIAN)))
 
 
 #: share of the largest squared second differences left out by :func:`trimmed_sigma`

@@ -112,6 +112,25 @@ def test_a_named_sensor_delay_predicts_its_holdout_to_the_noise(motor, delay_s):
     assert np.sqrt(np.nanmean((y[k:] - cor[k:]) ** 2)) < 1.2 * motor.sigma["w_meas_radps"]
 
 
+def test_a_half_sample_sensor_delay_earns_nothing_on_a_null(motor):
+    """White noise, truth = model: a sensor delay of half a sample makes the fit compare readings
+    averaged over two samples, whose noise variance is halved, so its plain χ² drops by about a
+    quarter of the channel's samples — a chemostat's substrate sensor got a half-sample delay
+    named that way. The BIC's χ² (:attr:`HypFit.evidence_chi2`, :attr:`HypFit.recorded_chi2`)
+    compares h(t − d) with the readings as recorded: a delay that explains nothing gains at most
+    what one free parameter gains by chance (χ²₁: below 10 with probability 0.998)."""
+    from semidae.core.diagnose.model_fit import Setting, Term, fit_terms
+
+    u = random_steps(motor, N, 30, hold=N)  # one voltage step: a slow signal, as the chemostat's
+    rec = recorded_from(recording(motor.spec, motor, u, 30, "null"), model=motor.model)
+    setting = Setting(motor.spec, [rec], dict(motor.sigma))
+    nominal = fit_terms(setting, [], None)
+    hyp = next(h for h in library(motor.spec, motor.setup.dt_s) if h.id == "sensor_delay:w_meas")
+    half = fit_terms(setting, [Term(hyp, delay_s=0.5 * motor.setup.dt_s)], nominal)
+    assert half.chi2 < nominal.chi2 - 0.15 * (N + 1)  # the interpolated readings: their noise averaged
+    assert half.evidence_chi2 == half.recorded_chi2 > nominal.chi2 - 10.0
+
+
 def test_the_delay_grid_is_widened_only_from_its_edge():
     assert widened_delays([0.1, 0.2, 0.3], 0.3, 1.0) == [pytest.approx(0.45), pytest.approx(0.6)]
     assert widened_delays([0.1, 0.2, 0.3], 0.2, 1.0) == []

@@ -90,6 +90,10 @@ def test_an_exponential_or_sine_of_small_rate_is_offered_as_the_straight_line_it
     assert rest == ["c0", "a1*exp(rate*vc)", "a2*vn"] and start["delta_vc_a2"] == pytest.approx(2e-3)
     # without a constant the exponential's offset has nowhere to go; the sine needs none
     assert [t[0] for t in _straightened(parts[1:], form, values)] == ["a2*sin(omega*vn) -> a2*vn"]
+    # only a rate the recordings cannot tell from zero (|k| < 2σ, or no σ) is offered straightened
+    std = {"delta_vc_rate": 0.011, "delta_vc_omega": 1e-4}
+    assert [t[0] for t in _straightened(parts, form, values, std)] == ["a1*exp(rate*vc) -> a1*vc"]
+    assert len(_straightened(parts, form, values, {"delta_vc_rate": None, "delta_vc_omega": 1e-3})) == 2
 
 
 @pytest.mark.slow

@@ -364,15 +364,18 @@ _KNEE_TERM = re.compile(r"^(a\d+)\*(?:max\(0, (?P<up>\w+) - (?P<c_up>knee\d*)\)|
 _CURVED_TERM = re.compile(r"^(a\d+)\*(?:exp\((?P<rate>rate\d*)\*(?P<ex>\w+)\)|sin\((?P<omega>omega\d*)\*(?P<sx>\w+)\))$")
 
 
-def _straightened(parts: Sequence[str], form: dict, values: dict) -> list[tuple[str, list[str], dict]]:
+def _straightened(parts: Sequence[str], form: dict, values: dict, std: dict | None = None
+                  ) -> list[tuple[str, list[str], dict]]:
     """Trials that replace a knee term (a ramp, a saturation, a clip) by the straight line it is
     when its knees have left the range the data visit (the refit through the dynamics may take
     them there: the term is then linear on the data and its knee not identified): ``a*x``, the
     ramp's offset moved into the constant (so only in a formula that has one). Likewise an
     exponential or a sine whose rate or frequency the refit took towards zero (a supercapacitor's
     leakage −0.2 vc came out as c0 + a1 exp(k vc) with c0 = −a1 = 70 ± 270 and k = 0.003 ± 0.01):
-    ``a*x`` started at a k (and c0 + a) or a ω. Each trial: (the term replaced, the new terms,
-    start values); the BIC decides, as for a dropped term."""
+    ``a*x`` started at a k (and c0 + a) or a ω, offered only where the recordings cannot tell the
+    rate or frequency from zero (``std``, the last fit's 1σ by name: None, or |k| < 2σ; without
+    ``std``, always). Each trial: (the term replaced, the new terms, start values); the BIC
+    decides, as for a dropped term."""
     slot, out = form["output"], []
     for j, text in enumerate(parts):
         m = _CURVED_TERM.match(text)
@@ -380,6 +383,10 @@ def _straightened(parts: Sequence[str], form: dict, values: dict) -> list[tuple[
             continue
         a, x = m.group(1), m.group("ex") or m.group("sx")
         coef, start = values.get(f"{slot}_{a}"), dict(values)
+        name = f"{slot}_{m.group('rate') or m.group('omega')}"
+        if std is not None and name in std and std[name] is not None and \
+                abs(values.get(name, 0.0)) >= 2.0 * std[name]:
+            continue  # a curvature the data identify
         if m.group("rate"):
             if "c0" not in parts or coef is None or f"{slot}_c0" not in values:
                 continue
@@ -435,7 +442,7 @@ def _pruned(setting: Setting, f: HypFit, g: HypFit, formulas: dict[int, tuple[Te
             trials = [(dropped, parts[k][:j] + parts[k][j + 1:], g.named()) for j, dropped in enumerate(parts[k])]
             if 1 < len(lost) < len(parts[k]):
                 trials.append((" + ".join(lost), [q for q in parts[k] if q not in lost], g.named()))
-            trials += _straightened(parts[k], form, g.named())
+            trials += _straightened(parts[k], form, g.named(), sd)
             for dropped, rest, values in trials:
                 hyp = formula_hypothesis(setting.spec, f, neural_term, _sub_formula(form, rest, values))
                 h = fit_terms(setting, g.terms[:k] + [Term(hyp)] + g.terms[k + 1:], g, max_iterations=15)

@@ -85,6 +85,31 @@ def build(mlp, sequences: dict[str, tuple[np.ndarray, np.ndarray]], sigma: float
     Sn = ca.jacobian(xn, x) @ S + ca.jacobian(xn, th)
     step = ca.Function("rk4", [x, t, al, th], [xn])
     step_s = ca.Function("rk4_sens", [ca.vertcat(x, ca.vec(S)), t, al, th], [ca.vertcat(xn, ca.vec(Sn))])
+    return shooting_functions(step, step_s, c.X0, np.concatenate([c.X0, np.zeros(5 * P)]), 4,
+                              [5 + 4 + 5 * j for j in range(P)],  # vec(S) is column-major: S[4, j]
+                              sequences, sigma, h, P)
+
+
+def shooting_functions(step, step_s, x0, w0, row_A: int, rows_dA: list[int],
+                       sequences: dict[str, tuple[np.ndarray, np.ndarray]], sigma: float, h: float, P: int):
+    """Single-shooting residual functions of a one-step map, shared by the CasADi peers.
+
+    Parameters
+    ----------
+    step : casadi.Function (x, t, α, θ) -> x_next       the discrete map of one hold interval
+    step_s : casadi.Function (w, t, α, θ) -> w_next     the same map carrying its sensitivities
+    x0, w0 : ndarray   start of ``step``'s and ``step_s``'s state (w0 with the sensitivities 0)
+    row_A : index of the azimuth A (rad) in x; rows_dA : indices of ∂A/∂θ_j in w, j = 0..P-1
+    sequences : name -> (alpha_rad (B, N+1), A_obs_deg (B, N+1)); sigma : residual weight (deg)
+
+    Returns
+    -------
+    list of casadi.Function: ``<name>_r(θ) -> r`` and ``<name>_rJ(θ) -> (r, J)`` per group, each
+    ``mapaccum`` over the N intervals of every sequence; r = (A_pred − A_obs)/σ at every sample
+    (the start included), J = ∂r/∂θ (B (N+1), P).
+    """
+    import casadi as ca
+
     TH = ca.MX.sym("th", P)
     funcs = []
     for name, (alpha, A_obs) in sequences.items():
@@ -93,16 +118,14 @@ def build(mlp, sequences: dict[str, tuple[np.ndarray, np.ndarray]], sigma: float
         N = N1 - 1
         acc, acc_s = step.mapaccum(f"{name}_acc", N), step_s.mapaccum(f"{name}_acc_s", N)
         tg = ca.DM(c.T0 + h * np.arange(N)).T
-        w0 = np.concatenate([c.X0, np.zeros(5 * P)])
-        rows_A = [5 + 4 + 5 * j for j in range(P)]  # vec(S) is column-major: S[4, j]
         rs, rJs, Js = [], [], []
         for b in range(B):
             u = ca.DM(alpha[b, :N]).T
-            X = acc(c.X0, tg, u, ca.repmat(TH, 1, N))
-            rs.append(((ca.horzcat(c.X0[4], X[4, :]) / c.D2R - A_obs[b][None, :]) / sigma).T)
+            X = acc(x0, tg, u, ca.repmat(TH, 1, N))
+            rs.append(((ca.horzcat(x0[row_A], X[row_A, :]) / c.D2R - A_obs[b][None, :]) / sigma).T)
             W = acc_s(w0, tg, u, ca.repmat(TH, 1, N))
-            rJs.append(((ca.horzcat(c.X0[4], W[4, :]) / c.D2R - A_obs[b][None, :]) / sigma).T)
-            Js.append(ca.vertcat(ca.DM.zeros(1, P), W[rows_A, :].T) / (c.D2R * sigma))
+            rJs.append(((ca.horzcat(x0[row_A], W[row_A, :]) / c.D2R - A_obs[b][None, :]) / sigma).T)
+            Js.append(ca.vertcat(ca.DM.zeros(1, P), W[rows_dA, :].T) / (c.D2R * sigma))
         funcs.append(ca.Function(f"{name}_r", [TH], [ca.vertcat(*rs)]))
         funcs.append(ca.Function(f"{name}_rJ", [TH], [ca.vertcat(*rJs), ca.vertcat(*Js)]))
     return funcs

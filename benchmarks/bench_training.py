@@ -124,6 +124,9 @@ def main(argv=None) -> dict:
     ap.add_argument("--skip-fd", action="store_true", help="leave out the finite-difference peer")
     ap.add_argument("--ours-only", action="store_true",
                     help="only our two optimizers (minpack, lm): no peers, NumPy loop or fresh process")
+    ap.add_argument("--radau-settings", action="store_true",
+                    help="only the settings study of the CasADi Radau peer (rootfinder tolerances, predictor, "
+                         "sensitivity mode): each fitted as the peer is, at -O1")
     args = ap.parse_args(argv)
     quick = args.quick
     steps = 60 if quick else 400
@@ -162,10 +165,10 @@ def main(argv=None) -> dict:
     groups = {"train": slice(0, 3), "validation": slice(3, 4), "test": slice(4, 7)}
     data = {k: (alpha_deg[s] * D2R, truth[s]) for k, s in groups.items()}
 
-    def objective(name):
+    def objective(name, **kw):
         a, A = data[name]
         recs = [Recorded(f"{name}{i}", setup.t0_s, setup.dt_s, a[i], {"A_deg": A[i]}) for i in range(len(a))]
-        return Objective(model, setup, sel, recs, sigma={"A_deg": SIGMA_A})
+        return Objective(model, setup, sel, recs, sigma={"A_deg": SIGMA_A}, **kw)
 
     tr_obj, val_obj, test_obj = objective("train"), objective("validation"), objective("test")
 
@@ -233,6 +236,14 @@ def main(argv=None) -> dict:
     ours = run_ours("minpack", repeats=max(args.repeats, short_repeats))
     t_ours = ours["seconds"]
     theta_ours = ours.pop("_theta")
+    if args.radau_settings:
+        result = {"benchmark": "training_casadi_radau_settings", "quick": quick, "steps": steps,
+                  "ours": {k: ours[k] for k in ("cpu_seconds", "seconds", "runs", "jacobians", "test_rmse_A_deg")},
+                  "variants": _radau_settings_study(mlp, data, theta0, max_it, short_repeats, scores, tr_obj,
+                                                    objective("train", newton_tolerance=1e-12)),
+                  "loadavg_1min_at_end": os.getloadavg()[0], "machine": machine()}
+        emit(result)
+        return result
     fresh = {"ok": False, "reason": "--ours-only"} if args.ours_only else _fresh_process(np.concatenate([data["train"][0], data["validation"][0]]),
                            np.concatenate([data["train"][1], data["validation"][1]]), theta0, max_it)
     if fresh.get("ok"):
@@ -301,9 +312,14 @@ def main(argv=None) -> dict:
     # ---------------------------------------------------------------- peer (b): CasADi
     cas = {"ok": False, "reason": "--ours-only"} if args.ours_only else _casadi_peer(mlp, data, theta0, max_it, opts,
                                                                                     short_repeats, scores, quick)
+    cas.pop("_functions", None)
+    cas_radau = {"ok": False, "reason": "--ours-only"} if args.ours_only else _casadi_radau_peer(
+        mlp, data, theta0, max_it, opts, short_repeats, scores, quick, tr_obj)
 
     test_ours = ours["test_rmse_A_deg"]
-    condition = {name: (peer["test_rmse_A_deg"] >= test_ours) for name, peer in (("scipy_fd", fd), ("casadi", cas))
+    # the same test error to 1e-6 relative counts as the same (the Radau peer ends on our iterate)
+    condition = {name: (peer["test_rmse_A_deg"] >= test_ours * (1 - 1e-6))
+                 for name, peer in (("scipy_fd", fd), ("casadi", cas), ("casadi_radau", cas_radau))
                  if peer and peer.get("ok", True)}
     result = {
         "benchmark": "training_paper_experiment",
@@ -324,6 +340,7 @@ def main(argv=None) -> dict:
         "ours_fresh_process": fresh,
         "scipy_fd": fd,
         "casadi": cas,
+        "casadi_radau": cas_radau,
         "ratios": {
             "scipy_fd_time_over_ours": (fd["seconds"] / t_ours) if fd else None,
             "casadi_time_compile_included_over_ours": (cas["seconds_compile_included"] / t_ours) if cas.get("ok") else None,
@@ -334,9 +351,20 @@ def main(argv=None) -> dict:
             "casadi_time_compile_excluded_over_ours": (cas["seconds_compile_excluded"] / t_ours) if cas.get("ok") else None,
             "scipy_fd_cpu_over_ours": (fd["cpu_seconds"] / ours["cpu_seconds"]) if fd else None,
             "casadi_fit_cpu_over_ours": (cas["fit_cpu_seconds"] / ours["cpu_seconds"]) if cas.get("ok") else None,
+            "casadi_radau_fit_cpu_over_ours":
+                (cas_radau["best_fit_alone"]["fit_cpu_seconds"] / ours["cpu_seconds"]) if cas_radau.get("ok") else None,
+            "casadi_radau_time_compile_excluded_over_ours":
+                (cas_radau["seconds_compile_excluded"] / t_ours) if cas_radau.get("ok") else None,
+            "casadi_radau_time_compile_included_over_ours":
+                (cas_radau["seconds_compile_included"] / t_ours) if cas_radau.get("ok") else None,
+            "casadi_radau_fit_cpu_over_casadi_fit_cpu":
+                (cas_radau["best_fit_alone"]["fit_cpu_seconds"] / cas["best_fit_alone"]["fit_cpu_seconds"])
+                if cas_radau.get("ok") and cas.get("ok") else None,
             "note": "time ratios are peer/ours (above 1: ours faster); 'ours' is training with the compiled library "
                     "loaded, 'ours_compile_included' adds C source generation and gcc from a cold cache; cpu ratios "
-                    "use this process's CPU time",
+                    "use this process's CPU time; casadi_radau_fit_cpu_over_ours takes that peer's fastest fit "
+                    "(best_fit_alone, any -O level), casadi_fit_cpu_over_ours the RK4 peer's best compile-included "
+                    "variant, as before",
             "targets": {"scipy_fd_time_over_ours": ">= 10", "casadi_time_compile_included_over_ours": ">= 1",
                         "rtrl_vs_plain.ratio": "<= 3"},
         },
@@ -351,14 +379,97 @@ def main(argv=None) -> dict:
 
 
 def _casadi_peer(mlp, data, theta0, max_it, opts, repeats, scores, quick) -> dict:
+    """Peer (b): the RK4 single-shooting peer (``_casadi_peer``), each of ``opts``, early stopping,
+    and (full runs) the same to scipy's default convergence."""
     try:
         import casadi  # noqa: F401
     except ImportError:
         return {"ok": False, "reason": "casadi is not installed (pip install casadi; bench extra)"}
     import _casadi_peer as cp
 
+    result = _casadi_fits(lambda: cp.build(mlp, {"train": data["train"], "validation": data["validation"]}, SIGMA_A),
+                          theta0, max_it, opts, repeats, scores, to_convergence=not quick)
+    result["method"] = ("CasADi SX single shooting, one RK4 step per interval with its exact sensitivity recursion "
+                        "(mapaccum), C code by gcc, scipy least_squares(method='lm') with that Jacobian; "
+                        "same validation early stopping")
+    return result
+
+
+def _casadi_radau_peer(mlp, data, theta0, max_it, opts, repeats, scores, quick, ours_objective) -> dict:
+    """Peer (c): our discrete map in CasADi (``_casadi_radau_peer``: Radau IIA s = 3 on the Baumgarte
+    DAE, stages by ``rootfinder``, IFT sensitivities), each of ``opts``, early stopping; with its
+    agreement with ours at θ0 (residuals and Jacobian of the training objective)."""
+    try:
+        import casadi  # noqa: F401
+    except ImportError:
+        return {"ok": False, "reason": "casadi is not installed (pip install casadi; bench extra)"}
+    import _casadi_radau_peer as rp
+
+    settings = dict(rp.DEFAULT)
+    result = _casadi_fits(lambda: rp.build(mlp, {"train": data["train"], "validation": data["validation"]}, SIGMA_A,
+                                           **settings), theta0, max_it, opts, repeats, scores, to_convergence=False)
+    r_ours, J_ours = ours_objective.residuals(theta0, jacobian=True)
+    r_peer, J_peer = (np.asarray(x) for x in result.pop("_functions")["train_rJ"](theta0))
+    result["method"] = ("CasADi: our discrete map (Radau IIA s=3 on the 7-variable Baumgarte DAE, h=0.2 s, "
+                        "zero-order hold) in SX, stages by casadi.rootfinder from our predictor, exact sensitivities "
+                        "by the implicit function theorem (forward mode through the rootfinder), mapaccum, C code by "
+                        "gcc, scipy least_squares(method='lm') with that Jacobian; same validation early stopping")
+    result["settings"] = settings
+    result["ours_newton_tolerance"] = ours_objective.newton_tolerance
+    result["agreement_with_ours_at_theta0"] = {
+        "residuals_relative": float(np.linalg.norm(r_peer.ravel() - r_ours) / np.linalg.norm(r_ours)),
+        "jacobian_relative": float(np.linalg.norm(J_peer - J_ours) / np.linalg.norm(J_ours)),
+        "note": "‖peer − ours‖/‖ours‖ of the training objective at the pretrained start, ours at its training "
+                "Newton tolerance (tests/test_casadi_radau_peer.py checks both at 1e-12)"}
+    return result
+
+
+#: what the settings study tries, each against the peer's defaults (``_casadi_radau_peer.DEFAULT``)
+RADAU_SETTINGS = (
+    {"abstolStep": 1e-10}, {"abstolStep": 1e-8}, {"abstolStep": 1e-6}, {"abstolStep": 1e-5}, {"abstolStep": 1e-4},
+    {"predictor": False}, {"sensitivity": "jacobian"}, {"abstol": 1e-10},
+)
+
+
+def _radau_settings_study(mlp, data, theta0, max_it, repeats, scores, ours_objective, ours_tight) -> list[dict]:
+    """The CasADi Radau peer under each of :data:`RADAU_SETTINGS`: fit CPU (gcc -O1, median of
+    ``repeats``), test error, and its residuals and Jacobian at θ0 against ours at the training
+    Newton tolerance and at 1e-12 (‖peer − ours‖/‖ours‖)."""
+    import _casadi_radau_peer as rp
+
+    r_ours, J_ours = ours_objective.residuals(theta0, jacobian=True)
+    r_tight, J_tight = ours_tight.residuals(theta0, jacobian=True)
+    rel = lambda a, b: float(np.linalg.norm(np.ravel(a) - np.ravel(b)) / np.linalg.norm(b))  # noqa: E731
+    out = []
+    for change in RADAU_SETTINGS:
+        settings = {**rp.DEFAULT, **change}
+        res = _casadi_fits(lambda: rp.build(mlp, {"train": data["train"], "validation": data["validation"]}, SIGMA_A,
+                                            **settings), theta0, max_it, ("-O1",), repeats, scores, to_convergence=False)
+        f = res.pop("_functions")
+        ts_r, ts_rJ = [], []
+        for _ in range(5):
+            median_time(lambda: f["train_r"](theta0), 1, ts_r)
+            median_time(lambda: f["train_rJ"](theta0), 1, ts_rJ)
+        r_p, J_p = (np.asarray(x) for x in f["train_rJ"](theta0))
+        out.append({"settings": settings, "fit_cpu_seconds": res["fit_cpu_seconds"], "fit_seconds": res["seconds_compile_excluded"],
+                    "compile_seconds": res["compile_seconds"], "jacobians": res["jacobians"],
+                    "residual_evaluations": res["residual_evaluations"],
+                    "residuals_cpu_seconds": float(np.median(ts_r)), "jacobian_cpu_seconds": float(np.median(ts_rJ)),
+                    "test_rmse_A_deg": res["test_rmse_A_deg"],
+                    "residuals_vs_ours": rel(r_p, r_ours), "residuals_vs_ours_1e-12": rel(r_p, r_tight),
+                    "jacobian_vs_ours": rel(J_p, J_ours), "jacobian_vs_ours_1e-12": rel(J_p, J_tight)})
+    return out
+
+
+def _casadi_fits(build, theta0, max_it, opts, repeats, scores, to_convergence: bool) -> dict:
+    """A CasADi peer's fits: build its functions (timed), compile them at each of ``opts``, fit
+    each with MINPACK and our stopping protocol (median of ``repeats``); the best
+    compile-included variant is the headline, every variant listed."""
+    import casadi
+    import _casadi_peer as cp
+
     t = time.perf_counter()
-    funcs = cp.build(mlp, {"train": data["train"], "validation": data["validation"]}, SIGMA_A)
+    funcs = build()
     t_build = time.perf_counter() - t
     variants = []
     for opt in opts:
@@ -387,25 +498,26 @@ def _casadi_peer(mlp, data, theta0, max_it, opts, repeats, scores, quick) -> dic
         t_fit, runs_fit, (out, count) = median_time(run, repeats, cpu_fit)
         variants.append({"compiler_flags": opt, "how": how, "compile_seconds": t_compile, "fit_seconds": t_fit,
                          "fit_runs": runs_fit, "fit_cpu_seconds": float(np.median(cpu_fit)),
+                         "fit_cpu_runs": cpu_fit,
                          "seconds_compile_included": t_build + t_compile + t_fit,
                          "jacobians": count["jacobians"], "residual_evaluations": count["residuals"],
-                         "status": out["status"], "theta": out["theta"], "run": run})
+                         "status": out["status"], "theta": out["theta"], "run": run, "functions": loaded})
     best = min(variants, key=lambda v: v["seconds_compile_included"])
+    fastest_fit = min(variants, key=lambda v: v["fit_cpu_seconds"])
     result = {"ok": True,
-              "method": "CasADi SX single shooting, one RK4 step per interval with its exact sensitivity recursion "
-                        "(mapaccum), C code by gcc, scipy least_squares(method='lm') with that Jacobian; "
-                        "same validation early stopping",
               "casadi_version": casadi.__version__, "build_seconds": t_build, "compiler_flags": best["compiler_flags"],
               "how": best["how"],
               "seconds_compile_included": best["seconds_compile_included"],
               "seconds_compile_excluded": best["fit_seconds"],
               "compile_seconds": best["compile_seconds"], "fit_cpu_seconds": best["fit_cpu_seconds"],
+              "best_fit_alone": {k: fastest_fit[k] for k in ("compiler_flags", "fit_seconds", "fit_cpu_seconds")},
               "jacobians": best["jacobians"],
               "residual_evaluations": best["residual_evaluations"], "status": best["status"],
               "fit_seconds_per_jacobian_iteration": best["fit_seconds"] / max(1, best["jacobians"]),
               **scores(best["theta"]),
-              "variants": [{k: v for k, v in x.items() if k not in ("theta", "run")} for x in variants]}
-    if not quick:
+              "variants": [{k: v for k, v in x.items() if k not in ("theta", "run", "functions")} for x in variants],
+              "_functions": best["functions"]}
+    if to_convergence:
         t_conv, _, (out, count) = median_time(lambda: best["run"](early=False), 1)
         result["to_convergence"] = {"note": "no early stopping, scipy's default tolerances and max_nfev",
                                     "fit_seconds": t_conv, "jacobians": count["jacobians"], "status": out["status"],

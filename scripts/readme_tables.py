@@ -22,7 +22,8 @@ file. Blocks:
   ``--backend numpy``) and adaptive Van der Pol, from ``bench_batched.py`` (twice) and
   ``bench_adaptive.py``, with the load average each run finished at;
 - ``training``, ``training-summary``: the trainer comparison and its goals, from
-  ``python benchmarks/bench_training.py`` (a full run with both peers).
+  ``python benchmarks/bench_training.py`` (a full run with both peers and the like-for-like
+  CasADi Radau peer).
 
 Usage::
 
@@ -336,9 +337,23 @@ def training_table(bench: dict) -> str:
         f"| CasADi: RK4 + exact sensitivity recursion compiled to C, `least_squares(lm)`, best variant "
         f"({cas['compiler_flags']}) incl. build and compile | {_s(cas['seconds_compile_included'])} (fit alone "
         f"{_s(cas['seconds_compile_excluded'])}; {others}) | {cas['jacobians']} | {test(cas)} |",
+        _radau_peer_row(bench["casadi_radau"]),
         f"| nominal start | | | {sig(bench['nominal_start']['test_rmse_A_deg'])}° |",
     ]
     return "\n".join(lines)
+
+
+def _radau_peer_row(rad: dict) -> str:
+    """The like-for-like CasADi peer's row: our discrete map, its fastest fit alone (CPU) and
+    its best compile-included variant."""
+    fast = rad["best_fit_alone"]
+    others = "; ".join(f"{v['compiler_flags']} {_s(v['fit_seconds'])} s, CPU {_s(v['fit_cpu_seconds'])}"
+                       for v in rad["variants"])
+    return (f"| CasADi, **our discrete map**: Radau IIA s = 3 on the Baumgarte DAE, stages by `rootfinder` "
+            f"({rad['settings']['plugin']}), IFT sensitivities, compiled to C, `least_squares(lm)`; fit alone at "
+            f"{fast['compiler_flags']} (its fastest), incl. build and compile at {rad['compiler_flags']} | "
+            f"**{_s(fast['fit_seconds'])}** (CPU {_s(fast['fit_cpu_seconds'])}; {_s(rad['seconds_compile_included'])} "
+            f"in all; fits at {others}) | {rad['jacobians']} | {sig(rad['test_rmse_A_deg'])}° |")
 
 
 def training_summary(bench: dict) -> str:
@@ -358,9 +373,12 @@ def training_summary(bench: dict) -> str:
         f"(≥ 1 {'✓' if r['casadi_time_compile_included_over_ours'] >= 1 else '✗'}), with "
         f"{'a worse' if bench['peer_test_error_same_or_worse']['casadi'] else 'a better'} test error for the peer.\n"
         f"Not met, said plainly: the first run on a machine, which pays our one-time code generation and compile, "
-        f"is {first_vs_peer:.2g}× the peer; and CasADi's compiled fit alone is faster than our loop "
-        f"({_s(cas['seconds_compile_excluded'])} s, CPU {_s(cas['fit_cpu_seconds'])} s, against {_s(o['seconds'])} s, "
-        f"CPU {_s(o['cpu_seconds'])} s).\n"
+        f"is {first_vs_peer:.2g}× the peer; and CasADi's compiled RK4 fit alone is faster than our loop "
+        f"(its fastest, at {cas['best_fit_alone']['compiler_flags']}: {_s(cas['best_fit_alone']['fit_seconds'])} s, "
+        f"CPU {_s(cas['best_fit_alone']['fit_cpu_seconds'])} s; at {cas['compiler_flags']}, its best variant "
+        f"compile included: {_s(cas['seconds_compile_excluded'])} s, CPU {_s(cas['fit_cpu_seconds'])} s; against "
+        f"{_s(o['seconds'])} s, CPU {_s(o['cpu_seconds'])} s).\n"
+        f"{_radau_peer_sentence(bench)}\n"
         f"An RTRL pass (3 × {bench['steps']} steps, {rt['parameters']} sensitivities) costs **{rt['ratio']:.2f}×** a "
         f"plain simulation ({rt['plain_seconds'] * 1e3:.1f} ms → {rt['rtrl_seconds'] * 1e3:.1f} ms; NumPy loop "
         f"{rtn['ratio']:.2f}×; goal ≤ 3 {'✓' if rt['ratio'] <= 3 else '✗'}). The core's Nielsen LM fits the training "
@@ -371,10 +389,28 @@ def training_summary(bench: dict) -> str:
         "seconds and ratios less so.")
 
 
+def _radau_peer_sentence(bench: dict) -> str:
+    """What the like-for-like peer measures: the same map (its agreement with ours), its fit
+    against ours and against the RK4 peer's, in CPU seconds."""
+    rad, r, o = bench["casadi_radau"], bench["ratios"], bench["ours"]
+    agree = rad["agreement_with_ours_at_theta0"]
+    rk4_fast = bench["casadi"]["best_fit_alone"]
+    return (f"Like for like: CasADi computing our discrete map (residuals at the start equal ours to "
+            f"{agree['residuals_relative']:.1g} relative, the Jacobian to {agree['jacobian_relative']:.1g}) fits in "
+            f"CPU {_s(rad['best_fit_alone']['fit_cpu_seconds'])} s against our {_s(o['cpu_seconds'])} s: ours is "
+            f"**{r['casadi_radau_fit_cpu_over_ours']:.2g}×** faster "
+            f"(our fit ≤ CasADi's on the same map {'✓' if r['casadi_radau_fit_cpu_over_ours'] >= 1 else '✗'}); "
+            f"the RK4 peer's fastest fit (CPU {_s(rk4_fast['fit_cpu_seconds'])} s) costs "
+            f"1/{r['casadi_radau_fit_cpu_over_casadi_fit_cpu']:.2g} of the same CasADi's on Radau: the gap above is "
+            f"the method.")
+
+
 def blocks_from_training(bench: dict) -> dict[str, str]:
     _benchmark("training_paper_experiment")(bench)
-    if not (bench["casadi"].get("ok") and bench["scipy_fd"] and bench["ours_fresh_process"].get("ok")):
-        raise ValueError("bench_training.py: README quotes a run with both peers and the fresh process "
+    if not (bench["casadi"].get("ok") and bench.get("casadi_radau", {}).get("ok") and bench["scipy_fd"]
+            and bench["ours_fresh_process"].get("ok")):
+        raise ValueError("bench_training.py: README quotes a run with both peers, the like-for-like CasADi peer "
+                         "and the fresh process "
                          "(not --ours-only / --skip-fd)")
     return {"training": training_table(bench), "training-summary": training_summary(bench)}
 

@@ -88,6 +88,11 @@ def test_training_quick(bench_dir):
     assert ours["train_rmse_A_deg"] <= res["nominal_start"]["train_rmse_A_deg"] * (1 + 1e-9)
     assert res["ours_fresh_process"]["ok"] and res["ours_fresh_process"]["same_weights_as_ours"]
     assert _positive(res["rtrl_vs_plain"]["ratio"])
+    radau = res["casadi_radau"]
+    if radau["ok"]:  # our discrete map in CasADi: ours solves to 1e-10 here, the residuals agree to ~1e-8
+        assert radau["agreement_with_ours_at_theta0"]["residuals_relative"] <= 1e-6
+        assert radau["agreement_with_ours_at_theta0"]["jacobian_relative"] <= 1e-6
+        assert _positive(res["ratios"]["casadi_radau_fit_cpu_over_ours"])
     from semidae.core.flayer import native
 
     assert res["one_time_costs"]["compiled"] is native.available()  # compiled exactly when a compiler is there

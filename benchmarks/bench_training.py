@@ -24,7 +24,16 @@ each Jacobian being evaluated at an accepted iterate):
   exact sensitivity recursion, CasADi SX, ``mapaccum``, C code compiled by gcc (each of -O0,
   -O1, -O2 timed; the best compile-included total is the headline), ``least_squares(method="lm")``
   with that Jacobian. Also reported: the same peer run to scipy's default convergence
-  tolerances without early stopping.
+  tolerances without early stopping;
+- peer (c) "casadi_radau", like for like (issue 14): OUR discrete map in CasADi
+  (``_casadi_radau_peer``: Radau IIA s = 3 on the 7-variable Baumgarte DAE, h = 0.2 s, the
+  same zero-order hold, stages by ``casadi.rootfinder`` (``fast_newton``, the plugin CasADi
+  generates as C) from our predictor, exact sensitivities by the implicit function theorem),
+  ``mapaccum``, compiled at -O0/-O1/-O2 and fitted as peer (b). Its residuals and Jacobian at
+  θ0 are compared with ours in the JSON (``agreement_with_ours_at_theta0``);
+  ``ratios.casadi_radau_fit_cpu_over_ours`` takes its fastest fit alone. ``--radau-settings``
+  runs only the study of its rootfinder settings (``RADAU_SETTINGS``: step tolerance,
+  residual test, predictor, sensitivity mode), each fitted at -O1.
 
 One-time costs of ours are timed separately in this process, with a fresh cache directory: the
 SymPy model build, kernel generation (CSE, shared by the NumPy and C kernels) and the C compile.

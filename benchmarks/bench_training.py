@@ -60,18 +60,23 @@ import os
 import tempfile
 import time
 
-import numpy as np
+# BLAS single-threaded as ``semidae train`` runs it (core/interfaces/cli.py) unless set: with
+# OpenBLAS's threads spinning on a busy 2-core machine the Nielsen-LM run took 2.3 CPU s instead of 0.53
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
 
-from _common import D2R, Watch, emit, integrate_zoh, least_squares_watched, machine, median_time
+import numpy as np  # noqa: E402
 
-from semidae.core.numerics.dae import DEG
-from semidae.core.flayer import native
-from semidae.core.models.description import build_model, default_description
-from semidae.core.modules.laws import ExpressionLaw, NeuralModule
-from semidae.core.modules.mlp import MLP, lift_coefficient_nominal
-from semidae.core.data.signals import random_steps
-from semidae.core.flayer.simulate import simulate
-from semidae.core.learning.train import Objective, Recorded, train
+from _common import D2R, Watch, emit, integrate_zoh, least_squares_watched, machine, median_time  # noqa: E402
+
+from semidae.core.numerics.dae import DEG  # noqa: E402
+from semidae.core.flayer import native  # noqa: E402
+from semidae.core.models.description import build_model, default_description  # noqa: E402
+from semidae.core.modules.laws import ExpressionLaw, NeuralModule  # noqa: E402
+from semidae.core.modules.mlp import MLP, lift_coefficient_nominal  # noqa: E402
+from semidae.core.data.signals import random_steps  # noqa: E402
+from semidae.core.flayer.simulate import simulate  # noqa: E402
+from semidae.core.learning.train import Objective, Recorded, train  # noqa: E402
 
 SIGMA_A = 1e-3
 TRAIN_SEEDS, VAL_SEEDS, TEST_SEEDS = (101, 102, 103), (201,), (301, 302, 303)

@@ -173,3 +173,30 @@ def build(mlp, sequences: dict[str, tuple[np.ndarray, np.ndarray]], sigma: float
     nw, P = len(w0), mlp.n_params
     return rk4.shooting_functions(step, step_s, w0, w0_s, 5, [nw + 5 + 6 * j for j in range(P)], sequences,
                                   sigma, h, P)
+
+
+def newton_iterations(mlp, theta: np.ndarray, alpha_rad: np.ndarray, h: float = 0.2, predictor: bool = True,
+                      abstolStep: float = DEFAULT["abstolStep"]) -> dict:
+    """Newton iterations per step of the peer's stage solve along the sequences ``alpha_rad`` (B, N+1).
+
+    Counted with the ``newton`` plugin (which reports them; ``fast_newton`` does not) without its
+    line search, so the same full Newton iteration as ``fast_newton``, at the same step test,
+    step by step in CasADi's virtual machine. Returns {"mean", "histogram" (count per iterations)}.
+    """
+    rf = stage_rootfinder(mlp, h, plugin="newton", linear_solver=None, abstol=0.0, abstolStep=abstolStep,
+                          line_search=False)
+    E = extrapolation(radau_tableau(3).c)
+    its = []
+    for a in np.atleast_2d(alpha_rad):
+        y, z = Y0.copy(), BETA0_GUESS
+        y_prev, Y_prev = y.copy(), [y.copy()] * 3
+        for k in range(a.size - 1):
+            guess = []
+            for i in range(3):
+                Yg = E[i, 0] * y_prev + sum(E[i, j + 1] * Y_prev[j] for j in range(3)) if predictor else y
+                guess += [*((Yg - y) / TYPICAL_Y), z]
+            W = np.asarray(rf(guess, np.r_[y, c.T0 + h * k, a[k], theta])).ravel()
+            its.append(rf.stats()["iter_count"])
+            Y = [y + TYPICAL_Y * W[7 * i:7 * i + 6] for i in range(3)]
+            y_prev, Y_prev, y, z = y, Y, Y[-1], W[-1]
+    return {"mean": float(np.mean(its)), "histogram": np.bincount(its).tolist()}

@@ -448,7 +448,8 @@ RADAU_SETTINGS = (
 def _radau_settings_study(mlp, data, theta0, max_it, repeats, scores, ours_objective, ours_tight) -> list[dict]:
     """The CasADi Radau peer under each of :data:`RADAU_SETTINGS`: fit CPU (gcc -O1, median of
     ``repeats``), test error, and its residuals and Jacobian at θ0 against ours at the training
-    Newton tolerance and at 1e-12 (‖peer − ours‖/‖ours‖)."""
+    Newton tolerance and at 1e-12 (‖peer − ours‖/‖ours‖); then its Newton iterations per step at
+    the default settings, with and without the predictor (``newton_iterations``)."""
     import _casadi_radau_peer as rp
 
     r_ours, J_ours = ours_objective.residuals(theta0, jacobian=True)
@@ -472,6 +473,10 @@ def _radau_settings_study(mlp, data, theta0, max_it, repeats, scores, ours_objec
                     "test_rmse_A_deg": res["test_rmse_A_deg"],
                     "residuals_vs_ours": rel(r_p, r_ours), "residuals_vs_ours_1e-12": rel(r_p, r_tight),
                     "jacobian_vs_ours": rel(J_p, J_ours), "jacobian_vs_ours_1e-12": rel(J_p, J_tight)})
+    for predictor in (True, False):  # CasADi's Newton iterations per step along the training sequences
+        out.append({"settings": {**rp.DEFAULT, "predictor": predictor},
+                    "newton_iterations_per_step": rp.newton_iterations(mlp, theta0, data["train"][0],
+                                                                       predictor=predictor)})
     return out
 
 

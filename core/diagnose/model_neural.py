@@ -20,7 +20,7 @@ import numpy as np
 
 from semidae.core.common.progress import Progress
 from semidae.core.diagnose import hypotheses as hy, model_locate
-from semidae.core.diagnose.formula import fit_formula
+from semidae.core.diagnose.formula import FAMILIES, fit_formula
 from semidae.core.diagnose.model_fit import HypFit, Setting, Term, delta_bic, drop_terms, fit_terms
 from semidae.core.diagnose.model_report import describe
 from semidae.core.models import model_edit as me
@@ -280,17 +280,27 @@ def formula_of(setting: Setting, f: HypFit, holdout_rms) -> tuple[HypFit | None,
     terms linear in their parameters only (powers, products, abs, roots: :data:`NONLINEAR_FAMILIES`
     left out). The network's samples carry no noise, so on them a sum of sines that follows the
     network's wiggles beats the quadratic the data support; through the dynamics, after pruning,
-    the lower BIC on the estimation data decides (``variants`` in the entry)."""
+    the lower BIC on the estimation data decides (``variants`` in the entry).
+
+    A third: a quadratic (:data:`NOT_QUADRATIC` left out), the second-order Taylor form of the
+    unknown function, in the drivers or, where they are derived quantities (a dynamic pressure
+    ρV²/2, a drag), in the states, algebraic variables and controls they are made of
+    (:func:`underlying_inputs`). An extra drag −c (V − 50)² is a quadratic in V; the whole library
+    gave c0 + a1 cos(ω V) with 2π/ω at 50 m/s (its curvature 8 % off), and over a dynamic pressure
+    and a drag it needs roots and cross terms, among which the network's wiggles pick."""
     K = setting.K
     g, entry = _formula_variant(setting, f, ())
     variants = [("whole library", g, entry)]
     if g is not None and any(t.hyp.kind == "formula" and _uses_knees(t) for t in g.terms):
         g2, entry2 = _formula_variant(setting, f, NONLINEAR_FAMILIES)
         variants.append(("terms linear in their parameters", g2, entry2))
+    derived = any(underlying_inputs(f, t.hyp.modules[0]) for t in f.terms if t.hyp.modules)
+    g3, entry3 = _formula_variant(setting, f, NOT_QUADRATIC, underlying=derived)
+    variants.append(("a quadratic in the drivers' own variables" if derived else "a quadratic", g3, entry3))
     fitted = [(name, h, e) for name, h, e in variants if h is not None]
     if not fitted:
         return None, entry
-    name, g, entry = min(fitted, key=lambda v: v[1].bic(K))
+    name, g, entry = simplest_within(fitted, K)
     entry["library"] = name
     entry["variants"] = [{"library": n, "bic": None if h is None else float(h.bic(K)),
                           "expression": [t.hyp.meaning.rpartition(", as the formula ")[2] for t in h.terms
@@ -304,14 +314,77 @@ def formula_of(setting: Setting, f: HypFit, holdout_rms) -> tuple[HypFit | None,
     return (g if kept else None), entry
 
 
+#: BIC difference below which two formulas are one explanation (Kass and Raftery 1995, J. Am.
+#: Stat. Assoc. 90:773: "not worth more than a bare mention")
+BIC_RESOLUTION = 2.0
+
+
+def simplest_within(fitted: list[tuple[str, HypFit, dict]], K: int) -> tuple[str, HypFit, dict]:
+    """The formula variant (name, fit, entry) to keep: of those within :data:`BIC_RESOLUTION` of
+    the lowest BIC, the one with the fewest knees, rates and frequencies, then the fewest
+    parameters, then the lowest BIC. A cosine whose fitted frequency puts its crest in the range
+    is a parabola there; the data cannot tell them apart (the aircraft's extra drag: BIC 2279.39
+    against 2279.42), and the one written without a fitted frequency says what was found."""
+    best = min(h.bic(K) for _, h, _ in fitted)
+    close = [v for v in fitted if v[1].bic(K) <= best + BIC_RESOLUTION]
+
+    def nonlinear(h: HypFit) -> int:
+        return sum(_n_knees(t) for t in h.terms if t.hyp.kind == "formula")
+
+    return min(close, key=lambda v: (nonlinear(v[1]), sum(len(t.hyp.params) for t in v[1].terms), v[1].bic(K)))
+
+
+def _n_knees(t: Term) -> int:
+    """How many knees, rates and frequencies a formula term's hypothesis has among its parameters."""
+    return sum(1 for p in t.hyp.params if re.search(r"_(knee|knee_low|knee_high|rate|omega)\d*$", p.name))
+
+
 def _uses_knees(t: Term) -> bool:
     """Whether a formula term's hypothesis has a knee, rate or frequency among its parameters."""
-    return any(re.search(r"_(knee|knee_low|knee_high|rate|omega)\d*$", p.name) for p in t.hyp.params)
+    return _n_knees(t) > 0
 
 
-def _formula_variant(setting: Setting, f: HypFit, exclude: Sequence[str]) -> tuple[HypFit | None, dict]:
+#: every family of the formula library but the constant, x, x² and x z: a quadratic
+NOT_QUADRATIC = tuple(n for n in FAMILIES if n not in ("x", "x^2", "x*z"))
+
+
+def underlying_inputs(f: HypFit, slot: str) -> tuple[str, ...]:
+    """The model variables (states, algebraic variables, controls; model order) the inputs of
+    the network in ``slot`` are made of, when some input is an expression of them (a definition
+    the diagnosis wrote in as a driver) and they are at most :data:`MAX_OWN_INPUTS`; else ()."""
+    sl = f.spec.slots.get(slot)
+    if sl is None or not sl.inputs:
+        return ()
+    m = f.fm.model
+    variables = [v.name for vs in m.variables for v in vs]
+    used: set[str] = set()
+    derived = False
+    for name, i in sl.inputs.items():
+        names = me.names_in(i.expression if i.expression is not None else name) & set(variables)
+        derived = derived or names != {name}
+        used |= names
+    out = tuple(v for v in variables if v in used)
+    return out if derived and 0 < len(out) <= MAX_OWN_INPUTS else ()
+
+
+def _variable_samples(f: HypFit, names: Sequence[str]) -> np.ndarray:
+    """(M, len(names)) values of model variables along the fit's last predicted trajectories, in
+    the order of :func:`_slot_samples`."""
+    m = f.fm.model
+    where = {v.name: (key, k) for vs, key in zip(m.variables, ("y", "z", "u")) for k, v in enumerate(vs)}
+    cols = []
+    for _, tr in f.objective.last_trajectories:
+        B, N1 = tr.y.shape[:2]
+        cols.append(np.stack([getattr(tr, where[n][0])[..., where[n][1]].reshape(B * N1) for n in names], axis=1))
+    return np.concatenate(cols)
+
+
+def _formula_variant(setting: Setting, f: HypFit, exclude: Sequence[str], underlying: bool = False
+                     ) -> tuple[HypFit | None, dict]:
     """The formulas of ``f``'s neural terms from the library without ``exclude``, refitted through
-    the dynamics and pruned (:func:`_pruned`). (the fit, or None, the report entry)."""
+    the dynamics and pruned (:func:`_pruned`). (the fit, or None, the report entry). ``underlying``:
+    over the variables the network's inputs are made of (:func:`underlying_inputs`), where they
+    differ from its inputs."""
     spec = f.spec
     units = {**{n: v.unit for n, v in spec.states.items()}, **{n: v.unit for n, v in spec.controls.items()},
              **{n: v.unit for n, v in spec.algebraic.items()}}
@@ -322,9 +395,13 @@ def _formula_variant(setting: Setting, f: HypFit, exclude: Sequence[str]) -> tup
         slot = t.hyp.modules[0]
         X, y = _slot_samples(f, slot)
         sl = next(s for s in f.fm.model.slots if s.name == slot)
+        names, ranges = list(sl.input_names), np.array(sl.input_ranges, dtype=float)
+        own = underlying_inputs(f, slot) if underlying else ()
+        if own:
+            names, X = list(own), _variable_samples(f, own)
+            ranges = np.stack([X.min(axis=0), X.max(axis=0)], axis=1)
         try:
-            form = fit_formula(X, y, list(sl.input_names), np.array(sl.input_ranges, dtype=float),
-                               units={**{n: units.get(n, "1") for n in sl.input_names}, "output": sl.unit},
+            form = fit_formula(X, y, names, ranges, units={**{n: units.get(n, "1") for n in names}, "output": sl.unit},
                                output=slot, exclude=exclude)
         except (ValueError, np.linalg.LinAlgError) as exc:
             entries.append({"slot": slot, "note": f"no formula: {exc}"})

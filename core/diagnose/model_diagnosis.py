@@ -744,6 +744,20 @@ def output_error_selection(setting: Setting, fm: FileModel, nominal: HypFit, nom
                         "the noise models of the kept selection's residual, those of its parameter σ"}
 
 
+def recorded_extremes(fm, recs) -> dict[str, tuple[float, float]]:
+    """Output name -> (lowest, highest) reading over the recordings, lost samples (NaN) left out;
+    an output with no reading is left out. Where a saturating sensor's level starts its fit.
+    Before, ``np.min`` over a channel with one lost cell gave NaN, the saturation's bounds were
+    [nan, nan] and both saturation fits of every output failed on any recording with gaps."""
+    out = {}
+    for v in fm.model.output_variables:
+        got = [r.observed[v.column][np.isfinite(r.observed[v.column])] for r in recs if v.column in r.observed]
+        got = [x for x in got if x.size]
+        if got:
+            out[v.name] = (min(float(x.min()) for x in got), max(float(x.max()) for x in got))
+    return out
+
+
 def diagnose_model(fm: FileModel, recordings: Sequence, holdouts: Sequence = (), test: Sequence = (), *,
                    calibrate: Sequence[str] = (), sigma: str | dict = "data", exclude: Sequence[str] = (),
                    max_effects: int = 3, min_dbic: float = MIN_DBIC, budget_s: float = 120.0,
@@ -811,9 +825,7 @@ def diagnose_model(fm: FileModel, recordings: Sequence, holdouts: Sequence = (),
             K = setting.K
             nominal = fit_terms(setting, [], nominal, max_iterations=20) or nominal
             nominal.profile["_setting"] = setting
-    extremes = {v.name: (min(float(np.min(r.observed[v.column])) for r in fit_recs if v.column in r.observed),
-                         max(float(np.max(r.observed[v.column])) for r in fit_recs if v.column in r.observed))
-                for v in fm.model.output_variables if any(v.column in r.observed for r in fit_recs)}
+    extremes = recorded_extremes(fm, fit_recs)
     recorded = [v.name for v in (*fm.model.variables[0], *fm.model.variables[1])
                 if any(v.column in r.observed for r in fit_recs)]
     hyps = hy.library(spec, recs[0].dt_s, calibrate=calibrate, exclude=exclude, extremes=extremes,

@@ -1,0 +1,73 @@
+"""What the blind checks of issue 12's tenth stop (systems written for the check: a two-compartment
+pharmacokinetic model, a buck converter, a two-mass drivetrain, a mixing tank with an index-1
+outflow, a trammel (two sliders and a rod, index 2)) found, on small synthetic truths of
+tests/support/motor.toml (a DC motor, current and speed measured, 50 ms samples).
+
+- **A saturating sensor on a recording with lost samples** was never tried: the saturation's level
+  starts at the recorded extreme, taken with ``np.min``/``np.max`` over a channel holding NaN at
+  every lost cell, so its bounds were [nan, nan] and both saturation fits of every output failed
+  ("bounds must be [low, high] with finite low < high, got [nan, nan]", listed only under
+  ``failed_fits``) on four of the five systems. On this motor with 25 % of the speed readings
+  clipped at 15 rad/s: before, ``state_limit_high:w`` + ``constant:J`` (holdout 5.2 noise units);
+  now the saturation alone (0.86). Left open: clipped at 25 rad/s (9 % of the readings, up to
+  40 σ) the nominal residual's AR(2) noise model (lag-1 0.97) takes the clipping for colour and
+  the diagnosis says "no significant mismatch" (white noise model: detected).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from semidae.core.data.model_truth import random_steps, recording
+from semidae.core.diagnose.hypotheses import library
+from semidae.core.diagnose.model_diagnosis import diagnose_model, recorded_extremes
+from semidae.core.learning.train import recorded_from
+
+SUPPORT = Path(__file__).parent / "support"
+N = 400
+LEVEL = 15.0  # rad/s: where the truth's tachometer saturates (the speed spans about ±45; ~25 % of the samples clipped)
+LOST = 0.08
+
+
+@pytest.fixture(scope="module")
+def motor(built):
+    return built.model_file(SUPPORT / "motor.toml")
+
+
+def _saturated(fm, seed: int, name: str, level: float | None = LEVEL):
+    """The tachometer reads min(w, level) + noise; 8 % of each channel's cells are empty."""
+    rec = recording(fm.spec, fm, random_steps(fm, N, seed, hold=20), seed, name, noise=0.0)
+    rng = np.random.default_rng(seed + 3)
+    for c, s in fm.sigma.items():
+        x = rec.columns[c]
+        if c == "w_meas_radps" and level is not None:
+            x = np.minimum(x, level)
+        x = x + rng.normal(0.0, s, len(x))
+        x[rng.random(len(x)) < LOST] = np.nan
+        rec.columns[c] = x
+    return rec
+
+
+def test_the_recorded_extremes_leave_lost_samples_out(motor):
+    rec = _saturated(motor, 1, "r")
+    got = recorded_extremes(motor, [recorded_from(rec, model=motor.model)])
+    w = rec.columns["w_meas_radps"]
+    assert np.isnan(w).any()
+    assert got["w_meas"] == (np.nanmin(w), np.nanmax(w))
+    hyps = {h.id: h for h in library(motor.spec, motor.setup.dt_s, extremes=got)}
+    (p,) = hyps["sensor_saturation_high:w_meas"].params
+    assert np.isfinite(p.bounds).all() and p.bounds[0] < p.neutral < p.bounds[1]
+
+
+def test_a_saturating_sensor_is_named_on_a_recording_with_gaps(motor):
+    """End to end: before, the saturation fits failed and a neural term / constants were left to
+    explain the clipped speed; now the saturation is named alone, its level within 3σ."""
+    rep = diagnose_model(motor, [_saturated(motor, 2, "est")], [_saturated(motor, 3, "hold")])
+    assert not rep["failed_fits"], rep["failed_fits"][:2]
+    assert [e["effect"] for e in rep["explanation"]] == ["sensor_saturation_high:w_meas"], rep["selection_path"]
+    (par,) = rep["explanation"][0]["parameters"].values()
+    assert abs(par["value"] - LEVEL) < 3 * par["std"] + 1e-9, par
+    assert rep["fit"]["holdout_summary"]["rms_noise_units_corrected"] < 1.3

@@ -12,10 +12,16 @@ tests/support/motor.toml (a DC motor, current and speed measured, 50 ms samples)
   now the saturation alone (0.86). Left open: clipped at 25 rad/s (9 % of the readings, up to
   40 σ) the nominal residual's AR(2) noise model (lag-1 0.97) takes the clipping for colour and
   the diagnosis says "no significant mismatch" (white noise model: detected).
+- **An actuator that saturates** (the trammel's motor force limited to ±5 N under commands to
+  ±6.4 N) had no hypothesis: ``constant:m1`` from an onset plus two neural terms were named
+  (holdout 49.5 → 5.6 noise units). ``control_saturation_high:u`` / ``_low:u`` (the system sees
+  min(u, level) / max(u, level), the level starting at the recorded extreme command) are now
+  generic hypotheses of every control, probed by a fit like a sensor's saturation.
 """
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -23,8 +29,9 @@ import pytest
 
 from semidae.core.data.model_truth import random_steps, recording
 from semidae.core.diagnose.hypotheses import library
-from semidae.core.diagnose.model_diagnosis import diagnose_model, recorded_extremes
+from semidae.core.diagnose.model_diagnosis import command_extremes, diagnose_model, recorded_extremes
 from semidae.core.learning.train import recorded_from
+from semidae.core.models import model_edit as me
 
 SUPPORT = Path(__file__).parent / "support"
 N = 400
@@ -71,3 +78,30 @@ def test_a_saturating_sensor_is_named_on_a_recording_with_gaps(motor):
     (par,) = rep["explanation"][0]["parameters"].values()
     assert abs(par["value"] - LEVEL) < 3 * par["std"] + 1e-9, par
     assert rep["fit"]["holdout_summary"]["rms_noise_units_corrected"] < 1.3
+
+
+V_LIMIT = 5.0  # V: the drive's highest output under commands up to ~9.6 V
+
+
+def test_an_actuator_saturation_is_named_with_its_level(motor):
+    """The drive delivers min(V, 5 V): named alone, the level within 3σ; its holdout to the noise."""
+    truth = me.substitute(motor.spec, {"V": f"min(V, {V_LIMIT})"})
+
+    def rec(seed, name):
+        return recording(truth, motor, random_steps(motor, N, seed, hold=20), seed, name)
+
+    est = rec(4, "est")
+    lo, hi, span = command_extremes(motor, [recorded_from(est, model=motor.model)])["V"]
+    u = est.columns["V_V"][:-1]
+    assert lo == pytest.approx(np.quantile(u, 0.1)) and hi == pytest.approx(np.quantile(u, 0.9))
+    assert span == pytest.approx(u.max() - u.min()) and hi > V_LIMIT
+    rep = diagnose_model(motor, [est], [rec(5, "hold")])
+    assert [e["effect"] for e in rep["explanation"]] == ["control_saturation_high:V"], rep["selection_path"]
+    (par,) = rep["explanation"][0]["parameters"].values()
+    assert abs(par["value"] - V_LIMIT) < 3 * par["std"], par
+    assert rep["fit"]["holdout_summary"]["rms_noise_units_corrected"] < 1.3
+    r = recorded_from(est, model=motor.model)
+    held = replace(r, controls=np.full_like(r.controls, 2.0))
+    assert command_extremes(motor, [held]) == {}  # a held command shows no limit
+    two = replace(r, controls=np.where(np.arange(N + 1) < 300, 2.0, 4.0)[:, None])
+    assert command_extremes(motor, [two])["V"] == (4.0, 2.0, 2.0)  # a quantile at an extreme: the next level

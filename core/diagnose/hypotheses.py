@@ -19,6 +19,7 @@ id                         edit (file grammar; ``t`` is time)                   
 (recorded state x)         the three above on output ``x_sensor = x`` (its column)          as above
 ``sensor_saturation_high:y``  ``y = min(h, y_high_limit)`` (``_low``: max)                   the limit (recorded extreme)
 ``control_bias:u``         ``u -> (u + b_u)`` everywhere                                    b_u (0), unit of u
+``control_saturation_high:u``  ``u -> min(u, u_high_limit)`` everywhere (``_low``: max)       the limit (90 % quantile of u)
 ``control_lag:u``          new state ``u_f' = (u − u_f)/T_u``, ``u -> u_f``                 T_u (> 0; → 0 is nominal)
 ``control_delay:u``        the model sees u(t − d)                                         d profiled on a grid
 ``alternative:a``          the file's alternative ``a`` written in                          its parameters
@@ -317,6 +318,27 @@ def control_bias(spec: ModelFile, control: str) -> Hypothesis:
                       (Param(b, 0.0, u.unit),), edit)
 
 
+def control_saturation(spec: ModelFile, control: str, side: str, level: float, span: float) -> Hypothesis:
+    """The actuator of ``control`` saturates (``side`` "high": the system sees min(u, level), "low":
+    max(u, level)) — a motor's force or a valve's opening limited below its command — the level
+    starting inside the recorded commands (no neutral value: probed by a fit, as a sensor's
+    saturation), free within ``span`` of it."""
+    u = spec.controls[control]
+    p = _fresh(spec, f"{control}_{side}_limit")
+    fn = "min" if side == "high" else "max"
+    bounds = (level - span, level + span)
+
+    def edit(s: ModelFile, onset: float | None) -> ModelFile:  # noqa: ARG001
+        s = me.add_parameter(s, p, level, u.unit, f"{'upper' if side == 'high' else 'lower'} limit of the "
+                                                   f"control {control} as the system sees it", bounds)
+        return me.substitute(s, {control: f"{fn}({control}, {p})"})
+
+    return Hypothesis(f"control_saturation_{side}:{control}", "control_saturation", control,
+                      f"the system sees {control} ({u.description or 'control'}) limited to a "
+                      f"{'highest' if side == 'high' else 'lowest'} value ({u.unit}): the actuator saturates",
+                      (Param(p, level, u.unit, bounds),), edit)
+
+
 def control_lag(spec: ModelFile, control: str, dt_s: float) -> Hypothesis:
     u = spec.controls[control]
     T = _fresh(spec, f"lag_{control}")
@@ -379,13 +401,16 @@ def exact_equations(spec: ModelFile) -> list[str]:
 
 def library(spec: ModelFile, dt_s: float, *, calibrate: Sequence[str] = (), exclude: Sequence[str] = (),
             extremes: dict[str, tuple[float, float]] | None = None,
-            recorded: Sequence[str] = (), also_known: Sequence[str] = ()) -> list[Hypothesis]:
+            recorded: Sequence[str] = (), also_known: Sequence[str] = (),
+            control_starts: dict[str, tuple[float, float, float]] | None = None) -> list[Hypothesis]:
     """Every generic hypothesis of ``spec`` and each declared alternative (neural ones are built
     later, from the located drivers: :func:`neural_additive`).
 
     ``calibrate``: constants fitted in the nominal model (no ``constant:`` hypothesis for them).
     ``exclude``: ids (or kinds, e.g. ``"sensor_delay"``) left out. ``extremes``: output name ->
-    (lowest, highest) recorded reading (file units), where the saturation hypotheses start.
+    (lowest, highest) recorded reading (file units), where the saturation hypotheses start;
+    ``control_starts``: control name -> (low start, high start, span) of its actuator saturations
+    (``model_diagnosis.command_extremes``).
     ``recorded``: states and algebraic variables a recording holds directly; their sensors get
     bias, scale and delay hypotheses like an output's. The equations of :func:`exact_equations`
     get no additive term. ``also_known``: ids and kinds of hypotheses made elsewhere that
@@ -406,6 +431,9 @@ def library(spec: ModelFile, dt_s: float, *, calibrate: Sequence[str] = (), excl
             out += [sensor_bias(spec, x), sensor_scale(spec, x), delay(spec, "sensor_delay", x)]
     for u in spec.controls:
         out += [control_bias(spec, u), control_lag(spec, u, dt_s), delay(spec, "control_delay", u)]
+        if control_starts and u in control_starts:
+            lo, hi, span = control_starts[u]
+            out += [control_saturation(spec, u, "high", hi, span), control_saturation(spec, u, "low", lo, span)]
     out += [alternative(spec, a) for a in spec.alternatives]
     check_excluded(out, exclude, also_known)
     return [h for h in out if h.id not in exclude and h.kind not in exclude]

@@ -290,7 +290,7 @@ def _last_term(f: HypFit) -> Term:
 #: control's error, a declared alternative), as against the generic unknown terms (additive,
 #: neural, formula, slot corrections)
 NAMED_KINDS = ("constant", "alternative", "sensor_bias", "sensor_scale", "sensor_delay", "sensor_saturation",
-               "control_bias", "control_lag", "control_delay")
+               "control_bias", "control_lag", "control_delay", "control_saturation")
 #: BIC difference (relative to max(1, |BIC|)) within which two fits are an exact tie: hypotheses the
 #: model makes observationally equivalent (a constant that enters one equation as an additive
 #: term, g in v' = … − g) reach the same χ² to LM's tolerance (the pendulum's g: ΔBIC 4e-12)
@@ -319,7 +319,7 @@ def _compatible(best: HypFit, h) -> bool:
 
 def _probes(hyps, scores) -> list:
     """Hypotheses fitted whatever their rank: control lags and delays, the file's alternatives,
-    sensor saturations, state limits, and a sensor delay whose score-test gain exceeds 5 % of the largest one.
+    sensor and control saturations, state limits, and a sensor delay whose score-test gain exceeds 5 % of the largest one.
     The share is of score-test gains only: a constant's ranking gain may be its short fit's χ²
     reduction, in plain χ², while under a coloured noise model the score tests are whitened (a
     motor's tachometer 3 samples late, the residual's AR(4) lag-1 0.94: the delay's whitened gain
@@ -327,7 +327,7 @@ def _probes(hyps, scores) -> list:
     top_score = max((s.gain for s in scores), default=0.0)
     by_id = {s.cand.id: s for s in scores}
     return [h for h in hyps if h.kind in ("control_lag", "control_delay", "alternative", "sensor_saturation",
-                                          STATE_LIMIT) or
+                                          "control_saturation", STATE_LIMIT) or
             (h.kind == "sensor_delay" and h.id in by_id and by_id[h.id].gain > 0.05 * top_score)]
 
 
@@ -758,6 +758,33 @@ def recorded_extremes(fm, recs) -> dict[str, tuple[float, float]]:
     return out
 
 
+#: the quantiles of a control's commands where its actuator saturation's levels start (low, high)
+COMMAND_START_QUANTILES = (0.1, 0.9)
+
+
+def command_extremes(fm, recs) -> dict[str, tuple[float, float, float]]:
+    """Control name -> (low start, high start, span) of its actuator saturations (file units): the
+    :data:`COMMAND_START_QUANTILES` of the commands over the recordings' steps (the last row is held
+    by no step), or the commands nearest inside the extremes where a quantile is an extreme, and
+    the commands' span. A level at the highest command is the nominal model with no gradient (no
+    command lies beyond it: the trammel's force limit was never moved from ±6.4 N); from inside,
+    the commands beyond it pull it to where the data put it. A control with one command is left out."""
+    out = {}
+    for k, v in enumerate(fm.model.variables[2]):
+        cols = [r.u[:-1, k] * v.scale for r in recs if r.n_steps > 0]
+        if not cols:
+            continue
+        u = np.concatenate(cols)
+        levels = np.unique(u)
+        if len(levels) < 2:
+            continue
+        lo, hi = np.quantile(u, COMMAND_START_QUANTILES)
+        lo = float(lo) if lo > levels[0] else float(levels[1])
+        hi = float(hi) if hi < levels[-1] else float(levels[-2])
+        out[v.name] = (lo, hi, float(levels[-1] - levels[0]))
+    return out
+
+
 def diagnose_model(fm: FileModel, recordings: Sequence, holdouts: Sequence = (), test: Sequence = (), *,
                    calibrate: Sequence[str] = (), sigma: str | dict = "data", exclude: Sequence[str] = (),
                    max_effects: int = 3, min_dbic: float = MIN_DBIC, budget_s: float = 120.0,
@@ -826,10 +853,12 @@ def diagnose_model(fm: FileModel, recordings: Sequence, holdouts: Sequence = (),
             nominal = fit_terms(setting, [], nominal, max_iterations=20) or nominal
             nominal.profile["_setting"] = setting
     extremes = recorded_extremes(fm, fit_recs)
+    u_extremes = command_extremes(fm, fit_recs)
     recorded = [v.name for v in (*fm.model.variables[0], *fm.model.variables[1])
                 if any(v.column in r.observed for r in fit_recs)]
     hyps = hy.library(spec, recs[0].dt_s, calibrate=calibrate, exclude=exclude, extremes=extremes,
-                      recorded=recorded, also_known=(STATE_LIMIT, *(f"{STATE_LIMIT}:{x}" for x in spec.states)))
+                      recorded=recorded, also_known=(STATE_LIMIT, *(f"{STATE_LIMIT}:{x}" for x in spec.states)),
+                      control_starts=u_extremes)
     T0 = min(r.t0_s for r in fit_recs)
     T1 = min(r.t0_s + r.dt_s * r.n_steps for r in fit_recs)
     grid = list(np.linspace(T0, T1, N_ONSETS + 2)[1:-1])

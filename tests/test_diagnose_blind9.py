@@ -17,6 +17,9 @@ tests/support/motor.toml (a DC motor, current and speed measured, 50 ms samples)
   (holdout 49.5 → 5.6 noise units). ``control_saturation_high:u`` / ``_low:u`` (the system sees
   min(u, level) / max(u, level), the level starting at the recorded extreme command) are now
   generic hypotheses of every control, probed by a fit like a sensor's saturation.
+- **A time column in hours** for a file written in seconds (the PK record at 0.1 h against
+  ``dt_s = 360``) ran, integrated on the recording's grid, and named additive terms; now
+  report.json ``warnings`` and the command line name the recording and the two steps.
 """
 
 from __future__ import annotations
@@ -28,6 +31,7 @@ import numpy as np
 import pytest
 
 from semidae.core.data.model_truth import random_steps, recording
+from semidae.core.data.recordings import from_arrays
 from semidae.core.diagnose.hypotheses import library
 from semidae.core.diagnose.model_diagnosis import command_extremes, diagnose_model, recorded_extremes
 from semidae.core.learning.train import recorded_from
@@ -105,3 +109,17 @@ def test_an_actuator_saturation_is_named_with_its_level(motor):
     assert command_extremes(motor, [held]) == {}  # a held command shows no limit
     two = replace(r, controls=np.where(np.arange(N + 1) < 300, 2.0, 4.0)[:, None])
     assert command_extremes(motor, [two])["V"] == (4.0, 2.0, 2.0)  # a quantile at an extreme: the next level
+
+
+def test_a_recording_sampled_off_the_files_step_is_warned_of(motor):
+    """A recording whose time column is in hours (or minutes) for a file written in seconds is
+    integrated on its own grid and nothing fails: now the report says so, naming the recording."""
+    from semidae.core.diagnose.model_diagnosis import sample_step_warnings
+
+    rec = _saturated(motor, 6, "ok", None)
+    in_minutes = from_arrays(rec.t_s / 60.0, rec.columns, name="in_minutes", schema=rec.schema)
+    assert sample_step_warnings(motor, {"recordings": [rec], "holdouts": []}) == []
+    (w,) = sample_step_warnings(motor, {"recordings": [rec], "holdouts": [in_minutes]})
+    assert w.startswith("holdouts: recording 'in_minutes' is sampled every 0.000833333 s, 60× smaller than "
+                        "the model file's integrator.dt_s = 0.05 s"), w
+    assert "in seconds" in w

@@ -785,6 +785,30 @@ def command_extremes(fm, recs) -> dict[str, tuple[float, float, float]]:
     return out
 
 
+#: a recording's sample step this far (ratio) from the file's integrator.dt_s is reported
+STEP_RATIO_NOTED = 1.5
+
+
+def sample_step_warnings(fm, named: dict[str, Sequence]) -> list[str]:
+    """One line per recording whose sample step differs from the model file's ``integrator.dt_s``
+    by more than :data:`STEP_RATIO_NOTED` (``named``: role -> recordings). The model is integrated
+    on each recording's own grid, so nothing fails: a recording whose time column is in hours
+    (a pharmacokinetic record at 0.1 h for a file written for 360 s steps) ran the model 3600×
+    too fast and was diagnosed, silently, as a missing additive term."""
+    dt_file = float(fm.spec.integrator.dt_s)
+    out = []
+    for role, recs in named.items():
+        for r in recs:
+            ratio = float(r.dt_s) / dt_file
+            if not (1.0 / STEP_RATIO_NOTED <= ratio <= STEP_RATIO_NOTED):
+                how = f"{ratio:.4g}× larger" if ratio > 1 else f"{1.0 / ratio:.4g}× smaller"
+                out.append(f"{role}: recording '{r.name}' is sampled every {float(r.dt_s):.6g} s, {how} than the "
+                           f"model file's integrator.dt_s = {dt_file:.6g} s; the model is integrated on the "
+                           f"recording's grid: its time column must be in seconds (a column in minutes or hours "
+                           f"makes every rate of the model wrong)")
+    return out
+
+
 def diagnose_model(fm: FileModel, recordings: Sequence, holdouts: Sequence = (), test: Sequence = (), *,
                    calibrate: Sequence[str] = (), sigma: str | dict = "data", exclude: Sequence[str] = (),
                    max_effects: int = 3, min_dbic: float = MIN_DBIC, budget_s: float = 120.0,
@@ -1018,6 +1042,7 @@ def diagnose_model(fm: FileModel, recordings: Sequence, holdouts: Sequence = (),
                              for s in scores], key=lambda d: -d["gain"]),
         "library": [{"id": h.id, "meaning": h.meaning} for h in hyps],
         "failed_fits": setting.failures[:50],
+        "warnings": sample_step_warnings(fm, {"recordings": recordings, "holdouts": holdouts, "test": test}),
         "corrected_model": corrected_file(final_full, text),
         "seconds": float(time.perf_counter() - t_start),
     }

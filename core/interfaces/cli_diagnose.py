@@ -59,6 +59,7 @@ def _summary(rep: dict, out) -> str:
                        "ambiguous": rep["ambiguous"], "located": {k: rep["located"][k] for k in
                                                                   ("channels", "equations", "onset_s", "drivers")},
                        **({"test": rep["test_rmse"]} if rep.get("test_rmse") else {}),
+                       **({"warnings": rep["warnings"]} if rep.get("warnings") else {}),
                        "seconds": round(rep["seconds"], 1), "files": rep["files"], "out": str(out)}, indent=1)
 
 
@@ -91,6 +92,8 @@ def cmd_diagnose_file(args) -> int:
         option = ("--calibrate" if msg.startswith("calibrate:") else "--exclude" if msg.startswith("exclude:")
                   else "--sigma" if msg.startswith("sigma") else None)
         raise CliError(f"{option} {msg.partition(': ')[2]}" if option else msg) from None
+    for w in res.get("warnings") or ():
+        print(f"warning: {w}", file=sys.stderr)
     try:
         rep = write_outputs(res, args.out, [r.name for r in hold], figures=args.figures)
     except FiguresUnavailable as exc:

@@ -140,7 +140,10 @@ def test_unknown_keys_are_rejected_with_path_and_line_in_toml_and_json():
     (('schema_version = 1', 'schema_version = 2'), "schema_version", "not supported"),
     (('[states.x]', '[states.lambda]'), "states.lambda", "not a valid name"),
     (('[controls.u]', '[controls.sqrt]'), "controls.sqrt", "reserved"),
-    (('derivative = "-k*x + u"', 'derivative = "-k*x + v"'), "states.x.derivative", "unknown name 'v'"),
+    (('derivative = "-k*x + u"', 'derivative = "-k*x + v"'), "states.x.derivative", "unknown name 'v'; declared"),
+    # a name the file declares in another case, or nearly (a blind check's Cl for the clearance CL)
+    (('derivative = "-k*x + u"', 'derivative = "-K*x + u"'), "states.x.derivative",
+     "unknown name 'K' (did you mean 'k'?); declared names:"),
     (('derivative = "-k*x + u"', 'derivative = "-k*x + u"\nexact = "yes"'), "states.x.exact", "boolean"),
 ])
 def test_invalid_files_name_the_key(change, path, words):

@@ -25,6 +25,7 @@ model-file loader shifts to the line and column in the file.
 from __future__ import annotations
 
 import ast
+import difflib
 from typing import Callable, Mapping
 
 import sympy as sp
@@ -155,6 +156,15 @@ def _without_ite(expr: sp.Expr) -> sp.Expr:
                         lambda e: sp.Or(sp.And(e.args[0], e.args[1]), sp.And(sp.Not(e.args[0]), e.args[2])))
 
 
+
+def closest_name_hint(name: str, declared) -> str:
+    """`` (did you mean 'CL'?)`` for an unknown name: a declared name equal to it but for letter
+    case, else the closest by :func:`difflib.get_close_matches`; ``""`` when none is close.
+    (A blind check's ``Cl/V1*A1`` for the clearance ``CL`` got only the list of declared names.)"""
+    same = [n for n in declared if n.lower() == name.lower()]
+    close = same or difflib.get_close_matches(name, list(declared), n=1, cutoff=0.75)
+    return f" (did you mean {close[0]!r}?)" if close else ""
+
 class _Walker:
     def __init__(self, names: Mapping[str, sp.Expr]):
         self.names = {**BUILTIN_NAMES, **names}
@@ -172,7 +182,8 @@ class _Walker:
         if isinstance(node, ast.Name):
             if node.id not in self.names:
                 known = ", ".join(sorted(n for n in self.names if n != "pi")) or "none"
-                self.fail(node, f"unknown name {node.id!r}; declared names: {known}")
+                self.fail(node, f"unknown name {node.id!r}{closest_name_hint(node.id, self.names)}; "
+                                f"declared names: {known}")
             return self.names[node.id]
         if isinstance(node, ast.UnaryOp):
             if isinstance(node.op, ast.USub):

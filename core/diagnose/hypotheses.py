@@ -273,25 +273,35 @@ def sensor_scale(spec: ModelFile, output: str) -> Hypothesis:
                       (Param(k, 0.0, "1", (-0.9, 10.0)),), edit)
 
 
-def sensor_saturation(spec: ModelFile, output: str, side: str, level: float, span: float) -> Hypothesis:
-    """The sensor of ``output`` saturates (``side`` "high": y = min(h, level), "low": max(h, level)),
-    the level starting at the recorded extreme (no neutral value: probed by a fit)."""
-    o = spec.outputs[output]
-    p = _fresh(spec, f"{output}_{side}_limit")
+def _saturation(spec: ModelFile, kind: str, target: str, side: str, level: float, span: float, unit: str,
+                limit_of: str, wrap: Callable[[ModelFile, str, str], ModelFile], meaning: str) -> Hypothesis:
+    """A limit hypothesis ``{kind}_{side}:{target}``: a new constant ``{target}_{side}_limit``
+    (starting at ``level``, free within ``span`` of it; the upper/lower limit of ``limit_of``) and
+    the edit ``wrap(spec, "min" | "max", the constant)``."""
+    p = _fresh(spec, f"{target}_{side}_limit")
     fn = "min" if side == "high" else "max"
     bounds = (level - span, level + span)
 
     def edit(s: ModelFile, onset: float | None) -> ModelFile:  # noqa: ARG001
-        s = me.add_parameter(s, p, level, o.unit, f"{'upper' if side == 'high' else 'lower'} limit of the {output} "
-                                                   f"sensor", bounds)
+        s = me.add_parameter(s, p, level, unit, f"{'upper' if side == 'high' else 'lower'} limit of {limit_of}", bounds)
+        return wrap(s, fn, p)
+
+    return Hypothesis(f"{kind}_{side}:{target}", kind, target, meaning, (Param(p, level, unit, bounds),), edit)
+
+
+def sensor_saturation(spec: ModelFile, output: str, side: str, level: float, span: float) -> Hypothesis:
+    """The sensor of ``output`` saturates (``side`` "high": y = min(h, level), "low": max(h, level)),
+    the level starting at the recorded extreme (no neutral value: probed by a fit)."""
+    o = spec.outputs[output]
+
+    def wrap(s: ModelFile, fn: str, p: str) -> ModelFile:
         doc = s.model_dump(mode="json", exclude_none=True)
         doc["outputs"][output]["equation"] = f"{fn}({doc['outputs'][output]['equation']}, {p})"
         return validate_model_file(doc)
 
-    return Hypothesis(f"sensor_saturation_{side}:{output}", "sensor_saturation", output,
-                      f"the sensor of {output} ({o.description or 'output'}) saturates at a "
-                      f"{'highest' if side == 'high' else 'lowest'} reading ({o.unit})",
-                      (Param(p, level, o.unit, bounds),), edit)
+    return _saturation(spec, "sensor_saturation", output, side, level, span, o.unit, f"the {output} sensor", wrap,
+                       f"the sensor of {output} ({o.description or 'output'}) saturates at a "
+                       f"{'highest' if side == 'high' else 'lowest'} reading ({o.unit})")
 
 
 def delay(spec: ModelFile, kind: str, target: str) -> Hypothesis:
@@ -324,19 +334,11 @@ def control_saturation(spec: ModelFile, control: str, side: str, level: float, s
     starting inside the recorded commands (no neutral value: probed by a fit, as a sensor's
     saturation), free within ``span`` of it."""
     u = spec.controls[control]
-    p = _fresh(spec, f"{control}_{side}_limit")
-    fn = "min" if side == "high" else "max"
-    bounds = (level - span, level + span)
-
-    def edit(s: ModelFile, onset: float | None) -> ModelFile:  # noqa: ARG001
-        s = me.add_parameter(s, p, level, u.unit, f"{'upper' if side == 'high' else 'lower'} limit of the "
-                                                   f"control {control} as the system sees it", bounds)
-        return me.substitute(s, {control: f"{fn}({control}, {p})"})
-
-    return Hypothesis(f"control_saturation_{side}:{control}", "control_saturation", control,
-                      f"the system sees {control} ({u.description or 'control'}) limited to a "
-                      f"{'highest' if side == 'high' else 'lowest'} value ({u.unit}): the actuator saturates",
-                      (Param(p, level, u.unit, bounds),), edit)
+    return _saturation(spec, "control_saturation", control, side, level, span, u.unit,
+                       f"the control {control} as the system sees it",
+                       lambda s, fn, p: me.substitute(s, {control: f"{fn}({control}, {p})"}),
+                       f"the system sees {control} ({u.description or 'control'}) limited to a "
+                       f"{'highest' if side == 'high' else 'lowest'} value ({u.unit}): the actuator saturates")
 
 
 def control_lag(spec: ModelFile, control: str, dt_s: float) -> Hypothesis:

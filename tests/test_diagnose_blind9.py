@@ -15,8 +15,9 @@ tests/support/motor.toml (a DC motor, current and speed measured, 50 ms samples)
 - **An actuator that saturates** (the trammel's motor force limited to ±5 N under commands to
   ±6.4 N) had no hypothesis: ``constant:m1`` from an onset plus two neural terms were named
   (holdout 49.5 → 5.6 noise units). ``control_saturation_high:u`` / ``_low:u`` (the system sees
-  min(u, level) / max(u, level), the level starting at the recorded extreme command) are now
-  generic hypotheses of every control, probed by a fit like a sensor's saturation.
+  min(u, level) / max(u, level), the level starting inside the commands) are now hypotheses of
+  every control among the located drivers, probed by a fit like a sensor's saturation. (Of every
+  control, they took part of the drivetrain's Coulomb friction on its load, driven by the speeds.)
 - **A time column in hours** for a file written in seconds (the PK record at 0.1 h against
   ``dt_s = 360``) ran, integrated on the recording's grid, and named additive terms; now
   report.json ``warnings`` and the command line name the recording and the two steps.
@@ -32,7 +33,7 @@ import pytest
 
 from semidae.core.data.model_truth import random_steps, recording
 from semidae.core.data.recordings import from_arrays
-from semidae.core.diagnose.hypotheses import library
+from semidae.core.diagnose.hypotheses import actuator_limits, library
 from semidae.core.diagnose.model_diagnosis import command_extremes, diagnose_model, recorded_extremes
 from semidae.core.learning.train import recorded_from
 from semidae.core.models import model_edit as me
@@ -104,6 +105,10 @@ def test_an_actuator_saturation_is_named_with_its_level(motor):
     (par,) = rep["explanation"][0]["parameters"].values()
     assert abs(par["value"] - V_LIMIT) < 3 * par["std"], par
     assert rep["fit"]["holdout_summary"]["rms_noise_units_corrected"] < 1.3
+    assert [h.id for h in actuator_limits(motor.spec, {"V": (lo, hi, span)}, ["V", "w"])] == [
+        "control_saturation_high:V", "control_saturation_low:V"]
+    assert actuator_limits(motor.spec, {"V": (lo, hi, span)}, ["w", "i"]) == []  # not a located driver
+    assert actuator_limits(motor.spec, {"V": (lo, hi, span)}, ["V"], exclude=("control_saturation",)) == []
     r = recorded_from(est, model=motor.model)
     held = replace(r, controls=np.full_like(r.controls, 2.0))
     assert command_extremes(motor, [held]) == {}  # a held command shows no limit

@@ -341,6 +341,25 @@ def control_saturation(spec: ModelFile, control: str, side: str, level: float, s
                        f"{'highest' if side == 'high' else 'lowest'} value ({u.unit}): the actuator saturates")
 
 
+def actuator_limits(spec: ModelFile, starts: dict[str, tuple[float, float, float]], drivers: Sequence[str],
+                    exclude: Sequence[str] = ()) -> list[Hypothesis]:
+    """The :func:`control_saturation` hypotheses (both sides) of each control among the
+    mismatch's located ``drivers`` (the location's top two, ``located["drivers"]``; ``starts``: control -> (low start, high start, span), ``model_diagnosis.command_extremes``),
+    those ``exclude`` names (by kind or id) left out. Only a located driver: an actuator limit is a
+    function of its control, and probed elsewhere it fits part of other physics — a drivetrain's
+    Coulomb friction on the load (drivers the two speeds; the torque only among the drivers of
+    the twist equation) took ``control_saturation_low`` on the torque beside it, and 8× the CPU."""
+    if "control_saturation" in exclude:
+        return []
+    out = []
+    for u in spec.controls:
+        if u in drivers and u in starts:
+            lo, hi, span = starts[u]
+            out += [h for h in (control_saturation(spec, u, "high", hi, span), control_saturation(spec, u, "low", lo, span))
+                    if h.id not in exclude]
+    return out
+
+
 def control_lag(spec: ModelFile, control: str, dt_s: float) -> Hypothesis:
     u = spec.controls[control]
     T = _fresh(spec, f"lag_{control}")
@@ -403,16 +422,13 @@ def exact_equations(spec: ModelFile) -> list[str]:
 
 def library(spec: ModelFile, dt_s: float, *, calibrate: Sequence[str] = (), exclude: Sequence[str] = (),
             extremes: dict[str, tuple[float, float]] | None = None,
-            recorded: Sequence[str] = (), also_known: Sequence[str] = (),
-            control_starts: dict[str, tuple[float, float, float]] | None = None) -> list[Hypothesis]:
+            recorded: Sequence[str] = (), also_known: Sequence[str] = ()) -> list[Hypothesis]:
     """Every generic hypothesis of ``spec`` and each declared alternative (neural ones are built
     later, from the located drivers: :func:`neural_additive`).
 
     ``calibrate``: constants fitted in the nominal model (no ``constant:`` hypothesis for them).
     ``exclude``: ids (or kinds, e.g. ``"sensor_delay"``) left out. ``extremes``: output name ->
     (lowest, highest) recorded reading (file units), where the saturation hypotheses start;
-    ``control_starts``: control name -> (low start, high start, span) of its actuator saturations
-    (``model_diagnosis.command_extremes``).
     ``recorded``: states and algebraic variables a recording holds directly; their sensors get
     bias, scale and delay hypotheses like an output's. The equations of :func:`exact_equations`
     get no additive term. ``also_known``: ids and kinds of hypotheses made elsewhere that
@@ -433,9 +449,6 @@ def library(spec: ModelFile, dt_s: float, *, calibrate: Sequence[str] = (), excl
             out += [sensor_bias(spec, x), sensor_scale(spec, x), delay(spec, "sensor_delay", x)]
     for u in spec.controls:
         out += [control_bias(spec, u), control_lag(spec, u, dt_s), delay(spec, "control_delay", u)]
-        if control_starts and u in control_starts:
-            lo, hi, span = control_starts[u]
-            out += [control_saturation(spec, u, "high", hi, span), control_saturation(spec, u, "low", lo, span)]
     out += [alternative(spec, a) for a in spec.alternatives]
     check_excluded(out, exclude, also_known)
     return [h for h in out if h.id not in exclude and h.kind not in exclude]

@@ -881,8 +881,10 @@ def diagnose_model(fm: FileModel, recordings: Sequence, holdouts: Sequence = (),
     recorded = [v.name for v in (*fm.model.variables[0], *fm.model.variables[1])
                 if any(v.column in r.observed for r in fit_recs)]
     hyps = hy.library(spec, recs[0].dt_s, calibrate=calibrate, exclude=exclude, extremes=extremes,
-                      recorded=recorded, also_known=(STATE_LIMIT, *(f"{STATE_LIMIT}:{x}" for x in spec.states)),
-                      control_starts=u_extremes)
+                      recorded=recorded, also_known=(STATE_LIMIT, *(f"{STATE_LIMIT}:{x}" for x in spec.states),
+                                                     "control_saturation",
+                                                     *(f"control_saturation_{side}:{u}" for u in spec.controls
+                                                       for side in ("high", "low"))))
     T0 = min(r.t0_s for r in fit_recs)
     T1 = min(r.t0_s + r.dt_s * r.n_steps for r in fit_recs)
     grid = list(np.linspace(T0, T1, N_ONSETS + 2)[1:-1])
@@ -902,6 +904,7 @@ def diagnose_model(fm: FileModel, recordings: Sequence, holdouts: Sequence = (),
                            nominal.fm.prior_sigma, (), nominal.fm.equations)
     located = _locate(nominal_fm, nominal, hyps, scores)
     hyps = hyps + state_limits(spec, nominal, located["equations"], recs[0].dt_s, exclude)  # probed by fits
+    hyps = hyps + hy.actuator_limits(spec, u_extremes, located["drivers"], exclude)  # probed by fits
     relocated = None
     singles, best, path, neural_rows, rest = [], None, [], [], None
     oe = None

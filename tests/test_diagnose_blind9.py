@@ -16,8 +16,7 @@ tests/support/motor.toml (a DC motor, current and speed measured, 50 ms samples)
   ±6.4 N) had no hypothesis: ``constant:m1`` from an onset plus two neural terms were named
   (holdout 49.5 → 5.6 noise units). ``control_saturation_high:u`` / ``_low:u`` (the system sees
   min(u, level) / max(u, level), the level starting inside the commands) are now hypotheses of
-  every control among the located drivers, probed by a fit like a sensor's saturation. (Of every
-  control, they took part of the drivetrain's Coulomb friction on its load, driven by the speeds.)
+  every control among the mismatch's located drivers, probed by a fit like a sensor's saturation.
 - **A time column in hours** for a file written in seconds (the PK record at 0.1 h against
   ``dt_s = 360``) ran, integrated on the recording's grid, and named additive terms; now
   report.json ``warnings`` and the command line name the recording and the two steps.

@@ -346,9 +346,10 @@ def actuator_limits(spec: ModelFile, starts: dict[str, tuple[float, float, float
     """The :func:`control_saturation` hypotheses (both sides) of each control among the
     mismatch's located ``drivers`` (the location's top two, ``located["drivers"]``; ``starts``: control -> (low start, high start, span), ``model_diagnosis.command_extremes``),
     those ``exclude`` names (by kind or id) left out. Only a located driver: an actuator limit is a
-    function of its control, and probed elsewhere it fits part of other physics — a drivetrain's
-    Coulomb friction on the load (drivers the two speeds; the torque only among the drivers of
-    the twist equation) took ``control_saturation_low`` on the torque beside it, and 8× the CPU."""
+    function of its control, and a mismatch the control does not drive gives it nothing to fit
+    but part of other physics (a torque limit takes part of a load's Coulomb friction). Where the
+    control is a driver all the same (the blind drivetrain's torque, at the nominal fit) the two
+    fits are paid: 271 CPU s against 52 without them, the same friction found."""
     if "control_saturation" in exclude:
         return []
     out = []

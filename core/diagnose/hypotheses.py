@@ -19,6 +19,7 @@ id                         edit (file grammar; ``t`` is time)                   
 (recorded state x)         the three above on output ``x_sensor = x`` (its column)          as above
 ``sensor_saturation_high:y``  ``y = min(h, y_high_limit)`` (``_low``: max)                   the limit (recorded extreme)
 ``control_bias:u``         ``u -> (u + b_u)`` everywhere                                    b_u (0), unit of u
+``control_saturation_high:u``  ``u -> min(u, u_high_limit)`` everywhere (``_low``: max)       the limit (90 % quantile of u)
 ``control_lag:u``          new state ``u_f' = (u − u_f)/T_u``, ``u -> u_f``                 T_u (> 0; → 0 is nominal)
 ``control_delay:u``        the model sees u(t − d)                                         d profiled on a grid
 ``alternative:a``          the file's alternative ``a`` written in                          its parameters
@@ -272,25 +273,35 @@ def sensor_scale(spec: ModelFile, output: str) -> Hypothesis:
                       (Param(k, 0.0, "1", (-0.9, 10.0)),), edit)
 
 
-def sensor_saturation(spec: ModelFile, output: str, side: str, level: float, span: float) -> Hypothesis:
-    """The sensor of ``output`` saturates (``side`` "high": y = min(h, level), "low": max(h, level)),
-    the level starting at the recorded extreme (no neutral value: probed by a fit)."""
-    o = spec.outputs[output]
-    p = _fresh(spec, f"{output}_{side}_limit")
+def _saturation(spec: ModelFile, kind: str, target: str, side: str, level: float, span: float, unit: str,
+                limit_of: str, wrap: Callable[[ModelFile, str, str], ModelFile], meaning: str) -> Hypothesis:
+    """A limit hypothesis ``{kind}_{side}:{target}``: a new constant ``{target}_{side}_limit``
+    (starting at ``level``, free within ``span`` of it; the upper/lower limit of ``limit_of``) and
+    the edit ``wrap(spec, "min" | "max", the constant)``."""
+    p = _fresh(spec, f"{target}_{side}_limit")
     fn = "min" if side == "high" else "max"
     bounds = (level - span, level + span)
 
     def edit(s: ModelFile, onset: float | None) -> ModelFile:  # noqa: ARG001
-        s = me.add_parameter(s, p, level, o.unit, f"{'upper' if side == 'high' else 'lower'} limit of the {output} "
-                                                   f"sensor", bounds)
+        s = me.add_parameter(s, p, level, unit, f"{'upper' if side == 'high' else 'lower'} limit of {limit_of}", bounds)
+        return wrap(s, fn, p)
+
+    return Hypothesis(f"{kind}_{side}:{target}", kind, target, meaning, (Param(p, level, unit, bounds),), edit)
+
+
+def sensor_saturation(spec: ModelFile, output: str, side: str, level: float, span: float) -> Hypothesis:
+    """The sensor of ``output`` saturates (``side`` "high": y = min(h, level), "low": max(h, level)),
+    the level starting at the recorded extreme (no neutral value: probed by a fit)."""
+    o = spec.outputs[output]
+
+    def wrap(s: ModelFile, fn: str, p: str) -> ModelFile:
         doc = s.model_dump(mode="json", exclude_none=True)
         doc["outputs"][output]["equation"] = f"{fn}({doc['outputs'][output]['equation']}, {p})"
         return validate_model_file(doc)
 
-    return Hypothesis(f"sensor_saturation_{side}:{output}", "sensor_saturation", output,
-                      f"the sensor of {output} ({o.description or 'output'}) saturates at a "
-                      f"{'highest' if side == 'high' else 'lowest'} reading ({o.unit})",
-                      (Param(p, level, o.unit, bounds),), edit)
+    return _saturation(spec, "sensor_saturation", output, side, level, span, o.unit, f"the {output} sensor", wrap,
+                       f"the sensor of {output} ({o.description or 'output'}) saturates at a "
+                       f"{'highest' if side == 'high' else 'lowest'} reading ({o.unit})")
 
 
 def delay(spec: ModelFile, kind: str, target: str) -> Hypothesis:
@@ -315,6 +326,39 @@ def control_bias(spec: ModelFile, control: str) -> Hypothesis:
     return Hypothesis(f"control_bias:{control}", "control_bias", control,
                       f"the system sees {control} ({u.description or 'control'}) offset by a constant ({u.unit})",
                       (Param(b, 0.0, u.unit),), edit)
+
+
+def control_saturation(spec: ModelFile, control: str, side: str, level: float, span: float) -> Hypothesis:
+    """The actuator of ``control`` saturates (``side`` "high": the system sees min(u, level), "low":
+    max(u, level)) — a motor's force or a valve's opening limited below its command — the level
+    starting inside the recorded commands (no neutral value: probed by a fit, as a sensor's
+    saturation), free within ``span`` of it."""
+    u = spec.controls[control]
+    return _saturation(spec, "control_saturation", control, side, level, span, u.unit,
+                       f"the control {control} as the system sees it",
+                       lambda s, fn, p: me.substitute(s, {control: f"{fn}({control}, {p})"}),
+                       f"the system sees {control} ({u.description or 'control'}) limited to a "
+                       f"{'highest' if side == 'high' else 'lowest'} value ({u.unit}): the actuator saturates")
+
+
+def actuator_limits(spec: ModelFile, starts: dict[str, tuple[float, float, float]], drivers: Sequence[str],
+                    exclude: Sequence[str] = ()) -> list[Hypothesis]:
+    """The :func:`control_saturation` hypotheses (both sides) of each control among the
+    mismatch's located ``drivers`` (the location's top two, ``located["drivers"]``; ``starts``: control -> (low start, high start, span), ``model_diagnosis.command_extremes``),
+    those ``exclude`` names (by kind or id) left out. Only a located driver: an actuator limit is a
+    function of its control, and a mismatch the control does not drive gives it nothing to fit
+    but part of other physics (a torque limit takes part of a load's Coulomb friction). Where the
+    control is a driver all the same (the blind drivetrain's torque, at the nominal fit) the two
+    fits are paid: 271 CPU s against 52 without them, the same friction found."""
+    if "control_saturation" in exclude:
+        return []
+    out = []
+    for u in spec.controls:
+        if u in drivers and u in starts:
+            lo, hi, span = starts[u]
+            out += [h for h in (control_saturation(spec, u, "high", hi, span), control_saturation(spec, u, "low", lo, span))
+                    if h.id not in exclude]
+    return out
 
 
 def control_lag(spec: ModelFile, control: str, dt_s: float) -> Hypothesis:
@@ -385,7 +429,7 @@ def library(spec: ModelFile, dt_s: float, *, calibrate: Sequence[str] = (), excl
 
     ``calibrate``: constants fitted in the nominal model (no ``constant:`` hypothesis for them).
     ``exclude``: ids (or kinds, e.g. ``"sensor_delay"``) left out. ``extremes``: output name ->
-    (lowest, highest) recorded reading (file units), where the saturation hypotheses start.
+    (lowest, highest) recorded reading (file units), where the saturation hypotheses start;
     ``recorded``: states and algebraic variables a recording holds directly; their sensors get
     bias, scale and delay hypotheses like an output's. The equations of :func:`exact_equations`
     get no additive term. ``also_known``: ids and kinds of hypotheses made elsewhere that

@@ -290,7 +290,7 @@ def _last_term(f: HypFit) -> Term:
 #: control's error, a declared alternative), as against the generic unknown terms (additive,
 #: neural, formula, slot corrections)
 NAMED_KINDS = ("constant", "alternative", "sensor_bias", "sensor_scale", "sensor_delay", "sensor_saturation",
-               "control_bias", "control_lag", "control_delay")
+               "control_bias", "control_lag", "control_delay", "control_saturation")
 #: BIC difference (relative to max(1, |BIC|)) within which two fits are an exact tie: hypotheses the
 #: model makes observationally equivalent (a constant that enters one equation as an additive
 #: term, g in v' = … − g) reach the same χ² to LM's tolerance (the pendulum's g: ΔBIC 4e-12)
@@ -319,7 +319,7 @@ def _compatible(best: HypFit, h) -> bool:
 
 def _probes(hyps, scores) -> list:
     """Hypotheses fitted whatever their rank: control lags and delays, the file's alternatives,
-    sensor saturations, state limits, and a sensor delay whose score-test gain exceeds 5 % of the largest one.
+    sensor and control saturations, state limits, and a sensor delay whose score-test gain exceeds 5 % of the largest one.
     The share is of score-test gains only: a constant's ranking gain may be its short fit's χ²
     reduction, in plain χ², while under a coloured noise model the score tests are whitened (a
     motor's tachometer 3 samples late, the residual's AR(4) lag-1 0.94: the delay's whitened gain
@@ -327,7 +327,7 @@ def _probes(hyps, scores) -> list:
     top_score = max((s.gain for s in scores), default=0.0)
     by_id = {s.cand.id: s for s in scores}
     return [h for h in hyps if h.kind in ("control_lag", "control_delay", "alternative", "sensor_saturation",
-                                          STATE_LIMIT) or
+                                          "control_saturation", STATE_LIMIT) or
             (h.kind == "sensor_delay" and h.id in by_id and by_id[h.id].gain > 0.05 * top_score)]
 
 
@@ -744,6 +744,71 @@ def output_error_selection(setting: Setting, fm: FileModel, nominal: HypFit, nom
                         "the noise models of the kept selection's residual, those of its parameter σ"}
 
 
+def recorded_extremes(fm, recs) -> dict[str, tuple[float, float]]:
+    """Output name -> (lowest, highest) reading over the recordings, lost samples (NaN) left out;
+    an output with no reading is left out. Where a saturating sensor's level starts its fit.
+    Before, ``np.min`` over a channel with one lost cell gave NaN, the saturation's bounds were
+    [nan, nan] and both saturation fits of every output failed on any recording with gaps."""
+    out = {}
+    for v in fm.model.output_variables:
+        got = [r.observed[v.column][np.isfinite(r.observed[v.column])] for r in recs if v.column in r.observed]
+        got = [x for x in got if x.size]
+        if got:
+            out[v.name] = (min(float(x.min()) for x in got), max(float(x.max()) for x in got))
+    return out
+
+
+#: the quantiles of a control's commands where its actuator saturation's levels start (low, high)
+COMMAND_START_QUANTILES = (0.1, 0.9)
+
+
+def command_extremes(fm, recs) -> dict[str, tuple[float, float, float]]:
+    """Control name -> (low start, high start, span) of its actuator saturations (file units): the
+    :data:`COMMAND_START_QUANTILES` of the commands over the recordings' steps (the last row is held
+    by no step), or the commands nearest inside the extremes where a quantile is an extreme, and
+    the commands' span. A level at the highest command is the nominal model with no gradient (no
+    command lies beyond it: the trammel's force limit was never moved from ±6.4 N); from inside,
+    the commands beyond it pull it to where the data put it. A control with one command is left out."""
+    out = {}
+    for k, v in enumerate(fm.model.variables[2]):
+        cols = [r.u[:-1, k] * v.scale for r in recs if r.n_steps > 0]
+        if not cols:
+            continue
+        u = np.concatenate(cols)
+        levels = np.unique(u)
+        if len(levels) < 2:
+            continue
+        lo, hi = np.quantile(u, COMMAND_START_QUANTILES)
+        lo = float(lo) if lo > levels[0] else float(levels[1])
+        hi = float(hi) if hi < levels[-1] else float(levels[-2])
+        out[v.name] = (lo, hi, float(levels[-1] - levels[0]))
+    return out
+
+
+#: a recording's sample step this far (ratio) from the file's integrator.dt_s is reported
+STEP_RATIO_NOTED = 1.5
+
+
+def sample_step_warnings(fm, named: dict[str, Sequence]) -> list[str]:
+    """One line per recording whose sample step differs from the model file's ``integrator.dt_s``
+    by more than :data:`STEP_RATIO_NOTED` (``named``: role -> recordings). The model is integrated
+    on each recording's own grid, so nothing fails: a recording whose time column is in hours
+    (a pharmacokinetic record at 0.1 h for a file written for 360 s steps) ran the model 3600×
+    too fast and was diagnosed, silently, as a missing additive term."""
+    dt_file = float(fm.spec.integrator.dt_s)
+    out = []
+    for role, recs in named.items():
+        for r in recs:
+            ratio = float(r.dt_s) / dt_file
+            if not (1.0 / STEP_RATIO_NOTED <= ratio <= STEP_RATIO_NOTED):
+                how = f"{ratio:.4g}× larger" if ratio > 1 else f"{1.0 / ratio:.4g}× smaller"
+                out.append(f"{role}: recording '{r.name}' is sampled every {float(r.dt_s):.6g} s, {how} than the "
+                           f"model file's integrator.dt_s = {dt_file:.6g} s; the model is integrated on the "
+                           f"recording's grid: its time column must be in seconds (a column in minutes or hours "
+                           f"makes every rate of the model wrong)")
+    return out
+
+
 def diagnose_model(fm: FileModel, recordings: Sequence, holdouts: Sequence = (), test: Sequence = (), *,
                    calibrate: Sequence[str] = (), sigma: str | dict = "data", exclude: Sequence[str] = (),
                    max_effects: int = 3, min_dbic: float = MIN_DBIC, budget_s: float = 120.0,
@@ -811,13 +876,15 @@ def diagnose_model(fm: FileModel, recordings: Sequence, holdouts: Sequence = (),
             K = setting.K
             nominal = fit_terms(setting, [], nominal, max_iterations=20) or nominal
             nominal.profile["_setting"] = setting
-    extremes = {v.name: (min(float(np.min(r.observed[v.column])) for r in fit_recs if v.column in r.observed),
-                         max(float(np.max(r.observed[v.column])) for r in fit_recs if v.column in r.observed))
-                for v in fm.model.output_variables if any(v.column in r.observed for r in fit_recs)}
+    extremes = recorded_extremes(fm, fit_recs)
+    u_extremes = command_extremes(fm, fit_recs)
     recorded = [v.name for v in (*fm.model.variables[0], *fm.model.variables[1])
                 if any(v.column in r.observed for r in fit_recs)]
     hyps = hy.library(spec, recs[0].dt_s, calibrate=calibrate, exclude=exclude, extremes=extremes,
-                      recorded=recorded, also_known=(STATE_LIMIT, *(f"{STATE_LIMIT}:{x}" for x in spec.states)))
+                      recorded=recorded, also_known=(STATE_LIMIT, *(f"{STATE_LIMIT}:{x}" for x in spec.states),
+                                                     "control_saturation",
+                                                     *(f"control_saturation_{side}:{u}" for u in spec.controls
+                                                       for side in ("high", "low"))))
     T0 = min(r.t0_s for r in fit_recs)
     T1 = min(r.t0_s + r.dt_s * r.n_steps for r in fit_recs)
     grid = list(np.linspace(T0, T1, N_ONSETS + 2)[1:-1])
@@ -837,6 +904,7 @@ def diagnose_model(fm: FileModel, recordings: Sequence, holdouts: Sequence = (),
                            nominal.fm.prior_sigma, (), nominal.fm.equations)
     located = _locate(nominal_fm, nominal, hyps, scores)
     hyps = hyps + state_limits(spec, nominal, located["equations"], recs[0].dt_s, exclude)  # probed by fits
+    hyps = hyps + hy.actuator_limits(spec, u_extremes, located["drivers"], exclude)  # probed by fits
     relocated = None
     singles, best, path, neural_rows, rest = [], None, [], [], None
     oe = None
@@ -977,6 +1045,7 @@ def diagnose_model(fm: FileModel, recordings: Sequence, holdouts: Sequence = (),
                              for s in scores], key=lambda d: -d["gain"]),
         "library": [{"id": h.id, "meaning": h.meaning} for h in hyps],
         "failed_fits": setting.failures[:50],
+        "warnings": sample_step_warnings(fm, {"recordings": recordings, "holdouts": holdouts, "test": test}),
         "corrected_model": corrected_file(final_full, text),
         "seconds": float(time.perf_counter() - t_start),
     }

@@ -106,10 +106,16 @@ class HypFit:
     whiten: Callable | None = None  # the setting's prewhitening when the fit was made (:meth:`bic`)
     recorded: list | None = None  # the setting's recordings as recorded (no delay applied; :func:`recorded_residual`)
     _evidence: tuple | None = field(default=None, repr=False, compare=False)  # (whiten, its χ²)
+    _recorded_chi2: float | None = field(default=None, repr=False, compare=False)  # :attr:`recorded_chi2`, once
 
     @property
     def chi2(self) -> float:
         return float(self.r @ self.r)
+
+    @property
+    def n_data(self) -> int:
+        """The data rows of :attr:`r` (every recording's channels; prior and ridge rows follow)."""
+        return sum(len(r.observed[c]) for r in self.objective.recordings for c in r.observed)
 
     @property
     def evidence_chi2(self) -> float:
@@ -130,7 +136,7 @@ class HypFit:
         if self.whiten is None:
             return self.recorded_chi2
         if self._evidence is None or self._evidence[0] is not self.whiten:
-            nd = sum(len(r.observed[c]) for r in self.objective.recordings for c in r.observed)
+            nd = self.n_data
             e = self.whiten(recorded_residual(self))
             self._evidence = (self.whiten, float(e @ e + self.r[nd:] @ self.r[nd:]))
         return self._evidence[1]
@@ -143,12 +149,14 @@ class HypFit:
         sample), so their plain χ² favours half-sample delays whatever the truth."""
         if self.recorded is None or not any(t.hyp.kind == "sensor_delay" and t.delay_s for t in self.terms):
             return self.chi2
-        nd = sum(len(r.observed[c]) for r in self.objective.recordings for c in r.observed)
-        e = recorded_residual(self)
-        w = self.objective.row_weight
-        if w is not None:
-            e = e * w
-        return float(e @ e + self.r[nd:] @ self.r[nd:])
+        if self._recorded_chi2 is None:
+            nd = self.n_data
+            e = recorded_residual(self)
+            w = self.objective.row_weight
+            if w is not None:
+                e = e * w
+            self._recorded_chi2 = float(e @ e + self.r[nd:] @ self.r[nd:])
+        return self._recorded_chi2
 
     @property
     def key(self) -> str:
@@ -189,7 +197,7 @@ class HypFit:
 
 def data_residual(f: HypFit) -> np.ndarray:
     """(n_data,) (prediction − recorded)/σ of a fit's data rows, without the robust weights."""
-    nd = sum(len(r.observed[c]) for r in f.objective.recordings for c in r.observed)
+    nd = f.n_data
     w = f.objective.row_weight
     return f.r[:nd] / w if w is not None else f.r[:nd].copy()
 

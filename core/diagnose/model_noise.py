@@ -145,7 +145,7 @@ def process_noise_of(f: HypFit, fm: FileModel, models: dict, excluded: np.ndarra
             cols.append(model_locate.parameter_columns(sc, j, basis))
         return np.concatenate(cols, axis=1)
 
-    nd = sum(len(r.observed[c]) for r in f.objective.recordings for c in r.observed)
+    nd = f.n_data
     J = f.J[:nd]
     if f.objective.row_weight is not None:
         J = J / f.objective.row_weight[:, None]

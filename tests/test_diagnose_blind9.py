@@ -9,9 +9,11 @@ tests/support/motor.toml (a DC motor, current and speed measured, 50 ms samples)
   ("bounds must be [low, high] with finite low < high, got [nan, nan]", listed only under
   ``failed_fits``) on four of the five systems. On this motor with 25 % of the speed readings
   clipped at 15 rad/s: before, ``state_limit_high:w`` + ``constant:J`` (holdout 5.2 noise units);
-  now the saturation alone (0.86). Left open: clipped at 25 rad/s (9 % of the readings, up to
-  40 σ) the nominal residual's AR(2) noise model (lag-1 0.97) takes the clipping for colour and
-  the diagnosis says "no significant mismatch" (white noise model: detected).
+  now the saturation alone (0.86). Clipped at 25 rad/s (10 % of the readings, up to 40 σ) the
+  nominal residual's AR(2) noise model (lag-1 0.97) took the clipping for colour and the diagnosis
+  said "no significant mismatch"; now a channel the nominal predicts beyond its recorded range
+  more often than its noise model allows keeps a white noise model
+  (:func:`semidae.core.diagnose.model_noise.beyond_recorded_range`, eleventh stop).
 - **An actuator that saturates** (the trammel's motor force limited to ±5 N under commands to
   ±6.4 N) had no hypothesis: ``constant:m1`` from an onset plus two neural terms were named
   (holdout 49.5 → 5.6 noise units). ``control_saturation_high:u`` / ``_low:u`` (the system sees
@@ -127,3 +129,56 @@ def test_a_recording_sampled_off_the_files_step_is_warned_of(motor):
     assert w.startswith("holdouts: recording 'in_minutes' is sampled every 0.000833333 s, 60× smaller than "
                         "the model file's integrator.dt_s = 0.05 s"), w
     assert "in seconds" in w
+
+
+def _ar_noise(fm, rec, seed: int, rho: float = 0.8):
+    """Each channel's declared σ as AR(1) noise of lag-1 correlation ``rho`` (marginal σ kept)."""
+    rng = np.random.default_rng(seed)
+    for c, sg in fm.sigma.items():
+        e = np.zeros(len(rec.columns[c]))
+        w = rng.normal(0.0, sg * np.sqrt(1 - rho**2), len(e))
+        e[0] = rng.normal(0.0, sg)
+        for k in range(1, len(e)):
+            e[k] = rho * e[k - 1] + w[k]
+        rec.columns[c] = rec.columns[c] + e
+    return rec
+
+
+def test_a_sensor_clipped_on_a_tenth_of_its_readings_is_not_taken_for_coloured_noise(motor):
+    """Clipped at 25 rad/s (10 % of the readings): before, AR(2) noise (lag-1 0.97) and "no
+    significant mismatch"; now the tachometer keeps a white noise model, for the reason the report
+    gives, and the saturation is named alone, its level within 3σ."""
+    from semidae.core.diagnose import model_noise
+
+    level = 25.0
+    rep = diagnose_model(motor, [_saturated(motor, 3, "est", level)], [_saturated(motor, 4, "hold", level)])
+    assert rep["mismatch_detected"], rep["noise"]["channels"]
+    why = rep["noise"]["kept_white"]["w_meas_radps"]["note"]
+    assert "beyond the recorded range" in why, why
+    assert [e["effect"] for e in rep["explanation"]] == ["sensor_saturation_high:w_meas"], rep["selection_path"]
+    (par,) = rep["explanation"][0]["parameters"].values()
+    assert abs(par["value"] - level) < 3 * par["std"], par
+    # the rule alone: the clipped tachometer is beyond its range, the current sensor is not
+    f = rep["_internal"]["nominal_fit"]
+    recs = f.objective.recordings
+    rows = [(i, c) for i, r in enumerate(recs) for c in sorted(r.observed)]
+    n_rows = [len(recs[i].observed[c]) for i, c in rows]
+    used = np.concatenate([np.isfinite(recs[i].observed[c]) for i, c in rows])
+    from semidae.core.diagnose.model_fit import data_residual
+    from semidae.core.diagnose.noise import NoiseModel
+
+    white = {c: NoiseModel(c, np.zeros(0), 1.0, f.objective.sigma[c], 0.05, 400) for c in ("i_meas_A", "w_meas_radps")}
+    got = model_noise.beyond_recorded_range(data_residual(f), rows, n_rows, recs, f.objective.sigma, used, white)
+    assert set(got) == {"w_meas_radps"} and got["w_meas_radps"] > 0.03, got
+
+
+def test_a_null_with_coloured_noise_keeps_its_ar_models_and_stays_quiet(motor):
+    """The truth is the nominal model, the noise AR(1) with lag-1 0.8: no channel is predicted
+    beyond its recorded range (the rule's false-alarm rate is below its binomial level), the AR
+    models stay, no alarm."""
+    recs = [_ar_noise(motor, recording(motor.spec, motor, random_steps(motor, N, s, hold=20), s, n, noise=0.0), s + 9)
+            for s, n in ((21, "est"), (22, "hold"))]
+    rep = diagnose_model(motor, recs[:1], recs[1:])
+    assert not rep["mismatch_detected"], rep["test"]
+    assert rep["noise"]["kept_white"] == {}
+    assert all(v["order"] >= 1 for v in rep["noise"]["channels"].values()), rep["noise"]["channels"]

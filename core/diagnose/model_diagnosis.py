@@ -331,6 +331,21 @@ def _probes(hyps, scores) -> list:
             (h.kind == "sensor_delay" and h.id in by_id and by_id[h.id].gain > 0.05 * top_score)]
 
 
+def budget_row(stage: str, skipped: Sequence[str], budget_s: float) -> dict:
+    """The selection path's row for a search the CPU budget stopped (``skipped``: the candidate ids
+    not tried). The budget is a safety valve, not part of the method: where it acts, the result
+    depends on the machine's speed, so the report says so (:func:`budget_warnings`)."""
+    return {"step": "budget", "stage": stage, "skipped": list(skipped), "budget_cpu_s": float(budget_s)}
+
+
+def budget_warnings(path: Sequence[dict]) -> list[str]:
+    """report.json ``warnings`` for every search the CPU budget stopped (rows of :func:`budget_row`)."""
+    return [f"the CPU budget ({r['budget_cpu_s']:.0f} s) stopped the {r['stage']} before "
+            f"{len(r['skipped'])} candidate(s) ({', '.join(r['skipped'][:6])}{', …' if len(r['skipped']) > 6 else ''}): "
+            "on a faster machine, or with a larger budget, the choice may differ"
+            for r in path if r.get("step") == "budget"]
+
+
 def select(setting: Setting, nominal: HypFit, hyps, scores, grid, *, n_fit: int = 4, n_try: int = 4,
            max_effects: int = 3,
            min_dbic: float = MIN_DBIC, budget_s: float = 120.0, say: Progress = silent):
@@ -376,12 +391,14 @@ def select(setting: Setting, nominal: HypFit, hyps, scores, grid, *, n_fit: int 
     def fit_all(todo):
         for k, h in enumerate(todo):
             if time.process_time() - t0 > budget_s and singles:
+                path.append(budget_row("single fits", [g.id for g in todo[k:]], budget_s))
                 break
             say(k / max(len(todo), 1), f"fitting {h.id}")
             f = _fit_single(setting, h, by_id.get(h.id), grid, nominal)
             if f is not None:
                 singles.append(f)
 
+    path: list[dict] = []
     fit_all(todo)
     # when a fitted gain exceeds the largest linearised one many times over, the linearisation
     # that ranked the candidates is not to be trusted (the change is far from linear, a system
@@ -391,11 +408,14 @@ def select(setting: Setting, nominal: HypFit, hyps, scores, grid, *, n_fit: int 
         fit_all([h for h in eligible[len(linear):len(linear) + n_fit] if h not in todo])
     singles.sort(key=lambda f: f.bic(K))
     singles[:] = named_first_in_ties(singles, K)
-    path: list[dict] = [{"step": 1, "candidate": f.key, "delta_bic": delta_bic(nominal, f, K)} for f in singles]
+    path[:0] = [{"step": 1, "candidate": f.key, "delta_bic": delta_bic(nominal, f, K)} for f in singles]
     if not singles or not improves(delta_bic(nominal, singles[0], K), min_dbic):
         return singles, None, path
     best, remaining = singles[0], list(singles[1:])
-    while len(best.terms) < max_effects and remaining and time.process_time() - t0 < 1.5 * budget_s:
+    while len(best.terms) < max_effects and remaining:
+        if time.process_time() - t0 >= 1.5 * budget_s:
+            path.append(budget_row("forward selection", [_last_term(f).hyp.id for f in remaining], 1.5 * budget_s))
+            break
         trials = []
         for f in [f for f in remaining if _compatible(best, _last_term(f).hyp)][:n_try]:
             h, t_new = _last_term(f).hyp, _last_term(f)
@@ -655,6 +675,31 @@ def choose(setting: Setting, fm: FileModel, nominal: HypFit, nominal_fm: FileMod
         best = drop_terms(setting, best, path)
         rest = whiteness(best, pw)
     return Choice(singles, best, path, neural_rows, rest, neural, relocated, pw)
+
+
+def after_formula_drop(setting: Setting, f: HypFit, entry: dict, path: list[dict]) -> HypFit:
+    """The backward step once more, after the networks became formulas (:func:`drop_terms` on
+    ``f``; its trials appended to ``path``, those dropped listed in ``entry["dropped_after"]``).
+
+    The backward step after the neural step ran while the networks could still absorb anything:
+    a term selected beside them kept some share of the fit. Once a network is a formula of a few
+    terms, that share can vanish: the blind drivetrain kept an additive −0.10 ± 1.6 rad/s² and
+    a formula 0.62 ± 1.3 beside the friction's plateau, both zero within their σ, because no
+    step tried them away after the formulas were fitted. A formula is a term like the others
+    here: it goes when dropping it lowers the BIC."""
+    if len(f.terms) < 2:
+        return f
+    before = [t.hyp.id for t in f.terms]
+    rows: list[dict] = []
+    g = drop_terms(setting, f, rows)
+    for r in rows:
+        r["step"] = "drop after formula"
+    path.extend(rows)
+    gone = [i for i in before if i not in {t.hyp.id for t in g.terms}]
+    if gone:
+        entry["dropped_after"] = gone
+        entry["refitted"] = [d for d in entry.get("refitted", []) if d["effect"] not in gone]
+    return g
 
 
 def output_error_selection(setting: Setting, fm: FileModel, nominal: HypFit, nominal_fm: FileModel, hyps, scores,
@@ -927,7 +972,7 @@ def diagnose_model(fm: FileModel, recordings: Sequence, holdouts: Sequence = (),
 
         with_formula, formula = formula_of(setting, final, holdout_rms)
         if with_formula is not None:
-            final = best = with_formula
+            final = best = after_formula_drop(setting, with_formula, formula, neural_rows)
 
     say(0.85, "holdout predictions")
     if split:
@@ -1003,9 +1048,8 @@ def diagnose_model(fm: FileModel, recordings: Sequence, holdouts: Sequence = (),
         "test": {**test_res, "after_correction": rest, "test_recordings": test_out},
         "noise": {"sigma": sig, "estimated_from_data": sigma == "data", "model": noise_model,
                   "channels": {c: m.summary() for c, m in pw.models.items()},
-                  "kept_white": {c: {"nominal_residual_rms_sigma": v,
-                                     "note": f"nominal residual RMS {v:.3g} σ > {MODEL_ERROR_RMS:g}: model error, "
-                                             "noise model kept white"} for c, v in pw.kept_white.items()},
+                  "kept_white": {c: {"nominal_residual_rms_sigma": v, "note": pw.kept_white_why[c]}
+                                 for c, v in pw.kept_white.items()},
                   "output_error": oe,
                   "robust": robust, "huber_k": HUBER_K if robust == "huber" else None,
                   "outlier_threshold_z": OUTLIER_Z if robust == "huber" else None,
@@ -1045,7 +1089,8 @@ def diagnose_model(fm: FileModel, recordings: Sequence, holdouts: Sequence = (),
                              for s in scores], key=lambda d: -d["gain"]),
         "library": [{"id": h.id, "meaning": h.meaning} for h in hyps],
         "failed_fits": setting.failures[:50],
-        "warnings": sample_step_warnings(fm, {"recordings": recordings, "holdouts": holdouts, "test": test}),
+        "warnings": (sample_step_warnings(fm, {"recordings": recordings, "holdouts": holdouts, "test": test})
+                     + budget_warnings(path)),
         "corrected_model": corrected_file(final_full, text),
         "seconds": float(time.perf_counter() - t_start),
     }

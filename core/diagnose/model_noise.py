@@ -65,12 +65,70 @@ def noise_of(setting: Setting, nominal: HypFit, info: dict, mode: str, listed: l
                                                     for b, m in zip(rows, n_rows) if b[1] == c]) ** 2)))
            for c in models}
     loud = {c for c, v in rms.items() if v > MODEL_ERROR_RMS and models[c].p > 0}
+    why = {c: f"nominal residual RMS {rms[c]:.3g} σ > {MODEL_ERROR_RMS:g}: model error, noise model kept white"
+           for c in loud}
+    beyond = beyond_recorded_range(r, rows, n_rows, recs, nominal.objective.sigma, used, models)
+    for c, share in beyond.items():
+        if models[c].p > 0 and c not in loud:
+            loud.add(c)
+            why[c] = (f"the nominal predicts {100 * share:.2g} % of the samples beyond the recorded range by more "
+                      f"than {BEYOND_RANGE_Z:g} σ of the AR noise model, which its noise makes nearly impossible "
+                      "(a sensor that clips, a state that cannot go that far): model error, noise model kept white")
     if loud and mode != "white":
         white = noise_models(r, rows, n_rows, dts, nominal.objective.sigma, "white", explain, mask, present, strides)
         models = {c: white[c] if c in loud else m for c, m in models.items()}
     pw = Prewhitener(rows, n_rows, models, mask, present, mode)
     pw.kept_white = {c: rms[c] for c in sorted(loud)} if mode != "white" else {}
+    pw.kept_white_why = {c: why[c] for c in pw.kept_white}
     return pw
+
+
+#: a prediction this many σ of the channel's noise model beyond the recorded range needs noise below
+#: −BEYOND_RANGE_Z σ at that sample (or above, below the range): Φ(−3) = 0.13 % of Gaussian samples
+BEYOND_RANGE_Z = 3.0
+#: level of the binomial test of :func:`beyond_recorded_range`
+BEYOND_RANGE_LEVEL = 1e-3
+
+
+def beyond_recorded_range(r: np.ndarray, rows, n_rows, recs, sigma: dict[str, float], used: np.ndarray,
+                          models: dict) -> dict[str, float]:
+    """{channel: share of its samples} for the channels that a fit predicts beyond their recorded
+    range more often than their noise model allows.
+
+    Every reading y_t lies within [min y, max y]. Where the prediction p_t exceeds max y by more
+    than Z m σ (m the noise model's marginal σ in noise units, Z = :data:`BEYOND_RANGE_Z`), then
+    p_t − y_t > Z m σ too: the noise at t would be below −Z m σ, which the noise model gives with
+    probability Φ(−Z) per sample; the same below min y. More such samples than a binomial test at
+    :data:`BEYOND_RANGE_LEVEL` allows (probability 2 Φ(−Z) each) contradict the noise model: the
+    prediction is wrong there. An AR model fitted to that residual takes the mismatch for colour
+    (a tachometer clipped at 25 rad/s on 9 % of its readings, up to 40 σ: AR(2) with lag-1 0.97,
+    and "no significant mismatch").
+
+    ``r`` (n_data,): (prediction − reading)/σ in the row order ``rows`` [(recording, channel)] with
+    lengths ``n_rows``; ``used`` (n_data,): the rows that are readings and not spikes; ``sigma``:
+    channel -> σ (the readings' units)."""
+    from scipy.stats import binom, norm
+
+    starts = np.cumsum([0] + list(n_rows[:-1])).astype(int)
+    pred, read = {}, {}
+    for (i, c), a, m in zip(rows, starts, n_rows):
+        ok = used[a:a + m]
+        y = np.asarray(recs[i].observed[c], float)[:m][ok]
+        read.setdefault(c, []).append(y)
+        pred.setdefault(c, []).append(y + r[a:a + m][ok] * sigma[c])
+    out = {}
+    p0 = 2.0 * float(norm.sf(BEYOND_RANGE_Z))
+    for c, m in models.items():
+        if c not in read:
+            continue
+        y, p = np.concatenate(read[c]), np.concatenate(pred[c])
+        if y.size < 10:
+            continue
+        z = BEYOND_RANGE_Z * m.marginal_sigma_units() * sigma[c]
+        k = int(np.sum((p > y.max() + z) | (p < y.min() - z)))
+        if k and float(binom.sf(k - 1, y.size, p0)) < BEYOND_RANGE_LEVEL:
+            out[c] = k / y.size
+    return out
 
 
 #: the nominal residual's σ replaces the recording's only below this share of it: both estimates

@@ -74,8 +74,12 @@ LEVEL = 1e-3
 #: onsets screened: this many interior points of the record
 N_ONSETS = 12
 #: most whitened rounds of the output-error iteration of the choice among hypotheses (after round 0,
-#: the plain BIC's); the selection must repeat within them, else the plain choice stands
-OE_ROUNDS = 2
+#: the plain BIC's); the selection must repeat within them, else the plain choice stands. Three, not
+#: two: on the Cascaded Tanks the rounds go (two networks) → overflow + lower outflow slot → overflow +
+#: network of x2 → the same; with BLAS kernels that round differently the second round already
+#: repeated (0.215 V), and a cap of two made the result depend on the machine (0.290 V, the plain
+#: choice, on an AMD EPYC's OpenBLAS Zen kernels)
+OE_ROUNDS = 3
 
 
 def _channels(fm: FileModel, recording) -> list[str]:
@@ -550,9 +554,24 @@ def _errors(obj: Objective, preds, first: Sequence[int]) -> dict:
         e = np.concatenate([preds[i][c][first[i]:] for i in rows]) - x
         e = e[np.isfinite(x)]  # a missing sample (NaN recorded) is no error
         rmse = float(np.sqrt(np.mean(e**2)))
-        out[c] = {"rmse": rmse, "rms_noise_units": rmse / obj.sigma[c],
-                  "samples": int(e.size)}
+        robust = robust_rmse(e)
+        out[c] = {"rmse": rmse, "rms_noise_units": rmse / obj.sigma[c], "robust_rmse": robust,
+                  "robust_noise_units": robust / obj.sigma[c], "samples": int(e.size)}
     return out
+
+
+#: 1 / Φ⁻¹(3/4): the median of |e| times this is σ for Gaussian e
+MAD_SCALE = 1.482602218505602
+
+
+def robust_rmse(e: np.ndarray) -> float:
+    """An RMS error that spikes do not inflate: 1.4826 × median |e| (σ for zero-mean Gaussian
+    errors, whatever a few per cent of spikes; a bias is not centred away: a constant error b reads
+    1.4826 b). The holdouts of the
+    blind checks read 1.4–1.7 σ by RMS with 1–3 % spikes of the recordings in them, and the truth
+    itself read the same; the spikes are the sensor's, not the model's."""
+    e = np.asarray(e, float)
+    return float(MAD_SCALE * np.median(np.abs(e))) if e.size else float("nan")
 
 
 MAX_REFINE = 8  # most times the file's substeps an evaluation run is retried with

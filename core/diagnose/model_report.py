@@ -141,7 +141,9 @@ def holdout_summary(nom: dict, cor: dict, noise: dict | None = None) -> dict:
     corrected, and a plain verdict. With coloured noise models (``noise``, see
     :func:`noise_sigma_errors`) also the corrected RMS in σ of the estimated noise itself
     (``rms_noise_sigma_corrected``; white channels counted in their noise units), which reads about
-    1 for a prediction at the noise level."""
+    1 for a prediction at the noise level; and ``robust_noise_sigma_corrected``, the same from
+    1.4826 × median |error| per channel (:func:`semidae.core.diagnose.model_diagnosis.robust_rmse`),
+    which the recordings' spikes do not inflate."""
     rn = float(np.sqrt(np.mean([v["rms_noise_units"] ** 2 for v in nom.values()])))
     rc = float(np.sqrt(np.mean([v["rms_noise_units"] ** 2 for v in cor.values()])))
     better = rc < 0.9 * rn
@@ -161,6 +163,12 @@ def holdout_summary(nom: dict, cor: dict, noise: dict | None = None) -> dict:
         # noise model's σ is too large (its AR model took up model error), so it is no yardstick
         extra += ("; below 1 σ of the noise, that noise model holds model error: read the noise units)"
                   if rs < NOISE_SIGMA_FLOOR else ")")
+    robust = {c: (v["robust_rmse"] / (noise[c].marginal_sigma_units() * noise[c].sigma_units) if c in coloured
+                  else v["robust_noise_units"]) for c, v in cor.items() if "robust_rmse" in v}
+    if robust:
+        rb = float(np.sqrt(np.mean([x ** 2 for x in robust.values()])))
+        out["robust_noise_sigma_corrected"] = rb
+        extra += f"; {rb:.3g} σ of the noise robust to spikes (1.4826 × median |error|)"
     out["verdict"] = (f"the corrected model predicts the holdout better: {rn:.3g} → {rc:.3g} noise units{extra}"
                       if better else
                       f"the correction does not carry over to the holdout ({rn:.3g} → {rc:.3g} noise units{extra}): "

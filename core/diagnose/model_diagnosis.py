@@ -62,7 +62,7 @@ from semidae.core.diagnose.model_shooting import fit_constant_shooting, shooting
 from semidae.core.diagnose.state_limits import KIND as STATE_LIMIT, state_limits
 from semidae.core.diagnose.model_report import (as_sensed, corrected_file, describe, holdout_overlay, holdout_summary,
                                                 noise_sigma_errors, residual_overlay)
-from semidae.core.diagnose.residuals import estimate_noise
+from semidae.core.diagnose.residuals import channel_stride, estimate_noise
 from semidae.core.diagnose.select import MIN_DBIC, improves, linearised_dbic
 from semidae.core.learning.train import Objective, Recorded, levenberg_marquardt, recorded_from, robust_weights
 from semidae.core.models import model_edit as me
@@ -137,10 +137,14 @@ def _whitened_blocks(f: HypFit, pw: Prewhitener | None) -> list[tuple[int, str, 
 
 
 def whiteness(f: HypFit, pw: Prewhitener | None = None) -> dict:
-    """The variance-ratio test on the fit's residual, whitened by the noise model ``pw`` (outliers left out)."""
+    """The variance-ratio test on the fit's residual, whitened by the noise model ``pw`` (outliers
+    left out), each channel's differences on its own grid (a slow sensor's stride: at a stride of
+    one row no two samples of a sensor at 1/4 of the rate are neighbours, and the test had no
+    difference of it to use — the blind Bergman CGM's statistic read 0 against a threshold of 0)."""
     recs = f.objective.recordings
-    return detect.whiteness_test([(e, _switches(recs[i].u), v) for i, c, e, v in _whitened_blocks(f, pw)],
-                                 level=LEVEL)
+    return detect.whiteness_test([(e, _switches(recs[i].u), v,
+                                   pw.stride(c) if pw is not None else channel_stride(recs[i].observed[c]))
+                                  for i, c, e, v in _whitened_blocks(f, pw)], level=LEVEL)
 
 
 def input_test(f: HypFit, pw: Prewhitener | None = None) -> dict:

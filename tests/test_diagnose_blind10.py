@@ -9,6 +9,13 @@ tests/support/heater.toml (a thermal RC, 10 s samples).
   no two samples were neighbours and the test had no difference to use (the blind CGM: statistic
   0 against a threshold 0, on the model error as on the null). The vehicle's engine passed the
   stride; now the model-file engine does too (``model_diagnosis.whiteness``).
+- **A formula never made because its network was not worth its weights**: the heated plate (the
+  file convection only, the truth also εσA(T⁴ − T_amb⁴), AR(1) noise of lag-1 0.7) got
+  ``constant:hA`` + ``control_bias:P`` + ``additive:T`` from an onset: the network of T and P fell
+  ~110 short of its 25 ln K penalty, and the formula step only runs on a kept network. Now the
+  neural step makes the formula of a network that is not kept and keeps it when the formula
+  beats the selection on the BIC (``model_neural.formula_instead``): ``formula:T`` = c0 + a1 T +
+  a2 T², the radiation's quadratic over the range visited.
 """
 
 from __future__ import annotations
@@ -21,6 +28,7 @@ import pytest
 from semidae.core.data.model_truth import random_steps, recording
 from semidae.core.diagnose.model_diagnosis import diagnose_model
 from semidae.core.models import model_edit as me
+from semidae.core.models.model_builder import build_file_model
 
 SUPPORT = Path(__file__).parent / "support"
 N = 400
@@ -53,3 +61,45 @@ def test_the_whiteness_test_uses_a_slow_sensors_own_grid(heater, h_truth, reject
     assert w["reject"] is rejects, w
     if rejects:
         assert w["statistic"] > 10 * w["threshold"], w
+
+
+RAD = 1.361e-9  # W/K⁴: ε σ A of the truth (ε 0.3, a plate of 0.08 m²)
+
+
+def _radiating(fm, truth, seed: int, name: str, rho: float = 0.7, sigma_K: float = 0.1):
+    """1000 samples, heater power held 70 samples at levels in 0…60 W, AR(1) noise of lag-1 ``rho``."""
+    rng = np.random.default_rng(seed)
+    u = np.repeat(rng.uniform(0.0, 60.0, 27), 70)[:1001, None]
+    rec = recording(truth, fm, u, seed, name, noise=0.0, y0={"T": 298.0})
+    e = np.zeros(len(rec.columns["y_K"]))
+    e[0] = rng.normal(0.0, sigma_K)
+    for k in range(1, len(e)):
+        e[k] = rho * e[k - 1] + rng.normal(0.0, sigma_K * np.sqrt(1 - rho**2))
+    rec.columns["y_K"] = rec.columns["y_K"] + e
+    return rec
+
+
+def test_a_formula_is_kept_where_its_network_was_not_worth_its_weights(heater):
+    """The heated plate in small: C = 450 J/K, h·A = 0.8 W/K in the file; the truth also radiates.
+    Named alone as a quadratic in T whose T² coefficient is the radiation's curvature over the
+    range visited, −6 k m² (k = εσA/C, m the range's middle; the best quadratic of T⁴ on
+    m ± w differs from the Taylor form by 6w²/7 in it, 0.1 % here), within 3σ. Before:
+    ``constant:h`` + ``control_bias:P`` (the network's row rejected, no formula). The formula's
+    form is the formula stage's (docs/diagnosis-any-model.md, step 6): on another draw of the
+    levels and the noise it kept five terms (T³, √P, P among them), still ``formula:T`` alone."""
+    spec = me.set_constants(heater.spec, {"C": 450.0, "h": 0.8, "T_amb": 295.0})
+    fm = build_file_model(spec)
+    truth = me.add_term(me.add_parameter(spec, "eps_sigma_A", RAD, "W/K^4", "radiation", None),
+                        "T", "-eps_sigma_A*(T**4 - T_amb**4)/C")
+    est = _radiating(fm, truth, 1, "est")
+    rep = diagnose_model(fm, [est], [_radiating(fm, truth, 2, "hold")])
+    assert [e["effect"] for e in rep["explanation"]] == ["formula:T"], rep["explanation"]
+    row = next(p for p in rep["selection_path"] if p["step"] == "formula_instead")
+    assert row["accepted"] and row["network_delta_bic"] < 0 < row["delta_bic"]
+    params = rep["explanation"][0]["parameters"]
+    assert "a2*T**2" in rep["explanation"][0]["description"], params
+    (a2,) = [v for n, v in params.items() if n.endswith("_a2")]
+    y = est.columns["y_K"]
+    m = 0.5 * (np.nanmin(y) + np.nanmax(y))
+    assert abs(a2["value"] - (-6 * RAD / 450.0 * m**2)) < 3 * a2["std"], (a2, -6 * RAD / 450.0 * m**2)
+    assert rep["formula"]["kept"]

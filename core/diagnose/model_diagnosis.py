@@ -921,7 +921,7 @@ def diagnose_model(fm: FileModel, recordings: Sequence, holdouts: Sequence = (),
                                                               ch.rest, ch.relocated)
     final = best or nominal
     final.profile["_setting"] = setting
-    formula = None
+    formula = final.profile.get("formula")  # a formula the neural step kept instead of its network
     if any(t.hyp.modules for t in final.terms):
         say(0.82, "from the neural term to a formula")
 

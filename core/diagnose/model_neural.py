@@ -206,9 +206,46 @@ def neural_step(setting: Setting, fm: FileModel, nominal: HypFit, best: HypFit |
         return None, path
     f, row = min(trials, key=lambda p: p[0].bic(K))
     if delta_bic(base, f, K) <= min_dbic:
-        return None, path
+        g = formula_instead(setting, base, trials, min_dbic, path)
+        if g is None:
+            return None, path
+        kept = drop_terms(setting, g, path)
+        if any(t.hyp.kind == "formula" for t in kept.terms):
+            kept.profile["formula"] = g.profile["formula"]
+        return kept, path
     row["accepted"] = True
     return drop_terms(setting, f, path), path
+
+
+def formula_instead(setting: Setting, base: HypFit, trials: list[tuple[HypFit, dict]], min_dbic: float,
+                    path: list[dict]) -> HypFit | None:
+    """The formula of a network that is not worth its parameters (:func:`formula_of` on the
+    lowest-BIC network), kept when *it* beats ``base`` by ``min_dbic``; else None.
+
+    A network is the means of sampling the missing function, and it pays for every weight: a
+    6-unit tanh network of two drivers costs some 25 ln K, a quadratic in one of them 3 ln K. On a
+    heated plate whose file has convection only and whose truth also radiates,
+    εσA(T⁴ − T_amb⁴), the network's χ² gain fell ~110 short of its penalty and the selection of a
+    larger h·A, a heater bias and a constant term from an onset stood — the formula, which would
+    have paid for itself, was never made. Tried only when the network's χ² gain exceeds
+    ``min_dbic`` + ln K (what a one-parameter formula must gain). The formula is judged by the
+    BIC on the estimation data, as every choice of the selection (no holdout is used here); the
+    path row ``formula_instead`` records it, and ``profile["formula"]`` its report entry."""
+    K = setting.K
+    gain = [(f, row) for f, row in trials
+            if base.evidence_chi2 - f.evidence_chi2 > min_dbic + np.log(K)]
+    if not gain:
+        return None
+    f, row = min(gain, key=lambda p: p[0].bic(K))
+    g, entry = formula_of(setting, f, None)
+    d = None if g is None else float(delta_bic(base, g, K))
+    accepted = d is not None and d > min_dbic
+    path.append({"step": "formula_instead", "candidate": row["candidate"], "delta_bic": d,
+                 "network_delta_bic": row["delta_bic"], "accepted": accepted})
+    if not accepted:
+        return None
+    g.profile["formula"] = entry
+    return g
 
 
 def _slot_samples(f: HypFit, slot: str) -> tuple[np.ndarray, np.ndarray]:
@@ -274,7 +311,8 @@ def formula_of(setting: Setting, f: HypFit, holdout_rms) -> tuple[HypFit | None,
     """Each neural term of ``f`` turned into a closed form (:func:`semidae.core.diagnose.formula.fit_formula`
     on the network's values along the fitted trajectories), refitted through the dynamics and kept
     when it predicts the holdout no worse than the network (``holdout_rms(fit)``: RMS in noise
-    units, infinite when the fit cannot simulate the holdout). Returns (the fit with the formulas, or None, the report entry).
+    units, infinite when the fit cannot simulate the holdout; None: no holdout comparison, the
+    caller judges the formula, :func:`formula_instead`). Returns (the fit with the formulas, or None, the report entry).
 
     Two libraries: the whole one, and, when its formula uses knees, rates or frequencies, the
     terms linear in their parameters only (powers, products, abs, roots: :data:`NONLINEAR_FAMILIES`
@@ -307,6 +345,10 @@ def formula_of(setting: Setting, f: HypFit, holdout_rms) -> tuple[HypFit | None,
                                          if t.hyp.kind == "formula"] if h is not None else None}
                          for n, h, _ in variants]
     g.profile["_setting"] = setting
+    if holdout_rms is None:  # judged by the caller (:func:`formula_instead`: the BIC against the selection)
+        entry.update({"refitted": describe(g, f, K), "kept": True,
+                      "note": "the network was not worth its parameters; its formula was kept on the BIC"})
+        return g, entry
     rn, rf = holdout_rms(f), holdout_rms(g)
     kept = bool(rf <= rn)
     entry.update({"refitted": describe(g, f, K), "holdout_rms_noise_units": {"network": rn, "formula": rf},

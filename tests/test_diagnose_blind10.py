@@ -16,6 +16,15 @@ tests/support/heater.toml (a thermal RC, 10 s samples).
   neural step makes the formula of a network that is not kept and keeps it when the formula
   beats the selection on the BIC (``model_neural.formula_instead``): ``formula:T`` = c0 + a1 T +
   a2 T², the radiation's quadratic over the range visited.
+- **Two errors of one actuator, each poor alone**: the ship's rudder, 2 samples late and limited
+  to ±20° under commands to ±35°. Alone the delay fitted worse than the nominal (ΔBIC −1.1e6)
+  and the lower limit ranked ninth; after ``constant:T1`` and the upper limit neither was tried,
+  and a network of the rudder (then a cubic) stood in for both. Now a device's other errors
+  (limits, delay, lag of the same control or sensor) join every forward step as companions, a
+  companion's delay profiled again on top of the selection; each step is followed by the backward
+  step (a term made superfluous leaves and frees its place under the three effects), and a step
+  beyond three swaps out the term whose removal costs least when that beats the step before
+  (``model_diagnosis.select``, ``_same_device``, ``_swapped``).
 """
 
 from __future__ import annotations
@@ -103,3 +112,38 @@ def test_a_formula_is_kept_where_its_network_was_not_worth_its_weights(heater):
     m = 0.5 * (np.nanmin(y) + np.nanmax(y))
     assert abs(a2["value"] - (-6 * RAD / 450.0 * m**2)) < 3 * a2["std"], (a2, -6 * RAD / 450.0 * m**2)
     assert rep["formula"]["kept"]
+
+
+LIMIT_V = 6.0  # the drive's limit (commands reach ±9.6 V)
+LATE = 2  # samples the drive is late
+
+
+@pytest.fixture(scope="module")
+def motor(built):
+    return built.model_file(SUPPORT / "motor.toml")
+
+
+def _late_and_limited(fm, seed: int, name: str):
+    """The motor driven by clip(V(t − 2 samples), ±6 V); the recording holds the commands V(t)."""
+    truth = me.substitute(fm.spec, {"V": f"clip(V, {-LIMIT_V}, {LIMIT_V})"})
+    u = random_steps(fm, N, seed, hold=20)
+    rec = recording(truth, fm, np.concatenate([np.repeat(u[:1], LATE, axis=0), u[:-LATE]]), seed, name)
+    rec.columns["V_V"] = u[:, 0].copy()
+    return rec
+
+
+def test_a_late_actuator_that_saturates_is_named_with_both_limits_and_its_delay(motor):
+    """Before: ``control_delay:V`` + a current-sensor scale + ``constant:R`` + two formulas of
+    knees and sines (148 CPU s); now the delay and both limits. The delay within a quarter
+    sample of the truth (the finest step of its grid); the limits within 2 % (a network in i'
+    beside them, which takes up part of the current's error from the refined delay of 1.9
+    samples, leaves their σ too small for a 3σ test: 5.92 ± 0.02 V)."""
+    dt = motor.setup.dt_s
+    rep = diagnose_model(motor, [_late_and_limited(motor, 1, "est")], [_late_and_limited(motor, 2, "hold")])
+    named = {e["effect"]: e for e in rep["explanation"]}
+    assert {"control_delay:V", "control_saturation_high:V", "control_saturation_low:V"} <= set(named), list(named)
+    (d,) = named["control_delay:V"]["parameters"].values()
+    assert abs(d["value"] - LATE * dt) < 0.25 * dt, d
+    for side, level in (("high", LIMIT_V), ("low", -LIMIT_V)):
+        (p,) = named[f"control_saturation_{side}:V"]["parameters"].values()
+        assert abs(p["value"] - level) < 0.02 * LIMIT_V, (side, p)

@@ -321,6 +321,21 @@ def _compatible(best: HypFit, h) -> bool:
                for t in best.terms)
 
 
+#: hypotheses of one device (a control's actuator, an output's sensor): its limits, delay and lag
+DEVICE_KINDS = ("control_saturation", "control_delay", "control_lag", "sensor_saturation", "sensor_delay")
+
+
+def _same_device(best: HypFit, h) -> bool:
+    """Whether ``h`` is an error of a device (:data:`DEVICE_KINDS`) that ``best`` already holds an
+    error of: such a companion joins the forward step's candidates whatever its single fit's rank.
+    Fitted alone, each of a device's errors is fitted against a record that holds the others: the
+    blind ship's rudder, two samples late and limited to ±20° under commands to ±35°, fitted its
+    delay alone worse than the nominal (ΔBIC −1.1e6) and its lower limit ranked ninth, so after its
+    upper limit neither was tried and a cubic of the rudder stood in for both."""
+    return h.kind in DEVICE_KINDS and any(t.hyp.kind in DEVICE_KINDS and t.hyp.target == h.target
+                                          for t in best.terms)
+
+
 def _probes(hyps, scores) -> list:
     """Hypotheses fitted whatever their rank: control lags and delays, the file's alternatives,
     sensor and control saturations, state limits, and a sensor delay whose score-test gain exceeds 5 % of the largest one.
@@ -399,12 +414,24 @@ def select(setting: Setting, nominal: HypFit, hyps, scores, grid, *, n_fit: int 
     if not singles or not improves(delta_bic(nominal, singles[0], K), min_dbic):
         return singles, None, path
     best, remaining = singles[0], list(singles[1:])
-    while len(best.terms) < max_effects and remaining and time.process_time() - t0 < 1.5 * budget_s:
+    while remaining and time.process_time() - t0 < 1.5 * budget_s:
+        # at max_effects only a device's companions are tried: the cap holds after the stepwise
+        # drop below (a term a companion makes superfluous leaves), else the step is undone
+        full = len(best.terms) >= max_effects
         trials = []
-        for f in [f for f in remaining if _compatible(best, _last_term(f).hyp)][:n_try]:
+        compatible = [f for f in remaining if _compatible(best, _last_term(f).hyp)]
+        tried = [] if full else compatible[:n_try]
+        companions = [f for f in compatible[len(tried):] if _same_device(best, _last_term(f).hyp)]
+        if not tried + companions:
+            break
+        for f in tried + companions:
             h, t_new = _last_term(f).hyp, _last_term(f)
             say(0.9, f"fitting {best.key} + {h.id}")
-            joint = (fit_delay(setting, best.terms, h, [t_new.delay_s], best) if h.delay else
+            # a companion's delay is profiled again on top of the selection: fitted alone, it was
+            # fitted against the record of the other effect of its device
+            joint = (fit_delay(setting, best.terms, h, hy.delay_grid(setting.recs[0].dt_s), best,
+                               widen_to_s=longest_delay_s(setting.recs)) if h.delay and f in companions else
+                     fit_delay(setting, best.terms, h, [t_new.delay_s], best) if h.delay else
                      fit_terms(setting, best.terms + [t_new], best))
             d = None if joint is None else delta_bic(best, joint, K)
             path.append({"step": len(best.terms) + 1, "candidate": h.id, "delta_bic": d, "accepted": False})
@@ -416,9 +443,46 @@ def select(setting: Setting, nominal: HypFit, hyps, scores, grid, *, n_fit: int 
         if not improves(d, min_dbic):
             break
         row["accepted"] = True
-        best = joint
+        before, best = best, joint
         remaining.remove(f)
+        if len(best.terms) > 1:
+            # stepwise: a term the new one made superfluous leaves at once and frees its place
+            # under max_effects (the blind ship's T1, first alone, stood in for the rudder's
+            # limits and delay). A dropped term is not offered again (it left ``remaining``
+            # when it was added).
+            best = drop_terms(setting, best, path)
+        if len(best.terms) > max_effects:
+            best = _swapped(setting, best, before, _last_term(joint), row, path, max_effects, min_dbic)
+            if best is before:
+                break
     return singles, best, path
+
+
+def _swapped(setting: Setting, over: HypFit, before: HypFit, new: Term, row: dict, path: list[dict],
+             max_effects: int, min_dbic: float) -> HypFit:
+    """A step that left more than ``max_effects`` terms after its backward step: the term whose
+    removal costs least (``new`` stays) is swapped out when the rest beats ``before`` by
+    ``min_dbic``; else the step is undone (``before``). The blind ship: T1 stood in for the
+    rudder's delay, and with the delay in dropping it cost 21 in BIC, against 1.0e6 gained by the
+    delay over the selection with T1."""
+    K = setting.K
+    trials = []
+    for k, t in enumerate(over.terms):
+        if t is new or t.hyp.modules:
+            continue
+        g = fit_terms(setting, over.terms[:k] + over.terms[k + 1:], over, max_iterations=15)
+        if g is not None:
+            trials.append((g.bic(K), g, t))
+    if trials:
+        _, g, t = min(trials, key=lambda x: x[0])
+        d = delta_bic(before, g, K)
+        path.append({"step": "swap", "candidate": t.hyp.id, "for": new.hyp.id, "delta_bic": d,
+                     "accepted": bool(improves(d, min_dbic))})
+        if improves(d, min_dbic):
+            return g
+    row["accepted"] = False
+    row["note"] = f"more than {max_effects} effects after the backward step: undone"
+    return before
 
 
 # ------------------------------------------------------------------------------ location, drivers, neural

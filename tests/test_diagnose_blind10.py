@@ -25,6 +25,12 @@ tests/support/heater.toml (a thermal RC, 10 s samples).
   step (a term made superfluous leaves and frees its place under the three effects), and a step
   beyond three swaps out the term whose removal costs least when that beats the step before
   (``model_diagnosis.select``, ``_same_device``, ``_swapped``).
+- Bad input: of twelve mistakes tried on the blind files (a text cell, a control gap, an empty
+  slow channel, a column without its unit, a holdout without a control, an unknown name, a
+  negative σ, a missing initial value, a reversed range, a syntax error, a text guess, an
+  algebraic equation too few) all were refused naming the key or line and column but the last:
+  "2 algebraic variable(s) need as many algebraic equations …" named neither the table nor the
+  names. Now it names the table (and so its line) and both lists.
 """
 
 from __future__ import annotations
@@ -37,7 +43,8 @@ import pytest
 from semidae.core.data.model_truth import random_steps, recording
 from semidae.core.diagnose.model_diagnosis import diagnose_model
 from semidae.core.models import model_edit as me
-from semidae.core.models.model_builder import build_file_model
+from semidae.core.models.model_builder import build_file_model, load_model
+from semidae.core.models.model_file import ModelFileError
 
 SUPPORT = Path(__file__).parent / "support"
 N = 400
@@ -147,3 +154,18 @@ def test_a_late_actuator_that_saturates_is_named_with_both_limits_and_its_delay(
     for side, level in (("high", LIMIT_V), ("low", -LIMIT_V)):
         (p,) = named[f"control_saturation_{side}:V"]["parameters"].values()
         assert abs(p["value"] - level) < 0.02 * LIMIT_V, (side, p)
+
+
+def test_an_algebraic_equation_too_few_names_the_table_its_line_and_the_names():
+    text = (SUPPORT / "pipe.toml").read_text()
+    spec = load_model(SUPPORT / "pipe.toml").spec
+    (eq,) = spec.algebraic_equations  # the pipe's one equation, removed
+    lines = text.splitlines()
+    k = next(i for i, line in enumerate(lines) if line.split("=")[0].strip() == eq)
+    header = next(i for i in range(k, -1, -1) if lines[i].strip() == "[algebraic_equations]")
+    with pytest.raises(ModelFileError) as info:
+        load_model("\n".join(lines[:k] + lines[k + 1:]), "toml")
+    err = info.value
+    assert err.path == "algebraic_equations" and err.line == header + 1, (err.path, err.line, header)
+    for name in spec.algebraic:
+        assert name in err.message, err.message

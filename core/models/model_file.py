@@ -287,8 +287,10 @@ class ModelFile(_Strict):
             raise ValueError("give algebraic_equations (index 1) or constraints (index 2), not both")
         n_eq = len(self.algebraic_equations) + len(self.constraints)
         if n_eq != len(self.algebraic):
-            raise ValueError(f"{len(self.algebraic)} algebraic variable(s) need as many algebraic equations or "
-                             f"constraints; the file gives {n_eq}")
+            table = "constraints" if self.constraints else "algebraic_equations"
+            raise ValueError(f"{table}: {len(self.algebraic)} algebraic variable(s) ({', '.join(self.algebraic) or 'none'}) "
+                             f"need as many algebraic equations or constraints; the file gives {n_eq} "
+                             f"({', '.join([*self.algebraic_equations, *self.constraints]) or 'none'})")
         if self.integrator.form == "index1" and self.constraints:
             raise ValueError("integrator.form: a model with constraints integrates as 'baumgarte' or 'index2'")
         if self.integrator.form in ("baumgarte", "index2") and not self.constraints:

@@ -62,7 +62,7 @@ from semidae.core.diagnose.model_shooting import fit_constant_shooting, shooting
 from semidae.core.diagnose.state_limits import KIND as STATE_LIMIT, state_limits
 from semidae.core.diagnose.model_report import (as_sensed, corrected_file, describe, holdout_overlay, holdout_summary,
                                                 noise_sigma_errors, residual_overlay)
-from semidae.core.diagnose.residuals import estimate_noise
+from semidae.core.diagnose.residuals import channel_stride, estimate_noise
 from semidae.core.diagnose.select import MIN_DBIC, improves, linearised_dbic
 from semidae.core.learning.train import Objective, Recorded, levenberg_marquardt, recorded_from, robust_weights
 from semidae.core.models import model_edit as me
@@ -141,10 +141,14 @@ def _whitened_blocks(f: HypFit, pw: Prewhitener | None) -> list[tuple[int, str, 
 
 
 def whiteness(f: HypFit, pw: Prewhitener | None = None) -> dict:
-    """The variance-ratio test on the fit's residual, whitened by the noise model ``pw`` (outliers left out)."""
+    """The variance-ratio test on the fit's residual, whitened by the noise model ``pw`` (outliers
+    left out), each channel's differences on its own grid (a slow sensor's stride: at a stride of
+    one row no two samples of a sensor at 1/4 of the rate are neighbours, and the test had no
+    difference of it to use — the blind Bergman CGM's statistic read 0 against a threshold of 0)."""
     recs = f.objective.recordings
-    return detect.whiteness_test([(e, _switches(recs[i].u), v) for i, c, e, v in _whitened_blocks(f, pw)],
-                                 level=LEVEL)
+    return detect.whiteness_test([(e, _switches(recs[i].u), v,
+                                   pw.stride(c) if pw is not None else channel_stride(recs[i].observed[c]))
+                                  for i, c, e, v in _whitened_blocks(f, pw)], level=LEVEL)
 
 
 def input_test(f: HypFit, pw: Prewhitener | None = None) -> dict:
@@ -321,6 +325,21 @@ def _compatible(best: HypFit, h) -> bool:
                for t in best.terms)
 
 
+#: hypotheses of one device (a control's actuator, an output's sensor): its limits, delay and lag
+DEVICE_KINDS = ("control_saturation", "control_delay", "control_lag", "sensor_saturation", "sensor_delay")
+
+
+def _same_device(best: HypFit, h) -> bool:
+    """Whether ``h`` is an error of a device (:data:`DEVICE_KINDS`) that ``best`` already holds an
+    error of: such a companion joins the forward step's candidates whatever its single fit's rank.
+    Fitted alone, each of a device's errors is fitted against a record that holds the others: the
+    blind ship's rudder, two samples late and limited to ±20° under commands to ±35°, fitted its
+    delay alone worse than the nominal (ΔBIC −1.1e6) and its lower limit ranked ninth, so after its
+    upper limit neither was tried and a cubic of the rudder stood in for both."""
+    return h.kind in DEVICE_KINDS and any(t.hyp.kind in DEVICE_KINDS and t.hyp.target == h.target
+                                          for t in best.terms)
+
+
 def _probes(hyps, scores) -> list:
     """Hypotheses fitted whatever their rank: control lags and delays, the file's alternatives,
     sensor and control saturations, state limits, and a sensor delay whose score-test gain exceeds 5 % of the largest one.
@@ -416,15 +435,27 @@ def select(setting: Setting, nominal: HypFit, hyps, scores, grid, *, n_fit: int 
     if not singles or not improves(delta_bic(nominal, singles[0], K), min_dbic):
         return singles, None, path
     best, remaining = singles[0], list(singles[1:])
-    while len(best.terms) < max_effects and remaining:
+    while remaining:
         if time.process_time() - t0 >= 1.5 * budget_s:
             path.append(budget_row("forward selection", [_last_term(f).hyp.id for f in remaining], 1.5 * budget_s))
             break
+        # at max_effects only a device's companions are tried: the cap holds after the stepwise
+        # drop below (a term a companion makes superfluous leaves), else the step is undone
+        full = len(best.terms) >= max_effects
         trials = []
-        for f in [f for f in remaining if _compatible(best, _last_term(f).hyp)][:n_try]:
+        compatible = [f for f in remaining if _compatible(best, _last_term(f).hyp)]
+        tried = [] if full else compatible[:n_try]
+        companions = [f for f in compatible[len(tried):] if _same_device(best, _last_term(f).hyp)]
+        if not tried + companions:
+            break
+        for f in tried + companions:
             h, t_new = _last_term(f).hyp, _last_term(f)
             say(0.9, f"fitting {best.key} + {h.id}")
-            joint = (fit_delay(setting, best.terms, h, [t_new.delay_s], best) if h.delay else
+            # a companion's delay is profiled again on top of the selection: fitted alone, it was
+            # fitted against the record of the other effect of its device
+            joint = (fit_delay(setting, best.terms, h, hy.delay_grid(setting.recs[0].dt_s), best,
+                               widen_to_s=longest_delay_s(setting.recs)) if h.delay and f in companions else
+                     fit_delay(setting, best.terms, h, [t_new.delay_s], best) if h.delay else
                      fit_terms(setting, best.terms + [t_new], best))
             d = None if joint is None else delta_bic(best, joint, K)
             path.append({"step": len(best.terms) + 1, "candidate": h.id, "delta_bic": d, "accepted": False})
@@ -436,9 +467,46 @@ def select(setting: Setting, nominal: HypFit, hyps, scores, grid, *, n_fit: int 
         if not improves(d, min_dbic):
             break
         row["accepted"] = True
-        best = joint
+        before, best = best, joint
         remaining.remove(f)
+        if len(best.terms) > 1:
+            # stepwise: a term the new one made superfluous leaves at once and frees its place
+            # under max_effects (the blind ship's T1, first alone, stood in for the rudder's
+            # limits and delay). A dropped term is not offered again (it left ``remaining``
+            # when it was added).
+            best = drop_terms(setting, best, path)
+        if len(best.terms) > max_effects:
+            best = _swapped(setting, best, before, _last_term(joint), row, path, max_effects, min_dbic)
+            if best is before:
+                break
     return singles, best, path
+
+
+def _swapped(setting: Setting, over: HypFit, before: HypFit, new: Term, row: dict, path: list[dict],
+             max_effects: int, min_dbic: float) -> HypFit:
+    """A step that left more than ``max_effects`` terms after its backward step: the term whose
+    removal costs least (``new`` stays) is swapped out when the rest beats ``before`` by
+    ``min_dbic``; else the step is undone (``before``). The blind ship: T1 stood in for the
+    rudder's delay, and with the delay in dropping it cost 21 in BIC, against 1.0e6 gained by the
+    delay over the selection with T1."""
+    K = setting.K
+    trials = []
+    for k, t in enumerate(over.terms):
+        if t is new or t.hyp.modules:
+            continue
+        g = fit_terms(setting, over.terms[:k] + over.terms[k + 1:], over, max_iterations=15)
+        if g is not None:
+            trials.append((g.bic(K), g, t))
+    if trials:
+        _, g, t = min(trials, key=lambda x: x[0])
+        d = delta_bic(before, g, K)
+        path.append({"step": "swap", "candidate": t.hyp.id, "for": new.hyp.id, "delta_bic": d,
+                     "accepted": bool(improves(d, min_dbic))})
+        if improves(d, min_dbic):
+            return g
+    row["accepted"] = False
+    row["note"] = f"more than {max_effects} effects after the backward step: undone"
+    return before
 
 
 # ------------------------------------------------------------------------------ location, drivers, neural
@@ -981,7 +1049,7 @@ def diagnose_model(fm: FileModel, recordings: Sequence, holdouts: Sequence = (),
                                                               ch.rest, ch.relocated)
     final = best or nominal
     final.profile["_setting"] = setting
-    formula = None
+    formula = final.profile.get("formula")  # a formula the neural step kept instead of its network
     if any(t.hyp.modules for t in final.terms):
         say(0.82, "from the neural term to a formula")
 

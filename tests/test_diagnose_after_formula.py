@@ -53,6 +53,7 @@ def test_the_friction_is_one_formula_and_a_spurious_term_beside_it_is_dropped(fr
     entry, rows = {"refitted": [{"effect": "formula:w"}, {"effect": "additive:w"}]}, []
     kept = after_formula_drop(setting, extra, entry, rows)
     assert [t.hyp.id for t in kept.terms] == ["formula:w"], rows
+    assert kept.profile["_setting"] is setting  # the holdout runs read it: without, diagnose_model crashed
     assert entry["dropped_after"] == ["additive:w"]
     assert entry["refitted"] == [{"effect": "formula:w"}]
     assert {r["step"] for r in rows} == {"drop after formula"} and any(r["accepted"] for r in rows)

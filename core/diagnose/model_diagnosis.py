@@ -779,6 +779,7 @@ def after_formula_drop(setting: Setting, f: HypFit, entry: dict, path: list[dict
     before = [t.hyp.id for t in f.terms]
     rows: list[dict] = []
     g = drop_terms(setting, f, rows)
+    g.profile["_setting"] = setting  # the holdout runs and the report read it (a refit is a new fit)
     for r in rows:
         r["step"] = "drop after formula"
     path.extend(rows)

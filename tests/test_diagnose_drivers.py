@@ -51,8 +51,15 @@ def test_the_cubic_spring_is_found_in_v_with_x_among_the_drivers(report):
     assert all(q["std"] is not None for q in entry["parameters"].values()), entry["parameters"]
     p = entry["parameters"][f"delta_v_{cubic.group(1)}"]
     assert p["std"] is not None and abs(p["value"] + K3_OVER_M) < 3 * p["std"], p
-    k = next(e for e in report["explanation"] if e["effect"] == "constant:k")["parameters"]["k"]
-    assert k["std"] is not None and abs(k["value"] - 1000.0) < 3 * k["std"], k  # the file's linear spring is right
+    # the file's linear spring is right: a change of k, selected while the network was fitted, is
+    # either at the file's 1000 N/m within 3σ or dropped by the backward step after the formula
+    # (model_diagnosis.after_formula_drop: at its nominal value it explains nothing)
+    ks = [e["parameters"]["k"] for e in report["explanation"] if e["effect"] == "constant:k"]
+    if ks:
+        assert ks[0]["std"] is not None and abs(ks[0]["value"] - 1000.0) < 3 * ks[0]["std"], ks
+    else:
+        assert any(r.get("step") == "drop after formula" and r["candidate"] == "constant:k" and r["accepted"]
+                   for r in report["selection_path"]), report["selection_path"]
     assert report["fit"]["holdout_summary"]["improves"]
     assert report["fit"]["holdout_summary"]["rms_noise_units_corrected"] < 1.5  # noise level, not 57 σ
 

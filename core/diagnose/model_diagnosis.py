@@ -634,10 +634,10 @@ MAD_SCALE = 1.482602218505602
 
 def robust_rmse(e: np.ndarray) -> float:
     """An RMS error that spikes do not inflate: 1.4826 × median |e| (σ for zero-mean Gaussian
-    errors, whatever a few per cent of spikes; a bias is not centred away: a constant error b reads
-    1.4826 b). The holdouts of the
-    blind checks read 1.4–1.7 σ by RMS with 1–3 % spikes of the recordings in them, and the truth
-    itself read the same; the spikes are the sensor's, not the model's."""
+    errors, whatever a few per cent of spikes; a bias is not centred away: a constant error b
+    reads 1.4826 b). The holdouts of the blind checks read 1.4–1.7 σ by RMS with 1–3 % spikes of
+    the recordings in them, and the truth itself read the same; the spikes are the sensor's, not
+    the model's. ``e`` (n,): errors of the recorded samples."""
     e = np.asarray(e, float)
     return float(MAD_SCALE * np.median(np.abs(e))) if e.size else float("nan")
 

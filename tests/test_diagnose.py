@@ -105,3 +105,16 @@ def test_cli_diagnose_writes_report_model_and_holdout_csvs(tmp_path):
     sim, sim0 = read_recording(tmp_path / "sim.csv"), read_recording(tmp_path / "sim0.csv")
     np.testing.assert_allclose(sim.columns["A_deg"] - sim0.columns["A_deg"], bias["value"], atol=1e-9)
     assert main(["diagnose", str(tmp_path / "missing.csv"), "--out", str(out)]) == 2
+
+
+def test_a_search_the_cpu_budget_stops_is_reported():
+    """With no CPU budget the vehicle's selection fits its first candidate only: the path holds a
+    budget row naming the candidates left, and report.json ``warnings`` says the choice may
+    differ with a larger budget (the budget is a safety valve, never silent)."""
+    rec, _, _ = synthesize(["lift_coefficient=scale:0.9"], seed=23, steps=300)
+    rep = diagnose([rec], budget_s=0.0)
+    assert rep["mismatch_detected"]
+    rows = [r for r in rep["selection_path"] if r.get("step") == "budget"]
+    assert rows and rows[0]["stage"] == "single fits" and rows[0]["skipped"], rep["selection_path"]
+    assert len(rep["warnings"]) == len(rows)
+    assert "single fits" in rep["warnings"][0] and rows[0]["skipped"][0] in rep["warnings"][0]

@@ -168,7 +168,9 @@ def test_a_sensor_clipped_on_a_tenth_of_its_readings_is_not_taken_for_coloured_n
     from semidae.core.diagnose.noise import NoiseModel
 
     white = {c: NoiseModel(c, np.zeros(0), 1.0, f.objective.sigma[c], 0.05, 400) for c in ("i_meas_A", "w_meas_radps")}
-    got = model_noise.beyond_recorded_range(data_residual(f), rows, n_rows, recs, f.objective.sigma, used, white)
+    starts = np.cumsum([0] + n_rows[:-1]).astype(int)
+    got = model_noise.beyond_recorded_range(data_residual(f), rows, starts, n_rows, recs, f.objective.sigma, used,
+                                            white)
     assert set(got) == {"w_meas_radps"} and got["w_meas_radps"] > 0.03, got
 
 

@@ -31,7 +31,7 @@ from semidae.core.diagnose.effects import library
 from semidae.core.diagnose.residuals import (EST_STATES, FitResult, HypothesisObjective, Term, channel_strides, fit,
                                              initial_state_prior, parameter_covariance, pooled_noise, residual_noise)
 from semidae.core.diagnose.regression import nuisance_basis
-from semidae.core.diagnose.select import Explained, describe_terms, separating_experiment, stepwise
+from semidae.core.diagnose.select import Explained, budget_warnings, describe_terms, separating_experiment, stepwise
 from semidae.core.learning.train import Recorded, levenberg_marquardt, recorded_from
 
 AMBIGUITY_DBIC = 6.0
@@ -407,6 +407,7 @@ def diagnose(recordings: Sequence, holdouts: Sequence = (), description: ModelDe
                               "note": "z-scores of a piecewise-constant additive error in each state equation"}
     result["explanation"], result["alternatives"] = _explanations(best, singles, nominal)
     result["selection_path"] = found["path"] if found else []
+    result["warnings"] = budget_warnings(result["selection_path"])
     result["ambiguity"] = _ambiguity(best, singles, channels, say)
     result["ambiguous"] = result["ambiguity"] is not None
     result["test"]["after_correction"] = found["rest"] if found else None

@@ -63,7 +63,7 @@ from semidae.core.diagnose.state_limits import KIND as STATE_LIMIT, state_limits
 from semidae.core.diagnose.model_report import (as_sensed, corrected_file, describe, holdout_overlay, holdout_summary,
                                                 noise_sigma_errors, residual_overlay)
 from semidae.core.diagnose.residuals import channel_stride, estimate_noise
-from semidae.core.diagnose.select import MIN_DBIC, improves, linearised_dbic
+from semidae.core.diagnose.select import MIN_DBIC, budget_row, budget_warnings, improves, linearised_dbic  # noqa: F401
 from semidae.core.learning.train import Objective, Recorded, levenberg_marquardt, recorded_from, robust_weights
 from semidae.core.models import model_edit as me
 from semidae.core.models.model_builder import FileModel
@@ -352,21 +352,6 @@ def _probes(hyps, scores) -> list:
     return [h for h in hyps if h.kind in ("control_lag", "control_delay", "alternative", "sensor_saturation",
                                           "control_saturation", STATE_LIMIT) or
             (h.kind == "sensor_delay" and h.id in by_id and by_id[h.id].gain > 0.05 * top_score)]
-
-
-def budget_row(stage: str, skipped: Sequence[str], budget_s: float) -> dict:
-    """The selection path's row for a search the CPU budget stopped (``skipped``: the candidate ids
-    not tried). The budget is a safety valve, not part of the method: where it acts, the result
-    depends on the machine's speed, so the report says so (:func:`budget_warnings`)."""
-    return {"step": "budget", "stage": stage, "skipped": list(skipped), "budget_cpu_s": float(budget_s)}
-
-
-def budget_warnings(path: Sequence[dict]) -> list[str]:
-    """report.json ``warnings`` for every search the CPU budget stopped (rows of :func:`budget_row`)."""
-    return [f"the CPU budget ({r['budget_cpu_s']:.0f} s) stopped the {r['stage']} before "
-            f"{len(r['skipped'])} candidate(s) ({', '.join(r['skipped'][:6])}{', …' if len(r['skipped']) > 6 else ''}): "
-            "on a faster machine, or with a larger budget, the choice may differ"
-            for r in path if r.get("step") == "budget"]
 
 
 def select(setting: Setting, nominal: HypFit, hyps, scores, grid, *, n_fit: int = 4, n_try: int = 4,

@@ -39,7 +39,8 @@ def noise_of(setting: Setting, nominal: HypFit, info: dict, mode: str, listed: l
     rows = [(i, c) for i, r in enumerate(recs) for c in sorted(r.observed)]
     n_rows = [len(recs[i].observed[c]) for i, c in rows]
     nd = int(sum(n_rows))
-    starts = dict(zip(rows, np.cumsum([0] + n_rows[:-1]).astype(int)))
+    offsets = np.cumsum([0] + n_rows[:-1]).astype(int)
+    starts = dict(zip(rows, offsets))
     index = {r.name: i for i, r in enumerate(recs)}
     mask = np.zeros(nd, bool)
     for o in listed:
@@ -67,7 +68,7 @@ def noise_of(setting: Setting, nominal: HypFit, info: dict, mode: str, listed: l
     loud = {c for c, v in rms.items() if v > MODEL_ERROR_RMS and models[c].p > 0}
     why = {c: f"nominal residual RMS {rms[c]:.3g} σ > {MODEL_ERROR_RMS:g}: model error, noise model kept white"
            for c in loud}
-    beyond = beyond_recorded_range(r, rows, n_rows, recs, nominal.objective.sigma, used, models)
+    beyond = beyond_recorded_range(r, rows, offsets, n_rows, recs, nominal.objective.sigma, used, models)
     for c, share in beyond.items():
         if models[c].p > 0 and c not in loud:
             loud.add(c)
@@ -90,7 +91,7 @@ BEYOND_RANGE_Z = 3.0
 BEYOND_RANGE_LEVEL = 1e-3
 
 
-def beyond_recorded_range(r: np.ndarray, rows, n_rows, recs, sigma: dict[str, float], used: np.ndarray,
+def beyond_recorded_range(r: np.ndarray, rows, starts, n_rows, recs, sigma: dict[str, float], used: np.ndarray,
                           models: dict) -> dict[str, float]:
     """{channel: share of its samples} for the channels that a fit predicts beyond their recorded
     range more often than their noise model allows.
@@ -104,16 +105,15 @@ def beyond_recorded_range(r: np.ndarray, rows, n_rows, recs, sigma: dict[str, fl
     (a tachometer clipped at 25 rad/s on 9 % of its readings, up to 40 σ: AR(2) with lag-1 0.97,
     and "no significant mismatch").
 
-    ``r`` (n_data,): (prediction − reading)/σ in the row order ``rows`` [(recording, channel)] with
-    lengths ``n_rows``; ``used`` (n_data,): the rows that are readings and not spikes; ``sigma``:
+    ``r`` (n_data,): (prediction − reading)/σ in the row order ``rows`` [(recording, channel)],
+    each block at offset ``starts[k]`` with length ``n_rows[k]``; ``used`` (n_data,): the rows that are readings and not spikes; ``sigma``:
     channel -> σ (the readings' units)."""
     from scipy.stats import binom, norm
 
-    starts = np.cumsum([0] + list(n_rows[:-1])).astype(int)
     pred, read = {}, {}
     for (i, c), a, m in zip(rows, starts, n_rows):
         ok = used[a:a + m]
-        y = np.asarray(recs[i].observed[c], float)[:m][ok]
+        y = np.asarray(recs[i].observed[c], float)[ok]
         read.setdefault(c, []).append(y)
         pred.setdefault(c, []).append(y + r[a:a + m][ok] * sigma[c])
     out = {}

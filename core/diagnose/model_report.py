@@ -118,10 +118,11 @@ def residual_overlay(nominal: HypFit, final: HypFit) -> dict:
 NOISE_SIGMA_FLOOR = 0.7
 
 
-def noise_sigma_errors(errs: dict, noise: dict | None) -> dict:
+def noise_sigma_errors(errs: dict, noise: dict | None, key: str = "rmse") -> dict:
     """Holdout RMSE per channel in units of the σ of the estimated noise itself, for the channels
     whose noise model is coloured: {channel: RMSE / σ}, σ = the AR model's marginal σ (boundary
-    units, :meth:`semidae.core.diagnose.noise.NoiseModel.marginal_sigma_units`).
+    units, :meth:`semidae.core.diagnose.noise.NoiseModel.marginal_sigma_units`). ``key``: the
+    error figure of ``errs[channel]`` to convert (``"robust_rmse"`` for the spike-robust one).
 
     The weights' σ (``rms_noise_units``) comes from second differences, unbiased for white noise
     only: for AR(1) noise of lag-1 correlation ρ it estimates σ √(1 − 4ρ/3 + ρ²/3), 0.57 σ at ρ = 0.6,
@@ -132,7 +133,7 @@ def noise_sigma_errors(errs: dict, noise: dict | None) -> dict:
         m = (noise or {}).get(c)
         if m is None or m.p == 0:
             continue
-        out[c] = float(v["rmse"] / (m.marginal_sigma_units() * m.sigma_units))
+        out[c] = float(v[key] / (m.marginal_sigma_units() * m.sigma_units))
     return out
 
 
@@ -163,8 +164,9 @@ def holdout_summary(nom: dict, cor: dict, noise: dict | None = None) -> dict:
         # noise model's σ is too large (its AR model took up model error), so it is no yardstick
         extra += ("; below 1 σ of the noise, that noise model holds model error: read the noise units)"
                   if rs < NOISE_SIGMA_FLOOR else ")")
-    robust = {c: (v["robust_rmse"] / (noise[c].marginal_sigma_units() * noise[c].sigma_units) if c in coloured
-                  else v["robust_noise_units"]) for c, v in cor.items() if "robust_rmse" in v}
+    with_robust = {c: v for c, v in cor.items() if "robust_rmse" in v}
+    robust_sigma = noise_sigma_errors(with_robust, noise, "robust_rmse")
+    robust = {c: robust_sigma.get(c, v["robust_noise_units"]) for c, v in with_robust.items()}
     if robust:
         rb = float(np.sqrt(np.mean([x ** 2 for x in robust.values()])))
         out["robust_noise_sigma_corrected"] = rb

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field, replace
-from typing import Callable
+from typing import Callable, Sequence
 
 import numpy as np
 from semidae.core.diagnose import chi2
@@ -136,12 +136,29 @@ def _first_candidates(scores: list[Score], K: int, n_fit: int) -> list[Score]:
     return [s for s in firsts if s.gain >= 0.5 * top_gain][:n_fit] or firsts[:1]
 
 
+def budget_row(stage: str, skipped: Sequence[str], budget_s: float) -> dict:
+    """The selection path's row for a search the CPU budget stopped (``skipped``: the candidate ids
+    not tried). The budget is a safety valve, not part of the method: where it acts, the result
+    depends on the machine's speed, so the report says so (:func:`budget_warnings`)."""
+    return {"step": "budget", "stage": stage, "skipped": list(skipped), "budget_cpu_s": float(budget_s)}
+
+
+def budget_warnings(path: Sequence[dict]) -> list[str]:
+    """report.json ``warnings`` for every search the CPU budget stopped (rows of :func:`budget_row`)."""
+    return [f"the CPU budget ({r['budget_cpu_s']:.0f} s) stopped the {r['stage']} before "
+            f"{len(r['skipped'])} candidate(s) ({', '.join(r['skipped'][:6])}{', …' if len(r['skipped']) > 6 else ''}): "
+            "on a faster machine, or with a larger budget, the choice may differ"
+            for r in path if r.get("step") == "budget"]
+
+
 def _fit_singles(nominal_fit: FitResult, to_fit: list[Score], budget: Callable[[], bool], max_iterations: int,
-                 say: Progress) -> list[Explained]:
-    """Each candidate fitted alone through the dynamics, best ΔBIC first; a mid-flight onset refined."""
+                 say: Progress, path: list[dict], budget_s: float) -> list[Explained]:
+    """Each candidate fitted alone through the dynamics, best ΔBIC first; a mid-flight onset refined.
+    Where the CPU budget (``budget_s``) stops the fits, a :func:`budget_row` goes to ``path``."""
     singles: list[Explained] = []
     for k, s in enumerate(to_fit):
         if budget() and singles:
+            path.append(budget_row("single fits", [c.cand.key for c in to_fit[k:]], budget_s))
             break
         say(k / (len(to_fit) + 1), f"fitting {s.cand.key}")
         ex = fit_terms(nominal_fit, [Term(s.cand, s.onset_s)], _start_for(s), max_iterations=max_iterations)
@@ -157,11 +174,17 @@ def _fit_singles(nominal_fit: FitResult, to_fit: list[Score], budget: Callable[[
 
 def _forward_select(best: Explained, nominal_fit: FitResult, sc: Screening, scores: list[Score], *, max_effects: int,
                     min_dbic: float, level: float, budget: Callable[[], bool], max_iterations: int,
-                    path: list[dict], say: Progress) -> Explained:
-    """Add effects one at a time while one passes the score test and lowers the BIC by ``min_dbic``."""
+                    path: list[dict], say: Progress, budget_s: float) -> Explained:
+    """Add effects one at a time while one passes the score test and lowers the BIC by ``min_dbic``
+    (a :func:`budget_row` in ``path`` where the CPU budget ``budget_s`` stops the search)."""
     m = len(scores)
     n_onsets = max(1, min(sc.n_rows) - 15)  # onset positions searched (api.diagnose's score test)
-    while len(best.terms) < max_effects and not budget():
+    while len(best.terms) < max_effects:
+        if budget():
+            used = set(best.ids)
+            path.append(budget_row("forward selection", sorted({s.cand.key for s in scores if s.cand.id not in used}),
+                                   budget_s))
+            break
         used = set(best.ids)
         r0, Q = sc.refit_basis(best.fit)  # the screening's columns are data rows only
         sc2 = replace(sc, r0=r0, Q=Q)
@@ -203,12 +226,15 @@ def _forward_select(best: Explained, nominal_fit: FitResult, sc: Screening, scor
 
 
 def _simplify(best: Explained, nominal_fit: FitResult, scores: list[Score], *, budget: Callable[[], bool],
-              max_iterations: int, path: list[dict], say: Progress) -> Explained:
-    """A richer shape variant is replaced by the simpler one when that has the lower BIC."""
+              max_iterations: int, path: list[dict], say: Progress, budget_s: float) -> Explained:
+    """A richer shape variant is replaced by the simpler one when that has the lower BIC (a
+    :func:`budget_row` in ``path`` for the variants the CPU budget ``budget_s`` leaves untried)."""
     by_key = {s.cand.key: s.cand for s in scores}
     for k, t in enumerate(list(best.terms)):
         simpler = SIMPLER.get(t.cand.key)
-        if simpler in by_key and not budget():
+        if simpler in by_key and budget():
+            path.append(budget_row("simplification", [simpler], budget_s))
+        elif simpler in by_key:
             terms = list(best.terms)
             terms[k] = Term(by_key[simpler], t.onset_s)
             say(1.0, f"trying the simpler {simpler}")
@@ -236,14 +262,14 @@ def stepwise(nominal_fit: FitResult, sc: Screening, scores: list[Score], *, n_fi
     path: list[dict] = []
     to_fit = _first_candidates(scores, sc.K, n_fit)
     singles = _fit_singles(nominal_fit, to_fit, lambda: time.process_time() - t_start > budget_s,
-                           max_iterations, scaled(say, 0.0, 0.5))
+                           max_iterations, scaled(say, 0.0, 0.5), path, budget_s)
     if not singles or not improves(singles[0].dbic, min_dbic):
         return Selection(singles, None, path)
     best = _forward_select(singles[0], nominal_fit, sc, scores, max_effects=max_effects, min_dbic=min_dbic,
                            level=level, budget=lambda: time.process_time() - t_start >= budget_s,
-                           max_iterations=max_iterations, path=path, say=scaled(say, 0.5, 0.9))
+                           max_iterations=max_iterations, path=path, say=scaled(say, 0.5, 0.9), budget_s=budget_s)
     best = _simplify(best, nominal_fit, scores, budget=lambda: time.process_time() - t_start >= 1.5 * budget_s,
-                     max_iterations=max_iterations, path=path, say=scaled(say, 0.9, 1.0))
+                     max_iterations=max_iterations, path=path, say=scaled(say, 0.9, 1.0), budget_s=1.5 * budget_s)
     return Selection(singles, best, path)
 
 

@@ -63,6 +63,12 @@ def _summary(rep: dict, out) -> str:
                        "seconds": round(rep["seconds"], 1), "files": rep["files"], "out": str(out)}, indent=1)
 
 
+def _warn(res: dict) -> None:
+    """The diagnosis' warnings (report.json ``warnings``) on stderr, one line each."""
+    for w in res.get("warnings") or ():
+        print(f"warning: {w}", file=sys.stderr)
+
+
 def cmd_diagnose_file(args) -> int:
     """``semidae diagnose --model FILE``: the general pipeline on a model file (docs/diagnosis-any-model.md)."""
     from semidae.core.diagnose.figures import FiguresUnavailable
@@ -92,8 +98,7 @@ def cmd_diagnose_file(args) -> int:
         option = ("--calibrate" if msg.startswith("calibrate:") else "--exclude" if msg.startswith("exclude:")
                   else "--sigma" if msg.startswith("sigma") else None)
         raise CliError(f"{option} {msg.partition(': ')[2]}" if option else msg) from None
-    for w in res.get("warnings") or ():
-        print(f"warning: {w}", file=sys.stderr)
+    _warn(res)
     try:
         rep = write_outputs(res, args.out, [r.name for r in hold], figures=args.figures)
     except FiguresUnavailable as exc:
@@ -142,6 +147,7 @@ def cmd_diagnose(args) -> int:
         if str(exc).startswith("exclude:"):
             raise CliError(f"--{exc}") from None
         raise
+    _warn(res)
     try:
         rep = write_outputs(res, args.out, names, figures=args.figures)
     except FiguresUnavailable as exc:

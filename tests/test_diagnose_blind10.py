@@ -141,19 +141,21 @@ def _late_and_limited(fm, seed: int, name: str):
 
 def test_a_late_actuator_that_saturates_is_named_with_both_limits_and_its_delay(motor):
     """Before: ``control_delay:V`` + a current-sensor scale + ``constant:R`` + two formulas of
-    knees and sines (148 CPU s); now the delay and both limits. The delay within a quarter
-    sample of the truth (the finest step of its grid); the limits within 2 % (a network in i'
-    beside them, which takes up part of the current's error from the refined delay of 1.9
-    samples, leaves their σ too small for a 3σ test: 5.92 ± 0.02 V)."""
+    knees and sines (148 CPU s); now the delay and both limits, each within 3σ of the truth.
+    Until the selection's delays were profiled again on top of the other terms
+    (``model_diagnosis.reprofiled_delays``) the delay kept the 1.875 samples its own profile gave
+    before the limits were in, the limits read 5.92 ± 0.02 V and a network of the current took up
+    the rest (39 CPU s; now 6)."""
     dt = motor.setup.dt_s
     rep = diagnose_model(motor, [_late_and_limited(motor, 1, "est")], [_late_and_limited(motor, 2, "hold")])
     named = {e["effect"]: e for e in rep["explanation"]}
     assert {"control_delay:V", "control_saturation_high:V", "control_saturation_low:V"} <= set(named), list(named)
+    assert not [e for e in named if e.startswith("additive")], list(named)
     (d,) = named["control_delay:V"]["parameters"].values()
-    assert abs(d["value"] - LATE * dt) < 0.25 * dt, d
+    assert abs(d["value"] - LATE * dt) < 3 * d["std"], d
     for side, level in (("high", LIMIT_V), ("low", -LIMIT_V)):
         (p,) = named[f"control_saturation_{side}:V"]["parameters"].values()
-        assert abs(p["value"] - level) < 0.02 * LIMIT_V, (side, p)
+        assert abs(p["value"] - level) < 3 * p["std"], (side, p)
 
 
 def test_an_algebraic_equation_too_few_names_the_table_its_line_and_the_names():

@@ -464,7 +464,38 @@ def select(setting: Setting, nominal: HypFit, hyps, scores, grid, *, n_fit: int 
             best = _swapped(setting, best, before, _last_term(joint), row, path, max_effects, min_dbic)
             if best is before:
                 break
-    return singles, best, path
+    return singles, reprofiled_delays(setting, best, path), path
+
+
+#: the steps (in samples) around a selected delay that :func:`reprofiled_delays` fits again
+REPROFILE_STEPS = (-0.5, -0.25, 0.25, 0.5)
+
+
+def reprofiled_delays(setting: Setting, best: HypFit, path: list[dict]) -> HypFit:
+    """Each delay of the selection profiled again with the selection's other terms in place: a
+    delay is no LM parameter, it keeps the value its own profile gave when it was fitted, and a
+    delay fitted alone was fitted against the record of the effects selected after it (a drive
+    2 samples late that also saturates: alone its profile's best was 1.875 samples, the limits
+    then read 5.92 ± 0.02 V against 6, and a network of the current took up the rest). The new
+    profile spans :data:`REPROFILE_STEPS` samples around the value (then refined between its
+    neighbours, :func:`fit_delay`); the result replaces the selection when its BIC is lower. One
+    row per delay in ``path`` (step ``"delay again"``)."""
+    if len(best.terms) < 2:
+        return best
+    dt = setting.recs[0].dt_s
+    K = setting.K
+    for hid in [t.hyp.id for t in best.terms if t.hyp.delay and t.delay_s]:
+        t = next(u for u in best.terms if u.hyp.id == hid)
+        others = [u for u in best.terms if u.hyp.id != hid]
+        grid = sorted({t.delay_s} | {t.delay_s + k * dt for k in REPROFILE_STEPS if t.delay_s + k * dt > 0})
+        g = fit_delay(setting, others, t.hyp, grid, best)
+        d = None if g is None else delta_bic(best, g, K)
+        new_s = None if g is None else float(_last_term(g).delay_s)
+        path.append({"step": "delay again", "candidate": t.hyp.id, "delay_s_before": float(t.delay_s),
+                     "delay_s": new_s, "delta_bic": d, "accepted": bool(d is not None and d > 0)})
+        if d is not None and d > 0:
+            best = g
+    return best
 
 
 def _swapped(setting: Setting, over: HypFit, before: HypFit, new: Term, row: dict, path: list[dict],

@@ -120,13 +120,14 @@ def whiteness_test(series: list[tuple], level: float = 1e-3, draws: int = 4000,
 
 
 def score_test(scores, n_onsets: int, level: float = 1e-3) -> dict:
-    """Best library candidate's χ² gain against its Bonferroni χ²_p threshold."""
+    """Best library candidate's χ² gain against its Bonferroni χ²_p threshold (a candidate from an
+    onset counts once per onset searched: ``n_onsets``, or its own ``n_onsets`` where it has one)."""
     m = max(len(scores), 1)
     best = None
     for s in scores:
         p_all = s.n_params
         g = s.gain if s.onset_s is not None else s.gain_from_start
-        k = m * (n_onsets if s.onset_s is not None else 1)
+        k = m * ((getattr(s, "n_onsets", None) or n_onsets) if s.onset_s is not None else 1)
         mu, v = getattr(s, "scale_log", (0.0, 0.0))
         thr = float(chi2.scaled_ppf(1 - level / k, p_all, v, mu))
         excess = g - thr

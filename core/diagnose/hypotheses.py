@@ -247,16 +247,24 @@ def channel_column(model, name: str) -> str:
 
 
 def sensor_bias(spec: ModelFile, output: str) -> Hypothesis:
+    """``sensor_bias:y``: the sensor of y reads a constant bias off, from the start or from an
+    onset (a sensor fault: a knocked mount, a drifted reference; its step is immediate on y, unlike
+    a change of a constant, which the dynamics smooth)."""
     o, as_output = _sensed(spec, output)
     b = _fresh(spec, f"bias_{output}")
+    on = _fresh(spec, f"onset_bias_{output}")
 
-    def edit(s: ModelFile, onset: float | None) -> ModelFile:  # noqa: ARG001
+    def edit(s: ModelFile, onset: float | None) -> ModelFile:
         s, y = as_output(s)
-        return me.add_term(me.add_parameter(s, b, 0.0, o.unit, f"bias of the {output} sensor"), y, b)
+        s = me.add_parameter(s, b, 0.0, o.unit, f"bias of the {output} sensor")
+        if onset is None:
+            return me.add_term(s, y, b)
+        s, step = _with_onset(s, on, onset, f"the bias of the {output} sensor")
+        return me.add_term(s, y, f"{b}*{step}")
 
     return Hypothesis(f"sensor_bias:{output}", "sensor_bias", output,
                       f"the sensor of {output} ({o.description or 'output'}) reads a constant bias ({o.unit}) off",
-                      (Param(b, 0.0, o.unit),), edit)
+                      (Param(b, 0.0, o.unit),), edit, onset=True)
 
 
 def sensor_scale(spec: ModelFile, output: str) -> Hypothesis:

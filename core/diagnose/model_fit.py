@@ -549,6 +549,14 @@ class Score:
     n_params: int
     coef: np.ndarray
     profile: dict | None = None
+    #: onset times searched for this hypothesis (None: the screening's grid), for the Bonferroni
+    #: factor of the score test (:func:`semidae.core.diagnose.detect.score_test`)
+    n_onsets: int | None = None
+
+
+#: hypothesis kinds whose effect from an onset is an immediate step of an output (no dynamics in
+#: between): their onset is scanned on every sample (:func:`sample_onset_profiles`)
+STEP_KINDS = ("sensor_bias",)
 
 
 def linear_kinds() -> tuple[str, ...]:
@@ -604,7 +612,9 @@ def rows_transform(pw, n_data: int, row_weight: np.ndarray | None = None) -> Cal
 def screen(setting: Setting, nominal: HypFit, hyps: Sequence[Hypothesis], onset_grid: Sequence[float],
            transform: Callable | None = None) -> tuple[list[Score], dict]:
     """Score tests of the linear hypotheses (from the start and, on ``onset_grid``, from an onset)
-    and of sensor delays; returns (scores, the screening's residual, basis and columns).
+    and of sensor delays; returns (scores, the screening's residual, basis and columns; under
+    ``onset_columns`` {id: (K, p) columns at the best onset} of the hypotheses whose onset beat
+    their start).
     ``transform`` (:func:`rows_transform`): the score tests in generalised least squares."""
     lin = [h for h in hyps if h.kind in linear_kinds()]
     r0, Q, cols, obj, th = _augmented_columns(setting, nominal, lin, None, transform)
@@ -622,6 +632,7 @@ def screen(setting: Setting, nominal: HypFit, hyps: Sequence[Hypothesis], onset_
                 scores[h.id] = Score(h, g, g, None, 1, coef)
     onset_hyps = [h for h in lin if h.onset]
     profiles: dict[str, list] = {h.id: [] for h in onset_hyps}
+    best_cols: dict[str, tuple[float, np.ndarray]] = {}
     for t_on in onset_grid:
         try:
             r_o, Q_o, cols_o, _, _ = _augmented_columns(setting, nominal, onset_hyps, float(t_on), transform)
@@ -629,7 +640,15 @@ def screen(setting: Setting, nominal: HypFit, hyps: Sequence[Hypothesis], onset_
             continue
         for h in onset_hyps:
             profiles[h.id].append((float(t_on), projected_gain(r_o, Q_o, cols_o[h.id])))
+            if profiles[h.id][-1][1][0] > best_cols.get(h.id, (-np.inf,))[0]:
+                best_cols[h.id] = (profiles[h.id][-1][1][0], cols_o[h.id])
+    fine = [h for h in onset_hyps if h.kind in STEP_KINDS]
+    if fine:
+        for hid, (prof, cols_best) in sample_onset_profiles(setting, nominal, fine, r0, Q, obj, transform).items():
+            profiles[hid], best_cols[hid] = prof, (max(p[1][0] for p in prof), cols_best)
+            scores[hid].n_onsets = len(prof)
     K = setting.K
+    onset_cols = {}
     for hid, prof in profiles.items():
         if not prof:
             continue
@@ -638,7 +657,59 @@ def screen(setting: Setting, nominal: HypFit, hyps: Sequence[Hypothesis], onset_
         s.profile = {"onset_s": [p[0] for p in prof], "gain": [float(p[1][0]) for p in prof]}
         if g_best > s.gain_from_start + np.log(K):  # an onset pays for its one extra number
             s.gain, s.onset_s, s.coef = g_best, t_best, coef
-    return list(scores.values()), {"r0": r0, "Q": Q, "objective": obj, "theta": th, "columns": cols}
+            onset_cols[hid] = best_cols[hid][1]
+    return list(scores.values()), {"r0": r0, "Q": Q, "objective": obj, "theta": th, "columns": cols,
+                                   "onset_columns": onset_cols}
+
+
+def row_times(obj: Objective, K: int) -> np.ndarray:
+    """(K,) the model time (s) of each residual row of ``obj`` (data rows in the objective's order:
+    recording, channel sorted, sample); NaN for the prior and penalty rows after them."""
+    t = np.full(K, np.nan)
+    pos = 0
+    for rec in obj.recordings:
+        for c in sorted(rec.observed):
+            n = len(rec.observed[c])
+            t[pos:pos + n] = rec.t0_s + rec.dt_s * np.arange(n)
+            pos += n
+    return t
+
+
+#: samples at each end of the records where no onset is scanned (a step needs samples after it)
+ONSET_MARGIN = 3
+
+
+def sample_onset_profiles(setting: Setting, nominal: HypFit, hyps: Sequence[Hypothesis], r0: np.ndarray,
+                          Q: np.ndarray, obj: Objective, transform: Callable | None = None) -> dict:
+    """{id: ([(onset_s, (gain, coef)), ...], (K, p) columns at the best onset)} of step hypotheses
+    (:data:`STEP_KINDS`) with the onset on every sample time of the records (but the first and
+    last :data:`ONSET_MARGIN`).
+
+    Such an effect has no dynamics between it and the reading: its column from an onset is its
+    column from the start with the rows before the onset zeroed, so one RTRL pass gives every onset,
+    where the screening's grid (12 onsets) would place a sensor's bias step up to half a grid step
+    wrong (a heater's sensor 6 σ off from sample 160 of 400 under AR(1) noise: the nearest grid
+    onset lost to a constant change from an onset, and a formula was selected). ``r0``, ``Q``: the
+    screening's residual and nuisance basis (transformed); the columns are masked before
+    ``transform`` (the prewhitening mixes neighbouring rows)."""
+    _, _, raw, _, _ = _augmented_columns(setting, nominal, hyps, None, None)
+    K = len(r0)
+    t = row_times(obj, K)
+    times = np.unique(t[np.isfinite(t)])
+    onsets = times[ONSET_MARGIN:len(times) - ONSET_MARGIN]
+    out = {}
+    for h in hyps:
+        prof, best = [], (-np.inf, None)
+        for t_on in onsets:
+            c = np.where((t >= t_on)[:, None], raw[h.id], 0.0)
+            c = c if transform is None else transform(c)
+            g = projected_gain(r0, Q, c)
+            prof.append((float(t_on), g))
+            if g[0] > best[0]:
+                best = (g[0], c)
+        if prof:
+            out[h.id] = (prof, best[1])
+    return out
 
 
 def truncated(rec: Recorded, n: int) -> Recorded:

@@ -46,7 +46,11 @@ def noise_of(setting: Setting, nominal: HypFit, info: dict, mode: str, listed: l
     for o in listed:
         mask[starts[(index[o["recording"]], o["channel"])] + o["row"]] = True
     w = setting.row_weight
-    cols = [info["Q"][:nd]] + [v[:nd] for v in info["columns"].values()]
+    # what the hypotheses explain, from the start and (where the screening found one) from an
+    # onset: a sensor that reads 6 σ off from mid-record left in, an AR model takes the step for
+    # colour (ρ near 1) and whitens it to one innovation, and the bias from its onset is not seen
+    cols = ([info["Q"][:nd]] + [v[:nd] for v in info["columns"].values()]
+            + [v[:nd] for v in info.get("onset_columns", {}).values()])
     explain = np.concatenate(cols, axis=1)
     if w is not None:
         explain = explain / w[:, None]

@@ -613,8 +613,8 @@ def screen(setting: Setting, nominal: HypFit, hyps: Sequence[Hypothesis], onset_
            transform: Callable | None = None) -> tuple[list[Score], dict]:
     """Score tests of the linear hypotheses (from the start and, on ``onset_grid``, from an onset)
     and of sensor delays; returns (scores, the screening's residual, basis and columns; under
-    ``onset_columns`` {id: (K, p) columns at the best onset} of the hypotheses whose onset beat
-    their start).
+    ``onset_columns`` {id: (K, p) columns at the best onset} of the step hypotheses,
+    :data:`STEP_KINDS`, whose onset beat their start).
     ``transform`` (:func:`rows_transform`): the score tests in generalised least squares."""
     lin = [h for h in hyps if h.kind in linear_kinds()]
     r0, Q, cols, obj, th = _augmented_columns(setting, nominal, lin, None, transform)
@@ -657,7 +657,8 @@ def screen(setting: Setting, nominal: HypFit, hyps: Sequence[Hypothesis], onset_
         s.profile = {"onset_s": [p[0] for p in prof], "gain": [float(p[1][0]) for p in prof]}
         if g_best > s.gain_from_start + np.log(K):  # an onset pays for its one extra number
             s.gain, s.onset_s, s.coef = g_best, t_best, coef
-            onset_cols[hid] = best_cols[hid][1]
+            if s.cand.kind in STEP_KINDS:
+                onset_cols[hid] = best_cols[hid][1]
     return list(scores.values()), {"r0": r0, "Q": Q, "objective": obj, "theta": th, "columns": cols,
                                    "onset_columns": onset_cols}
 

@@ -46,9 +46,12 @@ def noise_of(setting: Setting, nominal: HypFit, info: dict, mode: str, listed: l
     for o in listed:
         mask[starts[(index[o["recording"]], o["channel"])] + o["row"]] = True
     w = setting.row_weight
-    # what the hypotheses explain, from the start and (where the screening found one) from an
-    # onset: a sensor that reads 6 σ off from mid-record left in, an AR model takes the step for
-    # colour (ρ near 1) and whitens it to one innovation, and the bias from its onset is not seen
+    # what the hypotheses explain, from the start and, for a step of an output (a sensor's bias)
+    # the screening found from an onset, from there: a sensor that reads 6 σ off from mid-record
+    # left in, an AR model takes the step for colour (ρ near 1) and whitens it to one innovation,
+    # and the bias from its onset is not seen. (A change through the dynamics from an onset is not
+    # removed: on the Cascaded Tanks that moved the output-error iteration's noise models and its
+    # choice, 0.215 → 0.459 V on the validation record.)
     cols = ([info["Q"][:nd]] + [v[:nd] for v in info["columns"].values()]
             + [v[:nd] for v in info.get("onset_columns", {}).values()])
     explain = np.concatenate(cols, axis=1)

@@ -72,6 +72,21 @@ def available() -> bool:
     return enabled() and _compiler() is not None
 
 
+#: the math.h constants SymPy's C99 printer writes for exact numbers (``log(10)`` → ``M_LN10``,
+#: ``sqrt(2)`` → ``M_SQRT2``, ``pi/2`` → ``M_PI_2``: ``sympy.printing.c.get_math_macros``). They
+#: are POSIX, not C99: under ``-std=c99`` glibc's math.h leaves them undeclared, and a model file
+#: writing ``exp(-log(10)*pH)`` failed to compile (a blind pH reactor, branch blind11).
+MATH_MACROS = {
+    "M_E": "2.71828182845904523536", "M_LOG2E": "1.44269504088896340736",
+    "M_LOG10E": "0.434294481903251827651", "M_LN2": "0.693147180559945309417",
+    "M_LN10": "2.30258509299404568402", "M_PI": "3.14159265358979323846",
+    "M_PI_2": "1.57079632679489661923", "M_PI_4": "0.785398163397448309616",
+    "M_1_PI": "0.318309886183790671538", "M_2_PI": "0.636619772367581343076",
+    "M_2_SQRTPI": "1.12837916709551257390", "M_SQRT2": "1.41421356237309504880",
+    "M_SQRT1_2": "0.707106781186547524401",
+}
+
+
 def source(model, form: str) -> str:
     """The complete C source of ``model``'s compiled F-layer integrating ``form``."""
     with _SOURCE_LOCK:  # one generation at a time: a caller waits for :func:`prepare`'s instead of repeating it
@@ -101,8 +116,8 @@ def _source(model, form: str) -> str:
              f"#define NY {n}\n#define NZ {m}\n#define NU {nu}\n#define NC {nc}\n#define NS {ns}\n#define NX {nx}"]
     for name, v in (("NY1", n), ("NZ1", m), ("NU1", nu), ("NC1", nc), ("NS1", ns), ("NX1", nx)):
         parts.append(f"#define {name} {max(1, v)}")
-    parts.append("#include <math.h>\n#include <string.h>\n#ifndef M_PI\n#define M_PI 3.14159265358979323846\n#endif\n"
-                 "#ifndef M_E\n#define M_E 2.71828182845904523536\n#endif")
+    parts.append("#include <math.h>\n#include <string.h>\n" + "\n".join(
+        f"#ifndef {name}\n#define {name} {value}\n#endif" for name, value in MATH_MACROS.items()))
     parts.append(f"static const int SLOT_POS[{max(1, ns)}] = {{{', '.join(map(str, pos[:-1])) or '0'}}};")
     parts.append(f"static const int SLOT_NIN[{max(1, ns)}] = {{{', '.join(map(str, nins)) or '0'}}};")
     if ns:

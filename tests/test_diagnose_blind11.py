@@ -1,0 +1,51 @@
+"""What the blind checks of branch blind11 (systems written for the check: a pH neutralisation
+reactor with its pH algebraic, a magnetic levitation loop, a hydraulic cylinder with Coulomb
+friction, a quadrotor's altitude near the ground, a greenhouse with a slow humidity sensor) found,
+on small synthetic cases.
+
+- **A model file writing exact numbers (``log(10)``, ``sqrt(2)``, ``pi/2``) did not compile**: the
+  pH reactor writes 10^−pH as ``exp(-log(10)*pH)``; SymPy's C99 printer writes ``log(10)`` as
+  ``M_LN10``, a POSIX constant that glibc's math.h leaves undeclared under ``-std=c99``, and
+  ``semidae model check`` and every simulation stopped with a gcc error. The generated C now
+  defines every such constant (``native.MATH_MACROS``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from semidae.core.flayer import native
+from semidae.core.flayer.simulate import simulate
+
+EXACT_NUMBERS = """
+schema_version = 1
+name = "exact_numbers"
+[states.x]
+derivative = "-log(10)*x + sqrt(2)*u + 0*pi/2"
+[controls.u]
+range = [0.0, 2.0]
+[outputs.y]
+equation = "x/sqrt(2) + log(2) - log(2)"
+sigma = 0.01
+[initial_state]
+x = 0.0
+[integrator]
+dt_s = 0.05
+"""
+
+
+@pytest.mark.skipif(not native.available(), reason="no C compiler")
+def test_exact_numbers_in_a_model_file_compile_and_match_the_solution(built, tmp_path):
+    """x' = −ln 10 x + √2 u from x(0) = 0 under u = 1: x(t) = √2/ln 10 (1 − e^(−ln 10 t)). The
+    compiled loop must build (before: gcc "'M_LN10' undeclared") and follow the solution to the
+    Radau IIA error of a 0.05 s step (order 5: ~1e-9 here, far below the 1e-6 asserted)."""
+    path = tmp_path / "exact.toml"
+    path.write_text(EXACT_NUMBERS)
+    fm = built.model_file(path)
+    assert native.library(fm.model, fm.setup.form) is not None
+    n = 40
+    traj = simulate(fm.model, np.ones(n + 1), np.zeros(1), h=0.05, backend="native")
+    t = 0.05 * np.arange(n + 1)
+    exact = np.sqrt(2) / np.log(10) * (1 - np.exp(-np.log(10) * t))
+    np.testing.assert_allclose(np.asarray(traj.y)[0, :, 0], exact, atol=1e-6)

@@ -49,3 +49,54 @@ def test_exact_numbers_in_a_model_file_compile_and_match_the_solution(built, tmp
     t = 0.05 * np.arange(n + 1)
     exact = np.sqrt(2) / np.log(10) * (1 - np.exp(-np.log(10) * t))
     np.testing.assert_allclose(np.asarray(traj.y)[0, :, 0], exact, atol=1e-6)
+
+
+ALGEBRAIC = """
+schema_version = 1
+name = "algebraic_incidence"
+[states.x]
+derivative = "-x + z1"
+[algebraic.z1]
+guess = 0.0
+[algebraic.z2]
+guess = 0.0
+[algebraic.z3]
+guess = 0.0
+[algebraic_equations]
+{equations}
+[controls.u]
+range = [0.0, 1.0]
+[outputs.y]
+equation = "x"
+sigma = 0.01
+[initial_state]
+x = 0.0
+[integrator]
+dt_s = 0.1
+"""
+
+
+@pytest.mark.parametrize("equations, message", [
+    ('g1 = "z1 - u"\ng2 = "x - u"\ng3 = "z1 + z2 + z3"', "algebraic_equations.g2: uses none of the algebraic variables"),
+    ('g1 = "z1 - u"\ng2 = "z1 - x"\ng3 = "z1 + z2 + z3"', "unpaired: g2"),
+])
+def test_algebraic_equations_that_cannot_determine_their_variables_are_refused(built, tmp_path, equations, message):
+    """Before: accepted, then "dG/dz is singular at z = … (start the solve elsewhere)" at the
+    consistent solve, which no start can cure. Now refused when the file is read, naming the
+    equation (and so its line): an equation without algebraic variables, or (z2, z3 used by g3
+    alone) no pairing of each variable with an equation using it."""
+    from semidae.core.models.model_file import ModelFileError
+
+    path = tmp_path / "alg.toml"
+    path.write_text(ALGEBRAIC.format(equations=equations))
+    with pytest.raises(ModelFileError, match=message) as err:
+        built.model_file(path)
+    assert err.value.line is not None
+
+
+def test_a_structurally_sound_algebraic_system_still_builds(built, tmp_path):
+    """z1 = u, z2 = z1 − x, z3 = −z1 − z2: each variable paired with an equation (lower triangular)."""
+    path = tmp_path / "alg.toml"
+    path.write_text(ALGEBRAIC.format(equations='g1 = "z1 - u"\ng2 = "z2 - z1 + x"\ng3 = "z1 + z2 + z3"'))
+    fm = built.model_file(path)
+    assert fm.model.n_z == 3

@@ -340,6 +340,8 @@ def build_file_model(spec: ModelFile, src: SourceText | None = None, *, alternat
     rhs = [parse(s.derivative, names, "states", n, "derivative") for n, s in spec.states.items()]
     kind = "constraints" if spec.constraints else "algebraic_equations"
     residuals = [parse(e, names, kind, n) for n, e in (spec.constraints or spec.algebraic_equations).items()]
+    if spec.algebraic_equations:
+        _check_algebraic_incidence(spec, residuals, algebraic, slots, parse)
     if spec.constraints:
         allowed = {t} | {s for _, s in states} | {c.symbol for c in constants}
         for (n, _), g in zip(spec.constraints.items(), residuals):
@@ -365,6 +367,46 @@ def build_file_model(spec: ModelFile, src: SourceText | None = None, *, alternat
         raise parse.error(str(exc), ("outputs",) if "output" in str(exc) else ()) from None
 
     return _file_model(spec, model, parse.parsed)
+
+
+def _check_algebraic_incidence(spec: ModelFile, residuals, algebraic, slots, parse: "_Parser") -> None:
+    """Refuse index-1 algebraic equations that cannot determine the algebraic variables whatever
+    their values: 0 = G(z) needs each variable matched to an equation that uses it (a perfect
+    matching of the incidence, the structural rank of dG/dz). Without one dG/dz is singular
+    everywhere and the solve failed with "dG/dz is singular at z = … (start the solve elsewhere)",
+    which no starting value can cure. A slot's symbol uses its inputs' variables."""
+    from scipy.sparse import csr_matrix
+    from scipy.sparse.csgraph import maximum_bipartite_matching
+
+    through = {s.symbol: set().union(*(e.free_symbols for e in s.inputs)) for s in slots}
+    z_syms = [z for _, z in algebraic]
+    uses = []
+    for g in residuals:
+        free = set(g.free_symbols)
+        free |= set().union(*(through.get(f, set()) for f in g.free_symbols))
+        uses.append([j for j, z in enumerate(z_syms) if z in free])
+    names = list(spec.algebraic_equations)
+    for n, row in zip(names, uses):
+        if not row:
+            raise parse.error(f"uses none of the algebraic variables ({', '.join(spec.algebraic)}): "
+                              "an index-1 equation 0 = G must involve them", ("algebraic_equations", n))
+    used = {j for row in uses for j in row}
+    z_names = list(spec.algebraic)
+    for j, z in enumerate(z_names):
+        if j not in used:
+            raise parse.error(f"appears in no algebraic equation ({', '.join(names)}): nothing determines it",
+                              ("algebraic", z))
+    rows = [i for i, row in enumerate(uses) for _ in row]
+    cols = [j for row in uses for j in row]
+    incidence = csr_matrix((np.ones(len(rows)), (rows, cols)), shape=(len(uses), len(z_syms)))
+    match = maximum_bipartite_matching(incidence, perm_type="column")
+    if np.any(match < 0):
+        short = [names[i] for i in np.flatnonzero(match < 0)]
+        raise parse.error(
+            "the algebraic equations cannot determine the algebraic variables (no way to pair each "
+            f"with an equation that uses it; unpaired: {', '.join(short)}; uses: "
+            + "; ".join(f"{n}: {', '.join(z_names[j] for j in row)}" for n, row in zip(names, uses)) + ")",
+            ("algebraic_equations", short[0]))
 
 
 def _file_model(spec: ModelFile, model, equations) -> FileModel:

@@ -100,3 +100,47 @@ def test_a_structurally_sound_algebraic_system_still_builds(built, tmp_path):
     path.write_text(ALGEBRAIC.format(equations='g1 = "z1 - u"\ng2 = "z2 - z1 + x"\ng3 = "z1 + z2 + z3"'))
     fm = built.model_file(path)
     assert fm.model.n_z == 3
+
+
+ONE_ROOT = """
+schema_version = 1
+name = "one_root"
+[states.x]
+derivative = "-x + z"
+[algebraic.z]
+guess = {guess}
+range = [{low}, 14.0]
+[algebraic_equations]
+g = "z - 4.76 - 0*u"
+[controls.u]
+range = [0.0, 1.0]
+[outputs.y]
+equation = "x"
+sigma = 0.01
+[initial_state]
+x = 0.0
+[integrator]
+dt_s = 0.1
+"""
+
+
+def test_a_guess_outside_its_range_is_refused_naming_the_key(built, tmp_path):
+    """Before: "consistent algebraic variables not found at t = 0 s (last correction …)"."""
+    from semidae.core.models.model_file import ModelFileError
+
+    path = tmp_path / "root.toml"
+    path.write_text(ONE_ROOT.format(guess=15.0, low=0.0))
+    with pytest.raises(ModelFileError, match=r"algebraic\.z\.guess: guess 15 is outside"):
+        built.model_file(path)
+
+
+@pytest.mark.parametrize("low, problem", [(0.0, False), (6.0, True)])
+def test_the_model_check_names_a_consistent_value_outside_its_range(built, tmp_path, low, problem):
+    """The root z = 4.76 of 0 = z − 4.76 lies outside a declared range [6, 14]: before, "model
+    check: ok", then every compiled simulation stopped at its first algebraic solve."""
+    from semidae.core.interfaces.cli_model import model_report
+
+    path = tmp_path / "root.toml"
+    path.write_text(ONE_ROOT.format(guess=7.0, low=low))
+    _, problems = model_report(built.model_file(path))
+    assert any("outside its declared range [6, 14]" in p for p in problems) is problem, problems

@@ -122,6 +122,11 @@ def model_report(fm, u0: np.ndarray | None = None) -> tuple[list[str], list[str]
                 + f" (condition number of dG/dz {cond:.3g})")
             if not np.isfinite(cond) or cond > 1e12:
                 problems.append("dG/dz is singular at the initial state: the DAE is not of the declared index there")
+            for k, v in enumerate(m.variables[1]):
+                if not v.low < z0[0, k] < v.high:  # the compiled solve refuses it: "another root"
+                    problems.append(f"the consistent {v.name} = {z0[0, k] * v.scale:.10g} {v.unit} at the initial "
+                                    f"state is outside its declared range [{v.low * v.scale:g}, {v.high * v.scale:g}]: "
+                                    "simulations treat leaving the range as another root and stop")
     except (SemidaeError, np.linalg.LinAlgError) as exc:
         problems.append(f"no consistent algebraic variables at the initial state: {exc}")
     if m.constraint is not None:

@@ -27,7 +27,7 @@ from pathlib import Path
 from typing import Literal, Union
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, ValidationInfo, field_validator, model_validator
 
 from semidae.core.kernels.expression_names import RESERVED
 
@@ -95,6 +95,16 @@ class StateSpec(VariableSpec):
 class AlgebraicSpec(VariableSpec):
     guess: float = Field(0.0, description="starting value of the consistent solve (unit)")
     sigma: float | None = Field(None, gt=0, description="noise 1σ (unit) when the variable is recorded directly")
+
+    @field_validator("guess")
+    @classmethod
+    def _guess_in_range(cls, v: float, info: ValidationInfo) -> float:
+        """A guess outside the (open) range: the solve "found another root" before its first step
+        (the model check said only "consistent algebraic variables not found … last correction")."""
+        r = info.data.get("range")
+        if r is not None and not r[0] < v < r[1]:
+            raise ValueError(f"guess {v:g} is outside the variable's range {list(r)}")
+        return v
 
 
 class ControlSpec(VariableSpec):

@@ -144,3 +144,16 @@ def test_the_model_check_names_a_consistent_value_outside_its_range(built, tmp_p
     path.write_text(ONE_ROOT.format(guess=7.0, low=low))
     _, problems = model_report(built.model_file(path))
     assert any("outside its declared range [6, 14]" in p for p in problems) is problem, problems
+
+
+def test_a_column_differing_only_by_case_is_suggested(built, tmp_path):
+    """'QA_Lps' for 'qa_Lps': difflib's ratio is 0.67, under the hint's 0.75: no suggestion before."""
+    from semidae.core.data.recordings import model_schema, read_recording
+
+    path = tmp_path / "alg.toml"
+    path.write_text(ONE_ROOT.format(guess=7.0, low=0.0).replace("[controls.u]", "[controls.qa]\nunit = \"L/s\"")
+                    .replace("0*u", "0*qa"))
+    csv = tmp_path / "rec.csv"
+    csv.write_text("t,QA_Lps,y\n0,0.5,0.1\n0.1,0.5,0.2\n")
+    with pytest.raises(ValueError, match=r"unknown column 'QA_Lps' \(did you mean 'qa_Lps'\?\)"):
+        read_recording(csv, schema=model_schema(built.model_file(path).model))

@@ -314,12 +314,13 @@ def _load_text(source: Source, max_bytes: int | None) -> tuple[str, str | None]:
 
 def _column_hint(name: str, channels: Sequence[str]) -> str:
     """A hint for an unknown header cell: another delimiter than the comma, a column whose name
-    differs only by its unit suffix (``V_term`` for ``V_term_V``), or a close spelling."""
+    differs only by its unit suffix (``V_term`` for ``V_term_V``) or by case, or a close spelling."""
     for sep, what in ((";", "semicolons"), ("\t", "tabs")):
         if sep in name:
             return f" (the header looks separated by {what}: recordings are comma-separated CSV)"
     by_unit = [c for c in channels if c.startswith(name + "_") or name.startswith(c + "_")]
-    near = by_unit or difflib.get_close_matches(name, list(channels), n=1, cutoff=0.75)
+    by_case = [c for c in channels if c.lower() == name.lower()]  # QA_Lps for qa_Lps: 0.67 by difflib
+    near = by_unit or by_case or difflib.get_close_matches(name, list(channels), n=1, cutoff=0.75)
     return f" (did you mean {near[0]!r}? a column's name carries its unit)" if by_unit else \
         f" (did you mean {near[0]!r}?)" if near else ""
 

@@ -8,29 +8,15 @@ on small synthetic cases.
   ``M_LN10``, a POSIX constant that glibc's math.h leaves undeclared under ``-std=c99``, and
   ``semidae model check`` and every simulation stopped with a gcc error. The generated C now
   defines every such constant (``native.MATH_MACROS``).
-- **A smaller effect the nominal screening ranked low was never fitted**: the pH reactor's electrode
-  bias (0.1 pH beside a caustic feed 20 % weak from an onset) ranked seventh by its score at the
-  nominal fit; the forward selection only offers hypotheses that were fitted alone (the four best
-  and the nonlinear probes), so it could not take the bias, and an acid source from an onset with
-  a base-flow limit and a formula of the charge balance stood in. Now each forward step also
-  offers the never-fitted linear hypothesis with the largest score gain *at the selection*
-  (``model_fit.gains_at``, ``model_diagnosis._rescreened``).
-- Bad input: an algebraic system that cannot determine its variables (an equation without any, a
-  variable in none, no pairing), a guess outside its range, a consistent value outside the
-  declared range (model check said "ok"), a column differing only by case: each now named.
 """
 
 from __future__ import annotations
-
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 from semidae.core.flayer import native
 from semidae.core.flayer.simulate import simulate
-
-SUPPORT = Path(__file__).parent / "support"
 
 EXACT_NUMBERS = """
 schema_version = 1
@@ -171,34 +157,3 @@ def test_a_column_differing_only_by_case_is_suggested(built, tmp_path):
     csv.write_text("t,QA_Lps,y\n0,0.5,0.1\n0.1,0.5,0.2\n")
     with pytest.raises(ValueError, match=r"unknown column 'QA_Lps' \(did you mean 'qa_Lps'\?\)"):
         read_recording(csv, schema=model_schema(built.model_file(path).model))
-
-
-def test_a_second_effect_ranked_low_at_the_nominal_is_offered_at_the_selection(built):
-    """Cart (tests/support/cart.toml), truth k 1000 → 1200 N/m and the position sensor reading 5 %
-    high. At the nominal fit the scale ranks fifth (after k, m, the sensor delay, c): never fitted,
-    the selection was k + m + c from an onset (k 1144, m 9.53: a wrong story). Rescored at the
-    selection of k, the scale leads and is taken: k and the scale within 3 σ of the truth."""
-    from semidae.core.data.model_truth import random_steps, recording
-    from semidae.core.diagnose import hypotheses as hy
-    from semidae.core.diagnose.model_diagnosis import select
-    from semidae.core.diagnose.model_fit import Setting, fit_terms, screen
-    from semidae.core.learning.train import recorded_from
-    from semidae.core.models import model_edit as me
-
-    fm = built.model_file(SUPPORT / "cart.toml")
-    truth = me.set_constants(me.scale_output(fm.spec, "y", "1.05"), {"k": 1200.0})
-    n = 400
-    rec = recording(truth, fm, random_steps(fm, n, 3, hold=40), 3, "est")
-    r = recorded_from(rec, ["y_m"], fm.model)
-    setting = Setting(fm.spec, [r], dict(fm.sigma), ())
-    nominal = fit_terms(setting, [], None, max_iterations=60)
-    hyps = hy.library(fm.spec, r.dt_s)
-    grid = list(np.linspace(0, n * r.dt_s, 14)[1:-1])
-    scores, _ = screen(setting, nominal, hyps, grid)
-    ranked = [s.cand.id for s in sorted(scores, key=lambda s: -s.gain)]
-    assert ranked.index("sensor_scale:y") >= 4, ranked  # the situation: outside the four fitted
-    _, best, _ = select(setting, nominal, hyps, scores, grid)
-    assert sorted(t.hyp.id for t in best.terms) == ["constant:k", "sensor_scale:y"]
-    val, std = best.named(), best.std()
-    assert abs(val["k"] - 1200.0) < 3 * std["k"], (val["k"], std["k"])
-    assert abs(val["scale_y"] - 0.05) < 3 * std["scale_y"], (val["scale_y"], std["scale_y"])

@@ -49,7 +49,6 @@ from semidae.core.common.progress import Progress, silent
 from semidae.core.diagnose import detect
 from semidae.core.diagnose import hypotheses as hy
 from semidae.core.diagnose.model_fit import (HypFit, Setting, Term, constant_quick_gain, data_residual, delta_bic,
-                                             gains_at,
                                              drop_terms, fit_constant_profiled, fit_delay, fit_terms, objective_for,
                                              residual_blocks, rows_transform, screen, truncated)
 from semidae.core.diagnose.noise import MODES as NOISE_MODES, Prewhitener
@@ -436,8 +435,7 @@ def select(setting: Setting, nominal: HypFit, hyps, scores, grid, *, n_fit: int 
     if not singles or not improves(delta_bic(nominal, singles[0], K), min_dbic):
         return singles, None, path
     best, remaining = singles[0], list(singles[1:])
-    offered: set[str] = set()  # hypotheses the rescreening has offered (each once)
-    while remaining or not offered:
+    while remaining:
         if time.process_time() - t0 >= 1.5 * budget_s:
             path.append(budget_row("forward selection", [_last_term(f).hyp.id for f in remaining], 1.5 * budget_s))
             break
@@ -448,10 +446,9 @@ def select(setting: Setting, nominal: HypFit, hyps, scores, grid, *, n_fit: int 
         compatible = [f for f in remaining if _compatible(best, _last_term(f).hyp)]
         tried = [] if full else compatible[:n_try]
         companions = [f for f in compatible[len(tried):] if _same_device(best, _last_term(f).hyp)]
-        rescreened = [] if full else _rescreened(setting, best, hyps, singles, offered, min_dbic)
-        if not tried + companions + rescreened:
+        if not tried + companions:
             break
-        for f in tried + companions + rescreened:
+        for f in tried + companions:
             h, t_new = _last_term(f).hyp, _last_term(f)
             say(0.9, f"fitting {best.key} + {h.id}")
             # a companion's delay is profiled again on top of the selection: fitted alone, it was
@@ -462,8 +459,6 @@ def select(setting: Setting, nominal: HypFit, hyps, scores, grid, *, n_fit: int 
                      fit_terms(setting, best.terms + [t_new], best))
             d = None if joint is None else delta_bic(best, joint, K)
             path.append({"step": len(best.terms) + 1, "candidate": h.id, "delta_bic": d, "accepted": False})
-            if f in rescreened:
-                path[-1]["rescreened_gain"] = f.profile["rescreened_gain"]
             if joint is not None:
                 trials.append((d, joint, f, path[-1]))
         if not trials:
@@ -473,8 +468,7 @@ def select(setting: Setting, nominal: HypFit, hyps, scores, grid, *, n_fit: int 
             break
         row["accepted"] = True
         before, best = best, joint
-        if f in remaining:
-            remaining.remove(f)
+        remaining.remove(f)
         if len(best.terms) > 1:
             # stepwise: a term the new one made superfluous leaves at once and frees its place
             # under max_effects (the blind ship's T1, first alone, stood in for the rudder's
@@ -486,26 +480,6 @@ def select(setting: Setting, nominal: HypFit, hyps, scores, grid, *, n_fit: int 
             if best is before:
                 break
     return singles, best, path
-
-
-def _rescreened(setting: Setting, best: HypFit, hyps, singles: list[HypFit], offered: set[str],
-                min_dbic: float) -> list[HypFit]:
-    """The linear hypothesis never fitted alone with the largest score gain at the selection
-    ``best`` (:func:`model_fit.gains_at`), as a candidate of the next forward step (a stand-in
-    single: ``best`` with it at neutral), when that gain could pay for its parameters by
-    ``min_dbic``; else none. Each hypothesis is offered once (``offered``)."""
-    fitted = {t.hyp.id for f in singles for t in f.terms} | offered
-    todo = [h for h in hyps if h.id not in fitted and _compatible(best, h)]
-    try:
-        ranked = gains_at(setting, best, todo)
-    except (SemidaeError, ValueError, np.linalg.LinAlgError):
-        return []
-    for g, h in ranked[:1]:
-        offered.add(h.id)
-        if g > min_dbic + len(h.params) * np.log(setting.K):
-            stand_in = replace(best, terms=[Term(h)], profile={"rescreened_gain": float(g)})
-            return [stand_in]
-    return []
 
 
 def _swapped(setting: Setting, over: HypFit, before: HypFit, new: Term, row: dict, path: list[dict],

@@ -572,29 +572,6 @@ def _augmented_columns(setting: Setting, nominal: HypFit, hyps: Sequence[Hypothe
     return r, nuisance_basis(J[:, nuis]), cols, obj, th
 
 
-def gains_at(setting: Setting, fit: "HypFit", hyps: Sequence[Hypothesis]) -> list[tuple[float, Hypothesis]]:
-    """Score-test χ² gains of the linear ``hyps`` (from the start) on top of ``fit``: one RTRL pass
-    of fit's edited file with every one of them at neutral, each regressed ⟂ everything ``fit``
-    already frees (its terms' parameters, the calibrated constants, the initial states); best first.
-
-    The screening scores at the nominal fit, where a large effect hides a smaller one: a pH
-    electrode's bias of 0.1 beside a caustic feed 20 % weak from an onset ranked seventh there and
-    was never fitted, so the selection could not take it."""
-    lin = [h for h in hyps if h.kind in linear_kinds()]
-    if not lin:
-        return []
-    terms = list(fit.terms) + [Term(h) for h in lin]
-    _, fm, obj = objective_for(setting, terms)
-    th = start_theta(obj, fm, terms, fit)
-    r, J = feasible_residuals(obj, th, jacobian=True)
-    names = obj.parameter_names()
-    cols = {h.id: [names.index(p.name) for p in h.params] for h in lin}
-    new = {k for ks in cols.values() for k in ks}
-    Q = nuisance_basis(J[:, [k for k in range(J.shape[1]) if k not in new]])
-    out = [(projected_gain(r, Q, J[:, cols[h.id]])[0], h) for h in lin]
-    return sorted(out, key=lambda x: -x[0])
-
-
 def delay_column(obj: Objective, th: np.ndarray, K_rows: int, channel: str) -> np.ndarray:
     """Output signature of a small sensor delay d of ``channel``: ∂r/∂d = −ẏ/σ (noise units)."""
     preds, _ = obj.predict(th)

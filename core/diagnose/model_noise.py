@@ -113,8 +113,8 @@ def beyond_recorded_range(r: np.ndarray, rows, starts, n_rows, recs, sigma: dict
     and "no significant mismatch").
 
     ``r`` (n_data,): (prediction − reading)/σ in the row order ``rows`` [(recording, channel)],
-    each block at offset ``starts[k]`` with length ``n_rows[k]``; ``used`` (n_data,): the rows that are readings and not spikes; ``sigma``:
-    channel -> σ (the readings' units)."""
+    each block at offset ``starts[k]`` with length ``n_rows[k]``; ``used`` (n_data,): the rows that
+    are readings and not spikes; ``sigma``: channel -> σ (the readings' units)."""
     from scipy.stats import binom, norm
 
     pred, read = {}, {}

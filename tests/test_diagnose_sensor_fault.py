@@ -34,23 +34,29 @@ def heater(built):
     return built.model_file(SUPPORT / "heater.toml")
 
 
-def _faulty(fm, seed: int, name: str, bias_K: float):
-    """The nominal heater's temperature read with AR(1) noise (the declared σ as marginal σ),
-    ``bias_K`` added from sample :data:`ONSET`, 2 % spikes of 10 σ and 6 % lost samples."""
-    rec = recording(fm.spec, fm, random_steps(fm, N, seed, hold=30), seed, name, noise=0.0)
+def _faulty(fm, seed: int, name: str, bias: float, channel: str = "y_K", n: int = N, onset: int = ONSET,
+            every: dict | None = None):
+    """The nominal model's outputs read with AR(1) noise (the declared σ as marginal σ), ``bias``
+    added to ``channel`` from sample ``onset``, 2 % spikes of 10 σ and 6 % lost samples; ``every``
+    {column: k}: a slow sensor read on every k-th row only."""
+    rec = recording(fm.spec, fm, random_steps(fm, n, seed, hold=30), seed, name, noise=0.0)
     rng = np.random.default_rng(seed + 50)
-    y = rec.columns["y_K"]
-    sg = fm.sigma["y_K"]
-    e = np.zeros(len(y))
-    e[0] = rng.normal(0.0, sg)
-    w = rng.normal(0.0, sg * np.sqrt(1 - RHO**2), len(y))
-    for k in range(1, len(y)):
-        e[k] = RHO * e[k - 1] + w[k]
-    y += e
-    y[ONSET:] += bias_K
-    spikes = rng.random(len(y)) < 0.02
-    y[spikes] += rng.choice([-1.0, 1.0], spikes.sum()) * 10 * sg
-    y[rng.random(len(y)) < 0.06] = np.nan
+    for c in fm.sigma:
+        y = rec.columns[c]
+        sg = fm.sigma[c]
+        e = np.zeros(len(y))
+        e[0] = rng.normal(0.0, sg)
+        w = rng.normal(0.0, sg * np.sqrt(1 - RHO**2), len(y))
+        for k in range(1, len(y)):
+            e[k] = RHO * e[k - 1] + w[k]
+        y += e
+        if c == channel:
+            y[onset:] += bias
+        spikes = rng.random(len(y)) < 0.02
+        y[spikes] += rng.choice([-1.0, 1.0], spikes.sum()) * 10 * sg
+        y[rng.random(len(y)) < 0.06] = np.nan
+        if every and c in every:
+            y[np.arange(len(y)) % every[c] != 0] = np.nan
     return rec
 
 
@@ -65,6 +71,25 @@ def test_a_sensor_that_reads_off_from_mid_record_is_named_with_its_onset(heater)
     assert abs(p["onset_s"]["value"] - t_on) <= heater.setup.dt_s, p  # within one sample
     summary = rep["fit"]["holdout_summary"]
     assert summary["improves"] and summary["robust_noise_sigma_corrected"] < 1.5, summary
+
+
+def test_a_step_on_one_of_two_sensors_is_ranked_by_its_plain_gain(built):
+    """A greenhouse (tests/support/greenhouse.toml: air temperature and humidity, the humidity
+    read every 4th row), its thermometer 0.3 K (6 σ) high from 60 % of the record, under AR(1)
+    noise. The whitened score test gives the step a small gain (the noise model of the nominal
+    residual takes the step for colour), while the constants are ranked by their short fits' plain
+    χ² reductions: the bias ranked sixth and was never fitted, and a network of Ta and its formula
+    ran for more than 400 s. Ranked by its plain score gain (as large as its fit's), it is named."""
+    fm = built.model_file(SUPPORT / "greenhouse.toml")
+    n, onset = 1000, 600
+    kw = dict(channel="T_air_degC", n=n, onset=onset, every={"H_air_gpm3": 4})
+    rep = diagnose_model(fm, [_faulty(fm, 11, "est", 0.3, **kw)], [_faulty(fm, 12, "hold", 0.3, **kw)])
+    assert [e["effect"] for e in rep["explanation"]] == ["sensor_bias:T_air"], rep["selection_path"][:12]
+    p = rep["explanation"][0]["parameters"]
+    assert abs(p["bias_T_air"]["value"] - 0.3) < 3 * p["bias_T_air"]["std"], p
+    # within one sample of the truth, or on the lost samples just before it (indistinguishable)
+    assert onset * fm.setup.dt_s - p["onset_s"]["value"] <= 3 * fm.setup.dt_s, p
+    assert p["onset_s"]["value"] - onset * fm.setup.dt_s <= fm.setup.dt_s, p
 
 
 def test_no_alarm_on_the_same_sensor_without_the_fault(heater):

@@ -382,8 +382,13 @@ def select(setting: Setting, nominal: HypFit, hyps, scores, grid, *, n_fit: int 
                 shoot[s.cand.id] = (g, s.cand)
                 setting.shooting_led.add(s.cand.id)
 
+    # ranked by the largest of its evidences: the whitened score test, the plain one and, for a
+    # constant, the short fit's plain χ² reduction. A short fit is plain χ², the score tests are
+    # whitened under a coloured noise model: a thermometer reading 0.3 K (6 σ) high from 60 % of a
+    # greenhouse's record, whitened gain 3138 against the constants' short-fit gains of 22 000 and
+    # more, was never fitted; its plain gain is 33 000, as its fit's
     def gain(s):
-        return max(s.gain, quick.get(s.cand.id, 0.0))
+        return max(s.gain, s.plain_gain or 0.0, quick.get(s.cand.id, 0.0))
 
     ranked = sorted(scores, key=lambda s: -linearised_dbic(gain(s), s.n_params, K))
     top_gain = max((gain(s) for s in ranked), default=0.0)
@@ -1044,7 +1049,10 @@ def diagnose_model(fm: FileModel, recordings: Sequence, holdouts: Sequence = (),
     pw = noise_of(setting, nominal, info, noise_model, outlier_list)
     setting.noise = nominal.noise = pw.models  # parameter σ corrected for coloured residuals (HypFit.std)
     if not pw.identity:  # the score tests in generalised least squares
+        plain = {s.cand.id: s.gain for s in scores}
         scores, _ = screen(setting, nominal, hyps, grid, rows_transform(pw, pw.valid.size, setting.row_weight))
+        for s in scores:
+            s.plain_gain = plain.get(s.cand.id)
     for o in outlier_list:  # sizes in σ of the noise itself
         o["size_sigma"] /= pw.models[o["channel"]].marginal_sigma_units()
     test_res = mismatch_test(nominal, scores, len(grid), pw)

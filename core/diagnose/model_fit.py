@@ -552,6 +552,9 @@ class Score:
     #: onset times searched for this hypothesis (None: the screening's grid), for the Bonferroni
     #: factor of the score test (:func:`semidae.core.diagnose.detect.score_test`)
     n_onsets: int | None = None
+    #: the gain of the same test in plain χ² (no prewhitening), when the scores are whitened: what
+    #: ranks the candidates for fitting (:func:`semidae.core.diagnose.model_diagnosis.select`)
+    plain_gain: float | None = None
 
 
 #: hypothesis kinds whose effect from an onset is an immediate step of an output (no dynamics in

@@ -247,6 +247,56 @@ def test_infeasible_constraint_reports_the_numpy_error(built):
         simulate(model, u[:, None], initial_state_si(), t0=T0, h=0.2)
 
 
+BLOWUP = """schema_version = 1
+name = "blowup"
+description = "x' = x^2 + u from x = 1: x = 1/(1 - t) leaves every bound at t = 1"
+[states.x]
+unit = "1"
+description = "state"
+range = [-1e6, 1e6]
+derivative = "x**2 + u"
+[controls.u]
+unit = "1"
+description = "input"
+range = [-1.0, 1.0]
+[outputs.y]
+unit = "1"
+description = "reading"
+equation = "x"
+sigma = 0.01
+[initial_state]
+x = { value = 1.0 }
+[integrator]
+dt_s = 0.1
+stages = 3
+"""
+
+
+def test_a_later_stage_failure_is_named_without_simulating_again_in_numpy(tmp_path, monkeypatch):
+    """A stage Newton failure at step k of the compiled loop is checked by NumPy at that step
+    alone (the states before it are valid) and raised with its time and step, as the NumPy
+    backend names it; the NumPy loop does not run the trajectory again from the start (a formula's
+    failed trials spent 85 % of a greenhouse diagnosis doing that)."""
+    import semidae.core.flayer.simulate as flayer_simulate
+    from semidae.core.models.model_builder import load_model
+    from semidae.core.numerics.dae import NewtonError
+
+    path = tmp_path / "blowup.toml"
+    path.write_text(BLOWUP)
+    model = load_model(path).model
+    u = np.zeros((40, 1))
+    with pytest.raises(NewtonError) as numpy_error:
+        simulate(model, u, np.array([1.0]), h=0.1, backend="numpy")
+    loops = []
+    original = flayer_simulate._numpy_loop
+    monkeypatch.setattr(flayer_simulate, "_numpy_loop", lambda *a, **k: loops.append(1) or original(*a, **k))
+    with pytest.raises(NewtonError) as compiled_error:
+        simulate(model, u, np.array([1.0]), h=0.1, backend="auto")
+    assert not loops
+    assert compiled_error.value.step == numpy_error.value.step == 9  # t = 0.9 s: x = 10, h·2x = 2
+    assert compiled_error.value.t == pytest.approx(0.9)
+
+
 def test_library_is_cached_on_disk_and_survives_an_unwritable_cache(tmp_path, monkeypatch, built):
     model = built.reentry(ReentryPhysics(gravity="j2"))
     u = random_steps(10, seed=3)[:, None] * DEG

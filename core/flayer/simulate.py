@@ -270,7 +270,7 @@ def simulate(
                                      extrap, required=backend == "native", solve_start=compiled)
         if native_counters is not None and "failed" in native_counters:
             if native_counters["step"] > 0:
-                _raise_native_failure(model, native_counters, times, y, z, u)
+                _raise_native_failure(model, native_counters, times, y, z, u, tab, form, h, settings)
         elif native_counters is not None:
             if progress is not None:
                 progress(1.0, "simulated")
@@ -405,17 +405,24 @@ def _outputs(model: SymbolicDAE, times, y, z, u, dy, dz, selection: ParameterSel
     return h.reshape(B, N1, -1), dh.reshape(B, N1, -1, P)
 
 
-def _raise_native_failure(model, failure: dict, times, y, z, u) -> None:
+def _raise_native_failure(model, failure: dict, times, y, z, u, tab, form: str, h: float,
+                          settings: NewtonSettings) -> None:
     """Raise the NumPy path's error for a step the compiled loop could not finish.
 
-    When the re-solve after a switch failed (code 2), the states up to that step are valid, so
-    the NumPy solver at that step raises the error (ConstraintError naming time and step) without
-    simulating again. Otherwise, or if it succeeds there, return: the caller then runs NumPy.
+    The states up to the failed step k of the failed trajectory are valid, so the NumPy solver
+    tries that step alone from there and raises its error (NewtonError or ConstraintError naming
+    time and step) without simulating the steps before again: the algebraic re-solve after a
+    switch (code 2) or the stage Newton iteration from a fresh stage matrix (the other codes).
+    Re-running the whole trajectory in NumPy to fail at the same step cost ~2 s per failed trial
+    of a formula's fit (1000 steps, the greenhouse of tests/support), 85 % of a 400 s diagnosis.
+    If NumPy succeeds there, return: the caller then runs NumPy from the start.
     """
     k, b = failure["step"], failure["trajectory"]
+    sl = slice(b, b + 1)
     if failure["failed"] == 2 and k > 0:
-        sl = slice(b, b + 1)
         model.solve_algebraic(times[sl, k], y[sl, k], u[sl, k], z[sl, k - 1], step=k)
+    elif k > 0:
+        solve_stages(model, tab, form, times[sl, k], h, y[sl, k], z[sl, k], u[sl, k], settings, Counters(), step=k)
     y[:, 1:] = np.nan  # nothing from the failed run is kept
     z[:, 1:] = np.nan
 

@@ -15,6 +15,7 @@ hypotheses' columns at their best onsets are removed before the noise model is f
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -22,6 +23,9 @@ import pytest
 
 from semidae.core.data.model_truth import random_steps, recording
 from semidae.core.diagnose.model_diagnosis import diagnose_model
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+from _corrupt import ar1_noise  # noqa: E402
 
 SUPPORT = Path(__file__).parent / "support"
 N = 400
@@ -44,12 +48,7 @@ def _faulty(fm, seed: int, name: str, bias: float, channel: str = "y_K", n: int 
     for c in fm.sigma:
         y = rec.columns[c]
         sg = fm.sigma[c]
-        e = np.zeros(len(y))
-        e[0] = rng.normal(0.0, sg)
-        w = rng.normal(0.0, sg * np.sqrt(1 - RHO**2), len(y))
-        for k in range(1, len(y)):
-            e[k] = RHO * e[k - 1] + w[k]
-        y += e
+        y += sg * ar1_noise(len(y), RHO, rng)
         if c == channel:
             y[onset:] += bias
         spikes = rng.random(len(y)) < 0.02

@@ -7,8 +7,10 @@ can end in a poor local minimum; the model-file diagnosis ranks constant changes
 four-iteration fit and starts from the best point of a χ² profile
 (core/diagnose/model_fit.py: constant_quick_gain, constant_profile). The right constant must be
 named alone, its value within 3 of its reported σ of the truth, and the holdout must improve.
+The first such case (400 samples, 4 Radau substeps per sample, coolant in random steps; about
+2 minutes) is a study in ``benchmarks/bench_diagnose_studies.py`` (``ignition``).
 
-The second case is a recording made blind, by the CLI (600 samples of 2 s, one Radau step per
+The case here is a recording made blind, by the CLI (600 samples of 2 s, one Radau step per
 sample, tests/support/cstr_coolant*.csv): there the four-iteration fits rank the heat capacity
 first with gains ~10 times the linearised ones, UA is not among the four fitted singles, and the
 heat of reaction with the heat capacity (an exact reparametrisation of the UA change, one
@@ -22,32 +24,13 @@ from pathlib import Path
 
 import pytest
 
-from semidae.core.data.model_truth import random_steps, recording
 from semidae.core.interfaces.cli import main
 from semidae.core.interfaces.cli_model import read_model_recording
 from semidae.core.diagnose.model_diagnosis import diagnose_model
-from semidae.core.models import model_edit as me
-from semidae.core.models.model_builder import build_file_model, load_model
+from semidae.core.models.model_builder import load_model
 
 SUPPORT = Path(__file__).parent / "support"
 CSTR = SUPPORT / "cstr.toml"
-
-
-@pytest.mark.slow
-@pytest.mark.filterwarnings("ignore::RuntimeWarning")  # trial fits that run the reactor away
-def test_an_ignition_is_named_as_the_heat_transfer_change():
-    fm0 = load_model(CSTR)
-    fm = build_file_model(fm0.spec.model_copy(update={
-        "integrator": fm0.spec.integrator.model_copy(update={"substeps": 4})}))
-    truth = me.set_constants(fm.spec, {"UA": 800.0})
-    est = recording(truth, fm, random_steps(fm, 400, 1, hold=40), 7, "est")
-    hold = recording(truth, fm, random_steps(fm, 400, 11, hold=40), 8, "hold")
-    rep = diagnose_model(fm, [est], [hold])
-    assert rep["mismatch_detected"]
-    assert [e["effect"] for e in rep["explanation"]] == ["constant:UA"]
-    p = rep["explanation"][0]["parameters"]["UA"]
-    assert p["std"] is not None and abs(p["value"] - 800.0) < 3 * p["std"], p
-    assert rep["fit"]["holdout_summary"]["improves"]
 
 
 @pytest.mark.slow

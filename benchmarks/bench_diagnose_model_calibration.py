@@ -56,6 +56,8 @@ MODEL = ROOT / "tests" / "support" / "heater.toml"
 #: name -> (AR(1) ρ, spike fraction)
 CONDITIONS = {"white": (0.0, 0.0), "ar1_0.3": (0.3, 0.0), "ar1_0.7": (0.7, 0.0), "ar1_0.9": (0.9, 0.0),
               "spikes_1pct": (0.0, 0.01)}
+#: ``--quick`` (the suite's smoke run: the plumbing): white noise, the strongest colour and spikes
+QUICK_CONDITIONS = ("white", "ar1_0.9", "spikes_1pct")
 STEPS, HOLD = 400, 30
 #: lag-1 correlation of the AR(1) noise of the σ-coverage recordings (and of ``--selection``'s)
 COVERAGE_RHO = 0.7
@@ -207,7 +209,7 @@ def stats_binom_interval(n: int, p: float = 0.9545, q: float = 0.99) -> tuple[in
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--quick", action="store_true", help="2 recordings per condition, the white-only pipeline on 1")
+    ap.add_argument("--quick", action="store_true", help="1 recording of each of QUICK_CONDITIONS, the white-only pipeline on it too")
     ap.add_argument("--recordings", type=int, default=None)
     ap.add_argument("--peer-recordings", type=int, default=None)
     ap.add_argument("--conditions", nargs="*", choices=list(CONDITIONS))
@@ -217,13 +219,14 @@ def main(argv=None) -> int:
     ap.add_argument("--selection", action="store_true", help="the choice between hypotheses under AR(1) noise (see above)")
     ap.add_argument("--selection-recordings", type=int, default=20)
     a = ap.parse_args(argv)
-    n = a.recordings or (2 if a.quick else 50)
+    n = a.recordings or (1 if a.quick else 50)
     peer = a.peer_recordings if a.peer_recordings is not None else min(n, 1 if a.quick else 10)
     fm = load_model(MODEL)
     t0 = time.perf_counter()
     rows = []
     for name, (rho, spk) in CONDITIONS.items():
-        if a.no_null or (a.conditions and name not in a.conditions):
+        wanted = a.conditions or (QUICK_CONDITIONS if a.quick else None)
+        if a.no_null or (wanted and name not in wanted):
             continue
         row = runs(fm, name, rho, spk, n, peer)
         rows.append(row)

@@ -235,7 +235,7 @@ def test_diagnose_model_calibration_quick(bench_dir):
     assert r["error"] is None, r["stderr_tail"]
     (res,) = r["results"]
     assert res["benchmark"] == "diagnose_model_calibration" and res["quick"] is True
-    assert [row["condition"] for row in res["null"]] == ["white", "ar1_0.3", "ar1_0.7", "ar1_0.9", "spikes_1pct"]
+    assert [row["condition"] for row in res["null"]] == ["white", "ar1_0.9", "spikes_1pct"]
     for row in res["null"]:
-        assert 0 <= row["alarms"] <= row["recordings"] == 2 and row["white_only_recordings"] == 1
+        assert 0 <= row["alarms"] <= row["recordings"] == 1 and row["white_only_recordings"] == 1
         assert _positive(row["cpu_s_median"])

@@ -5,7 +5,9 @@
   A developer may name a folder of the suite's own in ``SEMIDAE_TEST_CACHE_DIR`` instead: it is
   kept, so the next run loads the generated kernels and compiled loops (the code generation and
   gcc are most of a quick run's CPU time). Entries are keyed by the generating code's version and
-  the C source, so an edit to the code generation is compiled anew; CI leaves it unset.
+  the C source, so an edit to the code generation is compiled anew; CI leaves it unset. Under
+  pytest-xdist the workers share the controller's folder (``SEMIDAE_TEST_RUN_CACHE_DIR``; the
+  cache's writes are atomic renames, safe across processes), and the controller removes it.
 - ``SEMIDAE_SEED_CACHE=0``: the seed shipped with the package (``core/kernels/seed/``) is ignored,
   so an empty cache is a real miss and the code generation is what is tested; only
   ``tests/test_seed_cache.py`` switches it on.
@@ -29,7 +31,18 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 
 _KEEP = os.environ.get("SEMIDAE_TEST_CACHE_DIR")
-_CACHE = str(Path(_KEEP).expanduser().resolve()) if _KEEP else tempfile.mkdtemp(prefix="semidae-test-cache-")
+#: the folder the pytest-xdist controller made, inherited by its workers: one cache for the run
+_RUN_CACHE = "SEMIDAE_TEST_RUN_CACHE_DIR"
+_WORKER = os.environ.get("PYTEST_XDIST_WORKER") is not None
+#: whether this process made the folder and removes it at the end (a worker leaves it to the controller)
+_OWNED = False
+if _KEEP:
+    _CACHE = str(Path(_KEEP).expanduser().resolve())
+elif _WORKER and os.environ.get(_RUN_CACHE):
+    _CACHE = os.environ[_RUN_CACHE]
+else:
+    _CACHE, _OWNED = tempfile.mkdtemp(prefix="semidae-test-cache-"), True
+    os.environ[_RUN_CACHE] = _CACHE
 Path(_CACHE).mkdir(parents=True, exist_ok=True)
 os.environ["SEMIDAE_CACHE_DIR"] = _CACHE
 os.environ["SEMIDAE_SEED_CACHE"] = "0"
@@ -52,16 +65,25 @@ def pytest_configure(config):
 
 
 def pytest_collection_modifyitems(config, items):
-    """Browser and docker tests are long by nature: they are ``slow`` as well (``-m "not slow"``)."""
+    """Browser and docker tests are long by nature: they are ``slow`` as well (``-m "not slow"``).
+
+    Under pytest-xdist (README's ``-n auto --dist loadgroup``) each test file is one unit of work,
+    so a module's fixtures (a diagnosis run once for several assertions) are built on one worker
+    only, and every docker test is in one unit: the compose deployments build the same image and
+    the stand-in base image, one after the other."""
+    grouped = config.pluginmanager.hasplugin("xdist")
     for item in items:
-        if item.get_closest_marker("browser") or item.get_closest_marker("docker"):
+        docker = item.get_closest_marker("docker") is not None
+        if item.get_closest_marker("browser") or docker:
             item.add_marker(pytest.mark.slow)
+        if grouped:
+            item.add_marker(pytest.mark.xdist_group("docker" if docker else item.nodeid.split("::")[0]))
 
 
 def pytest_sessionfinish(session, exitstatus):
     import shutil
 
-    if not _KEEP:
+    if _OWNED:
         shutil.rmtree(_CACHE, ignore_errors=True)
 
 

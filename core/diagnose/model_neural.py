@@ -30,6 +30,8 @@ from semidae.core.models.model_builder import FileModel
 NEURAL_ITERATIONS = 40
 #: inputs of the network in a definition or an algebraic equation (its own variables)
 MAX_OWN_INPUTS = 3
+#: inputs of the network of one equation on the union of its two locations' drivers
+MAX_UNION_INPUTS = 3
 
 
 def physical_drivers(ranking: list[dict], n: int = 2) -> list[str]:
@@ -174,9 +176,22 @@ def neural_step(setting: Setting, fm: FileModel, nominal: HypFit, best: HypFit |
             if table:
                 group.append((hy.neural_additive(setting.spec, state, table), where, list(table)))
         per_state.append(group)
-    origin = {h: (where, names) for group in per_state for h, where, names in group}
+    # both locations' drivers of one equation in one network, when they differ: the nominal fit
+    # and the selection can each see one half of a function of two quantities (a quadrotor's
+    # ground effect, thrust × f(height): (w, T) at the nominal fit, (w, z) at the selection)
+    union = []
+    for state in dict.fromkeys(h.target for group in per_state for h, _, _ in group):
+        sets = [names for group in per_state for h, _, names in group if h.target == state]
+        both = list(dict.fromkeys(d for names in sets for d in names))
+        if len(sets) > 1 and len(both) <= MAX_UNION_INPUTS and (state, frozenset(both)) not in seen:
+            seen.add((state, frozenset(both)))
+            table = _driver_table(fm, base, both, (relocated or located).get("_screening"))
+            if len(table) == len(both):
+                union.append((hy.neural_additive(setting.spec, state, table), "nominal fit and selection", both))
+    origin = {h: (where, names) for group in per_state + [union] for h, where, names in group}
     groups = [[h] for group in per_state for h, _, _ in group]
     groups += [[h for h, _, _ in group] for group in per_state if len(group) > 1]
+    groups += [[h] for h, _, _ in union]
     groups += [[h] for h in (hy.slot_correction(setting.spec, s) for s in setting.spec.slots) if h is not None]
     located_eqs = list(located.get("drivers_of") or ([located["state"]] if located.get("state") is not None else []))
     groups += [[h] for h in written_law_terms(fm, base, located_eqs, located)]

@@ -80,6 +80,17 @@ def pytest_collection_modifyitems(config, items):
             item.add_marker(pytest.mark.xdist_group("docker" if docker else item.nodeid.split("::")[0]))
 
 
+def pytest_terminal_summary(terminalreporter):
+    """The docker-compose deployments' figures (tests/deploy/conftest.py: on the tests' reports,
+    so a pytest-xdist worker's reach the controller)."""
+    lines = [value for reports in terminalreporter.stats.values() for r in reports
+             for key, value in getattr(r, "user_properties", ()) if key == "deploy figure"]
+    if lines:
+        terminalreporter.write_sep("-", "docker-compose deployments")
+        for line in lines:
+            terminalreporter.write_line(line)
+
+
 def pytest_sessionfinish(session, exitstatus):
     import shutil
 

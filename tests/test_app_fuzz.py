@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 from fastapi.testclient import TestClient
-from hypothesis import HealthCheck, settings
+from hypothesis import HealthCheck, given, settings
 
 schemathesis = pytest.importorskip("schemathesis")
 from schemathesis.checks import not_a_server_error  # noqa: E402
@@ -34,16 +34,24 @@ def lifespan():
         yield client
 
 
-@schema.parametrize()
-@settings(max_examples=12, deadline=None, derandomize=True, suppress_health_check=list(HealthCheck))
-def test_no_500_and_responses_match_the_schema(case):
-    case.call_and_validate(checks=[not_a_server_error, response_schema_conformance,
-                                   status_code_conformance, content_type_conformance])
+#: every operation of the app's schema, one test each: ``schema.parametrize()`` gives its items one
+#: shared node id, which pytest-xdist's scheduler keys its work by (only the first ran there)
+OPERATIONS = [result.ok() for result in schema.get_all_operations()]
+
+
+@pytest.mark.parametrize("operation", OPERATIONS, ids=[op.label for op in OPERATIONS])
+def test_no_500_and_responses_match_the_schema(operation):
+    @given(case=operation.as_strategy())
+    @settings(max_examples=12, deadline=None, derandomize=True, suppress_health_check=list(HealthCheck))
+    def check(case):
+        case.call_and_validate(checks=[not_a_server_error, response_schema_conformance,
+                                       status_code_conformance, content_type_conformance])
+
+    check()
 
 
 # ---------------------------------------------------------------- model JSON properties
 
-from hypothesis import given  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
 #: a cluster, a property-based fuzzer or fresh processes: outside the quick loop (pytest -m 'not slow')

@@ -72,6 +72,8 @@ class Hypothesis:
     delay: bool = False
     step: Param | None = None
     follows: tuple[str, str] | None = None
+    #: the file's constant that holds the onset (s) in the edited file (:func:`_with_onset`)
+    onset_constant: str | None = None
 
     @property
     def key(self) -> str:
@@ -121,7 +123,7 @@ def constant_change(spec: ModelFile, name: str) -> Hypothesis:
 
     return Hypothesis(f"constant:{name}", "constant", name, meaning,
                       (Param(name, c.value, c.unit, tuple(c.bounds) if c.bounds else None, new=False),), edit,
-                      onset=True, step=Param(d, 0.0, c.unit))
+                      onset=True, step=Param(d, 0.0, c.unit), onset_constant=on)
 
 
 def additive_term(spec: ModelFile, state: str) -> Hypothesis:
@@ -138,7 +140,8 @@ def additive_term(spec: ModelFile, state: str) -> Hypothesis:
         return me.add_term(s, state, f"{d}*{step}")
 
     meaning = f"an unknown constant term ({unit}) missing from the equation of {state} ({st.description or 'state'})"
-    return Hypothesis(f"additive:{state}", "additive", state, meaning, (Param(d, 0.0, unit),), edit, onset=True)
+    return Hypothesis(f"additive:{state}", "additive", state, meaning, (Param(d, 0.0, unit),), edit, onset=True,
+                      onset_constant=on)
 
 
 def neural_additive(spec: ModelFile, state: str, drivers: dict[str, tuple[str, tuple[float, float]]],
@@ -264,7 +267,7 @@ def sensor_bias(spec: ModelFile, output: str) -> Hypothesis:
 
     return Hypothesis(f"sensor_bias:{output}", "sensor_bias", output,
                       f"the sensor of {output} ({o.description or 'output'}) reads a constant bias ({o.unit}) off",
-                      (Param(b, 0.0, o.unit),), edit, onset=True)
+                      (Param(b, 0.0, o.unit),), edit, onset=True, onset_constant=on)
 
 
 def sensor_scale(spec: ModelFile, output: str) -> Hypothesis:

@@ -179,16 +179,25 @@ class HypFit:
         K, P = self.J.shape
         scale = max(1.0, self.chi2 / max(K - P, 1))
         sd = fisher_std(self.J, scale)
-        if P and self.noise and any(m.p > 0 for m in self.noise.values()):
-            recs = self.objective.recordings
-            blocks = [(c, len(rec.observed[c]), int(np.isfinite(rec.observed[c]).sum()))
-                      for rec in recs for c in sorted(rec.observed)]
-            d = np.sqrt(np.maximum(np.einsum("ij,ij->j", self.J, self.J), 1e-300))
-            Js = self.J / d
-            G_inv = np.linalg.pinv(Js.T @ Js, rcond=1e-12) / np.outer(d, d)
-            cov = coloured_covariance(self.J, self.r, blocks, self.noise, G_inv, sum(b[1] for b in blocks))
-            sd = np.where(np.isfinite(sd), np.sqrt(np.maximum(np.diag(cov), 0.0)), np.nan)
+        if P and self.coloured:
+            sd = np.where(np.isfinite(sd), np.sqrt(np.maximum(np.diag(self.coloured_cov(self.J)), 0.0)), np.nan)
         return {n: (float(v) if np.isfinite(v) else None) for n, v in zip(self.objective.parameter_names(), sd)}
+
+    @property
+    def coloured(self) -> bool:
+        """Whether the fit's noise model is coloured on some channel (AR order ≥ 1)."""
+        return bool(self.noise) and any(m.p > 0 for m in self.noise.values())
+
+    def coloured_cov(self, J: np.ndarray) -> np.ndarray:
+        """(Q, Q) covariance of the least-squares estimates along the columns of J (K, Q) under the
+        fit's coloured noise model (:func:`semidae.core.diagnose.noise.coloured_covariance`)."""
+        recs = self.objective.recordings
+        blocks = [(c, len(rec.observed[c]), int(np.isfinite(rec.observed[c]).sum()))
+                  for rec in recs for c in sorted(rec.observed)]
+        d = np.sqrt(np.maximum(np.einsum("ij,ij->j", J, J), 1e-300))
+        Js = J / d
+        G_inv = np.linalg.pinv(Js.T @ Js, rcond=1e-12) / np.outer(d, d)
+        return coloured_covariance(J, self.r, blocks, self.noise, G_inv, sum(b[1] for b in blocks))
 
     def use(self) -> None:
         """Put θ into the model (constants, weights) for simulations after other fits."""
@@ -535,6 +544,45 @@ def profile_std(profile: dict[float, float], x_best: float, best: HypFit) -> flo
     K, P = best.J.shape
     scale = max(1.0, best.chi2 / max(K - P, 1))
     return float(np.sqrt(scale / a))
+
+
+def onset_std(f: HypFit, term: Term) -> float | None:
+    """1σ of ``term``'s onset in the fit ``f``: the χ² profile's (``f.profile["std_s"]``,
+    :func:`profile_std`, which assumes white residuals), times √(coloured / white variance) of
+    the onset's estimate when ``f``'s noise model is coloured.
+
+    The onset is a file constant (:attr:`Hypothesis.onset_constant`), never differentiated; its
+    column is the central difference of the residual one sample either side (fitted parameters
+    held), joined to J: the covariance of :meth:`HypFit.coloured_cov` over [J, column] against the
+    white Fisher one. A constant's change from an onset moves the trajectory for the rest of the
+    record, a slow column, so under AR(1) noise of lag-1 ρ the white σ is too small by about
+    √((1 + ρ)/(1 − ρ)) as for a slow parameter; a sensor's step changes one sample, and there
+    the factor is ≈ 1. A blind chemostat's yield drop (AR(1) noise ρ 0.6–0.7 on two of its three
+    channels): onset 59 880 ± 36 s against the truth's 60 000 s, one sample of 120 s, before."""
+    white = f.profile.get("std_s")
+    name = term.hyp.onset_constant
+    if white is None or term.onset_s is None or name is None or not f.coloured:
+        return white
+    model = f.objective.model
+    dt = f.objective.recordings[0].dt_s
+    rows = []
+    try:
+        for v in (term.onset_s - dt, term.onset_s + dt):
+            model.set_constant(name, v)
+            rows.append(f.objective.residuals(f.theta)[0])
+    except (KeyError, SemidaeError, ValueError, FloatingPointError, np.linalg.LinAlgError, Infeasible):
+        return white
+    finally:
+        model.set_constant(name, term.onset_s)
+    col = ((rows[1] - rows[0]) / (2 * dt))[:, None]
+    J = np.column_stack([f.J, col])
+    K, P = J.shape
+    scale = max(1.0, f.chi2 / max(K - P, 1))
+    white_var = fisher_std(J, scale)[-1] ** 2
+    if not np.isfinite(white_var) or white_var <= 0:
+        return white
+    factor = float(np.sqrt(max(f.coloured_cov(J)[-1, -1], 0.0) / white_var))
+    return float(white * factor) if np.isfinite(factor) and factor > 0 else white
 
 
 # ------------------------------------------------------------------------------ screening

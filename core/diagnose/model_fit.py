@@ -563,17 +563,21 @@ def onset_std(f: HypFit, term: Term) -> float | None:
     name = term.hyp.onset_constant
     if white is None or term.onset_s is None or name is None or not f.coloured:
         return white
-    model = f.objective.model
-    dt = f.objective.recordings[0].dt_s
+    obj = f.objective
+    dt = obj.recordings[0].dt_s
     rows = []
+    # the objective's last simulation is reused by what reads trajectories at θ (visited ranges,
+    # extrapolation flags): it is put back as it was, with the onset
+    last = (getattr(obj, "last_theta", None), getattr(obj, "last_trajectories", None))
     try:
         for v in (term.onset_s - dt, term.onset_s + dt):
-            model.set_constant(name, v)
-            rows.append(f.objective.residuals(f.theta)[0])
+            obj.model.set_constant(name, v)
+            rows.append(obj.residuals(f.theta)[0])
     except (KeyError, SemidaeError, ValueError, FloatingPointError, np.linalg.LinAlgError, Infeasible):
         return white
     finally:
-        model.set_constant(name, term.onset_s)
+        obj.model.set_constant(name, term.onset_s)
+        obj.last_theta, obj.last_trajectories = last[0], (last[1] if last[1] is not None else [])
     col = ((rows[1] - rows[0]) / (2 * dt))[:, None]
     J = np.column_stack([f.J, col])
     K, P = J.shape

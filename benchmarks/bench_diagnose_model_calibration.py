@@ -224,8 +224,8 @@ def main(argv=None) -> int:
     fm = load_model(MODEL)
     t0 = time.perf_counter()
     rows = []
+    wanted = a.conditions or (QUICK_CONDITIONS if a.quick else None)
     for name, (rho, spk) in CONDITIONS.items():
-        wanted = a.conditions or (QUICK_CONDITIONS if a.quick else None)
         if a.no_null or (wanted and name not in wanted):
             continue
         row = runs(fm, name, rho, spk, n, peer)

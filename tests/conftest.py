@@ -83,8 +83,10 @@ def pytest_collection_modifyitems(config, items):
 def pytest_terminal_summary(terminalreporter):
     """The docker-compose deployments' figures (tests/deploy/conftest.py: on the tests' reports,
     so a pytest-xdist worker's reach the controller)."""
+    from tests.support.deploy import FIGURE_KEY
+
     lines = [value for reports in terminalreporter.stats.values() for r in reports
-             for key, value in getattr(r, "user_properties", ()) if key == "deploy figure"]
+             for key, value in getattr(r, "user_properties", ()) if key == FIGURE_KEY]
     if lines:
         terminalreporter.write_sep("-", "docker-compose deployments")
         for line in lines:

@@ -176,12 +176,17 @@ class HypFit:
         for coloured residuals instead, as the vehicle's fits have it
         (:func:`semidae.core.diagnose.noise.coloured_covariance`): white-noise σ of a slow
         quantity are too small by about √((1 + ρ)/(1 − ρ)) under AR(1) noise (2.4× at ρ = 0.7)."""
-        K, P = self.J.shape
-        scale = max(1.0, self.chi2 / max(K - P, 1))
-        sd = fisher_std(self.J, scale)
+        P = self.J.shape[1]
+        sd = fisher_std(self.J, self.variance_scale())
         if P and self.coloured:
             sd = np.where(np.isfinite(sd), np.sqrt(np.maximum(np.diag(self.coloured_cov(self.J)), 0.0)), np.nan)
         return {n: (float(v) if np.isfinite(v) else None) for n, v in zip(self.objective.parameter_names(), sd)}
+
+    def variance_scale(self, extra: int = 0) -> float:
+        """χ²/(K − P − extra), at least 1: the residual variance the white Fisher σ are inflated by
+        when it exceeds the noise's (``extra`` parameters beyond the fit's own)."""
+        K, P = self.J.shape
+        return max(1.0, self.chi2 / max(K - P - extra, 1))
 
     @property
     def coloured(self) -> bool:
@@ -541,9 +546,7 @@ def profile_std(profile: dict[float, float], x_best: float, best: HypFit) -> flo
     a = np.polyfit(x, y, 2)[0]
     if a <= 0:
         return None
-    K, P = best.J.shape
-    scale = max(1.0, best.chi2 / max(K - P, 1))
-    return float(np.sqrt(scale / a))
+    return float(np.sqrt(best.variance_scale() / a))
 
 
 def onset_std(f: HypFit, term: Term) -> float | None:
@@ -580,9 +583,7 @@ def onset_std(f: HypFit, term: Term) -> float | None:
         obj.last_theta, obj.last_trajectories = last[0], (last[1] if last[1] is not None else [])
     col = ((rows[1] - rows[0]) / (2 * dt))[:, None]
     J = np.column_stack([f.J, col])
-    K, P = J.shape
-    scale = max(1.0, f.chi2 / max(K - P, 1))
-    white_var = fisher_std(J, scale)[-1] ** 2
+    white_var = fisher_std(J, f.variance_scale(extra=1))[-1] ** 2
     if not np.isfinite(white_var) or white_var <= 0:
         return white
     factor = float(np.sqrt(max(f.coloured_cov(J)[-1, -1], 0.0) / white_var))

@@ -1,15 +1,15 @@
 """The deployment tests' figures (build time, time to healthy, each check) on their test reports.
 
 Each line :func:`tests.support.deploy.figure` records is attached to the next report of the test
-that recorded it (``user_properties``, key :data:`FIGURE_KEY`), so the figures reach the terminal
-summary (``tests/conftest.py``) from a pytest-xdist worker as from a single process."""
+that recorded it (``user_properties``, key :data:`tests.support.deploy.FIGURE_KEY`), so the
+figures reach the terminal summary (``tests/conftest.py``) from a pytest-xdist worker as from a
+single process."""
 from __future__ import annotations
-
-import sys
 
 import pytest
 
-FIGURE_KEY = "deploy figure"
+from tests.support import deploy
+
 _attached = 0  # FIGURES already attached to a report
 
 
@@ -17,7 +17,6 @@ _attached = 0  # FIGURES already attached to a report
 def pytest_runtest_makereport(item, call):
     global _attached
     outcome = yield
-    figures = getattr(sys.modules.get("tests.support.deploy"), "FIGURES", [])
     report = outcome.get_result()
-    report.user_properties.extend((FIGURE_KEY, line) for line in figures[_attached:])
-    _attached = len(figures)
+    report.user_properties.extend((deploy.FIGURE_KEY, line) for line in deploy.FIGURES[_attached:])
+    _attached = len(deploy.FIGURES)

@@ -30,6 +30,9 @@ JOB_TIMEOUT_S = 420.0
 BUILD_TIMEOUT_S = 1800.0
 #: figures printed in the terminal summary (tests/deploy/conftest.py) and as they are taken
 FIGURES: list[str] = []
+#: the key of the figures on the tests' reports (``user_properties``: tests/deploy/conftest.py puts
+#: them there, tests/conftest.py prints them in the terminal summary)
+FIGURE_KEY = "deploy figure"
 
 
 def figure(config, line: str) -> None:

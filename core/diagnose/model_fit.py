@@ -499,8 +499,10 @@ def fit_delay(setting: Setting, base: list[Term], hyp: Hypothesis, grid: Sequenc
             break
     best_d = min(fits, key=score)
     best = fits[best_d]
-    best.profile = {"delay_s": sorted(fits), "chi2": [score(d) for d in sorted(fits)],
-                    "std_s": profile_std({d: score(d) for d in fits}, best_d, best)}
+    white = profile_std({d: score(d) for d in fits}, best_d, best)
+    best.profile = {"delay_s": sorted(fits), "chi2": [score(d) for d in sorted(fits)], "std_s": white,
+                    "std_white_s": white}
+    best.profile["std_s"] = delay_std(setting, best, best.terms[-1])
     return best
 
 
@@ -581,13 +583,79 @@ def onset_std(f: HypFit, term: Term) -> float | None:
     finally:
         obj.model.set_constant(name, term.onset_s)
         obj.last_theta, obj.last_trajectories = last[0], (last[1] if last[1] is not None else [])
-    col = ((rows[1] - rows[0]) / (2 * dt))[:, None]
-    J = np.column_stack([f.J, col])
+    return white * coloured_factor(f, (rows[1] - rows[0]) / (2 * dt))
+
+
+def coloured_factor(f: HypFit, column: np.ndarray) -> float:
+    """√(coloured / white variance) of the least-squares estimate along ``column`` ((len(f.r),),
+    the residual's derivative by a profiled scalar, fitted parameters held) joined to ``f.J``:
+    what a σ from the χ² profile's curvature (white residuals) is multiplied by under ``f``'s
+    coloured noise model (:meth:`HypFit.coloured_cov`); 1 when it cannot be formed."""
+    J = np.column_stack([f.J, column])
     white_var = fisher_std(J, f.variance_scale(extra=1))[-1] ** 2
     if not np.isfinite(white_var) or white_var <= 0:
-        return white
+        return 1.0
     factor = float(np.sqrt(max(f.coloured_cov(J)[-1, -1], 0.0) / white_var))
-    return float(white * factor) if np.isfinite(factor) and factor > 0 else white
+    return factor if np.isfinite(factor) and factor > 0 else 1.0
+
+
+def delay_std(setting: Setting, f: HypFit, term: Term) -> float | None:
+    """1σ of ``term``'s profiled delay in the fit ``f``: the χ² profile's (``f.profile["std_white_s"]``,
+    :func:`profile_std`, white residuals), times :func:`coloured_factor` when ``f``'s noise model
+    is coloured (as :func:`onset_std` for an onset).
+
+    The delay's column, fitted parameters held, is taken on the model's side so that no reading's
+    noise enters it: a control's delay d, the residual's central difference with the control
+    delayed by d ± h (h = half a sample, at most d: u(t − d) is linear in d between samples); a
+    sensor's, −h′(t − d)/σ of the model's output h, the derivative of the recorded-side residual
+    (h(t − d) − y)/σ (:func:`recorded_residual`). A delay moves a response by its slope, a slow
+    column when the response is slow against the sample time, and under AR(1) noise of lag-1 ρ the
+    white σ is then too small by up to √((1 + ρ)/(1 − ρ))."""
+    white = f.profile.get("std_white_s", f.profile.get("std_s"))
+    if white is None or not term.delay_s or not f.coloured:
+        return white
+    dt = setting.recs[0].dt_s
+    try:
+        if term.hyp.kind == "sensor_delay":
+            col = _sensor_delay_column(f, term, dt)
+        else:
+            h = min(0.5 * dt, float(term.delay_s))
+            rows = []
+            for d in (term.delay_s - h, term.delay_s + h):
+                terms = [replace(t, delay_s=d) if t is term else t for t in f.terms]
+                rows.append(objective_for(setting, terms)[2].residuals(f.theta)[0])
+            col = (rows[1] - rows[0]) / (2 * h)
+    except (KeyError, SemidaeError, ValueError, FloatingPointError, np.linalg.LinAlgError, Infeasible):
+        return white
+    if col is None or len(col) != len(f.r):
+        return white
+    return white * coloured_factor(f, col)
+
+
+def _sensor_delay_column(f: HypFit, term: Term, dt_s: float) -> np.ndarray | None:
+    """(len(f.r),) −h′(t − d)/σ on the delayed sensor's rows (zero elsewhere, robust weights
+    applied): the recorded-side residual's derivative by the delay d (:func:`delay_std`)."""
+    if f.recorded is None:
+        return None
+    c = channel_column(f.fm.model, term.hyp.target)
+    r = data_residual(f)
+    col = np.zeros(len(f.r))
+    d, pos = float(term.delay_s), 0
+    for rec, orig in zip(f.objective.recordings, f.recorded):
+        for ch in sorted(rec.observed):
+            n = len(rec.observed[ch])
+            if ch == c:
+                t = rec.t0_s + rec.dt_s * np.arange(n)
+                sig = f.objective.sigma[ch]
+                h = rec.observed[ch] + sig * r[pos:pos + n]  # the model's output at the samples
+                ok = np.isfinite(h)
+                slope = (np.interp(t - d + 0.5 * dt_s, t[ok], h[ok]) - np.interp(t - d - 0.5 * dt_s, t[ok], h[ok])) / dt_s
+                col[pos:pos + n] = np.where(np.isfinite(orig.observed[ch]), -slope / sig, 0.0)
+            pos += n
+    w = f.objective.row_weight
+    if w is not None:
+        col[:f.n_data] *= w
+    return col
 
 
 # ------------------------------------------------------------------------------ screening

@@ -1,4 +1,4 @@
-"""A delay's σ under coloured noise (``model_fit.delay_std``).
+"""A delay's σ under coloured noise (``model_fit.profiled_std``).
 
 A delay is profiled, not differentiated: its σ comes from the curvature of its χ² profile, which
 assumes white residuals (the onset's had the same defect: ``test_diagnose_onset_sigma.py``). A
@@ -21,7 +21,7 @@ import pytest
 from semidae.core.data.model_truth import random_steps, recording
 from semidae.core.diagnose import hypotheses as hy
 from semidae.core.diagnose.model_diagnosis import diagnose_model
-from semidae.core.diagnose.model_fit import Setting, Term, _sensor_delay_column, fit_terms, recorded_residual
+from semidae.core.diagnose.model_fit import Setting, Term, _sensor_delay_column, fit_terms, profiled_std, recorded_residual
 from semidae.core.learning.train import recorded_from
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
@@ -59,13 +59,17 @@ def test_a_control_delay_sigma_under_ar1_noise_is_the_coloured_one(heater, seed)
     delay = rep["explanation"][0]["parameters"]["delay_s"]
     final = rep["_internal"]["final"]
     white = final.profile["std_white_s"]
-    assert white and delay["std"] == final.profile["std_s"], (white, delay)
+    assert white and delay["std"], (white, delay)
     # a column constant over the record would give √((1 + ρ)/(1 − ρ)) = 2.38; the delay's decays
     # with the heater's time constant (100 samples) after each step (every 30), so near it;
     # below 1.3 the correction is missing (without it the factor is 1)
     factor = delay["std"] / white
     assert 1.3 < factor < 1.1 * np.sqrt((1 + RHO) / (1 - RHO)), (factor, delay, white)
     assert abs(delay["value"] - DELAY_S) <= 3 * delay["std"], delay
+    # a fit whose profile is another term's (a joint fit, a refit) gives the linearised σ: the
+    # Fisher σ of the same column, the profile's curvature to first order
+    untagged = replace(final, profile={k: v for k, v in final.profile.items() if k != "term"})
+    assert profiled_std(untagged, final.terms[-1]) == pytest.approx(delay["std"], rel=0.1)
 
 
 def test_a_sensor_delays_column_is_the_derivative_of_the_recorded_side_residual(heater):

@@ -1,4 +1,4 @@
-"""The onset's σ under coloured noise (``model_fit.onset_std``).
+"""The onset's σ under coloured noise (``model_fit.profiled_std``).
 
 An onset is profiled, not differentiated: its σ comes from the curvature of its χ² profile,
 which assumes white residuals. A constant's change from an onset moves the trajectory for the
@@ -13,6 +13,7 @@ t = 2000 s, the sensor noise AR(1) with ρ = 0.7.
 from __future__ import annotations
 
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -20,6 +21,7 @@ import pytest
 
 from semidae.core.data.model_truth import random_steps, recording
 from semidae.core.diagnose.model_diagnosis import diagnose_model
+from semidae.core.diagnose.model_fit import profiled_std
 from semidae.core.models import model_edit as me
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
@@ -46,7 +48,7 @@ def test_an_onset_sigma_under_ar1_noise_is_the_coloured_one(built):
     assert [e["effect"] for e in rep["explanation"]] == ["constant:h"], rep["selection_path"][:12]
     onset = rep["explanation"][0]["parameters"]["onset_s"]
     final = rep["_internal"]["final"]
-    white = final.profile["std_s"]
+    white = final.profile["std_white_s"]
     assert white and onset["std"], (white, onset)
     # the factor of a slow column under AR(1) ρ = 0.7 is at most √((1 + ρ)/(1 − ρ)) = 2.38 (a
     # column constant over the record); the step's column decays with the heater's time constant
@@ -54,3 +56,7 @@ def test_an_onset_sigma_under_ar1_noise_is_the_coloured_one(built):
     factor = onset["std"] / white
     assert 1.3 < factor < 1.1 * np.sqrt((1 + RHO) / (1 - RHO)), (factor, onset, white)
     assert abs(onset["value"] - 2000.0) <= 3 * onset["std"], onset
+    # a fit whose profile is another term's (a joint fit, a refit) gives the linearised σ: the
+    # Fisher σ of the same column, the profile's curvature to first order
+    untagged = replace(final, profile={k: v for k, v in final.profile.items() if k != "term"})
+    assert profiled_std(untagged, final.terms[-1]) == pytest.approx(onset["std"], rel=0.1)

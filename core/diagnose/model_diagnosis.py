@@ -249,8 +249,8 @@ def _refine_onset(setting: Setting, term: Term, grid: list[float], start: HypFit
     best = fits[o_best]
     from semidae.core.diagnose.model_fit import profile_std
 
-    best.profile = {"onset_s": sorted(fits), "chi2": [fits[o].chi2 for o in sorted(fits)],
-                    "std_s": profile_std({o: f.chi2 for o, f in fits.items()}, o_best, best)}
+    best.profile = {"term": term.hyp.id, "onset_s": sorted(fits), "chi2": [fits[o].chi2 for o in sorted(fits)],
+                    "std_white_s": profile_std({o: f.chi2 for o, f in fits.items()}, o_best, best)}
     return best
 
 

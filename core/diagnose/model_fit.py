@@ -499,10 +499,8 @@ def fit_delay(setting: Setting, base: list[Term], hyp: Hypothesis, grid: Sequenc
             break
     best_d = min(fits, key=score)
     best = fits[best_d]
-    white = profile_std({d: score(d) for d in fits}, best_d, best)
-    best.profile = {"delay_s": sorted(fits), "chi2": [score(d) for d in sorted(fits)], "std_s": white,
-                    "std_white_s": white}
-    best.profile["std_s"] = delay_std(setting, best, best.terms[-1])
+    best.profile = {"term": hyp.id, "delay_s": sorted(fits), "chi2": [score(d) for d in sorted(fits)],
+                    "std_white_s": profile_std({d: score(d) for d in fits}, best_d, best)}
     return best
 
 
@@ -551,39 +549,85 @@ def profile_std(profile: dict[float, float], x_best: float, best: HypFit) -> flo
     return float(np.sqrt(best.variance_scale() / a))
 
 
-def onset_std(f: HypFit, term: Term) -> float | None:
-    """1σ of ``term``'s onset in the fit ``f``: the χ² profile's (``f.profile["std_s"]``,
-    :func:`profile_std`, which assumes white residuals), times √(coloured / white variance) of
-    the onset's estimate when ``f``'s noise model is coloured.
+def profiled_std(f: HypFit, term: Term, setting: Setting | None = None) -> float | None:
+    """1σ (s) of ``term``'s profiled scalar in the fit ``f``, its onset or its delay; None when
+    neither can be given.
 
-    The onset is a file constant (:attr:`Hypothesis.onset_constant`), never differentiated; its
-    column is the central difference of the residual one sample either side (fitted parameters
-    held), joined to J: the covariance of :meth:`HypFit.coloured_cov` over [J, column] against the
-    white Fisher one. A constant's change from an onset moves the trajectory for the rest of the
-    record, a slow column, so under AR(1) noise of lag-1 ρ the white σ is too small by about
-    √((1 + ρ)/(1 − ρ)) as for a slow parameter; a sensor's step changes one sample, and there
-    the factor is ≈ 1. A blind chemostat's yield drop (AR(1) noise ρ 0.6–0.7 on two of its three
-    channels): onset 59 880 ± 36 s against the truth's 60 000 s, one sample of 120 s, before."""
-    white = f.profile.get("std_s")
-    name = term.hyp.onset_constant
-    if white is None or term.onset_s is None or name is None or not f.coloured:
+    Onsets and delays are profiled, not differentiated. The white σ is the curvature of the
+    term's own χ² profile (``f.profile["std_white_s"]`` when ``f.profile["term"]`` is the term,
+    :func:`profile_std`); in a fit whose profile is another term's (a joint fit, a refit) it is the
+    Fisher σ of the scalar's column joined to J (the same quantity, linearised). Under a coloured
+    noise model it is multiplied by :func:`coloured_factor` of that column, the output-error
+    correction the fitted parameters get (:meth:`HypFit.std`). The column, fitted parameters held
+    (:func:`profiled_column`): a constant's change from an onset moves the trajectory for the rest
+    of the record, a slow column, so under AR(1) noise of lag-1 ρ the white σ is too small by about
+    √((1 + ρ)/(1 − ρ)) as for a slow parameter (a sensor's step changes one sample, factor ≈ 1); a
+    delay moves a response by its slope, slow when the response is slow against the sample time.
+    A blind chemostat's yield drop (AR(1) noise ρ 0.6–0.7 on two of its three channels): onset
+    59 880 ± 36 s against the truth's 60 000 s, one sample of 120 s, before."""
+    own = f.profile.get("term") == term.hyp.id
+    white = f.profile.get("std_white_s") if own else None
+    if own and (white is None or not f.coloured):
         return white
+    col = profiled_column(f, term, setting or f.profile.get("_setting"))
+    if col is None:
+        return white
+    if not own:
+        white = fisher_std(np.column_stack([f.J, col]), f.variance_scale(extra=1))[-1]
+        if white is None or not np.isfinite(white):
+            return None
+        white = float(white)
+    return white * coloured_factor(f, col) if f.coloured else white
+
+
+def profiled_column(f: HypFit, term: Term, setting: Setting | None) -> np.ndarray | None:
+    """(len(f.r),) the residual's derivative by ``term``'s onset or delay, fitted parameters held;
+    None when it cannot be formed (no onset or delay, no ``setting`` for a control's delay, a
+    simulation that fails).
+
+    Taken on the model's side so that no reading's noise enters it. An onset is a file constant
+    (:attr:`Hypothesis.onset_constant`): the residual's central difference one sample either side.
+    A control's delay d: the residual's central difference with the control delayed by d ± h
+    (h = half a sample, at most d: u(t − d) is linear in d between samples). A sensor's delay:
+    −h′(t − d)/σ of the model's output h, the derivative of the residual against the readings as
+    recorded (:func:`recorded_residual`), :func:`_sensor_delay_column`."""
     obj = f.objective
     dt = obj.recordings[0].dt_s
-    rows = []
-    # the objective's last simulation is reused by what reads trajectories at θ (visited ranges,
-    # extrapolation flags): it is put back as it was, with the onset
-    last = (getattr(obj, "last_theta", None), getattr(obj, "last_trajectories", None))
     try:
-        for v in (term.onset_s - dt, term.onset_s + dt):
+        if term.onset_s is not None and term.hyp.onset_constant is not None:
+            return _onset_column(f, term, dt)
+        if not term.delay_s:
+            return None
+        if term.hyp.kind == "sensor_delay":
+            return _sensor_delay_column(f, term, dt)
+        if setting is None:
+            return None
+        h = min(0.5 * dt, float(term.delay_s))
+        rows = []
+        for d in (term.delay_s - h, term.delay_s + h):
+            terms = [replace(t, delay_s=d) if t is term else t for t in f.terms]
+            rows.append(objective_for(setting, terms)[2].residuals(f.theta)[0])
+    except (KeyError, SemidaeError, ValueError, FloatingPointError, np.linalg.LinAlgError, Infeasible):
+        return None
+    col = (rows[1] - rows[0]) / (2 * h)
+    return col if len(col) == len(f.r) else None
+
+
+def _onset_column(f: HypFit, term: Term, dt_s: float) -> np.ndarray:
+    """(len(f.r),) the residual's central difference by ``term``'s onset, one sample either side
+    (:func:`profiled_column`). The objective's last simulation is reused by what reads
+    trajectories at θ (visited ranges, extrapolation flags): it is put back as it was."""
+    obj, name = f.objective, term.hyp.onset_constant
+    last = (getattr(obj, "last_theta", None), getattr(obj, "last_trajectories", None))
+    rows = []
+    try:
+        for v in (term.onset_s - dt_s, term.onset_s + dt_s):
             obj.model.set_constant(name, v)
             rows.append(obj.residuals(f.theta)[0])
-    except (KeyError, SemidaeError, ValueError, FloatingPointError, np.linalg.LinAlgError, Infeasible):
-        return white
     finally:
         obj.model.set_constant(name, term.onset_s)
         obj.last_theta, obj.last_trajectories = last[0], (last[1] if last[1] is not None else [])
-    return white * coloured_factor(f, (rows[1] - rows[0]) / (2 * dt))
+    return (rows[1] - rows[0]) / (2 * dt_s)
 
 
 def coloured_factor(f: HypFit, column: np.ndarray) -> float:
@@ -599,42 +643,9 @@ def coloured_factor(f: HypFit, column: np.ndarray) -> float:
     return factor if np.isfinite(factor) and factor > 0 else 1.0
 
 
-def delay_std(setting: Setting, f: HypFit, term: Term) -> float | None:
-    """1σ of ``term``'s profiled delay in the fit ``f``: the χ² profile's (``f.profile["std_white_s"]``,
-    :func:`profile_std`, white residuals), times :func:`coloured_factor` when ``f``'s noise model
-    is coloured (as :func:`onset_std` for an onset).
-
-    The delay's column, fitted parameters held, is taken on the model's side so that no reading's
-    noise enters it: a control's delay d, the residual's central difference with the control
-    delayed by d ± h (h = half a sample, at most d: u(t − d) is linear in d between samples); a
-    sensor's, −h′(t − d)/σ of the model's output h, the derivative of the recorded-side residual
-    (h(t − d) − y)/σ (:func:`recorded_residual`). A delay moves a response by its slope, a slow
-    column when the response is slow against the sample time, and under AR(1) noise of lag-1 ρ the
-    white σ is then too small by up to √((1 + ρ)/(1 − ρ))."""
-    white = f.profile.get("std_white_s", f.profile.get("std_s"))
-    if white is None or not term.delay_s or not f.coloured:
-        return white
-    dt = setting.recs[0].dt_s
-    try:
-        if term.hyp.kind == "sensor_delay":
-            col = _sensor_delay_column(f, term, dt)
-        else:
-            h = min(0.5 * dt, float(term.delay_s))
-            rows = []
-            for d in (term.delay_s - h, term.delay_s + h):
-                terms = [replace(t, delay_s=d) if t is term else t for t in f.terms]
-                rows.append(objective_for(setting, terms)[2].residuals(f.theta)[0])
-            col = (rows[1] - rows[0]) / (2 * h)
-    except (KeyError, SemidaeError, ValueError, FloatingPointError, np.linalg.LinAlgError, Infeasible):
-        return white
-    if col is None or len(col) != len(f.r):
-        return white
-    return white * coloured_factor(f, col)
-
-
 def _sensor_delay_column(f: HypFit, term: Term, dt_s: float) -> np.ndarray | None:
     """(len(f.r),) −h′(t − d)/σ on the delayed sensor's rows (zero elsewhere, robust weights
-    applied): the recorded-side residual's derivative by the delay d (:func:`delay_std`)."""
+    applied): the recorded-side residual's derivative by the delay d (:func:`profiled_column`)."""
     if f.recorded is None:
         return None
     c = channel_column(f.fm.model, term.hyp.target)

@@ -12,7 +12,7 @@ import numpy as np
 from semidae.core.diagnose import chi2
 
 from semidae.core.diagnose.labels import file_parameter_label
-from semidae.core.diagnose.model_fit import HypFit, Term, delta_bic, onset_std, residual_blocks
+from semidae.core.diagnose.model_fit import HypFit, Term, delta_bic, profiled_std, residual_blocks
 from semidae.core.learning.train import Recorded
 from semidae.core.learning.training_run import trained_model_file
 from semidae.core.models.model_file import unit_scale, validate_model_file
@@ -30,9 +30,9 @@ def _param_entry(f: HypFit, term: Term) -> dict:
             if sd is None:
                 params[p.name]["note"] = "not identified by these recordings"
     if term.onset_s is not None:
-        params["onset_s"] = {"value": float(term.onset_s), "std": onset_std(f, term), "unit": "s"}
+        params["onset_s"] = {"value": float(term.onset_s), "std": profiled_std(f, term), "unit": "s"}
     if term.delay_s is not None:
-        params["delay_s"] = {"value": float(term.delay_s), "std": f.profile.get("std_s"), "unit": "s"}
+        params["delay_s"] = {"value": float(term.delay_s), "std": profiled_std(f, term), "unit": "s"}
     for name, entry in params.items():
         const = f.spec.constants.get(name)
         entry["label"] = file_parameter_label(name, term.hyp.kind, term.hyp.target,

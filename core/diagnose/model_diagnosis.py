@@ -219,12 +219,13 @@ def _calibrated_std(f: HypFit, calibrate: Sequence[str]) -> dict:
 
 
 # ------------------------------------------------------------------------------ selection
-def _refine_onset(setting: Setting, term: Term, grid: list[float], start: HypFit, base: list[Term]) -> HypFit | None:
-    """The onset located by bisection around the screened grid point: the fit at o and o ± step,
-    the best kept, the step halved, down to one sample (each trial a fit through the dynamics);
-    1σ from the χ² profile's curvature at the end."""
+def _refine_onset(setting: Setting, term: Term, grid: list[float], start: HypFit, base: list[Term],
+                  step_s: float | None = None) -> HypFit | None:
+    """The onset located by bisection around the screened grid point: the fit at o and o ± step
+    (``step_s``, default half the grid's spacing), the best kept, the step halved, down to one
+    sample (each trial a fit through the dynamics); 1σ from the χ² profile's curvature at the end."""
     dt = setting.recs[0].dt_s
-    step = 0.5 * ((grid[1] - grid[0]) if len(grid) > 1 else dt)
+    step = step_s if step_s is not None else 0.5 * ((grid[1] - grid[0]) if len(grid) > 1 else dt)
     fits: dict[float, HypFit] = {}
 
     def at(o: float) -> HypFit | None:
@@ -469,7 +470,7 @@ def select(setting: Setting, nominal: HypFit, hyps, scores, grid, *, n_fit: int 
             best = _swapped(setting, best, before, _last_term(joint), row, path, max_effects, min_dbic)
             if best is before:
                 break
-    return singles, reprofiled_delays(setting, best, path), path
+    return singles, reprofiled_onsets(setting, reprofiled_delays(setting, best, path), path), path
 
 
 #: the steps (in samples) around a selected delay that :func:`reprofiled_delays` fits again
@@ -498,6 +499,34 @@ def reprofiled_delays(setting: Setting, best: HypFit, path: list[dict]) -> HypFi
         new_s = None if g is None else float(_last_term(g).delay_s)
         path.append({"step": "delay again", "candidate": t.hyp.id, "delay_s_before": float(t.delay_s),
                      "delay_s": new_s, "delta_bic": d, "accepted": bool(d is not None and d > 0)})
+        if d is not None and d > 0:
+            best = g
+    return best
+
+
+#: the first bisection step (in samples) of an onset located again by :func:`reprofiled_onsets`
+REPROFILE_ONSET_STEP = 4
+
+
+def reprofiled_onsets(setting: Setting, best: HypFit, path: list[dict]) -> HypFit:
+    """Each onset of the selection located again with the selection's other terms in place, as
+    :func:`reprofiled_delays` does for delays: an onset is no LM parameter, and one located alone
+    was located against the record of the effects selected after it. Bisection from
+    :data:`REPROFILE_ONSET_STEP` samples either side of its value (:func:`_refine_onset`, so up to
+    7 samples away); the result replaces the selection when its BIC is lower. One row per onset in
+    ``path`` (step ``"onset again"``)."""
+    if len(best.terms) < 2:
+        return best
+    dt = setting.recs[0].dt_s
+    K = setting.K
+    for hid in [t.hyp.id for t in best.terms if t.onset_s is not None]:
+        t = next(u for u in best.terms if u.hyp.id == hid)
+        others = [u for u in best.terms if u.hyp.id != hid]
+        g = _refine_onset(setting, t, [], best, others, step_s=REPROFILE_ONSET_STEP * dt)
+        d = None if g is None else delta_bic(best, g, K)
+        new_s = None if g is None else float(_last_term(g).onset_s)
+        path.append({"step": "onset again", "candidate": t.hyp.id, "onset_s_before": float(t.onset_s),
+                     "onset_s": new_s, "delta_bic": d, "accepted": bool(d is not None and d > 0)})
         if d is not None and d > 0:
             best = g
     return best

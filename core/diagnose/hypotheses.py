@@ -36,6 +36,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
+from semidae.core.flayer.simulate import held_controls
 from semidae.core.models import model_edit as me
 from semidae.core.models.model_file import ModelFile, VariableSpec, validate_model_file
 
@@ -498,7 +499,12 @@ def delayed(rec, h: Hypothesis, delay_s: float, model, past_end: str = "hold") -
         k = [v.name for v in model.variables[2]].index(h.target)
         u = rec.u.copy()
         u[:, k] = np.interp(t - delay_s, t, u[:, k])
-        return replace(rec, controls=u)
+        m = within_steps(delay_s / rec.dt_s)
+        if m == 1:
+            return replace(rec, controls=u)
+        fine = held_controls(rec.u, m)
+        fine[:, k] = held_average(rec.u[:, k], rec.dt_s, rec.dt_s / m, delay_s)
+        return replace(rec, controls=u, controls_within=fine)
     col = channel_column(model, h.target)
     if col not in rec.observed:
         return rec
@@ -512,6 +518,44 @@ def delayed(rec, h: Hypothesis, delay_s: float, model, past_end: str = "hold") -
     if past_end == "missing" and m.any():
         obs[col] = np.where(t + delay_s > t[m][-1] + 1e-9 * rec.dt_s, np.nan, obs[col])
     return replace(rec, observed=obs)
+
+
+#: the finest grid within a sample a fractional control delay is simulated on (:func:`within_steps`)
+MAX_WITHIN = 4
+
+
+def within_steps(samples: float) -> int:
+    """Steps per sample interval a control delayed by ``samples`` sample times is simulated with:
+    1 for a whole number (the delayed command switches on samples), else the smallest m ≤
+    :data:`MAX_WITHIN` on whose grid it switches (2 for a half sample), else :data:`MAX_WITHIN`.
+
+    A command held over each interval (zero-order hold) and delayed by a fraction of a sample
+    switches inside an interval; held at its interval average it has the right impulse but not the
+    right timing. A voice-coil stage's amplifier 2.5 samples late (4 µm noise on ±17 mm): the
+    interval averages left 11 σ RMS on the position at the best delay, and a mass change, an
+    inductance and two networks were named beside the delay."""
+    frac = samples - np.floor(samples)
+    for m in range(1, MAX_WITHIN + 1):
+        if abs(frac * m - round(frac * m)) < 1e-6 * m:
+            return m
+    return MAX_WITHIN
+
+
+def held_average(u: np.ndarray, dt_s: float, step_s: float, delay_s: float) -> np.ndarray:
+    """(N·m + 1,) a zero-order-hold command (u (N+1,): row k held over [t_k, t_k + dt)) delayed by
+    ``delay_s``, averaged over each step of ``step_s`` = dt/m: row j is the mean of u(τ − d) over
+    [τ_j, τ_j + step); the first row is held before the record, the last after it (as
+    ``np.interp``). Exact where d is a whole number of steps; m = 1 gives u at t_k − d linearly
+    interpolated."""
+    n = len(u) - 1
+    m = int(round(dt_s / step_s))
+    # the integral U of the held command at the sample times, extended linearly past both ends
+    pad = delay_s + 2 * dt_s
+    knots = np.concatenate([[-pad], dt_s * np.arange(n + 1), [n * dt_s + pad]])
+    U = np.concatenate([[0.0], dt_s * np.cumsum(u[:-1])])
+    U = np.concatenate([[-pad * u[0]], U, [U[-1] + pad * u[-1]]])
+    tau = step_s * np.arange(n * m + 1) - delay_s
+    return (np.interp(tau + step_s, knots, U) - np.interp(tau, knots, U)) / step_s
 
 
 def delay_grid(dt_s: float) -> tuple[float, ...]:

@@ -27,7 +27,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from semidae.core.diagnose.hypotheses import Hypothesis, channel_column, delayed
+from semidae.core.diagnose.hypotheses import MAX_WITHIN, Hypothesis, channel_column, delayed
 from semidae.core.diagnose.noise import coloured_covariance
 from semidae.core.diagnose.regression import fisher_std, nuisance_basis, projected_gain
 from semidae.core.learning.train import (Infeasible, Objective, Recorded, feasible_residuals, levenberg_marquardt,
@@ -489,14 +489,31 @@ def fit_delay(setting: Setting, base: list[Term], hyp: Hypothesis, grid: Sequenc
             break
     if not fits:
         return None
-    for _ in range(REFINE_DELAY_STEPS):
-        d = refined_delay({x: score(x) for x in fits}, setting.recs[0].dt_s)
-        if d is None:
-            break
-        n = len(fits)
-        fit([d])
-        if len(fits) == n:
-            break
+    dt = setting.recs[0].dt_s
+
+    def refine():
+        for _ in range(REFINE_DELAY_STEPS):
+            d = refined_delay({x: score(x) for x in fits}, dt)
+            if d is None:
+                break
+            n = len(fits)
+            fit([d])
+            if len(fits) == n:
+                break
+
+    refine()
+    if hyp.kind == "control_delay" and fits:
+        # the profile of a delayed command has kinks where its switches cross the simulation's grid
+        # within a sample (:func:`hypotheses.within_steps`); a parabola does not converge onto a
+        # minimum at a kink (a drive exactly 2 samples late: 2.04 after three steps, χ² 1469
+        # against 777 at 2 samples, K = 802), so the grid points either side are fitted and the
+        # parabola resumed between them
+        q = dt / MAX_WITHIN
+        b = min(fits, key=score)
+        near = [v for v in (np.floor(b / q + 1e-9) * q, np.ceil(b / q - 1e-9) * q) if v > 0]
+        if any(min(abs(v - x) for x in fits) > 0.01 * dt for v in near):
+            fit([v for v in near if min(abs(v - x) for x in fits) > 0.01 * dt])
+            refine()
     best_d = min(fits, key=score)
     best = fits[best_d]
     best.profile = {"term": hyp.id, "delay_s": sorted(fits), "chi2": [score(d) for d in sorted(fits)],
@@ -850,6 +867,4 @@ def sample_onset_profiles(setting: Setting, nominal: HypFit, hyps: Sequence[Hypo
 
 def truncated(rec: Recorded, n: int) -> Recorded:
     """The first ``n`` samples of a recording."""
-    return replace(rec, observed={c: v[:n] for c, v in rec.observed.items()},
-                   controls=None if rec.controls is None else rec.controls[:n],
-                   alpha_rad=None if rec.alpha_rad is None else rec.alpha_rad[:n])
+    return rec.rows(0, n - 1)

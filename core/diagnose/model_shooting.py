@@ -42,10 +42,7 @@ def segments(rec: Recorded, n: int = SEGMENTS, min_len: int = MIN_SEGMENT) -> li
     edges = np.linspace(0, N, m + 1).round().astype(int)
     out = []
     for k, (a, b) in enumerate(zip(edges[:-1], edges[1:])):
-        seg = replace(rec, name=f"{rec.name}#{k}", t0_s=rec.t0_s + a * rec.dt_s,
-                      alpha_rad=None if rec.alpha_rad is None else rec.alpha_rad[a:b + 1],
-                      observed={c: x[a:b + 1] for c, x in rec.observed.items()},
-                      controls=None if rec.controls is None else rec.controls[a:b + 1])
+        seg = replace(rec.rows(a, b), name=f"{rec.name}#{k}")
         out.append((int(a), seg))
     return out
 

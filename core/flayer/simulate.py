@@ -214,11 +214,11 @@ def simulate(
     if isinstance(m_sub, bool) or not isinstance(m_sub, (int, np.integer)) or m_sub < 1:
         raise ValueError(f"substeps must be a positive integer, got {m_sub!r}")
     if m_sub > 1:
-        fine = simulate(model, _held(controls, m_sub), y0, t0=t0, h=h / m_sub, stages=stages, form=form,
+        fine = simulate(model, held_controls(controls, m_sub), y0, t0=t0, h=h / m_sub, stages=stages, form=form,
                         z0_guess=z0_guess, parameters=parameters, initial_state_parameters=initial_state_parameters,
                         sensitivity_mode=sensitivity_mode, newton=newton, progress=progress, backend=backend,
                         substeps=1)
-        return _at_samples(fine, m_sub)
+        return at_samples(fine, m_sub)
     form = form or model.index1_form
     if form not in model.forms():
         raise ValueError(f"form {form!r} not offered by model {model.name!r}; offers {model.forms()}")
@@ -284,7 +284,7 @@ def simulate(
     return finish(counters.as_dict())
 
 
-def _held(controls, m: int) -> np.ndarray:
+def held_controls(controls, m: int) -> np.ndarray:
     """Controls (…, N+1, n_u) (or (N+1,)) on the grid refined m times: row k repeated m times, the
     last row once, so that row k·m + j (j < m) is row k — the zero-order hold made explicit."""
     u = np.asarray(controls, dtype=float)
@@ -293,7 +293,7 @@ def _held(controls, m: int) -> np.ndarray:
     return np.take(np.repeat(u, m, axis=axis), np.arange((n1 - 1) * m + 1), axis=axis)
 
 
-def _at_samples(tr: Trajectory, m: int) -> Trajectory:
+def at_samples(tr: Trajectory, m: int) -> Trajectory:
     """The samples 0, m, 2m, … of a trajectory simulated on a grid refined m times."""
     def pick(a):
         return None if a is None else a[:, ::m]

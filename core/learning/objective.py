@@ -27,10 +27,11 @@ from semidae.core.kernels.symbolic import SymbolicDAE
 
 def simulation_groups(recordings: Sequence) -> list[list[int]]:
     """Indices of the recordings that can share one batched simulation: same number of steps and
-    same step (to 1e-12 s), in order of first appearance."""
+    same step (to 1e-12 s) and the same grid of controls within a step (``within``, a fractional
+    control delay's), in order of first appearance."""
     groups: dict[tuple, list[int]] = {}
     for i, r in enumerate(recordings):
-        groups.setdefault((r.n_steps, round(r.dt_s, 12)), []).append(i)
+        groups.setdefault((r.n_steps, round(r.dt_s, 12), getattr(r, "within", 1)), []).append(i)
     return list(groups.values())
 
 

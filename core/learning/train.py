@@ -18,7 +18,7 @@ validation recordings (or on the training ones without validation).
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Callable, Sequence
 
 import numpy as np
@@ -26,7 +26,7 @@ import numpy as np
 from semidae.core.numerics.dae import DEG, ParameterSelection, SemidaeError
 from semidae.core.models.setup import Setup
 from semidae.core.numerics.radau import NewtonSettings
-from semidae.core.flayer.simulate import simulate
+from semidae.core.flayer.simulate import at_samples, simulate
 from semidae.core.common.progress import Progress
 from semidae.core.kernels.symbolic import SymbolicDAE
 from semidae.core.models.reentry import SENSOR_SIGMA
@@ -52,6 +52,12 @@ class Recorded:
     alpha_rad: np.ndarray | None
     observed: dict[str, np.ndarray]
     controls: np.ndarray | None = None
+    #: the controls within each sample interval, SI, (N·m + 1, n_u) with m = :attr:`within`: the
+    #: zero-order hold on the grid refined m times, row k·m + j held over the j-th m-th of interval
+    #: k, for a control that switches between samples (a fractional control delay,
+    #: :func:`semidae.core.diagnose.hypotheses.delayed`); the simulation then steps on that grid.
+    #: None: row k of :attr:`u` held over interval k.
+    controls_within: np.ndarray | None = None
 
     @property
     def u(self) -> np.ndarray:
@@ -61,6 +67,23 @@ class Recorded:
     @property
     def n_steps(self) -> int:
         return len(self.u) - 1
+
+    @property
+    def within(self) -> int:
+        """The refinement m of :attr:`controls_within` (1 without it)."""
+        if self.controls_within is None:
+            return 1
+        return (len(self.controls_within) - 1) // max(self.n_steps, 1)
+
+    def rows(self, a: int, b: int) -> "Recorded":
+        """Samples a … b (inclusive) of the recording, from time t0 + a·dt."""
+        m = self.within
+        return replace(self, t0_s=self.t0_s + a * self.dt_s,
+                       alpha_rad=None if self.alpha_rad is None else self.alpha_rad[a:b + 1],
+                       observed={c: x[a:b + 1] for c, x in self.observed.items()},
+                       controls=None if self.controls is None else self.controls[a:b + 1],
+                       controls_within=None if self.controls_within is None
+                       else self.controls_within[a * m:b * m + 1])
 
     def present(self, channel: str) -> np.ndarray | None:
         """(N+1,) bool: where ``channel`` was sampled; None when every sample is present."""
@@ -256,9 +279,10 @@ class Objective(RecordingsObjective):
         n_init_each = len(self.initial_states)
         for idx in self._groups:
             recs = [self.recordings[i] for i in idx]
-            u = np.stack([r.u for r in recs])
+            m = recs[0].within  # a group shares it (simulation_groups)
+            u = np.stack([r.u if m == 1 else r.controls_within for r in recs])
             z0 = getattr(self.setup, "z0_guess", None)
-            tr = simulate(self.model, u, y0s[idx], t0=np.array([r.t0_s for r in recs]), h=recs[0].dt_s,
+            tr = simulate(self.model, u, y0s[idx], t0=np.array([r.t0_s for r in recs]), h=recs[0].dt_s / m,
                           stages=self.setup.stages, form=self.setup.form,
                           z0_guess=(np.broadcast_to(z0, (len(idx), self.model.n_z)) if self.model.n_z and z0 is not None
                                     and np.size(z0) == self.model.n_z else None),
@@ -266,6 +290,8 @@ class Objective(RecordingsObjective):
                           initial_state_parameters=self.initial_states if jacobian else (),
                           sensitivity_mode=self.sensitivity_mode,
                           newton=NewtonSettings(rtol=self.newton_tolerance, atol=self.newton_tolerance))
+            if m > 1:
+                tr = at_samples(tr, m)
             self.last_trajectories.append((idx, tr))
             for b, i in enumerate(idx):
                 r = self.recordings[i]

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from dataclasses import replace
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -25,7 +26,8 @@ from semidae.core.learning.train import Recorded
 SUPPORT = Path(__file__).parent / "support"
 
 
-@pytest.mark.parametrize("samples, m", [(0.0, 1), (3.0, 1), (0.5, 2), (2.5, 2), (0.25, 4), (1.75, 4), (0.37, 4)])
+@pytest.mark.parametrize("samples, m", [(0.0, 1), (3.0, 1), (0.5, 2), (2.5, 2), (0.25, 4), (1.75, 4), (0.37, 4),
+                                        (1 / 3, 4)])
 def test_the_grid_within_a_sample_is_the_one_the_delayed_command_switches_on(samples, m):
     assert hy.within_steps(samples) == m
 
@@ -45,6 +47,24 @@ def test_the_held_average_is_the_mean_of_the_delayed_command_over_each_step(samp
     t = dt * np.arange(len(u))
     np.testing.assert_allclose(hy.held_average(u, dt, dt, samples * dt), np.interp(t - samples * dt, t, u),
                                atol=1e-12)
+
+
+def test_two_delayed_controls_keep_each_ones_grid():
+    """Two controls delayed by 0.5 and 0.25 samples: the second delay refines the first one's
+    grid (2 → 4 steps per sample) and each column is its own delayed command's averages."""
+    rng = np.random.default_rng(2)
+    u, dt = rng.normal(size=(10, 2)), 0.1
+    model = SimpleNamespace(variables=[[], [], [SimpleNamespace(name="a"), SimpleNamespace(name="b")]])
+    rec = Recorded("r", 0.0, dt, None, {}, u)
+    rec = hy.delayed(rec, SimpleNamespace(kind="control_delay", target="a"), 0.5 * dt, model)
+    assert rec.within == 2
+    rec = hy.delayed(rec, SimpleNamespace(kind="control_delay", target="b"), 0.25 * dt, model)
+    assert rec.within == 4 and rec.controls_within.shape == (9 * 4 + 1, 2)
+    for k, d in enumerate((0.5 * dt, 0.25 * dt)):
+        np.testing.assert_allclose(rec.controls_within[:, k], hy.held_average(u[:, k], dt, dt / 4, d), atol=1e-12)
+    seg = rec.rows(3, 6)  # a segment keeps its part of the grid within the samples
+    assert seg.n_steps == 3 and seg.within == 4
+    np.testing.assert_array_equal(seg.controls_within, rec.controls_within[12:25])
 
 
 def test_a_fractional_control_delay_is_fitted_to_the_noise(built):

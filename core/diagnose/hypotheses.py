@@ -499,10 +499,13 @@ def delayed(rec, h: Hypothesis, delay_s: float, model, past_end: str = "hold") -
         k = [v.name for v in model.variables[2]].index(h.target)
         u = rec.u.copy()
         u[:, k] = np.interp(t - delay_s, t, u[:, k])
-        m = within_steps(delay_s / rec.dt_s)
+        m = max(within_steps(delay_s / rec.dt_s), rec.within)  # another control's delay may have one
         if m == 1:
             return replace(rec, controls=u)
-        fine = held_controls(rec.u, m)
+        if rec.controls_within is None:
+            fine = held_controls(rec.u, m)
+        else:  # m and rec.within are powers of two (:func:`within_steps`): rec's grid refined further
+            fine = held_controls(rec.controls_within, m // rec.within)
         fine[:, k] = held_average(rec.u[:, k], rec.dt_s, rec.dt_s / m, delay_s)
         return replace(rec, controls=u, controls_within=fine)
     col = channel_column(model, h.target)
@@ -526,8 +529,9 @@ MAX_WITHIN = 4
 
 def within_steps(samples: float) -> int:
     """Steps per sample interval a control delayed by ``samples`` sample times is simulated with:
-    1 for a whole number (the delayed command switches on samples), else the smallest m ≤
-    :data:`MAX_WITHIN` on whose grid it switches (2 for a half sample), else :data:`MAX_WITHIN`.
+    1 for a whole number (the delayed command switches on samples), else the smallest power of two
+    m ≤ :data:`MAX_WITHIN` on whose grid it switches (2 for a half sample), else
+    :data:`MAX_WITHIN` (so the grids of two delayed controls nest).
 
     A command held over each interval (zero-order hold) and delayed by a fraction of a sample
     switches inside an interval; held at its interval average it has the right impulse but not the
@@ -535,10 +539,10 @@ def within_steps(samples: float) -> int:
     interval averages left 11 σ RMS on the position at the best delay, and a mass change, an
     inductance and two networks were named beside the delay."""
     frac = samples - np.floor(samples)
-    for m in range(1, MAX_WITHIN + 1):
-        if abs(frac * m - round(frac * m)) < 1e-6 * m:
-            return m
-    return MAX_WITHIN
+    m = 1
+    while m < MAX_WITHIN and abs(frac * m - round(frac * m)) >= 1e-6 * m:
+        m *= 2
+    return m
 
 
 def held_average(u: np.ndarray, dt_s: float, step_s: float, delay_s: float) -> np.ndarray:

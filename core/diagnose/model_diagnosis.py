@@ -486,22 +486,7 @@ def reprofiled_delays(setting: Setting, best: HypFit, path: list[dict]) -> HypFi
     profile spans :data:`REPROFILE_STEPS` samples around the value (then refined between its
     neighbours, :func:`fit_delay`); the result replaces the selection when its BIC is lower. One
     row per delay in ``path`` (step ``"delay again"``)."""
-    if len(best.terms) < 2:
-        return best
-    dt = setting.recs[0].dt_s
-    K = setting.K
-    for hid in [t.hyp.id for t in best.terms if t.hyp.delay and t.delay_s]:
-        t = next(u for u in best.terms if u.hyp.id == hid)
-        others = [u for u in best.terms if u.hyp.id != hid]
-        grid = sorted({t.delay_s} | {t.delay_s + k * dt for k in REPROFILE_STEPS if t.delay_s + k * dt > 0})
-        g = fit_delay(setting, others, t.hyp, grid, best)
-        d = None if g is None else delta_bic(best, g, K)
-        new_s = None if g is None else float(_last_term(g).delay_s)
-        path.append({"step": "delay again", "candidate": t.hyp.id, "delay_s_before": float(t.delay_s),
-                     "delay_s": new_s, "delta_bic": d, "accepted": bool(d is not None and d > 0)})
-        if d is not None and d > 0:
-            best = g
-    return best
+    return _profiled_again(setting, best, path, "delay")
 
 
 #: the first bisection step (in samples) of an onset located again by :func:`reprofiled_onsets`
@@ -515,18 +500,30 @@ def reprofiled_onsets(setting: Setting, best: HypFit, path: list[dict]) -> HypFi
     :data:`REPROFILE_ONSET_STEP` samples either side of its value (:func:`_refine_onset`, so up to
     7 samples away); the result replaces the selection when its BIC is lower. One row per onset in
     ``path`` (step ``"onset again"``)."""
+    return _profiled_again(setting, best, path, "onset")
+
+
+def _profiled_again(setting: Setting, best: HypFit, path: list[dict], which: str) -> HypFit:
+    """:func:`reprofiled_delays` (``which`` "delay") or :func:`reprofiled_onsets` ("onset")."""
     if len(best.terms) < 2:
         return best
     dt = setting.recs[0].dt_s
     K = setting.K
-    for hid in [t.hyp.id for t in best.terms if t.onset_s is not None]:
+    key = f"{which}_s"
+    profiled = [t.hyp.id for t in best.terms
+                if (t.onset_s is not None if which == "onset" else bool(t.hyp.delay and t.delay_s))]
+    for hid in profiled:
         t = next(u for u in best.terms if u.hyp.id == hid)
         others = [u for u in best.terms if u.hyp.id != hid]
-        g = _refine_onset(setting, t, [], best, others, step_s=REPROFILE_ONSET_STEP * dt)
+        if which == "delay":
+            grid = sorted({t.delay_s} | {t.delay_s + k * dt for k in REPROFILE_STEPS if t.delay_s + k * dt > 0})
+            g = fit_delay(setting, others, t.hyp, grid, best)
+        else:
+            g = _refine_onset(setting, t, [], best, others, step_s=REPROFILE_ONSET_STEP * dt)
         d = None if g is None else delta_bic(best, g, K)
-        new_s = None if g is None else float(_last_term(g).onset_s)
-        path.append({"step": "onset again", "candidate": t.hyp.id, "onset_s_before": float(t.onset_s),
-                     "onset_s": new_s, "delta_bic": d, "accepted": bool(d is not None and d > 0)})
+        new_s = None if g is None else float(getattr(_last_term(g), key))
+        path.append({"step": f"{which} again", "candidate": t.hyp.id, f"{key}_before": float(getattr(t, key)),
+                     key: new_s, "delta_bic": d, "accepted": bool(d is not None and d > 0)})
         if d is not None and d > 0:
             best = g
     return best

@@ -219,13 +219,12 @@ def _calibrated_std(f: HypFit, calibrate: Sequence[str]) -> dict:
 
 
 # ------------------------------------------------------------------------------ selection
-def _refine_onset(setting: Setting, term: Term, grid: list[float], start: HypFit, base: list[Term],
-                  step_s: float | None = None) -> HypFit | None:
-    """The onset located by bisection around the screened grid point: the fit at o and o ± step
-    (``step_s``, default half the grid's spacing), the best kept, the step halved, down to one
-    sample (each trial a fit through the dynamics); 1σ from the χ² profile's curvature at the end."""
+def _refine_onset(setting: Setting, term: Term, grid: list[float], start: HypFit, base: list[Term]) -> HypFit | None:
+    """The onset located by bisection around the screened grid point: the fit at o and o ± step,
+    the best kept, the step halved, down to one sample (each trial a fit through the dynamics);
+    1σ from the χ² profile's curvature at the end."""
     dt = setting.recs[0].dt_s
-    step = step_s if step_s is not None else 0.5 * ((grid[1] - grid[0]) if len(grid) > 1 else dt)
+    step = 0.5 * ((grid[1] - grid[0]) if len(grid) > 1 else dt)
     fits: dict[float, HypFit] = {}
 
     def at(o: float) -> HypFit | None:
@@ -470,7 +469,7 @@ def select(setting: Setting, nominal: HypFit, hyps, scores, grid, *, n_fit: int 
             best = _swapped(setting, best, before, _last_term(joint), row, path, max_effects, min_dbic)
             if best is before:
                 break
-    return singles, reprofiled_onsets(setting, reprofiled_delays(setting, best, path), path), path
+    return singles, reprofiled_delays(setting, best, path), path
 
 
 #: the steps (in samples) around a selected delay that :func:`reprofiled_delays` fits again
@@ -486,44 +485,19 @@ def reprofiled_delays(setting: Setting, best: HypFit, path: list[dict]) -> HypFi
     profile spans :data:`REPROFILE_STEPS` samples around the value (then refined between its
     neighbours, :func:`fit_delay`); the result replaces the selection when its BIC is lower. One
     row per delay in ``path`` (step ``"delay again"``)."""
-    return _profiled_again(setting, best, path, "delay")
-
-
-#: the first bisection step (in samples) of an onset located again by :func:`reprofiled_onsets`
-REPROFILE_ONSET_STEP = 4
-
-
-def reprofiled_onsets(setting: Setting, best: HypFit, path: list[dict]) -> HypFit:
-    """Each onset of the selection located again with the selection's other terms in place, as
-    :func:`reprofiled_delays` does for delays: an onset is no LM parameter, and one located alone
-    was located against the record of the effects selected after it. Bisection from
-    :data:`REPROFILE_ONSET_STEP` samples either side of its value (:func:`_refine_onset`, so up to
-    7 samples away); the result replaces the selection when its BIC is lower. One row per onset in
-    ``path`` (step ``"onset again"``)."""
-    return _profiled_again(setting, best, path, "onset")
-
-
-def _profiled_again(setting: Setting, best: HypFit, path: list[dict], which: str) -> HypFit:
-    """:func:`reprofiled_delays` (``which`` "delay") or :func:`reprofiled_onsets` ("onset")."""
     if len(best.terms) < 2:
         return best
     dt = setting.recs[0].dt_s
     K = setting.K
-    key = f"{which}_s"
-    profiled = [t.hyp.id for t in best.terms
-                if (t.onset_s is not None if which == "onset" else bool(t.hyp.delay and t.delay_s))]
-    for hid in profiled:
+    for hid in [t.hyp.id for t in best.terms if t.hyp.delay and t.delay_s]:
         t = next(u for u in best.terms if u.hyp.id == hid)
         others = [u for u in best.terms if u.hyp.id != hid]
-        if which == "delay":
-            grid = sorted({t.delay_s} | {t.delay_s + k * dt for k in REPROFILE_STEPS if t.delay_s + k * dt > 0})
-            g = fit_delay(setting, others, t.hyp, grid, best)
-        else:
-            g = _refine_onset(setting, t, [], best, others, step_s=REPROFILE_ONSET_STEP * dt)
+        grid = sorted({t.delay_s} | {t.delay_s + k * dt for k in REPROFILE_STEPS if t.delay_s + k * dt > 0})
+        g = fit_delay(setting, others, t.hyp, grid, best)
         d = None if g is None else delta_bic(best, g, K)
-        new_s = None if g is None else float(getattr(_last_term(g), key))
-        path.append({"step": f"{which} again", "candidate": t.hyp.id, f"{key}_before": float(getattr(t, key)),
-                     key: new_s, "delta_bic": d, "accepted": bool(d is not None and d > 0)})
+        new_s = None if g is None else float(_last_term(g).delay_s)
+        path.append({"step": "delay again", "candidate": t.hyp.id, "delay_s_before": float(t.delay_s),
+                     "delay_s": new_s, "delta_bic": d, "accepted": bool(d is not None and d > 0)})
         if d is not None and d > 0:
             best = g
     return best

@@ -535,9 +535,10 @@ def within_steps(samples: float) -> int:
 
     A command held over each interval (zero-order hold) and delayed by a fraction of a sample
     switches inside an interval; held at its interval average it has the right impulse but not the
-    right timing. A voice-coil stage's amplifier 2.5 samples late (4 µm noise on ±17 mm): the
-    interval averages left 11 σ RMS on the position at the best delay, and a mass change, an
-    inductance and two networks were named beside the delay."""
+    right timing. A voice-coil stage's amplifier 2.5 samples late (an independent SciPy truth,
+    4 µm noise on ±17 mm): the interval averages left 0.16 σ RMS on the position and 0.57 σ on the
+    acceleration (6.4 σ at most), and a formula of the coil current was named beside the delay;
+    on the grid of half samples the truth is reproduced to rounding and the delay stands alone."""
     frac = samples - np.floor(samples)
     m = 1
     while m < MAX_WITHIN and abs(frac * m - round(frac * m)) >= 1e-6 * m:

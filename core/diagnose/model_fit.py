@@ -23,7 +23,7 @@ on the grid, with each hypothesis' step switched on there.
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
-from typing import Callable, Sequence
+from typing import Callable, Iterator, Sequence
 
 import numpy as np
 
@@ -230,22 +230,28 @@ def recorded_residual(f: HypFit) -> np.ndarray:
     shifts = [t for t in f.terms if t.hyp.kind == "sensor_delay" and t.delay_s]
     if not shifts or f.recorded is None:
         return r
-    model = f.fm.model
-    cols = {channel_column(model, t.hyp.target): float(t.delay_s) for t in shifts}
+    cols = {channel_column(f.fm.model, t.hyp.target): float(t.delay_s) for t in shifts}
+    for rows, c, t, h, y, sig in _model_outputs(f, cols):
+        ok = np.isfinite(h)
+        r[rows] = np.where(np.isfinite(y), (np.interp(t - cols[c], t[ok], h[ok]) - y) / sig, 0.0)
+    return r
+
+
+def _model_outputs(f: HypFit, channels) -> Iterator[tuple[slice, str, np.ndarray, np.ndarray, np.ndarray, float]]:
+    """(rows of ``f.r``, channel, t (n,), the model's output h at t, the readings as recorded y (n,),
+    σ) of each recording's block of a channel in ``channels``, in residual order; h is recovered
+    from the readings the fit saw (a sensor delay's, shifted) and its residual, NaN where a
+    sample is missing. Needs the fit's recordings as recorded (``f.recorded``)."""
+    r = data_residual(f)
     pos = 0
     for rec, orig in zip(f.objective.recordings, f.recorded):
         for c in sorted(rec.observed):
             n = len(rec.observed[c])
-            if c in cols:
-                t = rec.t0_s + rec.dt_s * np.arange(n)
-                seen, y = rec.observed[c], orig.observed[c]
+            if c in channels:
                 sig = f.objective.sigma[c]
-                h = seen + sig * r[pos:pos + n]  # the model's output at the samples
-                ok = np.isfinite(h)
-                h_late = np.interp(t - cols[c], t[ok], h[ok])
-                r[pos:pos + n] = np.where(np.isfinite(y), (h_late - y) / sig, 0.0)
+                yield (slice(pos, pos + n), c, rec.t0_s + rec.dt_s * np.arange(n),
+                       rec.observed[c] + sig * r[pos:pos + n], orig.observed[c], sig)
             pos += n
-    return r
 
 
 def residual_blocks(f: HypFit) -> list[tuple[int, str, np.ndarray]]:
@@ -510,9 +516,10 @@ def fit_delay(setting: Setting, base: list[Term], hyp: Hypothesis, grid: Sequenc
         # parabola resumed between them
         q = dt / MAX_WITHIN
         b = min(fits, key=score)
-        near = [v for v in (np.floor(b / q + 1e-9) * q, np.ceil(b / q - 1e-9) * q) if v > 0]
-        if any(min(abs(v - x) for x in fits) > 0.01 * dt for v in near):
-            fit([v for v in near if min(abs(v - x) for x in fits) > 0.01 * dt])
+        near = [v for v in (np.floor(b / q + 1e-9) * q, np.ceil(b / q - 1e-9) * q)
+                if v > 0 and min(abs(v - x) for x in fits) > 0.01 * dt]
+        if near:
+            fit(near)
             refine()
     best_d = min(fits, key=score)
     best = fits[best_d]
@@ -665,21 +672,12 @@ def _sensor_delay_column(f: HypFit, term: Term, dt_s: float) -> np.ndarray | Non
     applied): the recorded-side residual's derivative by the delay d (:func:`profiled_column`)."""
     if f.recorded is None:
         return None
-    c = channel_column(f.fm.model, term.hyp.target)
-    r = data_residual(f)
     col = np.zeros(len(f.r))
-    d, pos = float(term.delay_s), 0
-    for rec, orig in zip(f.objective.recordings, f.recorded):
-        for ch in sorted(rec.observed):
-            n = len(rec.observed[ch])
-            if ch == c:
-                t = rec.t0_s + rec.dt_s * np.arange(n)
-                sig = f.objective.sigma[ch]
-                h = rec.observed[ch] + sig * r[pos:pos + n]  # the model's output at the samples
-                ok = np.isfinite(h)
-                slope = (np.interp(t - d + 0.5 * dt_s, t[ok], h[ok]) - np.interp(t - d - 0.5 * dt_s, t[ok], h[ok])) / dt_s
-                col[pos:pos + n] = np.where(np.isfinite(orig.observed[ch]), -slope / sig, 0.0)
-            pos += n
+    d = float(term.delay_s)
+    for rows, _, t, h, y, sig in _model_outputs(f, {channel_column(f.fm.model, term.hyp.target)}):
+        ok = np.isfinite(h)
+        slope = (np.interp(t - d + 0.5 * dt_s, t[ok], h[ok]) - np.interp(t - d - 0.5 * dt_s, t[ok], h[ok])) / dt_s
+        col[rows] = np.where(np.isfinite(y), -slope / sig, 0.0)
     w = f.objective.row_weight
     if w is not None:
         col[:f.n_data] *= w
